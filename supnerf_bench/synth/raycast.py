@@ -209,6 +209,10 @@ def cast_rays(
     if group > 1:
         cone_axis, cone_cos = _group_cones(dirs, group)
         cone_angle = np.arccos(cone_cos)
+        # One cone around all bundles rejects actors behind or beside the camera at once.
+        all_axis = cone_axis.mean(axis=0)
+        all_axis /= max(float(np.linalg.norm(all_axis)), 1e-12)
+        all_angle = float((np.arccos(np.clip(cone_axis @ all_axis, -1.0, 1.0)) + cone_angle).max())
     alone: dict[int, int] = {}
     for a in actors:
         alone[a.actor_id] = 0
@@ -221,6 +225,8 @@ def cast_rays(
         if dist > radius:
             half = float(np.arcsin(radius / dist))
             if group > 1:
+                if np.arccos(np.clip(all_axis @ (rel / dist), -1.0, 1.0)) > all_angle + half:
+                    continue
                 ang = np.arccos(np.clip(cone_axis @ (rel / dist), -1.0, 1.0))
                 groups = np.nonzero(ang <= cone_angle + half + 1e-6)[0]
                 if groups.size == 0:

@@ -1,0 +1,31 @@
+# Two entry points: `make demo` and `make test`. Each builds .venv on first use.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+DEMO_DIR ?= data/demo
+
+.PHONY: demo test lint format clean
+
+$(STAMP): setup.cfg pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/supbench synth --out $(DEMO_DIR) --scale mini --seed 0
+
+test: $(STAMP)
+	$(BIN)/ruff check supnerf_bench tests
+	$(BIN)/python -m pytest
+
+lint: $(STAMP)
+	$(BIN)/ruff check supnerf_bench tests
+	$(BIN)/ruff format --check supnerf_bench tests
+
+format: $(STAMP)
+	$(BIN)/ruff format supnerf_bench tests
+
+clean:
+	rm -rf $(VENV) $(DEMO_DIR)

@@ -1,0 +1,97 @@
+"""``supbench synth``: write the embedded synthetic world in the three on-disk formats."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from supnerf_bench import __version__
+from supnerf_bench.synth.scales import SynthScale, get_scale
+
+DATASETS = ("nuscenes", "kitti", "waymo")
+
+
+class SynthError(RuntimeError):
+    """The world could not be written (bad arguments or an unusable output folder)."""
+
+
+def _writers() -> dict[str, Callable[..., dict]]:
+    from supnerf_bench.synth.kitti_writer import write_kitti
+    from supnerf_bench.synth.nuscenes_writer import write_nuscenes
+    from supnerf_bench.synth.waymo_writer import write_waymo
+
+    return {"nuscenes": write_nuscenes, "kitti": write_kitti, "waymo": write_waymo}
+
+
+def folder_size(path: Path) -> int:
+    """Bytes of all files under ``path``."""
+    return sum(f.stat().st_size for f in Path(path).rglob("*") if f.is_file())
+
+
+def _check_writable(out: Path) -> None:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".supbench-write-probe"
+        probe.write_text("ok")
+        probe.unlink()
+    except OSError as exc:
+        raise SynthError(f"cannot write to output folder {out}: {exc.strerror or exc}") from exc
+
+
+def generate_world(
+    out: str | Path,
+    seed: int = 0,
+    scale: str | SynthScale = "mini",
+    workers: int | None = None,
+    datasets: tuple[str, ...] = DATASETS,
+    progress: bool = True,
+    log: Callable[[str], None] = lambda _msg: None,
+) -> dict:
+    """Write the synthetic nuScenes, KITTI and Waymo trees into ``out/<dataset>``.
+
+    Each dataset is written into a hidden temporary folder and renamed into place
+    when complete, so an interrupted run never leaves a tree that looks whole.
+
+    Returns the manifest also written to ``out/synth_manifest.json``.
+    """
+    out = Path(out)
+    scale_obj = get_scale(scale) if isinstance(scale, str) else scale
+    unknown = [d for d in datasets if d not in DATASETS]
+    if unknown:
+        raise SynthError(f"unknown dataset(s) {unknown}: choose from {list(DATASETS)}")
+    if seed < 0:
+        raise SynthError(f"--seed must be >= 0, got {seed}")
+    _check_writable(out)
+    workers = workers or max(1, min(os.cpu_count() or 1, 8))
+    writers = _writers()
+    summary: dict = {"toolkit_version": __version__, "seed": seed, "scale": scale_obj.name, "datasets": {}}
+    for name in datasets:
+        final = out / name
+        tmp = out / f".{name}.partial"
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        tmp.mkdir(parents=True)
+        t0 = time.perf_counter()
+        info = writers[name](tmp, seed, scale_obj, workers=workers, progress=progress)
+        info = {k: (str(v).replace(str(tmp), str(final)) if isinstance(v, str) else v) for k, v in info.items()}
+        info["seconds"] = round(time.perf_counter() - t0, 1)
+        info["bytes"] = folder_size(tmp)
+        if final.exists():
+            shutil.rmtree(final)
+        os.replace(tmp, final)
+        summary["datasets"][name] = info
+        log(f"{name}: {_describe(info)} -> {final}")
+    with open(out / "synth_manifest.json", "w") as fh:
+        json.dump(summary, fh, indent=2, sort_keys=True)
+    return summary
+
+
+def _describe(info: dict) -> str:
+    keys = [k for k in ("scenes", "segments", "samples", "frames", "images", "annotations", "masks") if k in info]
+    parts = [f"{info[k]} {k}" for k in keys]
+    parts.append(f"{info['bytes'] / 1e6:.1f} MB in {info['seconds']:.1f} s")
+    return ", ".join(parts)

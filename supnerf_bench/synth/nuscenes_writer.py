@@ -1,0 +1,428 @@
+"""Write a synthetic nuScenes dataroot that the official devkit loads unchanged.
+
+Layout: ``<root>/<version>/*.json`` (the 13 tables), ``samples/CAM_*/*.jpg``,
+``samples/LIDAR_TOP/*.pcd.bin``, ``maps/*.png``; beside them the toolkit's own
+``masks.jsonl`` (canonical masks table), ``detections/`` (simulated FCOS3D-like
+detections in the nuScenes detection-results format) and ``synth_truth.jsonl``
+(the generator's ground truth per object view, for tests and audits).
+
+All sensors of a keyframe share its timestamp, so annotation boxes and pixels
+agree exactly (real nuScenes cameras fire a few milliseconds apart).
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from supnerf_bench.geometry import (
+    box_corners,
+    camera_rotation_from_yaw,
+    invert_transform,
+    make_transform,
+    matrix_to_quaternion,
+    project_points,
+    projected_box_extent,
+    rotation_about_z,
+    transform_points,
+)
+from supnerf_bench.masks import MaskRecord, encode_rle, write_masks_table
+from supnerf_bench.parallel import map_in_order
+from supnerf_bench.synth.detector_sim import simulate_instance_masks
+from supnerf_bench.synth.render import cast_lidar, render_camera
+from supnerf_bench.synth.scales import SynthScale
+from supnerf_bench.synth.world import LABELLED_KINDS, Scene, generate_scene
+
+IMAGE_W, IMAGE_H = 800, 450  # half of nuScenes' 1600x900, same field of view
+KEYFRAME_DT = 0.5  # seconds: nuScenes keyframes are at 2 Hz
+ANNOTATION_RANGE = 60.0
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    channel: str
+    translation: tuple[float, float, float]  # ego frame, metres
+    yaw_deg: float
+    fx: float
+    cx: float
+    cy: float
+
+    def K(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fx, self.cy], [0.0, 0.0, 1.0]])
+
+    def ego_from_cam(self) -> np.ndarray:
+        return make_transform(camera_rotation_from_yaw(np.radians(self.yaw_deg)), self.translation)
+
+
+# Placements and intrinsics close to nuScenes' (focal lengths halved with the image);
+# CAM_BACK has the wider lens, as in the real rig.
+CAMERAS = (
+    CameraSpec("CAM_FRONT", (1.70, 0.00, 1.51), 0.0, 633.21, 408.13, 245.75),
+    CameraSpec("CAM_FRONT_RIGHT", (1.55, -0.49, 1.50), -55.0, 630.00, 406.00, 248.00),
+    CameraSpec("CAM_BACK_RIGHT", (1.04, -0.48, 1.56), -110.0, 632.00, 411.00, 250.00),
+    CameraSpec("CAM_BACK", (0.03, 0.00, 1.58), 180.0, 404.60, 413.00, 235.00),
+    CameraSpec("CAM_BACK_LEFT", (1.04, 0.48, 1.56), 110.0, 630.50, 403.00, 246.00),
+    CameraSpec("CAM_FRONT_LEFT", (1.52, 0.49, 1.51), 55.0, 631.00, 409.00, 251.00),
+)
+LIDAR_CHANNEL = "LIDAR_TOP"
+LIDAR_TRANSLATION = (0.94, 0.0, 1.84)
+# nuScenes' LIDAR_TOP frame has x to the right and y forward: a -90 degree yaw.
+LIDAR_YAW = -np.pi / 2
+LIDAR_ELEVATIONS = np.radians(np.linspace(10.67, -30.67, 32))
+LIDAR_AZIMUTHS = np.linspace(-np.pi, np.pi, 1084, endpoint=False)
+
+CATEGORIES = {
+    "car": ("vehicle.car", "Vehicle designed primarily for personal use."),
+    "truck": ("vehicle.truck", "Vehicles primarily designed to haul cargo."),
+    "pedestrian": ("human.pedestrian.adult", "Adult subcategory."),
+}
+ATTRIBUTES = ("vehicle.moving", "vehicle.parked", "pedestrian.standing", "pedestrian.moving")
+VISIBILITY = (("1", "v0-40", "visibility of whole object is between 0 and 40%"),
+              ("2", "v40-60", "visibility of whole object is between 40 and 60%"),
+              ("3", "v60-80", "visibility of whole object is between 60 and 80%"),
+              ("4", "v80-100", "visibility of whole object is between 80 and 100%"))
+LOCATIONS = ("singapore-onenorth", "boston-seaport", "singapore-queenstown", "singapore-hollandvillage")
+
+
+def make_token(*parts: object) -> str:
+    """Deterministic 32-hex token, like nuScenes' tokens."""
+    return hashlib.md5("/".join(str(p) for p in parts).encode()).hexdigest()
+
+
+def visibility_token(visible: int, unoccluded: int) -> str:
+    """nuScenes visibility bin ('1'..'4') of the visible share of an object over all cameras."""
+    frac = visible / unoccluded if unoccluded > 0 else 0.0
+    return "1" if frac < 0.4 else "2" if frac < 0.6 else "3" if frac < 0.8 else "4"
+
+
+@functools.lru_cache(maxsize=4)
+def _scene(seed: int, index: int, duration: float, night: bool) -> Scene:
+    return generate_scene(seed, index, duration, night=night)
+
+
+@dataclass(frozen=True)
+class _SampleJob:
+    root: str
+    seed: int
+    scene_index: int
+    duration: float
+    night: bool
+    sample_index: int
+    timestamp_us: int
+    logfile: str
+
+
+def render_view(seed: int, scale: SynthScale, scene_index: int, sample_index: int, channel: str):
+    """Re-render one camera view of a written dataroot (the generator's own ground truth).
+
+    Returns the :class:`~supnerf_bench.synth.render.CameraRender` whose JPEG the writer saved.
+    """
+    spec = scale.nuscenes_scenes[scene_index]
+    scene = _scene(seed, scene_index, scale.nuscenes_samples_per_scene * KEYFRAME_DT, spec.night)
+    t = sample_index * KEYFRAME_DT
+    ci = [c.channel for c in CAMERAS].index(channel)
+    cam = CAMERAS[ci]
+    rng = np.random.default_rng([seed, scene_index, sample_index, ci, 17])
+    return render_camera(scene, t, cam.K(), IMAGE_W, IMAGE_H, scene.world_from_ego(t) @ cam.ego_from_cam(), rng)
+
+
+def _file_name(logfile: str, channel: str, ts: int, ext: str) -> str:
+    return f"samples/{channel}/{logfile}__{channel}__{ts}.{ext}"
+
+
+def _render_sample(job: _SampleJob) -> dict:
+    """Render one keyframe: six JPEGs and a lidar sweep on disk, the rest returned."""
+    scene = _scene(job.seed, job.scene_index, job.duration, job.night)
+    t = job.sample_index * KEYFRAME_DT
+    world_from_ego = scene.world_from_ego(t)
+    kinds = {a.actor_id: a.kind for a in scene.actors}
+    root = Path(job.root)
+    cams = {}
+    masks: list[dict] = []
+    for ci, cam in enumerate(CAMERAS):
+        rng = np.random.default_rng([job.seed, job.scene_index, job.sample_index, ci, 17])
+        world_from_cam = world_from_ego @ cam.ego_from_cam()
+        r = render_camera(scene, t, cam.K(), IMAGE_W, IMAGE_H, world_from_cam, noise_rng=rng)
+        rel = _file_name(job.logfile, cam.channel, job.timestamp_us, "jpg")
+        ok, buf = cv2.imencode(".jpg", r.rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 90])
+        assert ok
+        (root / rel).write_bytes(buf.tobytes())
+        ids, counts = np.unique(r.instance[r.instance >= 0], return_counts=True)
+        visible = {int(i): int(c) for i, c in zip(ids, counts) if kinds[int(i)] in LABELLED_KINDS}
+        alone = {k: v for k, v in r.alone_counts.items() if v > 0 and kinds[k] in LABELLED_KINDS}
+        for label, score, m in simulate_instance_masks(r.instance, kinds, rng, night=scene.night):
+            masks.append({"image": rel, "label": label, "score": score, "rle": encode_rle(m)})
+        cams[cam.channel] = {"file": rel, "visible": visible, "alone": alone}
+    world_from_lidar = world_from_ego @ make_transform(rotation_about_z(LIDAR_YAW), LIDAR_TRANSLATION)
+    sweep = cast_lidar(scene, t, world_from_lidar, LIDAR_ELEVATIONS, LIDAR_AZIMUTHS)
+    pts = np.concatenate(
+        [sweep.points, sweep.intensity[:, None], sweep.ring[:, None].astype(np.float64)], axis=1
+    ).astype(np.float32)
+    rel = _file_name(job.logfile, LIDAR_CHANNEL, job.timestamp_us, "pcd.bin")
+    (root / rel).write_bytes(pts.tobytes())
+    ids, counts = np.unique(sweep.actor[sweep.actor >= 0], return_counts=True)
+    return {
+        "cams": cams,
+        "lidar_file": rel,
+        "lidar_counts": {int(i): int(c) for i, c in zip(ids, counts)},
+        "masks": masks,
+    }
+
+
+def _logfile(scene_index: int, night: bool, rng: np.random.Generator) -> tuple[str, str]:
+    """A log name in the real pattern; the fifth field is the hour (night: >= 18)."""
+    vehicle = "n015" if scene_index % 2 == 0 else "n008"
+    month, day = int(rng.integers(7, 10)), int(rng.integers(1, 29))
+    hour = int(rng.integers(19, 22)) if night else int(rng.integers(8, 17))
+    minute, sec = int(rng.integers(0, 60)), int(rng.integers(0, 60))
+    date = f"2018-{month:02d}-{day:02d}"
+    tz = "+0800" if vehicle == "n015" else "-0400"
+    return f"{vehicle}-{date}-{hour:02d}-{minute:02d}-{sec:02d}{tz}", date
+
+
+def _write_json(path: Path, obj: object) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as fh:
+        json.dump(obj, fh, indent=0, sort_keys=True)
+    os.replace(tmp, path)
+
+
+def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, progress: bool = True) -> dict:
+    """Write the nuScenes-synth dataroot of ``scale`` into ``root``.
+
+    Returns a summary with the version, counts and the files written.
+    """
+    root = Path(root)
+    version = scale.nuscenes_version
+    for d in [version, "maps", "detections", *(f"samples/{c.channel}" for c in CAMERAS), f"samples/{LIDAR_CHANNEL}"]:
+        (root / d).mkdir(parents=True, exist_ok=True)
+    n_samples = scale.nuscenes_samples_per_scene
+    duration = n_samples * KEYFRAME_DT
+
+    tables: dict[str, list[dict]] = {k: [] for k in (
+        "category", "attribute", "visibility", "instance", "sensor", "calibrated_sensor", "ego_pose",
+        "log", "scene", "sample", "sample_data", "sample_annotation", "map")}
+    for kind, (name, desc) in CATEGORIES.items():
+        tables["category"].append({"token": make_token("category", name), "name": name, "description": desc})
+    for name in ATTRIBUTES:
+        tables["attribute"].append({"token": make_token("attribute", name), "name": name, "description": name})
+    for tok, level, desc in VISIBILITY:
+        tables["visibility"].append({"token": tok, "level": level, "description": desc})
+    channels = [c.channel for c in CAMERAS] + [LIDAR_CHANNEL]
+    for ch in channels:
+        tables["sensor"].append({"token": make_token("sensor", ch), "channel": ch,
+                                 "modality": "lidar" if ch == LIDAR_CHANNEL else "camera"})
+
+    jobs: list[_SampleJob] = []
+    scene_meta = []
+    rng_meta = np.random.default_rng([seed, 31337])
+    for si, spec in enumerate(scale.nuscenes_scenes):
+        logfile, date = _logfile(si, spec.night, rng_meta)
+        location = LOCATIONS[si % len(LOCATIONS)]
+        t0 = 1_530_000_000_000_000 + si * 86_400_000_000 + int(rng_meta.integers(0, 10**9))
+        scene_meta.append((spec, logfile, date, location, t0))
+        for k in range(n_samples):
+            jobs.append(_SampleJob(str(root), seed, si, duration, spec.night, k, t0 + k * 500_000, logfile))
+
+    results = list(map_in_order(_render_sample, jobs, workers=workers, desc="nuScenes-synth", progress=progress))
+
+    masks: list[MaskRecord] = []
+    truth: list[dict] = []
+    detections: dict[str, list[dict]] = {}
+    cat_token = {kind: make_token("category", name) for kind, (name, _) in CATEGORIES.items()}
+    maps_by_location: dict[str, list[str]] = {}
+    for si, (spec, logfile, date, location, t0) in enumerate(scene_meta):
+        scene = _scene(seed, si, duration, spec.night)
+        actor_by_id = {a.actor_id: a for a in scene.actors}
+        log_token = make_token(seed, "log", logfile)
+        tables["log"].append({"token": log_token, "logfile": logfile, "vehicle": logfile[:4],
+                              "date_captured": date, "location": location})
+        maps_by_location.setdefault(location, []).append(log_token)
+        cs_tokens = {}
+        for cam in CAMERAS:
+            tok = make_token(seed, "cs", spec.name, cam.channel)
+            cs_tokens[cam.channel] = tok
+            tables["calibrated_sensor"].append({
+                "token": tok, "sensor_token": make_token("sensor", cam.channel),
+                "translation": list(cam.translation),
+                "rotation": matrix_to_quaternion(cam.ego_from_cam()[:3, :3]).tolist(),
+                "camera_intrinsic": cam.K().tolist()})
+        cs_tokens[LIDAR_CHANNEL] = make_token(seed, "cs", spec.name, LIDAR_CHANNEL)
+        tables["calibrated_sensor"].append({
+            "token": cs_tokens[LIDAR_CHANNEL], "sensor_token": make_token("sensor", LIDAR_CHANNEL),
+            "translation": list(LIDAR_TRANSLATION),
+            "rotation": matrix_to_quaternion(rotation_about_z(LIDAR_YAW)).tolist(), "camera_intrinsic": []})
+
+        scene_token = make_token(seed, "scene", spec.name)
+        sample_tokens = [make_token(seed, "sample", spec.name, k) for k in range(n_samples)]
+        desc = "Night, parked cars, dark street" if spec.night else "Day, parked cars, street, peds"
+        tables["scene"].append({"token": scene_token, "log_token": log_token, "nbr_samples": n_samples,
+                                "first_sample_token": sample_tokens[0], "last_sample_token": sample_tokens[-1],
+                                "name": spec.name, "description": desc})
+        ann_chain: dict[int, list[str]] = {}
+        sd_prev = {ch: "" for ch in channels}
+        for k in range(n_samples):
+            res = results[si * n_samples + k]
+            ts = t0 + k * 500_000
+            t = k * KEYFRAME_DT
+            world_from_ego = scene.world_from_ego(t)
+            tables["sample"].append({"token": sample_tokens[k], "timestamp": ts, "scene_token": scene_token,
+                                     "prev": sample_tokens[k - 1] if k else "",
+                                     "next": sample_tokens[k + 1] if k + 1 < n_samples else ""})
+            files = {cam.channel: res["cams"][cam.channel]["file"] for cam in CAMERAS}
+            files[LIDAR_CHANNEL] = res["lidar_file"]
+            for ch in channels:
+                sd_token = make_token(seed, "sd", spec.name, k, ch)
+                # Real nuScenes gives every sample_data its own ego_pose, with the same token.
+                tables["ego_pose"].append({"token": sd_token, "timestamp": ts,
+                                           "rotation": matrix_to_quaternion(world_from_ego[:3, :3]).tolist(),
+                                           "translation": world_from_ego[:3, 3].tolist()})
+                is_cam = ch != LIDAR_CHANNEL
+                tables["sample_data"].append({
+                    "token": sd_token, "sample_token": sample_tokens[k], "ego_pose_token": sd_token,
+                    "calibrated_sensor_token": cs_tokens[ch], "timestamp": ts,
+                    "fileformat": "jpg" if is_cam else "pcd", "is_key_frame": True,
+                    "height": IMAGE_H if is_cam else 0, "width": IMAGE_W if is_cam else 0,
+                    "filename": files[ch], "prev": sd_prev[ch],
+                    "next": make_token(seed, "sd", spec.name, k + 1, ch) if k + 1 < n_samples else ""})
+                sd_prev[ch] = sd_token
+            for m in res["masks"]:
+                masks.append(MaskRecord(image=m["image"], label=m["label"], score=m["score"],
+                                        height=IMAGE_H, width=IMAGE_W, rle=m["rle"]))
+            ego_from_world = invert_transform(world_from_ego)
+            vis_total: dict[int, int] = {}
+            alone_total: dict[int, int] = {}
+            for cam in CAMERAS:
+                c = res["cams"][cam.channel]
+                for a_id, v in c["visible"].items():
+                    vis_total[a_id] = vis_total.get(a_id, 0) + v
+                for a_id, v in c["alone"].items():
+                    alone_total[a_id] = alone_total.get(a_id, 0) + v
+            sample_dets = []
+            for actor in scene.actors:
+                if actor.kind not in LABELLED_KINDS:
+                    continue
+                world_from_obj = actor.world_from_object(t)
+                centre_ego = transform_points(ego_from_world, world_from_obj[:3, 3][None])[0]
+                n_lidar = res["lidar_counts"].get(actor.actor_id, 0)
+                seen = alone_total.get(actor.actor_id, 0) > 0
+                if np.linalg.norm(centre_ego[:2]) > ANNOTATION_RANGE or (n_lidar == 0 and not seen):
+                    continue
+                ann_token = make_token(seed, "ann", spec.name, k, actor.actor_id)
+                inst_token = make_token(seed, "instance", spec.name, actor.actor_id)
+                chain = ann_chain.setdefault(actor.actor_id, [])
+                chain.append(ann_token)
+                moving = actor.speed > 0.1
+                attr = {"car": "vehicle.moving" if moving else "vehicle.parked",
+                        "truck": "vehicle.moving" if moving else "vehicle.parked",
+                        "pedestrian": "pedestrian.moving" if moving else "pedestrian.standing"}[actor.kind]
+                tables["sample_annotation"].append({
+                    "token": ann_token, "sample_token": sample_tokens[k], "instance_token": inst_token,
+                    "visibility_token": visibility_token(vis_total.get(actor.actor_id, 0),
+                                                         alone_total.get(actor.actor_id, 0)),
+                    "attribute_tokens": [make_token("attribute", attr)],
+                    "translation": world_from_obj[:3, 3].tolist(), "size": actor.wlh.tolist(),
+                    "rotation": matrix_to_quaternion(world_from_obj[:3, :3]).tolist(),
+                    "prev": "", "next": "", "num_lidar_pts": n_lidar, "num_radar_pts": 0})
+                for cam in CAMERAS:
+                    c = res["cams"][cam.channel]
+                    if actor.actor_id not in c["visible"]:
+                        continue
+                    cam_from_obj = invert_transform(world_from_ego @ cam.ego_from_cam()) @ world_from_obj
+                    corners_uv, _ = project_points(
+                        box_corners(actor.wlh, cam_from_obj[:3, :3], cam_from_obj[:3, 3]), cam.K())
+                    truth.append({
+                        "image": c["file"], "ann_token": ann_token, "instance_token": inst_token,
+                        "actor_id": actor.actor_id, "kind": actor.kind, "K": cam.K().ravel().tolist(),
+                        "R_o2c": cam_from_obj[:3, :3].ravel().tolist(), "T_o2c": cam_from_obj[:3, 3].tolist(),
+                        "wlh": actor.wlh.tolist(), "visible_pixels": c["visible"][actor.actor_id],
+                        "unoccluded_pixels": c["alone"].get(actor.actor_id, 0),
+                        "box2d_corners": projected_box_extent(corners_uv).tolist()})
+                det = _simulate_detection(seed, spec.name, k, actor, world_from_obj, world_from_ego, seen)
+                if det is not None:
+                    det["sample_token"] = sample_tokens[k]
+                    sample_dets.append(det)
+            detections[sample_tokens[k]] = sample_dets
+        for a_id, chain in ann_chain.items():
+            actor = actor_by_id[a_id]
+            inst_token = make_token(seed, "instance", spec.name, a_id)
+            tables["instance"].append({"token": inst_token, "category_token": cat_token[actor.kind],
+                                       "nbr_annotations": len(chain), "first_annotation_token": chain[0],
+                                       "last_annotation_token": chain[-1]})
+        index = {r["token"]: r for r in tables["sample_annotation"]}
+        for chain in ann_chain.values():
+            for a, b in zip(chain[:-1], chain[1:]):
+                index[a]["next"] = b
+                index[b]["prev"] = a
+
+    for location, log_tokens in maps_by_location.items():
+        filename = f"maps/{make_token(seed, 'map', location)}.png"
+        _write_map_png(root / filename, seed, location)
+        tables["map"].append({"token": make_token(seed, "map", location), "log_tokens": log_tokens,
+                              "category": "semantic_prior", "filename": filename})
+    for name, rows in tables.items():
+        _write_json(root / version / f"{name}.json", rows)
+    write_masks_table(masks, root / "masks.jsonl")
+    with open(root / "synth_truth.jsonl", "w") as fh:
+        for row in truth:
+            fh.write(json.dumps(row, sort_keys=True) + "\n")
+    det_path = root / "detections" / "fcos3d_simulated.json"
+    _write_json(det_path, {
+        "meta": {"use_camera": True, "use_lidar": False, "use_radar": False, "use_map": False,
+                 "use_external": False, "simulated": True,
+                 "description": "SIMULATED monocular 3D detections standing in for FCOS3D: ground-truth boxes "
+                                "with noise calibrated to FCOS3D's errors on nuScenes (about 10 deg, 0.85 m)."},
+        "results": detections})
+    return {"dataset": "nuscenes", "version": version, "scenes": len(scale.nuscenes_scenes),
+            "samples": len(jobs), "images": len(jobs) * len(CAMERAS),
+            "annotations": len(tables["sample_annotation"]), "instances": len(tables["instance"]),
+            "masks": len(masks), "detections_file": str(det_path)}
+
+
+def _simulate_detection(seed: int, scene_name: str, k: int, actor, world_from_obj: np.ndarray,
+                        world_from_ego: np.ndarray, seen: bool) -> dict | None:
+    """A noisy copy of a ground-truth box, as a monocular detector would give it.
+
+    Depth error grows with distance along the viewing ray; yaw error is about
+    7 degrees with rare 180-degree flips, giving mean errors near FCOS3D's
+    (about 10 degrees, 0.85 m) on nuScenes.
+    """
+    rng = np.random.default_rng([seed, int(make_token(scene_name)[:8], 16), k, actor.actor_id, 99])
+    u_miss, n_depth, n_lat, n_yaw, u_flip, n_size, u_score = rng.random(7)
+    if not seen or u_miss < 0.05:
+        return None
+    centre = world_from_obj[:3, 3]
+    ray = centre - world_from_ego[:3, 3]
+    ray[2] = 0.0
+    dist = float(np.linalg.norm(ray))
+    ray /= max(dist, 1e-6)
+    lateral = np.array([-ray[1], ray[0], 0.0])
+    gauss = rng.standard_normal(4)
+    offset = ray * gauss[0] * (0.2 + 0.035 * dist) + lateral * gauss[1] * 0.15
+    yaw = float(np.arctan2(world_from_obj[1, 0], world_from_obj[0, 0])) + np.radians(7.0) * gauss[2]
+    if u_flip < 0.025:
+        yaw += np.pi
+    size = actor.wlh * (1.0 + 0.04 * gauss[3])
+    name = {"car": "car", "truck": "truck", "pedestrian": "pedestrian"}[actor.kind]
+    return {
+        "translation": (centre + offset).tolist(), "size": size.tolist(),
+        "rotation": matrix_to_quaternion(rotation_about_z(yaw)).tolist(),
+        "velocity": actor.velocity()[:2].tolist(), "detection_name": name,
+        "detection_score": round(float(0.3 + 0.65 * u_score), 4),
+        "attribute_name": "vehicle.moving" if actor.speed > 0.1 and name != "pedestrian" else
+        ("vehicle.parked" if name != "pedestrian" else "pedestrian.standing"),
+    }
+
+
+def _write_map_png(path: Path, seed: int, location: str) -> None:
+    """A small semantic-prior map image (the devkit opens it as a mask)."""
+    rng = np.random.default_rng([seed, int(make_token(location)[:8], 16)])
+    img = (rng.random((200, 200)) > 0.5).astype(np.uint8) * 255
+    cv2.imwrite(str(path), img)

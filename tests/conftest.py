@@ -1,0 +1,35 @@
+"""Shared fixtures: small synthetic datasets generated once per test session."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+from supnerf_bench.synth.scales import get_scale
+
+SEED = 0
+
+
+@pytest.fixture(scope="session")
+def tiny_scale():
+    """Two nuScenes scenes (one at night) of three keyframes: enough for every known-answer test."""
+    mini = get_scale("mini")
+    return dataclasses.replace(
+        mini,
+        nuscenes_scenes=(mini.nuscenes_scenes[0], mini.nuscenes_scenes[-1]),
+        nuscenes_samples_per_scene=3,
+        kitti_frames=6,
+        waymo_segments=1,
+        waymo_frames_per_segment=1,
+    )
+
+
+@pytest.fixture(scope="session")
+def nuscenes_root(tmp_path_factory, tiny_scale) -> Path:
+    from supnerf_bench.synth.nuscenes_writer import write_nuscenes
+
+    root = tmp_path_factory.mktemp("nuscenes")
+    write_nuscenes(root, SEED, tiny_scale, workers=2, progress=False)
+    return root
