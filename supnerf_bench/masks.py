@@ -104,8 +104,7 @@ def write_masks_table(records: list[MaskRecord], path: str | Path) -> Path:
         pq.write_table(pa.table(cols, schema=MASKS_SCHEMA), tmp)
     elif path.suffix in (".jsonl", ".json"):
         with open(tmp, "w") as fh:
-            for r in records:
-                fh.write(json.dumps(asdict(r), sort_keys=True) + "\n")
+            fh.writelines(json.dumps(asdict(r), sort_keys=True) + "\n" for r in records)
     else:
         raise MasksFormatError(f"{path}: masks table must end in .jsonl or .parquet")
     os.replace(tmp, path)

@@ -69,7 +69,10 @@ def test_scene_names_fall_in_the_devkit_splits(nusc):
 def test_night_scene_has_a_night_log_and_description(nusc):
     night = [s for s in nusc.scene if s["name"] == "scene-1077"][0]
     day = [s for s in nusc.scene if s["name"] == "scene-0103"][0]
-    hour = lambda scene: int(nusc.get("log", scene["log_token"])["logfile"].split("-")[4])  # noqa: E731
+
+    def hour(scene: dict) -> int:
+        return int(nusc.get("log", scene["log_token"])["logfile"].split("-")[4])
+
     assert hour(night) >= 18 and "night" in night["description"].lower()
     assert hour(day) < 18 and "night" not in day["description"].lower()
 

@@ -36,7 +36,11 @@ import numpy as np
 
 CALIB_KEYS = ("P0", "P1", "P2", "P3", "R0_rect", "Tr_velo_to_cam", "Tr_imu_to_velo")
 # KITTI's tracking and raw-data calib files spell some keys differently.
-_CALIB_ALIASES = {"R_rect": "R0_rect", "Tr_velo_cam": "Tr_velo_to_cam", "Tr_imu_velo": "Tr_imu_to_velo"}
+_CALIB_ALIASES = {
+    "R_rect": "R0_rect",
+    "Tr_velo_cam": "Tr_velo_to_cam",
+    "Tr_imu_velo": "Tr_imu_to_velo",
+}
 _CALIB_SHAPES = {k: (3, 3) if k == "R0_rect" else (3, 4) for k in CALIB_KEYS}
 
 

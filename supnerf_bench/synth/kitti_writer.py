@@ -85,8 +85,10 @@ CAM0_HEIGHT = 1.65
 # Camera 0's centre in the velodyne frame: 27 cm ahead, a few mm right, 8 cm down.
 CAM0_IN_VELO = np.array([0.2718, -0.0041, CAM0_HEIGHT - VELO_HEIGHT])
 # Camera 0's tilt from the level rect frame: about half a degree, like KITTI's R0_rect.
-R0_RECT = rotation_about_x(np.radians(0.25)) @ rotation_about_y(np.radians(-0.42)) @ rotation_about_z(
-    np.radians(-0.56)
+R0_RECT = (
+    rotation_about_x(np.radians(0.25))
+    @ rotation_about_y(np.radians(-0.42))
+    @ rotation_about_z(np.radians(-0.56))
 )
 # Velodyne axes (x fwd, y left, z up) to OpenCV axes (x right, y down, z fwd).
 CV_FROM_VELO = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
@@ -112,7 +114,9 @@ LIDAR_MAX_RANGE = 80.0
 def kitti_calib() -> KittiCalib:
     """The rig's calibration (the same for every frame, as within one KITTI drive)."""
     K = np.array([[FOCAL, 0.0, CX], [0.0, FOCAL, CY], [0.0, 0.0, 1.0]])
-    P = {i: np.hstack([K, np.array(off, dtype=np.float64)[:, None]]) for i, off in P_OFFSETS.items()}
+    P = {
+        i: np.hstack([K, np.array(off, dtype=np.float64)[:, None]]) for i, off in P_OFFSETS.items()
+    }
     # Choose camera 0's rotation so that R0_rect @ R_velo_to_cam0 is exactly the axis swap:
     # the rect frame is then level and aligned with the vehicle.
     R_cam0_from_velo = R0_RECT.T @ CV_FROM_VELO
@@ -145,8 +149,12 @@ class _FrameJob:
 
 @functools.lru_cache(maxsize=2)
 def _scene(seed: int, index: int, duration_s: float) -> Scene:
-    # Consecutive frames share a scene; caching saves regenerating it in the same process.
     return generate_scene(seed, index, duration_s, night=False)
+
+
+def _write_scene_frames(jobs: tuple[_FrameJob, ...]) -> list[dict]:
+    """The frames of one scene, in one worker, so that the scene is generated once."""
+    return [_write_frame(job) for job in jobs]
 
 
 def frame_name(frame: int) -> str:
@@ -196,7 +204,13 @@ def _write_frame(job: _FrameJob) -> dict:
 
     noise_seq, mask_seq = np.random.SeedSequence([job.seed, 0x4B495454, job.frame]).spawn(2)
     render = render_camera(
-        scene, job.time_s, K, RENDER_W, RENDER_H, world_from_cam2, np.random.default_rng(noise_seq)
+        scene,
+        job.time_s,
+        K,
+        RENDER_W,
+        RENDER_H,
+        world_from_cam2,
+        np.random.default_rng(noise_seq),
     )
     rgb = np.ascontiguousarray(render.rgb[:IMAGE_H, :IMAGE_W])
     instance = np.ascontiguousarray(render.instance[:IMAGE_H, :IMAGE_W])
@@ -224,7 +238,12 @@ def _write_frame(job: _FrameJob) -> dict:
         truncated = _truncation(projected_box_extent(uv))
         unoccluded = int(render.alone_counts.get(actor.actor_id, visible))
         ys, xs = np.nonzero(instance == actor.actor_id)
-        bbox = (float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1))
+        bbox = (
+            float(xs.min()),
+            float(ys.min()),
+            float(xs.max() + 1),
+            float(ys.max() + 1),
+        )
         dims, loc, rotation_y, _ = pose_to_label_fields(R, T, actor.wlh)
         # Alpha from the rounded fields, so that a reader recomputing it agrees with the file.
         alpha = alpha_from_rotation_y(round(rotation_y, 2), round(loc[0], 2), round(loc[2], 2))
@@ -294,7 +313,10 @@ def _write_frame(job: _FrameJob) -> dict:
 def split_frames(n_frames: int, seed: int, val_fraction: float) -> tuple[list[int], list[int]]:
     """Train and val frame indices: whole scenes go to val until it holds about
     ``val_fraction`` of the frames, in an order drawn from ``seed``."""
-    scenes = [list(range(s, min(s + FRAMES_PER_SCENE, n_frames))) for s in range(0, n_frames, FRAMES_PER_SCENE)]
+    scenes = [
+        list(range(s, min(s + FRAMES_PER_SCENE, n_frames)))
+        for s in range(0, n_frames, FRAMES_PER_SCENE)
+    ]
     order = np.random.default_rng([seed, 0x4B495454, 1]).permutation(len(scenes))
     target = val_fraction * n_frames
     val: list[int] = []
@@ -324,7 +346,7 @@ def write_kitti(
     (root / "ImageSets").mkdir(parents=True, exist_ok=True)
     n = int(scale.kitti_frames)
     duration = FRAME_DT * (FRAMES_PER_SCENE - 1) + 2.0
-    jobs = [
+    frame_jobs = [
         _FrameJob(
             root=str(root),
             seed=seed,
@@ -335,11 +357,21 @@ def write_kitti(
         )
         for k in range(n)
     ]
+    scene_jobs = [
+        tuple(frame_jobs[k : k + FRAMES_PER_SCENE]) for k in range(0, n, FRAMES_PER_SCENE)
+    ]
     masks: list[MaskRecord] = []
     truth: list[dict] = []
     label_counts: dict[str, int] = {}
     lidar_points = 0
-    for res in map_in_order(_write_frame, jobs, workers=workers, desc="kitti", progress=progress):
+    results = map_in_order(
+        _write_scene_frames,
+        scene_jobs,
+        workers=workers,
+        desc="kitti scenes",
+        progress=progress,
+    )
+    for res in (frame for scene_frames in results for frame in scene_frames):
         masks += res["masks"]
         truth += res["truth"]
         lidar_points += res["lidar_points"]
@@ -348,12 +380,13 @@ def write_kitti(
 
     train, val = split_frames(n, seed, scale.kitti_val_fraction)
     for split, frames in (("train", train), ("val", val)):
-        (root / "ImageSets" / f"{split}.txt").write_text("".join(frame_name(k) + "\n" for k in frames))
+        (root / "ImageSets" / f"{split}.txt").write_text(
+            "".join(frame_name(k) + "\n" for k in frames)
+        )
     write_masks_table(masks, root / "masks.jsonl")
     tmp = root / "synth_truth.jsonl.tmp"
     with open(tmp, "w") as fh:
-        for row in truth:
-            fh.write(json.dumps(row, sort_keys=True) + "\n")
+        fh.writelines(json.dumps(row, sort_keys=True) + "\n" for row in truth)
     os.replace(tmp, root / "synth_truth.jsonl")
 
     written = [root / "masks.jsonl", root / "synth_truth.jsonl"]

@@ -371,8 +371,7 @@ def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, p
         _write_json(root / version / f"{name}.json", rows)
     write_masks_table(masks, root / "masks.jsonl")
     with open(root / "synth_truth.jsonl", "w") as fh:
-        for row in truth:
-            fh.write(json.dumps(row, sort_keys=True) + "\n")
+        fh.writelines(json.dumps(row, sort_keys=True) + "\n" for row in truth)
     det_path = root / "detections" / "fcos3d_simulated.json"
     _write_json(det_path, {
         "meta": {"use_camera": True, "use_lidar": False, "use_radar": False, "use_map": False,

@@ -9,7 +9,6 @@ import numpy as np
 from supnerf_bench.synth.raycast import GROUND_ID, SKY_ID, RayHits, cast_rays
 from supnerf_bench.synth.world import Scene
 
-
 _TILE = 10
 MAX_RENDER_DISTANCE = 150.0
 

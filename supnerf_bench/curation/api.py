@@ -1,0 +1,128 @@
+"""``supbench curate``: one entry point over the per-dataset builders."""
+
+from __future__ import annotations
+
+import functools
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+from supnerf_bench.curation.masks_index import MasksIndex
+from supnerf_bench.curation.recipe import Recipe, default_recipe, load_recipe
+from supnerf_bench.curation.runner import run_units
+from supnerf_bench.curation.views import CurationError
+
+DEFAULT_SPLITS = {"nuscenes": "val", "kitti": "val", "waymo": "validation"}
+
+
+def synth_cache_dir(seed: int = 0, scale: str = "mini") -> Path:
+    """Where the embedded synthetic world is generated on first use (``SUPBENCH_CACHE`` overrides)."""
+    base = Path(os.environ.get("SUPBENCH_CACHE", Path.home() / ".cache" / "supnerf_bench"))
+    return base / f"synth-{scale}-seed{seed}"
+
+
+def ensure_synthetic_world(seed: int = 0, scale: str = "mini", log: Callable[[str], None] = print) -> Path:
+    """The embedded synthetic world, generated into the cache folder if it is not there yet."""
+    from supnerf_bench.synth.generate import generate_world
+
+    root = synth_cache_dir(seed, scale)
+    if not (root / "synth_manifest.json").exists():
+        log(f"generating the embedded synthetic world into {root} (first use)")
+        generate_world(root, seed=seed, scale=scale, log=log, progress=False)
+    return root
+
+
+def curate(
+    dataset: str,
+    dataroot: str | Path | None = None,
+    version: str | None = None,
+    split: str | None = None,
+    masks: str | Path | None = None,
+    out: str | Path | None = None,
+    recipe: str | Path | Recipe | None = None,
+    workers: int | None = None,
+    engine: str = "local",
+    on_error: str = "error",
+    limit: int | None = None,
+    seed: int = 0,
+    box2d: str = "mask",
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> dict:
+    """Curate one dataset split into an object table folder; returns its manifest."""
+    if on_error not in ("error", "skip"):
+        raise ValueError(f"--on-error must be 'error' or 'skip', got {on_error!r}")
+    if box2d not in ("gt", "mask"):
+        raise ValueError(f"--box2d must be 'gt' or 'mask', got {box2d!r}")
+    if engine not in ("local", "ray"):
+        raise ValueError(f"--engine must be 'local' or 'ray', got {engine!r}")
+    synthetic = dataroot is None
+    if synthetic:
+        world = ensure_synthetic_world(log=log)
+        dataroot = world / dataset
+        log(f"no dataroot given: using the embedded synthetic {dataset} dataset at {dataroot}")
+    dataroot = Path(dataroot)
+    if not dataroot.is_dir():
+        raise CurationError(str(dataroot), "dataroot", f"{dataset} dataroot not found")
+    split = split or DEFAULT_SPLITS[dataset]
+    if recipe is None:
+        recipe_obj = default_recipe(dataset)
+    elif isinstance(recipe, Recipe):
+        recipe_obj = recipe
+    else:
+        recipe_obj = load_recipe(recipe)
+    if masks is None:
+        table = dataroot / "masks.jsonl"
+        masks = table if table.exists() else dataroot / "pred_instance"
+    masks_index = MasksIndex.load(masks)
+    out = Path(out) if out is not None else Path("data") / "curated" / f"{dataset}-{split}"
+    workers = workers or max(1, min(os.cpu_count() or 1, 8))
+
+    if dataset == "nuscenes":
+        from supnerf_bench.curation import nuscenes as builder
+
+        version = version or _detect_nuscenes_version(dataroot, synthetic)
+        source = builder.NuScenesSource(str(dataroot), version, split, recipe_obj, masks_index, box2d)
+        units = builder.scene_units(source)
+        nusc = builder.open_nuscenes(str(dataroot), version)
+        known = {sd["filename"] for sd in nusc.sample_data if sd["fileformat"] == "jpg"}
+        process = functools.partial(builder.curate_scene, source, on_error=on_error)
+    elif dataset == "kitti":
+        from supnerf_bench.curation import kitti as builder  # type: ignore[no-redef]
+
+        source = builder.KittiSource(str(dataroot), split, recipe_obj, masks_index, box2d)
+        units = builder.frame_units(source)
+        known = builder.known_images(source)
+        process = functools.partial(builder.curate_unit, source, on_error=on_error)
+    elif dataset == "waymo":
+        from supnerf_bench.curation import waymo as builder  # type: ignore[no-redef]
+
+        source = builder.WaymoSource(str(dataroot), split, recipe_obj, masks_index, box2d)
+        units = builder.segment_units(source)
+        known = builder.known_images(source)
+        process = functools.partial(builder.curate_unit, source, on_error=on_error)
+    else:
+        raise ValueError(f"unknown dataset {dataset!r}: choose nuscenes, kitti or waymo")
+    unknown = masks_index.check_images(known)
+    if unknown and on_error != "skip":
+        raise CurationError(masks_index.source, unknown[0],
+                            f"mask rows name {len(unknown)} image(s) the dataset does not have, e.g. this one")
+    log(f"curating {dataset} split {split}: {len(units)} unit(s) from {dataroot} with {workers} worker(s)")
+    manifest = run_units(
+        dataset, units, process, out, recipe_obj,
+        source={"dataroot": str(dataroot), "version": version, "split": split, "masks": str(masks),
+                "synthetic": synthetic, "box2d": box2d, "unknown_mask_images": len(unknown)},
+        workers=workers, engine=engine, limit=limit, seed=seed, progress=progress,
+    )
+    manifest["_out"] = str(out)
+    return manifest
+
+
+def _detect_nuscenes_version(dataroot: Path, synthetic: bool) -> str:
+    versions = sorted(p.name for p in dataroot.glob("v1.0-*") if p.is_dir())
+    if not versions:
+        raise CurationError(str(dataroot), "version", "no v1.0-* version folder in the dataroot")
+    for preferred in ("v1.0-trainval", "v1.0-synth-mini"):
+        if preferred in versions:
+            return preferred
+    return versions[0]

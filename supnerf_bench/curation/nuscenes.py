@@ -1,0 +1,204 @@
+"""nuScenes builder: scenes of a split -> object views -> rows (one shard per scene)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from supnerf_bench.curation.masks_index import MasksIndex
+from supnerf_bench.curation.recipe import Recipe
+from supnerf_bench.curation.views import (
+    CurationError,
+    ObjectView,
+    build_row,
+    select_view,
+)
+from supnerf_bench.geometry import (
+    invert_transform,
+    make_transform,
+    quaternion_to_matrix,
+    transform_points,
+)
+
+SPLITS = ("train", "val", "mini_train", "mini_val", "all")
+
+
+def load_image_rgb(path: Path, record: str) -> np.ndarray:
+    """``[H, W, 3]`` uint8 of an image file; missing or corrupt files raise :class:`CurationError`."""
+    if not path.exists():
+        raise CurationError(str(path), record, "image file not found")
+    try:
+        with Image.open(path) as im:
+            im.load()
+            return np.asarray(im.convert("RGB"))
+    except OSError as exc:
+        raise CurationError(str(path), record, f"corrupt image: {exc}") from exc
+
+
+def load_lidar_points(path: Path, record: str) -> np.ndarray:
+    """``[N, 3]`` sensor-frame points of a ``.pcd.bin`` (5 float32 per point)."""
+    if not path.exists():
+        raise CurationError(str(path), record, "lidar file not found")
+    raw = np.fromfile(path, dtype=np.float32)
+    if raw.size % 5:
+        raise CurationError(str(path), record, f"{raw.size} floats is not a whole number of 5-float points")
+    return raw.reshape(-1, 5)[:, :3].astype(np.float64)
+
+
+def _pose(record: dict) -> np.ndarray:
+    return make_transform(quaternion_to_matrix(record["rotation"]), record["translation"])
+
+
+@dataclass
+class NuScenesSource:
+    """Where the data comes from and what to select."""
+
+    dataroot: str
+    version: str
+    split: str
+    recipe: Recipe
+    masks: MasksIndex
+    crop_from: str = "mask"
+
+
+_NUSC_CACHE: dict[tuple[str, str], object] = {}
+
+
+def open_nuscenes(dataroot: str, version: str):
+    """The devkit's ``NuScenes`` (cached per process: workers forked after loading share it)."""
+    from nuscenes.nuscenes import NuScenes
+
+    key = (dataroot, version)
+    if key not in _NUSC_CACHE:
+        table_root = Path(dataroot) / version
+        if not Path(dataroot).is_dir():
+            raise CurationError(dataroot, "dataroot", "nuScenes dataroot not found")
+        if not table_root.is_dir():
+            raise CurationError(str(table_root), "version", f"no version folder {version!r} in the dataroot")
+        for name in ("category", "attribute", "visibility", "instance", "sensor", "calibrated_sensor",
+                     "ego_pose", "log", "scene", "sample", "sample_data", "sample_annotation", "map"):
+            table = table_root / f"{name}.json"
+            if not table.exists():
+                raise CurationError(str(table), name, "nuScenes table missing")
+        try:
+            _NUSC_CACHE[key] = NuScenes(version=version, dataroot=dataroot, verbose=False)
+        except ValueError as exc:  # json.JSONDecodeError is a ValueError
+            raise CurationError(str(table_root), "tables", f"malformed JSON table: {exc}") from exc
+    return _NUSC_CACHE[key]
+
+
+def scene_units(source: NuScenesSource) -> list[str]:
+    """Scene names of the split present in the dataroot, sorted (one shard each)."""
+    from nuscenes.utils.splits import create_splits_scenes
+
+    nusc = open_nuscenes(source.dataroot, source.version)
+    names = sorted(s["name"] for s in nusc.scene)
+    if source.split == "all":
+        return names
+    if source.split not in SPLITS:
+        raise ValueError(f"unknown nuScenes split {source.split!r}: choose from {SPLITS}")
+    wanted = set(create_splits_scenes(verbose=False)[source.split])
+    return [n for n in names if n in wanted]
+
+
+def curate_scene(source: NuScenesSource, scene_name: str, on_error: str = "error") -> dict:
+    """Rows of one scene plus per-rule removal counts and skipped records."""
+    nusc = open_nuscenes(source.dataroot, source.version)
+    recipe = source.recipe
+    root = Path(source.dataroot)
+    scene = next(s for s in nusc.scene if s["name"] == scene_name)
+    log = nusc.get("log", scene["log_token"])
+    hour = int(log["logfile"].split("-")[4])
+    daytime = True
+    if recipe.daytime_max_log_hour is not None:
+        daytime &= hour < recipe.daytime_max_log_hour
+    if recipe.daytime_exclude_description:
+        daytime &= recipe.daytime_exclude_description.lower() not in scene["description"].lower()
+    rows: list[dict] = []
+    removed: dict[str, int] = {}
+    skipped: list[str] = []
+    seen = 0
+    token = scene["first_sample_token"]
+    while token:
+        sample = nusc.get("sample", token)
+        token = sample["next"]
+        lidar_sd = nusc.get("sample_data", sample["data"]["LIDAR_TOP"])
+        lidar_path = root / lidar_sd["filename"]
+        world_from_lidar = _pose(nusc.get("ego_pose", lidar_sd["ego_pose_token"])) @ _pose(
+            nusc.get("calibrated_sensor", lidar_sd["calibrated_sensor_token"]))
+        lidar_world = None
+        for channel in sorted(c for c in sample["data"] if c.startswith("CAM")):
+            sd = nusc.get("sample_data", sample["data"][channel])
+            try:
+                rows_cam, removed_cam, n_views, lidar_world = _curate_camera(
+                    nusc, source, sample, sd, daytime, lidar_path, world_from_lidar, lidar_world)
+            except CurationError as exc:
+                if on_error != "skip":
+                    raise
+                skipped.append(str(exc))
+                continue
+            seen += n_views
+            rows.extend(rows_cam)
+            for k, v in removed_cam.items():
+                removed[k] = removed.get(k, 0) + v
+    return {"rows": rows, "removed": removed, "skipped": skipped, "views": seen}
+
+
+def _curate_camera(nusc, source: NuScenesSource, sample: dict, sd: dict, daytime: bool, lidar_path: Path,
+                   world_from_lidar: np.ndarray, lidar_world: np.ndarray | None):
+    from nuscenes.utils.geometry_utils import BoxVisibility, box_in_image
+
+    recipe = source.recipe
+    root = Path(source.dataroot)
+    cs = nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
+    K = np.array(cs["camera_intrinsic"], dtype=np.float64)
+    world_from_cam = _pose(nusc.get("ego_pose", sd["ego_pose_token"])) @ _pose(cs)
+    cam_from_world = invert_transform(world_from_cam)
+    hw = (int(sd["height"]), int(sd["width"]))
+    _, boxes, _ = nusc.get_sample_data(sd["token"], box_vis_level=BoxVisibility.ANY)
+    removed: dict[str, int] = {}
+    out_rows: list[dict] = []
+    image = masks = lidar_cam = None
+    for box in boxes:
+        ann = nusc.get("sample_annotation", box.token)
+        view = ObjectView(
+            object_id=f"{box.token}_{sd['channel']}",
+            instance_id=ann["instance_token"],
+            ann_token=box.token,
+            frame_id=sample["token"],
+            camera=sd["channel"],
+            image_path=sd["filename"],
+            image_hw=hw,
+            K=K,
+            R_o2c=box.orientation.rotation_matrix,
+            T_o2c=np.asarray(box.center, dtype=np.float64),
+            wlh=np.asarray(box.wlh, dtype=np.float64),
+            category_ok=ann["category_name"] in recipe.categories,
+            daytime_ok=daytime,
+            fully_in_image=bool(box_in_image(box, K, (hw[1], hw[0]), vis_level=BoxVisibility.ALL)),
+            visibility=int(ann["visibility_token"]) if ann["visibility_token"] else None,
+        )
+        if not np.all(np.isfinite(view.T_o2c)) or not np.all(np.isfinite(view.R_o2c)):
+            raise CurationError(str(root / source.version / "sample_annotation.json"), box.token,
+                                "pose is not finite (NaN or inf)")
+        if masks is None:
+            masks = source.masks.get(sd["filename"], hw)
+            if lidar_world is None:
+                lidar_world = transform_points(world_from_lidar, load_lidar_points(lidar_path, sd["sample_token"]))
+            lidar_cam = transform_points(cam_from_world, lidar_world)
+            lidar_cam = lidar_cam[lidar_cam[:, 2] > 1.0]
+        failed, meas, extra = select_view(view, masks, lidar_cam, recipe)
+        if failed is not None:
+            removed[failed] = removed.get(failed, 0) + 1
+            continue
+        if image is None:
+            image = load_image_rgb(root / sd["filename"], sd["token"])
+            if image.shape[:2] != hw:
+                raise CurationError(str(root / sd["filename"]), sd["token"],
+                                    f"image is {image.shape[1]}x{image.shape[0]}, sample_data says {hw[1]}x{hw[0]}")
+        out_rows.append(build_row(view, image, masks, meas, extra, recipe, "nuscenes", source.split,
+                                  source.crop_from))
+    return out_rows, removed, len(boxes), lidar_world

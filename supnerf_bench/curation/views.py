@@ -1,0 +1,244 @@
+"""Dataset-independent steps of curating one object view: target mask, rules, crops."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from supnerf_bench.curation.recipe import Recipe
+from supnerf_bench.curation.rules import ViewMeasurements, first_failed_rule
+from supnerf_bench.geometry import box_corners, project_points, projected_box_extent
+
+OCC_BACKGROUND, OCC_FOREGROUND, OCC_UNKNOWN = 0, 1, 2
+
+
+class CurationError(RuntimeError):
+    """Bad input; the message names the file and the record."""
+
+    def __init__(self, path: str, record: str, message: str) -> None:
+        super().__init__(f"{path} [{record}]: {message}")
+        self.path, self.record = path, record
+
+
+@dataclass
+class ImageMasks:
+    """Masks predicted for one image: ``labels [M]``, ``scores [M]``, ``masks [M, H, W]`` bool."""
+
+    labels: list[str]
+    scores: np.ndarray
+    masks: np.ndarray
+
+
+@dataclass
+class ObjectView:
+    """One annotated object in one camera image, in the toolkit's conventions."""
+
+    object_id: str
+    instance_id: str
+    ann_token: str | None
+    frame_id: str
+    camera: str
+    image_path: str
+    image_hw: tuple[int, int]
+    K: np.ndarray  # [3, 3]
+    R_o2c: np.ndarray  # [3, 3]
+    T_o2c: np.ndarray  # [3]
+    wlh: np.ndarray  # [3]
+    category_ok: bool
+    daytime_ok: bool
+    fully_in_image: bool
+    box2d_gt: np.ndarray | None = None  # [4]; None: the projected corners' extent
+    visibility: int | None = None
+    occlusion: int | None = None
+    truncation: float | None = None
+
+
+def points_in_box(points_cam: np.ndarray, R: np.ndarray, T: np.ndarray, wlh: np.ndarray,
+                  bottom_crop: float = 0.0) -> np.ndarray:
+    """``[N]`` bool: camera-frame points ``[N, 3]`` inside the box, its bottom ``bottom_crop`` share removed."""
+    p = (points_cam - T) @ R  # object frame: R^T (p - T)
+    w, l, h = wlh
+    return (
+        (np.abs(p[:, 0]) <= l / 2)
+        & (np.abs(p[:, 1]) <= w / 2)
+        & (p[:, 2] <= h / 2)
+        & (p[:, 2] >= -h / 2 + bottom_crop * h)
+    )
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """IoU of two ``x0, y0, x1, y1`` boxes."""
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return float(inter / union) if union > 0 else 0.0
+
+
+def mask_box(mask: np.ndarray) -> np.ndarray:
+    """``[4]`` pixel extent ``x0, y0, x1, y1`` (exclusive) of a non-empty ``[H, W]`` mask."""
+    ys, xs = np.nonzero(mask)
+    return np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], dtype=np.float64)
+
+
+def square_crop_box(box: np.ndarray, margin: int) -> np.ndarray:
+    """Square integer ``x0, y0, x1, y1`` centred on ``box``, side ``max(w, h) + 2 * margin``."""
+    cx, cy = (box[0] + box[2]) / 2, (box[1] + box[3]) / 2
+    side = int(np.ceil(max(box[2] - box[0], box[3] - box[1]))) + 2 * margin
+    x0 = int(np.floor(cx - side / 2))
+    y0 = int(np.floor(cy - side / 2))
+    return np.array([x0, y0, x0 + side, y0 + side], dtype=np.int32)
+
+
+def crop_padded(image: np.ndarray, crop: np.ndarray, fill: int = 0) -> np.ndarray:
+    """Cut ``crop`` (may reach outside) from ``image [H, W, ...]``, filling outside pixels."""
+    x0, y0, x1, y1 = (int(v) for v in crop)
+    out = np.full((y1 - y0, x1 - x0) + image.shape[2:], fill, dtype=image.dtype)
+    h, w = image.shape[:2]
+    sx0, sy0, sx1, sy1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+    if sx1 > sx0 and sy1 > sy0:
+        out[sy0 - y0 : sy1 - y0, sx0 - x0 : sx1 - x0] = image[sy0:sy1, sx0:sx1]
+    return out
+
+
+def occupancy_mask(masks: ImageMasks, target: int) -> np.ndarray:
+    """``[H, W]`` uint8: 1 on the target mask, 2 on any other instance, 0 elsewhere."""
+    occ = np.zeros(masks.masks.shape[1:], dtype=np.uint8)
+    others = np.delete(masks.masks, target, axis=0).any(axis=0) if len(masks.masks) > 1 else None
+    if others is not None:
+        occ[others] = OCC_UNKNOWN
+    occ[masks.masks[target]] = OCC_FOREGROUND
+    return occ
+
+
+def encode_png(array: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", array)
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def measure_view(
+    view: ObjectView,
+    masks: ImageMasks | None,
+    lidar_cam: np.ndarray,
+    recipe: Recipe,
+) -> tuple[ViewMeasurements, dict]:
+    """Measure one view for the rules and prepare what its row needs.
+
+    Args:
+        lidar_cam: ``[N, 3]`` lidar points in this camera's frame (already at z > 0).
+
+    Returns the measurements and a dict with ``target`` (mask index or None),
+    ``box2d_gt``, ``box2d_mask``, ``mask_area``, ``lidar_uvz [P, 3]``.
+    """
+    corners_uv, _ = project_points(box_corners(view.wlh, view.R_o2c, view.T_o2c), view.K)
+    box_gt = view.box2d_gt if view.box2d_gt is not None else projected_box_extent(corners_uv)
+    h, w = view.image_hw
+    inside = points_in_box(lidar_cam, view.R_o2c, view.T_o2c, view.wlh, recipe.lidar_bottom_crop)
+    pts = lidar_cam[inside]
+    uv, z = project_points(pts, view.K)
+    in_img = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h) & (z > 0)
+    uv, z = uv[in_img], z[in_img]
+    target, best = None, 0
+    candidates = []
+    if masks is not None:
+        ui, vi = uv[:, 0].astype(int), uv[:, 1].astype(int)
+        for k, (label, score) in enumerate(zip(masks.labels, masks.scores)):
+            if label not in recipe.mask_labels or score < recipe.min_mask_score:
+                continue
+            candidates.append(k)
+            count = int(masks.masks[k][vi, ui].sum()) if len(ui) else 0
+            if count > best:
+                target, best = k, count
+    extra: dict = {"target": target, "box2d_gt": box_gt, "box2d_mask": np.zeros(4), "mask_area": 0,
+                   "lidar_uvz": np.zeros((0, 3), dtype=np.float32), "mask_score": 0.0}
+    roi = iou = fill = 0.0
+    if target is not None:
+        m = masks.masks[target]
+        mb = mask_box(m)
+        area = int(m.sum())
+        roi = float((mb[2] - mb[0]) * (mb[3] - mb[1]))
+        iou = box_iou(mb, box_gt)
+        fill = area / roi
+        sel = m[uv[:, 1].astype(int), uv[:, 0].astype(int)]
+        extra.update(box2d_mask=mb, mask_area=area, mask_score=float(masks.scores[target]),
+                     lidar_uvz=np.concatenate([uv[sel], z[sel, None]], axis=1).astype(np.float32))
+    meas = ViewMeasurements(
+        category_ok=view.category_ok,
+        daytime_ok=view.daytime_ok,
+        fully_in_image=view.fully_in_image,
+        truncation=view.truncation,
+        occlusion=view.occlusion,
+        mask_matched=target is not None,
+        roi_pixels=roi,
+        mask_iou=iou,
+        mask_fill=fill,
+        distance=float(np.linalg.norm(view.T_o2c)),
+        depth=float(view.T_o2c[2]),
+        lidar_in_mask=best,
+    )
+    return meas, extra
+
+
+def build_row(view: ObjectView, image_rgb: np.ndarray, masks: ImageMasks, meas: ViewMeasurements,
+              extra: dict, recipe: Recipe, dataset: str, split: str, crop_from: str = "mask") -> dict:
+    """The object-table row of a kept view (crops encoded as PNG)."""
+    box = extra["box2d_mask"] if crop_from == "mask" else extra["box2d_gt"]
+    crop = square_crop_box(box, recipe.crop_margin)
+    rgb = crop_padded(image_rgb, crop)
+    occ = crop_padded(occupancy_mask(masks, extra["target"]), crop, fill=OCC_BACKGROUND)
+    return {
+        "dataset": dataset,
+        "split": split,
+        "object_id": view.object_id,
+        "instance_id": view.instance_id,
+        "ann_token": view.ann_token,
+        "frame_id": view.frame_id,
+        "camera": view.camera,
+        "image_path": view.image_path,
+        "image_hw": [int(view.image_hw[0]), int(view.image_hw[1])],
+        "K": view.K.ravel().tolist(),
+        "R_o2c": view.R_o2c.ravel().tolist(),
+        "T_o2c": view.T_o2c.tolist(),
+        "wlh": view.wlh.tolist(),
+        "box2d_gt": extra["box2d_gt"].tolist(),
+        "box2d_mask": extra["box2d_mask"].tolist(),
+        "mask_iou": meas.mask_iou,
+        "mask_area": int(extra["mask_area"]),
+        "mask_fill": meas.mask_fill,
+        "mask_score": extra["mask_score"],
+        "distance": meas.distance,
+        "num_lidar_in_mask": int(meas.lidar_in_mask),
+        "visibility": view.visibility,
+        "occlusion": view.occlusion,
+        "truncation": view.truncation,
+        "crop_box": crop.tolist(),
+        "rgb_png": encode_png(rgb[:, :, ::-1]),
+        "occ_png": encode_png(occ),
+        "lidar_uvz": extra["lidar_uvz"].ravel().tolist(),
+    }
+
+
+_EARLY_RULES = ("category", "daytime", "fully_in_image", "occlusion")
+
+
+def select_view(view: ObjectView, masks: ImageMasks | None, lidar_cam: np.ndarray,
+                recipe: Recipe) -> tuple[str | None, ViewMeasurements | None, dict | None]:
+    """Judge one view: ``(first failed rule or None, measurements, extra)``.
+
+    The rules that need no mask or lidar run first, so most views of other
+    categories or outside the image cost nothing more.
+    """
+    early = ViewMeasurements(
+        category_ok=view.category_ok, daytime_ok=view.daytime_ok, fully_in_image=view.fully_in_image,
+        truncation=view.truncation, occlusion=view.occlusion, mask_matched=True, roi_pixels=np.inf,
+        mask_iou=1.0, mask_fill=1.0, distance=0.0, depth=np.inf, lidar_in_mask=10**9,
+    )
+    failed = first_failed_rule(early, recipe)
+    if failed in _EARLY_RULES:
+        return failed, None, None
+    meas, extra = measure_view(view, masks, lidar_cam, recipe)
+    return first_failed_rule(meas, recipe), meas, extra
