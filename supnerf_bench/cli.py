@@ -35,6 +35,44 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_curate(args: argparse.Namespace) -> int:
+    from supnerf_bench.curation.api import curate
+    from supnerf_bench.curation.views import CurationError
+
+    try:
+        m = curate(
+            args.dataset, dataroot=args.dataroot, version=getattr(args, "version", None), split=args.split,
+            masks=args.masks, out=args.out, recipe=args.recipe, workers=args.workers, engine=args.engine,
+            on_error=args.on_error, limit=args.limit, seed=args.seed, box2d=args.box2d,
+            progress=not args.quiet, log=print,
+        )
+    except (CurationError, ValueError, FileNotFoundError) as exc:
+        print(f"supbench curate: error: {exc}", file=sys.stderr)
+        return 2
+    c = m["counts"]
+    removed = ", ".join(f"{k} {v}" for k, v in c["removed_by_rule"].items() if v)
+    print(f"views {c['views']}, rows written {c['rows']}; removed by rule: {removed or 'none'}; "
+          f"skipped records {c['skipped_records']}"
+          + (f"; removed by --limit {c['removed_by_limit']}" if c["removed_by_limit"] else ""))
+    print(f"done in {m['_seconds']:.1f} s ({m['_resumed_shards']} shard(s) resumed) -> {m['_out']} "
+          f"({len(m['shards'])} shards, manifest.json)")
+    return 0
+
+
+def _cmd_inspect(args: argparse.Namespace) -> int:
+    from supnerf_bench.curation.inspect import describe_table, draw_object
+
+    try:
+        print(describe_table(args.table))
+        if args.object or args.png:
+            path = draw_object(args.table, args.object, args.png or "object.png")
+            print(f"drew {args.object or 'the first object'} -> {path}")
+    except (FileNotFoundError, KeyError, ValueError) as exc:
+        print(f"supbench inspect: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="supbench", description="Object-level benchmarks for monocular 3D reconstruction.")
     from supnerf_bench import __version__
@@ -49,6 +87,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--datasets", default="nuscenes,kitti,waymo", help="comma-separated subset to write")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_synth)
+
+    p = sub.add_parser("curate", help="curate a dataset split into a Parquet object table")
+    ds = p.add_subparsers(dest="dataset", metavar="dataset", parser_class=_Parser, required=True)
+    for name, splits in (("nuscenes", ("train", "val", "mini_train", "mini_val", "all")),
+                         ("kitti", ("val", "train", "all")), ("waymo", ("validation", "training"))):
+        q = ds.add_parser(name, help=f"curate {name} (embedded synthetic data when no dataroot is given)")
+        q.add_argument("--dataroot", "--root", dest="dataroot", default=None, help="dataset root folder")
+        if name == "nuscenes":
+            q.add_argument("--version", default=None, help="version folder, e.g. v1.0-trainval")
+        q.add_argument("--split", choices=splits, default=None)
+        q.add_argument("--masks", default=None, help="masks table (.jsonl/.parquet) or pred_instance folder")
+        q.add_argument("--out", default=None, help="output folder (default data/curated/<dataset>-<split>)")
+        q.add_argument("--recipe", default=None, help=f"recipe YAML (default curation/{name}.yaml)")
+        q.add_argument("--workers", type=int, default=None)
+        q.add_argument("--engine", choices=("local", "ray"), default="local")
+        q.add_argument("--on-error", choices=("error", "skip"), default="error")
+        q.add_argument("--limit", type=int, default=None, help="keep N random objects (with --seed)")
+        q.add_argument("--seed", type=int, default=0)
+        q.add_argument("--box2d", choices=("gt", "mask"), default="mask", help="box the ROI crop is cut around")
+        q.add_argument("--quiet", action="store_true")
+        q.set_defaults(func=_cmd_curate)
+
+    p = sub.add_parser("inspect", help="print an object table's counts and draw one object")
+    p.add_argument("table", help="object table folder (with manifest.json)")
+    p.add_argument("--object", default=None, help="object_id to draw")
+    p.add_argument("--png", default=None, help="where to draw it")
+    p.set_defaults(func=_cmd_inspect)
     return parser
 
 

@@ -130,11 +130,23 @@ def curate_scene(source: NuScenesSource, scene_name: str, on_error: str = "error
         world_from_lidar = _pose(nusc.get("ego_pose", lidar_sd["ego_pose_token"])) @ _pose(
             nusc.get("calibrated_sensor", lidar_sd["calibrated_sensor_token"]))
         lidar_world = None
+        good_anns = []
+        for ann_token in sample["anns"]:
+            ann = nusc.get("sample_annotation", ann_token)
+            values = np.concatenate([ann["translation"], ann["rotation"], ann["size"]]).astype(float)
+            if np.all(np.isfinite(values)):
+                good_anns.append(ann_token)
+                continue
+            err = CurationError(str(root / source.version / "sample_annotation.json"), ann_token,
+                                "pose is not finite (NaN or inf)")
+            if on_error != "skip":
+                raise err
+            skipped.append(str(err))
         for channel in sorted(c for c in sample["data"] if c.startswith("CAM")):
             sd = nusc.get("sample_data", sample["data"][channel])
             try:
                 rows_cam, removed_cam, n_views, lidar_world = _curate_camera(
-                    nusc, source, sample, sd, daytime, lidar_path, world_from_lidar, lidar_world)
+                    nusc, source, sample, sd, good_anns, daytime, lidar_path, world_from_lidar, lidar_world)
             except CurationError as exc:
                 if on_error != "skip":
                     raise
@@ -147,7 +159,8 @@ def curate_scene(source: NuScenesSource, scene_name: str, on_error: str = "error
     return {"rows": rows, "removed": removed, "skipped": skipped, "views": seen}
 
 
-def _curate_camera(nusc, source: NuScenesSource, sample: dict, sd: dict, daytime: bool, lidar_path: Path,
+def _curate_camera(nusc, source: NuScenesSource, sample: dict, sd: dict, anns: list[str], daytime: bool,
+                   lidar_path: Path,
                    world_from_lidar: np.ndarray, lidar_world: np.ndarray | None):
     from nuscenes.utils.geometry_utils import BoxVisibility, box_in_image
 
@@ -158,7 +171,7 @@ def _curate_camera(nusc, source: NuScenesSource, sample: dict, sd: dict, daytime
     world_from_cam = _pose(nusc.get("ego_pose", sd["ego_pose_token"])) @ _pose(cs)
     cam_from_world = invert_transform(world_from_cam)
     hw = (int(sd["height"]), int(sd["width"]))
-    _, boxes, _ = nusc.get_sample_data(sd["token"], box_vis_level=BoxVisibility.ANY)
+    _, boxes, _ = nusc.get_sample_data(sd["token"], box_vis_level=BoxVisibility.ANY, selected_anntokens=anns)
     removed: dict[str, int] = {}
     out_rows: list[dict] = []
     image = masks = lidar_cam = None
@@ -181,9 +194,6 @@ def _curate_camera(nusc, source: NuScenesSource, sample: dict, sd: dict, daytime
             fully_in_image=bool(box_in_image(box, K, (hw[1], hw[0]), vis_level=BoxVisibility.ALL)),
             visibility=int(ann["visibility_token"]) if ann["visibility_token"] else None,
         )
-        if not np.all(np.isfinite(view.T_o2c)) or not np.all(np.isfinite(view.R_o2c)):
-            raise CurationError(str(root / source.version / "sample_annotation.json"), box.token,
-                                "pose is not finite (NaN or inf)")
         if masks is None:
             masks = source.masks.get(sd["filename"], hw)
             if lidar_world is None:

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 
 from supnerf_bench import __version__
@@ -143,7 +144,7 @@ def _apply_limit(out: Path, shards: list[str], stats: list[dict], limit: int, se
         path = out / SHARD_DIR / shard
         table = pq.read_table(path)
         mask = [i in keep for i in table.column("object_id").to_pylist()]
-        kept = table.filter(mask)
+        kept = table.filter(pa.array(mask, type=pa.bool_()))
         if kept.num_rows != table.num_rows:
             tmp = out / SHARD_DIR / f".{shard}.tmp"
             pq.write_table(kept, tmp, compression="zstd")

@@ -185,6 +185,13 @@ def occlusion_level(visible: int, unoccluded: int) -> int:
     return 0 if frac > 0.8 else 1 if frac > 0.4 else 2
 
 
+def _mask_extent(mask: np.ndarray) -> tuple[float, float, float, float]:
+    """``(x1, y1, x2, y2)`` continuous pixel extent of a non-empty ``[H, W]`` mask."""
+    cols = np.flatnonzero(mask.any(axis=0))
+    rows = np.flatnonzero(mask.any(axis=1))
+    return float(cols[0]), float(rows[0]), float(cols[-1] + 1), float(rows[-1] + 1)
+
+
 def _r(v: float) -> float:
     return round(float(v), 6)
 
@@ -237,13 +244,7 @@ def _write_frame(job: _FrameJob) -> dict:
         uv, _ = project_points(corners, K)
         truncated = _truncation(projected_box_extent(uv))
         unoccluded = int(render.alone_counts.get(actor.actor_id, visible))
-        ys, xs = np.nonzero(instance == actor.actor_id)
-        bbox = (
-            float(xs.min()),
-            float(ys.min()),
-            float(xs.max() + 1),
-            float(ys.max() + 1),
-        )
+        bbox = _mask_extent(instance == actor.actor_id)
         dims, loc, rotation_y, _ = pose_to_label_fields(R, T, actor.wlh)
         # Alpha from the rounded fields, so that a reader recomputing it agrees with the file.
         alpha = alpha_from_rotation_y(round(rotation_y, 2), round(loc[0], 2), round(loc[2], 2))

@@ -417,6 +417,27 @@ def _lidar_job(plan: SegmentPlan, frame: int) -> dict:
     return {"lidar": lidar_row, "lidar_box": boxes}
 
 
+def _instance_extents(instance: np.ndarray) -> tuple[dict[int, int], dict[int, tuple]]:
+    """Pixel count and extent ``(x0, y0, x1, y1)`` (exclusive ends) of each actor id >= 0.
+
+    One pass over the image: a mask per actor would cost a full-image compare each.
+    """
+    ys, xs = np.nonzero(instance >= 0)
+    ids = instance[ys, xs]
+    order = np.argsort(ids, kind="stable")
+    ids, ys, xs = ids[order], ys[order], xs[order]
+    uniq, start, counts = np.unique(ids, return_index=True, return_counts=True)
+    if uniq.size == 0:
+        return {}, {}
+    x0, x1 = np.minimum.reduceat(xs, start), np.maximum.reduceat(xs, start) + 1
+    y0, y1 = np.minimum.reduceat(ys, start), np.maximum.reduceat(ys, start) + 1
+    visible = {int(i): int(c) for i, c in zip(uniq, counts)}
+    extents = {
+        int(i): (int(a), int(b), int(c), int(d)) for i, a, b, c, d in zip(uniq, x0, y0, x1, y1)
+    }
+    return visible, extents
+
+
 def _camera_job(plan: SegmentPlan, frame: int, camera: int) -> dict:
     cal = plan.camera(camera)
     scene = segment_scene(plan)
@@ -451,8 +472,7 @@ def _camera_job(plan: SegmentPlan, frame: int, camera: int) -> dict:
     }
     key = image_key(plan.name, ts, camera)
     kinds = {a.actor_id: a.kind for a in scene.actors}
-    ids, counts = np.unique(view.instance[view.instance >= 0], return_counts=True)
-    visible = dict(zip(ids.tolist(), counts.tolist()))
+    visible, extents = _instance_extents(view.instance)
 
     rng = np.random.default_rng([plan.seed, plan.index, frame, int(camera), 1])
     masks = [
@@ -485,8 +505,7 @@ def _camera_job(plan: SegmentPlan, frame: int, camera: int) -> dict:
                 }
             )
         if n_vis >= CAMERA_BOX_MIN_PIXELS:
-            ys, xs = np.nonzero(view.instance == a.actor_id)
-            x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
+            x0, y0, x1, y1 = extents[a.actor_id]
             level = DifficultyLevel.LEVEL_2 if n_vis < 400 else DifficultyLevel.LEVEL_1
             cid = camera_object_id(plan.seed, plan.name, a.actor_id)
             camera_boxes.append(
@@ -542,9 +561,7 @@ def _camera_job(plan: SegmentPlan, frame: int, camera: int) -> dict:
         "projected": projected,
         "masks": masks,
         "truth": truth,
-        "camera_box_types": {
-            r["key.camera_object_id"]: r[b2 + "type"] for r in camera_boxes
-        },
+        "camera_box_types": {r["key.camera_object_id"]: r[b2 + "type"] for r in camera_boxes},
     }
 
 

@@ -1,0 +1,72 @@
+"""``supbench inspect``: counts of an object table and a drawing of one object."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow.dataset as pads
+
+from supnerf_bench.curation.schema import OBJECT_SCHEMA
+from supnerf_bench.geometry import box_corners, project_points
+
+_EDGES = ((0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7))
+
+
+def read_object_table(folder: str | Path, columns: list[str] | None = None):
+    """The object table of ``folder`` as a pyarrow Table, cast to :data:`OBJECT_SCHEMA`."""
+    folder = Path(folder)
+    if not (folder / "manifest.json").exists():
+        raise FileNotFoundError(f"{folder} is not an object table (no manifest.json)")
+    data = pads.dataset(str(folder / "data"), format="parquet", schema=OBJECT_SCHEMA)
+    return data.to_table(columns=columns)
+
+
+def describe_table(folder: str | Path) -> str:
+    folder = Path(folder)
+    m = json.loads((folder / "manifest.json").read_text())
+    t = read_object_table(folder, ["instance_id", "distance", "camera"])
+    inst = t.column("instance_id").to_pylist()
+    counts: dict[str, int] = {}
+    for i in inst:
+        counts[i] = counts.get(i, 0) + 1
+    dist = np.asarray(t.column("distance").to_pylist() or [0.0])
+    removed = ", ".join(f"{k} {v}" for k, v in m["counts"]["removed_by_rule"].items() if v)
+    return (f"{folder}: {m['dataset']} split {m['source']['split']}, {t.num_rows} object views of "
+            f"{len(counts)} instances ({sum(c >= 2 for c in counts.values())} seen in 2+ views); "
+            f"distance {dist.min():.1f}-{dist.max():.1f} m (median {np.median(dist):.1f}); "
+            f"removed by rule: {removed or 'none'}; {len(m['shards'])} shards")
+
+
+def draw_object(folder: str | Path, object_id: str | None, png: str | Path) -> Path:
+    """Crop, occupancy mask (grey = unknown), projected box and lidar points, side by side."""
+    t = read_object_table(folder)
+    ids = t.column("object_id").to_pylist()
+    if object_id is None:
+        k = 0
+    elif object_id in ids:
+        k = ids.index(object_id)
+    else:
+        raise KeyError(f"object {object_id!r} is not in {folder}")
+    row = t.slice(k, 1).to_pylist()[0]
+    rgb = cv2.imdecode(np.frombuffer(row["rgb_png"], np.uint8), cv2.IMREAD_COLOR)
+    occ = cv2.imdecode(np.frombuffer(row["occ_png"], np.uint8), cv2.IMREAD_UNCHANGED)
+    x0, y0 = row["crop_box"][0], row["crop_box"][1]
+    K = np.array(row["K"]).reshape(3, 3)
+    uv, _ = project_points(box_corners(row["wlh"], np.array(row["R_o2c"]).reshape(3, 3), row["T_o2c"]), K)
+    uv = uv - [x0, y0]
+    boxed = rgb.copy()
+    for a, b in _EDGES:
+        color = (0, 0, 255) if a < 4 and b < 4 else (0, 255, 0)
+        cv2.line(boxed, tuple(int(v) for v in uv[a]), tuple(int(v) for v in uv[b]), color, 1)
+    pts = np.asarray(row["lidar_uvz"], dtype=np.float32).reshape(-1, 3)
+    for u, v, z in pts:
+        cv2.circle(boxed, (int(u - x0), int(v - y0)), 1, (255, 255, 0), -1)
+    occ_vis = np.stack([np.choose(occ, [0, 255, 128])] * 3, axis=-1).astype(np.uint8)
+    out = np.concatenate([rgb, occ_vis, boxed], axis=1)
+    png = Path(png)
+    png.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(png), out)
+    return png
