@@ -94,7 +94,7 @@ def test_same_input_gives_byte_identical_shards(curated, nuscenes_root, tmp_path
 
 def test_limit_keeps_n_random_objects_deterministically(nuscenes_root, tmp_path):
     a = _curate(nuscenes_root, tmp_path / "a", limit=7, seed=3)
-    b = _curate(nuscenes_root, tmp_path / "b", limit=7, seed=3)
+    _curate(nuscenes_root, tmp_path / "b", limit=7, seed=3)
     assert a["counts"]["rows"] == 7 and a["counts"]["removed_by_limit"] > 0
     ids_a = sorted(read_object_table(tmp_path / "a", ["object_id"]).column("object_id").to_pylist())
     ids_b = sorted(read_object_table(tmp_path / "b", ["object_id"]).column("object_id").to_pylist())
