@@ -14,7 +14,10 @@ $(STAMP): setup.cfg pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/supbench synth --out $(DEMO_DIR) --scale mini --seed 0
+	$(BIN)/supbench synth --out $(DEMO_DIR) --scale mini --seed 0 --quiet
+	$(BIN)/supbench curate nuscenes --dataroot $(DEMO_DIR)/nuscenes --split val \
+		--out $(DEMO_DIR)/curated/nuscenes-val --quiet
+	$(BIN)/supbench inspect $(DEMO_DIR)/curated/nuscenes-val --png $(DEMO_DIR)/curated/nuscenes-val.png
 
 test: $(STAMP)
 	$(BIN)/ruff check supnerf_bench tests

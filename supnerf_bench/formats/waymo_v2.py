@@ -275,6 +275,19 @@ def component_path(root: str | Path, split: str, component: str, segment: str) -
     return Path(root) / split / component / f"{segment}.parquet"
 
 
+def write_component(table: pa.Table, path: str | Path) -> Path:
+    """Write a component table as Waymo's files are: list children named ``item``.
+
+    pyarrow's default (Parquet-compliant nesting) renames list children to
+    ``element``, which changes the Arrow type strings readers see, e.g.
+    ``list<element: float>`` instead of Waymo's ``list<item: float>``.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    pq.write_table(table, path, use_compliant_nested_type=False)
+    return path
+
+
 def read_component(root: str | Path, split: str, component: str, segment: str) -> pa.Table:
     """Read one component of one segment.
 

@@ -37,7 +37,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import pyarrow.parquet as pq
 
 from supnerf_bench.formats.waymo_v2 import (
     BoxType,
@@ -52,6 +51,7 @@ from supnerf_bench.formats.waymo_v2 import (
     table_from_rows,
     transform_to_list,
     waymo_camera_extrinsic,
+    write_component,
 )
 from supnerf_bench.geometry import (
     box_corners,
@@ -724,9 +724,7 @@ def write_waymo(
         mine = {(k, sensor): r for (s, k, sensor), r in results.items() if s == plan.index}
         for component, rows in _segment_tables(plan, mine).items():
             path = component_path(root, scale.waymo_split, component, plan.name)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            pq.write_table(table_from_rows(component, rows), path)
-            written.append(path)
+            written.append(write_component(table_from_rows(component, rows), path))
         for k in range(len(plan.timestamps)):
             for cal in plan.cameras:
                 r = mine[(k, int(cal.name))]

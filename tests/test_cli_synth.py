@@ -1,0 +1,61 @@
+"""``supbench synth`` end to end, and its bad arguments."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from supnerf_bench.cli import main as cli_main
+
+
+def _run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "supnerf_bench.cli", *args], capture_output=True, text=True)
+
+
+def test_unknown_scale_gives_one_clear_line(tmp_path):
+    r = _run("synth", "--out", str(tmp_path / "w"), "--scale", "huge")
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "huge" in lines[0] and "mini" in lines[0]
+
+
+def test_unwritable_out_gives_one_clear_line(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    r = _run("synth", "--out", str(blocker / "world"), "--datasets", "nuscenes")
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "cannot write to output folder" in lines[0] and str(blocker) in lines[0]
+
+
+def test_unknown_dataset_is_refused(tmp_path):
+    r = _run("synth", "--out", str(tmp_path / "w"), "--datasets", "nuscenes,argoverse")
+    assert r.returncode == 2 and "argoverse" in r.stderr
+
+
+def test_synth_writes_three_trees_and_a_manifest(tmp_path, tiny_scale, monkeypatch, capsys):
+    import supnerf_bench.synth.generate as generate
+
+    # The real command at the test's small scale: same code path, smaller world.
+    monkeypatch.setattr(generate, "get_scale", lambda name: tiny_scale)
+    out = tmp_path / "world"
+    assert cli_main(["synth", "--out", str(out), "--seed", "3", "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert "wrote the synthetic world" in text
+    manifest = json.loads((out / "synth_manifest.json").read_text())
+    assert set(manifest["datasets"]) == {"nuscenes", "kitti", "waymo"} and manifest["seed"] == 3
+    assert (out / "nuscenes" / tiny_scale.nuscenes_version / "scene.json").exists()
+    assert (out / "kitti" / "ImageSets" / "val.txt").exists()
+    assert (out / "waymo" / tiny_scale.waymo_split / "camera_image").is_dir()
+    for name in ("nuscenes", "kitti", "waymo"):
+        assert (out / name / "masks.jsonl").exists()
+        assert not (out / f".{name}.partial").exists()
+
+
+@pytest.mark.parametrize("bad", [["--seed", "-1"]])
+def test_negative_seed_is_refused(tmp_path, bad):
+    r = _run("synth", "--out", str(tmp_path / "w"), *bad)
+    assert r.returncode == 2 and "seed" in r.stderr
