@@ -2,14 +2,38 @@
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing as mp
+import sys
 from collections.abc import Callable, Iterable, Iterator
 from typing import TypeVar
 
+from threadpoolctl import threadpool_limits
 from tqdm import tqdm
+
+_LIMITS: list = []
 
 T = TypeVar("T")
 R = TypeVar("R")
+
+
+def tune_worker_process() -> None:
+    """Settings for a process that crunches numpy arrays beside other such processes.
+
+    One BLAS thread: the workers already fill the cores and the small matrix products
+    of the ray caster gain nothing from threads, which would only contend. And glibc
+    keeps freed large blocks instead of returning them to the kernel, which otherwise
+    costs a page fault per page for every large temporary array.
+    """
+    if not _LIMITS:
+        _LIMITS.append(threadpool_limits(limits=1))
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL("libc.so.6")
+            libc.mallopt(-3, 1 << 30)  # M_MMAP_THRESHOLD
+            libc.mallopt(-1, 1 << 30)  # M_TRIM_THRESHOLD
+        except (OSError, AttributeError):  # not glibc: only speed depends on it
+            pass
 
 
 def map_in_order(
@@ -33,7 +57,7 @@ def map_in_order(
                 bar.update()
             return
         ctx = mp.get_context("fork")
-        with ctx.Pool(processes=min(workers, len(items))) as pool:
+        with ctx.Pool(processes=min(workers, len(items)), initializer=tune_worker_process) as pool:
             for result in pool.imap(fn, items, chunksize=1):
                 yield result
                 bar.update()

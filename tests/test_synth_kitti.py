@@ -242,9 +242,7 @@ def test_layout_and_rig(tree: tuple[Path, dict]) -> None:
     assert (-R.T @ t)[2] == pytest.approx(-0.08, abs=1e-9)
     # Ground truth: objects stand upright in the rect frame (their up axis is rect -y).
     truth = _truth(root)
-    assert truth and all(
-        np.allclose(np.reshape(r["R_o2c"], (3, 3))[:, 2], [0, -1, 0]) for r in truth
-    )
+    assert truth and all(np.allclose(np.reshape(r["R_o2c"], (3, 3))[:, 2], [0, -1, 0]) for r in truth)
     np.testing.assert_allclose(truth[0]["K"], calib.P2[:, :3].ravel())
     from PIL import Image
 
@@ -271,10 +269,7 @@ def test_truth_agrees_with_labels(tree: tuple[Path, dict]) -> None:
         assert 0 < label.location[2] <= 80.0
         assert label.occluded in (0, 1, 2) and 0.0 <= label.truncated <= 1.0
         x, _, z = label.location
-        assert (
-            abs(math.remainder(label.alpha - (label.rotation_y - math.atan2(x, z)), 2 * math.pi))
-            < 0.006
-        )
+        assert abs(math.remainder(label.alpha - (label.rotation_y - math.atan2(x, z)), 2 * math.pi)) < 0.006
         x1, y1, x2, y2 = label.bbox
         assert 0 <= x1 < x2 <= IMAGE_W and 0 <= y1 < y2 <= IMAGE_H
         assert 1 <= row["visible_pixels"] <= row["unoccluded_pixels"]

@@ -130,7 +130,8 @@ def test_written_files_have_exact_columns_and_types(tree: dict) -> None:
 def test_summary_and_segment_names(tree: dict) -> None:
     s = tree["summary"]
     assert s["frames"] == 2 and s["images"] == 2 * len(CAMERAS)
-    assert s["segments"] == [tree["plan"].name]
+    assert s["segments"] == 1 and s["segment_names"] == [tree["plan"].name]
+    assert s["split"] == "validation" and s["masks"] > 0
     assert re.fullmatch(r"\d{19}_\d{1,4}_\d{3}_\d{1,4}_\d{3}", tree["plan"].name)
     on_disk = sum(p.stat().st_size for p in tree["root"].rglob("*") if p.is_file())
     assert s["bytes"] == on_disk
@@ -195,9 +196,7 @@ def test_lidar_calibration_follows_waymo_conventions(tree: dict) -> None:
     assert cal[q + "beam_inclination.max"] == incl[-1]
     np.testing.assert_allclose(np.degrees([incl[0], incl[-1]]), [-17.6, 2.4], atol=0.1)
     (lidar,) = [
-        r
-        for r in _read(tree, "lidar")
-        if r["key.frame_timestamp_micros"] == tree["plan"].timestamps[0]
+        r for r in _read(tree, "lidar") if r["key.frame_timestamp_micros"] == tree["plan"].timestamps[0]
     ]
     p = "[LiDARComponent]."
     assert lidar["key.laser_name"] == W.LaserName.TOP
@@ -205,9 +204,11 @@ def test_lidar_calibration_follows_waymo_conventions(tree: dict) -> None:
     assert lidar[p + "range_image_return2.shape"] == [64, 2650, 4]
     assert np.all(np.asarray(lidar[p + "range_image_return2.values"]) == -1)
     ri = np.asarray(lidar[p + "range_image_return1.values"]).reshape(64, 2650, 4)
-    # The top rows look above the horizon, the bottom rows at the ground nearby.
-    assert (ri[-1, :, 0] > 0).mean() > 0.9
-    assert np.median(ri[-1, :, 0][ri[-1, :, 0] > 0]) < 10.0
+    # Row 0 is the highest beam (+2.4 deg: far walls, sky), the last row the lowest
+    # (-17.6 deg: the ground about 7 m away all around).
+    top, bottom = ri[0, :, 0], ri[-1, :, 0]
+    assert (bottom > 0).mean() > 0.9 and (top > 0).mean() < (bottom > 0).mean()
+    assert np.median(bottom[bottom > 0]) < 10.0 < np.median(top[top > 0])
 
 
 def test_decoded_points_lie_on_the_ray_cast_surfaces(tree: dict) -> None:
@@ -229,9 +230,10 @@ def test_decoded_points_lie_on_the_ray_cast_surfaces(tree: dict) -> None:
 
     # Points on a labelled actor lie inside its lidar box (5 cm slack), and the box
     # counts them.
-    boxes = {r["key.laser_object_id"]: r for r in _read(tree, "lidar_box")}
     boxes = {
-        k: r for k, r in boxes.items() if r["key.frame_timestamp_micros"] == plan.timestamps[0]
+        r["key.laser_object_id"]: r
+        for r in _read(tree, "lidar_box")
+        if r["key.frame_timestamp_micros"] == plan.timestamps[0]
     }
     checked = 0
     for a in scene.actors:
@@ -263,10 +265,14 @@ def test_decoded_points_lie_on_the_ray_cast_surfaces(tree: dict) -> None:
 def test_lidar_depth_matches_rendered_depth(tree: dict, front_view: CameraRender) -> None:
     K, vehicle_from_cam, width, height = _camera(tree, int(W.CameraName.FRONT))
     pts_c = transform_points(invert_transform(vehicle_from_cam), _decoded_points(tree, 0))
+    # What each return hit, as the writer's ray caster saw it (row-major like the decoder).
+    ri, actor_image = ww.lidar_sweep_range_image(tree["plan"], 0)
+    hit_actor = actor_image[ri[..., 0] > 0]
+    assert len(hit_actor) == len(pts_c)
     uv, z = project_points(pts_c, K)
     ok = (z > 1.0) & (uv[:, 0] >= 1) & (uv[:, 0] < width - 1) & (uv[:, 1] >= 1)
     ok &= uv[:, 1] < height - 1
-    uv, z = uv[ok], z[ok]
+    uv, z, hit_actor = uv[ok], z[ok], hit_actor[ok]
     # Bilinear interpolation of inverse depth between the four nearest pixel centres:
     # 1/z is affine in (u, v) on a plane, so this is exact on flat patches.
     x, y = uv[:, 0] - 0.5, uv[:, 1] - 0.5
@@ -275,12 +281,15 @@ def test_lidar_depth_matches_rendered_depth(tree: dict, front_view: CameraRender
     depth, inst = front_view.depth, front_view.instance
     dd = [depth[j0 + dj, i0 + di] for dj in (0, 1) for di in (0, 1)]
     ii = [inst[j0 + dj, i0 + di] for dj in (0, 1) for di in (0, 1)]
-    same = (ii[0] == ii[1]) & (ii[0] == ii[2]) & (ii[0] == ii[3]) & (ii[0] != -2)
+    # Compare where the camera sees what the lidar hit (the two sit apart, so each
+    # sees some surfaces the other does not), on one surface across the 2 x 2 patch.
+    same = (ii[0] == ii[1]) & (ii[0] == ii[2]) & (ii[0] == ii[3]) & (ii[0] == hit_actor)
     same &= np.min(dd, axis=0) > 0
+    dd = [np.where(same, dk, 1.0) for dk in dd]
     w = [(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy]
     inv = sum(wk / dk for wk, dk in zip(w, dd))
     err = np.abs(1.0 / inv[same] - z[same])
-    assert same.sum() > 20_000
+    assert same.sum() > 10_000
     assert np.median(err) < 0.01
     assert np.percentile(err, 99) < 0.05
     # Points on cars in particular (where the benchmark counts lidar points).
@@ -307,9 +316,7 @@ def test_camera_frames_and_image_sizes(tree: dict) -> None:
         assert abs(yaw - (0.0 if cam == W.CameraName.FRONT else 90.0)) < 2.0
         assert 2.0 < ext[2, 3] < 2.3
     for row in _read(tree, "camera_image"):
-        img = cv2.imdecode(
-            np.frombuffer(row["[CameraImageComponent].image"], np.uint8), cv2.IMREAD_COLOR
-        )
+        img = cv2.imdecode(np.frombuffer(row["[CameraImageComponent].image"], np.uint8), cv2.IMREAD_COLOR)
         _, _, width, height = _camera(tree, row["key.camera_name"])
         assert img.shape == (height, width, 3)
 
@@ -335,9 +342,7 @@ def test_poses_timestamps_and_stats(tree: dict) -> None:
     boxes = _read(tree, "lidar_box")
     for r in stats:
         assert r[s + "time_of_day"] == "Day"
-        n = sum(
-            1 for b in boxes if b["key.frame_timestamp_micros"] == r["key.frame_timestamp_micros"]
-        )
+        n = sum(1 for b in boxes if b["key.frame_timestamp_micros"] == r["key.frame_timestamp_micros"])
         assert sum(r[s + "lidar_object_counts.counts"]) == n
         assert int(W.BoxType.TYPE_VEHICLE) in r[s + "lidar_object_counts.types"]
 
@@ -361,10 +366,7 @@ def test_laser_object_ids_are_stable_across_frames(tree: dict) -> None:
 def test_synth_truth_matches_lidar_box_and_calibration(tree: dict) -> None:
     """The box and calibration tables reproduce the exact object-to-camera pose."""
     plan = tree["plan"]
-    boxes = {
-        (r["key.frame_timestamp_micros"], r["key.laser_object_id"]): r
-        for r in _read(tree, "lidar_box")
-    }
+    boxes = {(r["key.frame_timestamp_micros"], r["key.laser_object_id"]): r for r in _read(tree, "lidar_box")}
     b = "[LiDARBoxComponent]."
     checked = 0
     for line in (tree["root"] / "synth_truth.jsonl").read_text().splitlines():
@@ -392,18 +394,14 @@ def test_synth_truth_matches_lidar_box_and_calibration(tree: dict) -> None:
     assert checked >= 10
 
 
-def test_lidar_box_projection_contains_unoccluded_car_masks(
-    tree: dict, front_view: CameraRender
-) -> None:
+def test_lidar_box_projection_contains_unoccluded_car_masks(tree: dict, front_view: CameraRender) -> None:
     plan = tree["plan"]
     cam = int(W.CameraName.FRONT)
     ts = plan.timestamps[0]
     K, vehicle_from_cam, width, height = _camera(tree, cam)
     cam_from_vehicle = invert_transform(vehicle_from_cam)
     boxes = {
-        r["key.laser_object_id"]: r
-        for r in _read(tree, "lidar_box")
-        if r["key.frame_timestamp_micros"] == ts
+        r["key.laser_object_id"]: r for r in _read(tree, "lidar_box") if r["key.frame_timestamp_micros"] == ts
     }
     projected = {
         r["key.laser_object_id"]: r
@@ -423,9 +421,7 @@ def test_lidar_box_projection_contains_unoccluded_car_masks(
         mx0, mx1, my0, my1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
         if mx0 == 0 or my0 == 0 or mx1 == width or my1 == height:
             continue  # truncated by the image border
-        corners = transform_points(
-            cam_from_vehicle, W.lidar_box_corners(boxes[t["laser_object_id"]])
-        )
+        corners = transform_points(cam_from_vehicle, W.lidar_box_corners(boxes[t["laser_object_id"]]))
         uv, _ = project_points(corners, K)
         bx0, by0 = uv.min(axis=0)
         bx1, by1 = uv.max(axis=0)

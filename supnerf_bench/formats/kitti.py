@@ -123,9 +123,7 @@ def read_calib(path: str | Path) -> KittiCalib:
             shape = _CALIB_SHAPES[key]
             numbers = _parse_floats(rest.split(), where)
             if len(numbers) != shape[0] * shape[1]:
-                raise ValueError(
-                    f"{where}: {key} needs {shape[0] * shape[1]} numbers, got {len(numbers)}"
-                )
+                raise ValueError(f"{where}: {key} needs {shape[0] * shape[1]} numbers, got {len(numbers)}")
             values[key] = np.array(numbers, dtype=np.float64).reshape(shape)
     missing = [k for k in CALIB_KEYS if k not in values]
     if missing:

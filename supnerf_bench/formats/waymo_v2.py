@@ -381,9 +381,7 @@ def lidar_box_wlh(size_x: float, size_y: float, size_z: float) -> np.ndarray:
 def lidar_box_corners(row: dict) -> np.ndarray:
     """``[8, 3]`` vehicle-frame corners of a ``lidar_box`` row, in nuScenes corner order."""
     p = "[LiDARBoxComponent].box."
-    pose = lidar_box_pose(
-        row[p + "center.x"], row[p + "center.y"], row[p + "center.z"], row[p + "heading"]
-    )
+    pose = lidar_box_pose(row[p + "center.x"], row[p + "center.y"], row[p + "center.z"], row[p + "heading"])
     wlh = lidar_box_wlh(row[p + "size.x"], row[p + "size.y"], row[p + "size.z"])
     return box_corners(wlh, pose[:3, :3], pose[:3, 3])
 

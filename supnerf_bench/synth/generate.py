@@ -10,6 +10,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from supnerf_bench import __version__
+from supnerf_bench.parallel import tune_worker_process
 from supnerf_bench.synth.scales import SynthScale, get_scale
 
 DATASETS = ("nuscenes", "kitti", "waymo")
@@ -67,6 +68,7 @@ def generate_world(
         raise SynthError(f"--seed must be >= 0, got {seed}")
     _check_writable(out)
     workers = workers or max(1, min(os.cpu_count() or 1, 8))
+    tune_worker_process()
     writers = _writers()
     summary: dict = {"toolkit_version": __version__, "seed": seed, "scale": scale_obj.name, "datasets": {}}
     for name in datasets:

@@ -114,9 +114,7 @@ LIDAR_MAX_RANGE = 80.0
 def kitti_calib() -> KittiCalib:
     """The rig's calibration (the same for every frame, as within one KITTI drive)."""
     K = np.array([[FOCAL, 0.0, CX], [0.0, FOCAL, CY], [0.0, 0.0, 1.0]])
-    P = {
-        i: np.hstack([K, np.array(off, dtype=np.float64)[:, None]]) for i, off in P_OFFSETS.items()
-    }
+    P = {i: np.hstack([K, np.array(off, dtype=np.float64)[:, None]]) for i, off in P_OFFSETS.items()}
     # Choose camera 0's rotation so that R0_rect @ R_velo_to_cam0 is exactly the axis swap:
     # the rect frame is then level and aligned with the vehicle.
     R_cam0_from_velo = R0_RECT.T @ CV_FROM_VELO
@@ -315,8 +313,7 @@ def split_frames(n_frames: int, seed: int, val_fraction: float) -> tuple[list[in
     """Train and val frame indices: whole scenes go to val until it holds about
     ``val_fraction`` of the frames, in an order drawn from ``seed``."""
     scenes = [
-        list(range(s, min(s + FRAMES_PER_SCENE, n_frames)))
-        for s in range(0, n_frames, FRAMES_PER_SCENE)
+        list(range(s, min(s + FRAMES_PER_SCENE, n_frames))) for s in range(0, n_frames, FRAMES_PER_SCENE)
     ]
     order = np.random.default_rng([seed, 0x4B495454, 1]).permutation(len(scenes))
     target = val_fraction * n_frames
@@ -329,9 +326,7 @@ def split_frames(n_frames: int, seed: int, val_fraction: float) -> tuple[list[in
     return [k for k in range(n_frames) if k not in val_set], sorted(val)
 
 
-def write_kitti(
-    root: Path, seed: int, scale: SynthScale, workers: int = 1, progress: bool = True
-) -> dict:
+def write_kitti(root: Path, seed: int, scale: SynthScale, workers: int = 1, progress: bool = True) -> dict:
     """Write the synthetic KITTI object tree of ``scale`` under ``root``.
 
     Output is byte-identical for the same ``seed`` and scale whatever ``workers`` is.
@@ -358,9 +353,7 @@ def write_kitti(
         )
         for k in range(n)
     ]
-    scene_jobs = [
-        tuple(frame_jobs[k : k + FRAMES_PER_SCENE]) for k in range(0, n, FRAMES_PER_SCENE)
-    ]
+    scene_jobs = [tuple(frame_jobs[k : k + FRAMES_PER_SCENE]) for k in range(0, n, FRAMES_PER_SCENE)]
     masks: list[MaskRecord] = []
     truth: list[dict] = []
     label_counts: dict[str, int] = {}
@@ -381,9 +374,7 @@ def write_kitti(
 
     train, val = split_frames(n, seed, scale.kitti_val_fraction)
     for split, frames in (("train", train), ("val", val)):
-        (root / "ImageSets" / f"{split}.txt").write_text(
-            "".join(frame_name(k) + "\n" for k in frames)
-        )
+        (root / "ImageSets" / f"{split}.txt").write_text("".join(frame_name(k) + "\n" for k in frames))
     write_masks_table(masks, root / "masks.jsonl")
     tmp = root / "synth_truth.jsonl.tmp"
     with open(tmp, "w") as fh:

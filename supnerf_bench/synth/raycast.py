@@ -106,64 +106,80 @@ def _intersect_primitives(
     t_best_full, normal_full, albedo_full, emissive_full = t_best, normal, albedo, emissive
     t_best, normal, albedo, emissive = t_sub, n_sub, alb_sub, emi_sub
 
-    q = len(prim.wheel_radius)
-    if q:
-        # Cylinders with axis along object y: side surface and two caps.
-        c = prim.wheel_centre  # [Q, 3]
-        ox = o[0] - c[:, 0]
-        oz = o[2] - c[:, 2]
-        dx, dy, dz = d[:, 0:1], d[:, 1:2], d[:, 2:3]
-        a = dx * dx + dz * dz  # [n, 1]
-        bq = 2 * (dx * ox + dz * oz)  # [n, Q]
-        cq = ox * ox + oz * oz - prim.wheel_radius**2  # [Q]
-        disc = bq * bq - 4 * a * cq
+    if len(prim.wheel_radius):
+        # Only rays through the wheels' joint box can hit a wheel: test those alone.
+        lo_w = (prim.wheel_centre - np.stack([prim.wheel_radius, prim.wheel_half_width, prim.wheel_radius], 1)).min(0)
+        hi_w = (prim.wheel_centre + np.stack([prim.wheel_radius, prim.wheel_half_width, prim.wheel_radius], 1)).max(0)
         with np.errstate(divide="ignore", invalid="ignore"):
-            t_side = (-bq - np.sqrt(np.maximum(disc, 0))) / (2 * a)
-        y_side = o[1] + t_side * dy
-        side_ok = (disc >= 0) & (t_side > 1e-4) & (np.abs(y_side - c[:, 1]) <= prim.wheel_half_width)
-        t_side = np.where(side_ok, t_side, _FAR)
-        t_cap = np.full((n, q), _FAR, dtype=d.dtype)
-        cap_sign = np.zeros((n, q), dtype=d.dtype)
-        for s in (-1.0, 1.0):
-            yc = c[:, 1] + s * prim.wheel_half_width
-            with np.errstate(divide="ignore", invalid="ignore"):
-                tc = (yc - o[1]) / dy
-            xr = o[0] + tc * dx - c[:, 0]
-            zr = o[2] + tc * dz - c[:, 2]
-            ok = (tc > 1e-4) & (xr * xr + zr * zr <= prim.wheel_radius**2) & (tc < t_cap)
-            t_cap = np.where(ok, tc, t_cap)
-            cap_sign = np.where(ok, s, cap_sign)
-        t_wheel = np.minimum(t_side, t_cap)
-        best_wheel = t_wheel.argmin(axis=1)
-        t_w = t_wheel[rows, best_wheel]
-        use_wheel = t_w < t_best
-        if use_wheel.any():
-            idx = np.nonzero(use_wheel)[0]
-            bw = best_wheel[idx]
-            tw = t_w[idx]
-            on_cap = t_cap[idx, bw] <= t_side[idx, bw]
-            p = o[None, :] + tw[:, None] * d[idx]
-            radial = p - c[bw]
-            radial[:, 1] = 0.0
-            radial /= np.maximum(np.linalg.norm(radial, axis=1, keepdims=True), 1e-9)
-            cap_n = np.zeros_like(radial)
-            cap_n[:, 1] = cap_sign[idx, bw]
-            normal[idx] = np.where(on_cap[:, None], cap_n, radial)
-            # Hubs: the cap's centre is lighter than the tyre.
-            hub = on_cap & (np.linalg.norm(p - c[bw], axis=1) < 0.55 * prim.wheel_radius[bw])
-            alb = prim.wheel_rgb[bw].copy()
-            alb[hub] = 0.55
+            tn_w, tf_w, _ = _slabs(lo_w[None].astype(d.dtype), hi_w[None].astype(d.dtype), o, inv)
+        sub = np.nonzero((tn_w[:, 0] <= tf_w[:, 0]) & (tf_w[:, 0] > 1e-4))[0]
+        if sub.size:
+            t_w, n_w, alb_w = _intersect_wheels(prim, o, d[sub])
+            closer = t_w < t_best[sub]
+            idx = sub[closer]
+            t_best = t_best.copy()
+            t_best[idx] = t_w[closer]
+            normal[idx] = n_w[closer]
             albedo = albedo.copy()
-            albedo[idx] = alb
+            albedo[idx] = alb_w[closer]
             emissive = emissive.copy()
             emissive[idx] = False
-            t_best = np.where(use_wheel, t_w, t_best)
     t_best_full[keep] = t_best
     normal_full[keep] = normal
     albedo_full[keep] = albedo
     emissive_full[keep] = emissive
     assert t_best_full.shape[0] == full_n
     return t_best_full, normal_full, albedo_full, emissive_full
+
+
+def _intersect_wheels(prim: Primitives, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Nearest hit of ``[n, 3]`` rays with the wheels (cylinders along object y: side and two caps).
+
+    Returns ``t [n]`` (``_FAR`` where missed), ``normal [n, 3]`` and ``albedo [n, 3]``.
+    """
+    n, q = d.shape[0], len(prim.wheel_radius)
+    rows = np.arange(n)
+    c = prim.wheel_centre  # [Q, 3]
+    ox = o[0] - c[:, 0]
+    oz = o[2] - c[:, 2]
+    dx, dy, dz = d[:, 0:1], d[:, 1:2], d[:, 2:3]
+    a = dx * dx + dz * dz  # [n, 1]
+    bq = 2 * (dx * ox + dz * oz)  # [n, Q]
+    cq = ox * ox + oz * oz - prim.wheel_radius**2  # [Q]
+    disc = bq * bq - 4 * a * cq
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_side = (-bq - np.sqrt(np.maximum(disc, 0))) / (2 * a)
+    y_side = o[1] + t_side * dy
+    side_ok = (disc >= 0) & (t_side > 1e-4) & (np.abs(y_side - c[:, 1]) <= prim.wheel_half_width)
+    t_side = np.where(side_ok, t_side, _FAR)
+    t_cap = np.full((n, q), _FAR, dtype=d.dtype)
+    cap_sign = np.zeros((n, q), dtype=d.dtype)
+    for s in (-1.0, 1.0):
+        yc = c[:, 1] + s * prim.wheel_half_width
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tc = (yc - o[1]) / dy
+        xr = o[0] + tc * dx - c[:, 0]
+        zr = o[2] + tc * dz - c[:, 2]
+        ok = (tc > 1e-4) & (xr * xr + zr * zr <= prim.wheel_radius**2) & (tc < t_cap)
+        t_cap = np.where(ok, tc, t_cap)
+        cap_sign = np.where(ok, s, cap_sign)
+    t_wheel = np.minimum(t_side, t_cap)
+    bw = t_wheel.argmin(axis=1)
+    t_w = t_wheel[rows, bw].astype(d.dtype)
+    on_cap = t_cap[rows, bw] <= t_side[rows, bw]
+    hit = t_w < _FAR
+    p = o[None, :] + np.where(hit, t_w, 0.0)[:, None] * d
+    radial = p - c[bw]
+    radial[:, 1] = 0.0
+    radial /= np.maximum(np.linalg.norm(radial, axis=1, keepdims=True), 1e-9)
+    cap_n = np.zeros_like(radial)
+    cap_n[:, 1] = cap_sign[rows, bw]
+    normal = np.where(on_cap[:, None], cap_n, radial).astype(d.dtype)
+    # Hubs: the cap's centre is lighter than the tyre.
+    hub = on_cap & (np.linalg.norm(p - c[bw], axis=1) < 0.55 * prim.wheel_radius[bw])
+    albedo = prim.wheel_rgb[bw].astype(d.dtype)
+    albedo[hub] = 0.55
+    return t_w, normal, albedo
 
 
 def _group_cones(dirs: np.ndarray, group: int) -> tuple[np.ndarray, np.ndarray]:
@@ -194,14 +210,17 @@ def cast_rays(
         max_distance: actors whose bounding sphere lies beyond this are ignored.
     """
     n = dirs.shape[0]
-    dirs = dirs.astype(np.float64)
-    t = np.full(n, np.inf)
+    # float32 halves the memory traffic, which is what the ray caster is bound by;
+    # at 100 m it still resolves 10 micrometres.
+    dirs = dirs.astype(np.float32)
+    origin = np.asarray(origin, dtype=np.float64)
+    t = np.full(n, np.inf, dtype=np.float32)
     actor = np.full(n, SKY_ID, dtype=np.int32)
-    normal = np.zeros((n, 3))
-    albedo = np.zeros((n, 3))
+    normal = np.zeros((n, 3), dtype=np.float32)
+    albedo = np.zeros((n, 3), dtype=np.float32)
     emissive = np.zeros(n, dtype=bool)
     down = dirs[:, 2] < -1e-9
-    t_ground = np.where(down, -origin[2] / np.where(down, dirs[:, 2], -1.0), np.inf)
+    t_ground = np.where(down, np.float32(-origin[2]) / np.where(down, dirs[:, 2], np.float32(-1.0)), np.inf)
     ground = np.isfinite(t_ground) & (t_ground > 0)
     t[ground] = t_ground[ground]
     actor[ground] = GROUND_ID
@@ -234,14 +253,14 @@ def cast_rays(
                 cand = (groups[:, None] * group + np.arange(group)[None, :]).ravel()
             else:
                 cand = np.arange(n)
-            cand = cand[dirs[cand] @ (rel / dist) >= np.cos(half) - 1e-9]
+            cand = cand[dirs[cand] @ (rel / dist).astype(np.float32) >= np.cos(half) - 1e-6]
         else:
             cand = np.arange(n)
         if cand.size == 0:
             continue
         R = a.world_from_object[:3, :3]
         o_obj = (R.T @ (origin - centre)).astype(np.float32)
-        d_obj = (dirs[cand] @ R).astype(np.float32)
+        d_obj = dirs[cand] @ R.astype(np.float32)
         t_obj, n_obj, alb, emi = _intersect_primitives(a.primitives, o_obj, d_obj)
         hit = t_obj < _FAR
         alone[a.actor_id] = int(hit.sum())

@@ -68,11 +68,11 @@ def get_scale(name: str) -> SynthScale:
             name="mini",
             nuscenes_version="v1.0-synth-mini",
             nuscenes_scenes=_MINI_SCENES,
-            nuscenes_samples_per_scene=12,
-            kitti_frames=120,
+            nuscenes_samples_per_scene=8,
+            kitti_frames=100,
             kitti_val_fraction=0.5,
             waymo_segments=2,
-            waymo_frames_per_segment=4,
+            waymo_frames_per_segment=3,
             waymo_split="validation",
         )
     if name == "train":

@@ -132,9 +132,12 @@ class SegmentPlan:
     """Everything about one segment that follows from ``(seed, index)`` alone.
 
     Attributes:
+        seed: world seed.
         index: segment index ``s`` (the scene is ``generate_scene(seed, 7000 + s)``).
         name: segment context name, shaped like Waymo's.
         night: a night segment (``time_of_day`` "Night").
+        location: ``stats`` location, e.g. ``location_sf``.
+        duration_s: scene duration handed to ``generate_scene``.
         timestamps: ``[F]`` frame timestamps, microseconds.
         times: ``[F]`` scene time of each frame, seconds.
         cameras: calibration per camera written.
@@ -189,9 +192,7 @@ def _camera_calibs(seed: int, index: int, cameras: Sequence[int]) -> tuple[Camer
     return tuple(out)
 
 
-def plan_segments(
-    seed: int, scale: SynthScale, cameras: Sequence[int] | None = None
-) -> list[SegmentPlan]:
+def plan_segments(seed: int, scale: SynthScale, cameras: Sequence[int] | None = None) -> list[SegmentPlan]:
     """The segments of ``scale``, deterministic from ``seed``.
 
     Args:
@@ -217,9 +218,7 @@ def plan_segments(
             rotation_about_z(float(lidar_yaw)), [1.43, 0.0 + rng.normal(0, 0.005), 2.184]
         )
         lo, hi = np.radians(LIDAR_INCLINATION_DEG)
-        incl = np.sort(
-            np.linspace(lo, hi, LIDAR_BEAMS) + rng.normal(0.0, np.radians(0.01), LIDAR_BEAMS)
-        )
+        incl = np.sort(np.linspace(lo, hi, LIDAR_BEAMS) + rng.normal(0.0, np.radians(0.01), LIDAR_BEAMS))
         plans.append(
             SegmentPlan(
                 seed=seed,
@@ -432,9 +431,7 @@ def _instance_extents(instance: np.ndarray) -> tuple[dict[int, int], dict[int, t
     x0, x1 = np.minimum.reduceat(xs, start), np.maximum.reduceat(xs, start) + 1
     y0, y1 = np.minimum.reduceat(ys, start), np.maximum.reduceat(ys, start) + 1
     visible = {int(i): int(c) for i, c in zip(uniq, counts)}
-    extents = {
-        int(i): (int(a), int(b), int(c), int(d)) for i, a, b, c, d in zip(uniq, x0, y0, x1, y1)
-    }
+    extents = {int(i): (int(a), int(b), int(c), int(d)) for i, a, b, c, d in zip(uniq, x0, y0, x1, y1)}
     return visible, extents
 
 
@@ -591,9 +588,7 @@ def _calibration_rows(plan: SegmentPlan) -> tuple[list[dict], list[dict]]:
                 c + "intrinsic.p1": 0.0,
                 c + "intrinsic.p2": 0.0,
                 c + "intrinsic.k3": 0.0,
-                c + "extrinsic.transform": transform_to_list(
-                    waymo_camera_extrinsic(cal.vehicle_from_camera)
-                ),
+                c + "extrinsic.transform": transform_to_list(waymo_camera_extrinsic(cal.vehicle_from_camera)),
                 c + "width": cal.width,
                 c + "height": cal.height,
                 c + "rolling_shutter_direction": int(RollingShutterDirection.GLOBAL_SHUTTER),
@@ -699,8 +694,12 @@ def write_waymo(
         workers: processes rendering images; the output does not depend on it.
         cameras: camera names to write (default all five); a subset keeps tests fast.
 
+    Existing files of the same segments are replaced; other files under ``root`` are
+    left alone (write into a fresh folder for a clean tree).
+
     Returns:
-        ``{"segments": [names], "frames": F, "images": I, "bytes": B}``.
+        ``{"dataset": "waymo", "split", "segments": S, "segment_names": [...],
+        "frames": F, "images": I, "masks": M, "bytes": B}`` (bytes of the files written).
     """
     root = Path(root)
     plans = plan_segments(seed, scale, cameras)
@@ -711,9 +710,7 @@ def write_waymo(
         for sensor in [LIDAR_SENSOR] + [int(c.name) for c in plan.cameras]
     ]
     results: dict[tuple[int, int, int], dict] = {}
-    for job, res in zip(
-        jobs, map_in_order(_run_job, jobs, workers, desc="waymo", progress=progress)
-    ):
+    for job, res in zip(jobs, map_in_order(_run_job, jobs, workers, desc="waymo", progress=progress)):
         results[(job.plan.index, job.frame, job.sensor)] = res
 
     written: list[Path] = []
@@ -740,7 +737,11 @@ def write_waymo(
     os.replace(tmp, truth_path)
     written.append(truth_path)
     return {
-        "segments": [p.name for p in plans],
+        "dataset": "waymo",
+        "split": scale.waymo_split,
+        "segments": len(plans),
+        "segment_names": [p.name for p in plans],
+        "masks": len(masks),
         "frames": sum(len(p.timestamps) for p in plans),
         "images": n_images,
         "bytes": int(sum(p.stat().st_size for p in written)),
