@@ -239,3 +239,12 @@ def test_nan_pose_names_the_annotation(tmp_path, nuscenes_root, curated):
     (version / "sample_annotation.json").write_text(json.dumps(anns))
     with pytest.raises(CurationError, match=rf"sample_annotation\.json \[{token}\].*not finite"):
         _curate(root, tmp_path / "o")
+
+
+def test_ray_engine_gives_the_identical_table(curated, nuscenes_root, tmp_path):
+    # Ray removed its single-process local mode; a local Ray instance on this machine stands in.
+    pytest.importorskip("ray")
+    out, m = curated
+    ray_m = curate("nuscenes", dataroot=nuscenes_root, split="all", out=tmp_path / "ray", workers=2,
+                   engine="ray", progress=False, log=lambda _m: None)
+    assert [s["sha256"] for s in ray_m["shards"]] == [s["sha256"] for s in m["shards"]]

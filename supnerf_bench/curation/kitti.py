@@ -20,19 +20,19 @@ import numpy as np
 from PIL import Image
 
 from supnerf_bench.curation.masks_index import MasksIndex
-from supnerf_bench.curation.nuscenes import load_image_rgb
 from supnerf_bench.curation.recipe import Recipe
 from supnerf_bench.curation.views import (
     CurationError,
     ObjectView,
     build_row,
+    load_image_rgb,
     select_view,
 )
 from supnerf_bench.formats.kitti import (
     KittiCalib,
     KittiLabel,
-    _parse_label_line,
     label_to_pose,
+    parse_label_line,
     read_calib,
     read_velodyne,
 )
@@ -134,7 +134,7 @@ def _read_labels(path: Path, frame_id: str, on_error: str, skipped: list[str]) -
             continue
         record = f"{frame_id} line {lineno}"
         try:
-            label = _parse_label_line(line, f"{path}:{lineno}")
+            label = parse_label_line(line, f"{path}:{lineno}")
             values = np.array([*label.bbox, *label.dimensions, *label.location, label.rotation_y,
                                label.truncated], dtype=float)
             if not np.all(np.isfinite(values)):

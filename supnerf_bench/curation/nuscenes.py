@@ -6,7 +6,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
 
 from supnerf_bench.curation.masks_index import MasksIndex
 from supnerf_bench.curation.recipe import Recipe
@@ -14,6 +13,7 @@ from supnerf_bench.curation.views import (
     CurationError,
     ObjectView,
     build_row,
+    load_image_rgb,
     select_view,
 )
 from supnerf_bench.geometry import (
@@ -24,18 +24,6 @@ from supnerf_bench.geometry import (
 )
 
 SPLITS = ("train", "val", "mini_train", "mini_val", "all")
-
-
-def load_image_rgb(path: Path, record: str) -> np.ndarray:
-    """``[H, W, 3]`` uint8 of an image file; missing or corrupt files raise :class:`CurationError`."""
-    if not path.exists():
-        raise CurationError(str(path), record, "image file not found")
-    try:
-        with Image.open(path) as im:
-            im.load()
-            return np.asarray(im.convert("RGB"))
-    except OSError as exc:
-        raise CurationError(str(path), record, f"corrupt image: {exc}") from exc
 
 
 def load_lidar_points(path: Path, record: str) -> np.ndarray:

@@ -99,7 +99,7 @@ def run_units(
     if engine == "ray":
         from supnerf_bench.curation.ray_engine import run_on_ray
 
-        list(run_on_ray(_run_job, todo))
+        list(run_on_ray(_run_job, todo, num_cpus=workers))
     else:
         for _ in map_in_order(_run_job, todo, workers=workers, desc=f"curate {dataset}", progress=progress):
             pass

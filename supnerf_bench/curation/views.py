@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
+from PIL import Image
 
 from supnerf_bench.curation.recipe import Recipe
 from supnerf_bench.curation.rules import ViewMeasurements, first_failed_rule
@@ -53,6 +55,18 @@ class ObjectView:
     visibility: int | None = None
     occlusion: int | None = None
     truncation: float | None = None
+
+
+def load_image_rgb(path: Path, record: str) -> np.ndarray:
+    """``[H, W, 3]`` uint8 of an image file; missing or corrupt files raise :class:`CurationError`."""
+    if not path.exists():
+        raise CurationError(str(path), record, "image file not found")
+    try:
+        with Image.open(path) as im:
+            im.load()
+            return np.asarray(im.convert("RGB"))
+    except OSError as exc:
+        raise CurationError(str(path), record, f"corrupt image: {exc}") from exc
 
 
 def points_in_box(points_cam: np.ndarray, R: np.ndarray, T: np.ndarray, wlh: np.ndarray,

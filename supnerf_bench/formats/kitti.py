@@ -169,7 +169,7 @@ class KittiLabel:
     score: float | None = None
 
 
-def _parse_label_line(line: str, where: str) -> KittiLabel:
+def parse_label_line(line: str, where: str) -> KittiLabel:
     fields = line.split()
     if len(fields) not in (15, 16):
         raise ValueError(f"{where}: expected 15 fields (16 with a score), got {len(fields)}")
@@ -201,7 +201,7 @@ def read_labels(path: str | Path) -> list[KittiLabel]:
     with open(path) as fh:
         for lineno, line in enumerate(fh, start=1):
             if line.strip():
-                labels.append(_parse_label_line(line, f"{path}:{lineno}"))
+                labels.append(parse_label_line(line, f"{path}:{lineno}"))
     return labels
 
 

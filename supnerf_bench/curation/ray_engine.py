@@ -1,0 +1,34 @@
+"""Run curation work units as Ray tasks (the optional ``ray`` extra).
+
+Connects to the cluster named by ``RAY_ADDRESS`` when set, else starts a local
+Ray instance. Each task writes its own shard exactly as a local worker would, so
+the table is the same whichever engine ran it.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterator
+from typing import Any
+
+
+def run_on_ray(fn: Callable[[Any], Any], items: list[Any], num_cpus: int | None = None) -> Iterator[Any]:
+    """Yield ``fn(item)`` for each item, in input order, computed by Ray tasks."""
+    try:
+        import ray
+    except ImportError as exc:
+        raise RuntimeError("--engine ray needs Ray: pip install 'supnerf-bench[ray]'") from exc
+    started = False
+    if not ray.is_initialized():
+        address = os.environ.get("RAY_ADDRESS")
+        ray.init(address=address, num_cpus=None if address else num_cpus, include_dashboard=False,
+                 log_to_driver=False)
+        started = True
+    try:
+        remote = ray.remote(fn)
+        refs = [remote.remote(item) for item in items]
+        for ref in refs:
+            yield ray.get(ref)
+    finally:
+        if started:
+            ray.shutdown()
