@@ -1,10 +1,10 @@
 # Selection rules of SUP-NeRF on Waymo Open Dataset v2 (SPEC 4.1, Waymo column). Copy and edit to make your own.
 dataset: waymo
 # TYPE_VEHICLE covers cars, vans, trucks and buses. The paper keeps car-sized vehicles only:
-# the builder (supnerf_bench/curation/waymo.py, MAX_CAR_LENGTH / MAX_CAR_HEIGHT) counts a
-# TYPE_VEHICLE box as a car only if its length <= 6 m and its height <= 2.5 m; larger ones
-# fail the category rule.
+# a box counts as a car only within these limits; larger ones fail the category rule.
 categories: [TYPE_VEHICLE]
+max_box_length: 6.0             # metres, lidar_box size.x
+max_box_height: 2.5             # metres, lidar_box size.z
 mask_labels: [car]
 min_mask_score: 0.5
 daytime_time_of_day: Day        # stats component time_of_day of the frame

@@ -26,6 +26,8 @@ class Recipe:
     daytime_max_log_hour: int | None = None
     daytime_exclude_description: str | None = None
     daytime_time_of_day: str | None = None
+    max_box_length: float | None = None
+    max_box_height: float | None = None
     fully_in_image: bool = True
     max_truncation: float | None = None
     max_occlusion: int | None = None

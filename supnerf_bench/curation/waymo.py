@@ -44,8 +44,6 @@ from supnerf_bench.geometry import box_corners, invert_transform, project_points
 
 # "Car-sized" (SPEC 4.1): TYPE_VEHICLE also labels trucks and buses, which the paper's
 # car model cannot represent; a vehicle box counts as a car only within these sizes.
-MAX_CAR_LENGTH = 6.0  # metres, box size.x
-MAX_CAR_HEIGHT = 2.5  # metres, box size.z
 
 # Corners nearer than this are "behind" (as nuScenes' box_in_image: 0.1 m in front).
 MIN_CORNER_DEPTH = 0.1
@@ -177,9 +175,10 @@ def _is_car(row: dict, recipe: Recipe) -> bool:
         return False
     if name not in recipe.categories:
         return False
-    if name == "TYPE_VEHICLE":
-        return row[_BOX + "box.size.x"] <= MAX_CAR_LENGTH and row[_BOX + "box.size.z"] <= MAX_CAR_HEIGHT
-    return True
+    # TYPE_VEHICLE also covers trucks and buses: the recipe's size limits keep car-sized ones.
+    if recipe.max_box_length is not None and row[_BOX + "box.size.x"] > recipe.max_box_length:
+        return False
+    return recipe.max_box_height is None or row[_BOX + "box.size.z"] <= recipe.max_box_height
 
 
 def curate_unit(source: WaymoSource, segment: str, on_error: str = "error") -> dict:
