@@ -73,6 +73,31 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train(args: argparse.Namespace) -> int:
+    from supnerf_bench.models.methods import get_method
+    from supnerf_bench.models.train import train
+
+    try:
+        cfg = get_method(args.method, preset=args.preset, config_path=args.config)
+        if args.seed is not None:
+            cfg.train.seed = args.seed
+        data = args.data
+        if data is None:
+            from supnerf_bench.curation.api import curate
+
+            print("no --data given: curating the embedded synthetic nuScenes train split")
+            m = curate("nuscenes", split="train", out=args.out.rstrip("/") + "-data", progress=False, log=print)
+            data = m["_out"]
+        summary = train(cfg, data, args.out, device=args.device, steps=args.steps, progress=not args.quiet)
+    except (KeyError, ValueError, FileNotFoundError) as exc:
+        print(f"supbench train: error: {exc}", file=sys.stderr)
+        return 2
+    losses = ", ".join(f"{k} {v:.4f}" for k, v in summary["losses"].items())
+    print(f"trained {args.method} ({args.preset}, {summary['parameters'] / 1e6:.2f} M parameters) to step "
+          f"{summary['steps']} in {summary['seconds']:.0f} s; last losses: {losses}; -> {summary['checkpoint']}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="supbench", description="Object-level benchmarks for monocular 3D reconstruction.")
     from supnerf_bench import __version__
@@ -108,6 +133,20 @@ def build_parser() -> argparse.ArgumentParser:
         q.add_argument("--box2d", choices=("gt", "mask"), default="mask", help="box the ROI crop is cut around")
         q.add_argument("--quiet", action="store_true")
         q.set_defaults(func=_cmd_curate)
+
+    from supnerf_bench.models.methods import METHODS
+
+    p = sub.add_parser("train", help="train a method of the model zoo on an object table")
+    p.add_argument("--method", required=True, choices=sorted(METHODS))
+    p.add_argument("--data", default=None, help="object table folder (default: curate the synthetic train split)")
+    p.add_argument("--out", required=True, help="training folder (checkpoint.pt, metrics.jsonl); reruns resume")
+    p.add_argument("--config", default=None, help="a model card YAML (default models/<method>.yaml)")
+    p.add_argument("--preset", choices=("demo", "paper"), default="demo")
+    p.add_argument("--steps", type=int, default=None, help="train to this step (default: the config's)")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_train)
 
     p = sub.add_parser("inspect", help="print an object table's counts and draw one object")
     p.add_argument("table", help="object table folder (with manifest.json)")

@@ -33,3 +33,14 @@ def nuscenes_root(tmp_path_factory, tiny_scale) -> Path:
     root = tmp_path_factory.mktemp("nuscenes")
     write_nuscenes(root, SEED, tiny_scale, workers=2, progress=False)
     return root
+
+
+@pytest.fixture(scope="session")
+def nuscenes_table(nuscenes_root, tmp_path_factory) -> Path:
+    """The tiny nuScenes-synth world curated (all scenes), as an object table folder."""
+    from supnerf_bench.curation.api import curate
+
+    out = tmp_path_factory.mktemp("table") / "nuscenes-all"
+    curate("nuscenes", dataroot=nuscenes_root, split="all", out=out, workers=1, progress=False,
+           log=lambda _m: None)
+    return out

@@ -1,0 +1,1 @@
+"""Model zoo: rendering primitives, the CodeNeRF-style decoder and the methods built on them."""

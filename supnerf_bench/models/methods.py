@@ -1,0 +1,151 @@
+"""The model zoo: methods as named presets, each its parts plus a config.
+
+A method's card (``models/<name>.yaml`` at the repository top level) holds a
+``paper`` configuration (the published one) and a ``demo`` configuration that
+trains on a laptop CPU. Adding a method is one card and one entry in
+:data:`METHODS`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from supnerf_bench.models.decoder import DecoderConfig
+from supnerf_bench.models.encoder import EncoderConfig
+from supnerf_bench.models.refiner import RefinerConfig
+
+CARD_DIR = Path(__file__).resolve().parents[2] / "models"
+
+
+@dataclass
+class RenderConfig:
+    """How an ROI is rendered: a ``grid x grid`` image at test time, random rays in training."""
+
+    grid: int = 32
+    samples: int = 64
+    margin: float = 5.0
+    train_rays: int = 1024
+    background: float = 0.0
+
+
+@dataclass
+class LossConfig:
+    """Loss weights of SPEC 5: RGB + w_occ occupancy + w_pose (direct + every refiner iteration)."""
+
+    w_occ: float = 0.1
+    w_pose: float = 0.01
+
+
+@dataclass
+class TrainConfig:
+    lr: float = 1e-4
+    weight_decay: float = 1e-2
+    batch_size: int = 48
+    steps: int = 40_000
+    log_every: int = 10
+    checkpoint_every: int = 500
+    seed: int = 0
+    amp: bool = False
+
+
+@dataclass
+class TestTimeConfig:
+    """Test-time optimisation of codes and pose (SPEC 5)."""
+
+    iters: int = 50
+    lr_code: float = 0.02
+    lr_pose: float = 0.01
+    record: tuple[int, ...] = (0, 20, 50)
+    optimise_pose: bool = True
+
+
+@dataclass
+class MethodConfig:
+    """Everything that defines a method.
+
+    ``pose_module``: ``refiner`` (SUP-NeRF), ``direct`` (an MLP regressing the pose),
+    ``none`` (AutoRF: the pose comes from the initialisation and NeRF gradients only).
+    ``init``: ``random`` (the seeded sampler of SPEC 5) or ``detections`` (a 3D detector's box).
+    """
+
+    name: str
+    pose_module: str = "refiner"
+    init: str = "random"
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    decoder: DecoderConfig = field(default_factory=DecoderConfig)
+    refiner: RefinerConfig = field(default_factory=RefinerConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    test_time: TestTimeConfig = field(default_factory=TestTimeConfig)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+METHODS = {
+    "autorf": "AutoRF: encoder + NeRF decoder; random initial pose, refined by NeRF gradients only.",
+    "autorf-fcos": "AutoRF with its initial pose from a monocular 3D detector (FCOS3D-format JSON).",
+    "supnerf": "SUP-NeRF: encoder + iterative pose refiner + NeRF decoder, trained jointly.",
+}
+
+
+def _build(cls: type, values: dict[str, Any] | None, where: str) -> Any:
+    values = dict(values or {})
+    known = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - set(known))
+    if unknown:
+        raise ValueError(f"{where}: unknown keys {unknown} for {cls.__name__}")
+    if "record" in values:
+        values["record"] = tuple(values["record"])
+    return cls(**values)
+
+
+def config_from_dict(name: str, data: dict[str, Any], where: str = "<config>") -> MethodConfig:
+    """A :class:`MethodConfig` from a card section (nested dicts), checking every key."""
+    parts = {"encoder": EncoderConfig, "decoder": DecoderConfig, "refiner": RefinerConfig,
+             "render": RenderConfig, "loss": LossConfig, "train": TrainConfig, "test_time": TestTimeConfig}
+    top = {k: v for k, v in data.items() if k not in parts}
+    unknown = sorted(set(top) - {"pose_module", "init"})
+    if unknown:
+        raise ValueError(f"{where}: unknown keys {unknown}")
+    kwargs = {k: _build(cls, data.get(k), f"{where}.{k}") for k, cls in parts.items()}
+    return MethodConfig(name=name, **top, **kwargs)
+
+
+def load_card(name: str, card_dir: Path = CARD_DIR) -> dict:
+    if name not in METHODS:
+        raise KeyError(f"unknown method {name!r}: choose from {sorted(METHODS)}")
+    path = card_dir / f"{name}.yaml"
+    with open(path) as fh:
+        return yaml.safe_load(fh)
+
+
+def get_method(name: str, preset: str = "demo", config_path: str | Path | None = None,
+               **overrides: Any) -> MethodConfig:
+    """The configuration of method ``name`` at ``preset`` (``demo`` or ``paper``).
+
+    ``config_path`` replaces the card (a YAML with the same ``paper``/``demo`` layout, or a
+    flat section); ``overrides`` are ``section__key=value`` pairs applied last.
+    """
+    if config_path is not None:
+        with open(config_path) as fh:
+            card = yaml.safe_load(fh)
+        where = str(config_path)
+    else:
+        card = load_card(name)
+        where = str(CARD_DIR / f"{name}.yaml")
+    section = card.get(preset, card) if isinstance(card, dict) else None
+    if not isinstance(section, dict):
+        raise ValueError(f"{where}: no {preset!r} configuration")
+    cfg = config_from_dict(name, section, f"{where}:{preset}")
+    for key, value in overrides.items():
+        part, _, attr = key.partition("__")
+        target = getattr(cfg, part) if attr else cfg
+        setattr(target, attr or part, value)
+    return cfg

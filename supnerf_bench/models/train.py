@@ -1,0 +1,172 @@
+"""``supbench train``: joint training of a method on an object table.
+
+Every random choice of step ``k`` (which objects, which rays, the sample jitter,
+the random initial poses) is drawn from generators seeded by ``(seed, k)``, so a
+run resumed from a checkpoint at step ``k`` continues exactly as the
+uninterrupted run would: the checkpoint needs only the weights, the optimiser
+state and ``k``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from supnerf_bench import __version__
+from supnerf_bench.models.data import ObjectBatch, ObjectTable
+from supnerf_bench.models.methods import MethodConfig, config_from_dict
+from supnerf_bench.models.model import ObjectReconstructor
+from supnerf_bench.models.pose_ops import normalised_box_code, project_box_corners, sample_initial_pose
+
+CHECKPOINT = "checkpoint.pt"
+METRICS = "metrics.jsonl"
+
+
+def _step_generators(seed: int, step: int) -> tuple[np.random.Generator, torch.Generator]:
+    g = torch.Generator().manual_seed(int(np.random.SeedSequence([seed, step]).generate_state(1)[0]))
+    return np.random.default_rng([seed, step, 7]), g
+
+
+def corner_loss(pred_code: torch.Tensor, true_code: torch.Tensor, scale: float) -> torch.Tensor:
+    """Mean corner distance (the paper's pose loss) between ``[B, 16]`` normalised box codes.
+
+    Codes are in ROI units (divided by the ROI side); ``scale`` (the encoder's input size)
+    turns them into pixels of the encoder's input, the same for every camera.
+    """
+    d = (pred_code - true_code).reshape(-1, 8, 2) * scale
+    return torch.sqrt((d**2).sum(-1) + 1e-12).mean()
+
+
+def training_losses(model: ObjectReconstructor, table: ObjectTable, batch: ObjectBatch,
+                    rng: np.random.Generator, gen: torch.Generator) -> dict[str, torch.Tensor]:
+    """Losses of SPEC 5 for one batch: RGB (foreground and background), occupancy, corners."""
+    cfg = model.cfg
+    enc = model.encoder(batch.image)
+    shape, texture = model.codes(enc, batch.instance)
+    b = batch.image.shape[0]
+    n = cfg.render.train_rays
+    # Random rays over the ROI, as the authors draw 1024 random rays per image.
+    x0, y0, x1, y1 = batch.roi.unbind(-1)
+    m = cfg.render.margin
+    r = torch.rand(b, n, 2, generator=gen)
+    uv = torch.stack([x0[:, None] + m + r[..., 0] * (x1 - x0 - 2 * m)[:, None],
+                      y0[:, None] + m + r[..., 1] * (y1 - y0 - 2 * m)[:, None]], dim=-1)
+    target_rgb, occ, fg = table.pixel_targets(batch.index.tolist(), uv, cfg.render.background)
+    # The decoder learns from ground-truth poses (the paper: more reliable training).
+    out = model.render_rays(shape, texture, batch.R_o2c, batch.T_o2c, batch.K, uv, batch.wlh, gen, perturb=True)
+    known = (occ != 2).float()
+    denom = known.sum().clamp(min=1.0)
+    rgb = (((out["rgb"] - target_rgb) ** 2).sum(-1) * known).sum() / denom
+    occupancy = (((out["occupancy"] - fg.float()) ** 2) * known).sum() / denom
+    losses = {"rgb": rgb, "occupancy": occupancy}
+    total = rgb + cfg.loss.w_occ * occupancy
+    if model.refiner is not None:
+        scale = float(cfg.encoder.input_size)
+        true_code = normalised_box_code(project_box_corners(batch.wlh, batch.R_o2c, batch.T_o2c, batch.K),
+                                        batch.roi)
+        direct = corner_loss(enc["corners"], true_code, scale)
+        R0, T0 = sample_initial_pose(batch.roi, batch.K, gen, train=True)
+        pose = direct
+        for k, (_, _, corners) in enumerate(model.refine(enc, R0, T0, batch.K, batch.roi, batch.wlh)):
+            it = corner_loss(normalised_box_code(corners, batch.roi), true_code, scale)
+            losses[f"corners_it{k + 1}"] = it
+            pose = pose + it
+        losses["corners_direct"] = direct
+        total = total + cfg.loss.w_pose * pose
+    losses["total"] = total
+    return losses
+
+
+def _atomic_save(obj: dict, path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str | Path, device: str = "cpu") -> tuple[ObjectReconstructor, dict]:
+    """A model and the checkpoint dict from ``path`` (a file, or a training folder)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / CHECKPOINT
+    if not path.exists():
+        raise FileNotFoundError(f"checkpoint {path} not found")
+    ckpt = torch.load(path, map_location=device, weights_only=False)
+    cfg = config_from_dict(ckpt["method"], ckpt["config_sections"], str(path))
+    model = ObjectReconstructor(cfg, num_instances=ckpt["num_instances"])
+    model.load_state_dict(ckpt["model"])
+    return model.to(device), ckpt
+
+
+def _sections(cfg: MethodConfig) -> dict:
+    d = cfg.to_dict()
+    d.pop("name")
+    return d
+
+
+def train(
+    cfg: MethodConfig,
+    data: str | Path,
+    out: str | Path,
+    device: str = "cpu",
+    steps: int | None = None,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> dict:
+    """Train ``cfg`` on the object table ``data`` into ``out`` (resuming from ``out/checkpoint.pt``).
+
+    Returns a summary: steps done, last losses, seconds, parameter count.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(cfg.train.seed)
+    table = ObjectTable(data, input_size=cfg.encoder.input_size)
+    if len(table) < cfg.train.batch_size:
+        raise ValueError(f"{data}: {len(table)} objects, fewer than the batch size {cfg.train.batch_size}")
+    model = ObjectReconstructor(cfg, num_instances=len(table.instance_index)).to(device)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
+    start = 0
+    ckpt_path = out / CHECKPOINT
+    if ckpt_path.exists():
+        ckpt = torch.load(ckpt_path, map_location=device, weights_only=False)
+        if ckpt["config_sections"] != _sections(cfg) or ckpt["method"] != cfg.name:
+            raise ValueError(f"{ckpt_path} was trained with another configuration; use a fresh --out")
+        model.load_state_dict(ckpt["model"])
+        opt.load_state_dict(ckpt["optimizer"])
+        start = int(ckpt["step"])
+        log(f"resuming {cfg.name} from step {start} ({ckpt_path})")
+    total_steps = steps if steps is not None else cfg.train.steps
+    use_amp = cfg.train.amp and device.startswith("cuda")
+    n_params = sum(p.numel() for p in model.parameters())
+    t0 = time.perf_counter()
+    last: dict[str, float] = {}
+    bar = tqdm(range(start, total_steps), initial=start, total=total_steps, desc=f"train {cfg.name}",
+               disable=not progress)
+    with open(out / METRICS, "a") as metrics:
+        for step in bar:
+            rng, gen = _step_generators(cfg.train.seed, step)
+            idx = np.sort(rng.choice(len(table), size=cfg.train.batch_size, replace=False))
+            batch = table.batch(idx).to(device)
+            with torch.autocast(device_type="cuda", dtype=torch.bfloat16, enabled=use_amp):
+                losses = training_losses(model, table, batch, rng, gen)
+            opt.zero_grad(set_to_none=True)
+            losses["total"].backward()
+            opt.step()
+            last = {k: float(v.detach()) for k, v in losses.items()}
+            done = step + 1
+            if done % cfg.train.log_every == 0 or done == total_steps:
+                metrics.write(json.dumps({"step": done, **last, "seconds": time.perf_counter() - t0}) + "\n")
+                metrics.flush()
+                bar.set_postfix(loss=f"{last['total']:.4f}")
+            if done % cfg.train.checkpoint_every == 0 or done == total_steps:
+                _atomic_save({"method": cfg.name, "config_sections": _sections(cfg), "model": model.state_dict(),
+                              "optimizer": opt.state_dict(), "step": done, "num_instances": len(table.instance_index),
+                              "toolkit_version": __version__, "data": str(data)}, ckpt_path)
+    return {"steps": total_steps, "resumed_from": start, "losses": last, "seconds": time.perf_counter() - t0,
+            "parameters": n_params, "checkpoint": str(ckpt_path)}

@@ -1,0 +1,79 @@
+"""Every registered method trains for two steps, checkpoints, and resumes exactly."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from supnerf_bench.cli import main as cli_main
+from supnerf_bench.models.methods import METHODS, get_method
+from supnerf_bench.models.train import load_checkpoint, train
+
+
+def tiny(name: str):
+    cfg = get_method(name, preset="demo")
+    cfg.encoder.depth, cfg.encoder.width_multiplier, cfg.encoder.input_size = 18, 0.125, 32
+    cfg.encoder.code_dim = cfg.decoder.code_dim = cfg.refiner.code_dim = 16
+    cfg.decoder.width, cfg.refiner.hidden = 16, 16
+    cfg.render.samples, cfg.render.train_rays = 8, 16
+    cfg.train.batch_size, cfg.train.checkpoint_every, cfg.train.log_every = 2, 2, 1
+    return cfg
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    torch.set_num_threads(1)
+
+
+def test_cards_load_for_both_presets():
+    for name in METHODS:
+        for preset in ("demo", "paper"):
+            cfg = get_method(name, preset=preset)
+            assert cfg.name == name and cfg.render.samples > 0
+    assert get_method("supnerf", "paper").render.grid == 32
+    assert get_method("autorf").pose_module == "none" and get_method("autorf-fcos").init == "detections"
+
+
+@pytest.mark.parametrize("name", sorted(METHODS))
+def test_each_method_trains_two_steps_and_round_trips(name, nuscenes_table, tmp_path):
+    cfg = tiny(name)
+    summary = train(cfg, nuscenes_table, tmp_path / name, steps=2, progress=False, log=lambda _m: None)
+    assert summary["steps"] == 2 and torch.isfinite(torch.tensor(summary["losses"]["total"]))
+    if name == "supnerf":
+        assert "corners_it3" in summary["losses"]
+    model, ckpt = load_checkpoint(tmp_path / name)
+    assert ckpt["step"] == 2 and model.cfg.name == name
+    fresh = {k: v.clone() for k, v in model.state_dict().items()}
+    model2, _ = load_checkpoint(tmp_path / name / "checkpoint.pt")
+    for k, v in model2.state_dict().items():
+        assert torch.equal(v, fresh[k]), k
+
+
+def test_resumed_training_equals_uninterrupted(nuscenes_table, tmp_path):
+    cfg = tiny("supnerf")
+    train(cfg, nuscenes_table, tmp_path / "straight", steps=4, progress=False, log=lambda _m: None)
+    train(cfg, nuscenes_table, tmp_path / "resumed", steps=2, progress=False, log=lambda _m: None)
+    train(cfg, nuscenes_table, tmp_path / "resumed", steps=4, progress=False, log=lambda _m: None)
+    a, _ = load_checkpoint(tmp_path / "straight")
+    b, _ = load_checkpoint(tmp_path / "resumed")
+    for (k, va), vb in zip(a.state_dict().items(), b.state_dict().values()):
+        assert torch.equal(va, vb), k
+
+
+def test_cli_train_end_to_end(nuscenes_table, tmp_path, capsys):
+    cfg_path = tmp_path / "card.yaml"
+    import yaml
+
+    cfg = tiny("autorf")
+    sections = cfg.to_dict()
+    sections.pop("name")
+    sections["test_time"]["record"] = list(sections["test_time"]["record"])
+    cfg_path.write_text(yaml.safe_dump({"demo": sections}))
+    code = cli_main(["train", "--method", "autorf", "--data", str(nuscenes_table), "--out", str(tmp_path / "t"),
+                     "--config", str(cfg_path), "--steps", "2", "--quiet"])
+    assert code == 0
+    assert "trained autorf" in capsys.readouterr().out
+    assert (tmp_path / "t" / "checkpoint.pt").exists() and (tmp_path / "t" / "metrics.jsonl").exists()
+    with pytest.raises(SystemExit) as err:
+        cli_main(["train", "--method", "nerf-w", "--out", str(tmp_path / "x")])
+    assert err.value.code == 2
