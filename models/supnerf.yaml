@@ -21,5 +21,5 @@ demo:
   refiner: {code_dim: 128, hidden: 128, iterations: 3}
   render: {grid: 16, samples: 32, margin: 5.0, train_rays: 128}
   loss: {w_occ: 0.1, w_pose: 0.01}
-  train: {lr: 5.0e-4, batch_size: 16, steps: 3000, checkpoint_every: 250}
+  train: {lr: 5.0e-4, batch_size: 16, steps: 1200, checkpoint_every: 100}
   test_time: {iters: 50, lr_code: 0.02, lr_pose: 0.01, record: [0, 20, 50]}

@@ -77,3 +77,16 @@ def test_cli_train_end_to_end(nuscenes_table, tmp_path, capsys):
     with pytest.raises(SystemExit) as err:
         cli_main(["train", "--method", "nerf-w", "--out", str(tmp_path / "x")])
     assert err.value.code == 2
+
+
+def test_exported_checkpoint_is_slim_and_loads(nuscenes_table, tmp_path):
+    from supnerf_bench.models.train import export_checkpoint
+
+    cfg = tiny("supnerf")
+    train(cfg, nuscenes_table, tmp_path / "t", steps=2, progress=False, log=lambda _m: None)
+    full, _ = load_checkpoint(tmp_path / "t")
+    path = export_checkpoint(tmp_path / "t", tmp_path / "slim.pt")
+    slim, ckpt = load_checkpoint(path)
+    assert "optimizer" not in ckpt and path.stat().st_size < (tmp_path / "t" / "checkpoint.pt").stat().st_size
+    for (k, a), b in zip(full.state_dict().items(), slim.state_dict().values()):
+        assert torch.allclose(a, b, atol=1e-2, rtol=1e-3), k  # float16 storage

@@ -53,6 +53,8 @@ class EncoderConfig:
             CPU demo).
         input_size: side of the square crop the data pipeline feeds.
         weights_path: local state-dict file to load after construction (``None`` = random init).
+        pose_branch: build the pose layer-4 branch and the corner head (AutoRF has no pose
+            module, so its encoder does without them; the shortcut then has nothing to subtract).
     """
 
     depth: int = 34
@@ -62,6 +64,7 @@ class EncoderConfig:
     width_multiplier: float = 1.0
     input_size: int = 128
     weights_path: str | None = None
+    pose_branch: bool = True
 
 
 class ImageEncoder(nn.Module):
@@ -89,7 +92,8 @@ class ImageEncoder(nn.Module):
         trunk_planes = self._inplanes
         # Three independent layer-4 branches all start from the shared layer-3 output.
         branches = {}
-        for name in ("shape", "texture", "pose"):
+        names = ("shape", "texture", "pose") if config.pose_branch else ("shape", "texture")
+        for name in names:
             self._inplanes = trunk_planes
             branches[name] = self._make_layer(widths[3], counts[3], stride=2)
         self.layer4 = nn.ModuleDict(branches)
@@ -98,8 +102,8 @@ class ImageEncoder(nn.Module):
         self.pool = nn.AdaptiveAvgPool2d(1)
         self.shape_fc = nn.Linear(feat_dim, config.code_dim)
         self.texture_fc = nn.Linear(feat_dim, config.code_dim)
-        self.pose_fc = nn.Linear(feat_dim, config.code_dim)
-        self.corner_head = nn.Linear(config.code_dim, 16)
+        self.pose_fc = nn.Linear(feat_dim, config.code_dim) if config.pose_branch else None
+        self.corner_head = nn.Linear(config.code_dim, 16) if config.pose_branch else None
         self.dimension_head = nn.Linear(2 * config.code_dim, 3) if config.predict_dimensions else None
 
         self._init_weights()
@@ -152,16 +156,16 @@ class ImageEncoder(nn.Module):
         if image.dim() != 4 or image.shape[1] != IN_CHANNELS:
             raise ValueError(f"expected image [B, {IN_CHANNELS}, H, W], got {tuple(image.shape)}")
         x = self.layer3(self.layer2(self.layer1(self.stem(image))))
-        pose_feat = self.layer4["pose"](x)
+        pose_feat = self.layer4["pose"](x) if self.config.pose_branch else None
         shape_feat = self.layer4["shape"](x)
         texture_feat = self.layer4["texture"](x)
-        if self.config.shortcut:
+        if self.config.shortcut and pose_feat is not None:
             shape_feat = shape_feat - pose_feat
             texture_feat = texture_feat - pose_feat
 
         shape_code = self.shape_fc(self.pool(shape_feat).flatten(1))
         texture_code = self.texture_fc(self.pool(texture_feat).flatten(1))
-        pose_code = self.pose_fc(self.pool(pose_feat).flatten(1))
+        pose_code = self.pose_fc(self.pool(pose_feat).flatten(1)) if pose_feat is not None else None
         wlh = None
         if self.dimension_head is not None:
             wlh = self.dimension_head(torch.cat([shape_code, texture_code], dim=-1))
@@ -169,6 +173,6 @@ class ImageEncoder(nn.Module):
             "shape_code": shape_code,
             "texture_code": texture_code,
             "pose_code": pose_code,
-            "corners": self.corner_head(pose_code),
+            "corners": self.corner_head(pose_code) if pose_code is not None else None,
             "wlh": wlh,
         }

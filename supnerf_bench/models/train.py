@@ -100,8 +100,22 @@ def load_checkpoint(path: str | Path, device: str = "cpu") -> tuple[ObjectRecons
     ckpt = torch.load(path, map_location=device, weights_only=False)
     cfg = config_from_dict(ckpt["method"], ckpt["config_sections"], str(path))
     model = ObjectReconstructor(cfg, num_instances=ckpt["num_instances"])
-    model.load_state_dict(ckpt["model"])
+    # Released checkpoints store float16 weights: load them back as float32.
+    model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in ckpt["model"].items()})
     return model.to(device), ckpt
+
+
+def export_checkpoint(src: str | Path, dst: str | Path, half: bool = True) -> Path:
+    """A slim copy of a training checkpoint for release: weights only (float16 by default), no optimiser."""
+    src = Path(src)
+    ckpt = torch.load(src / CHECKPOINT if src.is_dir() else src, map_location="cpu", weights_only=False)
+    state = {k: (v.half() if half and v.is_floating_point() else v) for k, v in ckpt["model"].items()}
+    slim = {k: v for k, v in ckpt.items() if k != "optimizer"}
+    slim["model"] = state
+    dst = Path(dst)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    _atomic_save(slim, dst)
+    return dst
 
 
 def _sections(cfg: MethodConfig) -> dict:
