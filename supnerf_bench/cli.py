@@ -98,6 +98,32 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_run(args: argparse.Namespace) -> int:
+    from supnerf_bench.bench.runner import run_benchmark
+
+    checkpoint = args.checkpoint or f"models/{args.method}-demo.pt"
+    data = args.data
+    try:
+        if data is None:
+            from supnerf_bench.curation.api import curate
+
+            print("no --data given: using the embedded synthetic nuScenes val split")
+            data = curate("nuscenes", split="val", out="data/curated/nuscenes-val", progress=False, log=print)["_out"]
+        record = tuple(int(x) for x in args.record.split(",")) if args.record else None
+        run = run_benchmark(args.method, data, checkpoint, args.out, iters=args.iters, record=record,
+                            init=args.init, freeze_pose=args.freeze_pose, limit=args.limit, seed=args.seed,
+                            device=args.device, batch_size=args.batch_size, progress=not args.quiet)
+    except (KeyError, ValueError, FileNotFoundError) as exc:
+        print(f"supbench run: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{'iteration':>9} {'objects':>7} {'PSNR':>7} {'DE (m)':>7} {'RE (deg)':>8} {'TE (m)':>7} {'s/object':>8}")
+    for k, m in sorted(run["summary"].items()):
+        print(f"{k:>9} {m['objects']:>7} {m['psnr']:>7.2f} {m['depth_error']:>7.2f} {m['rot_error_deg']:>8.2f} "
+              f"{m['trans_error_m']:>7.2f} {m['seconds']:>8.3f}")
+    print(f"results -> {args.out}/results, {args.out}/run.json ({run['seconds']:.0f} s)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="supbench", description="Object-level benchmarks for monocular 3D reconstruction.")
     from supnerf_bench import __version__
@@ -147,6 +173,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser("run", help="evaluate a method: FF, then test-time optimisation, metrics per iteration")
+    p.add_argument("--method", required=True, choices=sorted(METHODS))
+    p.add_argument("--data", default=None, help="object table folder (default: the synthetic nuScenes val split)")
+    p.add_argument("--checkpoint", default=None, help="checkpoint (default models/<method>-demo.pt)")
+    p.add_argument("--iters", type=int, default=None, help="test-time iterations (default 50)")
+    p.add_argument("--record", default=None, help="iterations to record, e.g. 0,20,50")
+    p.add_argument("--init", choices=("random", "gt"), default=None, help="initial pose (default: the method's)")
+    p.add_argument("--freeze-pose", action="store_true", help="optimise codes only")
+    p.add_argument("--limit", type=int, default=None)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("inspect", help="print an object table's counts and draw one object")
     p.add_argument("table", help="object table folder (with manifest.json)")

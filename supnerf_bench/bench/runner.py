@@ -1,0 +1,192 @@
+"""``supbench run``: FF and test-time optimisation over an object table, per object and iteration.
+
+Results go to ``<out>/results/part-<k>.parquet`` (one part per batch, written
+atomically), so a killed run, rerun, skips finished objects and ends with the
+same table; ``<out>/run.json`` records the settings and versions.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import torch
+
+from supnerf_bench import __version__
+from supnerf_bench.bench.metrics import (
+    depth_error_sums,
+    psnr_foreground,
+    rotation_error_deg,
+    translation_error_m,
+)
+from supnerf_bench.bench.tto import ObjectState, feed_forward, grid_targets, optimise, random_initial_poses
+from supnerf_bench.models.data import ObjectBatch, ObjectTable
+from supnerf_bench.models.model import ObjectReconstructor
+from supnerf_bench.models.train import load_checkpoint
+
+RESULTS_SCHEMA = pa.schema([
+    ("method", pa.string()), ("dataset", pa.string()), ("split", pa.string()), ("object_id", pa.string()),
+    ("instance_id", pa.string()), ("iteration", pa.int32()), ("psnr", pa.float64()),
+    ("depth_error", pa.float64()), ("depth_error_sum", pa.float64()), ("depth_points", pa.int64()),
+    ("rot_error_deg", pa.float64()), ("trans_error_m", pa.float64()), ("R_o2c", pa.list_(pa.float64(), 9)),
+    ("T_o2c", pa.list_(pa.float64(), 3)), ("seconds", pa.float64()),
+])
+
+
+@torch.no_grad()
+def evaluate_state(model: ObjectReconstructor, table: ObjectTable, batch: ObjectBatch, state: ObjectState,
+                   targets: tuple) -> dict[str, np.ndarray]:
+    """Per-object metrics of ``state``: PSNR on the ROI grid, DE at the lidar points, RE, TE."""
+    uv, rgb, occ, fg = targets
+    out = model.render_rays(state.shape, state.texture, state.R, state.T, batch.K, uv, batch.wlh)
+    psnr = psnr_foreground(out["rgb"], rgb, fg)
+    pts = [np.asarray(table.rows[int(i)]["lidar_uvz"], dtype=np.float32).reshape(-1, 3) for i in batch.index]
+    p = max(1, max(len(x) for x in pts))
+    lidar = np.zeros((len(pts), p, 3), dtype=np.float32)
+    valid = np.zeros((len(pts), p), dtype=bool)
+    for b, x in enumerate(pts):
+        lidar[b, : len(x)] = x
+        valid[b, : len(x)] = True
+        if len(x) == 0:
+            lidar[b, :, :2] = uv[b, 0].cpu().numpy()  # any pixel: masked out below
+    lidar_t = torch.from_numpy(lidar).to(batch.K)
+    depth = model.render_rays(state.shape, state.texture, state.R, state.T, batch.K, lidar_t[..., :2],
+                              batch.wlh)["depth"]
+    de_sum, de_n = depth_error_sums(depth, lidar_t[..., 2], torch.from_numpy(valid).to(batch.K.device))
+    return {
+        "psnr": psnr.cpu().numpy(),
+        "depth_error_sum": de_sum.cpu().numpy(),
+        "depth_points": de_n.cpu().numpy(),
+        "rot_error_deg": rotation_error_deg(state.R, batch.R_o2c).cpu().numpy(),
+        "trans_error_m": translation_error_m(state.T, batch.T_o2c).cpu().numpy(),
+        "R": state.R.reshape(-1, 9).cpu().numpy(),
+        "T": state.T.cpu().numpy(),
+    }
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def run_benchmark(
+    method: str,
+    data: str | Path,
+    checkpoint: str | Path,
+    out: str | Path,
+    iters: int | None = None,
+    record: tuple[int, ...] | None = None,
+    init: str | None = None,
+    freeze_pose: bool = False,
+    limit: int | None = None,
+    seed: int = 0,
+    device: str = "cpu",
+    batch_size: int = 8,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> dict:
+    """Evaluate a checkpoint on an object table; returns the summary (also in ``run.json``)."""
+    out = Path(out)
+    (out / "results").mkdir(parents=True, exist_ok=True)
+    model, ckpt = load_checkpoint(checkpoint, device)
+    if ckpt["method"] != method:
+        raise ValueError(f"{checkpoint} holds a {ckpt['method']!r} model, not {method!r}")
+    model.eval()
+    cfg = model.cfg
+    iters = cfg.test_time.iters if iters is None else iters
+    record = tuple(sorted(set(record if record is not None else cfg.test_time.record)))
+    record = tuple(k for k in record if k <= iters)
+    init = init or cfg.init
+    if init not in ("random", "gt"):
+        raise ValueError(f"--init {init!r} is not available here: choose random or gt")
+    table = ObjectTable(data, input_size=cfg.encoder.input_size)
+    indices = np.arange(len(table))
+    if limit is not None and limit < len(indices):
+        indices = np.sort(np.random.default_rng(seed).choice(indices, size=limit, replace=False))
+    done: set[str] = set()
+    for part in sorted((out / "results").glob("part-*.parquet")):
+        done |= set(pq.read_table(part, columns=["object_id"]).column("object_id").to_pylist())
+    todo = [int(i) for i in indices if table.rows[int(i)]["object_id"] not in done]
+    log(f"run {method} on {len(indices)} objects of {data} ({len(indices) - len(todo)} already done), "
+        f"FF + {iters} iterations, init {init}, device {device}")
+    t_start = time.perf_counter()
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(todo), desc=f"run {method}", disable=not progress)
+    for start in range(0, len(todo), batch_size):
+        chunk = todo[start : start + batch_size]
+        rows = [table.rows[i] for i in chunk]
+        ids = [r["object_id"] for r in rows]
+        batch = table.batch(chunk).to(device)
+        t0 = time.perf_counter()
+        if init == "gt":
+            R0, T0 = batch.R_o2c, batch.T_o2c
+        else:
+            R0, T0 = random_initial_poses(batch, ids, seed)
+        ff = feed_forward(model, batch, R0, T0)
+        targets = grid_targets(model, table, batch)
+        recorded: dict[int, tuple[dict, float]] = {}
+
+        def on_record(k: int, state: ObjectState) -> None:
+            recorded[k] = (evaluate_state(model, table, batch, state, targets), time.perf_counter() - t0)
+
+        optimise(model, table, batch, ff, iters, record, on_record, optimise_pose=not freeze_pose)
+        out_rows = []
+        for k, (m, secs) in sorted(recorded.items()):
+            for b, r in enumerate(rows):
+                n = int(m["depth_points"][b])
+                out_rows.append({
+                    "method": method, "dataset": r["dataset"], "split": r["split"], "object_id": r["object_id"],
+                    "instance_id": r["instance_id"], "iteration": k, "psnr": float(m["psnr"][b]),
+                    "depth_error": float(m["depth_error_sum"][b] / n) if n else float("nan"),
+                    "depth_error_sum": float(m["depth_error_sum"][b]), "depth_points": n,
+                    "rot_error_deg": float(m["rot_error_deg"][b]), "trans_error_m": float(m["trans_error_m"][b]),
+                    "R_o2c": m["R"][b].astype(float).tolist(), "T_o2c": m["T"][b].astype(float).tolist(),
+                    "seconds": secs / len(rows),
+                })
+        part = out / "results" / f"part-{chunk[0]:06d}.parquet"
+        tmp = part.with_name("." + part.name + ".tmp")
+        pq.write_table(pa.Table.from_pylist(out_rows, schema=RESULTS_SCHEMA), tmp)
+        os.replace(tmp, part)
+        bar.update(len(chunk))
+    bar.close()
+    summary = summarise(out)
+    run = {"method": method, "checkpoint": str(checkpoint), "checkpoint_sha256": _sha256(
+        Path(checkpoint) / "checkpoint.pt" if Path(checkpoint).is_dir() else Path(checkpoint)),
+        "data": str(data), "data_manifest": json.loads((Path(data) / "manifest.json").read_text())["shards"],
+        "iters": iters, "record": list(record), "init": init, "freeze_pose": freeze_pose, "seed": seed,
+        "limit": limit, "device": device, "batch_size": batch_size, "toolkit_version": __version__,
+        "torch": torch.__version__, "python": platform.python_version(), "summary": summary,
+        "seconds": time.perf_counter() - t_start}
+    (out / "run.json").write_text(json.dumps(run, indent=2))
+    return run
+
+
+def summarise(out: str | Path) -> dict[int, dict[str, float]]:
+    """Mean of each metric at each recorded iteration (DE point-weighted)."""
+    parts = sorted((Path(out) / "results").glob("part-*.parquet"))
+    if not parts:
+        return {}
+    t = pa.concat_tables([pq.read_table(p) for p in parts]).to_pandas()
+    summary = {}
+    for k, g in t.groupby("iteration"):
+        summary[int(k)] = {
+            "objects": int(len(g)),
+            "psnr": float(g.psnr.mean()),
+            "depth_error": float(g.depth_error_sum.sum() / max(int(g.depth_points.sum()), 1)),
+            "rot_error_deg": float(g.rot_error_deg.mean()),
+            "trans_error_m": float(g.trans_error_m.mean()),
+            "seconds": float(g.seconds.mean()),
+        }
+    return summary

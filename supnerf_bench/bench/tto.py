@@ -1,0 +1,125 @@
+"""Feed-forward inference and batched test-time optimisation (SPEC 5, test time).
+
+A batch holds ``B`` objects, each with its own codes and pose. The loss is the *sum*
+of the per-object losses and Adam's update is elementwise, so every object follows
+exactly the trajectory it would follow alone: results do not depend on the batch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from supnerf_bench.models.data import ObjectBatch, ObjectTable
+from supnerf_bench.models.model import ObjectReconstructor
+from supnerf_bench.models.pose_ops import axis_angle_to_matrix, sample_initial_pose
+from supnerf_bench.models.rendering import roi_pixel_grid
+
+
+@dataclass
+class ObjectState:
+    """Per-object variables at one iteration: codes ``[B, C]`` and pose ``R [B,3,3]``, ``T [B,3]``."""
+
+    shape: torch.Tensor
+    texture: torch.Tensor
+    R: torch.Tensor
+    T: torch.Tensor
+
+
+def object_seed(seed: int, object_id: str) -> int:
+    """A generator seed of one object: the same whichever batch the object is in."""
+    return int(np.random.SeedSequence([seed, *object_id.encode()]).generate_state(1)[0])
+
+
+def random_initial_poses(batch: ObjectBatch, object_ids: list[str], seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The SPEC 5 random initial pose (test-time: no pitch or roll), drawn per object."""
+    Rs, Ts = [], []
+    for b, oid in enumerate(object_ids):
+        g = torch.Generator().manual_seed(object_seed(seed, oid))
+        R, T = sample_initial_pose(batch.roi[b : b + 1].cpu(), batch.K[b : b + 1].cpu(), g, train=False)
+        Rs.append(R)
+        Ts.append(T)
+    return torch.cat(Rs).to(batch.K), torch.cat(Ts).to(batch.K)
+
+
+@torch.no_grad()
+def feed_forward(model: ObjectReconstructor, batch: ObjectBatch, R0: torch.Tensor, T0: torch.Tensor) -> ObjectState:
+    """FF: encoder codes (with the mean training code) and, with a refiner, its iterations from ``(R0, T0)``."""
+    enc = model.encoder(batch.image)
+    shape, texture = model.codes(enc)
+    R, T = R0, T0
+    steps = model.refine(enc, R0, T0, batch.K, batch.roi, batch.wlh)
+    if steps:
+        R, T, _ = steps[-1]
+    return ObjectState(shape=shape, texture=texture, R=R, T=T)
+
+
+def grid_targets(model: ObjectReconstructor, table: ObjectTable, batch: ObjectBatch):
+    """The ROI grid ``uv [B, G*G, 2]`` and its observed colour, occupancy label and foreground."""
+    cfg = model.cfg.render
+    uv = roi_pixel_grid(batch.roi.cpu(), cfg.grid, cfg.margin)
+    rgb, occ, fg = table.pixel_targets(batch.index.tolist(), uv, cfg.background)
+    dev = batch.K.device
+    return uv.to(dev), rgb.to(dev), occ.to(dev), fg.to(dev)
+
+
+def per_object_loss(out: dict, rgb: torch.Tensor, occ: torch.Tensor, fg: torch.Tensor, w_occ: float) -> torch.Tensor:
+    """``[B]`` RGB (foreground and background, not unknown) + ``w_occ`` occupancy loss."""
+    known = (occ != 2).float()
+    n = known.sum(-1).clamp(min=1.0)
+    l_rgb = (((out["rgb"] - rgb) ** 2).sum(-1) * known).sum(-1) / n
+    l_occ = (((out["occupancy"] - fg.float()) ** 2) * known).sum(-1) / n
+    return l_rgb + w_occ * l_occ
+
+
+def optimise(
+    model: ObjectReconstructor,
+    table: ObjectTable,
+    batch: ObjectBatch,
+    start: ObjectState,
+    iters: int,
+    record: tuple[int, ...],
+    on_record: Callable[[int, ObjectState], None],
+    optimise_pose: bool = True,
+) -> ObjectState:
+    """Optimise codes and the O2C pose for ``iters`` iterations, calling ``on_record(k, state)``
+    at every ``k`` in ``record`` (``k = 0`` is the feed-forward state).
+
+    The rotation is ``exp(omega) @ R_ff`` with ``omega [B, 3]`` starting at zero: an update in
+    the object-to-camera frame, which the paper's appendix finds to work where C2O fails.
+    """
+    cfg = model.cfg
+    for p in model.parameters():
+        p.requires_grad_(False)
+    uv, rgb, occ, fg = grid_targets(model, table, batch)
+    shape = start.shape.detach().clone().requires_grad_(True)
+    texture = start.texture.detach().clone().requires_grad_(True)
+    omega = torch.zeros_like(start.T, requires_grad=optimise_pose)
+    T = start.T.detach().clone().requires_grad_(optimise_pose)
+    R_ff = start.R.detach()
+    groups = [{"params": [shape, texture], "lr": cfg.test_time.lr_code}]
+    if optimise_pose:
+        groups.append({"params": [omega, T], "lr": cfg.test_time.lr_pose})
+    opt = torch.optim.Adam(groups)
+
+    def state() -> ObjectState:
+        return ObjectState(shape.detach(), texture.detach(), (axis_angle_to_matrix(omega) @ R_ff).detach(),
+                           T.detach())
+
+    if 0 in record:
+        on_record(0, state())
+    for k in range(1, iters + 1):
+        R = axis_angle_to_matrix(omega) @ R_ff
+        out = model.render_rays(shape, texture, R, T, batch.K, uv, batch.wlh)
+        loss = per_object_loss(out, rgb, occ, fg, cfg.loss.w_occ).sum()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        if k in record:
+            on_record(k, state())
+    for p in model.parameters():
+        p.requires_grad_(True)
+    return state()

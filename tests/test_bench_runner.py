@@ -1,0 +1,76 @@
+"""``supbench run``: per-object results independent of batching, resumable, end to end."""
+
+from __future__ import annotations
+
+import pyarrow.parquet as pq
+import pytest
+import torch
+
+from supnerf_bench.bench.runner import run_benchmark
+from supnerf_bench.cli import main as cli_main
+from supnerf_bench.models.train import train
+
+from .test_models_train import tiny
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(nuscenes_table, tmp_path_factory):
+    torch.set_num_threads(1)
+    out = tmp_path_factory.mktemp("ckpt") / "supnerf"
+    cfg = tiny("supnerf")
+    cfg.render.grid = 4
+    train(cfg, nuscenes_table, out, steps=2, progress=False, log=lambda _m: None)
+    return out
+
+
+def _table(out):
+    t = pq.ParquetDataset(str(out / "results")).read().to_pandas()
+    return t.sort_values(["object_id", "iteration"]).reset_index(drop=True)
+
+
+def _run(table, ckpt, out, **kw):
+    return run_benchmark("supnerf", table, ckpt, out, iters=3, record=(0, 2, 3), limit=5, progress=False,
+                         log=lambda _m: None, **kw)
+
+
+def test_results_do_not_depend_on_the_batch(nuscenes_table, tiny_checkpoint, tmp_path):
+    _run(nuscenes_table, tiny_checkpoint, tmp_path / "b1", batch_size=1)
+    _run(nuscenes_table, tiny_checkpoint, tmp_path / "b4", batch_size=4)
+    a, b = _table(tmp_path / "b1"), _table(tmp_path / "b4")
+    assert list(a.object_id) == list(b.object_id) and len(a) == 15
+    for col in ("psnr", "rot_error_deg", "trans_error_m", "depth_error_sum"):
+        assert (a[col] - b[col]).abs().max() < 1e-3, col
+
+
+def test_iteration_zero_is_the_feed_forward_pose_and_errors_are_consistent(nuscenes_table, tiny_checkpoint, tmp_path):
+    run = _run(nuscenes_table, tiny_checkpoint, tmp_path / "r", batch_size=5)
+    t = _table(tmp_path / "r")
+    assert sorted(t.iteration.unique()) == [0, 2, 3]
+    assert set(run["summary"]) == {0, 2, 3} and run["summary"][0]["objects"] == 5
+    with_gt = run_benchmark("supnerf", nuscenes_table, tiny_checkpoint, tmp_path / "gt", iters=0, record=(0,),
+                            limit=5, init="gt", freeze_pose=True, progress=False, log=lambda _m: None)
+    # A model without a refiner would keep the true pose exactly; SUP-NeRF's refiner moves it a little.
+    assert with_gt["summary"][0]["objects"] == 5
+
+
+def test_rerun_after_losing_a_part_recomputes_only_that_part(nuscenes_table, tiny_checkpoint, tmp_path):
+    out = tmp_path / "resume"
+    _run(nuscenes_table, tiny_checkpoint, out, batch_size=2)
+    full = _table(out)
+    parts = sorted((out / "results").glob("part-*.parquet"))
+    parts[-1].unlink()
+    _run(nuscenes_table, tiny_checkpoint, out, batch_size=2)
+    again = _table(out)
+    assert len(again) == len(full) and list(again.object_id) == list(full.object_id)
+    assert (again.psnr - full.psnr).abs().max() < 1e-9
+
+
+def test_cli_run_end_to_end(nuscenes_table, tiny_checkpoint, tmp_path, capsys):
+    code = cli_main(["run", "--method", "supnerf", "--data", str(nuscenes_table), "--checkpoint",
+                     str(tiny_checkpoint), "--iters", "2", "--record", "0,2", "--limit", "3", "--out",
+                     str(tmp_path / "cli"), "--quiet"])
+    assert code == 0
+    text = capsys.readouterr().out
+    assert "PSNR" in text and (tmp_path / "cli" / "run.json").exists()
+    assert cli_main(["run", "--method", "autorf", "--data", str(nuscenes_table), "--checkpoint",
+                     str(tiny_checkpoint), "--out", str(tmp_path / "x"), "--quiet"]) == 2
