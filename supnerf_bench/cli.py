@@ -111,7 +111,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             data = curate("nuscenes", split="val", out="data/curated/nuscenes-val", progress=False, log=print)["_out"]
         record = tuple(int(x) for x in args.record.split(",")) if args.record else None
         run = run_benchmark(args.method, data, checkpoint, args.out, iters=args.iters, record=record,
-                            init=args.init, freeze_pose=args.freeze_pose, limit=args.limit, seed=args.seed,
+                            init=args.init, freeze_pose=args.freeze_pose, detections=args.detections, limit=args.limit, seed=args.seed,
                             device=args.device, batch_size=args.batch_size, progress=not args.quiet)
     except (KeyError, ValueError, FileNotFoundError) as exc:
         print(f"supbench run: error: {exc}", file=sys.stderr)
@@ -180,7 +180,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", default=None, help="checkpoint (default models/<method>-demo.pt)")
     p.add_argument("--iters", type=int, default=None, help="test-time iterations (default 50)")
     p.add_argument("--record", default=None, help="iterations to record, e.g. 0,20,50")
-    p.add_argument("--init", choices=("random", "gt"), default=None, help="initial pose (default: the method's)")
+    p.add_argument("--init", choices=("random", "detections", "gt"), default=None,
+                   help="initial pose (default: the method's)")
+    p.add_argument("--detections", default=None, help="nuScenes detection-results JSON for --init detections")
     p.add_argument("--freeze-pose", action="store_true", help="optimise codes only")
     p.add_argument("--limit", type=int, default=None)
     p.add_argument("--seed", type=int, default=0)

@@ -74,3 +74,37 @@ def test_cli_run_end_to_end(nuscenes_table, tiny_checkpoint, tmp_path, capsys):
     assert "PSNR" in text and (tmp_path / "cli" / "run.json").exists()
     assert cli_main(["run", "--method", "autorf", "--data", str(nuscenes_table), "--checkpoint",
                      str(tiny_checkpoint), "--out", str(tmp_path / "x"), "--quiet"]) == 2
+
+
+def test_detection_init_matches_by_centre_distance():
+    import numpy as np
+
+    from supnerf_bench.bench.detections import match_detections
+    from supnerf_bench.geometry import make_transform, matrix_to_quaternion, rotation_about_z
+
+    world_from_cam = make_transform(rotation_about_z(0.3), [100.0, 200.0, 1.5])
+    T_cam = np.array([1.0, 0.5, 12.0])
+    centre = world_from_cam[:3, :3] @ T_cam + world_from_cam[:3, 3]
+    row = {"world_from_camera": world_from_cam.ravel().tolist(), "T_o2c": T_cam.tolist(), "frame_id": "s1"}
+    near = {"detection_name": "car", "translation": (centre + [0.5, 0, 0]).tolist(),
+            "rotation": matrix_to_quaternion(rotation_about_z(1.0)).tolist()}
+    far = {"detection_name": "car", "translation": (centre + [3.0, 0, 0]).tolist(), "rotation": [1, 0, 0, 0]}
+    truck = {"detection_name": "truck", "translation": centre.tolist(), "rotation": [1, 0, 0, 0]}
+    (R, T), = match_detections([row], {"s1": [far, near, truck]})
+    np.testing.assert_allclose(world_from_cam[:3, :3] @ T + world_from_cam[:3, 3], centre + [0.5, 0, 0], atol=1e-9)
+    np.testing.assert_allclose(world_from_cam[:3, :3] @ R, rotation_about_z(1.0), atol=1e-9)
+    assert match_detections([row], {"s1": [far]}) == [None]
+
+
+def test_autorf_fcos_starts_from_the_simulated_detections(nuscenes_root, nuscenes_table, tmp_path):
+    cfg = tiny("autorf-fcos")
+    cfg.render.grid = 4
+    train(cfg, nuscenes_table, tmp_path / "ckpt", steps=1, progress=False, log=lambda _m: None)
+    run = run_benchmark("autorf-fcos", nuscenes_table, tmp_path / "ckpt", tmp_path / "r", iters=0, record=(0,),
+                        limit=8, detections=nuscenes_root / "detections" / "fcos3d_simulated.json",
+                        progress=False, log=lambda _m: None)
+    t = _table(tmp_path / "r")
+    matched = t[t.init_matched]
+    assert len(matched) >= 4 and run["unmatched_objects"] == int((~t.init_matched).sum())
+    # The simulated detector's errors are about 0.85 m and 10 degrees: far below a random pose's.
+    assert matched.trans_error_m.mean() < 2.0 and matched.rot_error_deg.median() < 30

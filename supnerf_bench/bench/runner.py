@@ -37,7 +37,7 @@ RESULTS_SCHEMA = pa.schema([
     ("instance_id", pa.string()), ("iteration", pa.int32()), ("psnr", pa.float64()),
     ("depth_error", pa.float64()), ("depth_error_sum", pa.float64()), ("depth_points", pa.int64()),
     ("rot_error_deg", pa.float64()), ("trans_error_m", pa.float64()), ("R_o2c", pa.list_(pa.float64(), 9)),
-    ("T_o2c", pa.list_(pa.float64(), 3)), ("seconds", pa.float64()),
+    ("T_o2c", pa.list_(pa.float64(), 3)), ("seconds", pa.float64()), ("init_matched", pa.bool_()),
 ])
 
 
@@ -89,6 +89,7 @@ def run_benchmark(
     record: tuple[int, ...] | None = None,
     init: str | None = None,
     freeze_pose: bool = False,
+    detections: str | Path | None = None,
     limit: int | None = None,
     seed: int = 0,
     device: str = "cpu",
@@ -108,8 +109,15 @@ def run_benchmark(
     record = tuple(sorted(set(record if record is not None else cfg.test_time.record)))
     record = tuple(k for k in record if k <= iters)
     init = init or cfg.init
-    if init not in ("random", "gt"):
-        raise ValueError(f"--init {init!r} is not available here: choose random or gt")
+    if init not in ("random", "gt", "detections"):
+        raise ValueError(f"--init {init!r}: choose random, detections or gt")
+    dets = None
+    if init == "detections":
+        from supnerf_bench.bench.detections import load_detections
+
+        if detections is None:
+            raise ValueError("--init detections needs --detections FILE (a nuScenes detection-results JSON)")
+        dets = load_detections(detections)
     table = ObjectTable(data, input_size=cfg.encoder.input_size)
     indices = np.arange(len(table))
     if limit is not None and limit < len(indices):
@@ -130,10 +138,19 @@ def run_benchmark(
         ids = [r["object_id"] for r in rows]
         batch = table.batch(chunk).to(device)
         t0 = time.perf_counter()
+        R0, T0 = random_initial_poses(batch, ids, seed)
+        matched = [True] * len(rows)
         if init == "gt":
             R0, T0 = batch.R_o2c, batch.T_o2c
-        else:
-            R0, T0 = random_initial_poses(batch, ids, seed)
+        elif init == "detections":
+            from supnerf_bench.bench.detections import match_detections
+
+            # Unmatched objects keep the random pose; they are counted in run.json.
+            for b, m in enumerate(match_detections(rows, dets)):
+                matched[b] = m is not None
+                if m is not None:
+                    R0[b] = torch.as_tensor(m[0], dtype=R0.dtype)
+                    T0[b] = torch.as_tensor(m[1], dtype=T0.dtype)
         ff = feed_forward(model, batch, R0, T0)
         targets = grid_targets(model, table, batch)
         recorded: dict[int, tuple[dict, float]] = {}
@@ -153,7 +170,7 @@ def run_benchmark(
                     "depth_error_sum": float(m["depth_error_sum"][b]), "depth_points": n,
                     "rot_error_deg": float(m["rot_error_deg"][b]), "trans_error_m": float(m["trans_error_m"][b]),
                     "R_o2c": m["R"][b].astype(float).tolist(), "T_o2c": m["T"][b].astype(float).tolist(),
-                    "seconds": secs / len(rows),
+                    "seconds": secs / len(rows), "init_matched": matched[b],
                 })
         part = out / "results" / f"part-{chunk[0]:06d}.parquet"
         tmp = part.with_name("." + part.name + ".tmp")
@@ -165,12 +182,20 @@ def run_benchmark(
     run = {"method": method, "checkpoint": str(checkpoint), "checkpoint_sha256": _sha256(
         Path(checkpoint) / "checkpoint.pt" if Path(checkpoint).is_dir() else Path(checkpoint)),
         "data": str(data), "data_manifest": json.loads((Path(data) / "manifest.json").read_text())["shards"],
-        "iters": iters, "record": list(record), "init": init, "freeze_pose": freeze_pose, "seed": seed,
+        "iters": iters, "record": list(record), "init": init, "detections": str(detections) if detections else None,
+        "unmatched_objects": unmatched_count(out) if init == "detections" else 0, "freeze_pose": freeze_pose, "seed": seed,
         "limit": limit, "device": device, "batch_size": batch_size, "toolkit_version": __version__,
         "torch": torch.__version__, "python": platform.python_version(), "summary": summary,
         "seconds": time.perf_counter() - t_start}
     (out / "run.json").write_text(json.dumps(run, indent=2))
     return run
+
+
+def unmatched_count(out: str | Path) -> int:
+    """Objects whose detection init found no match (they started from the random pose)."""
+    parts = sorted((Path(out) / "results").glob("part-*.parquet"))
+    t = pa.concat_tables([pq.read_table(p, columns=["object_id", "init_matched"]) for p in parts]).to_pandas()
+    return int((~t.groupby("object_id").init_matched.first()).sum())
 
 
 def summarise(out: str | Path) -> dict[int, dict[str, float]]:

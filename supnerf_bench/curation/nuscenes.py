@@ -181,6 +181,7 @@ def _curate_camera(nusc, source: NuScenesSource, sample: dict, sd: dict, anns: l
             daytime_ok=daytime,
             fully_in_image=bool(box_in_image(box, K, (hw[1], hw[0]), vis_level=BoxVisibility.ALL)),
             visibility=int(ann["visibility_token"]) if ann["visibility_token"] else None,
+            world_from_camera=world_from_cam,
         )
         if masks is None:
             masks = source.masks.get(sd["filename"], hw)

@@ -9,6 +9,9 @@ ROI cut from the image (it may reach outside the image; outside pixels are 0 in
 1 foreground (target mask), 2 unknown (any other instance). ``lidar_uvz`` holds
 the lidar points inside the box (its bottom 10 % removed) and inside the target
 mask, as full-image pixel ``u, v`` and camera z-depth, flattened ``[N * 3]``.
+``world_from_camera`` (4x4 row-major, nullable) places the camera in the dataset's global
+frame where the dataset has one (nuScenes, Waymo): detections in global coordinates are
+matched through it.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ OBJECT_SCHEMA = pa.schema(
         pa.field("image_path", pa.string(), nullable=False),
         pa.field("image_hw", _fixed(pa.int32(), 2), nullable=False),
         pa.field("K", _fixed(f64, 9), nullable=False),
+        pa.field("world_from_camera", _fixed(f64, 16)),
         pa.field("R_o2c", _fixed(f64, 9), nullable=False),
         pa.field("T_o2c", _fixed(f64, 3), nullable=False),
         pa.field("wlh", _fixed(f64, 3), nullable=False),

@@ -55,6 +55,7 @@ class ObjectView:
     visibility: int | None = None
     occlusion: int | None = None
     truncation: float | None = None
+    world_from_camera: np.ndarray | None = None  # [4, 4]
 
 
 def load_image_rgb(path: Path, record: str) -> np.ndarray:
@@ -215,6 +216,7 @@ def build_row(view: ObjectView, image_rgb: np.ndarray, masks: ImageMasks, meas: 
         "image_path": view.image_path,
         "image_hw": [int(view.image_hw[0]), int(view.image_hw[1])],
         "K": view.K.ravel().tolist(),
+        "world_from_camera": None if view.world_from_camera is None else view.world_from_camera.ravel().tolist(),
         "R_o2c": view.R_o2c.ravel().tolist(),
         "T_o2c": view.T_o2c.tolist(),
         "wlh": view.wlh.tolist(),
