@@ -81,6 +81,13 @@ def _cmd_train(args: argparse.Namespace) -> int:
         cfg = get_method(args.method, preset=args.preset, config_path=args.config)
         if args.seed is not None:
             cfg.train.seed = args.seed
+        if args.no_shortcut:
+            cfg.encoder.shortcut = False
+        if args.pose_module:
+            cfg.pose_module = args.pose_module
+            cfg.encoder.pose_branch = args.pose_module != "none"
+        if args.refiner_iterations is not None:
+            cfg.refiner.iterations = args.refiner_iterations
         data = args.data
         if data is None:
             from supnerf_bench.curation.api import curate
@@ -111,7 +118,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
             data = curate("nuscenes", split="val", out="data/curated/nuscenes-val", progress=False, log=print)["_out"]
         record = tuple(int(x) for x in args.record.split(",")) if args.record else None
         run = run_benchmark(args.method, data, checkpoint, args.out, iters=args.iters, record=record,
-                            init=args.init, freeze_pose=args.freeze_pose, detections=args.detections, limit=args.limit, seed=args.seed,
+                            init=args.init, freeze_pose=args.freeze_pose, detections=args.detections,
+                            pose_module=args.pose_module, refiner_iterations=args.refiner_iterations, limit=args.limit, seed=args.seed,
                             device=args.device, batch_size=args.batch_size, progress=not args.quiet)
     except (KeyError, ValueError, FileNotFoundError) as exc:
         print(f"supbench run: error: {exc}", file=sys.stderr)
@@ -171,6 +179,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=None, help="train to this step (default: the config's)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--no-shortcut", action="store_true", help="ablation: no cross-task shortcut")
+    p.add_argument("--pose-module", choices=("refiner", "direct", "pnp", "none"), default=None,
+                   help="ablation: the pose module (direct MLP pose, corners + PnP)")
+    p.add_argument("--refiner-iterations", type=int, default=None, help="ablation: refiner iterations")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_train)
 
@@ -183,7 +195,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--init", choices=("random", "detections", "gt"), default=None,
                    help="initial pose (default: the method's)")
     p.add_argument("--detections", default=None, help="nuScenes detection-results JSON for --init detections")
-    p.add_argument("--freeze-pose", action="store_true", help="optimise codes only")
+    p.add_argument("--freeze-pose", action="store_true", help="optimise codes only (the paper's PF ablation)")
+    p.add_argument("--pose-module", choices=("pnp",), default=None,
+                   help="ablation: corners + PnP instead of the trained refiner")
+    p.add_argument("--refiner-iterations", type=int, default=None, help="ablation: refiner iterations at test time")
     p.add_argument("--limit", type=int, default=None)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True)

@@ -90,3 +90,48 @@ def test_exported_checkpoint_is_slim_and_loads(nuscenes_table, tmp_path):
     assert "optimizer" not in ckpt and path.stat().st_size < (tmp_path / "t" / "checkpoint.pt").stat().st_size
     for (k, a), b in zip(full.state_dict().items(), slim.state_dict().values()):
         assert torch.allclose(a, b, atol=1e-2, rtol=1e-3), k  # float16 storage
+
+
+@pytest.mark.parametrize("module", ["direct", "pnp"])
+def test_ablation_pose_modules_train_and_estimate(module, nuscenes_table, tmp_path):
+    from supnerf_bench.bench.tto import feed_forward, random_initial_poses
+    from supnerf_bench.models.data import ObjectTable
+
+    cfg = tiny("supnerf")
+    cfg.pose_module = module
+    summary = train(cfg, nuscenes_table, tmp_path / module, steps=2, progress=False, log=lambda _m: None)
+    assert "corners_direct" in summary["losses"]
+    model, _ = load_checkpoint(tmp_path / module)
+    model.eval()
+    table = ObjectTable(nuscenes_table, input_size=cfg.encoder.input_size)
+    batch = table.batch([0, 1])
+    ids = [table.rows[i]["object_id"] for i in (0, 1)]
+    R0, T0 = random_initial_poses(batch, ids, 0)
+    state = feed_forward(model, batch, R0, T0)
+    assert not torch.allclose(state.T, T0)  # the module replaced the random pose
+    eye = torch.eye(3).expand(2, 3, 3)
+    assert torch.allclose(state.R.transpose(1, 2) @ state.R, eye, atol=1e-4)
+
+
+def test_test_time_gradients_reach_codes_and_the_o2c_pose(nuscenes_table, tmp_path):
+    from supnerf_bench.bench.tto import feed_forward, grid_targets, per_object_loss, random_initial_poses
+    from supnerf_bench.models.data import ObjectTable
+    from supnerf_bench.models.pose_ops import axis_angle_to_matrix
+
+    cfg = tiny("supnerf")
+    cfg.render.grid = 6
+    train(cfg, nuscenes_table, tmp_path / "m", steps=1, progress=False, log=lambda _m: None)
+    model, _ = load_checkpoint(tmp_path / "m")
+    table = ObjectTable(nuscenes_table, input_size=cfg.encoder.input_size)
+    batch = table.batch([0, 1])
+    R0, T0 = random_initial_poses(batch, [table.rows[i]["object_id"] for i in (0, 1)], 0)
+    ff = feed_forward(model, batch, batch.R_o2c, batch.T_o2c)
+    shape = ff.shape.clone().requires_grad_(True)
+    texture = ff.texture.clone().requires_grad_(True)
+    omega = torch.zeros(2, 3, requires_grad=True)
+    T = batch.T_o2c.clone().requires_grad_(True)
+    uv, rgb, occ, fg = grid_targets(model, table, batch)
+    out = model.render_rays(shape, texture, axis_angle_to_matrix(omega) @ batch.R_o2c, T, batch.K, uv, batch.wlh)
+    per_object_loss(out, rgb, occ, fg, 0.1).sum().backward()
+    for name, t in (("shape", shape), ("texture", texture), ("omega", omega), ("T", T)):
+        assert t.grad is not None and torch.isfinite(t.grad).all() and t.grad.abs().sum() > 0, name

@@ -90,6 +90,8 @@ def run_benchmark(
     init: str | None = None,
     freeze_pose: bool = False,
     detections: str | Path | None = None,
+    pose_module: str | None = None,
+    refiner_iterations: int | None = None,
     limit: int | None = None,
     seed: int = 0,
     device: str = "cpu",
@@ -105,6 +107,18 @@ def run_benchmark(
         raise ValueError(f"{checkpoint} holds a {ckpt['method']!r} model, not {method!r}")
     model.eval()
     cfg = model.cfg
+    # Ablations at test time: PnP on the trained corner head instead of the refiner, or a
+    # different number of refiner iterations.
+    if pose_module == "pnp":
+        if model.encoder.corner_head is None:
+            raise ValueError(f"{checkpoint}: --pose-module pnp needs a model with a corner head")
+        model.refiner, model.direct_pose, cfg.pose_module = None, None, "pnp"
+    elif pose_module not in (None, cfg.pose_module):
+        raise ValueError(f"--pose-module {pose_module!r} at test time: only 'pnp' can replace a trained module")
+    if refiner_iterations is not None:
+        if model.refiner is None:
+            raise ValueError("--refiner-iterations needs a model with a refiner")
+        model.refiner.config.iterations = refiner_iterations
     iters = cfg.test_time.iters if iters is None else iters
     record = tuple(sorted(set(record if record is not None else cfg.test_time.record)))
     record = tuple(k for k in record if k <= iters)
@@ -183,6 +197,7 @@ def run_benchmark(
         Path(checkpoint) / "checkpoint.pt" if Path(checkpoint).is_dir() else Path(checkpoint)),
         "data": str(data), "data_manifest": json.loads((Path(data) / "manifest.json").read_text())["shards"],
         "iters": iters, "record": list(record), "init": init, "detections": str(detections) if detections else None,
+        "pose_module": cfg.pose_module, "refiner_iterations": model.refiner.config.iterations if model.refiner else None,
         "unmatched_objects": unmatched_count(out) if init == "detections" else 0, "freeze_pose": freeze_pose, "seed": seed,
         "limit": limit, "device": device, "batch_size": batch_size, "toolkit_version": __version__,
         "torch": torch.__version__, "python": platform.python_version(), "summary": summary,

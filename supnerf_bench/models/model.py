@@ -8,6 +8,8 @@ from torch import nn
 from supnerf_bench.models.decoder import CodeNeRFDecoder, normalise_points
 from supnerf_bench.models.encoder import ImageEncoder
 from supnerf_bench.models.methods import MethodConfig
+from supnerf_bench.models.pose_heads import DirectPoseHead, pnp_from_corners
+from supnerf_bench.models.pose_ops import project_box_corners
 from supnerf_bench.models.refiner import PoseRefiner
 from supnerf_bench.models.rendering import (
     camera_rays,
@@ -31,7 +33,11 @@ class ObjectReconstructor(nn.Module):
         self.cfg = cfg
         self.encoder = ImageEncoder(cfg.encoder)
         self.decoder = CodeNeRFDecoder(cfg.decoder)
+        if cfg.pose_module not in ("refiner", "direct", "pnp", "none"):
+            raise ValueError(f"unknown pose module {cfg.pose_module!r}: refiner, direct, pnp or none")
         self.refiner = PoseRefiner(cfg.refiner) if cfg.pose_module == "refiner" else None
+        self.direct_pose = (DirectPoseHead(cfg.encoder.code_dim, cfg.refiner.hidden)
+                            if cfg.pose_module == "direct" else None)
         c = cfg.decoder.code_dim
         self.shape_embedding = nn.Embedding(max(num_instances, 1), c)
         self.texture_embedding = nn.Embedding(max(num_instances, 1), c)
@@ -49,10 +55,19 @@ class ObjectReconstructor(nn.Module):
 
     def refine(self, enc: dict, R0: torch.Tensor, T0: torch.Tensor, K: torch.Tensor, roi: torch.Tensor,
                wlh: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
-        """Refiner iterations from ``(R0, T0)``; empty for methods without a refiner."""
-        if self.refiner is None:
-            return []
-        return self.refiner(enc["pose_code"], R0, T0, K, roi, wlh)
+        """Pose estimates ``[(R, T, corners_uv), ...]`` of the pose module; empty for AutoRF.
+
+        ``refiner``: one entry per iteration from ``(R0, T0)``; ``direct``: one regression;
+        ``pnp``: PnP on the encoder's corner head (not differentiable, used at test time).
+        """
+        if self.refiner is not None:
+            return self.refiner(enc["pose_code"], R0, T0, K, roi, wlh)
+        if self.direct_pose is not None:
+            return self.direct_pose(enc["pose_code"], K, roi, wlh)
+        if self.cfg.pose_module == "pnp" and not self.training:
+            R, T = pnp_from_corners(enc["corners"], roi, K, wlh)
+            return [(R, T, project_box_corners(wlh, R, T, K))]
+        return []
 
     def render_rays(
         self,

@@ -67,12 +67,13 @@ def training_losses(model: ObjectReconstructor, table: ObjectTable, batch: Objec
     occupancy = (((out["occupancy"] - fg.float()) ** 2) * known).sum() / denom
     losses = {"rgb": rgb, "occupancy": occupancy}
     total = rgb + cfg.loss.w_occ * occupancy
-    if model.refiner is not None:
+    if cfg.pose_module in ("refiner", "direct", "pnp"):
         scale = float(cfg.encoder.input_size)
         true_code = normalised_box_code(project_box_corners(batch.wlh, batch.R_o2c, batch.T_o2c, batch.K),
                                         batch.roi)
         direct = corner_loss(enc["corners"], true_code, scale)
         R0, T0 = sample_initial_pose(batch.roi, batch.K, gen, train=True)
+        # PnP trains the corner head only (its pose is solved at test time).
         pose = direct
         for k, (_, _, corners) in enumerate(model.refine(enc, R0, T0, batch.K, batch.roi, batch.wlh)):
             it = corner_loss(normalised_box_code(corners, batch.roi), true_code, scale)
