@@ -124,10 +124,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except (KeyError, ValueError, FileNotFoundError) as exc:
         print(f"supbench run: error: {exc}", file=sys.stderr)
         return 2
-    print(f"{'iteration':>9} {'objects':>7} {'PSNR':>7} {'DE (m)':>7} {'RE (deg)':>8} {'TE (m)':>7} {'s/object':>8}")
+    print(f"{'iteration':>9} {'objects':>7} {'PSNR':>7} {'DE (m)':>7} {'RE (deg)':>8} {'TE (m)':>7} "
+          f"{'PSNR-C':>7} {'DE-C':>6} {'s/object':>8}")
     for k, m in sorted(run["summary"].items()):
+        cross = (f"{m['psnr_c']:>7.2f} {m['depth_error_c']:>6.2f}" if "psnr_c" in m else f"{'-':>7} {'-':>6}")
         print(f"{k:>9} {m['objects']:>7} {m['psnr']:>7.2f} {m['depth_error']:>7.2f} {m['rot_error_deg']:>8.2f} "
-              f"{m['trans_error_m']:>7.2f} {m['seconds']:>8.3f}")
+              f"{m['trans_error_m']:>7.2f} {cross} {m['seconds']:>8.3f}")
     print(f"results -> {args.out}/results, {args.out}/run.json ({run['seconds']:.0f} s)")
     return 0
 

@@ -108,3 +108,19 @@ def test_autorf_fcos_starts_from_the_simulated_detections(nuscenes_root, nuscene
     assert len(matched) >= 4 and run["unmatched_objects"] == int((~t.init_matched).sum())
     # The simulated detector's errors are about 0.85 m and 10 degrees: far below a random pose's.
     assert matched.trans_error_m.mean() < 2.0 and matched.rot_error_deg.median() < 30
+
+
+def test_cross_view_pairs_and_renders_are_written(nuscenes_table, tiny_checkpoint, tmp_path):
+    import pandas as pd
+
+    run = run_benchmark("supnerf", nuscenes_table, tiny_checkpoint, tmp_path / "cv", iters=1, record=(0, 1),
+                        progress=False, log=lambda _m: None, batch_size=8)
+    res = _table(tmp_path / "cv")
+    cv = pd.read_parquet(tmp_path / "cv" / "cross_view.parquet")
+    multi = res[res.iteration == 0].groupby("instance_id").size()
+    expected = int(sum(n * (n - 1) for n in multi if n >= 2))
+    assert expected > 0 and len(cv[cv.iteration == 0]) == expected  # off-diagonal pairs only
+    assert (cv.source_object_id != cv.target_object_id).all()
+    assert "psnr_c" in run["summary"][0] and "depth_error_c" in run["summary"][1]
+    renders = sorted((tmp_path / "cv" / "renders").glob("*.png"))
+    assert any(p.name.endswith("_it000.png") for p in renders) and any(p.name.endswith("_it001.png") for p in renders)

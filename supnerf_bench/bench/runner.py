@@ -38,7 +38,14 @@ RESULTS_SCHEMA = pa.schema([
     ("depth_error", pa.float64()), ("depth_error_sum", pa.float64()), ("depth_points", pa.int64()),
     ("rot_error_deg", pa.float64()), ("trans_error_m", pa.float64()), ("R_o2c", pa.list_(pa.float64(), 9)),
     ("T_o2c", pa.list_(pa.float64(), 3)), ("seconds", pa.float64()), ("init_matched", pa.bool_()),
+    ("shape_code", pa.list_(pa.float32())), ("texture_code", pa.list_(pa.float32())),
 ])
+CROSS_VIEW_SCHEMA = pa.schema([
+    ("method", pa.string()), ("instance_id", pa.string()), ("source_object_id", pa.string()),
+    ("target_object_id", pa.string()), ("iteration", pa.int32()), ("psnr", pa.float64()),
+    ("depth_error_sum", pa.float64()), ("depth_points", pa.int64()),
+])
+RENDERED_OBJECTS = 6  # objects whose FF and final renders are saved for the report
 
 
 @torch.no_grad()
@@ -69,6 +76,10 @@ def evaluate_state(model: ObjectReconstructor, table: ObjectTable, batch: Object
         "trans_error_m": translation_error_m(state.T, batch.T_o2c).cpu().numpy(),
         "R": state.R.reshape(-1, 9).cpu().numpy(),
         "T": state.T.cpu().numpy(),
+        "shape": state.shape.cpu().numpy(),
+        "texture": state.texture.cpu().numpy(),
+        "render_rgb": out["rgb"].cpu().numpy(),
+        "render_depth": out["depth"].cpu().numpy(),
     }
 
 
@@ -136,6 +147,7 @@ def run_benchmark(
     indices = np.arange(len(table))
     if limit is not None and limit < len(indices):
         indices = np.sort(np.random.default_rng(seed).choice(indices, size=limit, replace=False))
+    table_position = {table.rows[int(i)]["object_id"]: n for n, i in enumerate(indices)}
     done: set[str] = set()
     for part in sorted((out / "results").glob("part-*.parquet")):
         done |= set(pq.read_table(part, columns=["object_id"]).column("object_id").to_pylist())
@@ -185,14 +197,21 @@ def run_benchmark(
                     "rot_error_deg": float(m["rot_error_deg"][b]), "trans_error_m": float(m["trans_error_m"][b]),
                     "R_o2c": m["R"][b].astype(float).tolist(), "T_o2c": m["T"][b].astype(float).tolist(),
                     "seconds": secs / len(rows), "init_matched": matched[b],
+                    "shape_code": m["shape"][b].tolist(), "texture_code": m["texture"][b].tolist(),
                 })
+                if (k == 0 or k == max(recorded)) and table_position[r["object_id"]] < RENDERED_OBJECTS:
+                    save_render(out / "renders", r, k, m["render_rgb"][b], m["render_depth"][b], cfg.render.grid)
         part = out / "results" / f"part-{chunk[0]:06d}.parquet"
         tmp = part.with_name("." + part.name + ".tmp")
         pq.write_table(pa.Table.from_pylist(out_rows, schema=RESULTS_SCHEMA), tmp)
         os.replace(tmp, part)
         bar.update(len(chunk))
     bar.close()
+    cross = cross_view(model, table, out, method)
     summary = summarise(out)
+    if cross:
+        for k, v in cross.items():
+            summary.setdefault(k, {}).update(v)
     run = {"method": method, "checkpoint": str(checkpoint), "checkpoint_sha256": _sha256(
         Path(checkpoint) / "checkpoint.pt" if Path(checkpoint).is_dir() else Path(checkpoint)),
         "data": str(data), "data_manifest": json.loads((Path(data) / "manifest.json").read_text())["shards"],
@@ -204,6 +223,59 @@ def run_benchmark(
         "seconds": time.perf_counter() - t_start}
     (out / "run.json").write_text(json.dumps(run, indent=2))
     return run
+
+
+def save_render(folder: Path, row: dict, iteration: int, rgb: np.ndarray, depth: np.ndarray, grid: int) -> None:
+    """The rendered ROI (RGB and depth, side by side, upsampled) of one object at one iteration, as PNG."""
+    import cv2
+
+    folder.mkdir(parents=True, exist_ok=True)
+    img = (np.clip(rgb.reshape(grid, grid, 3), 0, 1) * 255).astype(np.uint8)[:, :, ::-1]
+    d = depth.reshape(grid, grid)
+    z0, z1 = np.percentile(d, 2), np.percentile(d, 98)
+    dv = (np.clip((d - z0) / max(z1 - z0, 1e-6), 0, 1) * 255).astype(np.uint8)
+    dv = cv2.applyColorMap(dv, cv2.COLORMAP_VIRIDIS)
+    both = cv2.resize(np.concatenate([img, dv], axis=1), (256, 128), interpolation=cv2.INTER_NEAREST)
+    safe = row["object_id"].replace("/", "_")
+    cv2.imwrite(str(folder / f"{safe}_it{iteration:03d}.png"), both)
+
+
+@torch.no_grad()
+def cross_view(model: ObjectReconstructor, table: ObjectTable, out: Path, method: str) -> dict[int, dict]:
+    """PSNR-C and DE-C: the codes of each view rendered into every other view of the same instance
+    with that view's true pose (off-diagonal pairs only). Writes ``<out>/cross_view.parquet``."""
+    parts = sorted((Path(out) / "results").glob("part-*.parquet"))
+    res = pa.concat_tables([pq.read_table(p) for p in parts]).to_pandas()
+    index_of = {r["object_id"]: i for i, r in enumerate(table.rows)}
+    rows: list[dict] = []
+    for (inst, k), g in res.groupby(["instance_id", "iteration"]):
+        if len(g) < 2:
+            continue
+        ids = list(g.object_id)
+        targets = [index_of[o] for o in ids]
+        batch = table.batch(targets).to(next(model.parameters()).device)
+        tgt = grid_targets(model, table, batch)
+        shape = torch.tensor(np.stack(g.shape_code.to_numpy()), dtype=batch.K.dtype, device=batch.K.device)
+        texture = torch.tensor(np.stack(g.texture_code.to_numpy()), dtype=batch.K.dtype, device=batch.K.device)
+        for s, src in enumerate(ids):
+            state = ObjectState(shape[s : s + 1].expand_as(shape), texture[s : s + 1].expand_as(texture),
+                                batch.R_o2c, batch.T_o2c)
+            m = evaluate_state(model, table, batch, state, tgt)
+            for t, dst in enumerate(ids):
+                if t == s:
+                    continue
+                rows.append({"method": method, "instance_id": inst, "source_object_id": src, "target_object_id": dst,
+                             "iteration": int(k), "psnr": float(m["psnr"][t]),
+                             "depth_error_sum": float(m["depth_error_sum"][t]),
+                             "depth_points": int(m["depth_points"][t])})
+    pq.write_table(pa.Table.from_pylist(rows, schema=CROSS_VIEW_SCHEMA), Path(out) / "cross_view.parquet")
+    summary: dict[int, dict] = {}
+    if rows:
+        df = pa.Table.from_pylist(rows, schema=CROSS_VIEW_SCHEMA).to_pandas()
+        for k, g in df.groupby("iteration"):
+            summary[int(k)] = {"psnr_c": float(g.psnr.mean()), "pairs": int(len(g)),
+                               "depth_error_c": float(g.depth_error_sum.sum() / max(int(g.depth_points.sum()), 1))}
+    return summary
 
 
 def unmatched_count(out: str | Path) -> int:
