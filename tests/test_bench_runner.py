@@ -124,3 +124,29 @@ def test_cross_view_pairs_and_renders_are_written(nuscenes_table, tiny_checkpoin
     assert "psnr_c" in run["summary"][0] and "depth_error_c" in run["summary"][1]
     renders = sorted((tmp_path / "cv" / "renders").glob("*.png"))
     assert any(p.name.endswith("_it000.png") for p in renders) and any(p.name.endswith("_it001.png") for p in renders)
+
+
+def test_killed_run_resumes_to_the_uninterrupted_table(nuscenes_table, tiny_checkpoint, tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    ref = tmp_path / "ref"
+    _run(nuscenes_table, tiny_checkpoint, ref, batch_size=1)
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "supnerf_bench.cli", "run", "--method", "supnerf", "--data", str(nuscenes_table),
+           "--checkpoint", str(tiny_checkpoint), "--iters", "3", "--record", "0,2,3", "--limit", "5",
+           "--batch-size", "1", "--out", str(out), "--quiet"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and not list((out / "results").glob("part-*.parquet")):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = list((out / "results").glob("part-*.parquet"))
+    assert 1 <= len(done) < 5 and not (out / "run.json").exists()
+    _run(nuscenes_table, tiny_checkpoint, out, batch_size=1)
+    a, b = _table(ref), _table(out)
+    assert list(a.object_id) == list(b.object_id) and list(a.iteration) == list(b.iteration)
+    assert (a.psnr - b.psnr).abs().max() < 1e-9 and (a.trans_error_m - b.trans_error_m).abs().max() < 1e-9
