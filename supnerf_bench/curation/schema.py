@@ -38,7 +38,7 @@ OBJECT_SCHEMA = pa.schema(
         pa.field("image_path", pa.string(), nullable=False),
         pa.field("image_hw", _fixed(pa.int32(), 2), nullable=False),
         pa.field("K", _fixed(f64, 9), nullable=False),
-        pa.field("world_from_camera", _fixed(f64, 16)),
+        pa.field("world_from_camera", pa.list_(f64)),  # 16 values or null (fixed-size lists with nulls do not read back)
         pa.field("R_o2c", _fixed(f64, 9), nullable=False),
         pa.field("T_o2c", _fixed(f64, 3), nullable=False),
         pa.field("wlh", _fixed(f64, 3), nullable=False),
