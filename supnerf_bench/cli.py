@@ -107,8 +107,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from supnerf_bench.bench.runner import run_benchmark
+    from supnerf_bench.models.methods import CARD_DIR
 
-    checkpoint = args.checkpoint or f"models/{args.method}-demo.pt"
+    default = "autorf" if args.method == "autorf-fcos" else args.method
+    checkpoint = args.checkpoint or str(CARD_DIR / f"{default}-demo.pt")
     data = args.data
     try:
         if data is None:

@@ -114,8 +114,12 @@ def run_benchmark(
     out = Path(out)
     (out / "results").mkdir(parents=True, exist_ok=True)
     model, ckpt = load_checkpoint(checkpoint, device)
-    if ckpt["method"] != method:
+    # autorf and autorf-fcos are one network: they differ only in the initial pose.
+    family = {"autorf-fcos": "autorf"}
+    if family.get(ckpt["method"], ckpt["method"]) != family.get(method, method):
         raise ValueError(f"{checkpoint} holds a {ckpt['method']!r} model, not {method!r}")
+    if method == "autorf-fcos":
+        model.cfg.init = "detections"
     model.eval()
     cfg = model.cfg
     # Ablations at test time: PnP on the trained corner head instead of the refiner, or a

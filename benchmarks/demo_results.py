@@ -1,0 +1,65 @@
+"""Run the demo checkpoints through the benchmark protocol and print the tables of the closing note.
+
+Usage: python benchmarks/demo_results.py --world DIR --out DIR [--limit-nuscenes 40] [--limit-cross 30]
+
+DIR holds the mini synthetic world (``supbench synth --out DIR``). Curates nuScenes val, KITTI
+val and Waymo validation, then runs FF + 50 iterations for every method on nuScenes (autorf-fcos
+from the simulated detections) and autorf / supnerf on KITTI and Waymo (models trained on
+nuScenes-synth only: the cross-dataset test). Prints FF|20it|50it per metric.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from supnerf_bench.bench.runner import run_benchmark
+from supnerf_bench.curation.api import curate
+from supnerf_bench.models.methods import CARD_DIR
+
+
+def cell(summary: dict, key: str, fmt: str = "{:.2f}") -> str:
+    vals = [summary.get(k, {}).get(key) for k in (0, 20, 50)]
+    return "|".join("-" if v is None else fmt.format(v) for v in vals)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--world", required=True)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--limit-nuscenes", type=int, default=40)
+    ap.add_argument("--limit-cross", type=int, default=30)
+    ap.add_argument("--batch-size", type=int, default=10)
+    args = ap.parse_args()
+    world, out = Path(args.world), Path(args.out)
+    tables = {}
+    for ds, split in (("nuscenes", "val"), ("kitti", "val"), ("waymo", "validation")):
+        m = curate(ds, dataroot=world / ds, split=split, out=out / "tables" / f"{ds}-{split}", progress=False,
+                   log=lambda _m: None)
+        tables[ds] = m["_out"]
+    runs = [("nuscenes", m) for m in ("autorf", "autorf-fcos", "supnerf")]
+    runs += [(ds, m) for ds in ("kitti", "waymo") for m in ("autorf", "supnerf")]
+    results = {}
+    for ds, method in runs:
+        ckpt = CARD_DIR / f"{'autorf' if method.startswith('autorf') else method}-demo.pt"
+        limit = args.limit_nuscenes if ds == "nuscenes" else args.limit_cross
+        dets = world / "nuscenes" / "detections" / "fcos3d_simulated.json" if method == "autorf-fcos" else None
+        run = run_benchmark(method, tables[ds], ckpt, out / "runs" / f"{ds}-{method}", iters=50, record=(0, 20, 50),
+                            detections=dets, limit=limit, seed=0, batch_size=args.batch_size, progress=False,
+                            log=print)
+        results[(ds, method)] = run["summary"]
+        print(ds, method, json.dumps(run["summary"].get(0, {})))
+    for ds in ("nuscenes", "kitti", "waymo"):
+        print(f"\n{ds} (FF|20it|50it)\n| method | PSNR | DE (m) | RE (deg) | TE (m) | PSNR-C | DE-C | s/object |")
+        print("|---|---|---|---|---|---|---|---|")
+        for (d, method), s in results.items():
+            if d != ds:
+                continue
+            print(f"| {method} | {cell(s, 'psnr', '{:.1f}')} | {cell(s, 'depth_error')} | "
+                  f"{cell(s, 'rot_error_deg', '{:.1f}')} | {cell(s, 'trans_error_m')} | {cell(s, 'psnr_c', '{:.1f}')} | "
+                  f"{cell(s, 'depth_error_c')} | {cell(s, 'seconds', '{:.2f}')} |")
+
+
+if __name__ == "__main__":
+    main()
