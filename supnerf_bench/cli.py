@@ -23,6 +23,7 @@ def _cmd_synth(args: argparse.Namespace) -> int:
         manifest = generate_world(
             args.out, seed=args.seed, scale=args.scale, workers=args.workers,
             datasets=tuple(args.datasets.split(",")), progress=not args.quiet, log=print,
+            pred_instance=args.pred_instance,
         )
     except SynthError as exc:
         print(f"supbench synth: error: {exc}", file=sys.stderr)
@@ -148,6 +149,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scale", choices=("mini", "train"), default="mini", help="mini (default) or train")
     p.add_argument("--workers", type=int, default=None, help="processes (default: CPU count)")
     p.add_argument("--datasets", default="nuscenes,kitti,waymo", help="comma-separated subset to write")
+    p.add_argument("--pred-instance", action="store_true",
+                   help="also write nuScenes masks in the authors' pred_instance/ layout")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_synth)
 

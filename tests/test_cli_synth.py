@@ -42,7 +42,7 @@ def test_synth_writes_three_trees_and_a_manifest(tmp_path, tiny_scale, monkeypat
     # The real command at the test's small scale: same code path, smaller world.
     monkeypatch.setattr(generate, "get_scale", lambda name: tiny_scale)
     out = tmp_path / "world"
-    assert cli_main(["synth", "--out", str(out), "--seed", "3", "--quiet"]) == 0
+    assert cli_main(["synth", "--out", str(out), "--seed", "3", "--quiet", "--pred-instance"]) == 0
     text = capsys.readouterr().out
     assert "wrote the synthetic world" in text
     manifest = json.loads((out / "synth_manifest.json").read_text())
@@ -50,6 +50,8 @@ def test_synth_writes_three_trees_and_a_manifest(tmp_path, tiny_scale, monkeypat
     assert (out / "nuscenes" / tiny_scale.nuscenes_version / "scene.json").exists()
     assert (out / "kitti" / "ImageSets" / "val.txt").exists()
     assert (out / "waymo" / tiny_scale.waymo_split / "camera_image").is_dir()
+    assert list((out / "nuscenes" / "pred_instance" / "CAM_FRONT").glob("*.json"))
+    assert manifest["datasets"]["nuscenes"]["pred_instance_images"] > 0
     for name in ("nuscenes", "kitti", "waymo"):
         assert (out / name / "masks.jsonl").exists()
         assert not (out / f".{name}.partial").exists()

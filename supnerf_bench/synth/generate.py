@@ -51,6 +51,7 @@ def generate_world(
     datasets: tuple[str, ...] = DATASETS,
     progress: bool = True,
     log: Callable[[str], None] = lambda _msg: None,
+    pred_instance: bool = False,
 ) -> dict:
     """Write the synthetic nuScenes, KITTI and Waymo trees into ``out/<dataset>``.
 
@@ -80,6 +81,11 @@ def generate_world(
         t0 = time.perf_counter()
         info = writers[name](tmp, seed, scale_obj, workers=workers, progress=progress)
         info = {k: (str(v).replace(str(tmp), str(final)) if isinstance(v, str) else v) for k, v in info.items()}
+        if pred_instance and name == "nuscenes":
+            from supnerf_bench.masks import read_masks_table, write_pred_instance_layout
+
+            # The authors' scripts read masks from pred_instance/<CHANNEL>/<image>.json + PNGs.
+            info["pred_instance_images"] = write_pred_instance_layout(read_masks_table(tmp / "masks.jsonl"), tmp)
         info["seconds"] = round(time.perf_counter() - t0, 1)
         info["bytes"] = folder_size(tmp)
         if final.exists():
