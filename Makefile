@@ -4,6 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEMO_DIR ?= data/demo
+DEMO_OBJECTS ?= 20
 
 .PHONY: demo test lint format clean
 
@@ -18,6 +19,12 @@ demo: $(STAMP)
 	$(BIN)/supbench curate nuscenes --dataroot $(DEMO_DIR)/nuscenes --split val \
 		--out $(DEMO_DIR)/curated/nuscenes-val --quiet
 	$(BIN)/supbench inspect $(DEMO_DIR)/curated/nuscenes-val --png $(DEMO_DIR)/curated/nuscenes-val.png
+	$(BIN)/supbench run --method supnerf --data $(DEMO_DIR)/curated/nuscenes-val --limit $(DEMO_OBJECTS) \
+		--out $(DEMO_DIR)/runs/supnerf --quiet
+	$(BIN)/supbench run --method autorf --data $(DEMO_DIR)/curated/nuscenes-val --limit $(DEMO_OBJECTS) \
+		--out $(DEMO_DIR)/runs/autorf --quiet
+	$(BIN)/supbench run --method autorf-fcos --data $(DEMO_DIR)/curated/nuscenes-val --limit $(DEMO_OBJECTS) \
+		--detections $(DEMO_DIR)/nuscenes/detections/fcos3d_simulated.json --out $(DEMO_DIR)/runs/autorf-fcos --quiet
 
 test: $(STAMP)
 	$(BIN)/ruff check supnerf_bench tests

@@ -7,7 +7,6 @@ same table; ``<out>/run.json`` records the settings and versions.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import platform
@@ -28,6 +27,7 @@ from supnerf_bench.bench.metrics import (
     translation_error_m,
 )
 from supnerf_bench.bench.tto import ObjectState, feed_forward, grid_targets, optimise, random_initial_poses
+from supnerf_bench.fileio import atomic_write_text, sha256_file
 from supnerf_bench.models.data import ObjectBatch, ObjectTable
 from supnerf_bench.models.model import ObjectReconstructor
 from supnerf_bench.models.train import load_checkpoint
@@ -81,14 +81,6 @@ def evaluate_state(model: ObjectReconstructor, table: ObjectTable, batch: Object
         "render_rgb": out["rgb"].cpu().numpy(),
         "render_depth": out["depth"].cpu().numpy(),
     }
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def run_benchmark(
@@ -216,7 +208,7 @@ def run_benchmark(
     if cross:
         for k, v in cross.items():
             summary.setdefault(k, {}).update(v)
-    run = {"method": method, "checkpoint": str(checkpoint), "checkpoint_sha256": _sha256(
+    run = {"method": method, "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(
         Path(checkpoint) / "checkpoint.pt" if Path(checkpoint).is_dir() else Path(checkpoint)),
         "data": str(data), "data_manifest": json.loads((Path(data) / "manifest.json").read_text())["shards"],
         "iters": iters, "record": list(record), "init": init, "detections": str(detections) if detections else None,
@@ -225,7 +217,7 @@ def run_benchmark(
         "limit": limit, "device": device, "batch_size": batch_size, "toolkit_version": __version__,
         "torch": torch.__version__, "python": platform.python_version(), "summary": summary,
         "seconds": time.perf_counter() - t_start}
-    (out / "run.json").write_text(json.dumps(run, indent=2))
+    atomic_write_text(out / "run.json", json.dumps(run, indent=2))
     return run
 
 

@@ -8,7 +8,6 @@ uninterrupted run.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import re
@@ -24,6 +23,7 @@ import pyarrow.parquet as pq
 from supnerf_bench import __version__
 from supnerf_bench.curation.recipe import RULE_ORDER, Recipe
 from supnerf_bench.curation.schema import rows_to_table
+from supnerf_bench.fileio import atomic_write_text, sha256_file
 from supnerf_bench.parallel import map_in_order
 
 SHARD_DIR = "data"
@@ -45,14 +45,6 @@ def shard_name(index: int, unit: str) -> str:
     return f"part-{index:05d}-{safe}.parquet"
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def _run_job(args: tuple[Callable[[str], dict], str, str, str]) -> dict:
     process, unit, out_dir, shard = args
     out = Path(out_dir)
@@ -63,9 +55,7 @@ def _run_job(args: tuple[Callable[[str], dict], str, str, str]) -> dict:
     pq.write_table(table, tmp, compression="zstd")
     stats = {"unit": unit, "rows": len(rows), "views": result["views"], "removed": result["removed"],
              "skipped": result["skipped"], "object_ids": [r["object_id"] for r in rows]}
-    stats_tmp = out / STATS_DIR / f".{shard}.json.tmp"
-    stats_tmp.write_text(json.dumps(stats, sort_keys=True))
-    os.replace(stats_tmp, out / STATS_DIR / f"{shard}.json")
+    atomic_write_text(out / STATS_DIR / f"{shard}.json", json.dumps(stats, sort_keys=True))
     # The shard's final name appears last: its presence means the shard is complete.
     os.replace(tmp, out / SHARD_DIR / shard)
     return stats
@@ -108,7 +98,7 @@ def run_units(
         _apply_limit(out, shards, stats, limit, seed)
     removed = {rule: sum(s["removed"].get(rule, 0) for s in stats) for rule in RULE_ORDER}
     shard_info = [{"file": f"{SHARD_DIR}/{s}", "unit": st["unit"], "rows": st["rows"],
-                   "sha256": _sha256(out / SHARD_DIR / s)} for s, st in zip(shards, stats)]
+                   "sha256": sha256_file(out / SHARD_DIR / s)} for s, st in zip(shards, stats)]
     manifest = {
         "dataset": dataset,
         "toolkit_version": __version__,
@@ -126,9 +116,7 @@ def run_units(
         "skipped": [x for s in stats for x in s["skipped"]],
         "shards": shard_info,
     }
-    tmp = out / ".manifest.json.tmp"
-    tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True))
-    os.replace(tmp, out / "manifest.json")
+    atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=2, sort_keys=True))
     manifest["_seconds"] = time.perf_counter() - t0
     manifest["_resumed_shards"] = resumed
     return manifest
@@ -152,4 +140,4 @@ def _apply_limit(out: Path, shards: list[str], stats: list[dict], limit: int, se
         st["removed_by_limit"] = st.get("removed_by_limit", 0) + table.num_rows - kept.num_rows
         st["rows"] = kept.num_rows
         st["object_ids"] = [i for i in st["object_ids"] if i in keep]
-        (out / STATS_DIR / f"{shard}.json").write_text(json.dumps(st, sort_keys=True))
+        atomic_write_text(out / STATS_DIR / f"{shard}.json", json.dumps(st, sort_keys=True))
