@@ -150,3 +150,21 @@ def test_killed_run_resumes_to_the_uninterrupted_table(nuscenes_table, tiny_chec
     a, b = _table(ref), _table(out)
     assert list(a.object_id) == list(b.object_id) and list(a.iteration) == list(b.iteration)
     assert (a.psnr - b.psnr).abs().max() < 1e-9 and (a.trans_error_m - b.trans_error_m).abs().max() < 1e-9
+
+
+def test_camera_frame_detections_are_matched_by_image():
+    import numpy as np
+
+    from supnerf_bench.bench.detections import match_detections
+    from supnerf_bench.synth.detections_sim import camera_frame_detections
+
+    truth = [{"image": "training/image_2/000001.png", "kind": "car", "actor_id": 3, "wlh": [1.9, 4.5, 1.6],
+              "R_o2c": np.eye(3).ravel().tolist(), "T_o2c": [1.0, 1.0, 15.0]}]
+    dets = camera_frame_detections(truth, seed=0)
+    row = {"world_from_camera": None, "image_path": "training/image_2/000001.png", "frame_id": "000001",
+           "T_o2c": [1.0, 1.0, 15.0]}
+    (m,) = match_detections([row], dets)
+    d = dets["training/image_2/000001.png"][0]
+    np.testing.assert_allclose(m[1], d["translation"])
+    assert np.linalg.norm(m[1] - np.array([1.0, 1.0, 15.0])) < 2.0
+    assert match_detections([dict(row, image_path="other.png")], dets) == [None]

@@ -51,6 +51,9 @@ def test_synth_writes_three_trees_and_a_manifest(tmp_path, tiny_scale, monkeypat
     assert (out / "kitti" / "ImageSets" / "val.txt").exists()
     assert (out / "waymo" / tiny_scale.waymo_split / "camera_image").is_dir()
     assert list((out / "nuscenes" / "pred_instance" / "CAM_FRONT").glob("*.json"))
+    for name, frame in (("nuscenes", "global"), ("kitti", "camera"), ("waymo", "camera")):
+        det = json.loads((out / name / "detections" / "fcos3d_simulated.json").read_text())
+        assert det["meta"]["simulated"] is True and det["meta"]["frame"] == frame and det["results"]
     assert manifest["datasets"]["nuscenes"]["pred_instance_images"] > 0
     for name in ("nuscenes", "kitti", "waymo"):
         assert (out / name / "masks.jsonl").exists()

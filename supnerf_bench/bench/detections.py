@@ -38,13 +38,16 @@ def match_detections(
     out: list[tuple[np.ndarray, np.ndarray] | None] = []
     for r in rows:
         if r.get("world_from_camera") is None:
-            out.append(None)
-            continue
-        world_from_cam = np.asarray(r["world_from_camera"], dtype=np.float64).reshape(4, 4)
+            # Camera-frame detections (a monocular detector per image): keyed by the image.
+            world_from_cam = np.eye(4)
+            candidates = detections.get(r["image_path"], [])
+        else:
+            world_from_cam = np.asarray(r["world_from_camera"], dtype=np.float64).reshape(4, 4)
+            candidates = detections.get(r["frame_id"], [])
         cam_from_world = invert_transform(world_from_cam)
         true_centre = world_from_cam[:3, :3] @ np.asarray(r["T_o2c"]) + world_from_cam[:3, 3]
         best, best_d = None, max_distance
-        for det in detections.get(r["frame_id"], []):
+        for det in candidates:
             if det.get("detection_name") not in names:
                 continue
             d = float(np.linalg.norm(np.asarray(det["translation"]) - true_centre))

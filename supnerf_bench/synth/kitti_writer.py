@@ -63,6 +63,7 @@ from supnerf_bench.geometry import (
 )
 from supnerf_bench.masks import MaskRecord, encode_rle, write_masks_table
 from supnerf_bench.parallel import map_in_order
+from supnerf_bench.synth.detections_sim import camera_frame_detections, write_detections
 from supnerf_bench.synth.detector_sim import simulate_instance_masks
 from supnerf_bench.synth.render import cast_lidar, render_camera
 from supnerf_bench.synth.scales import SynthScale
@@ -380,8 +381,10 @@ def write_kitti(root: Path, seed: int, scale: SynthScale, workers: int = 1, prog
     with open(tmp, "w") as fh:
         fh.writelines(json.dumps(row, sort_keys=True) + "\n" for row in truth)
     os.replace(tmp, root / "synth_truth.jsonl")
+    det = write_detections(root / "detections" / "fcos3d_simulated.json", camera_frame_detections(truth, seed),
+                           frame="camera")
 
-    written = [root / "masks.jsonl", root / "synth_truth.jsonl"]
+    written = [root / "masks.jsonl", root / "synth_truth.jsonl", det]
     written += [root / "ImageSets" / f"{s}.txt" for s in ("train", "val")]
     for k in range(n):
         name = frame_name(k)

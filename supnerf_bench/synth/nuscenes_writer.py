@@ -35,6 +35,7 @@ from supnerf_bench.geometry import (
 )
 from supnerf_bench.masks import MaskRecord, encode_rle, write_masks_table
 from supnerf_bench.parallel import map_in_order
+from supnerf_bench.synth.detections_sim import detection_record, perturb_box, write_detections
 from supnerf_bench.synth.detector_sim import simulate_instance_masks
 from supnerf_bench.synth.render import cast_lidar, render_camera
 from supnerf_bench.synth.scales import SynthScale
@@ -372,13 +373,7 @@ def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, p
     write_masks_table(masks, root / "masks.jsonl")
     with open(root / "synth_truth.jsonl", "w") as fh:
         fh.writelines(json.dumps(row, sort_keys=True) + "\n" for row in truth)
-    det_path = root / "detections" / "fcos3d_simulated.json"
-    _write_json(det_path, {
-        "meta": {"use_camera": True, "use_lidar": False, "use_radar": False, "use_map": False,
-                 "use_external": False, "simulated": True,
-                 "description": "SIMULATED monocular 3D detections standing in for FCOS3D: ground-truth boxes "
-                                "with noise calibrated to FCOS3D's errors on nuScenes (about 10 deg, 0.85 m)."},
-        "results": detections})
+    det_path = write_detections(root / "detections" / "fcos3d_simulated.json", detections, frame="global")
     return {"dataset": "nuscenes", "version": version, "scenes": len(scale.nuscenes_scenes),
             "samples": len(jobs), "images": len(jobs) * len(CAMERAS),
             "annotations": len(tables["sample_annotation"]), "instances": len(tables["instance"]),
@@ -387,37 +382,15 @@ def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, p
 
 def _simulate_detection(seed: int, scene_name: str, k: int, actor, world_from_obj: np.ndarray,
                         world_from_ego: np.ndarray, seen: bool) -> dict | None:
-    """A noisy copy of a ground-truth box, as a monocular detector would give it.
-
-    Depth error grows with distance along the viewing ray; yaw error is about
-    7 degrees with rare 180-degree flips, giving mean errors near FCOS3D's
-    (about 10 degrees, 0.85 m) on nuScenes.
-    """
-    rng = np.random.default_rng([seed, int(make_token(scene_name)[:8], 16), k, actor.actor_id, 99])
-    u_miss, n_depth, n_lat, n_yaw, u_flip, n_size, u_score = rng.random(7)
-    if not seen or u_miss < 0.05:
+    """A noisy copy of a ground-truth box (:mod:`supnerf_bench.synth.detections_sim`), global frame."""
+    if not seen:
         return None
-    centre = world_from_obj[:3, 3]
-    ray = centre - world_from_ego[:3, 3]
-    ray[2] = 0.0
-    dist = float(np.linalg.norm(ray))
-    ray /= max(dist, 1e-6)
-    lateral = np.array([-ray[1], ray[0], 0.0])
-    gauss = rng.standard_normal(4)
-    offset = ray * gauss[0] * (0.2 + 0.035 * dist) + lateral * gauss[1] * 0.15
-    yaw = float(np.arctan2(world_from_obj[1, 0], world_from_obj[0, 0])) + np.radians(7.0) * gauss[2]
-    if u_flip < 0.025:
-        yaw += np.pi
-    size = actor.wlh * (1.0 + 0.04 * gauss[3])
-    name = {"car": "car", "truck": "truck", "pedestrian": "pedestrian"}[actor.kind]
-    return {
-        "translation": (centre + offset).tolist(), "size": size.tolist(),
-        "rotation": matrix_to_quaternion(rotation_about_z(yaw)).tolist(),
-        "velocity": actor.velocity()[:2].tolist(), "detection_name": name,
-        "detection_score": round(float(0.3 + 0.65 * u_score), 4),
-        "attribute_name": "vehicle.moving" if actor.speed > 0.1 and name != "pedestrian" else
-        ("vehicle.parked" if name != "pedestrian" else "pedestrian.standing"),
-    }
+    rng = np.random.default_rng([seed, int(make_token(scene_name)[:8], 16), k, actor.actor_id, 99])
+    noisy = perturb_box(world_from_obj[:3, 3], world_from_obj[:3, :3], actor.wlh, world_from_ego[:3, 3],
+                        np.array([0.0, 0.0, 1.0]), rng)
+    if noisy is None:
+        return None
+    return detection_record(*noisy, actor.kind, "", velocity=tuple(actor.velocity()[:2].tolist()))
 
 
 def _write_map_png(path: Path, seed: int, location: str) -> None:

@@ -64,6 +64,7 @@ from supnerf_bench.geometry import (
 )
 from supnerf_bench.masks import MaskRecord, encode_rle, write_masks_table
 from supnerf_bench.parallel import map_in_order
+from supnerf_bench.synth.detections_sim import camera_frame_detections, write_detections
 from supnerf_bench.synth.detector_sim import simulate_instance_masks
 from supnerf_bench.synth.render import CameraRender, cast_lidar, render_camera
 from supnerf_bench.synth.scales import SynthScale
@@ -736,6 +737,8 @@ def write_waymo(
             fh.write(json.dumps(row, sort_keys=True) + "\n")
     os.replace(tmp, truth_path)
     written.append(truth_path)
+    written.append(write_detections(root / "detections" / "fcos3d_simulated.json",
+                                    camera_frame_detections(truth, seed), frame="camera"))
     return {
         "dataset": "waymo",
         "split": scale.waymo_split,
