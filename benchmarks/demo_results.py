@@ -3,9 +3,9 @@
 Usage: python benchmarks/demo_results.py --world DIR --out DIR [--limit-nuscenes 40] [--limit-cross 30]
 
 DIR holds the mini synthetic world (``supbench synth --out DIR``). Curates nuScenes val, KITTI
-val and Waymo validation, then runs FF + 50 iterations for every method on nuScenes (autorf-fcos
-from the simulated detections) and autorf / supnerf on KITTI and Waymo (models trained on
-nuScenes-synth only: the cross-dataset test). Prints FF|20it|50it per metric.
+val and Waymo validation, then runs FF + 50 iterations of every method on each (autorf-fcos from
+each dataset's simulated detections; all models trained on nuScenes-synth only, so KITTI and
+Waymo are the cross-dataset test). Prints FF|20it|50it per metric.
 """
 
 from __future__ import annotations
@@ -31,26 +31,29 @@ def main() -> None:
     ap.add_argument("--limit-nuscenes", type=int, default=40)
     ap.add_argument("--limit-cross", type=int, default=30)
     ap.add_argument("--batch-size", type=int, default=10)
+    ap.add_argument("--datasets", default="nuscenes,kitti,waymo", help="subset to run (runs resume)")
     args = ap.parse_args()
+    chosen = args.datasets.split(",")
     world, out = Path(args.world), Path(args.out)
     tables = {}
     for ds, split in (("nuscenes", "val"), ("kitti", "val"), ("waymo", "validation")):
+        if ds not in chosen:
+            continue
         m = curate(ds, dataroot=world / ds, split=split, out=out / "tables" / f"{ds}-{split}", progress=False,
                    log=lambda _m: None)
         tables[ds] = m["_out"]
-    runs = [("nuscenes", m) for m in ("autorf", "autorf-fcos", "supnerf")]
-    runs += [(ds, m) for ds in ("kitti", "waymo") for m in ("autorf", "supnerf")]
+    runs = [(ds, m) for ds in chosen for m in ("autorf", "autorf-fcos", "supnerf")]
     results = {}
     for ds, method in runs:
         ckpt = CARD_DIR / f"{'autorf' if method.startswith('autorf') else method}-demo.pt"
         limit = args.limit_nuscenes if ds == "nuscenes" else args.limit_cross
-        dets = world / "nuscenes" / "detections" / "fcos3d_simulated.json" if method == "autorf-fcos" else None
+        dets = world / ds / "detections" / "fcos3d_simulated.json" if method == "autorf-fcos" else None
         run = run_benchmark(method, tables[ds], ckpt, out / "runs" / f"{ds}-{method}", iters=50, record=(0, 20, 50),
                             detections=dets, limit=limit, seed=0, batch_size=args.batch_size, progress=False,
                             log=print)
         results[(ds, method)] = run["summary"]
         print(ds, method, json.dumps(run["summary"].get(0, {})))
-    for ds in ("nuscenes", "kitti", "waymo"):
+    for ds in chosen:
         print(f"\n{ds} (FF|20it|50it)\n| method | PSNR | DE (m) | RE (deg) | TE (m) | PSNR-C | DE-C | s/object |")
         print("|---|---|---|---|---|---|---|---|")
         for (d, method), s in results.items():
