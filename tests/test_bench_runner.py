@@ -168,3 +168,19 @@ def test_camera_frame_detections_are_matched_by_image():
     np.testing.assert_allclose(m[1], d["translation"])
     assert np.linalg.norm(m[1] - np.array([1.0, 1.0, 15.0])) < 2.0
     assert match_detections([dict(row, image_path="other.png")], dets) == [None]
+
+
+def test_recorded_states_do_not_move_with_the_optimiser(nuscenes_table, tiny_checkpoint):
+    from supnerf_bench.bench.tto import feed_forward, optimise, random_initial_poses
+    from supnerf_bench.models.data import ObjectTable
+    from supnerf_bench.models.train import load_checkpoint
+
+    model, _ = load_checkpoint(tiny_checkpoint)
+    table = ObjectTable(nuscenes_table, input_size=model.cfg.encoder.input_size)
+    batch = table.batch([0, 1])
+    R0, T0 = random_initial_poses(batch, [table.rows[i]["object_id"] for i in (0, 1)], 0)
+    ff = feed_forward(model, batch, R0, T0)
+    seen = {}
+    optimise(model, table, batch, ff, 3, (0, 3), lambda k, st: seen.setdefault(k, st))
+    assert torch.equal(seen[0].T, ff.T) and torch.equal(seen[0].shape, ff.shape)
+    assert not torch.equal(seen[3].shape, ff.shape)

@@ -106,8 +106,9 @@ def optimise(
     opt = torch.optim.Adam(groups)
 
     def state() -> ObjectState:
-        return ObjectState(shape.detach(), texture.detach(), (axis_angle_to_matrix(omega) @ R_ff).detach(),
-                           T.detach())
+        # Copies: Adam updates the leaves in place, and a recorded state must not move with them.
+        return ObjectState(shape.detach().clone(), texture.detach().clone(),
+                           (axis_angle_to_matrix(omega) @ R_ff).detach(), T.detach().clone())
 
     if 0 in record:
         on_record(0, state())
