@@ -23,3 +23,6 @@ demo:
   loss: {w_occ: 0.1, w_pose: 0.01}
   train: {lr: 5.0e-4, batch_size: 16, steps: 1200, checkpoint_every: 100}
   test_time: {iters: 50, lr_code: 0.02, lr_pose: 0.01, record: [0, 20, 50]}
+# Demo checkpoint (models/supnerf-demo.pt): 1200 steps on nuScenes-synth train (2028 s on this CPU).
+# Its refiner has not left the basin where boxes move away (FF TE 11.1 m on nuScenes-synth val against
+# 5.6 m for the random pose): the pipeline runs end to end, the pose module needs longer training.
