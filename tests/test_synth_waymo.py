@@ -508,7 +508,7 @@ def test_output_is_byte_identical_across_runs_and_worker_counts(tmp_path: Path) 
     ww.write_waymo(tmp_path / "a", 11, scale, workers=1, cameras=cams, progress=False)
     ww.write_waymo(tmp_path / "b", 11, scale, workers=2, cameras=cams, progress=False)
     ha, hb = _hash_tree(tmp_path / "a"), _hash_tree(tmp_path / "b")
-    assert len(ha) == len(WRITTEN) + 2
+    assert len(ha) == len(WRITTEN) + 3  # components + masks, truth and simulated detections
     assert ha == hb
     # A different seed gives a different world.
     other = ww.plan_segments(12, scale, cams)[0].name
