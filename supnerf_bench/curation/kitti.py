@@ -24,6 +24,7 @@ from supnerf_bench.curation.recipe import Recipe
 from supnerf_bench.curation.views import (
     CurationError,
     ObjectView,
+    UnitResult,
     build_row,
     load_image_rgb,
     select_view,
@@ -190,23 +191,15 @@ def curate_unit(source: KittiSource, unit: str, on_error: str = "error") -> dict
     """
     first, last = _unit_range(unit)
     frames = [fid for fid in split_frame_ids(source) if first <= int(fid) <= last]
-    rows: list[dict] = []
-    removed: dict[str, int] = {}
-    skipped: list[str] = []
-    seen = 0
+    result = UnitResult()
     for frame_id in frames:
         try:
-            rows_f, removed_f, n_views = _curate_frame(source, frame_id, on_error, skipped)
+            rows_f, removed_f, n_views = _curate_frame(source, frame_id, on_error, result.skipped)
         except CurationError as exc:
-            if on_error != "skip":
-                raise
-            skipped.append(str(exc))
+            result.skip(exc, on_error)
             continue
-        seen += n_views
-        rows.extend(rows_f)
-        for k, v in removed_f.items():
-            removed[k] = removed.get(k, 0) + v
-    return {"rows": rows, "removed": removed, "skipped": skipped, "views": seen}
+        result.add(rows_f, removed_f, n_views)
+    return result.to_dict()
 
 
 def _curate_frame(source: KittiSource, frame_id: str, on_error: str,

@@ -12,6 +12,7 @@ from supnerf_bench.curation.recipe import Recipe
 from supnerf_bench.curation.views import (
     CurationError,
     ObjectView,
+    UnitResult,
     build_row,
     load_image_rgb,
     select_view,
@@ -105,10 +106,7 @@ def curate_scene(source: NuScenesSource, scene_name: str, on_error: str = "error
         daytime &= hour < recipe.daytime_max_log_hour
     if recipe.daytime_exclude_description:
         daytime &= recipe.daytime_exclude_description.lower() not in scene["description"].lower()
-    rows: list[dict] = []
-    removed: dict[str, int] = {}
-    skipped: list[str] = []
-    seen = 0
+    result = UnitResult()
     token = scene["first_sample_token"]
     while token:
         sample = nusc.get("sample", token)
@@ -125,26 +123,18 @@ def curate_scene(source: NuScenesSource, scene_name: str, on_error: str = "error
             if np.all(np.isfinite(values)):
                 good_anns.append(ann_token)
                 continue
-            err = CurationError(str(root / source.version / "sample_annotation.json"), ann_token,
-                                "pose is not finite (NaN or inf)")
-            if on_error != "skip":
-                raise err
-            skipped.append(str(err))
+            result.skip(CurationError(str(root / source.version / "sample_annotation.json"), ann_token,
+                                      "pose is not finite (NaN or inf)"), on_error)
         for channel in sorted(c for c in sample["data"] if c.startswith("CAM")):
             sd = nusc.get("sample_data", sample["data"][channel])
             try:
                 rows_cam, removed_cam, n_views, lidar_world = _curate_camera(
                     nusc, source, sample, sd, good_anns, daytime, lidar_path, world_from_lidar, lidar_world)
             except CurationError as exc:
-                if on_error != "skip":
-                    raise
-                skipped.append(str(exc))
+                result.skip(exc, on_error)
                 continue
-            seen += n_views
-            rows.extend(rows_cam)
-            for k, v in removed_cam.items():
-                removed[k] = removed.get(k, 0) + v
-    return {"rows": rows, "removed": removed, "skipped": skipped, "views": seen}
+            result.add(rows_cam, removed_cam, n_views)
+    return result.to_dict()
 
 
 def _curate_camera(nusc, source: NuScenesSource, sample: dict, sd: dict, anns: list[str], daytime: bool,

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -22,6 +22,31 @@ class CurationError(RuntimeError):
     def __init__(self, path: str, record: str, message: str) -> None:
         super().__init__(f"{path} [{record}]: {message}")
         self.path, self.record = path, record
+
+
+@dataclass
+class UnitResult:
+    """What curating one work unit (scene, frame range, segment) produced."""
+
+    rows: list[dict] = field(default_factory=list)
+    removed: dict[str, int] = field(default_factory=dict)
+    skipped: list[str] = field(default_factory=list)
+    views: int = 0
+
+    def add(self, rows: list[dict], removed: dict[str, int], views: int) -> None:
+        self.rows.extend(rows)
+        self.views += views
+        for rule, n in removed.items():
+            self.removed[rule] = self.removed.get(rule, 0) + n
+
+    def skip(self, exc: CurationError, on_error: str) -> None:
+        """Record a bad record under ``--on-error skip``; re-raise it otherwise."""
+        if on_error != "skip":
+            raise exc
+        self.skipped.append(str(exc))
+
+    def to_dict(self) -> dict:
+        return {"rows": self.rows, "removed": self.removed, "skipped": self.skipped, "views": self.views}
 
 
 @dataclass

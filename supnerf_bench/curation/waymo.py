@@ -24,6 +24,7 @@ from supnerf_bench.curation.views import (
     CurationError,
     ImageMasks,
     ObjectView,
+    UnitResult,
     build_row,
     select_view,
 )
@@ -214,19 +215,14 @@ def _curate_segment(source: WaymoSource, segment: str, on_error: str) -> dict:
         stats = _read(source, "stats", segment, columns=[_TS, _STATS + "time_of_day"])
         time_of_day = dict(zip(stats.column(_TS).to_pylist(), stats.column(_STATS + "time_of_day").to_pylist()))
 
-    rows: list[dict] = []
-    removed: dict[str, int] = {}
-    skipped: list[str] = []
-    seen = 0
+    result = UnitResult()
     boxes: dict[int, list[dict]] = {}
     for r in _read(source, "lidar_box", segment).to_pylist():
         values = [r[_BOX + k] for k in ("box.center.x", "box.center.y", "box.center.z",
                                         "box.size.x", "box.size.y", "box.size.z", "box.heading")]
         if not np.all(np.isfinite(np.asarray(values, dtype=np.float64))):
-            err = CurationError(box_path, f"{r[_TS]}/{r['key.laser_object_id']}", "box is not finite (NaN or inf)")
-            if on_error != "skip":
-                raise err
-            skipped.append(str(err))
+            result.skip(CurationError(box_path, f"{r[_TS]}/{r['key.laser_object_id']}",
+                                      "box is not finite (NaN or inf)"), on_error)
             continue
         boxes.setdefault(int(r[_TS]), []).append(r)
 
@@ -264,15 +260,10 @@ def _curate_segment(source: WaymoSource, segment: str, on_error: str) -> dict:
             cam_rows, cam_removed, n_views = _curate_image(
                 source, segment, ts, cam, cameras[cam], boxes.get(ts, []), daytime, load_lidar, load_image)
         except CurationError as exc:
-            if on_error != "skip":
-                raise
-            skipped.append(str(exc))
+            result.skip(exc, on_error)
             continue
-        seen += n_views
-        rows.extend(cam_rows)
-        for k, v in cam_removed.items():
-            removed[k] = removed.get(k, 0) + v
-    return {"rows": rows, "removed": removed, "skipped": skipped, "views": seen}
+        result.add(cam_rows, cam_removed, n_views)
+    return result.to_dict()
 
 
 def box_in_camera(corners_cam: np.ndarray, K: np.ndarray, hw: tuple[int, int]) -> tuple[bool, bool]:
