@@ -44,3 +44,18 @@ def nuscenes_table(nuscenes_root, tmp_path_factory) -> Path:
     curate("nuscenes", dataroot=nuscenes_root, split="all", out=out, workers=1, progress=False,
            log=lambda _m: None)
     return out
+
+
+def kill_after_first_file(cmd: list[str], folder: Path, pattern: str, timeout_s: float = 120.0) -> list[Path]:
+    """Start ``cmd``, SIGKILL it as soon as ``folder`` holds a file matching ``pattern``; return those files."""
+    import signal
+    import subprocess
+    import time
+
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + timeout_s
+    while time.time() < deadline and not list(folder.glob(pattern)):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    return list(folder.glob(pattern))

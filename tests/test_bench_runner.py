@@ -127,10 +127,9 @@ def test_cross_view_pairs_and_renders_are_written(nuscenes_table, tiny_checkpoin
 
 
 def test_killed_run_resumes_to_the_uninterrupted_table(nuscenes_table, tiny_checkpoint, tmp_path):
-    import signal
-    import subprocess
     import sys
-    import time
+
+    from .conftest import kill_after_first_file
 
     ref = tmp_path / "ref"
     _run(nuscenes_table, tiny_checkpoint, ref, batch_size=1)
@@ -138,13 +137,7 @@ def test_killed_run_resumes_to_the_uninterrupted_table(nuscenes_table, tiny_chec
     cmd = [sys.executable, "-m", "supnerf_bench.cli", "run", "--method", "supnerf", "--data", str(nuscenes_table),
            "--checkpoint", str(tiny_checkpoint), "--iters", "3", "--record", "0,2,3", "--limit", "5",
            "--batch-size", "1", "--out", str(out), "--quiet"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 120
-    while time.time() < deadline and not list((out / "results").glob("part-*.parquet")):
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    done = list((out / "results").glob("part-*.parquet"))
+    done = kill_after_first_file(cmd, out / "results", "part-*.parquet")
     assert 1 <= len(done) < 5 and not (out / "run.json").exists()
     _run(nuscenes_table, tiny_checkpoint, out, batch_size=1)
     a, b = _table(ref), _table(out)

@@ -4,10 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
-import signal
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +16,8 @@ from supnerf_bench.curation.api import curate
 from supnerf_bench.curation.inspect import read_object_table
 from supnerf_bench.curation.schema import OBJECT_SCHEMA
 from supnerf_bench.curation.views import CurationError
+
+from .conftest import kill_after_first_file
 
 
 def _curate(root: Path, out: Path, **kw) -> dict:
@@ -106,14 +105,8 @@ def test_killed_run_resumes_to_the_uninterrupted_table(curated, nuscenes_root, t
     target = tmp_path / "killed"
     cmd = [sys.executable, "-m", "supnerf_bench.cli", "curate", "nuscenes", "--dataroot", str(nuscenes_root),
            "--split", "all", "--out", str(target), "--workers", "1", "--quiet"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 120
-    while time.time() < deadline and not list((target / "data").glob("part-*.parquet")):
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    done = kill_after_first_file(cmd, target / "data", "part-*.parquet")
     assert not (target / "manifest.json").exists()
-    done = list((target / "data").glob("part-*.parquet"))
     assert 1 <= len(done) < len(m["shards"])
     resumed = _curate(nuscenes_root, target)
     assert resumed["_resumed_shards"] == len(done)

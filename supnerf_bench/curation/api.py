@@ -81,7 +81,7 @@ def curate(
     if dataset == "nuscenes":
         from supnerf_bench.curation import nuscenes as builder
 
-        version = version or _detect_nuscenes_version(dataroot, synthetic)
+        version = version or _detect_nuscenes_version(dataroot)
         source = builder.NuScenesSource(str(dataroot), version, split, recipe_obj, masks_index, box2d)
         units = builder.scene_units(source)
         nusc = builder.open_nuscenes(str(dataroot), version)
@@ -118,7 +118,7 @@ def curate(
     return manifest
 
 
-def _detect_nuscenes_version(dataroot: Path, synthetic: bool) -> str:
+def _detect_nuscenes_version(dataroot: Path) -> str:
     versions = sorted(p.name for p in dataroot.glob("v1.0-*") if p.is_dir())
     if not versions:
         raise CurationError(str(dataroot), "version", "no v1.0-* version folder in the dataroot")

@@ -10,6 +10,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from supnerf_bench import __version__
+from supnerf_bench.fileio import atomic_write_text
 from supnerf_bench.parallel import tune_worker_process
 from supnerf_bench.synth.scales import SynthScale, get_scale
 
@@ -93,8 +94,7 @@ def generate_world(
         os.replace(tmp, final)
         summary["datasets"][name] = info
         log(f"{name}: {_describe(info)} -> {final}")
-    with open(out / "synth_manifest.json", "w") as fh:
-        json.dump(summary, fh, indent=2, sort_keys=True)
+    atomic_write_text(out / "synth_manifest.json", json.dumps(summary, indent=2, sort_keys=True))
     return summary
 
 

@@ -15,13 +15,13 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from supnerf_bench.fileio import atomic_write_text
 from supnerf_bench.geometry import (
     box_corners,
     camera_rotation_from_yaw,
@@ -186,13 +186,6 @@ def _logfile(scene_index: int, night: bool, rng: np.random.Generator) -> tuple[s
     date = f"2018-{month:02d}-{day:02d}"
     tz = "+0800" if vehicle == "n015" else "-0400"
     return f"{vehicle}-{date}-{hour:02d}-{minute:02d}-{sec:02d}{tz}", date
-
-
-def _write_json(path: Path, obj: object) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as fh:
-        json.dump(obj, fh, indent=0, sort_keys=True)
-    os.replace(tmp, path)
 
 
 def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, progress: bool = True) -> dict:
@@ -369,7 +362,7 @@ def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, p
         tables["map"].append({"token": make_token(seed, "map", location), "log_tokens": log_tokens,
                               "category": "semantic_prior", "filename": filename})
     for name, rows in tables.items():
-        _write_json(root / version / f"{name}.json", rows)
+        atomic_write_text(root / version / f"{name}.json", json.dumps(rows, indent=0, sort_keys=True))
     write_masks_table(masks, root / "masks.jsonl")
     with open(root / "synth_truth.jsonl", "w") as fh:
         fh.writelines(json.dumps(row, sort_keys=True) + "\n" for row in truth)
