@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 DEMO_DIR ?= data/demo
 DEMO_OBJECTS ?= 20
 
-.PHONY: demo test lint format clean
+.PHONY: demo test lint format clean runtime gpu-check
 
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -25,6 +25,7 @@ demo: $(STAMP)
 		--out $(DEMO_DIR)/runs/autorf --quiet
 	$(BIN)/supbench run --method autorf-fcos --data $(DEMO_DIR)/curated/nuscenes-val --limit $(DEMO_OBJECTS) \
 		--detections $(DEMO_DIR)/nuscenes/detections/fcos3d_simulated.json --out $(DEMO_DIR)/runs/autorf-fcos --quiet
+	$(BIN)/supbench report --results $(DEMO_DIR)/runs/supnerf $(DEMO_DIR)/runs/autorf $(DEMO_DIR)/runs/autorf-fcos --out reports/demo
 
 test: $(STAMP)
 	$(BIN)/ruff check supnerf_bench tests
@@ -36,6 +37,13 @@ lint: $(STAMP)
 
 format: $(STAMP)
 	$(BIN)/ruff format supnerf_bench tests
+
+# Run-time table (benchmarks/runtime.py; the report's run-time table) and the one-command GPU check.
+runtime: $(STAMP)
+	$(BIN)/python benchmarks/runtime.py --out reports/runtime
+
+gpu-check: $(STAMP)
+	bash benchmarks/gpu_check.sh $(or $(OUT),reports/gpu-check)
 
 clean:
 	rm -rf $(VENV) $(DEMO_DIR)

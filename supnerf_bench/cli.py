@@ -123,8 +123,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         run = run_benchmark(args.method, data, checkpoint, args.out, iters=args.iters, record=record,
                             init=args.init, freeze_pose=args.freeze_pose, detections=args.detections,
                             pose_module=args.pose_module, refiner_iterations=args.refiner_iterations, limit=args.limit, seed=args.seed,
-                            device=args.device, batch_size=args.batch_size, progress=not args.quiet)
-    except (KeyError, ValueError, FileNotFoundError) as exc:
+                            device=args.device, batch_size=args.batch_size, progress=not args.quiet,
+                            sampling=args.sampling, min_weight=args.min_weight, precision=args.precision,
+                            engine=args.engine, workers=args.workers)
+    except (KeyError, ValueError, FileNotFoundError, RuntimeError) as exc:
         print(f"supbench run: error: {exc}", file=sys.stderr)
         return 2
     print(f"{'iteration':>9} {'objects':>7} {'PSNR':>7} {'DE (m)':>7} {'RE (deg)':>8} {'TE (m)':>7} "
@@ -134,6 +136,18 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"{k:>9} {m['objects']:>7} {m['psnr']:>7.2f} {m['depth_error']:>7.2f} {m['rot_error_deg']:>8.2f} "
               f"{m['trans_error_m']:>7.2f} {cross} {m['seconds']:>8.3f}")
     print(f"results -> {args.out}/results, {args.out}/run.json ({run['seconds']:.0f} s)")
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from supnerf_bench.report import ReportConfig, ReportError, write_report
+
+    try:
+        write_report(ReportConfig(results=args.results, out=args.out, formats=tuple(args.format.split(",")),
+                                  paper_reference=args.paper_reference == "on", runtime=args.runtime), log=print)
+    except (ReportError, FileNotFoundError, ValueError) as exc:
+        print(f"supbench report: error: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -211,6 +225,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.add_argument("--device", default="cpu")
     p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--sampling", choices=("sphere", "packed", "box"), default=None,
+                   help="samples through the decoder: sphere (the paper's protocol, default), packed (only those "
+                        "that can contribute, all objects in one pass), box (packed, inside the box only)")
+    p.add_argument("--min-weight", type=float, default=None,
+                   help="packed/box: skip samples whose compositing weight is below this (e.g. 1e-4)")
+    p.add_argument("--precision", choices=("float32", "bfloat16"), default=None, help="decoder precision")
+    p.add_argument("--engine", choices=("local", "ray"), default="local",
+                   help="local (this process) or ray (batches as Ray tasks; same results table)")
+    p.add_argument("--workers", type=int, default=None, help="--engine ray: CPUs of the local Ray instance")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_run)
 
@@ -219,6 +242,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--object", default=None, help="object_id to draw")
     p.add_argument("--png", default=None, help="where to draw it")
     p.set_defaults(func=_cmd_inspect)
+
+    p = sub.add_parser("report", help="the paper's tables, plots and published numbers from `run` result folders")
+    p.add_argument("--results", nargs="+", action="extend", default=[], metavar="DIR",
+                   help="result folders of `supbench run --out` (any number, methods x datasets)")
+    p.add_argument("--out", required=True, help="report folder (index.html, README.md, tables/, plots/)")
+    p.add_argument("--format", default="md,tex,csv,html", help="comma-separated subset of md,tex,csv,html")
+    p.add_argument("--paper-reference", choices=("on", "off"), default="on",
+                   help="rows with the paper's published numbers (default on)")
+    p.add_argument("--runtime", default=None, metavar="FILE",
+                   help="run-time CSV of benchmarks/runtime.py (default: timings from the results)")
+    p.set_defaults(func=_cmd_report)
     return parser
 
 

@@ -177,3 +177,59 @@ def test_recorded_states_do_not_move_with_the_optimiser(nuscenes_table, tiny_che
     optimise(model, table, batch, ff, 3, (0, 3), lambda k, st: seen.setdefault(k, st))
     assert torch.equal(seen[0].T, ff.T) and torch.equal(seen[0].shape, ff.shape)
     assert not torch.equal(seen[3].shape, ff.shape)
+
+
+@pytest.mark.parametrize("sampling", ["sphere", "packed"])
+def test_batched_optimisation_matches_one_object_at_a_time(nuscenes_table, tiny_checkpoint, sampling):
+    from supnerf_bench.bench.tto import feed_forward, optimise, random_initial_poses
+    from supnerf_bench.models.data import ObjectTable
+    from supnerf_bench.models.train import load_checkpoint
+
+    model, _ = load_checkpoint(tiny_checkpoint)
+    model.eval()
+    model.cfg.render.sampling = sampling
+    table = ObjectTable(nuscenes_table, input_size=model.cfg.encoder.input_size)
+    rows = [0, 3, 5, 8, 11]
+
+    def run(indices):
+        batch = table.batch(indices)
+        R0, T0 = random_initial_poses(batch, [table.rows[i]["object_id"] for i in indices], 0)
+        return optimise(model, table, batch, feed_forward(model, batch, R0, T0), 4, (), lambda k, s: None)
+
+    together = run(rows)
+    for b, i in enumerate(rows):
+        alone = run([i])
+        for name in ("shape", "texture", "R", "T"):
+            assert torch.allclose(getattr(together, name)[b], getattr(alone, name)[0], atol=1e-4), (name, i)
+
+
+def test_packed_sampling_gives_the_sphere_protocol_metrics(nuscenes_table, tiny_checkpoint, tmp_path):
+    _run(nuscenes_table, tiny_checkpoint, tmp_path / "sphere", batch_size=1)
+    _run(nuscenes_table, tiny_checkpoint, tmp_path / "packed", batch_size=5, sampling="packed")
+    a, b = _table(tmp_path / "sphere"), _table(tmp_path / "packed")
+    assert list(a.object_id) == list(b.object_id)
+    for col in ("psnr", "rot_error_deg", "trans_error_m", "depth_error_sum"):
+        assert (a[col] - b[col]).abs().max() < 1e-3, col
+    run = __import__("json").loads((tmp_path / "packed" / "run.json").read_text())
+    assert run["sampling"] == "packed" and run["engine"] == "local"
+
+
+def test_ray_engine_writes_the_local_engine_table(nuscenes_table, tiny_checkpoint, tmp_path):
+    ray = pytest.importorskip("ray")
+    _run(nuscenes_table, tiny_checkpoint, tmp_path / "local", batch_size=2)
+    # Ray 2.x has no local mode: one local worker process (one CPU, one torch thread, as this process).
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+    try:
+        run = _run(nuscenes_table, tiny_checkpoint, tmp_path / "ray", batch_size=2, engine="ray")
+    finally:
+        ray.shutdown()
+    a, b = _table(tmp_path / "local"), _table(tmp_path / "ray")
+    assert run["engine"] == "ray" and len(a) == 15
+    assert sorted(p.name for p in (tmp_path / "local" / "results").glob("*.parquet")) == sorted(
+        p.name for p in (tmp_path / "ray" / "results").glob("*.parquet"))
+    for col in ("method", "object_id", "instance_id", "iteration", "depth_points", "init_matched"):
+        assert list(a[col]) == list(b[col]), col
+    for col in ("psnr", "depth_error_sum", "rot_error_deg", "trans_error_m"):
+        assert (a[col] - b[col]).abs().max() < 1e-6, col
+    for col in ("R_o2c", "T_o2c", "shape_code", "texture_code"):
+        assert max(abs(x - y) for u, v in zip(a[col], b[col]) for x, y in zip(u, v)) < 1e-5, col

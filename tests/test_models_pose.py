@@ -19,6 +19,7 @@ from supnerf_bench.models.pose_ops import (
     matrix_to_axis_angle,
     normalised_box_code,
     o2c_to_c2o,
+    pose_with_parts,
     project_box_corners,
     sample_initial_pose,
 )
@@ -186,6 +187,36 @@ def test_apply_pose_update_hand_computed() -> None:
     torch.testing.assert_close(R_new[0], expected)
     torch.testing.assert_close(geodesic_angle_deg(R_new, R), torch.tensor([90.0], dtype=F64))
     torch.testing.assert_close(T_new, T)
+
+
+def test_depth_ratio_is_clamped_so_the_box_stays_in_front() -> None:
+    K = torch.tensor([[[100.0, 0.0, 50.0], [0.0, 100.0, 50.0], [0.0, 0.0, 1.0]]], dtype=F64)
+    T = torch.tensor([[0.0, 0.0, 10.0]], dtype=F64)
+    roi = torch.tensor([[30.0, 30.0, 70.0, 70.0]], dtype=F64)
+    R = torch.eye(3, dtype=F64)[None]
+    for d5, z in ((-3.0, 2.0), (-0.5, 5.0), (10.0, 50.0)):  # ratios -2 -> 0.2, 0.5, 11 -> 5
+        _, T_new = apply_pose_update(R, T, K, roi, torch.tensor([[0.0, 0.0, 0.0, 0.0, 0.0, d5]], dtype=F64))
+        torch.testing.assert_close(T_new, torch.tensor([[0.0, 0.0, z]], dtype=F64))
+
+
+def test_disentangled_poses_take_one_group_each_from_the_prediction() -> None:
+    K = torch.tensor([[[100.0, 0.0, 50.0], [0.0, 100.0, 50.0], [0.0, 0.0, 1.0]]], dtype=F64)
+    R_true = torch.eye(3, dtype=F64)[None]
+    T_true = torch.tensor([[0.0, 0.0, 10.0]], dtype=F64)
+    R = torch.from_numpy(geometry.rotation_about_y(0.3))[None]
+    T = torch.tensor([[1.0, 2.0, 20.0]], dtype=F64, requires_grad=True)
+    (R_a, T_a), (R_b, T_b), (R_c, T_c) = pose_with_parts(R, T, R_true, T_true, K)
+    # Rotation part: the predicted rotation at the true centre.
+    torch.testing.assert_close(R_a, R)
+    torch.testing.assert_close(T_a, T_true)
+    # Centre part: T projects to (55, 60); back at the true depth 10 that is (0.5, 1, 10).
+    torch.testing.assert_close(R_b, R_true)
+    torch.testing.assert_close(T_b, torch.tensor([[0.5, 1.0, 10.0]], dtype=F64))
+    # Depth part: the true (u, v) = (50, 50) at the predicted depth 20.
+    torch.testing.assert_close(T_c, torch.tensor([[0.0, 0.0, 20.0]], dtype=F64))
+    # The depth part moves Z only: no gradient reaches the predicted x and y.
+    T_c.sum().backward()
+    torch.testing.assert_close(T.grad, torch.tensor([[0.0, 0.0, 1.0]], dtype=F64))
 
 
 def test_sample_initial_pose_at_test_time() -> None:

@@ -12,6 +12,7 @@ import os
 import platform
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +30,7 @@ from supnerf_bench.bench.metrics import (
 from supnerf_bench.bench.tto import ObjectState, feed_forward, grid_targets, optimise, random_initial_poses
 from supnerf_bench.fileio import atomic_write_text, sha256_file
 from supnerf_bench.models.data import ObjectBatch, ObjectTable
+from supnerf_bench.models.methods import SAMPLING_MODES
 from supnerf_bench.models.model import ObjectReconstructor
 from supnerf_bench.models.train import load_checkpoint
 
@@ -83,6 +85,143 @@ def evaluate_state(model: ObjectReconstructor, table: ObjectTable, batch: Object
     }
 
 
+@dataclass(frozen=True)
+class RunSpec:
+    """Everything that decides a run's per-object results (picklable and hashable, for Ray workers)."""
+
+    method: str
+    data: str
+    checkpoint: str
+    iters: int | None = None
+    record: tuple[int, ...] | None = None
+    init: str | None = None
+    freeze_pose: bool = False
+    detections: str | None = None
+    pose_module: str | None = None
+    refiner_iterations: int | None = None
+    seed: int = 0
+    device: str = "cpu"
+    sampling: str | None = None
+    min_weight: float | None = None
+    precision: str | None = None
+
+
+@dataclass
+class RunContext:
+    """A loaded run: the model set up for the spec, the object table, detections, resolved settings."""
+
+    spec: RunSpec
+    model: ObjectReconstructor
+    table: ObjectTable
+    dets: dict | None
+    iters: int
+    record: tuple[int, ...]
+    init: str
+
+
+def prepare_run(spec: RunSpec) -> RunContext:
+    """Load the checkpoint and the table of ``spec``, apply its test-time ablations, check its settings."""
+    model, ckpt = load_checkpoint(spec.checkpoint, spec.device)
+    method = spec.method
+    # autorf and autorf-fcos are one network: they differ only in the initial pose.
+    family = {"autorf-fcos": "autorf"}
+    if family.get(ckpt["method"], ckpt["method"]) != family.get(method, method):
+        raise ValueError(f"{spec.checkpoint} holds a {ckpt['method']!r} model, not {method!r}")
+    if method == "autorf-fcos":
+        model.cfg.init = "detections"
+    model.eval()
+    cfg = model.cfg
+    if spec.sampling is not None:
+        if spec.sampling not in SAMPLING_MODES:
+            raise ValueError(f"--sampling {spec.sampling!r}: one of {', '.join(SAMPLING_MODES)}")
+        cfg.render.sampling = spec.sampling
+    if spec.min_weight is not None:
+        cfg.render.min_weight = float(spec.min_weight)
+    if spec.precision is not None:
+        if spec.precision not in ("float32", "bfloat16"):
+            raise ValueError(f"--precision {spec.precision!r}: float32 or bfloat16")
+        cfg.render.precision = spec.precision
+    # Ablations at test time: PnP on the trained corner head instead of the refiner, or a
+    # different number of refiner iterations.
+    if spec.pose_module == "pnp":
+        if model.encoder.corner_head is None:
+            raise ValueError(f"{spec.checkpoint}: --pose-module pnp needs a model with a corner head")
+        model.refiner, model.direct_pose, cfg.pose_module = None, None, "pnp"
+    elif spec.pose_module not in (None, cfg.pose_module):
+        raise ValueError(f"--pose-module {spec.pose_module!r} at test time: only 'pnp' can replace a trained module")
+    if spec.refiner_iterations is not None:
+        if model.refiner is None:
+            raise ValueError("--refiner-iterations needs a model with a refiner")
+        model.refiner.config.iterations = spec.refiner_iterations
+    iters = cfg.test_time.iters if spec.iters is None else spec.iters
+    record = tuple(sorted(set(spec.record if spec.record is not None else cfg.test_time.record)))
+    record = tuple(k for k in record if k <= iters)
+    init = spec.init or cfg.init
+    if init not in ("random", "gt", "detections"):
+        raise ValueError(f"--init {init!r}: choose random, detections or gt")
+    dets = None
+    if init == "detections":
+        from supnerf_bench.bench.detections import load_detections
+
+        if spec.detections is None:
+            raise ValueError("--init detections needs --detections FILE (a nuScenes detection-results JSON)")
+        dets = load_detections(spec.detections)
+    table = ObjectTable(spec.data, input_size=cfg.encoder.input_size)
+    return RunContext(spec, model, table, dets, iters, record, init)
+
+
+def evaluate_chunk(ctx: RunContext, chunk: list[int], render_ids: frozenset[str] = frozenset()) -> tuple[list, list]:
+    """FF and test-time optimisation of the table rows ``chunk`` as one batch.
+
+    Returns the result rows (``RESULTS_SCHEMA``) and the renders ``(row, iteration, rgb, depth)`` of the
+    objects in ``render_ids`` at FF and at the last recorded iteration. The same code runs in the
+    local engine and in every Ray task, so both give the same table.
+    """
+    model, table, spec = ctx.model, ctx.table, ctx.spec
+    rows = [table.rows[i] for i in chunk]
+    ids = [r["object_id"] for r in rows]
+    batch = table.batch(chunk).to(spec.device)
+    t0 = time.perf_counter()
+    R0, T0 = random_initial_poses(batch, ids, spec.seed)
+    matched = [True] * len(rows)
+    if ctx.init == "gt":
+        R0, T0 = batch.R_o2c, batch.T_o2c
+    elif ctx.init == "detections":
+        from supnerf_bench.bench.detections import match_detections
+
+        # Unmatched objects keep the random pose; they are counted in run.json.
+        for b, m in enumerate(match_detections(rows, ctx.dets)):
+            matched[b] = m is not None
+            if m is not None:
+                R0[b] = torch.as_tensor(m[0], dtype=R0.dtype)
+                T0[b] = torch.as_tensor(m[1], dtype=T0.dtype)
+    ff = feed_forward(model, batch, R0, T0)
+    targets = grid_targets(model, table, batch)
+    recorded: dict[int, tuple[dict, float]] = {}
+
+    def on_record(k: int, state: ObjectState) -> None:
+        recorded[k] = (evaluate_state(model, table, batch, state, targets), time.perf_counter() - t0)
+
+    optimise(model, table, batch, ff, ctx.iters, ctx.record, on_record, optimise_pose=not spec.freeze_pose)
+    out_rows, renders = [], []
+    for k, (m, secs) in sorted(recorded.items()):
+        for b, r in enumerate(rows):
+            n = int(m["depth_points"][b])
+            out_rows.append({
+                "method": spec.method, "dataset": r["dataset"], "split": r["split"], "object_id": r["object_id"],
+                "instance_id": r["instance_id"], "iteration": k, "psnr": float(m["psnr"][b]),
+                "depth_error": float(m["depth_error_sum"][b] / n) if n else float("nan"),
+                "depth_error_sum": float(m["depth_error_sum"][b]), "depth_points": n,
+                "rot_error_deg": float(m["rot_error_deg"][b]), "trans_error_m": float(m["trans_error_m"][b]),
+                "R_o2c": m["R"][b].astype(float).tolist(), "T_o2c": m["T"][b].astype(float).tolist(),
+                "seconds": secs / len(rows), "init_matched": matched[b],
+                "shape_code": m["shape"][b].tolist(), "texture_code": m["texture"][b].tolist(),
+            })
+            if (k == 0 or k == max(recorded)) and r["object_id"] in render_ids:
+                renders.append((r, k, m["render_rgb"][b], m["render_depth"][b]))
+    return out_rows, renders
+
+
 def run_benchmark(
     method: str,
     data: str | Path,
@@ -101,102 +240,56 @@ def run_benchmark(
     batch_size: int = 8,
     progress: bool = True,
     log: Callable[[str], None] = print,
+    sampling: str | None = None,
+    min_weight: float | None = None,
+    precision: str | None = None,
+    engine: str = "local",
+    workers: int | None = None,
 ) -> dict:
-    """Evaluate a checkpoint on an object table; returns the summary (also in ``run.json``)."""
+    """Evaluate a checkpoint on an object table; returns the summary (also in ``run.json``).
+
+    ``engine="ray"`` shards the batches over Ray tasks (``workers`` CPUs for a local Ray
+    instance; one GPU per task with ``device="cuda"``); the driver writes the same parts, so
+    the results table is the one the local engine writes. ``sampling`` overrides the
+    checkpoint's ``render.sampling`` (``sphere``, the paper's protocol; ``packed``; ``box``), and
+    ``min_weight`` and ``precision`` its other render settings (see ``RenderConfig``).
+    """
+    if engine not in ("local", "ray"):
+        raise ValueError(f"--engine {engine!r}: local or ray")
     out = Path(out)
     (out / "results").mkdir(parents=True, exist_ok=True)
-    model, ckpt = load_checkpoint(checkpoint, device)
-    # autorf and autorf-fcos are one network: they differ only in the initial pose.
-    family = {"autorf-fcos": "autorf"}
-    if family.get(ckpt["method"], ckpt["method"]) != family.get(method, method):
-        raise ValueError(f"{checkpoint} holds a {ckpt['method']!r} model, not {method!r}")
-    if method == "autorf-fcos":
-        model.cfg.init = "detections"
-    model.eval()
-    cfg = model.cfg
-    # Ablations at test time: PnP on the trained corner head instead of the refiner, or a
-    # different number of refiner iterations.
-    if pose_module == "pnp":
-        if model.encoder.corner_head is None:
-            raise ValueError(f"{checkpoint}: --pose-module pnp needs a model with a corner head")
-        model.refiner, model.direct_pose, cfg.pose_module = None, None, "pnp"
-    elif pose_module not in (None, cfg.pose_module):
-        raise ValueError(f"--pose-module {pose_module!r} at test time: only 'pnp' can replace a trained module")
-    if refiner_iterations is not None:
-        if model.refiner is None:
-            raise ValueError("--refiner-iterations needs a model with a refiner")
-        model.refiner.config.iterations = refiner_iterations
-    iters = cfg.test_time.iters if iters is None else iters
-    record = tuple(sorted(set(record if record is not None else cfg.test_time.record)))
-    record = tuple(k for k in record if k <= iters)
-    init = init or cfg.init
-    if init not in ("random", "gt", "detections"):
-        raise ValueError(f"--init {init!r}: choose random, detections or gt")
-    dets = None
-    if init == "detections":
-        from supnerf_bench.bench.detections import load_detections
-
-        if detections is None:
-            raise ValueError("--init detections needs --detections FILE (a nuScenes detection-results JSON)")
-        dets = load_detections(detections)
-    table = ObjectTable(data, input_size=cfg.encoder.input_size)
+    spec = RunSpec(method=method, data=str(data), checkpoint=str(checkpoint), iters=iters,
+                   record=None if record is None else tuple(record), init=init, freeze_pose=freeze_pose,
+                   detections=None if detections is None else str(detections), pose_module=pose_module,
+                   refiner_iterations=refiner_iterations, seed=seed, device=device, sampling=sampling,
+                   min_weight=min_weight, precision=precision)
+    ctx = prepare_run(spec)
+    model, table, cfg, iters, record, init = ctx.model, ctx.table, ctx.model.cfg, ctx.iters, ctx.record, ctx.init
     indices = np.arange(len(table))
     if limit is not None and limit < len(indices):
         indices = np.sort(np.random.default_rng(seed).choice(indices, size=limit, replace=False))
-    table_position = {table.rows[int(i)]["object_id"]: n for n, i in enumerate(indices)}
+    render_ids = frozenset(table.rows[int(i)]["object_id"] for i in indices[:RENDERED_OBJECTS])
     done: set[str] = set()
     for part in sorted((out / "results").glob("part-*.parquet")):
         done |= set(pq.read_table(part, columns=["object_id"]).column("object_id").to_pylist())
     todo = [int(i) for i in indices if table.rows[int(i)]["object_id"] not in done]
     log(f"run {method} on {len(indices)} objects of {data} ({len(indices) - len(todo)} already done), "
-        f"FF + {iters} iterations, init {init}, device {device}")
+        f"FF + {iters} iterations, init {init}, device {device}, sampling {cfg.render.sampling} "
+        f"(min_weight {cfg.render.min_weight}, {cfg.render.precision}), engine {engine}")
     t_start = time.perf_counter()
     from tqdm import tqdm
 
+    chunks = [todo[start : start + batch_size] for start in range(0, len(todo), batch_size)]
+    if engine == "ray":
+        from supnerf_bench.bench.ray_engine import evaluate_chunks_on_ray
+
+        results = evaluate_chunks_on_ray(spec, chunks, render_ids, workers=workers)
+    else:
+        results = (evaluate_chunk(ctx, chunk, render_ids) for chunk in chunks)
     bar = tqdm(total=len(todo), desc=f"run {method}", disable=not progress)
-    for start in range(0, len(todo), batch_size):
-        chunk = todo[start : start + batch_size]
-        rows = [table.rows[i] for i in chunk]
-        ids = [r["object_id"] for r in rows]
-        batch = table.batch(chunk).to(device)
-        t0 = time.perf_counter()
-        R0, T0 = random_initial_poses(batch, ids, seed)
-        matched = [True] * len(rows)
-        if init == "gt":
-            R0, T0 = batch.R_o2c, batch.T_o2c
-        elif init == "detections":
-            from supnerf_bench.bench.detections import match_detections
-
-            # Unmatched objects keep the random pose; they are counted in run.json.
-            for b, m in enumerate(match_detections(rows, dets)):
-                matched[b] = m is not None
-                if m is not None:
-                    R0[b] = torch.as_tensor(m[0], dtype=R0.dtype)
-                    T0[b] = torch.as_tensor(m[1], dtype=T0.dtype)
-        ff = feed_forward(model, batch, R0, T0)
-        targets = grid_targets(model, table, batch)
-        recorded: dict[int, tuple[dict, float]] = {}
-
-        def on_record(k: int, state: ObjectState) -> None:
-            recorded[k] = (evaluate_state(model, table, batch, state, targets), time.perf_counter() - t0)
-
-        optimise(model, table, batch, ff, iters, record, on_record, optimise_pose=not freeze_pose)
-        out_rows = []
-        for k, (m, secs) in sorted(recorded.items()):
-            for b, r in enumerate(rows):
-                n = int(m["depth_points"][b])
-                out_rows.append({
-                    "method": method, "dataset": r["dataset"], "split": r["split"], "object_id": r["object_id"],
-                    "instance_id": r["instance_id"], "iteration": k, "psnr": float(m["psnr"][b]),
-                    "depth_error": float(m["depth_error_sum"][b] / n) if n else float("nan"),
-                    "depth_error_sum": float(m["depth_error_sum"][b]), "depth_points": n,
-                    "rot_error_deg": float(m["rot_error_deg"][b]), "trans_error_m": float(m["trans_error_m"][b]),
-                    "R_o2c": m["R"][b].astype(float).tolist(), "T_o2c": m["T"][b].astype(float).tolist(),
-                    "seconds": secs / len(rows), "init_matched": matched[b],
-                    "shape_code": m["shape"][b].tolist(), "texture_code": m["texture"][b].tolist(),
-                })
-                if (k == 0 or k == max(recorded)) and table_position[r["object_id"]] < RENDERED_OBJECTS:
-                    save_render(out / "renders", r, k, m["render_rgb"][b], m["render_depth"][b], cfg.render.grid)
+    for chunk, (out_rows, renders) in zip(chunks, results):
+        for r, k, rgb, depth in renders:
+            save_render(out / "renders", r, k, rgb, depth, cfg.render.grid)
         part = out / "results" / f"part-{chunk[0]:06d}.parquet"
         tmp = part.with_name("." + part.name + ".tmp")
         pq.write_table(pa.Table.from_pylist(out_rows, schema=RESULTS_SCHEMA), tmp)
@@ -214,9 +307,10 @@ def run_benchmark(
         "iters": iters, "record": list(record), "init": init, "detections": str(detections) if detections else None,
         "pose_module": cfg.pose_module, "refiner_iterations": model.refiner.config.iterations if model.refiner else None,
         "unmatched_objects": unmatched_count(out) if init == "detections" else 0, "freeze_pose": freeze_pose, "seed": seed,
-        "limit": limit, "device": device, "batch_size": batch_size, "toolkit_version": __version__,
-        "torch": torch.__version__, "python": platform.python_version(), "summary": summary,
-        "seconds": time.perf_counter() - t_start}
+        "limit": limit, "device": device, "batch_size": batch_size, "sampling": cfg.render.sampling,
+        "min_weight": cfg.render.min_weight, "precision": cfg.render.precision, "engine": engine,
+        "toolkit_version": __version__, "torch": torch.__version__, "python": platform.python_version(),
+        "summary": summary, "seconds": time.perf_counter() - t_start}
     atomic_write_text(out / "run.json", json.dumps(run, indent=2))
     return run
 

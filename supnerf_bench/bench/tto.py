@@ -66,10 +66,15 @@ def grid_targets(model: ObjectReconstructor, table: ObjectTable, batch: ObjectBa
     return uv.to(dev), rgb.to(dev), occ.to(dev), fg.to(dev)
 
 
-def per_object_loss(out: dict, rgb: torch.Tensor, occ: torch.Tensor, fg: torch.Tensor, w_occ: float) -> torch.Tensor:
-    """``[B]`` RGB (foreground and background, not unknown) + ``w_occ`` occupancy loss."""
+def per_object_loss(out: dict, rgb: torch.Tensor, occ: torch.Tensor, fg: torch.Tensor, w_occ: float,
+                    n: torch.Tensor | None = None) -> torch.Tensor:
+    """``[B]`` RGB (foreground and background, not unknown) + ``w_occ`` occupancy loss.
+
+    ``n [B]``: the number of known rays the means divide by (default: those given); the losses of
+    chunks of an object's rays, each divided by the object's total, add up to its loss.
+    """
     known = (occ != 2).float()
-    n = known.sum(-1).clamp(min=1.0)
+    n = known.sum(-1).clamp(min=1.0) if n is None else n
     l_rgb = (((out["rgb"] - rgb) ** 2).sum(-1) * known).sum(-1) / n
     l_occ = (((out["occupancy"] - fg.float()) ** 2) * known).sum(-1) / n
     return l_rgb + w_occ * l_occ
@@ -84,17 +89,30 @@ def optimise(
     record: tuple[int, ...],
     on_record: Callable[[int, ObjectState], None],
     optimise_pose: bool = True,
+    max_points: int | None = None,
 ) -> ObjectState:
     """Optimise codes and the O2C pose for ``iters`` iterations, calling ``on_record(k, state)``
     at every ``k`` in ``record`` (``k = 0`` is the feed-forward state).
 
     The rotation is ``exp(omega) @ R_ff`` with ``omega [B, 3]`` starting at zero: an update in
     the object-to-camera frame, which the paper's appendix finds to work where C2O fails.
+
+    All ``B`` objects are one tensor each (codes ``[B, C]``, pose ``[B, 3]``) and one render per
+    iteration; the summed loss and Adam's elementwise update make each object's trajectory the
+    one it follows alone (up to floating-point summation order). ``max_points`` (default
+    ``test_time.max_points``; 0: no limit) bounds the samples of one render: the rays are then
+    rendered in chunks whose gradients add up to the full one before Adam's step, so memory no
+    longer grows with ``B`` and the result is the same.
     """
     cfg = model.cfg
     for p in model.parameters():
         p.requires_grad_(False)
     uv, rgb, occ, fg = grid_targets(model, table, batch)
+    known = occ != 2
+    n_known = known.float().sum(-1).clamp(min=1.0)
+    budget = cfg.test_time.max_points if max_points is None else max_points
+    n_rays = uv.shape[1]
+    step = n_rays if not budget else max(1, min(n_rays, budget // max(1, uv.shape[0] * cfg.render.samples)))
     shape = start.shape.detach().clone().requires_grad_(True)
     texture = start.texture.detach().clone().requires_grad_(True)
     omega = torch.zeros_like(start.T, requires_grad=optimise_pose)
@@ -113,11 +131,14 @@ def optimise(
     if 0 in record:
         on_record(0, state())
     for k in range(1, iters + 1):
-        R = axis_angle_to_matrix(omega) @ R_ff
-        out = model.render_rays(shape, texture, R, T, batch.K, uv, batch.wlh)
-        loss = per_object_loss(out, rgb, occ, fg, cfg.loss.w_occ).sum()
         opt.zero_grad(set_to_none=True)
-        loss.backward()
+        for r0 in range(0, n_rays, step):
+            rays = slice(r0, r0 + step)
+            R = axis_angle_to_matrix(omega) @ R_ff
+            # Rays of unknown label carry no loss: the packed samplings leave them out (sphere ignores the mask).
+            out = model.render_rays(shape, texture, R, T, batch.K, uv[:, rays], batch.wlh, ray_mask=known[:, rays])
+            loss = per_object_loss(out, rgb[:, rays], occ[:, rays], fg[:, rays], cfg.loss.w_occ, n_known).sum()
+            loss.backward()
         opt.step()
         if k in record:
             on_record(k, state())

@@ -12,8 +12,9 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 
-def run_on_ray(fn: Callable[[Any], Any], items: list[Any], num_cpus: int | None = None) -> Iterator[Any]:
-    """Yield ``fn(item)`` for each item, in input order, computed by Ray tasks."""
+def run_on_ray(fn: Callable[[Any], Any], items: list[Any], num_cpus: int | None = None,
+               num_gpus_per_task: float = 0.0) -> Iterator[Any]:
+    """Yield ``fn(item)`` for each item, in input order, computed by Ray tasks (GPU tasks if asked)."""
     try:
         import ray
     except ImportError as exc:
@@ -25,7 +26,7 @@ def run_on_ray(fn: Callable[[Any], Any], items: list[Any], num_cpus: int | None 
                  log_to_driver=False)
         started = True
     try:
-        remote = ray.remote(fn)
+        remote = ray.remote(num_gpus=num_gpus_per_task)(fn) if num_gpus_per_task else ray.remote(fn)
         refs = [remote.remote(item) for item in items]
         for ref in refs:
             yield ray.get(ref)

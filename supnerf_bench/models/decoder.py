@@ -80,9 +80,16 @@ class _CodeBlock(nn.Module):
             layers += [nn.Linear(width, width), nn.ReLU()]
         self.mlp = nn.Sequential(*layers)
 
-    def forward(self, y: Tensor, code: Tensor) -> Tensor:
-        """``y [B, P, W]``, ``code [B, 1, C]`` (broadcast over points) -> ``[B, P, W]``."""
-        return self.mlp(y + self.inject(code))
+    def forward(self, y: Tensor, code: Tensor, index: Tensor | None = None) -> Tensor:
+        """``y [B, P, W]``, ``code [B, 1, C]`` (broadcast over points) -> ``[B, P, W]``.
+
+        Packed points: ``y [P, W]``, ``code [B, C]`` and ``index [P]`` (the object of each point):
+        the code is injected once per object, then gathered per point.
+        """
+        inj = self.inject(code)
+        if index is not None:
+            inj = inj.index_select(0, index)
+        return self.mlp(y + inj)
 
 
 class CodeNeRFDecoder(nn.Module):
@@ -107,33 +114,43 @@ class CodeNeRFDecoder(nn.Module):
         self.rgb_head = nn.Sequential(nn.Linear(W, W // 2), nn.ReLU(), nn.Linear(W // 2, 3), nn.Sigmoid())
 
     def forward(
-        self, x_norm: Tensor, dirs: Tensor, shape_code: Tensor, texture_code: Tensor
+        self, x_norm: Tensor, dirs: Tensor, shape_code: Tensor, texture_code: Tensor, index: Tensor | None = None
     ) -> tuple[Tensor, Tensor]:
         """Evaluate the field.
 
         Args:
-            x_norm: ``[B, P, 3]`` points in the normalised object space (see :func:`normalise_points`).
-            dirs: ``[B, P, 3]`` unit viewing directions in the object frame.
+            x_norm: ``[B, P, 3]`` points in the normalised object space (see :func:`normalise_points`),
+                or ``[P, 3]`` packed points of several objects when ``index`` is given.
+            dirs: ``[B, P, 3]`` (or ``[P, 3]``) unit viewing directions in the object frame.
             shape_code: ``[B, C]``.
             texture_code: ``[B, C]``.
+            index: optional ``[P]`` int64, the object (row of the codes) of each packed point.
 
         Returns:
-            ``sigma [B, P]`` >= 0 (per metre when used with metric intervals) and
-            ``rgb [B, P, 3]`` in ``[0, 1]``.
+            ``sigma [B, P]`` (or ``[P]``) >= 0 (per metre when used with metric intervals) and
+            ``rgb [B, P, 3]`` (or ``[P, 3]``) in ``[0, 1]``.
         """
+        sigma, feature = self.density(x_norm, shape_code, index)
+        return sigma, self.colour(feature, dirs, texture_code, index)
+
+    def density(self, x_norm: Tensor, shape_code: Tensor, index: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """The shape trunk: ``sigma`` and the shape feature ``[..., W]`` that :meth:`colour` takes."""
         cfg = self.config
         y = self.encoding_xyz(positional_encoding(x_norm, cfg.xyz_freqs))
-        # Codes are per object: inject once per block and broadcast over the P points.
-        zs = shape_code[:, None, :]
+        # Codes are per object: inject once per block and broadcast (or gather) over the points.
+        zs = shape_code if index is not None else shape_code[:, None, :]
         for block in self.shape_blocks:
-            y = block(y, zs)
+            y = block(y, zs, index)
         y = self.encoding_shape(y)
-        sigma = self.sigma_head(y)[..., 0]
-        y = self.encoding_viewdir(torch.cat([y, positional_encoding(dirs, cfg.dir_freqs)], dim=-1))
-        zt = texture_code[:, None, :]
+        return self.sigma_head(y)[..., 0], y
+
+    def colour(self, feature: Tensor, dirs: Tensor, texture_code: Tensor, index: Tensor | None = None) -> Tensor:
+        """The colour branch on the shape feature of :meth:`density`."""
+        y = self.encoding_viewdir(torch.cat([feature, positional_encoding(dirs, self.config.dir_freqs)], dim=-1))
+        zt = texture_code if index is not None else texture_code[:, None, :]
         for block in self.texture_blocks:
-            y = block(y, zt)
-        return sigma, self.rgb_head(y)
+            y = block(y, zt, index)
+        return self.rgb_head(y)
 
 
 def count_parameters(module: nn.Module) -> int:

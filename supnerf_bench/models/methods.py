@@ -20,25 +20,45 @@ from supnerf_bench.models.encoder import EncoderConfig
 from supnerf_bench.models.refiner import RefinerConfig
 
 CARD_DIR = Path(__file__).resolve().parents[2] / "models"
+SAMPLING_MODES = ("sphere", "packed", "box")
 
 
 @dataclass
 class RenderConfig:
-    """How an ROI is rendered: a ``grid x grid`` image at test time, random rays in training."""
+    """How an ROI is rendered: a ``grid x grid`` image at test time, random rays in training.
+
+    ``sampling`` says which of the ``samples`` points per ray (between the near and far points of
+    the sphere of the box diagonal) go through the decoder (see ``ObjectReconstructor.render_rays``):
+    ``sphere``, every one on every ray (the paper's protocol, the default of every preset);
+    ``packed``, only those that can contribute (rays that hit the sphere; colour where the
+    compositing weight exceeds ``min_weight``), all objects in one packed decoder call; ``box``,
+    ``packed`` restricted to the object's box (exact only for a field empty outside the box).
+    ``precision``: ``float32`` or ``bfloat16`` (autocast of the decoder, CPU with AMX or CUDA).
+    """
 
     grid: int = 32
     samples: int = 64
     margin: float = 5.0
     train_rays: int = 1024
     background: float = 0.0
+    sampling: str = "sphere"
+    min_weight: float = 0.0
+    precision: str = "float32"
 
 
 @dataclass
 class LossConfig:
-    """Loss weights of SPEC 5: RGB + w_occ occupancy + w_pose (direct + every refiner iteration)."""
+    """Loss weights of SPEC 5: RGB + w_occ occupancy + w_pose (direct + every refiner iteration).
+
+    ``pose_loss``: ``corners``, the mean corner distance of each refiner pose (the paper), or
+    ``disentangled``, the mean over three poses that each take one group (rotation, image-plane
+    centre, depth) from the prediction and the rest from the truth
+    (:func:`~supnerf_bench.models.pose_ops.pose_with_parts`), which a short CPU training needs.
+    """
 
     w_occ: float = 0.1
     w_pose: float = 0.01
+    pose_loss: str = "corners"
 
 
 @dataclass
@@ -51,6 +71,7 @@ class TrainConfig:
     checkpoint_every: int = 500
     seed: int = 0
     amp: bool = False
+    grad_clip: float = 0.0  # max global gradient norm; 0 = no clipping (the release does not clip)
 
 
 @dataclass
@@ -62,6 +83,8 @@ class TestTimeConfig:
     lr_pose: float = 0.01
     record: tuple[int, ...] = (0, 20, 50)
     optimise_pose: bool = True
+    # Most samples in one render of the optimisation (0: no limit); larger batches render in ray chunks.
+    max_points: int = 1 << 21
 
 
 @dataclass

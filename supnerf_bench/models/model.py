@@ -7,17 +7,22 @@ from torch import nn
 
 from supnerf_bench.models.decoder import CodeNeRFDecoder, normalise_points
 from supnerf_bench.models.encoder import ImageEncoder
-from supnerf_bench.models.methods import MethodConfig
+from supnerf_bench.models.methods import SAMPLING_MODES, MethodConfig
 from supnerf_bench.models.pose_heads import DirectPoseHead, pnp_from_corners
 from supnerf_bench.models.pose_ops import project_box_corners
 from supnerf_bench.models.refiner import PoseRefiner
 from supnerf_bench.models.rendering import (
+    box_near_far,
     camera_rays,
+    compositing_weights,
     rays_to_object,
     sphere_near_far,
     stratified_samples,
     volume_render,
 )
+
+# Segments along each ray for early ray termination in the packed samplings (min_weight > 0).
+TERMINATION_SEGMENTS = 4
 
 
 class ObjectReconstructor(nn.Module):
@@ -80,13 +85,31 @@ class ObjectReconstructor(nn.Module):
         wlh: torch.Tensor,
         generator: torch.Generator | None = None,
         perturb: bool = False,
+        sampling: str | None = None,
+        ray_mask: torch.Tensor | None = None,
     ) -> dict:
         """Render pixels ``uv [B, N, 2]`` of objects at pose ``(R_o2c [B,3,3], T_o2c [B,3])``.
 
         Samples lie between the near and far points of the sphere of the box diagonal
-        (the paper's protocol); rays that miss it render background.
+        (the paper's protocol); rays that miss it render background. ``render.sampling``
+        (or ``sampling``, for this call) says which samples go through the decoder:
+
+        * ``sphere``: all of them, on every ray (the paper's protocol);
+        * ``packed``: only those that can contribute, packed over all objects into one decoder
+          call and scattered back: rays that hit the sphere (and, with ``ray_mask [B, N]``, the
+          rays it keeps); the colour branch runs only where the sample's compositing weight
+          exceeds ``render.min_weight``. Same values as ``sphere`` up to ``min_weight`` per sample;
+        * ``box``: ``packed``, restricted to samples inside the object's box (slab test,
+          :func:`box_near_far`); the others get zero density. Exact for a field empty outside
+          the box, an approximation otherwise.
+
+        Rays left out render what a ray of zero density renders: background colour, occupancy 0
+        and the depth of the last sample. ``ray_mask`` is ignored by ``sphere``.
         """
         cfg = self.cfg.render
+        sampling = sampling or cfg.sampling
+        if sampling not in SAMPLING_MODES:
+            raise ValueError(f"render.sampling {sampling!r}: one of {', '.join(SAMPLING_MODES)}")
         d_cam = camera_rays(uv, K)  # [B, N, 3], z = 1
         o_obj, d_obj = rays_to_object(d_cam, R_o2c, T_o2c)
         radius = 0.5 * torch.linalg.norm(wlh, dim=-1)
@@ -94,11 +117,68 @@ class ObjectReconstructor(nn.Module):
         t = stratified_samples(near, far, cfg.samples, generator, perturb)  # [B, N, S]
         o = o_obj.expand_as(d_obj) if o_obj.shape[1] == 1 else o_obj
         pts = o[:, :, None, :] + t[..., None] * d_obj[:, :, None, :]  # [B, N, S, 3]
+        ray_norm = torch.linalg.norm(d_cam, dim=-1)
         b, n, s, _ = pts.shape
-        x = normalise_points(pts.reshape(b, n * s, 3), wlh)
-        view = torch.nn.functional.normalize(d_obj, dim=-1)[:, :, None, :].expand(b, n, s, 3).reshape(b, n * s, 3)
-        sigma, rgb = self.decoder(x, view, shape, texture)
-        sigma = sigma.reshape(b, n, s) * hit[..., None]
-        out = volume_render(sigma, rgb.reshape(b, n, s, 3), t, torch.linalg.norm(d_cam, dim=-1),
+        with torch.autocast(pts.device.type, dtype=torch.bfloat16, enabled=cfg.precision == "bfloat16"):
+            if sampling == "sphere":
+                x = normalise_points(pts.reshape(b, n * s, 3), wlh)
+                view = torch.nn.functional.normalize(d_obj, dim=-1)[:, :, None, :].expand(b, n, s, 3)
+                sigma, rgb = self.decoder(x, view.reshape(b, n * s, 3), shape, texture)
+                sigma = sigma.float().reshape(b, n, s) * hit[..., None]
+                rgb = rgb.float().reshape(b, n, s, 3)
+            else:
+                with torch.no_grad():
+                    keep = hit if ray_mask is None else hit & ray_mask.to(torch.bool)
+                    active = keep[..., None].expand(b, n, s)
+                    if sampling == "box":
+                        b_near, b_far, b_hit = box_near_far(o.detach(), d_obj.detach(), wlh)
+                        td = t.detach()
+                        active = active & b_hit[..., None] & (td >= b_near[..., None]) & (td <= b_far[..., None])
+                sigma, rgb = self._decode_packed(pts, t, ray_norm, d_obj, active, wlh, shape, texture)
+        out = volume_render(sigma, rgb, t, ray_norm,
                             torch.full((3,), cfg.background, dtype=sigma.dtype, device=sigma.device))
         return out
+
+    def _decode_packed(self, pts: torch.Tensor, t: torch.Tensor, ray_norm: torch.Tensor, d_obj: torch.Tensor,
+                       active: torch.Tensor, wlh: torch.Tensor, shape: torch.Tensor,
+                       texture: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``sigma [B, N, S]`` and ``rgb [B, N, S, 3]`` with the decoder run on the ``active`` samples only.
+
+        All objects' active samples form one packed tensor ``[P, 3]`` (no loop over objects); each
+        point carries the index of its object, whose codes the decoder gathers. Inactive samples
+        get zero density. With ``render.min_weight > 0`` the samples whose compositing weight is at
+        most ``min_weight`` are left out too: the density trunk runs over the ray in
+        ``TERMINATION_SEGMENTS`` segments and stops on rays whose transmittance has fallen below
+        ``min_weight`` (early ray termination), and the colour branch runs only on samples above it.
+        """
+        b, n, s, _ = pts.shape
+        diag = torch.linalg.norm(wlh.to(pts.dtype), dim=-1)
+        min_weight = self.cfg.render.min_weight
+        segments = TERMINATION_SEGMENTS if min_weight > 0 else 1
+        bounds = [round(k * s / segments) for k in range(segments + 1)]
+        sigma = pts.new_zeros(b, n, s)
+        trans = torch.ones(b, n, dtype=pts.dtype, device=pts.device)  # transmittance before the segment
+        packed = []
+        for s0, s1 in zip(bounds[:-1], bounds[1:]):
+            with torch.no_grad():
+                seg = active[:, :, s0:s1] & (trans > min_weight)[..., None] if min_weight > 0 else active
+            bi, ri, si = seg.nonzero(as_tuple=True)  # row-major: object, ray, sample
+            si = si + s0
+            x = pts[bi, ri, si] / diag.index_select(0, bi)[:, None]  # [P, 3] normalised object space
+            sig_p, feature = self.decoder.density(x, shape, index=bi)
+            sigma = sigma.index_put((bi, ri, si), sig_p.to(pts.dtype))
+            packed.append((bi, ri, si, feature))
+            if min_weight > 0 and s1 < s:
+                with torch.no_grad():
+                    dt = (t[:, :, s0 + 1 : s1 + 1] - t[:, :, s0:s1]).detach() * ray_norm[..., None]
+                    trans = trans * torch.exp(-(torch.relu(sigma[:, :, s0:s1].detach()) * dt).sum(-1))
+        bi, ri, si, feature = (torch.cat(x) for x in zip(*packed))
+        if min_weight > 0:
+            with torch.no_grad():
+                w = compositing_weights(sigma.detach(), t.detach(), ray_norm)[bi, ri, si]
+                sel = (w > min_weight).nonzero()[:, 0]
+            bi, ri, si, feature = bi[sel], ri[sel], si[sel], feature[sel]
+        view = torch.nn.functional.normalize(d_obj, dim=-1)[bi, ri]  # [P', 3]
+        rgb_p = self.decoder.colour(feature, view, texture, index=bi)
+        rgb = pts.new_zeros(b, n, s, 3).index_put((bi, ri, si), rgb_p.to(pts.dtype))
+        return sigma, rgb

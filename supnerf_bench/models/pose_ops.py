@@ -27,6 +27,12 @@ from supnerf_bench.geometry import _CORNER_SIGNS
 # Below this angle (radians) the closed forms lose precision, so Taylor series take over.
 _SMALL_ANGLE = 1e-4
 
+# Bounds of the refiner's per-step depth ratio ``1 + delta[5]``. The release leaves it free; a ratio
+# at or below zero puts the box behind the camera, where the projected corners (and the loss) blow
+# up and wreck the encoder mid-training. A factor of 5 either way per step is far more than any
+# trained update needs.
+DEPTH_RATIO_RANGE = (0.2, 5.0)
+
 # Zero-yaw orientation of ``sample_initial_pose``: an upright car driving straight away from the
 # camera (seen from behind). Columns are the object axes in the camera frame:
 # object x (front) -> camera +z, object y (left) -> camera -x, object z (up) -> camera -y.
@@ -287,7 +293,8 @@ def apply_pose_update(
       the ``2 pi`` lets a network output of order 1 span every orientation.
     * ``(u, v)`` = projection of ``T``; ``u += delta[3] * s``, ``v += delta[4] * s`` with
       ``s = max(ROI w, h)``: shifts in ROI units, independent of the focal length.
-    * ``Z <- Z * (1 + delta[5])``; ``T = K^-1 [u Z, v Z, Z]``.
+    * ``Z <- Z * (1 + delta[5])``, the ratio clamped to :data:`DEPTH_RATIO_RANGE`;
+      ``T = K^-1 [u Z, v Z, Z]``.
 
     Args:
         R: ``[B, 3, 3]``; T: ``[B, 3]``; K: ``[B, 3, 3]``; roi: ``[B, 4]``; delta: ``[B, 6]``.
@@ -300,5 +307,26 @@ def apply_pose_update(
     uv = project_points_torch(T[:, None, :], K)[:, 0]
     u = uv[:, 0] + delta[:, 3] * scale
     v = uv[:, 1] + delta[:, 4] * scale
-    Z = T[:, 2] * (1.0 + delta[:, 5])
+    Z = T[:, 2] * (1.0 + delta[:, 5]).clamp(*DEPTH_RATIO_RANGE)
     return R_new, _backproject(u, v, Z, K)
+
+
+def pose_with_parts(
+    R: torch.Tensor, T: torch.Tensor, R_true: torch.Tensor, T_true: torch.Tensor, K: torch.Tensor
+) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """The three poses of a disentangled corner loss (Simonelli et al., ICCV 2019), in the refiner's
+    own parameters: ``(R, T_true)``, the true pose with the predicted image-plane centre ``(u, v)``
+    at the true depth, and the true pose with the predicted depth ``Z`` at the true ``(u, v)``.
+
+    Each keeps one group of the prediction and takes the rest from the truth, so a corner loss on it
+    moves that group only. Why: with the plain loss, while the rotation is still wrong, pushing the
+    box away (shrinking all corners to their centre) lowers the loss, and the refiner learns that.
+
+    Args:
+        R, T: ``[B, 3, 3]``, ``[B, 3]`` predicted O2C pose; R_true, T_true: the true one; K: ``[B, 3, 3]``.
+    """
+    uv = project_points_torch(T[:, None, :], K)[:, 0]
+    uv_true = project_points_torch(T_true[:, None, :], K)[:, 0]
+    T_uv = _backproject(uv[:, 0], uv[:, 1], T_true[:, 2], K)
+    T_z = _backproject(uv_true[:, 0], uv_true[:, 1], T[:, 2], K)
+    return [(R, T_true), (R_true, T_uv), (R_true, T_z)]

@@ -178,6 +178,14 @@ def stratified_samples(
     return near[..., None] + frac * (far - near)[..., None]
 
 
+def compositing_weights(sigma: Tensor, t: Tensor, ray_norm: Tensor) -> Tensor:
+    """The weights ``w_i = T_i alpha_i`` of :func:`volume_render` (0 for the last sample), ``[B, N, S]``."""
+    sigma = torch.relu(sigma.to(torch.float32))
+    tau = sigma[..., :-1] * (t[..., 1:] - t[..., :-1]) * ray_norm[..., None]
+    w = torch.exp(-(torch.cumsum(tau, dim=-1) - tau)) * (1.0 - torch.exp(-tau))
+    return torch.cat([w, torch.zeros_like(w[..., :1])], dim=-1)
+
+
 def volume_render(
     sigma: Tensor,
     rgb: Tensor,

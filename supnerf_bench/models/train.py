@@ -23,7 +23,12 @@ from supnerf_bench import __version__
 from supnerf_bench.models.data import ObjectBatch, ObjectTable
 from supnerf_bench.models.methods import MethodConfig, config_from_dict
 from supnerf_bench.models.model import ObjectReconstructor
-from supnerf_bench.models.pose_ops import normalised_box_code, project_box_corners, sample_initial_pose
+from supnerf_bench.models.pose_ops import (
+    normalised_box_code,
+    pose_with_parts,
+    project_box_corners,
+    sample_initial_pose,
+)
 
 CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.jsonl"
@@ -75,8 +80,13 @@ def training_losses(model: ObjectReconstructor, table: ObjectTable, batch: Objec
         R0, T0 = sample_initial_pose(batch.roi, batch.K, gen, train=True)
         # PnP trains the corner head only (its pose is solved at test time).
         pose = direct
-        for k, (_, _, corners) in enumerate(model.refine(enc, R0, T0, batch.K, batch.roi, batch.wlh)):
-            it = corner_loss(normalised_box_code(corners, batch.roi), true_code, scale)
+        for k, (R, T, corners) in enumerate(model.refine(enc, R0, T0, batch.K, batch.roi, batch.wlh)):
+            if cfg.loss.pose_loss == "disentangled":
+                parts = pose_with_parts(R, T, batch.R_o2c, batch.T_o2c, batch.K)
+                it = sum(corner_loss(normalised_box_code(project_box_corners(batch.wlh, Rp, Tp, batch.K), batch.roi),
+                                     true_code, scale) for Rp, Tp in parts) / len(parts)
+            else:
+                it = corner_loss(normalised_box_code(corners, batch.roi), true_code, scale)
             losses[f"corners_it{k + 1}"] = it
             pose = pose + it
         losses["corners_direct"] = direct
@@ -144,6 +154,8 @@ def train(
     table = ObjectTable(data, input_size=cfg.encoder.input_size)
     if len(table) < cfg.train.batch_size:
         raise ValueError(f"{data}: {len(table)} objects, fewer than the batch size {cfg.train.batch_size}")
+    if cfg.loss.pose_loss not in ("corners", "disentangled"):
+        raise ValueError(f"loss.pose_loss {cfg.loss.pose_loss!r}: choose corners or disentangled")
     model = ObjectReconstructor(cfg, num_instances=len(table.instance_index)).to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
     start = 0
@@ -172,6 +184,8 @@ def train(
                 losses = training_losses(model, table, batch, rng, gen)
             opt.zero_grad(set_to_none=True)
             losses["total"].backward()
+            if cfg.train.grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.train.grad_clip)
             opt.step()
             last = {k: float(v.detach()) for k, v in losses.items()}
             done = step + 1

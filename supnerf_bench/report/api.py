@@ -1,0 +1,626 @@
+"""``supbench report``: the paper's tables, plots and published numbers from ``supbench run`` folders.
+
+:func:`write_report` loads the result folders, checks which are comparable, builds the tables and
+figures into a hidden temporary folder inside ``out``, then moves them into place with the report's
+entry page (``index.html``, else ``README.md``) last, so an interrupted report never looks complete.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import os
+import platform
+import shutil
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+
+from supnerf_bench import __version__
+from supnerf_bench.report.collect import (
+    DATASET_LABELS,
+    DATASET_ORDER,
+    METHOD_LABELS,
+    DatasetGroup,
+    ReportError,
+    ResultFolder,
+    checkpoint_file,
+    group_comparable,
+    load_result_folder,
+    unique_labels,
+)
+from supnerf_bench.report.paper import PaperNumbers, PaperRow, load_paper_numbers
+from supnerf_bench.report.tables import (
+    METRICS,
+    PAPER_ITERATIONS,
+    RuntimeEntry,
+    Table,
+    iteration_name,
+    metric_table,
+    runtime_table,
+    shown_iterations,
+    to_csv,
+    to_latex,
+    to_markdown,
+)
+
+FORMATS = ("md", "tex", "csv", "html")
+RUNTIME_COLUMNS = (
+    "method",
+    "config",
+    "device",
+    "mode",
+    "batch",
+    "params_m",
+    "ff_s",
+    "ff20_s",
+    "ff50_s",
+    "peak_rss_mb",
+    "peak_gpu_mb",
+)
+FILE_LIST = ".report-files.json"  # the files the last report wrote: stale ones are removed on the next
+TMP_PREFIX = ".report-tmp-"
+OBJECT_COLUMNS = [
+    "object_id",
+    "distance",
+    "visibility",
+    "occlusion",
+    "rgb_png",
+    "crop_box",
+    "K",
+    "R_o2c",
+    "T_o2c",
+    "wlh",
+]
+
+
+@dataclass
+class ReportConfig:
+    """What ``supbench report`` reads and writes."""
+
+    results: list[Path] = field(default_factory=list)
+    out: Path = Path("reports")
+    formats: tuple[str, ...] = FORMATS
+    paper_reference: bool = True
+    runtime: Path | None = None  # a CSV of benchmarks/runtime.py (RUNTIME_COLUMNS); else from the results
+    plots: bool = True
+
+
+@dataclass
+class ReportFigure:
+    stem: str  # relative to the report folder, without suffix
+    caption: str
+
+
+@dataclass
+class Section:
+    """One dataset and split: its tables, figures and notes."""
+
+    title: str
+    tables: list[Table]
+    figures: list[ReportFigure] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+
+@dataclass
+class Report:
+    """Everything the pages show; built once, written by :mod:`supnerf_bench.report.pages`."""
+
+    config: ReportConfig
+    folders: list[ResultFolder]
+    groups: list[DatasetGroup]
+    sections: list[Section]
+    runtime: Table
+    warnings: list[str]
+    paper: PaperNumbers | None
+    objects: dict[str, pd.DataFrame | None]  # object tables by path (None: not readable here)
+
+    @property
+    def tables(self) -> list[Table]:
+        return [t for s in self.sections for t in s.tables] + [self.runtime]
+
+
+def _caption(
+    iterations: tuple[int, ...], paper_rows: list[PaperRow], cross: bool, marked: bool = True
+) -> str:
+    layout = "|".join(iteration_name(k) for k in iterations)
+    text = (
+        f"Cells: {layout} (FF = feed-forward, Nit = after N test-time iterations; - = not recorded). "
+        "↑: higher is better, ↓: lower is better."
+    )
+    if marked:
+        text += " Bold: the best measured value of each column and iteration."
+    if cross:
+        text += " Models trained on nuScenes (cross-dataset test)."
+    if paper_rows:
+        labels = sorted({r.table for r in paper_rows})
+        text += (
+            " Rows labelled paper: the published numbers on the real dataset ("
+            + ", ".join(labels)
+            + "), never marked best."
+        )
+    return text
+
+
+def _metrics(folders: list[ResultFolder], paper_rows: list[PaperRow]) -> tuple:
+    """The four monocular metrics, plus PSNR-C and DE-C where the data has multi-view instances."""
+    if folders:
+        cross = any(len(f.cross_view) for f in folders)
+    else:
+        cross = any("psnr_c" in r.values for r in paper_rows)
+    return tuple(m for m in METRICS if cross or not m.cross_view)
+
+
+def _group_sections(group: DatasetGroup, paper: PaperNumbers | None) -> Section:
+    title = group.title + (": cross-dataset (trained on nuScenes)" if group.cross_dataset else "")
+    section = Section(title, [])
+    base = [f for f in group.comparable if not f.ablations]
+    ablated = [f for f in group.comparable if f.ablations]
+    paper_main = paper.main_rows(group.dataset) if paper else []
+    its = shown_iterations([f.iterations for f in group.comparable])
+    metrics = _metrics(group.comparable, paper_main)
+    labels = unique_labels(group.comparable)
+    if base or paper_main:
+        section.tables.append(
+            metric_table(
+                f"main_{group.name}",
+                f"{group.title}: monocular reconstruction and pose estimation",
+                [(labels[id(f)], f.summary()) for f in base],
+                paper_main,
+                its,
+                metrics,
+                caption=_caption(its, paper_main, group.cross_dataset),
+            )
+        )
+    if ablated:
+        methods = {f.method for f in ablated}
+        kinds = {k for f in ablated for k in f.ablations}
+        rows = [f for f in base if f.method in methods] + ablated
+        paper_rows = (
+            [r for r in paper_main if r.method in methods] + paper.ablation_rows(group.dataset, kinds)
+            if paper
+            else []
+        )
+        section.tables.append(
+            metric_table(
+                f"ablation_{group.name}",
+                f"{group.title}: ablations ({', '.join(sorted(kinds))})",
+                [(labels[id(f)], f.summary()) for f in rows],
+                paper_rows,
+                its,
+                metrics,
+                caption=_caption(its, paper_rows, group.cross_dataset)
+                + " Labels: w/o SC = no cross-task shortcut, PF = pose frozen during test-time optimisation, "
+                "K = refiner iterations, MLP pose / Corners+PnP = pose module.",
+            )
+        )
+    if group.incomparable:
+        fs = [f for f, _ in group.incomparable]
+        odd_its = shown_iterations([f.iterations for f in fs])
+        notes = [
+            f"{f.path}: not comparable with the table above: {'; '.join(reasons)}."
+            for f, reasons in group.incomparable
+        ]
+        section.tables.append(
+            metric_table(
+                f"incomparable_{group.name}",
+                f"{group.title}: results not comparable with the table above",
+                [(f"{f.label} [{f.path}]", f.summary()) for f in fs],
+                [],
+                odd_its,
+                _metrics(fs, []),
+                mark_best=False,
+                caption=_caption(odd_its, [], group.cross_dataset, marked=False)
+                + " Each row was evaluated on other data, objects or iterations: nothing here is ranked.",
+                notes=notes,
+            )
+        )
+    return section
+
+
+def _paper_only_sections(paper: PaperNumbers) -> list[Section]:
+    """With no results at all: the published tables alone."""
+    sections = []
+    for dataset in DATASET_ORDER:
+        rows = paper.main_rows(dataset)
+        if not rows:
+            continue
+        label = DATASET_LABELS[dataset]
+        cross = dataset != "nuscenes"
+        title = f"{label} val (paper)" + (": cross-dataset (trained on nuScenes)" if cross else "")
+        tables = [
+            metric_table(
+                f"main_{dataset}_paper",
+                f"{label} val: monocular reconstruction and pose estimation (paper)",
+                [],
+                rows,
+                PAPER_ITERATIONS,
+                _metrics([], rows),
+                caption=_caption(PAPER_ITERATIONS, rows, cross),
+            )
+        ]
+        abl = [r for r in paper.ablation_rows(dataset, {"freeze_pose", "shortcut", "pose_module", "init"})]
+        if abl:
+            tables.append(
+                metric_table(
+                    f"ablation_{dataset}_paper",
+                    f"{label} val: ablations (paper)",
+                    [],
+                    abl,
+                    PAPER_ITERATIONS,
+                    _metrics([], abl),
+                    caption=_caption(PAPER_ITERATIONS, abl, cross),
+                )
+            )
+        sections.append(Section(title, tables))
+    return sections
+
+
+def _parameter_count(run: dict, cache: dict) -> float | None:
+    """Millions of parameters used at test time (the per-instance training codes left out)."""
+    ckpt = checkpoint_file(run)
+    if ckpt is None:
+        return None
+    if ckpt not in cache:
+        from supnerf_bench.models.train import load_checkpoint
+
+        try:
+            model, _ = load_checkpoint(ckpt)
+            cache[ckpt] = (
+                sum(
+                    p.numel()
+                    for n, p in model.named_parameters()
+                    if not n.startswith(("shape_embedding.", "texture_embedding."))
+                )
+                / 1e6
+            )
+        except Exception:  # an unloadable checkpoint leaves the cell blank; the table still stands
+            cache[ckpt] = None
+    return cache[ckpt]
+
+
+def _float(v: str) -> float | None:
+    return float(v) if v not in (None, "") else None
+
+
+def read_runtime_csv(path: Path) -> list[RuntimeEntry]:
+    """Rows of the run-time CSV written by ``benchmarks/runtime.py`` (columns :data:`RUNTIME_COLUMNS`)."""
+    try:
+        with open(path, newline="") as fh:
+            reader = csv.DictReader(fh)
+            missing = [c for c in RUNTIME_COLUMNS if c not in (reader.fieldnames or [])]
+            if missing:
+                raise ReportError(
+                    f"{path}: missing run-time columns {missing} (expected {','.join(RUNTIME_COLUMNS)})"
+                )
+            entries = []
+            for n, r in enumerate(reader, start=2):
+                mode = r["mode"] or "-"
+                try:
+                    entries.append(
+                        RuntimeEntry(
+                            label=f"{METHOD_LABELS.get(r['method'], r['method'])} ({r['config']}, {mode})",
+                            params_m=_float(r["params_m"]),
+                            ff_s=_float(r["ff_s"]),
+                            ff20_s=_float(r["ff20_s"]),
+                            ff50_s=_float(r["ff50_s"]),
+                            device=r["device"],
+                            batch=r["batch"] or "-",
+                            peak_rss_mb=_float(r["peak_rss_mb"]),
+                            peak_gpu_mb=_float(r["peak_gpu_mb"]),
+                        )
+                    )
+                except ValueError as exc:
+                    raise ReportError(f"{path}: line {n}: {exc}") from exc
+            return entries
+    except OSError as exc:
+        raise ReportError(f"{path}: cannot read the run-time CSV ({exc})") from exc
+
+
+def _runtime(config: ReportConfig, folders: list[ResultFolder], paper: PaperNumbers | None) -> Table:
+    notes = []
+    if config.runtime is not None:
+        entries = read_runtime_csv(Path(config.runtime))
+        notes.append(f"Measured rows: {config.runtime} (benchmarks/runtime.py).")
+        memory = True
+    else:
+        cache: dict = {}
+        several = len({(f.dataset, f.split) for f in folders}) > 1
+        base = {id(f): f.label + (f" [{f.dataset} {f.split}]" if several else "") for f in folders}
+        counts = Counter(base.values())
+        entries = []
+        for f in folders:
+            s = f.summary()
+            label = base[id(f)] if counts[base[id(f)]] == 1 else f"{base[id(f)]} [{f.path}]"
+            entries.append(
+                RuntimeEntry(
+                    label,
+                    _parameter_count(f.run, cache),
+                    s.get(0, {}).get("seconds"),
+                    s.get(20, {}).get("seconds"),
+                    s.get(50, {}).get("seconds"),
+                    str(f.run.get("device", "-")),
+                    str(f.run.get("batch_size", "-")),
+                )
+            )
+        if folders:
+            notes.append(
+                "Measured rows: the results' own timings, seconds per object up to that iteration (a "
+                "batch's wall time over its objects); parameters from the checkpoint, without the "
+                "per-instance training codes (blank: checkpoint not found here). Pass --runtime FILE "
+                "(benchmarks/runtime.py) for timings taken under controlled conditions."
+            )
+        memory = False
+    if paper:
+        for r in paper.runtime_rows():
+            v = {k: r.values.get(k, {}).get(0) for k in ("params_m", "ff_s", "ff20_s", "ff50_s")}
+            entries.append(
+                RuntimeEntry(
+                    r.display_label,
+                    v["params_m"],
+                    v["ff_s"],
+                    v["ff20_s"],
+                    v["ff50_s"],
+                    paper.device,
+                    "-",
+                    source="paper",
+                )
+            )
+        notes.append("Paper rows: tab:run:time:ext, one NVIDIA A5000, seconds per object.")
+    caption = (
+        "Parameters (millions) and seconds per object for the feed-forward pass (FF) and FF plus 20 and "
+        "50 test-time iterations. Bold: the best measured value (times only ranked when every measured "
+        "row ran on the same device)."
+    )
+    return runtime_table(entries, caption=caption, notes=notes, with_memory=memory)
+
+
+def _load_objects(data: str, cache: dict[str, pd.DataFrame | None]) -> pd.DataFrame | None:
+    if data not in cache:
+        from supnerf_bench.curation.inspect import read_object_table
+
+        try:
+            cache[data] = read_object_table(data, OBJECT_COLUMNS).to_pandas()
+        except Exception:  # a missing or unreadable table only drops its figures
+            cache[data] = None
+    return cache[data]
+
+
+def _figures(report: Report, tmp: Path) -> None:
+    """Metric curves, data histograms and qualitative grids into ``tmp/plots``; notes where skipped."""
+    from supnerf_bench.report import plots
+
+    paper = report.paper
+    for group, section in zip(report.groups, report.sections):
+        fs = group.comparable
+        paper_rows = paper.main_rows(group.dataset) if paper else []
+        metrics = _metrics(fs, paper_rows)
+        labels = unique_labels(fs)
+        stem = f"plots/metrics_{group.name}"
+        plots.metric_curves(
+            tmp / stem, group.title, [(labels[id(f)], f.method, f.summary()) for f in fs], paper_rows, metrics
+        )
+        section.figures.append(
+            ReportFigure(
+                stem,
+                f"{group.title}: each metric against test-time iteration"
+                + (" (dashed: paper)" if paper_rows else ""),
+            )
+        )
+        tables = [
+            (f, _load_objects(str(f.run["data"]), report.objects))
+            for f in fs + [x for x, _ in group.incomparable]
+        ]
+        with_table = [(f, t) for f, t in tables if t is not None]
+        for f, t in tables:
+            if t is None:
+                section.notes.append(
+                    f"{f.path}: object table {f.run['data']} not readable here: no histogram or "
+                    "qualitative grid from it."
+                )
+        if with_table:
+            f0, t0 = with_table[0]
+            ids = set().union(*(set(f.results.object_id) for f in fs)) if fs else set(f0.results.object_id)
+            stem = f"plots/data_{group.name}"
+            plots.data_histograms(tmp / stem, group.title, t0[t0.object_id.isin(ids)])
+            section.figures.append(
+                ReportFigure(
+                    stem, f"{group.title}: distance and visibility/occlusion of the evaluated objects"
+                )
+            )
+        for f, t in with_table:
+            stem = f"plots/qualitative_{_slug(labels.get(id(f), f.label + ' ' + f.path.name))}_{group.name}"
+            if plots.qualitative_grid(tmp / stem, f, t) is None:
+                section.notes.append(
+                    f"{f.path}: no renders at FF and the last iteration: no qualitative grid."
+                )
+            else:
+                section.figures.append(
+                    ReportFigure(stem, f"{labels.get(id(f), f.label)}: qualitative results")
+                )
+
+
+def _slug(text: str) -> str:
+    out = "".join(ch.lower() if ch.isalnum() else "-" for ch in text)
+    while "--" in out:
+        out = out.replace("--", "-")
+    return out.strip("-")
+
+
+def build_report(config: ReportConfig, log: Callable[[str], None] = print) -> Report:
+    """Load, check and tabulate (no files written)."""
+    bad = [f for f in config.formats if f not in FORMATS]
+    if bad:
+        raise ReportError(f"unknown format(s) {bad}: choose from {','.join(FORMATS)}")
+    folders = [load_result_folder(p) for p in config.results]
+    if not folders and not config.paper_reference:
+        raise ReportError(
+            "nothing to report: give --results DIR ... (or --paper-reference on for the paper's tables alone)"
+        )
+    paper = load_paper_numbers() if config.paper_reference else None
+    groups = group_comparable(folders)
+    warnings = [
+        f"warning: {f.path} is not comparable with the other {g.title} results: {'; '.join(r)}"
+        for g in groups
+        for f, r in g.incomparable
+    ]
+    for w in warnings:
+        log(w)
+    sections = [_group_sections(g, paper) for g in groups] if folders else _paper_only_sections(paper)
+    return Report(config, folders, groups, sections, _runtime(config, folders, paper), warnings, paper, {})
+
+
+def write_report(config: ReportConfig, log: Callable[[str], None] = print) -> dict:
+    """Write the report into ``config.out``; returns what was written."""
+    from supnerf_bench.report import pages
+
+    t0 = time.perf_counter()
+    report = build_report(config, log)
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in out.glob(TMP_PREFIX + "*"):
+        shutil.rmtree(stale, ignore_errors=True)  # left by an interrupted report
+    tmp = out / f"{TMP_PREFIX}{os.getpid()}"
+    tmp.mkdir()
+    try:
+        if config.plots:
+            _figures(report, tmp)
+        (tmp / "tables").mkdir()
+        for t in report.tables:
+            if "md" in config.formats:
+                (tmp / "tables" / f"{t.name}.md").write_text(to_markdown(t))
+            if "tex" in config.formats:
+                (tmp / "tables" / f"{t.name}.tex").write_text(to_latex(t))
+            if "csv" in config.formats:
+                (tmp / "tables" / f"{t.name}.csv").write_text(to_csv(t))
+        if "csv" in config.formats:
+            long_metrics(report).to_csv(tmp / "tables" / "metrics_long.csv", index=False, float_format="%.6f")
+        (tmp / "README.md").write_text(pages.readme(report, versions()))
+        entry = ["README.md"]
+        if "html" in config.formats:
+            (tmp / "index.html").write_text(pages.index_html(report, versions()))
+            entry.append("index.html")
+        files = sorted(str(p.relative_to(tmp)) for p in tmp.rglob("*") if p.is_file())
+        _publish(tmp, out, files, entry)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    seconds = time.perf_counter() - t0
+    log(
+        f"report of {len(report.folders)} result folder(s), {len(report.tables)} tables, "
+        f"{sum(len(s.figures) for s in report.sections)} figures -> {out}/{entry[-1]} ({seconds:.1f} s)"
+    )
+    return {
+        "out": str(out),
+        "files": files,
+        "warnings": report.warnings,
+        "tables": [t.name for t in report.tables],
+        "seconds": seconds,
+    }
+
+
+def _publish(tmp: Path, out: Path, files: list[str], entry: list[str]) -> None:
+    """Move the new files into ``out``: entry pages removed first and put back last, stale files removed."""
+    from supnerf_bench.fileio import atomic_write_text
+
+    for name in entry + ["index.html"]:
+        (out / name).unlink(missing_ok=True)
+    listing = out / FILE_LIST
+    if listing.exists():
+        try:
+            previous = json.loads(listing.read_text())
+        except json.JSONDecodeError:
+            previous = []
+        for name in set(previous) - set(files):
+            (out / name).unlink(missing_ok=True)
+    for name in [f for f in files if f not in entry] + entry:
+        dst = out / name
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(tmp / name, dst)
+    atomic_write_text(listing, json.dumps(files, indent=1) + "\n")
+
+
+def long_metrics(report: Report) -> pd.DataFrame:
+    """Every recorded iteration of every folder (full precision), and the paper's rows, one line each."""
+    rows = []
+    for g in report.groups:
+        labels = unique_labels(g.comparable)
+        for f in g.comparable + [x for x, _ in g.incomparable]:
+            for k, m in sorted(f.summary().items()):
+                rows.append(
+                    {
+                        "source": "measured",
+                        "dataset": f.dataset,
+                        "split": f.split,
+                        "label": labels.get(id(f), f.label),
+                        "method": f.method,
+                        "results": str(f.path),
+                        "comparable": any(f is c for c in g.comparable),
+                        "iteration": k,
+                        **m,
+                    }
+                )
+    if report.paper:
+        for r in report.paper.rows:
+            if r.dataset is None:
+                continue
+            for k in sorted({k for v in r.values.values() for k in v}):
+                rows.append(
+                    {
+                        "source": "paper",
+                        "dataset": r.dataset,
+                        "split": "val",
+                        "label": r.display_label,
+                        "method": r.method or "",
+                        "results": r.table,
+                        "comparable": "",
+                        "iteration": k,
+                        **{m: v[k] for m, v in r.values.items() if k in v},
+                    }
+                )
+    cols = [
+        "source",
+        "dataset",
+        "split",
+        "label",
+        "method",
+        "results",
+        "comparable",
+        "iteration",
+        "objects",
+        "psnr",
+        "depth_error",
+        "rot_error_deg",
+        "trans_error_m",
+        "psnr_c",
+        "depth_error_c",
+        "pairs",
+        "seconds",
+    ]
+    return pd.DataFrame(rows, columns=cols)
+
+
+def versions() -> dict[str, str]:
+    """Versions of what wrote the report (the runs' own are in their run.json)."""
+    import matplotlib
+    import numpy
+    import pyarrow
+
+    return {
+        "supnerf-bench": __version__,
+        "python": platform.python_version(),
+        "numpy": numpy.__version__,
+        "pandas": pd.__version__,
+        "pyarrow": pyarrow.__version__,
+        "matplotlib": matplotlib.__version__,
+    }
+
+
+def manifest_digest(run: dict) -> str:
+    """A short fingerprint of the data a run used: SHA-256 over its shards' checksums."""
+    shas = sorted(str(e.get("sha256")) for e in run.get("data_manifest") or [] if isinstance(e, dict))
+    return hashlib.sha256("\n".join(shas).encode()).hexdigest()[:12]

@@ -1,0 +1,352 @@
+"""Load ``supbench run`` result folders, aggregate them, and group the comparable ones.
+
+A result folder (see :mod:`supnerf_bench.bench.runner`) holds ``run.json``, ``results/part-*.parquet``,
+``cross_view.parquet`` and ``renders/``. Each folder covers one object table, hence one dataset and
+split. Folders of the same dataset and split are *comparable* when they were evaluated on the same
+data manifest (shard checksums), the same objects and the same recorded iterations; the report puts
+the others in a separate table and says why.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+# Display names of the toolkit's methods, as the paper names them.
+METHOD_LABELS = {"autorf": "AutoRF", "autorf-fcos": "AutoRF+FCOS3D", "supnerf": "SUP-NeRF"}
+# The initial pose each method is published with; any other --init is an ablation.
+DEFAULT_INIT = {"autorf": "random", "autorf-fcos": "detections", "supnerf": "random"}
+PAPER_REFINER_ITERATIONS = 3
+DATASET_LABELS = {"nuscenes": "nuScenes", "kitti": "KITTI", "waymo": "Waymo"}
+DATASET_ORDER = ("nuscenes", "kitti", "waymo")
+# Models are trained on nuScenes: any other dataset is a cross-dataset test.
+TRAINING_DATASET = "nuscenes"
+
+RESULT_COLUMNS = [
+    "method",
+    "dataset",
+    "split",
+    "object_id",
+    "instance_id",
+    "iteration",
+    "psnr",
+    "depth_error_sum",
+    "depth_points",
+    "rot_error_deg",
+    "trans_error_m",
+    "R_o2c",
+    "T_o2c",
+    "seconds",
+]
+CROSS_VIEW_COLUMNS = [
+    "instance_id",
+    "source_object_id",
+    "target_object_id",
+    "iteration",
+    "psnr",
+    "depth_error_sum",
+    "depth_points",
+]
+RUN_KEYS = ("method", "data", "data_manifest", "record")
+
+
+class ReportError(Exception):
+    """A report input that cannot be used; the message names the file."""
+
+
+@dataclass(eq=False)  # identity: two loads of one folder are two entries
+class ResultFolder:
+    """One ``supbench run`` output folder, loaded and checked."""
+
+    path: Path
+    run: dict
+    results: pd.DataFrame  # RESULT_COLUMNS, one row per object and recorded iteration
+    cross_view: pd.DataFrame  # CROSS_VIEW_COLUMNS; may be empty
+    dataset: str
+    split: str
+    label: str  # row label, e.g. "SUP-NeRF (PF)"
+    ablations: tuple[str, ...]  # ablation kinds in the label; () for a method as published
+    checkpoint_config: dict | None = None  # the checkpoint's config sections, when it could be read
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def method(self) -> str:
+        return self.run["method"]
+
+    @property
+    def iterations(self) -> tuple[int, ...]:
+        return tuple(sorted(int(k) for k in self.results.iteration.unique()))
+
+    def summary(self) -> dict[int, dict[str, float]]:
+        return summarise_results(self.results, self.cross_view)
+
+
+def _read_parquet(path: Path, columns: list[str]) -> pd.DataFrame:
+    try:
+        table = pq.read_table(path)
+    except (OSError, pa.ArrowException) as exc:
+        raise ReportError(f"{path}: not a readable Parquet file ({exc})") from exc
+    missing = [c for c in columns if c not in table.column_names]
+    if missing:
+        raise ReportError(f"{path}: missing columns {missing}")
+    return table.select(columns).to_pandas()
+
+
+def load_result_folder(path: str | Path, read_checkpoint: bool = True) -> ResultFolder:
+    """Read and check one result folder; a missing or corrupt file raises :class:`ReportError` naming it."""
+    path = Path(path)
+    if not path.is_dir():
+        raise ReportError(f"{path}: no such results folder")
+    run_json = path / "run.json"
+    if not run_json.exists():
+        raise ReportError(
+            f"{run_json}: missing (is {path} a `supbench run --out` folder, and did the run finish?)"
+        )
+    try:
+        run = json.loads(run_json.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ReportError(f"{run_json}: not valid JSON ({exc})") from exc
+    if not isinstance(run, dict) or any(k not in run for k in RUN_KEYS):
+        missing = [k for k in RUN_KEYS if not isinstance(run, dict) or k not in run]
+        raise ReportError(f"{run_json}: missing keys {missing}")
+    parts = sorted((path / "results").glob("part-*.parquet"))
+    if not parts:
+        raise ReportError(f"{path / 'results'}: no part-*.parquet result files")
+    results = pd.concat([_read_parquet(p, RESULT_COLUMNS) for p in parts], ignore_index=True)
+    if results.empty:
+        raise ReportError(f"{path / 'results'}: the result files hold no rows")
+    dup = results.duplicated(["object_id", "iteration"])
+    if dup.any():
+        r = results[dup].iloc[0]
+        raise ReportError(f"{path / 'results'}: object {r.object_id!r} iteration {r.iteration} appears twice")
+    keys = results[["dataset", "split"]].drop_duplicates()
+    if len(keys) != 1:
+        found = ", ".join(f"{d} {s}" for d, s in keys.itertuples(index=False))
+        raise ReportError(f"{path / 'results'}: one folder must hold one dataset and split, found {found}")
+    dataset, split = (str(v) for v in keys.iloc[0])
+    cross_file = path / "cross_view.parquet"
+    if cross_file.exists():
+        cross = _read_parquet(cross_file, CROSS_VIEW_COLUMNS)
+    else:
+        cross = pd.DataFrame({c: [] for c in CROSS_VIEW_COLUMNS})
+    folder = ResultFolder(
+        path=path,
+        run=run,
+        results=results,
+        cross_view=cross,
+        dataset=dataset,
+        split=split,
+        label="",
+        ablations=(),
+    )
+    if read_checkpoint:
+        folder.checkpoint_config = _checkpoint_config(run, folder.notes)
+    folder.label, folder.ablations = row_label(run, folder.checkpoint_config)
+    return folder
+
+
+def _checkpoint_config(run: dict, notes: list[str]) -> dict | None:
+    """The config sections stored in the run's checkpoint, if the file is there and unchanged."""
+    ckpt = checkpoint_file(run)
+    if ckpt is None:
+        notes.append(
+            f"checkpoint {run.get('checkpoint')} not found here: its settings (shortcut) are unknown"
+        )
+        return None
+    from supnerf_bench.fileio import sha256_file
+
+    if run.get("checkpoint_sha256") and sha256_file(ckpt) != run["checkpoint_sha256"]:
+        notes.append(f"checkpoint {ckpt} changed since the run (sha256 differs): its settings are not used")
+        return None
+    import torch
+
+    try:
+        data = torch.load(ckpt, map_location="cpu", weights_only=False)
+        return dict(data["config_sections"])
+    except Exception as exc:  # any unreadable checkpoint only loses the label detail, not the report
+        notes.append(f"checkpoint {ckpt} could not be read ({type(exc).__name__}): its settings are unknown")
+        return None
+
+
+def checkpoint_file(run: dict) -> Path | None:
+    """The checkpoint file a run used (a training folder resolves to its ``checkpoint.pt``), if present."""
+    if not run.get("checkpoint"):
+        return None
+    p = Path(run["checkpoint"])
+    if p.is_dir():
+        p = p / "checkpoint.pt"
+    return p if p.is_file() else None
+
+
+def row_label(run: dict, checkpoint_config: dict | None = None) -> tuple[str, tuple[str, ...]]:
+    """The table row label of a run and the ablation kinds it names.
+
+    The base is the method's published name (``SUP-NeRF``); ablations, read from ``run.json`` and the
+    checkpoint's config, are added in the paper's own words: ``w/o SC`` (no cross-task shortcut),
+    then in parentheses ``MLP pose`` / ``Corners+PnP`` (pose module), ``GT init`` etc. (an initial
+    pose other than the method's), ``PF`` (pose frozen during test-time optimisation) and ``K=n``
+    (refiner iterations other than the paper's 3). E.g. ``SUP-NeRF w/o SC (PF, K=1)``.
+    """
+    method = run["method"]
+    label = METHOD_LABELS.get(method, method)
+    kinds: list[str] = []
+    tags: list[str] = []
+    encoder = (checkpoint_config or {}).get("encoder") or {}
+    # Without a pose branch (AutoRF) the shortcut has nothing to subtract: its absence is no ablation.
+    if encoder.get("shortcut") is False and encoder.get("pose_branch", True):
+        label += " w/o SC"
+        kinds.append("shortcut")
+    pose_module = run.get("pose_module")
+    if pose_module in ("direct", "pnp"):
+        tags.append({"direct": "MLP pose", "pnp": "Corners+PnP"}[pose_module])
+        kinds.append("pose_module")
+    init = run.get("init")
+    if init and init != DEFAULT_INIT.get(method, init):
+        tags.append({"gt": "GT init", "detections": "FCOS3D init"}.get(init, f"{init} init"))
+        kinds.append("init")
+    if run.get("freeze_pose"):
+        tags.append("PF")
+        kinds.append("freeze_pose")
+    k = run.get("refiner_iterations")
+    if k is not None and int(k) != PAPER_REFINER_ITERATIONS:
+        tags.append(f"K={int(k)}")
+        kinds.append("refiner_iterations")
+    if tags:
+        label += f" ({', '.join(tags)})"
+    return label, tuple(kinds)
+
+
+def summarise_results(
+    results: pd.DataFrame, cross_view: pd.DataFrame | None = None
+) -> dict[int, dict[str, float]]:
+    """Per recorded iteration: object count and mean metrics, aggregated as ``runner.summarise`` does.
+
+    PSNR, RE, TE and seconds are means over objects; DE is point-weighted (sum of per-object error
+    sums over the sum of lidar points); PSNR-C is the mean over off-diagonal view pairs and DE-C is
+    point-weighted over them. Unlike ``summarise``, a DE with no lidar point at all is NaN (shown
+    as ``-``), not 0.
+    """
+    summary: dict[int, dict[str, float]] = {}
+    for k, g in results.groupby("iteration"):
+        points = int(g.depth_points.sum())
+        summary[int(k)] = {
+            "objects": int(len(g)),
+            "psnr": float(g.psnr.mean()),
+            "depth_error": float(g.depth_error_sum.sum() / points) if points else math.nan,
+            "rot_error_deg": float(g.rot_error_deg.mean()),
+            "trans_error_m": float(g.trans_error_m.mean()),
+            "seconds": float(g.seconds.mean()),
+        }
+    if cross_view is not None and len(cross_view):
+        for k, g in cross_view.groupby("iteration"):
+            points = int(g.depth_points.sum())
+            summary.setdefault(int(k), {}).update(
+                {
+                    "psnr_c": float(g.psnr.mean()),
+                    "depth_error_c": float(g.depth_error_sum.sum() / points) if points else math.nan,
+                    "pairs": int(len(g)),
+                }
+            )
+    return summary
+
+
+def manifest_key(run: dict) -> tuple:
+    """What identifies the data a run was evaluated on: its table's shards and their checksums."""
+    entries = run.get("data_manifest") or []
+    return tuple(
+        sorted(
+            (str(e.get("file")), str(e.get("sha256"))) if isinstance(e, dict) else (json.dumps(e), "")
+            for e in entries
+        )
+    )
+
+
+def objects_key(results: pd.DataFrame) -> str:
+    ids = sorted(results.object_id.unique())
+    return hashlib.sha256("\n".join(ids).encode()).hexdigest()
+
+
+@dataclass
+class DatasetGroup:
+    """The result folders of one dataset and split: the comparable ones and the others, with reasons."""
+
+    dataset: str
+    split: str
+    comparable: list[ResultFolder]
+    incomparable: list[tuple[ResultFolder, list[str]]]
+
+    @property
+    def name(self) -> str:
+        return f"{self.dataset}_{self.split}"
+
+    @property
+    def title(self) -> str:
+        return f"{DATASET_LABELS.get(self.dataset, self.dataset)} {self.split}"
+
+    @property
+    def cross_dataset(self) -> bool:
+        return self.dataset != TRAINING_DATASET
+
+
+def group_comparable(folders: list[ResultFolder]) -> list[DatasetGroup]:
+    """Group folders by dataset and split, and within each split off those not comparable.
+
+    The reference is the (data manifest, objects, recorded iterations) combination most folders
+    share (the first given wins a tie); a folder differing in any of the three is listed as not
+    comparable, with each difference named.
+    """
+    by_key: dict[tuple[str, str], list[ResultFolder]] = {}
+    for f in folders:
+        by_key.setdefault((f.dataset, f.split), []).append(f)
+    groups = []
+    order = {d: i for i, d in enumerate(DATASET_ORDER)}
+    for (dataset, split), fs in sorted(by_key.items(), key=lambda kv: (order.get(kv[0][0], 99), kv[0])):
+        keys = [(manifest_key(f.run), objects_key(f.results), f.iterations) for f in fs]
+        counts = Counter(keys)
+        ref_key = max(keys, key=lambda k: (counts[k], -keys.index(k)))
+        ref = fs[keys.index(ref_key)]
+        comparable, incomparable = [], []
+        for f, key in zip(fs, keys):
+            if key == ref_key:
+                comparable.append(f)
+                continue
+            reasons = []
+            if key[0] != ref_key[0]:
+                reasons.append(
+                    f"its data manifest differs from that of {ref.path} (another object table or version)"
+                )
+            if key[1] != ref_key[1]:
+                n, m = f.results.object_id.nunique(), ref.results.object_id.nunique()
+                reasons.append(
+                    f"it evaluated other objects ({n} objects, {ref.path}: {m}; --limit/--seed differ?)"
+                )
+            if key[2] != ref_key[2]:
+                reasons.append(
+                    f"it recorded iterations {_iters(key[2])}, {ref.path} recorded {_iters(ref_key[2])}"
+                )
+            incomparable.append((f, reasons))
+        groups.append(DatasetGroup(dataset, split, comparable, incomparable))
+    return groups
+
+
+def _iters(its: tuple[int, ...]) -> str:
+    return ",".join(str(k) for k in its)
+
+
+def unique_labels(folders: list[ResultFolder]) -> dict[int, str]:
+    """Row labels, made unique within one table by appending the folder where two runs share one."""
+    counts = Counter(f.label for f in folders)
+    return {id(f): (f.label if counts[f.label] == 1 else f"{f.label} [{f.path}]") for f in folders}
+
+
+def is_finite(v: float | None) -> bool:
+    return v is not None and isinstance(v, (int, float, np.floating)) and math.isfinite(float(v))

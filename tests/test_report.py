@@ -1,0 +1,568 @@
+"""``supbench report``: exact cells from hand-made results, LaTeX structure, comparability, the
+paper's rows, bad input, reproducibility, an end-to-end run on the real runner, and the HTML page
+in headless Chromium.
+
+Golden files live in ``tests/data/report_golden/``; rewrite them after a deliberate format change
+with ``SUPBENCH_UPDATE_GOLDEN=1 python -m pytest tests/test_report.py`` and review the diff.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from supnerf_bench.bench.runner import CROSS_VIEW_SCHEMA, RESULTS_SCHEMA
+from supnerf_bench.cli import main as cli_main
+from supnerf_bench.report import ReportConfig, ReportError, write_report
+from supnerf_bench.report.collect import load_result_folder, row_label, summarise_results
+from supnerf_bench.report.paper import load_paper_numbers
+
+GOLDEN = Path(__file__).parent / "data" / "report_golden"
+UPDATE_GOLDEN = os.environ.get("SUPBENCH_UPDATE_GOLDEN") == "1"
+ITERS = (0, 20, 50)
+
+# Hand-made per-object numbers: for each method, per iteration, the two objects' values.
+#   psnr, (depth_error_sum, depth_points), rot_error_deg, trans_error_m, seconds
+# Expected aggregates (what the golden files must show):
+#   SUP-NeRF PSNR 11.0|17.0|19.0; DE point-weighted (2.0+1.0)/(4+1) = 0.60 (the per-object mean would
+#   be 0.75), then 0.40, 0.30; RE 7.00|7.50|8.00; TE 0.60|0.70|0.80; PSNR-C 10.5|11.5|12.0;
+#   DE-C 0.75|0.50|0.25; seconds 0.020|0.600|1.500.
+#   AutoRF PSNR 4.0|9.0|12.0; DE 6.00|3.00|1.50; RE 85.00 x3; TE 5.50|3.50|0.50 (best at 50it);
+#   PSNR-C 9.5|12.5|12.0 (best at 20it, tied at 50it); DE-C 2.00|1.50|1.00.
+OBJECTS = {
+    "supnerf": {
+        0: [(10.0, (2.0, 4), 6.0, 0.5, 0.02), (12.0, (1.0, 1), 8.0, 0.7, 0.02)],
+        20: [(16.0, (1.6, 4), 6.5, 0.6, 0.6), (18.0, (0.4, 1), 8.5, 0.8, 0.6)],
+        50: [(18.0, (1.2, 4), 7.0, 0.7, 1.5), (20.0, (0.3, 1), 9.0, 0.9, 1.5)],
+    },
+    "autorf": {
+        0: [(3.0, (20.0, 4), 80.0, 5.0, 0.01), (5.0, (10.0, 1), 90.0, 6.0, 0.01)],
+        20: [(8.0, (10.0, 4), 80.0, 3.0, 0.5), (10.0, (5.0, 1), 90.0, 4.0, 0.5)],
+        50: [(11.0, (5.0, 4), 80.0, 0.5, 1.2), (13.0, (2.5, 1), 90.0, 0.5, 1.2)],
+    },
+}
+# Cross-view pairs o1->o2 and o2->o1: (psnr, depth_error_sum, depth_points).
+CROSS = {
+    "supnerf": {
+        0: [(10.0, 1.0, 2), (11.0, 2.0, 2)],
+        20: [(11.0, 1.0, 2), (12.0, 1.0, 2)],
+        50: [(12.0, 0.5, 2), (12.0, 0.5, 2)],
+    },
+    "autorf": {
+        0: [(9.0, 4.0, 2), (10.0, 4.0, 2)],
+        20: [(12.0, 3.0, 2), (13.0, 3.0, 2)],
+        50: [(12.0, 2.0, 2), (12.0, 2.0, 2)],
+    },
+}
+MANIFEST = [{"file": "data/shard-00000.parquet", "unit": "scene-0001", "rows": 2, "sha256": "a" * 64}]
+
+
+def make_results(
+    folder: Path, method: str, manifest=None, dataset="nuscenes", split="val", objects=None, cross=None, **run
+) -> Path:
+    """A results folder as ``supbench run`` writes it, with the numbers of :data:`OBJECTS`."""
+    objects = OBJECTS[method] if objects is None else objects
+    cross = CROSS[method] if cross is None else cross
+    ids = ["scene-0001/CAM_FRONT/o1", "scene-0001/CAM_BACK/o2"]
+    rows = []
+    for k, per in objects.items():
+        for oid, (psnr, (de_sum, de_n), re_deg, te_m, secs) in zip(ids, per):
+            rows.append(
+                {
+                    "method": method,
+                    "dataset": dataset,
+                    "split": split,
+                    "object_id": oid,
+                    "instance_id": "i1",
+                    "iteration": k,
+                    "psnr": psnr,
+                    "depth_error": de_sum / de_n,
+                    "depth_error_sum": de_sum,
+                    "depth_points": de_n,
+                    "rot_error_deg": re_deg,
+                    "trans_error_m": te_m,
+                    "R_o2c": np.eye(3).ravel().tolist(),
+                    "T_o2c": [0.0, 0.0, 10.0],
+                    "seconds": secs,
+                    "init_matched": True,
+                    "shape_code": [0.0],
+                    "texture_code": [0.0],
+                }
+            )
+    (folder / "results").mkdir(parents=True)
+    pq.write_table(
+        pa.Table.from_pylist(rows, schema=RESULTS_SCHEMA), folder / "results" / "part-000000.parquet"
+    )
+    pairs = [
+        {
+            "method": method,
+            "instance_id": "i1",
+            "source_object_id": src,
+            "target_object_id": dst,
+            "iteration": k,
+            "psnr": p,
+            "depth_error_sum": s,
+            "depth_points": n,
+        }
+        for k, per in cross.items()
+        for (src, dst), (p, s, n) in zip([ids, ids[::-1]], per)
+    ]
+    pq.write_table(pa.Table.from_pylist(pairs, schema=CROSS_VIEW_SCHEMA), folder / "cross_view.parquet")
+    info = {
+        "method": method,
+        "checkpoint": "models/absent.pt",
+        "checkpoint_sha256": "0" * 64,
+        "data": str(folder / "no-table"),
+        "data_manifest": MANIFEST if manifest is None else manifest,
+        "iters": 50,
+        "record": list(ITERS),
+        "init": "random",
+        "detections": None,
+        "pose_module": "refiner" if method == "supnerf" else "none",
+        "refiner_iterations": 3 if method == "supnerf" else None,
+        "unmatched_objects": 0,
+        "freeze_pose": False,
+        "seed": 0,
+        "limit": None,
+        "device": "cpu",
+        "batch_size": 8,
+        "toolkit_version": "0.0.test",
+        "torch": "x",
+        "python": "3.x",
+        "summary": {},
+        "seconds": 1.0,
+    }
+    info.update(run)
+    (folder / "run.json").write_text(json.dumps(info))
+    return folder
+
+
+@pytest.fixture
+def two_methods(tmp_path) -> list[Path]:
+    return [
+        make_results(tmp_path / "runs" / "supnerf", "supnerf"),
+        make_results(tmp_path / "runs" / "autorf", "autorf"),
+    ]
+
+
+def _report(results, out, **kw) -> dict:
+    return write_report(ReportConfig(results=list(results), out=out, **kw), log=lambda _m: None)
+
+
+def _golden(name: str, text: str) -> None:
+    path = GOLDEN / name
+    if UPDATE_GOLDEN:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+    assert path.exists(), f"{path} missing: run with SUPBENCH_UPDATE_GOLDEN=1 and review it"
+    assert text == path.read_text(), f"{name} differs from {path} (SUPBENCH_UPDATE_GOLDEN=1 rewrites it)"
+
+
+def test_tables_match_the_golden_files(two_methods, tmp_path):
+    _report(two_methods, tmp_path / "rep")
+    for name in (
+        "main_nuscenes_val.md",
+        "main_nuscenes_val.tex",
+        "main_nuscenes_val.csv",
+        "runtime.md",
+        "runtime.csv",
+    ):
+        _golden(name, (tmp_path / "rep" / "tables" / name).read_text())
+
+
+def test_cells_are_the_hand_computed_means_with_the_best_marked(two_methods, tmp_path):
+    _report(two_methods, tmp_path / "rep", paper_reference=False)
+    md = (tmp_path / "rep" / "tables" / "main_nuscenes_val.md").read_text()
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in md.splitlines() if line.startswith("| ")}
+    sup, arf = rows["SUP-NeRF"].split(" | ")[1:], rows["AutoRF"].split(" | ")[1:]
+    assert sup[:2] == [r"**11.0**\|**17.0**\|**19.0**", r"**0.60**\|**0.40**\|**0.30**"]  # DE point-weighted
+    assert sup[3] == r"**0.60**\|**0.70**\|0.80" and arf[3] == r"5.50\|3.50\|**0.50**"
+    assert (
+        arf[4] == r"9.5\|**12.5**\|**12.0**" and sup[4] == r"**10.5**\|11.5\|**12.0**"
+    )  # a tie: both marked
+    assert arf[5].rstrip(" |") == r"2.00\|1.50\|1.00"
+    csv_lines = (tmp_path / "rep" / "tables" / "main_nuscenes_val.csv").read_text().splitlines()
+    assert csv_lines[0] == "method,source,PSNR,DE (m),RE (deg),TE (m),PSNR-C,DE-C (m),best"
+    assert (
+        csv_lines[2]
+        == "AutoRF,measured,4.0|9.0|12.0,6.00|3.00|1.50,85.00|85.00|85.00,5.50|3.50|0.50,9.5|12.5|12.0,2.00|1.50|1.00,TE (m)@50it;PSNR-C@20it;PSNR-C@50it"
+    )
+    assert "AutoRF (paper)" not in md
+
+
+def test_summary_matches_the_runner_aggregation(two_methods):
+    f = load_result_folder(two_methods[0])
+    s = summarise_results(f.results, f.cross_view)
+    assert s[0]["depth_error"] == pytest.approx(0.6) and s[0]["psnr"] == pytest.approx(11.0)
+    assert s[50]["depth_error_c"] == pytest.approx(0.25) and s[20]["pairs"] == 2
+
+
+def _tex_rows(tex: str) -> list[str]:
+    return [line for line in tex.splitlines() if line.rstrip().endswith(r"\\")]
+
+
+def test_latex_is_a_well_formed_booktabs_table_body(two_methods, tmp_path):
+    ablation = make_results(tmp_path / "runs" / "pf", "supnerf", freeze_pose=True)
+    _report(two_methods + [ablation], tmp_path / "rep")
+    texs = sorted((tmp_path / "rep" / "tables").glob("*.tex"))
+    assert {p.stem for p in texs} >= {"main_nuscenes_val", "ablation_nuscenes_val", "runtime"}
+    for p in texs:
+        tex = p.read_text()
+        body = [line for line in tex.splitlines() if not line.startswith("%")]
+        assert body[0].startswith(r"\begin{tabular}{") and body[-1] == r"\end{tabular}", p
+        spec = re.match(r"\\begin\{tabular\}\{([lcr]+)\}", body[0]).group(1)
+        order = [body.index(r"\toprule"), body.index(r"\midrule"), body.index(r"\bottomrule")]
+        assert order == sorted(order) and body[1] == r"\toprule" and body[-2] == r"\bottomrule", p
+        rows = _tex_rows(tex)
+        assert rows and all(r.count("&") - r.count(r"\&") == len(spec) - 1 for r in rows), p
+        depth = 0
+        for ch in re.sub(r"\\[{}]", "", tex):
+            depth += {"{": 1, "}": -1}.get(ch, 0)
+            assert depth >= 0, p
+        assert depth == 0, p
+        assert "$|$" in tex or p.stem == "runtime"
+
+
+def test_folders_with_another_manifest_are_flagged_and_kept_apart(two_methods, tmp_path, capsys):
+    other = [dict(MANIFEST[0], sha256="b" * 64)]
+    odd = make_results(tmp_path / "runs" / "supnerf-other", "supnerf", manifest=other)
+    code = cli_main(["report", "--results", *map(str, two_methods), str(odd), "--out", str(tmp_path / "rep")])
+    assert code == 0
+    out = capsys.readouterr().out
+    assert f"warning: {odd} is not comparable" in out and "data manifest differs" in out
+    tables = tmp_path / "rep" / "tables"
+    main = (tables / "main_nuscenes_val.md").read_text()
+    assert "supnerf-other" not in main and "| SUP-NeRF |" in main
+    odd_md = (tables / "incomparable_nuscenes_val.md").read_text()
+    assert str(odd) in odd_md and "**" not in odd_md  # nothing ranked there
+    assert "not comparable" in (tmp_path / "rep" / "README.md").read_text()
+    # Another set of recorded iterations is not comparable either, and says so.
+    short = make_results(
+        tmp_path / "runs" / "short", "autorf", objects={k: OBJECTS["autorf"][k] for k in (0, 20)}
+    )
+    _report(two_methods + [short], tmp_path / "rep2")
+    text = (tmp_path / "rep2" / "tables" / "incomparable_nuscenes_val.md").read_text()
+    assert "recorded iterations 0,20" in text
+
+
+def test_paper_rows_only_with_paper_reference_on(two_methods, tmp_path):
+    _report(two_methods, tmp_path / "on", paper_reference=True)
+    _report(two_methods, tmp_path / "off", paper_reference=False)
+    on = (tmp_path / "on" / "tables" / "main_nuscenes_val.md").read_text()
+    off = (tmp_path / "off" / "tables" / "main_nuscenes_val.md").read_text()
+    assert r"| SUP-NeRF (paper) | 10.5\|16.4\|18.8 | 0.69\|0.61\|0.60 |" in on
+    assert "(paper)" not in off and "(paper)" not in (tmp_path / "off" / "tables" / "runtime.md").read_text()
+    # Paper rows are never marked best, even where they beat every measured row.
+    assert not any("**" in line for line in on.splitlines() if "(paper)" in line)
+    assert (
+        "SUP-NeRF (paper) | 49.816 | 0.018 | 0.608 | 1.493 | NVIDIA A5000"
+        in (tmp_path / "on" / "tables" / "runtime.md").read_text()
+    )
+
+
+def test_paper_numbers_match_spec_section_7():
+    # SPEC 7, FF|50it (and SUP-NeRF's 20it on nuScenes): PSNR, DE, RE, TE[, PSNR-C, DE-C].
+    spec = {
+        ("nuscenes", "AutoRF"): [
+            (3.6, 10.6),
+            (11.21, 10.09),
+            (87.52, 88.07),
+            (6.04, 5.95),
+            (10.0, 8.8),
+            (1.31, 1.41),
+        ],
+        ("nuscenes", "AutoRF+FCOS3D"): [
+            (7.5, 17.2),
+            (1.34, 0.81),
+            (9.77, 10.17),
+            (0.85, 0.78),
+            (9.8, 10.5),
+            (1.29, 1.16),
+        ],
+        ("nuscenes", "SUP-NeRF"): [
+            (10.5, 18.8),
+            (0.69, 0.60),
+            (7.01, 7.07),
+            (0.68, 0.73),
+            (10.6, 10.9),
+            (1.22, 1.14),
+        ],
+        ("kitti", "AutoRF"): [(0.4, 7.6), (9.89, 8.83), (89.67, 90.42), (6.16, 6.07)],
+        ("kitti", "AutoRF+FCOS3D"): [(2.4, 13.4), (2.42, 1.74), (11.95, 12.5), (2.2, 2.09)],
+        ("kitti", "SUP-NeRF"): [(4.0, 14.1), (2.19, 1.54), (6.79, 6.89), (1.06, 1.01)],
+        ("waymo", "AutoRF"): [(0.6, 9.8), (6.76, 6.53), (86.56, 87.67), (9.1, 9.14)],
+        ("waymo", "AutoRF+FCOS3D"): [(6.2, 16.5), (2.43, 2.32), (6.65, 7.2), (3.22, 3.31)],
+        ("waymo", "SUP-NeRF"): [(4.8, 17.0), (2.32, 1.56), (10.01, 10.6), (1.68, 1.54)],
+    }
+    keys = ("psnr", "depth_error", "rot_error_deg", "trans_error_m", "psnr_c", "depth_error_c")
+    paper = load_paper_numbers()
+    for (dataset, label), values in spec.items():
+        (row,) = [r for r in paper.main_rows(dataset) if r.label == label]
+        for key, (ff, it50) in zip(keys, values):
+            assert (row.values[key][0], row.values[key][50]) == (ff, it50), (dataset, label, key)
+    (sup,) = [r for r in paper.main_rows("nuscenes") if r.label == "SUP-NeRF"]
+    assert [sup.values[k][20] for k in keys] == [16.4, 0.61, 7.01, 0.70, 10.9, 1.16]
+    runtime = {r.label: r.values for r in paper.runtime_rows()}
+    assert runtime["SUP-NeRF"]["ff50_s"][0] == 1.493 and runtime["AutoRF+FCOS3D"]["params_m"][0] == 91.116
+
+
+def test_ablation_labels_and_table():
+    assert row_label({"method": "supnerf", "freeze_pose": True, "refiner_iterations": 3}) == (
+        "SUP-NeRF (PF)",
+        ("freeze_pose",),
+    )
+    assert (
+        row_label({"method": "supnerf", "pose_module": "pnp", "refiner_iterations": None})[0]
+        == "SUP-NeRF (Corners+PnP)"
+    )
+    assert (
+        row_label({"method": "supnerf", "refiner_iterations": 1, "init": "gt"})[0]
+        == "SUP-NeRF (GT init, K=1)"
+    )
+    assert row_label({"method": "supnerf"}, {"encoder": {"shortcut": False}}) == (
+        "SUP-NeRF w/o SC",
+        ("shortcut",),
+    )
+    assert (
+        row_label(
+            {"method": "autorf-fcos", "init": "detections", "pose_module": "none"},
+            {"encoder": {"shortcut": False, "pose_branch": False}},
+        )[0]
+        == "AutoRF+FCOS3D"
+    )
+
+
+def test_ablation_rows_go_to_their_own_table_with_the_papers(two_methods, tmp_path):
+    pf = make_results(tmp_path / "runs" / "pf", "supnerf", freeze_pose=True)
+    _report(two_methods + [pf], tmp_path / "rep")
+    main = (tmp_path / "rep" / "tables" / "main_nuscenes_val.md").read_text()
+    abl = (tmp_path / "rep" / "tables" / "ablation_nuscenes_val.md").read_text()
+    assert "(PF)" not in main
+    assert "| SUP-NeRF (PF) |" in abl and "| SUP-NeRF |" in abl and "| AutoRF |" not in abl
+    assert r"| SUP-NeRF (PF, paper) | 10.5\|16.1\|18.3 |" in abl
+
+
+def test_bad_input_names_the_file(two_methods, tmp_path, capsys):
+    bad = make_results(tmp_path / "runs" / "bad", "supnerf")
+    (bad / "run.json").write_text("{not json")
+    assert (
+        cli_main(["report", "--results", str(two_methods[0]), str(bad), "--out", str(tmp_path / "rep")]) == 2
+    )
+    err = capsys.readouterr().err.strip()
+    assert (
+        err.startswith("supbench report: error:")
+        and str(bad / "run.json") in err
+        and len(err.splitlines()) == 1
+    )
+    assert not (tmp_path / "rep" / "index.html").exists()
+    (bad / "run.json").unlink()
+    with pytest.raises(ReportError, match=re.escape(str(bad / "run.json"))):
+        _report([bad], tmp_path / "rep")
+    broken = make_results(tmp_path / "runs" / "broken", "supnerf")
+    (broken / "results" / "part-000000.parquet").write_bytes(b"PAR1 garbage")
+    with pytest.raises(ReportError, match="part-000000.parquet"):
+        _report([broken], tmp_path / "rep")
+    bad_runtime = tmp_path / "runtime.csv"
+    bad_runtime.write_text("method,device\nsupnerf,cpu\n")
+    with pytest.raises(ReportError, match="runtime.csv: missing run-time columns"):
+        _report(two_methods, tmp_path / "rep", runtime=bad_runtime)
+
+
+def test_runtime_csv_contract(two_methods, tmp_path):
+    csv_file = tmp_path / "runtime.csv"
+    csv_file.write_text(
+        "method,config,device,mode,batch,params_m,ff_s,ff20_s,ff50_s,peak_rss_mb,peak_gpu_mb\n"
+        "supnerf,demo,cpu,sequential,1,6.123456,0.0123,0.456,1.0,812.4,\n"
+        "supnerf,demo,cpu,batched,8,6.123456,0.0051,0.2,0.5,901.0,\n"
+    )
+    _report(two_methods, tmp_path / "rep", runtime=csv_file)
+    md = (tmp_path / "rep" / "tables" / "runtime.md").read_text()
+    # Equal parameter counts are both marked; an empty peak_gpu_mb (a CPU run) prints as "-".
+    assert "| SUP-NeRF (demo, sequential) | **6.123** | 0.012 | 0.456 | 1.000 | cpu | 1 | **812** | - |" in md
+    assert (
+        "| SUP-NeRF (demo, batched) | **6.123** | **0.005** | **0.200** | **0.500** | cpu | 8 | 901 | - |"
+        in md
+    )
+
+
+def test_report_is_reproducible_and_replaces_the_previous_one(two_methods, tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    _report(two_methods, a)
+    (a / "plots" / "stale_old.png").write_bytes(b"x")  # not written by a report: left alone
+    listing = json.loads((a / ".report-files.json").read_text())
+    assert "index.html" in listing and "plots/metrics_nuscenes_val.svg" in listing
+    _report(two_methods[:1], a)  # a report with fewer files: the old ones it no longer writes go
+    _report(two_methods, a)
+    _report(two_methods, b)
+    files = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file())
+    assert not [p for p in a.iterdir() if p.name.startswith(".report-tmp-")]
+    assert (a / "plots" / "stale_old.png").exists()
+    for rel in files:
+        if rel.name == "stale_old.png":
+            continue
+        assert (a / rel).read_bytes() == (b / rel).read_bytes(), rel
+    assert b"<dc:date>" not in (a / "plots" / "metrics_nuscenes_val.svg").read_bytes()
+
+
+def test_paper_only_report_without_results(tmp_path):
+    _report([], tmp_path / "rep")
+    names = {p.name for p in (tmp_path / "rep" / "tables").glob("*.md")}
+    assert {"main_nuscenes_paper.md", "main_kitti_paper.md", "main_waymo_paper.md", "runtime.md"} <= names
+    with pytest.raises(ReportError, match="nothing to report"):
+        _report([], tmp_path / "rep2", paper_reference=False)
+
+
+# --- end to end on the real runner ------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def real_report(nuscenes_table, tmp_path_factory):
+    """Two tiny trained models run by the real runner on the synthetic nuScenes table, then reported."""
+    import torch
+
+    from supnerf_bench.bench.runner import run_benchmark
+    from supnerf_bench.models.train import train
+
+    from .test_models_train import tiny
+
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("report_e2e")
+    runs = []
+    for method in ("supnerf", "autorf"):
+        cfg = tiny(method)
+        cfg.render.grid = 4
+        train(cfg, nuscenes_table, root / f"ckpt-{method}", steps=2, progress=False, log=lambda _m: None)
+        run_benchmark(
+            method,
+            nuscenes_table,
+            root / f"ckpt-{method}",
+            root / "runs" / method,
+            iters=50,
+            record=ITERS,
+            limit=4,
+            batch_size=4,
+            progress=False,
+            log=lambda _m: None,
+        )
+        runs.append(root / "runs" / method)
+    out = root / "report"
+    assert cli_main(["report", "--results", *map(str, runs), "--out", str(out)]) == 0
+    return runs, out
+
+
+def test_end_to_end_report_of_real_runs(real_report):
+    runs, out = real_report
+    for name in (
+        "index.html",
+        "README.md",
+        "tables/main_nuscenes_all.md",
+        "tables/main_nuscenes_all.tex",
+        "tables/main_nuscenes_all.csv",
+        "tables/runtime.md",
+        "tables/metrics_long.csv",
+        "plots/metrics_nuscenes_all.png",
+        "plots/metrics_nuscenes_all.svg",
+        "plots/data_nuscenes_all.png",
+        "plots/qualitative_sup-nerf_nuscenes_all.png",
+        "plots/qualitative_autorf_nuscenes_all.svg",
+    ):
+        assert (out / name).is_file(), name
+    md = (out / "tables" / "main_nuscenes_all.md").read_text()
+    run = json.loads((runs[0] / "run.json").read_text())
+    psnr = [run["summary"][str(k)]["psnr"] for k in ITERS]
+    assert "| SUP-NeRF | " + r"\|".join(f"{v:.1f}" for v in psnr) in md.replace("**", "")
+    f = load_result_folder(runs[0])
+    ours = f.summary()
+    for k in ITERS:
+        for key in ("psnr", "depth_error", "rot_error_deg", "trans_error_m", "psnr_c", "depth_error_c"):
+            if key in run["summary"][str(k)]:
+                assert ours[k][key] == pytest.approx(run["summary"][str(k)][key]), (k, key)
+    runtime = (out / "tables" / "runtime.md").read_text()
+    assert re.search(r"\| SUP-NeRF \| \**\d+\.\d{3}\** \|", runtime)  # parameters from the checkpoint
+    readme = (out / "README.md").read_text()
+    assert "![" in readme and "plots/metrics_nuscenes_all.png" in readme and str(runs[0]) in readme
+
+
+def _chromium() -> str | None:
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        if shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+def test_index_html_shows_its_images_in_headless_chromium(real_report, tmp_path):
+    browser = _chromium()
+    if browser is None:
+        pytest.skip("chromium not installed: apt-get install chromium to run this test")
+    _, out = real_report
+    page = out / "index.html"
+    html_text = page.read_text()
+    srcs = re.findall(r'<img src="([^"]+)"', html_text)
+    assert srcs and all(not s.startswith(("/", "http")) for s in srcs) and "<script" not in html_text
+    # A copy beside the page (same relative links) reports how many images decoded into its title.
+    probe = out / ".probe.html"
+    probe.write_text(
+        html_text.replace(
+            "</body>",
+            "<script>window.onload=()=>{const i=[...document.images];document.title="
+            "'loaded '+i.filter(x=>x.complete&&x.naturalWidth>0).length+' of '+i.length;}</script></body>",
+        )
+    )
+    flags = [
+        browser,
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--allow-file-access-from-files",
+        "--virtual-time-budget=10000",
+        "--hide-scrollbars",
+    ]
+    try:
+        dom = subprocess.run(
+            flags + ["--dump-dom", probe.as_uri()], capture_output=True, text=True, timeout=120
+        )
+        shot = tmp_path / "shot.png"
+        subprocess.run(
+            flags + [f"--screenshot={shot}", "--window-size=1200,2400", page.as_uri()],
+            capture_output=True,
+            timeout=120,
+        )
+    finally:
+        probe.unlink()
+    assert f"<title>loaded {len(srcs)} of {len(srcs)}</title>" in dom.stdout, (
+        dom.stdout[:300] + dom.stderr[-500:]
+    )
+    import cv2
+
+    img = cv2.imread(str(shot))
+    assert img is not None and img.shape[0] > 100
+    assert img.std() > 10  # not a blank page
+    # Some of the page is neither white nor grey text: the figures' colours are there.
+    colourful = (img.max(axis=2).astype(int) - img.min(axis=2).astype(int)) > 60
+    assert colourful.mean() > 0.002
+
+
+def test_cross_dataset_tables_have_no_cross_view_columns_and_the_papers_kitti_rows(two_methods, tmp_path):
+    kitti = make_results(tmp_path / "runs" / "kitti", "supnerf", dataset="kitti", split="val", cross={})
+    _report(two_methods + [kitti], tmp_path / "rep")
+    md = (tmp_path / "rep" / "tables" / "main_kitti_val.md").read_text()
+    assert md.startswith("### KITTI val: monocular reconstruction and pose estimation")
+    assert "| Method | PSNR ↑ | DE (m) ↓ | RE (deg) ↓ | TE (m) ↓ |\n" in md and "PSNR-C" not in md
+    assert "Models trained on nuScenes (cross-dataset test)." in md
+    assert (
+        r"| SUP-NeRF (paper) | 4.0\|12.1\|14.1 | 2.19\|1.60\|1.54 | 6.79\|6.78\|6.89 | 1.06\|1.04\|1.01 |"
+        in md
+    )
+    readme = (tmp_path / "rep" / "README.md").read_text()
+    assert "## KITTI val: cross-dataset (trained on nuScenes)" in readme
+    runtime = (tmp_path / "rep" / "tables" / "runtime.md").read_text()
+    assert "| SUP-NeRF [nuscenes val] |" in runtime and "| SUP-NeRF [kitti val] |" in runtime
