@@ -20,10 +20,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from supnerf_bench.bench.metrics import summarise_results
 from supnerf_bench.bench.runner import CROSS_VIEW_SCHEMA, RESULTS_SCHEMA
 from supnerf_bench.cli import main as cli_main
 from supnerf_bench.report import ReportConfig, ReportError, write_report
-from supnerf_bench.report.collect import load_result_folder, row_label, summarise_results
+from supnerf_bench.report.collect import load_result_folder, row_label
 from supnerf_bench.report.paper import load_paper_numbers
 
 GOLDEN = Path(__file__).parent / "data" / "report_golden"

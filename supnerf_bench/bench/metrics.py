@@ -13,6 +13,9 @@
 
 from __future__ import annotations
 
+import math
+
+import pandas as pd
 import torch
 
 from supnerf_bench.models.pose_ops import geodesic_angle_deg
@@ -46,3 +49,37 @@ def rotation_error_deg(R_pred: torch.Tensor, R_true: torch.Tensor) -> torch.Tens
 def translation_error_m(T_pred: torch.Tensor, T_true: torch.Tensor) -> torch.Tensor:
     """``[B]`` Euclidean distance of ``[B, 3]`` box centres, metres."""
     return torch.linalg.norm(T_pred - T_true, dim=-1)
+
+
+def summarise_results(
+    results: pd.DataFrame, cross_view: pd.DataFrame | None = None
+) -> dict[int, dict[str, float]]:
+    """Per recorded iteration of a results table (and its cross-view table): the table's metrics.
+
+    PSNR, RE, TE and seconds are means over objects; DE is point-weighted (sum of per-object error
+    sums over the sum of lidar points); PSNR-C is the mean over off-diagonal view pairs and DE-C is
+    point-weighted over them. A DE with no lidar point at all is NaN, not 0: there is nothing to
+    measure. The runner's ``run.json`` and the report both aggregate with this function.
+    """
+    summary: dict[int, dict[str, float]] = {}
+    for k, g in results.groupby("iteration"):
+        points = int(g.depth_points.sum())
+        summary[int(k)] = {
+            "objects": int(len(g)),
+            "psnr": float(g.psnr.mean()),
+            "depth_error": float(g.depth_error_sum.sum() / points) if points else math.nan,
+            "rot_error_deg": float(g.rot_error_deg.mean()),
+            "trans_error_m": float(g.trans_error_m.mean()),
+            "seconds": float(g.seconds.mean()),
+        }
+    if cross_view is not None and len(cross_view):
+        for k, g in cross_view.groupby("iteration"):
+            points = int(g.depth_points.sum())
+            summary.setdefault(int(k), {}).update(
+                {
+                    "psnr_c": float(g.psnr.mean()),
+                    "depth_error_c": float(g.depth_error_sum.sum() / points) if points else math.nan,
+                    "pairs": int(len(g)),
+                }
+            )
+    return summary

@@ -25,6 +25,7 @@ from supnerf_bench.bench.metrics import (
     depth_error_sums,
     psnr_foreground,
     rotation_error_deg,
+    summarise_results,
     translation_error_m,
 )
 from supnerf_bench.bench.tto import ObjectState, feed_forward, grid_targets, optimise, random_initial_poses
@@ -296,11 +297,8 @@ def run_benchmark(
         os.replace(tmp, part)
         bar.update(len(chunk))
     bar.close()
-    cross = cross_view(model, table, out, method)
+    cross_view(model, table, out, method)
     summary = summarise(out)
-    if cross:
-        for k, v in cross.items():
-            summary.setdefault(k, {}).update(v)
     run = {"method": method, "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(
         Path(checkpoint) / "checkpoint.pt" if Path(checkpoint).is_dir() else Path(checkpoint)),
         "data": str(data), "data_manifest": json.loads((Path(data) / "manifest.json").read_text())["shards"],
@@ -331,9 +329,10 @@ def save_render(folder: Path, row: dict, iteration: int, rgb: np.ndarray, depth:
 
 
 @torch.no_grad()
-def cross_view(model: ObjectReconstructor, table: ObjectTable, out: Path, method: str) -> dict[int, dict]:
+def cross_view(model: ObjectReconstructor, table: ObjectTable, out: Path, method: str) -> int:
     """PSNR-C and DE-C: the codes of each view rendered into every other view of the same instance
-    with that view's true pose (off-diagonal pairs only). Writes ``<out>/cross_view.parquet``."""
+    with that view's true pose (off-diagonal pairs only). Writes ``<out>/cross_view.parquet``
+    and returns its number of pairs."""
     parts = sorted((Path(out) / "results").glob("part-*.parquet"))
     res = pa.concat_tables([pq.read_table(p) for p in parts]).to_pandas()
     index_of = {r["object_id"]: i for i, r in enumerate(table.rows)}
@@ -359,13 +358,7 @@ def cross_view(model: ObjectReconstructor, table: ObjectTable, out: Path, method
                              "depth_error_sum": float(m["depth_error_sum"][t]),
                              "depth_points": int(m["depth_points"][t])})
     pq.write_table(pa.Table.from_pylist(rows, schema=CROSS_VIEW_SCHEMA), Path(out) / "cross_view.parquet")
-    summary: dict[int, dict] = {}
-    if rows:
-        df = pa.Table.from_pylist(rows, schema=CROSS_VIEW_SCHEMA).to_pandas()
-        for k, g in df.groupby("iteration"):
-            summary[int(k)] = {"psnr_c": float(g.psnr.mean()), "pairs": int(len(g)),
-                               "depth_error_c": float(g.depth_error_sum.sum() / max(int(g.depth_points.sum()), 1))}
-    return summary
+    return len(rows)
 
 
 def unmatched_count(out: str | Path) -> int:
@@ -376,19 +369,10 @@ def unmatched_count(out: str | Path) -> int:
 
 
 def summarise(out: str | Path) -> dict[int, dict[str, float]]:
-    """Mean of each metric at each recorded iteration (DE point-weighted)."""
+    """The metrics of a run folder at each recorded iteration (see :func:`summarise_results`)."""
     parts = sorted((Path(out) / "results").glob("part-*.parquet"))
     if not parts:
         return {}
-    t = pa.concat_tables([pq.read_table(p) for p in parts]).to_pandas()
-    summary = {}
-    for k, g in t.groupby("iteration"):
-        summary[int(k)] = {
-            "objects": int(len(g)),
-            "psnr": float(g.psnr.mean()),
-            "depth_error": float(g.depth_error_sum.sum() / max(int(g.depth_points.sum()), 1)),
-            "rot_error_deg": float(g.rot_error_deg.mean()),
-            "trans_error_m": float(g.trans_error_m.mean()),
-            "seconds": float(g.seconds.mean()),
-        }
-    return summary
+    results = pa.concat_tables([pq.read_table(p) for p in parts]).to_pandas()
+    cross = Path(out) / "cross_view.parquet"
+    return summarise_results(results, pq.read_table(cross).to_pandas() if cross.exists() else None)

@@ -21,6 +21,8 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from supnerf_bench.bench.metrics import summarise_results
+
 # Display names of the toolkit's methods, as the paper names them.
 METHOD_LABELS = {"autorf": "AutoRF", "autorf-fcos": "AutoRF+FCOS3D", "supnerf": "SUP-NeRF"}
 # The initial pose each method is published with; any other --init is an ablation.
@@ -223,40 +225,6 @@ def row_label(run: dict, checkpoint_config: dict | None = None) -> tuple[str, tu
     if tags:
         label += f" ({', '.join(tags)})"
     return label, tuple(kinds)
-
-
-def summarise_results(
-    results: pd.DataFrame, cross_view: pd.DataFrame | None = None
-) -> dict[int, dict[str, float]]:
-    """Per recorded iteration: object count and mean metrics, aggregated as ``runner.summarise`` does.
-
-    PSNR, RE, TE and seconds are means over objects; DE is point-weighted (sum of per-object error
-    sums over the sum of lidar points); PSNR-C is the mean over off-diagonal view pairs and DE-C is
-    point-weighted over them. Unlike ``summarise``, a DE with no lidar point at all is NaN (shown
-    as ``-``), not 0.
-    """
-    summary: dict[int, dict[str, float]] = {}
-    for k, g in results.groupby("iteration"):
-        points = int(g.depth_points.sum())
-        summary[int(k)] = {
-            "objects": int(len(g)),
-            "psnr": float(g.psnr.mean()),
-            "depth_error": float(g.depth_error_sum.sum() / points) if points else math.nan,
-            "rot_error_deg": float(g.rot_error_deg.mean()),
-            "trans_error_m": float(g.trans_error_m.mean()),
-            "seconds": float(g.seconds.mean()),
-        }
-    if cross_view is not None and len(cross_view):
-        for k, g in cross_view.groupby("iteration"):
-            points = int(g.depth_points.sum())
-            summary.setdefault(int(k), {}).update(
-                {
-                    "psnr_c": float(g.psnr.mean()),
-                    "depth_error_c": float(g.depth_error_sum.sum() / points) if points else math.nan,
-                    "pairs": int(len(g)),
-                }
-            )
-    return summary
 
 
 def manifest_key(run: dict) -> tuple:
