@@ -65,6 +65,19 @@ def test_rerun_after_losing_a_part_recomputes_only_that_part(nuscenes_table, tin
     assert (again.psnr - full.psnr).abs().max() < 1e-9
 
 
+@pytest.mark.parametrize("change", [{"iters": 2, "record": (0, 2)}, {"seed": 1}, {"init": "gt"}])
+def test_resuming_with_other_settings_is_refused(change, nuscenes_table, tiny_checkpoint, tmp_path):
+    out = tmp_path / "mixed"
+    kw = {"iters": 1, "record": (0, 1), "limit": 2, "progress": False, "log": lambda _m: None}
+    run_benchmark("supnerf", nuscenes_table, tiny_checkpoint, out, **kw)
+    before = _table(out)
+    with pytest.raises(ValueError, match="run_settings.json differs in"):
+        run_benchmark("supnerf", nuscenes_table, tiny_checkpoint, out, **{**kw, **change})
+    # The batch size does not change results: resuming with another one is allowed.
+    run_benchmark("supnerf", nuscenes_table, tiny_checkpoint, out, **{**kw, "batch_size": 1})
+    assert _table(out).equals(before)
+
+
 def test_cli_run_end_to_end(nuscenes_table, tiny_checkpoint, tmp_path, capsys):
     code = cli_main(["run", "--method", "supnerf", "--data", str(nuscenes_table), "--checkpoint",
                      str(tiny_checkpoint), "--iters", "2", "--record", "0,2", "--limit", "3", "--out",

@@ -270,6 +270,14 @@ def run_benchmark(
     if limit is not None and limit < len(indices):
         indices = np.sort(np.random.default_rng(seed).choice(indices, size=limit, replace=False))
     render_ids = frozenset(table.rows[int(i)]["object_id"] for i in indices[:RENDERED_OBJECTS])
+    check_run_settings(out, {
+        "method": method, "checkpoint_sha256": sha256_file(checkpoint_path(checkpoint)),
+        "data_manifest": json.loads((Path(data) / "manifest.json").read_text())["shards"],
+        "iters": iters, "record": list(record), "init": init,
+        "detections_sha256": sha256_file(Path(detections)) if detections else None, "freeze_pose": freeze_pose,
+        "pose_module": cfg.pose_module, "refiner_iterations": model.refiner.config.iterations if model.refiner else None,
+        "seed": seed, "limit": limit, "sampling": cfg.render.sampling, "min_weight": cfg.render.min_weight,
+        "precision": cfg.render.precision})
     done: set[str] = set()
     for part in sorted((out / "results").glob("part-*.parquet")):
         done |= set(pq.read_table(part, columns=["object_id"]).column("object_id").to_pylist())
@@ -299,8 +307,7 @@ def run_benchmark(
     bar.close()
     cross_view(model, table, out, method)
     summary = summarise(out)
-    run = {"method": method, "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(
-        Path(checkpoint) / "checkpoint.pt" if Path(checkpoint).is_dir() else Path(checkpoint)),
+    run = {"method": method, "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(checkpoint_path(checkpoint)),
         "data": str(data), "data_manifest": json.loads((Path(data) / "manifest.json").read_text())["shards"],
         "iters": iters, "record": list(record), "init": init, "detections": str(detections) if detections else None,
         "pose_module": cfg.pose_module, "refiner_iterations": model.refiner.config.iterations if model.refiner else None,
@@ -311,6 +318,35 @@ def run_benchmark(
         "summary": summary, "seconds": time.perf_counter() - t_start}
     atomic_write_text(out / "run.json", json.dumps(run, indent=2))
     return run
+
+
+RUN_SETTINGS = "run_settings.json"
+
+
+def checkpoint_path(checkpoint: str | Path) -> Path:
+    """The checkpoint file of ``checkpoint`` (a file, or a training folder)."""
+    p = Path(checkpoint)
+    return p / "checkpoint.pt" if p.is_dir() else p
+
+
+def check_run_settings(out: Path, settings: dict) -> None:
+    """Record what decides a run's results in ``out/run_settings.json``, or check a resumed run
+    against it: finished parts of another checkpoint, table or protocol must not be mixed in.
+
+    Batch size, device and engine are left out: results do not depend on them.
+    """
+    path = out / RUN_SETTINGS
+    if path.exists():
+        try:
+            old = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}: not valid JSON ({exc}); delete {out} to start afresh") from exc
+        changed = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
+        if changed:
+            raise ValueError(f"{out} holds results of another run ({path} differs in {', '.join(changed)}): "
+                             "use a fresh --out, or delete that folder")
+    else:
+        atomic_write_text(path, json.dumps(settings, indent=2))
 
 
 def save_render(folder: Path, row: dict, iteration: int, rgb: np.ndarray, depth: np.ndarray, grid: int) -> None:
