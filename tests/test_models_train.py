@@ -6,8 +6,8 @@ import pytest
 import torch
 
 from supnerf_bench.cli import main as cli_main
-from supnerf_bench.models.methods import METHODS, get_method
-from supnerf_bench.models.train import load_checkpoint, train
+from supnerf_bench.models.methods import METHODS, TrainConfig, get_method
+from supnerf_bench.models.train import learning_rate, load_checkpoint, train
 
 
 def tiny(name: str):
@@ -47,6 +47,16 @@ def test_each_method_trains_two_steps_and_round_trips(name, nuscenes_table, tmp_
     model2, _ = load_checkpoint(tmp_path / name / "checkpoint.pt")
     for k, v in model2.state_dict().items():
         assert torch.equal(v, fresh[k]), k
+
+
+def test_cosine_learning_rate_decays_to_a_tenth():
+    cfg = TrainConfig(lr=1.0, steps=100, lr_schedule="cosine")
+    assert learning_rate(cfg, 0) == pytest.approx(1.0)
+    assert learning_rate(cfg, 50) == pytest.approx(0.55)
+    assert learning_rate(cfg, 100) == pytest.approx(0.1)
+    assert learning_rate(TrainConfig(lr=0.3), 77) == 0.3
+    with pytest.raises(ValueError, match="lr_schedule"):
+        learning_rate(TrainConfig(lr_schedule="step"), 0)
 
 
 def test_resumed_training_equals_uninterrupted(nuscenes_table, tmp_path):

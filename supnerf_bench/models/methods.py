@@ -72,6 +72,9 @@ class TrainConfig:
     seed: int = 0
     amp: bool = False
     grad_clip: float = 0.0  # max global gradient norm; 0 = no clipping (the release does not clip)
+    # ``constant`` (the release) or ``cosine``: lr * (0.1 + 0.9 * (1 + cos(pi * step / steps)) / 2),
+    # which a short run needs to settle instead of drifting out of its basin late in training.
+    lr_schedule: str = "constant"
 
 
 @dataclass

@@ -10,6 +10,7 @@ state and ``k``.
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from collections.abc import Callable
@@ -21,7 +22,7 @@ from tqdm import tqdm
 
 from supnerf_bench import __version__
 from supnerf_bench.models.data import ObjectBatch, ObjectTable
-from supnerf_bench.models.methods import MethodConfig, config_from_dict
+from supnerf_bench.models.methods import MethodConfig, TrainConfig, config_from_dict
 from supnerf_bench.models.model import ObjectReconstructor
 from supnerf_bench.models.pose_ops import (
     normalised_box_code,
@@ -95,6 +96,15 @@ def training_losses(model: ObjectReconstructor, table: ObjectTable, batch: Objec
     return losses
 
 
+def learning_rate(cfg: TrainConfig, step: int) -> float:
+    """The learning rate of step ``step`` (0-based) of a ``cfg.steps``-step run."""
+    if cfg.lr_schedule == "constant":
+        return cfg.lr
+    if cfg.lr_schedule == "cosine":
+        return cfg.lr * (0.1 + 0.45 * (1.0 + math.cos(math.pi * min(step, cfg.steps) / cfg.steps)))
+    raise ValueError(f"train.lr_schedule {cfg.lr_schedule!r}: constant or cosine")
+
+
 def _atomic_save(obj: dict, path: Path) -> None:
     tmp = path.with_name(path.name + ".tmp")
     torch.save(obj, tmp)
@@ -157,6 +167,7 @@ def train(
     if cfg.loss.pose_loss not in ("corners", "disentangled"):
         raise ValueError(f"loss.pose_loss {cfg.loss.pose_loss!r}: choose corners or disentangled")
     model = ObjectReconstructor(cfg, num_instances=len(table.instance_index)).to(device)
+    learning_rate(cfg.train, 0)  # an unknown schedule fails before any work
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
     start = 0
     ckpt_path = out / CHECKPOINT
@@ -183,6 +194,8 @@ def train(
             with torch.autocast(device_type="cuda", dtype=torch.bfloat16, enabled=use_amp):
                 losses = training_losses(model, table, batch, rng, gen)
             opt.zero_grad(set_to_none=True)
+            for group in opt.param_groups:  # set every step, so a resumed run follows the same schedule
+                group["lr"] = learning_rate(cfg.train, step)
             losses["total"].backward()
             if cfg.train.grad_clip > 0:
                 torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.train.grad_clip)
