@@ -21,7 +21,7 @@ demo:
   refiner: {code_dim: 128, hidden: 128, iterations: 3}
   render: {grid: 16, samples: 32, margin: 5.0, train_rays: 64}
   loss: {w_occ: 0.1, w_pose: 0.01, pose_loss: disentangled}
-  train: {lr: 5.0e-4, batch_size: 16, steps: 3500, checkpoint_every: 100, grad_clip: 5.0, lr_schedule: cosine}
+  train: {lr: 5.0e-4, batch_size: 16, steps: 3000, checkpoint_every: 100, grad_clip: 5.0, lr_schedule: cosine}
   test_time: {iters: 50, lr_code: 0.02, lr_pose: 0.01, record: [0, 20, 50]}
 # Demo checkpoint (models/supnerf-demo.pt): 1200 steps on nuScenes-synth train (2028 s on this CPU).
 # Its refiner has not left the basin where boxes move away (FF TE 11.1 m on nuScenes-synth val against

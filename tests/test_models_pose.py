@@ -197,10 +197,6 @@ def test_depth_ratio_is_clamped_so_the_box_stays_in_front() -> None:
     for d5, z in ((-3.0, 2.0), (-0.5, 5.0), (10.0, 50.0)):  # ratios -2 -> 0.2, 0.5, 11 -> 5
         _, T_new = apply_pose_update(R, T, K, roi, torch.tensor([[0.0, 0.0, 0.0, 0.0, 0.0, d5]], dtype=F64))
         torch.testing.assert_close(T_new, torch.tensor([[0.0, 0.0, z]], dtype=F64))
-    # And never nearer than MIN_DEPTH (1 m): 3 m x 0.2 = 0.6 m is held at 1 m.
-    near = torch.tensor([[0.0, 0.0, 3.0]], dtype=F64)
-    _, T_new = apply_pose_update(R, near, K, roi, torch.tensor([[0.0, 0.0, 0.0, 0.0, 0.0, -0.8]], dtype=F64))
-    torch.testing.assert_close(T_new, torch.tensor([[0.0, 0.0, 1.0]], dtype=F64))
 
 
 def test_disentangled_poses_take_one_group_each_from_the_prediction() -> None:

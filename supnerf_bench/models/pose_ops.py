@@ -32,9 +32,6 @@ _SMALL_ANGLE = 1e-4
 # up and wreck the encoder mid-training. A factor of 5 either way per step is far more than any
 # trained update needs.
 DEPTH_RATIO_RANGE = (0.2, 5.0)
-# Nearest depth (metres) the refiner may move a box to. Near the camera the projected corners grow as
-# 1 / Z, and so do their loss and its gradient; curated objects are metres away.
-MIN_DEPTH = 1.0
 
 # Zero-yaw orientation of ``sample_initial_pose``: an upright car driving straight away from the
 # camera (seen from behind). Columns are the object axes in the camera frame:
@@ -296,8 +293,8 @@ def apply_pose_update(
       the ``2 pi`` lets a network output of order 1 span every orientation.
     * ``(u, v)`` = projection of ``T``; ``u += delta[3] * s``, ``v += delta[4] * s`` with
       ``s = max(ROI w, h)``: shifts in ROI units, independent of the focal length.
-    * ``Z <- Z * (1 + delta[5])``, the ratio clamped to :data:`DEPTH_RATIO_RANGE` and ``Z`` to at
-      least :data:`MIN_DEPTH`; ``T = K^-1 [u Z, v Z, Z]``.
+    * ``Z <- Z * (1 + delta[5])``, the ratio clamped to :data:`DEPTH_RATIO_RANGE`;
+      ``T = K^-1 [u Z, v Z, Z]``.
 
     Args:
         R: ``[B, 3, 3]``; T: ``[B, 3]``; K: ``[B, 3, 3]``; roi: ``[B, 4]``; delta: ``[B, 6]``.
@@ -310,7 +307,7 @@ def apply_pose_update(
     uv = project_points_torch(T[:, None, :], K)[:, 0]
     u = uv[:, 0] + delta[:, 3] * scale
     v = uv[:, 1] + delta[:, 4] * scale
-    Z = (T[:, 2] * (1.0 + delta[:, 5]).clamp(*DEPTH_RATIO_RANGE)).clamp(min=MIN_DEPTH)
+    Z = T[:, 2] * (1.0 + delta[:, 5]).clamp(*DEPTH_RATIO_RANGE)
     return R_new, _backproject(u, v, Z, K)
 
 
