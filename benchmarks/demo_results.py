@@ -32,6 +32,7 @@ def main() -> None:
     ap.add_argument("--limit-cross", type=int, default=30)
     ap.add_argument("--batch-size", type=int, default=10)
     ap.add_argument("--datasets", default="nuscenes,kitti,waymo", help="subset to run (runs resume)")
+    ap.add_argument("--methods", default="autorf,autorf-fcos,supnerf", help="subset to run (runs resume)")
     args = ap.parse_args()
     chosen = args.datasets.split(",")
     world, out = Path(args.world), Path(args.out)
@@ -42,7 +43,7 @@ def main() -> None:
         m = curate(ds, dataroot=world / ds, split=split, out=out / "tables" / f"{ds}-{split}", progress=False,
                    log=lambda _m: None)
         tables[ds] = m["_out"]
-    runs = [(ds, m) for ds in chosen for m in ("autorf", "autorf-fcos", "supnerf")]
+    runs = [(ds, m) for ds in chosen for m in args.methods.split(",")]
     results = {}
     for ds, method in runs:
         ckpt = CARD_DIR / f"{'autorf' if method.startswith('autorf') else method}-demo.pt"

@@ -23,6 +23,11 @@ demo:
   loss: {w_occ: 0.1, w_pose: 0.01, pose_loss: disentangled}
   train: {lr: 5.0e-4, batch_size: 16, steps: 3000, checkpoint_every: 100, grad_clip: 5.0, lr_schedule: cosine}
   test_time: {iters: 50, lr_code: 0.02, lr_pose: 0.01, record: [0, 20, 50]}
-# Demo checkpoint (models/supnerf-demo.pt): 1200 steps on nuScenes-synth train (2028 s on this CPU).
-# Its refiner has not left the basin where boxes move away (FF TE 11.1 m on nuScenes-synth val against
-# 5.6 m for the random pose): the pipeline runs end to end, the pose module needs longer training.
+# Demo checkpoint (models/supnerf-demo.pt): 3000 steps of 16 objects on nuScenes-synth train, 1685 s on one
+# thread of this 2-core CPU. Feed-forward pose on all 329 nuScenes-synth val views, from the random initial
+# pose (RE 84.0 deg, TE 6.00 m): RE mean 14.5 / median 4.0 deg, TE mean 0.64 / median 0.39 m.
+# Departures from the paper's training, for a short CPU run (the paper preset keeps the paper's choices):
+# - loss.pose_loss: disentangled. With the plain corner loss the refiner learns to push boxes away (a box
+#   shrunk to the ROI centre lowers the loss while the rotation is unknown; val depth 20 m -> 60-260 m).
+# - render.train_rays: 64 (twice the steps per hour), train.grad_clip: 5.0, train.lr_schedule: cosine (a
+#   5000-step constant-lr run diverged after step 4550).
