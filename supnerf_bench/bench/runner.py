@@ -270,14 +270,16 @@ def run_benchmark(
     if limit is not None and limit < len(indices):
         indices = np.sort(np.random.default_rng(seed).choice(indices, size=limit, replace=False))
     render_ids = frozenset(table.rows[int(i)]["object_id"] for i in indices[:RENDERED_OBJECTS])
-    check_run_settings(out, {
+    # What decides the results: checked on resume, and the start of run.json.
+    settings = {
         "method": method, "checkpoint_sha256": sha256_file(checkpoint_path(checkpoint)),
         "data_manifest": json.loads((Path(data) / "manifest.json").read_text())["shards"],
         "iters": iters, "record": list(record), "init": init,
         "detections_sha256": sha256_file(Path(detections)) if detections else None, "freeze_pose": freeze_pose,
         "pose_module": cfg.pose_module, "refiner_iterations": model.refiner.config.iterations if model.refiner else None,
         "seed": seed, "limit": limit, "sampling": cfg.render.sampling, "min_weight": cfg.render.min_weight,
-        "precision": cfg.render.precision})
+        "precision": cfg.render.precision}
+    check_run_settings(out, settings)
     done: set[str] = set()
     for part in sorted((out / "results").glob("part-*.parquet")):
         done |= set(pq.read_table(part, columns=["object_id"]).column("object_id").to_pylist())
@@ -307,15 +309,11 @@ def run_benchmark(
     bar.close()
     cross_view(model, table, out, method)
     summary = summarise(out)
-    run = {"method": method, "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(checkpoint_path(checkpoint)),
-        "data": str(data), "data_manifest": json.loads((Path(data) / "manifest.json").read_text())["shards"],
-        "iters": iters, "record": list(record), "init": init, "detections": str(detections) if detections else None,
-        "pose_module": cfg.pose_module, "refiner_iterations": model.refiner.config.iterations if model.refiner else None,
-        "unmatched_objects": unmatched_count(out) if init == "detections" else 0, "freeze_pose": freeze_pose, "seed": seed,
-        "limit": limit, "device": device, "batch_size": batch_size, "sampling": cfg.render.sampling,
-        "min_weight": cfg.render.min_weight, "precision": cfg.render.precision, "engine": engine,
-        "toolkit_version": __version__, "torch": torch.__version__, "python": platform.python_version(),
-        "summary": summary, "seconds": time.perf_counter() - t_start}
+    run = {**settings, "checkpoint": str(checkpoint), "data": str(data),
+           "detections": str(detections) if detections else None,
+           "unmatched_objects": unmatched_count(out) if init == "detections" else 0, "device": device,
+           "batch_size": batch_size, "engine": engine, "toolkit_version": __version__, "torch": torch.__version__,
+           "python": platform.python_version(), "summary": summary, "seconds": time.perf_counter() - t_start}
     atomic_write_text(out / "run.json", json.dumps(run, indent=2))
     return run
 
