@@ -153,17 +153,21 @@ def _sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
-def build_model(method: str, config: str, device: str) -> ObjectReconstructor:
+def build_model(method: str, config: str, device: str, checkpoints: Path = CARD_DIR) -> ObjectReconstructor:
     """The demo checkpoint for ``demo`` (random weights if it is missing), random weights for ``paper``."""
     if config == "demo":
-        ckpt = CARD_DIR / f"{'autorf' if method.startswith('autorf') else method}-demo.pt"
+        ckpt = checkpoints / f"{'autorf' if method.startswith('autorf') else method}-demo.pt"
         if ckpt.exists():
             model, _ = load_checkpoint(ckpt, device)
             if method == "autorf-fcos":
                 model.cfg.init = "detections"
             return model.eval()
     torch.manual_seed(0)
-    return ObjectReconstructor(get_method(method, config)).to(device).eval()
+    cfg = get_method(method, config)
+    # Random weights fill the whole sphere; the box support makes both paths compute the same field,
+    # as they do for the demo checkpoints (trained with it).
+    cfg.render.support = "box"
+    return ObjectReconstructor(cfg).to(device).eval()
 
 
 def parameters_m(model: ObjectReconstructor) -> float:
@@ -174,6 +178,7 @@ def parameters_m(model: ObjectReconstructor) -> float:
 def set_render(model: ObjectReconstructor, sampling: str, min_weight: float, precision: str) -> None:
     r = model.cfg.render
     r.sampling, r.min_weight, r.precision = sampling, min_weight, precision
+    model.set_decoder_precision(precision)
 
 
 def time_objects(model: ObjectReconstructor, source, indices: list[int], batch: int, marks: tuple[int, int],
@@ -249,7 +254,7 @@ def run_runtime(args: argparse.Namespace) -> list[dict]:
     rows: list[dict] = []
     for config in args.config.split(","):
         for method in args.methods.split(","):
-            model = build_model(method, config, device)
+            model = build_model(method, config, device, Path(args.checkpoints))
             for p in model.parameters():
                 p.requires_grad_(False)
             synthetic = args.data is None
@@ -327,16 +332,19 @@ def run_accuracy(args: argparse.Namespace) -> int:
         print("runtime.py: --accuracy needs --data TABLE (a curated object table)", file=sys.stderr)
         return 2
     out = Path(args.out)
+    if args.threads:
+        torch.set_num_threads(args.threads)
     report = {}
     for method in args.methods.split(","):
         if method == "autorf-fcos":
             print("accuracy: autorf-fcos needs detections; measured as autorf (same network)")
             method = "autorf"
-        ckpt = CARD_DIR / f"{method}-demo.pt"
+        ckpt = Path(args.checkpoints) / f"{method}-demo.pt"
         runs = {}
         for name, kw in (("paper", {"batch_size": 1, "sampling": "sphere", "min_weight": 0.0, "precision": "float32"}),
                          ("fast", {"batch_size": int(args.batches.split(",")[-1]), "sampling": args.sampling,
-                                   "min_weight": args.min_weight, "precision": args.precision})):
+                                   "min_weight": args.min_weight, "precision": args.precision,
+                                   "engine": "ray" if args.workers else "local", "workers": args.workers})):
             folder = out / "accuracy" / f"{method}-{name}"
             shutil.rmtree(folder, ignore_errors=True)  # a fresh run: its time is the whole run's
             runs[name] = run_benchmark(method, args.data, ckpt, folder, iters=50,
@@ -380,11 +388,15 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--sequential-objects", type=int, default=None,
                     help="objects for the sequential protocol (default --objects)")
     ap.add_argument("--iters", default="20,50", help="the two iteration counts measured (FF+20it, FF+50it)")
-    ap.add_argument("--sampling", default="packed", choices=("sphere", "packed", "box"), help="fast path sampling")
+    ap.add_argument("--sampling", default="box", choices=("sphere", "packed", "box"), help="fast path sampling")
     ap.add_argument("--min-weight", type=float, default=1e-4, help="fast path: skip samples below this weight")
     ap.add_argument("--precision", default="float32", choices=("float32", "bfloat16"), help="fast path precision")
     ap.add_argument("--data", default=None, help="a curated object table instead of synthetic inputs")
-    ap.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    ap.add_argument("--checkpoints", default=str(CARD_DIR),
+                    help="folder of the demo checkpoints <method>-demo.pt (default: the committed models/)")
+    ap.add_argument("--threads", type=int, default=None, help="torch CPU threads (of both runs with --accuracy)")
+    ap.add_argument("--workers", type=int, default=None,
+                    help="--accuracy: run the fast path on this many local Ray workers (one thread each)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--accuracy", action="store_true", help="metric deltas of the fast path on --data")
     ap.add_argument("--limit", type=int, default=24, help="--accuracy: objects of the table")

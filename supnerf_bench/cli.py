@@ -96,7 +96,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
             print("no --data given: curating the embedded synthetic nuScenes train split")
             m = curate("nuscenes", split="train", out=args.out.rstrip("/") + "-data", progress=False, log=print)
             data = m["_out"]
-        summary = train(cfg, data, args.out, device=args.device, steps=args.steps, progress=not args.quiet)
+        summary = train(cfg, data, args.out, device=args.device, steps=args.steps, progress=not args.quiet,
+                        init_from=args.init)
     except (KeyError, ValueError, FileNotFoundError) as exc:
         print(f"supbench train: error: {exc}", file=sys.stderr)
         return 2
@@ -204,6 +205,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pose-module", choices=("refiner", "direct", "pnp", "none"), default=None,
                    help="ablation: the pose module (direct MLP pose, corners + PnP)")
     p.add_argument("--refiner-iterations", type=int, default=None, help="ablation: refiner iterations")
+    p.add_argument("--init", default=None, metavar="CKPT",
+                   help="fine-tune: start from the weights of this checkpoint (same network), fresh optimiser")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_train)
 

@@ -10,7 +10,16 @@ import torch
 from supnerf_bench.models.decoder import CodeNeRFDecoder, DecoderConfig
 from supnerf_bench.models.methods import get_method
 from supnerf_bench.models.model import ObjectReconstructor
-from supnerf_bench.models.rendering import box_near_far, compositing_weights, roi_pixel_grid, volume_render
+from supnerf_bench.models.rendering import (
+    box_near_far,
+    box_support_window,
+    camera_rays,
+    compositing_weights,
+    rays_to_object,
+    roi_pixel_grid,
+    samples_in_interval,
+    volume_render,
+)
 
 torch.set_num_threads(1)
 
@@ -145,3 +154,75 @@ def test_training_path_runs_packed_with_perturbed_samples() -> None:
     outs[1]["rgb"].sum().backward()
     assert model.decoder.encoding_xyz[0].weight.grad is not None
     assert math.isfinite(model.decoder.encoding_xyz[0].weight.grad.abs().sum().item())
+
+
+def test_samples_in_interval_keeps_the_box_span_of_hitting_rays() -> None:
+    t = torch.tensor([[[1.0, 2.0, 3.0, 4.0], [1.0, 2.0, 3.0, 4.0]]])
+    near, far = torch.tensor([[1.5, 1.5]]), torch.tensor([[3.0, 3.0]])
+    hit = torch.tensor([[True, False]])
+    assert samples_in_interval(t, near, far, hit).tolist() == [[[False, True, True, False], [False] * 4]]
+
+
+
+def test_box_support_window_by_hand() -> None:
+    # Box wlh (2, 4, 2): half extents l 2, w 1, h 1 along x, y, z; ramp of half the half extent.
+    wlh = torch.tensor([[2.0, 4.0, 2.0]])
+    p = torch.tensor([[[0.0, 0.0, 0.0], [2.0, -1.0, 1.0], [2.5, 0.0, 0.0], [-2.5, 1.25, 0.0], [3.0, 0.0, 0.0],
+                       [0.0, 0.0, -1.6]]])
+    w = box_support_window(p, wlh, margin=0.5)
+    # Inside and on the faces 1; 0.5 m beyond the front face (half the 1 m ramp) 0.5; on two ramps
+    # 0.5 * 0.5; at the end of the ramp and beyond it 0.
+    assert w[0].tolist() == pytest.approx([1.0, 1.0, 0.5, 0.25, 0.0, 0.0], abs=1e-6)
+    with pytest.raises(ValueError, match="margin"):
+        box_support_window(p, wlh, margin=0.0)
+
+
+@pytest.mark.parametrize("mode", ["packed", "box"])
+def test_box_support_makes_every_sampling_render_and_differentiate_the_same(mode) -> None:
+    # A random decoder fills the whole sphere; the box support cuts it to the box plus the margin.
+    model = _model()
+    model.cfg.render.support, model.cfg.render.support_margin = "box", 0.2
+    for p in model.parameters():
+        p.requires_grad_(False)
+    (shape, texture), R, T, Ks, uv, wlh = _scene()
+    outs, grads = {}, {}
+    for m in ("sphere", mode):
+        leaves = [x.clone().requires_grad_(True) for x in (shape, texture, T)]
+        outs[m] = model.render_rays(leaves[0], leaves[1], R, leaves[2], Ks, uv, wlh, sampling=m)
+        (outs[m]["rgb"].sum() + outs[m]["occupancy"].sum()).backward()
+        grads[m] = [x.grad for x in leaves]
+    for key in ("rgb", "occupancy", "depth"):
+        assert torch.allclose(outs["sphere"][key], outs[mode][key], atol=1e-5), key
+    for a, b in zip(grads["sphere"], grads[mode]):
+        assert torch.allclose(a, b, rtol=1e-4, atol=1e-5)
+    assert grads[mode][2].abs().sum() > 0  # the pose gets gradient through the points and the ramp
+    # Rays that miss the box scaled by 1 + margin render empty; without the support they would not.
+    o, d = rays_to_object(camera_rays(uv, Ks), R, T)
+    _, _, near_box = box_near_far(o, d, wlh * 1.2)
+    model.cfg.render.support = "sphere"
+    free = model.render_rays(shape, texture, R, T, Ks, uv, wlh, sampling="sphere")
+    assert (free["occupancy"][~near_box] > 0.01).any()
+    assert torch.all(outs[mode]["occupancy"][~near_box] == 0)
+    model.cfg.render.support = "cube"
+    with pytest.raises(ValueError, match="support"):
+        model.render_rays(shape, texture, R, T, Ks, uv, wlh)
+
+
+def test_bfloat16_decoder_weights_render_close_and_switch_back_exactly() -> None:
+    model = _model(field=True)
+    model.cfg.render.sampling = "box"
+    (shape, texture), R, T, Ks, uv, wlh = _scene()
+    before = {k: v.clone() for k, v in model.decoder.state_dict().items()}
+    ref = model.render_rays(shape, texture, R, T, Ks, uv, wlh)
+    model.set_decoder_precision("bfloat16")
+    assert model.decoder.encoding_xyz[0].weight.dtype == torch.bfloat16
+    out = model.render_rays(shape, texture, R, T, Ks, uv, wlh)
+    assert out["rgb"].dtype == torch.float32
+    # bfloat16 keeps 8 bits of mantissa: a few parts in a thousand of the colour, not more.
+    assert (out["rgb"] - ref["rgb"]).abs().max() < 0.03 and (out["occupancy"] - ref["occupancy"]).abs().max() < 0.03
+    model.set_decoder_precision("float32")
+    for k, v in model.decoder.state_dict().items():
+        assert v.dtype == torch.float32 and torch.equal(v, before[k]), k
+    assert torch.equal(model.render_rays(shape, texture, R, T, Ks, uv, wlh)["rgb"], ref["rgb"])
+    with pytest.raises(ValueError, match="precision"):
+        model.set_decoder_precision("float16")

@@ -145,3 +145,27 @@ def test_test_time_gradients_reach_codes_and_the_o2c_pose(nuscenes_table, tmp_pa
     per_object_loss(out, rgb, occ, fg, 0.1).sum().backward()
     for name, t in (("shape", shape), ("texture", texture), ("omega", omega), ("T", T)):
         assert t.grad is not None and torch.isfinite(t.grad).all() and t.grad.abs().sum() > 0, name
+
+
+def test_fine_tuning_starts_from_the_given_weights(nuscenes_table, tmp_path):
+    cfg = tiny("autorf")
+    train(cfg, nuscenes_table, tmp_path / "base", steps=2, progress=False, log=lambda _m: None)
+    base, _ = load_checkpoint(tmp_path / "base")
+    tuned_cfg = tiny("autorf")
+    tuned_cfg.render.support, tuned_cfg.train.lr = "box", 0.0  # lr 0: the weights must stay the base's
+    train(tuned_cfg, nuscenes_table, tmp_path / "tuned", steps=1, progress=False, log=lambda _m: None,
+          init_from=tmp_path / "base")
+    tuned, ckpt = load_checkpoint(tmp_path / "tuned")
+    assert ckpt["step"] == 1 and ckpt["init_from"] == str(tmp_path / "base")
+    assert ckpt["config_sections"]["render"]["support"] == "box"
+    # Parameters only: batch-norm running statistics move in a training step whatever the lr.
+    for (k, a), b in zip(base.named_parameters(), tuned.parameters()):
+        assert torch.equal(a, b), k
+    other = tiny("autorf")
+    other.decoder.width = 32
+    with pytest.raises(ValueError, match=r"checkpoint.pt: its decoder"):
+        train(other, nuscenes_table, tmp_path / "other", steps=1, progress=False, log=lambda _m: None,
+              init_from=tmp_path / "base")
+    with pytest.raises(FileNotFoundError, match="missing"):
+        train(tuned_cfg, nuscenes_table, tmp_path / "x", steps=1, progress=False, log=lambda _m: None,
+              init_from=tmp_path / "missing.pt")

@@ -142,6 +142,7 @@ def prepare_run(spec: RunSpec) -> RunContext:
         if spec.precision not in ("float32", "bfloat16"):
             raise ValueError(f"--precision {spec.precision!r}: float32 or bfloat16")
         cfg.render.precision = spec.precision
+    model.set_decoder_precision(cfg.render.precision)
     # Ablations at test time: PnP on the trained corner head instead of the refiner, or a
     # different number of refiner iterations.
     if spec.pose_module == "pnp":

@@ -11,6 +11,10 @@ Layout (CodeNeRF / the authors' release; each "block" injects a code once):
 
 Points are given in the *normalised* object space (object-frame metres divided by the box diagonal,
 so the box lies inside the ball of radius 0.5); see :func:`normalise_points`.
+
+The decoder runs in the dtype of its weights (float32, or bfloat16 at test time, see
+``ObjectReconstructor.set_decoder_precision``): the positional encodings are computed in float32
+first (``2^9 x`` would lose its phase in bfloat16), and ``sigma`` and ``rgb`` come back in float32.
 """
 
 from __future__ import annotations
@@ -136,21 +140,23 @@ class CodeNeRFDecoder(nn.Module):
     def density(self, x_norm: Tensor, shape_code: Tensor, index: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """The shape trunk: ``sigma`` and the shape feature ``[..., W]`` that :meth:`colour` takes."""
         cfg = self.config
-        y = self.encoding_xyz(positional_encoding(x_norm, cfg.xyz_freqs))
+        dtype = self.encoding_xyz[0].weight.dtype
+        y = self.encoding_xyz(positional_encoding(x_norm.float(), cfg.xyz_freqs).to(dtype))
         # Codes are per object: inject once per block and broadcast (or gather) over the points.
-        zs = shape_code if index is not None else shape_code[:, None, :]
+        zs = (shape_code if index is not None else shape_code[:, None, :]).to(dtype)
         for block in self.shape_blocks:
             y = block(y, zs, index)
         y = self.encoding_shape(y)
-        return self.sigma_head(y)[..., 0], y
+        return self.sigma_head(y)[..., 0].float(), y
 
     def colour(self, feature: Tensor, dirs: Tensor, texture_code: Tensor, index: Tensor | None = None) -> Tensor:
         """The colour branch on the shape feature of :meth:`density`."""
-        y = self.encoding_viewdir(torch.cat([feature, positional_encoding(dirs, self.config.dir_freqs)], dim=-1))
-        zt = texture_code if index is not None else texture_code[:, None, :]
+        pe_dir = positional_encoding(dirs.float(), self.config.dir_freqs).to(feature.dtype)
+        y = self.encoding_viewdir(torch.cat([feature, pe_dir], dim=-1))
+        zt = (texture_code if index is not None else texture_code[:, None, :]).to(feature.dtype)
         for block in self.texture_blocks:
             y = block(y, zt, index)
-        return self.rgb_head(y)
+        return self.rgb_head(y).float()
 
 
 def count_parameters(module: nn.Module) -> int:

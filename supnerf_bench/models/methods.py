@@ -34,6 +34,11 @@ class RenderConfig:
     compositing weight exceeds ``min_weight``), all objects in one packed decoder call; ``box``,
     ``packed`` restricted to the object's box (exact only for a field empty outside the box).
     ``precision``: ``float32`` or ``bfloat16`` (autocast of the decoder, CPU with AMX or CUDA).
+
+    ``support``: where the field may have density. ``sphere`` (the paper): anywhere the samples
+    are; ``box``: the density is multiplied by :func:`~supnerf_bench.models.rendering.box_support_window`,
+    1 inside the box, 0 beyond the box scaled by ``1 + support_margin``. A method trained with
+    ``support: box`` renders the same with every ``sampling``, and ``box`` skips what is 0.
     """
 
     grid: int = 32
@@ -44,6 +49,8 @@ class RenderConfig:
     sampling: str = "sphere"
     min_weight: float = 0.0
     precision: str = "float32"
+    support: str = "sphere"
+    support_margin: float = 0.1
 
 
 @dataclass

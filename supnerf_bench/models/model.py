@@ -13,9 +13,11 @@ from supnerf_bench.models.pose_ops import project_box_corners
 from supnerf_bench.models.refiner import PoseRefiner
 from supnerf_bench.models.rendering import (
     box_near_far,
+    box_support_window,
     camera_rays,
     compositing_weights,
     rays_to_object,
+    samples_in_interval,
     sphere_near_far,
     stratified_samples,
     volume_render,
@@ -23,6 +25,17 @@ from supnerf_bench.models.rendering import (
 
 # Segments along each ray for early ray termination in the packed samplings (min_weight > 0).
 TERMINATION_SEGMENTS = 4
+# bfloat16 matmuls on the CPU (oneDNN) build a kernel per new row count; packed point sets are
+# padded to a multiple of this so that the row counts repeat and the kernels are reused.
+PACKED_ROW_MULTIPLE = 512
+
+
+def _padded(x: torch.Tensor, index: torch.Tensor, multiple: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``x [P, D]`` and ``index [P]`` with zero rows appended up to a multiple of ``multiple`` rows."""
+    pad = (-x.shape[0]) % multiple
+    if pad == 0:
+        return x, index
+    return torch.cat([x, x.new_zeros(pad, x.shape[1])]), torch.cat([index, index.new_zeros(pad)])
 
 
 class ObjectReconstructor(nn.Module):
@@ -48,6 +61,25 @@ class ObjectReconstructor(nn.Module):
         self.texture_embedding = nn.Embedding(max(num_instances, 1), c)
         nn.init.normal_(self.shape_embedding.weight, std=0.01)
         nn.init.normal_(self.texture_embedding.weight, std=0.01)
+        self._decoder_float32: dict[str, torch.Tensor] | None = None
+
+    def set_decoder_precision(self, precision: str) -> None:
+        """Hold the decoder's weights in ``float32`` or ``bfloat16`` (test time, where they are frozen).
+
+        bfloat16 weights skip autocast's per-call casts (on a CPU with AMX the decoder runs about
+        1.6x faster). The float32 weights are kept aside, so switching back restores them exactly.
+        Training keeps float32 weights and uses autocast for ``render.precision: bfloat16``.
+        """
+        if precision not in ("float32", "bfloat16"):
+            raise ValueError(f"precision {precision!r}: float32 or bfloat16")
+        if self._decoder_float32 is None:
+            if self.decoder.encoding_xyz[0].weight.dtype == torch.float32 and precision == "float32":
+                return
+            self._decoder_float32 = {k: v.detach().clone() for k, v in self.decoder.state_dict().items()}
+        self.decoder.float()
+        self.decoder.load_state_dict(self._decoder_float32)
+        if precision == "bfloat16":
+            self.decoder.to(torch.bfloat16)
 
     def codes(self, enc: dict, instance: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """``shape [B, C]`` and ``texture [B, C]`` codes: with instances (training) or the mean embedding."""
@@ -103,6 +135,10 @@ class ObjectReconstructor(nn.Module):
           :func:`box_near_far`); the others get zero density. Exact for a field empty outside
           the box, an approximation otherwise.
 
+        With ``render.support: box`` the field is empty beyond the box scaled by
+        ``1 + support_margin`` by construction (density times :func:`box_support_window`); then
+        ``packed`` and ``box`` both skip the samples there, and every sampling renders the same.
+
         Rays left out render what a ray of zero density renders: background colour, occupancy 0
         and the depth of the last sample. ``ray_mask`` is ignored by ``sphere``.
         """
@@ -119,29 +155,38 @@ class ObjectReconstructor(nn.Module):
         pts = o[:, :, None, :] + t[..., None] * d_obj[:, :, None, :]  # [B, N, S, 3]
         ray_norm = torch.linalg.norm(d_cam, dim=-1)
         b, n, s, _ = pts.shape
-        with torch.autocast(pts.device.type, dtype=torch.bfloat16, enabled=cfg.precision == "bfloat16"):
+        if cfg.support not in ("sphere", "box"):
+            raise ValueError(f"render.support {cfg.support!r}: sphere or box")
+        boxed = cfg.support == "box"
+        # Autocast for float32 weights (training); weights already in bfloat16 need none.
+        autocast = cfg.precision == "bfloat16" and self.decoder.encoding_xyz[0].weight.dtype == torch.float32
+        with torch.autocast(pts.device.type, dtype=torch.bfloat16, enabled=autocast):
             if sampling == "sphere":
                 x = normalise_points(pts.reshape(b, n * s, 3), wlh)
                 view = torch.nn.functional.normalize(d_obj, dim=-1)[:, :, None, :].expand(b, n, s, 3)
                 sigma, rgb = self.decoder(x, view.reshape(b, n * s, 3), shape, texture)
                 sigma = sigma.float().reshape(b, n, s) * hit[..., None]
+                if boxed:
+                    # The window depends on the pose through the points: its ramp carries pose gradient.
+                    sigma = sigma * box_support_window(pts, wlh, cfg.support_margin)
                 rgb = rgb.float().reshape(b, n, s, 3)
             else:
                 with torch.no_grad():
                     keep = hit if ray_mask is None else hit & ray_mask.to(torch.bool)
                     active = keep[..., None].expand(b, n, s)
-                    if sampling == "box":
-                        b_near, b_far, b_hit = box_near_far(o.detach(), d_obj.detach(), wlh)
-                        td = t.detach()
-                        active = active & b_hit[..., None] & (td >= b_near[..., None]) & (td <= b_far[..., None])
-                sigma, rgb = self._decode_packed(pts, t, ray_norm, d_obj, active, wlh, shape, texture)
-        out = volume_render(sigma, rgb, t, ray_norm,
-                            torch.full((3,), cfg.background, dtype=sigma.dtype, device=sigma.device))
-        return out
+                    if boxed:
+                        active = active & (box_support_window(pts.detach(), wlh, cfg.support_margin) > 0)
+                    elif sampling == "box":
+                        active = active & samples_in_interval(t.detach(), *box_near_far(o.detach(), d_obj.detach(),
+                                                                                         wlh))
+                sigma, rgb = self._decode_packed(pts, t, ray_norm, d_obj, active, wlh, shape, texture,
+                                                 cfg.support_margin if boxed else None)
+        return volume_render(sigma, rgb, t, ray_norm,
+                             torch.full((3,), cfg.background, dtype=sigma.dtype, device=sigma.device))
 
     def _decode_packed(self, pts: torch.Tensor, t: torch.Tensor, ray_norm: torch.Tensor, d_obj: torch.Tensor,
                        active: torch.Tensor, wlh: torch.Tensor, shape: torch.Tensor,
-                       texture: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+                       texture: torch.Tensor, support_margin: float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """``sigma [B, N, S]`` and ``rgb [B, N, S, 3]`` with the decoder run on the ``active`` samples only.
 
         All objects' active samples form one packed tensor ``[P, 3]`` (no loop over objects); each
@@ -150,9 +195,12 @@ class ObjectReconstructor(nn.Module):
         most ``min_weight`` are left out too: the density trunk runs over the ray in
         ``TERMINATION_SEGMENTS`` segments and stops on rays whose transmittance has fallen below
         ``min_weight`` (early ray termination), and the colour branch runs only on samples above it.
+        With ``support_margin`` (``render.support: box``) the density is multiplied by the support
+        window, evaluated on the packed points only.
         """
         b, n, s, _ = pts.shape
         diag = torch.linalg.norm(wlh.to(pts.dtype), dim=-1)
+        pad_rows = PACKED_ROW_MULTIPLE if self.decoder.encoding_xyz[0].weight.dtype == torch.bfloat16 else 1
         min_weight = self.cfg.render.min_weight
         segments = TERMINATION_SEGMENTS if min_weight > 0 else 1
         bounds = [round(k * s / segments) for k in range(segments + 1)]
@@ -164,8 +212,12 @@ class ObjectReconstructor(nn.Module):
                 seg = active[:, :, s0:s1] & (trans > min_weight)[..., None] if min_weight > 0 else active
             bi, ri, si = seg.nonzero(as_tuple=True)  # row-major: object, ray, sample
             si = si + s0
-            x = pts[bi, ri, si] / diag.index_select(0, bi)[:, None]  # [P, 3] normalised object space
-            sig_p, feature = self.decoder.density(x, shape, index=bi)
+            p = pts[bi, ri, si]  # [P, 3] object frame
+            x, idx = _padded(p / diag.index_select(0, bi)[:, None], bi, pad_rows)
+            sig_p, feature = self.decoder.density(x, shape, index=idx)
+            sig_p, feature = sig_p[: p.shape[0]], feature[: p.shape[0]]
+            if support_margin is not None:
+                sig_p = sig_p.float() * box_support_window(p, wlh.index_select(0, bi), support_margin)
             sigma = sigma.index_put((bi, ri, si), sig_p.to(pts.dtype))
             packed.append((bi, ri, si, feature))
             if min_weight > 0 and s1 < s:
@@ -179,6 +231,8 @@ class ObjectReconstructor(nn.Module):
                 sel = (w > min_weight).nonzero()[:, 0]
             bi, ri, si, feature = bi[sel], ri[sel], si[sel], feature[sel]
         view = torch.nn.functional.normalize(d_obj, dim=-1)[bi, ri]  # [P', 3]
-        rgb_p = self.decoder.colour(feature, view, texture, index=bi)
+        feature_pad, idx = _padded(feature, bi, pad_rows)
+        view_pad, _ = _padded(view, bi, pad_rows)
+        rgb_p = self.decoder.colour(feature_pad, view_pad, texture, index=idx)[: feature.shape[0]]
         rgb = pts.new_zeros(b, n, s, 3).index_put((bi, ri, si), rgb_p.to(pts.dtype))
         return sigma, rgb

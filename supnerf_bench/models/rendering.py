@@ -147,6 +147,45 @@ def box_near_far(origins: Tensor, dirs: Tensor, wlh: Tensor) -> tuple[Tensor, Te
     return torch.where(hit, near, far.clamp_max(near)), torch.where(hit, far, far.clamp_max(near)), hit
 
 
+def samples_in_interval(t: Tensor, near: Tensor, far: Tensor, hit: Tensor) -> Tensor:
+    """Which samples lie within a per-ray interval (the box's, from :func:`box_near_far`).
+
+    Args:
+        t: ``[B, N, S]`` sample parameters.
+        near, far: ``[B, N]`` the interval.
+        hit: ``[B, N]`` bool; rays that miss have no sample inside.
+
+    Returns:
+        ``[B, N, S]`` bool, ``hit & near <= t <= far``.
+    """
+    return hit[..., None] & (t >= near[..., None]) & (t <= far[..., None])
+
+
+def box_support_window(p_obj: Tensor, wlh: Tensor, margin: float) -> Tensor:
+    """A density window that is 1 inside the box and falls linearly to 0 over ``margin`` beyond it.
+
+    Per axis ``a`` with half extent ``h_a``: ``w_a = clamp(((1 + margin) h_a - |p_a|) / (margin h_a), 0, 1)``;
+    the window is ``prod_a w_a``. It is exactly 0 outside the box scaled by ``1 + margin``, so a field
+    multiplied by it can skip those samples without changing a value, and its ramp still passes
+    pose gradient across the box faces.
+
+    Args:
+        p_obj: ``[B, ..., 3]`` object-frame points (metres; x along the length, y the width, z up).
+        wlh: ``[B, 3]`` box width, length, height.
+        margin: ramp width as a fraction of each half extent (> 0).
+
+    Returns:
+        ``[B, ...]`` in ``[0, 1]``.
+    """
+    if margin <= 0:
+        raise ValueError(f"box support margin {margin}: must be > 0")
+    wlh = wlh.to(p_obj.dtype)
+    half = torch.stack([wlh[:, 1], wlh[:, 0], wlh[:, 2]], dim=-1) / 2.0  # [B, 3] (l, w, h)
+    half = half.reshape(half.shape[0], *([1] * (p_obj.dim() - 2)), 3)
+    per_axis = (((1.0 + margin) * half - p_obj.abs()) / (margin * half)).clamp(0.0, 1.0)
+    return per_axis.prod(-1)
+
+
 def stratified_samples(
     near: Tensor,
     far: Tensor,

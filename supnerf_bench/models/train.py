@@ -126,6 +126,30 @@ def load_checkpoint(path: str | Path, device: str = "cpu") -> tuple[ObjectRecons
     return model.to(device), ckpt
 
 
+def init_weights(model: ObjectReconstructor, cfg: MethodConfig, path: str | Path, device: str = "cpu") -> None:
+    """Load the weights of checkpoint ``path`` into ``model`` (a fine-tuning start).
+
+    The network sections (encoder, decoder, refiner, pose module) and the instance count must
+    match; losses, rendering, training and test-time settings may differ.
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / CHECKPOINT
+    if not path.exists():
+        raise FileNotFoundError(f"checkpoint {path} not found")
+    ckpt = torch.load(path, map_location=device, weights_only=False)
+    mine = _sections(cfg)
+    for key in ("pose_module", "encoder", "decoder", "refiner"):
+        if ckpt["config_sections"].get(key) != mine[key]:
+            raise ValueError(f"{path}: its {key} ({ckpt['config_sections'].get(key)}) is not this "
+                             f"configuration's ({mine[key]}); fine-tuning needs the same network")
+    n = model.shape_embedding.num_embeddings
+    if int(ckpt["num_instances"]) != n:
+        raise ValueError(f"{path}: trained on {ckpt['num_instances']} instances, this table has {n}; "
+                         "fine-tune on the table it was trained on")
+    model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in ckpt["model"].items()})
+
+
 def export_checkpoint(src: str | Path, dst: str | Path, half: bool = True) -> Path:
     """A slim copy of a training checkpoint for release: weights only (float16 by default), no optimiser."""
     src = Path(src)
@@ -153,8 +177,13 @@ def train(
     steps: int | None = None,
     progress: bool = True,
     log: Callable[[str], None] = print,
+    init_from: str | Path | None = None,
 ) -> dict:
     """Train ``cfg`` on the object table ``data`` into ``out`` (resuming from ``out/checkpoint.pt``).
+
+    ``init_from``: fine-tune, starting from the weights of that checkpoint (same network and the
+    same number of training instances) with a fresh optimiser at step 0. The checkpoint records it;
+    a resumed run ignores it.
 
     Returns a summary: steps done, last losses, seconds, parameter count.
     """
@@ -178,7 +207,11 @@ def train(
         model.load_state_dict(ckpt["model"])
         opt.load_state_dict(ckpt["optimizer"])
         start = int(ckpt["step"])
+        init_from = ckpt.get("init_from")
         log(f"resuming {cfg.name} from step {start} ({ckpt_path})")
+    elif init_from is not None:
+        init_weights(model, cfg, init_from, device)
+        log(f"fine-tuning {cfg.name} from the weights of {init_from}")
     total_steps = steps if steps is not None else cfg.train.steps
     use_amp = cfg.train.amp and device.startswith("cuda")
     n_params = sum(p.numel() for p in model.parameters())
@@ -209,6 +242,7 @@ def train(
             if done % cfg.train.checkpoint_every == 0 or done == total_steps:
                 _atomic_save({"method": cfg.name, "config_sections": _sections(cfg), "model": model.state_dict(),
                               "optimizer": opt.state_dict(), "step": done, "num_instances": len(table.instance_index),
-                              "toolkit_version": __version__, "data": str(data)}, ckpt_path)
+                              "toolkit_version": __version__, "data": str(data),
+                              "init_from": None if init_from is None else str(init_from)}, ckpt_path)
     return {"steps": total_steps, "resumed_from": start, "losses": last, "seconds": time.perf_counter() - t0,
             "parameters": n_params, "checkpoint": str(ckpt_path)}
