@@ -1,13 +1,15 @@
 """Run time per object of FF, FF+20it and FF+50it: the paper's protocol against the batched fast path.
 
-For each method and configuration (``paper``: the published sizes, random weights; ``demo``: the
-committed demo checkpoints) it measures, in this one process run:
+For each method and configuration (``paper``: the published sizes, random weights given the box
+support; ``demo``: the committed demo checkpoints, trained with it) it measures, in this one process
+run:
 
 * ``sequential``: the paper's protocol, one object at a time, every ray of the ROI grid through
   the network, samples between the near and far points of the box-diagonal sphere
   (``render.sampling = sphere``, float32);
 * ``batched`` at each ``B`` of ``--batches``: ``B`` objects per optimisation with the fast path
-  (``--sampling``, ``--min-weight``, ``--precision``; default ``packed``, 1e-4, float32).
+  (``--sampling``, ``--min-weight``, ``--precision``; default ``box``, 1e-4, float32; with the box
+  support ``box`` computes the field the paper's protocol computes, without the zero samples).
 
 and writes ``OUT/runtime.csv`` (the report's run-time table; columns below), ``OUT/runtime.json``
 (machine, settings, column meanings) and prints the table and the batched/sequential ratios.
@@ -26,12 +28,17 @@ the share of rays that hit the object, which the fast path depends on, is realis
 
 Usage (the CPU default, demo configuration, B = 1 and 8 on 8 objects, takes a few minutes on 2 cores):
   python benchmarks/runtime.py --out reports/runtime [--data data/curated/nuscenes-val]
+The README's CPU figures (bfloat16 decoder weights pay on CPUs with AMX; one thread, as the paper's
+protocol runs one object at a time):
+  python benchmarks/runtime.py --data data/demo/curated/nuscenes-val --precision bfloat16 \
+    --batches 1,8,16,32 --objects 32 --sequential-objects 16 --threads 1 --out reports/runtime
 Paper configuration on a CPU (about 1.5 s per object and iteration on one core):
   python benchmarks/runtime.py --config paper --batches 1 --objects 1 --out DIR
 Full sweep (GPU; the default with --device cuda; benchmarks/gpu_check.sh runs the paper half):
   python benchmarks/runtime.py --device cuda --config paper,demo --batches 1,8,32,128 --objects 128 --out DIR
-Accuracy of the fast path (demo checkpoints on a curated table, both ways, metric deltas):
-  python benchmarks/runtime.py --accuracy --data data/curated/nuscenes-val --limit 24 --out DIR
+Accuracy of the fast path (demo checkpoints on a curated table, both ways, metric deltas; ``--workers N``
+runs the fast half on N local Ray workers):
+  python benchmarks/runtime.py --accuracy --data data/curated/nuscenes-val --limit 64 --out DIR
 """
 
 from __future__ import annotations
@@ -325,7 +332,27 @@ def print_ratios(rows: list[dict]) -> None:
 
 
 # ---------------------------------------------------------------- accuracy mode
+def per_object_deltas(ref_folder: Path, other_folder: Path, iteration: int) -> dict:
+    """Mean and median of the per-object PSNR and RE changes between two runs, and the largest RE change."""
+    import pandas as pd
+
+    def load(folder: Path):
+        parts = sorted((folder / "results").glob("part-*.parquet"))
+        frame = pd.concat([pd.read_parquet(p, columns=["object_id", "iteration", "psnr", "rot_error_deg"])
+                           for p in parts])
+        return frame[frame.iteration == iteration].set_index("object_id")
+
+    a, b = load(ref_folder), load(other_folder)
+    b = b.loc[a.index]
+    d_re = b.rot_error_deg - a.rot_error_deg
+    d_psnr = b.psnr - a.psnr
+    return {"dpsnr_mean": float(d_psnr.mean()), "dre_mean": float(d_re.mean()), "dre_median": float(d_re.median()),
+            "dre_abs_max": float(d_re.abs().max()), "objects_re_changed_over_1deg": int((d_re.abs() > 1.0).sum())}
+
+
 def run_accuracy(args: argparse.Namespace) -> int:
+    """The paper's protocol and the fast path on the same objects; with ``--noise-floor`` also the paper's
+    protocol at the fast path's batch size, which changes nothing but the floating-point order."""
     from supnerf_bench.bench.runner import run_benchmark
 
     if args.data is None:
@@ -334,38 +361,52 @@ def run_accuracy(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if args.threads:
         torch.set_num_threads(args.threads)
+    bsz = int(args.batches.split(",")[-1])
+    variants = [("paper", {"batch_size": 1, "sampling": "sphere", "min_weight": 0.0, "precision": "float32"}),
+                ("fast", {"batch_size": bsz, "sampling": args.sampling, "min_weight": args.min_weight,
+                          "precision": args.precision, "engine": "ray" if args.workers else "local",
+                          "workers": args.workers})]
+    if args.noise_floor:
+        variants.append(("paper-batched", {"batch_size": bsz, "sampling": "sphere", "min_weight": 0.0,
+                                           "precision": "float32"}))
     report = {}
     for method in args.methods.split(","):
         if method == "autorf-fcos":
             print("accuracy: autorf-fcos needs detections; measured as autorf (same network)")
             method = "autorf"
         ckpt = Path(args.checkpoints) / f"{method}-demo.pt"
-        runs = {}
-        for name, kw in (("paper", {"batch_size": 1, "sampling": "sphere", "min_weight": 0.0, "precision": "float32"}),
-                         ("fast", {"batch_size": int(args.batches.split(",")[-1]), "sampling": args.sampling,
-                                   "min_weight": args.min_weight, "precision": args.precision,
-                                   "engine": "ray" if args.workers else "local", "workers": args.workers})):
-            folder = out / "accuracy" / f"{method}-{name}"
+        runs, folders = {}, {}
+        for name, kw in variants:
+            folders[name] = folder = out / "accuracy" / f"{method}-{name}"
             shutil.rmtree(folder, ignore_errors=True)  # a fresh run: its time is the whole run's
             runs[name] = run_benchmark(method, args.data, ckpt, folder, iters=50,
                                        record=(0, 20, 50), limit=args.limit, seed=args.seed, device=args.device,
                                        progress=False, log=lambda _m: None, **kw)
         print(f"\n{method} on {args.limit} objects of {args.data} (demo checkpoint): paper protocol (B=1, sphere) "
-              f"vs fast path (B={args.batches.split(',')[-1]}, {args.sampling}, min_weight {args.min_weight}, "
-              f"{args.precision})")
-        print(f"{'iteration':>9} {'PSNR paper':>10} {'PSNR fast':>9} {'dPSNR':>7} {'RE paper':>9} {'RE fast':>8} "
-              f"{'dRE':>7}")
-        rows = {}
-        for k in (0, 20, 50):
-            a, b = runs["paper"]["summary"][k], runs["fast"]["summary"][k]
-            rows[k] = {"psnr_paper": a["psnr"], "psnr_fast": b["psnr"], "re_paper": a["rot_error_deg"],
-                       "re_fast": b["rot_error_deg"]}
-            print(f"{k:>9} {a['psnr']:>10.3f} {b['psnr']:>9.3f} {b['psnr'] - a['psnr']:>+7.3f} "
-                  f"{a['rot_error_deg']:>9.3f} {b['rot_error_deg']:>8.3f} {b['rot_error_deg'] - a['rot_error_deg']:>+7.3f}")
-        ta, tb = (runs[x]["seconds"] / args.limit for x in ("paper", "fast"))
-        print(f"wall time per object (FF + 50 it, metrics included): paper {ta:.3f} s, fast {tb:.3f} s, "
-              f"ratio {ta / tb:.2f}x")
-        report[method] = {"iterations": rows, "seconds_per_object": {"paper": ta, "fast": tb}}
+              f"vs fast path (B={bsz}, {args.sampling}, min_weight {args.min_weight}, {args.precision})"
+              + (f" and vs the paper protocol at B={bsz} (the noise floor)" if args.noise_floor else ""))
+        print(f"{'run':<14} {'iteration':>9} {'PSNR':>7} {'dPSNR':>7} {'RE':>7} {'dRE':>7} {'dRE med':>7} "
+              f"{'|dRE| max':>9} {'>1 deg':>6}")
+        rows: dict = {}
+        for name in runs:
+            for k in (0, 20, 50):
+                s = runs[name]["summary"][k]
+                row = {"psnr": s["psnr"], "rot_error_deg": s["rot_error_deg"]}
+                if name != "paper":
+                    row.update(per_object_deltas(folders["paper"], folders[name], k))
+                rows.setdefault(name, {})[k] = row
+                line = f"{name:<14} {k:>9} {s['psnr']:>7.3f} "
+                if name == "paper":
+                    print(line + f"{'':>7} {s['rot_error_deg']:>7.3f}")
+                    continue
+                d_re = s["rot_error_deg"] - rows["paper"][k]["rot_error_deg"]
+                print(line + f"{row['dpsnr_mean']:>+7.3f} {s['rot_error_deg']:>7.3f} {d_re:>+7.3f} "
+                      f"{row['dre_median']:>+7.3f} {row['dre_abs_max']:>9.2f} {row['objects_re_changed_over_1deg']:>6}")
+        secs = {name: runs[name]["seconds"] / args.limit for name in runs}
+        print("wall time per object (FF + 50 it, metrics included): "
+              + ", ".join(f"{name} {v:.3f} s" for name, v in secs.items())
+              + f"; paper/fast {secs['paper'] / secs['fast']:.2f}x")
+        report[method] = {"iterations": rows, "seconds_per_object": secs}
     out.mkdir(parents=True, exist_ok=True)
     (out / "accuracy.json").write_text(json.dumps({"settings": {k: v for k, v in vars(args).items()},
                                                    "machine": machine_info(args.device), "methods": report}, indent=2))
@@ -400,6 +441,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--accuracy", action="store_true", help="metric deltas of the fast path on --data")
     ap.add_argument("--limit", type=int, default=24, help="--accuracy: objects of the table")
+    ap.add_argument("--noise-floor", action="store_true",
+                    help="--accuracy: also run the paper protocol at the fast batch size (float order only)")
     return ap
 
 

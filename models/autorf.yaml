@@ -23,3 +23,6 @@ demo:
   loss: {w_occ: 0.1, w_pose: 0.01}
   train: {lr: 5.0e-4, batch_size: 16, steps: 1200, checkpoint_every: 100}
   test_time: {iters: 50, lr_code: 0.02, lr_pose: 0.01, record: [0, 20, 50]}
+# Demo checkpoint (models/autorf-demo.pt): this demo configuration for 1200 steps, then 400 steps of
+# fine-tuning with the box support (models/finetune/autorf-box-support.yaml, 455 s on one thread), which
+# makes `--sampling box` exact.

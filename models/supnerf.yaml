@@ -23,9 +23,11 @@ demo:
   loss: {w_occ: 0.1, w_pose: 0.01, pose_loss: disentangled}
   train: {lr: 5.0e-4, batch_size: 16, steps: 3000, checkpoint_every: 100, grad_clip: 5.0, lr_schedule: cosine}
   test_time: {iters: 50, lr_code: 0.02, lr_pose: 0.01, record: [0, 20, 50]}
-# Demo checkpoint (models/supnerf-demo.pt): 3000 steps of 16 objects on nuScenes-synth train, 1685 s on one
-# thread of this 2-core CPU. Feed-forward pose on all 329 nuScenes-synth val views, from the random initial
-# pose (RE 84.0 deg, TE 6.00 m): RE mean 14.5 / median 4.0 deg, TE mean 0.64 / median 0.39 m.
+# Demo checkpoint (models/supnerf-demo.pt): this demo configuration for 3000 steps of 16 objects on
+# nuScenes-synth train (1685 s on one thread of this 2-core CPU), then 400 steps of fine-tuning with the box
+# support (models/finetune/supnerf-box-support.yaml, 244 s), which makes `--sampling box` exact. Feed-forward
+# pose on all 329 nuScenes-synth val views, from the random initial pose (RE 84.0 deg, TE 6.00 m): RE mean
+# 12.4 / median 3.7 deg, TE mean 0.66 / median 0.38 m (before the fine-tuning: 14.5 / 4.0 deg, 0.64 / 0.39 m).
 # Departures from the paper's training, for a short CPU run (the paper preset keeps the paper's choices):
 # - loss.pose_loss: disentangled. With the plain corner loss the refiner learns to push boxes away (a box
 #   shrunk to the ROI centre lowers the loss while the rotation is unknown; val depth 20 m -> 60-260 m).

@@ -57,3 +57,25 @@ def test_cuda_request_without_a_gpu_fails_clearly(runtime, tmp_path, capsys):
     assert runtime.main(["--out", str(tmp_path), "--device", "cuda"]) == 3
     assert "no CUDA device" in capsys.readouterr().err
     assert not (tmp_path / "runtime.csv").exists()
+
+
+def test_accuracy_mode_compares_the_fast_path_and_the_noise_floor(runtime, nuscenes_table, tmp_path, capsys):
+    from supnerf_bench.models.train import export_checkpoint, train
+    from tests.test_models_train import tiny
+
+    torch.set_num_threads(1)
+    cfg = tiny("supnerf")
+    cfg.render.support = "box"
+    train(cfg, nuscenes_table, tmp_path / "train", steps=1, progress=False, log=lambda _m: None)
+    export_checkpoint(tmp_path / "train", tmp_path / "ckpts" / "supnerf-demo.pt")
+    code = runtime.main(["--accuracy", "--data", str(nuscenes_table), "--limit", "2", "--methods", "supnerf",
+                         "--batches", "2", "--checkpoints", str(tmp_path / "ckpts"), "--noise-floor",
+                         "--out", str(tmp_path / "acc")])
+    assert code == 0
+    report = json.loads((tmp_path / "acc" / "accuracy.json").read_text())["methods"]["supnerf"]
+    assert set(report["iterations"]) == {"paper", "fast", "paper-batched"}
+    # FF does not depend on the sampling for a box-supported field, nor on the batch.
+    for name in ("fast", "paper-batched"):
+        ff = report["iterations"][name]["0"]
+        assert abs(ff["dpsnr_mean"]) < 1e-3 and ff["dre_abs_max"] < 1e-3
+    assert "noise floor" in capsys.readouterr().out
