@@ -19,6 +19,8 @@ demo: $(STAMP)
 	$(BIN)/supbench curate nuscenes --dataroot $(DEMO_DIR)/nuscenes --split val \
 		--out $(DEMO_DIR)/curated/nuscenes-val --quiet
 	$(BIN)/supbench inspect $(DEMO_DIR)/curated/nuscenes-val --png $(DEMO_DIR)/curated/nuscenes-val.png
+	# Runs start afresh: a folder of an earlier checkpoint would be refused (run_settings.json).
+	rm -rf $(DEMO_DIR)/runs
 	$(BIN)/supbench run --method supnerf --data $(DEMO_DIR)/curated/nuscenes-val --limit $(DEMO_OBJECTS) \
 		--out $(DEMO_DIR)/runs/supnerf --quiet
 	$(BIN)/supbench run --method autorf --data $(DEMO_DIR)/curated/nuscenes-val --limit $(DEMO_OBJECTS) \

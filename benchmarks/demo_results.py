@@ -1,6 +1,7 @@
 """Run the demo checkpoints through the benchmark protocol and print the tables of the closing note.
 
 Usage: python benchmarks/demo_results.py --world DIR --out DIR [--limit-nuscenes 40] [--limit-cross 30]
+       [--sampling sphere|box] [--precision float32|bfloat16]
 
 DIR holds the mini synthetic world (``supbench synth --out DIR``). Curates nuScenes val, KITTI
 val and Waymo validation, then runs FF + 50 iterations of every method on each (autorf-fcos from
@@ -31,6 +32,8 @@ def main() -> None:
     ap.add_argument("--limit-nuscenes", type=int, default=40)
     ap.add_argument("--limit-cross", type=int, default=30)
     ap.add_argument("--batch-size", type=int, default=10)
+    ap.add_argument("--sampling", default=None, help="sphere (the paper's protocol, the checkpoints' default), box")
+    ap.add_argument("--precision", default=None, help="float32 or bfloat16 (decoder weights at test time)")
     ap.add_argument("--datasets", default="nuscenes,kitti,waymo", help="subset to run (runs resume)")
     ap.add_argument("--methods", default="autorf,autorf-fcos,supnerf", help="subset to run (runs resume)")
     args = ap.parse_args()
@@ -51,7 +54,7 @@ def main() -> None:
         dets = world / ds / "detections" / "fcos3d_simulated.json" if method == "autorf-fcos" else None
         run = run_benchmark(method, tables[ds], ckpt, out / "runs" / f"{ds}-{method}", iters=50, record=(0, 20, 50),
                             detections=dets, limit=limit, seed=0, batch_size=args.batch_size, progress=False,
-                            log=print)
+                            log=print, sampling=args.sampling, precision=args.precision)
         results[(ds, method)] = run["summary"]
         print(ds, method, json.dumps(run["summary"].get(0, {})))
     for ds in chosen:

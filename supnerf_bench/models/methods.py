@@ -33,7 +33,9 @@ class RenderConfig:
     ``packed``, only those that can contribute (rays that hit the sphere; colour where the
     compositing weight exceeds ``min_weight``), all objects in one packed decoder call; ``box``,
     ``packed`` restricted to the object's box (exact only for a field empty outside the box).
-    ``precision``: ``float32`` or ``bfloat16`` (autocast of the decoder, CPU with AMX or CUDA).
+    ``precision``: ``float32`` or ``bfloat16``: the decoder's precision (for a CPU with AMX, or CUDA).
+    At test time the runner holds the frozen decoder weights in bfloat16
+    (``ObjectReconstructor.set_decoder_precision``); in training it is autocast over float32 weights.
 
     ``support``: where the field may have density. ``sphere`` (the paper): anywhere the samples
     are; ``box``: the density is multiplied by :func:`~supnerf_bench.models.rendering.box_support_window`,
