@@ -117,6 +117,11 @@ class CodeNeRFDecoder(nn.Module):
         )
         self.rgb_head = nn.Sequential(nn.Linear(W, W // 2), nn.ReLU(), nn.Linear(W // 2, 3), nn.Sigmoid())
 
+    @property
+    def dtype(self) -> torch.dtype:
+        """The dtype of the weights, which the decoder runs in."""
+        return self.encoding_xyz[0].weight.dtype
+
     def forward(
         self, x_norm: Tensor, dirs: Tensor, shape_code: Tensor, texture_code: Tensor, index: Tensor | None = None
     ) -> tuple[Tensor, Tensor]:
@@ -140,7 +145,7 @@ class CodeNeRFDecoder(nn.Module):
     def density(self, x_norm: Tensor, shape_code: Tensor, index: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """The shape trunk: ``sigma`` and the shape feature ``[..., W]`` that :meth:`colour` takes."""
         cfg = self.config
-        dtype = self.encoding_xyz[0].weight.dtype
+        dtype = self.dtype
         y = self.encoding_xyz(positional_encoding(x_norm.float(), cfg.xyz_freqs).to(dtype))
         # Codes are per object: inject once per block and broadcast (or gather) over the points.
         zs = (shape_code if index is not None else shape_code[:, None, :]).to(dtype)

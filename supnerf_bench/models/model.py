@@ -73,7 +73,7 @@ class ObjectReconstructor(nn.Module):
         if precision not in ("float32", "bfloat16"):
             raise ValueError(f"precision {precision!r}: float32 or bfloat16")
         if self._decoder_float32 is None:
-            if self.decoder.encoding_xyz[0].weight.dtype == torch.float32 and precision == "float32":
+            if self.decoder.dtype == torch.float32 and precision == "float32":
                 return
             self._decoder_float32 = {k: v.detach().clone() for k, v in self.decoder.state_dict().items()}
         self.decoder.float()
@@ -159,17 +159,17 @@ class ObjectReconstructor(nn.Module):
             raise ValueError(f"render.support {cfg.support!r}: sphere or box")
         boxed = cfg.support == "box"
         # Autocast for float32 weights (training); weights already in bfloat16 need none.
-        autocast = cfg.precision == "bfloat16" and self.decoder.encoding_xyz[0].weight.dtype == torch.float32
+        autocast = cfg.precision == "bfloat16" and self.decoder.dtype == torch.float32
         with torch.autocast(pts.device.type, dtype=torch.bfloat16, enabled=autocast):
             if sampling == "sphere":
                 x = normalise_points(pts.reshape(b, n * s, 3), wlh)
                 view = torch.nn.functional.normalize(d_obj, dim=-1)[:, :, None, :].expand(b, n, s, 3)
                 sigma, rgb = self.decoder(x, view.reshape(b, n * s, 3), shape, texture)
-                sigma = sigma.float().reshape(b, n, s) * hit[..., None]
+                sigma = sigma.reshape(b, n, s) * hit[..., None]
                 if boxed:
                     # The window depends on the pose through the points: its ramp carries pose gradient.
                     sigma = sigma * box_support_window(pts, wlh, cfg.support_margin)
-                rgb = rgb.float().reshape(b, n, s, 3)
+                rgb = rgb.reshape(b, n, s, 3)
             else:
                 with torch.no_grad():
                     keep = hit if ray_mask is None else hit & ray_mask.to(torch.bool)
@@ -200,7 +200,7 @@ class ObjectReconstructor(nn.Module):
         """
         b, n, s, _ = pts.shape
         diag = torch.linalg.norm(wlh.to(pts.dtype), dim=-1)
-        pad_rows = PACKED_ROW_MULTIPLE if self.decoder.encoding_xyz[0].weight.dtype == torch.bfloat16 else 1
+        pad_rows = PACKED_ROW_MULTIPLE if self.decoder.dtype == torch.bfloat16 else 1
         min_weight = self.cfg.render.min_weight
         segments = TERMINATION_SEGMENTS if min_weight > 0 else 1
         bounds = [round(k * s / segments) for k in range(segments + 1)]
@@ -217,7 +217,7 @@ class ObjectReconstructor(nn.Module):
             sig_p, feature = self.decoder.density(x, shape, index=idx)
             sig_p, feature = sig_p[: p.shape[0]], feature[: p.shape[0]]
             if support_margin is not None:
-                sig_p = sig_p.float() * box_support_window(p, wlh.index_select(0, bi), support_margin)
+                sig_p = sig_p * box_support_window(p, wlh.index_select(0, bi), support_margin)
             sigma = sigma.index_put((bi, ri, si), sig_p.to(pts.dtype))
             packed.append((bi, ri, si, feature))
             if min_weight > 0 and s1 < s:

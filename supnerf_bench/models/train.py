@@ -111,18 +111,27 @@ def _atomic_save(obj: dict, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def load_checkpoint(path: str | Path, device: str = "cpu") -> tuple[ObjectReconstructor, dict]:
-    """A model and the checkpoint dict from ``path`` (a file, or a training folder)."""
+def _read_checkpoint(path: str | Path, device: str = "cpu") -> tuple[Path, dict]:
+    """The checkpoint file of ``path`` (a file, or a training folder) and its contents."""
     path = Path(path)
     if path.is_dir():
         path = path / CHECKPOINT
     if not path.exists():
         raise FileNotFoundError(f"checkpoint {path} not found")
-    ckpt = torch.load(path, map_location=device, weights_only=False)
+    return path, torch.load(path, map_location=device, weights_only=False)
+
+
+def _float32_weights(ckpt: dict) -> dict[str, torch.Tensor]:
+    # Released checkpoints store float16 weights: load them back as float32.
+    return {k: v.float() if v.is_floating_point() else v for k, v in ckpt["model"].items()}
+
+
+def load_checkpoint(path: str | Path, device: str = "cpu") -> tuple[ObjectReconstructor, dict]:
+    """A model and the checkpoint dict from ``path`` (a file, or a training folder)."""
+    path, ckpt = _read_checkpoint(path, device)
     cfg = config_from_dict(ckpt["method"], ckpt["config_sections"], str(path))
     model = ObjectReconstructor(cfg, num_instances=ckpt["num_instances"])
-    # Released checkpoints store float16 weights: load them back as float32.
-    model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in ckpt["model"].items()})
+    model.load_state_dict(_float32_weights(ckpt))
     return model.to(device), ckpt
 
 
@@ -132,12 +141,7 @@ def init_weights(model: ObjectReconstructor, cfg: MethodConfig, path: str | Path
     The network sections (encoder, decoder, refiner, pose module) and the instance count must
     match; losses, rendering, training and test-time settings may differ.
     """
-    path = Path(path)
-    if path.is_dir():
-        path = path / CHECKPOINT
-    if not path.exists():
-        raise FileNotFoundError(f"checkpoint {path} not found")
-    ckpt = torch.load(path, map_location=device, weights_only=False)
+    path, ckpt = _read_checkpoint(path, device)
     mine = _sections(cfg)
     for key in ("pose_module", "encoder", "decoder", "refiner"):
         if ckpt["config_sections"].get(key) != mine[key]:
@@ -147,13 +151,12 @@ def init_weights(model: ObjectReconstructor, cfg: MethodConfig, path: str | Path
     if int(ckpt["num_instances"]) != n:
         raise ValueError(f"{path}: trained on {ckpt['num_instances']} instances, this table has {n}; "
                          "fine-tune on the table it was trained on")
-    model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in ckpt["model"].items()})
+    model.load_state_dict(_float32_weights(ckpt))
 
 
 def export_checkpoint(src: str | Path, dst: str | Path, half: bool = True) -> Path:
     """A slim copy of a training checkpoint for release: weights only (float16 by default), no optimiser."""
-    src = Path(src)
-    ckpt = torch.load(src / CHECKPOINT if src.is_dir() else src, map_location="cpu", weights_only=False)
+    _, ckpt = _read_checkpoint(src)
     state = {k: (v.half() if half and v.is_floating_point() else v) for k, v in ckpt["model"].items()}
     slim = {k: v for k, v in ckpt.items() if k != "optimizer"}
     slim["model"] = state
