@@ -45,7 +45,7 @@ def _cmd_curate(args: argparse.Namespace) -> int:
             args.dataset, dataroot=args.dataroot, version=getattr(args, "version", None), split=args.split,
             masks=args.masks, out=args.out, recipe=args.recipe, workers=args.workers, engine=args.engine,
             on_error=args.on_error, limit=args.limit, seed=args.seed, box2d=args.box2d,
-            progress=not args.quiet, log=print,
+            progress=not args.quiet, log=print, overwrite=args.overwrite,
         )
     except (CurationError, ValueError, FileNotFoundError) as exc:
         print(f"supbench curate: error: {exc}", file=sys.stderr)
@@ -120,13 +120,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
             print("no --data given: using the embedded synthetic nuScenes val split")
             data = curate("nuscenes", split="val", out="data/curated/nuscenes-val", progress=False, log=print)["_out"]
-        record = tuple(int(x) for x in args.record.split(",")) if args.record else None
+        try:
+            record = tuple(int(x) for x in args.record.split(",")) if args.record else None
+        except ValueError:
+            raise ValueError(f"--record {args.record!r}: comma-separated iteration numbers, e.g. 0,20,50") from None
         run = run_benchmark(args.method, data, checkpoint, args.out, iters=args.iters, record=record,
                             init=args.init, freeze_pose=args.freeze_pose, detections=args.detections,
                             pose_module=args.pose_module, refiner_iterations=args.refiner_iterations, limit=args.limit, seed=args.seed,
                             device=args.device, batch_size=args.batch_size, progress=not args.quiet,
                             sampling=args.sampling, min_weight=args.min_weight, precision=args.precision,
-                            engine=args.engine, workers=args.workers)
+                            engine=args.engine, workers=args.workers, trust_checkpoint=args.trust_checkpoint)
     except (KeyError, ValueError, FileNotFoundError, RuntimeError) as exc:
         print(f"supbench run: error: {exc}", file=sys.stderr)
         return 2
@@ -157,6 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
     from supnerf_bench import __version__
 
     parser.add_argument("--version", action="version", version=f"supnerf-bench {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
     sub = parser.add_subparsers(dest="command", metavar="command", parser_class=_Parser)
     p = sub.add_parser("synth", help="write the embedded synthetic nuScenes, KITTI and Waymo datasets")
     p.add_argument("--out", required=True, help="output folder (gets nuscenes/, kitti/, waymo/)")
@@ -187,6 +191,8 @@ def build_parser() -> argparse.ArgumentParser:
         q.add_argument("--limit", type=int, default=None, help="keep N random objects (with --seed)")
         q.add_argument("--seed", type=int, default=0)
         q.add_argument("--box2d", choices=("gt", "mask"), default="mask", help="box the ROI crop is cut around")
+        q.add_argument("--overwrite", action="store_true",
+                       help="rebuild --out from scratch when it holds a table made from other inputs")
         q.add_argument("--quiet", action="store_true")
         q.set_defaults(func=_cmd_curate)
 
@@ -237,6 +243,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--engine", choices=("local", "ray"), default="local",
                    help="local (this process) or ray (batches as Ray tasks; same results table)")
     p.add_argument("--workers", type=int, default=None, help="--engine ray: CPUs of the local Ray instance")
+    p.add_argument("--trust-checkpoint", action="store_true",
+                   help="DANGEROUS: load a checkpoint that holds arbitrary Python objects (a pickle can run any "
+                        "code); only for files you made or trust")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_run)
 
@@ -263,9 +272,19 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
-        parser.print_help()
-        return 0
-    return int(args.func(args))
+        parser.print_usage(sys.stderr)
+        sys.stderr.write("supbench: error: a command is required (supbench --help lists them)\n")
+        return 2
+    if args.debug:
+        return int(args.func(args))
+    try:
+        return int(args.func(args))
+    except OSError as exc:
+        # A file system failure the command did not anticipate (disk full, read-only, permissions).
+        where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+        print(f"supbench {args.command}: error:{where} {exc.strerror or exc} (--debug shows the traceback)",
+              file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -23,3 +23,53 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     tmp.write_text(text)
     os.replace(tmp, path)
     return path
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file that cannot be used: the message names the file and what is wrong."""
+
+
+TRUST_HINT = (
+    "if you trust this file and its source, pass --trust-checkpoint (dangerous: a pickle can run any code)"
+)
+
+
+def safe_torch_load(path: str | Path, *, trust: bool = False, map_location: str = "cpu") -> object:
+    """The object saved in ``path`` by ``torch.save``, read without running code from the file.
+
+    ``weights_only=True`` admits tensors, containers and plain Python values, which is all
+    that the toolkit's checkpoints and the authors' released ones hold. A file that needs any
+    other global is refused (``trust=True`` loads it anyway, as a full pickle). Every failure
+    raises :class:`CheckpointError` naming the file.
+    """
+    import pickle
+
+    import torch
+
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"checkpoint {path} not found")
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} is not a file")
+    if path.stat().st_size == 0:
+        raise CheckpointError(f"checkpoint {path} is empty (0 bytes)")
+    try:
+        return torch.load(path, map_location=map_location, weights_only=not trust)
+    except pickle.UnpicklingError as exc:
+        text = str(exc)
+        if "Unsupported global:" in text:
+            name = text.split("Unsupported global:")[1].split()[1:2]
+            what = f" ({name[0]})" if name else ""
+            raise CheckpointError(
+                f"checkpoint {path} holds Python objects other than tensors and plain values{what}: refused, "
+                f"since loading it would run code from the file; {TRUST_HINT}"
+            ) from None
+        detail = text.split("WeightsUnpickler error:")[-1].strip().splitlines()[0] if text else "unreadable"
+        raise CheckpointError(
+            f"checkpoint {path} could not be read: truncated, corrupt or not a PyTorch checkpoint ({detail})"
+        ) from None
+    except (RuntimeError, EOFError, OSError, ValueError, KeyError, AttributeError, IndexError) as exc:
+        first = (str(exc).splitlines() or [type(exc).__name__])[0]
+        raise CheckpointError(
+            f"checkpoint {path} could not be read: truncated, corrupt or not a PyTorch checkpoint ({first})"
+        ) from None

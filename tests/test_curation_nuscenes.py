@@ -13,8 +13,8 @@ import pytest
 
 from supnerf_bench.cli import main as cli_main
 from supnerf_bench.curation.api import curate
-from supnerf_bench.curation.inspect import read_object_table
 from supnerf_bench.curation.schema import OBJECT_SCHEMA
+from supnerf_bench.curation.table import read_object_table
 from supnerf_bench.curation.views import CurationError
 
 from .conftest import kill_after_first_file

@@ -7,6 +7,7 @@ same table; ``<out>/run.json`` records the settings and versions.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import platform
@@ -105,6 +106,7 @@ class RunSpec:
     sampling: str | None = None
     min_weight: float | None = None
     precision: str | None = None
+    trust_checkpoint: bool = False
 
 
 @dataclass
@@ -122,7 +124,8 @@ class RunContext:
 
 def prepare_run(spec: RunSpec) -> RunContext:
     """Load the checkpoint and the table of ``spec``, apply its test-time ablations, check its settings."""
-    model, ckpt = load_checkpoint(spec.checkpoint, spec.device)
+    check_device(spec.device)
+    model, ckpt = load_checkpoint(spec.checkpoint, spec.device, trust=spec.trust_checkpoint)
     method = spec.method
     # autorf and autorf-fcos are one network: they differ only in the initial pose.
     family = {"autorf-fcos": "autorf"}
@@ -156,8 +159,17 @@ def prepare_run(spec: RunSpec) -> RunContext:
             raise ValueError("--refiner-iterations needs a model with a refiner")
         model.refiner.config.iterations = spec.refiner_iterations
     iters = cfg.test_time.iters if spec.iters is None else spec.iters
-    record = tuple(sorted(set(spec.record if spec.record is not None else cfg.test_time.record)))
-    record = tuple(k for k in record if k <= iters)
+    if iters < 0:
+        raise ValueError(f"--iters {iters}: must be 0 or more")
+    if spec.record is not None:
+        bad = [k for k in spec.record if k < 0 or k > iters]
+        if bad or not spec.record:
+            raise ValueError(f"--record {','.join(map(str, spec.record))}: iterations must lie in 0..{iters} "
+                             f"(--iters {iters}); {bad[0] if bad else 'none given'} does not")
+        record = tuple(sorted(set(spec.record)))
+    else:
+        # The card's default iterations beyond a shorter --iters are simply not reached.
+        record = tuple(k for k in sorted(set(cfg.test_time.record)) if k <= iters) or (0,)
     init = spec.init or cfg.init
     if init not in ("random", "gt", "detections"):
         raise ValueError(f"--init {init!r}: choose random, detections or gt")
@@ -169,7 +181,36 @@ def prepare_run(spec: RunSpec) -> RunContext:
             raise ValueError("--init detections needs --detections FILE (a nuScenes detection-results JSON)")
         dets = load_detections(spec.detections)
     table = ObjectTable(spec.data, input_size=cfg.encoder.input_size)
+    if len(table) == 0:
+        raise ValueError(f"{spec.data}: the object table has no rows (see its manifest.json for what the rules "
+                         "removed)")
     return RunContext(spec, model, table, dets, iters, record, init)
+
+
+def check_device(device: str) -> None:
+    """``device`` must be ``cpu``, or ``cuda``/``cuda:N`` on a machine that has that GPU."""
+    if device == "cpu":
+        return
+    if device == "cuda" or (device.startswith("cuda:") and device[5:].isdigit()):
+        if not torch.cuda.is_available():
+            raise ValueError(f"--device {device}: no CUDA GPU is available on this machine (use --device cpu)")
+        if device != "cuda" and int(device[5:]) >= torch.cuda.device_count():
+            raise ValueError(f"--device {device}: this machine has {torch.cuda.device_count()} CUDA GPU(s)")
+        return
+    raise ValueError(f"--device {device!r}: cpu, cuda or cuda:N")
+
+
+def prepare_out_folder(out: Path) -> None:
+    """Create ``out/results``; one clear error when ``out`` is a file or cannot be written."""
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: is a file, not a folder")
+    try:
+        (out / "results").mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise ValueError(f"--out {out}: cannot write there ({exc.strerror or exc})") from None
 
 
 def evaluate_chunk(ctx: RunContext, chunk: list[int], render_ids: frozenset[str] = frozenset()) -> tuple[list, list]:
@@ -247,6 +288,7 @@ def run_benchmark(
     precision: str | None = None,
     engine: str = "local",
     workers: int | None = None,
+    trust_checkpoint: bool = False,
 ) -> dict:
     """Evaluate a checkpoint on an object table; returns the summary (also in ``run.json``).
 
@@ -258,13 +300,21 @@ def run_benchmark(
     """
     if engine not in ("local", "ray"):
         raise ValueError(f"--engine {engine!r}: local or ray")
+    if batch_size < 1:
+        raise ValueError(f"--batch-size {batch_size}: must be at least 1")
+    if limit is not None and limit < 1:
+        raise ValueError(f"--limit {limit}: must be at least 1")
+    if workers is not None and workers < 1:
+        raise ValueError(f"--workers {workers}: must be at least 1")
     out = Path(out)
-    (out / "results").mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: is a file, not a folder")
     spec = RunSpec(method=method, data=str(data), checkpoint=str(checkpoint), iters=iters,
                    record=None if record is None else tuple(record), init=init, freeze_pose=freeze_pose,
                    detections=None if detections is None else str(detections), pose_module=pose_module,
                    refiner_iterations=refiner_iterations, seed=seed, device=device, sampling=sampling,
-                   min_weight=min_weight, precision=precision)
+                   min_weight=min_weight, precision=precision, trust_checkpoint=trust_checkpoint)
+    # Everything is loaded and checked before the first file is written.
     ctx = prepare_run(spec)
     model, table, cfg, iters, record, init = ctx.model, ctx.table, ctx.model.cfg, ctx.iters, ctx.record, ctx.init
     indices = np.arange(len(table))
@@ -280,9 +330,11 @@ def run_benchmark(
         "pose_module": cfg.pose_module, "refiner_iterations": model.refiner.config.iterations if model.refiner else None,
         "seed": seed, "limit": limit, "sampling": cfg.render.sampling, "min_weight": cfg.render.min_weight,
         "precision": cfg.render.precision}
+    prepare_out_folder(out)
     check_run_settings(out, settings)
+    fingerprint = settings_fingerprint(settings)
     done: set[str] = set()
-    for part in sorted((out / "results").glob("part-*.parquet")):
+    for part in result_parts(out, fingerprint):
         done |= set(pq.read_table(part, columns=["object_id"]).column("object_id").to_pylist())
     todo = [int(i) for i in indices if table.rows[int(i)]["object_id"] not in done]
     log(f"run {method} on {len(indices)} objects of {data} ({len(indices) - len(todo)} already done), "
@@ -302,10 +354,7 @@ def run_benchmark(
     for chunk, (out_rows, renders) in zip(chunks, results):
         for r, k, rgb, depth in renders:
             save_render(out / "renders", r, k, rgb, depth, cfg.render.grid)
-        part = out / "results" / f"part-{chunk[0]:06d}.parquet"
-        tmp = part.with_name("." + part.name + ".tmp")
-        pq.write_table(pa.Table.from_pylist(out_rows, schema=RESULTS_SCHEMA), tmp)
-        os.replace(tmp, part)
+        write_result_part(out / "results" / f"part-{chunk[0]:06d}.parquet", out_rows, fingerprint, batch_size)
         bar.update(len(chunk))
     bar.close()
     cross_view(model, table, out, method)
@@ -313,13 +362,59 @@ def run_benchmark(
     run = {**settings, "checkpoint": str(checkpoint), "data": str(data),
            "detections": str(detections) if detections else None,
            "unmatched_objects": unmatched_count(out) if init == "detections" else 0, "device": device,
-           "batch_size": batch_size, "engine": engine, "toolkit_version": __version__, "torch": torch.__version__,
+           "batch_size": part_batch_sizes(out), "engine": engine, "toolkit_version": __version__, "torch": torch.__version__,
            "python": platform.python_version(), "summary": summary, "seconds": time.perf_counter() - t_start}
     atomic_write_text(out / "run.json", json.dumps(run, indent=2))
     return run
 
 
 RUN_SETTINGS = "run_settings.json"
+PART_FINGERPRINT = b"supbench.settings_sha256"
+PART_BATCH_SIZE = b"supbench.batch_size"
+
+
+def settings_fingerprint(settings: dict) -> str:
+    """SHA-256 of the canonical JSON of a run's settings: stamped into every result part."""
+    return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()
+
+
+def write_result_part(path: Path, rows: list[dict], fingerprint: str, batch_size: int) -> None:
+    """One results part, atomically, stamped with the run's settings and the batch size it was made with."""
+    table = pa.Table.from_pylist(rows, schema=RESULTS_SCHEMA).replace_schema_metadata(
+        {PART_FINGERPRINT: fingerprint.encode(), PART_BATCH_SIZE: str(batch_size).encode()})
+    tmp = path.with_name("." + path.name + ".tmp")
+    pq.write_table(table, tmp)
+    os.replace(tmp, path)
+
+
+def result_parts(out: str | Path, fingerprint: str | None = None) -> list[Path]:
+    """The result parts of a run folder, each checked to come from this folder's run settings.
+
+    ``fingerprint`` defaults to that of ``out/run_settings.json``. A part of another run (copied
+    in, or left by an older toolkit) is an error naming it: it is never mixed into the results.
+    """
+    out = Path(out)
+    if fingerprint is None:
+        path = out / RUN_SETTINGS
+        if not path.is_file():
+            raise ValueError(f"{out}: no {RUN_SETTINGS}: not a result folder of supbench run")
+        fingerprint = settings_fingerprint(json.loads(path.read_text()))
+    parts = sorted((out / "results").glob("part-*.parquet"))
+    for part in parts:
+        try:
+            meta = pq.read_schema(part).metadata or {}
+        except (OSError, pa.ArrowInvalid) as exc:
+            raise ValueError(f"{part}: not a readable Parquet file ({exc}); delete it and rerun") from None
+        if meta.get(PART_FINGERPRINT) != fingerprint.encode():
+            raise ValueError(f"{part}: not made with this folder's {RUN_SETTINGS} (its settings fingerprint "
+                             "differs): delete it and rerun, or use a fresh --out")
+    return parts
+
+
+def part_batch_sizes(out: str | Path) -> int | list[int]:
+    """The batch size the results were computed with (a list when resumed runs used several)."""
+    sizes = sorted({int(pq.read_schema(p).metadata[PART_BATCH_SIZE]) for p in result_parts(out)})
+    return sizes[0] if len(sizes) == 1 else sizes
 
 
 def checkpoint_path(checkpoint: str | Path) -> Path:
@@ -368,7 +463,7 @@ def cross_view(model: ObjectReconstructor, table: ObjectTable, out: Path, method
     """PSNR-C and DE-C: the codes of each view rendered into every other view of the same instance
     with that view's true pose (off-diagonal pairs only). Writes ``<out>/cross_view.parquet``
     and returns its number of pairs."""
-    parts = sorted((Path(out) / "results").glob("part-*.parquet"))
+    parts = result_parts(out)
     res = pa.concat_tables([pq.read_table(p) for p in parts]).to_pandas()
     index_of = {r["object_id"]: i for i, r in enumerate(table.rows)}
     rows: list[dict] = []
@@ -398,14 +493,14 @@ def cross_view(model: ObjectReconstructor, table: ObjectTable, out: Path, method
 
 def unmatched_count(out: str | Path) -> int:
     """Objects whose detection init found no match (they started from the random pose)."""
-    parts = sorted((Path(out) / "results").glob("part-*.parquet"))
+    parts = result_parts(out)
     t = pa.concat_tables([pq.read_table(p, columns=["object_id", "init_matched"]) for p in parts]).to_pandas()
     return int((~t.groupby("object_id").init_matched.first()).sum())
 
 
 def summarise(out: str | Path) -> dict[int, dict[str, float]]:
     """The metrics of a run folder at each recorded iteration (see :func:`summarise_results`)."""
-    parts = sorted((Path(out) / "results").glob("part-*.parquet"))
+    parts = result_parts(out)
     if not parts:
         return {}
     results = pa.concat_tables([pq.read_table(p) for p in parts]).to_pandas()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import hashlib
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -11,6 +12,7 @@ from supnerf_bench.curation.masks_index import MasksIndex
 from supnerf_bench.curation.recipe import Recipe, default_recipe, load_recipe
 from supnerf_bench.curation.runner import run_units
 from supnerf_bench.curation.views import CurationError
+from supnerf_bench.fileio import sha256_file
 
 DEFAULT_SPLITS = {"nuscenes": "val", "kitti": "val", "waymo": "validation"}
 
@@ -48,8 +50,17 @@ def curate(
     box2d: str = "mask",
     progress: bool = True,
     log: Callable[[str], None] = print,
+    overwrite: bool = False,
 ) -> dict:
-    """Curate one dataset split into an object table folder; returns its manifest."""
+    """Curate one dataset split into an object table folder; returns its manifest.
+
+    A rerun into the same ``out`` resumes only when every input is the same (see
+    :func:`supnerf_bench.curation.runner.prepare_output`); ``overwrite`` rebuilds it instead.
+    """
+    if limit is not None and limit < 1:
+        raise ValueError(f"--limit {limit}: must be at least 1")
+    if workers is not None and workers < 1:
+        raise ValueError(f"--workers {workers}: must be at least 1")
     if on_error not in ("error", "skip"):
         raise ValueError(f"--on-error must be 'error' or 'skip', got {on_error!r}")
     if box2d not in ("gt", "mask"):
@@ -107,15 +118,53 @@ def curate(
     if unknown and on_error != "skip":
         raise CurationError(masks_index.source, unknown[0],
                             f"mask rows name {len(unknown)} image(s) the dataset does not have, e.g. this one")
+    if not units:
+        raise CurationError(str(dataroot), f"split {split}", f"the {dataset} split {split!r} has no scenes, frames "
+                            "or segments in this dataroot")
     log(f"curating {dataset} split {split}: {len(units)} unit(s) from {dataroot} with {workers} worker(s)")
+    source = {"dataroot": str(dataroot), "version": version, "split": split, "masks": str(masks),
+              "synthetic": synthetic, "box2d": box2d, "unknown_mask_images": len(unknown)}
+    inputs = {"dataset": dataset, "dataroot": str(dataroot.resolve()),
+              "dataroot_listing_sha256": dataroot_identity(dataset, dataroot, version, split), "version": version,
+              "split": split, "masks": str(Path(masks).resolve()), "masks_sha256": masks_identity(Path(masks)),
+              "box2d": box2d, "recipe": recipe_obj.to_dict(), "units": units}
     manifest = run_units(
-        dataset, units, process, out, recipe_obj,
-        source={"dataroot": str(dataroot), "version": version, "split": split, "masks": str(masks),
-                "synthetic": synthetic, "box2d": box2d, "unknown_mask_images": len(unknown)},
-        workers=workers, engine=engine, limit=limit, seed=seed, progress=progress,
+        dataset, units, process, out, recipe_obj, source=source, inputs=inputs,
+        workers=workers, engine=engine, limit=limit, seed=seed, progress=progress, overwrite=overwrite,
     )
     manifest["_out"] = str(out)
     return manifest
+
+
+def _listing_sha256(root: Path, files: list[Path]) -> str:
+    """SHA-256 of the names and sizes of ``files`` (relative to ``root``): cheap, and changes when
+    a dataset is regenerated or replaced, without reading gigabytes of images."""
+    h = hashlib.sha256()
+    for p in sorted(files):
+        h.update(f"{p.relative_to(root).as_posix()}\t{p.stat().st_size}\n".encode())
+    return h.hexdigest()
+
+
+def dataroot_identity(dataset: str, dataroot: Path, version: str | None, split: str) -> str:
+    """A fingerprint of the dataset's index files (nuScenes tables, KITTI labels and splits, Waymo
+    segments), so that a table is never resumed from another dataset at the same path."""
+    if dataset == "nuscenes":
+        files = list((dataroot / str(version)).glob("*.json"))
+    elif dataset == "kitti":
+        files = [*dataroot.glob("ImageSets/*.txt"), *dataroot.glob("training/label_2/*.txt"),
+                 *dataroot.glob("training/calib/*.txt")]
+    else:
+        files = list(dataroot.glob(f"{split}/*/*.parquet"))
+    return _listing_sha256(dataroot, [p for p in files if p.is_file()])
+
+
+def masks_identity(masks: Path) -> str:
+    """SHA-256 of a masks table file, or of the listing of a ``pred_instance`` folder."""
+    if masks.is_file():
+        return sha256_file(masks)
+    if masks.is_dir():
+        return _listing_sha256(masks, [p for p in masks.rglob("*") if p.is_file()])
+    return "absent"
 
 
 def _detect_nuscenes_version(dataroot: Path) -> str:

@@ -2,31 +2,20 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import cv2
 import numpy as np
-import pyarrow.dataset as pads
 
-from supnerf_bench.curation.schema import OBJECT_SCHEMA
+from supnerf_bench.curation.table import read_manifest, read_object_table
 from supnerf_bench.geometry import box_corners, project_points
 
 _EDGES = ((0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7))
 
 
-def read_object_table(folder: str | Path, columns: list[str] | None = None):
-    """The object table of ``folder`` as a pyarrow Table, cast to :data:`OBJECT_SCHEMA`."""
-    folder = Path(folder)
-    if not (folder / "manifest.json").exists():
-        raise FileNotFoundError(f"{folder} is not an object table (no manifest.json)")
-    data = pads.dataset(str(folder / "data"), format="parquet", schema=OBJECT_SCHEMA)
-    return data.to_table(columns=columns)
-
-
 def describe_table(folder: str | Path) -> str:
     folder = Path(folder)
-    m = json.loads((folder / "manifest.json").read_text())
+    m = read_manifest(folder)
     t = read_object_table(folder, ["instance_id", "distance", "camera"])
     inst = t.column("instance_id").to_pylist()
     counts: dict[str, int] = {}

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import torch
 
-from supnerf_bench.curation.inspect import read_object_table
+from supnerf_bench.curation.table import read_object_table
 
 OCC_UNKNOWN = 2
 

@@ -21,6 +21,7 @@ import torch
 from tqdm import tqdm
 
 from supnerf_bench import __version__
+from supnerf_bench.fileio import CheckpointError, safe_torch_load
 from supnerf_bench.models.data import ObjectBatch, ObjectTable
 from supnerf_bench.models.methods import MethodConfig, TrainConfig, config_from_dict
 from supnerf_bench.models.model import ObjectReconstructor
@@ -111,14 +112,26 @@ def _atomic_save(obj: dict, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def _read_checkpoint(path: str | Path, device: str = "cpu") -> tuple[Path, dict]:
-    """The checkpoint file of ``path`` (a file, or a training folder) and its contents."""
+TOOLKIT_KEYS = ("method", "config_sections", "model", "num_instances")
+
+
+def _read_checkpoint(path: str | Path, device: str = "cpu", trust: bool = False) -> tuple[Path, dict]:
+    """The checkpoint file of ``path`` (a file, or a training folder) and its contents.
+
+    Read without running code from the file (see :func:`supnerf_bench.fileio.safe_torch_load`);
+    raises :class:`CheckpointError` naming the file when it is not a toolkit checkpoint.
+    """
     path = Path(path)
     if path.is_dir():
         path = path / CHECKPOINT
-    if not path.exists():
-        raise FileNotFoundError(f"checkpoint {path} not found")
-    return path, torch.load(path, map_location=device, weights_only=False)
+    ckpt = safe_torch_load(path, trust=trust, map_location=device)
+    if not isinstance(ckpt, dict):
+        raise CheckpointError(f"checkpoint {path} holds a {type(ckpt).__name__}, not a checkpoint dict")
+    missing = [k for k in TOOLKIT_KEYS if k not in ckpt]
+    if missing:
+        raise CheckpointError(f"checkpoint {path} is not a supnerf-bench checkpoint: no {missing[0]!r} key "
+                              f"(top-level keys: {', '.join(map(str, list(ckpt)[:8])) or 'none'})")
+    return path, ckpt
 
 
 def _float32_weights(ckpt: dict) -> dict[str, torch.Tensor]:
@@ -126,12 +139,16 @@ def _float32_weights(ckpt: dict) -> dict[str, torch.Tensor]:
     return {k: v.float() if v.is_floating_point() else v for k, v in ckpt["model"].items()}
 
 
-def load_checkpoint(path: str | Path, device: str = "cpu") -> tuple[ObjectReconstructor, dict]:
+def load_checkpoint(path: str | Path, device: str = "cpu", trust: bool = False) -> tuple[ObjectReconstructor, dict]:
     """A model and the checkpoint dict from ``path`` (a file, or a training folder)."""
-    path, ckpt = _read_checkpoint(path, device)
+    path, ckpt = _read_checkpoint(path, "cpu", trust)
     cfg = config_from_dict(ckpt["method"], ckpt["config_sections"], str(path))
     model = ObjectReconstructor(cfg, num_instances=ckpt["num_instances"])
-    model.load_state_dict(_float32_weights(ckpt))
+    try:
+        model.load_state_dict(_float32_weights(ckpt))
+    except RuntimeError as exc:
+        first = str(exc).splitlines()[1].strip() if len(str(exc).splitlines()) > 1 else str(exc)
+        raise CheckpointError(f"checkpoint {path}: its weights do not fit its own configuration ({first})") from None
     return model.to(device), ckpt
 
 
@@ -204,7 +221,7 @@ def train(
     start = 0
     ckpt_path = out / CHECKPOINT
     if ckpt_path.exists():
-        ckpt = torch.load(ckpt_path, map_location=device, weights_only=False)
+        _, ckpt = _read_checkpoint(ckpt_path, device)
         if ckpt["config_sections"] != _sections(cfg) or ckpt["method"] != cfg.name:
             raise ValueError(f"{ckpt_path} was trained with another configuration; use a fresh --out")
         model.load_state_dict(ckpt["model"])

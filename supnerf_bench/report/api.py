@@ -382,7 +382,7 @@ def _runtime(config: ReportConfig, folders: list[ResultFolder], paper: PaperNumb
 
 def _load_objects(data: str, cache: dict[str, pd.DataFrame | None]) -> pd.DataFrame | None:
     if data not in cache:
-        from supnerf_bench.curation.inspect import read_object_table
+        from supnerf_bench.curation.table import read_object_table
 
         try:
             cache[data] = read_object_table(data, OBJECT_COLUMNS).to_pandas()
@@ -462,6 +462,8 @@ def build_report(config: ReportConfig, log: Callable[[str], None] = print) -> Re
         raise ReportError(
             "nothing to report: give --results DIR ... (or --paper-reference on for the paper's tables alone)"
         )
+    if not folders:
+        log("no --results given: the report holds the paper's published numbers only")
     paper = load_paper_numbers() if config.paper_reference else None
     groups = group_comparable(folders)
     warnings = [

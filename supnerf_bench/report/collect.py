@@ -120,7 +120,15 @@ def load_result_folder(path: str | Path, read_checkpoint: bool = True) -> Result
     if not isinstance(run, dict) or any(k not in run for k in RUN_KEYS):
         missing = [k for k in RUN_KEYS if not isinstance(run, dict) or k not in run]
         raise ReportError(f"{run_json}: missing keys {missing}")
-    parts = sorted((path / "results").glob("part-*.parquet"))
+    from supnerf_bench.bench.runner import RUN_SETTINGS, result_parts
+
+    if (path / RUN_SETTINGS).is_file():
+        try:
+            parts = result_parts(path)
+        except ValueError as exc:
+            raise ReportError(str(exc)) from None
+    else:  # a folder of an older toolkit, before parts carried their run's fingerprint
+        parts = sorted((path / "results").glob("part-*.parquet"))
     if not parts:
         raise ReportError(f"{path / 'results'}: no part-*.parquet result files")
     results = pd.concat([_read_parquet(p, RESULT_COLUMNS) for p in parts], ignore_index=True)
@@ -169,13 +177,14 @@ def _checkpoint_config(run: dict, notes: list[str]) -> dict | None:
     if run.get("checkpoint_sha256") and sha256_file(ckpt) != run["checkpoint_sha256"]:
         notes.append(f"checkpoint {ckpt} changed since the run (sha256 differs): its settings are not used")
         return None
-    import torch
+    from supnerf_bench.fileio import CheckpointError, safe_torch_load
 
     try:
-        data = torch.load(ckpt, map_location="cpu", weights_only=False)
-        return dict(data["config_sections"])
-    except Exception as exc:  # any unreadable checkpoint only loses the label detail, not the report
-        notes.append(f"checkpoint {ckpt} could not be read ({type(exc).__name__}): its settings are unknown")
+        data = safe_torch_load(ckpt)
+        return dict(data["config_sections"])  # type: ignore[index]
+    except (CheckpointError, KeyError, TypeError, ValueError) as exc:
+        # An unreadable checkpoint only loses the label detail, not the report.
+        notes.append(f"checkpoint {ckpt} could not be read ({exc}): its settings are unknown")
         return None
 
 

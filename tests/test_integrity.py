@@ -1,0 +1,295 @@
+"""Integrity and safety: no stale shards, no code from checkpoints, every bad input one clear line (exit 2)."""
+
+from __future__ import annotations
+
+import errno
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+import torch
+
+from supnerf_bench.bench.runner import run_benchmark
+from supnerf_bench.cli import main as cli_main
+from supnerf_bench.curation.api import curate
+from supnerf_bench.curation.table import TableError, read_object_table
+from supnerf_bench.curation.views import CurationError
+from supnerf_bench.fileio import CheckpointError, safe_torch_load
+from supnerf_bench.models.train import train
+
+from .test_models_train import tiny
+
+
+def _quiet(_m: str) -> None:
+    pass
+
+
+@pytest.fixture(scope="module")
+def tiny_ckpt(nuscenes_table, tmp_path_factory) -> Path:
+    torch.set_num_threads(1)
+    out = tmp_path_factory.mktemp("ckpt") / "supnerf"
+    cfg = tiny("supnerf")
+    cfg.render.grid = 4
+    train(cfg, nuscenes_table, out, steps=2, progress=False, log=_quiet)
+    return out / "checkpoint.pt"
+
+
+def _cli(capsys, *argv: str) -> tuple[int, str]:
+    code = cli_main(list(argv))
+    err = capsys.readouterr().err
+    return code, err
+
+
+def _one_line(err: str) -> str:
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    return lines[0]
+
+
+# 1. Curation never mixes shards of other inputs.
+
+
+def test_rerun_with_another_split_is_refused_then_rebuilt_cleanly(nuscenes_root, tmp_path):
+    out = tmp_path / "t"
+    val = curate("nuscenes", dataroot=nuscenes_root, split="mini_val", out=out, workers=1, progress=False,
+                 log=_quiet)
+    with pytest.raises(CurationError, match=r"split was \"mini_val\", now \"all\""):
+        curate("nuscenes", dataroot=nuscenes_root, split="all", out=out, workers=1, progress=False, log=_quiet)
+    # The refused rerun left the first table as it was.
+    assert read_object_table(out).num_rows == val["counts"]["rows"]
+    again = curate("nuscenes", dataroot=nuscenes_root, split="all", out=out, workers=1, progress=False,
+                   log=_quiet, overwrite=True)
+    fresh = curate("nuscenes", dataroot=nuscenes_root, split="all", out=tmp_path / "fresh", workers=1,
+                   progress=False, log=_quiet)
+    assert again["_resumed_shards"] == 0
+    assert [s["sha256"] for s in again["shards"]] == [s["sha256"] for s in fresh["shards"]]
+    table = read_object_table(out)
+    assert table.num_rows == fresh["counts"]["rows"] == again["counts"]["rows"]
+    assert set(table.column("split").to_pylist()) == {"all"}
+    assert sorted(p.name for p in (out / "data").iterdir()) == sorted(Path(s["file"]).name for s in fresh["shards"])
+
+
+def test_rerun_with_other_masks_or_dataroot_is_refused(nuscenes_root, tmp_path):
+    out = tmp_path / "t"
+    curate("nuscenes", dataroot=nuscenes_root, split="all", out=out, workers=1, progress=False, log=_quiet)
+    masks = tmp_path / "masks.jsonl"
+    lines = (nuscenes_root / "masks.jsonl").read_text().splitlines()
+    masks.write_text("\n".join(lines[:-1]) + "\n")  # one mask fewer
+    with pytest.raises(CurationError, match="masks_sha256"):
+        curate("nuscenes", dataroot=nuscenes_root, split="all", masks=masks, out=out, workers=1,
+               progress=False, log=_quiet)
+    other = tmp_path / "other-root"
+    shutil.copytree(nuscenes_root, other)
+    with pytest.raises(CurationError, match="dataroot was"):
+        curate("nuscenes", dataroot=other, split="all", out=out, workers=1, progress=False, log=_quiet)
+    # The same inputs resume every shard.
+    m = curate("nuscenes", dataroot=nuscenes_root, split="all", out=out, workers=1, progress=False, log=_quiet)
+    assert m["_resumed_shards"] == len(m["shards"])
+
+
+def test_a_changed_shard_is_recomputed_and_readers_verify_the_manifest(nuscenes_table, tmp_path):
+    out = tmp_path / "t"
+    shutil.copytree(nuscenes_table, out)
+    manifest = json.loads((out / "manifest.json").read_text())
+    first = out / manifest["shards"][0]["file"]
+    n = read_object_table(out).num_rows
+    # A stray part beside the listed ones is never read.
+    shutil.copy(first, out / "data" / "part-99999-stray.parquet")
+    assert read_object_table(out).num_rows == n
+    # A listed part that changed since it was written is refused by every reader.
+    table = pq.read_table(first)
+    pq.write_table(table.slice(0, max(0, table.num_rows - 1)), first)
+    with pytest.raises(TableError, match=f"{first.name}: .*(SHA-256|bytes)"):
+        read_object_table(out)
+
+
+def test_run_refuses_a_table_whose_part_no_longer_matches_its_manifest(nuscenes_table, tiny_ckpt, tmp_path, capsys):
+    data = tmp_path / "t"
+    shutil.copytree(nuscenes_table, data)
+    first = data / json.loads((data / "manifest.json").read_text())["shards"][0]["file"]
+    with open(first, "ab") as fh:
+        fh.write(b"\0")
+    code, err = _cli(capsys, "run", "--method", "supnerf", "--data", str(data), "--checkpoint", str(tiny_ckpt),
+                     "--out", str(tmp_path / "run"), "--quiet")
+    assert code == 2 and first.name in _one_line(err)
+    assert not (tmp_path / "run").exists()
+
+
+# 2. A checkpoint never runs code unless the user says so.
+
+
+class _WritesAFile:
+    """A pickle payload: unpickling it creates ``target`` (standing in for any code)."""
+
+    def __init__(self, target: Path) -> None:
+        self.target = target
+
+    def __reduce__(self):
+        return (open, (str(self.target), "w"))
+
+
+def test_a_pickle_that_would_write_a_file_is_refused(tiny_ckpt, nuscenes_table, tmp_path, capsys):
+    target = tmp_path / "pwned.txt"
+    evil = tmp_path / "evil.pt"
+    ckpt = torch.load(tiny_ckpt, weights_only=True)
+    ckpt["payload"] = _WritesAFile(target)
+    torch.save(ckpt, evil)
+    code, err = _cli(capsys, "run", "--method", "supnerf", "--data", str(nuscenes_table), "--checkpoint",
+                     str(evil), "--out", str(tmp_path / "run"), "--quiet")
+    line = _one_line(err)
+    assert code == 2 and str(evil) in line and "--trust-checkpoint" in line
+    assert not target.exists() and not (tmp_path / "run").exists()
+    # Only the explicit, documented opt-in runs it.
+    safe_torch_load(evil, trust=True)
+    assert target.exists()
+
+
+@pytest.mark.parametrize("content,expect", [
+    (b"", "is empty"),
+    (b"\x8f\x12random bytes, not a checkpoint" * 20, "could not be read|not a PyTorch checkpoint"),
+    ("truncated", "could not be read"),
+    ("listdict", "not a supnerf-bench checkpoint: no 'method' key"),
+])
+def test_unusable_checkpoints_give_one_line_naming_the_file(tiny_ckpt, nuscenes_table, tmp_path, capsys, content,
+                                                            expect):
+    bad = tmp_path / "bad.pt"
+    if content == "truncated":
+        data = tiny_ckpt.read_bytes()
+        bad.write_bytes(data[: len(data) // 2])
+    elif content == "listdict":
+        torch.save({"weights": [torch.zeros(2)]}, bad)
+    else:
+        bad.write_bytes(content)
+    with pytest.raises(CheckpointError, match=expect):
+        safe_torch_load(bad) if content != "listdict" else _load_toolkit(bad)
+    code, err = _cli(capsys, "run", "--method", "supnerf", "--data", str(nuscenes_table), "--checkpoint",
+                     str(bad), "--out", str(tmp_path / "run"), "--quiet")
+    assert code == 2 and str(bad) in _one_line(err)
+    assert not (tmp_path / "run").exists()
+
+
+def _load_toolkit(path: Path) -> None:
+    from supnerf_bench.models.train import load_checkpoint
+
+    load_checkpoint(path)
+
+
+# 4-5. Options are validated before anything is written; failures are one line with exit code 2.
+
+
+@pytest.mark.parametrize("extra,expect", [
+    (["--record", "0,5", "--iters", "2"], "--record 0,5: iterations must lie in 0..2"),
+    (["--iters", "-1"], "--iters -1: must be 0 or more"),
+    (["--batch-size", "0"], "--batch-size 0: must be at least 1"),
+    (["--batch-size", "-3"], "--batch-size -3: must be at least 1"),
+    (["--limit", "0"], "--limit 0: must be at least 1"),
+    (["--record", "0,x"], "--record '0,x': comma-separated"),
+    (["--device", "tpu"], "--device 'tpu'"),
+])
+def test_invalid_run_options_write_nothing(nuscenes_table, tiny_ckpt, tmp_path, capsys, extra, expect):
+    out = tmp_path / "run"
+    code, err = _cli(capsys, "run", "--method", "supnerf", "--data", str(nuscenes_table), "--checkpoint",
+                     str(tiny_ckpt), "--out", str(out), "--quiet", *extra)
+    assert code == 2 and expect in _one_line(err)
+    assert not out.exists()
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a GPU")
+def test_device_cuda_without_a_gpu_says_so(nuscenes_table, tiny_ckpt, tmp_path, capsys):
+    code, err = _cli(capsys, "run", "--method", "supnerf", "--data", str(nuscenes_table), "--checkpoint",
+                     str(tiny_ckpt), "--out", str(tmp_path / "run"), "--device", "cuda", "--quiet")
+    assert code == 2 and "no CUDA GPU is available" in _one_line(err)
+
+
+def test_an_empty_table_is_refused_before_anything_is_written(nuscenes_table, tiny_ckpt, tmp_path, capsys):
+    empty = tmp_path / "empty"
+    curate("nuscenes", dataroot=Path(json.loads((nuscenes_table / "manifest.json").read_text())["source"]["dataroot"]),
+           split="all", out=empty, workers=1, progress=False, log=_quiet,
+           recipe=_recipe_keeping_nothing())
+    code, err = _cli(capsys, "run", "--method", "supnerf", "--data", str(empty), "--checkpoint", str(tiny_ckpt),
+                     "--out", str(tmp_path / "run"), "--quiet")
+    assert code == 2 and "has no rows" in _one_line(err)
+    assert not (tmp_path / "run").exists()
+
+
+def _recipe_keeping_nothing():
+    import dataclasses
+
+    from supnerf_bench.curation.recipe import default_recipe
+
+    r = default_recipe("nuscenes")
+    return dataclasses.replace(r, max_distance=0.0)
+
+
+def test_out_that_is_a_file(nuscenes_table, nuscenes_root, tiny_ckpt, tmp_path, capsys):
+    f = tmp_path / "a-file"
+    f.write_text("x")
+    code, err = _cli(capsys, "run", "--method", "supnerf", "--data", str(nuscenes_table), "--checkpoint",
+                     str(tiny_ckpt), "--out", str(f), "--quiet")
+    assert code == 2 and "is a file, not a folder" in _one_line(err)
+    code, err = _cli(capsys, "curate", "nuscenes", "--dataroot", str(nuscenes_root), "--split", "all", "--out",
+                     str(f), "--quiet", "--workers", "1")
+    assert code == 2 and "is a file, not a folder" in _one_line(err)
+    assert f.read_text() == "x"
+
+
+def test_out_on_a_read_only_file_system(nuscenes_table, nuscenes_root, tiny_ckpt, tmp_path, capsys, monkeypatch):
+    # Tests run as root, which ignores permission bits: a read-only mount is simulated at mkdir.
+    real_mkdir = Path.mkdir
+    ro = tmp_path / "ro"
+
+    def mkdir(self, *a, **kw):
+        if str(self).startswith(str(ro)):
+            raise OSError(errno.EROFS, "Read-only file system", str(self))
+        return real_mkdir(self, *a, **kw)
+
+    monkeypatch.setattr(Path, "mkdir", mkdir)
+    code, err = _cli(capsys, "run", "--method", "supnerf", "--data", str(nuscenes_table), "--checkpoint",
+                     str(tiny_ckpt), "--out", str(ro / "run"), "--quiet")
+    assert code == 2 and "Read-only file system" in _one_line(err)
+    code, err = _cli(capsys, "curate", "nuscenes", "--dataroot", str(nuscenes_root), "--split", "all", "--out",
+                     str(ro / "t"), "--quiet", "--workers", "1")
+    assert code == 2 and "Read-only file system" in _one_line(err)
+
+
+def test_no_subcommand_is_an_error(capsys):
+    code, err = _cli(capsys)
+    assert code == 2 and "a command is required" in err
+
+
+def test_a_report_of_no_results_says_so(tmp_path, capsys):
+    code = cli_main(["report", "--out", str(tmp_path / "r"), "--format", "md"])
+    assert code == 0 and "paper's published numbers only" in capsys.readouterr().out
+
+
+# 6-7. Run parts carry their run's fingerprint; run.json records the batch sizes the results came from.
+
+
+def test_run_parts_of_another_run_are_refused_and_batch_sizes_recorded(nuscenes_table, tiny_ckpt, tmp_path):
+    kw = dict(iters=1, record=(0, 1), limit=4, progress=False, log=_quiet)
+    a = tmp_path / "a"
+    run = run_benchmark("supnerf", nuscenes_table, tiny_ckpt, a, batch_size=2, **kw)
+    assert run["batch_size"] == 2
+    # Lose one part and resume with another batch size: both sizes are recorded.
+    parts = sorted((a / "results").glob("part-*.parquet"))
+    parts[-1].unlink()
+    run = run_benchmark("supnerf", nuscenes_table, tiny_ckpt, a, batch_size=1, **kw)
+    assert run["batch_size"] == [1, 2]
+    # A part of another run copied in is refused, not mixed.
+    b = tmp_path / "b"
+    run_benchmark("supnerf", nuscenes_table, tiny_ckpt, b, batch_size=4, seed=1, **kw)
+    stray = a / "results" / "part-999999.parquet"
+    shutil.copy(sorted((b / "results").glob("part-*.parquet"))[0], stray)
+    with pytest.raises(ValueError, match="part-999999.parquet: not made with this folder's run_settings.json"):
+        run_benchmark("supnerf", nuscenes_table, tiny_ckpt, a, batch_size=2, **kw)
+
+
+def test_cli_without_debug_prints_no_traceback_for_os_errors(tmp_path):
+    # The installed entry point, as a user runs it: a missing table is one line.
+    proc = subprocess.run([sys.executable, "-m", "supnerf_bench.cli", "inspect", str(tmp_path / "nope")],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and "nope" in proc.stderr
