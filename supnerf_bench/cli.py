@@ -287,5 +287,24 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
+def entry_point() -> None:
+    """The ``supbench`` console script: :func:`main`, then a clean end of the process.
+
+    After Ray was used, the process ends with ``os._exit``: every output is written and closed
+    by then, and skipping interpreter finalisation avoids a crash when Ray's leftover gRPC
+    threads race with the C++ static destructors (an intermittent exit code 139 after a run
+    that succeeded).
+    """
+    code = main()
+    ray_engine = sys.modules.get("supnerf_bench.curation.ray_engine")
+    if getattr(ray_engine, "RAY_CONNECTED", False):
+        import os
+
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    raise SystemExit(code)
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    entry_point()

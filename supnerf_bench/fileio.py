@@ -73,3 +73,22 @@ def safe_torch_load(path: str | Path, *, trust: bool = False, map_location: str 
         raise CheckpointError(
             f"checkpoint {path} could not be read: truncated, corrupt or not a PyTorch checkpoint ({first})"
         ) from None
+
+
+class OutsideDatarootError(ValueError):
+    """A path read from a dataset table that points outside the dataroot."""
+
+
+def path_inside(root: str | Path, relative: str) -> Path:
+    """``root / relative``, for a path named by a dataset table (a filename, an image key).
+
+    The check is lexical: an absolute path, or one whose ``..`` parts climb above ``root``, raises
+    :class:`OutsideDatarootError`. Symbolic links the user placed inside the dataroot (a
+    ``samples/`` folder on another disk, as many nuScenes installs have) are still followed:
+    the table cannot name a file outside, the user can.
+    """
+    rel = str(relative).replace("\\", "/")
+    norm = os.path.normpath(rel)
+    if os.path.isabs(rel) or norm == ".." or norm.startswith("../") or "\0" in rel:
+        raise OutsideDatarootError(f"path {relative!r} points outside the dataroot {root}")
+    return Path(root) / norm

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+
 import pyarrow.parquet as pq
 import pytest
 import torch
@@ -228,14 +232,18 @@ def test_packed_sampling_gives_the_sphere_protocol_metrics(nuscenes_table, tiny_
 
 
 def test_ray_engine_writes_the_local_engine_table(nuscenes_table, tiny_checkpoint, tmp_path):
-    ray = pytest.importorskip("ray")
+    pytest.importorskip("ray")
     _run(nuscenes_table, tiny_checkpoint, tmp_path / "local", batch_size=2)
-    # Ray 2.x has no local mode: one local worker process (one CPU, one torch thread, as this process).
-    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
-    try:
-        run = _run(nuscenes_table, tiny_checkpoint, tmp_path / "ray", batch_size=2, engine="ray")
-    finally:
-        ray.shutdown()
+    # The Ray driver runs in its own process, as a user runs it: Ray leaves gRPC threads behind
+    # after shutdown, which must not share the test process's exit. Ray 2.x has no local mode:
+    # one local worker process (one CPU, one torch thread, as this process).
+    proc = subprocess.run(
+        [sys.executable, "-m", "supnerf_bench.cli", "run", "--method", "supnerf", "--data", str(nuscenes_table),
+         "--checkpoint", str(tiny_checkpoint), "--out", str(tmp_path / "ray"), "--iters", "3", "--record", "0,2,3",
+         "--limit", "5", "--batch-size", "2", "--engine", "ray", "--workers", "1", "--quiet"],
+        capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    run = json.loads((tmp_path / "ray" / "run.json").read_text())
     a, b = _table(tmp_path / "local"), _table(tmp_path / "ray")
     assert run["engine"] == "ray" and len(a) == 15
     assert sorted(p.name for p in (tmp_path / "local" / "results").glob("*.parquet")) == sorted(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import subprocess
 import sys
 from pathlib import Path
 
@@ -238,6 +239,11 @@ def test_ray_engine_gives_the_identical_table(curated, nuscenes_root, tmp_path):
     # Ray removed its single-process local mode; a local Ray instance on this machine stands in.
     pytest.importorskip("ray")
     out, m = curated
-    ray_m = curate("nuscenes", dataroot=nuscenes_root, split="all", out=tmp_path / "ray", workers=2,
-                   engine="ray", progress=False, log=lambda _m: None)
+    # The Ray driver runs in its own process, as a user runs it (Ray's leftover gRPC threads must
+    # not share the test process's exit).
+    proc = subprocess.run([sys.executable, "-m", "supnerf_bench.cli", "curate", "nuscenes", "--dataroot",
+                           str(nuscenes_root), "--split", "all", "--out", str(tmp_path / "ray"), "--workers", "2",
+                           "--engine", "ray", "--quiet"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    ray_m = json.loads((tmp_path / "ray" / "manifest.json").read_text())
     assert [s["sha256"] for s in ray_m["shards"]] == [s["sha256"] for s in m["shards"]]

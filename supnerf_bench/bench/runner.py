@@ -387,11 +387,13 @@ def write_result_part(path: Path, rows: list[dict], fingerprint: str, batch_size
     os.replace(tmp, path)
 
 
-def result_parts(out: str | Path, fingerprint: str | None = None) -> list[Path]:
+def result_parts(out: str | Path, fingerprint: str | None = None, allow_legacy: bool = False) -> list[Path]:
     """The result parts of a run folder, each checked to come from this folder's run settings.
 
     ``fingerprint`` defaults to that of ``out/run_settings.json``. A part of another run (copied
-    in, or left by an older toolkit) is an error naming it: it is never mixed into the results.
+    in) is an error naming it: it is never mixed into the results. ``allow_legacy`` accepts a
+    folder whose parts all predate the fingerprint (written by toolkit 0.x before it; for reading
+    only: such a folder is never resumed).
     """
     out = Path(out)
     if fingerprint is None:
@@ -400,11 +402,15 @@ def result_parts(out: str | Path, fingerprint: str | None = None) -> list[Path]:
             raise ValueError(f"{out}: no {RUN_SETTINGS}: not a result folder of supbench run")
         fingerprint = settings_fingerprint(json.loads(path.read_text()))
     parts = sorted((out / "results").glob("part-*.parquet"))
+    metas = []
     for part in parts:
         try:
-            meta = pq.read_schema(part).metadata or {}
+            metas.append(pq.read_schema(part).metadata or {})
         except (OSError, pa.ArrowInvalid) as exc:
             raise ValueError(f"{part}: not a readable Parquet file ({exc}); delete it and rerun") from None
+    if allow_legacy and parts and not any(PART_FINGERPRINT in m for m in metas):
+        return parts
+    for part, meta in zip(parts, metas):
         if meta.get(PART_FINGERPRINT) != fingerprint.encode():
             raise ValueError(f"{part}: not made with this folder's {RUN_SETTINGS} (its settings fingerprint "
                              "differs): delete it and rerun, or use a fresh --out")

@@ -118,12 +118,16 @@ def curate(
     if unknown and on_error != "skip":
         raise CurationError(masks_index.source, unknown[0],
                             f"mask rows name {len(unknown)} image(s) the dataset does not have, e.g. this one")
+    if unknown:
+        log(f"warning: {masks_index.source}: mask rows name {len(unknown)} image(s) the dataset does not have "
+            f"(skipped, --on-error skip): {', '.join(unknown[:3])}{', ...' if len(unknown) > 3 else ''}")
     if not units:
         raise CurationError(str(dataroot), f"split {split}", f"the {dataset} split {split!r} has no scenes, frames "
                             "or segments in this dataroot")
     log(f"curating {dataset} split {split}: {len(units)} unit(s) from {dataroot} with {workers} worker(s)")
     source = {"dataroot": str(dataroot), "version": version, "split": split, "masks": str(masks),
-              "synthetic": synthetic, "box2d": box2d, "unknown_mask_images": len(unknown)}
+              "synthetic": synthetic, "box2d": box2d, "unknown_mask_images": len(unknown),
+              "unknown_mask_image_examples": unknown[:20]}
     inputs = {"dataset": dataset, "dataroot": str(dataroot.resolve()),
               "dataroot_listing_sha256": dataroot_identity(dataset, dataroot, version, split), "version": version,
               "split": split, "masks": str(Path(masks).resolve()), "masks_sha256": masks_identity(Path(masks)),

@@ -11,6 +11,12 @@ import os
 from collections.abc import Callable, Iterator
 from typing import Any
 
+# Set once this process has connected to Ray. Ray's shutdown leaves its gRPC threads running
+# (the GCS client, event engines, the lifeguard), and the process can crash when they race
+# with the C++ static destructors at exit: the command line then ends its process without
+# running them (see supnerf_bench.cli.main).
+RAY_CONNECTED = False
+
 
 def run_on_ray(fn: Callable[[Any], Any], items: list[Any], num_cpus: int | None = None,
                num_gpus_per_task: float = 0.0) -> Iterator[Any]:
@@ -19,6 +25,8 @@ def run_on_ray(fn: Callable[[Any], Any], items: list[Any], num_cpus: int | None 
         import ray
     except ImportError as exc:
         raise RuntimeError("--engine ray needs Ray: pip install 'supnerf-bench[ray]'") from exc
+    global RAY_CONNECTED
+    RAY_CONNECTED = True
     started = False
     if not ray.is_initialized():
         address = os.environ.get("RAY_ADDRESS")

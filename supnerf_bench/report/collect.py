@@ -124,7 +124,7 @@ def load_result_folder(path: str | Path, read_checkpoint: bool = True) -> Result
 
     if (path / RUN_SETTINGS).is_file():
         try:
-            parts = result_parts(path)
+            parts = result_parts(path, allow_legacy=True)
         except ValueError as exc:
             raise ReportError(str(exc)) from None
     else:  # a folder of an older toolkit, before parts carried their run's fingerprint
