@@ -129,7 +129,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
                             pose_module=args.pose_module, refiner_iterations=args.refiner_iterations, limit=args.limit, seed=args.seed,
                             device=args.device, batch_size=args.batch_size, progress=not args.quiet,
                             sampling=args.sampling, min_weight=args.min_weight, precision=args.precision,
-                            engine=args.engine, workers=args.workers, trust_checkpoint=args.trust_checkpoint)
+                            engine=args.engine, workers=args.workers, trust_checkpoint=args.trust_checkpoint,
+                            protocol=args.protocol, standardize_quaternion=args.standardize_quaternion)
     except (KeyError, ValueError, FileNotFoundError, RuntimeError) as exc:
         print(f"supbench run: error: {exc}", file=sys.stderr)
         return 2
@@ -139,6 +140,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         cross = (f"{m['psnr_c']:>7.2f} {m['depth_error_c']:>6.2f}" if "psnr_c" in m else f"{'-':>7} {'-':>6}")
         print(f"{k:>9} {m['objects']:>7} {m['psnr']:>7.2f} {m['depth_error']:>7.2f} {m['rot_error_deg']:>8.2f} "
               f"{m['trans_error_m']:>7.2f} {cross} {m['seconds']:>8.3f}")
+    if any("psnr_release" in m for m in run["summary"].values()):
+        print("release protocol, in the paper's conventions (PSNR channel-summed, DE ray distance vs lidar z):")
+        for k, m in sorted(run["summary"].items()):
+            print(f"  iteration {k} (release loop index {m['release_iteration']}): PSNR {m['psnr_release']:.2f}, "
+                  f"DE {m['depth_error_release']:.2f} m")
     print(f"results -> {args.out}/results, {args.out}/run.json ({run['seconds']:.0f} s)")
     return 0
 
@@ -243,6 +249,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--engine", choices=("local", "ray"), default="local",
                    help="local (this process) or ray (batches as Ray tasks; same results table)")
     p.add_argument("--workers", type=int, default=None, help="--engine ray: CPUs of the local Ray instance")
+    p.add_argument("--protocol", choices=("toolkit", "release"), default=None,
+                   help="toolkit (the paper's text, our corrected metrics) or release (the authors' code, step by "
+                        "step; for their checkpoints). Default: the one the checkpoint file is made for")
+    p.add_argument("--standardize-quaternion", action="store_true",
+                   help="release protocol: the axis-angle of pytorch3d >= 0.7.6 (default: <= 0.7.5, PyPI's newest)")
     p.add_argument("--trust-checkpoint", action="store_true",
                    help="DANGEROUS: load a checkpoint that holds arbitrary Python objects (a pickle can run any "
                         "code); only for files you made or trust")

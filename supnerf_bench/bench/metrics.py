@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pandas as pd
 import torch
 
@@ -72,6 +73,15 @@ def summarise_results(
             "trans_error_m": float(g.trans_error_m.mean()),
             "seconds": float(g.seconds.mean()),
         }
+        if "psnr_release" in g and g.psnr_release.notna().any():
+            # The paper's conventions, as the release's collect_eval_results aggregates them.
+            p = g.psnr_release.astype(float)
+            de = (g.depth_error_release.astype(float) * g.depth_points).fillna(0.0)
+            summary[int(k)].update({
+                "psnr_release": float(p.where(np.isfinite(p) & (p > 0), 0.0).mean()),
+                "depth_error_release": float(de.sum() / points) if points else math.nan,
+                "release_iteration": int(g.release_iteration.iloc[0]),
+            })
     if cross_view is not None and len(cross_view):
         for k, g in cross_view.groupby("iteration"):
             points = int(g.depth_points.sum())

@@ -43,7 +43,12 @@ RESULTS_SCHEMA = pa.schema([
     ("rot_error_deg", pa.float64()), ("trans_error_m", pa.float64()), ("R_o2c", pa.list_(pa.float64(), 9)),
     ("T_o2c", pa.list_(pa.float64(), 3)), ("seconds", pa.float64()), ("init_matched", pa.bool_()),
     ("shape_code", pa.list_(pa.float32())), ("texture_code", pa.list_(pa.float32())),
+    # The release protocol also stores its own loop index and the paper's metric conventions
+    # (PSNR on the channel-summed error, DE of ray distance against lidar z-depth); null otherwise.
+    ("protocol", pa.string()), ("release_iteration", pa.int32()), ("psnr_release", pa.float64()),
+    ("depth_error_release", pa.float64()),
 ])
+PROTOCOLS = ("toolkit", "release")
 CROSS_VIEW_SCHEMA = pa.schema([
     ("method", pa.string()), ("instance_id", pa.string()), ("source_object_id", pa.string()),
     ("target_object_id", pa.string()), ("iteration", pa.int32()), ("psnr", pa.float64()),
@@ -107,6 +112,8 @@ class RunSpec:
     min_weight: float | None = None
     precision: str | None = None
     trust_checkpoint: bool = False
+    protocol: str = "toolkit"
+    standardize_quaternion: bool = False
 
 
 @dataclass
@@ -187,6 +194,73 @@ def prepare_run(spec: RunSpec) -> RunContext:
     return RunContext(spec, model, table, dets, iters, record, init)
 
 
+def checkpoint_protocol(checkpoint: str | Path, trust: bool = False) -> str:
+    """``"release"`` for an authors' released checkpoint file, ``"toolkit"`` for one of ``supbench train``."""
+    from supnerf_bench.fileio import CheckpointError, safe_torch_load
+    from supnerf_bench.models.release import is_release_checkpoint
+
+    path = checkpoint_path(checkpoint)
+    if not path.exists():
+        raise CheckpointError(f"checkpoint {path} not found")
+    return "release" if is_release_checkpoint(safe_torch_load(path, trust=trust)) else "toolkit"
+
+
+RELEASE_ARCH = {"supnerf": "supnerf", "autorf": "autorfmix", "autorf-fcos": "autorfmix"}
+
+
+def prepare_release_run(spec: RunSpec):
+    """Load a released checkpoint and the table of ``spec`` for the release protocol."""
+    from dataclasses import replace
+
+    from supnerf_bench.bench.release_protocol import ReleaseContext, default_steps
+    from supnerf_bench.models.release import ReleaseProtocolConfig, load_release_checkpoint
+
+    check_device(spec.device)
+    if spec.device != "cpu":
+        raise ValueError(f"--device {spec.device}: the release protocol runs on the CPU in this version")
+    for name, value in (("--sampling", spec.sampling), ("--min-weight", spec.min_weight),
+                        ("--precision", spec.precision), ("--pose-module", spec.pose_module),
+                        ("--refiner-iterations", spec.refiner_iterations)):
+        if value is not None:
+            raise ValueError(f"{name}: an option of the toolkit protocol; the release protocol has the release's "
+                             "fixed settings")
+    if spec.freeze_pose:
+        raise ValueError("--freeze-pose: an option of the toolkit protocol")
+    ckpt = load_release_checkpoint(checkpoint_path(spec.checkpoint), arch=RELEASE_ARCH[spec.method],
+                                   trust=spec.trust_checkpoint)
+    cfg = replace(ReleaseProtocolConfig.paper(ckpt.arch), standardize_quaternion=spec.standardize_quaternion)
+    d_iters, d_record = default_steps(ckpt.arch)
+    iters = d_iters if spec.iters is None else spec.iters
+    if iters < 0:
+        raise ValueError(f"--iters {iters}: must be 0 or more")
+    if spec.record is not None:
+        bad = [k for k in spec.record if k < 0 or k > iters]
+        if bad or not spec.record:
+            raise ValueError(f"--record {','.join(map(str, spec.record))}: iterations must lie in 0..{iters} "
+                             f"(--iters {iters}); {bad[0] if bad else 'none given'} does not")
+        record = tuple(sorted(set(spec.record)))
+    else:
+        record = tuple(k for k in d_record if k <= iters) or (0,)
+    from supnerf_bench.models.release.pipeline import iteration_after_steps
+
+    cfg = replace(cfg, num_iters=iteration_after_steps(cfg, iters) + 1)
+    init = spec.init or ("detections" if spec.method == "autorf-fcos" else "random")
+    if init not in ("random", "gt", "detections"):
+        raise ValueError(f"--init {init!r}: choose random, detections or gt")
+    dets = None
+    if init == "detections":
+        from supnerf_bench.bench.detections import load_detections
+
+        if spec.detections is None:
+            raise ValueError("--init detections needs --detections FILE (a nuScenes detection-results JSON)")
+        dets = load_detections(spec.detections)
+    table = ObjectTable(spec.data)
+    if len(table) == 0:
+        raise ValueError(f"{spec.data}: the object table has no rows (see its manifest.json for what the rules "
+                         "removed)")
+    return ReleaseContext(ckpt, cfg, table, dets, iters, record, init, spec.method, spec.seed)
+
+
 def check_device(device: str) -> None:
     """``device`` must be ``cpu``, or ``cuda``/``cuda:N`` on a machine that has that GPU."""
     if device == "cpu":
@@ -259,6 +333,7 @@ def evaluate_chunk(ctx: RunContext, chunk: list[int], render_ids: frozenset[str]
                 "R_o2c": m["R"][b].astype(float).tolist(), "T_o2c": m["T"][b].astype(float).tolist(),
                 "seconds": secs / len(rows), "init_matched": matched[b],
                 "shape_code": m["shape"][b].tolist(), "texture_code": m["texture"][b].tolist(),
+                "protocol": "toolkit",
             })
             if (k == 0 or k == max(recorded)) and r["object_id"] in render_ids:
                 renders.append((r, k, m["render_rgb"][b], m["render_depth"][b]))
@@ -289,6 +364,8 @@ def run_benchmark(
     engine: str = "local",
     workers: int | None = None,
     trust_checkpoint: bool = False,
+    protocol: str | None = None,
+    standardize_quaternion: bool = False,
 ) -> dict:
     """Evaluate a checkpoint on an object table; returns the summary (also in ``run.json``).
 
@@ -309,11 +386,25 @@ def run_benchmark(
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: is a file, not a folder")
+    if protocol is not None and protocol not in PROTOCOLS:
+        raise ValueError(f"--protocol {protocol!r}: toolkit or release")
+    found = checkpoint_protocol(checkpoint, trust_checkpoint)
+    if protocol is not None and protocol != found:
+        raise ValueError(f"--protocol {protocol}: {checkpoint_path(checkpoint)} is a "
+                         f"{'release' if found == 'release' else 'supnerf-bench'} checkpoint, which runs with "
+                         f"--protocol {found}")
     spec = RunSpec(method=method, data=str(data), checkpoint=str(checkpoint), iters=iters,
                    record=None if record is None else tuple(record), init=init, freeze_pose=freeze_pose,
                    detections=None if detections is None else str(detections), pose_module=pose_module,
                    refiner_iterations=refiner_iterations, seed=seed, device=device, sampling=sampling,
-                   min_weight=min_weight, precision=precision, trust_checkpoint=trust_checkpoint)
+                   min_weight=min_weight, precision=precision, trust_checkpoint=trust_checkpoint,
+                   protocol=found, standardize_quaternion=standardize_quaternion)
+    if found == "release":
+        if engine != "local":
+            raise ValueError("--engine ray: the release protocol runs with the local engine in this version")
+        return _run_release(spec, out, limit, batch_size, progress, log)
+    if standardize_quaternion:
+        raise ValueError("--standardize-quaternion: an option of the release protocol")
     # Everything is loaded and checked before the first file is written.
     ctx = prepare_run(spec)
     model, table, cfg, iters, record, init = ctx.model, ctx.table, ctx.model.cfg, ctx.iters, ctx.record, ctx.init
@@ -329,7 +420,7 @@ def run_benchmark(
         "detections_sha256": sha256_file(Path(detections)) if detections else None, "freeze_pose": freeze_pose,
         "pose_module": cfg.pose_module, "refiner_iterations": model.refiner.config.iterations if model.refiner else None,
         "seed": seed, "limit": limit, "sampling": cfg.render.sampling, "min_weight": cfg.render.min_weight,
-        "precision": cfg.render.precision}
+        "precision": cfg.render.precision, "protocol": "toolkit"}
     prepare_out_folder(out)
     check_run_settings(out, settings)
     fingerprint = settings_fingerprint(settings)
@@ -364,6 +455,60 @@ def run_benchmark(
            "unmatched_objects": unmatched_count(out) if init == "detections" else 0, "device": device,
            "batch_size": part_batch_sizes(out), "engine": engine, "toolkit_version": __version__, "torch": torch.__version__,
            "python": platform.python_version(), "summary": summary, "seconds": time.perf_counter() - t_start}
+    atomic_write_text(out / "run.json", json.dumps(run, indent=2))
+    return run
+
+
+def _run_release(spec: RunSpec, out: Path, limit: int | None, batch_size: int, progress: bool,
+                 log: Callable[[str], None]) -> dict:
+    """:func:`run_benchmark` for a released checkpoint (see :mod:`supnerf_bench.bench.release_protocol`)."""
+    from dataclasses import asdict
+
+    from tqdm import tqdm
+
+    from supnerf_bench.bench.release_protocol import evaluate_release_chunk
+    from supnerf_bench.models.release.pipeline import iteration_after_steps
+
+    ctx = prepare_release_run(spec)
+    table = ctx.table
+    indices = np.arange(len(table))
+    if limit is not None and limit < len(indices):
+        indices = np.sort(np.random.default_rng(spec.seed).choice(indices, size=limit, replace=False))
+    protocol_cfg = {k: v for k, v in asdict(ctx.cfg).items() if k not in ("render_chunk", "encoder_chunk")}
+    settings = {
+        "method": spec.method, "checkpoint_sha256": sha256_file(checkpoint_path(spec.checkpoint)),
+        "data_manifest": json.loads((Path(spec.data) / "manifest.json").read_text())["shards"],
+        "iters": ctx.iters, "record": list(ctx.record), "init": ctx.init,
+        "detections_sha256": sha256_file(Path(spec.detections)) if spec.detections else None,
+        "seed": spec.seed, "limit": limit, "protocol": "release", "release": protocol_cfg}
+    prepare_out_folder(out)
+    check_run_settings(out, settings)
+    fingerprint = settings_fingerprint(settings)
+    done: set[str] = set()
+    for part in result_parts(out, fingerprint):
+        done |= set(pq.read_table(part, columns=["object_id"]).column("object_id").to_pylist())
+    todo = [int(i) for i in indices if table.rows[int(i)]["object_id"] not in done]
+    log(f"run {spec.method} (release protocol, {ctx.ckpt.arch} checkpoint) on {len(indices)} objects of "
+        f"{spec.data} ({len(indices) - len(todo)} already done), FF + {ctx.iters} AdamW steps (release loop "
+        f"iterations 0..{ctx.cfg.num_iters - 1}), init {ctx.init}")
+    t_start = time.perf_counter()
+    chunks = [todo[start : start + batch_size] for start in range(0, len(todo), batch_size)]
+    bar = tqdm(total=len(todo), desc=f"run {spec.method} (release)", disable=not progress)
+    for chunk in chunks:
+        rows = evaluate_release_chunk(ctx, chunk)
+        write_result_part(out / "results" / f"part-{chunk[0]:06d}.parquet", rows, fingerprint, batch_size)
+        bar.update(len(chunk))
+    bar.close()
+    # Cross-view renders need the release's renderer at other views' poses: not part of this
+    # protocol's run yet (an empty table says so to the report).
+    pq.write_table(pa.Table.from_pylist([], schema=CROSS_VIEW_SCHEMA), out / "cross_view.parquet")
+    summary = summarise(out)
+    run = {**settings, "checkpoint": str(spec.checkpoint), "data": str(spec.data),
+           "detections": spec.detections, "unmatched_objects": unmatched_count(out) if ctx.init == "detections" else 0,
+           "device": spec.device, "batch_size": part_batch_sizes(out), "engine": "local",
+           "toolkit_version": __version__, "torch": torch.__version__, "python": platform.python_version(),
+           "summary": summary, "seconds": time.perf_counter() - t_start,
+           "release_iterations": {str(k): iteration_after_steps(ctx.cfg, k) for k in ctx.record}}
     atomic_write_text(out / "run.json", json.dumps(run, indent=2))
     return run
 

@@ -174,7 +174,7 @@ def _group_sections(group: DatasetGroup, paper: PaperNumbers | None) -> Section:
                 paper_main,
                 its,
                 metrics,
-                caption=_caption(its, paper_main, group.cross_dataset),
+                caption=_caption(its, paper_main, group.cross_dataset) + _release_caption(base),
             )
         )
     if ablated:
@@ -221,6 +221,16 @@ def _group_sections(group: DatasetGroup, paper: PaperNumbers | None) -> Section:
             )
         )
     return section
+
+
+def _release_caption(folders: list[ResultFolder]) -> str:
+    """The sentence under a table that holds release-protocol rows: which conventions they use."""
+    if not any(f.run.get("protocol") == "release" for f in folders):
+        return ""
+    return (" Rows marked [release protocol]: the authors' checkpoints run as their code runs them, in the paper's "
+            "conventions (PSNR of the channel-summed squared error, DE of ray distance against lidar z-depth, "
+            "iterations by the release's loop index: SUP-NeRF FF = index 3, 50it = 46 AdamW steps after FF), so they "
+            "compare with the paper rows; other rows use the toolkit's definitions (SPEC 6).")
 
 
 def _paper_only_sections(paper: PaperNumbers) -> list[Section]:

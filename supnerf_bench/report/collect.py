@@ -49,6 +49,8 @@ RESULT_COLUMNS = [
     "T_o2c",
     "seconds",
 ]
+# Written by the release protocol (supnerf_bench.bench.release_protocol).
+RELEASE_COLUMNS = ["release_iteration", "psnr_release", "depth_error_release"]
 CROSS_VIEW_COLUMNS = [
     "instance_id",
     "source_object_id",
@@ -131,9 +133,13 @@ def load_result_folder(path: str | Path, read_checkpoint: bool = True) -> Result
         parts = sorted((path / "results").glob("part-*.parquet"))
     if not parts:
         raise ReportError(f"{path / 'results'}: no part-*.parquet result files")
-    results = pd.concat([_read_parquet(p, RESULT_COLUMNS) for p in parts], ignore_index=True)
+    release = run.get("protocol") == "release"
+    columns = RESULT_COLUMNS + (RELEASE_COLUMNS if release else [])
+    results = pd.concat([_read_parquet(p, columns) for p in parts], ignore_index=True)
     if results.empty:
         raise ReportError(f"{path / 'results'}: the result files hold no rows")
+    if release:
+        results = in_paper_convention(results)
     dup = results.duplicated(["object_id", "iteration"])
     if dup.any():
         r = results[dup].iloc[0]
@@ -158,10 +164,34 @@ def load_result_folder(path: str | Path, read_checkpoint: bool = True) -> Result
         label="",
         ablations=(),
     )
-    if read_checkpoint:
+    if read_checkpoint and not release:
         folder.checkpoint_config = _checkpoint_config(run, folder.notes)
     folder.label, folder.ablations = row_label(run, folder.checkpoint_config)
+    if release:
+        folder.label += " [release protocol]"
+        folder.notes.append(
+            "release protocol: the authors' checkpoint run as their code runs it; PSNR and DE in the paper's "
+            "convention (PSNR of the channel-summed squared error, about 4.77 dB below a per-channel mean; DE of "
+            "ray distance against lidar z-depth); iterations are the release's loop indices (SUP-NeRF: FF = "
+            "index 3, Nit = index N, i.e. N - 4 AdamW steps)")
     return folder
+
+
+def in_paper_convention(results: pd.DataFrame) -> pd.DataFrame:
+    """Release-protocol results as the paper reports them, to stand beside its published rows.
+
+    PSNR on the channel-summed squared error (negative or infinite values count 0, as the release's
+    ``collect_eval_results`` does) and DE of ray distance against lidar z-depth; iterations by the
+    release's loop index (FF stays 0; SUP-NeRF's "50it" is loop index 50, i.e. 46 AdamW steps after
+    FF). The toolkit's own definitions stay in ``psnr_toolkit`` and ``depth_error_sum_toolkit``.
+    """
+    out = results.copy()
+    out["psnr_toolkit"], out["depth_error_sum_toolkit"] = out["psnr"], out["depth_error_sum"]
+    psnr = out["psnr_release"].astype(float)
+    out["psnr"] = psnr.where(np.isfinite(psnr) & (psnr > 0), 0.0)
+    out["depth_error_sum"] = (out["depth_error_release"].astype(float) * out["depth_points"]).fillna(0.0)
+    out["iteration"] = np.where(out["iteration"] == 0, 0, out["release_iteration"]).astype(int)
+    return out
 
 
 def _checkpoint_config(run: dict, notes: list[str]) -> dict | None:

@@ -1,0 +1,187 @@
+"""``supbench run --protocol release``: the authors' released checkpoints, run as their code runs them.
+
+The release's pipeline (:mod:`supnerf_bench.models.release.pipeline`) works on full images: an
+image, an occupancy mask (1 target, 0 another instance, -1 none), a lidar depth map, ``K`` and
+the projected ground-truth box. An object table row holds the square crop around the target
+instead, so each object's full-size inputs are rebuilt from its row:
+
+* image: the crop pasted at ``crop_box``. Every pixel that is not the target is set to white by
+  the release before anything reads it, so what lies outside the crop never matters.
+* occupancy: the crop's labels (0 background -> -1, 1 target -> 1, 2 unknown -> 0), -1 outside
+  the crop. The target mask lies wholly inside the crop; an occluder pixel that is inside the
+  release's render ROI but outside the crop counts as background here (the crop's margin is the
+  release's ROI margin, so this is a band of at most a few pixels).
+* depth map: the row's ``lidar_uvz`` at pixel ``(int(u), int(v))`` (the nearest return where
+  two fall on one pixel). These are the returns inside the target mask and inside the box with
+  its bottom 10 % removed; the release takes every return inside the mask, so its DE here is on
+  the toolkit's point set.
+* box: ``box2d_gt`` (the projected box extent) truncated to integers, as the release casts it.
+
+Iterations: ``iteration`` k is the number of AdamW steps after FF in both protocols;
+``release_iteration`` is the release's loop index of the same state (SUP-NeRF: 3 for FF, 4 + k
+after k steps, so the paper's "50it" is k = 46; AutoRF: k).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from supnerf_bench.models.data import ObjectTable
+from supnerf_bench.models.release import (
+    ReleaseCheckpoint,
+    ReleaseInputs,
+    ReleaseProtocolConfig,
+    iteration_after_steps,
+    run_release_protocol,
+)
+
+# The release's ROI margin per dataset (nuScenes 5 px; KITTI and Waymo 15 px).
+ROI_MARGIN = {"nuscenes": 5, "kitti": 15, "waymo": 15}
+# Default record for the release protocol: its FF and the loop indices 20 and 50 of the paper.
+RELEASE_RECORD_INDICES = (20, 50)
+
+
+@dataclass
+class ReleaseContext:
+    """A loaded release run: checkpoint, protocol settings, the table and the detections."""
+
+    ckpt: ReleaseCheckpoint
+    cfg: ReleaseProtocolConfig
+    table: ObjectTable
+    dets: dict | None
+    iters: int
+    record: tuple[int, ...]
+    init: str
+    method: str
+    seed: int
+
+
+def default_steps(arch: str, reg_iters: int = 3) -> tuple[int, tuple[int, ...]]:
+    """(iterations, record) in AdamW steps after FF that reach the paper's loop indices 20 and 50."""
+    cfg = ReleaseProtocolConfig.paper(arch)
+    steps = [0] + [next(k for k in range(idx + 1) if iteration_after_steps(cfg, k) >= idx)
+                   for idx in RELEASE_RECORD_INDICES]
+    return max(steps), tuple(steps)
+
+
+def object_seed(seed: int, object_id: str) -> int:
+    """A per-object seed: the same object gets the same random start and jitter in any batch."""
+    return int.from_bytes(hashlib.sha256(f"{seed}:{object_id}".encode()).digest()[:4], "little") & 0x7FFFFFFF
+
+
+def row_to_full_inputs(table: ObjectTable, i: int) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
+    """Image ``[H, W, 3]`` float32 in [0, 1], occupancy ``[H, W]`` in {-1, 0, 1}, depth ``[H, W]`` of row ``i``."""
+    r = table.rows[i]
+    h, w = (int(v) for v in r["image_hw"])
+    rgb, occ = table.crops(i)
+    x0, y0, x1, y1 = (int(v) for v in r["crop_box"])
+    image = np.ones((h, w, 3), dtype=np.float32)
+    labels = np.full((h, w), -1.0, dtype=np.float32)
+    sx0, sy0, sx1, sy1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+    if sx1 > sx0 and sy1 > sy0:
+        image[sy0:sy1, sx0:sx1] = rgb[sy0 - y0 : sy1 - y0, sx0 - x0 : sx1 - x0].astype(np.float32) / 255.0
+        crop_occ = occ[sy0 - y0 : sy1 - y0, sx0 - x0 : sx1 - x0]
+        labels[sy0:sy1, sx0:sx1] = np.select([crop_occ == 1, crop_occ == 2], [1.0, 0.0], -1.0)
+    depth = np.zeros((h, w), dtype=np.float32)
+    uvz = np.asarray(r["lidar_uvz"], dtype=np.float32).reshape(-1, 3)
+    if len(uvz):
+        u, v = uvz[:, 0].astype(np.int64), uvz[:, 1].astype(np.int64)
+        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h) & (uvz[:, 2] > 0)
+        # Farthest first, so that the nearest return on a pixel is written last and kept.
+        order = np.argsort(-uvz[ok, 2], kind="stable")
+        depth[v[ok][order], u[ok][order]] = uvz[ok, 2][order]
+    return torch.from_numpy(image), torch.from_numpy(labels), depth
+
+
+def release_inputs(table: ObjectTable, chunk: list[int], pose_init: list[np.ndarray | None]) -> ReleaseInputs:
+    """The release's dataset sample for the table rows ``chunk`` (see the module docstring)."""
+    images, masks, depths = [], [], []
+    for i in chunk:
+        img, occ, depth = row_to_full_inputs(table, i)
+        images.append(img)
+        masks.append(occ)
+        depths.append(depth)
+    rows = [table.rows[i] for i in chunk]
+
+    def stack(key: str, shape: tuple[int, ...]) -> torch.Tensor:
+        return torch.tensor(np.array([np.reshape(r[key], shape) for r in rows]), dtype=torch.float32)
+
+    R, T = stack("R_o2c", (3, 3)), stack("T_o2c", (3,))
+    pose_gt = torch.cat([R, T.unsqueeze(-1)], dim=-1)
+    init = None
+    if any(p is not None for p in pose_init):
+        if not all(p is not None for p in pose_init):
+            raise ValueError("pose_init: give a start pose for every object of a chunk, or none")
+        init = torch.tensor(np.stack(pose_init), dtype=torch.float32)
+    box = np.trunc(np.array([r["box2d_gt"] for r in rows], dtype=np.float64)).astype(np.int64)
+    return ReleaseInputs(images=images, masks_occ=masks, depth_maps=depths, K=stack("K", (3, 3)), box2d=box,
+                         wlh=stack("wlh", (3,)), pose_gt=pose_gt, pose_init=init)
+
+
+def evaluate_release_chunk(ctx: ReleaseContext, chunk: list[int]) -> list[dict]:
+    """The release protocol on the table rows ``chunk`` as one batch: result rows at ``ctx.record``."""
+    rows = [ctx.table.rows[i] for i in chunk]
+    t0 = time.perf_counter()
+    starts: list[np.ndarray | None] = [None] * len(rows)
+    matched = [True] * len(rows)
+    if ctx.init == "gt":
+        starts = [np.concatenate([np.reshape(r["R_o2c"], (3, 3)), np.reshape(r["T_o2c"], (3, 1))], axis=1)
+                  for r in rows]
+    elif ctx.init == "detections":
+        from supnerf_bench.bench.detections import match_detections
+
+        found = match_detections(rows, ctx.dets or {})
+        if any(m is not None for m in found):
+            # Unmatched objects start where a random start would put them: at the ROI centre, 20 m
+            # deep, facing the camera (the release has no such object: its FCOS3D list is matched
+            # beforehand); they are counted in run.json.
+            for b, m in enumerate(found):
+                matched[b] = m is not None
+                if m is not None:
+                    starts[b] = np.concatenate([m[0], np.reshape(m[1], (3, 1))], axis=1)
+                else:
+                    starts[b] = _fallback_start(rows[b])
+        else:
+            matched = [False] * len(rows)
+    inputs = release_inputs(ctx.table, chunk, starts)
+    dataset = rows[0]["dataset"]
+    cfg = ctx.cfg
+    if dataset in ROI_MARGIN and cfg.roi_margin != ROI_MARGIN[dataset]:
+        from dataclasses import replace
+
+        cfg = replace(cfg, roi_margin=ROI_MARGIN[dataset])
+    seeds = [object_seed(ctx.seed, r["object_id"]) for r in rows]
+    run = run_release_protocol(ctx.ckpt.model, ctx.ckpt.mean_shape, ctx.ckpt.mean_texture, inputs, cfg, seeds=seeds)
+    secs = (time.perf_counter() - t0) / len(rows)
+    out = []
+    for k in ctx.record:
+        it = iteration_after_steps(cfg, k)
+        for b, r in enumerate(rows):
+            n = int(run.lidar_count[b])
+            o2c = run.o2c[it, b].numpy().astype(np.float64)
+            out.append({
+                "method": ctx.method, "dataset": r["dataset"], "split": r["split"], "object_id": r["object_id"],
+                "instance_id": r["instance_id"], "iteration": int(k), "psnr": float(run.psnr[it, b]),
+                "depth_error": float(run.depth_err_z_sum[it, b] / n) if n else float("nan"),
+                "depth_error_sum": float(run.depth_err_z_sum[it, b]), "depth_points": n,
+                "rot_error_deg": float(run.rot_err_deg[it, b]), "trans_error_m": float(run.trans_err[it, b]),
+                "R_o2c": o2c[:, :3].ravel().tolist(), "T_o2c": o2c[:, 3].tolist(), "seconds": secs,
+                "init_matched": matched[b], "shape_code": run.shape[it, b].tolist(),
+                "texture_code": run.texture[it, b].tolist(), "protocol": "release", "release_iteration": it,
+                "psnr_release": float(run.psnr_release[it, b]),
+                "depth_error_release": float(run.depth_err_release[it, b]) if n else float("nan"),
+            })
+    return out
+
+
+def _fallback_start(row: dict) -> np.ndarray:
+    K = np.reshape(row["K"], (3, 3))
+    x0, y0, x1, y1 = (float(v) for v in row["box2d_gt"])
+    centre = np.linalg.inv(K) @ np.array([(x0 + x1) / 2 * 20.0, (y0 + y1) / 2 * 20.0, 20.0])
+    R_unit = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+    return np.concatenate([R_unit, centre[:, None]], axis=1)
