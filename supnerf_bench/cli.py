@@ -56,7 +56,7 @@ def _cmd_curate(args: argparse.Namespace) -> int:
           f"skipped records {c['skipped_records']}"
           + (f"; removed by --limit {c['removed_by_limit']}" if c["removed_by_limit"] else ""))
     print(f"done in {m['_seconds']:.1f} s ({m['_resumed_shards']} shard(s) resumed) -> {m['_out']} "
-          f"({len(m['shards'])} shards, manifest.json)")
+          f"({len(m['shards'])} shards, manifest.json; the authors' index format: {m['_index']})")
     return 0
 
 
@@ -130,7 +130,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
                             device=args.device, batch_size=args.batch_size, progress=not args.quiet,
                             sampling=args.sampling, min_weight=args.min_weight, precision=args.precision,
                             engine=args.engine, workers=args.workers, trust_checkpoint=args.trust_checkpoint,
-                            protocol=args.protocol, standardize_quaternion=args.standardize_quaternion)
+                            protocol=args.protocol, standardize_quaternion=args.standardize_quaternion,
+                            objects=args.objects)
     except (KeyError, ValueError, FileNotFoundError, RuntimeError) as exc:
         print(f"supbench run: error: {exc}", file=sys.stderr)
         return 2
@@ -235,6 +236,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pose-module", choices=("pnp",), default=None,
                    help="ablation: corners + PnP instead of the trained refiner")
     p.add_argument("--refiner-iterations", type=int, default=None, help="ablation: refiner iterations at test time")
+    p.add_argument("--objects", default=None, metavar="INDEX.json",
+                   help="only the objects of an index in the authors' format (e.g. their nusc.*.json, or the "
+                        "objects_index.json that curate writes); entries not in the table are counted")
     p.add_argument("--limit", type=int, default=None)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True)

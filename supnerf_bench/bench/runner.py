@@ -366,6 +366,7 @@ def run_benchmark(
     trust_checkpoint: bool = False,
     protocol: str | None = None,
     standardize_quaternion: bool = False,
+    objects: str | Path | None = None,
 ) -> dict:
     """Evaluate a checkpoint on an object table; returns the summary (also in ``run.json``).
 
@@ -402,15 +403,13 @@ def run_benchmark(
     if found == "release":
         if engine != "local":
             raise ValueError("--engine ray: the release protocol runs with the local engine in this version")
-        return _run_release(spec, out, limit, batch_size, progress, log)
+        return _run_release(spec, out, limit, batch_size, progress, log, objects)
     if standardize_quaternion:
         raise ValueError("--standardize-quaternion: an option of the release protocol")
     # Everything is loaded and checked before the first file is written.
     ctx = prepare_run(spec)
     model, table, cfg, iters, record, init = ctx.model, ctx.table, ctx.model.cfg, ctx.iters, ctx.record, ctx.init
-    indices = np.arange(len(table))
-    if limit is not None and limit < len(indices):
-        indices = np.sort(np.random.default_rng(seed).choice(indices, size=limit, replace=False))
+    indices, index_info = select_objects(table, objects, limit, seed, log)
     render_ids = frozenset(table.rows[int(i)]["object_id"] for i in indices[:RENDERED_OBJECTS])
     # What decides the results: checked on resume, and the start of run.json.
     settings = {
@@ -420,7 +419,7 @@ def run_benchmark(
         "detections_sha256": sha256_file(Path(detections)) if detections else None, "freeze_pose": freeze_pose,
         "pose_module": cfg.pose_module, "refiner_iterations": model.refiner.config.iterations if model.refiner else None,
         "seed": seed, "limit": limit, "sampling": cfg.render.sampling, "min_weight": cfg.render.min_weight,
-        "precision": cfg.render.precision, "protocol": "toolkit"}
+        "precision": cfg.render.precision, "protocol": "toolkit", "objects_index": index_info}
     prepare_out_folder(out)
     check_run_settings(out, settings)
     fingerprint = settings_fingerprint(settings)
@@ -459,8 +458,32 @@ def run_benchmark(
     return run
 
 
+def select_objects(table: ObjectTable, objects: str | Path | None, limit: int | None, seed: int,
+                   log: Callable[[str], None]) -> tuple[np.ndarray, dict | None]:
+    """The table rows a run evaluates: those of an ``--objects`` index (if given), then ``limit``
+    of them drawn with ``seed``. Also what the index matched, for ``run.json``."""
+    indices = np.arange(len(table))
+    info = None
+    if objects is not None:
+        from supnerf_bench.curation.object_index import read_object_index, select_rows
+
+        pairs = read_object_index(objects)
+        keep, missing = select_rows(table.rows, pairs)
+        info = {"file": str(objects), "sha256": sha256_file(Path(objects)), "entries": len(pairs),
+                "found": len(keep), "missing": len(missing), "missing_examples": [list(p) for p in missing[:20]]}
+        if missing:
+            log(f"--objects {objects}: {len(missing)} of {len(pairs)} entries are not in the table, e.g. "
+                f"{', '.join('/'.join(p) for p in missing[:3])}")
+        if not keep:
+            raise ValueError(f"--objects {objects}: none of its {len(pairs)} entries is in the table {table.folder}")
+        indices = np.asarray(keep)
+    if limit is not None and limit < len(indices):
+        indices = np.sort(np.random.default_rng(seed).choice(indices, size=limit, replace=False))
+    return indices, info
+
+
 def _run_release(spec: RunSpec, out: Path, limit: int | None, batch_size: int, progress: bool,
-                 log: Callable[[str], None]) -> dict:
+                 log: Callable[[str], None], objects: str | Path | None = None) -> dict:
     """:func:`run_benchmark` for a released checkpoint (see :mod:`supnerf_bench.bench.release_protocol`)."""
     from dataclasses import asdict
 
@@ -471,16 +494,15 @@ def _run_release(spec: RunSpec, out: Path, limit: int | None, batch_size: int, p
 
     ctx = prepare_release_run(spec)
     table = ctx.table
-    indices = np.arange(len(table))
-    if limit is not None and limit < len(indices):
-        indices = np.sort(np.random.default_rng(spec.seed).choice(indices, size=limit, replace=False))
+    indices, index_info = select_objects(table, objects, limit, spec.seed, log)
     protocol_cfg = {k: v for k, v in asdict(ctx.cfg).items() if k not in ("render_chunk", "encoder_chunk")}
     settings = {
         "method": spec.method, "checkpoint_sha256": sha256_file(checkpoint_path(spec.checkpoint)),
         "data_manifest": json.loads((Path(spec.data) / "manifest.json").read_text())["shards"],
         "iters": ctx.iters, "record": list(ctx.record), "init": ctx.init,
         "detections_sha256": sha256_file(Path(spec.detections)) if spec.detections else None,
-        "seed": spec.seed, "limit": limit, "protocol": "release", "release": protocol_cfg}
+        "seed": spec.seed, "limit": limit, "protocol": "release", "release": protocol_cfg,
+        "objects_index": index_info}
     prepare_out_folder(out)
     check_run_settings(out, settings)
     fingerprint = settings_fingerprint(settings)

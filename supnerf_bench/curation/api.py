@@ -136,6 +136,12 @@ def curate(
         dataset, units, process, out, recipe_obj, source=source, inputs=inputs,
         workers=workers, engine=engine, limit=limit, seed=seed, progress=progress, overwrite=overwrite,
     )
+    # The authors' index format beside the table, so their scripts can run on this selection.
+    from supnerf_bench.curation.object_index import write_object_index
+    from supnerf_bench.curation.table import read_object_table
+
+    kept = read_object_table(out, ["dataset", "object_id", "ann_token", "camera"]).to_pylist()
+    manifest["_index"] = str(write_object_index(out, kept))
     manifest["_out"] = str(out)
     return manifest
 
