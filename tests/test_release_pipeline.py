@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+from supnerf_bench.bench.release_protocol import toolkit_psnr
 from supnerf_bench.models.release import (
     ReleaseInputs,
     ReleaseProtocolConfig,
@@ -19,7 +20,6 @@ from supnerf_bench.models.release import (
     run_release_protocol,
 )
 from supnerf_bench.models.release.pipeline import (
-    iteration_metrics_toolkit,
     process_roi,
     random_start_pose,
     release_psnr,
@@ -80,7 +80,7 @@ def test_psnr_conventions_and_volume_rendering():
     rgb = torch.full((1, 4, 3), 0.5)
     tgt = torch.full((1, 4, 3), 0.6)
     occ = torch.tensor([[1.0, 1.0, 0.0, -1.0]])
-    release, toolkit = release_psnr(rgb, tgt, occ)[0], iteration_metrics_toolkit(rgb, tgt, occ)[0]
+    release, toolkit = release_psnr(rgb, tgt, occ)[0], toolkit_psnr(rgb, tgt, occ)[0]
     assert release == pytest.approx(-10 * math.log10(3 * 0.01), abs=1e-4)
     assert toolkit - release == pytest.approx(10 * math.log10(3), abs=1e-4)  # the 4.77 dB
     sigma = torch.rand(5, 16, 1)

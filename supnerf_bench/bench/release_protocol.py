@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from supnerf_bench.bench.metrics import psnr_foreground
 from supnerf_bench.models.data import ObjectTable
 from supnerf_bench.models.release import (
     ReleaseCheckpoint,
@@ -123,6 +124,12 @@ def release_inputs(table: ObjectTable, chunk: list[int], pose_init: list[np.ndar
                          wlh=stack("wlh", (3,)), pose_gt=pose_gt, pose_init=init)
 
 
+def toolkit_psnr(rgb: torch.Tensor, rgb_tgt: torch.Tensor, occ: torch.Tensor) -> np.ndarray:
+    """The toolkit's PSNR ``[B]`` (SPEC 6) of release renders ``[B, R, 3]``: per-channel mean squared
+    error over the target pixels (``occ [B, R]`` > 0), as :func:`~supnerf_bench.bench.metrics.psnr_foreground`."""
+    return psnr_foreground(rgb.detach().double(), rgb_tgt.double(), occ > 0).cpu().numpy()
+
+
 def evaluate_release_chunk(ctx: ReleaseContext, chunk: list[int]) -> list[dict]:
     """The release protocol on the table rows ``chunk`` as one batch: result rows at ``ctx.record``."""
     rows = [ctx.table.rows[i] for i in chunk]
@@ -156,7 +163,8 @@ def evaluate_release_chunk(ctx: ReleaseContext, chunk: list[int]) -> list[dict]:
 
         cfg = replace(cfg, roi_margin=ROI_MARGIN[dataset])
     seeds = [object_seed(ctx.seed, r["object_id"]) for r in rows]
-    run = run_release_protocol(ctx.ckpt.model, ctx.ckpt.mean_shape, ctx.ckpt.mean_texture, inputs, cfg, seeds=seeds)
+    run = run_release_protocol(ctx.ckpt.model, ctx.ckpt.mean_shape, ctx.ckpt.mean_texture, inputs, cfg, seeds=seeds,
+                               toolkit_psnr=toolkit_psnr)
     secs = (time.perf_counter() - t0) / len(rows)
     out = []
     for k in ctx.record:

@@ -340,6 +340,34 @@ def evaluate_chunk(ctx: RunContext, chunk: list[int], render_ids: frozenset[str]
     return out_rows, renders
 
 
+# A Ray worker loads the checkpoint and the table once and keeps them for the next batches of the
+# same run (one run per worker at a time).
+_RAY_CONTEXTS: dict = {}
+
+
+def _ray_chunk_task(item: tuple) -> tuple[list, list]:
+    spec, chunk, render_ids = item
+    if spec not in _RAY_CONTEXTS:
+        _RAY_CONTEXTS.clear()
+        _RAY_CONTEXTS[spec] = prepare_run(spec)
+    return evaluate_chunk(_RAY_CONTEXTS[spec], chunk, render_ids)
+
+
+def evaluate_chunks_on_ray(spec: RunSpec, chunks: list[list[int]], render_ids: frozenset[str],
+                           workers: int | None = None):
+    """``supbench run --engine ray``: yield :func:`evaluate_chunk`'s ``(rows, renders)`` per batch, in order.
+
+    Each batch is a Ray task running the local engine's code; the driver writes the parts, so the
+    results table is the local engine's. ``workers``: CPUs of the local Ray instance started when
+    none is running (ignored on a cluster named by ``RAY_ADDRESS``). On CUDA every task takes one GPU.
+    """
+    from supnerf_bench.curation.ray_engine import run_on_ray
+
+    items = [(spec, chunk, frozenset(render_ids)) for chunk in chunks]
+    gpus = 1.0 if str(spec.device).startswith("cuda") else 0.0
+    yield from run_on_ray(_ray_chunk_task, items, num_cpus=workers, num_gpus_per_task=gpus)
+
+
 def run_benchmark(
     method: str,
     data: str | Path,
@@ -435,8 +463,6 @@ def run_benchmark(
 
     chunks = [todo[start : start + batch_size] for start in range(0, len(todo), batch_size)]
     if engine == "ray":
-        from supnerf_bench.bench.ray_engine import evaluate_chunks_on_ray
-
         results = evaluate_chunks_on_ray(spec, chunks, render_ids, workers=workers)
     else:
         results = (evaluate_chunk(ctx, chunk, render_ids) for chunk in chunks)

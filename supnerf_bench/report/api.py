@@ -8,7 +8,6 @@ entry page (``index.html``, else ``README.md``) last, so an interrupted report n
 from __future__ import annotations
 
 import csv
-import hashlib
 import json
 import os
 import platform
@@ -630,9 +629,3 @@ def versions() -> dict[str, str]:
         "pyarrow": pyarrow.__version__,
         "matplotlib": matplotlib.__version__,
     }
-
-
-def manifest_digest(run: dict) -> str:
-    """A short fingerprint of the data a run used: SHA-256 over its shards' checksums."""
-    shas = sorted(str(e.get("sha256")) for e in run.get("data_manifest") or [] if isinstance(e, dict))
-    return hashlib.sha256("\n".join(shas).encode()).hexdigest()[:12]

@@ -357,3 +357,9 @@ def unique_labels(folders: list[ResultFolder]) -> dict[int, str]:
 
 def is_finite(v: float | None) -> bool:
     return v is not None and isinstance(v, (int, float, np.floating)) and math.isfinite(float(v))
+
+
+def manifest_digest(run: dict) -> str:
+    """A short fingerprint of the data a run used: SHA-256 over its shards' checksums."""
+    shas = sorted(str(e.get("sha256")) for e in run.get("data_manifest") or [] if isinstance(e, dict))
+    return hashlib.sha256("\n".join(shas).encode()).hexdigest()[:12]

@@ -6,10 +6,13 @@ from __future__ import annotations
 
 import html
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from supnerf_bench.report.api import Report, manifest_digest
-from supnerf_bench.report.collect import ResultFolder
+from supnerf_bench.report.collect import ResultFolder, manifest_digest
 from supnerf_bench.report.tables import Table, to_html, to_markdown
+
+if TYPE_CHECKING:  # the pages are written from a Report; api imports this module, not the reverse
+    from supnerf_bench.report.api import Report
 
 INTRO = (
     "Written by `supbench report` from `supbench run` result folders. Tables are also in `tables/` "

@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import math
 import random
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -50,6 +51,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from supnerf_bench.models.pose_ops import geodesic_angle_deg
 from supnerf_bench.models.release.network import BNMode, EncoderOutput, ReleaseModel
 from supnerf_bench.models.release.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 
@@ -503,14 +505,6 @@ def lidar_pixels(depth_map: np.ndarray, mask_occ: np.ndarray, roi: np.ndarray) -
     return xv, yv, d[yv, xv].astype(np.float32)
 
 
-def iteration_metrics_toolkit(rgb: torch.Tensor, rgb_tgt: torch.Tensor, occ: torch.Tensor) -> np.ndarray:
-    """The toolkit's PSNR ``[B]`` (SPEC 6): per-channel mean squared error over target pixels,
-    floored like :func:`supnerf_bench.bench.metrics.psnr_foreground`."""
-    from supnerf_bench.bench.metrics import psnr_foreground
-
-    return psnr_foreground(rgb.detach().double(), rgb_tgt.double(), occ > 0).cpu().numpy()
-
-
 # --------------------------------------------------------------------------- inputs and results
 
 
@@ -633,6 +627,7 @@ def run_release_protocol(
     record_renders: bool = False,
     enc_in: torch.Tensor | None = None,
     enc: EncoderOutput | None = None,
+    toolkit_psnr: Callable[[torch.Tensor, torch.Tensor, torch.Tensor], np.ndarray] | None = None,
 ) -> ReleaseRun:
     """The release's test-time pipeline for ``B`` objects at once (results independent of ``B``).
 
@@ -649,6 +644,9 @@ def run_release_protocol(
         enc_in: ``[B, 3, 128, 128]`` encoder inputs to use instead of the ones built from the
             images (e.g. a reference's recorded tensor; ``ReleaseRun.enc_in`` keeps the built ones).
         enc: encoder outputs to use instead of running the encoder (e.g. a reference's).
+        toolkit_psnr: ``(rgb [B, R, 3], rgb_tgt [B, R, 3], occ [B, R]) -> [B]``, the toolkit's PSNR
+            (the benchmark stage passes its own definition; the models stage does not import it).
+            ``None``: ``ReleaseRun.psnr`` is NaN.
 
     Returns:
         :class:`ReleaseRun` (see there; iteration indexing in the module docstring).
@@ -803,12 +801,12 @@ def run_release_protocol(
         rec["loss_occ"].append(torch.cat(l_occs))
         rec["n_steps"].append(n_steps)
         rec["psnr_rel"].append(release_psnr(rgb, rgb_tgt, occ_tgt))
-        rec["psnr"].append(iteration_metrics_toolkit(rgb, rgb_tgt, occ_tgt))
+        rec["psnr"].append(toolkit_psnr(rgb, rgb_tgt, occ_tgt) if toolkit_psnr is not None
+                           else np.full(B, np.nan))
         re = rotation_error_rad(o2c_eval[:, :, :3], pose_gt[:, :, :3])
         rec["re"].append(re.numpy().astype(np.float64))
-        from supnerf_bench.bench.metrics import rotation_error_deg
-
-        rec["re_deg"].append(rotation_error_deg(o2c_eval[:, :, :3].double(), pose_gt[:, :, :3].double()).numpy())
+        # The toolkit's RE (the same function bench.metrics uses), in float64.
+        rec["re_deg"].append(geodesic_angle_deg(o2c_eval[:, :, :3].double(), pose_gt[:, :, :3].double()).numpy())
         rec["te"].append(torch.sqrt(torch.sum((o2c_eval[:, :, 3] - pose_gt[:, :, 3]) ** 2, -1)).numpy()
                          .astype(np.float64))
 

@@ -1,0 +1,118 @@
+"""Stages depend downward only: synth <- curation <- models <- bench <- report <- cli, and no cycles.
+
+Imports are read from the source (function-level imports included, ``if TYPE_CHECKING:`` blocks
+left out, since they never run), so a lazy import cannot hide a cycle.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parents[1] / "supnerf_bench"
+# Shared helpers below every stage; each stage may import the ones before it.
+LAYERS = ["base", "synth", "curation", "models", "bench", "report", "cli"]
+BASE = {"fileio", "geometry", "parallel", "masks", "formats", "__init__"}
+
+
+def _module_name(path: Path) -> str:
+    rel = path.relative_to(PACKAGE.parent).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__":
+        parts = parts[:-1]
+    return ".".join(parts)
+
+
+def _runtime_imports(tree: ast.AST, module: str, is_package: bool) -> set[str]:
+    found: set[str] = set()
+
+    def visit(node: ast.AST) -> None:
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            for child in node.orelse:
+                visit(child)
+            return
+        if isinstance(node, ast.Import):
+            found.update(a.name for a in node.names if a.name.startswith("supnerf_bench"))
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = module.split(".")
+                base = base if is_package else base[:-1]
+                base = base[: len(base) - (node.level - 1)]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            if target.startswith("supnerf_bench"):
+                # "from pkg import name" may name a submodule: both are candidates, _graph keeps modules.
+                found.add(target)
+                found.update(f"{target}.{a.name}" for a in node.names)
+        for child in ast.iter_child_nodes(node):
+            visit(child)
+
+    visit(tree)
+    return found
+
+
+def _graph() -> dict[str, set[str]]:
+    modules = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
+    graph = {}
+    for name, path in modules.items():
+        targets = _runtime_imports(ast.parse(path.read_text()), name, path.name == "__init__.py")
+        # "from pkg import mod" names a module: resolve each target to the longest module it names.
+        graph[name] = {t for t in targets if t in modules and t != name}
+    return graph
+
+
+def _layer(module: str) -> int:
+    parts = module.split(".")
+    top = parts[1] if len(parts) > 1 else "__init__"
+    return LAYERS.index("base") if top in BASE else LAYERS.index(top)
+
+
+def test_every_module_belongs_to_a_layer():
+    for m in _graph():
+        _layer(m)  # raises ValueError for a module of no known stage
+
+
+def test_stages_import_downward_only():
+    bad = [f"{a} imports {b}" for a, deps in _graph().items() for b in deps if _layer(b) > _layer(a)]
+    assert not bad, "upward imports:\n" + "\n".join(sorted(bad))
+
+
+def test_no_import_cycles():
+    graph = _graph()
+    index, low, stack, on_stack, cycles = {}, {}, [], set(), []
+
+    def strongconnect(v: str) -> None:  # Tarjan's algorithm
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in graph[v]:
+            if w not in index:
+                strongconnect(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            # A package importing its own submodules (its __init__ re-exporting them) is no cycle.
+            if len(comp) > 1 and not all(c.startswith(min(comp, key=len) + ".") or c == min(comp, key=len)
+                                         for c in comp):
+                cycles.append(sorted(comp))
+
+    for v in graph:
+        if v not in index:
+            strongconnect(v)
+    assert not cycles, f"import cycles: {cycles}"
+
+
+def test_the_walker_sees_a_known_cycle(tmp_path):
+    # The checker itself: a lazy import inside a function still counts, TYPE_CHECKING does not.
+    tree = ast.parse("def f():\n    from supnerf_bench.bench import runner\n"
+                     "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from supnerf_bench.report import api\n")
+    assert _runtime_imports(tree, "supnerf_bench.x", False) == {"supnerf_bench.bench", "supnerf_bench.bench.runner"}
