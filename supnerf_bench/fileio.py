@@ -30,7 +30,8 @@ class CheckpointError(ValueError):
 
 
 TRUST_HINT = (
-    "if you trust this file and its source, pass --trust-checkpoint (dangerous: a pickle can run any code)"
+    "if you trust this file and its source, pass --trust-checkpoint (trust=True in Python; dangerous: a pickle "
+    "can run arbitrary code)"
 )
 
 

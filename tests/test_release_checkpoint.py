@@ -90,14 +90,15 @@ def test_truncated_random_and_empty_files(tmp_path):
     data = release_checkpoint("autorfmix").read_bytes()
     trunc = tmp_path / "truncated.pth"
     trunc.write_bytes(data[: len(data) // 3])
-    assert "truncated or corrupt" in _error(trunc)
+    # One safe loader (supnerf_bench.fileio.safe_torch_load) words these for every checkpoint.
+    assert "truncated, corrupt or not a PyTorch checkpoint" in _error(trunc)
     rnd = tmp_path / "random.pth"
     rnd.write_bytes(os.urandom(4096))
-    assert "not a readable PyTorch checkpoint" in _error(rnd)
+    assert "truncated, corrupt or not a PyTorch checkpoint" in _error(rnd)
     empty = tmp_path / "empty.pth"
     empty.write_bytes(b"")
-    assert "empty file" in _error(empty)
-    assert "no such file" in _error(tmp_path / "absent.pth")
+    assert "is empty (0 bytes)" in _error(empty)
+    assert "not found" in _error(tmp_path / "absent.pth")
 
 
 def test_unknown_dicts(tmp_path):

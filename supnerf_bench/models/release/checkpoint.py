@@ -19,20 +19,14 @@ there is one, the first offending key.
 
 from __future__ import annotations
 
-import pickle
-import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
 
+from supnerf_bench.fileio import CheckpointError, safe_torch_load
 from supnerf_bench.models.release.network import ARCHS, ReleaseModel, ReleaseModelConfig, build_release_model
-
-try:  # The toolkit-wide checkpoint error, where this version of the toolkit has one.
-    from supnerf_bench.fileio import CheckpointError as _CheckpointErrorBase
-except ImportError:  # pragma: no cover - older fileio
-    _CheckpointErrorBase = ValueError  # type: ignore[misc,assignment]
 
 RELEASE_TOP_KEYS = ("model_params", "shape_code_params", "texture_code_params", "niter", "nepoch",
                     "instoken2idx", "optimized_idx")
@@ -44,11 +38,8 @@ _SUPNERF_ONLY_PREFIXES = ("img_encoder.layer4_pose.", "img_encoder.fc_pose.", "i
                           "regress_layer_", "out_delta_layer.")
 _COMMON_MARKERS = ("img_encoder.conv1.weight", "encoding_xyz.0.weight")
 
-TRUST_NOTE = ("pass trust=True (CLI: --trust-checkpoint) only if you trust the file's source: "
-              "a pickle can run arbitrary code when loaded")
 
-
-class ReleaseCheckpointError(_CheckpointErrorBase):
+class ReleaseCheckpointError(CheckpointError):
     """A file that is not a usable release checkpoint; the message names the file (and key)."""
 
 
@@ -107,42 +98,13 @@ def detect_arch(model_params: Mapping[str, object]) -> str | None:
 
 
 def read_checkpoint_file(path: str | Path, trust: bool = False) -> object:
-    """``torch.load`` of ``path`` on the CPU, ``weights_only`` unless ``trust``; failures raise
-    :class:`ReleaseCheckpointError` naming the file."""
-    path = Path(path)
-    if not path.exists():
-        raise ReleaseCheckpointError(f"checkpoint {path}: no such file")
-    if not path.is_file():
-        raise ReleaseCheckpointError(f"checkpoint {path}: not a file")
-    if path.stat().st_size == 0:
-        raise ReleaseCheckpointError(f"checkpoint {path}: empty file (0 bytes)")
+    """``torch.load`` of ``path`` on the CPU through the toolkit's one safe loader
+    (:func:`supnerf_bench.fileio.safe_torch_load`: ``weights_only`` unless ``trust``); failures
+    raise :class:`ReleaseCheckpointError` naming the file."""
     try:
-        with warnings.catch_warnings():
-            # torch warns about the pickle protocol of odd files; the error below says more.
-            warnings.simplefilter("ignore")
-            return torch.load(path, map_location="cpu", weights_only=not trust)
-    except pickle.UnpicklingError as exc:
-        text = str(exc)
-        if "GLOBAL" in text:
-            glob = text.split("GLOBAL", 1)[1].split()[0] if "GLOBAL" in text else "?"
-            raise ReleaseCheckpointError(
-                f"checkpoint {path}: refused to load - it needs the Python object {glob}, and loading a pickle "
-                f"that names objects can run arbitrary code; release checkpoints hold only tensors and plain "
-                f"values. {TRUST_NOTE}"
-            ) from None
-        detail = next((ln.strip() for ln in text.splitlines() if "Unsupported" in ln or "error" in ln.lower()),
-                      text.splitlines()[0] if text else type(exc).__name__)
-        raise ReleaseCheckpointError(
-            f"checkpoint {path}: not a readable PyTorch checkpoint (corrupt, random bytes, or a plain pickle; "
-            f"{detail})"
-        ) from None
-    except (RuntimeError, EOFError, OSError, ValueError, KeyError, AttributeError, IndexError, TypeError) as exc:
-        first = (str(exc).splitlines() or [type(exc).__name__])[0] or type(exc).__name__
-        raise ReleaseCheckpointError(
-            f"checkpoint {path}: could not be read - truncated or corrupt ({type(exc).__name__}: {first[:160]})"
-        ) from None
-    except Exception as exc:  # noqa: BLE001 - anything else the unpickler raises on a bad file
-        raise ReleaseCheckpointError(f"checkpoint {path}: could not be read ({type(exc).__name__}: {exc})") from None
+        return safe_torch_load(path, trust=trust)
+    except CheckpointError as exc:
+        raise ReleaseCheckpointError(str(exc)) from None
 
 
 def check_model_params(path: Path, arch: str, params: Mapping[str, object],
