@@ -1,19 +1,35 @@
 # Selection rules of SUP-NeRF on KITTI (SPEC 4.1). Copy and edit to make your own.
+#
+# These defaults follow the authors' released preprocess (src/data_kitti.py), which produced
+# the paper's object sets; where the paper's text reads otherwise, curation/kitti-paper.yaml
+# holds the paper's reading (pass it with --recipe).
 dataset: kitti
 categories: [Car]
+# Masks: labels are whole class names ("car 97%" in a pred_instance file is "car"; the
+# release's substring test would also take "carrot"). The release's KITTI masks are read from
+# <root>/training/pred_instance/<frame>.json + <frame>_<k>.png (--masks that folder).
 mask_labels: [car]
+# Score cut on every masks source; the release applies none, but its pred_instance files hold
+# Detectron2's detections at the 0.5 test threshold, so this removes nothing there. null: no cut.
 min_mask_score: 0.5
 daytime_max_log_hour: null      # KITTI is daytime only: no daytime rule
 daytime_exclude_description: null
 fully_in_image: false           # replaced by max_truncation, which the rules check first
 max_truncation: 0.0             # label truncation must be 0: the object wholly inside the image
 max_occlusion: 2                # label occluded < 3 (3 = unknown)
-min_roi_pixels: 1600            # area of the target mask's box; the authors' code (the paper says 2500)
-min_mask_iou: 0.5               # IoU(mask box, label bbox)
-min_mask_fill: 0.5              # mask area / mask box area
+# ROI: release: the target mask's pixel count, kept if > 1600. Paper: "ROI no less than 2500
+# pixels" (the area of the mask's box, >=, with 2500): see kitti-paper.yaml.
+min_roi_pixels: 1600
+roi_measure: mask_pixels
+roi_strict: true
+# Box of the target mask for the IoU and fill tests: release: the detector's box (the mask's
+# extent where the masks source has none); paper: the mask's extent ("mask outbox").
+mask_box: detector
+min_mask_iou: 0.5               # IoU(that box, label bbox) >= 0.5
+min_mask_fill: 0.5              # mask pixels / area of that box >= 0.5
 max_mask_fill: null
-max_distance: 40.0              # metres, camera to box centre
-min_depth: 3.0                  # box centre camera z must be > 3 m
-min_lidar_in_mask: 10
+max_distance: 40.0              # metres, camera to box centre, <= 40
+min_depth: 3.0                  # box centre camera z must be > 3 m (the release's code)
+min_lidar_in_mask: 10           # lidar points in the target mask and the box (bottom 10 % removed), >= 10
 lidar_bottom_crop: 0.1          # share of the box height removed at the bottom before counting
 crop_margin: 15                 # pixels around the square ROI

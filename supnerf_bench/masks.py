@@ -4,6 +4,21 @@ Canonical table: one row per predicted instance, columns ``image`` (path relativ
 to the dataroot; Waymo: ``segment/timestamp/camera``), ``label`` (COCO class
 name), ``score``, ``height``, ``width``, ``rle`` (COCO compressed RLE counts,
 as pycocotools writes it). Stored as JSON Lines (``.jsonl``) or Parquet.
+
+One optional column, ``box``: the detector's own box of the instance, ``[x1, y1, x2, y2]``
+in continuous pixel coordinates (what Mask R-CNN outputs beside the mask, and what the
+authors' ``pred_instance`` JSON stores as ``boxes``). The authors' preprocess runs its box
+tests (IoU with the GT box, fill ratio) on that box, so a table that carries it lets the
+curation do the same; a row without it (JSON Lines: no key or ``null``) falls back to the
+mask's extent. Tables written before the column existed read unchanged.
+
+The authors' layouts, both written by :func:`write_pred_instance_layout` and read by
+:mod:`supnerf_bench.curation.masks_index`:
+
+* nuScenes: ``<dataroot>/pred_instance/<CHANNEL>/<basename>.json`` + ``<basename>_<k>.png``
+  for the image ``samples/<CHANNEL>/<basename>.jpg``;
+* KITTI: ``<root>/training/pred_instance/<frame>.json`` + ``<frame>_<k>.png`` for the image
+  ``training/image_2/<frame>.png``.
 """
 
 from __future__ import annotations
@@ -27,8 +42,11 @@ MASKS_SCHEMA = pa.schema(
         pa.field("height", pa.int32(), nullable=False),
         pa.field("width", pa.int32(), nullable=False),
         pa.field("rle", pa.string(), nullable=False),
+        pa.field("box", pa.list_(pa.float64())),  # optional: the detector's box, or null
     ]
 )
+# Columns every table must have; ``box`` may be absent (older tables, other tools).
+REQUIRED_COLUMNS = ("image", "label", "score", "height", "width", "rle")
 
 # The authors' pred_instance files store Detectron2's contiguous 0-based class ids: car = 2.
 DETECTRON2_CLASS_IDS = {"person": 0, "bicycle": 1, "car": 2, "motorcycle": 3, "bus": 5, "truck": 7}
@@ -40,7 +58,7 @@ class MasksFormatError(ValueError):
 
 @dataclass(frozen=True)
 class MaskRecord:
-    """One predicted instance mask of one image."""
+    """One predicted instance mask of one image; ``box`` the detector's ``(x1, y1, x2, y2)`` or None."""
 
     image: str
     label: str
@@ -48,6 +66,27 @@ class MaskRecord:
     height: int
     width: int
     rle: str
+    box: tuple[float, float, float, float] | None = None
+
+
+def check_box(box: object, where: str) -> tuple[float, float, float, float] | None:
+    """A detector box as 4 floats ``x1 <= x2, y1 <= y2`` (None stays None); anything else raises."""
+    if box is None:
+        return None
+    try:
+        values = tuple(float(v) for v in box)  # type: ignore[union-attr]
+    except (TypeError, ValueError) as exc:
+        raise MasksFormatError(f"{where}: box {box!r} is not a list of 4 numbers") from exc
+    if len(values) != 4 or not all(np.isfinite(values)) or values[2] < values[0] or values[3] < values[1]:
+        raise MasksFormatError(f"{where}: box {list(values)} is not [x1, y1, x2, y2] with x1 <= x2, y1 <= y2")
+    return values  # type: ignore[return-value]
+
+
+def mask_extent(mask: np.ndarray) -> tuple[float, float, float, float]:
+    """``(x1, y1, x2, y2)`` of a non-empty ``[H, W]`` mask, exclusive ends (pixel ``i`` spans ``[i, i + 1)``)."""
+    cols = np.flatnonzero(mask.any(axis=0))
+    rows = np.flatnonzero(mask.any(axis=1))
+    return float(cols[0]), float(rows[0]), float(cols[-1] + 1), float(rows[-1] + 1)
 
 
 def encode_rle(mask: np.ndarray) -> str:
@@ -101,14 +140,25 @@ def write_masks_table(records: list[MaskRecord], path: str | Path) -> Path:
     tmp = path.with_name(path.name + ".tmp")
     if path.suffix == ".parquet":
         cols = {f.name: [getattr(r, f.name) for r in records] for f in MASKS_SCHEMA}
+        cols["box"] = [None if r.box is None else list(r.box) for r in records]
         pq.write_table(pa.table(cols, schema=MASKS_SCHEMA), tmp)
     elif path.suffix in (".jsonl", ".json"):
         with open(tmp, "w") as fh:
-            fh.writelines(json.dumps(asdict(r), sort_keys=True) + "\n" for r in records)
+            fh.writelines(json.dumps(_record_dict(r), sort_keys=True) + "\n" for r in records)
     else:
         raise MasksFormatError(f"{path}: masks table must end in .jsonl or .parquet")
     os.replace(tmp, path)
     return path
+
+
+def _record_dict(r: MaskRecord) -> dict:
+    """A record as a JSON object; ``box`` only when the record has one (the column is optional)."""
+    d = asdict(r)
+    if r.box is None:
+        d.pop("box")
+    else:
+        d["box"] = list(r.box)
+    return d
 
 
 def read_masks_table(path: str | Path) -> list[MaskRecord]:
@@ -122,10 +172,11 @@ def read_masks_table(path: str | Path) -> list[MaskRecord]:
             table = pq.read_table(path)
         except Exception as exc:
             raise MasksFormatError(f"{path}: not a readable Parquet file: {exc}") from exc
-        missing = [n for n in MASKS_SCHEMA.names if n not in table.column_names]
+        missing = [n for n in REQUIRED_COLUMNS if n not in table.column_names]
         if missing:
             raise MasksFormatError(f"{path}: masks table lacks columns {missing}")
-        rows = table.select(MASKS_SCHEMA.names).to_pylist()
+        names = [n for n in MASKS_SCHEMA.names if n in table.column_names]
+        rows = table.select(names).to_pylist()
     else:
         with open(path) as fh:
             for lineno, line in enumerate(fh, start=1):
@@ -137,7 +188,7 @@ def read_masks_table(path: str | Path) -> list[MaskRecord]:
                     raise MasksFormatError(f"{path}:{lineno}: malformed JSON: {exc.msg}") from exc
     out = []
     for i, row in enumerate(rows, start=1):
-        missing = [n for n in MASKS_SCHEMA.names if n not in row]
+        missing = [n for n in REQUIRED_COLUMNS if n not in row]
         if missing:
             raise MasksFormatError(f"{path}: record {i} lacks {missing}")
         out.append(
@@ -148,15 +199,34 @@ def read_masks_table(path: str | Path) -> list[MaskRecord]:
                 height=int(row["height"]),
                 width=int(row["width"]),
                 rle=str(row["rle"]),
+                box=check_box(row.get("box"), f"{path}: record {i}"),
             )
         )
     return out
 
 
-def write_pred_instance_layout(records: list[MaskRecord], dataroot: str | Path) -> int:
-    """Write masks in the authors' ``pred_instance/<CHANNEL>/<basename>.json`` + PNG layout.
+def pred_instance_location(image: str) -> tuple[Path, str]:
+    """``(folder relative to the dataroot, basename)`` of an image's files in the authors' layout.
 
-    Only images under ``samples/<CHANNEL>/`` (the nuScenes layout) are written.
+    ``samples/<CHANNEL>/<base>.jpg`` (nuScenes) -> ``pred_instance/<CHANNEL>``;
+    ``training/image_2/<frame>.png`` (KITTI) -> ``training/pred_instance``. Other image keys
+    (Waymo's ``segment/timestamp/camera``) have no such layout and raise.
+    """
+    parts = Path(image).parts
+    base = Path(image).name.rsplit(".", 1)[0]
+    if len(parts) >= 3 and parts[-3] == "samples":
+        return Path(*parts[:-3], "pred_instance", parts[-2]), base
+    if len(parts) >= 3 and parts[-3] == "training" and parts[-2] == "image_2":
+        return Path(*parts[:-2], "pred_instance"), base
+    raise MasksFormatError(f"{image}: no pred_instance layout for this image path "
+                           "(expected samples/<CHANNEL>/<name>.jpg or training/image_2/<frame>.png)")
+
+
+def write_pred_instance_layout(records: list[MaskRecord], dataroot: str | Path) -> int:
+    """Write masks in the authors' ``pred_instance`` layouts (nuScenes or KITTI, by the image path).
+
+    ``boxes`` are the records' detector boxes (the mask's extent where a record has none),
+    ``classes`` Detectron2's contiguous COCO ids, ``labels`` Detectron2's ``"car 97%"`` text.
     Returns the number of images written.
     """
     dataroot = Path(dataroot)
@@ -164,16 +234,13 @@ def write_pred_instance_layout(records: list[MaskRecord], dataroot: str | Path) 
     for r in records:
         by_image.setdefault(r.image, []).append(r)
     for image, recs in sorted(by_image.items()):
-        parts = Path(image).parts
-        channel = parts[-2]
-        base = Path(image).name.rsplit(".", 1)[0]
-        folder = dataroot / "pred_instance" / channel
+        rel, base = pred_instance_location(image)
+        folder = dataroot / rel
         folder.mkdir(parents=True, exist_ok=True)
         boxes, scores, classes, labels = [], [], [], []
         for k, r in enumerate(recs):
             m = decode_rle(r.rle, r.height, r.width, where=image)
-            ys, xs = np.nonzero(m)
-            boxes.append([float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1)])
+            boxes.append([float(v) for v in (r.box if r.box is not None else mask_extent(m))])
             scores.append(round(float(r.score), 6))
             classes.append(DETECTRON2_CLASS_IDS.get(r.label, -1))
             labels.append(f"{r.label} {int(round(100 * r.score))}%")

@@ -55,6 +55,11 @@ def test_synth_writes_three_trees_and_a_manifest(tmp_path, tiny_scale, monkeypat
         det = json.loads((out / name / "detections" / "fcos3d_simulated.json").read_text())
         assert det["meta"]["simulated"] is True and det["meta"]["frame"] == frame and det["results"]
     assert manifest["datasets"]["nuscenes"]["pred_instance_images"] > 0
+    # KITTI's masks also in the release's KITTI layout, one JSON per frame with masks.
+    kitti_pi = sorted((out / "kitti" / "training" / "pred_instance").glob("*.json"))
+    assert kitti_pi and manifest["datasets"]["kitti"]["pred_instance_images"] == len(kitti_pi)
+    assert (kitti_pi[0].parent / f"{kitti_pi[0].stem}_0.png").exists()
+    assert "pred_instance_images" not in manifest["datasets"]["waymo"]
     for name in ("nuscenes", "kitti", "waymo"):
         assert (out / name / "masks.jsonl").exists()
         assert not (out / f".{name}.partial").exists()

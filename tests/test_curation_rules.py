@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from supnerf_bench.curation.masks_index import _label_from_pred_instance
-from supnerf_bench.curation.recipe import RULE_ORDER, default_recipe, load_recipe
+from supnerf_bench.curation.recipe import RECIPE_DIR, RULE_ORDER, default_recipe, load_recipe
 from supnerf_bench.curation.rules import ViewMeasurements, first_failed_rule
 from supnerf_bench.curation.views import (
     ImageMasks,
@@ -46,11 +46,57 @@ def test_each_rule_keeps_one_twin_and_drops_the_other(rule):
     assert first_failed_rule(dataclasses.replace(PASSING, **TWINS[rule]), recipe) == rule
 
 
-def test_thresholds_are_inclusive_as_in_the_paper():
-    recipe = default_recipe("nuscenes")
+def test_thresholds_at_the_edge_follow_the_release_and_the_paper():
+    release = default_recipe("nuscenes")
     edge = dataclasses.replace(PASSING, roi_pixels=2500.0, mask_iou=0.5, mask_fill=0.5, distance=40.0,
                                lidar_in_mask=5)
-    assert first_failed_rule(edge, recipe) is None
+    # The release keeps mask pixels > 2500: 2500 exactly is dropped, 2501 kept; the other
+    # thresholds are inclusive.
+    assert first_failed_rule(edge, release) == "roi_pixels"
+    assert first_failed_rule(dataclasses.replace(edge, roi_pixels=2501.0), release) is None
+    # The paper's "no less than 2500 pixels" keeps 2500.
+    paper = load_recipe(RECIPE_DIR / "nuscenes-paper.yaml")
+    assert first_failed_rule(edge, paper) is None
+
+
+def test_waymo_fill_upper_bound_is_exclusive():
+    recipe = default_recipe("waymo")
+    ok = dataclasses.replace(PASSING, mask_fill=0.6999, lidar_in_mask=10)
+    assert first_failed_rule(ok, recipe) is None
+    assert first_failed_rule(dataclasses.replace(ok, mask_fill=0.7), recipe) == "mask_fill"
+
+
+def test_recipe_rejects_unknown_readings(tmp_path):
+    path = tmp_path / "r.yaml"
+    path.write_text("dataset: nuscenes\ncategories: [vehicle.car]\nroi_measure: box\n")
+    with pytest.raises(ValueError, match=r"r\.yaml: .*roi_measure must be one of"):
+        load_recipe(path)
+
+
+def test_detector_box_is_used_where_the_source_has_one():
+    K = np.array([[100.0, 0, 50], [0, 100.0, 50], [0, 0, 1]])
+    view = _view(K, [0.0, 0.0, 10.0], [2.0, 6.0, 4.0])
+    masks = np.zeros((1, 100, 100), dtype=bool)
+    masks[0, 30:70, 20:80] = True  # 60 x 40 = 2400 pixels
+    lidar = np.array([[x, 0.0, 10.0] for x in (-1.0, 0.0, 1.0)])
+    recipe = dataclasses.replace(default_recipe("nuscenes"), lidar_bottom_crop=0.0)
+    det = np.array([[18.0, 28.0, 82.0, 72.0]])  # 64 x 44: 2 px out on every side
+    with_box = ImageMasks(labels=["car"], scores=np.array([0.9]), masks=masks, boxes=det)
+    meas, extra = measure_view(view, with_box, lidar, recipe)
+    assert extra["box2d_mask"].tolist() == det[0].tolist() and meas.roi_pixels == 2400
+    assert meas.mask_fill == pytest.approx(2400 / (64 * 44))
+    # No box in the source (NaN row), or the paper's "mask outbox": the mask's extent.
+    no_box = ImageMasks(labels=["car"], scores=np.array([0.9]), masks=masks, boxes=np.full((1, 4), np.nan))
+    for im, r in ((no_box, recipe), (with_box, dataclasses.replace(recipe, mask_box="extent"))):
+        meas, extra = measure_view(view, im, lidar, r)
+        assert extra["box2d_mask"].tolist() == [20.0, 30.0, 80.0, 70.0] and meas.mask_fill == 1.0
+    # The paper's ROI reading is the box's area.
+    meas, _ = measure_view(view, with_box, lidar, dataclasses.replace(recipe, roi_measure="box_area"))
+    assert meas.roi_pixels == 64 * 44
+    # No score cut when the recipe says none.
+    low = ImageMasks(labels=["car"], scores=np.array([0.2]), masks=masks, boxes=det)
+    assert measure_view(view, low, lidar, recipe)[1]["target"] is None
+    assert measure_view(view, low, lidar, dataclasses.replace(recipe, min_mask_score=None))[1]["target"] == 0
 
 
 def test_switched_off_rule_keeps_everything():

@@ -7,6 +7,7 @@ tests that break the input edit a copy of it.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -157,11 +158,14 @@ def test_corrupt_jpeg_names_the_parquet_file_and_the_image(copy_root, tmp_path):
     W.write_component(table, path)
     ts = table.column("key.frame_timestamp_micros")[front.index(True)].as_py()
     key = builder.image_key(segment, ts, int(W.CameraName.FRONT))
+    # The image is decoded only for a kept view: without the release's fill < 0.7 cap the tiny
+    # tree keeps a FRONT view for certain.
+    recipe = dataclasses.replace(default_recipe("waymo"), max_mask_fill=None)
     with pytest.raises(CurationError) as err:
-        _curate(copy_root, tmp_path / "out")
+        _curate(copy_root, tmp_path / "out", recipe=recipe)
     assert str(path) in str(err.value) and key in str(err.value)
     # Skipping loses only that image: the FRONT_RIGHT rows remain.
-    m = _curate(copy_root, tmp_path / "skip", on_error="skip")
+    m = _curate(copy_root, tmp_path / "skip", on_error="skip", recipe=recipe)
     assert m["counts"]["skipped_records"] == 1
     df = read_object_table(tmp_path / "skip", ["camera"]).to_pandas()
     assert set(df.camera) <= {"FRONT_RIGHT"}

@@ -27,8 +27,9 @@ from supnerf_bench.formats.kitti import (
 )
 from supnerf_bench.geometry import box_corners, project_points, projected_box_extent
 from supnerf_bench.masks import read_masks_table
-from supnerf_bench.synth.kitti_writer import IMAGE_H, IMAGE_W, write_kitti
+from supnerf_bench.synth.kitti_writer import FOCAL, IMAGE_H, IMAGE_W, write_kitti
 from supnerf_bench.synth.scales import get_scale
+from supnerf_bench.synth.world import ANNOTATION_MARGIN
 
 N_FRAMES = 6
 SEED = 3
@@ -292,8 +293,11 @@ def test_label_boxes_match_pixels(tree: tuple[Path, dict]) -> None:
         np.testing.assert_allclose(projected_box_extent(uv), extent, atol=1e-6)
         bbox = np.array(label.bbox)
         where = f"frame {frame} car at z = {label.location[2]}"
-        # Vertical box edges are vertical image lines, so left and right are tight.
-        assert abs(extent[0] - bbox[0]) <= 3 and abs(extent[2] - bbox[2]) <= 3, where
+        # Vertical box edges are vertical image lines, so left and right are tight up to the
+        # annotation margin (projected at the box's nearest corner).
+        near = float(box_corners(wlh, R, T)[:, 2].min())
+        slack = 3 + FOCAL * 2 * ANNOTATION_MARGIN / near
+        assert abs(extent[0] - bbox[0]) <= slack and abs(extent[2] - bbox[2]) <= slack, where
         # The box's ground corners reach below the wheels: the mask sits inside the box.
         assert np.all(bbox[:2] >= extent[:2] - 3) and np.all(bbox[2:] <= extent[2:] + 3), where
         assert _iou(bbox, extent) >= 0.85, where
@@ -369,3 +373,26 @@ def test_deterministic_across_worker_counts(tree, tmp_path_factory, scale) -> No
     summary_again = write_kitti(other, SEED, scale, workers=1, progress=False)
     assert _hashes(other) == _hashes(root)
     assert summary_again["bytes"] == summary["bytes"]
+
+
+def test_no_lidar_return_lies_near_a_label_box_face(tree: tuple[Path, dict]) -> None:
+    """Counts in a box are not decided by rounding: every return that a rule could count (inside
+    a label box, above its bottom 10 %) is at least 5 mm from every face, although the label
+    file rounds its fields to 0.01."""
+    root, _ = tree
+    checked = 0
+    for frame in _frames(root):
+        calib = read_calib(root / "training" / "calib" / f"{frame}.txt")
+        velo = read_velodyne(root / "training" / "velodyne" / f"{frame}.bin")[:, :3].astype(np.float64)
+        rect = (calib.rect_from_velo() @ np.c_[velo, np.ones(len(velo))].T)[:3].T
+        for label in read_labels(root / "training" / "label_2" / f"{frame}.txt"):
+            R, T, (w, l, h) = label_to_pose(label)
+            local = (rect - T) @ R  # object frame: x length, y width, z up
+            half = np.array([l, w, h]) / 2
+            near = np.all(np.abs(local) < half + 0.005, axis=1) & (local[:, 2] > -h / 2 + 0.1 * h)
+            if not near.any():
+                continue
+            gap = np.abs(half - np.abs(local[near])).min()
+            assert gap > 0.005, (frame, label.type, label.location, float(gap))
+            checked += 1
+    assert checked >= 5

@@ -15,6 +15,7 @@ from PIL import Image
 
 from supnerf_bench.masks import decode_rle, read_masks_table
 from supnerf_bench.synth import nuscenes_writer as nw
+from supnerf_bench.synth.world import ANNOTATION_MARGIN
 
 from .conftest import SEED
 
@@ -118,7 +119,10 @@ def test_projected_boxes_match_rendered_masks_of_unoccluded_cars(nusc, tiny_scal
                     continue
                 if render is None:
                     render = nw.render_view(SEED, tiny_scale, *_locate(nusc, tiny_scale, sd_token))
-                uv = view_points(box.corners(), K, normalize=True)[:2].T
+                # The car fills its tight box: the annotation box less its margin on every side.
+                tight = box.copy()
+                tight.wlh = box.wlh - 2 * ANNOTATION_MARGIN
+                uv = view_points(tight.corners(), K, normalize=True)[:2].T
                 proj = np.concatenate([uv.min(0), uv.max(0)])
                 ys, xs = np.nonzero(render.instance == row["actor_id"])
                 mask_box = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], dtype=float)
@@ -224,3 +228,25 @@ def test_same_seed_gives_identical_files(tmp_path, tiny_scale, nuscenes_root):
     c = tmp_path / "c"
     nw.write_nuscenes(c, SEED + 1, one_scene, workers=1, progress=False)
     assert digest(a) != digest(c)
+
+
+def test_no_lidar_return_lies_near_an_annotation_box_face(nusc):
+    """Every return a rule could count (inside a box, above its bottom 10 %) is at least 5 mm from
+    every face: the annotation boxes leave their actors a margin, so float32 files and float64
+    readers agree on every count."""
+    checked = 0
+    for sample in nusc.sample:
+        lidar_token = sample["data"]["LIDAR_TOP"]
+        _, boxes, _ = nusc.get_sample_data(lidar_token)
+        pts = LidarPointCloud.from_file(nusc.get_sample_data_path(lidar_token)).points[:3].T.astype(np.float64)
+        for box in boxes:
+            w, l, h = box.wlh
+            local = (pts - box.center) @ box.rotation_matrix  # box frame: x length, y width, z up
+            half = np.array([l, w, h]) / 2
+            near = np.all(np.abs(local) < half + 0.005, axis=1) & (local[:, 2] > -h / 2 + 0.1 * h)
+            if not near.any():
+                continue
+            gap = np.abs(half - np.abs(local[near])).min()
+            assert gap > 0.005, (box.token, box.name, float(gap))
+            checked += 1
+    assert checked >= 20

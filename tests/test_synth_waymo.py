@@ -29,6 +29,7 @@ from supnerf_bench.synth import waymo_writer as ww
 from supnerf_bench.synth.raycast import cast_rays
 from supnerf_bench.synth.render import CameraRender
 from supnerf_bench.synth.scales import SynthScale, get_scale
+from supnerf_bench.synth.world import ANNOTATION_MARGIN
 
 COLUMNS_FILE = Path(__file__).parent / "data" / "waymo_v2_columns.txt"
 SEED = 3
@@ -246,18 +247,22 @@ def test_decoded_points_lie_on_the_ray_cast_surfaces(tree: dict) -> None:
             continue
         row = boxes[lid]
         b = "[LiDARBoxComponent]."
-        assert row[b + "num_lidar_points_in_box"] == on_actor.sum()
-        pose = W.lidar_box_pose(
-            row[b + "box.center.x"],
-            row[b + "box.center.y"],
-            row[b + "box.center.z"],
-            row[b + "box.heading"],
-        )
-        half = W.lidar_box_wlh(row[b + "box.size.x"], row[b + "box.size.y"], row[b + "box.size.z"])
-        local = transform_points(invert_transform(pose), pts_v[on_actor])
-        # wlh is (width, length, height); local axes are (length, width, height).
-        lim = np.array([half[1], half[0], half[2]]) / 2 + 0.05
-        assert np.all(np.abs(local) <= lim), lid
+        centre = (row[b + "box.center.x"], row[b + "box.center.y"], row[b + "box.center.z"])
+        size = (row[b + "box.size.x"], row[b + "box.size.y"], row[b + "box.size.z"])
+        pose = W.lidar_box_pose(*centre, row[b + "box.heading"])
+        local = transform_points(invert_transform(pose), pts_v)
+        half = np.asarray(size) / 2  # local axes are (length, width, height) = size x, y, z
+        # Google's compute_num_points_in_box_3d: decoded points strictly inside the box.
+        strictly = np.all(np.abs(local) < half, axis=1)
+        n = row[b + "num_lidar_points_in_box"]
+        assert n == strictly.sum() == W.count_points_in_box(pts_v, centre, size, row[b + "box.heading"])
+        # Every return on the actor is inside (ground returns under it may add to the count) ...
+        assert n >= on_actor.sum()
+        # ... and none lies within a few millimetres of a face: the annotation box leaves the
+        # actor a margin, so no count is decided by float rounding.
+        margin = half - np.abs(local)
+        near = np.all(margin > -0.05, axis=1)  # points in or just around the box
+        assert np.all(np.abs(margin[near & on_actor]).min(axis=1) > 0.02), lid
         checked += 1
     assert checked >= 5
 
@@ -347,10 +352,14 @@ def test_poses_timestamps_and_stats(tree: dict) -> None:
         assert int(W.BoxType.TYPE_VEHICLE) in r[s + "lidar_object_counts.types"]
 
 
-def test_night_segment_only_in_train_scale() -> None:
+def test_each_scale_has_a_night_segment() -> None:
     mini = get_scale("mini")
-    assert not any(p.night for p in ww.plan_segments(0, mini))
-    train_like = dataclasses.replace(mini, name="train", waymo_segments=4, waymo_split="training")
+    assert [p.night for p in ww.plan_segments(0, mini)] == [False, False, True]
+    # The mini scale's day segments are what they were before it had a night one.
+    two = ww.plan_segments(0, dataclasses.replace(mini, waymo_segments=2))
+    assert [p.name for p in two] == [p.name for p in ww.plan_segments(0, mini)[:2]]
+    train_like = dataclasses.replace(mini, name="train", waymo_segments=4, waymo_split="training",
+                                     waymo_night_segments=(3,))
     assert [p.night for p in ww.plan_segments(0, train_like)] == [False, False, False, True]
 
 
@@ -421,13 +430,19 @@ def test_lidar_box_projection_contains_unoccluded_car_masks(tree: dict, front_vi
         mx0, mx1, my0, my1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
         if mx0 == 0 or my0 == 0 or mx1 == width or my1 == height:
             continue  # truncated by the image border
-        corners = transform_points(cam_from_vehicle, W.lidar_box_corners(boxes[t["laser_object_id"]]))
+        row = boxes[t["laser_object_id"]]
+        corners = transform_points(cam_from_vehicle, W.lidar_box_corners(row))
         uv, _ = project_points(corners, K)
         bx0, by0 = uv.min(axis=0)
         bx1, by1 = uv.max(axis=0)
         assert bx0 <= mx0 + 1 and bx1 >= mx1 - 1 and by0 <= my0 + 1 and by1 >= my1 - 1
-        assert abs(bx0 - mx0) <= 3 and abs(bx1 - mx1) <= 3, t["laser_object_id"]
-        # projected_lidar_box is the extent of the same projected corners.
+        # The annotation box is the tight box plus the margin: at most a few pixels more
+        # than the margin's projection (at the box's nearest depth) beyond the mask.
+        near = float(corners[:, 2].min())
+        slack = 3 + K[0, 0] * 2 * ANNOTATION_MARGIN / near
+        assert abs(bx0 - mx0) <= slack and abs(bx1 - mx1) <= slack, t["laser_object_id"]
+        # projected_lidar_box is the extent of the same projected corners, clamped to the image.
+        cx0, cy0, cx1, cy1 = max(bx0, 0.0), max(by0, 0.0), min(bx1, float(width)), min(by1, float(height))
         pr = projected[t["laser_object_id"]]
         np.testing.assert_allclose(
             [
@@ -436,11 +451,27 @@ def test_lidar_box_projection_contains_unoccluded_car_masks(tree: dict, front_vi
                 pr[p + "box.size.x"],
                 pr[p + "box.size.y"],
             ],
-            [(bx0 + bx1) / 2, (by0 + by1) / 2, bx1 - bx0, by1 - by0],
+            [(cx0 + cx1) / 2, (cy0 + cy1) / 2, cx1 - cx0, cy1 - cy0],
             atol=1e-6,
         )
         checked += 1
     assert checked >= 2
+
+
+def test_projected_boxes_are_clamped_to_the_image(tree: dict) -> None:
+    p = "[ProjectedLiDARBoxComponent]."
+    sizes = {int(cam): _camera(tree, int(cam))[2:] for cam in CAMERAS}
+    touching = 0
+    for r in _read(tree, "projected_lidar_box"):
+        width, height = sizes[r["key.camera_name"]]
+        x0 = r[p + "box.center.x"] - r[p + "box.size.x"] / 2
+        x1 = r[p + "box.center.x"] + r[p + "box.size.x"] / 2
+        y0 = r[p + "box.center.y"] - r[p + "box.size.y"] / 2
+        y1 = r[p + "box.center.y"] + r[p + "box.size.y"] / 2
+        eps = 1e-6
+        assert -eps <= x0 < x1 <= width + eps and -eps <= y0 < y1 <= height + eps
+        touching += min(x0, y0) < eps or x1 > width - eps or y1 > height - eps
+    assert touching > 0  # some boxes reach past the border and were clamped
 
 
 def test_camera_boxes_and_associations(tree: dict, front_view: CameraRender) -> None:
@@ -462,6 +493,10 @@ def test_camera_boxes_and_associations(tree: dict, front_view: CameraRender) -> 
         ww.laser_object_id(SEED, tree["plan"].name, a.actor_id): a.actor_id
         for a in ww.segment_scene(tree["plan"]).actors
     }
+    # The real data associates camera and lidar labels for pedestrians only.
+    kinds = {a.actor_id: a.kind for a in ww.segment_scene(tree["plan"]).actors}
+    all_assoc = _read(tree, "camera_to_lidar_box_association")
+    assert all(kinds[by_laser[r["key.laser_object_id"]]] == "pedestrian" for r in all_assoc)
     c = "[CameraBoxComponent]."
     for r in boxes:
         lid = assoc.get(r["key.camera_object_id"])

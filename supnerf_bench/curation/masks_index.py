@@ -12,6 +12,7 @@ from supnerf_bench.curation.views import CurationError, ImageMasks
 from supnerf_bench.masks import (
     MaskRecord,
     MasksFormatError,
+    check_box,
     decode_rle,
     encode_rle,
     read_masks_table,
@@ -35,32 +36,82 @@ def _label_from_pred_instance(label_text: str, class_id: int | None) -> str:
     return _D2_ID_TO_LABEL.get(int(class_id), f"class_{class_id}") if class_id is not None else "unknown"
 
 
-def read_pred_instance(dataroot: Path) -> list[MaskRecord]:
-    """Masks of ``<dataroot>/pred_instance/<CHANNEL>/<base>.json`` + ``<base>_<k>.png`` as canonical records.
+def _pred_instance_files(folder: Path) -> tuple[list[Path], str]:
+    """The per-image JSON files of a ``pred_instance`` folder and its layout's name.
 
-    Image paths become ``samples/<CHANNEL>/<base>.jpg`` (the nuScenes layout).
+    nuScenes keeps one sub-folder per camera channel (``<CHANNEL>/<base>.json``); KITTI
+    keeps the frames' files flat in ``training/pred_instance/``.
     """
-    folder = dataroot / "pred_instance"
+    nested = sorted(folder.glob("*/*.json"))
+    flat = sorted(folder.glob("*.json"))
+    if nested and flat:
+        raise CurationError(str(folder), "masks", "pred_instance folder mixes the nuScenes layout "
+                            "(<CHANNEL>/<image>.json) and the KITTI layout (<frame>.json)")
+    if flat:
+        return flat, "kitti"
+    return nested, "nuscenes"
+
+
+def _image_of(js: Path, layout: str) -> str:
+    """Dataroot-relative image path that a ``pred_instance`` JSON file describes."""
+    if layout == "kitti":
+        return f"training/image_2/{js.stem}.png"
+    return f"samples/{js.parent.name}/{js.stem}.jpg"
+
+
+def read_pred_instance(folder: Path) -> list[MaskRecord]:
+    """Masks of an authors' ``pred_instance`` folder (nuScenes or KITTI layout) as canonical records.
+
+    nuScenes: ``<CHANNEL>/<base>.json`` + ``<CHANNEL>/<base>_<k>.png`` -> image
+    ``samples/<CHANNEL>/<base>.jpg``. KITTI (``<root>/training/pred_instance``):
+    ``<frame>.json`` + ``<frame>_<k>.png`` -> image ``training/image_2/<frame>.png``.
+    The JSON's ``boxes`` become the records' detector boxes; labels are parsed as whole
+    words (see :func:`_label_from_pred_instance`).
+    """
+    files, layout = _pred_instance_files(folder)
     records: list[MaskRecord] = []
-    for js in sorted(folder.glob("*/*.json")):
-        channel, base = js.parent.name, js.stem
+    for js in files:
+        base = js.stem
         try:
             data = json.loads(js.read_text())
         except json.JSONDecodeError as exc:
             raise CurationError(str(js), base, f"malformed JSON: {exc.msg}") from exc
+        if not isinstance(data, dict):
+            raise CurationError(str(js), base, "expected a JSON object with scores, labels and boxes")
         for key in ("scores", "labels"):
             if key not in data:
                 raise CurationError(str(js), base, f"missing key {key!r}")
-        classes = data.get("classes", [None] * len(data["scores"]))
+        n = len(data["scores"])
+        classes = data.get("classes", [None] * n)
+        boxes = data.get("boxes", [None] * n)
+        if len(data["labels"]) != n or len(classes) != n or len(boxes) != n:
+            raise CurationError(str(js), base, "scores, labels, classes and boxes differ in length")
         for k, (score, label) in enumerate(zip(data["scores"], data["labels"])):
             png = js.parent / f"{base}_{k}.png"
             m = cv2.imread(str(png), cv2.IMREAD_GRAYSCALE)
             if m is None:
                 raise CurationError(str(png), f"{base}#{k}", "instance PNG missing or unreadable")
+            try:
+                box = check_box(boxes[k], f"{js} #{k}")
+            except MasksFormatError as exc:
+                raise CurationError(str(js), f"{base}#{k}", str(exc)) from exc
             records.append(MaskRecord(
-                image=f"samples/{channel}/{base}.jpg", label=_label_from_pred_instance(label, classes[k]),
-                score=float(score), height=m.shape[0], width=m.shape[1], rle=encode_rle(m > 127)))
+                image=_image_of(js, layout), label=_label_from_pred_instance(label, classes[k]),
+                score=float(score), height=m.shape[0], width=m.shape[1], rle=encode_rle(m > 127), box=box))
     return records
+
+
+def _find_pred_instance(path: Path) -> Path | None:
+    """The ``pred_instance`` folder meant by ``path``: itself, ``path/pred_instance`` or
+    ``path/training/pred_instance`` (a KITTI root), whichever exists first."""
+    if path.name == "pred_instance" and path.is_dir():
+        return path
+    for candidate in (path / "pred_instance", path / "training" / "pred_instance"):
+        if candidate.is_dir():
+            return candidate
+    if path.name == "pred_instance" and (path.parent / "training" / "pred_instance").is_dir():
+        return path.parent / "training" / "pred_instance"  # the default <root>/pred_instance of a KITTI root
+    return None
 
 
 class MasksIndex:
@@ -74,28 +125,46 @@ class MasksIndex:
 
     @classmethod
     def load(cls, path: str | Path, dataroot: str | Path | None = None) -> MasksIndex:
-        """Detect the format: a ``.jsonl``/``.parquet`` table or a folder in the ``pred_instance`` layout."""
+        """Detect the format: a ``.jsonl``/``.parquet`` table or a folder in a ``pred_instance`` layout.
+
+        A source without a single mask raises: a wrong folder must not curate to 0 rows.
+        """
         path = Path(path)
-        if path.is_dir():
-            root = path.parent if path.name == "pred_instance" else path
-            if not (root / "pred_instance").is_dir():
-                raise CurationError(str(path), "masks", "folder is not in the pred_instance layout "
-                                    "(expected pred_instance/<CHANNEL>/<image>.json)")
-            return cls(read_pred_instance(root), str(path))
-        if path.suffix not in (".jsonl", ".json", ".parquet"):
+        folder = _find_pred_instance(path) if (path.is_dir() or path.suffix == "") else None
+        if folder is not None:
+            index = cls(read_pred_instance(folder), str(folder))
+        elif path.is_dir() or path.suffix == "":
+            raise CurationError(str(path), "masks", "no masks here: expected a masks table (.jsonl/.parquet) "
+                                "or a pred_instance folder (nuScenes: pred_instance/<CHANNEL>/<image>.json; "
+                                "KITTI: training/pred_instance/<frame>.json)")
+        elif path.suffix not in (".jsonl", ".json", ".parquet"):
             raise CurationError(str(path), "masks", "unknown masks format: give a .jsonl or .parquet masks "
                                 "table or a pred_instance folder")
-        try:
-            return cls(read_masks_table(path), str(path))
-        except MasksFormatError as exc:
-            raise CurationError(str(path), "masks", str(exc)) from exc
+        else:
+            try:
+                index = cls(read_masks_table(path), str(path))
+            except MasksFormatError as exc:
+                raise CurationError(str(path), "masks", str(exc)) from exc
+        if not index._by_image:
+            raise CurationError(index.source, "masks", "the masks source holds no mask at all "
+                                "(a pred_instance folder in another layout, or an empty table?)")
+        return index
 
     def images(self) -> set[str]:
         return set(self._by_image)
 
     def check_images(self, known: set[str]) -> list[str]:
-        """Images named by mask rows that the dataset does not have."""
-        return sorted(self.images() - known)
+        """Images named by mask rows that the dataset does not have.
+
+        A source whose images are all unknown to the dataset raises whatever the error mode:
+        it is the wrong source (or the wrong layout), and curating it would silently keep nothing.
+        """
+        mine = self.images()
+        if mine and known and not (mine & known):
+            example = sorted(mine)[0]
+            raise CurationError(self.source, example, f"none of the {len(mine)} masked image(s) is an image "
+                                f"of the dataset (e.g. this one): wrong masks source or layout?")
+        return sorted(mine - known)
 
     def get(self, image: str, hw: tuple[int, int]) -> ImageMasks:
         recs = self._by_image.get(image, [])
@@ -109,4 +178,7 @@ class MasksIndex:
                 masks[k] = decode_rle(r.rle, r.height, r.width, where=where)
             except MasksFormatError as exc:
                 raise CurationError(self.source, f"{image} #{k}", str(exc)) from exc
-        return ImageMasks(labels=[r.label for r in recs], scores=np.array([r.score for r in recs]), masks=masks)
+        boxes = np.array([r.box if r.box is not None else (np.nan,) * 4 for r in recs],
+                         dtype=np.float64).reshape(len(recs), 4)
+        return ImageMasks(labels=[r.label for r in recs], scores=np.array([r.score for r in recs]), masks=masks,
+                          boxes=boxes)

@@ -17,6 +17,18 @@ class Recipe:
 
     Rules are applied in :data:`RULE_ORDER`; an object is counted against the
     first rule it fails, so the per-rule counts add up to the objects removed.
+
+    Where the authors' released preprocess and the paper's text differ, the defaults follow
+    the release (its preprocess produced the published object sets) and the paper's reading
+    is an option:
+
+    * ``roi_measure``: ``mask_pixels`` (release: the target mask's pixel count) or
+      ``box_area`` (paper, "ROI no less than 2500 pixels": the area of the mask's box);
+    * ``roi_strict``: True (release: ``ROI > min_roi_pixels``) or False (paper: ``>=``);
+    * ``mask_box``: ``detector`` (release: the IoU and fill tests use the detector's box of
+      the mask, the mask's extent where the masks source has none) or ``extent`` (paper:
+      the "mask outbox");
+    * ``min_mask_score``: a score cut on every masks source, None for none.
     """
 
     dataset: str
@@ -32,6 +44,9 @@ class Recipe:
     max_truncation: float | None = None
     max_occlusion: int | None = None
     min_roi_pixels: float | None = 2500
+    roi_measure: str = "mask_pixels"
+    roi_strict: bool = True
+    mask_box: str = "detector"
     min_mask_iou: float | None = 0.5
     min_mask_fill: float | None = 0.5
     max_mask_fill: float | None = None
@@ -42,6 +57,13 @@ class Recipe:
     crop_margin: int = 5
     extra: dict = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        if self.roi_measure not in ROI_MEASURES:
+            raise ValueError(f"recipe {self.dataset}: roi_measure must be one of {ROI_MEASURES}, "
+                             f"got {self.roi_measure!r}")
+        if self.mask_box not in MASK_BOXES:
+            raise ValueError(f"recipe {self.dataset}: mask_box must be one of {MASK_BOXES}, got {self.mask_box!r}")
+
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["categories"] = list(self.categories)
@@ -49,6 +71,9 @@ class Recipe:
         d.pop("extra")
         return d
 
+
+ROI_MEASURES = ("mask_pixels", "box_area")
+MASK_BOXES = ("detector", "extent")
 
 RULE_ORDER = (
     "category",
@@ -79,9 +104,13 @@ def load_recipe(path: str | Path) -> Recipe:
         raise ValueError(f"{path}: a recipe needs 'dataset' and 'categories'")
     data["categories"] = tuple(data["categories"])
     data["mask_labels"] = tuple(data.get("mask_labels", ("car",)))
-    return Recipe(**data)
+    try:
+        return Recipe(**data)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from exc
 
 
 def default_recipe(dataset: str) -> Recipe:
-    """The recipe shipped in ``curation/<dataset>.yaml`` (the paper's rules)."""
+    """The recipe shipped in ``curation/<dataset>.yaml`` (the release's rules; the paper's
+    reading is ``curation/<dataset>-paper.yaml``)."""
     return load_recipe(RECIPE_DIR / f"{dataset}.yaml")

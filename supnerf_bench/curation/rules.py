@@ -11,8 +11,11 @@ from supnerf_bench.curation.recipe import RULE_ORDER, Recipe
 class ViewMeasurements:
     """What the rules look at, measured once per object view.
 
-    ``roi_pixels`` is the area of the target mask's box; ``mask_fill`` the mask area
-    over that box's area; ``distance`` metres from the camera to the box centre;
+    ``roi_pixels`` is the ROI measure of the recipe's ``roi_measure``: the target mask's
+    pixel count (``mask_pixels``, the release) or the area of its box (``box_area``, the
+    paper's reading); ``mask_iou`` the IoU of that mask's box (the recipe's ``mask_box``:
+    the detector's box or the mask's extent) with the GT 2D box; ``mask_fill`` the mask's
+    pixels over that box's area; ``distance`` metres from the camera to the box centre;
     ``depth`` its camera z. Fields are ``None`` when they could not be measured
     (no matching mask).
     """
@@ -45,7 +48,10 @@ def _fails(rule: str, m: ViewMeasurements, r: Recipe) -> bool:
     if rule == "mask_matched":
         return not m.mask_matched
     if rule == "roi_pixels":
-        return r.min_roi_pixels is not None and m.roi_pixels < r.min_roi_pixels
+        if r.min_roi_pixels is None:
+            return False
+        # The release keeps ROI > threshold; the paper's "no less than" keeps >=.
+        return m.roi_pixels <= r.min_roi_pixels if r.roi_strict else m.roi_pixels < r.min_roi_pixels
     if rule == "mask_iou":
         return r.min_mask_iou is not None and m.mask_iou < r.min_mask_iou
     if rule == "mask_fill":

@@ -3,7 +3,10 @@
 Row = one object view. Geometry follows :mod:`supnerf_bench.geometry`: ``R_o2c``
 (3x3 row-major) and ``T_o2c`` (box centre, metres) map the object (box) frame,
 x forward / y left / z up, into the OpenCV camera frame of ``K`` (3x3 row-major).
-2D boxes are ``x0, y0, x1, y1`` in full-image pixels. ``crop_box`` is the square
+2D boxes are ``x0, y0, x1, y1`` in full-image pixels; ``box2d_mask`` is the box of the
+target mask that the rules tested (the recipe's ``mask_box``: the detector's box where the
+masks source has one, else the mask's extent), ``mask_area`` the target mask's pixel count,
+``mask_fill`` that count over ``box2d_mask``'s area. ``crop_box`` is the square
 ROI cut from the image (it may reach outside the image; outside pixels are 0 in
 ``rgb_png`` and background in ``occ_png``). ``occ_png`` values: 0 background,
 1 foreground (target mask), 2 unknown (any other instance). ``lidar_uvz`` holds

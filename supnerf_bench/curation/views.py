@@ -51,11 +51,22 @@ class UnitResult:
 
 @dataclass
 class ImageMasks:
-    """Masks predicted for one image: ``labels [M]``, ``scores [M]``, ``masks [M, H, W]`` bool."""
+    """Masks predicted for one image: ``labels [M]``, ``scores [M]``, ``masks [M, H, W]`` bool.
+
+    ``boxes [M, 4]`` are the detector's own boxes ``x1, y1, x2, y2`` where the masks source
+    has them (NaN rows where it does not; None: no boxes at all).
+    """
 
     labels: list[str]
     scores: np.ndarray
     masks: np.ndarray
+    boxes: np.ndarray | None = None
+
+    def detector_box(self, k: int) -> np.ndarray | None:
+        """``[4]`` detector box of mask ``k``, or None where the source gave none."""
+        if self.boxes is None or not np.all(np.isfinite(self.boxes[k])):
+            return None
+        return np.asarray(self.boxes[k], dtype=np.float64)
 
 
 @dataclass
@@ -160,6 +171,21 @@ def encode_png(array: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
+def rule_box(masks: ImageMasks, k: int, recipe: Recipe) -> np.ndarray:
+    """``[4]`` box of mask ``k`` that the box tests (IoU, fill) and the ROI crop use.
+
+    ``recipe.mask_box == "detector"`` (the release): the detector's box of that mask where
+    the masks source has one (``pred_instance`` JSON ``boxes``, the masks table's optional
+    ``box`` column), else the mask's extent. ``"extent"`` (the paper's "mask outbox"): always
+    the mask's extent.
+    """
+    if recipe.mask_box == "detector":
+        det = masks.detector_box(k)
+        if det is not None:
+            return det
+    return mask_box(masks.masks[k])
+
+
 def measure_view(
     view: ObjectView,
     masks: ImageMasks | None,
@@ -172,7 +198,8 @@ def measure_view(
         lidar_cam: ``[N, 3]`` lidar points in this camera's frame (already at z > 0).
 
     Returns the measurements and a dict with ``target`` (mask index or None),
-    ``box2d_gt``, ``box2d_mask``, ``mask_area``, ``lidar_uvz [P, 3]``.
+    ``box2d_gt``, ``box2d_mask`` (the box of :func:`rule_box`), ``mask_area`` (pixels of the
+    target mask), ``lidar_uvz [P, 3]``.
     """
     corners_uv, _ = project_points(box_corners(view.wlh, view.R_o2c, view.T_o2c), view.K)
     box_gt = view.box2d_gt if view.box2d_gt is not None else projected_box_extent(corners_uv)
@@ -187,7 +214,10 @@ def measure_view(
     if masks is not None:
         ui, vi = uv[:, 0].astype(int), uv[:, 1].astype(int)
         for k, (label, score) in enumerate(zip(masks.labels, masks.scores)):
-            if label not in recipe.mask_labels or score < recipe.min_mask_score:
+            # Labels are whole class names (pred_instance text parsed, "carrot" is no car).
+            if label not in recipe.mask_labels:
+                continue
+            if recipe.min_mask_score is not None and score < recipe.min_mask_score:
                 continue
             candidates.append(k)
             count = int(masks.masks[k][vi, ui].sum()) if len(ui) else 0
@@ -198,11 +228,13 @@ def measure_view(
     roi = iou = fill = 0.0
     if target is not None:
         m = masks.masks[target]
-        mb = mask_box(m)
+        mb = rule_box(masks, target, recipe)
         area = int(m.sum())
-        roi = float((mb[2] - mb[0]) * (mb[3] - mb[1]))
+        box_area = float((mb[2] - mb[0]) * (mb[3] - mb[1]))
+        # The release's ROI is the mask's pixel count; the paper's text reads as the box's area.
+        roi = float(area) if recipe.roi_measure == "mask_pixels" else box_area
         iou = box_iou(mb, box_gt)
-        fill = area / roi
+        fill = area / box_area if box_area > 0 else 0.0
         sel = m[uv[:, 1].astype(int), uv[:, 0].astype(int)]
         extra.update(box2d_mask=mb, mask_area=area, mask_score=float(masks.scores[target]),
                      lidar_uvz=np.concatenate([uv[sel], z[sel, None]], axis=1).astype(np.float32))

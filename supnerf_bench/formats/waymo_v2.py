@@ -392,6 +392,24 @@ RANGE_IMAGE_CHANNELS = ("range", "intensity", "elongation", "is_in_nlz")
 NO_RETURN = -1.0
 
 
+def count_points_in_box(points: np.ndarray, centre: np.ndarray | tuple[float, float, float],
+                        size_xyz: tuple[float, float, float], heading: float) -> int:
+    """Number of ``[N, 3]`` vehicle-frame points strictly inside a lidar box.
+
+    The definition of Google's ``compute_num_points_in_box_3d`` (``num_lidar_points_in_box``):
+    a point counts when it is inside on every axis of the box frame; points on a face do
+    not. ``size_xyz`` is the box's ``size.x`` (length), ``size.y`` (width), ``size.z``.
+    """
+    if len(points) == 0:
+        return 0
+    c, s = np.cos(heading), np.sin(heading)
+    d = np.asarray(points, dtype=np.float64) - np.asarray(centre, dtype=np.float64)
+    # Into the box frame: rotate by -heading about z.
+    local = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], axis=1)
+    half = np.asarray(size_xyz, dtype=np.float64) / 2
+    return int(np.all(np.abs(local) < half, axis=1).sum())
+
+
 def azimuth_correction(vehicle_from_lidar: np.ndarray) -> float:
     """Yaw of the lidar in the vehicle frame, ``atan2(R[1, 0], R[0, 0])``, radians."""
     R = np.asarray(vehicle_from_lidar, dtype=np.float64)

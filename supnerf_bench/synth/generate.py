@@ -56,6 +56,9 @@ def generate_world(
 ) -> dict:
     """Write the synthetic nuScenes, KITTI and Waymo trees into ``out/<dataset>``.
 
+    ``pred_instance``: also write the nuScenes and KITTI masks in the authors' layouts
+    (:func:`supnerf_bench.masks.write_pred_instance_layout`).
+
     Each dataset is written into a hidden temporary folder and renamed into place
     when complete, so an interrupted run never leaves a tree that looks whole.
 
@@ -82,10 +85,12 @@ def generate_world(
         t0 = time.perf_counter()
         info = writers[name](tmp, seed, scale_obj, workers=workers, progress=progress)
         info = {k: (str(v).replace(str(tmp), str(final)) if isinstance(v, str) else v) for k, v in info.items()}
-        if pred_instance and name == "nuscenes":
+        if pred_instance and name in ("nuscenes", "kitti"):
             from supnerf_bench.masks import read_masks_table, write_pred_instance_layout
 
-            # The authors' scripts read masks from pred_instance/<CHANNEL>/<image>.json + PNGs.
+            # The authors' scripts read masks in their own layouts: nuScenes
+            # pred_instance/<CHANNEL>/<image>.json, KITTI training/pred_instance/<frame>.json
+            # (+ one PNG per instance). Waymo has no such layout in their release.
             info["pred_instance_images"] = write_pred_instance_layout(read_masks_table(tmp / "masks.jsonl"), tmp)
         info["seconds"] = round(time.perf_counter() - t0, 1)
         info["bytes"] = folder_size(tmp)

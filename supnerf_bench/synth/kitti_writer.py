@@ -236,7 +236,7 @@ def _write_frame(job: _FrameJob) -> dict:
         R, T = rect_from_obj[:3, :3], rect_from_obj[:3, 3]
         if not 0.0 < T[2] <= MAX_DEPTH:
             continue
-        corners = box_corners(actor.wlh, R, T + t2)
+        corners = box_corners(actor.label_wlh, R, T + t2)
         # A corner at or behind the camera plane projects to infinity; pinning it just in
         # front keeps the extent finite and the object duly (heavily) truncated.
         corners[:, 2] = np.maximum(corners[:, 2], 0.1)
@@ -244,7 +244,7 @@ def _write_frame(job: _FrameJob) -> dict:
         truncated = _truncation(projected_box_extent(uv))
         unoccluded = int(render.alone_counts.get(actor.actor_id, visible))
         bbox = _mask_extent(instance == actor.actor_id)
-        dims, loc, rotation_y, _ = pose_to_label_fields(R, T, actor.wlh)
+        dims, loc, rotation_y, _ = pose_to_label_fields(R, T, actor.label_wlh)
         # Alpha from the rounded fields, so that a reader recomputing it agrees with the file.
         alpha = alpha_from_rotation_y(round(rotation_y, 2), round(loc[0], 2), round(loc[2], 2))
         labels.append(
@@ -268,7 +268,7 @@ def _write_frame(job: _FrameJob) -> dict:
                 "K": [_r(v) for v in K.ravel()],
                 "R_o2c": [_r(v) for v in R.ravel()],
                 "T_o2c": [_r(v) for v in T + t2],
-                "wlh": [_r(v) for v in actor.wlh],
+                "wlh": [_r(v) for v in actor.label_wlh],
                 "visible_pixels": int(visible),
                 "unoccluded_pixels": unoccluded,
             }
@@ -296,8 +296,9 @@ def _write_frame(job: _FrameJob) -> dict:
             height=IMAGE_H,
             width=IMAGE_W,
             rle=encode_rle(mask),
+            box=box,
         )
-        for label, score, mask in simulate_instance_masks(
+        for label, score, mask, box in simulate_instance_masks(
             instance, kinds, np.random.default_rng(mask_seq), night=False
         )
     ]

@@ -158,8 +158,8 @@ def _render_sample(job: _SampleJob) -> dict:
         ids, counts = np.unique(r.instance[r.instance >= 0], return_counts=True)
         visible = {int(i): int(c) for i, c in zip(ids, counts) if kinds[int(i)] in LABELLED_KINDS}
         alone = {k: v for k, v in r.alone_counts.items() if v > 0 and kinds[k] in LABELLED_KINDS}
-        for label, score, m in simulate_instance_masks(r.instance, kinds, rng, night=scene.night):
-            masks.append({"image": rel, "label": label, "score": score, "rle": encode_rle(m)})
+        for label, score, m, box in simulate_instance_masks(r.instance, kinds, rng, night=scene.night):
+            masks.append({"image": rel, "label": label, "score": score, "rle": encode_rle(m), "box": box})
         cams[cam.channel] = {"file": rel, "visible": visible, "alone": alone}
     world_from_lidar = world_from_ego @ make_transform(rotation_about_z(LIDAR_YAW), LIDAR_TRANSLATION)
     sweep = cast_lidar(scene, t, world_from_lidar, LIDAR_ELEVATIONS, LIDAR_AZIMUTHS)
@@ -289,7 +289,7 @@ def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, p
                 sd_prev[ch] = sd_token
             for m in res["masks"]:
                 masks.append(MaskRecord(image=m["image"], label=m["label"], score=m["score"],
-                                        height=IMAGE_H, width=IMAGE_W, rle=m["rle"]))
+                                        height=IMAGE_H, width=IMAGE_W, rle=m["rle"], box=m["box"]))
             ego_from_world = invert_transform(world_from_ego)
             vis_total: dict[int, int] = {}
             alone_total: dict[int, int] = {}
@@ -322,7 +322,7 @@ def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, p
                     "visibility_token": visibility_token(vis_total.get(actor.actor_id, 0),
                                                          alone_total.get(actor.actor_id, 0)),
                     "attribute_tokens": [make_token("attribute", attr)],
-                    "translation": world_from_obj[:3, 3].tolist(), "size": actor.wlh.tolist(),
+                    "translation": world_from_obj[:3, 3].tolist(), "size": actor.label_wlh.tolist(),
                     "rotation": matrix_to_quaternion(world_from_obj[:3, :3]).tolist(),
                     "prev": "", "next": "", "num_lidar_pts": n_lidar, "num_radar_pts": 0})
                 for cam in CAMERAS:
@@ -331,12 +331,12 @@ def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, p
                         continue
                     cam_from_obj = invert_transform(world_from_ego @ cam.ego_from_cam()) @ world_from_obj
                     corners_uv, _ = project_points(
-                        box_corners(actor.wlh, cam_from_obj[:3, :3], cam_from_obj[:3, 3]), cam.K())
+                        box_corners(actor.label_wlh, cam_from_obj[:3, :3], cam_from_obj[:3, 3]), cam.K())
                     truth.append({
                         "image": c["file"], "ann_token": ann_token, "instance_token": inst_token,
                         "actor_id": actor.actor_id, "kind": actor.kind, "K": cam.K().ravel().tolist(),
                         "R_o2c": cam_from_obj[:3, :3].ravel().tolist(), "T_o2c": cam_from_obj[:3, 3].tolist(),
-                        "wlh": actor.wlh.tolist(), "visible_pixels": c["visible"][actor.actor_id],
+                        "wlh": actor.label_wlh.tolist(), "visible_pixels": c["visible"][actor.actor_id],
                         "unoccluded_pixels": c["alone"].get(actor.actor_id, 0),
                         "box2d_corners": projected_box_extent(corners_uv).tolist()})
                 det = _simulate_detection(seed, spec.name, k, actor, world_from_obj, world_from_ego, seen)
@@ -379,7 +379,7 @@ def _simulate_detection(seed: int, scene_name: str, k: int, actor, world_from_ob
     if not seen:
         return None
     rng = np.random.default_rng([seed, int(make_token(scene_name)[:8], 16), k, actor.actor_id, 99])
-    noisy = perturb_box(world_from_obj[:3, 3], world_from_obj[:3, :3], actor.wlh, world_from_ego[:3, 3],
+    noisy = perturb_box(world_from_obj[:3, 3], world_from_obj[:3, :3], actor.label_wlh, world_from_ego[:3, 3],
                         np.array([0.0, 0.0, 1.0]), rng)
     if noisy is None:
         return None

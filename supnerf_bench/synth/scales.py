@@ -27,6 +27,8 @@ class SynthScale:
         kitti_val_fraction: share of frames listed in ``ImageSets/val.txt``.
         waymo_segments: Waymo segments (``validation`` folder for ``mini``, ``training`` for ``train``).
         waymo_frames_per_segment: frames per segment.
+        waymo_night_segments: indices of the segments at night (``time_of_day`` "Night"), so
+            that the Waymo daytime rule has something to remove at every scale.
     """
 
     name: str
@@ -38,6 +40,7 @@ class SynthScale:
     waymo_segments: int
     waymo_frames_per_segment: int
     waymo_split: str
+    waymo_night_segments: tuple[int, ...] = ()
 
 
 # Real scene names chosen for their split: 0103 and 0916 are val and mini_val,
@@ -71,9 +74,12 @@ def get_scale(name: str) -> SynthScale:
             nuscenes_samples_per_scene=8,
             kitti_frames=100,
             kitti_val_fraction=0.5,
-            waymo_segments=2,
+            # Two day segments and a third at night: the day segments are the same as when
+            # the mini scale had only those two.
+            waymo_segments=3,
             waymo_frames_per_segment=3,
             waymo_split="validation",
+            waymo_night_segments=(2,),
         )
     if name == "train":
         return SynthScale(
@@ -86,6 +92,7 @@ def get_scale(name: str) -> SynthScale:
             waymo_segments=4,
             waymo_frames_per_segment=6,
             waymo_split="training",
+            waymo_night_segments=(3,),
         )
     raise ValueError(f"unknown scale {name!r}: choose 'mini' or 'train'")
 

@@ -19,9 +19,16 @@ output is byte-identical across runs and worker counts.
 
 Lidar boxes are written for labelled actors (car, truck, pedestrian) with at least
 one return of the TOP lidar, as Waymo labels only objects the lidar sees;
-``synth_truth`` lists every visible labelled actor, boxed or not.
-``num_lidar_points_in_box`` counts the returns that hit the actor itself (the ray
-caster knows), which is the count of points in its tight box less ground returns.
+``synth_truth`` lists every visible labelled actor, boxed or not. A box is the actor's
+annotation box (its tight box plus :data:`~supnerf_bench.synth.world.ANNOTATION_MARGIN`
+per side), so no return lies on a face. ``num_lidar_points_in_box`` follows Google's
+``compute_num_points_in_box_3d``: the return-1 points of the written range image, decoded
+as a reader decodes them, strictly inside the box (ground returns under the actor count,
+as they do in the real data).
+
+As the official format documents: ``projected_lidar_box`` is the projected box's extent
+clamped to the image (boxes partly outside are clamped), and
+``camera_to_lidar_box_association`` exists for pedestrians only.
 """
 
 from __future__ import annotations
@@ -45,9 +52,11 @@ from supnerf_bench.formats.waymo_v2 import (
     LaserName,
     RollingShutterDirection,
     component_path,
+    count_points_in_box,
     encode_range_image,
     range_image_angles,
     range_image_columns,
+    range_image_to_points,
     table_from_rows,
     transform_to_list,
     waymo_camera_extrinsic,
@@ -166,8 +175,8 @@ class SegmentPlan:
 
 
 def _is_night(scale: SynthScale, index: int) -> bool:
-    # One night segment (the last) in the train scale; the mini scale is all day.
-    return scale.name == "train" and index == scale.waymo_segments - 1
+    # The scale names its night segments (each scale has one), so the daytime rule is exercised.
+    return index in scale.waymo_night_segments
 
 
 def _camera_calibs(seed: int, index: int, cameras: Sequence[int]) -> tuple[CameraCalib, ...]:
@@ -296,7 +305,7 @@ def _labelled_boxes(scene: Scene, t: float) -> list[_VehicleBox]:
                 kind=a.kind,
                 centre=pose[:3, 3].copy(),
                 heading=_yaw(pose[:3, :3]),
-                wlh=a.wlh.copy(),
+                wlh=a.label_wlh,
                 speed=vehicle_from_world[:3, :3] @ a.velocity(),
             )
         )
@@ -367,14 +376,17 @@ def _lidar_job(plan: SegmentPlan, frame: int) -> dict:
     ri, actor = lidar_sweep_range_image(plan, frame)
     valid = ri[..., 0] > 0
     ids, counts = np.unique(actor[valid], return_counts=True)
-    n_points = dict(zip(ids.tolist(), counts.tolist()))
+    on_actor = dict(zip(ids.tolist(), counts.tolist()))
+    # The points a reader gets from the written (float32) range image: the count must agree
+    # with what Google's tools compute from the files, not with the ray caster's float64 hits.
+    points = range_image_to_points(ri, plan.vehicle_from_lidar, plan.inclinations)
     scene = segment_scene(plan)
     p = "[LiDARBoxComponent]."
     boxes = []
     for b in _labelled_boxes(scene, plan.times[frame]):
-        n = int(n_points.get(b.actor_id, 0))
-        if n == 0:
-            continue
+        if on_actor.get(b.actor_id, 0) == 0:
+            continue  # the lidar does not see the actor: Waymo labels no box
+        n = count_points_in_box(points, b.centre, (float(b.wlh[1]), float(b.wlh[0]), float(b.wlh[2])), b.heading)
         level = DifficultyLevel.LEVEL_2 if n <= 5 else DifficultyLevel.LEVEL_1
         boxes.append(
             {
@@ -474,8 +486,8 @@ def _camera_job(plan: SegmentPlan, frame: int, camera: int) -> dict:
 
     rng = np.random.default_rng([plan.seed, plan.index, frame, int(camera), 1])
     masks = [
-        MaskRecord(key, label, score, cal.height, cal.width, encode_rle(m))
-        for label, score, m in simulate_instance_masks(view.instance, kinds, rng, plan.night)
+        MaskRecord(key, label, score, cal.height, cal.width, encode_rle(m), box)
+        for label, score, m, box in simulate_instance_masks(view.instance, kinds, rng, plan.night)
     ]
 
     truth, camera_boxes, assoc_candidates, projected = [], [], [], []
@@ -497,7 +509,7 @@ def _camera_job(plan: SegmentPlan, frame: int, camera: int) -> dict:
                     "K": [float(x) for x in cal.K.ravel()],
                     "R_o2c": [float(x) for x in pose[:3, :3].ravel()],
                     "T_o2c": [float(x) for x in pose[:3, 3]],
-                    "wlh": [float(x) for x in a.wlh],
+                    "wlh": [float(x) for x in a.label_wlh],
                     "visible_pixels": n_vis,
                     "unoccluded_pixels": int(max(view.alone_counts.get(a.actor_id, 0), n_vis)),
                 }
@@ -521,15 +533,16 @@ def _camera_job(plan: SegmentPlan, frame: int, camera: int) -> dict:
                     b2 + "difficulty_level.tracking": int(level),
                 }
             )
-            assoc_candidates.append(
-                {
-                    "key.segment_context_name": plan.name,
-                    "key.frame_timestamp_micros": ts,
-                    "key.camera_name": int(camera),
-                    "key.camera_object_id": cid,
-                    "key.laser_object_id": lid,
-                }
-            )
+            if a.kind == "pedestrian":  # the real data associates pedestrians only
+                assoc_candidates.append(
+                    {
+                        "key.segment_context_name": plan.name,
+                        "key.frame_timestamp_micros": ts,
+                        "key.camera_name": int(camera),
+                        "key.camera_object_id": cid,
+                        "key.laser_object_id": lid,
+                    }
+                )
     for b in _labelled_boxes(scene, t):
         pts = transform_points(cam_from_vehicle, b.corners())
         if (pts[:, 2] <= 0.1).any():
@@ -539,6 +552,9 @@ def _camera_job(plan: SegmentPlan, frame: int, camera: int) -> dict:
         x1, y1 = uv.max(axis=0)
         if x1 <= 0 or y1 <= 0 or x0 >= cal.width or y0 >= cal.height:
             continue
+        # The official projected boxes are clamped to the image.
+        x0, y0 = max(float(x0), 0.0), max(float(y0), 0.0)
+        x1, y1 = min(float(x1), float(cal.width)), min(float(y1), float(cal.height))
         projected.append(
             {
                 "key.segment_context_name": plan.name,

@@ -28,13 +28,21 @@ PARKING_L = 5.1  # centre of the parking strip
 ROAD_HALF_WIDTH = 6.5
 SIDEWALK_OUTER = 9.0
 LABELLED_KINDS = ("car", "truck", "pedestrian")
+# Annotation boxes are the actor's tight box grown by this much on every side (metres), as
+# real annotators leave a little slack. Without it the actor's surfaces lie exactly on the
+# box faces, so whether a lidar return on them counts as "in the box" is decided by float
+# rounding (float32 files against float64 readers). 4 cm keeps every return on the actor
+# centimetres inside the box even after KITTI rounds its label fields to 0.01 (a 0.005 rad
+# yaw error moves a car's corner by about 1.2 cm).
+ANNOTATION_MARGIN = 0.04
 
 
 @dataclass
 class Actor:
     """Something in the scene, moving at constant velocity along its heading.
 
-    ``start_xy`` and ``yaw`` are world-frame; ``wlh`` is its tight box.
+    ``start_xy`` and ``yaw`` are world-frame; ``wlh`` is its tight box (the geometry);
+    :attr:`label_wlh` the annotation box around it, with the same centre.
     """
 
     actor_id: int
@@ -49,6 +57,15 @@ class Actor:
         heading = np.array([np.cos(self.yaw), np.sin(self.yaw)])
         xy = self.start_xy + self.speed * t * heading
         return make_transform(rotation_about_z(self.yaw), [xy[0], xy[1], self.wlh[2] / 2.0])
+
+    @property
+    def label_wlh(self) -> np.ndarray:
+        """``[3]`` size of the annotation box: the tight box plus :data:`ANNOTATION_MARGIN` per side.
+
+        The box keeps the centre of :meth:`world_from_object`, so its bottom face lies the
+        margin below the ground and ground returns are inside it by that much, never on it.
+        """
+        return self.wlh + 2.0 * ANNOTATION_MARGIN
 
     def velocity(self) -> np.ndarray:
         return self.speed * np.array([np.cos(self.yaw), np.sin(self.yaw), 0.0])
