@@ -67,6 +67,8 @@ class MaskRecord:
     width: int
     rle: str
     box: tuple[float, float, float, float] | None = None
+    # Where the record came from, for messages: "line N" of a JSONL table, "row N" of a Parquet one.
+    source_record: str | None = None
 
 
 def check_box(box: object, where: str) -> tuple[float, float, float, float] | None:
@@ -98,17 +100,18 @@ def encode_rle(mask: np.ndarray) -> str:
 def decode_rle(rle: str, height: int, width: int, where: str = "<masks>") -> np.ndarray:
     """``[H, W]`` bool mask of an RLE; an RLE that does not cover ``height x width`` raises.
 
-    ``where`` names the file and record for the error message.
+    ``where`` names the file and record for the error message ("" leaves it to the caller).
     """
+    prefix = f"{where}: " if where else ""
     try:
         m = mask_utils.decode({"size": [int(height), int(width)], "counts": rle.encode("ascii")})
     except Exception as exc:  # pycocotools raises bare errors on malformed strings
-        raise MasksFormatError(f"{where}: RLE does not decode at size {height}x{width}: {exc}") from exc
+        raise MasksFormatError(f"{prefix}RLE does not decode at size {height}x{width}: {exc}") from exc
     # pycocotools does not check that the run lengths add up to the image size.
     total = _rle_length(rle)
     if total != int(height) * int(width):
         raise MasksFormatError(
-            f"{where}: RLE covers {total} pixels but the image is {height}x{width} = {height * width}"
+            f"{prefix}RLE covers {total} pixels but the image is {height}x{width} = {height * width}"
         )
     return m.astype(bool)
 
@@ -177,7 +180,9 @@ def read_masks_table(path: str | Path) -> list[MaskRecord]:
             raise MasksFormatError(f"{path}: masks table lacks columns {missing}")
         names = [n for n in MASKS_SCHEMA.names if n in table.column_names]
         rows = table.select(names).to_pylist()
+        records = [f"row {i}" for i in range(1, len(rows) + 1)]
     else:
+        records = []
         with open(path) as fh:
             for lineno, line in enumerate(fh, start=1):
                 if not line.strip():
@@ -186,11 +191,12 @@ def read_masks_table(path: str | Path) -> list[MaskRecord]:
                     rows.append(json.loads(line))
                 except json.JSONDecodeError as exc:
                     raise MasksFormatError(f"{path}:{lineno}: malformed JSON: {exc.msg}") from exc
+                records.append(f"line {lineno}")
     out = []
-    for i, row in enumerate(rows, start=1):
+    for i, (row, record) in enumerate(zip(rows, records), start=1):
         missing = [n for n in REQUIRED_COLUMNS if n not in row]
         if missing:
-            raise MasksFormatError(f"{path}: record {i} lacks {missing}")
+            raise MasksFormatError(f"{path}: {record} lacks {missing}")
         out.append(
             MaskRecord(
                 image=str(row["image"]),
@@ -199,7 +205,8 @@ def read_masks_table(path: str | Path) -> list[MaskRecord]:
                 height=int(row["height"]),
                 width=int(row["width"]),
                 rle=str(row["rle"]),
-                box=check_box(row.get("box"), f"{path}: record {i}"),
+                box=check_box(row.get("box"), f"{path}: {record}"),
+                source_record=record,
             )
         )
     return out

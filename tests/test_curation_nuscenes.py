@@ -170,7 +170,7 @@ def test_malformed_json_table(tmp_path, nuscenes_root):
     root = _broken_copy(nuscenes_root, tmp_path)
     version = next(p for p in root.glob("v1.0-*"))
     (version / "sample.json").write_text('[{"token": "x",')
-    with pytest.raises(CurationError, match="malformed JSON"):
+    with pytest.raises(CurationError, match=r"sample\.json \[line 1 column \d+\]: malformed JSON"):
         _curate(root, tmp_path / "o")
 
 

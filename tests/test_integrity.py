@@ -293,3 +293,99 @@ def test_cli_without_debug_prints_no_traceback_for_os_errors(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "supnerf_bench.cli", "inspect", str(tmp_path / "nope")],
                           capture_output=True, text=True)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr and "nope" in proc.stderr
+
+
+# 3. Paths named by a dataset table stay inside the dataroot.
+
+
+def _copy_root(nuscenes_root: Path, tmp_path: Path) -> Path:
+    root = tmp_path / "root"
+    shutil.copytree(nuscenes_root, root)
+    return root
+
+
+def _curate_copy(root: Path, out: Path, **kw) -> dict:
+    return curate("nuscenes", dataroot=root, split="all", out=out, workers=1, progress=False, log=_quiet, **kw)
+
+
+def test_a_filename_outside_the_dataroot_is_a_bad_record(nuscenes_table, nuscenes_root, tmp_path):
+    root = _copy_root(nuscenes_root, tmp_path)
+    image = read_object_table(nuscenes_table, ["image_path"]).column("image_path").to_pylist()[0]
+    # A real image outside the dataroot, named by ../: its pixels must not reach the table.
+    outside = tmp_path / "x.jpg"
+    shutil.copy(root / image, outside)
+    version = next(root.glob("v1.0-*"))
+    sd = json.loads((version / "sample_data.json").read_text())
+    rec = next(r for r in sd if r["filename"] == image)
+    rec["filename"] = "../x.jpg"
+    (version / "sample_data.json").write_text(json.dumps(sd))
+    # The masks table names the image by its old path: rename it there too, so only the path differs.
+    masks = (root / "masks.jsonl").read_text().replace(f'"{image}"', '"../x.jpg"')
+    (root / "masks.jsonl").write_text(masks)
+    with pytest.raises(CurationError, match=rf"sample_data\.json \[{rec['token']}\]: path '\.\./x\.jpg' points "
+                                            "outside the dataroot"):
+        _curate_copy(root, tmp_path / "o1")
+    m = _curate_copy(root, tmp_path / "o2", on_error="skip")
+    assert m["counts"]["skipped_records"] == 1 and m["counts"]["skipped_views"] >= 1
+    assert "../x.jpg" not in read_object_table(tmp_path / "o2", ["image_path"]).column("image_path").to_pylist()
+
+
+def test_path_inside_by_hand(tmp_path):
+    from supnerf_bench.fileio import OutsideDatarootError, path_inside
+
+    assert path_inside(tmp_path, "samples/CAM_FRONT/a.jpg") == tmp_path / "samples" / "CAM_FRONT" / "a.jpg"
+    assert path_inside(tmp_path, "samples/../samples/a.jpg") == tmp_path / "samples" / "a.jpg"
+    for bad in ("../x.jpg", "/etc/passwd", "samples/../../x.jpg", "..", "a\0b"):
+        with pytest.raises(OutsideDatarootError):
+            path_inside(tmp_path, bad)
+
+
+# 7. Messages and counts.
+
+
+def test_a_missing_sweep_is_listed_once_and_its_views_counted(nuscenes_root, tmp_path):
+    root = _copy_root(nuscenes_root, tmp_path)
+    pcd = sorted((root / "samples" / "LIDAR_TOP").glob("*.pcd.bin"))[0]
+    pcd.unlink()
+    m = _curate_copy(root, tmp_path / "o", on_error="skip")
+    hits = [s for s in m["skipped"] if pcd.name in s]
+    assert len(hits) == 1 and m["counts"]["skipped_records"] == len(m["skipped"])
+    # Every camera of that sample lost its views: more views than the one record.
+    assert m["counts"]["skipped_views"] > 1
+
+
+def test_a_bad_rle_names_the_file_and_line_once(nuscenes_root, tmp_path):
+    root = _copy_root(nuscenes_root, tmp_path)
+    lines = (root / "masks.jsonl").read_text().splitlines()
+    rec = json.loads(lines[2])
+    rec["rle"] = rec["rle"][: len(rec["rle"]) // 2]
+    bad = root / "bad_rle.jsonl"
+    bad.write_text("\n".join(lines[:2] + [json.dumps(rec)] + lines[3:]) + "\n")
+    with pytest.raises(CurationError) as err:
+        _curate_copy(root, tmp_path / "o", masks=bad)
+    text = str(err.value)
+    assert text.count("bad_rle.jsonl") == 1 and f"[line 3: {rec['image']}]" in text and "RLE" in text
+
+
+def test_an_empty_split_is_an_error(nuscenes_root, tmp_path, capsys):
+    root = _copy_root(nuscenes_root, tmp_path)
+    scene_json = next(root.glob("v1.0-*/scene.json"))
+    scenes = json.loads(scene_json.read_text())
+    for i, sc in enumerate(scenes):
+        sc["name"] = f"scene-in-no-split-{i}"  # names the devkit's split lists do not have
+    scene_json.write_text(json.dumps(scenes))
+    code = cli_main(["curate", "nuscenes", "--dataroot", str(root), "--split", "val", "--out",
+                     str(tmp_path / "o"), "--quiet", "--workers", "1"])
+    assert code == 2 and "has no scenes" in _one_line(capsys.readouterr().err)
+    assert not (tmp_path / "o").exists()
+
+
+def test_same_seed_worlds_write_identical_manifests(tmp_path, tiny_scale, monkeypatch):
+    import supnerf_bench.synth.generate as generate
+
+    monkeypatch.setattr(generate, "get_scale", lambda name: tiny_scale)
+    for name in ("a", "b"):
+        generate.generate_world(tmp_path / name, seed=2, scale="mini", workers=1, datasets=("kitti",),
+                                progress=False, log=_quiet)
+    a, b = ((tmp_path / n / "synth_manifest.json").read_bytes() for n in ("a", "b"))
+    assert a == b and b"seconds" not in a

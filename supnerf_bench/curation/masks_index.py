@@ -170,14 +170,14 @@ class MasksIndex:
         recs = self._by_image.get(image, [])
         masks = np.zeros((len(recs),) + tuple(hw), dtype=bool)
         for k, r in enumerate(recs):
-            where = f"{self.source} [{image} #{k}]"
+            record = f"{r.source_record}: {image}" if r.source_record else f"{image} #{k}"
             if (r.height, r.width) != tuple(hw):
-                raise CurationError(self.source, f"{image} #{k}",
+                raise CurationError(self.source, record,
                                     f"mask size {r.height}x{r.width} differs from the image's {hw[0]}x{hw[1]}")
             try:
-                masks[k] = decode_rle(r.rle, r.height, r.width, where=where)
+                masks[k] = decode_rle(r.rle, r.height, r.width, where="")
             except MasksFormatError as exc:
-                raise CurationError(self.source, f"{image} #{k}", str(exc)) from exc
+                raise CurationError(self.source, record, str(exc)) from None
         boxes = np.array([r.box if r.box is not None else (np.nan,) * 4 for r in recs],
                          dtype=np.float64).reshape(len(recs), 4)
         return ImageMasks(labels=[r.label for r in recs], scores=np.array([r.score for r in recs]), masks=masks,

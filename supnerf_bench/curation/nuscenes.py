@@ -17,6 +17,7 @@ from supnerf_bench.curation.views import (
     load_image_rgb,
     select_view,
 )
+from supnerf_bench.fileio import OutsideDatarootError, path_inside
 from supnerf_bench.geometry import (
     invert_transform,
     make_transform,
@@ -75,8 +76,21 @@ def open_nuscenes(dataroot: str, version: str):
         try:
             _NUSC_CACHE[key] = NuScenes(version=version, dataroot=dataroot, verbose=False)
         except ValueError as exc:  # json.JSONDecodeError is a ValueError
-            raise CurationError(str(table_root), "tables", f"malformed JSON table: {exc}") from exc
+            raise _malformed_table(table_root) or CurationError(
+                str(table_root), "tables", f"malformed JSON table: {exc}") from None
     return _NUSC_CACHE[key]
+
+
+def _malformed_table(table_root: Path) -> CurationError | None:
+    """Which table of a version folder is not valid JSON, and where (parsed only after a failure)."""
+    import json
+
+    for table in sorted(table_root.glob("*.json")):
+        try:
+            json.loads(table.read_text())
+        except json.JSONDecodeError as exc:
+            return CurationError(str(table), f"line {exc.lineno} column {exc.colno}", f"malformed JSON table: {exc.msg}")
+    return None
 
 
 def scene_units(source: NuScenesSource) -> list[str]:
@@ -91,6 +105,14 @@ def scene_units(source: NuScenesSource) -> list[str]:
         raise ValueError(f"unknown nuScenes split {source.split!r}: choose from {SPLITS}")
     wanted = set(create_splits_scenes(verbose=False)[source.split])
     return [n for n in names if n in wanted]
+
+
+def data_path(root: Path, version: str, sd: dict) -> Path:
+    """The file of a sample_data record; a filename that leaves the dataroot is a bad record."""
+    try:
+        return path_inside(root, sd["filename"])
+    except OutsideDatarootError as exc:
+        raise CurationError(str(root / version / "sample_data.json"), sd["token"], str(exc)) from None
 
 
 def curate_scene(source: NuScenesSource, scene_name: str, on_error: str = "error") -> dict:
@@ -112,7 +134,12 @@ def curate_scene(source: NuScenesSource, scene_name: str, on_error: str = "error
         sample = nusc.get("sample", token)
         token = sample["next"]
         lidar_sd = nusc.get("sample_data", sample["data"]["LIDAR_TOP"])
-        lidar_path = root / lidar_sd["filename"]
+        try:
+            lidar_path = data_path(root, source.version, lidar_sd)
+        except CurationError as exc:
+            exc.views = len(sample["anns"])
+            result.skip(exc, on_error)
+            continue
         world_from_lidar = _pose(nusc.get("ego_pose", lidar_sd["ego_pose_token"])) @ _pose(
             nusc.get("calibrated_sensor", lidar_sd["calibrated_sensor_token"]))
         lidar_world = None
@@ -131,6 +158,8 @@ def curate_scene(source: NuScenesSource, scene_name: str, on_error: str = "error
                 rows_cam, removed_cam, n_views, lidar_world = _curate_camera(
                     nusc, source, sample, sd, good_anns, daytime, lidar_path, world_from_lidar, lidar_world)
             except CurationError as exc:
+                # One unreadable lidar sweep fails every camera of the sample: listed once, and
+                # each camera's views are counted.
                 result.skip(exc, on_error)
                 continue
             result.add(rows_cam, removed_cam, n_views)
@@ -140,16 +169,29 @@ def curate_scene(source: NuScenesSource, scene_name: str, on_error: str = "error
 def _curate_camera(nusc, source: NuScenesSource, sample: dict, sd: dict, anns: list[str], daytime: bool,
                    lidar_path: Path,
                    world_from_lidar: np.ndarray, lidar_world: np.ndarray | None):
-    from nuscenes.utils.geometry_utils import BoxVisibility, box_in_image
+    from nuscenes.utils.geometry_utils import BoxVisibility
 
-    recipe = source.recipe
-    root = Path(source.dataroot)
     cs = nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
     K = np.array(cs["camera_intrinsic"], dtype=np.float64)
     world_from_cam = _pose(nusc.get("ego_pose", sd["ego_pose_token"])) @ _pose(cs)
     cam_from_world = invert_transform(world_from_cam)
     hw = (int(sd["height"]), int(sd["width"]))
     _, boxes, _ = nusc.get_sample_data(sd["token"], box_vis_level=BoxVisibility.ANY, selected_anntokens=anns)
+    try:
+        return _curate_boxes(nusc, source, sample, sd, boxes, daytime, lidar_path, world_from_lidar, lidar_world,
+                             K, world_from_cam, cam_from_world, hw)
+    except CurationError as exc:
+        exc.views = len(boxes)
+        raise
+
+
+def _curate_boxes(nusc, source: NuScenesSource, sample: dict, sd: dict, boxes: list, daytime: bool,
+                  lidar_path: Path, world_from_lidar: np.ndarray, lidar_world: np.ndarray | None, K: np.ndarray,
+                  world_from_cam: np.ndarray, cam_from_world: np.ndarray, hw: tuple[int, int]):
+    from nuscenes.utils.geometry_utils import BoxVisibility, box_in_image
+
+    recipe = source.recipe
+    root = Path(source.dataroot)
     removed: dict[str, int] = {}
     out_rows: list[dict] = []
     image = masks = lidar_cam = None
@@ -184,7 +226,7 @@ def _curate_camera(nusc, source: NuScenesSource, sample: dict, sd: dict, anns: l
             removed[failed] = removed.get(failed, 0) + 1
             continue
         if image is None:
-            image = load_image_rgb(root / sd["filename"], sd["token"])
+            image = load_image_rgb(data_path(root, source.version, sd), sd["token"])
             if image.shape[:2] != hw:
                 raise CurationError(str(root / sd["filename"]), sd["token"],
                                     f"image is {image.shape[1]}x{image.shape[0]}, sample_data says {hw[1]}x{hw[0]}")

@@ -66,7 +66,7 @@ def _run_job(args: tuple[Callable[[str], dict], str, str, str, str]) -> dict:
     tmp = out / SHARD_DIR / f".{shard}.tmp"
     pq.write_table(table, tmp, compression="zstd")
     stats = {"unit": unit, "rows": len(rows), "views": result["views"], "removed": result["removed"],
-             "skipped": result["skipped"], "object_ids": [r["object_id"] for r in rows],
+             "skipped": result["skipped"], "skipped_views": result.get("skipped_views", 0), "object_ids": [r["object_id"] for r in rows],
              "inputs_sha256": fingerprint, "sha256": sha256_file(tmp), "bytes": tmp.stat().st_size}
     atomic_write_text(out / STATS_DIR / f"{shard}.json", json.dumps(stats, sort_keys=True))
     # The shard's final name appears last: its presence means the shard is complete.

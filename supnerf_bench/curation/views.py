@@ -19,9 +19,11 @@ OCC_BACKGROUND, OCC_FOREGROUND, OCC_UNKNOWN = 0, 1, 2
 class CurationError(RuntimeError):
     """Bad input; the message names the file and the record."""
 
-    def __init__(self, path: str, record: str, message: str) -> None:
+    def __init__(self, path: str, record: str, message: str, views: int = 0) -> None:
         super().__init__(f"{path} [{record}]: {message}")
         self.path, self.record = path, record
+        # Object views lost with this record (e.g. every annotation seen in an unreadable image).
+        self.views = views
 
 
 @dataclass
@@ -32,6 +34,7 @@ class UnitResult:
     removed: dict[str, int] = field(default_factory=dict)
     skipped: list[str] = field(default_factory=list)
     views: int = 0
+    skipped_views: int = 0
 
     def add(self, rows: list[dict], removed: dict[str, int], views: int) -> None:
         self.rows.extend(rows)
@@ -40,13 +43,20 @@ class UnitResult:
             self.removed[rule] = self.removed.get(rule, 0) + n
 
     def skip(self, exc: CurationError, on_error: str) -> None:
-        """Record a bad record under ``--on-error skip``; re-raise it otherwise."""
+        """Record a bad record under ``--on-error skip``; re-raise it otherwise.
+
+        A record is listed once however many cameras or views read it; the views it costs are
+        counted in ``skipped_views``.
+        """
         if on_error != "skip":
             raise exc
-        self.skipped.append(str(exc))
+        if str(exc) not in self.skipped:
+            self.skipped.append(str(exc))
+        self.skipped_views += exc.views
 
     def to_dict(self) -> dict:
-        return {"rows": self.rows, "removed": self.removed, "skipped": self.skipped, "views": self.views}
+        return {"rows": self.rows, "removed": self.removed, "skipped": self.skipped, "views": self.views,
+                "skipped_views": self.skipped_views}
 
 
 @dataclass

@@ -84,7 +84,9 @@ def generate_world(
         tmp.mkdir(parents=True)
         t0 = time.perf_counter()
         info = writers[name](tmp, seed, scale_obj, workers=workers, progress=progress)
-        info = {k: (str(v).replace(str(tmp), str(final)) if isinstance(v, str) else v) for k, v in info.items()}
+        # Paths relative to the world folder and no timings: two same-seed worlds write the same manifest.
+        info = {k: (str(v).replace(str(tmp), name) if isinstance(v, str) else v) for k, v in info.items()
+                if k != "seconds"}
         if pred_instance and name in ("nuscenes", "kitti"):
             from supnerf_bench.masks import read_masks_table, write_pred_instance_layout
 
@@ -92,19 +94,19 @@ def generate_world(
             # pred_instance/<CHANNEL>/<image>.json, KITTI training/pred_instance/<frame>.json
             # (+ one PNG per instance). Waymo has no such layout in their release.
             info["pred_instance_images"] = write_pred_instance_layout(read_masks_table(tmp / "masks.jsonl"), tmp)
-        info["seconds"] = round(time.perf_counter() - t0, 1)
+        seconds = time.perf_counter() - t0  # logged, not stored: same-seed worlds write identical manifests
         info["bytes"] = folder_size(tmp)
         if final.exists():
             shutil.rmtree(final)
         os.replace(tmp, final)
         summary["datasets"][name] = info
-        log(f"{name}: {_describe(info)} -> {final}")
+        log(f"{name}: {_describe(info, seconds)} -> {final}")
     atomic_write_text(out / "synth_manifest.json", json.dumps(summary, indent=2, sort_keys=True))
     return summary
 
 
-def _describe(info: dict) -> str:
+def _describe(info: dict, seconds: float) -> str:
     keys = [k for k in ("scenes", "segments", "samples", "frames", "images", "annotations", "masks") if k in info]
     parts = [f"{info[k]} {k}" for k in keys]
-    parts.append(f"{info['bytes'] / 1e6:.1f} MB in {info['seconds']:.1f} s")
+    parts.append(f"{info['bytes'] / 1e6:.1f} MB in {seconds:.1f} s")
     return ", ".join(parts)
