@@ -176,7 +176,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None, help="processes (default: CPU count)")
     p.add_argument("--datasets", default="nuscenes,kitti,waymo", help="comma-separated subset to write")
     p.add_argument("--pred-instance", action="store_true",
-                   help="also write nuScenes masks in the authors' pred_instance/ layout")
+                   help="also write the nuScenes and KITTI masks in the authors' pred_instance layouts")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_synth)
 

@@ -211,13 +211,16 @@ def test_batched_optimisation_matches_one_object_at_a_time(nuscenes_table, tiny_
     def run(indices):
         batch = table.batch(indices)
         R0, T0 = random_initial_poses(batch, [table.rows[i]["object_id"] for i in indices], 0)
-        return optimise(model, table, batch, feed_forward(model, batch, R0, T0), 4, (), lambda k, s: None)
+        # Two Adam steps: far enough to use every gradient, short of where Adam turns last-bit
+        # differences of a near-zero gradient component into lr-sized steps (measured: <= 5e-7 after
+        # 2 steps, one shape component 6.6e-4 apart after 4 on this world).
+        return optimise(model, table, batch, feed_forward(model, batch, R0, T0), 2, (), lambda k, s: None)
 
     together = run(rows)
     for b, i in enumerate(rows):
         alone = run([i])
         for name in ("shape", "texture", "R", "T"):
-            assert torch.allclose(getattr(together, name)[b], getattr(alone, name)[0], atol=1e-4), (name, i)
+            assert torch.allclose(getattr(together, name)[b], getattr(alone, name)[0], atol=1e-5), (name, i)
 
 
 def test_packed_sampling_gives_the_sphere_protocol_metrics(nuscenes_table, tiny_checkpoint, tmp_path):
@@ -226,7 +229,9 @@ def test_packed_sampling_gives_the_sphere_protocol_metrics(nuscenes_table, tiny_
     a, b = _table(tmp_path / "sphere"), _table(tmp_path / "packed")
     assert list(a.object_id) == list(b.object_id)
     for col in ("psnr", "rot_error_deg", "trans_error_m", "depth_error_sum"):
-        assert (a[col] - b[col]).abs().max() < 1e-3, col
+        # Relative as well: a DE sum over thousands of lidar points is ~5e3, where float32 rounding
+        # alone is ~1e-3.
+        assert ((a[col] - b[col]).abs() <= 1e-3 + 1e-6 * a[col].abs()).all(), col
     run = __import__("json").loads((tmp_path / "packed" / "run.json").read_text())
     assert run["sampling"] == "packed" and run["engine"] == "local"
 
