@@ -14,20 +14,34 @@ $(STAMP): setup.cfg pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[dev,ray]'
 	touch $(STAMP)
 
+# The demo: the nuScenes part of the synthetic world only (the one it curates), then the three methods
+# on the fast path, which is exact up to floating-point order for the demo checkpoints (they were trained
+# with the box support; docs/speed-and-scale.md). `supbench run` itself keeps the paper's protocol as
+# its default (--sampling sphere --precision float32).
+DEMO_REPORT ?= reports/demo
+DEMO_FAST := --sampling box --precision bfloat16 --batch-size 16
+DEMO_DATA := $(DEMO_DIR)/curated/nuscenes-val
+
 demo: $(STAMP)
-	$(BIN)/supbench synth --out $(DEMO_DIR) --scale mini --seed 0 --quiet
-	$(BIN)/supbench curate nuscenes --dataroot $(DEMO_DIR)/nuscenes --split val \
-		--out $(DEMO_DIR)/curated/nuscenes-val --quiet
-	$(BIN)/supbench inspect $(DEMO_DIR)/curated/nuscenes-val --png $(DEMO_DIR)/curated/nuscenes-val.png
-	# Runs start afresh: a folder of an earlier checkpoint would be refused (run_settings.json).
+	@echo "== [1/5] synthetic world, nuScenes part (mini scale, seed 0) -> $(DEMO_DIR)/nuscenes"
+	$(BIN)/supbench synth --out $(DEMO_DIR) --scale mini --seed 0 --datasets nuscenes
+	@echo "== [2/5] curate its val split -> $(DEMO_DATA)"
+	$(BIN)/supbench curate nuscenes --dataroot $(DEMO_DIR)/nuscenes --split val --out $(DEMO_DATA) --overwrite
+	$(BIN)/supbench inspect $(DEMO_DATA) --png $(DEMO_DIR)/curated/nuscenes-val.png
+	@# Runs start afresh: a folder of an earlier checkpoint would be refused (run_settings.json).
 	rm -rf $(DEMO_DIR)/runs
-	$(BIN)/supbench run --method supnerf --data $(DEMO_DIR)/curated/nuscenes-val --limit $(DEMO_OBJECTS) \
-		--out $(DEMO_DIR)/runs/supnerf --quiet
-	$(BIN)/supbench run --method autorf --data $(DEMO_DIR)/curated/nuscenes-val --limit $(DEMO_OBJECTS) \
-		--out $(DEMO_DIR)/runs/autorf --quiet
-	$(BIN)/supbench run --method autorf-fcos --data $(DEMO_DIR)/curated/nuscenes-val --limit $(DEMO_OBJECTS) \
-		--detections $(DEMO_DIR)/nuscenes/detections/fcos3d_simulated.json --out $(DEMO_DIR)/runs/autorf-fcos --quiet
-	$(BIN)/supbench report --results $(DEMO_DIR)/runs/supnerf $(DEMO_DIR)/runs/autorf $(DEMO_DIR)/runs/autorf-fcos --out reports/demo
+	@echo "== [3/5] SUP-NeRF on $(DEMO_OBJECTS) objects: FF + 50 iterations"
+	$(BIN)/supbench run --method supnerf --data $(DEMO_DATA) --limit $(DEMO_OBJECTS) $(DEMO_FAST) \
+		--out $(DEMO_DIR)/runs/supnerf
+	@echo "== [4/5] AutoRF, from a random pose and from the simulated FCOS3D detections"
+	$(BIN)/supbench run --method autorf --data $(DEMO_DATA) --limit $(DEMO_OBJECTS) $(DEMO_FAST) \
+		--out $(DEMO_DIR)/runs/autorf
+	$(BIN)/supbench run --method autorf-fcos --data $(DEMO_DATA) --limit $(DEMO_OBJECTS) $(DEMO_FAST) \
+		--detections $(DEMO_DIR)/nuscenes/detections/fcos3d_simulated.json --out $(DEMO_DIR)/runs/autorf-fcos
+	@echo "== [5/5] report -> $(DEMO_REPORT)"
+	$(BIN)/supbench report --results $(DEMO_DIR)/runs/supnerf $(DEMO_DIR)/runs/autorf $(DEMO_DIR)/runs/autorf-fcos \
+		--out $(DEMO_REPORT)
+	@echo "== done: open $(DEMO_REPORT)/index.html (or read $(DEMO_REPORT)/README.md)"
 
 test: $(STAMP)
 	$(BIN)/ruff check supnerf_bench tests
