@@ -70,7 +70,8 @@ def safe_torch_load(path: str | Path, *, trust: bool = False, map_location: str 
             f"checkpoint {path} could not be read: truncated, corrupt or not a PyTorch checkpoint ({detail})"
         ) from None
     except (RuntimeError, EOFError, OSError, ValueError, KeyError, AttributeError, IndexError) as exc:
-        first = (str(exc).splitlines() or [type(exc).__name__])[0]
+        # torch's messages run to several sentences of advice: the first says what failed.
+        first = (str(exc).splitlines() or [type(exc).__name__])[0].split(". ")[0][:160]
         raise CheckpointError(
             f"checkpoint {path} could not be read: truncated, corrupt or not a PyTorch checkpoint ({first})"
         ) from None
