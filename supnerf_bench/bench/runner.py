@@ -448,13 +448,7 @@ def run_benchmark(
         "pose_module": cfg.pose_module, "refiner_iterations": model.refiner.config.iterations if model.refiner else None,
         "seed": seed, "limit": limit, "sampling": cfg.render.sampling, "min_weight": cfg.render.min_weight,
         "precision": cfg.render.precision, "protocol": "toolkit", "objects_index": index_info}
-    prepare_out_folder(out)
-    check_run_settings(out, settings)
-    fingerprint = settings_fingerprint(settings)
-    done: set[str] = set()
-    for part in result_parts(out, fingerprint):
-        done |= set(pq.read_table(part, columns=["object_id"]).column("object_id").to_pylist())
-    todo = [int(i) for i in indices if table.rows[int(i)]["object_id"] not in done]
+    fingerprint, todo = start_or_resume(out, settings, table, indices)
     log(f"run {method} on {len(indices)} objects of {data} ({len(indices) - len(todo)} already done), "
         f"FF + {iters} iterations, init {init}, device {device}, sampling {cfg.render.sampling} "
         f"(min_weight {cfg.render.min_weight}, {cfg.render.precision}), engine {engine}")
@@ -482,6 +476,18 @@ def run_benchmark(
            "python": platform.python_version(), "summary": summary, "seconds": time.perf_counter() - t_start}
     atomic_write_text(out / "run.json", json.dumps(run, indent=2))
     return run
+
+
+def start_or_resume(out: Path, settings: dict, table: ObjectTable, indices: np.ndarray) -> tuple[str, list[int]]:
+    """Create ``out`` (or check a resumed one against ``settings``); the settings' fingerprint and
+    the table rows of ``indices`` that no finished part of this run holds yet."""
+    prepare_out_folder(out)
+    check_run_settings(out, settings)
+    fingerprint = settings_fingerprint(settings)
+    done: set[str] = set()
+    for part in result_parts(out, fingerprint):
+        done |= set(pq.read_table(part, columns=["object_id"]).column("object_id").to_pylist())
+    return fingerprint, [int(i) for i in indices if table.rows[int(i)]["object_id"] not in done]
 
 
 def select_objects(table: ObjectTable, objects: str | Path | None, limit: int | None, seed: int,
@@ -529,13 +535,7 @@ def _run_release(spec: RunSpec, out: Path, limit: int | None, batch_size: int, p
         "detections_sha256": sha256_file(Path(spec.detections)) if spec.detections else None,
         "seed": spec.seed, "limit": limit, "protocol": "release", "release": protocol_cfg,
         "objects_index": index_info}
-    prepare_out_folder(out)
-    check_run_settings(out, settings)
-    fingerprint = settings_fingerprint(settings)
-    done: set[str] = set()
-    for part in result_parts(out, fingerprint):
-        done |= set(pq.read_table(part, columns=["object_id"]).column("object_id").to_pylist())
-    todo = [int(i) for i in indices if table.rows[int(i)]["object_id"] not in done]
+    fingerprint, todo = start_or_resume(out, settings, table, indices)
     log(f"run {spec.method} (release protocol, {ctx.ckpt.arch} checkpoint) on {len(indices)} objects of "
         f"{spec.data} ({len(indices) - len(todo)} already done), FF + {ctx.iters} AdamW steps (release loop "
         f"iterations 0..{ctx.cfg.num_iters - 1}), init {ctx.init}")
