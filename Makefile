@@ -19,7 +19,10 @@ $(STAMP): setup.cfg pyproject.toml
 # with the box support; docs/speed-and-scale.md). `supbench run` itself keeps the paper's protocol as
 # its default (--sampling sphere --precision float32).
 DEMO_REPORT ?= reports/demo
-DEMO_FAST := --sampling box --precision bfloat16 --batch-size 16
+# bfloat16 decoder weights where the CPU has native bfloat16 matmuls (AMX or AVX512-BF16); elsewhere
+# oneDNN emulates them and float32 is about 3.5x faster (measured on an AVX512 Xeon without them).
+DEMO_PRECISION ?= $(shell grep -qwE 'amx_bf16|avx512_bf16' /proc/cpuinfo 2>/dev/null && echo bfloat16 || echo float32)
+DEMO_FAST := --sampling box --precision $(DEMO_PRECISION) --batch-size 16
 DEMO_DATA := $(DEMO_DIR)/curated/nuscenes-val
 
 demo: $(STAMP)
@@ -30,7 +33,7 @@ demo: $(STAMP)
 	$(BIN)/supbench inspect $(DEMO_DATA) --png $(DEMO_DIR)/curated/nuscenes-val.png
 	@# Runs start afresh: a folder of an earlier checkpoint would be refused (run_settings.json).
 	rm -rf $(DEMO_DIR)/runs
-	@echo "== [3/5] SUP-NeRF on $(DEMO_OBJECTS) objects: FF + 50 iterations"
+	@echo "== [3/5] SUP-NeRF on $(DEMO_OBJECTS) objects: FF + 50 iterations ($(DEMO_FAST))"
 	$(BIN)/supbench run --method supnerf --data $(DEMO_DATA) --limit $(DEMO_OBJECTS) $(DEMO_FAST) \
 		--out $(DEMO_DIR)/runs/supnerf
 	@echo "== [4/5] AutoRF, from a random pose and from the simulated FCOS3D detections"
