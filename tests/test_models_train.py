@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from supnerf_bench.cli import main as cli_main
+from supnerf_bench.fileio import CheckpointError
 from supnerf_bench.models.methods import METHODS, TrainConfig, get_method
 from supnerf_bench.models.train import learning_rate, load_checkpoint, train
 
@@ -166,6 +167,6 @@ def test_fine_tuning_starts_from_the_given_weights(nuscenes_table, tmp_path):
     with pytest.raises(ValueError, match=r"checkpoint.pt: its decoder"):
         train(other, nuscenes_table, tmp_path / "other", steps=1, progress=False, log=lambda _m: None,
               init_from=tmp_path / "base")
-    with pytest.raises(FileNotFoundError, match="missing"):
+    with pytest.raises(CheckpointError, match=r"missing\.pt not found"):
         train(tuned_cfg, nuscenes_table, tmp_path / "x", steps=1, progress=False, log=lambda _m: None,
               init_from=tmp_path / "missing.pt")
