@@ -3,16 +3,22 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+DEV_STAMP := $(VENV)/.installed-dev
 DEMO_DIR ?= data/demo
 DEMO_OBJECTS ?= 20
 
 .PHONY: demo test lint format clean runtime gpu-check
 
+# The demo needs the package only; the tests also need the dev and ray extras (installed on top).
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev,ray]'
+	$(BIN)/python -m pip install --quiet -e .
 	touch $(STAMP)
+
+$(DEV_STAMP): $(STAMP)
+	$(BIN)/python -m pip install --quiet -e '.[dev,ray]'
+	touch $(DEV_STAMP)
 
 # The demo: the nuScenes part of the synthetic world only (the one it curates), then the three methods
 # on the fast path, which is exact up to floating-point order for the demo checkpoints (they were trained
@@ -46,15 +52,15 @@ demo: $(STAMP)
 		--out $(DEMO_REPORT)
 	@echo "== done: open $(DEMO_REPORT)/index.html (or read $(DEMO_REPORT)/README.md)"
 
-test: $(STAMP)
+test: $(DEV_STAMP)
 	$(BIN)/ruff check supnerf_bench tests
 	$(BIN)/python -m pytest
 
-lint: $(STAMP)
+lint: $(DEV_STAMP)
 	$(BIN)/ruff check supnerf_bench tests
 	$(BIN)/ruff format --check supnerf_bench tests
 
-format: $(STAMP)
+format: $(DEV_STAMP)
 	$(BIN)/ruff format supnerf_bench tests
 
 # Run-time table (benchmarks/runtime.py; the report's run-time table) and the one-command GPU check.
