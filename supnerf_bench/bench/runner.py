@@ -165,33 +165,48 @@ def prepare_run(spec: RunSpec) -> RunContext:
         if model.refiner is None:
             raise ValueError("--refiner-iterations needs a model with a refiner")
         model.refiner.config.iterations = spec.refiner_iterations
-    iters = cfg.test_time.iters if spec.iters is None else spec.iters
+    iters, record = resolve_iterations(spec, cfg.test_time.iters, cfg.test_time.record)
+    init, dets = resolve_init(spec, cfg.init)
+    table = load_run_table(spec, cfg.encoder.input_size)
+    return RunContext(spec, model, table, dets, iters, record, init)
+
+
+def resolve_iterations(spec: RunSpec, default_iters: int, default_record: tuple[int, ...]) -> tuple[int, tuple[int, ...]]:
+    """``--iters`` and ``--record`` of ``spec``, or the protocol's defaults, checked against each other."""
+    iters = default_iters if spec.iters is None else spec.iters
     if iters < 0:
         raise ValueError(f"--iters {iters}: must be 0 or more")
-    if spec.record is not None:
-        bad = [k for k in spec.record if k < 0 or k > iters]
-        if bad or not spec.record:
-            raise ValueError(f"--record {','.join(map(str, spec.record))}: iterations must lie in 0..{iters} "
-                             f"(--iters {iters}); {bad[0] if bad else 'none given'} does not")
-        record = tuple(sorted(set(spec.record)))
-    else:
-        # The card's default iterations beyond a shorter --iters are simply not reached.
-        record = tuple(k for k in sorted(set(cfg.test_time.record)) if k <= iters) or (0,)
-    init = spec.init or cfg.init
+    if spec.record is None:
+        # Default iterations beyond a shorter --iters are simply not reached.
+        return iters, tuple(k for k in sorted(set(default_record)) if k <= iters) or (0,)
+    bad = [k for k in spec.record if k < 0 or k > iters]
+    if bad or not spec.record:
+        raise ValueError(f"--record {','.join(map(str, spec.record))}: iterations must lie in 0..{iters} "
+                         f"(--iters {iters}); {bad[0] if bad else 'none given'} does not")
+    return iters, tuple(sorted(set(spec.record)))
+
+
+def resolve_init(spec: RunSpec, default_init: str) -> tuple[str, dict | None]:
+    """The initial pose of ``spec`` (or the method's) and, for ``detections``, the loaded detections."""
+    init = spec.init or default_init
     if init not in ("random", "gt", "detections"):
         raise ValueError(f"--init {init!r}: choose random, detections or gt")
-    dets = None
-    if init == "detections":
-        from supnerf_bench.bench.detections import load_detections
+    if init != "detections":
+        return init, None
+    from supnerf_bench.bench.detections import load_detections
 
-        if spec.detections is None:
-            raise ValueError("--init detections needs --detections FILE (a nuScenes detection-results JSON)")
-        dets = load_detections(spec.detections)
-    table = ObjectTable(spec.data, input_size=cfg.encoder.input_size)
+    if spec.detections is None:
+        raise ValueError("--init detections needs --detections FILE (a nuScenes detection-results JSON)")
+    return init, load_detections(spec.detections)
+
+
+def load_run_table(spec: RunSpec, input_size: int = 128) -> ObjectTable:
+    """The object table of ``spec``; an empty one is an error before anything is written."""
+    table = ObjectTable(spec.data, input_size=input_size)
     if len(table) == 0:
         raise ValueError(f"{spec.data}: the object table has no rows (see its manifest.json for what the rules "
                          "removed)")
-    return RunContext(spec, model, table, dets, iters, record, init)
+    return table
 
 
 def checkpoint_protocol(checkpoint: str | Path, trust: bool = False) -> str:
@@ -229,35 +244,12 @@ def prepare_release_run(spec: RunSpec):
     ckpt = load_release_checkpoint(checkpoint_path(spec.checkpoint), arch=RELEASE_ARCH[spec.method],
                                    trust=spec.trust_checkpoint)
     cfg = replace(ReleaseProtocolConfig.paper(ckpt.arch), standardize_quaternion=spec.standardize_quaternion)
-    d_iters, d_record = default_steps(ckpt.arch)
-    iters = d_iters if spec.iters is None else spec.iters
-    if iters < 0:
-        raise ValueError(f"--iters {iters}: must be 0 or more")
-    if spec.record is not None:
-        bad = [k for k in spec.record if k < 0 or k > iters]
-        if bad or not spec.record:
-            raise ValueError(f"--record {','.join(map(str, spec.record))}: iterations must lie in 0..{iters} "
-                             f"(--iters {iters}); {bad[0] if bad else 'none given'} does not")
-        record = tuple(sorted(set(spec.record)))
-    else:
-        record = tuple(k for k in d_record if k <= iters) or (0,)
+    iters, record = resolve_iterations(spec, *default_steps(ckpt.arch))
     from supnerf_bench.models.release.pipeline import iteration_after_steps
 
     cfg = replace(cfg, num_iters=iteration_after_steps(cfg, iters) + 1)
-    init = spec.init or ("detections" if spec.method == "autorf-fcos" else "random")
-    if init not in ("random", "gt", "detections"):
-        raise ValueError(f"--init {init!r}: choose random, detections or gt")
-    dets = None
-    if init == "detections":
-        from supnerf_bench.bench.detections import load_detections
-
-        if spec.detections is None:
-            raise ValueError("--init detections needs --detections FILE (a nuScenes detection-results JSON)")
-        dets = load_detections(spec.detections)
-    table = ObjectTable(spec.data)
-    if len(table) == 0:
-        raise ValueError(f"{spec.data}: the object table has no rows (see its manifest.json for what the rules "
-                         "removed)")
+    init, dets = resolve_init(spec, "detections" if spec.method == "autorf-fcos" else "random")
+    table = load_run_table(spec)
     return ReleaseContext(ckpt, cfg, table, dets, iters, record, init, spec.method, spec.seed)
 
 
