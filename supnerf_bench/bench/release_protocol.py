@@ -40,6 +40,7 @@ from supnerf_bench.models.release import (
     iteration_after_steps,
     run_release_protocol,
 )
+from supnerf_bench.models.release.pipeline import R_UNIT
 
 # The release's ROI margin per dataset (nuScenes 5 px; KITTI and Waymo 15 px).
 ROI_MARGIN = {"nuscenes": 5, "kitti": 15, "waymo": 15}
@@ -191,5 +192,4 @@ def _fallback_start(row: dict) -> np.ndarray:
     K = np.reshape(row["K"], (3, 3))
     x0, y0, x1, y1 = (float(v) for v in row["box2d_gt"])
     centre = np.linalg.inv(K) @ np.array([(x0 + x1) / 2 * 20.0, (y0 + y1) / 2 * 20.0, 20.0])
-    R_unit = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
-    return np.concatenate([R_unit, centre[:, None]], axis=1)
+    return np.concatenate([R_UNIT, centre[:, None]], axis=1)
