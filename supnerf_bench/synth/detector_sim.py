@@ -102,3 +102,31 @@ def _detector_box(mask: np.ndarray, rng: np.random.Generator, width: int, height
     box = (max(0.0, x0 - pad[0]), max(0.0, y0 - pad[1]), min(float(width), x1 + pad[2]),
            min(float(height), y1 + pad[3]))
     return tuple(round(float(v), 2) for v in box)  # type: ignore[return-value]
+
+
+def exact_instance_masks(instance: np.ndarray, actor_kinds: dict[int, str]) -> list[Detection]:
+    """The true instance masks of one image, in the detector's record shape (score 1, box = extent).
+
+    What a perfect detector would return: one mask per actor whose kind has a COCO label and
+    that shows at least ``MIN_VISIBLE_PIXELS`` pixels. It is the ground truth that the demo
+    detector is trained on and that mask AP is scored against.
+
+    Args:
+        instance: ``[H, W]`` int32 actor id per pixel (negative: ground or sky).
+        actor_kinds: actor id -> kind.
+
+    Returns:
+        ``(label, 1.0, mask [H, W] bool, box)`` in increasing actor id order.
+    """
+    ids, counts = np.unique(instance[instance >= 0], return_counts=True)
+    out: list[Detection] = []
+    for actor_id, count in zip(ids.tolist(), counts.tolist()):
+        label = KIND_TO_COCO_LABEL.get(actor_kinds.get(actor_id, ""))
+        if label is None or count < MIN_VISIBLE_PIXELS:
+            continue
+        m = instance == actor_id
+        cols = np.flatnonzero(m.any(axis=0))
+        rows = np.flatnonzero(m.any(axis=1))
+        box = (float(cols[0]), float(rows[0]), float(cols[-1] + 1), float(rows[-1] + 1))
+        out.append((label, 1.0, m, box))
+    return out

@@ -2,7 +2,8 @@
 
 Layout: ``<root>/<version>/*.json`` (the 13 tables), ``samples/CAM_*/*.jpg``,
 ``samples/LIDAR_TOP/*.pcd.bin``, ``maps/*.png``; beside them the toolkit's own
-``masks.jsonl`` (canonical masks table), ``detections/`` (simulated FCOS3D-like
+``masks.jsonl`` (canonical masks table of simulated detector masks),
+``instance_masks_gt.jsonl`` (the exact instance masks, same format, score 1), ``detections/`` (simulated FCOS3D-like
 detections in the nuScenes detection-results format) and ``synth_truth.jsonl``
 (the generator's ground truth per object view, for tests and audits).
 
@@ -36,7 +37,7 @@ from supnerf_bench.geometry import (
 from supnerf_bench.masks import MaskRecord, encode_rle, write_masks_table
 from supnerf_bench.parallel import map_in_order
 from supnerf_bench.synth.detections_sim import detection_record, perturb_box, write_detections
-from supnerf_bench.synth.detector_sim import simulate_instance_masks
+from supnerf_bench.synth.detector_sim import exact_instance_masks, simulate_instance_masks
 from supnerf_bench.synth.render import cast_lidar, render_camera
 from supnerf_bench.synth.scales import SynthScale
 from supnerf_bench.synth.world import LABELLED_KINDS, Scene, generate_scene
@@ -44,6 +45,8 @@ from supnerf_bench.synth.world import LABELLED_KINDS, Scene, generate_scene
 IMAGE_W, IMAGE_H = 800, 450  # half of nuScenes' 1600x900, same field of view
 KEYFRAME_DT = 0.5  # seconds: nuScenes keyframes are at 2 Hz
 ANNOTATION_RANGE = 60.0
+# The exact instance masks, beside the simulated ones: the demo detector's training data and mask AP's truth.
+GT_MASKS_FILE = "instance_masks_gt.jsonl"
 
 
 @dataclass(frozen=True)
@@ -147,6 +150,7 @@ def _render_sample(job: _SampleJob) -> dict:
     root = Path(job.root)
     cams = {}
     masks: list[dict] = []
+    gt_masks: list[dict] = []
     for ci, cam in enumerate(CAMERAS):
         rng = np.random.default_rng([job.seed, job.scene_index, job.sample_index, ci, 17])
         world_from_cam = world_from_ego @ cam.ego_from_cam()
@@ -160,6 +164,8 @@ def _render_sample(job: _SampleJob) -> dict:
         alone = {k: v for k, v in r.alone_counts.items() if v > 0 and kinds[k] in LABELLED_KINDS}
         for label, score, m, box in simulate_instance_masks(r.instance, kinds, rng, night=scene.night):
             masks.append({"image": rel, "label": label, "score": score, "rle": encode_rle(m), "box": box})
+        for label, score, m, box in exact_instance_masks(r.instance, kinds):
+            gt_masks.append({"image": rel, "label": label, "score": score, "rle": encode_rle(m), "box": box})
         cams[cam.channel] = {"file": rel, "visible": visible, "alone": alone}
     world_from_lidar = world_from_ego @ make_transform(rotation_about_z(LIDAR_YAW), LIDAR_TRANSLATION)
     sweep = cast_lidar(scene, t, world_from_lidar, LIDAR_ELEVATIONS, LIDAR_AZIMUTHS)
@@ -174,6 +180,7 @@ def _render_sample(job: _SampleJob) -> dict:
         "lidar_file": rel,
         "lidar_counts": {int(i): int(c) for i, c in zip(ids, counts)},
         "masks": masks,
+        "gt_masks": gt_masks,
     }
 
 
@@ -228,6 +235,7 @@ def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, p
     results = list(map_in_order(_render_sample, jobs, workers=workers, desc="nuScenes-synth", progress=progress))
 
     masks: list[MaskRecord] = []
+    gt_masks: list[MaskRecord] = []
     truth: list[dict] = []
     detections: dict[str, list[dict]] = {}
     cat_token = {kind: make_token("category", name) for kind, (name, _) in CATEGORIES.items()}
@@ -290,6 +298,9 @@ def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, p
             for m in res["masks"]:
                 masks.append(MaskRecord(image=m["image"], label=m["label"], score=m["score"],
                                         height=IMAGE_H, width=IMAGE_W, rle=m["rle"], box=m["box"]))
+            for m in res["gt_masks"]:
+                gt_masks.append(MaskRecord(image=m["image"], label=m["label"], score=m["score"],
+                                           height=IMAGE_H, width=IMAGE_W, rle=m["rle"], box=m["box"]))
             ego_from_world = invert_transform(world_from_ego)
             vis_total: dict[int, int] = {}
             alone_total: dict[int, int] = {}
@@ -364,13 +375,14 @@ def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, p
     for name, rows in tables.items():
         atomic_write_text(root / version / f"{name}.json", json.dumps(rows, indent=0, sort_keys=True))
     write_masks_table(masks, root / "masks.jsonl")
+    write_masks_table(gt_masks, root / GT_MASKS_FILE)
     with open(root / "synth_truth.jsonl", "w") as fh:
         fh.writelines(json.dumps(row, sort_keys=True) + "\n" for row in truth)
     det_path = write_detections(root / "detections" / "fcos3d_simulated.json", detections, frame="global")
     return {"dataset": "nuscenes", "version": version, "scenes": len(scale.nuscenes_scenes),
             "samples": len(jobs), "images": len(jobs) * len(CAMERAS),
             "annotations": len(tables["sample_annotation"]), "instances": len(tables["instance"]),
-            "masks": len(masks), "detections_file": str(det_path)}
+            "masks": len(masks), "gt_masks": len(gt_masks), "detections_file": str(det_path)}
 
 
 def _simulate_detection(seed: int, scene_name: str, k: int, actor, world_from_obj: np.ndarray,
