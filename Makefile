@@ -30,24 +30,29 @@ DEMO_REPORT ?= reports/demo
 DEMO_PRECISION ?= $(shell grep -qwE 'amx_bf16|avx512_bf16' /proc/cpuinfo 2>/dev/null && echo bfloat16 || echo float32)
 DEMO_FAST := --sampling box --precision $(DEMO_PRECISION) --batch-size 16
 DEMO_DATA := $(DEMO_DIR)/curated/nuscenes-val
+DEMO_MASKS := $(DEMO_DIR)/masks/nuscenes-val-demo-detector.parquet
 
 demo: $(STAMP)
-	@echo "== [1/5] synthetic world, nuScenes part (mini scale, seed 0) -> $(DEMO_DIR)/nuscenes"
+	@echo "== [1/6] synthetic world, nuScenes part (mini scale, seed 0) -> $(DEMO_DIR)/nuscenes"
 	$(BIN)/supbench synth --out $(DEMO_DIR) --scale mini --seed 0 --datasets nuscenes
-	@echo "== [2/5] curate its val split -> $(DEMO_DATA)"
-	$(BIN)/supbench curate nuscenes --dataroot $(DEMO_DIR)/nuscenes --split val --out $(DEMO_DATA) --overwrite
+	@echo "== [2/6] instance masks of its val split: the demo detector (models/maskrcnn-demo.pt) -> $(DEMO_MASKS)"
+	$(BIN)/supbench masks nuscenes --dataroot $(DEMO_DIR)/nuscenes --split val --classes all --out $(DEMO_MASKS) \
+		--overwrite
+	@echo "== [3/6] curate the val split from those masks -> $(DEMO_DATA)"
+	$(BIN)/supbench curate nuscenes --dataroot $(DEMO_DIR)/nuscenes --split val --masks $(DEMO_MASKS) \
+		--out $(DEMO_DATA) --overwrite
 	$(BIN)/supbench inspect $(DEMO_DATA) --png $(DEMO_DIR)/curated/nuscenes-val.png
 	@# Runs start afresh: a folder of an earlier checkpoint would be refused (run_settings.json).
 	rm -rf $(DEMO_DIR)/runs
-	@echo "== [3/5] SUP-NeRF on $(DEMO_OBJECTS) objects: FF + 50 iterations ($(DEMO_FAST))"
+	@echo "== [4/6] SUP-NeRF on $(DEMO_OBJECTS) objects: FF + 50 iterations ($(DEMO_FAST))"
 	$(BIN)/supbench run --method supnerf --data $(DEMO_DATA) --limit $(DEMO_OBJECTS) $(DEMO_FAST) \
 		--out $(DEMO_DIR)/runs/supnerf
-	@echo "== [4/5] AutoRF, from a random pose and from the simulated FCOS3D detections"
+	@echo "== [5/6] AutoRF, from a random pose and from the simulated FCOS3D detections"
 	$(BIN)/supbench run --method autorf --data $(DEMO_DATA) --limit $(DEMO_OBJECTS) $(DEMO_FAST) \
 		--out $(DEMO_DIR)/runs/autorf
 	$(BIN)/supbench run --method autorf-fcos --data $(DEMO_DATA) --limit $(DEMO_OBJECTS) $(DEMO_FAST) \
 		--detections $(DEMO_DIR)/nuscenes/detections/fcos3d_simulated.json --out $(DEMO_DIR)/runs/autorf-fcos
-	@echo "== [5/5] report -> $(DEMO_REPORT)"
+	@echo "== [6/6] report -> $(DEMO_REPORT)"
 	$(BIN)/supbench report --results $(DEMO_DIR)/runs/supnerf $(DEMO_DIR)/runs/autorf $(DEMO_DIR)/runs/autorf-fcos \
 		--out $(DEMO_REPORT)
 	@echo "== done: open $(DEMO_REPORT)/index.html (or read $(DEMO_REPORT)/README.md)"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 
 class _Parser(argparse.ArgumentParser):
@@ -104,6 +105,100 @@ def _cmd_train(args: argparse.Namespace) -> int:
     losses = ", ".join(f"{k} {v:.4f}" for k, v in summary["losses"].items())
     print(f"trained {args.method} ({args.preset}, {summary['parameters'] / 1e6:.2f} M parameters) to step "
           f"{summary['steps']} in {summary['seconds']:.0f} s; last losses: {losses}; -> {summary['checkpoint']}")
+    return 0
+
+
+def _cmd_masks(args: argparse.Namespace) -> int:
+    from supnerf_bench.curation.views import CurationError
+    from supnerf_bench.segmentation.architectures import ARCHITECTURES, COCO_VEHICLE_CLASSES
+    from supnerf_bench.segmentation.images import list_images
+    from supnerf_bench.segmentation.predict import MasksConfig, MasksRunError, predict_masks, versions
+    from supnerf_bench.segmentation.weights import TorchvisionDetector, WeightsError, load_detector
+
+    try:
+        if args.device.startswith("cuda"):
+            import torch
+
+            if not torch.cuda.is_available():
+                raise ValueError(f"--device {args.device}: no CUDA device is available here")
+        weights = args.weights
+        if weights is None:
+            from supnerf_bench.models.methods import CARD_DIR
+
+            weights = str(CARD_DIR / "maskrcnn-demo.pt")
+            print(f"no --weights given: the demo detector {weights} (trained on the synthetic world only)")
+        loaded = load_detector(weights, arch=args.arch, trust=args.trust_weights)
+        if args.classes is None:  # COCO's vehicle classes, those the detector knows
+            classes: tuple[str, ...] | None = tuple(c for c in COCO_VEHICLE_CLASSES if c in loaded.classes)
+        elif args.classes == "all":
+            classes = None
+        else:
+            classes = tuple(c.strip() for c in args.classes.split(",") if c.strip())
+            unknown = [c for c in classes if c not in loaded.classes]
+            if unknown:
+                raise ValueError(f"--classes: {', '.join(unknown)} not among the {loaded.arch} classes "
+                                 f"({', '.join(c for c in loaded.classes[1:] if c != 'N/A')})")
+        cfg = MasksConfig(score_threshold=args.score_threshold, classes=classes, batch_size=args.batch_size,
+                          workers=args.workers, limit=args.limit, shard_size=args.shard_size)
+        dataroot = args.dataroot
+        if dataroot is None:
+            from supnerf_bench.curation.api import ensure_synthetic_world
+
+            dataroot = str(ensure_synthetic_world(log=print) / args.dataset)
+            print(f"no --dataroot given: the embedded synthetic {args.dataset} dataset at {dataroot}")
+        cameras = tuple(c.strip() for c in args.cameras.split(",")) if args.cameras else None
+        images = list_images(args.dataset, dataroot, args.split, version=getattr(args, "version", None),
+                             cameras=cameras)
+        detector = TorchvisionDetector(loaded, device=args.device)
+        inputs = {"weights_sha256": loaded.sha256, "arch": loaded.arch, "device": args.device,
+                  "mask_threshold": detector.mask_threshold, **versions()}
+        if loaded.published is False:
+            spec = ARCHITECTURES[loaded.arch]
+            print(f"note: {weights} is not torchvision's published {spec.published_file} (its SHA-256 does not "
+                  "start with the file's hash); using it as the weights of this architecture")
+        m = predict_masks(images, detector, args.out, inputs, cfg, overwrite=args.overwrite,
+                          progress=not args.quiet, log=print)
+    except (CurationError, WeightsError, MasksRunError, ValueError, FileNotFoundError) as exc:
+        print(f"supbench masks: error: {exc}", file=sys.stderr)
+        return 2
+    per_class = ", ".join(f"{k} {v}" for k, v in m["masks_per_class"].items()) or "none"
+    spi = f"{m['seconds_per_image']:.2f} s/image" if m.get("seconds_per_image") else "nothing left to run"
+    print(f"{m['images']} images, {m['masks']} masks ({per_class}) in {m['seconds']:.0f} s ({spi}, "
+          f"{m['shards_resumed']} of {m['shards']} shard(s) resumed) -> {args.out}, manifest "
+          f"{args.out}.manifest.json")
+    return 0
+
+
+def _cmd_train_masks(args: argparse.Namespace) -> int:
+    from supnerf_bench.curation.views import CurationError
+    from supnerf_bench.fileio import CheckpointError
+    from supnerf_bench.masks import MasksFormatError
+    from supnerf_bench.segmentation.train import MaskTrainConfig, train_demo_detector
+
+    try:
+        if args.threads is not None:
+            import torch
+
+            torch.set_num_threads(args.threads)
+        dataroot = args.dataroot
+        if dataroot is None:
+            from supnerf_bench.curation.api import ensure_synthetic_world
+
+            dataroot = str(ensure_synthetic_world(log=print) / "nuscenes")
+            print(f"no --dataroot given: training on the embedded synthetic nuScenes ({dataroot})")
+        gt_masks = args.gt_masks or str(Path(dataroot) / "instance_masks_gt.jsonl")
+        defaults = MaskTrainConfig()
+        cfg = MaskTrainConfig(steps=args.steps or defaults.steps, batch_size=args.batch_size or defaults.batch_size,
+                              seed=args.seed)
+        summary = train_demo_detector(args.out, dataroot, gt_masks, cfg, split=args.split, version=args.version,
+                                      progress=not args.quiet, log=print)
+    except (CurationError, MasksFormatError, CheckpointError, ValueError, FileNotFoundError) as exc:
+        print(f"supbench train-masks: error: {exc}", file=sys.stderr)
+        return 2
+    losses = ", ".join(f"{k} {v:.3f}" for k, v in summary["losses"].items())
+    print(f"trained the demo detector ({summary['parameters'] / 1e6:.2f} M parameters) on {summary['images']} "
+          f"images to step {summary['steps']} in {summary['seconds']:.0f} s; last losses: {losses}; "
+          f"-> {summary['detector']}")
     return 0
 
 
@@ -222,6 +317,58 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fine-tune: start from the weights of this checkpoint (same network), fresh optimiser")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser("masks", help="run a Mask R-CNN over a dataset split into the canonical masks table")
+    ds = p.add_subparsers(dest="dataset", metavar="dataset", parser_class=_Parser, required=True)
+    for name, splits, default in (("nuscenes", ("train", "val", "mini_train", "mini_val", "all"), "val"),
+                                  ("kitti", ("val", "train", "all"), "val"),
+                                  ("waymo", ("validation", "training"), "validation")):
+        q = ds.add_parser(name, help=f"instance masks of {name} images (embedded synthetic data without --dataroot)")
+        q.add_argument("--dataroot", "--root", dest="dataroot", default=None, help="dataset root folder")
+        if name == "nuscenes":
+            q.add_argument("--version", default=None, help="version folder, e.g. v1.0-trainval")
+        q.add_argument("--split", choices=splits, default=default, help=f"default {default}")
+        q.add_argument("--cameras", default=None, help="comma-separated cameras (default: all; nuScenes CAM_* "
+                       "names, Waymo numbers 1-5)")
+        q.add_argument("--out", required=True, help="masks table to write (.parquet or .jsonl); reruns resume")
+        q.add_argument("--weights", default=None, help="weights file: torchvision's COCO Mask R-CNN file, or the "
+                       "demo detector (default models/maskrcnn-demo.pt); never downloaded")
+        q.add_argument("--arch", default=None, choices=("maskrcnn_resnet50_fpn", "maskrcnn_resnet50_fpn_v2",
+                                                         "maskrcnn_demo"),
+                       help="network (default: the one the weights file states or fits)")
+        q.add_argument("--score-threshold", type=float, default=0.5,
+                       help="keep instances of at least this score (default 0.5, the paper's Mask R-CNN setting)")
+        q.add_argument("--classes", default=None, help="comma-separated class names to keep, or 'all' "
+                       "(default: COCO's vehicle classes that the detector knows: bicycle, car, motorcycle, "
+                       "airplane, bus, train, truck, boat)")
+        q.add_argument("--device", default="cpu", help="cpu (default) or cuda")
+        q.add_argument("--batch-size", type=int, default=2, help="images per forward pass (default 2)")
+        q.add_argument("--workers", type=int, default=2, help="threads decoding images ahead (default 2)")
+        q.add_argument("--limit", type=int, default=None, help="keep N images, evenly spaced over the split")
+        q.add_argument("--shard-size", type=int, default=32, help="images per shard, the unit a rerun resumes "
+                       "from (default 32)")
+        q.add_argument("--overwrite", action="store_true", help="replace a table (or unfinished run) of other inputs")
+        q.add_argument("--trust-weights", action="store_true",
+                       help="DANGEROUS: load a weights file that holds arbitrary Python objects (a pickle can run "
+                            "any code); only for files you made or trust")
+        q.add_argument("--quiet", action="store_true")
+        q.set_defaults(func=_cmd_masks)
+
+    p = sub.add_parser("train-masks", help="train the small demo Mask R-CNN on a split with exact instance masks")
+    p.add_argument("--dataroot", default=None,
+                   help="nuScenes dataroot (default: the embedded synthetic world's, with its exact masks)")
+    p.add_argument("--version", default=None, help="version folder (default: the dataroot's only v1.0-*)")
+    p.add_argument("--split", default="train", help="split to train on (default train)")
+    p.add_argument("--gt-masks", default=None,
+                   help="masks table of the true instances (default <dataroot>/instance_masks_gt.jsonl)")
+    p.add_argument("--out", required=True, help="training folder (checkpoint.pt, metrics.jsonl, detector.pt); "
+                   "reruns resume")
+    p.add_argument("--steps", type=int, default=None, help="optimiser steps (default 700)")
+    p.add_argument("--batch-size", type=int, default=None, help="images per step (default 2)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None, help="CPU threads of torch (default: torch's)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_train_masks)
 
     p = sub.add_parser("run", help="evaluate a method: FF, then test-time optimisation, metrics per iteration")
     p.add_argument("--method", required=True, choices=sorted(METHODS))

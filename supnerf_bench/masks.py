@@ -117,7 +117,13 @@ def decode_rle(rle: str, height: int, width: int, where: str = "<masks>") -> np.
 
 
 def _rle_length(rle: str) -> int:
-    """Sum of the run lengths of a compressed COCO RLE string (its LEB128-like coding)."""
+    """Sum of the run lengths of a compressed COCO RLE string."""
+    return int(sum(rle_run_lengths(rle)))
+
+
+def rle_run_lengths(rle: str) -> list[int]:
+    """The run lengths of a compressed COCO RLE string (its LEB128-like coding), column-major,
+    starting with a run of zeros: ``[zeros, ones, zeros, ...]``."""
     counts: list[int] = []
     p = 0
     data = rle.encode("ascii")
@@ -134,7 +140,7 @@ def _rle_length(rle: str) -> int:
         if len(counts) > 2:
             x += counts[-2]
         counts.append(x)
-    return int(sum(counts))
+    return counts
 
 
 def write_masks_table(records: list[MaskRecord], path: str | Path) -> Path:

@@ -1,4 +1,4 @@
-"""Stages depend downward only: synth <- curation <- models <- bench <- report <- cli, and no cycles.
+"""Stages depend downward only: synth <- curation <- segmentation <- models <- bench <- report <- cli, no cycles.
 
 Imports are read from the source (function-level imports included, ``if TYPE_CHECKING:`` blocks
 left out, since they never run), so a lazy import cannot hide a cycle.
@@ -11,7 +11,7 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "supnerf_bench"
 # Shared helpers below every stage; each stage may import the ones before it.
-LAYERS = ["base", "synth", "curation", "models", "bench", "report", "cli"]
+LAYERS = ["base", "synth", "curation", "segmentation", "models", "bench", "report", "cli"]
 BASE = {"fileio", "geometry", "parallel", "masks", "formats", "__init__"}
 
 

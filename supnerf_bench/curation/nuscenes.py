@@ -93,18 +93,23 @@ def _malformed_table(table_root: Path) -> CurationError | None:
     return None
 
 
-def scene_units(source: NuScenesSource) -> list[str]:
-    """Scene names of the split present in the dataroot, sorted (one shard each)."""
+def split_scene_names(dataroot: str, version: str, split: str) -> list[str]:
+    """Scene names of ``split`` (the devkit's scene lists; ``all``: every scene) in the dataroot, sorted."""
     from nuscenes.utils.splits import create_splits_scenes
 
-    nusc = open_nuscenes(source.dataroot, source.version)
+    if split != "all" and split not in SPLITS:
+        raise ValueError(f"unknown nuScenes split {split!r}: choose from {SPLITS}")
+    nusc = open_nuscenes(dataroot, version)
     names = sorted(s["name"] for s in nusc.scene)
-    if source.split == "all":
+    if split == "all":
         return names
-    if source.split not in SPLITS:
-        raise ValueError(f"unknown nuScenes split {source.split!r}: choose from {SPLITS}")
-    wanted = set(create_splits_scenes(verbose=False)[source.split])
+    wanted = set(create_splits_scenes(verbose=False)[split])
     return [n for n in names if n in wanted]
+
+
+def scene_units(source: NuScenesSource) -> list[str]:
+    """Scene names of the split present in the dataroot, sorted (one shard each)."""
+    return split_scene_names(source.dataroot, source.version, source.split)
 
 
 def data_path(root: Path, version: str, sd: dict) -> Path:
