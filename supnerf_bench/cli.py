@@ -250,10 +250,51 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
     try:
         write_report(ReportConfig(results=args.results, out=args.out, formats=tuple(args.format.split(",")),
-                                  paper_reference=args.paper_reference == "on", runtime=args.runtime), log=print)
+                                  paper_reference=args.paper_reference == "on", runtime=args.runtime,
+                                  detection_eval=args.detection_eval), log=print)
     except (ReportError, FileNotFoundError, ValueError) as exc:
         print(f"supbench report: error: {exc}", file=sys.stderr)
         return 2
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from supnerf_bench.bench.detection_export import ExportError, export_run
+
+    try:
+        done = export_run(args.run, args.iteration, args.out, fmt=args.format, data=args.data)
+    except ExportError as exc:
+        print(f"supbench export: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"exported {done['boxes']} boxes ({done['views']} views, {done['samples']} samples) of {done['method']} at "
+          f"iteration {args.iteration} -> {done['out']} (sizes are the run's ground-truth sizes: ASE is 0 by "
+          "construction)")
+    return 0
+
+
+def _cmd_evaluate_detections(args: argparse.Namespace) -> int:
+    from supnerf_bench.bench.detection_eval import DetectionEvalError, evaluate_detections
+
+    try:
+        m = evaluate_detections(args.results, args.dataroot, args.version, args.eval_set, restrict=args.restrict,
+                                out=args.out)
+    except DetectionEvalError as exc:
+        print(f"supbench evaluate-detections: error: {exc}", file=sys.stderr)
+        return 2
+    car = m["car"]
+    scope = (f"annotations of {m['restrict']['table']} ({m['restrict']['annotations_in_eval_set']} in "
+             f"{args.eval_set})" if m["restrict"] else f"all ground truth of {args.eval_set}")
+    print(f"nuScenes DetectionEval ({m['devkit']['config']}) on {scope}: {car['predicted_boxes']} predicted and "
+          f"{car['ground_truth_boxes']} ground-truth cars")
+    aps = ", ".join(f"{k} m {v:.3f}" for k, v in car["ap_by_distance"].items())
+    print(f"car: AP {car['ap']:.3f} ({aps}), ATE {car['trans_err']:.3f} m, ASE {car['scale_err']:.3f}, "
+          f"AOE {car['orient_err']:.3f} rad, AVE {car['vel_err']:.3f} m/s, AAE {car['attr_err']:.3f}")
+    print(f"all classes: mAP {m['mean_ap']:.3f}, NDS {m['nd_score']:.3f}")
+    if m["samples_outside_eval_set"] or m["padded_samples"]:
+        print(f"samples: {m['padded_samples']} of {args.eval_set} not in the file (no boxes); "
+              f"{m['samples_outside_eval_set']} of the file outside {args.eval_set} left out "
+              f"({m['boxes_outside_eval_set']} boxes)")
+    print(f"metrics -> {m['out']}")
     return 0
 
 
@@ -417,6 +458,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--png", default=None, help="where to draw it")
     p.set_defaults(func=_cmd_inspect)
 
+    p = sub.add_parser("export", help="a run's refined boxes as nuScenes detection results (auto-labels)")
+    p.add_argument("--run", required=True, metavar="DIR", help="result folder of `supbench run --out`")
+    p.add_argument("--format", choices=("nuscenes-detection",), default="nuscenes-detection")
+    p.add_argument("--iteration", default="FF", help="recorded iteration: FF, 20, 50 (or 20it, 50it); default FF")
+    p.add_argument("--out", required=True, help="results JSON to write")
+    p.add_argument("--data", default=None, metavar="TABLE",
+                   help="the run's object table, when it moved from the path in run.json")
+    p.set_defaults(func=_cmd_export)
+
+    p = sub.add_parser("evaluate-detections", help="the nuScenes devkit's DetectionEval on a detection-results file")
+    p.add_argument("--results", required=True, help="nuScenes detection-results JSON (e.g. of `supbench export`)")
+    p.add_argument("--dataroot", required=True, help="nuScenes dataroot")
+    p.add_argument("--version", required=True, help="version folder, e.g. v1.0-trainval")
+    p.add_argument("--eval-set", required=True, help="devkit split, e.g. val or mini_val")
+    p.add_argument("--restrict", default=None, metavar="TABLE",
+                   help="score only the annotations of this object table (ground truth filtered)")
+    p.add_argument("--out", default=None,
+                   help="metrics JSON (default: beside --results, <stem>.eval-<set>[-restricted].json)")
+    p.set_defaults(func=_cmd_evaluate_detections)
+
     p = sub.add_parser("report", help="the paper's tables, plots and published numbers from `run` result folders")
     p.add_argument("--results", nargs="+", action="extend", default=[], metavar="DIR",
                    help="result folders of `supbench run --out` (any number, methods x datasets)")
@@ -426,6 +487,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="rows with the paper's published numbers (default on)")
     p.add_argument("--runtime", default=None, metavar="FILE",
                    help="run-time CSV of benchmarks/runtime.py (default: timings from the results)")
+    p.add_argument("--detection-eval", nargs="+", action="extend", default=[], metavar="FILE",
+                   help="metrics files of `supbench evaluate-detections`: the \"as detections\" tables")
     p.set_defaults(func=_cmd_report)
     return parser
 

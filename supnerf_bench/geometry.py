@@ -117,6 +117,22 @@ def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.asarray(points, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
 
 
+def pose_in_frame(new_from_old: np.ndarray, R: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A box pose moved into another frame.
+
+    Args:
+        new_from_old: ``[4, 4]`` rigid transform from the frame of the pose to the new frame
+            (e.g. ``world_from_camera`` takes an object-to-camera pose to object-to-world).
+        R: ``[3, 3]`` rotation from the box frame to the old frame.
+        T: ``[3]`` box centre in the old frame.
+
+    Returns:
+        ``R [3, 3]`` and ``T [3]`` of the same box in the new frame.
+    """
+    M = np.asarray(new_from_old, dtype=np.float64)
+    return M[:3, :3] @ np.asarray(R, dtype=np.float64), M[:3, :3] @ np.asarray(T, dtype=np.float64) + M[:3, 3]
+
+
 def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
     """``[3, 3]`` rotation of a unit quaternion ``(w, x, y, z)``."""
     w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)

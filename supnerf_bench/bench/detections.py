@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from supnerf_bench.geometry import invert_transform, quaternion_to_matrix
+from supnerf_bench.geometry import invert_transform, pose_in_frame, quaternion_to_matrix
 
 
 def load_detections(path: str | Path) -> dict[str, list[dict]]:
@@ -56,7 +56,5 @@ def match_detections(
         if best is None:
             out.append(None)
             continue
-        R = cam_from_world[:3, :3] @ quaternion_to_matrix(best["rotation"])
-        T = cam_from_world[:3, :3] @ np.asarray(best["translation"]) + cam_from_world[:3, 3]
-        out.append((R, T))
+        out.append(pose_in_frame(cam_from_world, quaternion_to_matrix(best["rotation"]), best["translation"]))
     return out

@@ -88,6 +88,7 @@ class ReportConfig:
     paper_reference: bool = True
     runtime: Path | None = None  # a CSV of benchmarks/runtime.py (RUNTIME_COLUMNS); else from the results
     plots: bool = True
+    detection_eval: list[Path] = field(default_factory=list)  # metrics files of `supbench evaluate-detections`
 
 
 @dataclass
@@ -467,7 +468,7 @@ def build_report(config: ReportConfig, log: Callable[[str], None] = print) -> Re
     if bad:
         raise ReportError(f"unknown format(s) {bad}: choose from {','.join(FORMATS)}")
     folders = [load_result_folder(p) for p in config.results]
-    if not folders and not config.paper_reference:
+    if not folders and not config.paper_reference and not config.detection_eval:
         raise ReportError(
             "nothing to report: give --results DIR ... (or --paper-reference on for the paper's tables alone)"
         )
@@ -482,7 +483,12 @@ def build_report(config: ReportConfig, log: Callable[[str], None] = print) -> Re
     ]
     for w in warnings:
         log(w)
-    sections = [_group_sections(g, paper) for g in groups] if folders else _paper_only_sections(paper)
+    sections = [_group_sections(g, paper) for g in groups] if folders else _paper_only_sections(paper) if paper else []
+    if config.detection_eval:
+        from supnerf_bench.report.detections import detection_tables
+
+        # After the dataset sections: _figures pairs those with report.groups by position.
+        sections.append(Section("As detections (nuScenes detection metrics)", detection_tables(config.detection_eval)))
     return Report(config, folders, groups, sections, _runtime(config, folders, paper), warnings, paper, {})
 
 

@@ -1,0 +1,244 @@
+"""``supbench export --format nuscenes-detection``: a run's poses as nuScenes detection results.
+
+The run (``supbench run --out DIR``) holds, per object view and recorded iteration, the predicted
+object-to-camera pose. Its object table gives each view's annotation, sample, camera placement
+(``world_from_camera``) and box size. The export writes the devkit's detection-results JSON
+(``{"meta": ..., "results": {sample_token: [box, ...]}}``, boxes in the global frame), one box per
+annotation, for one recorded iteration. Rules where the devkit's format leaves a choice:
+
+* **Fusion** (:data:`FUSION_RULE`): an annotation seen in several cameras gets the box of the view
+  with the largest target mask (``mask_area`` pixels), ties broken by the higher score, then the
+  first ``object_id``. A larger mask carries more pixels for both the pose module and the
+  photometric optimisation, and picking one view never mixes a pose with its 180-degree flip (an
+  average of the two would be neither).
+* **Score** (:data:`SCORE_RULE`): ``1 - 10 ** (-PSNR / 10)`` of that view at that iteration, i.e.
+  one minus the foreground mean squared colour error of the render (colours in [0, 1]), the
+  photometric part of the rendering loss that test-time optimisation minimises. NaN (no
+  foreground ray) scores 0. AP uses only the order of the scores.
+* **Size** (:data:`SIZE_NOTE`): the box size the run rendered with, the object table's ``wlh``,
+  which is the ground truth in the paper's protocol. The devkit's ASE is then 0 by construction.
+* **Velocity and attribute** (:data:`VELOCITY_NOTE`): a single-image method estimates no motion:
+  velocity ``(0, 0)`` and the matching attribute (``vehicle.parked``), as the simulated detector
+  writes them, so AVE and AAE compare like with like but measure nothing of the method.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from supnerf_bench import __version__
+from supnerf_bench.fileio import atomic_write_text
+from supnerf_bench.geometry import pose_in_frame
+from supnerf_bench.synth.detections_sim import DETECTION_NAMES, detection_record
+
+EXPORT_FORMATS = ("nuscenes-detection",)
+FUSION_RULE = ("one box per annotation: of the views of an annotation, the one with the largest target mask "
+               "(mask_area pixels); ties: the higher score, then the first object_id")
+SCORE_RULE = ("detection_score = 1 - 10**(-PSNR/10): one minus the foreground mean squared colour error of the "
+              "render at this iteration (colours in [0, 1]); NaN PSNR (no foreground ray) scores 0")
+SIZE_NOTE = ("size = the box size the run used: the object table's wlh, the ground truth in the paper's protocol; "
+             "the devkit's ASE is 0 by construction and says nothing of the method")
+VELOCITY_NOTE = ("velocity (0, 0) and attribute vehicle.parked: a single-image method estimates no motion; AVE "
+                 "and AAE measure nothing of the method")
+TABLE_COLUMNS = ["object_id", "dataset", "ann_token", "frame_id", "camera", "world_from_camera", "wlh", "mask_area"]
+
+
+class ExportError(ValueError):
+    """An export input that cannot be used; the message names the file and the record."""
+
+
+def parse_iteration(text: str | int) -> int:
+    """The iteration number of ``FF`` (0), ``20``, ``20it``: the names the report prints."""
+    value = str(text).strip()
+    if value.lower() == "ff":
+        return 0
+    match = re.fullmatch(r"(\d+)(it)?", value, flags=re.IGNORECASE)
+    if not match:
+        raise ExportError(f"--iteration {text!r}: FF, or a number of test-time iterations such as 20 or 50it")
+    return int(match.group(1))
+
+
+def iteration_label(k: int) -> str:
+    """``FF`` for 0, else ``<k>it`` (as the report's tables name iterations)."""
+    return "FF" if k == 0 else f"{k}it"
+
+
+def score_from_psnr(psnr: float | None) -> float:
+    """The detection score of :data:`SCORE_RULE`: ``1 - 10 ** (-psnr / 10)`` in [0, 1], 0 for NaN."""
+    if psnr is None or math.isnan(psnr):
+        return 0.0
+    # The runner floors the MSE at 1e-10 (100 dB); an infinite PSNR would be a perfect render.
+    return 1.0 if psnr == math.inf else float(min(1.0, max(0.0, 1.0 - 10.0 ** (-psnr / 10.0))))
+
+
+@dataclass(frozen=True)
+class ViewBox:
+    """One object view's predicted box in the global frame.
+
+    Attributes:
+        ann_token: the nuScenes sample_annotation the view shows.
+        sample_token: its sample (the table's ``frame_id``).
+        object_id: the view (annotation and camera).
+        R: ``[3, 3]`` rotation from the box frame (x forward, y left, z up) to the global frame.
+        T: ``[3]`` box centre in the global frame, metres.
+        wlh: ``[3]`` box size, metres.
+        mask_area: pixels of the view's target mask.
+        score: detection score (:func:`score_from_psnr`).
+    """
+
+    ann_token: str
+    sample_token: str
+    object_id: str
+    R: np.ndarray
+    T: np.ndarray
+    wlh: np.ndarray
+    mask_area: int
+    score: float
+
+
+def view_box(row: dict, R_o2c: np.ndarray, T_o2c: np.ndarray, psnr: float | None) -> ViewBox:
+    """The global-frame box of one object-table ``row`` at a predicted pose (``R_o2c [3, 3]``, ``T_o2c [3]``)."""
+    world_from_camera = np.asarray(row["world_from_camera"], dtype=np.float64).reshape(4, 4)
+    R, T = pose_in_frame(world_from_camera, np.asarray(R_o2c, dtype=np.float64).reshape(3, 3), T_o2c)
+    return ViewBox(row["ann_token"], row["frame_id"], row["object_id"], R, T,
+                   np.asarray(row["wlh"], dtype=np.float64), int(row["mask_area"]), score_from_psnr(psnr))
+
+
+def fuse_views(views: list[ViewBox]) -> ViewBox:
+    """The one box of an annotation seen in ``views`` (all of one annotation): :data:`FUSION_RULE`."""
+    if not views:
+        raise ValueError("fuse_views: no views")
+    if len({v.ann_token for v in views}) != 1:
+        raise ValueError(f"fuse_views: views of several annotations {sorted({v.ann_token for v in views})}")
+    return sorted(views, key=lambda v: (-v.mask_area, -v.score, v.object_id))[0]
+
+
+def read_run(run: str | Path) -> tuple[dict, dict, pa.Table]:
+    """``run.json``, ``run_settings.json`` and the results table of a finished ``supbench run`` folder."""
+    from supnerf_bench.bench.runner import RUN_SETTINGS, result_parts
+
+    run = Path(run)
+    if not run.is_dir():
+        raise ExportError(f"--run {run}: no such run folder")
+    try:
+        parts = result_parts(run)
+    except ValueError as exc:
+        raise ExportError(str(exc)) from None
+    if not parts:
+        raise ExportError(f"{run / 'results'}: no result parts (part-*.parquet): the run wrote no results")
+    run_json = run / "run.json"
+    if not run_json.is_file():
+        raise ExportError(f"{run_json}: missing: the run did not finish (rerun `supbench run` with the same --out "
+                          "to complete it)")
+    try:
+        info = json.loads(run_json.read_text())
+        settings = json.loads((run / RUN_SETTINGS).read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ExportError(f"{run}: run.json or {RUN_SETTINGS} is not valid JSON ({exc})") from None
+    columns = ["method", "dataset", "object_id", "iteration", "psnr", "R_o2c", "T_o2c"]
+    results = pa.concat_tables([pq.read_table(p, columns=columns) for p in parts])
+    return info, settings, results
+
+
+def _detection_name(table: Path, manifest: dict) -> str:
+    """The one devkit detection class of the table's recipe categories (``vehicle.car`` -> ``car``)."""
+    from nuscenes.eval.detection.utils import category_to_detection_name
+
+    categories = list((manifest.get("recipe") or {}).get("categories") or [])
+    names = {category_to_detection_name(c) for c in categories}
+    if len(names) != 1 or None in names or next(iter(names)) not in DETECTION_NAMES:
+        raise ExportError(f"{table}/manifest.json: recipe categories {categories} do not map to one nuScenes "
+                          f"detection class the export writes ({', '.join(sorted(DETECTION_NAMES))}): it labels "
+                          "every box with one class")
+    return names.pop()
+
+
+def export_run(run: str | Path, iteration: str | int, out: str | Path, fmt: str = "nuscenes-detection",
+               data: str | Path | None = None) -> dict:
+    """Write the boxes of ``run`` at ``iteration`` to ``out`` as nuScenes detection results.
+
+    ``data`` overrides the object table path recorded in ``run.json`` (a table that moved); it must
+    be the table the run evaluated (same shards). Returns a summary (boxes, views, samples, out).
+    """
+    from supnerf_bench.curation.table import read_manifest, read_object_table
+
+    if fmt not in EXPORT_FORMATS:
+        raise ExportError(f"--format {fmt!r}: one of {', '.join(EXPORT_FORMATS)}")
+    k = parse_iteration(iteration)
+    run = Path(run)
+    out = Path(out)
+    if out.is_dir():
+        raise ExportError(f"--out {out}: is a folder; give the results file to write, e.g. {out}/results.json")
+    info, settings, results = read_run(run)
+    datasets = sorted(set(results.column("dataset").to_pylist()))
+    if datasets != ["nuscenes"]:
+        raise ExportError(f"{run}: a run on {', '.join(datasets)}: the nuscenes-detection format needs a run on "
+                          "a nuScenes object table (sample and annotation tokens, global frame)")
+    recorded = sorted(set(results.column("iteration").to_pylist()))
+    if k not in recorded:
+        raise ExportError(f"--iteration {iteration}: {run} did not record iteration {k}; it recorded "
+                          f"{', '.join(iteration_label(x) for x in recorded)}")
+    at_k = results.filter(pc.equal(results.column("iteration"), k)).to_pylist()
+    table_dir = Path(data if data is not None else info.get("data", ""))
+    try:
+        manifest = read_manifest(table_dir)
+        if manifest["shards"] != settings.get("data_manifest"):
+            raise ExportError(f"{table_dir}: not the object table {run} evaluated (its manifest's shards differ from "
+                              f"{run / 'run_settings.json'}'s data_manifest)")
+        rows = {r["object_id"]: r for r in read_object_table(table_dir, TABLE_COLUMNS).to_pylist()}
+    except (FileNotFoundError, ValueError) as exc:
+        if isinstance(exc, ExportError):
+            raise
+        raise ExportError(f"object table of {run}: {exc} (pass --data TABLE if it moved)") from None
+    name = _detection_name(table_dir, manifest)
+    by_annotation: dict[str, list[ViewBox]] = {}
+    seen: set[str] = set()
+    for res in at_k:
+        oid = res["object_id"]
+        if oid in seen:
+            raise ExportError(f"{run / 'results'}: object {oid!r} iteration {k} appears twice")
+        seen.add(oid)
+        row = rows.get(oid)
+        if row is None:
+            raise ExportError(f"{run / 'results'}: object {oid!r} is not in the object table {table_dir}")
+        if row["ann_token"] is None or row["world_from_camera"] is None:
+            raise ExportError(f"{table_dir} [{oid}]: no ann_token or world_from_camera: not a nuScenes row")
+        pose = np.concatenate([np.asarray(res["R_o2c"], dtype=np.float64), np.asarray(res["T_o2c"], dtype=np.float64)])
+        if pose.shape != (12,) or not np.all(np.isfinite(pose)):
+            raise ExportError(f"{run / 'results'} [{oid}, iteration {k}]: the predicted pose is not finite "
+                              "(NaN or inf)")
+        box = view_box(row, res["R_o2c"], res["T_o2c"], res["psnr"])
+        by_annotation.setdefault(box.ann_token, []).append(box)
+    boxes: dict[str, list[dict]] = {}
+    sources: list[dict] = []
+    for ann in sorted(by_annotation):
+        views = by_annotation[ann]
+        chosen = fuse_views(views)
+        record = detection_record(chosen.T, chosen.R, chosen.wlh, chosen.score, name, chosen.sample_token)
+        boxes.setdefault(chosen.sample_token, []).append(record)
+        sources.append({"sample_token": chosen.sample_token, "ann_token": ann, "object_id": chosen.object_id,
+                        "views": sorted(v.object_id for v in views)})
+    meta = {
+        "use_camera": True, "use_lidar": False, "use_radar": False, "use_map": False, "use_external": False,
+        "supbench": {
+            "format": fmt, "source": "run", "run": str(run), "method": info.get("method"),
+            "protocol": info.get("protocol", "toolkit"), "iteration": k, "iteration_name": iteration_label(k),
+            "data": str(table_dir), "views": len(at_k), "annotations": len(sources),
+            "fusion": FUSION_RULE, "score": SCORE_RULE, "size": SIZE_NOTE, "velocity": VELOCITY_NOTE,
+            "boxes": sources, "toolkit_version": __version__,
+        },
+    }
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out, json.dumps({"meta": meta, "results": {s: boxes[s] for s in sorted(boxes)}}, indent=1,
+                                      sort_keys=True))
+    return {"out": str(out), "boxes": len(sources), "views": len(at_k), "samples": len(boxes),
+            "method": info.get("method"), "iteration": k}
