@@ -282,7 +282,7 @@ def _cmd_evaluate_detections(args: argparse.Namespace) -> int:
         print(f"supbench evaluate-detections: error: {exc}", file=sys.stderr)
         return 2
     car = m["car"]
-    scope = (f"annotations of {m['restrict']['table']} ({m['restrict']['annotations_in_eval_set']} in "
+    scope = (f"the annotations of {m['restrict']['table']} ({m['restrict']['annotations_in_eval_set']} in "
              f"{args.eval_set})" if m["restrict"] else f"all ground truth of {args.eval_set}")
     print(f"nuScenes DetectionEval ({m['devkit']['config']}) on {scope}: {car['predicted_boxes']} predicted and "
           f"{car['ground_truth_boxes']} ground-truth cars")
@@ -473,7 +473,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", required=True, help="version folder, e.g. v1.0-trainval")
     p.add_argument("--eval-set", required=True, help="devkit split, e.g. val or mini_val")
     p.add_argument("--restrict", default=None, metavar="TABLE",
-                   help="score only the annotations of this object table (ground truth filtered)")
+                   help="score only the annotations of this object table, or of the objects a `supbench run` "
+                        "folder evaluated (ground truth filtered)")
     p.add_argument("--out", default=None,
                    help="metrics JSON (default: beside --results, <stem>.eval-<set>[-restricted].json)")
     p.set_defaults(func=_cmd_evaluate_detections)

@@ -340,7 +340,7 @@ def test_evaluation_bad_input_names_the_file_and_record(nuscenes_root, nuscenes_
     assert not (tmp_path / "m.json").exists()
 
 
-def test_cli_export_evaluate_and_report_end_to_end(nuscenes_root, nuscenes_table, tmp_path, capsys):
+def test_cli_export_evaluate_and_report_end_to_end(nuscenes_root, nuscenes_table, truth_results, tmp_path, capsys):
     """A real (tiny) SUP-NeRF run on the synthetic world, exported at FF and 1it, scored, reported."""
     import torch
 
@@ -371,6 +371,12 @@ def test_cli_export_evaluate_and_report_end_to_end(nuscenes_root, nuscenes_table
                              "--version", VERSION, "--eval-set", EVAL_SET, *restrict, "--out", str(out)]) == 0
             assert f"metrics -> {out}" in capsys.readouterr().out
             metrics.append(out)
+    # --restrict RUN: the annotations that run evaluated; the ground truth scores AP 1 on exactly those.
+    exported = json.loads((tmp_path / "supnerf-FF.json").read_text())["meta"]["supbench"]["annotations"]
+    m = evaluate_detections(truth_results[0], nuscenes_root, VERSION, EVAL_SET, restrict=run, out=tmp_path / "t.json")
+    assert m["restrict"]["kind"] == "run" and m["restrict"]["annotations"] == exported
+    assert m["car"]["ground_truth_boxes"] == m["restrict"]["annotations_in_eval_set"] == exported
+    assert m["car"]["ap"] == pytest.approx(1.0) and m["car"]["trans_err"] == pytest.approx(0.0, abs=1e-9)
     sim = tmp_path / "sim.json"
     assert cli_main(["evaluate-detections", "--results", str(nuscenes_root / "detections" / "fcos3d_simulated.json"),
                      "--dataroot", str(nuscenes_root), "--version", VERSION, "--eval-set", EVAL_SET, "--restrict",

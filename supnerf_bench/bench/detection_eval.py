@@ -5,7 +5,8 @@ radar points, bike racks), centre-distance matching and metrics (config ``detect
 
 * **all** (no ``--restrict``): every ground-truth box of the eval set, as the devkit scores a
   submission. The car row (AP, ATE, ASE, AOE, AVE, AAE) and the all-class mAP and NDS are kept.
-* **restricted** (``--restrict TABLE``): the annotations of an object table only. The ground truth
+* **restricted** (``--restrict TABLE``): the annotations of an object table only (or, given a
+  ``supbench run`` folder, of the table rows that run evaluated: its ``--limit`` sample). The ground truth
   is cut to the table's annotations (cars) in the samples that hold at least one of them;
   predictions of those samples are kept (cars only), except those whose nearest annotation of the
   sample (any class, centre distance in the ground plane, the devkit's ``center_distance``) is not
@@ -125,15 +126,30 @@ def eval_set_samples(nusc, eval_set: str) -> list[str]:
     return samples
 
 
-def restricted_annotations(nusc, table: str | Path) -> tuple[set[str], dict]:
-    """The annotation tokens of an object table (checked to belong to ``nusc``) and what identifies it."""
+def _restrict_rows(path: Path) -> tuple[dict, list[dict], str]:
+    """Manifest, rows and kind (``table`` or ``run``) of a ``--restrict`` folder."""
+    from supnerf_bench.bench.detection_export import ExportError, read_run, run_table
+    from supnerf_bench.bench.runner import RUN_SETTINGS
     from supnerf_bench.curation.table import read_manifest, read_object_table
 
+    columns = ["dataset", "ann_token", "frame_id", "object_id"]
     try:
-        manifest = read_manifest(table)
-        rows = read_object_table(table, ["dataset", "ann_token", "frame_id", "object_id"]).to_pylist()
+        if (path / RUN_SETTINGS).is_file():
+            # A run folder: the table rows that run evaluated (any recorded iteration).
+            info, settings, results = read_run(path)
+            _, manifest, by_id = run_table(path, info, settings, columns=columns)
+            evaluated = set(results.column("object_id").to_pylist())
+            return manifest, [r for oid, r in sorted(by_id.items()) if oid in evaluated], "run"
+        return read_manifest(path), read_object_table(path, columns).to_pylist(), "table"
     except (FileNotFoundError, ValueError) as exc:
-        raise DetectionEvalError(f"--restrict {table}: {exc}") from None
+        message = str(exc) if isinstance(exc, ExportError) else f"{path}: {exc}"
+        raise DetectionEvalError(f"--restrict {message}") from None
+
+
+def restricted_annotations(nusc, table: str | Path) -> tuple[set[str], dict]:
+    """The annotation tokens of an object table, or of the objects a ``supbench run`` folder evaluated,
+    checked to belong to ``nusc``; and what identifies them (``fingerprint``: of the annotations)."""
+    manifest, rows, kind = _restrict_rows(Path(table))
     other = sorted({r["dataset"] for r in rows} - {"nuscenes"})
     if other or manifest.get("dataset", "nuscenes") != "nuscenes":
         raise DetectionEvalError(f"--restrict {table}: a table of {', '.join(other) or manifest.get('dataset')}, "
@@ -150,8 +166,8 @@ def restricted_annotations(nusc, table: str | Path) -> tuple[set[str], dict]:
             raise DetectionEvalError(f"--restrict {table} [{r['object_id']}]: annotation {r['ann_token']!r} belongs "
                                      f"to sample {ann['sample_token']}, the table says {r['frame_id']}")
         tokens.add(r["ann_token"])
-    fingerprint = hashlib.sha256("".join(s.get("sha256", "") for s in manifest["shards"]).encode()).hexdigest()
-    return tokens, {"table": str(table), "fingerprint": fingerprint[:12], "views": len(rows),
+    fingerprint = hashlib.sha256("\n".join(sorted(tokens)).encode()).hexdigest()
+    return tokens, {"table": str(table), "kind": kind, "fingerprint": fingerprint[:12], "views": len(rows),
                     "annotations": len(tokens)}
 
 

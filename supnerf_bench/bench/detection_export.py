@@ -149,6 +149,29 @@ def read_run(run: str | Path) -> tuple[dict, dict, pa.Table]:
     return info, settings, results
 
 
+def run_table(run: Path, info: dict, settings: dict, data: str | Path | None = None,
+              columns: list[str] = TABLE_COLUMNS) -> tuple[Path, dict, dict[str, dict]]:
+    """The object table a run evaluated: its folder, manifest and ``{object_id: row}`` (``columns``).
+
+    ``data`` overrides the path in ``run.json``; either way the table's shards must be the ones in
+    the run's ``run_settings.json`` (a table curated again since would pair poses with other rows).
+    """
+    from supnerf_bench.curation.table import read_manifest, read_object_table
+
+    table_dir = Path(data if data is not None else info.get("data", ""))
+    try:
+        manifest = read_manifest(table_dir)
+        if manifest["shards"] != settings.get("data_manifest"):
+            raise ExportError(f"{table_dir}: not the object table {run} evaluated (its manifest's shards differ from "
+                              f"{run / 'run_settings.json'}'s data_manifest)")
+        rows = {r["object_id"]: r for r in read_object_table(table_dir, columns).to_pylist()}
+    except (FileNotFoundError, ValueError) as exc:
+        if isinstance(exc, ExportError):
+            raise
+        raise ExportError(f"object table of {run}: {exc} (pass --data TABLE if it moved)") from None
+    return table_dir, manifest, rows
+
+
 def _detection_name(table: Path, manifest: dict) -> str:
     """The one devkit detection class of the table's recipe categories (``vehicle.car`` -> ``car``)."""
     from nuscenes.eval.detection.utils import category_to_detection_name
@@ -169,8 +192,6 @@ def export_run(run: str | Path, iteration: str | int, out: str | Path, fmt: str 
     ``data`` overrides the object table path recorded in ``run.json`` (a table that moved); it must
     be the table the run evaluated (same shards). Returns a summary (boxes, views, samples, out).
     """
-    from supnerf_bench.curation.table import read_manifest, read_object_table
-
     if fmt not in EXPORT_FORMATS:
         raise ExportError(f"--format {fmt!r}: one of {', '.join(EXPORT_FORMATS)}")
     k = parse_iteration(iteration)
@@ -188,17 +209,7 @@ def export_run(run: str | Path, iteration: str | int, out: str | Path, fmt: str 
         raise ExportError(f"--iteration {iteration}: {run} did not record iteration {k}; it recorded "
                           f"{', '.join(iteration_label(x) for x in recorded)}")
     at_k = results.filter(pc.equal(results.column("iteration"), k)).to_pylist()
-    table_dir = Path(data if data is not None else info.get("data", ""))
-    try:
-        manifest = read_manifest(table_dir)
-        if manifest["shards"] != settings.get("data_manifest"):
-            raise ExportError(f"{table_dir}: not the object table {run} evaluated (its manifest's shards differ from "
-                              f"{run / 'run_settings.json'}'s data_manifest)")
-        rows = {r["object_id"]: r for r in read_object_table(table_dir, TABLE_COLUMNS).to_pylist()}
-    except (FileNotFoundError, ValueError) as exc:
-        if isinstance(exc, ExportError):
-            raise
-        raise ExportError(f"object table of {run}: {exc} (pass --data TABLE if it moved)") from None
+    table_dir, manifest, rows = run_table(run, info, settings, data)
     name = _detection_name(table_dir, manifest)
     by_annotation: dict[str, list[ViewBox]] = {}
     seen: set[str] = set()

@@ -102,7 +102,8 @@ def detection_tables(paths: list[str | Path]) -> list[Table]:
         _mark_best(rows, columns, numbers)
         restrict = entries[0][1].get("restrict") or {}
         if scope == "restricted":
-            where = (f"the annotations of {restrict.get('table')} ({restrict.get('annotations_in_eval_set')} in "
+            whose = ("evaluated by the run " if restrict.get("kind") == "run" else "of ") + str(restrict.get("table"))
+            where = (f"the annotations {whose} ({restrict.get('annotations_in_eval_set')} in "
                      f"{eval_set}; ground truth filtered, predictions on objects outside the table not counted)")
             name = f"detections_{eval_set}_restricted_{fingerprint}"
         else:
