@@ -288,7 +288,8 @@ def _cmd_evaluate_detections(args: argparse.Namespace) -> int:
           f"{car['ground_truth_boxes']} ground-truth cars")
     aps = ", ".join(f"{k} m {v:.3f}" for k, v in car["ap_by_distance"].items())
     print(f"car: AP {car['ap']:.3f} ({aps}), ATE {car['trans_err']:.3f} m, ASE {car['scale_err']:.3f}, "
-          f"AOE {car['orient_err']:.3f} rad, AVE {car['vel_err']:.3f} m/s, AAE {car['attr_err']:.3f}")
+          f"AOE {car['orient_err']:.3f} rad, AVE {car['vel_err']:.3f} m/s, AAE {car['attr_err']:.3f}, "
+          f"NDS {car['nds']:.3f}")
     print(f"all classes: mAP {m['mean_ap']:.3f}, NDS {m['nd_score']:.3f}")
     if m["samples_outside_eval_set"] or m["padded_samples"]:
         print(f"samples: {m['padded_samples']} of {args.eval_set} not in the file (no boxes); "

@@ -16,7 +16,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from supnerf_bench.bench.detection_eval import DetectionEvalError, evaluate_detections
+from supnerf_bench.bench.detection_eval import DetectionEvalError, car_nds, evaluate_detections
 from supnerf_bench.bench.detection_export import (
     TABLE_COLUMNS,
     ExportError,
@@ -194,6 +194,14 @@ def test_two_views_of_one_box_fuse_to_the_view_with_the_larger_mask():
         fuse_views([front, ViewBox(**{**front.__dict__, "ann_token": "b"})])
 
 
+def test_car_nds_is_the_devkit_formula_on_one_class():
+    from nuscenes.eval.common.config import config_factory
+
+    # Scores 1 - min(1, error): 0.5, 1, 0 (clamped), 0 (NaN), 0.75; (5 * 0.5 + 2.25) / 10.
+    errors = {"trans_err": 0.5, "scale_err": 0.0, "orient_err": 2.0, "vel_err": float("nan"), "attr_err": 0.25}
+    assert car_nds(0.5, errors, config_factory("detection_cvpr_2019")) == pytest.approx(0.475)
+
+
 def test_iteration_names_and_score_rule():
     assert [parse_iteration(x) for x in ("FF", "ff", "0", "20", "50it", "50IT")] == [0, 0, 0, 20, 50, 50]
     with pytest.raises(ExportError, match="FF, or a number"):
@@ -258,6 +266,7 @@ def test_ground_truth_boxes_score_ap_1_and_zero_errors_on_the_restricted_set(nus
     assert car["trans_err"] == pytest.approx(0.0, abs=1e-9)
     assert car["scale_err"] == pytest.approx(0.0, abs=1e-9)
     assert car["orient_err"] == pytest.approx(0.0, abs=1e-9)
+    assert car["nds"] == pytest.approx(1.0)  # the synthetic cars are parked: AVE and AAE are 0 too
     n = m["restrict"]["annotations_in_eval_set"]
     assert car["ground_truth_boxes"] == car["predicted_boxes"] == n > 5
     assert m["restrict"]["dont_care_predictions"] == 0

@@ -288,6 +288,8 @@ def evaluate_detections(results: str | Path, dataroot: str | Path, version: str,
             "ap": summary["mean_dist_aps"]["car"],
             "ap_by_distance": {str(k): v for k, v in summary["label_aps"]["car"].items()},
             **{k: summary["label_tp_errors"]["car"][k] for k in TP_ERRORS},
+            # The devkit's NDS formula on the car class alone (its nd_score averages ten classes).
+            "nds": car_nds(summary["mean_dist_aps"]["car"], summary["label_tp_errors"]["car"], cfg),
             "ground_truth_boxes": gt_cars,
             "predicted_boxes": pred_cars,
         },
@@ -301,6 +303,14 @@ def evaluate_detections(results: str | Path, dataroot: str | Path, version: str,
     atomic_write_text(out, json.dumps(_finite(report), indent=1, sort_keys=True))
     report["out"] = str(out)
     return report
+
+
+def car_nds(ap: float, tp_errors: dict[str, float], cfg) -> float:
+    """The devkit's ``DetectionMetrics.nd_score`` for one class: its AP weighted ``cfg.mean_ap_weight``
+    (5) and ``1 - min(1, error)`` of each of the five TP errors (NaN errors count 0, as the devkit's
+    ``tp_scores`` do), over ``mean_ap_weight + 5``."""
+    scores = [1.0 - min(1.0, e) if math.isfinite(e) else 0.0 for e in (tp_errors[k] for k in TP_ERRORS)]
+    return float((cfg.mean_ap_weight * ap + sum(scores)) / (cfg.mean_ap_weight + len(TP_ERRORS)))
 
 
 def _has_sample(nusc, token: str) -> bool:

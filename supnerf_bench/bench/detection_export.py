@@ -18,8 +18,9 @@ annotation, for one recorded iteration. Rules where the devkit's format leaves a
 * **Size** (:data:`SIZE_NOTE`): the box size the run rendered with, the object table's ``wlh``,
   which is the ground truth in the paper's protocol. The devkit's ASE is then 0 by construction.
 * **Velocity and attribute** (:data:`VELOCITY_NOTE`): a single-image method estimates no motion:
-  velocity ``(0, 0)`` and the matching attribute (``vehicle.parked``), as the simulated detector
-  writes them, so AVE and AAE compare like with like but measure nothing of the method.
+  velocity ``(0, 0)`` and the matching attribute (``vehicle.parked``). AVE and AAE then measure how
+  fast the scene's cars move, not the method; the simulated detector carries the true velocity, so
+  its AVE and AAE (and NDS) are not comparable with an export's.
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ SCORE_RULE = ("detection_score = 1 - 10**(-PSNR/10): one minus the foreground me
 SIZE_NOTE = ("size = the box size the run used: the object table's wlh, the ground truth in the paper's protocol; "
              "the devkit's ASE is 0 by construction and says nothing of the method")
 VELOCITY_NOTE = ("velocity (0, 0) and attribute vehicle.parked: a single-image method estimates no motion; AVE "
-                 "and AAE measure nothing of the method")
+                 "and AAE (and the NDS that includes them) measure the scene's motion, not the method")
 TABLE_COLUMNS = ["object_id", "dataset", "ann_token", "frame_id", "camera", "world_from_camera", "wlh", "mask_area"]
 
 

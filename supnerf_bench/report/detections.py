@@ -8,8 +8,10 @@ input detector (``FCOS3D (simulated)`` when its meta says ``simulated``). Detect
 they are the baseline the refinement starts from.
 
 Columns: the devkit's car AP (mean over its 0.5, 1, 2, 4 m thresholds), ATE (m), ASE, AOE (rad),
-AVE (m/s), AAE, then the all-class mAP and NDS. ASE, AVE and AAE are not ranked: exported runs use
-the ground-truth size (ASE 0 by construction) and estimate no motion.
+AVE (m/s), AAE and car NDS (the devkit's NDS formula on cars), then, on all ground truth, the devkit's
+all-class mAP and NDS. ASE, AVE, AAE and both NDS are not ranked: exported runs use the ground-truth
+size (ASE 0 by construction) and estimate no motion, while the simulated detector carries the true
+velocity.
 """
 
 from __future__ import annotations
@@ -30,9 +32,12 @@ COLUMNS = (
     ("AOE (rad)", ("car", "orient_err"), "lower", 3),
     ("AVE (m/s)", ("car", "vel_err"), None, 3),
     ("AAE", ("car", "attr_err"), None, 3),
+    ("car NDS", ("car", "nds"), None, 3),
     ("mAP", ("mean_ap",), "higher", 3),
-    ("NDS", ("nd_score",), "higher", 3),
+    ("NDS", ("nd_score",), None, 3),
 )
+# Over the devkit's ten classes: shown for the "all" scope only (a restricted set holds cars only).
+ALL_CLASSES = ("mAP", "NDS")
 
 
 def load_detection_eval(path: str | Path) -> dict:
@@ -63,6 +68,12 @@ def row_label(data: dict) -> tuple[str, bool]:
     return name, True
 
 
+def _method_and_iteration(data: dict) -> tuple[str, int]:
+    ours = (data.get("results_meta") or {}).get("supbench") or {}
+    iteration = ours.get("iteration")
+    return str(ours.get("method") or ""), iteration if isinstance(iteration, int) else -1
+
+
 def _scope_key(data: dict) -> tuple:
     r = data.get("restrict") or {}
     return data.get("version"), data.get("eval_set"), data.get("scope"), r.get("fingerprint")
@@ -87,14 +98,15 @@ def detection_tables(paths: list[str | Path]) -> list[Table]:
         counts: dict[str, int] = {}
         for (label, _), _, _ in labelled:
             counts[label] = counts.get(label, 0) + 1
-        # Detector rows first, then runs by method and iteration as the files name them.
-        labelled.sort(key=lambda e: (not e[0][1], e[0][0]))
-        columns = [Column(t, better) for t, _, better, _ in COLUMNS] + [Column("cars (pred / GT)")]
+        # Detector rows first, then runs by method and iteration (FF before 20it before 50it).
+        labelled.sort(key=lambda e: (not e[0][1], _method_and_iteration(e[2]), e[0][0]))
+        shown = [c for c in COLUMNS if scope != "restricted" or c[0] not in ALL_CLASSES]
+        columns = [Column(t, better) for t, _, better, _ in shown] + [Column("cars (pred / GT)")]
         rows, numbers = [], []
         for (label, _), path, d in labelled:
-            vals = [_value(d, key) for _, key, _, _ in COLUMNS]
-            vals = [None if v is None else round(v, dec) for v, (_, _, _, dec) in zip(vals, COLUMNS)]
-            cells = [[(format_value(v, dec), False)] for v, (_, _, _, dec) in zip(vals, COLUMNS)]
+            vals = [_value(d, key) for _, key, _, _ in shown]
+            vals = [None if v is None else round(v, dec) for v, (_, _, _, dec) in zip(vals, shown)]
+            cells = [[(format_value(v, dec), False)] for v, (_, _, _, dec) in zip(vals, shown)]
             car = d.get("car") or {}
             cells.append([(f"{car.get('predicted_boxes', '-')} / {car.get('ground_truth_boxes', '-')}", False)])
             rows.append(Row(label if counts[label] == 1 else f"{label} [{path}]", cells))
@@ -104,7 +116,7 @@ def detection_tables(paths: list[str | Path]) -> list[Table]:
         if scope == "restricted":
             whose = ("evaluated by the run " if restrict.get("kind") == "run" else "of ") + str(restrict.get("table"))
             where = (f"the annotations {whose} ({restrict.get('annotations_in_eval_set')} in "
-                     f"{eval_set}; ground truth filtered, predictions on objects outside the table not counted)")
+                     f"{eval_set}; ground truth filtered, predictions on objects outside the set not counted)")
             name = f"detections_{eval_set}_restricted_{fingerprint}"
         else:
             where = f"all ground truth of {eval_set}"
@@ -112,11 +124,15 @@ def detection_tables(paths: list[str | Path]) -> list[Table]:
         caption = (
             f"Refined poses exported as nuScenes detection results (`supbench export`) and scored by the nuScenes "
             f"devkit's DetectionEval (detection_cvpr_2019) on {where}, {version}. car AP: mean over the 0.5, 1, 2 "
-            "and 4 m centre-distance thresholds; TP errors at 2 m. mAP and NDS over the devkit's ten classes. "
-            "Exported runs use the ground-truth box size (the paper's protocol), so their ASE is 0 by construction; "
-            "no method estimates velocity (AVE, AAE): these columns are not ranked. Score: one minus the foreground "
-            "colour MSE of the render. Rows labelled simulated: the input detector, simulated (ground truth plus "
-            "noise calibrated to FCOS3D), not FCOS3D itself. Bold: the best measured value of each ranked column."
+            "and 4 m centre-distance thresholds; TP errors at 2 m; car NDS: the devkit's NDS formula on the car class. "
+            + ("mAP and NDS: the devkit's, over its ten classes. " if scope != "restricted" else "")
+            + "Exported runs use the ground-truth box size (the paper's protocol), so their ASE is 0 by construction, and "
+            "velocity 0 (no motion estimate), so their AVE and AAE measure the scene's motion; the simulated detector "
+            "carries the true velocity. ASE, AVE, AAE and the NDS columns that include them are therefore not "
+            "ranked. Score of an exported box: one minus the foreground colour MSE of its render. Rows labelled "
+            "simulated: the input detector, simulated (ground truth plus noise calibrated to FCOS3D), not FCOS3D "
+            "itself. The devkit's AP is 0 and its TP errors 1 when recall stays below 10 % (an export of a few "
+            "objects against many annotations). Bold: the best measured value of each ranked column."
         )
         notes = [f"{label}: {path}" for (label, _), path, _ in labelled]
         tables.append(Table(name.replace("-", "_"), f"As detections: {where.split(' (')[0]}", caption, columns, rows,
