@@ -252,4 +252,4 @@ def versions() -> dict:
 
     from supnerf_bench import __version__
 
-    return {"toolkit": __version__, "torch": torch.__version__, "torchvision": torchvision.__version__}
+    return {"toolkit": __version__, "torch": str(torch.__version__), "torchvision": str(torchvision.__version__)}

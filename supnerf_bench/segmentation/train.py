@@ -221,7 +221,7 @@ def train_demo_detector(
     seconds = time.perf_counter() - t_start
     final = out / "detector.pt"
     write_demo_detector(final, model, cfg.network, {
-        **settings, "seconds": round(seconds, 1), "threads": torch.get_num_threads(), "torch": torch.__version__,
+        **settings, "seconds": round(seconds, 1), "threads": torch.get_num_threads(), "torch": str(torch.__version__),
         "images": len(data), "instances": int(sum(len(d.labels) for d in data)), "last_losses": losses})
     return {"steps": step, "seconds": seconds, "losses": losses, "detector": str(final),
             "parameters": sum(p.numel() for p in model.parameters()), "images": len(data)}

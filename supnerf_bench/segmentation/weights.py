@@ -112,7 +112,7 @@ def load_detector(path: str | Path, arch: str | None = None, trust: bool = False
     try:
         obj = safe_torch_load(path, trust=trust)
     except CheckpointError as exc:
-        raise WeightsError(str(exc)) from None
+        raise WeightsError(str(exc).replace("--trust-checkpoint", "--trust-weights")) from None
     if not isinstance(obj, dict):
         raise WeightsError(f"{path} holds a {type(obj).__name__}, not a state dict of detector weights")
     digest = sha256_file(path)
