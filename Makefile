@@ -30,14 +30,27 @@ DEMO_REPORT ?= reports/demo
 DEMO_PRECISION ?= $(shell grep -qwE 'amx_bf16|avx512_bf16' /proc/cpuinfo 2>/dev/null && echo bfloat16 || echo float32)
 DEMO_FAST := --sampling box --precision $(DEMO_PRECISION) --batch-size 16
 DEMO_DATA := $(DEMO_DIR)/curated/nuscenes-val
+# Where the demo's instance masks come from: the demo detector (default), or the world's simulated
+# masks (perturbed true masks, `make demo DEMO_MASK_SOURCE=simulated`) for comparison.
+DEMO_MASK_SOURCE ?= detector
+ifeq ($(DEMO_MASK_SOURCE),detector)
 DEMO_MASKS := $(DEMO_DIR)/masks/nuscenes-val-demo-detector.parquet
+else ifeq ($(DEMO_MASK_SOURCE),simulated)
+DEMO_MASKS := $(DEMO_DIR)/nuscenes/masks.jsonl
+else
+$(error DEMO_MASK_SOURCE must be detector or simulated, not $(DEMO_MASK_SOURCE))
+endif
 
 demo: $(STAMP)
 	@echo "== [1/6] synthetic world, nuScenes part (mini scale, seed 0) -> $(DEMO_DIR)/nuscenes"
 	$(BIN)/supbench synth --out $(DEMO_DIR) --scale mini --seed 0 --datasets nuscenes
+ifeq ($(DEMO_MASK_SOURCE),detector)
 	@echo "== [2/6] instance masks of its val split: the demo detector (models/maskrcnn-demo.pt) -> $(DEMO_MASKS)"
 	$(BIN)/supbench masks nuscenes --dataroot $(DEMO_DIR)/nuscenes --split val --classes all --out $(DEMO_MASKS) \
 		--overwrite
+else
+	@echo "== [2/6] DEMO_MASK_SOURCE=simulated: the world's simulated masks ($(DEMO_MASKS))"
+endif
 	@echo "== [3/6] curate the val split from those masks -> $(DEMO_DATA)"
 	$(BIN)/supbench curate nuscenes --dataroot $(DEMO_DIR)/nuscenes --split val --masks $(DEMO_MASKS) \
 		--out $(DEMO_DATA) --overwrite

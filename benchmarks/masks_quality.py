@@ -106,10 +106,13 @@ def main() -> None:
 
 def _markdown(r: dict) -> str:
     lines = [f"Mask AP for cars, COCOeval (segm), nuScenes-synth {r['split']} split: {r['images']} images, "
-             f"{r['truth_cars']} true car instances (>= 40 visible pixels).", "",
-             "| masks source | AP | AP50 | AP75 | car masks |", "|---|---|---|---|---|"]
+             f"{r['truth_cars']} true car instances (>= 40 visible pixels; COCO's area ranges: small < 32^2, "
+             "medium < 96^2 pixels, large above; the curation keeps masks of more than 2500 pixels).", "",
+             "| masks source | AP | AP50 | AP75 | AP small | AP medium | AP large | car masks |",
+             "|---|---|---|---|---|---|---|---|"]
     for name, m in r["mask_ap_cars"].items():
-        lines.append(f"| {name} | {m['AP']:.3f} | {m['AP50']:.3f} | {m['AP75']:.3f} | {m['predicted_instances']} |")
+        lines.append(f"| {name} | {m['AP']:.3f} | {m['AP50']:.3f} | {m['AP75']:.3f} | {m['AP_small']:.3f} | "
+                     f"{m['AP_medium']:.3f} | {m['AP_large']:.3f} | {m['predicted_instances']} |")
     rules = list(next(iter(r["curation"].values()))["removed_by_rule"])
     lines += ["", "Curation of the split from each source (removals per rule, in the recipe's order):", "",
               "| masks source | rows kept | " + " | ".join(rules) + " |", "|---|---|" + "---|" * len(rules)]

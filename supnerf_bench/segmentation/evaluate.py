@@ -36,10 +36,11 @@ def _coco(records: list[MaskRecord], image_ids: dict[str, int], label: str, with
 
 
 def mask_ap(truth: list[MaskRecord], predicted: list[MaskRecord], keys: Iterable[str], label: str = "car") -> dict:
-    """COCO mask AP (IoU 0.5:0.95), AP50 and AP75 of ``predicted`` against ``truth`` for one class.
+    """COCO mask AP (IoU 0.5:0.95), AP50, AP75 and AP by COCO area range of ``predicted`` against ``truth``.
 
-    Returns ``{"AP", "AP50", "AP75", "images", "truth_instances", "predicted_instances"}``; AP is
-    in ``[0, 1]`` (COCOeval's -1, "no truth instances", becomes NaN).
+    Returns ``{"AP", "AP50", "AP75", "AP_small", "AP_medium", "AP_large", "images",
+    "truth_instances", "predicted_instances"}``; APs are in ``[0, 1]`` (COCOeval's -1, "no truth
+    instances in that range", becomes NaN). COCO's ranges: small < 32^2, medium < 96^2 pixels.
     """
     keys = sorted(set(keys))
     image_ids = {k: i + 1 for i, k in enumerate(keys)}
@@ -52,10 +53,11 @@ def mask_ap(truth: list[MaskRecord], predicted: list[MaskRecord], keys: Iterable
     }
     dets = _coco(predicted, image_ids, label, with_scores=True)
     result = {"images": len(keys), "truth_instances": len(gt["annotations"]), "predicted_instances": len(dets)}
+    names = ("AP", "AP50", "AP75", "AP_small", "AP_medium", "AP_large")
     if not gt["annotations"]:
-        return {**result, "AP": float("nan"), "AP50": float("nan"), "AP75": float("nan")}
+        return {**result, **{n: float("nan") for n in names}}
     if not dets:
-        return {**result, "AP": 0.0, "AP50": 0.0, "AP75": 0.0}
+        return {**result, **{n: 0.0 for n in names}}
     with contextlib.redirect_stdout(io.StringIO()):  # pycocotools prints its progress
         coco_gt = COCO()
         coco_gt.dataset = gt
@@ -65,5 +67,5 @@ def mask_ap(truth: list[MaskRecord], predicted: list[MaskRecord], keys: Iterable
         ev.evaluate()
         ev.accumulate()
         ev.summarize()
-    stats = [float(v) if v >= 0 else float("nan") for v in np.asarray(ev.stats[:3])]
-    return {**result, "AP": stats[0], "AP50": stats[1], "AP75": stats[2]}
+    stats = [float(v) if v >= 0 else float("nan") for v in np.asarray(ev.stats[:6])]
+    return {**result, **dict(zip(names, stats))}
