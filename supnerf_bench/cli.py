@@ -226,7 +226,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                             sampling=args.sampling, min_weight=args.min_weight, precision=args.precision,
                             engine=args.engine, workers=args.workers, trust_checkpoint=args.trust_checkpoint,
                             protocol=args.protocol, standardize_quaternion=args.standardize_quaternion,
-                            objects=args.objects)
+                            objects=args.objects, variants=_run_variants(args))
     except (KeyError, ValueError, FileNotFoundError, RuntimeError) as exc:
         print(f"supbench run: error: {exc}", file=sys.stderr)
         return 2
@@ -245,13 +245,48 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_variant_options(p: argparse.ArgumentParser) -> None:
+    """The controlled test-time variants of `supbench run` (supnerf_bench/bench/variants.py, docs/claims.md)."""
+    g = p.add_argument_group("controlled variants (docs/claims.md)")
+    g.add_argument("--init-rotation-deg", type=float, default=None, metavar="X",
+                   help="with --init gt: start X degrees (geodesic) from the true rotation")
+    g.add_argument("--init-axis", choices=("vertical", "random"), default=None,
+                   help="axis of --init-rotation-deg: the object's vertical axis (default) or a random one per object")
+    g.add_argument("--init-depth-ratio", type=float, default=None, metavar="R",
+                   help="with --init gt: start at R times the true distance along the centre's ray")
+    g.add_argument("--pose-frame", choices=("o2c", "c2o"), default="o2c",
+                   help="pose variables of test-time optimisation: object-to-camera (default) or camera-to-object")
+    g.add_argument("--pose-translation", choices=("absolute", "relative"), default="absolute",
+                   help="translation variables: metres (default) or image position + log depth ratio (O2C)")
+    g.add_argument("--intrinsics-scale", type=float, default=None, metavar="A",
+                   help="test on a camera with A times the focal length (crops, ROI and lidar pixels transformed)")
+    g.add_argument("--box-code", choices=("roi", "pixels"), default="roi",
+                   help="refiner box code: ROI-normalised (as trained) or in the native camera's pixels (ablation)")
+    g.add_argument("--encoder-bn", choices=("running", "per-image"), default="running",
+                   help="BatchNorm statistics: running (default) or of each image alone (the release)")
+    g.add_argument("--refiner-rotation-update", choices=("compose", "additive"), default="compose",
+                   help="refiner rotation update: composed (the paper) or added rotation vectors (the release)")
+    g.add_argument("--depth-metric", choices=("z", "ray"), default="z",
+                   help="DE of rendered z-depth (default) or ray distance (the release) against lidar z-depth")
+
+
+def _run_variants(args: argparse.Namespace):
+    from supnerf_bench.bench.variants import TestTimeVariants
+
+    return TestTimeVariants(
+        init_rotation_deg=args.init_rotation_deg, init_axis=args.init_axis, init_depth_ratio=args.init_depth_ratio,
+        pose_frame=args.pose_frame, pose_translation=args.pose_translation, intrinsics_scale=args.intrinsics_scale,
+        box_code=args.box_code, encoder_bn=args.encoder_bn, refiner_rotation_update=args.refiner_rotation_update,
+        depth_metric=args.depth_metric)
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from supnerf_bench.report import ReportConfig, ReportError, write_report
 
     try:
         write_report(ReportConfig(results=args.results, out=args.out, formats=tuple(args.format.split(",")),
                                   paper_reference=args.paper_reference == "on", runtime=args.runtime,
-                                  detection_eval=args.detection_eval), log=print)
+                                  detection_eval=args.detection_eval, claims=args.claims), log=print)
     except (ReportError, FileNotFoundError, ValueError) as exc:
         print(f"supbench report: error: {exc}", file=sys.stderr)
         return 2
@@ -451,6 +486,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="DANGEROUS: load a checkpoint that holds arbitrary Python objects (a pickle can run any "
                         "code); only for files you made or trust")
     p.add_argument("--quiet", action="store_true")
+    _add_variant_options(p)
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("inspect", help="print an object table's counts and draw one object")
@@ -491,6 +527,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run-time CSV of benchmarks/runtime.py (default: timings from the results)")
     p.add_argument("--detection-eval", nargs="+", action="extend", default=[], metavar="FILE",
                    help="metrics files of `supbench evaluate-detections`: the \"as detections\" tables")
+    p.add_argument("--claims", default=None, metavar="DIR",
+                   help="write the Claims page from the folder of benchmarks/claims.py (docs/claims.md)")
     p.set_defaults(func=_cmd_report)
     return parser
 

@@ -30,6 +30,12 @@ from supnerf_bench.bench.metrics import (
     translation_error_m,
 )
 from supnerf_bench.bench.tto import ObjectState, feed_forward, grid_targets, optimise, random_initial_poses
+from supnerf_bench.bench.variants import (
+    TestTimeVariants,
+    native_roi_scale,
+    perturbed_initial_poses,
+    scale_intrinsics,
+)
 from supnerf_bench.fileio import atomic_write_text, sha256_file
 from supnerf_bench.models.data import ObjectBatch, ObjectTable
 from supnerf_bench.models.methods import SAMPLING_MODES
@@ -59,8 +65,12 @@ RENDERED_OBJECTS = 6  # objects whose FF and final renders are saved for the rep
 
 @torch.no_grad()
 def evaluate_state(model: ObjectReconstructor, table: ObjectTable, batch: ObjectBatch, state: ObjectState,
-                   targets: tuple) -> dict[str, np.ndarray]:
-    """Per-object metrics of ``state``: PSNR on the ROI grid, DE at the lidar points, RE, TE."""
+                   targets: tuple, depth_metric: str = "z") -> dict[str, np.ndarray]:
+    """Per-object metrics of ``state``: PSNR on the ROI grid, DE at the lidar points, RE, TE.
+
+    ``depth_metric="ray"``: DE of the rendered distance along the ray (the release's convention)
+    instead of the rendered z-depth, both against lidar z-depth.
+    """
     uv, rgb, occ, fg = targets
     out = model.render_rays(state.shape, state.texture, state.R, state.T, batch.K, uv, batch.wlh)
     psnr = psnr_foreground(out["rgb"], rgb, fg)
@@ -76,6 +86,11 @@ def evaluate_state(model: ObjectReconstructor, table: ObjectTable, batch: Object
     lidar_t = torch.from_numpy(lidar).to(batch.K)
     depth = model.render_rays(state.shape, state.texture, state.R, state.T, batch.K, lidar_t[..., :2],
                               batch.wlh)["depth"]
+    if depth_metric == "ray":
+        from supnerf_bench.models.rendering import camera_rays
+
+        # The renderer's depth is z-depth (rays with z = 1): ray distance = z * |K^-1 [u, v, 1]|.
+        depth = depth * torch.linalg.norm(camera_rays(lidar_t[..., :2], batch.K), dim=-1)
     de_sum, de_n = depth_error_sums(depth, lidar_t[..., 2], torch.from_numpy(valid).to(batch.K.device))
     return {
         "psnr": psnr.cpu().numpy(),
@@ -114,6 +129,7 @@ class RunSpec:
     trust_checkpoint: bool = False
     protocol: str = "toolkit"
     standardize_quaternion: bool = False
+    variants: TestTimeVariants = TestTimeVariants()
 
 
 @dataclass
@@ -167,7 +183,13 @@ def prepare_run(spec: RunSpec) -> RunContext:
         model.refiner.config.iterations = spec.refiner_iterations
     iters, record = resolve_iterations(spec, cfg.test_time.iters, cfg.test_time.record)
     init, dets = resolve_init(spec, cfg.init)
+    v = spec.variants
+    v.check(init, spec.freeze_pose, model.refiner is not None)
+    if model.refiner is not None:
+        model.refiner.config.rotation_update = v.refiner_rotation_update
     table = load_run_table(spec, cfg.encoder.input_size)
+    if v.intrinsics_scale is not None:
+        scale_intrinsics(table, v.intrinsics_scale)
     return RunContext(spec, model, table, dets, iters, record, init)
 
 
@@ -241,6 +263,9 @@ def prepare_release_run(spec: RunSpec):
                              "fixed settings")
     if spec.freeze_pose:
         raise ValueError("--freeze-pose: an option of the toolkit protocol")
+    if spec.variants.non_default():
+        raise ValueError(f"--{next(iter(spec.variants.non_default())).replace('_', '-')}: an option of the toolkit "
+                         "protocol")
     ckpt = load_release_checkpoint(checkpoint_path(spec.checkpoint), arch=RELEASE_ARCH[spec.method],
                                    trust=spec.trust_checkpoint)
     cfg = replace(ReleaseProtocolConfig.paper(ckpt.arch), standardize_quaternion=spec.standardize_quaternion)
@@ -293,8 +318,11 @@ def evaluate_chunk(ctx: RunContext, chunk: list[int], render_ids: frozenset[str]
     t0 = time.perf_counter()
     R0, T0 = random_initial_poses(batch, ids, spec.seed)
     matched = [True] * len(rows)
+    v = spec.variants
     if ctx.init == "gt":
         R0, T0 = batch.R_o2c, batch.T_o2c
+        if v.perturbs_init:
+            R0, T0 = perturbed_initial_poses(R0, T0, ids, spec.seed, v)
     elif ctx.init == "detections":
         from supnerf_bench.bench.detections import match_detections
 
@@ -304,14 +332,17 @@ def evaluate_chunk(ctx: RunContext, chunk: list[int], render_ids: frozenset[str]
             if m is not None:
                 R0[b] = torch.as_tensor(m[0], dtype=R0.dtype)
                 T0[b] = torch.as_tensor(m[1], dtype=T0.dtype)
-    ff = feed_forward(model, batch, R0, T0)
+    code_scale = native_roi_scale(table, chunk, batch.roi) if v.box_code == "pixels" else None
+    ff = feed_forward(model, batch, R0, T0, encoder_bn=v.encoder_bn, code_scale=code_scale)
     targets = grid_targets(model, table, batch)
     recorded: dict[int, tuple[dict, float]] = {}
 
     def on_record(k: int, state: ObjectState) -> None:
-        recorded[k] = (evaluate_state(model, table, batch, state, targets), time.perf_counter() - t0)
+        recorded[k] = (evaluate_state(model, table, batch, state, targets, v.depth_metric),
+                       time.perf_counter() - t0)
 
-    optimise(model, table, batch, ff, ctx.iters, ctx.record, on_record, optimise_pose=not spec.freeze_pose)
+    optimise(model, table, batch, ff, ctx.iters, ctx.record, on_record, optimise_pose=not spec.freeze_pose,
+             pose_frame=v.pose_frame, pose_translation=v.pose_translation)
     out_rows, renders = [], []
     for k, (m, secs) in sorted(recorded.items()):
         for b, r in enumerate(rows):
@@ -387,6 +418,7 @@ def run_benchmark(
     protocol: str | None = None,
     standardize_quaternion: bool = False,
     objects: str | Path | None = None,
+    variants: TestTimeVariants | None = None,
 ) -> dict:
     """Evaluate a checkpoint on an object table; returns the summary (also in ``run.json``).
 
@@ -394,7 +426,8 @@ def run_benchmark(
     instance; one GPU per task with ``device="cuda"``); the driver writes the same parts, so
     the results table is the one the local engine writes. ``sampling`` overrides the
     checkpoint's ``render.sampling`` (``sphere``, the paper's protocol; ``packed``; ``box``), and
-    ``min_weight`` and ``precision`` its other render settings (see ``RenderConfig``).
+    ``min_weight`` and ``precision`` its other render settings (see ``RenderConfig``). ``variants``:
+    the controlled test-time variants of :mod:`supnerf_bench.bench.variants` (default: none).
     """
     if engine not in ("local", "ray"):
         raise ValueError(f"--engine {engine!r}: local or ray")
@@ -419,7 +452,8 @@ def run_benchmark(
                    detections=None if detections is None else str(detections), pose_module=pose_module,
                    refiner_iterations=refiner_iterations, seed=seed, device=device, sampling=sampling,
                    min_weight=min_weight, precision=precision, trust_checkpoint=trust_checkpoint,
-                   protocol=found, standardize_quaternion=standardize_quaternion)
+                   protocol=found, standardize_quaternion=standardize_quaternion,
+                   variants=variants or TestTimeVariants())
     if found == "release":
         if engine != "local":
             raise ValueError("--engine ray: the release protocol runs with the local engine in this version")
@@ -440,6 +474,9 @@ def run_benchmark(
         "pose_module": cfg.pose_module, "refiner_iterations": model.refiner.config.iterations if model.refiner else None,
         "seed": seed, "limit": limit, "sampling": cfg.render.sampling, "min_weight": cfg.render.min_weight,
         "precision": cfg.render.precision, "protocol": "toolkit", "objects_index": index_info}
+    if spec.variants.non_default():
+        # Only when used, so that the fingerprints of runs without variants stay what they were.
+        settings["variants"] = spec.variants.non_default()
     fingerprint, todo = start_or_resume(out, settings, table, indices)
     log(f"run {method} on {len(indices)} objects of {data} ({len(indices) - len(todo)} already done), "
         f"FF + {iters} iterations, init {init}, device {device}, sampling {cfg.render.sampling} "
@@ -459,7 +496,7 @@ def run_benchmark(
         write_result_part(out / "results" / f"part-{chunk[0]:06d}.parquet", out_rows, fingerprint, batch_size)
         bar.update(len(chunk))
     bar.close()
-    cross_view(model, table, out, method)
+    cross_view(model, table, out, method, spec.variants.depth_metric)
     summary = summarise(out)
     run = {**settings, "checkpoint": str(checkpoint), "data": str(data),
            "detections": str(detections) if detections else None,
@@ -650,7 +687,8 @@ def save_render(folder: Path, row: dict, iteration: int, rgb: np.ndarray, depth:
 
 
 @torch.no_grad()
-def cross_view(model: ObjectReconstructor, table: ObjectTable, out: Path, method: str) -> int:
+def cross_view(model: ObjectReconstructor, table: ObjectTable, out: Path, method: str,
+               depth_metric: str = "z") -> int:
     """PSNR-C and DE-C: the codes of each view rendered into every other view of the same instance
     with that view's true pose (off-diagonal pairs only). Writes ``<out>/cross_view.parquet``
     and returns its number of pairs."""
@@ -670,7 +708,7 @@ def cross_view(model: ObjectReconstructor, table: ObjectTable, out: Path, method
         for s, src in enumerate(ids):
             state = ObjectState(shape[s : s + 1].expand_as(shape), texture[s : s + 1].expand_as(texture),
                                 batch.R_o2c, batch.T_o2c)
-            m = evaluate_state(model, table, batch, state, tgt)
+            m = evaluate_state(model, table, batch, state, tgt, depth_metric)
             for t, dst in enumerate(ids):
                 if t == s:
                     continue

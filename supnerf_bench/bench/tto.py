@@ -15,7 +15,15 @@ import torch
 
 from supnerf_bench.models.data import ObjectBatch, ObjectTable
 from supnerf_bench.models.model import ObjectReconstructor
-from supnerf_bench.models.pose_ops import axis_angle_to_matrix, sample_initial_pose
+from supnerf_bench.models.pose_ops import (
+    axis_angle_to_matrix,
+    backproject,
+    c2o_to_o2c,
+    o2c_to_c2o,
+    project_points_torch,
+    roi_scale,
+    sample_initial_pose,
+)
 from supnerf_bench.models.rendering import roi_pixel_grid
 
 
@@ -45,13 +53,43 @@ def random_initial_poses(batch: ObjectBatch, object_ids: list[str], seed: int) -
     return torch.cat(Rs).to(batch.K), torch.cat(Ts).to(batch.K)
 
 
+def encode(model: ObjectReconstructor, image: torch.Tensor, encoder_bn: str = "running") -> dict:
+    """The encoder's outputs for ``image [B, 4, S, S]``.
+
+    ``encoder_bn="per-image"``: BatchNorm normalises with the statistics of each image alone, as the
+    authors' release does at test time (it never calls ``.eval()``): each object is encoded as a
+    batch of one with the BatchNorm layers in training mode, and their running statistics, which
+    that updates, are restored afterwards so the model is left as it was.
+    """
+    if encoder_bn == "running":
+        return model.encoder(image)
+    if encoder_bn != "per-image":
+        raise ValueError(f"encoder_bn {encoder_bn!r}: running or per-image")
+    bns = [m for m in model.encoder.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    saved = [{k: v.clone() for k, v in m.state_dict().items()} for m in bns]
+    modes = [m.training for m in bns]
+    try:
+        for m in bns:
+            m.train()
+        outs = [model.encoder(image[b : b + 1]) for b in range(image.shape[0])]
+    finally:
+        for m, state, mode in zip(bns, saved, modes):
+            m.load_state_dict(state)
+            m.train(mode)
+    return {k: None if outs[0][k] is None else torch.cat([o[k] for o in outs]) for k in outs[0]}
+
+
 @torch.no_grad()
-def feed_forward(model: ObjectReconstructor, batch: ObjectBatch, R0: torch.Tensor, T0: torch.Tensor) -> ObjectState:
-    """FF: encoder codes (with the mean training code) and, with a refiner, its iterations from ``(R0, T0)``."""
-    enc = model.encoder(batch.image)
+def feed_forward(model: ObjectReconstructor, batch: ObjectBatch, R0: torch.Tensor, T0: torch.Tensor,
+                 encoder_bn: str = "running", code_scale: torch.Tensor | None = None) -> ObjectState:
+    """FF: encoder codes (with the mean training code) and, with a refiner, its iterations from ``(R0, T0)``.
+
+    ``encoder_bn``: see :func:`encode`; ``code_scale [B]``: the refiner's box-code unit (default the ROI size).
+    """
+    enc = encode(model, batch.image, encoder_bn)
     shape, texture = model.codes(enc)
     R, T = R0, T0
-    steps = model.refine(enc, R0, T0, batch.K, batch.roi, batch.wlh)
+    steps = model.refine(enc, R0, T0, batch.K, batch.roi, batch.wlh, code_scale=code_scale)
     if steps:
         R, T, _ = steps[-1]
     return ObjectState(shape=shape, texture=texture, R=R, T=T)
@@ -80,6 +118,57 @@ def per_object_loss(out: dict, rgb: torch.Tensor, occ: torch.Tensor, fg: torch.T
     return l_rgb + w_occ * l_occ
 
 
+class PoseParameters:
+    """The pose variables of test-time optimisation, all zero-initialised or copied from the FF pose.
+
+    * ``o2c`` (default, the paper's choice): ``R = exp(omega) @ R_ff`` (a rotation in the camera
+      frame), ``T`` in metres;
+    * ``c2o`` (the paper's appendix, setup (i)): the camera pose in the object frame,
+      ``R_c2o = exp(omega) @ R_c2o_ff`` and ``T_c2o`` in metres, turned back into O2C to render;
+    * ``translation="relative"`` (O2C only, setup (v)): ``(du, dv, log rho)``; the centre's image
+      position moves by ``(du, dv)`` ROI sizes and its depth is ``Z_ff * exp(log rho)``,
+      ``T = K^-1 [u Z, v Z, Z]``: the same step size at every distance.
+
+    With every variable at its initial value, :meth:`pose` returns the FF pose (up to rounding).
+    """
+
+    def __init__(self, R_ff: torch.Tensor, T_ff: torch.Tensor, K: torch.Tensor, roi: torch.Tensor,
+                 frame: str = "o2c", translation: str = "absolute", requires_grad: bool = True) -> None:
+        if frame not in ("o2c", "c2o") or translation not in ("absolute", "relative"):
+            raise ValueError(f"pose frame {frame!r} / translation {translation!r}: o2c|c2o, absolute|relative")
+        if frame == "c2o" and translation == "relative":
+            raise ValueError("relative translation is an O2C parametrisation")
+        self.frame, self.translation, self.K = frame, translation, K
+        R_ff, T_ff = R_ff.detach(), T_ff.detach()
+        self.omega = torch.zeros_like(T_ff, requires_grad=requires_grad)
+        if frame == "c2o":
+            self.R_base, T_start = o2c_to_c2o(R_ff, T_ff)
+        else:
+            self.R_base, T_start = R_ff, T_ff
+        if translation == "relative":
+            self.uv_ff = project_points_torch(T_ff[:, None, :], K)[:, 0]
+            self.Z_ff = T_ff[:, 2]
+            self.scale = roi_scale(roi)
+            self.trans = torch.zeros_like(T_ff, requires_grad=requires_grad)
+        else:
+            self.trans = T_start.clone().requires_grad_(requires_grad)
+
+    @property
+    def params(self) -> list[torch.Tensor]:
+        return [self.omega, self.trans]
+
+    def pose(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The current O2C pose ``R [B, 3, 3]``, ``T [B, 3]`` (differentiable in the variables)."""
+        R = axis_angle_to_matrix(self.omega) @ self.R_base
+        if self.frame == "c2o":
+            return c2o_to_o2c(R, self.trans)
+        if self.translation == "relative":
+            u = self.uv_ff[:, 0] + self.trans[:, 0] * self.scale
+            v = self.uv_ff[:, 1] + self.trans[:, 1] * self.scale
+            return R, backproject(u, v, self.Z_ff * torch.exp(self.trans[:, 2]), self.K)
+        return R, self.trans
+
+
 def optimise(
     model: ObjectReconstructor,
     table: ObjectTable,
@@ -90,6 +179,8 @@ def optimise(
     on_record: Callable[[int, ObjectState], None],
     optimise_pose: bool = True,
     max_points: int | None = None,
+    pose_frame: str = "o2c",
+    pose_translation: str = "absolute",
 ) -> ObjectState:
     """Optimise codes and the O2C pose for ``iters`` iterations, calling ``on_record(k, state)``
     at every ``k`` in ``record`` (``k = 0`` is the feed-forward state).
@@ -102,7 +193,8 @@ def optimise(
     one it follows alone (up to floating-point summation order). ``max_points`` (default
     ``test_time.max_points``; 0: no limit) bounds the samples of one render: the rays are then
     rendered in chunks whose gradients add up to the full one before Adam's step, so memory no
-    longer grows with ``B`` and the result is the same.
+    longer grows with ``B`` and the result is the same. ``pose_frame`` and ``pose_translation``
+    choose the pose variables (:class:`PoseParameters`; the claims experiments vary them).
     """
     cfg = model.cfg
     for p in model.parameters():
@@ -115,18 +207,17 @@ def optimise(
     step = n_rays if not budget else max(1, min(n_rays, budget // max(1, uv.shape[0] * cfg.render.samples)))
     shape = start.shape.detach().clone().requires_grad_(True)
     texture = start.texture.detach().clone().requires_grad_(True)
-    omega = torch.zeros_like(start.T, requires_grad=optimise_pose)
-    T = start.T.detach().clone().requires_grad_(optimise_pose)
-    R_ff = start.R.detach()
+    pose = PoseParameters(start.R, start.T, batch.K, batch.roi, pose_frame, pose_translation, optimise_pose)
     groups = [{"params": [shape, texture], "lr": cfg.test_time.lr_code}]
     if optimise_pose:
-        groups.append({"params": [omega, T], "lr": cfg.test_time.lr_pose})
+        groups.append({"params": pose.params, "lr": cfg.test_time.lr_pose})
     opt = torch.optim.Adam(groups)
 
     def state() -> ObjectState:
         # Copies: Adam updates the leaves in place, and a recorded state must not move with them.
-        return ObjectState(shape.detach().clone(), texture.detach().clone(),
-                           (axis_angle_to_matrix(omega) @ R_ff).detach(), T.detach().clone())
+        with torch.no_grad():
+            R, T = pose.pose()
+        return ObjectState(shape.detach().clone(), texture.detach().clone(), R.detach().clone(), T.detach().clone())
 
     if 0 in record:
         on_record(0, state())
@@ -134,7 +225,7 @@ def optimise(
         opt.zero_grad(set_to_none=True)
         for r0 in range(0, n_rays, step):
             rays = slice(r0, r0 + step)
-            R = axis_angle_to_matrix(omega) @ R_ff
+            R, T = pose.pose()
             # Rays of unknown label carry no loss: the packed samplings leave them out (sphere ignores the mask).
             out = model.render_rays(shape, texture, R, T, batch.K, uv[:, rays], batch.wlh, ray_mask=known[:, rays])
             loss = per_object_loss(out, rgb[:, rays], occ[:, rays], fg[:, rays], cfg.loss.w_occ, n_known).sum()

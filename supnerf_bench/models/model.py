@@ -91,14 +91,16 @@ class ObjectReconstructor(nn.Module):
         return 0.5 * (enc["shape_code"] + s_emb), 0.5 * (enc["texture_code"] + t_emb)
 
     def refine(self, enc: dict, R0: torch.Tensor, T0: torch.Tensor, K: torch.Tensor, roi: torch.Tensor,
-               wlh: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+               wlh: torch.Tensor, code_scale: torch.Tensor | None = None,
+               ) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
         """Pose estimates ``[(R, T, corners_uv), ...]`` of the pose module; empty for AutoRF.
 
         ``refiner``: one entry per iteration from ``(R0, T0)``; ``direct``: one regression;
         ``pnp``: PnP on the encoder's corner head (not differentiable, used at test time).
+        ``code_scale [B]``: the refiner's box-code unit (test-time ablation; default the ROI size).
         """
         if self.refiner is not None:
-            return self.refiner(enc["pose_code"], R0, T0, K, roi, wlh)
+            return self.refiner(enc["pose_code"], R0, T0, K, roi, wlh, code_scale=code_scale)
         if self.direct_pose is not None:
             return self.direct_pose(enc["pose_code"], K, roi, wlh)
         if self.cfg.pose_module == "pnp" and not self.training:

@@ -208,13 +208,15 @@ def _roi_centre_and_scale(roi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor
     return centre, size.max(dim=-1).values
 
 
-def normalised_box_code(corners_uv: torch.Tensor, roi: torch.Tensor) -> torch.Tensor:
+def normalised_box_code(corners_uv: torch.Tensor, roi: torch.Tensor, scale: torch.Tensor | None = None) -> torch.Tensor:
     """``[B, 8, 2]`` projected corners -> ``[B, 16]`` in ROI units: ``(uv - ROI centre) / max(w, h)``.
 
     The ordering is ``u0, v0, u1, v1, ...`` (corner-major). Dividing by the ROI size cancels the
-    focal length, which is what makes the refiner independent of the camera.
+    focal length, which is what makes the refiner independent of the camera. ``scale [B]``
+    replaces the divisor (a test-time ablation: corners in pixels of a fixed camera).
     """
-    centre, scale = _roi_centre_and_scale(roi)
+    centre, roi_scale = _roi_centre_and_scale(roi)
+    scale = roi_scale if scale is None else scale
     code = (corners_uv - centre[..., None, :]) / scale[..., None, None]
     return code.flatten(start_dim=-2)
 
@@ -285,7 +287,8 @@ def sample_initial_pose(
 
 
 def apply_pose_update(
-    R: torch.Tensor, T: torch.Tensor, K: torch.Tensor, roi: torch.Tensor, delta: torch.Tensor
+    R: torch.Tensor, T: torch.Tensor, K: torch.Tensor, roi: torch.Tensor, delta: torch.Tensor,
+    scale: torch.Tensor | None = None, rotation_update: str = "compose",
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The authors' refiner update of an O2C pose (SPEC section 5).
 
@@ -296,19 +299,39 @@ def apply_pose_update(
     * ``Z <- Z * (1 + delta[5])``, the ratio clamped to :data:`DEPTH_RATIO_RANGE`;
       ``T = K^-1 [u Z, v Z, Z]``.
 
+    ``rotation_update="additive"`` is the release's variant (FORMAT.md section 5): the rotation
+    vectors are added, ``R <- exp(log(R) + 2 pi delta[0:3])``, which is not a composition.
+    ``scale [B]`` replaces the ROI size of the image-plane shift (the ``--box-code pixels`` ablation).
+
     Args:
         R: ``[B, 3, 3]``; T: ``[B, 3]``; K: ``[B, 3, 3]``; roi: ``[B, 4]``; delta: ``[B, 6]``.
 
     Returns:
         The updated ``R [B, 3, 3]`` and ``T [B, 3]``.
     """
-    R_new = axis_angle_to_matrix(2.0 * math.pi * delta[:, 0:3]) @ R
-    _, scale = _roi_centre_and_scale(roi)
+    if rotation_update == "compose":
+        R_new = axis_angle_to_matrix(2.0 * math.pi * delta[:, 0:3]) @ R
+    elif rotation_update == "additive":
+        R_new = axis_angle_to_matrix(matrix_to_axis_angle(R) + 2.0 * math.pi * delta[:, 0:3])
+    else:
+        raise ValueError(f"rotation_update {rotation_update!r}: compose or additive")
+    if scale is None:
+        _, scale = _roi_centre_and_scale(roi)
     uv = project_points_torch(T[:, None, :], K)[:, 0]
     u = uv[:, 0] + delta[:, 3] * scale
     v = uv[:, 1] + delta[:, 4] * scale
     Z = T[:, 2] * (1.0 + delta[:, 5]).clamp(*DEPTH_RATIO_RANGE)
     return R_new, _backproject(u, v, Z, K)
+
+
+def backproject(u: torch.Tensor, v: torch.Tensor, Z: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """``T = K^-1 [u Z, v Z, Z]`` for ``[B]`` pixel coordinates and depths -> ``[B, 3]`` (public alias)."""
+    return _backproject(u, v, Z, K)
+
+
+def roi_scale(roi: torch.Tensor) -> torch.Tensor:
+    """``[B, 4]`` ROI -> ``[B]`` its size ``max(w, h)``, the refiner's unit of image-plane shifts."""
+    return _roi_centre_and_scale(roi)[1]
 
 
 def pose_with_parts(

@@ -27,11 +27,14 @@ class RefinerConfig:
         code_dim: size of the encoder's pose code.
         hidden: width of every MLP layer (256 in the paper).
         iterations: refinement steps run by ``forward`` (3 in the paper, training and test).
+        rotation_update: ``compose`` (the paper: ``R <- exp(dr) R``) or ``additive`` (the
+            release: rotation vectors added), see :func:`~supnerf_bench.models.pose_ops.apply_pose_update`.
     """
 
     code_dim: int = 256
     hidden: int = 256
     iterations: int = 3
+    rotation_update: str = "compose"
 
 
 class PoseRefiner(nn.Module):
@@ -56,10 +59,14 @@ class PoseRefiner(nn.Module):
         nn.init.zeros_(last.bias)
 
     def predict_delta(
-        self, pose_code: torch.Tensor, corners_uv: torch.Tensor, roi: torch.Tensor
+        self, pose_code: torch.Tensor, corners_uv: torch.Tensor, roi: torch.Tensor,
+        code_scale: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """``[B, code_dim]`` pose code, ``[B, 8, 2]`` current corners, ``[B, 4]`` ROI -> ``[B, 6]`` update."""
-        box_code = self.box_mlp(normalised_box_code(corners_uv, roi))
+        """``[B, code_dim]`` pose code, ``[B, 8, 2]`` current corners, ``[B, 4]`` ROI -> ``[B, 6]`` update.
+
+        ``code_scale [B]``: divide the corners by this instead of the ROI size (test-time ablation).
+        """
+        box_code = self.box_mlp(normalised_box_code(corners_uv, roi, code_scale))
         return self.update_mlp(torch.cat([box_code, pose_code], dim=-1))
 
     def step(
@@ -70,19 +77,22 @@ class PoseRefiner(nn.Module):
         K: torch.Tensor,
         roi: torch.Tensor,
         wlh: torch.Tensor,
+        code_scale: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """One refinement step.
 
         Args:
             pose_code: ``[B, code_dim]``; R: ``[B, 3, 3]`` and T: ``[B, 3]`` current O2C pose;
-            K: ``[B, 3, 3]``; roi: ``[B, 4]`` ``x0, y0, x1, y1``; wlh: ``[B, 3]`` box size (kept fixed).
+            K: ``[B, 3, 3]``; roi: ``[B, 4]`` ``x0, y0, x1, y1``; wlh: ``[B, 3]`` box size (kept fixed);
+            code_scale: ``[B]`` or None, the unit of the box code and of the image-plane shift
+            (default: the ROI size).
 
         Returns:
             The new ``R [B, 3, 3]``, ``T [B, 3]`` and the corners projected under it ``[B, 8, 2]`` (pixels).
         """
         corners_uv = project_box_corners(wlh, R, T, K)
-        delta = self.predict_delta(pose_code, corners_uv, roi)
-        R_new, T_new = apply_pose_update(R, T, K, roi, delta)
+        delta = self.predict_delta(pose_code, corners_uv, roi, code_scale)
+        R_new, T_new = apply_pose_update(R, T, K, roi, delta, code_scale, self.config.rotation_update)
         return R_new, T_new, project_box_corners(wlh, R_new, T_new, K)
 
     def forward(
@@ -94,8 +104,9 @@ class PoseRefiner(nn.Module):
         roi: torch.Tensor,
         wlh: torch.Tensor,
         iterations: int | None = None,
+        code_scale: torch.Tensor | None = None,
     ) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
-        """Run ``iterations`` (default ``config.iterations``) steps from ``(R0, T0)``.
+        """Run ``iterations`` (default ``config.iterations``) steps from ``(R0, T0)`` (``code_scale``: see ``step``).
 
         Returns:
             One ``(R [B,3,3], T [B,3], corners_uv [B,8,2])`` per iteration, in order; the training loss
@@ -105,6 +116,6 @@ class PoseRefiner(nn.Module):
         R, T = R0, T0
         out: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
         for _ in range(n):
-            R, T, corners_uv = self.step(pose_code, R, T, K, roi, wlh)
+            R, T, corners_uv = self.step(pose_code, R, T, K, roi, wlh, code_scale)
             out.append((R, T, corners_uv))
         return out

@@ -89,6 +89,7 @@ class ReportConfig:
     runtime: Path | None = None  # a CSV of benchmarks/runtime.py (RUNTIME_COLUMNS); else from the results
     plots: bool = True
     detection_eval: list[Path] = field(default_factory=list)  # metrics files of `supbench evaluate-detections`
+    claims: Path | None = None  # a folder of benchmarks/claims.py: write the Claims page instead (report/claims.py)
 
 
 @dataclass
@@ -496,6 +497,15 @@ def write_report(config: ReportConfig, log: Callable[[str], None] = print) -> di
     """Write the report into ``config.out``; returns what was written."""
     from supnerf_bench.report import pages
 
+    if config.claims is not None:
+        from supnerf_bench.report.claims import ClaimsError, write_claims_report
+
+        if config.results:
+            raise ReportError("--claims writes the Claims page from a claims folder: give it without --results")
+        try:
+            return write_claims_report(config.claims, config.out, config.formats, log)
+        except ClaimsError as exc:
+            raise ReportError(str(exc)) from None
     t0 = time.perf_counter()
     report = build_report(config, log)
     out = Path(config.out)
