@@ -55,6 +55,8 @@ DEPTH_METRICS = ("z", "ray")
 class TestTimeVariants:
     """The controlled variants of one run (hashable: part of :class:`~supnerf_bench.bench.runner.RunSpec`)."""
 
+    __test__ = False  # not a pytest test class, whatever its name
+
     init_rotation_deg: float | None = None
     init_axis: str | None = None
     init_depth_ratio: float | None = None
