@@ -127,6 +127,15 @@ def plan(tables: dict[str, Path], train_dir: Path, world: Path) -> list[dict]:
     return runs
 
 
+def training_seconds(folder: Path) -> float | None:
+    """Wall-clock seconds of a finished training, from the last line of its ``metrics.jsonl``."""
+    path = folder / "metrics.jsonl"
+    if not path.is_file():
+        return None
+    lines = [ln for ln in path.read_text().splitlines() if ln.strip()]
+    return float(json.loads(lines[-1]).get("seconds", "nan")) if lines else None
+
+
 def priority(run: dict) -> int:
     """Run order: one experiment of every claim first, the extensions of the sweeps last (a stopped run
     leaves every claim with data; finished runs are skipped on the next start)."""
@@ -185,7 +194,8 @@ def main() -> None:
                 "folder": str(train_dir / f"supnerf-{variant}"), "steps": summary["steps"],
                 "shortcut": variant == "sc", "data": str(tables["nuscenes-train"]), "card": str(TRAIN_CARD.relative_to(ROOT)),
                 # A resumed (already finished) training reports ~0 s: keep the first measurement.
-                "seconds": prior.get("seconds") if summary["resumed_from"] == summary["steps"] else summary["seconds"],
+                "seconds": (prior.get("seconds") or training_seconds(train_dir / f"supnerf-{variant}"))
+                if summary["resumed_from"] == summary["steps"] else summary["seconds"],
                 "parameters": summary["parameters"]}
             print(f"train {variant}: {manifest['trainings'][variant]['seconds']} s", flush=True)
     manifest.update({"world": str(world), "objects": {"sweep": N_SWEEP, "ff": N_FF, "tto": N_TTO},

@@ -760,7 +760,12 @@ def readme(sections: list[ClaimSection], manifest: dict) -> str:
 
 def _setup_text(manifest: dict) -> str:
     o = manifest.get("objects", {})
-    return (f"Setup: the mini synthetic world (seed 0); objects drawn once per claim with seed 0: {o.get('sweep')} "
+    runs = sum(float(e.get("seconds") or 0) for e in manifest.get("runs", {}).values())
+    trains = sum(float(t.get("seconds") or 0) for t in manifest.get("trainings", {}).values())
+    return (f"Compute: {len(manifest.get('runs', {}))} runs in {runs / 60:.1f} min and {len(manifest.get('trainings', {}))} "
+            f"trainings in {trains / 60:.1f} min, one thread each, on {manifest.get('machine', '?')} shared with other "
+            "sessions (wall-clock seconds of each run, so a busy machine inflates them). "
+            f"Setup: the mini synthetic world (seed 0); objects drawn once per claim with seed 0: {o.get('sweep')} "
             f"per condition in the sweeps of claims 1-2, {o.get('tto')} per run of FF + 50 iterations (claims 4-7), "
             f"{o.get('ff')} per FF-only run (claims 3, 4, 6, 7). Fast path for every run: "
             f"`--sampling box --precision float32 --batch-size 16` (exact for these checkpoints, trained with the "
