@@ -186,7 +186,7 @@ def prepare_run(spec: RunSpec) -> RunContext:
     v = spec.variants
     v.check(init, spec.freeze_pose, model.refiner is not None)
     if model.refiner is not None:
-        model.refiner.config.rotation_update = v.refiner_rotation_update
+        model.refiner.rotation_update = v.refiner_rotation_update
     table = load_run_table(spec, cfg.encoder.input_size)
     if v.intrinsics_scale is not None:
         scale_intrinsics(table, v.intrinsics_scale)

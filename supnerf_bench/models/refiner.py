@@ -27,14 +27,11 @@ class RefinerConfig:
         code_dim: size of the encoder's pose code.
         hidden: width of every MLP layer (256 in the paper).
         iterations: refinement steps run by ``forward`` (3 in the paper, training and test).
-        rotation_update: ``compose`` (the paper: ``R <- exp(dr) R``) or ``additive`` (the
-            release: rotation vectors added), see :func:`~supnerf_bench.models.pose_ops.apply_pose_update`.
     """
 
     code_dim: int = 256
     hidden: int = 256
     iterations: int = 3
-    rotation_update: str = "compose"
 
 
 class PoseRefiner(nn.Module):
@@ -43,6 +40,10 @@ class PoseRefiner(nn.Module):
     def __init__(self, config: RefinerConfig | None = None) -> None:
         super().__init__()
         self.config = config = config or RefinerConfig()
+        # ``compose`` (the paper: ``R <- exp(dr) R``) or ``additive`` (the release: rotation vectors
+        # added; :func:`~supnerf_bench.models.pose_ops.apply_pose_update`). A test-time setting, not
+        # part of the saved configuration (so checkpoints and resumed trainings are unaffected).
+        self.rotation_update = "compose"
         h = config.hidden
         self.box_mlp = nn.Sequential(
             nn.Linear(16, h), nn.ReLU(inplace=True), nn.Linear(h, h), nn.ReLU(inplace=True)
@@ -92,7 +93,7 @@ class PoseRefiner(nn.Module):
         """
         corners_uv = project_box_corners(wlh, R, T, K)
         delta = self.predict_delta(pose_code, corners_uv, roi, code_scale)
-        R_new, T_new = apply_pose_update(R, T, K, roi, delta, code_scale, self.config.rotation_update)
+        R_new, T_new = apply_pose_update(R, T, K, roi, delta, code_scale, self.rotation_update)
         return R_new, T_new, project_box_corners(wlh, R_new, T_new, K)
 
     def forward(
