@@ -471,6 +471,10 @@ def section_claim3(df: pd.DataFrame, out: Path) -> ClaimSection:
     s.plots.append(("plots/claim3_cameras", "Median FF RE and TE against the focal scale; bars: quartiles."))
     if "roi" in dev and "pixels" in dev:
         s.verdict = verdict_invariance(*dev["roi"], *dev["pixels"])
+        roi = t[t["box code"] == "roi"]
+        s.notes.append(f"ROI code: median TE between {roi['TE median (m)'].min():.2f} and {roi['TE median (m)'].max():.2f} m "
+                       "over the scales, not ordered by scale (resampling of the crops changes single objects); pixel "
+                       f"corners: {t[t['box code'] == 'pixels']['TE median (m)'].max():.1f} m at worst.")
     else:
         s.verdict = Verdict(NOT_RUN, "-", "-", "a box code or the native camera is missing")
     return s
@@ -516,6 +520,10 @@ def section_claim4(df: pd.DataFrame, out: Path, manifest: dict) -> ClaimSection:
         s.verdict = Verdict(NOT_RUN, "-", "-", "one of the four runs is missing")
         return s
     s.verdict = verdict_shortcut((ff["w/o shortcut"], ff["with shortcut"]), (r50["w/o shortcut"], r50["with shortcut"]))
+    med = {m: t[(t.model == m) & (t.stage == "ff")]["RE median (deg)"].iloc[0] for m in ("w/o shortcut", "with shortcut")}
+    s.notes.append(f"Both short trainings are far from converged (FF RE median {med['w/o shortcut']:.1f} deg without, "
+                   f"{med['with shortcut']:.1f} deg with the shortcut; the 3000-step demo checkpoint: the FF runs of "
+                   "claim 3 at scale 1): one seed of undertrained models, so a difference of this size says little.")
     return s
 
 
@@ -667,6 +675,9 @@ def section_claim7(df: pd.DataFrame, out: Path) -> ClaimSection:
         rows.append({"departure": f"DE: ray distance vs z-depth ({k}it)", "objects": len(common), "mean dDE (m)": dde,
                      "threshold": "|dDE| > 0.005 m", "note": f"DE {_de(b.loc[common]):.3f} -> {_de(a.loc[common]):.3f} m"})
     s.tables["claim7_departures"] = pd.DataFrame(rows)
+    s.notes.append("The demo checkpoint was trained with BatchNorm running statistics and composed rotation updates: "
+                   "these rows measure what switching to the release's choice at test time does to that model, not "
+                   "the difference between two models each trained its own way.")
     s.verdict = verdict_departures(sizes)
     return s
 
@@ -683,9 +694,9 @@ def _fmt(v: object) -> str:
 
 
 def _md_table(t: pd.DataFrame) -> str:
-    cols = list(t.columns)
+    cols = [str(c).replace("|", "\\|") for c in t.columns]
     lines = ["| " + " | ".join(cols) + " |", "|" + "|".join(":--" if i == 0 else ":-:" for i in range(len(cols))) + "|"]
-    lines += ["| " + " | ".join(_fmt(v) for v in r) + " |" for r in t.itertuples(index=False)]
+    lines += ["| " + " | ".join(_fmt(v).replace("|", "\\|") for v in r) + " |" for r in t.itertuples(index=False)]
     return "\n".join(lines)
 
 
