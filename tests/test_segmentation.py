@@ -188,10 +188,11 @@ def test_predict_writes_manifest_and_refuses_other_inputs(nuscenes_root, tmp_pat
 def test_masks_cli_resumes_after_sigkill(nuscenes_root, random_demo_weights, tmp_path):
     args = ["nuscenes", "--dataroot", str(nuscenes_root), "--split", "all", "--weights", str(random_demo_weights),
             "--limit", "6", "--shard-size", "2", "--score-threshold", "0.05", "--classes", "all", "--quiet"]
-    from supnerf_bench.cli import main
-
+    # Every run in a process of its own: the same torch thread count, so the same floating-point order
+    # (this test process's thread settings are whatever earlier tests left).
     whole = tmp_path / "whole.parquet"
-    assert main(["masks", *args, "--out", str(whole)]) == 0
+    r = _cli("masks", *args, "--out", str(whole))
+    assert r.returncode == 0, r.stderr
     killed = tmp_path / "killed.parquet"
     parts = tmp_path / "killed.parquet.parts"
     cmd = [sys.executable, "-m", "supnerf_bench.cli", "masks", *args, "--out", str(killed)]
