@@ -25,6 +25,17 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     return path
 
 
+def atomic_torch_save(obj: object, path: str | Path) -> Path:
+    """``torch.save`` into a temporary file beside ``path``, then rename: a killed run never leaves half a file."""
+    import torch
+
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+    return path
+
+
 class CheckpointError(ValueError):
     """A checkpoint file that cannot be used: the message names the file and what is wrong."""
 

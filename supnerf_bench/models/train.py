@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -21,7 +20,7 @@ import torch
 from tqdm import tqdm
 
 from supnerf_bench import __version__
-from supnerf_bench.fileio import CheckpointError, safe_torch_load
+from supnerf_bench.fileio import CheckpointError, atomic_torch_save, safe_torch_load
 from supnerf_bench.models.data import ObjectBatch, ObjectTable
 from supnerf_bench.models.methods import MethodConfig, TrainConfig, config_from_dict
 from supnerf_bench.models.model import ObjectReconstructor
@@ -106,12 +105,6 @@ def learning_rate(cfg: TrainConfig, step: int) -> float:
     raise ValueError(f"train.lr_schedule {cfg.lr_schedule!r}: constant or cosine")
 
 
-def _atomic_save(obj: dict, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-
-
 TOOLKIT_KEYS = ("method", "config_sections", "model", "num_instances")
 
 
@@ -179,7 +172,7 @@ def export_checkpoint(src: str | Path, dst: str | Path, half: bool = True) -> Pa
     slim["model"] = state
     dst = Path(dst)
     dst.parent.mkdir(parents=True, exist_ok=True)
-    _atomic_save(slim, dst)
+    atomic_torch_save(slim, dst)
     return dst
 
 
@@ -260,7 +253,7 @@ def train(
                 metrics.flush()
                 bar.set_postfix(loss=f"{last['total']:.4f}")
             if done % cfg.train.checkpoint_every == 0 or done == total_steps:
-                _atomic_save({"method": cfg.name, "config_sections": _sections(cfg), "model": model.state_dict(),
+                atomic_torch_save({"method": cfg.name, "config_sections": _sections(cfg), "model": model.state_dict(),
                               "optimizer": opt.state_dict(), "step": done, "num_instances": len(table.instance_index),
                               "toolkit_version": __version__, "data": str(data),
                               "init_from": None if init_from is None else str(init_from)}, ckpt_path)

@@ -204,8 +204,7 @@ def predict_masks(
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(keys), initial=sum(len(shards[i]) for i in range(len(shards))) - sum(
-            len(s) for _, s in todo), desc="masks", unit="image")
+        bar = tqdm(total=len(keys), initial=len(keys) - sum(len(s) for _, s in todo), desc="masks", unit="image")
     reader = ImageReader(images)
     t0 = time.perf_counter()
     done_images = 0

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -27,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from supnerf_bench.fileio import atomic_write_text, safe_torch_load, sha256_file
+from supnerf_bench.fileio import atomic_torch_save, atomic_write_text, safe_torch_load, sha256_file
 from supnerf_bench.masks import decode_rle, read_masks_table
 from supnerf_bench.segmentation.architectures import DemoDetectorConfig, build_demo_detector
 from supnerf_bench.segmentation.images import ImageReader, list_images
@@ -210,9 +209,9 @@ def train_demo_detector(
                 fh.write(json.dumps({"step": step, "lr": learning_rate(step - 1, cfg), **losses,
                                      "seconds": round(time.perf_counter() - t_start, 1)}) + "\n")
         if step % cfg.save_every == 0 or step == cfg.steps:
-            _save(ckpt_path, {"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
+            atomic_torch_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
                               "seconds": time.perf_counter() - t_start,
-                              "rng": json.dumps(rng.bit_generator.state)})
+                              "rng": json.dumps(rng.bit_generator.state)}, ckpt_path)
         if bar is not None:
             bar.update(1)
             bar.set_postfix(loss=f"{float(loss):.3f}")
@@ -225,10 +224,3 @@ def train_demo_detector(
         "images": len(data), "instances": int(sum(len(d.labels) for d in data)), "last_losses": losses})
     return {"steps": step, "seconds": seconds, "losses": losses, "detector": str(final),
             "parameters": sum(p.numel() for p in model.parameters()), "images": len(data)}
-
-
-def _save(path: Path, obj: dict) -> None:
-    """``torch.save`` into a temporary file, then rename: a killed run never leaves half a file."""
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)

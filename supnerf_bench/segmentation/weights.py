@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from supnerf_bench.fileio import CheckpointError, safe_torch_load, sha256_file
+from supnerf_bench.fileio import CheckpointError, atomic_torch_save, safe_torch_load, sha256_file
 from supnerf_bench.segmentation.architectures import (
     ARCHITECTURES,
     DemoDetectorConfig,
@@ -146,16 +146,11 @@ def load_detector(path: str | Path, arch: str | None = None, trust: bool = False
 def write_demo_detector(path: str | Path, model: nn.Module, network: DemoDetectorConfig, training: dict) -> Path:
     """Save a demo detector in the format :func:`load_detector` reads (weights, sizes, classes, training), atomically."""
     import json
-    import os
     from dataclasses import asdict
 
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save({"format": DEMO_CHECKPOINT_FORMAT, "arch": "maskrcnn_demo",
-                "network": json.loads(json.dumps(asdict(network))), "state_dict": model.state_dict(),
-                "training": training}, tmp)
-    os.replace(tmp, path)
-    return path
+    return atomic_torch_save({"format": DEMO_CHECKPOINT_FORMAT, "arch": "maskrcnn_demo",
+                              "network": json.loads(json.dumps(asdict(network))), "state_dict": model.state_dict(),
+                              "training": training}, path)
 
 
 @dataclass
