@@ -10,17 +10,24 @@ DEMO_OBJECTS ?= 20
 .PHONY: demo test lint format clean runtime gpu-check
 
 # The demo needs the package only; the tests also need the dev and ray extras (installed on top).
+# uv installs the same pinned releases as pip in a third of the time (parallel downloads and
+# unpacking: 79 s against 214 s for the package on this 2-core machine, docs/speed-and-scale.md);
+# where uv cannot be had or fails, pip does the install.
+INSTALL = ($(BIN)/python -m pip install --quiet 'uv>=0.5,<1' && $(BIN)/uv pip install --quiet --python $(BIN)/python \
+	$(1)) || (echo "uv unavailable or failed: installing with pip" && $(BIN)/python -m pip install --quiet $(1))
+
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e .
+	@echo "== installing supnerf-bench and its pinned dependencies into $(VENV) (pinned in setup.cfg: $$(grep -o "torch==[0-9.]*" setup.cfg))"
+	$(call INSTALL,-e .)
 	touch $(STAMP)
 
 $(DEV_STAMP): $(STAMP)
-	$(BIN)/python -m pip install --quiet -e '.[dev,ray]'
+	$(call INSTALL,-e '.[dev,ray]')
 	touch $(DEV_STAMP)
 
-# The demo: the nuScenes part of the synthetic world only (the one it curates), then the three methods
+# The demo: the nuScenes val scenes of the synthetic world only (the split it curates; the same
+# scenes, byte for byte, as in the whole world), then the three methods
 # on the fast path, which is exact up to floating-point order for the demo checkpoints (they were trained
 # with the box support; docs/speed-and-scale.md). `supbench run` itself keeps the paper's protocol as
 # its default (--sampling sphere --precision float32).
@@ -42,8 +49,8 @@ $(error DEMO_MASK_SOURCE must be detector or simulated, not $(DEMO_MASK_SOURCE))
 endif
 
 demo: $(STAMP)
-	@echo "== [1/6] synthetic world, nuScenes part (mini scale, seed 0) -> $(DEMO_DIR)/nuscenes"
-	$(BIN)/supbench synth --out $(DEMO_DIR) --scale mini --seed 0 --datasets nuscenes
+	@echo "== [1/6] synthetic world, nuScenes val scenes (mini scale, seed 0) -> $(DEMO_DIR)/nuscenes"
+	$(BIN)/supbench synth --out $(DEMO_DIR) --scale mini --seed 0 --datasets nuscenes --nuscenes-split val
 ifeq ($(DEMO_MASK_SOURCE),detector)
 	@echo "== [2/6] instance masks of its val split: the demo detector (models/maskrcnn-demo.pt) -> $(DEMO_MASKS)"
 	$(BIN)/supbench masks nuscenes --dataroot $(DEMO_DIR)/nuscenes --split val --classes all --out $(DEMO_MASKS) \

@@ -24,7 +24,7 @@ def _cmd_synth(args: argparse.Namespace) -> int:
         manifest = generate_world(
             args.out, seed=args.seed, scale=args.scale, workers=args.workers,
             datasets=tuple(args.datasets.split(",")), progress=not args.quiet, log=print,
-            pred_instance=args.pred_instance,
+            pred_instance=args.pred_instance, nuscenes_split=args.nuscenes_split,
         )
     except SynthError as exc:
         print(f"supbench synth: error: {exc}", file=sys.stderr)
@@ -123,7 +123,7 @@ def _cmd_masks(args: argparse.Namespace) -> int:
                 raise ValueError(f"--device {args.device}: no CUDA device is available here")
         weights = args.weights
         if weights is None:
-            from supnerf_bench.models.methods import CARD_DIR
+            from supnerf_bench.models.registry import CARD_DIR
 
             weights = str(CARD_DIR / "maskrcnn-demo.pt")
             print(f"no --weights given: the demo detector {weights} (trained on the synthetic world only)")
@@ -204,7 +204,7 @@ def _cmd_train_masks(args: argparse.Namespace) -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from supnerf_bench.bench.runner import run_benchmark
-    from supnerf_bench.models.methods import CARD_DIR
+    from supnerf_bench.models.registry import CARD_DIR
 
     default = "autorf" if args.method == "autorf-fcos" else args.method
     checkpoint = args.checkpoint or str(CARD_DIR / f"{default}-demo.pt")
@@ -349,6 +349,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--datasets", default="nuscenes,kitti,waymo", help="comma-separated subset to write")
     p.add_argument("--pred-instance", action="store_true",
                    help="also write the nuScenes and KITTI masks in the authors' pred_instance layouts")
+    p.add_argument("--nuscenes-split", default=None, metavar="SPLIT",
+                   help="write only the nuScenes scenes of this devkit split (e.g. val; the same scenes as "
+                        "in the whole world)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_synth)
 
@@ -375,7 +378,7 @@ def build_parser() -> argparse.ArgumentParser:
         q.add_argument("--quiet", action="store_true")
         q.set_defaults(func=_cmd_curate)
 
-    from supnerf_bench.models.methods import METHODS
+    from supnerf_bench.models.registry import METHODS
 
     p = sub.add_parser("train", help="train a method of the model zoo on an object table")
     p.add_argument("--method", required=True, choices=sorted(METHODS))

@@ -27,7 +27,12 @@ from supnerf_bench.bench.detection_export import (
     score_from_psnr,
     view_box,
 )
-from supnerf_bench.bench.runner import RESULTS_SCHEMA, RUN_SETTINGS, settings_fingerprint, write_result_part
+from supnerf_bench.bench.run_folder import (
+    RESULTS_SCHEMA,
+    RUN_SETTINGS,
+    settings_fingerprint,
+    write_result_part,
+)
 from supnerf_bench.cli import main as cli_main
 from supnerf_bench.curation.schema import rows_to_table
 from supnerf_bench.fileio import sha256_file

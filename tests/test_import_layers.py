@@ -116,3 +116,21 @@ def test_the_walker_sees_a_known_cycle(tmp_path):
     tree = ast.parse("def f():\n    from supnerf_bench.bench import runner\n"
                      "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from supnerf_bench.report import api\n")
     assert _runtime_imports(tree, "supnerf_bench.x", False) == {"supnerf_bench.bench", "supnerf_bench.bench.runner"}
+
+
+def test_commands_that_need_no_network_start_without_torch():
+    """Parsing any command line, writing the world, curating and reporting load no torch: each
+    ``supbench`` process of the demo would otherwise spend seconds importing it for nothing."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from supnerf_bench.cli import build_parser\n"
+        "build_parser().parse_args(['run', '--method', 'supnerf', '--out', 'x'])\n"
+        "import supnerf_bench.synth.generate, supnerf_bench.curation.api, supnerf_bench.curation.inspect\n"
+        "import supnerf_bench.report, supnerf_bench.report.claims, supnerf_bench.bench.run_folder\n"
+        "print(sorted(m for m in ('torch', 'torchvision') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr

@@ -20,8 +20,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from supnerf_bench.bench.metrics import summarise_results
-from supnerf_bench.bench.runner import CROSS_VIEW_SCHEMA, RESULTS_SCHEMA
+from supnerf_bench.bench.run_folder import CROSS_VIEW_SCHEMA, RESULTS_SCHEMA
+from supnerf_bench.bench.summary import summarise_results
 from supnerf_bench.cli import main as cli_main
 from supnerf_bench.report import ReportConfig, ReportError, write_report
 from supnerf_bench.report.collect import load_result_folder, row_label

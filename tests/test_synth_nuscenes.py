@@ -250,3 +250,47 @@ def test_no_lidar_return_lies_near_an_annotation_box_face(nusc):
             assert gap > 0.005, (box.token, box.name, float(gap))
             checked += 1
     assert checked >= 20
+
+
+def test_one_scene_written_alone_is_the_same_as_in_the_whole_world(tmp_path, tiny_scale, nuscenes_root):
+    """The last scene (index 1, the night one) written alone: its files are byte for byte the whole
+    world's, and each of its table rows is one of the whole world's (a map lists only its own logs)."""
+    import filecmp
+
+    last = tiny_scale.nuscenes_scenes[-1].name
+    sub = tmp_path / "sub"
+    info = nw.write_nuscenes(sub, SEED, tiny_scale, workers=2, progress=False, scenes={last})
+    assert info["scenes"] == 1 and info["samples"] == tiny_scale.nuscenes_samples_per_scene
+    files = [p for p in sub.rglob("*") if p.is_file() and p.suffix in (".jpg", ".bin")]
+    assert len(files) == 7 * tiny_scale.nuscenes_samples_per_scene
+    assert all(filecmp.cmp(p, nuscenes_root / p.relative_to(sub), shallow=False) for p in files)
+    version = tiny_scale.nuscenes_version
+    for table in TABLES:
+        rows = json.loads((sub / version / f"{table}.json").read_text())
+        whole = {json.dumps(r, sort_keys=True) for r in json.loads((nuscenes_root / version / f"{table}.json").read_text())}
+        if table == "map":
+            rows = [{k: v for k, v in r.items() if k != "log_tokens"} for r in rows]
+            whole = {json.dumps({k: v for k, v in json.loads(r).items() if k != "log_tokens"}, sort_keys=True)
+                     for r in whole}
+        assert rows and all(json.dumps(r, sort_keys=True) in whole for r in rows), table
+    scenes = json.loads((sub / version / "scene.json").read_text())
+    assert [s["name"] for s in scenes] == [last]
+    for name in ("masks.jsonl", "synth_truth.jsonl"):
+        lines = (sub / name).read_text().splitlines()
+        assert lines and set(lines) <= set((nuscenes_root / name).read_text().splitlines())
+
+
+@pytest.mark.parametrize(
+    ("datasets", "split", "message"),
+    [
+        (("nuscenes",), "valid", "unknown nuScenes split 'valid'"),
+        (("nuscenes",), "test", "has no nuScenes scene in split 'test'"),
+        (("kitti",), "val", "not the nuscenes dataset"),
+    ],
+)
+def test_nuscenes_split_that_cannot_be_written_is_refused(tmp_path, datasets, split, message):
+    from supnerf_bench.synth.generate import SynthError, generate_world
+
+    with pytest.raises(SynthError, match=message):
+        generate_world(tmp_path / "w", datasets=datasets, nuscenes_split=split, progress=False)
+    assert not (tmp_path / "w").exists()

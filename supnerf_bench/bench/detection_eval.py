@@ -129,7 +129,7 @@ def eval_set_samples(nusc, eval_set: str) -> list[str]:
 def _restrict_rows(path: Path) -> tuple[dict, list[dict], str]:
     """Manifest, rows and kind (``table`` or ``run``) of a ``--restrict`` folder."""
     from supnerf_bench.bench.detection_export import ExportError, read_run, run_table
-    from supnerf_bench.bench.runner import RUN_SETTINGS
+    from supnerf_bench.bench.run_folder import RUN_SETTINGS
     from supnerf_bench.curation.table import read_manifest, read_object_table
 
     columns = ["dataset", "ann_token", "frame_id", "object_id"]

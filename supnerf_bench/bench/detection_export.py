@@ -125,7 +125,7 @@ def fuse_views(views: list[ViewBox]) -> ViewBox:
 
 def read_run(run: str | Path) -> tuple[dict, dict, pa.Table]:
     """``run.json``, ``run_settings.json`` and the results table of a finished ``supbench run`` folder."""
-    from supnerf_bench.bench.runner import RUN_SETTINGS, result_parts
+    from supnerf_bench.bench.run_folder import RUN_SETTINGS, result_parts
 
     run = Path(run)
     if not run.is_dir():

@@ -3,7 +3,7 @@
 A method's card (``models/<name>.yaml`` at the repository top level) holds a
 ``paper`` configuration (the published one) and a ``demo`` configuration that
 trains on a laptop CPU. Adding a method is one card and one entry in
-:data:`METHODS`.
+:data:`supnerf_bench.models.registry.METHODS`.
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ import yaml
 from supnerf_bench.models.decoder import DecoderConfig
 from supnerf_bench.models.encoder import EncoderConfig
 from supnerf_bench.models.refiner import RefinerConfig
+from supnerf_bench.models.registry import CARD_DIR, METHODS
 
-CARD_DIR = Path(__file__).resolve().parents[2] / "models"
 SAMPLING_MODES = ("sphere", "packed", "box")
 
 
@@ -122,12 +122,6 @@ class MethodConfig:
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
-
-METHODS = {
-    "autorf": "AutoRF: encoder + NeRF decoder; random initial pose, refined by NeRF gradients only.",
-    "autorf-fcos": "AutoRF with its initial pose from a monocular 3D detector (FCOS3D-format JSON).",
-    "supnerf": "SUP-NeRF: encoder + iterative pose refiner + NeRF decoder, trained jointly.",
-}
 
 
 def _build(cls: type, values: dict[str, Any] | None, where: str) -> Any:

@@ -258,7 +258,7 @@ def load_manifest(folder: Path) -> dict:
 
 def load_runs(folder: Path, manifest: dict) -> pd.DataFrame:
     """One row per (run, object, iteration): the manifest's claim, name and condition with the results."""
-    from supnerf_bench.bench.runner import result_parts
+    from supnerf_bench.bench.run_folder import result_parts
 
     frames = []
     for key, entry in manifest.get("runs", {}).items():

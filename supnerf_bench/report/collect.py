@@ -21,7 +21,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from supnerf_bench.bench.metrics import summarise_results
+from supnerf_bench.bench.summary import summarise_results
 
 # Display names of the toolkit's methods, as the paper names them.
 METHOD_LABELS = {"autorf": "AutoRF", "autorf-fcos": "AutoRF+FCOS3D", "supnerf": "SUP-NeRF"}
@@ -122,7 +122,7 @@ def load_result_folder(path: str | Path, read_checkpoint: bool = True) -> Result
     if not isinstance(run, dict) or any(k not in run for k in RUN_KEYS):
         missing = [k for k in RUN_KEYS if not isinstance(run, dict) or k not in run]
         raise ReportError(f"{run_json}: missing keys {missing}")
-    from supnerf_bench.bench.runner import RUN_SETTINGS, result_parts
+    from supnerf_bench.bench.run_folder import RUN_SETTINGS, result_parts
 
     if (path / RUN_SETTINGS).is_file():
         try:

@@ -53,11 +53,15 @@ def generate_world(
     progress: bool = True,
     log: Callable[[str], None] = lambda _msg: None,
     pred_instance: bool = False,
+    nuscenes_split: str | None = None,
 ) -> dict:
     """Write the synthetic nuScenes, KITTI and Waymo trees into ``out/<dataset>``.
 
     ``pred_instance``: also write the nuScenes and KITTI masks in the authors' layouts
     (:func:`supnerf_bench.masks.write_pred_instance_layout`).
+
+    ``nuscenes_split``: write only the nuScenes scenes of this split (the demo's ``val``); they
+    are the same scenes, byte for byte, as in the whole world. The manifest records the split.
 
     Each dataset is written into a hidden temporary folder and renamed into place
     when complete, so an interrupted run never leaves a tree that looks whole.
@@ -71,6 +75,11 @@ def generate_world(
         raise SynthError(f"unknown dataset(s) {unknown}: choose from {list(DATASETS)}")
     if seed < 0:
         raise SynthError(f"--seed must be >= 0, got {seed}")
+    scene_filter: dict[str, tuple[str, ...]] = {}
+    if nuscenes_split is not None:
+        if "nuscenes" not in datasets:
+            raise SynthError(f"a nuScenes split ({nuscenes_split!r}) was given, but not the nuscenes dataset")
+        scene_filter["nuscenes"] = nuscenes_split_scenes(scale_obj, nuscenes_split)
     _check_writable(out)
     workers = workers or max(1, min(os.cpu_count() or 1, 8))
     tune_worker_process()
@@ -83,10 +92,13 @@ def generate_world(
             shutil.rmtree(tmp)
         tmp.mkdir(parents=True)
         t0 = time.perf_counter()
-        info = writers[name](tmp, seed, scale_obj, workers=workers, progress=progress)
+        subset = {"scenes": scene_filter[name]} if name in scene_filter else {}
+        info = writers[name](tmp, seed, scale_obj, workers=workers, progress=progress, **subset)
         # Paths relative to the world folder and no timings: two same-seed worlds write the same manifest.
         info = {k: (str(v).replace(str(tmp), name) if isinstance(v, str) else v) for k, v in info.items()
                 if k != "seconds"}
+        if name in scene_filter:
+            info["split"] = nuscenes_split
         if pred_instance and name in ("nuscenes", "kitti"):
             from supnerf_bench.masks import read_masks_table, write_pred_instance_layout
 
@@ -103,6 +115,20 @@ def generate_world(
         log(f"{name}: {_describe(info, seconds)} -> {final}")
     atomic_write_text(out / "synth_manifest.json", json.dumps(summary, indent=2, sort_keys=True))
     return summary
+
+
+def nuscenes_split_scenes(scale: SynthScale, split: str) -> tuple[str, ...]:
+    """Names of ``scale``'s nuScenes scenes in the devkit's ``split`` (``val``, ``mini_train``, ...)."""
+    from nuscenes.utils.splits import create_splits_scenes
+
+    splits = create_splits_scenes(verbose=False)
+    if split not in splits:
+        raise SynthError(f"unknown nuScenes split {split!r}: choose from {sorted(splits)}")
+    wanted = set(splits[split])
+    names = tuple(spec.name for spec in scale.nuscenes_scenes if spec.name in wanted)
+    if not names:
+        raise SynthError(f"the {scale.name} scale has no nuScenes scene in split {split!r}")
+    return names
 
 
 def _describe(info: dict, seconds: float) -> str:

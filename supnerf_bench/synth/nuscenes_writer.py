@@ -16,6 +16,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+from collections.abc import Collection
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -195,8 +196,13 @@ def _logfile(scene_index: int, night: bool, rng: np.random.Generator) -> tuple[s
     return f"{vehicle}-{date}-{hour:02d}-{minute:02d}-{sec:02d}{tz}", date
 
 
-def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, progress: bool = True) -> dict:
+def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, progress: bool = True,
+                   scenes: Collection[str] | None = None) -> dict:
     """Write the nuScenes-synth dataroot of ``scale`` into ``root``.
+
+    ``scenes``: write only the scenes of these names (e.g. one split's). Every scene follows
+    from ``(seed, its index in the scale)`` alone, so a written scene is byte for byte the one
+    a whole world holds.
 
     Returns a summary with the version, counts and the files written.
     """
@@ -225,14 +231,18 @@ def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, p
     scene_meta = []
     rng_meta = np.random.default_rng([seed, 31337])
     for si, spec in enumerate(scale.nuscenes_scenes):
+        # Drawn for every scene of the scale, written or not, so that each scene's log and time stay its own.
         logfile, date = _logfile(si, spec.night, rng_meta)
         location = LOCATIONS[si % len(LOCATIONS)]
         t0 = 1_530_000_000_000_000 + si * 86_400_000_000 + int(rng_meta.integers(0, 10**9))
-        scene_meta.append((spec, logfile, date, location, t0))
+        if scenes is not None and spec.name not in scenes:
+            continue
+        scene_meta.append((si, spec, logfile, date, location, t0))
         for k in range(n_samples):
             jobs.append(_SampleJob(str(root), seed, si, duration, spec.night, k, t0 + k * 500_000, logfile))
 
-    results = list(map_in_order(_render_sample, jobs, workers=workers, desc="nuScenes-synth", progress=progress))
+    rendered = map_in_order(_render_sample, jobs, workers=workers, desc="nuScenes-synth", progress=progress)
+    results = {(job.scene_index, job.sample_index): res for job, res in zip(jobs, rendered)}
 
     masks: list[MaskRecord] = []
     gt_masks: list[MaskRecord] = []
@@ -240,7 +250,7 @@ def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, p
     detections: dict[str, list[dict]] = {}
     cat_token = {kind: make_token("category", name) for kind, (name, _) in CATEGORIES.items()}
     maps_by_location: dict[str, list[str]] = {}
-    for si, (spec, logfile, date, location, t0) in enumerate(scene_meta):
+    for si, spec, logfile, date, location, t0 in scene_meta:
         scene = _scene(seed, si, duration, spec.night)
         actor_by_id = {a.actor_id: a for a in scene.actors}
         log_token = make_token(seed, "log", logfile)
@@ -271,7 +281,7 @@ def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, p
         ann_chain: dict[int, list[str]] = {}
         sd_prev = {ch: "" for ch in channels}
         for k in range(n_samples):
-            res = results[si * n_samples + k]
+            res = results[si, k]
             ts = t0 + k * 500_000
             t = k * KEYFRAME_DT
             world_from_ego = scene.world_from_ego(t)
@@ -379,7 +389,7 @@ def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, p
     with open(root / "synth_truth.jsonl", "w") as fh:
         fh.writelines(json.dumps(row, sort_keys=True) + "\n" for row in truth)
     det_path = write_detections(root / "detections" / "fcos3d_simulated.json", detections, frame="global")
-    return {"dataset": "nuscenes", "version": version, "scenes": len(scale.nuscenes_scenes),
+    return {"dataset": "nuscenes", "version": version, "scenes": len(scene_meta),
             "samples": len(jobs), "images": len(jobs) * len(CAMERAS),
             "annotations": len(tables["sample_annotation"]), "instances": len(tables["instance"]),
             "masks": len(masks), "gt_masks": len(gt_masks), "detections_file": str(det_path)}
