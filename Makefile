@@ -11,13 +11,20 @@ DEMO_OBJECTS ?= 20
 
 # The demo needs the package only; the tests also need the dev and ray extras (installed on top).
 # uv installs the same pinned releases as pip in a third of the time (parallel downloads and
-# unpacking: 79 s against 214 s for the package on this 2-core machine, docs/speed-and-scale.md);
-# where uv cannot be had or fails, pip does the install.
-INSTALL = ($(BIN)/python -m pip install --quiet 'uv>=0.5,<1' && $(BIN)/uv pip install --quiet --python $(BIN)/python \
-	$(1)) || (echo "uv unavailable or failed: installing with pip" && $(BIN)/python -m pip install --quiet $(1))
+# unpacking: 79 s against 214 s for the package on this 2-core machine, docs/speed-and-scale.md).
+# It goes into the venv with the system's pip (`pip --python`), so the venv is made without its
+# own pip; where uv cannot be had or fails, the venv gets pip and pip does the install.
+INSTALL = ($(PYTHON) -m pip --python $(BIN)/python install --quiet 'uv>=0.5,<1' \
+	&& $(BIN)/uv pip install --quiet --python $(BIN)/python $(1)) \
+	|| (echo "uv unavailable or failed: installing with pip" && $(BIN)/python -m ensurepip --upgrade >/dev/null \
+	&& $(BIN)/python -m pip install --quiet $(1))
+# uv, unlike pip, compiles no bytecode at install time, and where PYTHONDONTWRITEBYTECODE is set
+# (it is on these machines) every supbench process would compile torch's modules again: about
+# 4 s each. Python's default lets the first process write the bytecode of what it imports.
+unexport PYTHONDONTWRITEBYTECODE
 
 $(STAMP): setup.cfg pyproject.toml
-	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	test -x $(BIN)/python || $(PYTHON) -m venv --without-pip $(VENV)
 	@echo "== installing supnerf-bench and its pinned dependencies into $(VENV) (pinned in setup.cfg: $$(grep -o "torch==[0-9.]*" setup.cfg))"
 	$(call INSTALL,-e .)
 	touch $(STAMP)
