@@ -567,3 +567,18 @@ def test_cross_dataset_tables_have_no_cross_view_columns_and_the_papers_kitti_ro
     assert "## KITTI val: cross-dataset (trained on nuScenes)" in readme
     runtime = (tmp_path / "rep" / "tables" / "runtime.md").read_text()
     assert "| SUP-NeRF [nuscenes val] |" in runtime and "| SUP-NeRF [kitti val] |" in runtime
+
+
+@pytest.mark.parametrize("method", ["supnerf", "autorf"])
+def test_parameter_count_from_the_state_dict_equals_the_built_models(method):
+    """The run-time table counts parameters from the checkpoint's state dict, without building the
+    model: the count must be the built model's test-time parameters, buffers left out."""
+    from supnerf_bench.models.registry import CARD_DIR
+    from supnerf_bench.models.train import load_checkpoint
+    from supnerf_bench.report.api import checkpoint_parameter_count
+
+    model, ckpt = load_checkpoint(CARD_DIR / f"{method}-demo.pt")
+    built = sum(p.numel() for n, p in model.named_parameters()
+                if not n.startswith(("shape_embedding.", "texture_embedding.")))
+    assert any(k.endswith(".running_var") for k in ckpt["model"])  # there are buffers to leave out
+    assert checkpoint_parameter_count(ckpt["model"]) == built

@@ -14,8 +14,9 @@ projected to ``code_dim``. A linear head on the pose code regresses the 8 projec
 normalised ROI units (the layout of :func:`supnerf_bench.models.pose_ops.normalised_box_code`); an
 optional linear head on the concatenated shape and texture codes regresses ``wlh``.
 
-Built from torchvision's ``BasicBlock`` / ``Bottleneck`` the way torchvision builds its ResNets;
-weights are randomly initialised (as in the authors' release) or read from a local file, never downloaded.
+Built from ResNet blocks (:mod:`supnerf_bench.models.resnet`, under torchvision's names) the way
+torchvision builds its ResNets; weights are randomly initialised (as in the authors' release) or
+read from a local file, never downloaded.
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ from pathlib import Path
 
 import torch
 from torch import nn
-from torchvision.models.resnet import BasicBlock, Bottleneck
+
+from supnerf_bench.models.resnet import BasicBlock, Bottleneck
 
 # Blocks per stage of the standard ResNet layouts.
 _LAYOUTS: dict[int, tuple[type[BasicBlock] | type[Bottleneck], tuple[int, int, int, int]]] = {

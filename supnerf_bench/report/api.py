@@ -272,25 +272,35 @@ def _paper_only_sections(paper: PaperNumbers) -> list[Section]:
     return sections
 
 
+# State-dict entries that are buffers, not parameters (BatchNorm's statistics), and the per-instance
+# training codes, which test time does not use.
+_BUFFER_SUFFIXES = (".running_mean", ".running_var", ".num_batches_tracked")
+_TRAINING_ONLY = ("shape_embedding.", "texture_embedding.")
+
+
+def checkpoint_parameter_count(state: dict) -> int:
+    """Parameters a model uses at test time, counted from its ``state_dict``: buffers and the
+    per-instance training codes left out. Equal to counting the built model's ``named_parameters``
+    (``tests/test_report.py`` checks it on the demo checkpoints), without building the model."""
+    return sum(
+        int(v.numel()) for k, v in state.items() if not k.startswith(_TRAINING_ONLY) and not k.endswith(_BUFFER_SUFFIXES)
+    )
+
+
 def _parameter_count(run: dict, cache: dict) -> float | None:
-    """Millions of parameters used at test time (the per-instance training codes left out)."""
+    """Millions of parameters used at test time, from the run's toolkit checkpoint; None without one."""
     ckpt = checkpoint_file(run)
     if ckpt is None:
         return None
     if ckpt not in cache:
-        from supnerf_bench.models.train import load_checkpoint
+        from supnerf_bench.fileio import CheckpointError, safe_torch_load
 
         try:
-            model, _ = load_checkpoint(ckpt)
-            cache[ckpt] = (
-                sum(
-                    p.numel()
-                    for n, p in model.named_parameters()
-                    if not n.startswith(("shape_embedding.", "texture_embedding."))
-                )
-                / 1e6
-            )
-        except Exception:  # an unloadable checkpoint leaves the cell blank; the table still stands
+            data = safe_torch_load(ckpt)
+            # Only the toolkit's checkpoints carry the whole model under "model" with its config.
+            ok = isinstance(data, dict) and "config_sections" in data and isinstance(data.get("model"), dict)
+            cache[ckpt] = checkpoint_parameter_count(data["model"]) / 1e6 if ok else None
+        except (CheckpointError, OSError, AttributeError, TypeError, ValueError):  # the cell stays blank
             cache[ckpt] = None
     return cache[ckpt]
 

@@ -35,7 +35,8 @@ from typing import Literal, NamedTuple
 import torch
 import torch.nn.functional as F
 from torch import nn
-from torchvision.models.resnet import BasicBlock
+
+from supnerf_bench.models.resnet import BasicBlock
 
 BNMode = Literal["per_sample", "running", "batch"]
 ARCHS = ("supnerf", "autorfmix")
