@@ -29,8 +29,10 @@ $(STAMP): setup.cfg pyproject.toml
 	$(call INSTALL,-e .)
 	touch $(STAMP)
 
+# In a variable, so that $(call) does not split the extras at their comma.
+DEV_SPEC := -e '.[dev,ray]'
 $(DEV_STAMP): $(STAMP)
-	$(call INSTALL,-e '.[dev,ray]')
+	$(call INSTALL,$(DEV_SPEC))
 	touch $(DEV_STAMP)
 
 # The demo: the nuScenes val scenes of the synthetic world only (the split it curates; the same
