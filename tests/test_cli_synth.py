@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -69,3 +70,57 @@ def test_synth_writes_three_trees_and_a_manifest(tmp_path, tiny_scale, monkeypat
 def test_negative_seed_is_refused(tmp_path, bad):
     r = _run("synth", "--out", str(tmp_path / "w"), *bad)
     assert r.returncode == 2 and "seed" in r.stderr
+
+
+def _fake_generate(calls: list, delay: float = 0.0):
+    """Stands in for generate_world: records the call, then writes a whole world's manifest."""
+    import time
+
+    def fake(root, seed=0, scale="mini", log=None, progress=True):
+        calls.append(str(root))
+        time.sleep(delay)
+        Path(root).mkdir(parents=True, exist_ok=True)
+        datasets = {name: {"bytes": 1} for name in ("nuscenes", "kitti", "waymo")}
+        (Path(root) / "synth_manifest.json").write_text(json.dumps({"datasets": datasets}))
+        return {"datasets": datasets}
+
+    return fake
+
+
+def test_embedded_world_is_generated_once_when_asked_for_at_the_same_time(tmp_path, monkeypatch):
+    import threading
+
+    from supnerf_bench.curation import api
+    from supnerf_bench.synth import generate
+
+    calls: list = []
+    monkeypatch.setenv("SUPBENCH_CACHE", str(tmp_path))
+    monkeypatch.setattr(generate, "generate_world", _fake_generate(calls, delay=0.5))
+    roots: list = []
+    threads = [threading.Thread(target=lambda: roots.append(api.ensure_synthetic_world(log=lambda _m: None)))
+               for _ in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert calls == [str(tmp_path / "synth-mini-seed0")]
+    assert roots == [tmp_path / "synth-mini-seed0"] * 3
+
+
+def test_embedded_world_of_one_split_or_unfinished_is_generated_again(tmp_path, monkeypatch):
+    from supnerf_bench.curation import api
+    from supnerf_bench.synth import generate
+
+    calls: list = []
+    monkeypatch.setenv("SUPBENCH_CACHE", str(tmp_path))
+    monkeypatch.setattr(generate, "generate_world", _fake_generate(calls))
+    root = tmp_path / "synth-mini-seed0"
+    root.mkdir()
+    split_world = {"nuscenes": {"split": "val"}, "kitti": {}, "waymo": {}}
+    (root / "synth_manifest.json").write_text(json.dumps({"datasets": split_world}))
+    api.ensure_synthetic_world(log=lambda _m: None)
+    (root / "synth_manifest.json").write_text("{not json")
+    api.ensure_synthetic_world(log=lambda _m: None)
+    assert len(calls) == 2
+    api.ensure_synthetic_world(log=lambda _m: None)  # now whole: used as it is
+    assert len(calls) == 2
