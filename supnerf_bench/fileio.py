@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 
@@ -14,6 +16,18 @@ def sha256_file(path: str | Path) -> str:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+def read_json(path: str | Path, error: Callable[[str], Exception], label: str = "") -> object:
+    """The parsed contents of the JSON file ``path``.
+
+    Text that is not JSON (or not UTF-8) raises ``error`` with one line naming the file, after
+    ``label`` (e.g. the option that gave it); a missing file is the caller's to report first.
+    """
+    try:
+        return json.loads(Path(path).read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise error(f"{label}{path}: not valid JSON ({exc})") from None
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:

@@ -389,3 +389,32 @@ def test_same_seed_worlds_write_identical_manifests(tmp_path, tiny_scale, monkey
                                 progress=False, log=_quiet)
     a, b = ((tmp_path / n / "synth_manifest.json").read_bytes() for n in ("a", "b"))
     assert a == b and b"seconds" not in a
+
+
+def _bad_json(path: Path, text: bytes) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(text)
+    return path
+
+
+@pytest.mark.parametrize("text", [b'{"shards": [', b"\xff\xfe not utf-8"])
+def test_a_json_file_that_does_not_parse_gives_one_line_naming_it(tmp_path, text):
+    """Every reader of a JSON contract (table manifest, run.json, claims manifest, detection-eval
+    metrics) names the file and says it is not valid JSON, for broken JSON and for bytes not UTF-8."""
+    from supnerf_bench.curation.table import read_manifest
+    from supnerf_bench.report.claims import ClaimsError, load_manifest
+    from supnerf_bench.report.collect import ReportError, load_result_folder
+    from supnerf_bench.report.detections import load_detection_eval
+
+    _bad_json(tmp_path / "table" / "manifest.json", text)
+    with pytest.raises(TableError, match=r"table/manifest.json: not valid JSON"):
+        read_manifest(tmp_path / "table")
+    _bad_json(tmp_path / "run" / "run.json", text)
+    with pytest.raises(ReportError, match=r"run/run.json: not valid JSON"):
+        load_result_folder(tmp_path / "run")
+    _bad_json(tmp_path / "claims" / "claims_manifest.json", text)
+    with pytest.raises(ClaimsError, match=r"claims/claims_manifest.json: not valid JSON"):
+        load_manifest(tmp_path / "claims")
+    bad = _bad_json(tmp_path / "eval.json", text)
+    with pytest.raises(ReportError, match=r"^--detection-eval .*eval.json: not valid JSON"):
+        load_detection_eval(bad)

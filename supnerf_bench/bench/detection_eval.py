@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from supnerf_bench import __version__
-from supnerf_bench.fileio import atomic_write_text, sha256_file
+from supnerf_bench.fileio import atomic_write_text, read_json, sha256_file
 
 DEVKIT_CONFIG = "detection_cvpr_2019"
 DONT_CARE_DISTANCE_M = 4.0  # the devkit's largest centre-distance matching threshold
@@ -60,10 +60,7 @@ def read_detection_results(path: str | Path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise DetectionEvalError(f"results file {path} not found")
-    try:
-        data = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DetectionEvalError(f"{path}: not valid JSON ({exc})") from None
+    data = read_json(path, DetectionEvalError)
     if not isinstance(data, dict) or not isinstance(data.get("results"), dict) or not isinstance(
             data.get("meta"), dict):
         raise DetectionEvalError(f"{path}: not nuScenes detection results (a 'meta' object and a 'results' object "

@@ -8,14 +8,13 @@ error naming the file.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.dataset as pads
 
 from supnerf_bench.curation.schema import OBJECT_SCHEMA
-from supnerf_bench.fileio import sha256_file
+from supnerf_bench.fileio import read_json, sha256_file
 
 MANIFEST = "manifest.json"
 
@@ -32,10 +31,7 @@ def read_manifest(folder: str | Path) -> dict:
     path = Path(folder) / MANIFEST
     if not path.is_file():
         raise FileNotFoundError(f"{folder} is not an object table (no {MANIFEST})")
-    try:
-        manifest = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise TableError(f"{path}: not valid JSON ({exc})") from None
+    manifest = read_json(path, TableError)
     if not isinstance(manifest, dict) or not isinstance(manifest.get("shards"), list):
         raise TableError(f"{path}: no 'shards' list: not an object table manifest")
     return manifest

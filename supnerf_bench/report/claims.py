@@ -12,7 +12,6 @@ listed as "not run".
 from __future__ import annotations
 
 import html
-import json
 import math
 import shutil
 from collections.abc import Callable
@@ -26,6 +25,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from matplotlib.figure import Figure
 
+from supnerf_bench.fileio import read_json
 from supnerf_bench.report.plots import STYLE, save_figure
 
 REPRODUCED, PARTLY, NOT_REPRODUCED, NOT_RUN = "reproduced", "partly", "not reproduced", "not run"
@@ -250,10 +250,7 @@ def load_manifest(folder: Path) -> dict:
     path = Path(folder) / "claims_manifest.json"
     if not path.is_file():
         raise ClaimsError(f"{path}: not found (benchmarks/claims.py writes it)")
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ClaimsError(f"{path}: not valid JSON ({exc})") from None
+    return read_json(path, ClaimsError)
 
 
 def load_runs(folder: Path, manifest: dict) -> pd.DataFrame:

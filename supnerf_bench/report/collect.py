@@ -22,6 +22,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from supnerf_bench.bench.summary import summarise_results
+from supnerf_bench.fileio import read_json
 
 # Display names of the toolkit's methods, as the paper names them.
 METHOD_LABELS = {"autorf": "AutoRF", "autorf-fcos": "AutoRF+FCOS3D", "supnerf": "SUP-NeRF"}
@@ -115,10 +116,7 @@ def load_result_folder(path: str | Path, read_checkpoint: bool = True) -> Result
         raise ReportError(
             f"{run_json}: missing (is {path} a `supbench run --out` folder, and did the run finish?)"
         )
-    try:
-        run = json.loads(run_json.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ReportError(f"{run_json}: not valid JSON ({exc})") from exc
+    run = read_json(run_json, ReportError)
     if not isinstance(run, dict) or any(k not in run for k in RUN_KEYS):
         missing = [k for k in RUN_KEYS if not isinstance(run, dict) or k not in run]
         raise ReportError(f"{run_json}: missing keys {missing}")

@@ -16,10 +16,10 @@ velocity.
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
+from supnerf_bench.fileio import read_json
 from supnerf_bench.report.collect import METHOD_LABELS, ReportError
 from supnerf_bench.report.tables import Column, Row, Table, _mark_best, format_value
 
@@ -45,10 +45,7 @@ def load_detection_eval(path: str | Path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise ReportError(f"--detection-eval {path}: no such file")
-    try:
-        data = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ReportError(f"--detection-eval {path}: not valid JSON ({exc})") from None
+    data = read_json(path, ReportError, label="--detection-eval ")
     if not isinstance(data, dict) or data.get("kind") != KIND:
         raise ReportError(f"--detection-eval {path}: not a metrics file of `supbench evaluate-detections` "
                           f"(no kind {KIND!r})")
