@@ -545,8 +545,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.debug:
         return int(args.func(args))
+    from supnerf_bench.fileio import OutputError
+
     try:
         return int(args.func(args))
+    except OutputError as exc:
+        print(f"supbench {args.command}: error: {exc}", file=sys.stderr)
+        return 2
     except OSError as exc:
         # A file system failure the command did not anticipate (disk full, read-only, permissions).
         where = f" {exc.filename}" if getattr(exc, "filename", None) else ""

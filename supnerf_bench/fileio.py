@@ -1,11 +1,28 @@
-"""Small file helpers shared by every stage: checksums and all-or-nothing writes."""
+"""Small file helpers shared by every stage: checksums, all-or-nothing writes, output ownership.
+
+The rules every command's outputs follow (docs/bad-input.md):
+
+* a write failure names the file (:func:`write_failure`);
+* JSON never holds NaN or infinity (:func:`dumps_json`: they become ``null``);
+* one writer per output (:func:`output_lock`): a second one gets a line naming the holder;
+* an output never equals or lies inside one of the command's inputs (:func:`refuse_out_in_inputs`);
+* a command deletes only files it wrote itself, inside its output, unchanged since
+  (:func:`remove_owned_files`);
+* every multi-file commit has named commit points (:func:`commit_point`) at which the tests kill
+  the process, to show that a rerun resumes exactly.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import hashlib
 import json
+import math
 import os
-from collections.abc import Callable
+import signal
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 
@@ -30,13 +47,199 @@ def read_json(path: str | Path, error: Callable[[str], Exception], label: str = 
         raise error(f"{label}{path}: not valid JSON ({exc})") from None
 
 
-def atomic_write_text(path: str | Path, text: str) -> Path:
-    """Write ``text`` to a hidden temporary file beside ``path`` and rename it into place."""
+class OutputError(ValueError):
+    """An output that cannot be written as asked: busy, inside an input, or not the toolkit's to replace."""
+
+
+def write_failure(path: str | Path, exc: OSError) -> OSError:
+    """``exc`` as an ``OSError`` that names ``path`` (a full disk fails in ``write``, which names no file)."""
+    return OSError(exc.errno, exc.strerror or str(exc), str(path))
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to a hidden temporary file beside ``path`` and rename it into place.
+
+    A failure (a full disk, a read-only folder) removes the temporary file and raises an
+    ``OSError`` naming ``path``; ``path`` itself is then unchanged.
+    """
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise write_failure(path, exc) from None
     return path
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    """Write ``text`` (UTF-8) to a hidden temporary file beside ``path`` and rename it into place."""
+    return atomic_write_bytes(path, text.encode())
+
+
+def finite_json(obj: object) -> object:
+    """``obj`` with every NaN or infinite float replaced by ``None`` (strict JSON has neither)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: finite_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite_json(v) for v in obj]
+    if hasattr(obj, "item") and hasattr(obj, "dtype"):  # a numpy scalar
+        return finite_json(obj.item())
+    return obj
+
+
+def dumps_json(obj: object, **kwargs: object) -> str:
+    """``json.dumps`` of :func:`finite_json` of ``obj``: never a bare ``NaN`` or ``Infinity``."""
+    return json.dumps(finite_json(obj), allow_nan=False, **kwargs)  # type: ignore[arg-type]
+
+
+def atomic_write_json(path: str | Path, obj: object, **kwargs: object) -> Path:
+    """:func:`atomic_write_text` of :func:`dumps_json`."""
+    return atomic_write_text(path, dumps_json(obj, **kwargs))
+
+
+# --- output ownership -------------------------------------------------------------------------
+
+LOCK_NAME = ".supbench.lock"
+
+
+def lock_path(out: str | Path) -> Path:
+    """The lock file of an output: ``out/.supbench.lock`` for a folder, ``.<name>.lock`` beside a file.
+
+    An output whose name has a suffix (``masks.parquet``, ``metrics.json``) is a file output.
+    """
+    out = Path(out)
+    if out.is_dir() or (not out.exists() and not out.suffix):
+        return out / LOCK_NAME
+    return out.with_name(f".{out.name}.lock")
+
+
+@contextlib.contextmanager
+def output_lock(out: str | Path, command: str, option: str = "--out") -> Iterator[Path]:
+    """Hold the one writer's lock of the output ``out`` for the duration of the block.
+
+    A second writer raises :class:`OutputError` naming the holder (its process id, command and
+    start time) instead of racing for the same temporary files. The lock is an ``fcntl`` lock
+    on a small file: the kernel releases it when the holder exits, killed or not, so a stale
+    lock file never blocks a rerun. Where ``fcntl`` is missing (Windows) there is no lock.
+    """
+    path = lock_path(out)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fh = open(path, "a+")
+    except OSError as exc:
+        raise OutputError(f"{out} [{option}]: cannot write there ({exc.strerror or exc})") from None
+    try:
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - no POSIX locks
+            fcntl = None  # type: ignore[assignment]
+        if fcntl is not None:
+            try:
+                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as exc:
+                if exc.errno not in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+                    raise
+                fh.seek(0)
+                holder = fh.read().strip() or "another process"
+                raise OutputError(f"{out} [{option}]: being written by another supbench process ({holder}): wait "
+                                  "for it to end, or choose another output") from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"pid {os.getpid()}, supbench {command}, since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
+        fh.flush()
+        yield path
+    finally:
+        fh.close()
+
+
+def _resolved(path: str | Path) -> Path:
+    return Path(os.path.abspath(Path(path).expanduser().resolve()))
+
+
+def refuse_out_in_inputs(out: str | Path, inputs: dict[str, str | Path | None], option: str = "--out") -> None:
+    """Refuse an output that is one of the command's inputs or lies inside one of them.
+
+    ``inputs`` maps each input's option (``--results``, ``--run``) to its path (None: not given).
+    Writing there would replace or mix into what the command is reading.
+    """
+    target = _resolved(out)
+    for name, given in inputs.items():
+        if given is None:
+            continue
+        source = _resolved(given)
+        if target == source:
+            raise OutputError(f"{out} [{option}]: is the command's input {name} {given}: writing it would "
+                              "replace what is being read; choose another output")
+        if source.is_dir() and target.is_relative_to(source):
+            raise OutputError(f"{out} [{option}]: lies inside the command's input {name} {given}: choose an "
+                              "output outside it")
+
+
+def owned_file_entry(folder: str | Path, name: str) -> tuple[str, str]:
+    """``(name, sha256)`` of a file a command wrote into ``folder``, for its listing of owned files."""
+    return name, sha256_file(Path(folder) / name)
+
+
+def remove_owned_files(folder: str | Path, listing: object, keep: frozenset[str] | set[str] = frozenset()) -> list[str]:
+    """Delete the files of ``listing`` (``{relative name: sha256}``) that ``folder`` no longer needs.
+
+    A listing is data that anyone may have edited, so a name is removed only when it is a
+    relative path that stays inside ``folder`` (symbolic links resolved), names a regular file,
+    and that file's SHA-256 is still the recorded one (a file the user changed since is theirs).
+    Names in ``keep`` are never removed. Returns the names left in place for these reasons.
+    """
+    folder = Path(folder)
+    root = _resolved(folder)
+    entries = listing.items() if isinstance(listing, dict) else ((n, None) for n in (listing or []))
+    left: list[str] = []
+    for name, digest in entries:
+        if not isinstance(name, str) or name in keep:
+            continue
+        try:
+            path = path_inside(folder, name)
+        except OutsideDatarootError:
+            left.append(name)
+            continue
+        if not _resolved(path).is_relative_to(root) or not path.is_file() or path.is_symlink():
+            left.append(name)
+            continue
+        if not isinstance(digest, str) or sha256_file(path) != digest:
+            left.append(name)
+            continue
+        path.unlink()
+    return left
+
+
+# --- commit points (fault injection for the kill tests) ---------------------------------------
+
+KILL_ENV = "SUPBENCH_KILL_AT"
+_COMMIT_HITS: dict[str, int] = {}
+
+
+def commit_point(name: str) -> None:
+    """A named step of a multi-file commit; the kill tests end the process here.
+
+    ``SUPBENCH_KILL_AT=name`` (or ``name:k``, the k-th time the step is reached) sends this
+    process SIGKILL at that step: what a power cut or the OOM killer would do. Unset, this costs
+    a dictionary lookup.
+    """
+    target = os.environ.get(KILL_ENV)
+    if not target:
+        return
+    want, _, count = target.partition(":")
+    if want != name:
+        return
+    _COMMIT_HITS[name] = _COMMIT_HITS.get(name, 0) + 1
+    if _COMMIT_HITS[name] >= (int(count) if count else 1):
+        os.kill(os.getpid(), signal.SIGKILL)
 
 
 def atomic_torch_save(obj: object, path: str | Path) -> Path:
@@ -45,8 +248,13 @@ def atomic_torch_save(obj: object, path: str | Path) -> Path:
 
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise write_failure(path, exc) from None
     return path
 
 
