@@ -327,3 +327,27 @@ def path_inside(root: str | Path, relative: str) -> Path:
     if os.path.isabs(rel) or norm == ".." or norm.startswith("../") or "\0" in rel:
         raise OutsideDatarootError(f"path {relative!r} points outside the dataroot {root}")
     return Path(root) / norm
+
+
+# --- image files -------------------------------------------------------------------------------
+
+_JPEG_START, _JPEG_END = b"\xff\xd8", b"\xff\xd9"
+_PNG_START = b"\x89PNG\r\n\x1a\n"
+
+
+def image_truncation(data: bytes) -> str | None:
+    """Why the JPEG or PNG bytes ``data`` are not a whole file, or None when they are (or are neither).
+
+    Decoders fill a truncated JPEG's missing rows with grey and return it as an image, so a cut
+    file (a copy that stopped, a full disk) would be masked and curated as if it were whole. A
+    whole JPEG ends with its end-of-image marker (within the last bytes: some writers pad), a
+    whole PNG with its ``IEND`` chunk. Inside JPEG entropy-coded data a 0xFF byte is always
+    followed by 0x00, so the marker cannot appear there by chance.
+    """
+    if data.startswith(_JPEG_START):
+        if data.rfind(_JPEG_END, max(0, len(data) - 32)) == -1:
+            return f"truncated JPEG ({len(data)} bytes, no end-of-image marker)"
+    elif data.startswith(_PNG_START):
+        if b"IEND" not in data[-12:]:
+            return f"truncated PNG ({len(data)} bytes, no IEND chunk)"
+    return None

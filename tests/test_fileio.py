@@ -131,3 +131,19 @@ def test_commit_point_kills_at_the_kth_hit(tmp_path):
     done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True)
     assert done.returncode == -9
     assert done.stdout.split() == ["0", "1", "2"]
+
+
+def test_image_truncation_finds_cut_jpeg_and_png():
+    import cv2
+    import numpy as np
+
+    from supnerf_bench.fileio import image_truncation
+
+    img = np.random.default_rng(0).integers(0, 255, (48, 64, 3), dtype=np.uint8)
+    for suffix in (".jpg", ".png"):
+        data = cv2.imencode(suffix, img)[1].tobytes()
+        assert image_truncation(data) is None
+        assert image_truncation(data + b"\x00" * 8) is None or suffix == ".png"
+        cut = image_truncation(data[: len(data) - 40])
+        assert cut is not None and cut.startswith("truncated")
+    assert image_truncation(b"not an image") is None
