@@ -40,22 +40,25 @@ def _cmd_synth(args: argparse.Namespace) -> int:
 def _cmd_curate(args: argparse.Namespace) -> int:
     from supnerf_bench.curation.api import curate
     from supnerf_bench.curation.views import CurationError
+    from supnerf_bench.parallel import WorkerError
 
     try:
         m = curate(
             args.dataset, dataroot=args.dataroot, version=getattr(args, "version", None), split=args.split,
             masks=args.masks, out=args.out, recipe=args.recipe, workers=args.workers, engine=args.engine,
             on_error=args.on_error, limit=args.limit, seed=args.seed, box2d=args.box2d,
-            progress=not args.quiet, log=print, overwrite=args.overwrite,
+            progress=not args.quiet, log=print, overwrite=args.overwrite, strict=args.strict,
         )
-    except (CurationError, ValueError, FileNotFoundError) as exc:
+    except (CurationError, ValueError, FileNotFoundError, WorkerError) as exc:
         print(f"supbench curate: error: {exc}", file=sys.stderr)
         return 2
     c = m["counts"]
     removed = ", ".join(f"{k} {v}" for k, v in c["removed_by_rule"].items() if v)
     print(f"views {c['views']}, rows written {c['rows']}; removed by rule: {removed or 'none'}; "
           f"skipped records {c['skipped_records']}"
-          + (f"; removed by --limit {c['removed_by_limit']}" if c["removed_by_limit"] else ""))
+          + (f"; removed by --limit {c['removed_by_limit']}" if c["removed_by_limit"] else "")
+          + (f"; non-finite lidar points dropped {c['nonfinite_lidar_points']}"
+             if c.get("nonfinite_lidar_points") else ""))
     print(f"done in {m['_seconds']:.1f} s ({m['_resumed_shards']} shard(s) resumed) -> {m['_out']} "
           f"({len(m['shards'])} shards, manifest.json; the authors' index format: {m['_index']})")
     return 0
@@ -110,30 +113,47 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 def _cmd_masks(args: argparse.Namespace) -> int:
     from supnerf_bench.curation.views import CurationError
+    from supnerf_bench.fileio import refuse_out_in_inputs
     from supnerf_bench.segmentation.architectures import ARCHITECTURES, COCO_VEHICLE_CLASSES
     from supnerf_bench.segmentation.images import list_images
-    from supnerf_bench.segmentation.predict import MasksConfig, MasksRunError, predict_masks, versions
+    from supnerf_bench.segmentation.predict import (
+        MasksConfig,
+        MasksRunError,
+        check_out_path,
+        predict_masks,
+        versions,
+    )
     from supnerf_bench.segmentation.weights import TorchvisionDetector, WeightsError, load_detector
 
     try:
-        if args.device.startswith("cuda"):
-            import torch
-
-            if not torch.cuda.is_available():
-                raise ValueError(f"--device {args.device}: no CUDA device is available here")
+        # Every option is checked before anything is loaded or written (0 is a value, never "the default").
         weights = args.weights
         if weights is None:
             from supnerf_bench.models.registry import CARD_DIR
 
             weights = str(CARD_DIR / "maskrcnn-demo.pt")
+        refuse_out_in_inputs(args.out, {"--weights": weights})
+        check_out_path(args.out)
+        MasksConfig(score_threshold=args.score_threshold, classes=None, batch_size=args.batch_size,
+                    workers=args.workers, limit=args.limit, shard_size=args.shard_size)
+        names = None if args.classes in (None, "all") else tuple(c.strip() for c in args.classes.split(",") if c.strip())
+        if names == ():
+            raise ValueError(f"--classes {args.classes!r}: names no class (give comma-separated names, e.g. car,truck, "
+                             "or 'all')")
+        if args.device.startswith("cuda"):
+            import torch
+
+            if not torch.cuda.is_available():
+                raise ValueError(f"--device {args.device}: no CUDA device is available here")
+        if args.weights is None:
             print(f"no --weights given: the demo detector {weights} (trained on the synthetic world only)")
         loaded = load_detector(weights, arch=args.arch, trust=args.trust_weights)
         if args.classes is None:  # COCO's vehicle classes, those the detector knows
             classes: tuple[str, ...] | None = tuple(c for c in COCO_VEHICLE_CLASSES if c in loaded.classes)
-        elif args.classes == "all":
+        elif names is None:  # all
             classes = None
         else:
-            classes = tuple(c.strip() for c in args.classes.split(",") if c.strip())
+            classes = names
             unknown = [c for c in classes if c not in loaded.classes]
             if unknown:
                 raise ValueError(f"--classes: {', '.join(unknown)} not among the {loaded.arch} classes "
@@ -176,6 +196,11 @@ def _cmd_train_masks(args: argparse.Namespace) -> int:
     from supnerf_bench.segmentation.train import MaskTrainConfig, train_demo_detector
 
     try:
+        # Every option is checked before anything is written; 0 is a value, never "the default".
+        for option, value, least in (("--steps", args.steps, 1), ("--batch-size", args.batch_size, 1),
+                                     ("--threads", args.threads, 1), ("--seed", args.seed, 0)):
+            if value is not None and value < least:
+                raise ValueError(f"{option} {value}: must be >= {least}")
         if args.threads is not None:
             import torch
 
@@ -188,7 +213,8 @@ def _cmd_train_masks(args: argparse.Namespace) -> int:
             print(f"no --dataroot given: training on the embedded synthetic nuScenes ({dataroot})")
         gt_masks = args.gt_masks or str(Path(dataroot) / "instance_masks_gt.jsonl")
         defaults = MaskTrainConfig()
-        cfg = MaskTrainConfig(steps=args.steps or defaults.steps, batch_size=args.batch_size or defaults.batch_size,
+        cfg = MaskTrainConfig(steps=defaults.steps if args.steps is None else args.steps,
+                              batch_size=defaults.batch_size if args.batch_size is None else args.batch_size,
                               seed=args.seed)
         summary = train_demo_detector(args.out, dataroot, gt_masks, cfg, split=args.split, version=args.version,
                                       progress=not args.quiet, log=print)
@@ -203,22 +229,26 @@ def _cmd_train_masks(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from supnerf_bench.bench.runner import run_benchmark
+    from supnerf_bench.bench.runner import check_numeric_options, run_benchmark
     from supnerf_bench.models.registry import CARD_DIR
 
     default = "autorf" if args.method == "autorf-fcos" else args.method
     checkpoint = args.checkpoint or str(CARD_DIR / f"{default}-demo.pt")
     data = args.data
     try:
+        # Options first: a bad one is refused before the default table is curated.
+        try:
+            record = tuple(int(x) for x in args.record.split(",")) if args.record else None
+        except ValueError:
+            raise ValueError(f"--record {args.record!r}: comma-separated iteration numbers, e.g. 0,20,50") from None
+        check_numeric_options(batch_size=args.batch_size, limit=args.limit, workers=args.workers, iters=args.iters,
+                              seed=args.seed, min_weight=args.min_weight, refiner_iterations=args.refiner_iterations,
+                              variants=_run_variants(args))
         if data is None:
             from supnerf_bench.curation.api import curate
 
             print("no --data given: using the embedded synthetic nuScenes val split")
             data = curate("nuscenes", split="val", out="data/curated/nuscenes-val", progress=False, log=print)["_out"]
-        try:
-            record = tuple(int(x) for x in args.record.split(",")) if args.record else None
-        except ValueError:
-            raise ValueError(f"--record {args.record!r}: comma-separated iteration numbers, e.g. 0,20,50") from None
         run = run_benchmark(args.method, data, checkpoint, args.out, iters=args.iters, record=record,
                             init=args.init, freeze_pose=args.freeze_pose, detections=args.detections,
                             pose_module=args.pose_module, refiner_iterations=args.refiner_iterations, limit=args.limit, seed=args.seed,
@@ -375,6 +405,8 @@ def build_parser() -> argparse.ArgumentParser:
         q.add_argument("--box2d", choices=("gt", "mask"), default="mask", help="box the ROI crop is cut around")
         q.add_argument("--overwrite", action="store_true",
                        help="rebuild --out from scratch when it holds a table made from other inputs")
+        q.add_argument("--strict", action="store_true",
+                       help="make a masks source that covers under half of the split's images an error")
         q.add_argument("--quiet", action="store_true")
         q.set_defaults(func=_cmd_curate)
 

@@ -176,3 +176,21 @@ def camera_rotation_from_yaw(yaw: float, pitch: float = 0.0) -> np.ndarray:
     right = np.array([np.sin(yaw), -np.cos(yaw), 0.0])
     down = np.cross(forward, right)
     return np.stack([right, down, forward], axis=1)
+
+
+def intrinsics_problem(K: np.ndarray) -> str | None:
+    """Why ``K [3, 3]`` cannot be a pinhole camera's intrinsics, or None when it can.
+
+    A focal length of 0 (or a NaN/inf entry) projects every point to one pixel (or to NaN), so
+    that all of the camera's views would vanish under the ordinary rules instead of being
+    named as a bad record. ``fx`` and ``fy`` must be positive and every entry finite.
+    """
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3):
+        return f"intrinsics of shape {list(K.shape)}, expected 3x3"
+    if not np.all(np.isfinite(K)):
+        return "intrinsics are not finite (NaN or inf)"
+    fx, fy = float(K[0, 0]), float(K[1, 1])
+    if fx <= 0 or fy <= 0:
+        return f"focal length fx={fx:g}, fy={fy:g}: both must be positive"
+    return None

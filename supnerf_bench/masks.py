@@ -24,7 +24,6 @@ The authors' layouts, both written by :func:`write_pred_instance_layout` and rea
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -33,6 +32,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 from pycocotools import mask as mask_utils
+
+from supnerf_bench.fileio import atomic_write_bytes, read_json, sha256_file
 
 MASKS_SCHEMA = pa.schema(
     [
@@ -143,21 +144,64 @@ def rle_run_lengths(rle: str) -> list[int]:
     return counts
 
 
-def write_masks_table(records: list[MaskRecord], path: str | Path) -> Path:
-    """Write the canonical masks table, JSON Lines or Parquet by the file suffix, atomically."""
+def masks_table_bytes(records: list[MaskRecord], path: str | Path) -> bytes:
+    """The bytes of the canonical masks table of ``records``, JSON Lines or Parquet by ``path``'s suffix.
+
+    The same records always give the same bytes (sorted JSON keys; Parquet without timestamps),
+    which is what lets a resumed ``supbench masks`` end with an uninterrupted run's file.
+    """
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
     if path.suffix == ".parquet":
         cols = {f.name: [getattr(r, f.name) for r in records] for f in MASKS_SCHEMA}
         cols["box"] = [None if r.box is None else list(r.box) for r in records]
-        pq.write_table(pa.table(cols, schema=MASKS_SCHEMA), tmp)
-    elif path.suffix in (".jsonl", ".json"):
-        with open(tmp, "w") as fh:
-            fh.writelines(json.dumps(_record_dict(r), sort_keys=True) + "\n" for r in records)
-    else:
-        raise MasksFormatError(f"{path}: masks table must end in .jsonl or .parquet")
-    os.replace(tmp, path)
-    return path
+        sink = pa.BufferOutputStream()
+        pq.write_table(pa.table(cols, schema=MASKS_SCHEMA), sink)
+        return sink.getvalue().to_pybytes()
+    if path.suffix in (".jsonl", ".json"):
+        return "".join(json.dumps(_record_dict(r), sort_keys=True) + "\n" for r in records).encode()
+    raise MasksFormatError(f"{path}: masks table must end in .jsonl or .parquet")
+
+
+def write_masks_table(records: list[MaskRecord], path: str | Path) -> Path:
+    """Write the canonical masks table, JSON Lines or Parquet by the file suffix, atomically.
+
+    A failure (a full disk) raises an ``OSError`` naming ``path`` and leaves ``path`` as it was.
+    """
+    return atomic_write_bytes(path, masks_table_bytes(records, path))
+
+
+def manifest_path(table: str | Path) -> Path:
+    """Where ``supbench masks`` writes the manifest of the masks table ``table``: ``<table>.manifest.json``."""
+    table = Path(table)
+    return table.with_name(table.name + ".manifest.json")
+
+
+def verify_masks_manifest(path: str | Path) -> None:
+    """Check a masks table against the manifest ``supbench masks`` wrote beside it, if there is one.
+
+    ``<table>.manifest.json`` records the table's size and SHA-256. A table that differs from
+    them is one whose run was killed between replacing the table and its manifest, or one edited
+    since: it raises :class:`MasksFormatError` naming both files. No manifest (a table of
+    another tool), a manifest of an older toolkit that records no checksum, or a folder (the
+    authors' ``pred_instance`` layout) pass.
+    """
+    path = Path(path)
+    manifest = manifest_path(path)
+    if not path.is_file() or not manifest.is_file():
+        return
+    recorded = read_json(manifest, MasksFormatError)
+    if not isinstance(recorded, dict):
+        raise MasksFormatError(f"{manifest}: not the manifest of a masks table (a JSON object)")
+    digest, size = recorded.get("table_sha256"), recorded.get("table_bytes")
+    if digest is None:
+        return
+    actual_size = path.stat().st_size
+    if (isinstance(size, int) and size != actual_size) or sha256_file(path) != digest:
+        raise MasksFormatError(
+            f"{path}: its SHA-256 differs from the one {manifest} records (the table has {actual_size} bytes, the "
+            f"manifest {size}): the table was edited, or its `supbench masks` run was interrupted between the table and "
+            "its manifest; rerun that command to finish it (or, if you edited the table on purpose, delete the "
+            "manifest)")
 
 
 def _record_dict(r: MaskRecord) -> dict:

@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import ctypes
 import multiprocessing as mp
+import pickle
 import sys
 from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from typing import TypeVar
 
 from threadpoolctl import threadpool_limits
@@ -36,6 +39,29 @@ def tune_worker_process() -> None:
             pass
 
 
+class WorkerError(RuntimeError):
+    """A worker process that failed in a way its exception cannot describe across the process boundary:
+    it ended abruptly (killed, out of memory) or raised an exception that does not pickle."""
+
+
+def _guarded(fn: Callable[[T], R], item: T) -> R:
+    """``fn(item)`` in a worker; an exception that would not survive the trip back is replaced.
+
+    The pool pickles a worker's exception and unpickles it in the parent; one that fails to
+    unpickle there killed multiprocessing's result thread, and the parent waited forever. Here
+    the round trip is tried in the worker, so the parent receives either the exception itself
+    (the same type and message as with one worker) or a :class:`WorkerError` that names it.
+    """
+    try:
+        return fn(item)
+    except Exception as exc:
+        try:
+            pickle.loads(pickle.dumps(exc))
+        except Exception:
+            raise WorkerError(f"{type(exc).__name__}: {exc}") from None
+        raise
+
+
 def map_in_order(
     fn: Callable[[T], R],
     items: Iterable[T],
@@ -46,7 +72,9 @@ def map_in_order(
     """Yield ``fn(item)`` for each item, in input order, using ``workers`` processes.
 
     ``fn`` must be a module-level function (it is pickled). With ``workers <= 1``
-    everything runs in this process, which keeps tracebacks simple.
+    everything runs in this process, which keeps tracebacks simple. A worker's exception is
+    raised here as it was raised there (the first in input order), and the work not yet started
+    is cancelled; a worker that dies raises :class:`WorkerError` instead of hanging the pool.
     """
     items = list(items)
     bar = tqdm(total=len(items), desc=desc, disable=not progress, leave=False)
@@ -57,9 +85,22 @@ def map_in_order(
                 bar.update()
             return
         ctx = mp.get_context("fork")
-        with ctx.Pool(processes=min(workers, len(items)), initializer=tune_worker_process) as pool:
-            for result in pool.imap(fn, items, chunksize=1):
+        pool = ProcessPoolExecutor(max_workers=min(workers, len(items)), mp_context=ctx,
+                                   initializer=tune_worker_process)
+        try:
+            futures = [pool.submit(_guarded, fn, item) for item in items]
+            for future in futures:
+                try:
+                    result = future.result()
+                except BrokenProcessPool:
+                    raise WorkerError("a worker process ended abruptly (killed, or out of memory?); "
+                                      "rerun with --workers 1 to see where") from None
                 yield result
                 bar.update()
+        finally:
+            # Work not yet started is cancelled (an error, or the caller stopped); the few items
+            # already running finish before this returns, so nothing writes after the caller
+            # has given up its output (and its lock).
+            pool.shutdown(wait=True, cancel_futures=True)
     finally:
         bar.close()

@@ -420,3 +420,36 @@ def test_cli_errors_use_one_style(tmp_path, capsys):
     assert cli_main(["report", "--out", str(tmp_path / "rep"), "--detection-eval", str(bad)]) == 2
     assert "not a metrics file of `supbench evaluate-detections`" in capsys.readouterr().err
 
+
+
+def test_export_never_writes_into_the_run_or_its_table(tmp_path, capsys):
+    run = _hand_made(tmp_path)
+    before = (run / "run.json").read_bytes()
+    code = cli_main(["export", "--run", str(run), "--iteration", "50", "--out", str(run / "run.json")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1
+    assert err == (f"supbench export: error: {run / 'run.json'} [--out]: lies inside the command's input --run {run}: "
+                   "choose an output outside it\n")
+    assert (run / "run.json").read_bytes() == before
+    table = tmp_path / "table"
+    code = cli_main(["export", "--run", str(run), "--iteration", "50", "--out", str(table / "boxes.json")])
+    err = capsys.readouterr().err
+    assert code == 2 and err == (f"supbench export: error: {table / 'boxes.json'} [--out]: lies inside the command's "
+                                 f"input the run's object table (run.json data) {table}: choose an output outside it\n")
+    assert not (table / "boxes.json").exists()
+
+
+def test_evaluate_detections_never_replaces_its_results(nuscenes_root, truth_results, tmp_path, capsys):
+    results = tmp_path / "results.json"
+    results.write_bytes(truth_results[0].read_bytes())
+    before = results.read_bytes()
+    base = ["evaluate-detections", "--dataroot", str(nuscenes_root), "--version", VERSION, "--eval-set", EVAL_SET]
+    assert cli_main([*base, "--results", str(results), "--out", str(results)]) == 2
+    assert capsys.readouterr().err == (f"supbench evaluate-detections: error: {results} [--out]: is the command's "
+                                       f"input --results {results}: writing it would replace what is being read; "
+                                       "choose another output\n")
+    assert results.read_bytes() == before
+    # Nor over the tables the devkit reads.
+    table = nuscenes_root / VERSION / "sample.json"
+    assert cli_main([*base, "--results", str(results), "--out", str(table)]) == 2
+    assert "lies inside the command's input --dataroot/--version" in capsys.readouterr().err

@@ -408,7 +408,7 @@ def test_report_is_reproducible_and_replaces_the_previous_one(two_methods, tmp_p
     assert not [p for p in a.iterdir() if p.name.startswith(".report-tmp-")]
     assert (a / "plots" / "stale_old.png").exists()
     for rel in files:
-        if rel.name == "stale_old.png":
+        if rel.name in ("stale_old.png", ".supbench.lock"):  # not written by a report; the writer's lock
             continue
         assert (a / rel).read_bytes() == (b / rel).read_bytes(), rel
     assert b"<dc:date>" not in (a / "plots" / "metrics_nuscenes_val.svg").read_bytes()

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from supnerf_bench import __version__
-from supnerf_bench.fileio import atomic_write_text, read_json, sha256_file
+from supnerf_bench.fileio import atomic_write_text, read_json, refuse_out_in_inputs, sha256_file
 
 DEVKIT_CONFIG = "detection_cvpr_2019"
 DONT_CARE_DISTANCE_M = 4.0  # the devkit's largest centre-distance matching threshold
@@ -230,6 +230,11 @@ def evaluate_detections(results: str | Path, dataroot: str | Path, version: str,
         f"{results.stem}.eval-{eval_set}{'-restricted' if restrict else ''}.json")
     if out.is_dir():
         raise DetectionEvalError(f"--out {out}: is a folder; give the metrics file to write")
+    # Never over what is read: --out equal to --results would replace the results with their metrics.
+    # Of the dataroot, the version folder holds what the devkit reads (its tables); results files such
+    # as the simulated detections may sit elsewhere in the dataroot, and their default metrics beside them.
+    refuse_out_in_inputs(out, {"--results": results, "--restrict": restrict,
+                               "--dataroot/--version": Path(dataroot) / version})
     try:
         nusc = open_nuscenes(str(dataroot), version)
     except CurationError as exc:

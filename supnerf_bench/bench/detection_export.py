@@ -37,7 +37,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from supnerf_bench import __version__
-from supnerf_bench.fileio import atomic_write_text
+from supnerf_bench.fileio import atomic_write_text, refuse_out_in_inputs
 from supnerf_bench.geometry import pose_in_frame
 from supnerf_bench.synth.detections_sim import DETECTION_NAMES, detection_record
 
@@ -200,6 +200,8 @@ def export_run(run: str | Path, iteration: str | int, out: str | Path, fmt: str 
     out = Path(out)
     if out.is_dir():
         raise ExportError(f"--out {out}: is a folder; give the results file to write, e.g. {out}/results.json")
+    # Never into what is read: --out RUN/run.json would leave the run folder unreadable.
+    refuse_out_in_inputs(out, {"--run": run, "--data": data})
     info, settings, results = read_run(run)
     datasets = sorted(set(results.column("dataset").to_pylist()))
     if datasets != ["nuscenes"]:
@@ -211,6 +213,8 @@ def export_run(run: str | Path, iteration: str | int, out: str | Path, fmt: str 
                           f"{', '.join(iteration_label(x) for x in recorded)}")
     at_k = results.filter(pc.equal(results.column("iteration"), k)).to_pylist()
     table_dir, manifest, rows = run_table(run, info, settings, data)
+    if data is None:
+        refuse_out_in_inputs(out, {"the run's object table (run.json data)": table_dir})
     name = _detection_name(table_dir, manifest)
     by_annotation: dict[str, list[ViewBox]] = {}
     seen: set[str] = set()

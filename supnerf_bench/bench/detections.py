@@ -10,6 +10,7 @@ is nearest to the object's true centre, within ``max_distance`` metres (nuScenes
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -18,17 +19,55 @@ from supnerf_bench.geometry import invert_transform, pose_in_frame, quaternion_t
 
 
 def load_detections(path: str | Path) -> dict[str, list[dict]]:
-    """``{sample_token: [detection, ...]}``; a missing or malformed file raises naming it."""
+    """``{sample_token: [detection, ...]}`` (or ``{image_path: [...]}`` for camera-frame detections).
+
+    The whole file is checked here, before a run writes anything: a missing file, malformed JSON,
+    ``results`` that is not an object of lists, no detection at all, or a detection without a
+    string ``detection_name``, three finite ``translation`` values and a unit ``rotation``
+    quaternion (w, x, y, z) raises ``ValueError`` (``FileNotFoundError``) naming the file and the
+    record.
+    """
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"detections file {path} not found")
+    if not path.is_file():
+        raise ValueError(f"--detections {path}: not a file")
     try:
         data = json.loads(path.read_text())
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path}: malformed JSON: {exc.msg} (line {exc.lineno})") from exc
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not a JSON text file ({exc})") from None
     if not isinstance(data, dict) or "results" not in data:
         raise ValueError(f"{path}: not a nuScenes detection-results file (no 'results')")
-    return data["results"]
+    results = data["results"]
+    if not isinstance(results, dict):
+        raise ValueError(f"{path}: 'results' is a {type(results).__name__}, not an object of sample token (or "
+                         "image path) -> list of detections")
+    for key, boxes in results.items():
+        if not isinstance(boxes, list):
+            raise ValueError(f"{path}: results[{key!r}] is a {type(boxes).__name__}, not a list of detections")
+        for i, box in enumerate(boxes):
+            check_detection(box, f"{path}: results[{key!r}][{i}]")
+    if not any(results.values()):
+        raise ValueError(f"{path}: 'results' holds no detection: --init detections would start every object from "
+                         "the random pose")
+    return results
+
+
+def check_detection(box: object, where: str) -> None:
+    """One detection of a results file: what :func:`match_detections` reads of it, valid (else ``ValueError``)."""
+    if not isinstance(box, dict):
+        raise ValueError(f"{where}: not a detection object")
+    if not isinstance(box.get("detection_name"), str):
+        raise ValueError(f"{where}: detection_name {box.get('detection_name')!r} is not a class name")
+    for key, n in (("translation", 3), ("rotation", 4)):
+        v = box.get(key)
+        if (not isinstance(v, list) or len(v) != n
+                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)):
+            raise ValueError(f"{where}: {key} must be {n} finite numbers, got {v!r}")
+    if not 0.99 < math.sqrt(sum(x * x for x in box["rotation"])) < 1.01:
+        raise ValueError(f"{where}: rotation {box['rotation']} is not a unit quaternion (w, x, y, z)")
 
 
 def match_detections(

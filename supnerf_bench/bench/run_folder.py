@@ -1,13 +1,23 @@
 """The result folder of ``supbench run``: its schemas, its settings file and its stamped parts.
 
 ``<out>/run_settings.json`` holds what decides a run's results; each ``<out>/results/part-*.parquet``
-carries that file's fingerprint in its schema metadata, so parts of another run are never mixed in.
-This is the contract the runner writes and the report, the claims page and the exports read; it
-needs pyarrow only.
+carries that file's fingerprint in its schema metadata, so parts of another run are never mixed in,
+and has a checksum record ``<out>/results/_part-*.parquet.checksum.json`` (its SHA-256 and size),
+so a part changed after it was written is never read. The leading underscore keeps Parquet readers
+of the folder (``pq.ParquetDataset``, ``pd.read_parquet``) from taking the record for data, as they
+skip ``_metadata`` and ``_SUCCESS``. This is the contract the runner writes and the report, the
+claims page and the exports read; it needs pyarrow only.
+
+A part is committed in three steps, each followed by a named commit point (the kill tests stop the
+process there): its bytes go to a hidden temporary file (``run-part-written``), its checksum record
+is written (``run-part-recorded``), and the rename of the temporary file into place is the switch
+(``run-part``). A killed run leaves either no part (the rerun computes it again, replacing the
+record) or a part with its record; never a part without one.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -16,7 +26,14 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from supnerf_bench.fileio import atomic_write_text
+from supnerf_bench.fileio import (
+    atomic_write_json,
+    atomic_write_text,
+    commit_point,
+    dumps_json,
+    sha256_file,
+    write_failure,
+)
 
 RESULTS_SCHEMA = pa.schema([
     ("method", pa.string()), ("dataset", pa.string()), ("split", pa.string()), ("object_id", pa.string()),
@@ -47,22 +64,110 @@ def settings_fingerprint(settings: dict) -> str:
     return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()
 
 
+def part_record_path(part: Path) -> Path:
+    """The checksum record of the results part ``part``: ``_<name>.checksum.json`` beside it."""
+    return part.with_name(f"_{part.name}.checksum.json")
+
+
 def write_result_part(path: Path, rows: list[dict], fingerprint: str, batch_size: int) -> None:
-    """One results part, atomically, stamped with the run's settings and the batch size it was made with."""
+    """One results part, stamped with the run's settings and the batch size it was made with, and
+    its checksum record; committed as the module docstring says (the rename is the switch).
+
+    A write failure (a full disk) raises an ``OSError`` naming the file; no part is then in place.
+    """
     table = pa.Table.from_pylist(rows, schema=RESULTS_SCHEMA).replace_schema_metadata(
         {PART_FINGERPRINT: fingerprint.encode(), PART_BATCH_SIZE: str(batch_size).encode()})
+    # Encoded in memory (a part is one batch: kilobytes), so the checksum is of the bytes written.
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    data = sink.getvalue().to_pybytes()
     tmp = path.with_name("." + path.name + ".tmp")
-    pq.write_table(table, tmp)
-    os.replace(tmp, path)
+    try:
+        try:
+            with open(tmp, "wb") as fh:
+                fh.write(data)
+                fh.flush()
+                os.fsync(fh.fileno())
+        except OSError as exc:
+            raise write_failure(path, exc) from None
+        commit_point("run-part-written")
+        atomic_write_json(part_record_path(path), {"part": path.name, "sha256": hashlib.sha256(data).hexdigest(),
+                                                   "bytes": len(data)}, indent=1)
+        commit_point("run-part-recorded")
+        try:
+            os.replace(tmp, path)
+        except OSError as exc:
+            raise write_failure(path, exc) from None
+    except OSError:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    commit_point("run-part")
 
 
-def result_parts(out: str | Path, fingerprint: str | None = None, allow_legacy: bool = False) -> list[Path]:
-    """The result parts of a run folder, each checked to come from this folder's run settings.
+def _part_record(part: Path) -> dict | None:
+    """The checksum record of ``part`` (None: there is none); an unreadable one names its file."""
+    path = part_record_path(part)
+    if not path.is_file():
+        return None
+    try:
+        record = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc}): delete it and {part.name}, and rerun supbench run "
+                         "to compute the part again") from None
+    if not isinstance(record, dict) or not isinstance(record.get("sha256"), str) or not isinstance(
+            record.get("bytes"), int):
+        raise ValueError(f"{path}: not a checksum record of a results part (no 'sha256' and 'bytes'): delete it "
+                         f"and {part.name}, and rerun supbench run to compute the part again")
+    return record
+
+
+def record_part_checksum(part: Path) -> None:
+    """Write the checksum record of an existing part (a part of a toolkit that wrote none)."""
+    data = part.read_bytes()
+    atomic_write_json(part_record_path(part), {"part": part.name, "sha256": hashlib.sha256(data).hexdigest(),
+                                               "bytes": len(data)}, indent=1)
+
+
+def verify_part_checksums(parts: list[Path], adopt: bool = False) -> None:
+    """Check every part against its checksum record: an edited part is an error naming it.
+
+    A folder whose parts have no records at all was written before parts carried them: it is read
+    as it is (``adopt``: the records are written now, which is what a resumed run does before it adds
+    parts of its own). Once a folder has records, a part without one is an error too.
+    """
+    records = {part: _part_record(part) for part in parts}
+    legacy = [p for p, r in records.items() if r is None]
+    if legacy and (adopt or len(legacy) == len(parts)):
+        if adopt:
+            for part in legacy:
+                record_part_checksum(part)
+        legacy = []
+    if legacy:
+        raise ValueError(f"{legacy[0]}: has no checksum record ({part_record_path(legacy[0]).name}), though the other "
+                         "parts of its folder have one, so it cannot be verified: rerun supbench run with the same "
+                         "--out (it records the checksums of such parts), or delete the part and rerun to compute "
+                         "it again")
+    for part, record in records.items():
+        if record is None:
+            continue
+        # The size first: a cut or grown part is found without reading it.
+        if part.stat().st_size != record["bytes"] or sha256_file(part) != record["sha256"]:
+            raise ValueError(f"{part}: changed since supbench run wrote it (its size or SHA-256 differs from "
+                             f"{part_record_path(part).name}): delete it and rerun supbench run with the same --out "
+                             "to compute it again")
+
+
+def result_parts(out: str | Path, fingerprint: str | None = None, allow_legacy: bool = False,
+                 adopt: bool = False) -> list[Path]:
+    """The result parts of a run folder, each checked to come from this folder's run settings and to
+    be unchanged since it was written (:func:`verify_part_checksums`).
 
     ``fingerprint`` defaults to that of ``out/run_settings.json``. A part of another run (copied
     in) is an error naming it: it is never mixed into the results. ``allow_legacy`` accepts a
     folder whose parts all predate the fingerprint (written by toolkit 0.x before it; for reading
-    only: such a folder is never resumed).
+    only: such a folder is never resumed). ``adopt`` (the resuming runner): write the checksum
+    records of parts that predate them.
     """
     out = Path(out)
     if fingerprint is None:
@@ -78,11 +183,13 @@ def result_parts(out: str | Path, fingerprint: str | None = None, allow_legacy: 
         except (OSError, pa.ArrowInvalid) as exc:
             raise ValueError(f"{part}: not a readable Parquet file ({exc}); delete it and rerun") from None
     if allow_legacy and parts and not any(PART_FINGERPRINT in m for m in metas):
+        verify_part_checksums(parts)
         return parts
     for part, meta in zip(parts, metas):
         if meta.get(PART_FINGERPRINT) != fingerprint.encode():
             raise ValueError(f"{part}: not made with this folder's {RUN_SETTINGS} (its settings fingerprint "
                              "differs): delete it and rerun, or use a fresh --out")
+    verify_part_checksums(parts, adopt=adopt)
     return parts
 
 
@@ -99,7 +206,10 @@ def check_run_settings(out: Path, settings: dict) -> None:
     Batch size, device and engine are left out: results do not depend on them.
     """
     path = out / RUN_SETTINGS
-    if path.exists():
+    # With no results part yet, the settings file of a run that stopped before its first part (or of
+    # a toolkit that wrote it before checking everything) holds nothing to protect: it is replaced.
+    no_parts = not any((out / "results").glob("part-*.parquet"))
+    if path.exists() and not no_parts:
         try:
             old = json.loads(path.read_text())
         except json.JSONDecodeError as exc:
@@ -108,5 +218,7 @@ def check_run_settings(out: Path, settings: dict) -> None:
         if changed:
             raise ValueError(f"{out} holds results of another run ({path} differs in {', '.join(changed)}): "
                              "use a fresh --out, or delete that folder")
-    else:
-        atomic_write_text(path, json.dumps(settings, indent=2))
+    elif not path.exists() or path.read_bytes() != dumps_json(settings, indent=2).encode():
+        # dumps_json is json.dumps for settings without NaN (every checked option is finite), so the
+        # file, and the fingerprint read back from it, are what they were.
+        atomic_write_text(path, dumps_json(settings, indent=2))

@@ -1,13 +1,22 @@
 """``supbench run``: FF and test-time optimisation over an object table, per object and iteration.
 
 Results go to ``<out>/results/part-<k>.parquet`` (one part per batch, written
-atomically), so a killed run, rerun, skips finished objects and ends with the
-same table; ``<out>/run.json`` records the settings and versions.
+atomically with its checksum record, see :mod:`supnerf_bench.bench.run_folder`), so a
+killed run, rerun, skips finished objects and ends with the same table; ``<out>/run.json``
+records the settings and versions.
+
+The order of a run's writes, each step a named commit point of the kill tests: per batch, the
+renders of its objects (``run-renders``), then its part (``run-part-written``,
+``run-part-recorded``, ``run-part``); after the last batch ``cross_view.parquet``
+(``run-cross-view``), then ``run.json``, the switch that says the folder is complete (a resumed
+run with objects left removes it first). A part in place therefore means its renders are too.
 """
 
 from __future__ import annotations
 
+import errno
 import json
+import math
 import platform
 import time
 from collections.abc import Callable
@@ -42,7 +51,15 @@ from supnerf_bench.bench.variants import (
     perturbed_initial_poses,
     scale_intrinsics,
 )
-from supnerf_bench.fileio import atomic_write_text, sha256_file
+from supnerf_bench.fileio import (
+    atomic_write_bytes,
+    atomic_write_text,
+    commit_point,
+    dumps_json,
+    output_lock,
+    refuse_out_in_inputs,
+    sha256_file,
+)
 from supnerf_bench.models.data import ObjectBatch, ObjectTable
 from supnerf_bench.models.methods import SAMPLING_MODES
 from supnerf_bench.models.model import ObjectReconstructor
@@ -280,6 +297,33 @@ def check_device(device: str) -> None:
     raise ValueError(f"--device {device!r}: cpu, cuda or cuda:N")
 
 
+def check_numeric_options(batch_size: int = 8, limit: int | None = None, workers: int | None = None,
+                          iters: int | None = None, seed: int = 0, min_weight: float | None = None,
+                          refiner_iterations: int | None = None, variants: TestTimeVariants | None = None) -> None:
+    """Range checks of ``run``'s numeric options: one ``ValueError`` naming the option, before anything is
+    loaded or written (the CLI calls it before it curates a default table, :func:`run_benchmark` again).
+
+    A NaN fails every comparison, so each test asks "inside the range" and refuses otherwise.
+    """
+    if not batch_size >= 1:
+        raise ValueError(f"--batch-size {batch_size}: must be at least 1")
+    if limit is not None and not limit >= 1:
+        raise ValueError(f"--limit {limit}: must be at least 1")
+    if workers is not None and not workers >= 1:
+        raise ValueError(f"--workers {workers}: must be at least 1")
+    if iters is not None and not iters >= 0:
+        raise ValueError(f"--iters {iters}: must be 0 or more")
+    if not seed >= 0:
+        raise ValueError(f"--seed {seed}: must be 0 or more")
+    if min_weight is not None and not (math.isfinite(min_weight) and min_weight >= 0):
+        raise ValueError(f"--min-weight {min_weight}: must be a finite number, 0 or more (e.g. 1e-4)")
+    # 0 is a real ablation: FF keeps the initial pose (feed_forward uses the refiner's last step, if any).
+    if refiner_iterations is not None and not refiner_iterations >= 0:
+        raise ValueError(f"--refiner-iterations {refiner_iterations}: must be 0 or more (0: the initial pose is "
+                         "kept)")
+    (variants or TestTimeVariants()).check_ranges()
+
+
 def prepare_out_folder(out: Path) -> None:
     """Create ``out/results``; one clear error when ``out`` is a file or cannot be written."""
     if out.exists() and not out.is_dir():
@@ -420,15 +464,14 @@ def run_benchmark(
     """
     if engine not in ("local", "ray"):
         raise ValueError(f"--engine {engine!r}: local or ray")
-    if batch_size < 1:
-        raise ValueError(f"--batch-size {batch_size}: must be at least 1")
-    if limit is not None and limit < 1:
-        raise ValueError(f"--limit {limit}: must be at least 1")
-    if workers is not None and workers < 1:
-        raise ValueError(f"--workers {workers}: must be at least 1")
+    check_numeric_options(batch_size=batch_size, limit=limit, workers=workers, iters=iters, seed=seed,
+                          min_weight=min_weight, refiner_iterations=refiner_iterations, variants=variants)
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: is a file, not a folder")
+    # Never among what is read (results and renders inside the object table, say).
+    refuse_out_in_inputs(out, {"--data": data, "--checkpoint": checkpoint_path(checkpoint),
+                               "--detections": detections, "--objects": objects})
     if protocol is not None and protocol not in PROTOCOLS:
         raise ValueError(f"--protocol {protocol!r}: toolkit or release")
     found = checkpoint_protocol(checkpoint, trust_checkpoint)
@@ -466,33 +509,42 @@ def run_benchmark(
     if spec.variants.non_default():
         # Only when used, so that the fingerprints of runs without variants stay what they were.
         settings["variants"] = spec.variants.non_default()
-    fingerprint, todo = start_or_resume(out, settings, table, indices)
-    log(f"run {method} on {len(indices)} objects of {data} ({len(indices) - len(todo)} already done), "
-        f"FF + {iters} iterations, init {init}, device {device}, sampling {cfg.render.sampling} "
-        f"(min_weight {cfg.render.min_weight}, {cfg.render.precision}), engine {engine}")
-    t_start = time.perf_counter()
-    from tqdm import tqdm
+    prepare_out_folder(out)
+    with output_lock(out, "run"):  # one writer per folder: a second run into it is refused by name
+        fingerprint, todo = start_or_resume(out, settings, table, indices)
+        if todo:
+            (out / "run.json").unlink(missing_ok=True)  # the switch of a complete folder, written again last
+        log(f"run {method} on {len(indices)} objects of {data} ({len(indices) - len(todo)} already done), "
+            f"FF + {iters} iterations, init {init}, device {device}, sampling {cfg.render.sampling} "
+            f"(min_weight {cfg.render.min_weight}, {cfg.render.precision}), engine {engine}")
+        t_start = time.perf_counter()
+        from tqdm import tqdm
 
-    chunks = [todo[start : start + batch_size] for start in range(0, len(todo), batch_size)]
-    if engine == "ray":
-        results = evaluate_chunks_on_ray(spec, chunks, render_ids, workers=workers)
-    else:
-        results = (evaluate_chunk(ctx, chunk, render_ids) for chunk in chunks)
-    bar = tqdm(total=len(todo), desc=f"run {method}", disable=not progress)
-    for chunk, (out_rows, renders) in zip(chunks, results):
-        for r, k, rgb, depth in renders:
-            save_render(out / "renders", r, k, rgb, depth, cfg.render.grid)
-        write_result_part(out / "results" / f"part-{chunk[0]:06d}.parquet", out_rows, fingerprint, batch_size)
-        bar.update(len(chunk))
-    bar.close()
-    cross_view(model, table, out, method, spec.variants.depth_metric)
-    summary = summarise(out)
-    run = {**settings, "checkpoint": str(checkpoint), "data": str(data),
-           "detections": str(detections) if detections else None,
-           "unmatched_objects": unmatched_count(out) if init == "detections" else 0, "device": device,
-           "batch_size": part_batch_sizes(out), "engine": engine, "toolkit_version": __version__, "torch": torch.__version__,
-           "python": platform.python_version(), "summary": summary, "seconds": time.perf_counter() - t_start}
-    atomic_write_text(out / "run.json", json.dumps(run, indent=2))
+        chunks = [todo[start : start + batch_size] for start in range(0, len(todo), batch_size)]
+        if engine == "ray":
+            results = evaluate_chunks_on_ray(spec, chunks, render_ids, workers=workers)
+        else:
+            results = (evaluate_chunk(ctx, chunk, render_ids) for chunk in chunks)
+        bar = tqdm(total=len(todo), desc=f"run {method}", disable=not progress)
+        for chunk, (out_rows, renders) in zip(chunks, results):
+            # Renders before the part: a resumed run skips the objects of finished parts, renders included.
+            for r, k, rgb, depth in renders:
+                save_render(out / "renders", r, k, rgb, depth, cfg.render.grid)
+            commit_point("run-renders")
+            write_result_part(out / "results" / f"part-{chunk[0]:06d}.parquet", out_rows, fingerprint, batch_size)
+            bar.update(len(chunk))
+        bar.close()
+        cross_view(model, table, out, method, spec.variants.depth_metric)
+        commit_point("run-cross-view")
+        summary = summarise(out)
+        run = {**settings, "checkpoint": str(checkpoint), "data": str(data),
+               "detections": str(detections) if detections else None,
+               "unmatched_objects": unmatched_count(out) if init == "detections" else 0, "device": device,
+               "batch_size": part_batch_sizes(out), "engine": engine, "toolkit_version": __version__,
+               "torch": torch.__version__, "python": platform.python_version(), "summary": summary,
+               "seconds": time.perf_counter() - t_start}
+        # Strict JSON: a NaN metric (no lidar point) is written as null.
+        atomic_write_text(out / "run.json", dumps_json(run, indent=2))
     return run
 
 
@@ -503,7 +555,8 @@ def start_or_resume(out: Path, settings: dict, table: ObjectTable, indices: np.n
     check_run_settings(out, settings)
     fingerprint = settings_fingerprint(settings)
     done: set[str] = set()
-    for part in result_parts(out, fingerprint):
+    # Parts of a toolkit that wrote no checksum records get them now, before this run adds its own.
+    for part in result_parts(out, fingerprint, adopt=True):
         done |= set(pq.read_table(part, columns=["object_id"]).column("object_id").to_pylist())
     return fingerprint, [int(i) for i in indices if table.rows[int(i)]["object_id"] not in done]
 
@@ -553,29 +606,35 @@ def _run_release(spec: RunSpec, out: Path, limit: int | None, batch_size: int, p
         "detections_sha256": sha256_file(Path(spec.detections)) if spec.detections else None,
         "seed": spec.seed, "limit": limit, "protocol": "release", "release": protocol_cfg,
         "objects_index": index_info}
-    fingerprint, todo = start_or_resume(out, settings, table, indices)
-    log(f"run {spec.method} (release protocol, {ctx.ckpt.arch} checkpoint) on {len(indices)} objects of "
-        f"{spec.data} ({len(indices) - len(todo)} already done), FF + {ctx.iters} AdamW steps (release loop "
-        f"iterations 0..{ctx.cfg.num_iters - 1}), init {ctx.init}")
-    t_start = time.perf_counter()
-    chunks = [todo[start : start + batch_size] for start in range(0, len(todo), batch_size)]
-    bar = tqdm(total=len(todo), desc=f"run {spec.method} (release)", disable=not progress)
-    for chunk in chunks:
-        rows = evaluate_release_chunk(ctx, chunk)
-        write_result_part(out / "results" / f"part-{chunk[0]:06d}.parquet", rows, fingerprint, batch_size)
-        bar.update(len(chunk))
-    bar.close()
-    # Cross-view renders need the release's renderer at other views' poses: not part of this
-    # protocol's run yet (an empty table says so to the report).
-    pq.write_table(pa.Table.from_pylist([], schema=CROSS_VIEW_SCHEMA), out / "cross_view.parquet")
-    summary = summarise(out)
-    run = {**settings, "checkpoint": str(spec.checkpoint), "data": str(spec.data),
-           "detections": spec.detections, "unmatched_objects": unmatched_count(out) if ctx.init == "detections" else 0,
-           "device": spec.device, "batch_size": part_batch_sizes(out), "engine": "local",
-           "toolkit_version": __version__, "torch": torch.__version__, "python": platform.python_version(),
-           "summary": summary, "seconds": time.perf_counter() - t_start,
-           "release_iterations": {str(k): iteration_after_steps(ctx.cfg, k) for k in ctx.record}}
-    atomic_write_text(out / "run.json", json.dumps(run, indent=2))
+    prepare_out_folder(out)
+    with output_lock(out, "run"):
+        fingerprint, todo = start_or_resume(out, settings, table, indices)
+        if todo:
+            (out / "run.json").unlink(missing_ok=True)  # written again last, as in the toolkit protocol
+        log(f"run {spec.method} (release protocol, {ctx.ckpt.arch} checkpoint) on {len(indices)} objects of "
+            f"{spec.data} ({len(indices) - len(todo)} already done), FF + {ctx.iters} AdamW steps (release loop "
+            f"iterations 0..{ctx.cfg.num_iters - 1}), init {ctx.init}")
+        t_start = time.perf_counter()
+        chunks = [todo[start : start + batch_size] for start in range(0, len(todo), batch_size)]
+        bar = tqdm(total=len(todo), desc=f"run {spec.method} (release)", disable=not progress)
+        for chunk in chunks:
+            rows = evaluate_release_chunk(ctx, chunk)
+            write_result_part(out / "results" / f"part-{chunk[0]:06d}.parquet", rows, fingerprint, batch_size)
+            bar.update(len(chunk))
+        bar.close()
+        # Cross-view renders need the release's renderer at other views' poses: not part of this
+        # protocol's run yet (an empty table says so to the report).
+        write_parquet_atomic(pa.Table.from_pylist([], schema=CROSS_VIEW_SCHEMA), out / "cross_view.parquet")
+        commit_point("run-cross-view")
+        summary = summarise(out)
+        run = {**settings, "checkpoint": str(spec.checkpoint), "data": str(spec.data),
+               "detections": spec.detections,
+               "unmatched_objects": unmatched_count(out) if ctx.init == "detections" else 0,
+               "device": spec.device, "batch_size": part_batch_sizes(out), "engine": "local",
+               "toolkit_version": __version__, "torch": torch.__version__, "python": platform.python_version(),
+               "summary": summary, "seconds": time.perf_counter() - t_start,
+               "release_iterations": {str(k): iteration_after_steps(ctx.cfg, k) for k in ctx.record}}
+        atomic_write_text(out / "run.json", dumps_json(run, indent=2))
     return run
 
 
@@ -585,8 +644,19 @@ def checkpoint_path(checkpoint: str | Path) -> Path:
     return p / "checkpoint.pt" if p.is_dir() else p
 
 
-def save_render(folder: Path, row: dict, iteration: int, rgb: np.ndarray, depth: np.ndarray, grid: int) -> None:
-    """The rendered ROI (RGB and depth, side by side, upsampled) of one object at one iteration, as PNG."""
+def write_parquet_atomic(table: pa.Table, path: Path) -> Path:
+    """``table`` as Parquet at ``path``, all or nothing; a failure (a full disk) names the file."""
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    return atomic_write_bytes(path, sink.getvalue().to_pybytes())
+
+
+def save_render(folder: Path, row: dict, iteration: int, rgb: np.ndarray, depth: np.ndarray, grid: int) -> Path:
+    """The rendered ROI (RGB and depth, side by side, upsampled) of one object at one iteration, as PNG.
+
+    Encoded in memory and written all or nothing: a failure (a full disk) raises an ``OSError``
+    naming the file (``cv2.imwrite`` only returns False, which a run would not notice).
+    """
     import cv2
 
     folder.mkdir(parents=True, exist_ok=True)
@@ -597,7 +667,11 @@ def save_render(folder: Path, row: dict, iteration: int, rgb: np.ndarray, depth:
     dv = cv2.applyColorMap(dv, cv2.COLORMAP_VIRIDIS)
     both = cv2.resize(np.concatenate([img, dv], axis=1), (256, 128), interpolation=cv2.INTER_NEAREST)
     safe = row["object_id"].replace("/", "_")
-    cv2.imwrite(str(folder / f"{safe}_it{iteration:03d}.png"), both)
+    path = folder / f"{safe}_it{iteration:03d}.png"
+    ok, png = cv2.imencode(".png", both)
+    if not ok:
+        raise OSError(errno.EIO, "the PNG encoder failed", str(path))
+    return atomic_write_bytes(path, png.tobytes())
 
 
 @torch.no_grad()
@@ -630,7 +704,7 @@ def cross_view(model: ObjectReconstructor, table: ObjectTable, out: Path, method
                              "iteration": int(k), "psnr": float(m["psnr"][t]),
                              "depth_error_sum": float(m["depth_error_sum"][t]),
                              "depth_points": int(m["depth_points"][t])})
-    pq.write_table(pa.Table.from_pylist(rows, schema=CROSS_VIEW_SCHEMA), Path(out) / "cross_view.parquet")
+    write_parquet_atomic(pa.Table.from_pylist(rows, schema=CROSS_VIEW_SCHEMA), Path(out) / "cross_view.parquet")
     return len(rows)
 
 

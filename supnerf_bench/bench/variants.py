@@ -77,6 +77,17 @@ class TestTimeVariants:
     def perturbs_init(self) -> bool:
         return self.init_rotation_deg is not None or self.init_depth_ratio is not None
 
+    def check_ranges(self) -> None:
+        """The numeric options alone, each finite and in range (``run`` checks them before loading anything)."""
+        # NaN fails every comparison, so each test is written as "not inside the range".
+        if self.init_rotation_deg is not None and not 0.0 <= self.init_rotation_deg <= 180.0:
+            raise ValueError(f"--init-rotation-deg {self.init_rotation_deg}: must lie in 0..180")
+        if self.init_depth_ratio is not None and not (math.isfinite(self.init_depth_ratio) and self.init_depth_ratio > 0):
+            raise ValueError(f"--init-depth-ratio {self.init_depth_ratio}: must be a positive number")
+        if self.intrinsics_scale is not None and not (math.isfinite(self.intrinsics_scale)
+                                                      and 0.05 <= self.intrinsics_scale <= 20.0):
+            raise ValueError(f"--intrinsics-scale {self.intrinsics_scale}: must lie in 0.05..20")
+
     def check(self, init: str, freeze_pose: bool, has_refiner: bool) -> None:
         """One clear ``ValueError`` for a bad or contradictory combination (the CLI prints it, exit 2)."""
         for name, value, allowed in (("--init-axis", self.init_axis or "vertical", INIT_AXES),
@@ -93,13 +104,7 @@ class TestTimeVariants:
             raise ValueError(f"{opt} perturbs the true pose: it needs --init gt (got --init {init})")
         if self.init_axis is not None and self.init_rotation_deg is None:
             raise ValueError("--init-axis needs --init-rotation-deg")
-        if self.init_rotation_deg is not None and not 0.0 <= self.init_rotation_deg <= 180.0:
-            raise ValueError(f"--init-rotation-deg {self.init_rotation_deg}: must lie in 0..180")
-        if self.init_depth_ratio is not None and not (math.isfinite(self.init_depth_ratio) and self.init_depth_ratio > 0):
-            raise ValueError(f"--init-depth-ratio {self.init_depth_ratio}: must be a positive number")
-        if self.intrinsics_scale is not None and not (math.isfinite(self.intrinsics_scale)
-                                                      and 0.05 <= self.intrinsics_scale <= 20.0):
-            raise ValueError(f"--intrinsics-scale {self.intrinsics_scale}: must lie in 0.05..20")
+        self.check_ranges()
         if self.pose_translation == "relative" and self.pose_frame == "c2o":
             raise ValueError("--pose-translation relative is the object centre's image position and depth: "
                              "an O2C parametrisation (not with --pose-frame c2o)")

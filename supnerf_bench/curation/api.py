@@ -11,9 +11,9 @@ from pathlib import Path
 
 from supnerf_bench.curation.masks_index import MasksIndex
 from supnerf_bench.curation.recipe import Recipe, default_recipe, load_recipe
-from supnerf_bench.curation.runner import run_units
+from supnerf_bench.curation.runner import check_out, run_units
 from supnerf_bench.curation.views import CurationError
-from supnerf_bench.fileio import sha256_file
+from supnerf_bench.fileio import refuse_out_in_inputs, sha256_file
 
 DEFAULT_SPLITS = {"nuscenes": "val", "kitti": "val", "waymo": "validation"}
 
@@ -79,16 +79,21 @@ def curate(
     progress: bool = True,
     log: Callable[[str], None] = print,
     overwrite: bool = False,
+    strict: bool = False,
 ) -> dict:
     """Curate one dataset split into an object table folder; returns its manifest.
 
     A rerun into the same ``out`` resumes only when every input is the same (see
     :func:`supnerf_bench.curation.runner.prepare_output`); ``overwrite`` rebuilds it instead.
+    ``strict`` makes a masks source that covers less than :data:`MIN_MASKS_COVERAGE` of the
+    split's images an error instead of a warning.
     """
     if limit is not None and limit < 1:
         raise ValueError(f"--limit {limit}: must be at least 1")
     if workers is not None and workers < 1:
         raise ValueError(f"--workers {workers}: must be at least 1")
+    if seed < 0:
+        raise ValueError(f"--seed {seed}: must be 0 or more")
     if on_error not in ("error", "skip"):
         raise ValueError(f"--on-error must be 'error' or 'skip', got {on_error!r}")
     if box2d not in ("gt", "mask"):
@@ -113,8 +118,11 @@ def curate(
     if masks is None:
         table = dataroot / "masks.jsonl"
         masks = table if table.exists() else dataroot / "pred_instance"
-    masks_index = MasksIndex.load(masks)
     out = Path(out) if out is not None else Path("data") / "curated" / f"{dataset}-{split}"
+    # Writing the table into the dataset or the masks folder would mix it with what is read.
+    refuse_out_in_inputs(out, {"--dataroot": dataroot, "--masks": masks})
+    check_out(out, overwrite)  # a file, or a folder of someone else's: refused before the dataset is read
+    masks_index = MasksIndex.load(masks)
     workers = workers or max(1, min(os.cpu_count() or 1, 8))
 
     if dataset == "nuscenes":
@@ -125,6 +133,7 @@ def curate(
         units = builder.scene_units(source)
         nusc = builder.open_nuscenes(str(dataroot), version)
         known = {sd["filename"] for sd in nusc.sample_data if sd["fileformat"] == "jpg"}
+        split_images = builder.split_images(source, units)
         process = functools.partial(builder.curate_scene, source, on_error=on_error)
     elif dataset == "kitti":
         from supnerf_bench.curation import kitti as builder  # type: ignore[no-redef]
@@ -132,6 +141,7 @@ def curate(
         source = builder.KittiSource(str(dataroot), split, recipe_obj, masks_index, box2d)
         units = builder.frame_units(source)
         known = builder.known_images(source)
+        split_images = builder.split_images(source)
         process = functools.partial(builder.curate_unit, source, on_error=on_error)
     elif dataset == "waymo":
         from supnerf_bench.curation import waymo as builder  # type: ignore[no-redef]
@@ -139,6 +149,7 @@ def curate(
         source = builder.WaymoSource(str(dataroot), split, recipe_obj, masks_index, box2d)
         units = builder.segment_units(source)
         known = builder.known_images(source)
+        split_images = known  # the split's segments' camera images
         process = functools.partial(builder.curate_unit, source, on_error=on_error)
     else:
         raise ValueError(f"unknown dataset {dataset!r}: choose nuscenes, kitti or waymo")
@@ -152,6 +163,15 @@ def curate(
     if not units:
         raise CurationError(str(dataroot), f"split {split}", f"the {dataset} split {split!r} has no scenes, frames "
                             "or segments in this dataroot")
+    coverage = masks_coverage(masks_index, split_images)
+    if coverage["fraction"] < MIN_MASKS_COVERAGE:
+        what = (f"{masks_index.source} [--masks]: masks for {coverage['images_with_masks']} of the "
+                f"{coverage['images']} images of the {dataset} split {split} ({100 * coverage['fraction']:.1f}%, "
+                f"below {100 * MIN_MASKS_COVERAGE:.0f}%): a masks table of another split or an unfinished masks run? "
+                "Images without masks lose all their views")
+        if strict:
+            raise CurationError(masks_index.source, "--masks", what.split("]: ", 1)[1] + " (--strict)")
+        log(f"warning: {what} (curate --strict makes this an error)")
     log(f"curating {dataset} split {split}: {len(units)} unit(s) from {dataroot} with {workers} worker(s)")
     source = {"dataroot": str(dataroot), "version": version, "split": split, "masks": str(masks),
               "synthetic": synthetic, "box2d": box2d, "unknown_mask_images": len(unknown),
@@ -160,18 +180,32 @@ def curate(
               "dataroot_listing_sha256": dataroot_identity(dataset, dataroot, version, split), "version": version,
               "split": split, "masks": str(Path(masks).resolve()), "masks_sha256": masks_identity(Path(masks)),
               "box2d": box2d, "recipe": recipe_obj.to_dict(), "units": units}
+    # The authors' index format goes beside the table (objects_index.json, written by run_units
+    # just before the manifest), so their scripts can run on this selection.
     manifest = run_units(
         dataset, units, process, out, recipe_obj, source=source, inputs=inputs,
         workers=workers, engine=engine, limit=limit, seed=seed, progress=progress, overwrite=overwrite,
+        extra={"masks_coverage": coverage}, log=log,
     )
-    # The authors' index format beside the table, so their scripts can run on this selection.
-    from supnerf_bench.curation.object_index import write_object_index
-    from supnerf_bench.curation.table import read_object_table
-
-    kept = read_object_table(out, ["dataset", "object_id", "ann_token", "camera"]).to_pylist()
-    manifest["_index"] = str(write_object_index(out, kept))
     manifest["_out"] = str(out)
     return manifest
+
+
+# Below this share of the split's images with at least one mask row, curate warns (an error
+# under --strict). A camera image may rightly have no mask (no object of the masked classes in
+# view, or none the detector finds): measured on the demo world's val split (192 images), the
+# demo detector's masks (`supbench masks nuscenes --split val --classes all`) cover 189 (98.4%)
+# and the world's simulated masks all 192. What the warning is for covers far less: a masks
+# table of another split covers ~0%, a masks run of a few scenes of the split a fraction. Half
+# the images is well below any working detector on street scenes and well above those.
+MIN_MASKS_COVERAGE = 0.5
+
+
+def masks_coverage(masks: MasksIndex, split_images: set[str]) -> dict:
+    """``{"images", "images_with_masks", "fraction"}``: the split's images with at least one mask row."""
+    covered = len(split_images & masks.images())
+    total = len(split_images)
+    return {"images": total, "images_with_masks": covered, "fraction": covered / total if total else 1.0}
 
 
 def _listing_sha256(root: Path, files: list[Path]) -> str:

@@ -13,6 +13,7 @@ The KITTI object format has no track ids, so a view's ``instance_id`` is its ``o
 
 from __future__ import annotations
 
+import io
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,7 +27,9 @@ from supnerf_bench.curation.views import (
     ObjectView,
     UnitResult,
     build_row,
+    finite_points,
     load_image_rgb,
+    read_image_bytes,
     select_view,
 )
 from supnerf_bench.formats.kitti import (
@@ -37,7 +40,7 @@ from supnerf_bench.formats.kitti import (
     read_calib,
     read_velodyne,
 )
-from supnerf_bench.geometry import transform_points
+from supnerf_bench.geometry import intrinsics_problem, transform_points
 
 SPLITS = ("train", "val", "all")
 UNIT_SIZE = 50  # frame ids per work unit (one shard): small enough to spread over workers
@@ -120,6 +123,11 @@ def known_images(source: KittiSource) -> set[str]:
     return {f"training/{CAMERA}/{p.name}" for p in folder.glob("*.png")}
 
 
+def split_images(source: KittiSource) -> set[str]:
+    """``training/image_2/<id>.png`` of every frame of the source's split (the images curation reads)."""
+    return {f"training/{CAMERA}/{fid}.png" for fid in split_frame_ids(source)}
+
+
 def _read_labels(path: Path, frame_id: str, on_error: str, skipped: list[str]) -> list[tuple[int, KittiLabel]]:
     """``(label index, label)`` of a label file; the index counts every non-empty line.
 
@@ -152,34 +160,53 @@ def _read_labels(path: Path, frame_id: str, on_error: str, skipped: list[str]) -
 
 
 def _read_calib(path: Path, frame_id: str) -> KittiCalib:
+    """The frame's calibration, checked: the matrices the builder uses are finite and ``P2``'s
+    focal lengths positive (a zero focal length also makes ``P2`` singular)."""
     if not path.exists():
         raise CurationError(str(path), frame_id, "calib file not found")
     try:
-        return read_calib(path)
+        calib = read_calib(path)
     except ValueError as exc:
         raise CurationError(str(path), frame_id, f"malformed calib file: {exc}") from exc
+    for name in ("P2", "R0_rect", "Tr_velo_to_cam"):
+        if not np.all(np.isfinite(getattr(calib, name))):
+            raise CurationError(str(path), frame_id, f"malformed calib file: {name} is not finite (NaN or inf)")
+    problem = intrinsics_problem(calib.K(2))
+    if problem is not None:
+        raise CurationError(str(path), frame_id, f"malformed calib file: P2 {problem}")
+    return calib
 
 
 def _image_hw(path: Path, frame_id: str) -> tuple[int, int]:
-    """``(H, W)`` from the PNG header only (KITTI image sizes vary by a few pixels per drive)."""
-    if not path.exists():
-        raise CurationError(str(path), frame_id, "image file not found")
+    """``(H, W)`` from the PNG header (KITTI image sizes vary by a few pixels per drive).
+
+    The whole file is read to check that it is not cut short: its pixels are decoded only
+    for frames with a kept view, and a truncated PNG must be a bad record either way.
+    """
+    data = read_image_bytes(path, frame_id)
     try:
-        with Image.open(path) as im:
+        with Image.open(io.BytesIO(data)) as im:
             w, h = im.size
     except OSError as exc:
         raise CurationError(str(path), frame_id, f"corrupt image: {exc}") from exc
     return int(h), int(w)
 
 
-def _lidar_cam2(path: Path, frame_id: str, calib: KittiCalib) -> np.ndarray:
-    """``[N, 3]`` velodyne points in camera 2's frame, those at camera z <= :data:`MIN_POINT_DEPTH` dropped."""
+def _lidar_cam2(path: Path, frame_id: str, calib: KittiCalib, nonfinite: dict[str, int] | None = None) -> np.ndarray:
+    """``[N, 3]`` velodyne points in camera 2's frame, those at camera z <= :data:`MIN_POINT_DEPTH` dropped.
+
+    Points with a NaN or inf coordinate are dropped first; their number goes to ``nonfinite``
+    (keyed by the scan's path).
+    """
     try:
         velo = read_velodyne(path)
     except ValueError as exc:
         raise CurationError(str(path), frame_id, f"malformed velodyne scan: {exc}") from exc
+    points, dropped = finite_points(velo[:, :3].astype(np.float64))
+    if nonfinite is not None and dropped:
+        nonfinite[str(path)] = dropped
     cam2_from_velo = calib.cam_from_rect(2) @ calib.rect_from_velo()
-    pts = transform_points(cam2_from_velo, velo[:, :3].astype(np.float64))
+    pts = transform_points(cam2_from_velo, points)
     return pts[pts[:, 2] > MIN_POINT_DEPTH]
 
 
@@ -194,7 +221,8 @@ def curate_unit(source: KittiSource, unit: str, on_error: str = "error") -> dict
     result = UnitResult()
     for frame_id in frames:
         try:
-            rows_f, removed_f, n_views = _curate_frame(source, frame_id, on_error, result.skipped)
+            rows_f, removed_f, n_views = _curate_frame(source, frame_id, on_error, result.skipped,
+                                                       result.nonfinite_points)
         except CurationError as exc:
             result.skip(exc, on_error)
             continue
@@ -202,8 +230,8 @@ def curate_unit(source: KittiSource, unit: str, on_error: str = "error") -> dict
     return result.to_dict()
 
 
-def _curate_frame(source: KittiSource, frame_id: str, on_error: str,
-                  skipped: list[str]) -> tuple[list[dict], dict[str, int], int]:
+def _curate_frame(source: KittiSource, frame_id: str, on_error: str, skipped: list[str],
+                  nonfinite: dict[str, int] | None = None) -> tuple[list[dict], dict[str, int], int]:
     """Rows, removal counts and the number of labelled views of one frame."""
     recipe = source.recipe
     image_rel = f"training/{CAMERA}/{frame_id}.png"
@@ -247,7 +275,7 @@ def _curate_frame(source: KittiSource, frame_id: str, on_error: str,
         )
         if masks is None and _passes_early(view, recipe):
             masks = source.masks.get(image_rel, hw)
-            lidar_cam = _lidar_cam2(velo_path, frame_id, calib)
+            lidar_cam = _lidar_cam2(velo_path, frame_id, calib, nonfinite)
         failed, meas, extra = select_view(view, masks, lidar_cam, recipe)
         if failed is not None:
             removed[failed] = removed.get(failed, 0) + 1

@@ -16,6 +16,7 @@ from supnerf_bench.masks import (
     decode_rle,
     encode_rle,
     read_masks_table,
+    verify_masks_manifest,
 )
 
 # Detectron2's contiguous COCO ids for the classes the toolkit cares about.
@@ -142,6 +143,9 @@ class MasksIndex:
                                 "table or a pred_instance folder")
         else:
             try:
+                # A table whose `supbench masks` commit was cut between the table and its manifest
+                # (or one edited since) is not the table its manifest describes: refused.
+                verify_masks_manifest(path)
                 index = cls(read_masks_table(path), str(path))
             except MasksFormatError as exc:
                 raise CurationError(str(path), "masks", str(exc)) from exc

@@ -14,11 +14,13 @@ from supnerf_bench.curation.views import (
     ObjectView,
     UnitResult,
     build_row,
+    finite_points,
     load_image_rgb,
     select_view,
 )
 from supnerf_bench.fileio import OutsideDatarootError, path_inside
 from supnerf_bench.geometry import (
+    intrinsics_problem,
     invert_transform,
     make_transform,
     quaternion_to_matrix,
@@ -28,18 +30,45 @@ from supnerf_bench.geometry import (
 SPLITS = ("train", "val", "mini_train", "mini_val", "all")
 
 
-def load_lidar_points(path: Path, record: str) -> np.ndarray:
-    """``[N, 3]`` sensor-frame points of a ``.pcd.bin`` (5 float32 per point)."""
+def load_lidar_points(path: Path, record: str) -> tuple[np.ndarray, int]:
+    """``[N, 3]`` finite sensor-frame points of a ``.pcd.bin`` (5 float32 per point), and how many
+    points were dropped for a NaN or inf coordinate (see :func:`finite_points`)."""
     if not path.exists():
         raise CurationError(str(path), record, "lidar file not found")
     raw = np.fromfile(path, dtype=np.float32)
     if raw.size % 5:
         raise CurationError(str(path), record, f"{raw.size} floats is not a whole number of 5-float points")
-    return raw.reshape(-1, 5)[:, :3].astype(np.float64)
+    return finite_points(raw.reshape(-1, 5)[:, :3].astype(np.float64))
 
 
 def _pose(record: dict) -> np.ndarray:
     return make_transform(quaternion_to_matrix(record["rotation"]), record["translation"])
+
+
+def _checked_pose(root: Path, version: str, table: str, record: dict) -> np.ndarray:
+    """``[4, 4]`` pose of a ``calibrated_sensor`` or ``ego_pose`` record; a pose that is not
+    finite is a bad record (it would turn every point and box of the sensor into NaN)."""
+    try:
+        values = np.asarray([*record["rotation"], *record["translation"]], dtype=np.float64)
+    except (TypeError, ValueError, KeyError):
+        values = np.array([np.nan])
+    if values.shape != (7,) or not np.all(np.isfinite(values)):
+        raise CurationError(str(root / version / f"{table}.json"), record.get("token", "?"),
+                            "rotation and translation must be 4 + 3 finite numbers")
+    return _pose(record)
+
+
+def camera_intrinsics(root: Path, version: str, cs: dict) -> np.ndarray:
+    """``K [3, 3]`` of a camera's ``calibrated_sensor`` record, checked (see :func:`intrinsics_problem`)."""
+    try:
+        K = np.asarray(cs["camera_intrinsic"], dtype=np.float64)
+    except (TypeError, ValueError, KeyError):
+        K = np.zeros(0)
+    problem = intrinsics_problem(K) if K.size else "camera_intrinsic is not a 3x3 matrix of numbers"
+    if problem is not None:
+        raise CurationError(str(root / version / "calibrated_sensor.json"), cs.get("token", "?"),
+                            f"camera_intrinsic: {problem}")
+    return K
 
 
 @dataclass
@@ -112,6 +141,24 @@ def scene_units(source: NuScenesSource) -> list[str]:
     return split_scene_names(source.dataroot, source.version, source.split)
 
 
+def split_images(source: NuScenesSource, scenes: list[str]) -> set[str]:
+    """Filenames of the camera images of the keyframes of ``scenes``: the images curation reads."""
+    nusc = open_nuscenes(source.dataroot, source.version)
+    wanted = set(scenes)
+    images: set[str] = set()
+    for scene in nusc.scene:
+        if scene["name"] not in wanted:
+            continue
+        token = scene["first_sample_token"]
+        while token:
+            sample = nusc.get("sample", token)
+            token = sample["next"]
+            for channel, sd_token in sample["data"].items():
+                if channel.startswith("CAM"):
+                    images.add(nusc.get("sample_data", sd_token)["filename"])
+    return images
+
+
 def data_path(root: Path, version: str, sd: dict) -> Path:
     """The file of a sample_data record; a filename that leaves the dataroot is a bad record."""
     try:
@@ -145,8 +192,15 @@ def curate_scene(source: NuScenesSource, scene_name: str, on_error: str = "error
             exc.views = len(sample["anns"])
             result.skip(exc, on_error)
             continue
-        world_from_lidar = _pose(nusc.get("ego_pose", lidar_sd["ego_pose_token"])) @ _pose(
-            nusc.get("calibrated_sensor", lidar_sd["calibrated_sensor_token"]))
+        try:
+            world_from_lidar = _checked_pose(root, source.version, "ego_pose", nusc.get(
+                "ego_pose", lidar_sd["ego_pose_token"])) @ _checked_pose(
+                root, source.version, "calibrated_sensor", nusc.get("calibrated_sensor",
+                                                                    lidar_sd["calibrated_sensor_token"]))
+        except CurationError as exc:
+            exc.views = len(sample["anns"])
+            result.skip(exc, on_error)
+            continue
         lidar_world = None
         good_anns = []
         for ann_token in sample["anns"]:
@@ -161,7 +215,8 @@ def curate_scene(source: NuScenesSource, scene_name: str, on_error: str = "error
             sd = nusc.get("sample_data", sample["data"][channel])
             try:
                 rows_cam, removed_cam, n_views, lidar_world = _curate_camera(
-                    nusc, source, sample, sd, good_anns, daytime, lidar_path, world_from_lidar, lidar_world)
+                    nusc, source, sample, sd, good_anns, daytime, lidar_path, world_from_lidar, lidar_world,
+                    result)
             except CurationError as exc:
                 # One unreadable lidar sweep fails every camera of the sample: listed once, and
                 # each camera's views are counted.
@@ -173,18 +228,22 @@ def curate_scene(source: NuScenesSource, scene_name: str, on_error: str = "error
 
 def _curate_camera(nusc, source: NuScenesSource, sample: dict, sd: dict, anns: list[str], daytime: bool,
                    lidar_path: Path,
-                   world_from_lidar: np.ndarray, lidar_world: np.ndarray | None):
+                   world_from_lidar: np.ndarray, lidar_world: np.ndarray | None, result: UnitResult):
     from nuscenes.utils.geometry_utils import BoxVisibility
 
+    root = Path(source.dataroot)
     cs = nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
-    K = np.array(cs["camera_intrinsic"], dtype=np.float64)
-    world_from_cam = _pose(nusc.get("ego_pose", sd["ego_pose_token"])) @ _pose(cs)
+    # Checked before the devkit projects boxes with them. The camera's views cannot be counted
+    # without a usable projection: the record is listed, its views are not.
+    K = camera_intrinsics(root, source.version, cs)
+    world_from_cam = _checked_pose(root, source.version, "ego_pose", nusc.get("ego_pose", sd["ego_pose_token"])) @ \
+        _checked_pose(root, source.version, "calibrated_sensor", cs)
     cam_from_world = invert_transform(world_from_cam)
     hw = (int(sd["height"]), int(sd["width"]))
     _, boxes, _ = nusc.get_sample_data(sd["token"], box_vis_level=BoxVisibility.ANY, selected_anntokens=anns)
     try:
         return _curate_boxes(nusc, source, sample, sd, boxes, daytime, lidar_path, world_from_lidar, lidar_world,
-                             K, world_from_cam, cam_from_world, hw)
+                             K, world_from_cam, cam_from_world, hw, result)
     except CurationError as exc:
         exc.views = len(boxes)
         raise
@@ -192,7 +251,8 @@ def _curate_camera(nusc, source: NuScenesSource, sample: dict, sd: dict, anns: l
 
 def _curate_boxes(nusc, source: NuScenesSource, sample: dict, sd: dict, boxes: list, daytime: bool,
                   lidar_path: Path, world_from_lidar: np.ndarray, lidar_world: np.ndarray | None, K: np.ndarray,
-                  world_from_cam: np.ndarray, cam_from_world: np.ndarray, hw: tuple[int, int]):
+                  world_from_cam: np.ndarray, cam_from_world: np.ndarray, hw: tuple[int, int],
+                  result: UnitResult):
     from nuscenes.utils.geometry_utils import BoxVisibility, box_in_image
 
     recipe = source.recipe
@@ -223,7 +283,9 @@ def _curate_boxes(nusc, source: NuScenesSource, sample: dict, sd: dict, boxes: l
         if masks is None:
             masks = source.masks.get(sd["filename"], hw)
             if lidar_world is None:
-                lidar_world = transform_points(world_from_lidar, load_lidar_points(lidar_path, sd["sample_token"]))
+                points, dropped = load_lidar_points(lidar_path, sd["sample_token"])
+                result.count_nonfinite(str(lidar_path), dropped)
+                lidar_world = transform_points(world_from_lidar, points)
             lidar_cam = transform_points(cam_from_world, lidar_world)
             lidar_cam = lidar_cam[lidar_cam[:, 2] > 1.0]
         failed, meas, extra = select_view(view, masks, lidar_cam, recipe)

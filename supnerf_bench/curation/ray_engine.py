@@ -37,7 +37,15 @@ def run_on_ray(fn: Callable[[Any], Any], items: list[Any], num_cpus: int | None 
         remote = ray.remote(num_gpus=num_gpus_per_task)(fn) if num_gpus_per_task else ray.remote(fn)
         refs = [remote.remote(item) for item in items]
         for ref in refs:
-            yield ray.get(ref)
+            try:
+                yield ray.get(ref)
+            except ray.exceptions.RayTaskError as exc:
+                # The task's own exception (a bad record: CurationError), as the local engine
+                # raises it, not Ray's wrapper with the remote traceback in its message.
+                cause = getattr(exc, "cause", None)
+                if isinstance(cause, Exception):
+                    raise cause from None
+                raise
     finally:
         if started:
             ray.shutdown()

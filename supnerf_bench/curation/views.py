@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -11,6 +12,7 @@ from PIL import Image
 
 from supnerf_bench.curation.recipe import Recipe
 from supnerf_bench.curation.rules import ViewMeasurements, first_failed_rule
+from supnerf_bench.fileio import image_truncation
 from supnerf_bench.geometry import box_corners, project_points, projected_box_extent
 
 OCC_BACKGROUND, OCC_FOREGROUND, OCC_UNKNOWN = 0, 1, 2
@@ -21,9 +23,15 @@ class CurationError(RuntimeError):
 
     def __init__(self, path: str, record: str, message: str, views: int = 0) -> None:
         super().__init__(f"{path} [{record}]: {message}")
-        self.path, self.record = path, record
+        self.path, self.record, self.message = path, record, message
         # Object views lost with this record (e.g. every annotation seen in an unreadable image).
         self.views = views
+
+    def __reduce__(self) -> tuple:
+        # Pickle rebuilds an exception as ``cls(*self.args)``, i.e. with the one formatted
+        # message, which this __init__ cannot take: a worker's error could then not be
+        # unpickled in the parent, and multiprocessing's result thread died (a hang).
+        return (type(self), (self.path, self.record, self.message, self.views))
 
 
 @dataclass
@@ -35,6 +43,9 @@ class UnitResult:
     skipped: list[str] = field(default_factory=list)
     views: int = 0
     skipped_views: int = 0
+    # Lidar points dropped for a NaN or inf coordinate, per sweep (a sweep read for several
+    # cameras counts once).
+    nonfinite_points: dict[str, int] = field(default_factory=dict)
 
     def add(self, rows: list[dict], removed: dict[str, int], views: int) -> None:
         self.rows.extend(rows)
@@ -54,9 +65,15 @@ class UnitResult:
             self.skipped.append(str(exc))
         self.skipped_views += exc.views
 
+    def count_nonfinite(self, sweep: str, dropped: int) -> None:
+        """Record that ``dropped`` points of the lidar sweep ``sweep`` were not finite."""
+        if dropped:
+            self.nonfinite_points[sweep] = dropped
+
     def to_dict(self) -> dict:
         return {"rows": self.rows, "removed": self.removed, "skipped": self.skipped, "views": self.views,
-                "skipped_views": self.skipped_views}
+                "skipped_views": self.skipped_views,
+                "nonfinite_lidar_points": sum(self.nonfinite_points.values())}
 
 
 @dataclass
@@ -104,16 +121,45 @@ class ObjectView:
     world_from_camera: np.ndarray | None = None  # [4, 4]
 
 
-def load_image_rgb(path: Path, record: str) -> np.ndarray:
-    """``[H, W, 3]`` uint8 of an image file; missing or corrupt files raise :class:`CurationError`."""
+def read_image_bytes(path: Path, record: str) -> bytes:
+    """The bytes of an image file, checked to be a whole file.
+
+    Missing files and cut ones (a copy that stopped, a full disk: decoders pad the missing rows
+    with grey and return an image) raise :class:`CurationError`.
+    """
     if not path.exists():
         raise CurationError(str(path), record, "image file not found")
     try:
-        with Image.open(path) as im:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise CurationError(str(path), record, f"unreadable image: {exc.strerror or exc}") from None
+    why = image_truncation(data)
+    if why is not None:
+        raise CurationError(str(path), record, f"corrupt image: {why}")
+    return data
+
+
+def load_image_rgb(path: Path, record: str) -> np.ndarray:
+    """``[H, W, 3]`` uint8 of an image file; missing, truncated or corrupt files raise :class:`CurationError`."""
+    data = read_image_bytes(path, record)
+    try:
+        with Image.open(io.BytesIO(data)) as im:
             im.load()
             return np.asarray(im.convert("RGB"))
-    except OSError as exc:
+    except (OSError, Image.DecompressionBombError) as exc:
         raise CurationError(str(path), record, f"corrupt image: {exc}") from exc
+
+
+def finite_points(points: np.ndarray) -> tuple[np.ndarray, int]:
+    """``points [N, 3]`` without the rows holding a NaN or inf coordinate, and how many were dropped.
+
+    A non-finite lidar point would turn into NaN pixel coordinates (whose integer cast lands on
+    an arbitrary pixel) and raise numpy warnings; dropped here, the rules count as if the sweep
+    never had it.
+    """
+    ok = np.isfinite(points).all(axis=1)
+    dropped = int(len(ok) - np.count_nonzero(ok))
+    return (points if dropped == 0 else points[ok]), dropped
 
 
 def points_in_box(points_cam: np.ndarray, R: np.ndarray, T: np.ndarray, wlh: np.ndarray,

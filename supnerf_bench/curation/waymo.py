@@ -28,6 +28,7 @@ from supnerf_bench.curation.views import (
     build_row,
     select_view,
 )
+from supnerf_bench.fileio import image_truncation
 from supnerf_bench.formats.waymo_v2 import (
     BoxType,
     CameraName,
@@ -41,7 +42,13 @@ from supnerf_bench.formats.waymo_v2 import (
     range_image_to_points,
     transform_from_list,
 )
-from supnerf_bench.geometry import box_corners, invert_transform, project_points, transform_points
+from supnerf_bench.geometry import (
+    box_corners,
+    intrinsics_problem,
+    invert_transform,
+    project_points,
+    transform_points,
+)
 
 # "Car-sized" (SPEC 4.1): TYPE_VEHICLE also labels trucks and buses, which the paper's
 # car model cannot represent; a vehicle box counts as a car only within these sizes.
@@ -110,12 +117,37 @@ def known_images(source: WaymoSource) -> set[str]:
 
 
 def decode_jpeg(data: bytes, path: str, record: str) -> np.ndarray:
-    """``[H, W, 3]`` uint8 RGB of JPEG bytes; empty or corrupt data raise :class:`CurationError`."""
+    """``[H, W, 3]`` uint8 RGB of JPEG bytes; empty, truncated or corrupt data raise :class:`CurationError`.
+
+    OpenCV decodes a cut JPEG with its missing rows filled in grey (and a warning on stderr),
+    so the bytes are checked for their end-of-image marker first.
+    """
+    why = image_truncation(data or b"")
+    if why is not None:
+        raise CurationError(path, record, f"corrupt JPEG image: {why}")
     buf = np.frombuffer(data or b"", dtype=np.uint8)
     bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
     if bgr is None:
         raise CurationError(path, record, "corrupt or empty JPEG image")
     return np.ascontiguousarray(bgr[:, :, ::-1])
+
+
+def _camera_calibration(row: dict, path: str, segment: str) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """:func:`camera_from_calibration_row`, checked: finite intrinsics with positive focal lengths,
+    a finite extrinsic and a positive image size (else a bad record naming the camera)."""
+    record = f"{segment} camera {row.get(_CAM)}"
+    try:
+        K, vehicle_from_cam, width, height = camera_from_calibration_row(row)
+    except (TypeError, ValueError) as exc:
+        raise CurationError(path, record, f"malformed camera calibration: {exc}") from None
+    problem = intrinsics_problem(K)
+    if problem is not None:
+        raise CurationError(path, record, f"camera calibration: {problem}")
+    if not np.all(np.isfinite(vehicle_from_cam)):
+        raise CurationError(path, record, "camera calibration: extrinsic is not finite (NaN or inf)")
+    if width <= 0 or height <= 0:
+        raise CurationError(path, record, f"camera calibration: image size {width}x{height} is not positive")
+    return K, vehicle_from_cam, width, height
 
 
 @dataclass
@@ -127,13 +159,20 @@ class _TopLidar:
     incl_min: float
     incl_max: float
 
-    def points(self, range_image: np.ndarray) -> np.ndarray:
-        """``[N, 3]`` vehicle-frame points of a ``[H, W, C]`` range image."""
+    def points(self, range_image: np.ndarray) -> tuple[np.ndarray, int]:
+        """``[N, 3]`` vehicle-frame points of a ``[H, W, C]`` range image, and the number of returns
+        dropped for a NaN or inf range (they count as no return, as if the sweep lacked them)."""
         incl = self.inclinations
         if incl is None or len(incl) == 0:
             # Some real segments store only min/max: Waymo's own tools then space the beams uniformly.
             incl = np.linspace(self.incl_min, self.incl_max, range_image.shape[0])
-        return range_image_to_points(range_image, self.extrinsic, incl)
+        ranges = range_image[..., 0] if range_image.ndim == 3 else range_image
+        bad = ~np.isfinite(ranges)
+        dropped = int(np.count_nonzero(bad))
+        if dropped:
+            range_image = np.array(range_image, copy=True)
+            (range_image[..., 0] if range_image.ndim == 3 else range_image)[bad] = 0.0
+        return range_image_to_points(range_image, self.extrinsic, incl), dropped
 
 
 def _top_lidar(source: WaymoSource, segment: str) -> _TopLidar:
@@ -142,12 +181,19 @@ def _top_lidar(source: WaymoSource, segment: str) -> _TopLidar:
     for row in t.to_pylist():
         if int(row["key.laser_name"]) == int(LaserName.TOP):
             values = row[_LCAL + "beam_inclination.values"]
-            return _TopLidar(
+            top = _TopLidar(
                 extrinsic=transform_from_list(row[_LCAL + "extrinsic.transform"]),
                 inclinations=np.asarray(values, dtype=np.float64) if values else None,
                 incl_min=float(row[_LCAL + "beam_inclination.min"]),
                 incl_max=float(row[_LCAL + "beam_inclination.max"]),
             )
+            numbers = [top.extrinsic.ravel(), [top.incl_min, top.incl_max]]
+            if top.inclinations is not None:
+                numbers.append(top.inclinations)
+            if not all(np.all(np.isfinite(v)) for v in numbers):
+                # Every point of every sweep would be NaN: the calibration is the bad record.
+                raise CurationError(path, segment, "TOP lidar calibration is not finite (NaN or inf)")
+            return top
     raise CurationError(path, segment, "no TOP lidar calibration row")
 
 
@@ -194,7 +240,8 @@ def curate_unit(source: WaymoSource, segment: str, on_error: str = "error") -> d
         # Errors outside one image (a missing component, a bad calibration) lose the segment.
         if on_error != "skip":
             raise
-        return {"rows": [], "removed": {}, "skipped": [str(exc)], "views": 0}
+        return {"rows": [], "removed": {}, "skipped": [str(exc)], "views": 0, "skipped_views": 0,
+                "nonfinite_lidar_points": 0}
 
 
 def _curate_segment(source: WaymoSource, segment: str, on_error: str) -> dict:
@@ -203,8 +250,14 @@ def _curate_segment(source: WaymoSource, segment: str, on_error: str) -> dict:
     images = _read(source, "camera_image", segment)
     images_path = str(component_path(root, split, "camera_image", segment))
     calib_path = str(component_path(root, split, "camera_calibration", segment))
-    cameras = {int(r[_CAM]): camera_from_calibration_row(r)
-               for r in _read(source, "camera_calibration", segment).to_pylist()}
+    # A camera with a bad calibration loses its images only: each is skipped naming the record.
+    cameras: dict[int, tuple[np.ndarray, np.ndarray, int, int]] = {}
+    bad_cameras: dict[int, CurationError] = {}
+    for r in _read(source, "camera_calibration", segment).to_pylist():
+        try:
+            cameras[int(r[_CAM])] = _camera_calibration(r, calib_path, segment)
+        except CurationError as exc:
+            bad_cameras[int(r[_CAM])] = exc
     lidar = _top_lidar(source, segment)
     sweeps = _top_range_images(source, segment)
     lidar_path = str(component_path(root, split, "lidar", segment))
@@ -233,6 +286,8 @@ def _curate_segment(source: WaymoSource, segment: str, on_error: str) -> dict:
         ts, cam = int(keys[i][0]), int(keys[i][1])
         key = image_key(segment, ts, cam)
         try:
+            if cam in bad_cameras:
+                raise bad_cameras[cam]
             if cam not in cameras:
                 raise CurationError(calib_path, key, f"no calibration for camera {cam}")
             if recipe.daytime_time_of_day is None:
@@ -246,7 +301,8 @@ def _curate_segment(source: WaymoSource, segment: str, on_error: str) -> dict:
                 if ts not in lidar_vehicle:
                     if ts not in sweeps:
                         raise CurationError(lidar_path, key, "no TOP lidar range image for the frame")
-                    lidar_vehicle[ts] = lidar.points(_decode_range_image(*sweeps[ts]))
+                    lidar_vehicle[ts], dropped = lidar.points(_decode_range_image(*sweeps[ts]))
+                    result.count_nonfinite(f"{lidar_path} {ts}", dropped)
                 return lidar_vehicle[ts]
 
             def load_image(i: int = i, key: str = key, cam: int = cam) -> np.ndarray:

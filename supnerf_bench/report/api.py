@@ -3,6 +3,12 @@
 :func:`write_report` loads the result folders, checks which are comparable, builds the tables and
 figures into a hidden temporary folder inside ``out``, then moves them into place with the report's
 entry page (``index.html``, else ``README.md``) last, so an interrupted report never looks complete.
+
+A report owns only the files it wrote: ``out/.report-files.json`` lists them with their SHA-256.
+The next report into ``out`` replaces a file of the same name only if it is listed there and
+unchanged, and removes a listed file it no longer writes only if it is inside ``out``, a regular
+file and unchanged (:func:`supnerf_bench.fileio.remove_owned_files`); anything else in ``out`` is
+the user's. One report at a time writes into ``out`` (:func:`supnerf_bench.fileio.output_lock`).
 """
 
 from __future__ import annotations
@@ -62,7 +68,7 @@ RUNTIME_COLUMNS = (
     "peak_rss_mb",
     "peak_gpu_mb",
 )
-FILE_LIST = ".report-files.json"  # the files the last report wrote: stale ones are removed on the next
+FILE_LIST = ".report-files.json"  # {name: sha256} of the files the last report wrote (module docstring)
 TMP_PREFIX = ".report-tmp-"
 OBJECT_COLUMNS = [
     "object_id",
@@ -478,7 +484,7 @@ def build_report(config: ReportConfig, log: Callable[[str], None] = print) -> Re
     bad = [f for f in config.formats if f not in FORMATS]
     if bad:
         raise ReportError(f"unknown format(s) {bad}: choose from {','.join(FORMATS)}")
-    folders = [load_result_folder(p) for p in config.results]
+    folders = [load_result_folder(p) for p in unique_folders(config.results, log)]
     if not folders and not config.paper_reference and not config.detection_eval:
         raise ReportError(
             "nothing to report: give --results DIR ... (or --paper-reference on for the paper's tables alone)"
@@ -503,23 +509,78 @@ def build_report(config: ReportConfig, log: Callable[[str], None] = print) -> Re
     return Report(config, folders, groups, sections, _runtime(config, folders, paper), warnings, paper, {})
 
 
+def unique_folders(results: list, log: Callable[[str], None] = print) -> list[Path]:
+    """``results`` with each folder once: a folder given twice (or by two paths, a link) is listed once,
+    at its first place, with a note. Two rows of one folder would compare a run with itself."""
+    seen: dict[Path, Path] = {}
+    unique = []
+    for given in results:
+        path = Path(given)
+        key = path.resolve()
+        if key in seen:
+            log(f"note: --results {path} is the folder {seen[key]} given before: reported once")
+            continue
+        seen[key] = path
+        unique.append(path)
+    return unique
+
+
+def refuse_out_in_report_inputs(config: ReportConfig) -> None:
+    """``--out`` must not be, or lie inside, one of the report's inputs (it would write among them)."""
+    from supnerf_bench.fileio import refuse_out_in_inputs
+
+    inputs: list[tuple[str, Path | None]] = [("--results", Path(p)) for p in config.results]
+    inputs += [("--runtime", config.runtime), ("--claims", config.claims)]
+    inputs += [("--detection-eval", Path(p)) for p in config.detection_eval]
+    for option, path in inputs:
+        refuse_out_in_inputs(config.out, {option: path})
+
+
 def write_report(config: ReportConfig, log: Callable[[str], None] = print) -> dict:
     """Write the report into ``config.out``; returns what was written."""
-    from supnerf_bench.report import pages
+    from supnerf_bench.fileio import output_lock
 
+    if config.claims is not None and config.results:
+        raise ReportError("--claims writes the Claims page from a claims folder: give it without --results")
+    refuse_out_in_report_inputs(config)
     if config.claims is not None:
-        from supnerf_bench.report.claims import ClaimsError, write_claims_report
+        from supnerf_bench.report.claims import ClaimsError, load_manifest, write_claims_report
 
-        if config.results:
-            raise ReportError("--claims writes the Claims page from a claims folder: give it without --results")
         try:
-            return write_claims_report(config.claims, config.out, config.formats, log)
+            load_manifest(Path(config.claims))  # a folder without one is refused before --out is made
         except ClaimsError as exc:
             raise ReportError(str(exc)) from None
+        out = Path(config.out)
+        _make_out(out)
+        with output_lock(out, "report"):
+            try:
+                return write_claims_report(config.claims, config.out, config.formats, log)
+            except ClaimsError as exc:
+                raise ReportError(str(exc)) from None
     t0 = time.perf_counter()
     report = build_report(config, log)
     out = Path(config.out)
-    out.mkdir(parents=True, exist_ok=True)
+    _make_out(out)
+    with output_lock(out, "report"):  # one report at a time: the next one would take its temporary folder
+        return _write_locked(config, report, out, t0, log)
+
+
+def _make_out(out: Path) -> None:
+    """Create the report folder; one line when ``out`` is a file or cannot be made."""
+    from supnerf_bench.fileio import OutputError
+
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"{out} [--out]: is a file, not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{out} [--out]: cannot write there ({exc.strerror or exc})") from None
+
+
+def _write_locked(config: ReportConfig, report: Report, out: Path, t0: float, log: Callable[[str], None]) -> dict:
+    """:func:`write_report` once ``out`` is locked: build into a temporary folder, then publish."""
+    from supnerf_bench.report import pages
+
     for stale in out.glob(TMP_PREFIX + "*"):
         shutil.rmtree(stale, ignore_errors=True)  # left by an interrupted report
     tmp = out / f"{TMP_PREFIX}{os.getpid()}"
@@ -543,9 +604,12 @@ def write_report(config: ReportConfig, log: Callable[[str], None] = print) -> di
             (tmp / "index.html").write_text(pages.index_html(report, versions()))
             entry.append("index.html")
         files = sorted(str(p.relative_to(tmp)) for p in tmp.rglob("*") if p.is_file())
-        _publish(tmp, out, files, entry)
+        left = _publish(tmp, out, files, entry)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    if left:
+        log(f"note: {len(left)} file(s) listed in {out / FILE_LIST} by the previous report were left in place "
+            f"(changed since, not inside {out}, or listed without a checksum by an older toolkit), e.g. {left[0]}")
     seconds = time.perf_counter() - t0
     log(
         f"report of {len(report.folders)} result folder(s), {len(report.tables)} tables, "
@@ -560,25 +624,67 @@ def write_report(config: ReportConfig, log: Callable[[str], None] = print) -> di
     }
 
 
-def _publish(tmp: Path, out: Path, files: list[str], entry: list[str]) -> None:
-    """Move the new files into ``out``: entry pages removed first and put back last, stale files removed."""
-    from supnerf_bench.fileio import atomic_write_text
+def previous_listing(out: Path) -> dict[str, str | None]:
+    """``{name: sha256}`` of the files the previous report in ``out`` wrote (``None``: a listing of an
+    older toolkit, names only); ``{}`` without a readable listing."""
+    path = out / FILE_LIST
+    if not path.is_file():
+        return {}
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return {}
+    if isinstance(data, dict):
+        return {str(k): v if isinstance(v, str) else None for k, v in data.items()}
+    if isinstance(data, list):
+        return {str(k): None for k in data}
+    return {}
 
-    for name in entry + ["index.html"]:
-        (out / name).unlink(missing_ok=True)
-    listing = out / FILE_LIST
-    if listing.exists():
-        try:
-            previous = json.loads(listing.read_text())
-        except json.JSONDecodeError:
-            previous = []
-        for name in set(previous) - set(files):
-            (out / name).unlink(missing_ok=True)
+
+def check_replaceable(out: Path, files: list[str], previous: dict[str, str | None]) -> None:
+    """Refuse to replace a file of ``out`` that the previous report did not write, or that changed since.
+
+    A name the listing records without a checksum (a listing of an older toolkit) counts as the
+    report's: its names were the report's own, and only its removal needs the checksum.
+    """
+    from supnerf_bench.fileio import OutputError, sha256_file
+
+    for name in files:
+        dst = out / name
+        if not dst.exists() and not dst.is_symlink():
+            continue
+        owned = name in previous and dst.is_file() and not dst.is_symlink() and (
+            previous[name] is None or sha256_file(dst) == previous[name])
+        if not owned:
+            why = ("is not listed in " + FILE_LIST + " as a file an earlier report wrote here"
+                   if name not in previous else "changed since the last report wrote it")
+            raise OutputError(f"{dst} [--out]: {why}, and the report would replace it: move it away, or choose "
+                              "another --out")
+
+
+def _publish(tmp: Path, out: Path, files: list[str], entry: list[str]) -> list[str]:
+    """Move the new files into ``out``: entry pages removed first and put back last, stale files removed.
+
+    Only files the previous report wrote and nobody changed since are replaced or removed (module
+    docstring); returns the listed names left in place. The listing is written last, with the
+    SHA-256 of every file written.
+    """
+    from supnerf_bench.fileio import atomic_write_text, remove_owned_files, sha256_file
+
+    previous = previous_listing(out)
+    check_replaceable(out, files, previous)  # before anything in out changes
+    for name in entry:
+        if (out / name).is_file():
+            (out / name).unlink()  # the report's own (checked above): put back last
+    left = remove_owned_files(out, {k: v for k, v in previous.items() if k not in files}, keep=set(files))
+    written = {}
     for name in [f for f in files if f not in entry] + entry:
         dst = out / name
         dst.parent.mkdir(parents=True, exist_ok=True)
+        written[name] = sha256_file(tmp / name)
         os.replace(tmp / name, dst)
-    atomic_write_text(listing, json.dumps(files, indent=1) + "\n")
+    atomic_write_text(out / FILE_LIST, json.dumps({k: written[k] for k in sorted(written)}, indent=1) + "\n")
+    return left
 
 
 def long_metrics(report: Report) -> pd.DataFrame:

@@ -4,6 +4,12 @@ Keys are what the canonical masks table calls ``image``: nuScenes ``samples/<CHA
 and KITTI ``training/image_2/<frame>.png`` (paths relative to the dataroot), Waymo
 ``<segment>/<timestamp>/<camera>``. Lists are sorted, so shards of ``supbench masks`` are the
 same on every run. Files are opened only inside the dataroot (:func:`supnerf_bench.fileio.path_inside`).
+
+An image is read as bytes and decoded with ``cv2.imdecode`` (the pixels ``cv2.imread`` gives).
+A file cut short (:func:`supnerf_bench.fileio.image_truncation`: decoders pad a truncated JPEG
+with grey and return it) is unreadable, and an image whose size differs from its record's
+(nuScenes ``sample_data`` width and height, Waymo's camera calibration; KITTI records no size)
+is a bad record: both raise :class:`CurationError`.
 """
 
 from __future__ import annotations
@@ -15,10 +21,26 @@ import cv2
 import numpy as np
 
 from supnerf_bench.curation.views import CurationError
-from supnerf_bench.fileio import path_inside
+from supnerf_bench.fileio import image_truncation, path_inside
 
 NUSCENES_CAMERAS = ("CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_RIGHT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_FRONT_LEFT")
 WAYMO_CAMERAS = ("1", "2", "3", "4", "5")  # FRONT, FRONT_LEFT, FRONT_RIGHT, SIDE_LEFT, SIDE_RIGHT
+
+
+@dataclass(frozen=True)
+class ImageRecord:
+    """The size a dataset's record gives an image, and where that record is (for messages).
+
+    Attributes:
+        source: the file of the record (e.g. ``<root>/v1.0-x/sample_data.json``).
+        record: the record's id in it (a sample_data token).
+        width, height: the image size the record states, pixels.
+    """
+
+    source: str
+    record: str
+    width: int
+    height: int
 
 
 @dataclass(frozen=True)
@@ -32,6 +54,9 @@ class ImageSet:
         keys: sorted masks-table keys.
         version: nuScenes version folder (None elsewhere).
         cameras: the camera channels kept (nuScenes names, Waymo numbers; KITTI: ``image_2``).
+        records: per key, the size its dataset record states (nuScenes; None for a record
+            without one; empty for KITTI, which records none, and Waymo, whose sizes are read
+            with the pixels, per segment).
     """
 
     dataset: str
@@ -40,6 +65,7 @@ class ImageSet:
     keys: tuple[str, ...]
     version: str | None = None
     cameras: tuple[str, ...] = ()
+    records: tuple[ImageRecord | None, ...] = ()
 
 
 def list_images(dataset: str, dataroot: str | Path, split: str, version: str | None = None,
@@ -83,7 +109,9 @@ def _nuscenes_images(root: Path, split: str, version: str | None, cameras: tuple
     channels = _check_cameras(cameras, NUSCENES_CAMERAS, "nuScenes")
     nusc = open_nuscenes(str(root), version)
     scenes = set(split_scene_names(str(root), version, split))
-    keys = []
+    table = str(root / version / "sample_data.json")
+    keys: list[str] = []
+    records: dict[str, ImageRecord | None] = {}
     for scene in nusc.scene:
         if scene["name"] not in scenes:
             continue
@@ -95,8 +123,25 @@ def _nuscenes_images(root: Path, split: str, version: str | None, cameras: tuple
                     sd = nusc.get("sample_data", sample["data"][channel])
                     data_path(root, version, sd)  # a filename outside the dataroot is a bad record
                     keys.append(sd["filename"])
+                    records[sd["filename"]] = _size_record(table, sd)
             token = sample["next"]
-    return ImageSet("nuscenes", str(root), split, tuple(sorted(keys)), version=version, cameras=channels)
+    keys.sort()
+    return ImageSet("nuscenes", str(root), split, tuple(keys), version=version, cameras=channels,
+                    records=tuple(records[k] for k in keys))
+
+
+def _size_record(table: str, sd: dict) -> ImageRecord | None:
+    """The image size a nuScenes sample_data record states (None: it states none).
+
+    A size that is given but is not two positive integers is a bad record.
+    """
+    width, height = sd.get("width"), sd.get("height")
+    if width is None and height is None:
+        return None
+    if not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in (width, height)):
+        raise CurationError(table, sd["token"], f"image size width {width!r}, height {height!r} is not two "
+                            "positive integers")
+    return ImageRecord(table, sd["token"], width, height)  # type: ignore[arg-type]
 
 
 def _waymo_images(root: Path, split: str, cameras: tuple[str, ...] | None) -> ImageSet:
@@ -117,20 +162,32 @@ class ImageReader:
 
     def __init__(self, images: ImageSet) -> None:
         self.images = images
-        self._segment: tuple[str, dict[str, bytes]] | None = None
+        self._records = dict(zip(images.keys, images.records))
+        self._segment: tuple[str, dict[str, bytes], dict[str, tuple[int, int]]] | None = None
 
     def read(self, key: str) -> np.ndarray:
-        """The RGB pixels of one image; an unreadable file raises :class:`CurationError` naming it."""
+        """The RGB pixels of one image.
+
+        A missing, cut or undecodable file raises :class:`CurationError` naming it and the key;
+        an image of another size than its record raises one naming the record and both sizes.
+        """
         if self.images.dataset == "waymo":
             return self._read_waymo(key)
         path = path_inside(self.images.dataroot, key)
-        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise CurationError(str(path), key, "image missing, unreadable or not an image")
-        return np.ascontiguousarray(bgr[:, :, ::-1])
+        try:
+            data = path.read_bytes()
+        except OSError:
+            data = b""
+        rgb = _decode(data, str(path), key)
+        record = self._records.get(key)
+        if record is not None and rgb.shape[:2] != (record.height, record.width):
+            raise CurationError(record.source, record.record,
+                                f"image {key} is {rgb.shape[1]}x{rgb.shape[0]} pixels but the record says "
+                                f"{record.width}x{record.height}")
+        return rgb
 
     def _read_waymo(self, key: str) -> np.ndarray:
-        from supnerf_bench.curation.waymo import _CAM, _IMG, _SEG, _TS, decode_jpeg, image_key
+        from supnerf_bench.curation.waymo import _CAM, _IMG, _SEG, _TS, image_key
         from supnerf_bench.formats.waymo_v2 import component_path
 
         segment = key.split("/")[0]
@@ -145,8 +202,50 @@ class ImageReader:
             jpegs = {image_key(s, ts, c): img for s, ts, c, img in zip(
                 t.column(_SEG).to_pylist(), t.column(_TS).to_pylist(), t.column(_CAM).to_pylist(),
                 t.column(_IMG + "image").to_pylist())}
-            self._segment = (segment, jpegs)
-        jpegs = self._segment[1]
+            self._segment = (segment, jpegs, self._waymo_sizes(segment))
+        _, jpegs, sizes = self._segment
         if key not in jpegs:
             raise CurationError(str(path), key, "no such camera image in the segment")
-        return decode_jpeg(jpegs[key], str(path), key)
+        rgb = _decode(jpegs[key] or b"", str(path), key)
+        camera = key.rsplit("/", 1)[1]
+        if camera in sizes and rgb.shape[:2] != sizes[camera]:
+            calib = component_path(self.images.dataroot, self.images.split, "camera_calibration", segment)
+            h, w = sizes[camera]
+            raise CurationError(str(calib), f"{segment}/camera {camera}",
+                                f"image {key} is {rgb.shape[1]}x{rgb.shape[0]} pixels but the calibration says {w}x{h}")
+        return rgb
+
+    def _waymo_sizes(self, segment: str) -> dict[str, tuple[int, int]]:
+        """``{camera: (height, width)}`` of a segment's ``camera_calibration`` component (empty if it has none)."""
+        from supnerf_bench.curation.waymo import _CAM
+        from supnerf_bench.formats.waymo_v2 import component_path
+
+        path = component_path(self.images.dataroot, self.images.split, "camera_calibration", segment)
+        if not path.is_file():
+            return {}
+        import pyarrow.parquet as pq
+
+        prefix = "[CameraCalibrationComponent]."
+        try:
+            t = pq.read_table(path, columns=[_CAM, prefix + "width", prefix + "height"])
+        except Exception as exc:
+            raise CurationError(str(path), segment, f"unreadable camera_calibration component: {exc}") from exc
+        return {str(c): (int(h), int(w)) for c, w, h in zip(
+            t.column(_CAM).to_pylist(), t.column(prefix + "width").to_pylist(), t.column(prefix + "height").to_pylist())}
+
+
+def _decode(data: bytes, path: str, key: str) -> np.ndarray:
+    """``[H, W, 3]`` uint8 RGB of an image file's bytes; empty, cut or undecodable bytes raise.
+
+    ``cv2.imdecode`` of the bytes gives the pixels ``cv2.imread`` of the file gives; the bytes
+    are read first so that a truncated file is found before the decoder pads it.
+    """
+    if not data:
+        raise CurationError(path, key, "image missing, empty or unreadable")
+    cut = image_truncation(data)
+    if cut is not None:
+        raise CurationError(path, key, f"{cut}: the file is cut short (an interrupted copy?); restore it")
+    bgr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise CurationError(path, key, "image unreadable or not an image")
+    return np.ascontiguousarray(bgr[:, :, ::-1])

@@ -9,9 +9,13 @@ scenes), and takes one AdamW step on torchvision's Mask R-CNN losses. A warm-up 
 decay of the learning rate; gradients clipped.
 
 Resumable: ``checkpoint.pt`` (weights, optimiser, step, random state) is written atomically
-every ``save_every`` steps, and a rerun with the same settings goes on from it; other settings
-are refused. The end product is ``detector.pt``: the weights, the network's configuration and
-how it was trained, in the format ``supbench masks --weights`` reads.
+every ``save_every`` steps, and a rerun with the same settings goes on from it (``metrics.jsonl``
+cut back to the checkpoint's step, so no step is listed twice); other settings are refused once
+a checkpoint exists (before that nothing was trained, and the folder is simply started afresh).
+The images and the true masks are all read and checked before the first file is written, and
+the folder is written under its lock (:func:`~supnerf_bench.fileio.output_lock`). The end product
+is ``detector.pt``: the weights, the network's configuration and how it was trained, in the
+format ``supbench masks --weights`` reads.
 """
 
 from __future__ import annotations
@@ -26,7 +30,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from supnerf_bench.fileio import atomic_torch_save, atomic_write_text, safe_torch_load, sha256_file
+from supnerf_bench.fileio import (
+    CheckpointError,
+    atomic_torch_save,
+    atomic_write_text,
+    output_lock,
+    refuse_out_in_inputs,
+    safe_torch_load,
+    sha256_file,
+    write_failure,
+)
 from supnerf_bench.masks import decode_rle, read_masks_table
 from supnerf_bench.segmentation.architectures import DemoDetectorConfig, build_demo_detector
 from supnerf_bench.segmentation.images import ImageReader, list_images
@@ -63,6 +76,13 @@ class MaskTrainConfig:
     seed: int = 0
     save_every: int = 50
     network: DemoDetectorConfig = field(default_factory=DemoDetectorConfig)
+
+    def __post_init__(self) -> None:
+        # 0 is a value here, never "the default": each count is checked as given.
+        for name, least in (("steps", 1), ("batch_size", 1), ("seed", 0), ("save_every", 1), ("warmup", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < least:
+                raise ValueError(f"--{name.replace('_', '-')} {value}: must be >= {least}")
 
 
 @dataclass
@@ -154,20 +174,61 @@ def train_demo_detector(
     """Train (or resume) the demo detector into ``out``; returns a summary (steps, seconds, losses, file)."""
     cfg = cfg or MaskTrainConfig()
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    settings = _settings(cfg, dataset, str(dataroot), split, str(gt_masks))
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out} [--out]: is a file, not a folder")
+    refuse_out_in_inputs(out, {"--dataroot": dataroot, "--gt-masks": gt_masks})
+    with output_lock(out, "train-masks"):
+        # Every image and true mask is read and checked before anything is written, so a refused
+        # run leaves nothing (a train_settings.json) that its corrected rerun would be refused by.
+        classes = tuple(cfg.network.classes)
+        data = load_training_images(dataset, dataroot, split, gt_masks, classes, version=version)
+        settings = _settings(cfg, dataset, str(dataroot), split, str(gt_masks))
+        _check_settings(out, settings)
+        return _train(out, data, cfg, settings, progress, log)
+
+
+def _check_settings(out: Path, settings: dict) -> None:
+    """Record ``settings`` in ``out``, or refuse a folder that holds a training with other settings.
+
+    A folder whose settings differ but that holds no checkpoint and no detector (a run killed or
+    refused before its first checkpoint) holds nothing trained: it is started afresh.
+    """
     settings_path = out / "train_settings.json"
+    previous = None
     if settings_path.exists():
-        previous = json.loads(settings_path.read_text())
-        if previous != settings:
-            changed = sorted(k for k in settings if previous.get(k) != settings[k])
+        try:
+            previous = json.loads(settings_path.read_text())
+        except (OSError, ValueError):
+            previous = None
+        if previous == settings:
+            return
+        trained = [n for n in ("checkpoint.pt", "detector.pt") if (out / n).exists()]
+        if trained:
+            changed = sorted(k for k in settings if not isinstance(previous, dict) or previous.get(k) != settings[k])
             raise ValueError(f"{out} holds a training with other settings ({', '.join(changed)} differ): "
                              "choose another --out or delete it")
-    else:
-        atomic_write_text(settings_path, json.dumps(settings, indent=1, sort_keys=True))
+    atomic_write_text(settings_path, json.dumps(settings, indent=1, sort_keys=True))
 
-    classes = tuple(cfg.network.classes)
-    data = load_training_images(dataset, dataroot, split, gt_masks, classes, version=version)
+
+def _cut_metrics(path: Path, step: int) -> None:
+    """Keep the lines of ``metrics.jsonl`` up to ``step`` (a resumed run writes the later ones again)."""
+    if not path.exists():
+        return
+    text = path.read_text()
+    kept = []
+    for line in text.splitlines():
+        try:
+            if int(json.loads(line)["step"]) <= step:
+                kept.append(line + "\n")
+        except (ValueError, KeyError, TypeError):  # a line cut by a kill, or not ours: dropped
+            continue
+    if "".join(kept) != text:
+        atomic_write_text(path, "".join(kept))
+
+
+def _train(out: Path, data: list[TrainingImage], cfg: MaskTrainConfig, settings: dict, progress: bool,
+           log: Callable[[str], None]) -> dict:
+    """The training loop of :func:`train_demo_detector` (under the folder's lock, settings recorded)."""
     torch.manual_seed(cfg.seed)
     model = build_demo_detector(cfg.network)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -176,11 +237,17 @@ def train_demo_detector(
     ckpt_path = out / "checkpoint.pt"
     if ckpt_path.exists():
         state = safe_torch_load(ckpt_path)
-        model.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        step, seconds = int(state["step"]), float(state["seconds"])
-        rng.bit_generator.state = json.loads(state["rng"])
+        try:
+            model.load_state_dict(state["model"])  # type: ignore[index]
+            opt.load_state_dict(state["optimizer"])  # type: ignore[index]
+            step, seconds = int(state["step"]), float(state["seconds"])  # type: ignore[index]
+            rng.bit_generator.state = json.loads(state["rng"])  # type: ignore[index]
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise CheckpointError(f"checkpoint {ckpt_path} is not a train-masks checkpoint of these settings "
+                                  f"({type(exc).__name__}: {str(exc).splitlines()[0][:120] if str(exc) else ''}): "
+                                  "delete it to start afresh") from None
         log(f"resuming {out} at step {step}")
+    _cut_metrics(out / "metrics.jsonl", step)
 
     model.train()
     metrics_path = out / "metrics.jsonl"
@@ -205,9 +272,13 @@ def train_demo_detector(
         step += 1
         losses = {k: float(v.detach()) for k, v in loss_parts.items()}
         if step % 10 == 0 or step == cfg.steps:
-            with open(metrics_path, "a") as fh:
-                fh.write(json.dumps({"step": step, "lr": learning_rate(step - 1, cfg), **losses,
-                                     "seconds": round(time.perf_counter() - t_start, 1)}) + "\n")
+            line = json.dumps({"step": step, "lr": learning_rate(step - 1, cfg), **losses,
+                               "seconds": round(time.perf_counter() - t_start, 1)}) + "\n"
+            try:
+                with open(metrics_path, "a") as fh:
+                    fh.write(line)
+            except OSError as exc:  # a full disk fails in write(), which names no file
+                raise write_failure(metrics_path, exc) from None
         if step % cfg.save_every == 0 or step == cfg.steps:
             atomic_torch_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
                               "seconds": time.perf_counter() - t_start,

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from supnerf_bench.fileio import CheckpointError, atomic_torch_save, safe_torch_load, sha256_file
+from supnerf_bench.fileio import TRUST_HINT, CheckpointError, atomic_torch_save, safe_torch_load, sha256_file
 from supnerf_bench.segmentation.architectures import (
     ARCHITECTURES,
     DemoDetectorConfig,
@@ -109,10 +109,7 @@ def load_detector(path: str | Path, arch: str | None = None, trust: bool = False
     if not path.is_file():
         hint = f"; {_expected(arch)}" if arch else ""
         raise WeightsError(f"weights file {path} not found{hint} (weights are never downloaded)")
-    try:
-        obj = safe_torch_load(path, trust=trust)
-    except CheckpointError as exc:
-        raise WeightsError(str(exc).replace("--trust-checkpoint", "--trust-weights")) from None
+    obj = _load_file(path, trust)
     if not isinstance(obj, dict):
         raise WeightsError(f"{path} holds a {type(obj).__name__}, not a state dict of detector weights")
     digest = sha256_file(path)
@@ -120,16 +117,24 @@ def load_detector(path: str | Path, arch: str | None = None, trust: bool = False
         file_arch = str(obj.get("arch"))
         if arch is not None and arch != file_arch:
             raise WeightsError(f"{path} is a {file_arch} file, not --arch {arch}; {_expected(arch)}")
-        net = dict(obj["network"])
-        cfg = DemoDetectorConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in net.items()})
-        model = build_demo_detector(cfg)
-        _load_strict(model, obj["state_dict"], path, file_arch)
-        return LoadedDetector(model.eval(), file_arch, tuple(cfg.classes), digest, None, dict(obj.get("training", {})))
+        cfg = _demo_network(path, obj)
+        state = obj.get("state_dict")
+        if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+            raise WeightsError(f"{path} [state_dict]: not a state dict of tensors (a demo detector file holds its "
+                               "weights there)")
+        try:
+            model = build_demo_detector(cfg)
+        except (TypeError, ValueError, RuntimeError, IndexError) as exc:
+            raise WeightsError(f"{path} [network]: these sizes build no network ({exc})") from None
+        _load_strict(model, state, path, file_arch)
+        training = obj.get("training", {})
+        return LoadedDetector(model.eval(), file_arch, tuple(cfg.classes), digest, None,
+                              dict(training) if isinstance(training, dict) else {})
     if "model" in obj and "optimizer" in obj:
         raise WeightsError(f"{path} is a training checkpoint (model and optimiser state): pass the detector.pt "
                            "that `supbench train-masks` writes beside it, or torchvision's published file")
     if not all(isinstance(v, torch.Tensor) for v in obj.values()):
-        raise WeightsError(f"{path} is not a state dict of tensors (keys {sorted(obj)[:4]})")
+        raise WeightsError(f"{path} is not a state dict of tensors (keys {sorted(map(str, obj))[:4]})")
     guessed = _guess_arch(obj)
     chosen = arch or guessed
     if chosen is None:
@@ -141,6 +146,81 @@ def load_detector(path: str | Path, arch: str | None = None, trust: bool = False
     _load_strict(model, obj, path, chosen)
     prefix = ARCHITECTURES[chosen].published_file.rsplit("-", 1)[1].split(".")[0]  # type: ignore[union-attr]
     return LoadedDetector(model.eval(), chosen, ARCHITECTURES[chosen].classes, digest, digest.startswith(prefix), {})
+
+
+# A pickle starts with its PROTO opcode (0x80) and the protocol number; ``torch.save``'s own files
+# are zip archives ("PK"), and its legacy format's first pickle is a magic number (a LONG1 of 10 bytes).
+_TORCH_LEGACY_START = b"\x80\x02\x8a\x0a"
+
+
+def _is_plain_pickle(path: Path) -> bool:
+    """Whether ``path`` is a pickle written by ``pickle.dump`` (not by ``torch.save``)."""
+    with open(path, "rb") as fh:
+        head = fh.read(4)
+    return len(head) >= 2 and head[0] == 0x80 and 2 <= head[1] <= 5 and not head.startswith(_TORCH_LEGACY_START)
+
+
+def _load_file(path: Path, trust: bool) -> object:
+    """The object in a weights file: ``weights_only`` loading, or a full unpickling when ``trust``.
+
+    ``torch.load`` reads only ``torch.save``'s formats, so a plain pickle (``pickle.dump``) is
+    said to be one, and is loaded with :mod:`pickle` when the user trusts it.
+    """
+    import pickle
+
+    hint = TRUST_HINT.replace("--trust-checkpoint", "--trust-weights")
+    if path.stat().st_size and _is_plain_pickle(path):
+        if not trust:
+            raise WeightsError(f"weights file {path} is a plain Python pickle (pickle.dump, not torch.save): it holds "
+                               f"Python objects, and loading it would run code from the file; refused; {hint}")
+        try:
+            with open(path, "rb") as fh:
+                return pickle.load(fh)  # noqa: S301 - the user passed --trust-weights
+        except Exception as exc:  # a trusted pickle may raise anything while it runs
+            raise WeightsError(f"weights file {path}: unpickling it failed ({type(exc).__name__}: {exc})") from None
+    try:
+        return safe_torch_load(path, trust=trust)
+    except CheckpointError as exc:
+        raise WeightsError(str(exc).replace("checkpoint ", "weights file ", 1)
+                           .replace("--trust-checkpoint", "--trust-weights")) from None
+
+
+def _demo_network(path: Path, obj: dict) -> DemoDetectorConfig:
+    """The :class:`DemoDetectorConfig` of a demo detector file's ``network`` block, each field checked.
+
+    A malformed block (not a mapping, an unknown or mistyped field) raises :class:`WeightsError`
+    naming the file and the field, instead of failing somewhere inside the network's constructor.
+    """
+    from dataclasses import fields
+
+    net = obj.get("network")
+    if not isinstance(net, dict):
+        raise WeightsError(f"{path} [network]: {type(net).__name__} where a demo detector file holds a mapping of "
+                           "the network's sizes")
+    known = {f.name: f for f in fields(DemoDetectorConfig)}
+    defaults = DemoDetectorConfig()
+    values: dict[str, object] = {}
+    for name, value in net.items():
+        if name not in known:
+            raise WeightsError(f"{path} [network.{name}]: not a field of the demo detector's network "
+                               f"({', '.join(known)})")
+        default = getattr(defaults, name)
+        if isinstance(default, tuple):
+            item = str if name == "classes" else int
+            ok = isinstance(value, (list, tuple)) and len(value) > 0 and all(
+                isinstance(v, item) and not isinstance(v, bool) and (item is str or v > 0) for v in value)
+            if not ok:
+                what = "names" if item is str else "positive integers"
+                raise WeightsError(f"{path} [network.{name}]: {value!r} is not a non-empty list of {what}")
+            value = tuple(value)
+        elif not (isinstance(value, int) and not isinstance(value, bool) and value > 0):
+            raise WeightsError(f"{path} [network.{name}]: {value!r} is not a positive integer")
+        values[name] = value
+    classes = values.get("classes", defaults.classes)
+    if len(classes) < 2:  # type: ignore[arg-type]
+        raise WeightsError(f"{path} [network.classes]: {list(classes)!r} names no class besides the "  # type: ignore[call-overload]
+                           "background")
+    return DemoDetectorConfig(**values)  # type: ignore[arg-type]
 
 
 def write_demo_detector(path: str | Path, model: nn.Module, network: DemoDetectorConfig, training: dict) -> Path:
