@@ -67,6 +67,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from supnerf_bench.bench.release_protocol import release_metrics  # noqa: E402
 from supnerf_bench.models.release import load_release_checkpoint  # noqa: E402
 from supnerf_bench.models.release.network import EncoderOutput  # noqa: E402
 from supnerf_bench.models.release.pipeline import (  # noqa: E402
@@ -230,7 +231,9 @@ def run_parity(arch: str, reference: str | Path, checkpoint: str | Path, full_ch
         parts = [t(f"enc_A_{h}") for h in heads] + [None] * (4 - len(heads))
         ref_enc = EncoderOutput(*parts)
     run = run_release_protocol(model, ck.mean_shape, ck.mean_texture, inputs, cfg, seeds=[seed], z_vals=z_vals,
-                               depth_z_vals=dz_vals, record_renders=True, enc=ref_enc)
+                               depth_z_vals=dz_vals, enc=ref_enc)
+    metrics = release_metrics(run)
+    rend = [run.renders[i] for i in range(n)]
     log(f"# protocol run: {n} iterations in {time.time() - t0:.1f} s")
     got: dict[str, np.ndarray] = {}
     np_ = lambda x: x.detach().cpu().numpy()  # noqa: E731
@@ -271,9 +274,9 @@ def run_parity(arch: str, reference: str | Path, checkpoint: str | Path, full_ch
     got["rend_obj_pose"] = np_(run.o2c[:, 0])
     got["rend_shape_code"] = np_(run.shape)
     got["rend_texture_code"] = np_(run.texture)
-    got["rend_rgb"] = np_(run.renders["rgb"][:, 0])
-    got["rend_depth"] = np_(run.renders["depth"][:, 0])
-    got["rend_acc_trans"] = np_(run.renders["acc_trans"][:, 0])
+    got["rend_rgb"] = np_(torch.stack([r.rgb[0] for r in rend]))
+    got["rend_depth"] = np_(torch.stack([r.depth[0] for r in rend]))
+    got["rend_acc_trans"] = np_(torch.stack([r.acc_trans[0] for r in rend]))
     got["rend_rgb_tgt"] = np_(run.rgb_tgt[0])
     got["rend_occ_tgt"] = np_(run.occ_tgt[0])[:, None]
     got["rend_loss_rgb"] = np_(run.loss_rgb[:, 0])
@@ -292,12 +295,12 @@ def run_parity(arch: str, reference: str | Path, checkpoint: str | Path, full_ch
     got["tto_grad_trans"] = np_(run.grad_trans)
 
     # The release's logs.
-    got["log_psnr"] = run.psnr_release[:, 0]
-    got["log_rot_err"] = run.rot_err_rad[:, 0]
-    got["log_trans_err"] = run.trans_err[:, 0]
-    got["log_depth_err"] = run.depth_err_release[:, 0]
+    got["log_psnr"] = metrics.psnr_release[:, 0]
+    got["log_rot_err"] = metrics.rot_err_rad[:, 0]
+    got["log_trans_err"] = metrics.trans_err[:, 0]
+    got["log_depth_err"] = metrics.depth_err_release[:, 0]
     got["log_lidar_xy"] = run.lidar_xy[0]
-    got["log_depth_pred"] = np.stack([p[0] for p in run.renders["depth_pred"]])
+    got["log_depth_pred"] = np.stack([r.lidar_ray_depth[0] for r in rend])
 
     # Render at the ground-truth pose, with the start codes and the recorded draw.
     c2o_gt = t("in_cam_pose_gt")

@@ -162,7 +162,7 @@ def _cmd_masks(args: argparse.Namespace) -> int:
                           workers=args.workers, limit=args.limit, shard_size=args.shard_size)
         dataroot = args.dataroot
         if dataroot is None:
-            from supnerf_bench.curation.api import ensure_synthetic_world
+            from supnerf_bench.synth.cache import ensure_synthetic_world
 
             dataroot = str(ensure_synthetic_world(log=print) / args.dataset)
             print(f"no --dataroot given: the embedded synthetic {args.dataset} dataset at {dataroot}")
@@ -207,7 +207,7 @@ def _cmd_train_masks(args: argparse.Namespace) -> int:
             torch.set_num_threads(args.threads)
         dataroot = args.dataroot
         if dataroot is None:
-            from supnerf_bench.curation.api import ensure_synthetic_world
+            from supnerf_bench.synth.cache import ensure_synthetic_world
 
             dataroot = str(ensure_synthetic_world(log=print) / "nuscenes")
             print(f"no --dataroot given: training on the embedded synthetic nuScenes ({dataroot})")
@@ -229,34 +229,28 @@ def _cmd_train_masks(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from supnerf_bench.bench.runner import check_numeric_options, run_benchmark
+    from dataclasses import replace
+
+    from supnerf_bench.bench.run_config import RunConfig, given_options
     from supnerf_bench.models.registry import CARD_DIR
 
-    default = "autorf" if args.method == "autorf-fcos" else args.method
-    checkpoint = args.checkpoint or str(CARD_DIR / f"{default}-demo.pt")
-    data = args.data
     try:
-        # Options first: a bad one is refused before the default table is curated.
-        try:
-            record = tuple(int(x) for x in args.record.split(",")) if args.record else None
-        except ValueError:
-            raise ValueError(f"--record {args.record!r}: comma-separated iteration numbers, e.g. 0,20,50") from None
-        check_numeric_options(batch_size=args.batch_size, limit=args.limit, workers=args.workers, iters=args.iters,
-                              seed=args.seed, min_weight=args.min_weight, refiner_iterations=args.refiner_iterations,
-                              variants=_run_variants(args))
-        if data is None:
+        # The options resolved and checked first: a bad one is refused before the default table is curated.
+        cfg = RunConfig.from_sources(given_options(args), args.config)
+        cfg.check()
+        c = cfg.common
+        if c.checkpoint is None:
+            default = "autorf" if c.method == "autorf-fcos" else c.method
+            cfg = replace(cfg, common=replace(c, checkpoint=str(CARD_DIR / f"{default}-demo.pt")))
+        if cfg.common.data is None:
             from supnerf_bench.curation.api import curate
 
             print("no --data given: using the embedded synthetic nuScenes val split")
             data = curate("nuscenes", split="val", out="data/curated/nuscenes-val", progress=False, log=print)["_out"]
-        run = run_benchmark(args.method, data, checkpoint, args.out, iters=args.iters, record=record,
-                            init=args.init, freeze_pose=args.freeze_pose, detections=args.detections,
-                            pose_module=args.pose_module, refiner_iterations=args.refiner_iterations, limit=args.limit, seed=args.seed,
-                            device=args.device, batch_size=args.batch_size, progress=not args.quiet,
-                            sampling=args.sampling, min_weight=args.min_weight, precision=args.precision,
-                            engine=args.engine, workers=args.workers, trust_checkpoint=args.trust_checkpoint,
-                            protocol=args.protocol, standardize_quaternion=args.standardize_quaternion,
-                            objects=args.objects, variants=_run_variants(args))
+            cfg = replace(cfg, common=replace(cfg.common, data=str(data)))
+        from supnerf_bench.bench import runner
+
+        run = runner.run(cfg, args.out, progress=not args.quiet)
     except (KeyError, ValueError, FileNotFoundError, RuntimeError) as exc:
         print(f"supbench run: error: {exc}", file=sys.stderr)
         return 2
@@ -273,41 +267,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
                   f"DE {m['depth_error_release']:.2f} m")
     print(f"results -> {args.out}/results, {args.out}/run.json ({run['seconds']:.0f} s)")
     return 0
-
-
-def _add_variant_options(p: argparse.ArgumentParser) -> None:
-    """The controlled test-time variants of `supbench run` (supnerf_bench/bench/variants.py, docs/claims.md)."""
-    g = p.add_argument_group("controlled variants (docs/claims.md)")
-    g.add_argument("--init-rotation-deg", type=float, default=None, metavar="X",
-                   help="with --init gt: start X degrees (geodesic) from the true rotation")
-    g.add_argument("--init-axis", choices=("vertical", "random"), default=None,
-                   help="axis of --init-rotation-deg: the object's vertical axis (default) or a random one per object")
-    g.add_argument("--init-depth-ratio", type=float, default=None, metavar="R",
-                   help="with --init gt: start at R times the true distance along the centre's ray")
-    g.add_argument("--pose-frame", choices=("o2c", "c2o"), default="o2c",
-                   help="pose variables of test-time optimisation: object-to-camera (default) or camera-to-object")
-    g.add_argument("--pose-translation", choices=("absolute", "relative"), default="absolute",
-                   help="translation variables: metres (default) or image position + log depth ratio (O2C)")
-    g.add_argument("--intrinsics-scale", type=float, default=None, metavar="A",
-                   help="test on a camera with A times the focal length (crops, ROI and lidar pixels transformed)")
-    g.add_argument("--box-code", choices=("roi", "pixels"), default="roi",
-                   help="refiner box code: ROI-normalised (as trained) or in the native camera's pixels (ablation)")
-    g.add_argument("--encoder-bn", choices=("running", "per-image"), default="running",
-                   help="BatchNorm statistics: running (default) or of each image alone (the release)")
-    g.add_argument("--refiner-rotation-update", choices=("compose", "additive"), default="compose",
-                   help="refiner rotation update: composed (the paper) or added rotation vectors (the release)")
-    g.add_argument("--depth-metric", choices=("z", "ray"), default="z",
-                   help="DE of rendered z-depth (default) or ray distance (the release) against lidar z-depth")
-
-
-def _run_variants(args: argparse.Namespace):
-    from supnerf_bench.bench.variants import TestTimeVariants
-
-    return TestTimeVariants(
-        init_rotation_deg=args.init_rotation_deg, init_axis=args.init_axis, init_depth_ratio=args.init_depth_ratio,
-        pose_frame=args.pose_frame, pose_translation=args.pose_translation, intrinsics_scale=args.intrinsics_scale,
-        box_code=args.box_code, encoder_bn=args.encoder_bn, refiner_rotation_update=args.refiner_rotation_update,
-        depth_metric=args.depth_metric)
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
@@ -483,45 +442,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_train_masks)
 
     p = sub.add_parser("run", help="evaluate a method: FF, then test-time optimisation, metrics per iteration")
-    p.add_argument("--method", required=True, choices=sorted(METHODS))
-    p.add_argument("--data", default=None, help="object table folder (default: the synthetic nuScenes val split)")
-    p.add_argument("--checkpoint", default=None, help="checkpoint (default models/<method>-demo.pt)")
-    p.add_argument("--iters", type=int, default=None, help="test-time iterations (default 50)")
-    p.add_argument("--record", default=None, help="iterations to record, e.g. 0,20,50")
-    p.add_argument("--init", choices=("random", "detections", "gt"), default=None,
-                   help="initial pose (default: the method's)")
-    p.add_argument("--detections", default=None, help="nuScenes detection-results JSON for --init detections")
-    p.add_argument("--freeze-pose", action="store_true", help="optimise codes only (the paper's PF ablation)")
-    p.add_argument("--pose-module", choices=("pnp",), default=None,
-                   help="ablation: corners + PnP instead of the trained refiner")
-    p.add_argument("--refiner-iterations", type=int, default=None, help="ablation: refiner iterations at test time")
-    p.add_argument("--objects", default=None, metavar="INDEX.json",
-                   help="only the objects of an index in the authors' format (e.g. their nusc.*.json, or the "
-                        "objects_index.json that curate writes); entries not in the table are counted")
-    p.add_argument("--limit", type=int, default=None)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", required=True)
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--batch-size", type=int, default=8)
-    p.add_argument("--sampling", choices=("sphere", "packed", "box"), default=None,
-                   help="samples through the decoder: sphere (the paper's protocol, default), packed (only those "
-                        "that can contribute, all objects in one pass), box (packed, inside the box only)")
-    p.add_argument("--min-weight", type=float, default=None,
-                   help="packed/box: skip samples whose compositing weight is below this (e.g. 1e-4)")
-    p.add_argument("--precision", choices=("float32", "bfloat16"), default=None, help="decoder precision")
-    p.add_argument("--engine", choices=("local", "ray"), default="local",
-                   help="local (this process) or ray (batches as Ray tasks; same results table)")
-    p.add_argument("--workers", type=int, default=None, help="--engine ray: CPUs of the local Ray instance")
-    p.add_argument("--protocol", choices=("toolkit", "release"), default=None,
-                   help="toolkit (the paper's text, our corrected metrics) or release (the authors' code, step by "
-                        "step; for their checkpoints). Default: the one the checkpoint file is made for")
-    p.add_argument("--standardize-quaternion", action="store_true",
-                   help="release protocol: the axis-angle of pytorch3d >= 0.7.6 (default: <= 0.7.5, PyPI's newest)")
-    p.add_argument("--trust-checkpoint", action="store_true",
-                   help="DANGEROUS: load a checkpoint that holds arbitrary Python objects (a pickle can run any "
-                        "code); only for files you made or trust")
+    from supnerf_bench.bench.run_config import add_run_options
+
+    p.add_argument("--out", required=True, help="result folder (results/, renders/, run.json); reruns resume")
     p.add_argument("--quiet", action="store_true")
-    _add_variant_options(p)
+    add_run_options(p)
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("inspect", help="print an object table's counts and draw one object")
@@ -601,7 +526,7 @@ def entry_point() -> None:
     that succeeded).
     """
     code = main()
-    ray_engine = sys.modules.get("supnerf_bench.curation.ray_engine")
+    ray_engine = sys.modules.get("supnerf_bench.ray_engine")
     if getattr(ray_engine, "RAY_CONNECTED", False):
         import os
 

@@ -1,4 +1,9 @@
-"""Stages depend downward only: synth <- curation <- segmentation <- models <- bench <- report <- cli, no cycles.
+"""Stages depend downward only, no cycles:
+datasets <- synth <- segmentation <- curation <- models <- bench <- report <- cli.
+
+``datasets`` reads each dataset's layout (splits, units, images, identity) for the stages above it;
+segmentation (``supbench masks``) runs before curation and reads datasets through it, never through
+curation.
 
 Imports are read from the source (function-level imports included, ``if TYPE_CHECKING:`` blocks
 left out, since they never run), so a lazy import cannot hide a cycle.
@@ -11,8 +16,8 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "supnerf_bench"
 # Shared helpers below every stage; each stage may import the ones before it.
-LAYERS = ["base", "synth", "curation", "segmentation", "models", "bench", "report", "cli"]
-BASE = {"fileio", "geometry", "parallel", "masks", "formats", "__init__"}
+LAYERS = ["base", "datasets", "synth", "segmentation", "curation", "models", "bench", "report", "cli"]
+BASE = {"fileio", "geometry", "parallel", "ray_engine", "masks", "formats", "__init__"}
 
 
 def _module_name(path: Path) -> str:
@@ -76,6 +81,13 @@ def test_every_module_belongs_to_a_layer():
 def test_stages_import_downward_only():
     bad = [f"{a} imports {b}" for a, deps in _graph().items() for b in deps if _layer(b) > _layer(a)]
     assert not bad, "upward imports:\n" + "\n".join(sorted(bad))
+
+
+def test_segmentation_reads_datasets_not_curation():
+    # Stated on its own as well: the layer order above forbids it, and this names the rule.
+    bad = [f"{a} imports {b}" for a, deps in _graph().items() if a.startswith("supnerf_bench.segmentation")
+           for b in deps if b.startswith("supnerf_bench.curation")]
+    assert not bad, "\n".join(sorted(bad))
 
 
 def test_no_import_cycles():

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 import torch
 
-from supnerf_bench.bench.release_protocol import toolkit_psnr
+from supnerf_bench.bench.metrics import release_psnr
+from supnerf_bench.bench.release_protocol import release_metrics, toolkit_psnr
 from supnerf_bench.models.release import (
     ReleaseInputs,
     ReleaseProtocolConfig,
@@ -22,7 +23,6 @@ from supnerf_bench.models.release import (
 from supnerf_bench.models.release.pipeline import (
     process_roi,
     random_start_pose,
-    release_psnr,
     resize_targets,
     volume_rendering2,
 )
@@ -113,6 +113,9 @@ def _objects(ref) -> ReleaseInputs:
 FIELDS = ("c2o", "shape", "texture", "z_vals", "depth_z_vals", "loss", "psnr_release", "rot_err_rad", "trans_err",
           "depth_err_release", "psnr", "rot_err_deg", "depth_err_z", "opt_shape", "opt_rotvec", "opt_trans",
           "grad_shape", "grad_rotvec")
+# Computed by the benchmark stage from what the loop returns (release_metrics), the rest by the loop.
+METRIC_FIELDS = ("psnr_release", "rot_err_rad", "trans_err", "depth_err_release", "psnr", "rot_err_deg",
+                 "depth_err_z")
 
 
 @pytest.mark.parametrize("arch", ["supnerf", "autorfmix"])
@@ -131,13 +134,16 @@ def test_batched_equals_one_object_at_a_time(arch):
     batched = run_release_protocol(ck.model, ck.mean_shape, ck.mean_texture, objs, cfg, seeds=seeds)
     assert batched.step_iters.tolist() == ([4, 5] if arch == "supnerf" else [0, 1, 2])
     assert batched.n_steps.tolist() == ([0, 0, 0, 0, 0, 1] if arch == "supnerf" else [0, 1, 2])
-    assert not np.allclose(batched.psnr_release[:, 0], batched.psnr_release[:, 1])  # the objects differ
+    batched_m = release_metrics(batched)
+    assert not np.allclose(batched_m.psnr_release[:, 0], batched_m.psnr_release[:, 1])  # the objects differ
     for b in range(len(objs)):
         single = run_release_protocol(ck.model, ck.mean_shape, ck.mean_texture, objs.subset([b]), cfg,
                                       seeds=[seeds[b]])
+        single_m = release_metrics(single)
         for name in FIELDS:
             # Every field is [iterations or steps, B, ...]: object b of the batch vs the single run.
-            got_b, one_b = getattr(batched, name)[:, b], getattr(single, name)[:, 0]
+            src_b, src_1 = (batched_m, single_m) if name in METRIC_FIELDS else (batched, single)
+            got_b, one_b = getattr(src_b, name)[:, b], getattr(src_1, name)[:, 0]
             if isinstance(got_b, torch.Tensor):
                 assert torch.equal(got_b, one_b), f"{name} of object {b} differs batched vs alone"
             else:

@@ -221,8 +221,8 @@ def evaluate_detections(results: str | Path, dataroot: str | Path, version: str,
     from nuscenes.eval.common.config import config_factory
     from nuscenes.eval.detection.evaluate import DetectionEval
 
-    from supnerf_bench.curation.nuscenes import open_nuscenes
-    from supnerf_bench.curation.views import CurationError
+    from supnerf_bench.datasets.base import CurationError
+    from supnerf_bench.datasets.nuscenes import open_nuscenes
 
     results = Path(results)
     data = read_detection_results(results)

@@ -20,6 +20,10 @@ instead, so each object's full-size inputs are rebuilt from its row:
 Iterations: ``iteration`` k is the number of AdamW steps after FF in both protocols;
 ``release_iteration`` is the release's loop index of the same state (SUP-NeRF: 3 for FF, 4 + k
 after k steps, so the paper's "50it" is k = 46; AutoRF: k).
+
+Metrics: the pipeline returns its renders at the recorded loop indices; :func:`release_metrics`
+computes from them the toolkit's metrics (:mod:`supnerf_bench.bench.metrics`, SPEC 6) and the
+release's logged ones (channel-summed PSNR, DE of ray distance against lidar z-depth).
 """
 
 from __future__ import annotations
@@ -31,16 +35,25 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from supnerf_bench.bench.metrics import psnr_foreground
+from supnerf_bench.bench.metrics import (
+    depth_error_at_points,
+    psnr_foreground,
+    release_depth_error,
+    release_psnr,
+    release_rotation_error_rad,
+    release_translation_error_m,
+    rotation_error_deg,
+)
 from supnerf_bench.models.data import ObjectTable
 from supnerf_bench.models.release import (
     ReleaseCheckpoint,
     ReleaseInputs,
     ReleaseProtocolConfig,
+    ReleaseRun,
     iteration_after_steps,
     run_release_protocol,
 )
-from supnerf_bench.models.release.pipeline import R_UNIT
+from supnerf_bench.models.release.refiner import R_UNIT
 
 # The release's ROI margin per dataset (nuScenes 5 px; KITTI and Waymo 15 px).
 ROI_MARGIN = {"nuscenes": 5, "kitti": 15, "waymo": 15}
@@ -77,7 +90,8 @@ def object_seed(seed: int, object_id: str) -> int:
 
 
 def row_to_full_inputs(table: ObjectTable, i: int) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
-    """Image ``[H, W, 3]`` float32 in [0, 1], occupancy ``[H, W]`` in {-1, 0, 1}, depth ``[H, W]`` of row ``i``."""
+    """Image ``[H, W, 3]`` float32 in [0, 1], occupancy ``[H, W]`` in {-1, 0, 1}, depth ``[H, W]`` of
+    row ``i``."""
     r = table.rows[i]
     h, w = (int(v) for v in r["image_hw"])
     rgb, occ = table.crops(i)
@@ -127,8 +141,62 @@ def release_inputs(table: ObjectTable, chunk: list[int], pose_init: list[np.ndar
 
 def toolkit_psnr(rgb: torch.Tensor, rgb_tgt: torch.Tensor, occ: torch.Tensor) -> np.ndarray:
     """The toolkit's PSNR ``[B]`` (SPEC 6) of release renders ``[B, R, 3]``: per-channel mean squared
-    error over the target pixels (``occ [B, R]`` > 0), as :func:`~supnerf_bench.bench.metrics.psnr_foreground`."""
+    error over the target pixels (``occ [B, R]`` > 0), as
+    :func:`~supnerf_bench.bench.metrics.psnr_foreground`."""
     return psnr_foreground(rgb.detach().double(), rgb_tgt.double(), occ > 0).cpu().numpy()
+
+
+@dataclass
+class ReleaseMetrics:
+    """The metrics of a :class:`~supnerf_bench.models.release.ReleaseRun` at the loop indices ``iters [I]``.
+
+    Toolkit convention (SPEC 6): ``psnr`` (per-channel mean), ``rot_err_deg``, ``trans_err`` (m),
+    ``depth_err_z`` (mean |z-depth - lidar z|, m) and ``depth_err_z_sum``; the release's:
+    ``psnr_release`` (channel-summed), ``rot_err_rad``, ``depth_err_release`` (|ray distance -
+    lidar z|). All ``[I, B]`` float64; ``lidar_count [B]`` lidar points per object.
+    """
+
+    iters: np.ndarray
+    psnr: np.ndarray
+    rot_err_deg: np.ndarray
+    trans_err: np.ndarray
+    depth_err_z: np.ndarray
+    depth_err_z_sum: np.ndarray
+    psnr_release: np.ndarray
+    rot_err_rad: np.ndarray
+    depth_err_release: np.ndarray
+    lidar_count: np.ndarray
+
+    def index(self, it: int) -> int:
+        """Row of loop index ``it``."""
+        return int(np.flatnonzero(self.iters == it)[0])
+
+
+def release_metrics(run: ReleaseRun, iters: list[int] | None = None) -> ReleaseMetrics:
+    """Both conventions' metrics of ``run`` at the loop indices ``iters`` (default: every kept render)."""
+    iters = sorted(run.renders) if iters is None else list(iters)
+    gt = run.pose_gt
+    rows: dict[str, list] = {k: [] for k in ("psnr", "rot_err_deg", "trans_err", "depth_err_z",
+                                             "depth_err_z_sum", "psnr_release", "rot_err_rad",
+                                             "depth_err_release")}
+    for it in iters:
+        r, o2c = run.renders[it], run.o2c[it]
+        rows["psnr"].append(toolkit_psnr(r.rgb, run.rgb_tgt, run.occ_tgt))
+        rows["psnr_release"].append(release_psnr(r.rgb, run.rgb_tgt, run.occ_tgt))
+        rows["rot_err_deg"].append(rotation_error_deg(o2c[:, :, :3].double(), gt[:, :, :3].double()).numpy())
+        # The release's float32 RE / TE (its logs); TE is one value for both conventions.
+        rows["rot_err_rad"].append(release_rotation_error_rad(o2c[:, :, :3], gt[:, :, :3]).numpy()
+                                   .astype(np.float64))
+        rows["trans_err"].append(release_translation_error_m(o2c[:, :, 3], gt[:, :, 3]).numpy()
+                                 .astype(np.float64))
+        de_z = [depth_error_at_points(d, z) for d, z in zip(r.lidar_z_depth, run.lidar_z)]
+        rows["depth_err_z_sum"].append(np.asarray([s for s, _ in de_z]))
+        rows["depth_err_z"].append(np.asarray([m for _, m in de_z]))
+        rows["depth_err_release"].append(np.asarray([release_depth_error(d, z) for d, z in
+                                                     zip(r.lidar_ray_depth, run.lidar_z)], dtype=np.float64))
+    B = run.o2c.shape[1]
+    return ReleaseMetrics(iters=np.asarray(iters, dtype=np.int64), lidar_count=run.lidar_count,
+                          **{k: np.stack(v) if v else np.zeros((0, B)) for k, v in rows.items()})
 
 
 def evaluate_release_chunk(ctx: ReleaseContext, chunk: list[int]) -> list[dict]:
@@ -164,26 +232,30 @@ def evaluate_release_chunk(ctx: ReleaseContext, chunk: list[int]) -> list[dict]:
 
         cfg = replace(cfg, roi_margin=ROI_MARGIN[dataset])
     seeds = [object_seed(ctx.seed, r["object_id"]) for r in rows]
-    run = run_release_protocol(ctx.ckpt.model, ctx.ckpt.mean_shape, ctx.ckpt.mean_texture, inputs, cfg, seeds=seeds,
-                               toolkit_psnr=toolkit_psnr)
+    loop_index = {k: iteration_after_steps(cfg, k) for k in ctx.record}
+    # Only the recorded iterations' renders are kept (and their depth metric rendered).
+    run = run_release_protocol(ctx.ckpt.model, ctx.ckpt.mean_shape, ctx.ckpt.mean_texture, inputs, cfg,
+                               seeds=seeds, keep_renders=set(loop_index.values()))
+    m = release_metrics(run)
     secs = (time.perf_counter() - t0) / len(rows)
     out = []
     for k in ctx.record:
-        it = iteration_after_steps(cfg, k)
+        it = loop_index[k]
+        j = m.index(it)
         for b, r in enumerate(rows):
-            n = int(run.lidar_count[b])
+            n = int(m.lidar_count[b])
             o2c = run.o2c[it, b].numpy().astype(np.float64)
             out.append({
-                "method": ctx.method, "dataset": r["dataset"], "split": r["split"], "object_id": r["object_id"],
-                "instance_id": r["instance_id"], "iteration": int(k), "psnr": float(run.psnr[it, b]),
-                "depth_error": float(run.depth_err_z_sum[it, b] / n) if n else float("nan"),
-                "depth_error_sum": float(run.depth_err_z_sum[it, b]), "depth_points": n,
-                "rot_error_deg": float(run.rot_err_deg[it, b]), "trans_error_m": float(run.trans_err[it, b]),
+                "method": ctx.method, "dataset": r["dataset"], "split": r["split"],
+                "object_id": r["object_id"], "instance_id": r["instance_id"], "iteration": int(k), "psnr": float(m.psnr[j, b]),
+                "depth_error": float(m.depth_err_z_sum[j, b] / n) if n else float("nan"),
+                "depth_error_sum": float(m.depth_err_z_sum[j, b]), "depth_points": n,
+                "rot_error_deg": float(m.rot_err_deg[j, b]), "trans_error_m": float(m.trans_err[j, b]),
                 "R_o2c": o2c[:, :3].ravel().tolist(), "T_o2c": o2c[:, 3].tolist(), "seconds": secs,
                 "init_matched": matched[b], "shape_code": run.shape[it, b].tolist(),
                 "texture_code": run.texture[it, b].tolist(), "protocol": "release", "release_iteration": it,
-                "psnr_release": float(run.psnr_release[it, b]),
-                "depth_error_release": float(run.depth_err_release[it, b]) if n else float("nan"),
+                "psnr_release": float(m.psnr_release[j, b]),
+                "depth_error_release": float(m.depth_err_release[j, b]) if n else float("nan"),
             })
     return out
 

@@ -33,89 +33,23 @@ reproduce the plain runner exactly.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
 
 import cv2
 import numpy as np
 import torch
 
+from supnerf_bench.bench.run_config import (  # noqa: F401 (the variants' options and choices live with the run config)
+    BOX_CODES,
+    DEPTH_METRICS,
+    ENCODER_BN,
+    INIT_AXES,
+    POSE_FRAMES,
+    POSE_TRANSLATIONS,
+    ROTATION_UPDATES,
+    TestTimeVariants,
+)
 from supnerf_bench.models.data import ObjectTable, decode_png
 from supnerf_bench.models.pose_ops import axis_angle_to_matrix
-
-INIT_AXES = ("vertical", "random")
-POSE_FRAMES = ("o2c", "c2o")
-POSE_TRANSLATIONS = ("absolute", "relative")
-BOX_CODES = ("roi", "pixels")
-ENCODER_BN = ("running", "per-image")
-ROTATION_UPDATES = ("compose", "additive")
-DEPTH_METRICS = ("z", "ray")
-
-
-@dataclass(frozen=True)
-class TestTimeVariants:
-    """The controlled variants of one run (hashable: part of :class:`~supnerf_bench.bench.runner.RunSpec`)."""
-
-    __test__ = False  # not a pytest test class, whatever its name
-
-    init_rotation_deg: float | None = None
-    init_axis: str | None = None
-    init_depth_ratio: float | None = None
-    pose_frame: str = "o2c"
-    pose_translation: str = "absolute"
-    intrinsics_scale: float | None = None
-    box_code: str = "roi"
-    encoder_bn: str = "running"
-    refiner_rotation_update: str = "compose"
-    depth_metric: str = "z"
-
-    def non_default(self) -> dict:
-        """The options that differ from the plain runner (what enters the settings fingerprint)."""
-        default = TestTimeVariants()
-        return {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) != getattr(default, f.name)}
-
-    @property
-    def perturbs_init(self) -> bool:
-        return self.init_rotation_deg is not None or self.init_depth_ratio is not None
-
-    def check_ranges(self) -> None:
-        """The numeric options alone, each finite and in range (``run`` checks them before loading anything)."""
-        # NaN fails every comparison, so each test is written as "not inside the range".
-        if self.init_rotation_deg is not None and not 0.0 <= self.init_rotation_deg <= 180.0:
-            raise ValueError(f"--init-rotation-deg {self.init_rotation_deg}: must lie in 0..180")
-        if self.init_depth_ratio is not None and not (math.isfinite(self.init_depth_ratio) and self.init_depth_ratio > 0):
-            raise ValueError(f"--init-depth-ratio {self.init_depth_ratio}: must be a positive number")
-        if self.intrinsics_scale is not None and not (math.isfinite(self.intrinsics_scale)
-                                                      and 0.05 <= self.intrinsics_scale <= 20.0):
-            raise ValueError(f"--intrinsics-scale {self.intrinsics_scale}: must lie in 0.05..20")
-
-    def check(self, init: str, freeze_pose: bool, has_refiner: bool) -> None:
-        """One clear ``ValueError`` for a bad or contradictory combination (the CLI prints it, exit 2)."""
-        for name, value, allowed in (("--init-axis", self.init_axis or "vertical", INIT_AXES),
-                                     ("--pose-frame", self.pose_frame, POSE_FRAMES),
-                                     ("--pose-translation", self.pose_translation, POSE_TRANSLATIONS),
-                                     ("--box-code", self.box_code, BOX_CODES),
-                                     ("--encoder-bn", self.encoder_bn, ENCODER_BN),
-                                     ("--refiner-rotation-update", self.refiner_rotation_update, ROTATION_UPDATES),
-                                     ("--depth-metric", self.depth_metric, DEPTH_METRICS)):
-            if value not in allowed:
-                raise ValueError(f"{name} {value!r}: one of {', '.join(allowed)}")
-        if self.perturbs_init and init != "gt":
-            opt = "--init-rotation-deg" if self.init_rotation_deg is not None else "--init-depth-ratio"
-            raise ValueError(f"{opt} perturbs the true pose: it needs --init gt (got --init {init})")
-        if self.init_axis is not None and self.init_rotation_deg is None:
-            raise ValueError("--init-axis needs --init-rotation-deg")
-        self.check_ranges()
-        if self.pose_translation == "relative" and self.pose_frame == "c2o":
-            raise ValueError("--pose-translation relative is the object centre's image position and depth: "
-                             "an O2C parametrisation (not with --pose-frame c2o)")
-        if freeze_pose and (self.pose_frame != "o2c" or self.pose_translation != "absolute"):
-            raise ValueError("--pose-frame/--pose-translation: the pose is not optimised with --freeze-pose")
-        if not has_refiner and (self.box_code != "roi" or self.refiner_rotation_update != "compose"):
-            opt = "--box-code" if self.box_code != "roi" else "--refiner-rotation-update"
-            raise ValueError(f"{opt}: a setting of the pose refiner; this model has none")
-
-    def as_dict(self) -> dict:
-        return asdict(self)
 
 
 def perturbed_initial_poses(R_gt: torch.Tensor, T_gt: torch.Tensor, object_ids: list[str], seed: int,

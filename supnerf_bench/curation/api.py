@@ -1,10 +1,13 @@
-"""``supbench curate``: one entry point over the per-dataset builders."""
+"""``supbench curate``: one entry point over the per-dataset builders.
+
+The dataset's layout (splits, units, images, identity, version) comes from its
+:class:`~supnerf_bench.datasets.base.DatasetSource`; what is curated from each unit, from its
+builder here (:data:`BUILDERS`).
+"""
 
 from __future__ import annotations
 
-import functools
-import hashlib
-import json
+import importlib
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -13,53 +16,19 @@ from supnerf_bench.curation.masks_index import MasksIndex
 from supnerf_bench.curation.recipe import Recipe, default_recipe, load_recipe
 from supnerf_bench.curation.runner import check_out, run_units
 from supnerf_bench.curation.views import CurationError
+from supnerf_bench.datasets.base import listing_sha256
+from supnerf_bench.datasets.registry import DEFAULT_SPLITS, dataroot_identity, get_source
 from supnerf_bench.fileio import refuse_out_in_inputs, sha256_file
+from supnerf_bench.synth.cache import ensure_synthetic_world, synth_cache_dir  # also named here for callers
 
-DEFAULT_SPLITS = {"nuscenes": "val", "kitti": "val", "waymo": "validation"}
+__all__ = ["BUILDERS", "DEFAULT_SPLITS", "MIN_MASKS_COVERAGE", "curate", "dataroot_identity",
+           "ensure_synthetic_world", "masks_coverage", "masks_identity", "synth_cache_dir"]
 
-
-def synth_cache_dir(seed: int = 0, scale: str = "mini") -> Path:
-    """Where the embedded synthetic world is generated on first use (``SUPBENCH_CACHE`` overrides)."""
-    base = Path(os.environ.get("SUPBENCH_CACHE", Path.home() / ".cache" / "supnerf_bench"))
-    return base / f"synth-{scale}-seed{seed}"
-
-
-def _is_whole_world(root: Path) -> bool:
-    """Whether ``root`` holds a finished world with every dataset and every nuScenes scene."""
-    from supnerf_bench.synth.generate import DATASETS
-
-    try:
-        datasets = json.loads((root / "synth_manifest.json").read_text())["datasets"]
-    except (OSError, ValueError, KeyError, TypeError):
-        return False
-    # A world written with --nuscenes-split holds one split only: not the embedded default.
-    return all(name in datasets for name in DATASETS) and "split" not in datasets.get("nuscenes", {})
-
-
-def ensure_synthetic_world(seed: int = 0, scale: str = "mini", log: Callable[[str], None] = print) -> Path:
-    """The embedded synthetic world, generated into the cache folder if it is not there yet.
-
-    Processes that need it at the same time take turns on a lock file beside it: the first
-    generates, the others wait and then use its world (two writers would delete each other's
-    partial folders).
-    """
-    from supnerf_bench.synth.generate import generate_world
-
-    root = synth_cache_dir(seed, scale)
-    if _is_whole_world(root):
-        return root
-    root.parent.mkdir(parents=True, exist_ok=True)
-    with open(root.parent / f".{root.name}.lock", "w") as lock:
-        try:
-            import fcntl
-
-            fcntl.flock(lock, fcntl.LOCK_EX)
-        except ImportError:  # no POSIX locks (Windows): one process at a time is then the user's care
-            pass
-        if not _is_whole_world(root):
-            log(f"generating the embedded synthetic world into {root} (first use)")
-            generate_world(root, seed=seed, scale=scale, log=log, progress=False)
-    return root
+# The builder module of each dataset: its ``unit_function(dataroot, version, split, recipe, masks,
+# box2d, on_error)`` gives the picklable ``unit -> result`` the runner maps over the units. Imported
+# on use, so that curating one dataset loads no other's reader.
+BUILDERS = {"nuscenes": "supnerf_bench.curation.nuscenes", "kitti": "supnerf_bench.curation.kitti",
+            "waymo": "supnerf_bench.curation.waymo"}
 
 
 def curate(
@@ -100,6 +69,7 @@ def curate(
         raise ValueError(f"--box2d must be 'gt' or 'mask', got {box2d!r}")
     if engine not in ("local", "ray"):
         raise ValueError(f"--engine must be 'local' or 'ray', got {engine!r}")
+    dataset_source = get_source(dataset)  # an unknown name is refused before anything is read or generated
     synthetic = dataroot is None
     if synthetic:
         world = ensure_synthetic_world(log=log)
@@ -125,34 +95,13 @@ def curate(
     masks_index = MasksIndex.load(masks)
     workers = workers or max(1, min(os.cpu_count() or 1, 8))
 
-    if dataset == "nuscenes":
-        from supnerf_bench.curation import nuscenes as builder
-
-        version = version or _detect_nuscenes_version(dataroot)
-        source = builder.NuScenesSource(str(dataroot), version, split, recipe_obj, masks_index, box2d)
-        units = builder.scene_units(source)
-        nusc = builder.open_nuscenes(str(dataroot), version)
-        known = {sd["filename"] for sd in nusc.sample_data if sd["fileformat"] == "jpg"}
-        split_images = builder.split_images(source, units)
-        process = functools.partial(builder.curate_scene, source, on_error=on_error)
-    elif dataset == "kitti":
-        from supnerf_bench.curation import kitti as builder  # type: ignore[no-redef]
-
-        source = builder.KittiSource(str(dataroot), split, recipe_obj, masks_index, box2d)
-        units = builder.frame_units(source)
-        known = builder.known_images(source)
-        split_images = builder.split_images(source)
-        process = functools.partial(builder.curate_unit, source, on_error=on_error)
-    elif dataset == "waymo":
-        from supnerf_bench.curation import waymo as builder  # type: ignore[no-redef]
-
-        source = builder.WaymoSource(str(dataroot), split, recipe_obj, masks_index, box2d)
-        units = builder.segment_units(source)
-        known = builder.known_images(source)
-        split_images = known  # the split's segments' camera images
-        process = functools.partial(builder.curate_unit, source, on_error=on_error)
-    else:
-        raise ValueError(f"unknown dataset {dataset!r}: choose nuscenes, kitti or waymo")
+    if version is None:
+        version = dataset_source.detect_version(dataroot)  # None for a dataset without versions
+    builder = importlib.import_module(BUILDERS[dataset])
+    process = builder.unit_function(str(dataroot), version, split, recipe_obj, masks_index, box2d, on_error)
+    units = dataset_source.units(dataroot, version, split)
+    known = dataset_source.known_images(dataroot, version, split)
+    split_images = dataset_source.split_images(dataroot, version, split, units, known)
     unknown = masks_index.check_images(known)
     if unknown and on_error != "skip":
         raise CurationError(masks_index.source, unknown[0],
@@ -208,42 +157,10 @@ def masks_coverage(masks: MasksIndex, split_images: set[str]) -> dict:
     return {"images": total, "images_with_masks": covered, "fraction": covered / total if total else 1.0}
 
 
-def _listing_sha256(root: Path, files: list[Path]) -> str:
-    """SHA-256 of the names and sizes of ``files`` (relative to ``root``): cheap, and changes when
-    a dataset is regenerated or replaced, without reading gigabytes of images."""
-    h = hashlib.sha256()
-    for p in sorted(files):
-        h.update(f"{p.relative_to(root).as_posix()}\t{p.stat().st_size}\n".encode())
-    return h.hexdigest()
-
-
-def dataroot_identity(dataset: str, dataroot: Path, version: str | None, split: str) -> str:
-    """A fingerprint of the dataset's index files (nuScenes tables, KITTI labels and splits, Waymo
-    segments), so that a table is never resumed from another dataset at the same path."""
-    if dataset == "nuscenes":
-        files = list((dataroot / str(version)).glob("*.json"))
-    elif dataset == "kitti":
-        files = [*dataroot.glob("ImageSets/*.txt"), *dataroot.glob("training/label_2/*.txt"),
-                 *dataroot.glob("training/calib/*.txt")]
-    else:
-        files = list(dataroot.glob(f"{split}/*/*.parquet"))
-    return _listing_sha256(dataroot, [p for p in files if p.is_file()])
-
-
 def masks_identity(masks: Path) -> str:
     """SHA-256 of a masks table file, or of the listing of a ``pred_instance`` folder."""
     if masks.is_file():
         return sha256_file(masks)
     if masks.is_dir():
-        return _listing_sha256(masks, [p for p in masks.rglob("*") if p.is_file()])
+        return listing_sha256(masks, [p for p in masks.rglob("*") if p.is_file()])
     return "absent"
-
-
-def _detect_nuscenes_version(dataroot: Path) -> str:
-    versions = sorted(p.name for p in dataroot.glob("v1.0-*") if p.is_dir())
-    if not versions:
-        raise CurationError(str(dataroot), "version", "no v1.0-* version folder in the dataroot")
-    for preferred in ("v1.0-trainval", "v1.0-synth-mini"):
-        if preferred in versions:
-            return preferred
-    return versions[0]

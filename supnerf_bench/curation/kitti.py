@@ -1,8 +1,8 @@
 """KITTI object builder: frames of an ``ImageSets`` split -> object views of image 2 -> rows.
 
-Work units are chunks of :data:`UNIT_SIZE` consecutive frame ids (``000000-000049``, ...),
-one shard each. Every view lives in **camera 2's pinhole frame**: rect axes, origin at
-camera 2's optical centre, ``x_cam2 = x_rect + K^-1 P2[:, 3]`` with ``K = P2[:, :3]``, so that
+Work units are chunks of :data:`supnerf_bench.datasets.kitti.UNIT_SIZE` consecutive frame ids
+(``000000-000049``, ...), one shard each. Every view lives in **camera 2's pinhole frame**: rect
+axes, origin at camera 2's optical centre, ``x_cam2 = x_rect + K^-1 P2[:, 3]`` with ``K = P2[:, :3]``, so that
 projecting with ``K`` gives the same pixels as ``P2`` applied to rect points
 (:mod:`supnerf_bench.formats.kitti`). Velodyne points follow the same chain:
 ``x_cam2 = cam2_from_rect @ R0_rect @ Tr_velo_to_cam @ x_velo``.
@@ -13,7 +13,9 @@ The KITTI object format has no track ids, so a view's ``instance_id`` is its ``o
 
 from __future__ import annotations
 
+import functools
 import io
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +34,8 @@ from supnerf_bench.curation.views import (
     read_image_bytes,
     select_view,
 )
+from supnerf_bench.datasets import kitti as kitti_dataset
+from supnerf_bench.datasets.kitti import CAMERA, unit_range
 from supnerf_bench.formats.kitti import (
     KittiCalib,
     KittiLabel,
@@ -42,9 +46,6 @@ from supnerf_bench.formats.kitti import (
 )
 from supnerf_bench.geometry import intrinsics_problem, transform_points
 
-SPLITS = ("train", "val", "all")
-UNIT_SIZE = 50  # frame ids per work unit (one shard): small enough to spread over workers
-CAMERA = "image_2"
 # Lidar points closer than this in camera z are dropped: they project far off the image and
 # no kept object (z > 3 m) can contain them; it also keeps the projection's division safe.
 MIN_POINT_DEPTH = 0.1
@@ -73,59 +74,16 @@ def _training(source: KittiSource, sub: str, frame_id: str, ext: str) -> Path:
     return Path(source.dataroot) / "training" / sub / f"{frame_id}.{ext}"
 
 
-def _read_split_file(path: Path) -> list[str]:
-    """Frame ids of one ``ImageSets/*.txt`` file; a missing file or a non-numeric id raises."""
-    if not path.exists():
-        raise CurationError(str(path), path.stem, "ImageSets split file not found")
-    ids = []
-    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
-        text = line.strip()
-        if not text:
-            continue
-        if not text.isdigit():
-            raise CurationError(str(path), f"line {lineno}", f"frame id {text[:40]!r} is not a number")
-        ids.append(text)
-    return ids
-
-
 def split_frame_ids(source: KittiSource) -> list[str]:
     """Sorted unique frame ids of the source's split."""
-    if source.split not in SPLITS:
-        raise ValueError(f"unknown KITTI split {source.split!r}: choose from {SPLITS}")
-    names = ("train", "val") if source.split == "all" else (source.split,)
-    sets = Path(source.dataroot) / "ImageSets"
-    return sorted({fid for name in names for fid in _read_split_file(sets / f"{name}.txt")})
+    return kitti_dataset.split_frame_ids(source.dataroot, source.split)
 
 
-def _unit_name(index: int) -> str:
-    """``"000050-000099"`` for chunk 1 (zero padded as KITTI's 6-digit ids)."""
-    return f"{index * UNIT_SIZE:06d}-{(index + 1) * UNIT_SIZE - 1:06d}"
-
-
-def _unit_range(unit: str) -> tuple[int, int]:
-    first, _, last = unit.partition("-")
-    return int(first), int(last)
-
-
-def frame_units(source: KittiSource) -> list[str]:
-    """Names of the chunks of :data:`UNIT_SIZE` ids holding at least one split frame, sorted.
-
-    Chunks are fixed id ranges (not "every 50 frames of the split"), so a unit's name says
-    which frames it may hold whatever the split.
-    """
-    chunks = sorted({int(fid) // UNIT_SIZE for fid in split_frame_ids(source)})
-    return [_unit_name(c) for c in chunks]
-
-
-def known_images(source: KittiSource) -> set[str]:
-    """Every ``training/image_2/<id>.png`` of the tree, relative to the dataroot."""
-    folder = Path(source.dataroot) / "training" / CAMERA
-    return {f"training/{CAMERA}/{p.name}" for p in folder.glob("*.png")}
-
-
-def split_images(source: KittiSource) -> set[str]:
-    """``training/image_2/<id>.png`` of every frame of the source's split (the images curation reads)."""
-    return {f"training/{CAMERA}/{fid}.png" for fid in split_frame_ids(source)}
+def unit_function(dataroot: str, version: str | None, split: str, recipe: Recipe, masks: MasksIndex,
+                  box2d: str, on_error: str) -> Callable[[str], dict]:
+    """``unit name -> unit result dict`` (picklable: the process pools and Ray send it to workers)."""
+    source = KittiSource(dataroot, split, recipe, masks, box2d)
+    return functools.partial(curate_unit, source, on_error=on_error)
 
 
 def _read_labels(path: Path, frame_id: str, on_error: str, skipped: list[str]) -> list[tuple[int, KittiLabel]]:
@@ -216,7 +174,7 @@ def curate_unit(source: KittiSource, unit: str, on_error: str = "error") -> dict
     With ``on_error="skip"`` a frame with a missing or malformed file is skipped whole and a
     malformed label line alone; each adds its message to ``skipped``.
     """
-    first, last = _unit_range(unit)
+    first, last = unit_range(unit)
     frames = [fid for fid in split_frame_ids(source) if first <= int(fid) <= last]
     result = UnitResult()
     for frame_id in frames:

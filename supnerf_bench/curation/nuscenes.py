@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,7 +20,7 @@ from supnerf_bench.curation.views import (
     load_image_rgb,
     select_view,
 )
-from supnerf_bench.fileio import OutsideDatarootError, path_inside
+from supnerf_bench.datasets.nuscenes import _NUSC_CACHE, data_path, open_nuscenes  # noqa: F401
 from supnerf_bench.geometry import (
     intrinsics_problem,
     invert_transform,
@@ -27,7 +29,8 @@ from supnerf_bench.geometry import (
     transform_points,
 )
 
-SPLITS = ("train", "val", "mini_train", "mini_val", "all")
+# The devkit's tables are opened and cached by the dataset layer; _NUSC_CACHE is named here for the
+# callers that clear that cache.
 
 
 def load_lidar_points(path: Path, record: str) -> tuple[np.ndarray, int]:
@@ -83,88 +86,11 @@ class NuScenesSource:
     crop_from: str = "mask"
 
 
-_NUSC_CACHE: dict[tuple[str, str], object] = {}
-
-
-def open_nuscenes(dataroot: str, version: str):
-    """The devkit's ``NuScenes`` (cached per process: workers forked after loading share it)."""
-    from nuscenes.nuscenes import NuScenes
-
-    key = (dataroot, version)
-    if key not in _NUSC_CACHE:
-        table_root = Path(dataroot) / version
-        if not Path(dataroot).is_dir():
-            raise CurationError(dataroot, "dataroot", "nuScenes dataroot not found")
-        if not table_root.is_dir():
-            raise CurationError(str(table_root), "version", f"no version folder {version!r} in the dataroot")
-        for name in ("category", "attribute", "visibility", "instance", "sensor", "calibrated_sensor",
-                     "ego_pose", "log", "scene", "sample", "sample_data", "sample_annotation", "map"):
-            table = table_root / f"{name}.json"
-            if not table.exists():
-                raise CurationError(str(table), name, "nuScenes table missing")
-        try:
-            _NUSC_CACHE[key] = NuScenes(version=version, dataroot=dataroot, verbose=False)
-        except ValueError as exc:  # json.JSONDecodeError is a ValueError
-            raise _malformed_table(table_root) or CurationError(
-                str(table_root), "tables", f"malformed JSON table: {exc}") from None
-    return _NUSC_CACHE[key]
-
-
-def _malformed_table(table_root: Path) -> CurationError | None:
-    """Which table of a version folder is not valid JSON, and where (parsed only after a failure)."""
-    import json
-
-    for table in sorted(table_root.glob("*.json")):
-        try:
-            json.loads(table.read_text())
-        except json.JSONDecodeError as exc:
-            return CurationError(str(table), f"line {exc.lineno} column {exc.colno}", f"malformed JSON table: {exc.msg}")
-    return None
-
-
-def split_scene_names(dataroot: str, version: str, split: str) -> list[str]:
-    """Scene names of ``split`` (the devkit's scene lists; ``all``: every scene) in the dataroot, sorted."""
-    from nuscenes.utils.splits import create_splits_scenes
-
-    if split != "all" and split not in SPLITS:
-        raise ValueError(f"unknown nuScenes split {split!r}: choose from {SPLITS}")
-    nusc = open_nuscenes(dataroot, version)
-    names = sorted(s["name"] for s in nusc.scene)
-    if split == "all":
-        return names
-    wanted = set(create_splits_scenes(verbose=False)[split])
-    return [n for n in names if n in wanted]
-
-
-def scene_units(source: NuScenesSource) -> list[str]:
-    """Scene names of the split present in the dataroot, sorted (one shard each)."""
-    return split_scene_names(source.dataroot, source.version, source.split)
-
-
-def split_images(source: NuScenesSource, scenes: list[str]) -> set[str]:
-    """Filenames of the camera images of the keyframes of ``scenes``: the images curation reads."""
-    nusc = open_nuscenes(source.dataroot, source.version)
-    wanted = set(scenes)
-    images: set[str] = set()
-    for scene in nusc.scene:
-        if scene["name"] not in wanted:
-            continue
-        token = scene["first_sample_token"]
-        while token:
-            sample = nusc.get("sample", token)
-            token = sample["next"]
-            for channel, sd_token in sample["data"].items():
-                if channel.startswith("CAM"):
-                    images.add(nusc.get("sample_data", sd_token)["filename"])
-    return images
-
-
-def data_path(root: Path, version: str, sd: dict) -> Path:
-    """The file of a sample_data record; a filename that leaves the dataroot is a bad record."""
-    try:
-        return path_inside(root, sd["filename"])
-    except OutsideDatarootError as exc:
-        raise CurationError(str(root / version / "sample_data.json"), sd["token"], str(exc)) from None
+def unit_function(dataroot: str, version: str | None, split: str, recipe: Recipe, masks: MasksIndex,
+                  box2d: str, on_error: str) -> Callable[[str], dict]:
+    """``scene name -> unit result dict`` (picklable: the process pools and Ray send it to workers)."""
+    source = NuScenesSource(dataroot, str(version), split, recipe, masks, box2d)
+    return functools.partial(curate_scene, source, on_error=on_error)
 
 
 def curate_scene(source: NuScenesSource, scene_name: str, on_error: str = "error") -> dict:

@@ -449,7 +449,7 @@ def _run_units_locked(dataset: str, units: list[str], process: Callable[[str], d
             if not _finished(out, s, fingerprint, shard_dir)]
     resumed = len(units) - len(todo)
     if engine == "ray":
-        from supnerf_bench.curation.ray_engine import run_on_ray
+        from supnerf_bench.ray_engine import run_on_ray
 
         list(run_on_ray(_run_job, todo, num_cpus=workers))
     else:

@@ -12,26 +12,11 @@ from PIL import Image
 
 from supnerf_bench.curation.recipe import Recipe
 from supnerf_bench.curation.rules import ViewMeasurements, first_failed_rule
+from supnerf_bench.datasets.base import CurationError  # defined below segmentation, which raises it too
 from supnerf_bench.fileio import image_truncation
 from supnerf_bench.geometry import box_corners, project_points, projected_box_extent
 
 OCC_BACKGROUND, OCC_FOREGROUND, OCC_UNKNOWN = 0, 1, 2
-
-
-class CurationError(RuntimeError):
-    """Bad input; the message names the file and the record."""
-
-    def __init__(self, path: str, record: str, message: str, views: int = 0) -> None:
-        super().__init__(f"{path} [{record}]: {message}")
-        self.path, self.record, self.message = path, record, message
-        # Object views lost with this record (e.g. every annotation seen in an unreadable image).
-        self.views = views
-
-    def __reduce__(self) -> tuple:
-        # Pickle rebuilds an exception as ``cls(*self.args)``, i.e. with the one formatted
-        # message, which this __init__ cannot take: a worker's error could then not be
-        # unpickled in the parent, and multiprocessing's result thread died (a hang).
-        return (type(self), (self.path, self.record, self.message, self.views))
 
 
 @dataclass

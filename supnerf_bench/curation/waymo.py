@@ -9,14 +9,13 @@ frame. Image keys (masks table, ``image_path``) are ``"<segment>/<timestamp>/<ca
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from supnerf_bench.curation.masks_index import MasksIndex
 from supnerf_bench.curation.recipe import Recipe
@@ -28,6 +27,8 @@ from supnerf_bench.curation.views import (
     build_row,
     select_view,
 )
+from supnerf_bench.datasets import waymo as waymo_dataset
+from supnerf_bench.datasets.waymo import image_key
 from supnerf_bench.fileio import image_truncation
 from supnerf_bench.formats.waymo_v2 import (
     BoxType,
@@ -37,7 +38,6 @@ from supnerf_bench.formats.waymo_v2 import (
     component_path,
     lidar_box_pose,
     lidar_box_wlh,
-    list_segments,
     range_image_from_columns,
     range_image_to_points,
     transform_from_list,
@@ -59,11 +59,11 @@ MIN_CORNER_DEPTH = 0.1
 MIN_LIDAR_DEPTH = 1.0
 
 _BOX = "[LiDARBoxComponent]."
-_IMG = "[CameraImageComponent]."
 _LCAL = "[LiDARCalibrationComponent]."
 _LID = "[LiDARComponent]."
 _STATS = "[StatsComponent]."
-_SEG, _TS, _CAM = "key.segment_context_name", "key.frame_timestamp_micros", "key.camera_name"
+# The key columns and image column prefix are the dataset layer's (which lists and reads the images).
+_IMG, _SEG, _TS, _CAM = waymo_dataset.IMG, waymo_dataset.SEG, waymo_dataset.TS, waymo_dataset.CAM
 
 
 @dataclass
@@ -80,40 +80,26 @@ class WaymoSource:
     crop_from: str = "mask"
 
 
-def image_key(segment: str, timestamp: int, camera: int) -> str:
-    """Masks-table image key (and ``image_path``) of a camera image."""
-    return f"{segment}/{int(timestamp)}/{int(camera)}"
+def unit_function(dataroot: str, version: str | None, split: str, recipe: Recipe, masks: MasksIndex,
+                  box2d: str, on_error: str) -> Callable[[str], dict]:
+    """``segment name -> unit result dict`` (picklable: the process pools and Ray send it to workers)."""
+    source = WaymoSource(dataroot, split, recipe, masks, box2d)
+    return functools.partial(curate_unit, source, on_error=on_error)
 
 
 def _read(source: WaymoSource, component: str, segment: str, columns: list[str] | None = None) -> pa.Table:
     """One component table of one segment; a missing or unreadable file raises :class:`CurationError`."""
-    path = component_path(source.dataroot, source.split, component, segment)
-    if not path.is_file():
-        raise CurationError(str(path), segment, f"Waymo v2 component {component!r} missing")
-    try:
-        return pq.read_table(path, columns=columns)
-    except (pa.ArrowException, OSError, KeyError) as exc:
-        raise CurationError(str(path), segment, f"unreadable component {component!r}: {exc}") from exc
+    return waymo_dataset.read_component(source.dataroot, source.split, component, segment, columns)
 
 
 def segment_units(source: WaymoSource) -> list[str]:
     """Segment names of the split (those with a ``camera_image`` file), sorted (one shard each)."""
-    folder = Path(source.dataroot) / source.split
-    if not folder.is_dir():
-        raise CurationError(str(folder), source.split, f"no split folder {source.split!r} in the dataroot")
-    if not (folder / "camera_image").is_dir():
-        raise CurationError(str(folder / "camera_image"), source.split, "Waymo v2 camera_image folder missing")
-    return list_segments(source.dataroot, source.split, "camera_image")
+    return waymo_dataset.split_segments(source.dataroot, source.split)
 
 
 def known_images(source: WaymoSource) -> set[str]:
     """Image keys of every camera image of the split (read from the key columns only, not the JPEGs)."""
-    keys: set[str] = set()
-    for segment in segment_units(source):
-        t = _read(source, "camera_image", segment, columns=[_SEG, _TS, _CAM])
-        for seg, ts, cam in zip(t.column(_SEG).to_pylist(), t.column(_TS).to_pylist(), t.column(_CAM).to_pylist()):
-            keys.add(image_key(seg, ts, cam))
-    return keys
+    return waymo_dataset.split_image_keys(source.dataroot, source.split)
 
 
 def decode_jpeg(data: bytes, path: str, record: str) -> np.ndarray:

@@ -20,8 +20,6 @@ from supnerf_bench.models.encoder import EncoderConfig
 from supnerf_bench.models.refiner import RefinerConfig
 from supnerf_bench.models.registry import CARD_DIR, METHODS
 
-SAMPLING_MODES = ("sphere", "packed", "box")
-
 
 @dataclass
 class RenderConfig:

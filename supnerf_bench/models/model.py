@@ -7,10 +7,11 @@ from torch import nn
 
 from supnerf_bench.models.decoder import CodeNeRFDecoder, normalise_points
 from supnerf_bench.models.encoder import ImageEncoder
-from supnerf_bench.models.methods import SAMPLING_MODES, MethodConfig
+from supnerf_bench.models.methods import MethodConfig
 from supnerf_bench.models.pose_heads import DirectPoseHead, pnp_from_corners
 from supnerf_bench.models.pose_ops import project_box_corners
 from supnerf_bench.models.refiner import PoseRefiner
+from supnerf_bench.models.registry import SAMPLING_MODES
 from supnerf_bench.models.rendering import (
     box_near_far,
     box_support_window,

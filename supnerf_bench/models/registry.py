@@ -16,3 +16,21 @@ METHODS = {
     "autorf-fcos": "AutoRF with its initial pose from a monocular 3D detector (FCOS3D-format JSON).",
     "supnerf": "SUP-NeRF: encoder + iterative pose refiner + NeRF decoder, trained jointly.",
 }
+
+# How samples pass through the decoder (RenderConfig.sampling): here, so that `supbench run` lists them
+# without loading torch.
+SAMPLING_MODES = ("sphere", "packed", "box")
+
+# State-dict entries that are buffers, not parameters (BatchNorm's statistics), and the per-instance
+# training codes, which test time does not use.
+_BUFFER_SUFFIXES = (".running_mean", ".running_var", ".num_batches_tracked")
+_TRAINING_ONLY = ("shape_embedding.", "texture_embedding.")
+
+
+def checkpoint_parameter_count(state: dict) -> int:
+    """Parameters a model uses at test time, counted from its ``state_dict``: buffers and the
+    per-instance training codes left out. Equal to counting the built model's ``named_parameters``
+    (``tests/test_report.py`` checks it on the demo checkpoints), without building the model."""
+    return sum(
+        int(v.numel()) for k, v in state.items() if not k.startswith(_TRAINING_ONLY) and not k.endswith(_BUFFER_SUFFIXES)
+    )

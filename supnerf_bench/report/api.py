@@ -27,6 +27,7 @@ from pathlib import Path
 import pandas as pd
 
 from supnerf_bench import __version__
+from supnerf_bench.models.registry import checkpoint_parameter_count  # noqa: F401 (counted where the runner counts)
 from supnerf_bench.report.collect import (
     DATASET_LABELS,
     DATASET_ORDER,
@@ -278,23 +279,12 @@ def _paper_only_sections(paper: PaperNumbers) -> list[Section]:
     return sections
 
 
-# State-dict entries that are buffers, not parameters (BatchNorm's statistics), and the per-instance
-# training codes, which test time does not use.
-_BUFFER_SUFFIXES = (".running_mean", ".running_var", ".num_batches_tracked")
-_TRAINING_ONLY = ("shape_embedding.", "texture_embedding.")
-
-
-def checkpoint_parameter_count(state: dict) -> int:
-    """Parameters a model uses at test time, counted from its ``state_dict``: buffers and the
-    per-instance training codes left out. Equal to counting the built model's ``named_parameters``
-    (``tests/test_report.py`` checks it on the demo checkpoints), without building the model."""
-    return sum(
-        int(v.numel()) for k, v in state.items() if not k.startswith(_TRAINING_ONLY) and not k.endswith(_BUFFER_SUFFIXES)
-    )
-
-
 def _parameter_count(run: dict, cache: dict) -> float | None:
-    """Millions of parameters used at test time, from the run's toolkit checkpoint; None without one."""
+    """Millions of parameters used at test time: from ``run.json``'s model card (runs since the card), else
+    from the run's toolkit checkpoint; None without one."""
+    card = run.get("model")
+    if isinstance(card, dict) and "parameters" in card:
+        return None if card["parameters"] is None else card["parameters"] / 1e6
     ckpt = checkpoint_file(run)
     if ckpt is None:
         return None

@@ -193,7 +193,11 @@ def in_paper_convention(results: pd.DataFrame) -> pd.DataFrame:
 
 
 def _checkpoint_config(run: dict, notes: list[str]) -> dict | None:
-    """The config sections stored in the run's checkpoint, if the file is there and unchanged."""
+    """The config sections of the run's model: from ``run.json``'s model card (runs since the card), else
+    from the run's checkpoint, if the file is there and unchanged."""
+    card = run.get("model")
+    if isinstance(card, dict) and isinstance(card.get("config_sections"), dict):
+        return dict(card["config_sections"])
     ckpt = checkpoint_file(run)
     if ckpt is None:
         notes.append(

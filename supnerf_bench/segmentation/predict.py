@@ -40,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
+from supnerf_bench.datasets.registry import dataroot_identity
 from supnerf_bench.fileio import (
     atomic_write_bytes,
     atomic_write_text,
@@ -338,8 +339,6 @@ def predict_masks(
     keys = selected_keys(images, cfg.limit)
     if not keys:
         raise MasksRunError(f"no images in the {images.split} split of {images.dataroot}")
-    from supnerf_bench.curation.api import dataroot_identity
-
     full_inputs = {**inputs, "dataset": images.dataset, "dataroot": str(Path(images.dataroot).resolve()),
                    "dataroot_sha256": dataroot_identity(images.dataset, Path(images.dataroot), images.version,
                                                         images.split),

@@ -1,8 +1,9 @@
-"""Run curation work units as Ray tasks (the optional ``ray`` extra).
+"""Run work items as Ray tasks (the optional ``ray`` extra), beside the process pools of :mod:`.parallel`.
 
-Connects to the cluster named by ``RAY_ADDRESS`` when set, else starts a local
-Ray instance. Each task writes its own shard exactly as a local worker would, so
-the table is the same whichever engine ran it.
+Curation maps its work units over it (``supbench curate --engine ray``), the run stage its chunks
+of objects (``supbench run --engine ray``, GPU tasks where asked). Connects to the cluster named by
+``RAY_ADDRESS`` when set, else starts a local Ray instance. Each task writes its own shard exactly
+as a local worker would, so the output is the same whichever engine ran it.
 """
 
 from __future__ import annotations

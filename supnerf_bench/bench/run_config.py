@@ -1,0 +1,390 @@
+"""The run configuration of ``supbench run``: one typed tree, from which the command line is generated.
+
+Every option of a run is written once, here, as a field of a frozen dataclass with its help text
+and its choices (taken from the constants that define them, never retyped):
+
+* :class:`CommonOptions`: what every protocol reads (method, table, checkpoint, iterations,
+  initial pose, selection, device, engine);
+* :class:`ToolkitOptions`: the toolkit protocol's render and ablation settings;
+* :class:`ReleaseOptions`: the release protocol's settings;
+* :class:`TestTimeVariants`: the controlled variants of the claims experiments (toolkit protocol).
+
+:func:`add_run_options` turns the tree into ``argparse`` options, :meth:`RunConfig.from_sources`
+resolves defaults, a ``--config`` YAML file of the same tree, and the options given on the command
+line (in that order of precedence, the command line last), and :meth:`RunConfig.check` validates
+the result once, before any model is built. The run folder stores the resolved tree
+(``run.json``'s ``config``). This module needs no torch: every ``supbench`` command builds the
+parser.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import typing
+from dataclasses import MISSING, asdict, dataclass, field, fields, replace
+from pathlib import Path
+
+from supnerf_bench.models.registry import METHODS, SAMPLING_MODES
+
+PROTOCOLS = ("toolkit", "release")
+INITS = ("random", "detections", "gt")
+ENGINES = ("local", "ray")
+PRECISIONS = ("float32", "bfloat16")
+TEST_TIME_POSE_MODULES = ("pnp",)
+INIT_AXES = ("vertical", "random")
+POSE_FRAMES = ("o2c", "c2o")
+POSE_TRANSLATIONS = ("absolute", "relative")
+BOX_CODES = ("roi", "pixels")
+ENCODER_BN = ("running", "per-image")
+ROTATION_UPDATES = ("compose", "additive")
+DEPTH_METRICS = ("z", "ray")
+
+
+def option(default: object = None, help: str = "", choices: tuple[str, ...] | None = None,  # noqa: A002
+           metavar: str | None = None, flag: str | None = None) -> typing.Any:
+    """A config field with its command-line help (``flag`` overrides ``--<field-name>``)."""
+    return field(default=default, metadata={"help": help, "choices": choices, "metavar": metavar, "flag": flag})
+
+
+def flag_of(f: typing.Any) -> str:
+    """The command-line flag of a config field: ``--batch-size`` for ``batch_size``."""
+    return f.metadata.get("flag") or "--" + f.name.replace("_", "-")
+
+
+@dataclass(frozen=True)
+class CommonOptions:
+    """Options every protocol reads."""
+
+    method: str = option(None, "method of the model zoo (required)", tuple(sorted(METHODS)))
+    data: str | None = option(None, "object table folder (default: the synthetic nuScenes val split)")
+    checkpoint: str | None = option(None, "checkpoint (default models/<method>-demo.pt)")
+    iters: int | None = option(None, "test-time iterations (default 50)")
+    record: tuple[int, ...] | None = option(None, "iterations to record, e.g. 0,20,50")
+    init: str | None = option(None, "initial pose (default: the method's)", INITS)
+    detections: str | None = option(None, "nuScenes detection-results JSON for --init detections")
+    objects: str | None = option(
+        None, "only the objects of an index in the authors' format (e.g. their nusc.*.json, or the "
+        "objects_index.json that curate writes); entries not in the table are counted", metavar="INDEX.json")
+    limit: int | None = option(None, "evaluate N objects drawn with --seed")
+    seed: int = option(0, "seed of the object sample and the random initial poses")
+    device: str = option("cpu", "cpu, cuda or cuda:N")
+    batch_size: int = option(8, "objects per batch (results do not depend on it)")
+    engine: str = option("local", "local (this process) or ray (batches as Ray tasks; same results table)",
+                         ENGINES)
+    workers: int | None = option(None, "--engine ray: CPUs of the local Ray instance")
+    protocol: str | None = option(
+        None, "toolkit (the paper's text, our corrected metrics) or release (the authors' code, step by step; "
+        "for their checkpoints). Default: the one the checkpoint file is made for", PROTOCOLS)
+    trust_checkpoint: bool = option(
+        False, "DANGEROUS: load a checkpoint that holds arbitrary Python objects (a pickle can run any code); "
+        "only for files you made or trust")
+
+
+@dataclass(frozen=True)
+class ToolkitOptions:
+    """Options of the toolkit protocol (refused by the release protocol, which has the release's fixed settings)."""
+
+    freeze_pose: bool = option(False, "optimise codes only (the paper's PF ablation)")
+    pose_module: str | None = option(None, "ablation: corners + PnP instead of the trained refiner",
+                                     TEST_TIME_POSE_MODULES)
+    refiner_iterations: int | None = option(None, "ablation: refiner iterations at test time")
+    sampling: str | None = option(
+        None, "samples through the decoder: sphere (the paper's protocol, default), packed (only those that can "
+        "contribute, all objects in one pass), box (packed, inside the box only)", SAMPLING_MODES)
+    min_weight: float | None = option(None, "packed/box: skip samples whose compositing weight is below this "
+                                      "(e.g. 1e-4)")
+    precision: str | None = option(None, "decoder precision", PRECISIONS)
+
+
+@dataclass(frozen=True)
+class ReleaseOptions:
+    """Options of the release protocol."""
+
+    standardize_quaternion: bool = option(
+        False, "release protocol: the axis-angle of pytorch3d >= 0.7.6 (default: <= 0.7.5, PyPI's newest)")
+
+
+@dataclass(frozen=True)
+class TestTimeVariants:
+    """The controlled variants of one run (docs/claims.md; the functions are in :mod:`~supnerf_bench.bench.variants`)."""
+
+    __test__ = False  # not a pytest test class, whatever its name
+
+    init_rotation_deg: float | None = option(
+        None, "with --init gt: start X degrees (geodesic) from the true rotation", metavar="X")
+    init_axis: str | None = option(
+        None, "axis of --init-rotation-deg: the object's vertical axis (default) or a random one per object",
+        INIT_AXES)
+    init_depth_ratio: float | None = option(
+        None, "with --init gt: start at R times the true distance along the centre's ray", metavar="R")
+    pose_frame: str = option(
+        "o2c", "pose variables of test-time optimisation: object-to-camera (default) or camera-to-object",
+        POSE_FRAMES)
+    pose_translation: str = option(
+        "absolute", "translation variables: metres (default) or image position + log depth ratio (O2C)",
+        POSE_TRANSLATIONS)
+    intrinsics_scale: float | None = option(
+        None, "test on a camera with A times the focal length (crops, ROI and lidar pixels transformed)",
+        metavar="A")
+    box_code: str = option(
+        "roi", "refiner box code: ROI-normalised (as trained) or in the native camera's pixels (ablation)",
+        BOX_CODES)
+    encoder_bn: str = option(
+        "running", "BatchNorm statistics: running (default) or of each image alone (the release)", ENCODER_BN)
+    refiner_rotation_update: str = option(
+        "compose", "refiner rotation update: composed (the paper) or added rotation vectors (the release)",
+        ROTATION_UPDATES)
+    depth_metric: str = option(
+        "z", "DE of rendered z-depth (default) or ray distance (the release) against lidar z-depth", DEPTH_METRICS)
+
+    def non_default(self) -> dict:
+        """The options that differ from the plain runner (what enters the settings fingerprint)."""
+        default = TestTimeVariants()
+        return {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) != getattr(default, f.name)}
+
+    @property
+    def perturbs_init(self) -> bool:
+        return self.init_rotation_deg is not None or self.init_depth_ratio is not None
+
+    def check_ranges(self) -> None:
+        """The numeric options alone, each finite and in range (``run`` checks them before loading anything)."""
+        # NaN fails every comparison, so each test is written as "not inside the range".
+        if self.init_rotation_deg is not None and not 0.0 <= self.init_rotation_deg <= 180.0:
+            raise ValueError(f"--init-rotation-deg {self.init_rotation_deg}: must lie in 0..180")
+        if self.init_depth_ratio is not None and not (math.isfinite(self.init_depth_ratio) and self.init_depth_ratio > 0):
+            raise ValueError(f"--init-depth-ratio {self.init_depth_ratio}: must be a positive number")
+        if self.intrinsics_scale is not None and not (math.isfinite(self.intrinsics_scale)
+                                                      and 0.05 <= self.intrinsics_scale <= 20.0):
+            raise ValueError(f"--intrinsics-scale {self.intrinsics_scale}: must lie in 0.05..20")
+
+    def check(self, init: str, freeze_pose: bool, has_refiner: bool) -> None:
+        """One clear ``ValueError`` for a bad or contradictory combination (the CLI prints it, exit 2)."""
+        for f in fields(self):
+            value, allowed = getattr(self, f.name), f.metadata.get("choices")
+            if allowed and value is not None and value not in allowed:
+                raise ValueError(f"{flag_of(f)} {value!r}: one of {', '.join(allowed)}")
+        if self.perturbs_init and init != "gt":
+            opt = "--init-rotation-deg" if self.init_rotation_deg is not None else "--init-depth-ratio"
+            raise ValueError(f"{opt} perturbs the true pose: it needs --init gt (got --init {init})")
+        if self.init_axis is not None and self.init_rotation_deg is None:
+            raise ValueError("--init-axis needs --init-rotation-deg")
+        self.check_ranges()
+        if self.pose_translation == "relative" and self.pose_frame == "c2o":
+            raise ValueError("--pose-translation relative is the object centre's image position and depth: "
+                             "an O2C parametrisation (not with --pose-frame c2o)")
+        if freeze_pose and (self.pose_frame != "o2c" or self.pose_translation != "absolute"):
+            raise ValueError("--pose-frame/--pose-translation: the pose is not optimised with --freeze-pose")
+        if not has_refiner and (self.box_code != "roi" or self.refiner_rotation_update != "compose"):
+            opt = "--box-code" if self.box_code != "roi" else "--refiner-rotation-update"
+            raise ValueError(f"{opt}: a setting of the pose refiner; this model has none")
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+SECTIONS: dict[str, type] = {"common": CommonOptions, "toolkit": ToolkitOptions, "release": ReleaseOptions,
+                             "variants": TestTimeVariants}
+
+
+def _field_type(cls: type, name: str) -> str:
+    """The annotation of a field as text (``from __future__ import annotations`` keeps them as strings)."""
+    return cls.__annotations__[name]
+
+
+def _parse_record(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(x) for x in str(text).split(","))
+    except ValueError:
+        raise ValueError(f"--record {text!r}: comma-separated iteration numbers, e.g. 0,20,50") from None
+
+
+def _convert(cls: type, f: typing.Any, value: object) -> object:
+    """A value from the command line or a config file as the field's type (one error naming the option)."""
+    if value is None:
+        return None
+    kind = _field_type(cls, f.name)
+    try:
+        if kind.startswith("bool"):
+            if not isinstance(value, bool):
+                raise ValueError
+            return value
+        if kind.startswith("int"):
+            if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+                raise ValueError
+            return int(value)  # type: ignore[call-overload]
+        if kind.startswith("float"):
+            return float(value)  # type: ignore[arg-type]
+        if kind.startswith("tuple"):
+            if isinstance(value, (list, tuple)):
+                return tuple(int(x) for x in value)
+            return _parse_record(str(value))
+        return str(value)
+    except (TypeError, ValueError) as exc:
+        if str(exc).startswith("--"):
+            raise
+        raise ValueError(f"{flag_of(f)} {value!r}: not a valid {kind.split(' ')[0]}") from None
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """The whole configuration of one run (hashable: a Ray worker keys its loaded context by it)."""
+
+    common: CommonOptions = CommonOptions()
+    toolkit: ToolkitOptions = ToolkitOptions()
+    release: ReleaseOptions = ReleaseOptions()
+    variants: TestTimeVariants = TestTimeVariants()
+
+    @classmethod
+    def from_flat(cls, **options: object) -> RunConfig:
+        """The tree from keyword options named as the fields (``run_benchmark``'s keywords); ``variants`` may be
+        given whole. An unknown name is a ``TypeError`` naming it, as for any keyword argument."""
+        variants = options.pop("variants", None)
+        sections: dict[str, dict[str, object]] = {name: {} for name in SECTIONS}
+        owner = {f.name: name for name, section in SECTIONS.items() for f in fields(section)}
+        for key, value in options.items():
+            if key not in owner:
+                raise TypeError(f"unknown run option {key!r}")
+            sections[owner[key]][key] = value
+        built = {name: _build(SECTIONS[name], values) for name, values in sections.items()}
+        if variants is not None:
+            if not isinstance(variants, TestTimeVariants):
+                raise TypeError("variants: a TestTimeVariants")
+            built["variants"] = replace(variants, **{k: v for k, v in sections["variants"].items()})
+        return cls(**built)  # type: ignore[arg-type]
+
+    @classmethod
+    def from_dict(cls, tree: dict, source: str = "config") -> RunConfig:
+        """The tree from its dict form (``{"common": {...}, "toolkit": {...}, ...}``), every name checked."""
+        if not isinstance(tree, dict):
+            raise ValueError(f"{source}: a run configuration is a mapping of sections {', '.join(SECTIONS)}")
+        unknown = sorted(set(tree) - set(SECTIONS))
+        if unknown:
+            raise ValueError(f"{source}: unknown section {unknown[0]!r} (sections: {', '.join(SECTIONS)})")
+        built = {}
+        for name, section in SECTIONS.items():
+            values = tree.get(name) or {}
+            if not isinstance(values, dict):
+                raise ValueError(f"{source} [{name}]: a mapping of option names to values")
+            names = {f.name for f in fields(section)}
+            bad = sorted(set(values) - names)
+            if bad:
+                raise ValueError(f"{source} [{name}]: unknown option {bad[0]!r} (options: {', '.join(sorted(names))})")
+            built[name] = _build(section, values)
+        return cls(**built)
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> RunConfig:
+        """The tree of a ``--config`` YAML file."""
+        import yaml
+
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"--config {path}: no such file")
+        try:
+            tree = yaml.safe_load(path.read_text()) or {}
+        except (yaml.YAMLError, UnicodeDecodeError) as exc:
+            raise ValueError(f"--config {path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+        return cls.from_dict(tree, source=f"--config {path}")
+
+    @classmethod
+    def from_sources(cls, given: dict[str, object], config_file: str | Path | None = None) -> RunConfig:
+        """Defaults, then the ``--config`` file, then the options given on the command line (``given``:
+        only those the user typed, by field name)."""
+        base = cls.from_yaml(config_file) if config_file else cls()
+        tree = base.to_dict()
+        owner = {f.name: name for name, section in SECTIONS.items() for f in fields(section)}
+        for key, value in given.items():
+            tree[owner[key]][key] = value
+        return cls.from_dict(tree, source="supbench run")
+
+    def to_dict(self) -> dict:
+        """The tree as plain JSON/YAML values (``record`` as a list)."""
+        out = {}
+        for name in SECTIONS:
+            values = asdict(getattr(self, name))
+            out[name] = {k: list(v) if isinstance(v, tuple) else v for k, v in values.items()}
+        return out
+
+    def non_default(self, section: str) -> dict[str, object]:
+        """The options of ``section`` that differ from their defaults."""
+        current, default = getattr(self, section), SECTIONS[section]()
+        return {f.name: getattr(current, f.name) for f in fields(current)
+                if getattr(current, f.name) != getattr(default, f.name)}
+
+    def check(self) -> None:
+        """Every option in range and among its choices: one ``ValueError`` naming the option, before anything is
+        loaded or written."""
+        c, t = self.common, self.toolkit
+        if not c.method:
+            raise ValueError("--method: required")
+        for section in SECTIONS:
+            current = getattr(self, section)
+            for f in fields(current):
+                value, allowed = getattr(current, f.name), f.metadata.get("choices")
+                if allowed and value is not None and value not in allowed:
+                    raise ValueError(f"{flag_of(f)} {value!r}: one of {', '.join(allowed)}")
+        if not c.batch_size >= 1:
+            raise ValueError(f"--batch-size {c.batch_size}: must be at least 1")
+        if c.limit is not None and not c.limit >= 1:
+            raise ValueError(f"--limit {c.limit}: must be at least 1")
+        if c.workers is not None and not c.workers >= 1:
+            raise ValueError(f"--workers {c.workers}: must be at least 1")
+        if c.iters is not None and not c.iters >= 0:
+            raise ValueError(f"--iters {c.iters}: must be 0 or more")
+        if not c.seed >= 0:
+            raise ValueError(f"--seed {c.seed}: must be 0 or more")
+        if t.min_weight is not None and not (math.isfinite(t.min_weight) and t.min_weight >= 0):
+            raise ValueError(f"--min-weight {t.min_weight}: must be a finite number, 0 or more (e.g. 1e-4)")
+        # 0 is a real ablation: FF keeps the initial pose (feed_forward uses the refiner's last step, if any).
+        if t.refiner_iterations is not None and not t.refiner_iterations >= 0:
+            raise ValueError(f"--refiner-iterations {t.refiner_iterations}: must be 0 or more (0: the initial pose "
+                             "is kept)")
+        self.variants.check_ranges()
+
+
+def _build(section: type, values: dict[str, object]) -> object:
+    """One section from ``values`` (field name -> raw value), each converted to its field's type."""
+    converted = {}
+    for f in fields(section):
+        if f.name in values:
+            converted[f.name] = _convert(section, f, values[f.name])
+    return section(**converted)
+
+
+def add_run_options(parser: argparse.ArgumentParser) -> None:
+    """The ``supbench run`` options, generated from the config tree.
+
+    Every option's default is ``argparse.SUPPRESS``: the namespace holds only what was typed, so
+    that :meth:`RunConfig.from_sources` lets a ``--config`` file fill the rest.
+    """
+    parser.add_argument("--config", default=None, metavar="RUN.yaml",
+                        help="a run configuration file (sections common, toolkit, release, variants; the options "
+                             "given here override it)")
+    titles = {"common": None, "toolkit": "toolkit protocol", "release": "release protocol",
+              "variants": "controlled variants (docs/claims.md)"}
+    for name, section in SECTIONS.items():
+        group = parser if titles[name] is None else parser.add_argument_group(titles[name])
+        for f in fields(section):
+            kind = _field_type(section, f.name)
+            kw: dict[str, object] = {"dest": f.name, "default": argparse.SUPPRESS, "help": f.metadata["help"]}
+            if f.default is not MISSING and f.default not in (None, False) and "default" not in f.metadata["help"]:
+                kw["help"] = f"{f.metadata['help']} (default {f.default})"
+            if kind.startswith("bool"):
+                kw["action"] = "store_true"
+            else:
+                if f.metadata.get("choices"):
+                    kw["choices"] = f.metadata["choices"]
+                if kind.startswith("int"):
+                    kw["type"] = int
+                elif kind.startswith("float"):
+                    kw["type"] = float
+                if f.metadata.get("metavar"):
+                    kw["metavar"] = f.metadata["metavar"]
+            group.add_argument(flag_of(f), **kw)  # type: ignore[arg-type]
+
+
+def given_options(args: argparse.Namespace) -> dict[str, object]:
+    """The run options typed on the command line (by field name), from a namespace of :func:`add_run_options`."""
+    names = {f.name for section in SECTIONS.values() for f in fields(section)}
+    return {k: v for k, v in vars(args).items() if k in names}

@@ -1,0 +1,178 @@
+"""nuScenes on disk: the devkit's tables (opened once per process), scene splits, camera images.
+
+Work units are scene names; image keys are ``sample_data`` filenames (``samples/<CHANNEL>/<name>.jpg``,
+relative to the dataroot).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from supnerf_bench.datasets.base import CurationError, DatasetSource, ImageRecord, ImageSet, check_cameras
+from supnerf_bench.fileio import OutsideDatarootError, path_inside
+
+SPLITS = ("train", "val", "mini_train", "mini_val", "all")
+CAMERAS = ("CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_RIGHT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_FRONT_LEFT")
+TABLES = ("category", "attribute", "visibility", "instance", "sensor", "calibrated_sensor",
+          "ego_pose", "log", "scene", "sample", "sample_data", "sample_annotation", "map")
+
+_NUSC_CACHE: dict[tuple[str, str], object] = {}
+
+
+def open_nuscenes(dataroot: str, version: str):
+    """The devkit's ``NuScenes`` (cached per process: workers forked after loading share it)."""
+    from nuscenes.nuscenes import NuScenes
+
+    key = (dataroot, version)
+    if key not in _NUSC_CACHE:
+        table_root = Path(dataroot) / version
+        if not Path(dataroot).is_dir():
+            raise CurationError(dataroot, "dataroot", "nuScenes dataroot not found")
+        if not table_root.is_dir():
+            raise CurationError(str(table_root), "version", f"no version folder {version!r} in the dataroot")
+        for name in TABLES:
+            table = table_root / f"{name}.json"
+            if not table.exists():
+                raise CurationError(str(table), name, "nuScenes table missing")
+        try:
+            _NUSC_CACHE[key] = NuScenes(version=version, dataroot=dataroot, verbose=False)
+        except ValueError as exc:  # json.JSONDecodeError is a ValueError
+            raise _malformed_table(table_root) or CurationError(
+                str(table_root), "tables", f"malformed JSON table: {exc}") from None
+    return _NUSC_CACHE[key]
+
+
+def _malformed_table(table_root: Path) -> CurationError | None:
+    """Which table of a version folder is not valid JSON, and where (parsed only after a failure)."""
+    for table in sorted(table_root.glob("*.json")):
+        try:
+            json.loads(table.read_text())
+        except json.JSONDecodeError as exc:
+            return CurationError(str(table), f"line {exc.lineno} column {exc.colno}",
+                                 f"malformed JSON table: {exc.msg}")
+    return None
+
+
+def split_scene_names(dataroot: str, version: str, split: str) -> list[str]:
+    """Scene names of ``split`` (the devkit's scene lists; ``all``: every scene) in the dataroot, sorted."""
+    from nuscenes.utils.splits import create_splits_scenes
+
+    if split != "all" and split not in SPLITS:
+        raise ValueError(f"unknown nuScenes split {split!r}: choose from {SPLITS}")
+    nusc = open_nuscenes(dataroot, version)
+    names = sorted(s["name"] for s in nusc.scene)
+    if split == "all":
+        return names
+    wanted = set(create_splits_scenes(verbose=False)[split])
+    return [n for n in names if n in wanted]
+
+
+def data_path(root: Path, version: str, sd: dict) -> Path:
+    """The file of a sample_data record; a filename that leaves the dataroot is a bad record."""
+    try:
+        return path_inside(root, sd["filename"])
+    except OutsideDatarootError as exc:
+        raise CurationError(str(root / version / "sample_data.json"), sd["token"], str(exc)) from None
+
+
+def versions(dataroot: Path) -> list[str]:
+    """The ``v1.0-*`` version folders of a dataroot, sorted."""
+    return sorted(p.name for p in dataroot.glob("v1.0-*") if p.is_dir())
+
+
+def _size_record(table: str, sd: dict) -> ImageRecord | None:
+    """The image size a nuScenes sample_data record states (None: it states none).
+
+    A size that is given but is not two positive integers is a bad record.
+    """
+    width, height = sd.get("width"), sd.get("height")
+    if width is None and height is None:
+        return None
+    if not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in (width, height)):
+        raise CurationError(table, sd["token"], f"image size width {width!r}, height {height!r} is not two "
+                            "positive integers")
+    return ImageRecord(table, sd["token"], width, height)  # type: ignore[arg-type]
+
+
+class NuScenesDataset(DatasetSource):
+    """nuScenes (and the synthetic world's nuScenes tree): a version folder of devkit tables."""
+
+    name = "nuscenes"
+    splits = SPLITS
+    default_split = "val"
+    cameras = CAMERAS
+
+    def detect_version(self, dataroot: Path) -> str:
+        """``v1.0-trainval`` or ``v1.0-synth-mini`` where present, else the first ``v1.0-*`` folder."""
+        found = versions(dataroot)
+        if not found:
+            raise CurationError(str(dataroot), "version", "no v1.0-* version folder in the dataroot")
+        for preferred in ("v1.0-trainval", "v1.0-synth-mini"):
+            if preferred in found:
+                return preferred
+        return found[0]
+
+    def units(self, dataroot: Path, version: str | None, split: str) -> list[str]:
+        return split_scene_names(str(dataroot), str(version), split)
+
+    def known_images(self, dataroot: Path, version: str | None, split: str) -> set[str]:
+        nusc = open_nuscenes(str(dataroot), str(version))
+        return {sd["filename"] for sd in nusc.sample_data if sd["fileformat"] == "jpg"}
+
+    def split_images(self, dataroot: Path, version: str | None, split: str, units: list[str],
+                     known: set[str]) -> set[str]:
+        """Filenames of the camera images of the keyframes of the scenes ``units``."""
+        nusc = open_nuscenes(str(dataroot), str(version))
+        wanted = set(units)
+        images: set[str] = set()
+        for scene in nusc.scene:
+            if scene["name"] not in wanted:
+                continue
+            token = scene["first_sample_token"]
+            while token:
+                sample = nusc.get("sample", token)
+                token = sample["next"]
+                for channel, sd_token in sample["data"].items():
+                    if channel.startswith("CAM"):
+                        images.add(nusc.get("sample_data", sd_token)["filename"])
+        return images
+
+    def identity_files(self, dataroot: Path, version: str | None, split: str) -> list[Path]:
+        return list((dataroot / str(version)).glob("*.json"))
+
+    def list_images(self, dataroot: Path, split: str, version: str | None,
+                    cameras: tuple[str, ...] | None) -> ImageSet:
+        """The keyframe camera images of the split's scenes, with the size each record states.
+
+        Without a version, the first ``v1.0-*`` folder (``supbench masks``' choice, which differs
+        from :meth:`detect_version`'s preference where a dataroot holds several).
+        """
+        if version is None:
+            found = versions(dataroot)
+            if not found:
+                raise CurationError(str(dataroot), "version",
+                                    "no v1.0-* version folder in the nuScenes dataroot")
+            version = found[0]
+        channels = check_cameras(cameras, CAMERAS, "nuScenes")
+        nusc = open_nuscenes(str(dataroot), version)
+        scenes = set(split_scene_names(str(dataroot), version, split))
+        table = str(dataroot / version / "sample_data.json")
+        keys: list[str] = []
+        records: dict[str, ImageRecord | None] = {}
+        for scene in nusc.scene:
+            if scene["name"] not in scenes:
+                continue
+            token = scene["first_sample_token"]
+            while token:
+                sample = nusc.get("sample", token)
+                for channel in channels:
+                    if channel in sample["data"]:
+                        sd = nusc.get("sample_data", sample["data"][channel])
+                        data_path(dataroot, version, sd)  # a filename outside the dataroot is a bad record
+                        keys.append(sd["filename"])
+                        records[sd["filename"]] = _size_record(table, sd)
+                token = sample["next"]
+        keys.sort()
+        return ImageSet("nuscenes", str(dataroot), split, tuple(keys), version=version, cameras=channels,
+                        records=tuple(records[k] for k in keys))

@@ -1,0 +1,56 @@
+"""The embedded synthetic world in the user's cache: where it lives, and generating it on first use.
+
+The commands that take a dataroot fall back on it when none is given (``supbench curate``,
+``supbench masks``, ``supbench detections``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+
+def synth_cache_dir(seed: int = 0, scale: str = "mini") -> Path:
+    """Where the embedded synthetic world is generated on first use (``SUPBENCH_CACHE`` overrides)."""
+    base = Path(os.environ.get("SUPBENCH_CACHE", Path.home() / ".cache" / "supnerf_bench"))
+    return base / f"synth-{scale}-seed{seed}"
+
+
+def _is_whole_world(root: Path) -> bool:
+    """Whether ``root`` holds a finished world with every dataset and every nuScenes scene."""
+    from supnerf_bench.synth.generate import DATASETS
+
+    try:
+        datasets = json.loads((root / "synth_manifest.json").read_text())["datasets"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    # A world written with --nuscenes-split holds one split only: not the embedded default.
+    return all(name in datasets for name in DATASETS) and "split" not in datasets.get("nuscenes", {})
+
+
+def ensure_synthetic_world(seed: int = 0, scale: str = "mini", log: Callable[[str], None] = print) -> Path:
+    """The embedded synthetic world, generated into the cache folder if it is not there yet.
+
+    Processes that need it at the same time take turns on a lock file beside it: the first
+    generates, the others wait and then use its world (two writers would delete each other's
+    partial folders).
+    """
+    from supnerf_bench.synth.generate import generate_world
+
+    root = synth_cache_dir(seed, scale)
+    if _is_whole_world(root):
+        return root
+    root.parent.mkdir(parents=True, exist_ok=True)
+    with open(root.parent / f".{root.name}.lock", "w") as lock:
+        try:
+            import fcntl
+
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        except ImportError:  # no POSIX locks (Windows): one process at a time is then the user's care
+            pass
+        if not _is_whole_world(root):
+            log(f"generating the embedded synthetic world into {root} (first use)")
+            generate_world(root, seed=seed, scale=scale, log=log, progress=False)
+    return root

@@ -1,0 +1,118 @@
+"""The run configuration: one typed tree, the command line generated from it, ``--config`` files of it."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+import torch
+import yaml
+
+from supnerf_bench.bench.run_config import RunConfig, TestTimeVariants
+from supnerf_bench.cli import build_parser
+from supnerf_bench.cli import main as cli_main
+from supnerf_bench.models.train import train
+
+from .test_models_train import tiny
+
+
+@pytest.fixture(scope="module")
+def tiny_ckpt(nuscenes_table, tmp_path_factory) -> Path:
+    torch.set_num_threads(1)
+    out = tmp_path_factory.mktemp("ckpt") / "supnerf"
+    cfg = tiny("supnerf")
+    cfg.render.grid = 4
+    train(cfg, nuscenes_table, out, steps=2, progress=False, log=lambda _m: None)
+    return out / "checkpoint.pt"
+
+
+def _rows(out: Path) -> list[dict]:
+    rows = [r for p in sorted((out / "results").glob("part-*.parquet")) for r in pq.read_table(p).to_pylist()]
+    for r in rows:
+        r.pop("seconds")  # wall time: the one value that differs between two runs
+    return sorted(rows, key=lambda r: (r["object_id"], r["iteration"]))
+
+
+def test_every_option_is_a_field_and_every_field_an_option():
+    parser = build_parser()
+    run = next(a for a in parser._subparsers._group_actions[0].choices.items() if a[0] == "run")[1]
+    flags = {o for a in run._actions for o in a.option_strings if o.startswith("--")}
+    tree = RunConfig().to_dict()
+    fields = {"--" + name.replace("_", "-") for section in tree.values() for name in section}
+    assert flags - fields == {"--out", "--quiet", "--config", "--help"}
+    assert fields <= flags
+
+
+def test_the_command_line_holds_only_what_was_typed():
+    args = build_parser().parse_args(["run", "--method", "supnerf", "--out", "x", "--limit", "3", "--freeze-pose",
+                                      "--record", "0,2", "--pose-frame", "c2o"])
+    from supnerf_bench.bench.run_config import given_options
+
+    given = given_options(args)
+    assert given == {"method": "supnerf", "limit": 3, "freeze_pose": True, "record": "0,2", "pose_frame": "c2o"}
+    cfg = RunConfig.from_sources(given)
+    assert cfg.common.limit == 3 and cfg.common.record == (0, 2) and cfg.toolkit.freeze_pose
+    assert cfg.variants == TestTimeVariants(pose_frame="c2o")
+    assert cfg.common.batch_size == 8 and cfg.common.seed == 0  # the defaults, untouched
+
+
+def test_a_config_file_and_the_command_line_override_it(tmp_path):
+    path = tmp_path / "run.yaml"
+    path.write_text(yaml.safe_dump({"common": {"method": "autorf", "limit": 5, "batch_size": 2, "record": [0, 1]},
+                                    "toolkit": {"sampling": "box"}}))
+    cfg = RunConfig.from_sources({"limit": 7}, path)
+    assert (cfg.common.method, cfg.common.limit, cfg.common.batch_size, cfg.common.record) == ("autorf", 7, 2, (0, 1))
+    assert cfg.toolkit.sampling == "box"
+    assert RunConfig.from_dict(cfg.to_dict()) == cfg  # the tree round-trips through its dict (run.json's config)
+
+
+@pytest.mark.parametrize("tree, message", [
+    ({"commn": {}}, "unknown section 'commn'"),
+    ({"common": {"batchsize": 2}}, "[common]: unknown option 'batchsize'"),
+    ({"common": {"limit": "many"}}, "--limit 'many': not a valid int"),
+    ({"common": {"record": "0,x"}}, "--record '0,x': comma-separated iteration numbers"),
+    ({"toolkit": {"freeze_pose": "yes"}}, "--freeze-pose 'yes': not a valid bool"),
+    ([1, 2], "a run configuration is a mapping of sections"),
+])
+def test_a_bad_config_file_names_the_file_and_the_option(tmp_path, tree, message):
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(tree))
+    with pytest.raises(ValueError) as info:
+        RunConfig.from_yaml(path)
+    assert str(path) in str(info.value) or message.startswith("--")
+    assert message in str(info.value)
+
+
+@pytest.mark.parametrize("section, option, value, message", [
+    ("toolkit", "sampling", "fast", "--sampling 'fast': one of sphere, packed, box"),
+    ("common", "engine", "spark", "--engine 'spark': one of local, ray"),
+    ("variants", "pose_frame", "w2c", "--pose-frame 'w2c': one of o2c, c2o"),
+    ("common", "batch_size", 0, "--batch-size 0: must be at least 1"),
+])
+def test_choices_and_ranges_are_checked_once_from_the_tree(section, option, value, message):
+    tree = RunConfig().to_dict()
+    tree["common"]["method"] = "supnerf"
+    tree[section][option] = value
+    with pytest.raises(ValueError, match=message.replace("(", r"\(")):
+        RunConfig.from_dict(tree).check()
+
+
+def test_run_with_config_equals_the_same_options_on_the_command_line(nuscenes_table, tiny_ckpt, tmp_path, capsys):
+    options = ["--method", "supnerf", "--data", str(nuscenes_table), "--checkpoint", str(tiny_ckpt), "--iters", "2",
+               "--record", "0,2", "--limit", "3", "--batch-size", "2", "--seed", "4", "--quiet"]
+    assert cli_main(["run", *options, "--out", str(tmp_path / "cli")]) == 0
+    config = tmp_path / "run.yaml"
+    config.write_text(yaml.safe_dump({"common": {
+        "method": "supnerf", "data": str(nuscenes_table), "checkpoint": str(tiny_ckpt), "iters": 2, "record": [0, 2],
+        "limit": 3, "batch_size": 2, "seed": 4}}))
+    assert cli_main(["run", "--config", str(config), "--quiet", "--out", str(tmp_path / "file")]) == 0
+    capsys.readouterr()
+    a, b = _rows(tmp_path / "cli"), _rows(tmp_path / "file")
+    assert len(a) == 6 and a == b
+    settings = [json.loads((tmp_path / d / "run_settings.json").read_text()) for d in ("cli", "file")]
+    assert settings[0] == settings[1]
+    # The folder stores the resolved tree: the same run again from it.
+    stored = json.loads((tmp_path / "file" / "run.json").read_text())["config"]
+    assert RunConfig.from_dict(stored) == RunConfig.from_yaml(config)
