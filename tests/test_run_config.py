@@ -116,3 +116,27 @@ def test_run_with_config_equals_the_same_options_on_the_command_line(nuscenes_ta
     # The folder stores the resolved tree: the same run again from it.
     stored = json.loads((tmp_path / "file" / "run.json").read_text())["config"]
     assert RunConfig.from_dict(stored) == RunConfig.from_yaml(config)
+
+
+def test_the_fingerprinted_settings_are_those_of_earlier_versions(nuscenes_table, tiny_ckpt, tmp_path):
+    """Old run folders resume only if run_settings.json holds the same keys and values as before the
+    one driver: the toolkit protocol's set, by hand."""
+    from supnerf_bench.bench.runner import run_benchmark
+    from supnerf_bench.fileio import safe_torch_load, sha256_file
+
+    out = tmp_path / "run"
+    run_benchmark("supnerf", nuscenes_table, tiny_ckpt, out, iters=2, record=(0, 2), limit=2, seed=3,
+                  progress=False, log=lambda _m: None)
+    settings = json.loads((out / "run_settings.json").read_text())
+    sections = safe_torch_load(tiny_ckpt)["config_sections"]
+    manifest = json.loads((Path(nuscenes_table) / "manifest.json").read_text())
+    assert settings == {
+        "method": "supnerf", "checkpoint_sha256": sha256_file(tiny_ckpt), "data_manifest": manifest["shards"],
+        "iters": 2, "record": [0, 2], "init": "random", "detections_sha256": None, "freeze_pose": False,
+        "pose_module": sections["pose_module"], "refiner_iterations": sections["refiner"]["iterations"],
+        "seed": 3, "limit": 2, "sampling": sections["render"]["sampling"],
+        "min_weight": sections["render"]["min_weight"], "precision": sections["render"]["precision"],
+        "protocol": "toolkit", "objects_index": None}
+    run = json.loads((out / "run.json").read_text())
+    assert run["model"]["config_sections"] == json.loads(json.dumps(sections)) and run["model"]["parameters"] > 0
+    assert run["conventions"]["iteration"].startswith("AdamW steps")

@@ -28,7 +28,6 @@ release's logged ones (channel-summed PSNR, DE of ray distance against lidar z-d
 
 from __future__ import annotations
 
-import hashlib
 import time
 from dataclasses import dataclass
 
@@ -44,6 +43,7 @@ from supnerf_bench.bench.metrics import (
     release_translation_error_m,
     rotation_error_deg,
 )
+from supnerf_bench.bench.seeds import object_seed
 from supnerf_bench.models.data import ObjectTable
 from supnerf_bench.models.release import (
     ReleaseCheckpoint,
@@ -82,11 +82,6 @@ def default_steps(arch: str, reg_iters: int = 3) -> tuple[int, tuple[int, ...]]:
     steps = [0] + [next(k for k in range(idx + 1) if iteration_after_steps(cfg, k) >= idx)
                    for idx in RELEASE_RECORD_INDICES]
     return max(steps), tuple(steps)
-
-
-def object_seed(seed: int, object_id: str) -> int:
-    """A per-object seed: the same object gets the same random start and jitter in any batch."""
-    return int.from_bytes(hashlib.sha256(f"{seed}:{object_id}".encode()).digest()[:4], "little") & 0x7FFFFFFF
 
 
 def row_to_full_inputs(table: ObjectTable, i: int) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
@@ -231,7 +226,7 @@ def evaluate_release_chunk(ctx: ReleaseContext, chunk: list[int]) -> list[dict]:
         from dataclasses import replace
 
         cfg = replace(cfg, roi_margin=ROI_MARGIN[dataset])
-    seeds = [object_seed(ctx.seed, r["object_id"]) for r in rows]
+    seeds = [object_seed(ctx.seed, r["object_id"], "release") for r in rows]
     loop_index = {k: iteration_after_steps(cfg, k) for k in ctx.record}
     # Only the recorded iterations' renders are kept (and their depth metric rendered).
     run = run_release_protocol(ctx.ckpt.model, ctx.ckpt.mean_shape, ctx.ckpt.mean_texture, inputs, cfg,

@@ -10,9 +10,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 
+from supnerf_bench.bench.seeds import object_seed
 from supnerf_bench.models.data import ObjectBatch, ObjectTable
 from supnerf_bench.models.model import ObjectReconstructor
 from supnerf_bench.models.pose_ops import (
@@ -37,16 +37,11 @@ class ObjectState:
     T: torch.Tensor
 
 
-def object_seed(seed: int, object_id: str) -> int:
-    """A generator seed of one object: the same whichever batch the object is in."""
-    return int(np.random.SeedSequence([seed, *object_id.encode()]).generate_state(1)[0])
-
-
 def random_initial_poses(batch: ObjectBatch, object_ids: list[str], seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     """The SPEC 5 random initial pose (test-time: no pitch or roll), drawn per object."""
     Rs, Ts = [], []
     for b, oid in enumerate(object_ids):
-        g = torch.Generator().manual_seed(object_seed(seed, oid))
+        g = torch.Generator().manual_seed(object_seed(seed, oid, "toolkit"))
         R, T = sample_initial_pose(batch.roi[b : b + 1].cpu(), batch.K[b : b + 1].cpu(), g, train=False)
         Rs.append(R)
         Ts.append(T)

@@ -62,13 +62,13 @@ def perturbed_initial_poses(R_gt: torch.Tensor, T_gt: torch.Tensor, object_ids: 
     Depth: ``T0 = init_depth_ratio * T_gt`` (the same viewing ray, that ratio of the distance).
     The draws depend on ``seed`` and the object id only, not on the batch.
     """
-    from supnerf_bench.bench.tto import object_seed
+    from supnerf_bench.bench.seeds import object_seed
 
     R0, T0 = R_gt.clone(), T_gt.clone()
     if variants.init_rotation_deg is not None:
         angle = math.radians(variants.init_rotation_deg)
         for b, oid in enumerate(object_ids):
-            g = np.random.default_rng(object_seed(seed, "init-perturbation:" + oid))
+            g = np.random.default_rng(object_seed(seed, "init-perturbation:" + oid, "toolkit"))
             if (variants.init_axis or "vertical") == "vertical":
                 sign = 1.0 if g.random() < 0.5 else -1.0
                 rz = axis_angle_to_matrix(torch.tensor([0.0, 0.0, sign * angle], dtype=torch.float64))
