@@ -46,6 +46,24 @@ def nuscenes_table(nuscenes_root, tmp_path_factory) -> Path:
     return out
 
 
+@pytest.fixture(scope="module")
+def tiny_ckpt(nuscenes_table, tmp_path_factory) -> Path:
+    """A SUP-NeRF checkpoint of the tiny test config, trained 2 steps on the tiny table (one per test module,
+    so that a module that corrupts copies of it never affects another)."""
+    import torch
+
+    from supnerf_bench.models.train import train
+
+    from .test_models_train import tiny
+
+    torch.set_num_threads(1)
+    out = tmp_path_factory.mktemp("ckpt") / "supnerf"
+    cfg = tiny("supnerf")
+    cfg.render.grid = 4
+    train(cfg, nuscenes_table, out, steps=2, progress=False, log=lambda _m: None)
+    return out / "checkpoint.pt"
+
+
 def kill_after_first_file(cmd: list[str], folder: Path, pattern: str, timeout_s: float = 120.0) -> list[Path]:
     """Start ``cmd``, SIGKILL it as soon as ``folder`` holds a file matching ``pattern``; return those files."""
     import signal

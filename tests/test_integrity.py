@@ -19,23 +19,10 @@ from supnerf_bench.curation.api import curate
 from supnerf_bench.curation.table import TableError, read_object_table
 from supnerf_bench.curation.views import CurationError
 from supnerf_bench.fileio import CheckpointError, safe_torch_load
-from supnerf_bench.models.train import train
-
-from .test_models_train import tiny
 
 
 def _quiet(_m: str) -> None:
     pass
-
-
-@pytest.fixture(scope="module")
-def tiny_ckpt(nuscenes_table, tmp_path_factory) -> Path:
-    torch.set_num_threads(1)
-    out = tmp_path_factory.mktemp("ckpt") / "supnerf"
-    cfg = tiny("supnerf")
-    cfg.render.grid = 4
-    train(cfg, nuscenes_table, out, steps=2, progress=False, log=_quiet)
-    return out / "checkpoint.pt"
 
 
 def _cli(capsys, *argv: str) -> tuple[int, str]:

@@ -22,7 +22,6 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-import torch
 
 from supnerf_bench.bench import runner
 from supnerf_bench.bench.run_folder import (
@@ -34,9 +33,6 @@ from supnerf_bench.bench.run_folder import (
 from supnerf_bench.bench.runner import run_benchmark
 from supnerf_bench.cli import main as cli_main
 from supnerf_bench.fileio import KILL_ENV, output_lock
-from supnerf_bench.models.train import train
-
-from .test_models_train import tiny
 
 # The kill tests' run: two batches of two objects, FF and two iterations (all four objects rendered).
 OPTS = dict(iters=2, record=(0, 2), limit=4, batch_size=2)
@@ -45,16 +41,6 @@ CLI_OPTS = ["--iters", "2", "--record", "0,2", "--limit", "4", "--batch-size", "
 
 def _quiet(_m: str) -> None:
     pass
-
-
-@pytest.fixture(scope="module")
-def tiny_ckpt(nuscenes_table, tmp_path_factory) -> Path:
-    torch.set_num_threads(1)
-    out = tmp_path_factory.mktemp("ckpt") / "supnerf"
-    cfg = tiny("supnerf")
-    cfg.render.grid = 4
-    train(cfg, nuscenes_table, out, steps=2, progress=False, log=_quiet)
-    return out / "checkpoint.pt"
 
 
 @pytest.fixture(scope="module")

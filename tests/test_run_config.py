@@ -7,25 +7,11 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
-import torch
 import yaml
 
 from supnerf_bench.bench.run_config import RunConfig, TestTimeVariants
 from supnerf_bench.cli import build_parser
 from supnerf_bench.cli import main as cli_main
-from supnerf_bench.models.train import train
-
-from .test_models_train import tiny
-
-
-@pytest.fixture(scope="module")
-def tiny_ckpt(nuscenes_table, tmp_path_factory) -> Path:
-    torch.set_num_threads(1)
-    out = tmp_path_factory.mktemp("ckpt") / "supnerf"
-    cfg = tiny("supnerf")
-    cfg.render.grid = 4
-    train(cfg, nuscenes_table, out, steps=2, progress=False, log=lambda _m: None)
-    return out / "checkpoint.pt"
 
 
 def _rows(out: Path) -> list[dict]:
