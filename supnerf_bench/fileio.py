@@ -56,11 +56,19 @@ def write_failure(path: str | Path, exc: OSError) -> OSError:
     return OSError(exc.errno, exc.strerror or str(exc), str(path))
 
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to a hidden temporary file beside ``path`` and rename it into place.
+def replace_file(src: str | Path, dst: str | Path) -> Path:
+    """``os.replace(src, dst)``: the switch of a commit; a failure is an ``OSError`` naming ``dst``."""
+    try:
+        os.replace(src, dst)
+    except OSError as exc:
+        raise write_failure(dst, exc) from None
+    return Path(dst)
 
-    A failure (a full disk, a read-only folder) removes the temporary file and raises an
-    ``OSError`` naming ``path``; ``path`` itself is then unchanged.
+
+def write_temporary(path: str | Path, data: bytes) -> Path:
+    """``data`` in the hidden temporary file beside ``path`` (flushed to disk), for a later :func:`replace_file`.
+
+    Returns the temporary's path. A failure removes it and raises an ``OSError`` naming ``path``.
     """
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp")
@@ -69,12 +77,26 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, path)
     except OSError as exc:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise write_failure(path, exc) from None
-    return path
+    return tmp
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to a hidden temporary file beside ``path`` and rename it into place.
+
+    A failure (a full disk, a read-only folder) removes the temporary file and raises an
+    ``OSError`` naming ``path``; ``path`` itself is then unchanged.
+    """
+    tmp = write_temporary(path, data)
+    try:
+        return replace_file(tmp, path)
+    except OSError:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:

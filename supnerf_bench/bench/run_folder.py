@@ -20,7 +20,6 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
-import os
 from pathlib import Path
 
 import pyarrow as pa
@@ -31,8 +30,9 @@ from supnerf_bench.fileio import (
     atomic_write_text,
     commit_point,
     dumps_json,
+    replace_file,
     sha256_file,
-    write_failure,
+    write_temporary,
 )
 
 RESULTS_SCHEMA = pa.schema([
@@ -81,23 +81,13 @@ def write_result_part(path: Path, rows: list[dict], fingerprint: str, batch_size
     sink = pa.BufferOutputStream()
     pq.write_table(table, sink)
     data = sink.getvalue().to_pybytes()
-    tmp = path.with_name("." + path.name + ".tmp")
+    tmp = write_temporary(path, data)
     try:
-        try:
-            with open(tmp, "wb") as fh:
-                fh.write(data)
-                fh.flush()
-                os.fsync(fh.fileno())
-        except OSError as exc:
-            raise write_failure(path, exc) from None
         commit_point("run-part-written")
         atomic_write_json(part_record_path(path), {"part": path.name, "sha256": hashlib.sha256(data).hexdigest(),
                                                    "bytes": len(data)}, indent=1)
         commit_point("run-part-recorded")
-        try:
-            os.replace(tmp, path)
-        except OSError as exc:
-            raise write_failure(path, exc) from None
+        replace_file(tmp, path)
     except OSError:
         with contextlib.suppress(OSError):
             tmp.unlink()

@@ -35,7 +35,6 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
-import os
 import re
 import time
 from collections.abc import Callable
@@ -57,8 +56,10 @@ from supnerf_bench.fileio import (
     commit_point,
     output_lock,
     remove_owned_files,
+    replace_file,
     sha256_file,
     write_failure,
+    write_temporary,
 )
 from supnerf_bench.parallel import map_in_order
 
@@ -116,15 +117,21 @@ def _run_job(args: tuple[Callable[[str], dict], str, str, str, str, str]) -> dic
              "skipped": result["skipped"], "skipped_views": result.get("skipped_views", 0),
              "nonfinite_lidar_points": result.get("nonfinite_lidar_points", 0),
              "object_ids": [r["object_id"] for r in rows], "file": f"{shard_dir}/{shard}",
-             "inputs_sha256": fingerprint, "sha256": sha256_file(tmp), "bytes": tmp.stat().st_size}
-    atomic_write_text(out / STATS_DIR / f"{shard}.json", json.dumps(stats, sort_keys=True))
-    commit_point("curate.shard_stats")
-    # The shard's final name appears last: its presence means the shard is complete.
-    try:
-        os.replace(tmp, final)
-    except OSError as exc:
-        raise write_failure(final, exc) from None
-    commit_point("curate.shard_done")
+             "inputs_sha256": fingerprint}
+    return _publish(tmp, final, out / STATS_DIR / f"{shard}.json", stats, "curate.shard_stats", "curate.shard_done")
+
+
+def _publish(tmp: Path, final: Path, stats_path: Path, stats: dict, recorded: str, done: str) -> dict:
+    """Record ``stats`` with the checksum and size of ``tmp``, then rename ``tmp`` to ``final``.
+
+    The file's final name appears last: its presence means it is complete and recorded.
+    ``recorded`` and ``done`` name the two commit points. Returns the statistics written.
+    """
+    stats = {**stats, "sha256": sha256_file(tmp), "bytes": tmp.stat().st_size}
+    atomic_write_text(stats_path, json.dumps(stats, sort_keys=True))
+    commit_point(recorded)
+    replace_file(tmp, final)
+    commit_point(done)
     return stats
 
 
@@ -548,25 +555,12 @@ def _commit_limit(out: Path, shards: list[str], stats: list[dict], limit: int, s
         mask = [i in keep for i in table.column("object_id").to_pylist()]
         kept = table.filter(pa.array(mask, type=pa.bool_()))
         if kept.num_rows == table.num_rows:
-            try:
-                with open(tmp, "wb") as fh:
-                    fh.write(src.read_bytes())
-            except OSError as exc:
-                with contextlib.suppress(OSError):
-                    tmp.unlink()
-                raise write_failure(final, exc) from None
+            write_temporary(final, src.read_bytes())
         else:
             _write_parquet(kept, tmp, final)
         commit_point("curate.limit_tmp")
         sample = {"unit": st["unit"], "rows": kept.num_rows, "removed_by_limit": table.num_rows - kept.num_rows,
-                  "file": f"{SHARD_DIR}/{shard}", "inputs_sha256": fingerprint, "sha256": sha256_file(tmp),
-                  "bytes": tmp.stat().st_size}
-        atomic_write_text(out / STATS_DIR / f"{shard}{SAMPLE_STATS}", json.dumps(sample, sort_keys=True))
-        commit_point("curate.limit_stats")
-        try:
-            os.replace(tmp, final)
-        except OSError as exc:
-            raise write_failure(final, exc) from None
-        commit_point("curate.limit_file")
-        listed.append(sample)
+                  "file": f"{SHARD_DIR}/{shard}", "inputs_sha256": fingerprint}
+        listed.append(_publish(tmp, final, out / STATS_DIR / f"{shard}{SAMPLE_STATS}", sample, "curate.limit_stats",
+                               "curate.limit_file"))
     return listed

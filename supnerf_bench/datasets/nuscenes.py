@@ -7,6 +7,7 @@ relative to the dataroot).
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from pathlib import Path
 
 from supnerf_bench.datasets.base import CurationError, DatasetSource, ImageRecord, ImageSet, check_cameras
@@ -95,6 +96,18 @@ def _size_record(table: str, sd: dict) -> ImageRecord | None:
     return ImageRecord(table, sd["token"], width, height)  # type: ignore[arg-type]
 
 
+
+def keyframes(nusc, scene_names: set[str]) -> Iterator[dict]:
+    """The ``sample`` records (keyframes) of the scenes named ``scene_names``, in scene and time order."""
+    for scene in nusc.scene:
+        if scene["name"] not in scene_names:
+            continue
+        token = scene["first_sample_token"]
+        while token:
+            sample = nusc.get("sample", token)
+            yield sample
+            token = sample["next"]
+
 class NuScenesDataset(DatasetSource):
     """nuScenes (and the synthetic world's nuScenes tree): a version folder of devkit tables."""
 
@@ -124,19 +137,8 @@ class NuScenesDataset(DatasetSource):
                      known: set[str]) -> set[str]:
         """Filenames of the camera images of the keyframes of the scenes ``units``."""
         nusc = open_nuscenes(str(dataroot), str(version))
-        wanted = set(units)
-        images: set[str] = set()
-        for scene in nusc.scene:
-            if scene["name"] not in wanted:
-                continue
-            token = scene["first_sample_token"]
-            while token:
-                sample = nusc.get("sample", token)
-                token = sample["next"]
-                for channel, sd_token in sample["data"].items():
-                    if channel.startswith("CAM"):
-                        images.add(nusc.get("sample_data", sd_token)["filename"])
-        return images
+        return {nusc.get("sample_data", sd_token)["filename"] for sample in keyframes(nusc, set(units))
+                for channel, sd_token in sample["data"].items() if channel.startswith("CAM")}
 
     def identity_files(self, dataroot: Path, version: str | None, split: str) -> list[Path]:
         return list((dataroot / str(version)).glob("*.json"))
@@ -160,19 +162,13 @@ class NuScenesDataset(DatasetSource):
         table = str(dataroot / version / "sample_data.json")
         keys: list[str] = []
         records: dict[str, ImageRecord | None] = {}
-        for scene in nusc.scene:
-            if scene["name"] not in scenes:
-                continue
-            token = scene["first_sample_token"]
-            while token:
-                sample = nusc.get("sample", token)
-                for channel in channels:
-                    if channel in sample["data"]:
-                        sd = nusc.get("sample_data", sample["data"][channel])
-                        data_path(dataroot, version, sd)  # a filename outside the dataroot is a bad record
-                        keys.append(sd["filename"])
-                        records[sd["filename"]] = _size_record(table, sd)
-                token = sample["next"]
+        for sample in keyframes(nusc, scenes):
+            for channel in channels:
+                if channel in sample["data"]:
+                    sd = nusc.get("sample_data", sample["data"][channel])
+                    data_path(dataroot, version, sd)  # a filename outside the dataroot is a bad record
+                    keys.append(sd["filename"])
+                    records[sd["filename"]] = _size_record(table, sd)
         keys.sort()
         return ImageSet("nuscenes", str(dataroot), split, tuple(keys), version=version, cameras=channels,
                         records=tuple(records[k] for k in keys))

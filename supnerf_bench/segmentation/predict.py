@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -46,6 +45,7 @@ from supnerf_bench.fileio import (
     atomic_write_text,
     commit_point,
     output_lock,
+    replace_file,
     sha256_file,
     write_failure,
 )
@@ -261,14 +261,6 @@ def _prefetched(reader: ImageReader, keys: list[str], workers: int) -> Iterator[
             yield key, rgb
 
 
-def _replace(src: Path, dst: Path) -> None:
-    """``os.replace``, its failure an ``OSError`` that names ``dst``."""
-    try:
-        os.replace(src, dst)
-    except OSError as exc:
-        raise write_failure(dst, exc) from None
-
-
 def _write_shard(parts: Path, index: int, records: list[MaskRecord], inputs: dict) -> None:
     """Shard ``index`` renamed into ``parts``; the first one of a run writes the inputs file before it.
 
@@ -308,9 +300,9 @@ def _commit(out: Path, parts: Path, n_shards: int, manifest: dict) -> dict:
     atomic_write_bytes(staged, data)
     atomic_write_text(parts / STAGED_MANIFEST, json.dumps(manifest, indent=1, sort_keys=True))
     commit_point("masks-staged")
-    _replace(staged, out)  # switch 1: the new table; it matches only the staged manifest
+    replace_file(staged, out)  # switch 1: the new table; it matches only the staged manifest
     commit_point("masks-table")
-    _replace(parts / STAGED_MANIFEST, manifest_path(out))  # switch 2: the table is finished
+    replace_file(parts / STAGED_MANIFEST, manifest_path(out))  # switch 2: the table is finished
     commit_point("masks-manifest")
     _remove_parts(parts)
     commit_point("masks-parts")
