@@ -346,18 +346,15 @@ def evaluate_toolkit_chunk(ctx: ToolkitContext, chunk: Chunk, render_ids: frozen
     batch = table.batch(chunk).to(c.device)
     t0 = time.perf_counter()
     R0, T0 = random_initial_poses(batch, ids, c.seed)
-    if ctx.init == "gt":
-        R0, T0 = batch.R_o2c, batch.T_o2c
-        matched = [True] * len(rows)
-        if v.perturbs_init:
-            R0, T0 = perturbed_initial_poses(R0, T0, ids, c.seed, v)
-    else:
-        # Unmatched detections keep the random pose; they are counted in run.json.
-        starts, matched = resolve_start_poses(rows, ctx.init, ctx.dets)
-        for b, start in enumerate(starts):
-            if start is not None:
-                R0[b] = torch.as_tensor(start[0], dtype=R0.dtype)
-                T0[b] = torch.as_tensor(start[1], dtype=T0.dtype)
+    # Objects without a start (random init, unmatched detections) keep the random pose; unmatched
+    # ones are counted in run.json.
+    starts, matched = resolve_start_poses(rows, ctx.init, ctx.dets)
+    for b, start in enumerate(starts):
+        if start is not None:
+            R0[b] = torch.as_tensor(start[0], dtype=R0.dtype)
+            T0[b] = torch.as_tensor(start[1], dtype=T0.dtype)
+    if v.perturbs_init:  # only with --init gt (TestTimeVariants.check)
+        R0, T0 = perturbed_initial_poses(R0, T0, ids, c.seed, v)
     code_scale = native_roi_scale(table, chunk, batch.roi) if v.box_code == "pixels" else None
     ff = feed_forward(model, batch, R0, T0, encoder_bn=v.encoder_bn, code_scale=code_scale)
     targets = grid_targets(model, table, batch)

@@ -43,6 +43,7 @@ from supnerf_bench.bench.metrics import (
     release_translation_error_m,
     rotation_error_deg,
 )
+from supnerf_bench.bench.protocols import resolve_start_poses
 from supnerf_bench.bench.seeds import object_seed
 from supnerf_bench.models.data import ObjectTable
 from supnerf_bench.models.release import (
@@ -198,27 +199,14 @@ def evaluate_release_chunk(ctx: ReleaseContext, chunk: list[int]) -> list[dict]:
     """The release protocol on the table rows ``chunk`` as one batch: result rows at ``ctx.record``."""
     rows = [ctx.table.rows[i] for i in chunk]
     t0 = time.perf_counter()
-    starts: list[np.ndarray | None] = [None] * len(rows)
-    matched = [True] * len(rows)
-    if ctx.init == "gt":
-        starts = [np.concatenate([np.reshape(r["R_o2c"], (3, 3)), np.reshape(r["T_o2c"], (3, 1))], axis=1)
-                  for r in rows]
-    elif ctx.init == "detections":
-        from supnerf_bench.bench.detections import match_detections
-
-        found = match_detections(rows, ctx.dets or {})
-        if any(m is not None for m in found):
-            # Unmatched objects start where a random start would put them: at the ROI centre, 20 m
-            # deep, facing the camera (the release has no such object: its FCOS3D list is matched
-            # beforehand); they are counted in run.json.
-            for b, m in enumerate(found):
-                matched[b] = m is not None
-                if m is not None:
-                    starts[b] = np.concatenate([m[0], np.reshape(m[1], (3, 1))], axis=1)
-                else:
-                    starts[b] = _fallback_start(rows[b])
-        else:
-            matched = [False] * len(rows)
+    found, matched = resolve_start_poses(rows, ctx.init, ctx.dets)
+    starts = [None if s is None else np.concatenate([s[0], np.reshape(s[1], (3, 1))], axis=1) for s in found]
+    if ctx.init == "detections" and any(s is not None for s in starts):
+        # Unmatched objects start where a random start would put them: at the ROI centre, 20 m
+        # deep, facing the camera (the release has no such object: its FCOS3D list is matched
+        # beforehand); they are counted in run.json. With no match at all, every object takes the
+        # release's own random start.
+        starts = [_fallback_start(r) if s is None else s for s, r in zip(starts, rows)]
     inputs = release_inputs(ctx.table, chunk, starts)
     dataset = rows[0]["dataset"]
     cfg = ctx.cfg
