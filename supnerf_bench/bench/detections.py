@@ -97,3 +97,19 @@ def match_detections(
             continue
         out.append(pose_in_frame(cam_from_world, quaternion_to_matrix(best["rotation"]), best["translation"]))
     return out
+
+
+def resolve_start_poses(rows: list[dict], init: str, dets: dict | None,
+                        ) -> tuple[list[tuple[np.ndarray, np.ndarray] | None], list[bool]]:
+    """Per object, the start pose ``(R_o2c [3, 3], T_o2c [3])`` that ``init`` names, and whether it was found.
+
+    ``gt``: the true pose; ``detections``: the matched detection (None where none matched: the
+    protocol's own start applies and the object is counted in ``run.json``); ``random``: None
+    everywhere (each protocol draws its own random start, with its own per-object seeds).
+    """
+    if init == "gt":
+        return [(np.reshape(r["R_o2c"], (3, 3)), np.reshape(r["T_o2c"], (3,))) for r in rows], [True] * len(rows)
+    if init == "detections":
+        found = match_detections(rows, dets or {})
+        return found, [m is not None for m in found]
+    return [None] * len(rows), [True] * len(rows)

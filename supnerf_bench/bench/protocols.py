@@ -32,6 +32,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 
+from supnerf_bench.bench.detections import resolve_start_poses
 from supnerf_bench.bench.metrics import (
     depth_error_sums,
     psnr_foreground,
@@ -94,24 +95,6 @@ def resolve_init(cfg: RunConfig, default_init: str) -> tuple[str, dict | None]:
     if cfg.common.detections is None:
         raise ValueError("--init detections needs --detections FILE (a nuScenes detection-results JSON)")
     return init, load_detections(cfg.common.detections)
-
-
-def resolve_start_poses(rows: list[dict], init: str, dets: dict | None,
-                        ) -> tuple[list[tuple[np.ndarray, np.ndarray] | None], list[bool]]:
-    """Per object, the start pose ``(R_o2c [3, 3], T_o2c [3])`` that ``init`` names, and whether it was found.
-
-    ``gt``: the true pose; ``detections``: the matched detection (None where none matched: the
-    protocol's own start applies and the object is counted in ``run.json``); ``random``: None
-    everywhere (each protocol draws its own random start, with its own per-object seeds).
-    """
-    if init == "gt":
-        return [(np.reshape(r["R_o2c"], (3, 3)), np.reshape(r["T_o2c"], (3,))) for r in rows], [True] * len(rows)
-    if init == "detections":
-        from supnerf_bench.bench.detections import match_detections
-
-        found = match_detections(rows, dets or {})
-        return found, [m is not None for m in found]
-    return [None] * len(rows), [True] * len(rows)
 
 
 def load_run_table(cfg: RunConfig, input_size: int = 128) -> ObjectTable:

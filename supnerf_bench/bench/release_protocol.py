@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from supnerf_bench.bench.detections import resolve_start_poses
 from supnerf_bench.bench.metrics import (
     depth_error_at_points,
     psnr_foreground,
@@ -43,7 +44,6 @@ from supnerf_bench.bench.metrics import (
     release_translation_error_m,
     rotation_error_deg,
 )
-from supnerf_bench.bench.protocols import resolve_start_poses
 from supnerf_bench.bench.seeds import object_seed
 from supnerf_bench.models.data import ObjectTable
 from supnerf_bench.models.release import (
