@@ -4,6 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEV_STAMP := $(VENV)/.installed-dev
+PY_SOURCES := supnerf_bench tests benchmarks
 DEMO_DIR ?= data/demo
 DEMO_OBJECTS ?= 20
 
@@ -86,16 +87,18 @@ endif
 		--out $(DEMO_REPORT)
 	@echo "== done: open $(DEMO_REPORT)/index.html (or read $(DEMO_REPORT)/README.md)"
 
+# Lint (ruff.toml: line length 120 enforced) and the formatter's check run before the suite.
 test: $(DEV_STAMP)
-	$(BIN)/ruff check supnerf_bench tests
+	$(BIN)/ruff check $(PY_SOURCES)
+	$(BIN)/ruff format --check $(PY_SOURCES)
 	$(BIN)/python -m pytest
 
 lint: $(DEV_STAMP)
-	$(BIN)/ruff check supnerf_bench tests
-	$(BIN)/ruff format --check supnerf_bench tests
+	$(BIN)/ruff check $(PY_SOURCES)
+	$(BIN)/ruff format --check $(PY_SOURCES)
 
 format: $(DEV_STAMP)
-	$(BIN)/ruff format supnerf_bench tests
+	$(BIN)/ruff format $(PY_SOURCES)
 
 # Run-time table (benchmarks/runtime.py; the report's run-time table) and the one-command GPU check.
 runtime: $(STAMP)

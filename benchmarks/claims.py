@@ -68,62 +68,148 @@ def plan(tables: dict[str, Path], train_dir: Path, world: Path) -> list[dict]:
     def add(claim: str, name: str, condition: dict, **kw) -> None:
         runs.append({"claim": claim, "name": name, "condition": condition, "kwargs": kw})
 
-    sweep = {"method": "autorf", "data": nus, "checkpoint": ckpt("autorf"), "iters": ITERS, "record": RECORD,
-             "init": "gt", "limit": N_SWEEP}
+    sweep = {
+        "method": "autorf",
+        "data": nus,
+        "checkpoint": ckpt("autorf"),
+        "iters": ITERS,
+        "record": RECORD,
+        "init": "gt",
+        "limit": N_SWEEP,
+    }
     for frame, claim in (("o2c", "1"), ("c2o", "2")):
-        grid = ({"vertical": ANGLES, "random": RANDOM_AXIS_ANGLES} if frame == "o2c"
-                else {"vertical": C2O_ANGLES, "random": (20,)})
+        grid = (
+            {"vertical": ANGLES, "random": RANDOM_AXIS_ANGLES}
+            if frame == "o2c"
+            else {"vertical": C2O_ANGLES, "random": (20,)}
+        )
         for axis, angles in grid.items():
             for a in angles:
-                add(claim, f"{frame}-rot-{axis}-{a}", {"frame": frame, "perturbation": "rotation", "axis": axis,
-                                                       "deg": a}, **sweep,
-                    variants=TestTimeVariants(init_rotation_deg=float(a), init_axis=None if a == 0 else axis,
-                                              pose_frame=frame))
+                add(
+                    claim,
+                    f"{frame}-rot-{axis}-{a}",
+                    {"frame": frame, "perturbation": "rotation", "axis": axis, "deg": a},
+                    **sweep,
+                    variants=TestTimeVariants(
+                        init_rotation_deg=float(a), init_axis=None if a == 0 else axis, pose_frame=frame
+                    ),
+                )
         translations = ("absolute", "relative") if frame == "o2c" else ("absolute",)
         for tr in translations:
             for r in DEPTH_RATIOS if frame == "o2c" else (1.3,):
-                add(claim, f"{frame}-depth-{tr}-{r}", {"frame": frame, "perturbation": "depth", "ratio": r,
-                                                       "translation": tr}, **sweep,
-                    variants=TestTimeVariants(init_depth_ratio=r, pose_frame=frame, pose_translation=tr))
+                add(
+                    claim,
+                    f"{frame}-depth-{tr}-{r}",
+                    {"frame": frame, "perturbation": "depth", "ratio": r, "translation": tr},
+                    **sweep,
+                    variants=TestTimeVariants(init_depth_ratio=r, pose_frame=frame, pose_translation=tr),
+                )
     # Claim 3: the same objects under other focal lengths, refiner as trained and fed pixel corners.
     f_nus = median_focal(nus)
-    scales = sorted({*FOCAL_SCALES, round(median_focal(tables["kitti"]) / f_nus, 3),
-                     round(median_focal(tables["waymo"]) / f_nus, 3)})
+    scales = sorted(
+        {
+            *FOCAL_SCALES,
+            round(median_focal(tables["kitti"]) / f_nus, 3),
+            round(median_focal(tables["waymo"]) / f_nus, 3),
+        }
+    )
     for a in scales:
         for code in ("roi", "pixels"):
-            add("3", f"focal-{a}-{code}", {"scale": a, "box_code": code,
-                                           "camera": camera_name(a, tables, f_nus)},
-                method="supnerf", data=nus, checkpoint=ckpt("supnerf"), iters=0, record=(0,), limit=N_FF,
-                variants=TestTimeVariants(intrinsics_scale=a, box_code=code))
+            add(
+                "3",
+                f"focal-{a}-{code}",
+                {"scale": a, "box_code": code, "camera": camera_name(a, tables, f_nus)},
+                method="supnerf",
+                data=nus,
+                checkpoint=ckpt("supnerf"),
+                iters=0,
+                record=(0,),
+                limit=N_FF,
+                variants=TestTimeVariants(intrinsics_scale=a, box_code=code),
+            )
     # Claim 4: the short trainings with and without the shortcut.
     for variant in ("sc", "nosc"):
         c = train_dir / f"supnerf-{variant}"
-        add("4", f"{variant}-ff", {"model": variant, "stage": "ff"}, method="supnerf", data=nus, checkpoint=c,
-            iters=0, record=(0,), limit=N_FF)
-        add("4", f"{variant}-tto", {"model": variant, "stage": "tto"}, method="supnerf", data=nus, checkpoint=c,
-            iters=ITERS, record=RECORD, limit=N_TTO)
+        add(
+            "4",
+            f"{variant}-ff",
+            {"model": variant, "stage": "ff"},
+            method="supnerf",
+            data=nus,
+            checkpoint=c,
+            iters=0,
+            record=(0,),
+            limit=N_FF,
+        )
+        add(
+            "4",
+            f"{variant}-tto",
+            {"model": variant, "stage": "tto"},
+            method="supnerf",
+            data=nus,
+            checkpoint=c,
+            iters=ITERS,
+            record=RECORD,
+            limit=N_TTO,
+        )
     # Claims 5 and 6: SUP-NeRF with and without --freeze-pose, AutoRF from random starts, per dataset.
     for ds, _split in DATASETS:
         base = {"data": tables[ds], "iters": ITERS, "record": RECORD, "limit": N_TTO}
-        add("5", f"{ds}-supnerf", {"dataset": ds, "freeze_pose": False}, method="supnerf",
-            checkpoint=ckpt("supnerf"), **base)
-        add("5", f"{ds}-supnerf-pf", {"dataset": ds, "freeze_pose": True}, method="supnerf",
-            checkpoint=ckpt("supnerf"), freeze_pose=True, **base)
-        add("6", f"{ds}-autorf", {"dataset": ds, "method": "autorf"}, method="autorf", checkpoint=ckpt("autorf"),
-            **base)
-        add("6", f"{ds}-supnerf-ff", {"dataset": ds, "method": "supnerf", "stage": "ff"}, method="supnerf",
-            checkpoint=ckpt("supnerf"), data=tables[ds], iters=0, record=(0,), limit=N_FF)
+        add(
+            "5",
+            f"{ds}-supnerf",
+            {"dataset": ds, "freeze_pose": False},
+            method="supnerf",
+            checkpoint=ckpt("supnerf"),
+            **base,
+        )
+        add(
+            "5",
+            f"{ds}-supnerf-pf",
+            {"dataset": ds, "freeze_pose": True},
+            method="supnerf",
+            checkpoint=ckpt("supnerf"),
+            freeze_pose=True,
+            **base,
+        )
+        add(
+            "6", f"{ds}-autorf", {"dataset": ds, "method": "autorf"}, method="autorf", checkpoint=ckpt("autorf"), **base
+        )
+        add(
+            "6",
+            f"{ds}-supnerf-ff",
+            {"dataset": ds, "method": "supnerf", "stage": "ff"},
+            method="supnerf",
+            checkpoint=ckpt("supnerf"),
+            data=tables[ds],
+            iters=0,
+            record=(0,),
+            limit=N_FF,
+        )
     # Claim 7: the release's departures, one at a time, against the toolkit's defaults.
-    ff = {"method": "supnerf", "data": nus, "checkpoint": ckpt("supnerf"), "iters": 0, "record": (0,),
-          "limit": N_FF}
+    ff = {"method": "supnerf", "data": nus, "checkpoint": ckpt("supnerf"), "iters": 0, "record": (0,), "limit": N_FF}
     add("7", "baseline-ff", {"departure": "none"}, **ff)
     add("7", "bn-per-image-ff", {"departure": "encoder_bn"}, **ff, variants=TestTimeVariants(encoder_bn="per-image"))
-    add("7", "additive-ff", {"departure": "rotation_update"}, **ff,
-        variants=TestTimeVariants(refiner_rotation_update="additive"))
+    add(
+        "7",
+        "additive-ff",
+        {"departure": "rotation_update"},
+        **ff,
+        variants=TestTimeVariants(refiner_rotation_update="additive"),
+    )
     add("7", "ray-depth-ff", {"departure": "depth_metric"}, **ff, variants=TestTimeVariants(depth_metric="ray"))
-    add("7", "ray-depth-tto", {"departure": "depth_metric", "stage": "tto"}, method="supnerf", data=nus,
-        checkpoint=ckpt("supnerf"), iters=ITERS, record=RECORD, limit=N_TTO,
-        variants=TestTimeVariants(depth_metric="ray"))
+    add(
+        "7",
+        "ray-depth-tto",
+        {"departure": "depth_metric", "stage": "tto"},
+        method="supnerf",
+        data=nus,
+        checkpoint=ckpt("supnerf"),
+        iters=ITERS,
+        record=RECORD,
+        limit=N_TTO,
+        variants=TestTimeVariants(depth_metric="ray"),
+    )
     return runs
 
 
@@ -187,20 +273,33 @@ def main() -> None:
             cfg = get_method("supnerf", preset="demo", config_path=TRAIN_CARD)
             cfg.encoder.shortcut = variant == "sc"
             t0 = time.perf_counter()
-            summary = train(cfg, tables["nuscenes-train"], train_dir / f"supnerf-{variant}", progress=False,
-                            log=lambda _m: None)
+            summary = train(
+                cfg, tables["nuscenes-train"], train_dir / f"supnerf-{variant}", progress=False, log=lambda _m: None
+            )
             prior = manifest["trainings"].get(variant, {})
             manifest["trainings"][variant] = {
-                "folder": str(train_dir / f"supnerf-{variant}"), "steps": summary["steps"],
-                "shortcut": variant == "sc", "data": str(tables["nuscenes-train"]), "card": str(TRAIN_CARD.relative_to(ROOT)),
+                "folder": str(train_dir / f"supnerf-{variant}"),
+                "steps": summary["steps"],
+                "shortcut": variant == "sc",
+                "data": str(tables["nuscenes-train"]),
+                "card": str(TRAIN_CARD.relative_to(ROOT)),
                 # A resumed (already finished) training reports ~0 s: keep the first measurement.
                 "seconds": (prior.get("seconds") or training_seconds(train_dir / f"supnerf-{variant}"))
-                if summary["resumed_from"] == summary["steps"] else summary["seconds"],
-                "parameters": summary["parameters"]}
+                if summary["resumed_from"] == summary["steps"]
+                else summary["seconds"],
+                "parameters": summary["parameters"],
+            }
             print(f"train {variant}: {manifest['trainings'][variant]['seconds']} s", flush=True)
-    manifest.update({"world": str(world), "objects": {"sweep": N_SWEEP, "ff": N_FF, "tto": N_TTO},
-                     "fast_path": FAST, "threads": 1, "tables": {k: str(v) for k, v in tables.items()},
-                     "machine": f"{os.cpu_count()} CPUs"})
+    manifest.update(
+        {
+            "world": str(world),
+            "objects": {"sweep": N_SWEEP, "ff": N_FF, "tto": N_TTO},
+            "fast_path": FAST,
+            "threads": 1,
+            "tables": {k: str(v) for k, v in tables.items()},
+            "machine": f"{os.cpu_count()} CPUs",
+        }
+    )
     for r in runs:
         folder = out / "runs" / f"c{r['claim']}" / r["name"]
         done = manifest["runs"].get(f"c{r['claim']}/{r['name']}")
@@ -208,12 +307,26 @@ def main() -> None:
             continue
         t0 = time.perf_counter()
         kw = dict(r["kwargs"])
-        run = run_benchmark(kw.pop("method"), kw.pop("data"), kw.pop("checkpoint"), folder, seed=0, progress=False,
-                            log=lambda _m: None, **FAST, **kw)
+        run = run_benchmark(
+            kw.pop("method"),
+            kw.pop("data"),
+            kw.pop("checkpoint"),
+            folder,
+            seed=0,
+            progress=False,
+            log=lambda _m: None,
+            **FAST,
+            **kw,
+        )
         seconds = time.perf_counter() - t0
         manifest["runs"][f"c{r['claim']}/{r['name']}"] = {
-            "claim": r["claim"], "name": r["name"], "condition": r["condition"], "folder": str(folder),
-            "seconds": seconds, "objects": run["summary"].get(0, {}).get("objects")}
+            "claim": r["claim"],
+            "name": r["name"],
+            "condition": r["condition"],
+            "folder": str(folder),
+            "seconds": seconds,
+            "objects": run["summary"].get(0, {}).get("objects"),
+        }
         manifest_path.parent.mkdir(parents=True, exist_ok=True)
         tmp = manifest_path.with_suffix(".tmp")
         tmp.write_text(json.dumps(manifest, indent=2))

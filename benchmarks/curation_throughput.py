@@ -34,14 +34,23 @@ def main() -> None:
         for _ in range(args.repeat):
             with tempfile.TemporaryDirectory() as tmp:
                 t0 = time.perf_counter()
-                m = curate("nuscenes", dataroot=root, split=args.split, out=Path(tmp) / "t", workers=workers,
-                           progress=False, log=lambda _m: None)
+                m = curate(
+                    "nuscenes",
+                    dataroot=root,
+                    split=args.split,
+                    out=Path(tmp) / "t",
+                    workers=workers,
+                    progress=False,
+                    log=lambda _m: None,
+                )
                 dt = time.perf_counter() - t0
             best = dt if best is None else min(best, dt)
         c = m["counts"]
         results[workers] = best
-        print(f"workers={workers}: {c['views']} views, {c['rows']} rows in {best:.2f} s -> "
-              f"{c['views'] / best:.0f} views/s, {c['rows'] / best:.1f} rows/s")
+        print(
+            f"workers={workers}: {c['views']} views, {c['rows']} rows in {best:.2f} s -> "
+            f"{c['views'] / best:.0f} views/s, {c['rows'] / best:.1f} rows/s"
+        )
     print(f"speed-up 2 workers / 1 worker: {results[1] / results[2]:.2f}x")
 
 

@@ -43,8 +43,14 @@ def main() -> None:
     for ds, split in (("nuscenes", "val"), ("kitti", "val"), ("waymo", "validation")):
         if ds not in chosen:
             continue
-        m = curate(ds, dataroot=world / ds, split=split, out=out / "tables" / f"{ds}-{split}", progress=False,
-                   log=lambda _m: None)
+        m = curate(
+            ds,
+            dataroot=world / ds,
+            split=split,
+            out=out / "tables" / f"{ds}-{split}",
+            progress=False,
+            log=lambda _m: None,
+        )
         tables[ds] = m["_out"]
     runs = [(ds, m) for ds in chosen for m in args.methods.split(",")]
     results = {}
@@ -52,9 +58,22 @@ def main() -> None:
         ckpt = CARD_DIR / f"{'autorf' if method.startswith('autorf') else method}-demo.pt"
         limit = args.limit_nuscenes if ds == "nuscenes" else args.limit_cross
         dets = world / ds / "detections" / "fcos3d_simulated.json" if method == "autorf-fcos" else None
-        run = run_benchmark(method, tables[ds], ckpt, out / "runs" / f"{ds}-{method}", iters=50, record=(0, 20, 50),
-                            detections=dets, limit=limit, seed=0, batch_size=args.batch_size, progress=False,
-                            log=print, sampling=args.sampling, precision=args.precision)
+        run = run_benchmark(
+            method,
+            tables[ds],
+            ckpt,
+            out / "runs" / f"{ds}-{method}",
+            iters=50,
+            record=(0, 20, 50),
+            detections=dets,
+            limit=limit,
+            seed=0,
+            batch_size=args.batch_size,
+            progress=False,
+            log=print,
+            sampling=args.sampling,
+            precision=args.precision,
+        )
         results[(ds, method)] = run["summary"]
         print(ds, method, json.dumps(run["summary"].get(0, {})))
     for ds in chosen:
@@ -63,9 +82,11 @@ def main() -> None:
         for (d, method), s in results.items():
             if d != ds:
                 continue
-            print(f"| {method} | {cell(s, 'psnr', '{:.1f}')} | {cell(s, 'depth_error')} | "
-                  f"{cell(s, 'rot_error_deg', '{:.1f}')} | {cell(s, 'trans_error_m')} | {cell(s, 'psnr_c', '{:.1f}')} | "
-                  f"{cell(s, 'depth_error_c')} | {cell(s, 'seconds', '{:.2f}')} |")
+            print(
+                f"| {method} | {cell(s, 'psnr', '{:.1f}')} | {cell(s, 'depth_error')} | "
+                f"{cell(s, 'rot_error_deg', '{:.1f}')} | {cell(s, 'trans_error_m')} | {cell(s, 'psnr_c', '{:.1f}')} | "
+                f"{cell(s, 'depth_error_c')} | {cell(s, 'seconds', '{:.2f}')} |"
+            )
 
 
 if __name__ == "__main__":

@@ -61,8 +61,24 @@ def main() -> None:
     detector_table = work / f"demo-detector-{args.split}.parquet"
 
     t0 = time.perf_counter()
-    cmd = [sys.executable, "-m", "supnerf_bench.cli", "masks", "nuscenes", "--dataroot", str(root), "--split",
-           args.split, "--weights", args.weights, "--classes", "all", "--out", str(detector_table), "--quiet"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "supnerf_bench.cli",
+        "masks",
+        "nuscenes",
+        "--dataroot",
+        str(root),
+        "--split",
+        args.split,
+        "--weights",
+        args.weights,
+        "--classes",
+        "all",
+        "--out",
+        str(detector_table),
+        "--quiet",
+    ]
     subprocess.run(cmd, check=True)
     detector_seconds = time.perf_counter() - t0
     manifest = json.loads(Path(f"{detector_table}.manifest.json").read_text())
@@ -82,20 +98,46 @@ def main() -> None:
     curation = {}
     for name, path in sources.items():
         out = work / f"curated-{'simulated' if name.startswith('simulated') else 'detector'}-{args.split}"
-        m = curate("nuscenes", dataroot=root, split=args.split, masks=path, out=out, progress=False,
-                   log=lambda _m: None, overwrite=True)
-        curation[name] = {"rows": m["counts"]["rows"], "views": m["counts"]["views"],
-                          "removed_by_rule": m["counts"]["removed_by_rule"]}
+        m = curate(
+            "nuscenes",
+            dataroot=root,
+            split=args.split,
+            masks=path,
+            out=out,
+            progress=False,
+            log=lambda _m: None,
+            overwrite=True,
+        )
+        curation[name] = {
+            "rows": m["counts"]["rows"],
+            "views": m["counts"]["views"],
+            "removed_by_rule": m["counts"]["removed_by_rule"],
+        }
         kept[name] = set(read_object_table(out, columns=["object_id"]).column("object_id").to_pylist())
     a, b = (kept[n] for n in sources)
-    overlap = {"both": len(a & b), "simulated only": len(a - b), "detector only": len(b - a),
-               "jaccard": round(len(a & b) / max(1, len(a | b)), 3)}
+    overlap = {
+        "both": len(a & b),
+        "simulated only": len(a - b),
+        "detector only": len(b - a),
+        "jaccard": round(len(a & b) / max(1, len(a | b)), 3),
+    }
 
-    report = {"machine": _machine(), "split": args.split, "images": len(keys), "truth_cars": ap_rows[next(iter(
-        ap_rows))]["truth_instances"], "mask_ap_cars": ap_rows, "curation": curation, "overlap": overlap,
-        "detector": {"weights": args.weights, "seconds": round(detector_seconds, 1),
-                     "seconds_per_image": manifest["seconds_per_image"], "masks": manifest["masks"],
-                     "masks_per_class": manifest["masks_per_class"]}}
+    report = {
+        "machine": _machine(),
+        "split": args.split,
+        "images": len(keys),
+        "truth_cars": ap_rows[next(iter(ap_rows))]["truth_instances"],
+        "mask_ap_cars": ap_rows,
+        "curation": curation,
+        "overlap": overlap,
+        "detector": {
+            "weights": args.weights,
+            "seconds": round(detector_seconds, 1),
+            "seconds_per_image": manifest["seconds_per_image"],
+            "masks": manifest["masks"],
+            "masks_per_class": manifest["masks_per_class"],
+        },
+    }
     md = _markdown(report)
     print(md)
     if args.json:
@@ -105,25 +147,39 @@ def main() -> None:
 
 
 def _markdown(r: dict) -> str:
-    lines = [f"Mask AP for cars, COCOeval (segm), nuScenes-synth {r['split']} split: {r['images']} images, "
-             f"{r['truth_cars']} true car instances (>= 40 visible pixels; COCO's area ranges: small < 32^2, "
-             "medium < 96^2 pixels, large above; the curation keeps masks of more than 2500 pixels).", "",
-             "| masks source | AP | AP50 | AP75 | AP small | AP medium | AP large | car masks |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"Mask AP for cars, COCOeval (segm), nuScenes-synth {r['split']} split: {r['images']} images, "
+        f"{r['truth_cars']} true car instances (>= 40 visible pixels; COCO's area ranges: small < 32^2, "
+        "medium < 96^2 pixels, large above; the curation keeps masks of more than 2500 pixels).",
+        "",
+        "| masks source | AP | AP50 | AP75 | AP small | AP medium | AP large | car masks |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for name, m in r["mask_ap_cars"].items():
-        lines.append(f"| {name} | {m['AP']:.3f} | {m['AP50']:.3f} | {m['AP75']:.3f} | {m['AP_small']:.3f} | "
-                     f"{m['AP_medium']:.3f} | {m['AP_large']:.3f} | {m['predicted_instances']} |")
+        lines.append(
+            f"| {name} | {m['AP']:.3f} | {m['AP50']:.3f} | {m['AP75']:.3f} | {m['AP_small']:.3f} | "
+            f"{m['AP_medium']:.3f} | {m['AP_large']:.3f} | {m['predicted_instances']} |"
+        )
     rules = list(next(iter(r["curation"].values()))["removed_by_rule"])
-    lines += ["", "Curation of the split from each source (removals per rule, in the recipe's order):", "",
-              "| masks source | rows kept | " + " | ".join(rules) + " |", "|---|---|" + "---|" * len(rules)]
+    lines += [
+        "",
+        "Curation of the split from each source (removals per rule, in the recipe's order):",
+        "",
+        "| masks source | rows kept | " + " | ".join(rules) + " |",
+        "|---|---|" + "---|" * len(rules),
+    ]
     for name, c in r["curation"].items():
-        lines.append(f"| {name} | {c['rows']} | " + " | ".join(str(c['removed_by_rule'][k]) for k in rules) + " |")
+        lines.append(f"| {name} | {c['rows']} | " + " | ".join(str(c["removed_by_rule"][k]) for k in rules) + " |")
     o = r["overlap"]
-    lines += ["", f"Kept object views in both: {o['both']}; simulated only: {o['simulated only']}; detector only: "
-              f"{o['detector only']}; Jaccard {o['jaccard']}.", "",
-              f"Demo detector: {r['detector']['masks']} masks ({r['detector']['masks_per_class']}), "
-              f"{r['detector']['seconds_per_image']} s per image ({r['detector']['seconds']} s with start-up); "
-              f"machine: {r['machine']}."]
+    lines += [
+        "",
+        f"Kept object views in both: {o['both']}; simulated only: {o['simulated only']}; detector only: "
+        f"{o['detector only']}; Jaccard {o['jaccard']}.",
+        "",
+        f"Demo detector: {r['detector']['masks']} masks ({r['detector']['masks_per_class']}), "
+        f"{r['detector']['seconds_per_image']} s per image ({r['detector']['seconds']} s with start-up); "
+        f"machine: {r['machine']}.",
+    ]
     return "\n".join(lines)
 
 

@@ -25,8 +25,10 @@ def main() -> None:
     for name in METHODS:
         for preset in ("paper", "demo"):
             c = parameter_counts(name, preset)
-            print(f"{name:<12} {preset:<6} {c['encoder']:>10,} {c.get('refiner', 0):>9,} {c['decoder']:>9,} "
-                  f"{c['total'] / 1e6:>10.2f}")
+            print(
+                f"{name:<12} {preset:<6} {c['encoder']:>10,} {c.get('refiner', 0):>9,} {c['decoder']:>9,} "
+                f"{c['total'] / 1e6:>10.2f}"
+            )
     print("paper (SPEC 7): SUP-NeRF 49.8 M; AutoRF+FCOS3D 91.1 M including the detector")
 
 

@@ -108,12 +108,21 @@ class Row:
     extra: bool = False
 
     def line(self) -> str:
-        return (f"{self.name:<34} {str(self.shape):<16} max_abs={self.max_abs:.3e}  max_rel={self.max_rel:.3e}  "
-                f"tol={self.tol:<34} {'ok' if self.ok else 'FAIL'}")
+        return (
+            f"{self.name:<34} {str(self.shape):<16} max_abs={self.max_abs:.3e}  max_rel={self.max_rel:.3e}  "
+            f"tol={self.tol:<34} {'ok' if self.ok else 'FAIL'}"
+        )
 
 
-def compare(name: str, got: np.ndarray, ref: np.ndarray, rtol: float = RTOL, extra: bool = False,
-            atol_rows: tuple[int, float] | None = None, floor: float = 1.0) -> Row:
+def compare(
+    name: str,
+    got: np.ndarray,
+    ref: np.ndarray,
+    rtol: float = RTOL,
+    extra: bool = False,
+    atol_rows: tuple[int, float] | None = None,
+    floor: float = 1.0,
+) -> Row:
     """Compare ``got`` with ``ref`` by the module's rule (``max|x - r| <= rtol * max(max|r|,
     floor)``); ``atol_rows = (k, atol)`` judges rows ``k:`` (first axis) by absolute error ``atol``."""
     got = np.asarray(got)
@@ -143,8 +152,9 @@ def compare(name: str, got: np.ndarray, ref: np.ndarray, rtol: float = RTOL, ext
     head_scale = max(float(np.abs(r[:k]).max()) if head.size else 1.0, floor)
     ok = (head.max() <= rtol * head_scale if head.size else True) and (tail.max() <= atol if tail.size else True)
     max_abs = float(diff.max())
-    return Row(name, tuple(ref.shape), max_abs, max_abs / scale, f"{rtol:g} rows<{k}, {atol:g} abs rows>={k}",
-               bool(ok), extra)
+    return Row(
+        name, tuple(ref.shape), max_abs, max_abs / scale, f"{rtol:g} rows<{k}, {atol:g} abs rows>={k}", bool(ok), extra
+    )
 
 
 def _safe_number(text: str) -> float:
@@ -159,8 +169,12 @@ def protocol_from_meta(meta: dict, arch: str) -> ReleaseProtocolConfig:
     """The protocol settings a reference was produced with, from its ``meta_json``."""
     hp = meta.get("hpams_used", {})
     opt = hp.get("optimize", {})
-    lrs = meta.get("tto_lrs") or [opt.get("lr_shape", 0.02), opt.get("lr_texture", 0.02), opt.get("lr_pose", 0.01),
-                                  opt.get("lr_pose", 0.01)]
+    lrs = meta.get("tto_lrs") or [
+        opt.get("lr_shape", 0.02),
+        opt.get("lr_texture", 0.02),
+        opt.get("lr_pose", 0.01),
+        opt.get("lr_pose", 0.01),
+    ]
     if len(lrs) != 4 or lrs[2] != lrs[3]:
         raise ValueError(f"tto_lrs {lrs}: expected [shape, texture, pose, pose]")
     defaults = meta.get("tto_optimizer_defaults", {})
@@ -176,7 +190,9 @@ def protocol_from_meta(meta: dict, arch: str) -> ReleaseProtocolConfig:
         in_img_sz=int(hp.get("in_img_sz", 128)),
         render_im_sz=int(hp.get("render_im_sz", 32)),
         n_samples=int(hp.get("n_samples", 64)),
-        lr_shape=float(lrs[0]), lr_texture=float(lrs[1]), lr_pose=float(lrs[2]),
+        lr_shape=float(lrs[0]),
+        lr_texture=float(lrs[1]),
+        lr_pose=float(lrs[2]),
         weight_decay=float(defaults.get("weight_decay", 0.01)),
         lr_half_interval=int(opt.get("lr_half_interval", 1000)),
         loss_occ_coef=float(hp.get("loss_occ_coef", 0.1)),
@@ -201,8 +217,9 @@ def random_start_from_meta(meta: dict) -> tuple[int, dict[str, float]] | None:
     return int(m.group(1)), kw
 
 
-def run_parity(arch: str, reference: str | Path, checkpoint: str | Path, full_chain: bool = False,
-               log=print) -> tuple[list[Row], list[str]]:
+def run_parity(
+    arch: str, reference: str | Path, checkpoint: str | Path, full_chain: bool = False, log=print
+) -> tuple[list[Row], list[str]]:
     """Recompute the reference's arrays; returns the compared rows and the skipped array names.
 
     ``full_chain``: no stage inputs from the reference (see the module docstring).
@@ -217,9 +234,15 @@ def run_parity(arch: str, reference: str | Path, checkpoint: str | Path, full_ch
     seed = int(meta.get("seed", 0))
     t = lambda k: torch.from_numpy(np.ascontiguousarray(ref[k]))  # noqa: E731
     inputs = ReleaseInputs(
-        images=[t("in_image")], masks_occ=[t("in_mask_occ")], depth_maps=[ref["in_depth_map"]],
-        K=t("in_K")[None], box2d=ref["in_box2d"][None].astype(np.int64), wlh=t("in_wlh")[None],
-        pose_gt=t("in_obj_pose_gt")[None], pose_init=t("in_obj_pose_init")[None])
+        images=[t("in_image")],
+        masks_occ=[t("in_mask_occ")],
+        depth_maps=[ref["in_depth_map"]],
+        K=t("in_K")[None],
+        box2d=ref["in_box2d"][None].astype(np.int64),
+        wlh=t("in_wlh")[None],
+        pose_gt=t("in_obj_pose_gt")[None],
+        pose_init=t("in_obj_pose_init")[None],
+    )
     n = cfg.num_iters
     z_vals = t("rend_z_vals").reshape(n, 1, -1)
     dz_vals = t("log_depth_z_vals").reshape(n, 1, -1)
@@ -230,8 +253,17 @@ def run_parity(arch: str, reference: str | Path, checkpoint: str | Path, full_ch
     if not full_chain:
         parts = [t(f"enc_A_{h}") for h in heads] + [None] * (4 - len(heads))
         ref_enc = EncoderOutput(*parts)
-    run = run_release_protocol(model, ck.mean_shape, ck.mean_texture, inputs, cfg, seeds=[seed], z_vals=z_vals,
-                               depth_z_vals=dz_vals, enc=ref_enc)
+    run = run_release_protocol(
+        model,
+        ck.mean_shape,
+        ck.mean_texture,
+        inputs,
+        cfg,
+        seeds=[seed],
+        z_vals=z_vals,
+        depth_z_vals=dz_vals,
+        enc=ref_enc,
+    )
     metrics = release_metrics(run)
     rend = [run.renders[i] for i in range(n)]
     log(f"# protocol run: {n} iterations in {time.time() - t0:.1f} s")
@@ -260,8 +292,16 @@ def run_parity(arch: str, reference: str | Path, checkpoint: str | Path, full_ch
     if arch == "supnerf":
         main_std = cfg.standardize_quaternion
         tr = run.refiner
-        other = run_refiner(model, run.enc.pose, run.pose_init, inputs.wlh, torch.from_numpy(run.roi_enc.astype(np.int64)),
-                            inputs.K, cfg.n_refiner_iters, not main_std)
+        other = run_refiner(
+            model,
+            run.enc.pose,
+            run.pose_init,
+            inputs.wlh,
+            torch.from_numpy(run.roi_enc.astype(np.int64)),
+            inputs.K,
+            cfg.n_refiner_iters,
+            not main_std,
+        )
         legacy, std = (other, tr) if main_std else (tr, other)
         got["ref_poses"] = np_(legacy.poses[:, 0])
         got["ref_box_uv_norm"] = np_(legacy.box_uv[:, 0])
@@ -309,9 +349,16 @@ def run_parity(arch: str, reference: str | Path, checkpoint: str | Path, full_ch
     zg = t("gt_z_vals")
     R = dirs.shape[0]
     with torch.no_grad():
-        rgb, depth, acc = render_rays(model, origin.expand(R, 3), dirs, zg.expand(R, -1),
-                                      torch.full((R,), diag), run.opt_shape[0], run.opt_texture[0],
-                                      torch.zeros(R, dtype=torch.long))
+        rgb, depth, acc = render_rays(
+            model,
+            origin.expand(R, 3),
+            dirs,
+            zg.expand(R, -1),
+            torch.full((R,), diag),
+            run.opt_shape[0],
+            run.opt_texture[0],
+            torch.zeros(R, dtype=torch.long),
+        )
         dec = model.decode(t("dec_xyz"), t("dec_viewdir"), t("dec_shape_code"), t("dec_texture_code"))
     got["gt_ray_origin"] = np_(origin)
     got["gt_viewdirs"] = np_(dirs)
@@ -341,8 +388,11 @@ def run_parity(arch: str, reference: str | Path, checkpoint: str | Path, full_ch
     R0 = t("in_obj_pose_init")[:3, :3]
     for key, std in (("init_pose_axis_angle_legacy", False), ("init_pose_axis_angle_std", True)):
         if key in meta:
-            rows.append(compare(f"meta.{key}", np_(matrix_to_axis_angle(R0, std)), np.asarray(meta[key], np.float32),
-                                extra=True))
+            rows.append(
+                compare(
+                    f"meta.{key}", np_(matrix_to_axis_angle(R0, std)), np.asarray(meta[key], np.float32), extra=True
+                )
+            )
     # AdamW replayed on the reference's own start values and gradients: the optimiser arithmetic
     # alone, free of the gradient noise that the second step amplifies.
     if len(ref["tto_nopts"]):
@@ -364,10 +414,12 @@ def run_parity(arch: str, reference: str | Path, checkpoint: str | Path, full_ch
         rows.append(compare("derived.in_obj_pose_init(random)", pose, ref["in_obj_pose_init"], extra=True))
     near, far = near_far(c2o_gt, diag)
     u = torch.rand(cfg.n_samples, generator=torch.Generator().manual_seed(100 + seed))
-    rows.append(compare("derived.gt_z_vals(seed 100+s)", np_(stratified_depths(near, far, u)), ref["gt_z_vals"],
-                        extra=True))
-    rows.append(compare("derived.in_cam_pose_gt", np_(invert_pose(t("in_obj_pose_gt"))), ref["in_cam_pose_gt"],
-                        extra=True))
+    rows.append(
+        compare("derived.gt_z_vals(seed 100+s)", np_(stratified_depths(near, far, u)), ref["gt_z_vals"], extra=True)
+    )
+    rows.append(
+        compare("derived.in_cam_pose_gt", np_(invert_pose(t("in_obj_pose_gt"))), ref["in_cam_pose_gt"], extra=True)
+    )
     return rows, skipped
 
 
@@ -377,20 +429,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--reference", required=True, help="reference_<arch>.npz")
     ap.add_argument("--checkpoint", required=True, help="the checkpoint the reference was computed with")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
-    ap.add_argument("--chain", choices=["staged", "full"], default="staged",
-                    help="staged: each stage from the reference's inputs of that stage; full: all from in_*")
+    ap.add_argument(
+        "--chain",
+        choices=["staged", "full"],
+        default="staged",
+        help="staged: each stage from the reference's inputs of that stage; full: all from in_*",
+    )
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
     rows, skipped = run_parity(args.arch, args.reference, args.checkpoint, args.chain == "full")
     print(f"# skipped (inputs, not recomputed): {', '.join(skipped)}")
     if args.chain == "staged":
-        print("# chain: staged - encoder fed the reference's enc_in_A, refiner and optimisation its enc_A_* "
-              "(both recomputed and compared too)")
+        print(
+            "# chain: staged - encoder fed the reference's enc_in_A, refiner and optimisation its enc_A_* "
+            "(both recomputed and compared too)"
+        )
     else:
         print("# chain: full - everything from in_* (see the module docstring for why staged is the default)")
-    print("# rule: ok if max|x-r| <= rtol * max(max|r|, floor) (floor 1, except the pose gradients: 0); "
-          "integers exact")
+    print("# rule: ok if max|x-r| <= rtol * max(max|r|, floor) (floor 1, except the pose gradients: 0); integers exact")
     main_rows = [r for r in rows if not r.extra]
     extra = [r for r in rows if r.extra]
     for r in main_rows + extra:

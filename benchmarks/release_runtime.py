@@ -52,8 +52,16 @@ def objects(arch: str, n: int) -> ReleaseInputs:
     box = ref["in_box2d"].astype(np.int64)
     boxes = np.stack([box + np.array([i % 5 - 2, i % 3 - 1, i % 5 - 2, i % 3 - 1]) for i in range(n)])
     rep = lambda k: torch.from_numpy(ref[k])[None].repeat(n, *([1] * ref[k].ndim))  # noqa: E731
-    return ReleaseInputs([img] * n, [mask] * n, [ref["in_depth_map"]] * n, rep("in_K"), boxes, rep("in_wlh"),
-                         rep("in_obj_pose_gt"), rep("in_obj_pose_init"))
+    return ReleaseInputs(
+        [img] * n,
+        [mask] * n,
+        [ref["in_depth_map"]] * n,
+        rep("in_K"),
+        boxes,
+        rep("in_wlh"),
+        rep("in_obj_pose_gt"),
+        rep("in_obj_pose_init"),
+    )
 
 
 def time_ff(ck, objs: ReleaseInputs, cfg: ReleaseProtocolConfig) -> float:
@@ -69,8 +77,16 @@ def time_ff(ck, objs: ReleaseInputs, cfg: ReleaseProtocolConfig) -> float:
         rois.append(roi)
     enc = encode_objects(ck.model, torch.stack(enc_in), cfg.bn_mode, cfg.encoder_chunk)
     if cfg.arch == "supnerf":
-        run_refiner(ck.model, enc.pose, objs.pose_init, objs.wlh, torch.from_numpy(np.stack(rois).astype(np.int64)),
-                    objs.K, cfg.reg_iters, cfg.standardize_quaternion)
+        run_refiner(
+            ck.model,
+            enc.pose,
+            objs.pose_init,
+            objs.wlh,
+            torch.from_numpy(np.stack(rois).astype(np.int64)),
+            objs.K,
+            cfg.reg_iters,
+            cfg.standardize_quaternion,
+        )
     return time.perf_counter() - t0
 
 
@@ -87,8 +103,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     ck = load_release_checkpoint(args.checkpoint, arch=args.arch)
-    machine = {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-               "torch_threads": torch.get_num_threads(), "torch": torch.__version__}
+    machine = {
+        "cpu": platform.processor() or platform.machine(),
+        "cores": os.cpu_count(),
+        "torch_threads": torch.get_num_threads(),
+        "torch": torch.__version__,
+    }
     print(f"# machine: {machine}")
     results = []
     for B in args.batch:

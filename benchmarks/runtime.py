@@ -66,8 +66,19 @@ from supnerf_bench.models.pose_ops import axis_angle_to_matrix, project_box_corn
 from supnerf_bench.models.rendering import box_near_far, camera_rays, rays_to_object
 from supnerf_bench.models.train import load_checkpoint
 
-COLUMNS = ["method", "config", "device", "mode", "batch", "params_m", "ff_s", "ff20_s", "ff50_s", "peak_rss_mb",
-           "peak_gpu_mb"]
+COLUMNS = [
+    "method",
+    "config",
+    "device",
+    "mode",
+    "batch",
+    "params_m",
+    "ff_s",
+    "ff20_s",
+    "ff50_s",
+    "peak_rss_mb",
+    "peak_gpu_mb",
+]
 PAPER_A5000 = {"supnerf": (0.018, 0.608, 1.493), "autorf-fcos": (0.123, None, 1.599)}  # SPEC 7, s/object
 
 
@@ -103,8 +114,16 @@ class SyntheticObjects:
 
     def batch(self, indices: list[int]) -> ObjectBatch:
         i = torch.as_tensor(indices)
-        return ObjectBatch(image=self.image[i], roi=self.roi[i], K=self.K[i], R_o2c=self.R[i], T_o2c=self.T[i],
-                           wlh=self.wlh[i], instance=torch.zeros(len(i), dtype=torch.int64), index=i.clone())
+        return ObjectBatch(
+            image=self.image[i],
+            roi=self.roi[i],
+            K=self.K[i],
+            R_o2c=self.R[i],
+            T_o2c=self.T[i],
+            wlh=self.wlh[i],
+            instance=torch.zeros(len(i), dtype=torch.int64),
+            index=i.clone(),
+        )
 
     def pixel_targets(self, indices, uv: torch.Tensor, background: float = 0.0) -> tuple[torch.Tensor, ...]:
         i = torch.as_tensor(indices)
@@ -188,8 +207,16 @@ def set_render(model: ObjectReconstructor, sampling: str, min_weight: float, pre
     model.set_decoder_precision(precision)
 
 
-def time_objects(model: ObjectReconstructor, source, indices: list[int], batch: int, marks: tuple[int, int],
-                 device: str, synthetic: bool, seed: int = 0) -> dict:
+def time_objects(
+    model: ObjectReconstructor,
+    source,
+    indices: list[int],
+    batch: int,
+    marks: tuple[int, int],
+    device: str,
+    synthetic: bool,
+    seed: int = 0,
+) -> dict:
     """Seconds per object of FF, FF + marks[0] and FF + marks[1] iterations over ``indices`` in batches."""
     totals = [0.0, 0.0, 0.0]
     gpu_peak = 0.0
@@ -211,8 +238,9 @@ def time_objects(model: ObjectReconstructor, source, indices: list[int], batch: 
             t_ff = time.perf_counter() - t0
             start = ff
             if synthetic:
-                start = ObjectState(ff.shape, ff.texture, source.R_start[chunk].to(device),
-                                    source.T_start[chunk].to(device))
+                start = ObjectState(
+                    ff.shape, ff.texture, source.R_start[chunk].to(device), source.T_start[chunk].to(device)
+                )
             stamps: dict[int, float] = {}
 
             def on_record(k: int, _state: ObjectState, stamps=stamps, t0=t0) -> None:
@@ -226,8 +254,13 @@ def time_objects(model: ObjectReconstructor, source, indices: list[int], batch: 
             if device.startswith("cuda"):
                 gpu_peak = max(gpu_peak, (torch.cuda.max_memory_allocated() - before) / len(chunk) / 2**20)
     n = len(indices)
-    return {"ff_s": totals[0] / n, "ff20_s": totals[1] / n, "ff50_s": totals[2] / n, "peak_rss_mb": rss.peak,
-            "peak_gpu_mb": gpu_peak if device.startswith("cuda") else None}
+    return {
+        "ff_s": totals[0] / n,
+        "ff20_s": totals[1] / n,
+        "ff50_s": totals[2] / n,
+        "peak_rss_mb": rss.peak,
+        "peak_gpu_mb": gpu_peak if device.startswith("cuda") else None,
+    }
 
 
 def machine_info(device: str) -> dict:
@@ -237,9 +270,16 @@ def machine_info(device: str) -> dict:
             cpu = next((ln.split(":", 1)[1].strip() for ln in fh if ln.startswith("model name")), cpu)
     except OSError:
         pass
-    info = {"cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__, "python": platform.python_version(),
-            "torch_threads": torch.get_num_threads(), "device": device, "device_name": cpu,
-            "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None}
+    info = {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+        "torch_threads": torch.get_num_threads(),
+        "device": device,
+        "device_name": cpu,
+        "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None,
+    }
     if device.startswith("cuda"):
         info["device_name"] = torch.cuda.get_device_name()
         info["cuda"] = torch.version.cuda
@@ -250,8 +290,10 @@ def run_runtime(args: argparse.Namespace) -> list[dict]:
     device = args.device
     if device.startswith("cuda"):
         if not torch.cuda.is_available():
-            raise NoCuda(f"no CUDA device: torch {torch.__version__} sees none "
-                         f"(CUDA build {torch.version.cuda}); use --device cpu")
+            raise NoCuda(
+                f"no CUDA device: torch {torch.__version__} sees none "
+                f"(CUDA build {torch.version.cuda}); use --device cpu"
+            )
         torch.backends.cuda.matmul.allow_tf32 = True
         torch.backends.cudnn.allow_tf32 = True
     elif args.threads:
@@ -277,8 +319,16 @@ def run_runtime(args: argparse.Namespace) -> list[dict]:
             set_render(model, args.sampling, args.min_weight, args.precision)
             time_objects(model, source, indices[:1], 1, (1, 2), device, synthetic, args.seed)
             set_render(model, "sphere", 0.0, "float32")
-            seq = time_objects(model, source, indices[: args.sequential_objects or args.objects], 1, marks, device,
-                               synthetic, args.seed)
+            seq = time_objects(
+                model,
+                source,
+                indices[: args.sequential_objects or args.objects],
+                1,
+                marks,
+                device,
+                synthetic,
+                args.seed,
+            )
             rows.append({**common, "mode": "sequential", "batch": 1, **seq})
             print(_fmt(rows[-1]), flush=True)
             set_render(model, args.sampling, args.min_weight, args.precision)
@@ -292,8 +342,10 @@ def run_runtime(args: argparse.Namespace) -> list[dict]:
 
 def _fmt(r: dict) -> str:
     gpu = "" if r["peak_gpu_mb"] is None else f"{r['peak_gpu_mb']:9.1f}"
-    return (f"{r['method']:<12} {r['config']:<6} {r['device']:<5} {r['mode']:<10} {r['batch']:>5} {r['params_m']:>8.2f} "
-            f"{r['ff_s']:>9.4f} {r['ff20_s']:>9.4f} {r['ff50_s']:>9.4f} {r['peak_rss_mb']:>9.0f} {gpu:>9}")
+    return (
+        f"{r['method']:<12} {r['config']:<6} {r['device']:<5} {r['mode']:<10} {r['batch']:>5} {r['params_m']:>8.2f} "
+        f"{r['ff_s']:>9.4f} {r['ff20_s']:>9.4f} {r['ff50_s']:>9.4f} {r['peak_rss_mb']:>9.0f} {gpu:>9}"
+    )
 
 
 def write_outputs(rows: list[dict], out: Path, args: argparse.Namespace) -> None:
@@ -302,21 +354,28 @@ def write_outputs(rows: list[dict], out: Path, args: argparse.Namespace) -> None
         w = csv.DictWriter(fh, fieldnames=COLUMNS)
         w.writeheader()
         for r in rows:
-            w.writerow({k: ("" if r[k] is None else (f"{r[k]:.6g}" if isinstance(r[k], float) else r[k]))
-                        for k in COLUMNS})
+            w.writerow(
+                {k: ("" if r[k] is None else (f"{r[k]:.6g}" if isinstance(r[k], float) else r[k])) for k in COLUMNS}
+            )
     info = machine_info(args.device)
-    info.update({"settings": {k: v for k, v in vars(args).items() if k != "func"},
-                 "iterations_measured": [int(x) for x in args.iters.split(",")],
-                 "inputs": "synthetic" if args.data is None else str(args.data),
-                 "columns": {"ff_s/ff20_s/ff50_s": "seconds per object (amortised over the batch) for FF, "
-                             "FF + the first and FF + the second of iterations_measured",
-                             "peak_rss_mb": "peak resident memory of the process during the measurement, MB",
-                             "peak_gpu_mb": "peak CUDA memory allocated during the measurement above what was "
-                             "allocated before it, per object in flight, MB (empty on CPU)",
-                             "sequential": "paper protocol: B = 1, sphere sampling, every ray, float32",
-                             "batched": f"fast path: sampling {args.sampling}, min_weight {args.min_weight}, "
-                             f"precision {args.precision}"},
-                 "paper_a5000_s_per_object": PAPER_A5000})
+    info.update(
+        {
+            "settings": {k: v for k, v in vars(args).items() if k != "func"},
+            "iterations_measured": [int(x) for x in args.iters.split(",")],
+            "inputs": "synthetic" if args.data is None else str(args.data),
+            "columns": {
+                "ff_s/ff20_s/ff50_s": "seconds per object (amortised over the batch) for FF, "
+                "FF + the first and FF + the second of iterations_measured",
+                "peak_rss_mb": "peak resident memory of the process during the measurement, MB",
+                "peak_gpu_mb": "peak CUDA memory allocated during the measurement above what was "
+                "allocated before it, per object in flight, MB (empty on CPU)",
+                "sequential": "paper protocol: B = 1, sphere sampling, every ray, float32",
+                "batched": f"fast path: sampling {args.sampling}, min_weight {args.min_weight}, "
+                f"precision {args.precision}",
+            },
+            "paper_a5000_s_per_object": PAPER_A5000,
+        }
+    )
     (out / "runtime.json").write_text(json.dumps(info, indent=2))
 
 
@@ -325,10 +384,13 @@ def print_ratios(rows: list[dict]) -> None:
     for r in rows:
         if r["mode"] != "batched":
             continue
-        seq = next(s for s in rows if s["mode"] == "sequential" and all(s[k] == r[k] for k in
-                                                                       ("method", "config", "device")))
-        print(f"  {r['method']:<12} {r['config']:<6} B={r['batch']:<4} FF {seq['ff_s'] / r['ff_s']:6.2f}x  "
-              f"FF+20it {seq['ff20_s'] / r['ff20_s']:6.2f}x  FF+50it {seq['ff50_s'] / r['ff50_s']:6.2f}x")
+        seq = next(
+            s for s in rows if s["mode"] == "sequential" and all(s[k] == r[k] for k in ("method", "config", "device"))
+        )
+        print(
+            f"  {r['method']:<12} {r['config']:<6} B={r['batch']:<4} FF {seq['ff_s'] / r['ff_s']:6.2f}x  "
+            f"FF+20it {seq['ff20_s'] / r['ff20_s']:6.2f}x  FF+50it {seq['ff50_s'] / r['ff50_s']:6.2f}x"
+        )
 
 
 # ---------------------------------------------------------------- accuracy mode
@@ -338,16 +400,22 @@ def per_object_deltas(ref_folder: Path, other_folder: Path, iteration: int) -> d
 
     def load(folder: Path):
         parts = sorted((folder / "results").glob("part-*.parquet"))
-        frame = pd.concat([pd.read_parquet(p, columns=["object_id", "iteration", "psnr", "rot_error_deg"])
-                           for p in parts])
+        frame = pd.concat(
+            [pd.read_parquet(p, columns=["object_id", "iteration", "psnr", "rot_error_deg"]) for p in parts]
+        )
         return frame[frame.iteration == iteration].set_index("object_id")
 
     a, b = load(ref_folder), load(other_folder)
     b = b.loc[a.index]
     d_re = b.rot_error_deg - a.rot_error_deg
     d_psnr = b.psnr - a.psnr
-    return {"dpsnr_mean": float(d_psnr.mean()), "dre_mean": float(d_re.mean()), "dre_median": float(d_re.median()),
-            "dre_abs_max": float(d_re.abs().max()), "objects_re_changed_over_1deg": int((d_re.abs() > 1.0).sum())}
+    return {
+        "dpsnr_mean": float(d_psnr.mean()),
+        "dre_mean": float(d_re.mean()),
+        "dre_median": float(d_re.median()),
+        "dre_abs_max": float(d_re.abs().max()),
+        "objects_re_changed_over_1deg": int((d_re.abs() > 1.0).sum()),
+    }
 
 
 def run_accuracy(args: argparse.Namespace) -> int:
@@ -362,13 +430,24 @@ def run_accuracy(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     bsz = int(args.batches.split(",")[-1])
-    variants = [("paper", {"batch_size": 1, "sampling": "sphere", "min_weight": 0.0, "precision": "float32"}),
-                ("fast", {"batch_size": bsz, "sampling": args.sampling, "min_weight": args.min_weight,
-                          "precision": args.precision, "engine": "ray" if args.workers else "local",
-                          "workers": args.workers})]
+    variants = [
+        ("paper", {"batch_size": 1, "sampling": "sphere", "min_weight": 0.0, "precision": "float32"}),
+        (
+            "fast",
+            {
+                "batch_size": bsz,
+                "sampling": args.sampling,
+                "min_weight": args.min_weight,
+                "precision": args.precision,
+                "engine": "ray" if args.workers else "local",
+                "workers": args.workers,
+            },
+        ),
+    ]
     if args.noise_floor:
-        variants.append(("paper-batched", {"batch_size": bsz, "sampling": "sphere", "min_weight": 0.0,
-                                           "precision": "float32"}))
+        variants.append(
+            ("paper-batched", {"batch_size": bsz, "sampling": "sphere", "min_weight": 0.0, "precision": "float32"})
+        )
     report = {}
     for method in args.methods.split(","):
         if method == "autorf-fcos":
@@ -379,14 +458,29 @@ def run_accuracy(args: argparse.Namespace) -> int:
         for name, kw in variants:
             folders[name] = folder = out / "accuracy" / f"{method}-{name}"
             shutil.rmtree(folder, ignore_errors=True)  # a fresh run: its time is the whole run's
-            runs[name] = run_benchmark(method, args.data, ckpt, folder, iters=50,
-                                       record=(0, 20, 50), limit=args.limit, seed=args.seed, device=args.device,
-                                       progress=False, log=lambda _m: None, **kw)
-        print(f"\n{method} on {args.limit} objects of {args.data} (demo checkpoint): paper protocol (B=1, sphere) "
-              f"vs fast path (B={bsz}, {args.sampling}, min_weight {args.min_weight}, {args.precision})"
-              + (f" and vs the paper protocol at B={bsz} (the noise floor)" if args.noise_floor else ""))
-        print(f"{'run':<14} {'iteration':>9} {'PSNR':>7} {'dPSNR':>7} {'RE':>7} {'dRE':>7} {'dRE med':>7} "
-              f"{'|dRE| max':>9} {'>1 deg':>6}")
+            runs[name] = run_benchmark(
+                method,
+                args.data,
+                ckpt,
+                folder,
+                iters=50,
+                record=(0, 20, 50),
+                limit=args.limit,
+                seed=args.seed,
+                device=args.device,
+                progress=False,
+                log=lambda _m: None,
+                **kw,
+            )
+        print(
+            f"\n{method} on {args.limit} objects of {args.data} (demo checkpoint): paper protocol (B=1, sphere) "
+            f"vs fast path (B={bsz}, {args.sampling}, min_weight {args.min_weight}, {args.precision})"
+            + (f" and vs the paper protocol at B={bsz} (the noise floor)" if args.noise_floor else "")
+        )
+        print(
+            f"{'run':<14} {'iteration':>9} {'PSNR':>7} {'dPSNR':>7} {'RE':>7} {'dRE':>7} {'dRE med':>7} "
+            f"{'|dRE| max':>9} {'>1 deg':>6}"
+        )
         rows: dict = {}
         for name in runs:
             for k in (0, 20, 50):
@@ -400,49 +494,84 @@ def run_accuracy(args: argparse.Namespace) -> int:
                     print(line + f"{'':>7} {s['rot_error_deg']:>7.3f}")
                     continue
                 d_re = s["rot_error_deg"] - rows["paper"][k]["rot_error_deg"]
-                print(line + f"{row['dpsnr_mean']:>+7.3f} {s['rot_error_deg']:>7.3f} {d_re:>+7.3f} "
-                      f"{row['dre_median']:>+7.3f} {row['dre_abs_max']:>9.2f} {row['objects_re_changed_over_1deg']:>6}")
+                print(
+                    line + f"{row['dpsnr_mean']:>+7.3f} {s['rot_error_deg']:>7.3f} {d_re:>+7.3f} "
+                    f"{row['dre_median']:>+7.3f} {row['dre_abs_max']:>9.2f} {row['objects_re_changed_over_1deg']:>6}"
+                )
         secs = {name: runs[name]["seconds"] / args.limit for name in runs}
-        print("wall time per object (FF + 50 it, metrics included): "
-              + ", ".join(f"{name} {v:.3f} s" for name, v in secs.items())
-              + f"; paper/fast {secs['paper'] / secs['fast']:.2f}x")
+        print(
+            "wall time per object (FF + 50 it, metrics included): "
+            + ", ".join(f"{name} {v:.3f} s" for name, v in secs.items())
+            + f"; paper/fast {secs['paper'] / secs['fast']:.2f}x"
+        )
         report[method] = {"iterations": rows, "seconds_per_object": secs}
     out.mkdir(parents=True, exist_ok=True)
-    (out / "accuracy.json").write_text(json.dumps({"settings": {k: v for k, v in vars(args).items()},
-                                                   "machine": machine_info(args.device), "methods": report}, indent=2))
+    (out / "accuracy.json").write_text(
+        json.dumps(
+            {
+                "settings": {k: v for k, v in vars(args).items()},
+                "machine": machine_info(args.device),
+                "methods": report,
+            },
+            indent=2,
+        )
+    )
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    ap = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__
+    )
     ap.add_argument("--out", required=True, help="folder for runtime.csv and runtime.json")
     ap.add_argument("--config", default=None, help="comma-separated: demo, paper (default: demo on CPU, both on CUDA)")
     ap.add_argument("--methods", default="supnerf,autorf-fcos", help="comma-separated methods of the zoo")
-    ap.add_argument("--batches", default=None,
-                    help="batch sizes of the fast path (default 1,8 on CPU; 1,8,32,128 on CUDA, the full sweep)")
+    ap.add_argument(
+        "--batches",
+        default=None,
+        help="batch sizes of the fast path (default 1,8 on CPU; 1,8,32,128 on CUDA, the full sweep)",
+    )
     ap.add_argument("--device", default="cpu", help="cpu or cuda")
-    ap.add_argument("--objects", type=int, default=None,
-                    help="objects per measurement, at least one batch (default 8 on CPU, 128 on CUDA)")
-    ap.add_argument("--batches-per-size", type=int, default=4,
-                    help="at most this many batches per batch size (objects: max(B, min(--objects, this * B)))")
-    ap.add_argument("--sequential-objects", type=int, default=None,
-                    help="objects for the sequential protocol (default --objects)")
+    ap.add_argument(
+        "--objects",
+        type=int,
+        default=None,
+        help="objects per measurement, at least one batch (default 8 on CPU, 128 on CUDA)",
+    )
+    ap.add_argument(
+        "--batches-per-size",
+        type=int,
+        default=4,
+        help="at most this many batches per batch size (objects: max(B, min(--objects, this * B)))",
+    )
+    ap.add_argument(
+        "--sequential-objects", type=int, default=None, help="objects for the sequential protocol (default --objects)"
+    )
     ap.add_argument("--iters", default="20,50", help="the two iteration counts measured (FF+20it, FF+50it)")
     ap.add_argument("--sampling", default="box", choices=("sphere", "packed", "box"), help="fast path sampling")
     ap.add_argument("--min-weight", type=float, default=1e-4, help="fast path: skip samples below this weight")
     ap.add_argument("--precision", default="float32", choices=("float32", "bfloat16"), help="fast path precision")
     ap.add_argument("--data", default=None, help="a curated object table instead of synthetic inputs")
-    ap.add_argument("--checkpoints", default=str(CARD_DIR),
-                    help="folder of the demo checkpoints <method>-demo.pt (default: the committed models/)")
+    ap.add_argument(
+        "--checkpoints",
+        default=str(CARD_DIR),
+        help="folder of the demo checkpoints <method>-demo.pt (default: the committed models/)",
+    )
     ap.add_argument("--threads", type=int, default=None, help="torch CPU threads (of both runs with --accuracy)")
-    ap.add_argument("--workers", type=int, default=None,
-                    help="--accuracy: run the fast path on this many local Ray workers (one thread each)")
+    ap.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="--accuracy: run the fast path on this many local Ray workers (one thread each)",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--accuracy", action="store_true", help="metric deltas of the fast path on --data")
     ap.add_argument("--limit", type=int, default=24, help="--accuracy: objects of the table")
-    ap.add_argument("--noise-floor", action="store_true",
-                    help="--accuracy: also run the paper protocol at the fast batch size (float order only)")
+    ap.add_argument(
+        "--noise-floor",
+        action="store_true",
+        help="--accuracy: also run the paper protocol at the fast batch size (float order only)",
+    )
     return ap
 
 
@@ -455,11 +584,16 @@ def main(argv: list[str] | None = None) -> int:
     if args.accuracy:
         return run_accuracy(args)
     if args.device.startswith("cuda") and not torch.cuda.is_available():
-        print(f"runtime.py: no CUDA device: torch {torch.__version__} (CUDA build {torch.version.cuda}) sees none; "
-              "use --device cpu", file=sys.stderr)
+        print(
+            f"runtime.py: no CUDA device: torch {torch.__version__} (CUDA build {torch.version.cuda}) sees none; "
+            "use --device cpu",
+            file=sys.stderr,
+        )
         return 3
-    print(f"{'method':<12} {'config':<6} {'dev':<5} {'mode':<10} {'batch':>5} {'params M':>8} {'FF s':>9} "
-          f"{'FF+20 s':>9} {'FF+50 s':>9} {'RSS MB':>9} {'GPU MB/obj':>9}")
+    print(
+        f"{'method':<12} {'config':<6} {'dev':<5} {'mode':<10} {'batch':>5} {'params M':>8} {'FF s':>9} "
+        f"{'FF+20 s':>9} {'FF+50 s':>9} {'RSS MB':>9} {'GPU MB/obj':>9}"
+    )
     try:
         rows = run_runtime(args)
     except NoCuda as exc:

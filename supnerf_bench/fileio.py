@@ -171,8 +171,10 @@ def output_lock(out: str | Path, command: str, option: str = "--out") -> Iterato
                     raise
                 fh.seek(0)
                 holder = fh.read().strip() or "another process"
-                raise OutputError(f"{out} [{option}]: being written by another supbench process ({holder}): wait "
-                                  "for it to end, or choose another output") from None
+                raise OutputError(
+                    f"{out} [{option}]: being written by another supbench process ({holder}): wait "
+                    "for it to end, or choose another output"
+                ) from None
         fh.seek(0)
         fh.truncate()
         fh.write(f"pid {os.getpid()}, supbench {command}, since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
@@ -198,11 +200,14 @@ def refuse_out_in_inputs(out: str | Path, inputs: dict[str, str | Path | None], 
             continue
         source = _resolved(given)
         if target == source:
-            raise OutputError(f"{out} [{option}]: is the command's input {name} {given}: writing it would "
-                              "replace what is being read; choose another output")
+            raise OutputError(
+                f"{out} [{option}]: is the command's input {name} {given}: writing it would "
+                "replace what is being read; choose another output"
+            )
         if source.is_dir() and target.is_relative_to(source):
-            raise OutputError(f"{out} [{option}]: lies inside the command's input {name} {given}: choose an "
-                              "output outside it")
+            raise OutputError(
+                f"{out} [{option}]: lies inside the command's input {name} {given}: choose an output outside it"
+            )
 
 
 def owned_file_entry(folder: str | Path, name: str) -> tuple[str, str]:

@@ -199,9 +199,10 @@ def verify_masks_manifest(path: str | Path) -> None:
     if (isinstance(size, int) and size != actual_size) or sha256_file(path) != digest:
         raise MasksFormatError(
             f"{path}: its SHA-256 differs from the one {manifest} records (the table has {actual_size} bytes, the "
-            f"manifest {size}): the table was edited, or its `supbench masks` run was interrupted between the table and "
-            "its manifest; rerun that command to finish it (or, if you edited the table on purpose, delete the "
-            "manifest)")
+            f"manifest {size}): the table was edited, or its `supbench masks` run was interrupted between the "
+            "table and its manifest; rerun that command to finish it (or, if you edited the table on purpose, "
+            "delete the manifest)"
+        )
 
 
 def _record_dict(r: MaskRecord) -> dict:
@@ -275,8 +276,10 @@ def pred_instance_location(image: str) -> tuple[Path, str]:
         return Path(*parts[:-3], "pred_instance", parts[-2]), base
     if len(parts) >= 3 and parts[-3] == "training" and parts[-2] == "image_2":
         return Path(*parts[:-2], "pred_instance"), base
-    raise MasksFormatError(f"{image}: no pred_instance layout for this image path "
-                           "(expected samples/<CHANNEL>/<name>.jpg or training/image_2/<frame>.png)")
+    raise MasksFormatError(
+        f"{image}: no pred_instance layout for this image path "
+        "(expected samples/<CHANNEL>/<name>.jpg or training/image_2/<frame>.png)"
+    )
 
 
 def write_pred_instance_layout(records: list[MaskRecord], dataroot: str | Path) -> int:

@@ -85,16 +85,19 @@ def map_in_order(
                 bar.update()
             return
         ctx = mp.get_context("fork")
-        pool = ProcessPoolExecutor(max_workers=min(workers, len(items)), mp_context=ctx,
-                                   initializer=tune_worker_process)
+        pool = ProcessPoolExecutor(
+            max_workers=min(workers, len(items)), mp_context=ctx, initializer=tune_worker_process
+        )
         try:
             futures = [pool.submit(_guarded, fn, item) for item in items]
             for future in futures:
                 try:
                     result = future.result()
                 except BrokenProcessPool:
-                    raise WorkerError("a worker process ended abruptly (killed, or out of memory?); "
-                                      "rerun with --workers 1 to see where") from None
+                    raise WorkerError(
+                        "a worker process ended abruptly (killed, or out of memory?); "
+                        "rerun with --workers 1 to see where"
+                    ) from None
                 yield result
                 bar.update()
         finally:

@@ -19,8 +19,9 @@ from typing import Any
 RAY_CONNECTED = False
 
 
-def run_on_ray(fn: Callable[[Any], Any], items: list[Any], num_cpus: int | None = None,
-               num_gpus_per_task: float = 0.0) -> Iterator[Any]:
+def run_on_ray(
+    fn: Callable[[Any], Any], items: list[Any], num_cpus: int | None = None, num_gpus_per_task: float = 0.0
+) -> Iterator[Any]:
     """Yield ``fn(item)`` for each item, in input order, computed by Ray tasks (GPU tasks if asked)."""
     try:
         import ray
@@ -31,8 +32,7 @@ def run_on_ray(fn: Callable[[Any], Any], items: list[Any], num_cpus: int | None 
     started = False
     if not ray.is_initialized():
         address = os.environ.get("RAY_ADDRESS")
-        ray.init(address=address, num_cpus=None if address else num_cpus, include_dashboard=False,
-                 log_to_driver=False)
+        ray.init(address=address, num_cpus=None if address else num_cpus, include_dashboard=False, log_to_driver=False)
         started = True
     try:
         remote = ray.remote(num_gpus=num_gpus_per_task)(fn) if num_gpus_per_task else ray.remote(fn)

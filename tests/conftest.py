@@ -41,8 +41,7 @@ def nuscenes_table(nuscenes_root, tmp_path_factory) -> Path:
     from supnerf_bench.curation.api import curate
 
     out = tmp_path_factory.mktemp("table") / "nuscenes-all"
-    curate("nuscenes", dataroot=nuscenes_root, split="all", out=out, workers=1, progress=False,
-           log=lambda _m: None)
+    curate("nuscenes", dataroot=nuscenes_root, split="all", out=out, workers=1, progress=False, log=lambda _m: None)
     return out
 
 

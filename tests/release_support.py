@@ -39,8 +39,12 @@ def release_checkpoint(arch: str, seed: int = 0) -> Path:
     test session and (arch, seed))."""
     src = release_dir() / "make_state_dict.py"
     out = _workdir() / f"{arch}_s{seed}" / "models.pth"
-    subprocess.run([sys.executable, str(src), "--arch", arch, "--seed", str(seed), "--out", str(out)],
-                   check=True, capture_output=True, text=True)
+    subprocess.run(
+        [sys.executable, str(src), "--arch", arch, "--seed", str(seed), "--out", str(out)],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
     return out
 
 

@@ -33,8 +33,9 @@ def _table(out):
 
 
 def _run(table, ckpt, out, **kw):
-    return run_benchmark("supnerf", table, ckpt, out, iters=3, record=(0, 2, 3), limit=5, progress=False,
-                         log=lambda _m: None, **kw)
+    return run_benchmark(
+        "supnerf", table, ckpt, out, iters=3, record=(0, 2, 3), limit=5, progress=False, log=lambda _m: None, **kw
+    )
 
 
 def test_results_do_not_depend_on_the_batch(nuscenes_table, tiny_checkpoint, tmp_path):
@@ -51,8 +52,19 @@ def test_iteration_zero_is_the_feed_forward_pose_and_errors_are_consistent(nusce
     t = _table(tmp_path / "r")
     assert sorted(t.iteration.unique()) == [0, 2, 3]
     assert set(run["summary"]) == {0, 2, 3} and run["summary"][0]["objects"] == 5
-    with_gt = run_benchmark("supnerf", nuscenes_table, tiny_checkpoint, tmp_path / "gt", iters=0, record=(0,),
-                            limit=5, init="gt", freeze_pose=True, progress=False, log=lambda _m: None)
+    with_gt = run_benchmark(
+        "supnerf",
+        nuscenes_table,
+        tiny_checkpoint,
+        tmp_path / "gt",
+        iters=0,
+        record=(0,),
+        limit=5,
+        init="gt",
+        freeze_pose=True,
+        progress=False,
+        log=lambda _m: None,
+    )
     # A model without a refiner would keep the true pose exactly; SUP-NeRF's refiner moves it a little.
     assert with_gt["summary"][0]["objects"] == 5
 
@@ -83,14 +95,46 @@ def test_resuming_with_other_settings_is_refused(change, nuscenes_table, tiny_ch
 
 
 def test_cli_run_end_to_end(nuscenes_table, tiny_checkpoint, tmp_path, capsys):
-    code = cli_main(["run", "--method", "supnerf", "--data", str(nuscenes_table), "--checkpoint",
-                     str(tiny_checkpoint), "--iters", "2", "--record", "0,2", "--limit", "3", "--out",
-                     str(tmp_path / "cli"), "--quiet"])
+    code = cli_main(
+        [
+            "run",
+            "--method",
+            "supnerf",
+            "--data",
+            str(nuscenes_table),
+            "--checkpoint",
+            str(tiny_checkpoint),
+            "--iters",
+            "2",
+            "--record",
+            "0,2",
+            "--limit",
+            "3",
+            "--out",
+            str(tmp_path / "cli"),
+            "--quiet",
+        ]
+    )
     assert code == 0
     text = capsys.readouterr().out
     assert "PSNR" in text and (tmp_path / "cli" / "run.json").exists()
-    assert cli_main(["run", "--method", "autorf", "--data", str(nuscenes_table), "--checkpoint",
-                     str(tiny_checkpoint), "--out", str(tmp_path / "x"), "--quiet"]) == 2
+    assert (
+        cli_main(
+            [
+                "run",
+                "--method",
+                "autorf",
+                "--data",
+                str(nuscenes_table),
+                "--checkpoint",
+                str(tiny_checkpoint),
+                "--out",
+                str(tmp_path / "x"),
+                "--quiet",
+            ]
+        )
+        == 2
+    )
 
 
 def test_detection_init_matches_by_centre_distance():
@@ -103,11 +147,14 @@ def test_detection_init_matches_by_centre_distance():
     T_cam = np.array([1.0, 0.5, 12.0])
     centre = world_from_cam[:3, :3] @ T_cam + world_from_cam[:3, 3]
     row = {"world_from_camera": world_from_cam.ravel().tolist(), "T_o2c": T_cam.tolist(), "frame_id": "s1"}
-    near = {"detection_name": "car", "translation": (centre + [0.5, 0, 0]).tolist(),
-            "rotation": matrix_to_quaternion(rotation_about_z(1.0)).tolist()}
+    near = {
+        "detection_name": "car",
+        "translation": (centre + [0.5, 0, 0]).tolist(),
+        "rotation": matrix_to_quaternion(rotation_about_z(1.0)).tolist(),
+    }
     far = {"detection_name": "car", "translation": (centre + [3.0, 0, 0]).tolist(), "rotation": [1, 0, 0, 0]}
     truck = {"detection_name": "truck", "translation": centre.tolist(), "rotation": [1, 0, 0, 0]}
-    (R, T), = match_detections([row], {"s1": [far, near, truck]})
+    ((R, T),) = match_detections([row], {"s1": [far, near, truck]})
     np.testing.assert_allclose(world_from_cam[:3, :3] @ T + world_from_cam[:3, 3], centre + [0.5, 0, 0], atol=1e-9)
     np.testing.assert_allclose(world_from_cam[:3, :3] @ R, rotation_about_z(1.0), atol=1e-9)
     assert match_detections([row], {"s1": [far]}) == [None]
@@ -117,9 +164,18 @@ def test_autorf_fcos_starts_from_the_simulated_detections(nuscenes_root, nuscene
     cfg = tiny("autorf-fcos")
     cfg.render.grid = 4
     train(cfg, nuscenes_table, tmp_path / "ckpt", steps=1, progress=False, log=lambda _m: None)
-    run = run_benchmark("autorf-fcos", nuscenes_table, tmp_path / "ckpt", tmp_path / "r", iters=0, record=(0,),
-                        limit=8, detections=nuscenes_root / "detections" / "fcos3d_simulated.json",
-                        progress=False, log=lambda _m: None)
+    run = run_benchmark(
+        "autorf-fcos",
+        nuscenes_table,
+        tmp_path / "ckpt",
+        tmp_path / "r",
+        iters=0,
+        record=(0,),
+        limit=8,
+        detections=nuscenes_root / "detections" / "fcos3d_simulated.json",
+        progress=False,
+        log=lambda _m: None,
+    )
     t = _table(tmp_path / "r")
     matched = t[t.init_matched]
     assert len(matched) >= 4 and run["unmatched_objects"] == int((~t.init_matched).sum())
@@ -130,8 +186,17 @@ def test_autorf_fcos_starts_from_the_simulated_detections(nuscenes_root, nuscene
 def test_cross_view_pairs_and_renders_are_written(nuscenes_table, tiny_checkpoint, tmp_path):
     import pandas as pd
 
-    run = run_benchmark("supnerf", nuscenes_table, tiny_checkpoint, tmp_path / "cv", iters=1, record=(0, 1),
-                        progress=False, log=lambda _m: None, batch_size=8)
+    run = run_benchmark(
+        "supnerf",
+        nuscenes_table,
+        tiny_checkpoint,
+        tmp_path / "cv",
+        iters=1,
+        record=(0, 1),
+        progress=False,
+        log=lambda _m: None,
+        batch_size=8,
+    )
     res = _table(tmp_path / "cv")
     cv = pd.read_parquet(tmp_path / "cv" / "cross_view.parquet")
     multi = res[res.iteration == 0].groupby("instance_id").size()
@@ -151,9 +216,29 @@ def test_killed_run_resumes_to_the_uninterrupted_table(nuscenes_table, tiny_chec
     ref = tmp_path / "ref"
     _run(nuscenes_table, tiny_checkpoint, ref, batch_size=1)
     out = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "supnerf_bench.cli", "run", "--method", "supnerf", "--data", str(nuscenes_table),
-           "--checkpoint", str(tiny_checkpoint), "--iters", "3", "--record", "0,2,3", "--limit", "5",
-           "--batch-size", "1", "--out", str(out), "--quiet"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "supnerf_bench.cli",
+        "run",
+        "--method",
+        "supnerf",
+        "--data",
+        str(nuscenes_table),
+        "--checkpoint",
+        str(tiny_checkpoint),
+        "--iters",
+        "3",
+        "--record",
+        "0,2,3",
+        "--limit",
+        "5",
+        "--batch-size",
+        "1",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
     done = kill_after_first_file(cmd, out / "results", "part-*.parquet")
     assert 1 <= len(done) < 5 and not (out / "run.json").exists()
     _run(nuscenes_table, tiny_checkpoint, out, batch_size=1)
@@ -168,11 +253,23 @@ def test_camera_frame_detections_are_matched_by_image():
     from supnerf_bench.bench.detections import match_detections
     from supnerf_bench.synth.detections_sim import camera_frame_detections
 
-    truth = [{"image": "training/image_2/000001.png", "kind": "car", "actor_id": 3, "wlh": [1.9, 4.5, 1.6],
-              "R_o2c": np.eye(3).ravel().tolist(), "T_o2c": [1.0, 1.0, 15.0]}]
+    truth = [
+        {
+            "image": "training/image_2/000001.png",
+            "kind": "car",
+            "actor_id": 3,
+            "wlh": [1.9, 4.5, 1.6],
+            "R_o2c": np.eye(3).ravel().tolist(),
+            "T_o2c": [1.0, 1.0, 15.0],
+        }
+    ]
     dets = camera_frame_detections(truth, seed=0)
-    row = {"world_from_camera": None, "image_path": "training/image_2/000001.png", "frame_id": "000001",
-           "T_o2c": [1.0, 1.0, 15.0]}
+    row = {
+        "world_from_camera": None,
+        "image_path": "training/image_2/000001.png",
+        "frame_id": "000001",
+        "T_o2c": [1.0, 1.0, 15.0],
+    }
     (m,) = match_detections([row], dets)
     d = dets["training/image_2/000001.png"][0]
     np.testing.assert_allclose(m[1], d["translation"])
@@ -243,16 +340,44 @@ def test_ray_engine_writes_the_local_engine_table(nuscenes_table, tiny_checkpoin
     # after shutdown, which must not share the test process's exit. Ray 2.x has no local mode:
     # one local worker process (one CPU, one torch thread, as this process).
     proc = subprocess.run(
-        [sys.executable, "-m", "supnerf_bench.cli", "run", "--method", "supnerf", "--data", str(nuscenes_table),
-         "--checkpoint", str(tiny_checkpoint), "--out", str(tmp_path / "ray"), "--iters", "3", "--record", "0,2,3",
-         "--limit", "5", "--batch-size", "2", "--engine", "ray", "--workers", "1", "--quiet"],
-        capture_output=True, text=True, timeout=600)
+        [
+            sys.executable,
+            "-m",
+            "supnerf_bench.cli",
+            "run",
+            "--method",
+            "supnerf",
+            "--data",
+            str(nuscenes_table),
+            "--checkpoint",
+            str(tiny_checkpoint),
+            "--out",
+            str(tmp_path / "ray"),
+            "--iters",
+            "3",
+            "--record",
+            "0,2,3",
+            "--limit",
+            "5",
+            "--batch-size",
+            "2",
+            "--engine",
+            "ray",
+            "--workers",
+            "1",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     run = json.loads((tmp_path / "ray" / "run.json").read_text())
     a, b = _table(tmp_path / "local"), _table(tmp_path / "ray")
     assert run["engine"] == "ray" and len(a) == 15
     assert sorted(p.name for p in (tmp_path / "local" / "results").glob("*.parquet")) == sorted(
-        p.name for p in (tmp_path / "ray" / "results").glob("*.parquet"))
+        p.name for p in (tmp_path / "ray" / "results").glob("*.parquet")
+    )
     for col in ("method", "object_id", "instance_id", "iteration", "depth_points", "init_matched"):
         assert list(a[col]) == list(b[col]), col
     for col in ("psnr", "depth_error_sum", "rot_error_deg", "trans_error_m"):

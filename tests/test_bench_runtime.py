@@ -23,14 +23,43 @@ def runtime():
 
 def test_tiny_cpu_run_writes_the_report_contract(runtime, tmp_path, capsys):
     torch.set_num_threads(1)
-    code = runtime.main(["--out", str(tmp_path), "--config", "demo", "--methods", "supnerf", "--batches", "1,2",
-                         "--objects", "2", "--sequential-objects", "1", "--iters", "1,2", "--threads", "1"])
+    code = runtime.main(
+        [
+            "--out",
+            str(tmp_path),
+            "--config",
+            "demo",
+            "--methods",
+            "supnerf",
+            "--batches",
+            "1,2",
+            "--objects",
+            "2",
+            "--sequential-objects",
+            "1",
+            "--iters",
+            "1,2",
+            "--threads",
+            "1",
+        ]
+    )
     assert code == 0
     with open(tmp_path / "runtime.csv") as fh:
         reader = csv.DictReader(fh)
         rows = list(reader)
-    assert reader.fieldnames == ["method", "config", "device", "mode", "batch", "params_m", "ff_s", "ff20_s",
-                                 "ff50_s", "peak_rss_mb", "peak_gpu_mb"]
+    assert reader.fieldnames == [
+        "method",
+        "config",
+        "device",
+        "mode",
+        "batch",
+        "params_m",
+        "ff_s",
+        "ff20_s",
+        "ff50_s",
+        "peak_rss_mb",
+        "peak_gpu_mb",
+    ]
     assert [(r["mode"], r["batch"]) for r in rows] == [("sequential", "1"), ("batched", "1"), ("batched", "2")]
     for r in rows:
         assert r["config"] == "demo" and r["device"] == "cpu" and r["peak_gpu_mb"] == ""
@@ -68,9 +97,24 @@ def test_accuracy_mode_compares_the_fast_path_and_the_noise_floor(runtime, nusce
     cfg.render.support = "box"
     train(cfg, nuscenes_table, tmp_path / "train", steps=1, progress=False, log=lambda _m: None)
     export_checkpoint(tmp_path / "train", tmp_path / "ckpts" / "supnerf-demo.pt")
-    code = runtime.main(["--accuracy", "--data", str(nuscenes_table), "--limit", "2", "--methods", "supnerf",
-                         "--batches", "2", "--checkpoints", str(tmp_path / "ckpts"), "--noise-floor",
-                         "--out", str(tmp_path / "acc")])
+    code = runtime.main(
+        [
+            "--accuracy",
+            "--data",
+            str(nuscenes_table),
+            "--limit",
+            "2",
+            "--methods",
+            "supnerf",
+            "--batches",
+            "2",
+            "--checkpoints",
+            str(tmp_path / "ckpts"),
+            "--noise-floor",
+            "--out",
+            str(tmp_path / "acc"),
+        ]
+    )
     assert code == 0
     report = json.loads((tmp_path / "acc" / "accuracy.json").read_text())["methods"]["supnerf"]
     assert set(report["iterations"]) == {"paper", "fast", "paper-batched"}

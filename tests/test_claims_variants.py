@@ -48,8 +48,14 @@ def ckpt(nuscenes_table, tmp_path_factory):
 def _poses(n: int = 4):
     g = torch.Generator().manual_seed(0)
     R = axis_angle_to_matrix(torch.randn(n, 3, generator=g, dtype=F64))
-    T = torch.stack([torch.randn(n, generator=g, dtype=F64), torch.randn(n, generator=g, dtype=F64),
-                     10 + 20 * torch.rand(n, generator=g, dtype=F64)], dim=-1)
+    T = torch.stack(
+        [
+            torch.randn(n, generator=g, dtype=F64),
+            torch.randn(n, generator=g, dtype=F64),
+            10 + 20 * torch.rand(n, generator=g, dtype=F64),
+        ],
+        dim=-1,
+    )
     return R, T
 
 
@@ -59,8 +65,23 @@ def _results(out):
 
 
 def _cli(table, ckpt, out, *extra) -> int:
-    return cli_main(["run", "--method", "supnerf", "--data", str(table), "--checkpoint", str(ckpt), "--limit", "3",
-                     "--out", str(out), "--quiet", *extra])
+    return cli_main(
+        [
+            "run",
+            "--method",
+            "supnerf",
+            "--data",
+            str(table),
+            "--checkpoint",
+            str(ckpt),
+            "--limit",
+            "3",
+            "--out",
+            str(out),
+            "--quiet",
+            *extra,
+        ]
+    )
 
 
 # ------------------------------------------------------------------ perturbations (known answers)
@@ -69,7 +90,9 @@ def _cli(table, ckpt, out, *extra) -> int:
 @pytest.mark.parametrize("deg", [0.0, 5.0, 30.0, 90.0, 180.0])
 def test_vertical_rotation_is_exactly_that_angle_about_the_object_up_axis(deg):
     R, T = _poses()
-    R0, T0 = perturbed_initial_poses(R, T, list("abcd"), 0, TestTimeVariants(init_rotation_deg=deg, init_axis="vertical"))
+    R0, T0 = perturbed_initial_poses(
+        R, T, list("abcd"), 0, TestTimeVariants(init_rotation_deg=deg, init_axis="vertical")
+    )
     assert torch.allclose(geodesic_angle_deg(R0, R), torch.full((4,), deg, dtype=F64), atol=1e-5)
     # The relative rotation R^T R0 fixes the object's z (up) axis: a pure yaw.
     up = (R.transpose(1, 2) @ R0)[:, :, 2]
@@ -81,11 +104,12 @@ def test_random_axis_rotation_is_exactly_that_angle_and_the_axes_differ_per_obje
     R, T = _poses()
     R0, _ = perturbed_initial_poses(R, T, list("abcd"), 0, TestTimeVariants(init_rotation_deg=30, init_axis="random"))
     assert torch.allclose(geodesic_angle_deg(R0, R), torch.full((4,), 30.0, dtype=F64), atol=1e-5)
-    axes = (R0 @ R.transpose(1, 2))
+    axes = R0 @ R.transpose(1, 2)
     assert len({tuple(np.round(a.numpy(), 4).ravel()) for a in axes}) == 4
     # The draw depends on the object id and seed, not on the batch.
-    again, _ = perturbed_initial_poses(R[2:], T[2:], list("cd"), 0,
-                                       TestTimeVariants(init_rotation_deg=30, init_axis="random"))
+    again, _ = perturbed_initial_poses(
+        R[2:], T[2:], list("cd"), 0, TestTimeVariants(init_rotation_deg=30, init_axis="random")
+    )
     assert torch.allclose(again, R0[2:])
 
 
@@ -136,10 +160,16 @@ def test_additive_rotation_update_is_the_release_one():
     d = torch.tensor([[0.01, 0.02, -0.03, 0, 0, 0]] * 2, dtype=F64)
     eye = torch.eye(3, dtype=F64).expand(2, 3, 3)
     # From the identity both updates agree; elsewhere they differ.
-    assert torch.allclose(apply_pose_update(eye, T, K, roi, d, rotation_update="additive")[0],
-                          apply_pose_update(eye, T, K, roi, d)[0], atol=1e-9)
-    assert not torch.allclose(apply_pose_update(R, T, K, roi, d, rotation_update="additive")[0],
-                              apply_pose_update(R, T, K, roi, d)[0], atol=1e-4)
+    assert torch.allclose(
+        apply_pose_update(eye, T, K, roi, d, rotation_update="additive")[0],
+        apply_pose_update(eye, T, K, roi, d)[0],
+        atol=1e-9,
+    )
+    assert not torch.allclose(
+        apply_pose_update(R, T, K, roi, d, rotation_update="additive")[0],
+        apply_pose_update(R, T, K, roi, d)[0],
+        atol=1e-4,
+    )
 
 
 # ------------------------------------------------------------------ intrinsics and box code
@@ -189,8 +219,24 @@ def test_per_image_batchnorm_leaves_the_model_unchanged_and_depends_on_the_image
 
 def test_cli_init_rotation_yields_that_exact_initial_error(nuscenes_table, ckpt, tmp_path):
     # Without refiner iterations, iteration 0 is the initial pose itself.
-    assert _cli(nuscenes_table, ckpt, tmp_path / "r", "--init", "gt", "--init-rotation-deg", "30", "--init-axis",
-                "vertical", "--refiner-iterations", "0", "--iters", "0") == 0
+    assert (
+        _cli(
+            nuscenes_table,
+            ckpt,
+            tmp_path / "r",
+            "--init",
+            "gt",
+            "--init-rotation-deg",
+            "30",
+            "--init-axis",
+            "vertical",
+            "--refiner-iterations",
+            "0",
+            "--iters",
+            "0",
+        )
+        == 0
+    )
     t = _results(tmp_path / "r")
     assert np.allclose(t.rot_error_deg, 30.0, atol=1e-3) and np.allclose(t.trans_error_m, 0.0, atol=1e-5)
     settings = json.loads((tmp_path / "r" / "run_settings.json").read_text())
@@ -198,8 +244,22 @@ def test_cli_init_rotation_yields_that_exact_initial_error(nuscenes_table, ckpt,
 
 
 def test_cli_init_depth_ratio_yields_that_translation(nuscenes_table, ckpt, tmp_path):
-    assert _cli(nuscenes_table, ckpt, tmp_path / "d", "--init", "gt", "--init-depth-ratio", "1.3",
-                "--refiner-iterations", "0", "--iters", "0") == 0
+    assert (
+        _cli(
+            nuscenes_table,
+            ckpt,
+            tmp_path / "d",
+            "--init",
+            "gt",
+            "--init-depth-ratio",
+            "1.3",
+            "--refiner-iterations",
+            "0",
+            "--iters",
+            "0",
+        )
+        == 0
+    )
     t = _results(tmp_path / "d")
     gt = {r["object_id"]: np.asarray(r["T_o2c"]) for r in ObjectTable(nuscenes_table).rows}
     for _, r in t.iterrows():
@@ -207,13 +267,19 @@ def test_cli_init_depth_ratio_yields_that_translation(nuscenes_table, ckpt, tmp_
         assert r.trans_error_m == pytest.approx(0.3 * np.linalg.norm(gt[r.object_id]), rel=1e-4)
 
 
-@pytest.mark.parametrize("extra", [
-    ("--pose-frame", "c2o", "--init", "gt", "--init-rotation-deg", "10", "--init-axis", "random"),
-    ("--pose-translation", "relative", "--init", "gt", "--init-depth-ratio", "0.7"),
-    ("--intrinsics-scale", "2", "--box-code", "pixels"),
-    ("--encoder-bn", "per-image", "--refiner-rotation-update", "additive"),
-    ("--depth-metric", "ray",),
-])
+@pytest.mark.parametrize(
+    "extra",
+    [
+        ("--pose-frame", "c2o", "--init", "gt", "--init-rotation-deg", "10", "--init-axis", "random"),
+        ("--pose-translation", "relative", "--init", "gt", "--init-depth-ratio", "0.7"),
+        ("--intrinsics-scale", "2", "--box-code", "pixels"),
+        ("--encoder-bn", "per-image", "--refiner-rotation-update", "additive"),
+        (
+            "--depth-metric",
+            "ray",
+        ),
+    ],
+)
 def test_cli_each_variant_runs_end_to_end_and_enters_the_fingerprint(extra, nuscenes_table, ckpt, tmp_path):
     out = tmp_path / "v"
     assert _cli(nuscenes_table, ckpt, out, "--iters", "2", "--record", "0,2", *extra) == 0
@@ -227,25 +293,35 @@ def test_cli_each_variant_runs_end_to_end_and_enters_the_fingerprint(extra, nusc
 def test_variants_change_the_results_they_should(nuscenes_table, ckpt, tmp_path):
     kw = {"iters": 2, "record": (0, 2), "limit": 3, "progress": False, "log": lambda _m: None}
     base = run_benchmark("supnerf", nuscenes_table, ckpt, tmp_path / "base", **kw)["summary"]
-    ray = run_benchmark("supnerf", nuscenes_table, ckpt, tmp_path / "ray", **kw,
-                        variants=TestTimeVariants(depth_metric="ray"))["summary"]
+    ray = run_benchmark(
+        "supnerf", nuscenes_table, ckpt, tmp_path / "ray", **kw, variants=TestTimeVariants(depth_metric="ray")
+    )["summary"]
     # Same poses and renders, other depth convention: ray distance > z-depth off the principal axis.
     assert ray[2]["rot_error_deg"] == pytest.approx(base[2]["rot_error_deg"], abs=1e-6)
     assert ray[2]["depth_error"] != pytest.approx(base[2]["depth_error"], abs=1e-6)
-    same = run_benchmark("supnerf", nuscenes_table, ckpt, tmp_path / "s1", **kw,
-                         variants=TestTimeVariants(intrinsics_scale=1.0, box_code="pixels"))["summary"]
+    same = run_benchmark(
+        "supnerf",
+        nuscenes_table,
+        ckpt,
+        tmp_path / "s1",
+        **kw,
+        variants=TestTimeVariants(intrinsics_scale=1.0, box_code="pixels"),
+    )["summary"]
     assert same[0]["rot_error_deg"] == pytest.approx(base[0]["rot_error_deg"], abs=1e-4)
 
 
-@pytest.mark.parametrize("extra,needle", [
-    (("--init-rotation-deg", "30"), "needs --init gt"),
-    (("--init", "gt", "--init-axis", "random"), "--init-axis needs --init-rotation-deg"),
-    (("--init", "gt", "--init-rotation-deg", "200"), "0..180"),
-    (("--init", "gt", "--init-depth-ratio", "-1"), "positive"),
-    (("--pose-frame", "c2o", "--pose-translation", "relative"), "O2C"),
-    (("--freeze-pose", "--pose-frame", "c2o"), "--freeze-pose"),
-    (("--intrinsics-scale", "0"), "--intrinsics-scale"),
-])
+@pytest.mark.parametrize(
+    "extra,needle",
+    [
+        (("--init-rotation-deg", "30"), "needs --init gt"),
+        (("--init", "gt", "--init-axis", "random"), "--init-axis needs --init-rotation-deg"),
+        (("--init", "gt", "--init-rotation-deg", "200"), "0..180"),
+        (("--init", "gt", "--init-depth-ratio", "-1"), "positive"),
+        (("--pose-frame", "c2o", "--pose-translation", "relative"), "O2C"),
+        (("--freeze-pose", "--pose-frame", "c2o"), "--freeze-pose"),
+        (("--intrinsics-scale", "0"), "--intrinsics-scale"),
+    ],
+)
 def test_cli_bad_variant_combinations_exit_2_with_one_line(extra, needle, nuscenes_table, ckpt, tmp_path, capsys):
     assert _cli(nuscenes_table, ckpt, tmp_path / "bad", *extra) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -258,6 +334,20 @@ def test_refiner_options_need_a_refiner(nuscenes_table, tmp_path, capsys):
     cfg = tiny("autorf")
     cfg.render.grid = 4
     train(cfg, nuscenes_table, out, steps=1, progress=False, log=lambda _m: None)
-    code = cli_main(["run", "--method", "autorf", "--data", str(nuscenes_table), "--checkpoint", str(out),
-                     "--box-code", "pixels", "--out", str(tmp_path / "x"), "--quiet"])
+    code = cli_main(
+        [
+            "run",
+            "--method",
+            "autorf",
+            "--data",
+            str(nuscenes_table),
+            "--checkpoint",
+            str(out),
+            "--box-code",
+            "pixels",
+            "--out",
+            str(tmp_path / "x"),
+            "--quiet",
+        ]
+    )
     assert code == 2 and "has none" in capsys.readouterr().err

@@ -97,8 +97,9 @@ def test_embedded_world_is_generated_once_when_asked_for_at_the_same_time(tmp_pa
     monkeypatch.setenv("SUPBENCH_CACHE", str(tmp_path))
     monkeypatch.setattr(generate, "generate_world", _fake_generate(calls, delay=0.5))
     roots: list = []
-    threads = [threading.Thread(target=lambda: roots.append(api.ensure_synthetic_world(log=lambda _m: None)))
-               for _ in range(3)]
+    threads = [
+        threading.Thread(target=lambda: roots.append(api.ensure_synthetic_world(log=lambda _m: None))) for _ in range(3)
+    ]
     for t in threads:
         t.start()
     for t in threads:

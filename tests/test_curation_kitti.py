@@ -24,8 +24,7 @@ SEED = 0
 
 
 def _curate(root: Path, out: Path, split: str = "all", **kw) -> dict:
-    return curate("kitti", dataroot=root, split=split, out=out, workers=1, progress=False,
-                  log=lambda _m: None, **kw)
+    return curate("kitti", dataroot=root, split=split, out=out, workers=1, progress=False, log=lambda _m: None, **kw)
 
 
 @pytest.fixture(scope="module")

@@ -22,8 +22,7 @@ from .conftest import kill_after_first_file
 
 
 def _curate(root: Path, out: Path, **kw) -> dict:
-    return curate("nuscenes", dataroot=root, split="all", out=out, workers=1, progress=False,
-                  log=lambda _m: None, **kw)
+    return curate("nuscenes", dataroot=root, split="all", out=out, workers=1, progress=False, log=lambda _m: None, **kw)
 
 
 @pytest.fixture(scope="module")
@@ -87,8 +86,15 @@ def test_same_input_gives_byte_identical_shards(curated, nuscenes_root, tmp_path
     out, m = curated
     again = _curate(nuscenes_root, tmp_path / "again")
     assert [s["sha256"] for s in again["shards"]] == [s["sha256"] for s in m["shards"]]
-    two = curate("nuscenes", dataroot=nuscenes_root, split="all", out=tmp_path / "two", workers=2,
-                 progress=False, log=lambda _m: None)
+    two = curate(
+        "nuscenes",
+        dataroot=nuscenes_root,
+        split="all",
+        out=tmp_path / "two",
+        workers=2,
+        progress=False,
+        log=lambda _m: None,
+    )
     assert [s["sha256"] for s in two["shards"]] == [s["sha256"] for s in m["shards"]]
 
 
@@ -104,8 +110,22 @@ def test_limit_keeps_n_random_objects_deterministically(nuscenes_root, tmp_path)
 def test_killed_run_resumes_to_the_uninterrupted_table(curated, nuscenes_root, tmp_path):
     out, m = curated
     target = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "supnerf_bench.cli", "curate", "nuscenes", "--dataroot", str(nuscenes_root),
-           "--split", "all", "--out", str(target), "--workers", "1", "--quiet"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "supnerf_bench.cli",
+        "curate",
+        "nuscenes",
+        "--dataroot",
+        str(nuscenes_root),
+        "--split",
+        "all",
+        "--out",
+        str(target),
+        "--workers",
+        "1",
+        "--quiet",
+    ]
     done = kill_after_first_file(cmd, target / "data", "part-*.parquet")
     assert not (target / "manifest.json").exists()
     assert 1 <= len(done) < len(m["shards"])
@@ -131,8 +151,12 @@ def test_pred_instance_layout_gives_the_same_table(curated, nuscenes_root, tmp_p
 
 def test_cli_curate_and_inspect_end_to_end(nuscenes_root, tmp_path, capsys):
     out = tmp_path / "cli"
-    assert cli_main(["curate", "nuscenes", "--dataroot", str(nuscenes_root), "--split", "all", "--out", str(out),
-                     "--quiet"]) == 0
+    assert (
+        cli_main(
+            ["curate", "nuscenes", "--dataroot", str(nuscenes_root), "--split", "all", "--out", str(out), "--quiet"]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "rows written" in text and "removed by rule" in text and str(out) in text
     png = tmp_path / "obj.png"
@@ -241,9 +265,29 @@ def test_ray_engine_gives_the_identical_table(curated, nuscenes_root, tmp_path):
     out, m = curated
     # The Ray driver runs in its own process, as a user runs it (Ray's leftover gRPC threads must
     # not share the test process's exit).
-    proc = subprocess.run([sys.executable, "-m", "supnerf_bench.cli", "curate", "nuscenes", "--dataroot",
-                           str(nuscenes_root), "--split", "all", "--out", str(tmp_path / "ray"), "--workers", "2",
-                           "--engine", "ray", "--quiet"], capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "supnerf_bench.cli",
+            "curate",
+            "nuscenes",
+            "--dataroot",
+            str(nuscenes_root),
+            "--split",
+            "all",
+            "--out",
+            str(tmp_path / "ray"),
+            "--workers",
+            "2",
+            "--engine",
+            "ray",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     ray_m = json.loads((tmp_path / "ray" / "manifest.json").read_text())
     assert [s["sha256"] for s in ray_m["shards"]] == [s["sha256"] for s in m["shards"]]

@@ -56,8 +56,15 @@ VELO_TO_CAM = np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0,
 def _calib() -> KittiCalib:
     K = np.array([[F, 0.0, CX], [0.0, F, CY], [0.0, 0.0, 1.0]])
     P = np.hstack([K, np.zeros((3, 1))])
-    return KittiCalib(P0=P, P1=P, P2=P, P3=P, R0_rect=np.eye(3), Tr_velo_to_cam=VELO_TO_CAM.copy(),
-                      Tr_imu_to_velo=np.hstack([np.eye(3), np.zeros((3, 1))]))
+    return KittiCalib(
+        P0=P,
+        P1=P,
+        P2=P,
+        P3=P,
+        R0_rect=np.eye(3),
+        Tr_velo_to_cam=VELO_TO_CAM.copy(),
+        Tr_imu_to_velo=np.hstack([np.eye(3), np.zeros((3, 1))]),
+    )
 
 
 def _rect(x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
@@ -89,17 +96,26 @@ def _cars() -> list[dict]:
     # Car 1: extent 47 x 40 at the label box's left edge (IoU 1880 / 3600 = 0.52); the detector's
     # box reaches 4 px further left and 1 px up and down, its right side 2 px short (IoU 0.47).
     x0, y0 = cars[1]["gt"][0], cars[1]["gt"][1]
-    cars[1].update(mask=_rect(x0, y0, x0 + 47, y0 + 40), box=(x0 - 4.0, y0 - 1.0, x0 + 45.0, y0 + 41.0), lidar=12,
-                   du=x0 + 23.5 - cars[1]["uc"])  # its lidar lands on the mask's middle
+    cars[1].update(
+        mask=_rect(x0, y0, x0 + 47, y0 + 40),
+        box=(x0 - 4.0, y0 - 1.0, x0 + 45.0, y0 + 41.0),
+        lidar=12,
+        du=x0 + 23.5 - cars[1]["uc"],
+    )  # its lidar lands on the mask's middle
     # Car 2: extent 44 x 40 (IoU 0.489); the detector's box 2 px wider (IoU 0.511).
     x0, y0 = cars[2]["gt"][0], cars[2]["gt"][1]
-    cars[2].update(mask=_rect(x0, y0, x0 + 44, y0 + 40), box=(float(x0), float(y0), x0 + 46.0, y0 + 40.0),
-                   lidar=12, du=x0 + 22.0 - cars[2]["uc"])
+    cars[2].update(
+        mask=_rect(x0, y0, x0 + 44, y0 + 40),
+        box=(float(x0), float(y0), x0 + 46.0, y0 + 40.0),
+        lidar=12,
+        du=x0 + 22.0 - cars[2]["uc"],
+    )
     # Cars 3 and 4: solid 80 x 36 masks; their lidar is decided at the faces (see _lidar_points).
     for k in (3, 4, 5):
         uc, vc = cars[k]["uc"], cars[k]["vc"]
-        cars[k].update(mask=_rect(uc - 40, vc - 18, uc + 40, vc + 18),
-                       box=(uc - 41.0, vc - 19.0, uc + 41.0, vc + 19.0), lidar=12)
+        cars[k].update(
+            mask=_rect(uc - 40, vc - 18, uc + 40, vc + 18), box=(uc - 41.0, vc - 19.0, uc + 41.0, vc + 19.0), lidar=12
+        )
     cars[3]["lidar"] = "faces_kept"
     cars[4]["lidar"] = "faces_dropped"
     cars[5].update(label="carrot 91%", cls=51)
@@ -111,8 +127,16 @@ def _label(car: dict) -> KittiLabel:
     x = (car["uc"] - CX) * DEPTH / F
     yc = (car["vc"] - CY) * DEPTH / F
     w, l, h = WLH
-    return KittiLabel(type="Car", truncated=0.0, occluded=0, alpha=0.0, bbox=car["gt"], dimensions=(h, w, l),
-                      location=(round(x, 2), round(yc + h / 2, 2), DEPTH), rotation_y=0.0)
+    return KittiLabel(
+        type="Car",
+        truncated=0.0,
+        occluded=0,
+        alpha=0.0,
+        bbox=car["gt"],
+        dimensions=(h, w, l),
+        location=(round(x, 2), round(yc + h / 2, 2), DEPTH),
+        rotation_y=0.0,
+    )
 
 
 def _lidar_points(car: dict, label: KittiLabel) -> np.ndarray:
@@ -159,8 +183,10 @@ def _write_frame(root: Path, cars: list[dict]) -> None:
     parsed = read_labels(root / "training" / "label_2" / f"{FRAME}.txt")
     cam = np.concatenate([_lidar_points(c, lab) for c, lab in zip(cars, parsed)])
     velo = cam @ VELO_TO_CAM[:, :3]  # the inverse of the axis swap is its transpose
-    write_velodyne(root / "training" / "velodyne" / f"{FRAME}.bin",
-                   np.hstack([velo, np.full((len(velo), 1), 0.5)]).astype(np.float32))
+    write_velodyne(
+        root / "training" / "velodyne" / f"{FRAME}.bin",
+        np.hstack([velo, np.full((len(velo), 1), 0.5)]).astype(np.float32),
+    )
     folder = root / "training" / "pred_instance"
     js = {"boxes": [], "scores": [], "classes": [], "labels": []}
     for k, c in enumerate(cars):
@@ -203,8 +229,17 @@ def test_the_hand_built_case_is_what_it_claims() -> None:
 
 
 def _kept(root: Path, out: Path, recipe) -> tuple[set[int], dict]:
-    m = curate("kitti", dataroot=root, split="val", masks=root / "training" / "pred_instance", out=out,
-               recipe=recipe, workers=1, progress=False, log=lambda _m: None)
+    m = curate(
+        "kitti",
+        dataroot=root,
+        split="val",
+        masks=root / "training" / "pred_instance",
+        out=out,
+        recipe=recipe,
+        workers=1,
+        progress=False,
+        log=lambda _m: None,
+    )
     ids = set()
     for shard in m["shards"]:
         ids |= {int(i.split("_")[1]) for i in pq.read_table(out / shard["file"]).column("object_id").to_pylist()}
@@ -249,8 +284,7 @@ def test_paper_recipes_differ_from_the_defaults_only_where_the_paper_reads_other
         changed = {k for k in release if release[k] != paper[k]}
         assert changed <= allowed and {"roi_measure", "roi_strict", "mask_box"} <= changed, name
         assert (paper["roi_measure"], paper["roi_strict"], paper["mask_box"]) == ("box_area", False, "extent")
-        assert (release["roi_measure"], release["roi_strict"], release["mask_box"]) == ("mask_pixels", True,
-                                                                                         "detector")
+        assert (release["roi_measure"], release["roi_strict"], release["mask_box"]) == ("mask_pixels", True, "detector")
     assert default_recipe("kitti").min_roi_pixels == 1600 and default_recipe("kitti").min_depth == 3.0
     assert default_recipe("waymo").max_mask_fill == 0.7
 
@@ -260,20 +294,46 @@ def test_a_masks_folder_in_another_layout_is_an_error_not_zero_rows(dataroot, tm
     wrong.mkdir(parents=True)
     (wrong / "x.json").write_text(json.dumps({"boxes": [], "scores": [], "classes": [], "labels": []}))
     with pytest.raises(CurationError, match="no mask at all"):
-        curate("kitti", dataroot=dataroot, split="val", masks=wrong.parent, out=tmp_path / "o1",
-               workers=1, progress=False, log=lambda _m: None)
+        curate(
+            "kitti",
+            dataroot=dataroot,
+            split="val",
+            masks=wrong.parent,
+            out=tmp_path / "o1",
+            workers=1,
+            progress=False,
+            log=lambda _m: None,
+        )
     # Masks of images the dataset does not have: an error even under --on-error skip.
     nus = tmp_path / "nus" / "pred_instance" / "CAM_FRONT"
     nus.mkdir(parents=True)
     cv2.imwrite(str(nus / "img_0.png"), np.full((H, W), 255, np.uint8))
-    (nus / "img.json").write_text(json.dumps({"boxes": [[0, 0, W, H]], "scores": [0.9], "classes": [2],
-                                              "labels": ["car 90%"]}))
+    (nus / "img.json").write_text(
+        json.dumps({"boxes": [[0, 0, W, H]], "scores": [0.9], "classes": [2], "labels": ["car 90%"]})
+    )
     with pytest.raises(CurationError, match="none of the 1 masked image"):
-        curate("kitti", dataroot=dataroot, split="val", masks=nus.parent, out=tmp_path / "o2", on_error="skip",
-               workers=1, progress=False, log=lambda _m: None)
+        curate(
+            "kitti",
+            dataroot=dataroot,
+            split="val",
+            masks=nus.parent,
+            out=tmp_path / "o2",
+            on_error="skip",
+            workers=1,
+            progress=False,
+            log=lambda _m: None,
+        )
 
 
 def test_kitti_root_given_as_masks_finds_the_release_layout(dataroot, tmp_path) -> None:
-    m = curate("kitti", dataroot=dataroot, split="val", masks=dataroot, out=tmp_path / "root", workers=1,
-               progress=False, log=lambda _m: None)
+    m = curate(
+        "kitti",
+        dataroot=dataroot,
+        split="val",
+        masks=dataroot,
+        out=tmp_path / "root",
+        workers=1,
+        progress=False,
+        log=lambda _m: None,
+    )
     assert m["counts"]["rows"] == 2

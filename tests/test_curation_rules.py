@@ -20,8 +20,18 @@ from supnerf_bench.curation.views import (
 )
 
 PASSING = ViewMeasurements(
-    category_ok=True, daytime_ok=True, fully_in_image=True, truncation=0.0, occlusion=0, mask_matched=True,
-    roi_pixels=3000.0, mask_iou=0.8, mask_fill=0.6, distance=20.0, depth=19.0, lidar_in_mask=12,
+    category_ok=True,
+    daytime_ok=True,
+    fully_in_image=True,
+    truncation=0.0,
+    occlusion=0,
+    mask_matched=True,
+    roi_pixels=3000.0,
+    mask_iou=0.8,
+    mask_fill=0.6,
+    distance=20.0,
+    depth=19.0,
+    lidar_in_mask=12,
 )
 
 # For each rule: the twin that differs from PASSING only in that rule's quantity.
@@ -48,8 +58,7 @@ def test_each_rule_keeps_one_twin_and_drops_the_other(rule):
 
 def test_thresholds_at_the_edge_follow_the_release_and_the_paper():
     release = default_recipe("nuscenes")
-    edge = dataclasses.replace(PASSING, roi_pixels=2500.0, mask_iou=0.5, mask_fill=0.5, distance=40.0,
-                               lidar_in_mask=5)
+    edge = dataclasses.replace(PASSING, roi_pixels=2500.0, mask_iou=0.5, mask_fill=0.5, distance=40.0, lidar_in_mask=5)
     # The release keeps mask pixels > 2500: 2500 exactly is dropped, 2501 kept; the other
     # thresholds are inclusive.
     assert first_failed_rule(edge, release) == "roi_pixels"
@@ -124,9 +133,22 @@ def test_points_in_box_removes_the_bottom_tenth():
 def _view(K, T, wlh):
     # Object x (length) along camera x, object z (up) against camera y (down), object y towards camera z.
     R = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
-    return ObjectView(object_id="o", instance_id="i", ann_token=None, frame_id="f", camera="c",
-                      image_path="x.jpg", image_hw=(100, 100), K=K, R_o2c=R, T_o2c=np.asarray(T, float),
-                      wlh=np.asarray(wlh, float), category_ok=True, daytime_ok=True, fully_in_image=True)
+    return ObjectView(
+        object_id="o",
+        instance_id="i",
+        ann_token=None,
+        frame_id="f",
+        camera="c",
+        image_path="x.jpg",
+        image_hw=(100, 100),
+        K=K,
+        R_o2c=R,
+        T_o2c=np.asarray(T, float),
+        wlh=np.asarray(wlh, float),
+        category_ok=True,
+        daytime_ok=True,
+        fully_in_image=True,
+    )
 
 
 def test_target_mask_is_the_one_with_most_lidar_points_in_the_box():

@@ -33,8 +33,7 @@ CAMERAS = (int(W.CameraName.FRONT), int(W.CameraName.FRONT_RIGHT))
 
 
 def _curate(root: Path, out: Path, **kw) -> dict:
-    return curate("waymo", dataroot=root, split=SPLIT, out=out, workers=1, progress=False,
-                  log=lambda _m: None, **kw)
+    return curate("waymo", dataroot=root, split=SPLIT, out=out, workers=1, progress=False, log=lambda _m: None, **kw)
 
 
 @pytest.fixture(scope="module")
@@ -175,8 +174,12 @@ def test_known_images_are_the_camera_image_keys(waymo_root):
     source = builder.WaymoSource(str(waymo_root), SPLIT, default_recipe("waymo"), None)
     segment = _segment(waymo_root)
     table = W.read_component(waymo_root, SPLIT, "camera_image", segment)
-    expected = {builder.image_key(segment, ts, cam) for ts, cam in zip(
-        table.column("key.frame_timestamp_micros").to_pylist(), table.column("key.camera_name").to_pylist())}
+    expected = {
+        builder.image_key(segment, ts, cam)
+        for ts, cam in zip(
+            table.column("key.frame_timestamp_micros").to_pylist(), table.column("key.camera_name").to_pylist()
+        )
+    }
     assert builder.known_images(source) == expected and len(expected) == len(CAMERAS)
     assert builder.segment_units(source) == [segment]
 
@@ -207,6 +210,22 @@ def test_box_in_camera_behind_outside_partial_and_full():
 
 def test_cli_curate_waymo(waymo_root, tmp_path, capsys):
     out = tmp_path / "cli"
-    assert cli_main(["curate", "waymo", "--dataroot", str(waymo_root), "--split", SPLIT,
-                     "--out", str(out), "--quiet", "--workers", "1"]) == 0
+    assert (
+        cli_main(
+            [
+                "curate",
+                "waymo",
+                "--dataroot",
+                str(waymo_root),
+                "--split",
+                SPLIT,
+                "--out",
+                str(out),
+                "--quiet",
+                "--workers",
+                "1",
+            ]
+        )
+        == 0
+    )
     assert (out / "manifest.json").exists() and "rows written" in capsys.readouterr().out

@@ -58,18 +58,47 @@ FRONT = _world_from(FRONT_R, [10.0, 20.0, 1.5])
 BACK = _world_from(BACK_R, [27.0, 20.0, 1.5])
 
 
-def _object_row(object_id: str, ann: str, sample: str, camera: str, world_from_camera, mask_area: int,
-                wlh=(1.9, 4.6, 1.7), dataset: str = "nuscenes") -> dict:
+def _object_row(
+    object_id: str,
+    ann: str,
+    sample: str,
+    camera: str,
+    world_from_camera,
+    mask_area: int,
+    wlh=(1.9, 4.6, 1.7),
+    dataset: str = "nuscenes",
+) -> dict:
     """An object-table row with what the export reads; the rest are valid placeholders."""
     return {
-        "dataset": dataset, "split": "val", "object_id": object_id, "instance_id": f"inst-{ann}", "ann_token": ann,
-        "frame_id": sample, "camera": camera, "image_path": f"samples/{camera}/{sample}.jpg", "image_hw": [900, 1600],
-        "K": [1266.0, 0.0, 800.0, 0.0, 1266.0, 450.0, 0.0, 0.0, 1.0], "world_from_camera": world_from_camera,
-        "R_o2c": np.eye(3).ravel().tolist(), "T_o2c": [0.0, 0.0, 10.0], "wlh": list(wlh),
-        "box2d_gt": [0.0, 0.0, 10.0, 10.0], "box2d_mask": [0.0, 0.0, 10.0, 10.0], "mask_iou": 0.9,
-        "mask_area": mask_area, "mask_fill": 0.8, "mask_score": 0.9, "distance": 10.0, "num_lidar_in_mask": 20,
-        "visibility": 4, "occlusion": None, "truncation": None, "crop_box": [0, 0, 10, 10], "rgb_png": b"",
-        "occ_png": b"", "lidar_uvz": [],
+        "dataset": dataset,
+        "split": "val",
+        "object_id": object_id,
+        "instance_id": f"inst-{ann}",
+        "ann_token": ann,
+        "frame_id": sample,
+        "camera": camera,
+        "image_path": f"samples/{camera}/{sample}.jpg",
+        "image_hw": [900, 1600],
+        "K": [1266.0, 0.0, 800.0, 0.0, 1266.0, 450.0, 0.0, 0.0, 1.0],
+        "world_from_camera": world_from_camera,
+        "R_o2c": np.eye(3).ravel().tolist(),
+        "T_o2c": [0.0, 0.0, 10.0],
+        "wlh": list(wlh),
+        "box2d_gt": [0.0, 0.0, 10.0, 10.0],
+        "box2d_mask": [0.0, 0.0, 10.0, 10.0],
+        "mask_iou": 0.9,
+        "mask_area": mask_area,
+        "mask_fill": 0.8,
+        "mask_score": 0.9,
+        "distance": 10.0,
+        "num_lidar_in_mask": 20,
+        "visibility": 4,
+        "occlusion": None,
+        "truncation": None,
+        "crop_box": [0, 0, 10, 10],
+        "rgb_png": b"",
+        "occ_png": b"",
+        "lidar_uvz": [],
     }
 
 
@@ -78,9 +107,19 @@ def write_table(folder: Path, rows: list[dict], dataset: str = "nuscenes") -> Pa
     (folder / "data").mkdir(parents=True)
     shard = folder / "data" / "shard-00000.parquet"
     pq.write_table(rows_to_table(rows), shard)
-    manifest = {"dataset": dataset, "recipe": {"categories": ["vehicle.car"]},
-                "shards": [{"file": "data/shard-00000.parquet", "unit": "scene-x", "rows": len(rows),
-                            "sha256": sha256_file(shard), "bytes": shard.stat().st_size}]}
+    manifest = {
+        "dataset": dataset,
+        "recipe": {"categories": ["vehicle.car"]},
+        "shards": [
+            {
+                "file": "data/shard-00000.parquet",
+                "unit": "scene-x",
+                "rows": len(rows),
+                "sha256": sha256_file(shard),
+                "bytes": shard.stat().st_size,
+            }
+        ],
+    }
     (folder / "manifest.json").write_text(json.dumps(manifest))
     return folder
 
@@ -88,12 +127,26 @@ def write_table(folder: Path, rows: list[dict], dataset: str = "nuscenes") -> Pa
 def write_run(folder: Path, table: Path, results: list[dict], method: str = "supnerf") -> Path:
     """A finished ``supbench run`` folder: run_settings.json, one stamped results part, run.json."""
     manifest = json.loads((table / "manifest.json").read_text())
-    settings = {"method": method, "data_manifest": manifest["shards"], "record": sorted({r["iteration"] for r in results}),
-                "protocol": "toolkit"}
+    settings = {
+        "method": method,
+        "data_manifest": manifest["shards"],
+        "record": sorted({r["iteration"] for r in results}),
+        "protocol": "toolkit",
+    }
     (folder / "results").mkdir(parents=True)
     (folder / RUN_SETTINGS).write_text(json.dumps(settings))
-    full = [{**{f.name: None for f in RESULTS_SCHEMA}, "method": method, "dataset": "nuscenes", "split": "val",
-             "instance_id": "i", "protocol": "toolkit", **r} for r in results]
+    full = [
+        {
+            **{f.name: None for f in RESULTS_SCHEMA},
+            "method": method,
+            "dataset": "nuscenes",
+            "split": "val",
+            "instance_id": "i",
+            "protocol": "toolkit",
+            **r,
+        }
+        for r in results
+    ]
     write_result_part(folder / "results" / "part-000000.parquet", full, settings_fingerprint(settings), 8)
     (folder / "run.json").write_text(json.dumps({**settings, "data": str(table)}))
     return folder
@@ -111,11 +164,14 @@ def write_run(folder: Path, table: Path, results: list[dict], method: str = "sup
 # Scores 1 - 10^(-PSNR/10): A 20 dB -> 0.99, B 10 dB -> 0.9.
 # At FF every view sits 5 m further along its camera's z axis: the export must take iteration 50.
 def _hand_made(tmp_path: Path) -> Path:
-    table = write_table(tmp_path / "table", [
-        _object_row("annA_CAM_FRONT", "annA", "S1", "CAM_FRONT", FRONT, 5000),
-        _object_row("annA_CAM_BACK", "annA", "S1", "CAM_BACK", BACK, 3000),
-        _object_row("annB_CAM_FRONT", "annB", "S2", "CAM_FRONT", FRONT, 4000, wlh=(1.8, 4.5, 1.6)),
-    ])
+    table = write_table(
+        tmp_path / "table",
+        [
+            _object_row("annA_CAM_FRONT", "annA", "S1", "CAM_FRONT", FRONT, 5000),
+            _object_row("annA_CAM_BACK", "annA", "S1", "CAM_BACK", BACK, 3000),
+            _object_row("annB_CAM_FRONT", "annB", "S2", "CAM_FRONT", FRONT, 4000, wlh=(1.8, 4.5, 1.6)),
+        ],
+    )
     views = {
         "annA_CAM_FRONT": (FRONT_R.T, [0.0, 0.5, 8.0], 20.0),
         "annA_CAM_BACK": (BACK_R.T, [0.0, 0.5, 8.7], 30.0),
@@ -124,18 +180,43 @@ def _hand_made(tmp_path: Path) -> Path:
     results = []
     for oid, (R, T, psnr) in views.items():
         for k, dz in ((0, 5.0), (50, 0.0)):
-            results.append({"object_id": oid, "iteration": k, "psnr": psnr - (3.0 if k == 0 else 0.0),
-                            "R_o2c": np.asarray(R).ravel().tolist(), "T_o2c": [T[0], T[1], T[2] + dz]})
+            results.append(
+                {
+                    "object_id": oid,
+                    "iteration": k,
+                    "psnr": psnr - (3.0 if k == 0 else 0.0),
+                    "R_o2c": np.asarray(R).ravel().tolist(),
+                    "T_o2c": [T[0], T[1], T[2] + dz],
+                }
+            )
     return write_run(tmp_path / "run", table, results)
 
 
 EXPECTED_RESULTS = {
-    "S1": [{"sample_token": "S1", "translation": [18.0, 20.0, 1.0], "size": [1.9, 4.6, 1.7],
-            "rotation": [1.0, 0.0, 0.0, 0.0], "velocity": [0.0, 0.0], "detection_name": "car",
-            "detection_score": 0.99, "attribute_name": "vehicle.parked"}],
-    "S2": [{"sample_token": "S2", "translation": [22.0, 19.0, 1.0], "size": [1.8, 4.5, 1.6],
-            "rotation": [math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5)], "velocity": [0.0, 0.0], "detection_name": "car",
-            "detection_score": 0.9, "attribute_name": "vehicle.parked"}],
+    "S1": [
+        {
+            "sample_token": "S1",
+            "translation": [18.0, 20.0, 1.0],
+            "size": [1.9, 4.6, 1.7],
+            "rotation": [1.0, 0.0, 0.0, 0.0],
+            "velocity": [0.0, 0.0],
+            "detection_name": "car",
+            "detection_score": 0.99,
+            "attribute_name": "vehicle.parked",
+        }
+    ],
+    "S2": [
+        {
+            "sample_token": "S2",
+            "translation": [22.0, 19.0, 1.0],
+            "size": [1.8, 4.5, 1.6],
+            "rotation": [math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5)],
+            "velocity": [0.0, 0.0],
+            "detection_name": "car",
+            "detection_score": 0.9,
+            "attribute_name": "vehicle.parked",
+        }
+    ],
 }
 
 
@@ -158,26 +239,42 @@ def assert_json_close(got, expected, path="") -> None:
 def test_export_of_a_hand_made_run_folder_gives_the_expected_json(tmp_path):
     run = _hand_made(tmp_path)
     done = export_run(run, "50", tmp_path / "out" / "results.json")
-    assert done == {"out": str(tmp_path / "out" / "results.json"), "boxes": 2, "views": 3, "samples": 2,
-                    "method": "supnerf", "iteration": 50}
+    assert done == {
+        "out": str(tmp_path / "out" / "results.json"),
+        "boxes": 2,
+        "views": 3,
+        "samples": 2,
+        "method": "supnerf",
+        "iteration": 50,
+    }
     data = json.loads((tmp_path / "out" / "results.json").read_text())
     assert_json_close(data["results"], EXPECTED_RESULTS)
     meta = data["meta"]
     assert {k: meta[k] for k in ("use_camera", "use_lidar", "use_radar", "use_map", "use_external")} == {
-        "use_camera": True, "use_lidar": False, "use_radar": False, "use_map": False, "use_external": False}
+        "use_camera": True,
+        "use_lidar": False,
+        "use_radar": False,
+        "use_map": False,
+        "use_external": False,
+    }
     ours = meta["supbench"]
     assert (ours["source"], ours["method"], ours["iteration"], ours["iteration_name"]) == ("run", "supnerf", 50, "50it")
     assert (ours["views"], ours["annotations"], ours["data"]) == (3, 2, str(tmp_path / "table"))
     assert ours["boxes"] == [
-        {"sample_token": "S1", "ann_token": "annA", "object_id": "annA_CAM_FRONT",
-         "views": ["annA_CAM_BACK", "annA_CAM_FRONT"]},
-        {"sample_token": "S2", "ann_token": "annB", "object_id": "annB_CAM_FRONT", "views": ["annB_CAM_FRONT"]}]
+        {
+            "sample_token": "S1",
+            "ann_token": "annA",
+            "object_id": "annA_CAM_FRONT",
+            "views": ["annA_CAM_BACK", "annA_CAM_FRONT"],
+        },
+        {"sample_token": "S2", "ann_token": "annB", "object_id": "annB_CAM_FRONT", "views": ["annB_CAM_FRONT"]},
+    ]
     assert "ground truth" in ours["size"] and "ASE" in ours["size"] and "PSNR" in ours["score"]
     # FF is another iteration: each box 5 m further along its camera's z axis (world +x for CAM_FRONT).
     export_run(run, "FF", tmp_path / "ff.json")
     ff = json.loads((tmp_path / "ff.json").read_text())["results"]
     assert ff["S1"][0]["translation"] == pytest.approx([23.0, 20.0, 1.0])
-    assert ff["S1"][0]["detection_score"] == pytest.approx(1 - 10 ** -1.7)
+    assert ff["S1"][0]["detection_score"] == pytest.approx(1 - 10**-1.7)
 
 
 def test_two_views_of_one_box_fuse_to_the_view_with_the_larger_mask():
@@ -185,8 +282,12 @@ def test_two_views_of_one_box_fuse_to_the_view_with_the_larger_mask():
     front = view_box(row, FRONT_R.T, [0.0, 0.5, 8.0], 20.0)
     np.testing.assert_allclose(front.T, [18.0, 20.0, 1.0], atol=1e-12)
     np.testing.assert_allclose(front.R, np.eye(3), atol=1e-12)
-    back = view_box({**row, "object_id": "a_CAM_BACK", "camera": "CAM_BACK", "world_from_camera": BACK,
-                     "mask_area": 3000}, BACK_R.T @ rotation_about_z(math.pi), [0.0, 0.5, 8.7], 30.0)
+    back = view_box(
+        {**row, "object_id": "a_CAM_BACK", "camera": "CAM_BACK", "world_from_camera": BACK, "mask_area": 3000},
+        BACK_R.T @ rotation_about_z(math.pi),
+        [0.0, 0.5, 8.7],
+        30.0,
+    )
     # The back view saw the car turned by 180 degrees: fusion picks one view, never an average of the two.
     np.testing.assert_allclose(back.T, [18.3, 20.0, 1.0], atol=1e-12)
     assert fuse_views([back, front]) is front
@@ -254,17 +355,20 @@ def truth_results(nuscenes_table, tmp_path_factory) -> tuple[Path, Path]:
         for views in by_ann.values():
             b = fuse_views(views)
             results.setdefault(b.sample_token, []).append(
-                detection_record(b.T + [shift, 0.0, 0.0], b.R, b.wlh, b.score, "car", b.sample_token))
+                detection_record(b.T + [shift, 0.0, 0.0], b.R, b.wlh, b.score, "car", b.sample_token)
+            )
         path = folder / f"{name}.json"
         path.write_text(json.dumps({"meta": {"use_camera": True}, "results": results}))
         paths.append(path)
     return paths[0], paths[1]
 
 
-def test_ground_truth_boxes_score_ap_1_and_zero_errors_on_the_restricted_set(nuscenes_root, nuscenes_table,
-                                                                            truth_results, tmp_path):
-    m = evaluate_detections(truth_results[0], nuscenes_root, VERSION, EVAL_SET, restrict=nuscenes_table,
-                            out=tmp_path / "m.json")
+def test_ground_truth_boxes_score_ap_1_and_zero_errors_on_the_restricted_set(
+    nuscenes_root, nuscenes_table, truth_results, tmp_path
+):
+    m = evaluate_detections(
+        truth_results[0], nuscenes_root, VERSION, EVAL_SET, restrict=nuscenes_table, out=tmp_path / "m.json"
+    )
     car = m["car"]
     assert car["ap"] == pytest.approx(1.0)
     assert all(v == pytest.approx(1.0) for v in car["ap_by_distance"].values())
@@ -282,8 +386,9 @@ def test_ground_truth_boxes_score_ap_1_and_zero_errors_on_the_restricted_set(nus
 
 
 def test_a_box_moved_1m_along_x_gives_ate_1(nuscenes_root, nuscenes_table, truth_results, tmp_path):
-    m = evaluate_detections(truth_results[1], nuscenes_root, VERSION, EVAL_SET, restrict=nuscenes_table,
-                            out=tmp_path / "m.json")
+    m = evaluate_detections(
+        truth_results[1], nuscenes_root, VERSION, EVAL_SET, restrict=nuscenes_table, out=tmp_path / "m.json"
+    )
     car = m["car"]
     assert car["trans_err"] == pytest.approx(1.0, abs=1e-9)
     assert car["scale_err"] == pytest.approx(0.0, abs=1e-9) and car["orient_err"] == pytest.approx(0.0, abs=1e-9)
@@ -294,12 +399,39 @@ def test_a_box_moved_1m_along_x_gives_ate_1(nuscenes_root, nuscenes_table, truth
 
 def test_the_simulated_detector_is_scored_on_both_scopes(nuscenes_root, nuscenes_table, tmp_path, capsys):
     sim = nuscenes_root / "detections" / "fcos3d_simulated.json"
-    code = cli_main(["evaluate-detections", "--results", str(sim), "--dataroot", str(nuscenes_root), "--version",
-                     VERSION, "--eval-set", EVAL_SET, "--out", str(tmp_path / "all.json")])
+    code = cli_main(
+        [
+            "evaluate-detections",
+            "--results",
+            str(sim),
+            "--dataroot",
+            str(nuscenes_root),
+            "--version",
+            VERSION,
+            "--eval-set",
+            EVAL_SET,
+            "--out",
+            str(tmp_path / "all.json"),
+        ]
+    )
     assert code == 0 and "car: AP" in capsys.readouterr().out
-    code = cli_main(["evaluate-detections", "--results", str(sim), "--dataroot", str(nuscenes_root), "--version",
-                     VERSION, "--eval-set", EVAL_SET, "--restrict", str(nuscenes_table), "--out",
-                     str(tmp_path / "restricted.json")])
+    code = cli_main(
+        [
+            "evaluate-detections",
+            "--results",
+            str(sim),
+            "--dataroot",
+            str(nuscenes_root),
+            "--version",
+            VERSION,
+            "--eval-set",
+            EVAL_SET,
+            "--restrict",
+            str(nuscenes_table),
+            "--out",
+            str(tmp_path / "restricted.json"),
+        ]
+    )
     out = capsys.readouterr().out
     assert code == 0 and "annotations of" in out
     everything = json.loads((tmp_path / "all.json").read_text())
@@ -321,8 +453,14 @@ def _bad(tmp_path: Path, name: str, data) -> Path:
 
 def test_evaluation_bad_input_names_the_file_and_record(nuscenes_root, nuscenes_table, truth_results, tmp_path):
     def run(results, **kw):
-        return evaluate_detections(results, kw.pop("dataroot", nuscenes_root), kw.pop("version", VERSION),
-                                   kw.pop("eval_set", EVAL_SET), out=tmp_path / "m.json", **kw)
+        return evaluate_detections(
+            results,
+            kw.pop("dataroot", nuscenes_root),
+            kw.pop("version", VERSION),
+            kw.pop("eval_set", EVAL_SET),
+            out=tmp_path / "m.json",
+            **kw,
+        )
 
     box = json.loads(truth_results[0].read_text())["results"]
     token, boxes = next(iter(box.items()))
@@ -344,8 +482,9 @@ def test_evaluation_bad_input_names_the_file_and_record(nuscenes_root, nuscenes_
         run(truth_results[0], eval_set="val")
     with pytest.raises(DetectionEvalError, match=r"none of its \d+ samples is in --eval-set mini_train"):
         run(truth_results[0], eval_set="mini_train")
-    kitti = write_table(tmp_path / "kitti", [_object_row("o", "a", "s", "CAM", FRONT, 1, dataset="kitti")],
-                        dataset="kitti")
+    kitti = write_table(
+        tmp_path / "kitti", [_object_row("o", "a", "s", "CAM", FRONT, 1, dataset="kitti")], dataset="kitti"
+    )
     with pytest.raises(DetectionEvalError, match=r"--restrict .*kitti: a table of kitti, not nuScenes"):
         run(truth_results[0], restrict=kitti)
     foreign = write_table(tmp_path / "foreign", [_object_row("annA_CAM_FRONT", "annA", "S1", "CAM_FRONT", FRONT, 1)])
@@ -367,22 +506,73 @@ def test_cli_export_evaluate_and_report_end_to_end(nuscenes_root, nuscenes_table
     cfg.render.grid = 4
     train(cfg, nuscenes_table, tmp_path / "ckpt", steps=2, progress=False, log=lambda _m: None)
     run = tmp_path / "run"
-    assert cli_main(["run", "--method", "supnerf", "--data", str(nuscenes_table), "--checkpoint",
-                     str(tmp_path / "ckpt"), "--iters", "1", "--record", "0,1", "--limit", "6", "--out", str(run),
-                     "--quiet"]) == 0
+    assert (
+        cli_main(
+            [
+                "run",
+                "--method",
+                "supnerf",
+                "--data",
+                str(nuscenes_table),
+                "--checkpoint",
+                str(tmp_path / "ckpt"),
+                "--iters",
+                "1",
+                "--record",
+                "0,1",
+                "--limit",
+                "6",
+                "--out",
+                str(run),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
     metrics = []
     for it in ("FF", "1"):
         results = tmp_path / f"supnerf-{it}.json"
-        assert cli_main(["export", "--run", str(run), "--format", "nuscenes-detection", "--iteration", it,
-                         "--out", str(results)]) == 0
+        assert (
+            cli_main(
+                [
+                    "export",
+                    "--run",
+                    str(run),
+                    "--format",
+                    "nuscenes-detection",
+                    "--iteration",
+                    it,
+                    "--out",
+                    str(results),
+                ]
+            )
+            == 0
+        )
         assert "exported" in capsys.readouterr().out
         data = json.loads(results.read_text())
         assert sum(len(b) for b in data["results"].values()) == data["meta"]["supbench"]["annotations"] <= 6
         for restrict in ([], ["--restrict", str(nuscenes_table)]):
             out = tmp_path / f"m-{it}-{len(restrict)}.json"
-            assert cli_main(["evaluate-detections", "--results", str(results), "--dataroot", str(nuscenes_root),
-                             "--version", VERSION, "--eval-set", EVAL_SET, *restrict, "--out", str(out)]) == 0
+            assert (
+                cli_main(
+                    [
+                        "evaluate-detections",
+                        "--results",
+                        str(results),
+                        "--dataroot",
+                        str(nuscenes_root),
+                        "--version",
+                        VERSION,
+                        "--eval-set",
+                        EVAL_SET,
+                        *restrict,
+                        "--out",
+                        str(out),
+                    ]
+                )
+                == 0
+            )
             assert f"metrics -> {out}" in capsys.readouterr().out
             metrics.append(out)
     # --restrict RUN: the annotations that run evaluated; the ground truth scores AP 1 on exactly those.
@@ -392,11 +582,43 @@ def test_cli_export_evaluate_and_report_end_to_end(nuscenes_root, nuscenes_table
     assert m["car"]["ground_truth_boxes"] == m["restrict"]["annotations_in_eval_set"] == exported
     assert m["car"]["ap"] == pytest.approx(1.0) and m["car"]["trans_err"] == pytest.approx(0.0, abs=1e-9)
     sim = tmp_path / "sim.json"
-    assert cli_main(["evaluate-detections", "--results", str(nuscenes_root / "detections" / "fcos3d_simulated.json"),
-                     "--dataroot", str(nuscenes_root), "--version", VERSION, "--eval-set", EVAL_SET, "--restrict",
-                     str(nuscenes_table), "--out", str(sim)]) == 0
-    assert cli_main(["report", "--results", str(run), "--out", str(tmp_path / "report"), "--format", "md,csv",
-                     "--detection-eval", *map(str, metrics), str(sim)]) == 0
+    assert (
+        cli_main(
+            [
+                "evaluate-detections",
+                "--results",
+                str(nuscenes_root / "detections" / "fcos3d_simulated.json"),
+                "--dataroot",
+                str(nuscenes_root),
+                "--version",
+                VERSION,
+                "--eval-set",
+                EVAL_SET,
+                "--restrict",
+                str(nuscenes_table),
+                "--out",
+                str(sim),
+            ]
+        )
+        == 0
+    )
+    assert (
+        cli_main(
+            [
+                "report",
+                "--results",
+                str(run),
+                "--out",
+                str(tmp_path / "report"),
+                "--format",
+                "md,csv",
+                "--detection-eval",
+                *map(str, metrics),
+                str(sim),
+            ]
+        )
+        == 0
+    )
     readme = (tmp_path / "report" / "README.md").read_text()
     assert "## As detections (nuScenes detection metrics)" in readme
     assert "### As detections: all ground truth of mini_val" in readme
@@ -412,14 +634,27 @@ def test_cli_export_evaluate_and_report_end_to_end(nuscenes_root, nuscenes_table
 def test_cli_errors_use_one_style(tmp_path, capsys):
     assert cli_main(["export", "--run", str(tmp_path / "absent"), "--out", str(tmp_path / "r.json")]) == 2
     assert capsys.readouterr().err.startswith("supbench export: error: --run ")
-    assert cli_main(["evaluate-detections", "--results", str(tmp_path / "r.json"), "--dataroot", str(tmp_path),
-                     "--version", VERSION, "--eval-set", EVAL_SET]) == 2
+    assert (
+        cli_main(
+            [
+                "evaluate-detections",
+                "--results",
+                str(tmp_path / "r.json"),
+                "--dataroot",
+                str(tmp_path),
+                "--version",
+                VERSION,
+                "--eval-set",
+                EVAL_SET,
+            ]
+        )
+        == 2
+    )
     assert capsys.readouterr().err.startswith("supbench evaluate-detections: error: results file ")
     bad = tmp_path / "metrics.json"
     bad.write_text("{}")
     assert cli_main(["report", "--out", str(tmp_path / "rep"), "--detection-eval", str(bad)]) == 2
     assert "not a metrics file of `supbench evaluate-detections`" in capsys.readouterr().err
-
 
 
 def test_export_never_writes_into_the_run_or_its_table(tmp_path, capsys):
@@ -428,14 +663,18 @@ def test_export_never_writes_into_the_run_or_its_table(tmp_path, capsys):
     code = cli_main(["export", "--run", str(run), "--iteration", "50", "--out", str(run / "run.json")])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1
-    assert err == (f"supbench export: error: {run / 'run.json'} [--out]: lies inside the command's input --run {run}: "
-                   "choose an output outside it\n")
+    assert err == (
+        f"supbench export: error: {run / 'run.json'} [--out]: lies inside the command's input --run {run}: "
+        "choose an output outside it\n"
+    )
     assert (run / "run.json").read_bytes() == before
     table = tmp_path / "table"
     code = cli_main(["export", "--run", str(run), "--iteration", "50", "--out", str(table / "boxes.json")])
     err = capsys.readouterr().err
-    assert code == 2 and err == (f"supbench export: error: {table / 'boxes.json'} [--out]: lies inside the command's "
-                                 f"input the run's object table (run.json data) {table}: choose an output outside it\n")
+    assert code == 2 and err == (
+        f"supbench export: error: {table / 'boxes.json'} [--out]: lies inside the command's "
+        f"input the run's object table (run.json data) {table}: choose an output outside it\n"
+    )
     assert not (table / "boxes.json").exists()
 
 
@@ -445,9 +684,11 @@ def test_evaluate_detections_never_replaces_its_results(nuscenes_root, truth_res
     before = results.read_bytes()
     base = ["evaluate-detections", "--dataroot", str(nuscenes_root), "--version", VERSION, "--eval-set", EVAL_SET]
     assert cli_main([*base, "--results", str(results), "--out", str(results)]) == 2
-    assert capsys.readouterr().err == (f"supbench evaluate-detections: error: {results} [--out]: is the command's "
-                                       f"input --results {results}: writing it would replace what is being read; "
-                                       "choose another output\n")
+    assert capsys.readouterr().err == (
+        f"supbench evaluate-detections: error: {results} [--out]: is the command's "
+        f"input --results {results}: writing it would replace what is being read; "
+        "choose another output\n"
+    )
     assert results.read_bytes() == before
     # Nor over the tables the devkit reads.
     table = nuscenes_root / VERSION / "sample.json"

@@ -13,9 +13,16 @@ from supnerf_bench.cli import build_parser
 ROOT = Path(__file__).resolve().parents[1]
 # The reference page of each command (the README's command table links the same pages).
 PAGES = {
-    "synth": "synthetic-world.md", "masks": "masks.md", "train-masks": "masks.md", "curate": "curation.md",
-    "inspect": "curation.md", "train": "models-and-training.md", "run": "runner-and-metrics.md",
-    "report": "report.md", "export": "auto-labels.md", "evaluate-detections": "auto-labels.md",
+    "synth": "synthetic-world.md",
+    "masks": "masks.md",
+    "train-masks": "masks.md",
+    "curate": "curation.md",
+    "inspect": "curation.md",
+    "train": "models-and-training.md",
+    "run": "runner-and-metrics.md",
+    "report": "report.md",
+    "export": "auto-labels.md",
+    "evaluate-detections": "auto-labels.md",
 }
 
 
@@ -47,8 +54,11 @@ def test_every_command_has_a_reference_page():
 def test_every_option_is_documented_on_its_commands_page(command):
     text = (ROOT / "docs" / PAGES[command]).read_text()
     code_spans = re.findall(r"`[^`]*`", text)
-    missing = sorted(o for o in _long_options(_commands()[command])
-                     if not any(re.search(re.escape(o) + r"(?![\w-])", span) for span in code_spans))
+    missing = sorted(
+        o
+        for o in _long_options(_commands()[command])
+        if not any(re.search(re.escape(o) + r"(?![\w-])", span) for span in code_spans)
+    )
     assert not missing, f"docs/{PAGES[command]} does not name {missing} of `supbench {command}`"
 
 

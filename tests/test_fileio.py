@@ -31,7 +31,8 @@ def test_dumps_json_never_writes_nan_or_infinity():
 def test_atomic_write_json_is_strict(tmp_path):
     path = atomic_write_json(tmp_path / "x.json", {"min_weight": float("nan")})
     assert json.loads(path.read_text(), parse_constant=lambda c: pytest.fail(f"bare {c} in JSON")) == {
-        "min_weight": None}
+        "min_weight": None
+    }
 
 
 def test_write_failure_names_the_file(tmp_path):
@@ -125,8 +126,10 @@ def test_second_writer_gets_one_line_naming_the_holder(tmp_path):
 
 
 def test_commit_point_kills_at_the_kth_hit(tmp_path):
-    script = "from supnerf_bench.fileio import commit_point\nfor i in range(5):\n    print(i, flush=True)\n" \
-             "    commit_point('step')\n"
+    script = (
+        "from supnerf_bench.fileio import commit_point\nfor i in range(5):\n    print(i, flush=True)\n"
+        "    commit_point('step')\n"
+    )
     env = {**os.environ, "SUPBENCH_KILL_AT": "step:3"}
     done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True)
     assert done.returncode == -9

@@ -85,8 +85,13 @@ def test_stages_import_downward_only():
 
 def test_segmentation_reads_datasets_not_curation():
     # Stated on its own as well: the layer order above forbids it, and this names the rule.
-    bad = [f"{a} imports {b}" for a, deps in _graph().items() if a.startswith("supnerf_bench.segmentation")
-           for b in deps if b.startswith("supnerf_bench.curation")]
+    bad = [
+        f"{a} imports {b}"
+        for a, deps in _graph().items()
+        if a.startswith("supnerf_bench.segmentation")
+        for b in deps
+        if b.startswith("supnerf_bench.curation")
+    ]
     assert not bad, "\n".join(sorted(bad))
 
 
@@ -113,8 +118,9 @@ def test_no_import_cycles():
                 if w == v:
                     break
             # A package importing its own submodules (its __init__ re-exporting them) is no cycle.
-            if len(comp) > 1 and not all(c.startswith(min(comp, key=len) + ".") or c == min(comp, key=len)
-                                         for c in comp):
+            if len(comp) > 1 and not all(
+                c.startswith(min(comp, key=len) + ".") or c == min(comp, key=len) for c in comp
+            ):
                 cycles.append(sorted(comp))
 
     for v in graph:
@@ -125,8 +131,10 @@ def test_no_import_cycles():
 
 def test_the_walker_sees_a_known_cycle(tmp_path):
     # The checker itself: a lazy import inside a function still counts, TYPE_CHECKING does not.
-    tree = ast.parse("def f():\n    from supnerf_bench.bench import runner\n"
-                     "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from supnerf_bench.report import api\n")
+    tree = ast.parse(
+        "def f():\n    from supnerf_bench.bench import runner\n"
+        "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from supnerf_bench.report import api\n"
+    )
     assert _runtime_imports(tree, "supnerf_bench.x", False) == {"supnerf_bench.bench", "supnerf_bench.bench.runner"}
 
 

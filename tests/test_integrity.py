@@ -42,16 +42,17 @@ def _one_line(err: str) -> str:
 
 def test_rerun_with_another_split_is_refused_then_rebuilt_cleanly(nuscenes_root, tmp_path):
     out = tmp_path / "t"
-    val = curate("nuscenes", dataroot=nuscenes_root, split="mini_val", out=out, workers=1, progress=False,
-                 log=_quiet)
+    val = curate("nuscenes", dataroot=nuscenes_root, split="mini_val", out=out, workers=1, progress=False, log=_quiet)
     with pytest.raises(CurationError, match=r"split was \"mini_val\", now \"all\""):
         curate("nuscenes", dataroot=nuscenes_root, split="all", out=out, workers=1, progress=False, log=_quiet)
     # The refused rerun left the first table as it was.
     assert read_object_table(out).num_rows == val["counts"]["rows"]
-    again = curate("nuscenes", dataroot=nuscenes_root, split="all", out=out, workers=1, progress=False,
-                   log=_quiet, overwrite=True)
-    fresh = curate("nuscenes", dataroot=nuscenes_root, split="all", out=tmp_path / "fresh", workers=1,
-                   progress=False, log=_quiet)
+    again = curate(
+        "nuscenes", dataroot=nuscenes_root, split="all", out=out, workers=1, progress=False, log=_quiet, overwrite=True
+    )
+    fresh = curate(
+        "nuscenes", dataroot=nuscenes_root, split="all", out=tmp_path / "fresh", workers=1, progress=False, log=_quiet
+    )
     assert again["_resumed_shards"] == 0
     assert [s["sha256"] for s in again["shards"]] == [s["sha256"] for s in fresh["shards"]]
     table = read_object_table(out)
@@ -67,8 +68,9 @@ def test_rerun_with_other_masks_or_dataroot_is_refused(nuscenes_root, tmp_path):
     lines = (nuscenes_root / "masks.jsonl").read_text().splitlines()
     masks.write_text("\n".join(lines[:-1]) + "\n")  # one mask fewer
     with pytest.raises(CurationError, match="masks_sha256"):
-        curate("nuscenes", dataroot=nuscenes_root, split="all", masks=masks, out=out, workers=1,
-               progress=False, log=_quiet)
+        curate(
+            "nuscenes", dataroot=nuscenes_root, split="all", masks=masks, out=out, workers=1, progress=False, log=_quiet
+        )
     other = tmp_path / "other-root"
     shutil.copytree(nuscenes_root, other)
     with pytest.raises(CurationError, match="dataroot was"):
@@ -100,8 +102,19 @@ def test_run_refuses_a_table_whose_part_no_longer_matches_its_manifest(nuscenes_
     first = data / json.loads((data / "manifest.json").read_text())["shards"][0]["file"]
     with open(first, "ab") as fh:
         fh.write(b"\0")
-    code, err = _cli(capsys, "run", "--method", "supnerf", "--data", str(data), "--checkpoint", str(tiny_ckpt),
-                     "--out", str(tmp_path / "run"), "--quiet")
+    code, err = _cli(
+        capsys,
+        "run",
+        "--method",
+        "supnerf",
+        "--data",
+        str(data),
+        "--checkpoint",
+        str(tiny_ckpt),
+        "--out",
+        str(tmp_path / "run"),
+        "--quiet",
+    )
     assert code == 2 and first.name in _one_line(err)
     assert not (tmp_path / "run").exists()
 
@@ -125,8 +138,19 @@ def test_a_pickle_that_would_write_a_file_is_refused(tiny_ckpt, nuscenes_table, 
     ckpt = torch.load(tiny_ckpt, weights_only=True)
     ckpt["payload"] = _WritesAFile(target)
     torch.save(ckpt, evil)
-    code, err = _cli(capsys, "run", "--method", "supnerf", "--data", str(nuscenes_table), "--checkpoint",
-                     str(evil), "--out", str(tmp_path / "run"), "--quiet")
+    code, err = _cli(
+        capsys,
+        "run",
+        "--method",
+        "supnerf",
+        "--data",
+        str(nuscenes_table),
+        "--checkpoint",
+        str(evil),
+        "--out",
+        str(tmp_path / "run"),
+        "--quiet",
+    )
     line = _one_line(err)
     assert code == 2 and str(evil) in line and "--trust-checkpoint" in line
     assert not target.exists() and not (tmp_path / "run").exists()
@@ -135,14 +159,18 @@ def test_a_pickle_that_would_write_a_file_is_refused(tiny_ckpt, nuscenes_table, 
     assert target.exists()
 
 
-@pytest.mark.parametrize("content,expect", [
-    (b"", "is empty"),
-    (b"\x8f\x12random bytes, not a checkpoint" * 20, "could not be read|not a PyTorch checkpoint"),
-    ("truncated", "could not be read"),
-    ("listdict", "not a supnerf-bench checkpoint: no 'method' key"),
-])
-def test_unusable_checkpoints_give_one_line_naming_the_file(tiny_ckpt, nuscenes_table, tmp_path, capsys, content,
-                                                            expect):
+@pytest.mark.parametrize(
+    "content,expect",
+    [
+        (b"", "is empty"),
+        (b"\x8f\x12random bytes, not a checkpoint" * 20, "could not be read|not a PyTorch checkpoint"),
+        ("truncated", "could not be read"),
+        ("listdict", "not a supnerf-bench checkpoint: no 'method' key"),
+    ],
+)
+def test_unusable_checkpoints_give_one_line_naming_the_file(
+    tiny_ckpt, nuscenes_table, tmp_path, capsys, content, expect
+):
     bad = tmp_path / "bad.pt"
     if content == "truncated":
         data = tiny_ckpt.read_bytes()
@@ -153,8 +181,19 @@ def test_unusable_checkpoints_give_one_line_naming_the_file(tiny_ckpt, nuscenes_
         bad.write_bytes(content)
     with pytest.raises(CheckpointError, match=expect):
         safe_torch_load(bad) if content != "listdict" else _load_toolkit(bad)
-    code, err = _cli(capsys, "run", "--method", "supnerf", "--data", str(nuscenes_table), "--checkpoint",
-                     str(bad), "--out", str(tmp_path / "run"), "--quiet")
+    code, err = _cli(
+        capsys,
+        "run",
+        "--method",
+        "supnerf",
+        "--data",
+        str(nuscenes_table),
+        "--checkpoint",
+        str(bad),
+        "--out",
+        str(tmp_path / "run"),
+        "--quiet",
+    )
     assert code == 2 and str(bad) in _one_line(err)
     assert not (tmp_path / "run").exists()
 
@@ -168,37 +207,83 @@ def _load_toolkit(path: Path) -> None:
 # 4-5. Options are validated before anything is written; failures are one line with exit code 2.
 
 
-@pytest.mark.parametrize("extra,expect", [
-    (["--record", "0,5", "--iters", "2"], "--record 0,5: iterations must lie in 0..2"),
-    (["--iters", "-1"], "--iters -1: must be 0 or more"),
-    (["--batch-size", "0"], "--batch-size 0: must be at least 1"),
-    (["--batch-size", "-3"], "--batch-size -3: must be at least 1"),
-    (["--limit", "0"], "--limit 0: must be at least 1"),
-    (["--record", "0,x"], "--record '0,x': comma-separated"),
-    (["--device", "tpu"], "--device 'tpu'"),
-])
+@pytest.mark.parametrize(
+    "extra,expect",
+    [
+        (["--record", "0,5", "--iters", "2"], "--record 0,5: iterations must lie in 0..2"),
+        (["--iters", "-1"], "--iters -1: must be 0 or more"),
+        (["--batch-size", "0"], "--batch-size 0: must be at least 1"),
+        (["--batch-size", "-3"], "--batch-size -3: must be at least 1"),
+        (["--limit", "0"], "--limit 0: must be at least 1"),
+        (["--record", "0,x"], "--record '0,x': comma-separated"),
+        (["--device", "tpu"], "--device 'tpu'"),
+    ],
+)
 def test_invalid_run_options_write_nothing(nuscenes_table, tiny_ckpt, tmp_path, capsys, extra, expect):
     out = tmp_path / "run"
-    code, err = _cli(capsys, "run", "--method", "supnerf", "--data", str(nuscenes_table), "--checkpoint",
-                     str(tiny_ckpt), "--out", str(out), "--quiet", *extra)
+    code, err = _cli(
+        capsys,
+        "run",
+        "--method",
+        "supnerf",
+        "--data",
+        str(nuscenes_table),
+        "--checkpoint",
+        str(tiny_ckpt),
+        "--out",
+        str(out),
+        "--quiet",
+        *extra,
+    )
     assert code == 2 and expect in _one_line(err)
     assert not out.exists()
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a GPU")
 def test_device_cuda_without_a_gpu_says_so(nuscenes_table, tiny_ckpt, tmp_path, capsys):
-    code, err = _cli(capsys, "run", "--method", "supnerf", "--data", str(nuscenes_table), "--checkpoint",
-                     str(tiny_ckpt), "--out", str(tmp_path / "run"), "--device", "cuda", "--quiet")
+    code, err = _cli(
+        capsys,
+        "run",
+        "--method",
+        "supnerf",
+        "--data",
+        str(nuscenes_table),
+        "--checkpoint",
+        str(tiny_ckpt),
+        "--out",
+        str(tmp_path / "run"),
+        "--device",
+        "cuda",
+        "--quiet",
+    )
     assert code == 2 and "no CUDA GPU is available" in _one_line(err)
 
 
 def test_an_empty_table_is_refused_before_anything_is_written(nuscenes_table, tiny_ckpt, tmp_path, capsys):
     empty = tmp_path / "empty"
-    curate("nuscenes", dataroot=Path(json.loads((nuscenes_table / "manifest.json").read_text())["source"]["dataroot"]),
-           split="all", out=empty, workers=1, progress=False, log=_quiet,
-           recipe=_recipe_keeping_nothing())
-    code, err = _cli(capsys, "run", "--method", "supnerf", "--data", str(empty), "--checkpoint", str(tiny_ckpt),
-                     "--out", str(tmp_path / "run"), "--quiet")
+    curate(
+        "nuscenes",
+        dataroot=Path(json.loads((nuscenes_table / "manifest.json").read_text())["source"]["dataroot"]),
+        split="all",
+        out=empty,
+        workers=1,
+        progress=False,
+        log=_quiet,
+        recipe=_recipe_keeping_nothing(),
+    )
+    code, err = _cli(
+        capsys,
+        "run",
+        "--method",
+        "supnerf",
+        "--data",
+        str(empty),
+        "--checkpoint",
+        str(tiny_ckpt),
+        "--out",
+        str(tmp_path / "run"),
+        "--quiet",
+    )
     assert code == 2 and "has no rows" in _one_line(err)
     assert not (tmp_path / "run").exists()
 
@@ -215,11 +300,34 @@ def _recipe_keeping_nothing():
 def test_out_that_is_a_file(nuscenes_table, nuscenes_root, tiny_ckpt, tmp_path, capsys):
     f = tmp_path / "a-file"
     f.write_text("x")
-    code, err = _cli(capsys, "run", "--method", "supnerf", "--data", str(nuscenes_table), "--checkpoint",
-                     str(tiny_ckpt), "--out", str(f), "--quiet")
+    code, err = _cli(
+        capsys,
+        "run",
+        "--method",
+        "supnerf",
+        "--data",
+        str(nuscenes_table),
+        "--checkpoint",
+        str(tiny_ckpt),
+        "--out",
+        str(f),
+        "--quiet",
+    )
     assert code == 2 and "is a file, not a folder" in _one_line(err)
-    code, err = _cli(capsys, "curate", "nuscenes", "--dataroot", str(nuscenes_root), "--split", "all", "--out",
-                     str(f), "--quiet", "--workers", "1")
+    code, err = _cli(
+        capsys,
+        "curate",
+        "nuscenes",
+        "--dataroot",
+        str(nuscenes_root),
+        "--split",
+        "all",
+        "--out",
+        str(f),
+        "--quiet",
+        "--workers",
+        "1",
+    )
     assert code == 2 and "is a file, not a folder" in _one_line(err)
     assert f.read_text() == "x"
 
@@ -235,11 +343,34 @@ def test_out_on_a_read_only_file_system(nuscenes_table, nuscenes_root, tiny_ckpt
         return real_mkdir(self, *a, **kw)
 
     monkeypatch.setattr(Path, "mkdir", mkdir)
-    code, err = _cli(capsys, "run", "--method", "supnerf", "--data", str(nuscenes_table), "--checkpoint",
-                     str(tiny_ckpt), "--out", str(ro / "run"), "--quiet")
+    code, err = _cli(
+        capsys,
+        "run",
+        "--method",
+        "supnerf",
+        "--data",
+        str(nuscenes_table),
+        "--checkpoint",
+        str(tiny_ckpt),
+        "--out",
+        str(ro / "run"),
+        "--quiet",
+    )
     assert code == 2 and "Read-only file system" in _one_line(err)
-    code, err = _cli(capsys, "curate", "nuscenes", "--dataroot", str(nuscenes_root), "--split", "all", "--out",
-                     str(ro / "t"), "--quiet", "--workers", "1")
+    code, err = _cli(
+        capsys,
+        "curate",
+        "nuscenes",
+        "--dataroot",
+        str(nuscenes_root),
+        "--split",
+        "all",
+        "--out",
+        str(ro / "t"),
+        "--quiet",
+        "--workers",
+        "1",
+    )
     assert code == 2 and "Read-only file system" in _one_line(err)
 
 
@@ -277,8 +408,9 @@ def test_run_parts_of_another_run_are_refused_and_batch_sizes_recorded(nuscenes_
 
 def test_cli_without_debug_prints_no_traceback_for_os_errors(tmp_path):
     # The installed entry point, as a user runs it: a missing table is one line.
-    proc = subprocess.run([sys.executable, "-m", "supnerf_bench.cli", "inspect", str(tmp_path / "nope")],
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "supnerf_bench.cli", "inspect", str(tmp_path / "nope")], capture_output=True, text=True
+    )
     assert proc.returncode == 2 and "Traceback" not in proc.stderr and "nope" in proc.stderr
 
 
@@ -309,8 +441,11 @@ def test_a_filename_outside_the_dataroot_is_a_bad_record(nuscenes_table, nuscene
     # The masks table names the image by its old path: rename it there too, so only the path differs.
     masks = (root / "masks.jsonl").read_text().replace(f'"{image}"', '"../x.jpg"')
     (root / "masks.jsonl").write_text(masks)
-    with pytest.raises(CurationError, match=rf"sample_data\.json \[{rec['token']}\]: path '\.\./x\.jpg' points "
-                                            "outside the dataroot"):
+    with pytest.raises(
+        CurationError,
+        match=rf"sample_data\.json \[{rec['token']}\]: path '\.\./x\.jpg' points "
+        "outside the dataroot",
+    ):
         _curate_copy(root, tmp_path / "o1")
     m = _curate_copy(root, tmp_path / "o2", on_error="skip")
     assert m["counts"]["skipped_records"] == 1 and m["counts"]["skipped_views"] >= 1
@@ -361,8 +496,21 @@ def test_an_empty_split_is_an_error(nuscenes_root, tmp_path, capsys):
     for i, sc in enumerate(scenes):
         sc["name"] = f"scene-in-no-split-{i}"  # names the devkit's split lists do not have
     scene_json.write_text(json.dumps(scenes))
-    code = cli_main(["curate", "nuscenes", "--dataroot", str(root), "--split", "val", "--out",
-                     str(tmp_path / "o"), "--quiet", "--workers", "1"])
+    code = cli_main(
+        [
+            "curate",
+            "nuscenes",
+            "--dataroot",
+            str(root),
+            "--split",
+            "val",
+            "--out",
+            str(tmp_path / "o"),
+            "--quiet",
+            "--workers",
+            "1",
+        ]
+    )
     assert code == 2 and "has no scenes" in _one_line(capsys.readouterr().err)
     assert not (tmp_path / "o").exists()
 
@@ -372,8 +520,9 @@ def test_same_seed_worlds_write_identical_manifests(tmp_path, tiny_scale, monkey
 
     monkeypatch.setattr(generate, "get_scale", lambda name: tiny_scale)
     for name in ("a", "b"):
-        generate.generate_world(tmp_path / name, seed=2, scale="mini", workers=1, datasets=("kitti",),
-                                progress=False, log=_quiet)
+        generate.generate_world(
+            tmp_path / name, seed=2, scale="mini", workers=1, datasets=("kitti",), progress=False, log=_quiet
+        )
     a, b = ((tmp_path / n / "synth_manifest.json").read_bytes() for n in ("a", "b"))
     assert a == b and b"seconds" not in a
 

@@ -110,9 +110,7 @@ def test_o2c_c2o_hand_made_case() -> None:
     R = torch.tensor([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]], dtype=F64)  # 90 deg about z
     T = torch.tensor([1.0, 2.0, 3.0], dtype=F64)
     R_c2o, T_c2o = o2c_to_c2o(R, T)
-    torch.testing.assert_close(
-        R_c2o, torch.tensor([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]], dtype=F64)
-    )
+    torch.testing.assert_close(R_c2o, torch.tensor([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]], dtype=F64))
     torch.testing.assert_close(T_c2o, torch.tensor([-2.0, 1.0, -3.0], dtype=F64))
     # X_o = R_c2o X_c + T_c2o inverts X_c = R X_o + T.
     X_o = torch.tensor([0.3, -0.7, 1.1], dtype=F64)
@@ -142,9 +140,7 @@ def test_box_corners_and_projection_agree_with_geometry() -> None:
     corners = box_corners_torch(wlh)
     for i in range(B):
         np.testing.assert_allclose(corners[i].numpy(), geometry.box_corners(wlh[i].numpy()), atol=1e-12)
-        ref, _ = geometry.project_points(
-            geometry.box_corners(wlh[i].numpy(), R[i].numpy(), T[i].numpy()), K[i].numpy()
-        )
+        ref, _ = geometry.project_points(geometry.box_corners(wlh[i].numpy(), R[i].numpy(), T[i].numpy()), K[i].numpy())
         np.testing.assert_allclose(uv[i].numpy(), ref, atol=1e-9)
 
 
@@ -258,18 +254,13 @@ def test_sample_initial_pose_training_tilt_is_bounded() -> None:
 @pytest.mark.parametrize("depth", [18, 34])
 def test_encoder_output_shapes(depth: int) -> None:
     torch.manual_seed(0)
-    enc = ImageEncoder(
-        EncoderConfig(depth=depth, width_multiplier=0.25, code_dim=64, predict_dimensions=True)
-    )
+    enc = ImageEncoder(EncoderConfig(depth=depth, width_multiplier=0.25, code_dim=64, predict_dimensions=True))
     out = enc(torch.rand(2, 4, 128, 128))
     for key in ("shape_code", "texture_code", "pose_code"):
         assert out[key].shape == (2, 64)
     assert out["corners"].shape == (2, 16)
     assert out["wlh"].shape == (2, 3)
-    assert (
-        ImageEncoder(EncoderConfig(depth=depth, width_multiplier=0.25))(torch.rand(1, 4, 128, 128))["wlh"]
-        is None
-    )
+    assert ImageEncoder(EncoderConfig(depth=depth, width_multiplier=0.25))(torch.rand(1, 4, 128, 128))["wlh"] is None
 
 
 def test_encoder_shortcut_changes_shape_code_only() -> None:

@@ -272,9 +272,7 @@ def test_render_pipeline_end_to_end_shapes() -> None:
     assert out["rgb"].shape == (B, G * G, 3) and out["depth"].shape == (B, G * G)
     assert all(torch.all(torch.isfinite(v)) for v in out.values())
     # Inside the sphere, depth lies between near and far.
-    assert torch.all(out["depth"][hit] >= near[hit] - 1e-4) and torch.all(
-        out["depth"][hit] <= far[hit] + 1e-4
-    )
+    assert torch.all(out["depth"][hit] >= near[hit] - 1e-4) and torch.all(out["depth"][hit] <= far[hit] + 1e-4)
 
 
 def test_pose_gradients_finite_with_missed_rays() -> None:
@@ -287,8 +285,6 @@ def test_pose_gradients_finite_with_missed_rays() -> None:
     t = stratified_samples(near, far, 8, perturb=False)
     p = o[:, :, None, :] + t[..., None] * d[:, :, None, :]
     sigma = 5.0 * torch.relu(2.0 - p.norm(dim=-1))
-    out = volume_render(
-        sigma, torch.full((*sigma.shape, 3), 0.5), t, d.norm(dim=-1), torch.ones(3), valid=hit
-    )
+    out = volume_render(sigma, torch.full((*sigma.shape, 3), 0.5), t, d.norm(dim=-1), torch.ones(3), valid=hit)
     (out["occupancy"].sum() + out["depth"].sum()).backward()
     assert T.grad is not None and torch.all(torch.isfinite(T.grad)) and T.grad.abs().sum() > 0

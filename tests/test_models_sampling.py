@@ -148,8 +148,12 @@ def test_training_path_runs_packed_with_perturbed_samples() -> None:
     model.train()
     model.cfg.render.sampling = "packed"
     (shape, texture), R, T, Ks, uv, wlh = _scene()
-    outs = [model.render_rays(shape, texture, R, T, Ks, uv, wlh, torch.Generator().manual_seed(3), perturb=True,
-                              sampling=mode) for mode in ("sphere", "packed")]
+    outs = [
+        model.render_rays(
+            shape, texture, R, T, Ks, uv, wlh, torch.Generator().manual_seed(3), perturb=True, sampling=mode
+        )
+        for mode in ("sphere", "packed")
+    ]
     assert torch.allclose(outs[0]["rgb"], outs[1]["rgb"], atol=1e-5)
     outs[1]["rgb"].sum().backward()
     assert model.decoder.encoding_xyz[0].weight.grad is not None
@@ -163,12 +167,12 @@ def test_samples_in_interval_keeps_the_box_span_of_hitting_rays() -> None:
     assert samples_in_interval(t, near, far, hit).tolist() == [[[False, True, True, False], [False] * 4]]
 
 
-
 def test_box_support_window_by_hand() -> None:
     # Box wlh (2, 4, 2): half extents l 2, w 1, h 1 along x, y, z; ramp of half the half extent.
     wlh = torch.tensor([[2.0, 4.0, 2.0]])
-    p = torch.tensor([[[0.0, 0.0, 0.0], [2.0, -1.0, 1.0], [2.5, 0.0, 0.0], [-2.5, 1.25, 0.0], [3.0, 0.0, 0.0],
-                       [0.0, 0.0, -1.6]]])
+    p = torch.tensor(
+        [[[0.0, 0.0, 0.0], [2.0, -1.0, 1.0], [2.5, 0.0, 0.0], [-2.5, 1.25, 0.0], [3.0, 0.0, 0.0], [0.0, 0.0, -1.6]]]
+    )
     w = box_support_window(p, wlh, margin=0.5)
     # Inside and on the faces 1; 0.5 m beyond the front face (half the 1 m ramp) 0.5; on two ramps
     # 0.5 * 0.5; at the end of the ramp and beyond it 0.

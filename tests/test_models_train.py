@@ -80,8 +80,22 @@ def test_cli_train_end_to_end(nuscenes_table, tmp_path, capsys):
     sections.pop("name")
     sections["test_time"]["record"] = list(sections["test_time"]["record"])
     cfg_path.write_text(yaml.safe_dump({"demo": sections}))
-    code = cli_main(["train", "--method", "autorf", "--data", str(nuscenes_table), "--out", str(tmp_path / "t"),
-                     "--config", str(cfg_path), "--steps", "2", "--quiet"])
+    code = cli_main(
+        [
+            "train",
+            "--method",
+            "autorf",
+            "--data",
+            str(nuscenes_table),
+            "--out",
+            str(tmp_path / "t"),
+            "--config",
+            str(cfg_path),
+            "--steps",
+            "2",
+            "--quiet",
+        ]
+    )
     assert code == 0
     assert "trained autorf" in capsys.readouterr().out
     assert (tmp_path / "t" / "checkpoint.pt").exists() and (tmp_path / "t" / "metrics.jsonl").exists()
@@ -154,8 +168,15 @@ def test_fine_tuning_starts_from_the_given_weights(nuscenes_table, tmp_path):
     base, _ = load_checkpoint(tmp_path / "base")
     tuned_cfg = tiny("autorf")
     tuned_cfg.render.support, tuned_cfg.train.lr = "box", 0.0  # lr 0: the weights must stay the base's
-    train(tuned_cfg, nuscenes_table, tmp_path / "tuned", steps=1, progress=False, log=lambda _m: None,
-          init_from=tmp_path / "base")
+    train(
+        tuned_cfg,
+        nuscenes_table,
+        tmp_path / "tuned",
+        steps=1,
+        progress=False,
+        log=lambda _m: None,
+        init_from=tmp_path / "base",
+    )
     tuned, ckpt = load_checkpoint(tmp_path / "tuned")
     assert ckpt["step"] == 1 and ckpt["init_from"] == str(tmp_path / "base")
     assert ckpt["config_sections"]["render"]["support"] == "box"
@@ -165,8 +186,22 @@ def test_fine_tuning_starts_from_the_given_weights(nuscenes_table, tmp_path):
     other = tiny("autorf")
     other.decoder.width = 32
     with pytest.raises(ValueError, match=r"checkpoint.pt: its decoder"):
-        train(other, nuscenes_table, tmp_path / "other", steps=1, progress=False, log=lambda _m: None,
-              init_from=tmp_path / "base")
+        train(
+            other,
+            nuscenes_table,
+            tmp_path / "other",
+            steps=1,
+            progress=False,
+            log=lambda _m: None,
+            init_from=tmp_path / "base",
+        )
     with pytest.raises(CheckpointError, match=r"missing\.pt not found"):
-        train(tuned_cfg, nuscenes_table, tmp_path / "x", steps=1, progress=False, log=lambda _m: None,
-              init_from=tmp_path / "missing.pt")
+        train(
+            tuned_cfg,
+            nuscenes_table,
+            tmp_path / "x",
+            steps=1,
+            progress=False,
+            log=lambda _m: None,
+            init_from=tmp_path / "missing.pt",
+        )

@@ -34,8 +34,11 @@ def test_every_release_key_is_mapped(arch):
     unused = [k for k, _, _ in table if k not in ours]
     missing = [k for k in ours if k not in {k for k, _, _ in table}]
     assert not unused and not missing, f"release keys not mapped: {unused}; our keys not in the release: {missing}"
-    wrong = [(k, s, tuple(ours[k].shape), d, str(ours[k].dtype)) for k, s, d in table
-             if tuple(ours[k].shape) != s or str(ours[k].dtype) != f"torch.{d}"]
+    wrong = [
+        (k, s, tuple(ours[k].shape), d, str(ours[k].dtype))
+        for k, s, d in table
+        if tuple(ours[k].shape) != s or str(ours[k].dtype) != f"torch.{d}"
+    ]
     assert not wrong, f"shape / dtype mismatches: {wrong}"
     assert [k for k, _, _ in table] == list(ours), "registration order differs from the release's"
     assert len(table) == {"supnerf": 350, "autorfmix": 290}[arch]

@@ -28,8 +28,7 @@ def test_parity_benchmark_passes(arch, capsys):
     paper-size network rendering 6 x 1024 rays x 64 samples)."""
     torch.set_num_threads(2)
     ref = release_dir() / f"reference_{arch}.npz"
-    rc = _parity_module().main(["--arch", arch, "--reference", str(ref), "--checkpoint",
-                                str(release_checkpoint(arch))])
+    rc = _parity_module().main(["--arch", arch, "--reference", str(ref), "--checkpoint", str(release_checkpoint(arch))])
     out = capsys.readouterr().out
     last = out.strip().splitlines()[-1]
     n = {"supnerf": 62, "autorfmix": 49}[arch]
@@ -42,7 +41,11 @@ def test_parity_fails_on_a_wrong_checkpoint(capsys):
     """A checkpoint from another seed does not pass (the benchmark is not vacuous)."""
     torch.set_num_threads(2)
     mod = _parity_module()
-    rows, _ = mod.run_parity("autorfmix", release_dir() / "reference_autorfmix.npz",
-                             release_checkpoint("autorfmix", seed=1), log=lambda _m: None)
+    rows, _ = mod.run_parity(
+        "autorfmix",
+        release_dir() / "reference_autorfmix.npz",
+        release_checkpoint("autorfmix", seed=1),
+        log=lambda _m: None,
+    )
     bad = {r.name for r in rows if not r.ok}
     assert {"enc_A_shape", "rend_rgb", "code_mean_shape", "dec_rgb"} <= bad

@@ -105,17 +105,40 @@ def _objects(ref) -> ReleaseInputs:
     K[2, 0, 0] *= 1.05
     wlh = torch.from_numpy(ref["in_wlh"])[None].repeat(3, 1)
     wlh[1] *= 1.1
-    return ReleaseInputs([img, img, img * 0.8], [mask, mask, mask], [ref["in_depth_map"]] * 3, K, boxes, wlh,
-                         torch.from_numpy(ref["in_obj_pose_gt"])[None].repeat(3, 1, 1),
-                         torch.from_numpy(ref["in_obj_pose_init"])[None].repeat(3, 1, 1))
+    return ReleaseInputs(
+        [img, img, img * 0.8],
+        [mask, mask, mask],
+        [ref["in_depth_map"]] * 3,
+        K,
+        boxes,
+        wlh,
+        torch.from_numpy(ref["in_obj_pose_gt"])[None].repeat(3, 1, 1),
+        torch.from_numpy(ref["in_obj_pose_init"])[None].repeat(3, 1, 1),
+    )
 
 
-FIELDS = ("c2o", "shape", "texture", "z_vals", "depth_z_vals", "loss", "psnr_release", "rot_err_rad", "trans_err",
-          "depth_err_release", "psnr", "rot_err_deg", "depth_err_z", "opt_shape", "opt_rotvec", "opt_trans",
-          "grad_shape", "grad_rotvec")
+FIELDS = (
+    "c2o",
+    "shape",
+    "texture",
+    "z_vals",
+    "depth_z_vals",
+    "loss",
+    "psnr_release",
+    "rot_err_rad",
+    "trans_err",
+    "depth_err_release",
+    "psnr",
+    "rot_err_deg",
+    "depth_err_z",
+    "opt_shape",
+    "opt_rotvec",
+    "opt_trans",
+    "grad_shape",
+    "grad_rotvec",
+)
 # Computed by the benchmark stage from what the loop returns (release_metrics), the rest by the loop.
-METRIC_FIELDS = ("psnr_release", "rot_err_rad", "trans_err", "depth_err_release", "psnr", "rot_err_deg",
-                 "depth_err_z")
+METRIC_FIELDS = ("psnr_release", "rot_err_rad", "trans_err", "depth_err_release", "psnr", "rot_err_deg", "depth_err_z")
 
 
 @pytest.mark.parametrize("arch", ["supnerf", "autorfmix"])
@@ -124,8 +147,9 @@ def test_batched_equals_one_object_at_a_time(arch):
     to keep the test fast; the release's 64 samples, encoder and networks)."""
     ref = np.load(release_dir() / f"reference_{arch}.npz")
     ck = load_release_checkpoint(release_checkpoint(arch), arch=arch)
-    cfg = ReleaseProtocolConfig.paper(arch, num_iters=6 if arch == "supnerf" else 3, render_im_sz=4, n_samples=64,
-                                      render_chunk=2)
+    cfg = ReleaseProtocolConfig.paper(
+        arch, num_iters=6 if arch == "supnerf" else 3, render_im_sz=4, n_samples=64, render_chunk=2
+    )
     objs = _objects(ref)
     if arch == "supnerf":
         objs = dataclasses.replace(objs, pose_init=None)  # the release's random start, per-object seeds
@@ -137,8 +161,7 @@ def test_batched_equals_one_object_at_a_time(arch):
     batched_m = release_metrics(batched)
     assert not np.allclose(batched_m.psnr_release[:, 0], batched_m.psnr_release[:, 1])  # the objects differ
     for b in range(len(objs)):
-        single = run_release_protocol(ck.model, ck.mean_shape, ck.mean_texture, objs.subset([b]), cfg,
-                                      seeds=[seeds[b]])
+        single = run_release_protocol(ck.model, ck.mean_shape, ck.mean_texture, objs.subset([b]), cfg, seeds=[seeds[b]])
         single_m = release_metrics(single)
         for name in FIELDS:
             # Every field is [iterations or steps, B, ...]: object b of the batch vs the single run.

@@ -58,9 +58,28 @@ def test_release_checkpoint_runs_end_to_end_and_batches_like_single_objects(nusc
     torch.set_num_threads(2)
     ckpt = release_checkpoint("supnerf")
     out = tmp_path / "b2"
-    code = cli_main(["run", "--method", "supnerf", "--data", str(nuscenes_table), "--checkpoint", str(ckpt),
-                     "--out", str(out), "--limit", "2", "--iters", "1", "--record", "0,1", "--batch-size", "2",
-                     "--quiet"])
+    code = cli_main(
+        [
+            "run",
+            "--method",
+            "supnerf",
+            "--data",
+            str(nuscenes_table),
+            "--checkpoint",
+            str(ckpt),
+            "--out",
+            str(out),
+            "--limit",
+            "2",
+            "--iters",
+            "1",
+            "--record",
+            "0,1",
+            "--batch-size",
+            "2",
+            "--quiet",
+        ]
+    )
     printed = capsys.readouterr().out
     assert code == 0 and "release loop index 5" in printed
     run = json.loads((out / "run.json").read_text())
@@ -69,8 +88,18 @@ def test_release_checkpoint_runs_end_to_end_and_batches_like_single_objects(nusc
     assert list(a.release_iteration) == [3, 5, 3, 5] and set(a.protocol) == {"release"}
     # The paper's PSNR sums the channels: 10 log10(3) = 4.77 dB below the per-channel mean.
     assert np.allclose(a.psnr - a.psnr_release, 10 * np.log10(3), atol=1e-3)
-    run_benchmark("supnerf", nuscenes_table, ckpt, tmp_path / "b1", iters=1, record=(0, 1), limit=2, batch_size=1,
-                  progress=False, log=_quiet)
+    run_benchmark(
+        "supnerf",
+        nuscenes_table,
+        ckpt,
+        tmp_path / "b1",
+        iters=1,
+        record=(0, 1),
+        limit=2,
+        batch_size=1,
+        progress=False,
+        log=_quiet,
+    )
     b = _results(tmp_path / "b1")
     for col in ("psnr", "psnr_release", "rot_error_deg", "trans_error_m", "depth_error_sum", "depth_error_release"):
         assert np.allclose(a[col], b[col], rtol=1e-6, atol=1e-6, equal_nan=True), col
@@ -83,11 +112,14 @@ def test_release_checkpoint_runs_end_to_end_and_batches_like_single_objects(nusc
 def test_protocol_options_that_do_not_fit_the_checkpoint(nuscenes_table, tmp_path, capsys):
     ckpt = release_checkpoint("autorfmix")
     out = tmp_path / "run"
-    for extra, expect in ((["--method", "supnerf"], "a autorfmix checkpoint, not supnerf"),
-                          (["--method", "autorf", "--protocol", "toolkit"], "runs with --protocol release"),
-                          (["--method", "autorf", "--sampling", "box"], "--sampling: an option of the toolkit")):
-        code = cli_main(["run", "--data", str(nuscenes_table), "--checkpoint", str(ckpt), "--out", str(out),
-                         "--quiet", *extra])
+    for extra, expect in (
+        (["--method", "supnerf"], "a autorfmix checkpoint, not supnerf"),
+        (["--method", "autorf", "--protocol", "toolkit"], "runs with --protocol release"),
+        (["--method", "autorf", "--sampling", "box"], "--sampling: an option of the toolkit"),
+    ):
+        code = cli_main(
+            ["run", "--data", str(nuscenes_table), "--checkpoint", str(ckpt), "--out", str(out), "--quiet", *extra]
+        )
         err = capsys.readouterr().err
         assert code == 2 and expect in err, err
         assert not out.exists()

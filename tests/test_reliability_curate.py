@@ -47,8 +47,16 @@ def _quiet(_m: str) -> None:
 
 
 def _curate(root: Path, out: Path, **kw) -> dict:
-    return curate("nuscenes", dataroot=root, split=kw.pop("split", "all"), out=out, workers=kw.pop("workers", 1),
-                  progress=False, log=kw.pop("log", _quiet), **kw)
+    return curate(
+        "nuscenes",
+        dataroot=root,
+        split=kw.pop("split", "all"),
+        out=out,
+        workers=kw.pop("workers", 1),
+        progress=False,
+        log=kw.pop("log", _quiet),
+        **kw,
+    )
 
 
 def _argv(root: Path, out: Path, *extra: str) -> list[str]:
@@ -140,8 +148,9 @@ def _copy(nuscenes_root: Path, tmp_path: Path, name: str = "root") -> Path:
 
 @pytest.mark.parametrize("foreign", ["data/notes.txt", "_stats/mine.json", "manifest.json", "_inputs.json"])
 @pytest.mark.parametrize("overwrite", [False, True])
-def test_a_folder_with_files_of_others_is_refused_and_left_as_it_was(nuscenes_root, tmp_path, capsys, foreign,
-                                                                       overwrite):
+def test_a_folder_with_files_of_others_is_refused_and_left_as_it_was(
+    nuscenes_root, tmp_path, capsys, foreign, overwrite
+):
     out = tmp_path / "mine"
     (out / foreign).parent.mkdir(parents=True, exist_ok=True)
     (out / foreign).write_text('{"mine": 1}')
@@ -158,8 +167,13 @@ def test_overwrite_and_resume_remove_only_files_the_toolkit_wrote(nuscenes_root,
     out = tmp_path / "t"
     shutil.copytree(nuscenes_table, out)
     first = _manifest(out)["shards"][0]["file"]
-    mine = {"data/notes.txt": b"my notes", "data/part-99999-mine.parquet": (out / first).read_bytes(),
-            "data/sub/x.bin": b"x", "_stats/notes.txt": b"n", "README": b"r"}
+    mine = {
+        "data/notes.txt": b"my notes",
+        "data/part-99999-mine.parquet": (out / first).read_bytes(),
+        "data/sub/x.bin": b"x",
+        "_stats/notes.txt": b"n",
+        "README": b"r",
+    }
     for name, data in mine.items():
         (out / name).parent.mkdir(parents=True, exist_ok=True)
         (out / name).write_bytes(data)
@@ -178,7 +192,8 @@ def test_overwrite_and_resume_remove_only_files_the_toolkit_wrote(nuscenes_root,
     kept = {p.name for p in (out / "data").iterdir()}
     assert kept == {Path(s["file"]).name for s in val["shards"]} | {"notes.txt", "part-99999-mine.parquet", "sub"}
     assert {p.name for p in (out / "_stats").iterdir()} == {f"{Path(s['file']).name}.json" for s in val["shards"]} | {
-        "notes.txt"}
+        "notes.txt"
+    }
     assert any("did not write" in line and "data/notes.txt" in line for line in logs)
     assert read_object_table(out).num_rows == val["counts"]["rows"]
 
@@ -202,23 +217,37 @@ def test_a_shard_changed_since_it_was_written_is_not_deleted_by_overwrite(nuscen
 # Every commit point of a curate, in the order a run meets them (``:k``: the k-th time). The
 # limit run's own points follow its unit shards, which pass the same points as above; its
 # ``curate.manifest`` comes before the unit shards are removed, so it is tested there too.
-FULL_POINTS = ["curate.inputs", "curate.shard_tmp", "curate.shard_stats", "curate.shard_done", "curate.index",
-               "curate.manifest"]
-LIMIT_POINTS = ["curate.limit_tmp", "curate.limit_stats", "curate.limit_file:2", "curate.manifest",
-                "curate.full_removed"]
+FULL_POINTS = [
+    "curate.inputs",
+    "curate.shard_tmp",
+    "curate.shard_stats",
+    "curate.shard_done",
+    "curate.index",
+    "curate.manifest",
+]
+LIMIT_POINTS = [
+    "curate.limit_tmp",
+    "curate.limit_stats",
+    "curate.limit_file:2",
+    "curate.manifest",
+    "curate.full_removed",
+]
 
 
 @pytest.mark.parametrize("point", FULL_POINTS)
-def test_a_kill_at_each_commit_point_resumes_to_the_uninterrupted_table(nuscenes_root, nuscenes_table, tmp_path,
-                                                                        point):
+def test_a_kill_at_each_commit_point_resumes_to_the_uninterrupted_table(nuscenes_root, nuscenes_table, tmp_path, point):
     out = tmp_path / "t"
     code, _ = _forked(_argv(nuscenes_root, out, "--workers", "1"), {KILL_ENV: point})
     assert code == -signal.SIGKILL
     finished = point == "curate.manifest"
     assert (out / "manifest.json").exists() == finished
     m = _curate(nuscenes_root, out)
-    assert m["_resumed_shards"] == {"curate.inputs": 0, "curate.shard_tmp": 0, "curate.shard_stats": 0,
-                                    "curate.shard_done": 1}.get(point, 2)
+    assert m["_resumed_shards"] == {
+        "curate.inputs": 0,
+        "curate.shard_tmp": 0,
+        "curate.shard_stats": 0,
+        "curate.shard_done": 1,
+    }.get(point, 2)
     if point == "curate.shard_stats":  # the killed run's statistics and temporary are replaced, not reused
         assert not list((out / "data").glob(".*.tmp"))
     _assert_same_table(out, nuscenes_table)
@@ -227,16 +256,18 @@ def test_a_kill_at_each_commit_point_resumes_to_the_uninterrupted_table(nuscenes
 @pytest.mark.parametrize("point", LIMIT_POINTS)
 def test_a_kill_at_each_commit_point_of_a_limit_resumes_to_the_same_sample(nuscenes_root, limited, tmp_path, point):
     out = tmp_path / "t"
-    code, _ = _forked(_argv(nuscenes_root, out, "--workers", "1", "--limit", str(LIMIT), "--seed", str(SEED)),
-                      {KILL_ENV: point})
+    code, _ = _forked(
+        _argv(nuscenes_root, out, "--workers", "1", "--limit", str(LIMIT), "--seed", str(SEED)), {KILL_ENV: point}
+    )
     assert code == -signal.SIGKILL
     assert (out / "manifest.json").exists() == (point in ("curate.manifest", "curate.full_removed"))
     # The unit shards are never rewritten: whatever the kill left, they are whole.
     for st in (out / "_stats").glob("part-*.parquet.json"):
         stats = json.loads(st.read_text())
         shard = out / stats["file"]
-        assert stats["file"].startswith("_full/") and (not shard.exists() or runner.sha256_file(shard) == stats[
-            "sha256"])
+        assert stats["file"].startswith("_full/") and (
+            not shard.exists() or runner.sha256_file(shard) == stats["sha256"]
+        )
     m = _curate(nuscenes_root, out, limit=LIMIT, seed=SEED)
     assert m["counts"]["rows"] == LIMIT
     _assert_same_table(out, limited)
@@ -245,8 +276,12 @@ def test_a_kill_at_each_commit_point_of_a_limit_resumes_to_the_same_sample(nusce
 def test_the_command_line_killed_while_applying_the_limit_resumes_exactly(nuscenes_root, limited, tmp_path):
     """The issue's case, as a user meets it: ``supbench curate --limit`` killed in the limit step."""
     out = tmp_path / "t"
-    cmd = [sys.executable, "-m", "supnerf_bench.cli", *_argv(nuscenes_root, out, "--workers", "1", "--limit",
-                                                             str(LIMIT), "--seed", str(SEED))]
+    cmd = [
+        sys.executable,
+        "-m",
+        "supnerf_bench.cli",
+        *_argv(nuscenes_root, out, "--workers", "1", "--limit", str(LIMIT), "--seed", str(SEED)),
+    ]
     done = subprocess.run(cmd, env={**os.environ, KILL_ENV: "curate.limit_file"}, capture_output=True, timeout=600)
     assert done.returncode == -signal.SIGKILL
     assert list((out / "data").glob("part-*")) and not (out / "manifest.json").exists()
@@ -255,8 +290,9 @@ def test_the_command_line_killed_while_applying_the_limit_resumes_exactly(nuscen
 
 
 @pytest.mark.parametrize("point", ["curate.clear_manifest", "curate.clear_file:2"])
-def test_a_kill_while_overwrite_clears_the_old_table_resumes_to_the_new_one(nuscenes_root, nuscenes_table, tmp_path,
-                                                                            point):
+def test_a_kill_while_overwrite_clears_the_old_table_resumes_to_the_new_one(
+    nuscenes_root, nuscenes_table, tmp_path, point
+):
     out = tmp_path / "t"
     _curate(nuscenes_root, out, split="mini_val")
     code, _ = _forked(_argv(nuscenes_root, out, "--workers", "1", "--overwrite"), {KILL_ENV: point})
@@ -353,11 +389,17 @@ def _break(case: str, root: Path, nuscenes_table: Path) -> list[str]:
     return []
 
 
-BAD_RECORDS = {"outside_dataroot": "points outside the dataroot", "missing_sweep": "lidar file not found",
-               "corrupt_sweep": "not a whole number of 5-float points", "missing_image": "image file not found",
-               "corrupt_image": "corrupt image", "malformed_table": "malformed JSON table",
-               "bad_rle": "RLE", "unknown_mask_images": "not_there.jpg",
-               "zero_focal_length": "focal length fx=0"}
+BAD_RECORDS = {
+    "outside_dataroot": "points outside the dataroot",
+    "missing_sweep": "lidar file not found",
+    "corrupt_sweep": "not a whole number of 5-float points",
+    "missing_image": "image file not found",
+    "corrupt_image": "corrupt image",
+    "malformed_table": "malformed JSON table",
+    "bad_rle": "RLE",
+    "unknown_mask_images": "not_there.jpg",
+    "zero_focal_length": "focal length fx=0",
+}
 
 
 @pytest.mark.parametrize("case", sorted(BAD_RECORDS))
@@ -373,12 +415,25 @@ def test_each_bad_record_with_two_workers_fails_as_with_one(case, nuscenes_root,
     assert BAD_RECORDS[case] in line and str(root) in line
 
 
-def test_the_command_line_with_default_workers_does_not_hang_on_a_corrupt_image(nuscenes_root, nuscenes_table,
-                                                                                 tmp_path):
+def test_the_command_line_with_default_workers_does_not_hang_on_a_corrupt_image(
+    nuscenes_root, nuscenes_table, tmp_path
+):
     root = _copy(nuscenes_root, tmp_path)
     _break("corrupt_image", root, nuscenes_table)
-    cmd = [sys.executable, "-m", "supnerf_bench.cli", "curate", "nuscenes", "--dataroot", str(root), "--split",
-           "all", "--out", str(tmp_path / "o"), "--quiet"]  # the default: 2 workers or more
+    cmd = [
+        sys.executable,
+        "-m",
+        "supnerf_bench.cli",
+        "curate",
+        "nuscenes",
+        "--dataroot",
+        str(root),
+        "--split",
+        "all",
+        "--out",
+        str(tmp_path / "o"),
+        "--quiet",
+    ]  # the default: 2 workers or more
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert done.returncode == 2 and "corrupt image" in _one_line(done.stderr)
 
@@ -426,8 +481,9 @@ def test_the_corrected_rerun_after_a_bad_record_needs_no_overwrite(nuscenes_root
     sample = json.loads((path.parent / "sample.json").read_text())
     sd = json.loads((path.parent / "sample_data.json").read_text())
     first = next(s for s in sample if s["token"] == scene["first_sample_token"])
-    cams = {r["calibrated_sensor_token"] for r in sd if r["sample_token"] == first["token"]
-            and r["fileformat"] == "jpg"}
+    cams = {
+        r["calibrated_sensor_token"] for r in sd if r["sample_token"] == first["token"] and r["fileformat"] == "jpg"
+    }
     bad = next(c for c in cs if c["token"] in cams)
     bad["camera_intrinsic"][1][1] = float("nan")
     path.write_text(json.dumps(cs))
@@ -463,8 +519,11 @@ def test_zero_or_nan_intrinsics_are_a_bad_record_named_or_skipped(nuscenes_root,
     bad[0]["camera_intrinsic"][0][0] = 0
     bad[1]["camera_intrinsic"][1][2] = float("inf")
     path.write_text(json.dumps(cs))
-    with pytest.raises(CurationError, match=rf"calibrated_sensor\.json \[{bad[0]['token']}\]: camera_intrinsic: "
-                                            r"focal length fx=0"):
+    with pytest.raises(
+        CurationError,
+        match=rf"calibrated_sensor\.json \[{bad[0]['token']}\]: camera_intrinsic: "
+        r"focal length fx=0",
+    ):
         _curate(root, tmp_path / "err")
     m = _curate(root, tmp_path / "skip", on_error="skip")
     assert m["counts"]["skipped_records"] == 2 == len(m["skipped"])
@@ -476,8 +535,15 @@ def test_kitti_calibration_with_zero_focal_length_or_nan_is_a_bad_record(tmp_pat
 
     P = "7.0e+02 0 6.0e+02 4.5e+01 0 7.0e+02 1.7e+02 -3.0e-01 0 0 1 4.9e-03"
     eye34 = "1 0 0 0 0 1 0 0 0 0 1 0"
-    lines = {"P0": P, "P1": P, "P2": P, "P3": P, "R0_rect": "1 0 0 0 1 0 0 0 1", "Tr_velo_to_cam": eye34,
-             "Tr_imu_to_velo": eye34}
+    lines = {
+        "P0": P,
+        "P1": P,
+        "P2": P,
+        "P3": P,
+        "R0_rect": "1 0 0 0 1 0 0 0 1",
+        "Tr_velo_to_cam": eye34,
+        "Tr_imu_to_velo": eye34,
+    }
     path = tmp_path / "000007.txt"
 
     def write(**change: str) -> Path:
@@ -495,13 +561,22 @@ def test_waymo_calibration_and_lidar_are_checked():
     from supnerf_bench.curation.waymo import _camera_calibration, _TopLidar
 
     p = "[CameraCalibrationComponent]."
-    row = {"key.camera_name": 1, p + "intrinsic.f_u": 2000.0, p + "intrinsic.f_v": 2000.0,
-           p + "intrinsic.c_u": 960.0, p + "intrinsic.c_v": 640.0,
-           p + "extrinsic.transform": np.eye(4).ravel().tolist(), p + "width": 1920, p + "height": 1280}
+    row = {
+        "key.camera_name": 1,
+        p + "intrinsic.f_u": 2000.0,
+        p + "intrinsic.f_v": 2000.0,
+        p + "intrinsic.c_u": 960.0,
+        p + "intrinsic.c_v": 640.0,
+        p + "extrinsic.transform": np.eye(4).ravel().tolist(),
+        p + "width": 1920,
+        p + "height": 1280,
+    }
     K, _, w, h = _camera_calibration(row, "cal.parquet", "seg")
     assert K[0, 0] == 2000.0 and (w, h) == (1920, 1280)
-    for key, value, why in ((p + "intrinsic.f_u", 0.0, "focal length fx=0"),
-                            (p + "intrinsic.c_v", float("nan"), "not finite")):
+    for key, value, why in (
+        (p + "intrinsic.f_u", 0.0, "focal length fx=0"),
+        (p + "intrinsic.c_v", float("nan"), "not finite"),
+    ):
         with pytest.raises(CurationError, match=rf"cal\.parquet \[seg camera 1\]: camera calibration: .*{why}"):
             _camera_calibration({**row, key: value}, "cal.parquet", "seg")
     # Non-finite ranges are no returns: counted, and the points equal those of the sweep without them.
@@ -552,8 +627,11 @@ def test_nonfinite_lidar_points_are_dropped_counted_and_change_nothing_else(nusc
     version = next(with_nan.glob("v1.0-*"))
     scenes = {sc["token"] for sc in json.loads((version / "scene.json").read_text()) if sc["name"] == "scene-0103"}
     samples = {sa["token"] for sa in json.loads((version / "sample.json").read_text()) if sa["scene_token"] in scenes}
-    sweeps = sorted(with_nan / r["filename"] for r in json.loads((version / "sample_data.json").read_text())
-                    if r["sample_token"] in samples and r["filename"].endswith(".pcd.bin"))
+    sweeps = sorted(
+        with_nan / r["filename"]
+        for r in json.loads((version / "sample_data.json").read_text())
+        if r["sample_token"] in samples and r["filename"].endswith(".pcd.bin")
+    )
     assert len(sweeps) == 3
     bad = 0
     for k, pcd in enumerate(sweeps):
@@ -572,9 +650,11 @@ def test_nonfinite_lidar_points_are_dropped_counted_and_change_nothing_else(nusc
     assert a["counts"]["rows"] > 0
     assert a["counts"]["nonfinite_lidar_points"] == bad and b["counts"]["nonfinite_lidar_points"] == 0
     assert {k: v for k, v in a["counts"].items() if k != "nonfinite_lidar_points"} == {
-        k: v for k, v in b["counts"].items() if k != "nonfinite_lidar_points"}
+        k: v for k, v in b["counts"].items() if k != "nonfinite_lidar_points"
+    }
     assert [(r["object_id"], r["num_lidar_in_mask"], r["lidar_uvz"]) for r in _rows(tmp_path / "a")] == [
-        (r["object_id"], r["num_lidar_in_mask"], r["lidar_uvz"]) for r in _rows(tmp_path / "b")]
+        (r["object_id"], r["num_lidar_in_mask"], r["lidar_uvz"]) for r in _rows(tmp_path / "b")
+    ]
     assert _manifest(tmp_path / "a")["counts"]["nonfinite_lidar_points"] == bad
 
 
@@ -645,9 +725,14 @@ def test_two_curates_into_one_out_the_second_names_the_first(nuscenes_root, tmp_
     assert cli_main(_argv(nuscenes_root, out, "--workers", "1")) == 0
 
 
-@pytest.mark.parametrize("option, expect", [(("--seed", "-1"), "--seed -1: must be 0 or more"),
-                                            (("--workers", "0"), "--workers 0: must be at least 1"),
-                                            (("--limit", "0"), "--limit 0: must be at least 1")])
+@pytest.mark.parametrize(
+    "option, expect",
+    [
+        (("--seed", "-1"), "--seed -1: must be 0 or more"),
+        (("--workers", "0"), "--workers 0: must be at least 1"),
+        (("--limit", "0"), "--limit 0: must be at least 1"),
+    ],
+)
 def test_numeric_options_name_themselves(nuscenes_root, tmp_path, capsys, option, expect):
     assert cli_main(_argv(nuscenes_root, tmp_path / "o", *option)) == 2
     assert expect in _one_line(capsys.readouterr().err)
@@ -673,13 +758,21 @@ def test_an_out_inside_the_dataroot_or_the_masks_folder_is_refused(nuscenes_root
     root = tmp_path / "root"
     shutil.copytree(nuscenes_root, root, copy_function=os.symlink)
     listing = sorted(str(p) for p in root.rglob("*"))
-    for out, expect in ((root, "is the command's input --dataroot"), (root / "curated", "lies inside the command's "
-                                                                      "input --dataroot")):
+    for out, expect in (
+        (root, "is the command's input --dataroot"),
+        (root / "curated", "lies inside the command's input --dataroot"),
+    ):
         assert cli_main(_argv(root, out, "--workers", "1")) == 2
         assert expect in _one_line(capsys.readouterr().err)
     assert sorted(str(p) for p in root.rglob("*")) == listing
     masks = tmp_path / "masks"
     write_pred_instance_layout(read_masks_table(nuscenes_root / "masks.jsonl"), masks)
-    assert cli_main(_argv(nuscenes_root, masks / "pred_instance" / "t", "--workers", "1", "--masks",
-                          str(masks / "pred_instance"))) == 2
+    assert (
+        cli_main(
+            _argv(
+                nuscenes_root, masks / "pred_instance" / "t", "--workers", "1", "--masks", str(masks / "pred_instance")
+            )
+        )
+        == 2
+    )
     assert "lies inside the command's input --masks" in _one_line(capsys.readouterr().err)

@@ -40,7 +40,7 @@ KILL_POINTS = ("masks-shard:1", "masks-shard:2", "masks-staged", "masks-table", 
 # Manifest entries that measure the run rather than describe the table.
 TIMING = ("seconds", "seconds_per_image", "shards_resumed")
 
-_SERVER = r'''
+_SERVER = r"""
 import json, os, sys, time, traceback
 import torch, torchvision.models.detection, nuscenes.nuscenes  # paid for once, here
 import supnerf_bench.cli as cli
@@ -92,7 +92,7 @@ for line in sys.stdin:
         reply({"pid": pid})
     else:
         reply({"pid": pid, "rc": os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1])})
-'''
+"""
 
 
 @dataclass
@@ -111,8 +111,9 @@ class CliServer:
     def __init__(self, logs: Path) -> None:
         self.logs = logs
         self.count = 0
-        self.proc = subprocess.Popen([sys.executable, "-c", _SERVER], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     cwd=REPO, bufsize=0)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", _SERVER], stdin=subprocess.PIPE, stdout=subprocess.PIPE, cwd=REPO, bufsize=0
+        )
 
     def _ask(self, job: dict, timeout_s: float = 300.0) -> dict:
         self.proc.stdin.write((json.dumps(job) + "\n").encode())  # type: ignore[union-attr]
@@ -129,14 +130,25 @@ class CliServer:
             line += chunk
         return json.loads(line)
 
-    def run(self, *argv: str | Path, kill_at: str | None = None, pause: tuple[str, Path, Path] | None = None,
-            background: bool = False) -> Result:
+    def run(
+        self,
+        *argv: str | Path,
+        kill_at: str | None = None,
+        pause: tuple[str, Path, Path] | None = None,
+        background: bool = False,
+    ) -> Result:
         """Run ``supbench argv``; with ``background`` return at once (``rc`` -1, see :meth:`wait`)."""
         self.count += 1
         stdout, stderr = self.logs / f"{self.count}.out", self.logs / f"{self.count}.err"
-        job = {"op": "run", "argv": [str(a) for a in argv], "env": {"SUPBENCH_KILL_AT": kill_at} if kill_at else {},
-               "pause": [pause[0], str(pause[1]), str(pause[2])] if pause else None, "background": background,
-               "stdout": str(stdout), "stderr": str(stderr)}
+        job = {
+            "op": "run",
+            "argv": [str(a) for a in argv],
+            "env": {"SUPBENCH_KILL_AT": kill_at} if kill_at else {},
+            "pause": [pause[0], str(pause[1]), str(pause[2])] if pause else None,
+            "background": background,
+            "stdout": str(stdout),
+            "stderr": str(stderr),
+        }
         answer = self._ask(job)
         if background:
             return Result(-1, "", "", answer["pid"])
@@ -163,8 +175,20 @@ def server(tmp_path_factory):
 
 def _args(root: Path, *extra: str) -> list[str]:
     """Two images, one per shard, the demo detector: the new inputs of the kill tests."""
-    return ["masks", "nuscenes", "--dataroot", str(root), "--split", "all", "--limit", "2", "--shard-size", "1",
-            "--quiet", *extra]
+    return [
+        "masks",
+        "nuscenes",
+        "--dataroot",
+        str(root),
+        "--split",
+        "all",
+        "--limit",
+        "2",
+        "--shard-size",
+        "1",
+        "--quiet",
+        *extra,
+    ]
 
 
 OLD = ("--score-threshold", "0.8")  # the older table's inputs: fewer masks, another table
@@ -202,8 +226,9 @@ def _assert_is(table: Path, baseline: Path) -> None:
 
 
 @pytest.mark.parametrize("point", KILL_POINTS)
-def test_a_kill_at_each_commit_point_resumes_to_the_uninterrupted_table(server, nuscenes_root, baselines, tmp_path,
-                                                                        point):
+def test_a_kill_at_each_commit_point_resumes_to_the_uninterrupted_table(
+    server, nuscenes_root, baselines, tmp_path, point
+):
     out = tmp_path / "m.parquet"
     r = server.run(*_args(nuscenes_root), "--out", out, kill_at=point)
     assert r.rc == -9, r.err
@@ -212,8 +237,10 @@ def test_a_kill_at_each_commit_point_resumes_to_the_uninterrupted_table(server, 
     assert out.exists() == (point in ("masks-table", "masks-manifest", "masks-parts"))
     assert manifest_path(out).exists() == (point in ("masks-manifest", "masks-parts"))
     assert sorted(p.name for p in parts.glob("shard-*.jsonl")) == (
-        [] if point == "masks-parts" else ["shard-00000.jsonl", "shard-00001.jsonl"][: 1 if point == "masks-shard:1"
-                                                                                        else 2])
+        []
+        if point == "masks-parts"
+        else ["shard-00000.jsonl", "shard-00001.jsonl"][: 1 if point == "masks-shard:1" else 2]
+    )
     r = server.run(*_args(nuscenes_root), "--out", out)
     assert r.rc == 0, r.err
     _assert_is(out, baselines["new"])
@@ -242,8 +269,11 @@ def test_a_killed_overwrite_never_passes_for_the_old_inputs_table(server, nuscen
         assert out.read_bytes() == baselines["old"].read_bytes()
     else:
         assert r.rc == 2 and len(r.err.strip().splitlines()) == 1, r.err
-        expected = ("is the table of an interrupted run of other inputs (score_threshold differ"
-                    if point == "masks-table" else "is a masks table made from other inputs (score_threshold differ")
+        expected = (
+            "is the table of an interrupted run of other inputs (score_threshold differ"
+            if point == "masks-table"
+            else "is a masks table made from other inputs (score_threshold differ"
+        )
         assert expected in r.err, r.err
         assert out.read_bytes() == baselines["new"].read_bytes()
 
@@ -265,8 +295,7 @@ def test_a_half_committed_table_is_finished_by_its_own_rerun_only(server, nuscen
     _assert_is(out, baselines["new"])
 
 
-def test_two_masks_runs_into_one_out_the_second_is_refused_naming_the_first(server, nuscenes_root, baselines,
-                                                                              tmp_path):
+def test_two_masks_runs_into_one_out_the_second_is_refused_naming_the_first(server, nuscenes_root, baselines, tmp_path):
     out = tmp_path / "m.parquet"
     marker, go = tmp_path / "paused", tmp_path / "go"
     first = server.run(*_args(nuscenes_root), "--out", out, pause=("masks-shard", marker, go), background=True)
@@ -281,7 +310,8 @@ def test_two_masks_runs_into_one_out_the_second_is_refused_naming_the_first(serv
     assert second.err.strip().splitlines() == [
         f"supbench masks: error: {out} [--out]: being written by another supbench process (pid {first.pid}, "
         f"supbench masks, since {second.err.split(', since ')[1].split(')')[0]}): wait for it to end, or choose "
-        "another output"]
+        "another output"
+    ]
     _assert_is(out, baselines["new"])
 
 
@@ -302,8 +332,9 @@ def test_verify_masks_manifest_finds_an_edited_table(nuscenes_root, tmp_path, ca
     manifest = json.loads(manifest_path(out).read_text())
     assert manifest["table_bytes"] == out.stat().st_size and len(manifest["table_sha256"]) == 64
     out.write_text(out.read_text().replace('"car"', '"bus"', 1))
-    with pytest.raises(MasksFormatError,
-                       match=re.escape(f"{out}: its SHA-256 differs from the one {manifest_path(out)}")):
+    with pytest.raises(
+        MasksFormatError, match=re.escape(f"{out}: its SHA-256 differs from the one {manifest_path(out)}")
+    ):
         verify_masks_manifest(out)
     # An edited table is the user's: never replaced, --overwrite or not.
     capsys.readouterr()
@@ -331,9 +362,11 @@ def test_overwrite_never_replaces_a_file_masks_did_not_write(nuscenes_root, tmp_
     out.write_text("my own notes\n")
     assert main([*_args(nuscenes_root), "--out", str(out), "--overwrite"]) == 2
     err = capsys.readouterr().err
-    assert err.strip() == (f"supbench masks: error: {out} exists and was not written by supbench masks (no "
-                           "mine.jsonl.manifest.json beside it): it is never replaced, --overwrite or not; move it "
-                           "away or choose another --out")
+    assert err.strip() == (
+        f"supbench masks: error: {out} exists and was not written by supbench masks (no "
+        "mine.jsonl.manifest.json beside it): it is never replaced, --overwrite or not; move it "
+        "away or choose another --out"
+    )
     assert out.read_text() == "my own notes\n"
 
 
@@ -342,8 +375,11 @@ def test_overwrite_never_replaces_a_file_masks_did_not_write(nuscenes_root, tmp_
 
 def _world_copy(nuscenes_root: Path, tmp_path: Path) -> Path:
     root = tmp_path / "world"
-    shutil.copytree(nuscenes_root, root, ignore=shutil.ignore_patterns("masks.jsonl", "instance_masks_gt.jsonl",
-                                                                        "synth_truth.jsonl"))
+    shutil.copytree(
+        nuscenes_root,
+        root,
+        ignore=shutil.ignore_patterns("masks.jsonl", "instance_masks_gt.jsonl", "synth_truth.jsonl"),
+    )
     return root
 
 
@@ -376,8 +412,10 @@ def test_a_truncated_jpeg_is_an_unreadable_image_and_its_fix_reruns(nuscenes_roo
     out = outdir / "m.jsonl"
     assert main([*_args(root), "--limit", "1", "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert err.strip() == (f"supbench masks: error: {image} [{key}]: truncated JPEG ({len(whole) // 2} bytes, no "
-                           "end-of-image marker): the file is cut short (an interrupted copy?); restore it")
+    assert err.strip() == (
+        f"supbench masks: error: {image} [{key}]: truncated JPEG ({len(whole) // 2} bytes, no "
+        "end-of-image marker): the file is cut short (an interrupted copy?); restore it"
+    )
     assert _left_in(outdir) == []  # nothing written, no inputs file that could block the rerun
     image.write_bytes(whole)
     assert main([*_args(root), "--limit", "1", "--out", str(out)]) == 0
@@ -396,8 +434,10 @@ def test_an_image_of_another_size_than_its_record_is_a_bad_record(nuscenes_root,
     out = tmp_path / "out" / "m.parquet"
     assert main([*_args(root), "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert err.strip() == (f"supbench masks: error: {table} [{record['token']}]: image {key} is 800x450 pixels but the "
-                           "record says 1600x900")
+    assert err.strip() == (
+        f"supbench masks: error: {table} [{record['token']}]: image {key} is 800x450 pixels but the "
+        "record says 1600x900"
+    )
     assert _left_in(out.parent) == []
     # The corrected record (other dataroot tables, so other inputs) is not refused by what the refusal left.
     table.write_text(original)
@@ -424,25 +464,42 @@ def test_image_reader_refuses_cut_pngs_and_waymo_images_of_another_size(tmp_path
     reader = ImageReader(ImageSet("kitti", str(tmp_path), "val", (key,), cameras=("image_2",)))
     assert np.array_equal(reader.read(key), rgb)  # PNG is lossless: the pixels as written
     (tmp_path / key).write_bytes(png[:-12])
-    with pytest.raises(CurationError, match=re.escape(f"{tmp_path / key} [{key}]: truncated PNG ({len(png) - 12} "
-                                                      "bytes, no IEND chunk)")):
+    with pytest.raises(
+        CurationError,
+        match=re.escape(f"{tmp_path / key} [{key}]: truncated PNG ({len(png) - 12} bytes, no IEND chunk)"),
+    ):
         ImageReader(ImageSet("kitti", str(tmp_path), "val", (key,))).read(key)
 
     # Waymo: a segment whose calibration says 16x12 for camera 1, and an 8x6 JPEG.
     jpeg = cv2.imencode(".jpg", rgb)[1].tobytes()
     for component, table in (
-        ("camera_image", {"key.segment_context_name": ["seg"], "key.frame_timestamp_micros": [5],
-                          "key.camera_name": [1], "[CameraImageComponent].image": [jpeg]}),
-        ("camera_calibration", {"key.segment_context_name": ["seg"], "key.camera_name": [1],
-                                "[CameraCalibrationComponent].width": [16],
-                                "[CameraCalibrationComponent].height": [12]}),
+        (
+            "camera_image",
+            {
+                "key.segment_context_name": ["seg"],
+                "key.frame_timestamp_micros": [5],
+                "key.camera_name": [1],
+                "[CameraImageComponent].image": [jpeg],
+            },
+        ),
+        (
+            "camera_calibration",
+            {
+                "key.segment_context_name": ["seg"],
+                "key.camera_name": [1],
+                "[CameraCalibrationComponent].width": [16],
+                "[CameraCalibrationComponent].height": [12],
+            },
+        ),
     ):
         (tmp_path / "validation" / component).mkdir(parents=True)
         pq.write_table(pa.table(table), tmp_path / "validation" / component / "seg.parquet")
     waymo = ImageReader(ImageSet("waymo", str(tmp_path), "validation", ("seg/5/1",), cameras=("1",)))
     calib = tmp_path / "validation" / "camera_calibration" / "seg.parquet"
-    with pytest.raises(CurationError, match=re.escape(f"{calib} [seg/camera 1]: image seg/5/1 is 8x6 pixels but the "
-                                                      "calibration says 16x12")):
+    with pytest.raises(
+        CurationError,
+        match=re.escape(f"{calib} [seg/camera 1]: image seg/5/1 is 8x6 pixels but the calibration says 16x12"),
+    ):
         waymo.read("seg/5/1")
 
 
@@ -467,13 +524,25 @@ TRAIN_OPTION_CASES = [
 ]
 
 
-@pytest.mark.parametrize(("extra", "message"), MASKS_OPTION_CASES + [(("train-masks",) + e, m)
-                                                                     for e, m in TRAIN_OPTION_CASES])
-def test_numeric_options_are_range_checked_before_anything_is_written(nuscenes_root, tmp_path, capsys, extra,
-                                                                      message):
+@pytest.mark.parametrize(
+    ("extra", "message"), MASKS_OPTION_CASES + [(("train-masks",) + e, m) for e, m in TRAIN_OPTION_CASES]
+)
+def test_numeric_options_are_range_checked_before_anything_is_written(nuscenes_root, tmp_path, capsys, extra, message):
     if extra[0] == "train-masks":
-        command, cli = "train-masks", ["train-masks", "--dataroot", str(nuscenes_root), "--split", "all", "--quiet",
-                                       "--out", str(tmp_path / "train"), *extra[1:]]
+        command, cli = (
+            "train-masks",
+            [
+                "train-masks",
+                "--dataroot",
+                str(nuscenes_root),
+                "--split",
+                "all",
+                "--quiet",
+                "--out",
+                str(tmp_path / "train"),
+                *extra[1:],
+            ],
+        )
     else:
         command, cli = "masks", [*_args(nuscenes_root), "--out", str(tmp_path / "m.parquet"), *extra]
     threads = torch.get_num_threads()
@@ -489,7 +558,8 @@ def test_out_equal_to_the_weights_file_is_refused(nuscenes_root, tmp_path, capsy
     assert main([*_args(nuscenes_root), "--weights", str(weights), "--out", str(weights)]) == 2
     assert capsys.readouterr().err.strip() == (
         f"supbench masks: error: {weights} [--out]: is the command's input --weights {weights}: writing it would "
-        "replace what is being read; choose another output")
+        "replace what is being read; choose another output"
+    )
     assert weights.read_bytes() == DEMO_WEIGHTS.read_bytes()
 
 
@@ -502,7 +572,8 @@ def test_a_write_failure_names_the_file_and_blocks_no_rerun(nuscenes_root, tmp_p
     monkeypatch.setattr("supnerf_bench.fileio.os.fsync", full_disk)
     assert main([*_args(nuscenes_root), "--limit", "1", "--out", str(out)]) == 2
     assert capsys.readouterr().err.strip() == (
-        f"supbench masks: error: {out}.parts/_inputs.json No space left on device (--debug shows the traceback)")
+        f"supbench masks: error: {out}.parts/_inputs.json No space left on device (--debug shows the traceback)"
+    )
     monkeypatch.undo()
     assert main([*_args(nuscenes_root), "--limit", "1", "--out", str(out)]) == 0
     assert _left_in(tmp_path) == ["m.jsonl", "m.jsonl.manifest.json"]
@@ -513,9 +584,13 @@ def test_a_write_failure_names_the_file_and_blocks_no_rerun(nuscenes_root, tmp_p
 
 def _demo_file(path: Path, **changes: object) -> Path:
     cfg = DemoDetectorConfig()
-    obj = {"format": DEMO_CHECKPOINT_FORMAT, "arch": "maskrcnn_demo",
-           "network": json.loads(json.dumps(cfg.__dict__)), "state_dict": build_demo_detector(cfg).state_dict(),
-           "training": {}}
+    obj = {
+        "format": DEMO_CHECKPOINT_FORMAT,
+        "arch": "maskrcnn_demo",
+        "network": json.loads(json.dumps(cfg.__dict__)),
+        "state_dict": build_demo_detector(cfg).state_dict(),
+        "training": {},
+    }
     for key, value in changes.items():
         if key.startswith("network."):
             obj["network"][key.split(".", 1)[1]] = value
@@ -525,14 +600,17 @@ def _demo_file(path: Path, **changes: object) -> Path:
     return path
 
 
-@pytest.mark.parametrize(("change", "message"), [
-    ({"network": "64 channels"}, r"\[network\]: str where a demo detector file holds a mapping"),
-    ({"network.fpn_channels": -64}, r"\[network.fpn_channels\]: -64 is not a positive integer"),
-    ({"network.stage_channels": "wide"}, r"\[network.stage_channels\]: 'wide' is not a non-empty list of positive"),
-    ({"network.depth": 3}, r"\[network.depth\]: not a field of the demo detector's network"),
-    ({"network.classes": ["__background__"]}, r"\[network.classes\]: \['__background__'\] names no class"),
-    ({"state_dict": None}, r"\[state_dict\]: not a state dict of tensors"),
-])
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"network": "64 channels"}, r"\[network\]: str where a demo detector file holds a mapping"),
+        ({"network.fpn_channels": -64}, r"\[network.fpn_channels\]: -64 is not a positive integer"),
+        ({"network.stage_channels": "wide"}, r"\[network.stage_channels\]: 'wide' is not a non-empty list of positive"),
+        ({"network.depth": 3}, r"\[network.depth\]: not a field of the demo detector's network"),
+        ({"network.classes": ["__background__"]}, r"\[network.classes\]: \['__background__'\] names no class"),
+        ({"state_dict": None}, r"\[state_dict\]: not a state dict of tensors"),
+    ],
+)
 def test_a_malformed_demo_detector_file_names_the_file_and_field(tmp_path, change, message):
     path = _demo_file(tmp_path / "detector.pt", **change)
     with pytest.raises(WeightsError, match=rf"^{re.escape(str(path))} {message}"):
@@ -546,14 +624,17 @@ def test_a_pickle_as_weights_names_trust_weights(nuscenes_root, tmp_path, capsys
     out = tmp_path / "m.jsonl"
     assert main([*_args(nuscenes_root), "--weights", str(path), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith(f"supbench masks: error: weights file {path} is a plain Python pickle (pickle.dump, not "
-                          "torch.save): it holds Python objects, and loading it would run code from the file; "
-                          "refused; if you trust this file and its source, pass --trust-weights")
+    assert err.startswith(
+        f"supbench masks: error: weights file {path} is a plain Python pickle (pickle.dump, not "
+        "torch.save): it holds Python objects, and loading it would run code from the file; "
+        "refused; if you trust this file and its source, pass --trust-weights"
+    )
     assert "corrupt" not in err and len(err.splitlines()) == 1
     # Trusted, it is read (and then found to hold no tensors).
     assert main([*_args(nuscenes_root), "--weights", str(path), "--trust-weights", "--out", str(out)]) == 2
-    assert capsys.readouterr().err.strip() == (f"supbench masks: error: {path} is not a state dict of tensors (keys "
-                                               "['backbone.weight'])")
+    assert capsys.readouterr().err.strip() == (
+        f"supbench masks: error: {path} is not a state dict of tensors (keys ['backbone.weight'])"
+    )
     assert not out.exists()
 
 
@@ -564,11 +645,25 @@ def test_train_masks_refused_run_leaves_nothing_that_blocks_the_fixed_rerun(nusc
     out = tmp_path / "train"
     bad = tmp_path / "gt.jsonl"
     bad.write_text("{not json\n")
-    base = ["train-masks", "--dataroot", str(nuscenes_root), "--split", "all", "--quiet", "--out", str(out),
-            "--steps", "1", "--batch-size", "1"]
+    base = [
+        "train-masks",
+        "--dataroot",
+        str(nuscenes_root),
+        "--split",
+        "all",
+        "--quiet",
+        "--out",
+        str(out),
+        "--steps",
+        "1",
+        "--batch-size",
+        "1",
+    ]
     assert main([*base, "--gt-masks", str(bad)]) == 2
-    assert capsys.readouterr().err.strip() == f"supbench train-masks: error: {bad}:1: malformed JSON: Expecting " \
-                                              "property name enclosed in double quotes"
+    assert (
+        capsys.readouterr().err.strip() == f"supbench train-masks: error: {bad}:1: malformed JSON: Expecting "
+        "property name enclosed in double quotes"
+    )
     assert _left_in(out) == []
     assert main(base) == 0  # the world's true masks: other settings, but nothing was trained
     assert [json.loads(line)["step"] for line in (out / "metrics.jsonl").read_text().splitlines()] == [1]
@@ -581,14 +676,17 @@ def test_train_masks_out_inside_its_inputs_and_a_second_writer_are_refused(nusce
     assert main([*base, "--out", str(nuscenes_root / "training")]) == 2
     assert capsys.readouterr().err.strip() == (
         f"supbench train-masks: error: {nuscenes_root / 'training'} [--out]: lies inside the command's input "
-        f"--dataroot {nuscenes_root}: choose an output outside it")
+        f"--dataroot {nuscenes_root}: choose an output outside it"
+    )
     assert not (nuscenes_root / "training").exists()
     out = tmp_path / "train"
     with output_lock(out, "train-masks"):
         assert main([*base, "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith(f"supbench train-masks: error: {out} [--out]: being written by another supbench process "
-                          f"(pid {os.getpid()}, supbench train-masks, since ")
+    assert err.startswith(
+        f"supbench train-masks: error: {out} [--out]: being written by another supbench process "
+        f"(pid {os.getpid()}, supbench train-masks, since "
+    )
     assert _left_in(out) == []
 
 

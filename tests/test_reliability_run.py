@@ -86,6 +86,7 @@ def _assert_same_rows(a, b) -> None:
 
 def _strict_json(path: Path) -> dict:
     """``path`` read by a strict JSON parser: a bare NaN or Infinity is an error."""
+
     def reject(token: str):
         raise ValueError(f"{path}: non-standard JSON constant {token}")
 
@@ -94,14 +95,21 @@ def _strict_json(path: Path) -> dict:
 
 def _assert_same_as_reference(out: Path, ref: Path) -> None:
     _assert_same_rows(_rows(out), _rows(ref))
-    a = pq.read_table(out / "cross_view.parquet").to_pandas().sort_values(["source_object_id", "target_object_id",
-                                                                           "iteration"])
-    b = pq.read_table(ref / "cross_view.parquet").to_pandas().sort_values(["source_object_id", "target_object_id",
-                                                                           "iteration"])
+    a = (
+        pq.read_table(out / "cross_view.parquet")
+        .to_pandas()
+        .sort_values(["source_object_id", "target_object_id", "iteration"])
+    )
+    b = (
+        pq.read_table(ref / "cross_view.parquet")
+        .to_pandas()
+        .sort_values(["source_object_id", "target_object_id", "iteration"])
+    )
     assert len(a) == len(b)
     np.testing.assert_allclose(a.psnr.to_numpy(), b.psnr.to_numpy(), rtol=0, atol=1e-9)
-    assert sorted(p.name for p in (out / "renders").glob("*.png")) == sorted(p.name for p in
-                                                                             (ref / "renders").glob("*.png"))
+    assert sorted(p.name for p in (out / "renders").glob("*.png")) == sorted(
+        p.name for p in (ref / "renders").glob("*.png")
+    )
     assert not list(out.rglob(".*.tmp"))
     run = _strict_json(out / "run.json")
     assert run["summary"]["0"]["objects"] == 4
@@ -112,24 +120,28 @@ def _assert_same_as_reference(out: Path, ref: Path) -> None:
 # --- options: range-checked before anything is loaded or written ---------------------------------
 
 
-@pytest.mark.parametrize("extra,expect", [
-    (["--min-weight", "nan"], "--min-weight nan: must be a finite number, 0 or more (e.g. 1e-4)"),
-    (["--min-weight", "-1"], "--min-weight -1.0: must be a finite number, 0 or more (e.g. 1e-4)"),
-    (["--min-weight", "inf"], "--min-weight inf: must be a finite number, 0 or more (e.g. 1e-4)"),
-    (["--refiner-iterations", "-1"], "--refiner-iterations -1: must be 0 or more (0: the initial pose is kept)"),
-    (["--seed", "-1"], "--seed -1: must be 0 or more"),
-    (["--iters", "-1"], "--iters -1: must be 0 or more"),
-    (["--workers", "0"], "--workers 0: must be at least 1"),
-    (["--batch-size", "0"], "--batch-size 0: must be at least 1"),
-    (["--limit", "-2"], "--limit -2: must be at least 1"),
-    (["--init", "gt", "--init-rotation-deg", "nan"], "--init-rotation-deg nan: must lie in 0..180"),
-    (["--init", "gt", "--init-depth-ratio", "0"], "--init-depth-ratio 0.0: must be a positive number"),
-    (["--init", "gt", "--init-depth-ratio", "inf"], "--init-depth-ratio inf: must be a positive number"),
-    (["--intrinsics-scale", "nan"], "--intrinsics-scale nan: must lie in 0.05..20"),
-    (["--intrinsics-scale", "-1"], "--intrinsics-scale -1.0: must lie in 0.05..20"),
-])
-def test_numeric_options_are_range_checked_and_nothing_is_written(nuscenes_table, tiny_ckpt, tmp_path, capsys,
-                                                                  extra, expect):
+@pytest.mark.parametrize(
+    "extra,expect",
+    [
+        (["--min-weight", "nan"], "--min-weight nan: must be a finite number, 0 or more (e.g. 1e-4)"),
+        (["--min-weight", "-1"], "--min-weight -1.0: must be a finite number, 0 or more (e.g. 1e-4)"),
+        (["--min-weight", "inf"], "--min-weight inf: must be a finite number, 0 or more (e.g. 1e-4)"),
+        (["--refiner-iterations", "-1"], "--refiner-iterations -1: must be 0 or more (0: the initial pose is kept)"),
+        (["--seed", "-1"], "--seed -1: must be 0 or more"),
+        (["--iters", "-1"], "--iters -1: must be 0 or more"),
+        (["--workers", "0"], "--workers 0: must be at least 1"),
+        (["--batch-size", "0"], "--batch-size 0: must be at least 1"),
+        (["--limit", "-2"], "--limit -2: must be at least 1"),
+        (["--init", "gt", "--init-rotation-deg", "nan"], "--init-rotation-deg nan: must lie in 0..180"),
+        (["--init", "gt", "--init-depth-ratio", "0"], "--init-depth-ratio 0.0: must be a positive number"),
+        (["--init", "gt", "--init-depth-ratio", "inf"], "--init-depth-ratio inf: must be a positive number"),
+        (["--intrinsics-scale", "nan"], "--intrinsics-scale nan: must lie in 0.05..20"),
+        (["--intrinsics-scale", "-1"], "--intrinsics-scale -1.0: must lie in 0.05..20"),
+    ],
+)
+def test_numeric_options_are_range_checked_and_nothing_is_written(
+    nuscenes_table, tiny_ckpt, tmp_path, capsys, extra, expect
+):
     out = tmp_path / "run"
     code, err = _cli(capsys, *_run_argv(nuscenes_table, tiny_ckpt, out, "--quiet", *extra))
     assert code == 2 and _one_line(err) == f"supbench run: error: {expect}"
@@ -139,16 +151,29 @@ def test_numeric_options_are_range_checked_and_nothing_is_written(nuscenes_table
 def test_out_inside_the_object_table_is_refused(nuscenes_table, tiny_ckpt, capsys):
     out = nuscenes_table / "runs" / "a"
     code, err = _cli(capsys, *_run_argv(nuscenes_table, tiny_ckpt, out, "--quiet"))
-    assert code == 2 and _one_line(err) == (f"supbench run: error: {out} [--out]: lies inside the command's input "
-                                            f"--data {nuscenes_table}: choose an output outside it")
+    assert code == 2 and _one_line(err) == (
+        f"supbench run: error: {out} [--out]: lies inside the command's input "
+        f"--data {nuscenes_table}: choose an output outside it"
+    )
     assert not (nuscenes_table / "runs").exists()
 
 
 def test_zero_refiner_iterations_keep_the_initial_pose(nuscenes_table, tiny_ckpt, tmp_path):
     # 0 is an ablation, not a default: from the true pose with no refiner step and no optimisation,
     # FF is the true pose exactly.
-    run = run_benchmark("supnerf", nuscenes_table, tiny_ckpt, tmp_path / "k0", iters=0, record=(0,), limit=2,
-                        init="gt", refiner_iterations=0, progress=False, log=_quiet)
+    run = run_benchmark(
+        "supnerf",
+        nuscenes_table,
+        tiny_ckpt,
+        tmp_path / "k0",
+        iters=0,
+        record=(0,),
+        limit=2,
+        init="gt",
+        refiner_iterations=0,
+        progress=False,
+        log=_quiet,
+    )
     assert run["refiner_iterations"] == 0
     t = _rows(tmp_path / "k0")
     assert len(t) == 2 and (t.trans_error_m < 1e-6).all() and (t.rot_error_deg < 0.05).all()
@@ -165,8 +190,9 @@ def test_run_json_and_settings_are_strict_json(nuscenes_table, tiny_ckpt, tmp_pa
 
     monkeypatch.setattr(runner, "summarise", with_nan)
     out = tmp_path / "run"
-    run = run_benchmark("supnerf", nuscenes_table, tiny_ckpt, out, iters=0, record=(0,), limit=1, progress=False,
-                        log=_quiet)
+    run = run_benchmark(
+        "supnerf", nuscenes_table, tiny_ckpt, out, iters=0, record=(0,), limit=1, progress=False, log=_quiet
+    )
     assert math.isnan(run["summary"][0]["depth_error"])
     assert _strict_json(out / "run.json")["summary"]["0"]["depth_error"] is None
     settings = _strict_json(out / RUN_SETTINGS)
@@ -179,28 +205,57 @@ def test_run_json_and_settings_are_strict_json(nuscenes_table, tiny_ckpt, tmp_pa
 # --- detections: checked whole before the first write ---------------------------------------------
 
 
-@pytest.mark.parametrize("content,expect", [
-    ({"results": []}, "'results' is a list, not an object of sample token (or image path) -> list of detections"),
-    ({"results": {}}, "'results' holds no detection: --init detections would start every object from the random "
-                      "pose"),
-    ({"results": {"s1": {"translation": [0, 0, 0]}}}, "results['s1'] is a dict, not a list of detections"),
-    ({"results": {"s1": [{"detection_name": "car", "translation": [1.0, 2.0], "rotation": [1, 0, 0, 0]}]}},
-     "results['s1'][0]: translation must be 3 finite numbers, got [1.0, 2.0]"),
-    ({"results": {"s1": [{"detection_name": "car", "translation": [1.0, float("nan"), 3.0],
-                          "rotation": [1, 0, 0, 0]}]}},
-     "results['s1'][0]: translation must be 3 finite numbers, got [1.0, nan, 3.0]"),
-    ({"results": {"s1": [{"detection_name": "car", "translation": [1, 2, 3], "rotation": [0, 0, 0, 0]}]}},
-     "results['s1'][0]: rotation [0, 0, 0, 0] is not a unit quaternion (w, x, y, z)"),
-    ({"results": {"s1": [{"translation": [1, 2, 3], "rotation": [1, 0, 0, 0]}]}},
-     "results['s1'][0]: detection_name None is not a class name"),
-])
-def test_unusable_detections_are_refused_and_the_fixed_rerun_runs(nuscenes_root, nuscenes_table, tiny_ckpt, tmp_path,
-                                                                 capsys, content, expect):
+@pytest.mark.parametrize(
+    "content,expect",
+    [
+        ({"results": []}, "'results' is a list, not an object of sample token (or image path) -> list of detections"),
+        (
+            {"results": {}},
+            "'results' holds no detection: --init detections would start every object from the random pose",
+        ),
+        ({"results": {"s1": {"translation": [0, 0, 0]}}}, "results['s1'] is a dict, not a list of detections"),
+        (
+            {"results": {"s1": [{"detection_name": "car", "translation": [1.0, 2.0], "rotation": [1, 0, 0, 0]}]}},
+            "results['s1'][0]: translation must be 3 finite numbers, got [1.0, 2.0]",
+        ),
+        (
+            {
+                "results": {
+                    "s1": [{"detection_name": "car", "translation": [1.0, float("nan"), 3.0], "rotation": [1, 0, 0, 0]}]
+                }
+            },
+            "results['s1'][0]: translation must be 3 finite numbers, got [1.0, nan, 3.0]",
+        ),
+        (
+            {"results": {"s1": [{"detection_name": "car", "translation": [1, 2, 3], "rotation": [0, 0, 0, 0]}]}},
+            "results['s1'][0]: rotation [0, 0, 0, 0] is not a unit quaternion (w, x, y, z)",
+        ),
+        (
+            {"results": {"s1": [{"translation": [1, 2, 3], "rotation": [1, 0, 0, 0]}]}},
+            "results['s1'][0]: detection_name None is not a class name",
+        ),
+    ],
+)
+def test_unusable_detections_are_refused_and_the_fixed_rerun_runs(
+    nuscenes_root, nuscenes_table, tiny_ckpt, tmp_path, capsys, content, expect
+):
     bad = tmp_path / "dets.json"
     bad.write_text(json.dumps(content))
     out = tmp_path / "run"
-    argv = _run_argv(nuscenes_table, tiny_ckpt, out, "--init", "detections", "--iters", "0", "--record", "0",
-                     "--limit", "2", "--quiet")
+    argv = _run_argv(
+        nuscenes_table,
+        tiny_ckpt,
+        out,
+        "--init",
+        "detections",
+        "--iters",
+        "0",
+        "--record",
+        "0",
+        "--limit",
+        "2",
+        "--quiet",
+    )
     code, err = _cli(capsys, *argv, "--detections", str(bad))
     assert code == 2 and _one_line(err) == f"supbench run: error: {bad}: {expect}"
     assert not out.exists()
@@ -215,8 +270,9 @@ def test_a_settings_file_left_without_any_part_does_not_block_the_rerun(nuscenes
     out = tmp_path / "run"
     (out / "results").mkdir(parents=True)
     (out / RUN_SETTINGS).write_text(json.dumps({"method": "supnerf", "detections_sha256": "0" * 64}))
-    code, err = _cli(capsys, *_run_argv(nuscenes_table, tiny_ckpt, out, "--iters", "0", "--record", "0", "--limit",
-                                        "1", "--quiet"))
+    code, err = _cli(
+        capsys, *_run_argv(nuscenes_table, tiny_ckpt, out, "--iters", "0", "--record", "0", "--limit", "1", "--quiet")
+    )
     assert code == 0, err
     assert _strict_json(out / RUN_SETTINGS)["detections_sha256"] is None
 
@@ -224,8 +280,9 @@ def test_a_settings_file_left_without_any_part_does_not_block_the_rerun(nuscenes
 # --- a full disk at a render ----------------------------------------------------------------------
 
 
-def test_a_render_that_cannot_be_written_fails_the_run_and_the_rerun_writes_it(nuscenes_table, tiny_ckpt, reference,
-                                                                              tmp_path, capsys, monkeypatch):
+def test_a_render_that_cannot_be_written_fails_the_run_and_the_rerun_writes_it(
+    nuscenes_table, tiny_ckpt, reference, tmp_path, capsys, monkeypatch
+):
     real_fsync = os.fsync
     pngs = []
 
@@ -242,8 +299,11 @@ def test_a_render_that_cannot_be_written_fails_the_run_and_the_rerun_writes_it(n
     code, err = _cli(capsys, *_run_argv(nuscenes_table, tiny_ckpt, out, *CLI_OPTS))
     line = _one_line(err)
     assert code == 2
-    assert re.fullmatch(rf"supbench run: error: {re.escape(str(out / 'renders'))}/\S+_it000\.png No space left on "
-                        r"device \(--debug shows the traceback\)", line), line
+    assert re.fullmatch(
+        rf"supbench run: error: {re.escape(str(out / 'renders'))}/\S+_it000\.png No space left on "
+        r"device \(--debug shows the traceback\)",
+        line,
+    ), line
     failed = Path(line.split("error: ")[1].split(" No space")[0])
     assert not failed.exists() and not list((out / "renders").glob(".*.tmp"))
     # The first batch is complete (renders, then its part); the second has no part: the rerun computes it.
@@ -268,14 +328,17 @@ def _edit_part(part: Path) -> None:
 
 def test_an_edited_part_is_refused_by_run_report_and_export(nuscenes_table, tiny_ckpt, tmp_path, capsys):
     out = tmp_path / "run"
-    argv = _run_argv(nuscenes_table, tiny_ckpt, out, "--iters", "0", "--record", "0", "--limit", "2",
-                     "--batch-size", "1", "--quiet")
+    argv = _run_argv(
+        nuscenes_table, tiny_ckpt, out, "--iters", "0", "--record", "0", "--limit", "2", "--batch-size", "1", "--quiet"
+    )
     assert _cli(capsys, *argv)[0] == 0
     part = sorted((out / "results").glob("part-*.parquet"))[-1]
     original = part.read_bytes()
     _edit_part(part)
-    why = (f"{part}: changed since supbench run wrote it (its size or SHA-256 differs from "
-           f"{part_record_path(part).name}): delete it and rerun supbench run with the same --out to compute it again")
+    why = (
+        f"{part}: changed since supbench run wrote it (its size or SHA-256 differs from "
+        f"{part_record_path(part).name}): delete it and rerun supbench run with the same --out to compute it again"
+    )
     code, err = _cli(capsys, "report", "--results", str(out), "--out", str(tmp_path / "rep"), "--format", "md")
     assert code == 2 and _one_line(err) == f"supbench report: error: {why}"
     code, err = _cli(capsys, "export", "--run", str(out), "--out", str(tmp_path / "boxes.json"))
@@ -291,8 +354,9 @@ def test_a_folder_without_checksum_records_reads_resumes_and_is_recorded(nuscene
     from supnerf_bench.report import ReportConfig, write_report
 
     out = tmp_path / "run"
-    argv = _run_argv(nuscenes_table, tiny_ckpt, out, "--iters", "0", "--record", "0", "--limit", "2",
-                     "--batch-size", "1", "--quiet")
+    argv = _run_argv(
+        nuscenes_table, tiny_ckpt, out, "--iters", "0", "--record", "0", "--limit", "2", "--batch-size", "1", "--quiet"
+    )
     assert _cli(capsys, *argv)[0] == 0
     parts = sorted((out / "results").glob("part-*.parquet"))
     data = [p.read_bytes() for p in parts]
@@ -309,38 +373,51 @@ def test_a_folder_without_checksum_records_reads_resumes_and_is_recorded(nuscene
     part_record_path(parts[0]).unlink()
     code, err = _cli(capsys, "report", "--results", str(out), "--out", str(tmp_path / "rep"), "--format", "md")
     assert code == 2 and _one_line(err).startswith(
-        f"supbench report: error: {parts[0]}: has no checksum record ({part_record_path(parts[0]).name}), though")
+        f"supbench report: error: {parts[0]}: has no checksum record ({part_record_path(parts[0]).name}), though"
+    )
 
 
 def test_a_second_run_into_the_same_folder_is_refused_by_name(nuscenes_table, tiny_ckpt, tmp_path, capsys):
     out = tmp_path / "run"
     out.mkdir()
     with output_lock(out, "run"):
-        code, err = _cli(capsys, *_run_argv(nuscenes_table, tiny_ckpt, out, "--iters", "0", "--record", "0",
-                                            "--limit", "1", "--quiet"))
+        code, err = _cli(
+            capsys,
+            *_run_argv(nuscenes_table, tiny_ckpt, out, "--iters", "0", "--record", "0", "--limit", "1", "--quiet"),
+        )
     line = _one_line(err)
-    assert code == 2 and line.startswith(f"supbench run: error: {out} [--out]: being written by another supbench "
-                                         f"process (pid {os.getpid()}, supbench run, since ")
+    assert code == 2 and line.startswith(
+        f"supbench run: error: {out} [--out]: being written by another supbench "
+        f"process (pid {os.getpid()}, supbench run, since "
+    )
     assert not (out / RUN_SETTINGS).exists()
 
 
 # --- kills at every commit point --------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("point,parts_left", [
-    ("run-renders:1", 0),  # the first batch's renders written, its part not
-    ("run-part-written:2", 1),  # the second part's bytes in a temporary file
-    ("run-part-recorded:1", 0),  # the first part's checksum record written, the part not renamed
-    ("run-cross-view", 2),  # every part and cross_view.parquet, no run.json
-    # (after a part's rename, "run-part": tests/test_bench_runner.py kills there, as soon as a part shows)
-])
-def test_a_run_killed_at_a_commit_point_resumes_to_the_uninterrupted_run(nuscenes_table, tiny_ckpt, reference,
-                                                                         tmp_path, point, parts_left):
+@pytest.mark.parametrize(
+    "point,parts_left",
+    [
+        ("run-renders:1", 0),  # the first batch's renders written, its part not
+        ("run-part-written:2", 1),  # the second part's bytes in a temporary file
+        ("run-part-recorded:1", 0),  # the first part's checksum record written, the part not renamed
+        ("run-cross-view", 2),  # every part and cross_view.parquet, no run.json
+        # (after a part's rename, "run-part": tests/test_bench_runner.py kills there, as soon as a part shows)
+    ],
+)
+def test_a_run_killed_at_a_commit_point_resumes_to_the_uninterrupted_run(
+    nuscenes_table, tiny_ckpt, reference, tmp_path, point, parts_left
+):
     out = tmp_path / "run"
     env = {**os.environ, KILL_ENV: point, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run([sys.executable, "-m", "supnerf_bench.cli", *_run_argv(nuscenes_table, tiny_ckpt, out,
-                                                                                 *CLI_OPTS)],
-                          env=env, capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, "-m", "supnerf_bench.cli", *_run_argv(nuscenes_table, tiny_ckpt, out, *CLI_OPTS)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == -9, proc.stderr[-2000:]
     parts = sorted((out / "results").glob("part-*.parquet"))
     assert len(parts) == parts_left and not (out / "run.json").exists()
@@ -351,8 +428,9 @@ def test_a_run_killed_at_a_commit_point_resumes_to_the_uninterrupted_run(nuscene
     _assert_same_as_reference(out, reference)
 
 
-def test_a_resumed_run_with_objects_left_is_not_complete_until_it_ends(nuscenes_table, tiny_ckpt, reference,
-                                                                       tmp_path, monkeypatch):
+def test_a_resumed_run_with_objects_left_is_not_complete_until_it_ends(
+    nuscenes_table, tiny_ckpt, reference, tmp_path, monkeypatch
+):
     # A finished folder that lost a part: run.json goes first, and comes back only when the part does.
     # The process stops right after the part is back (an exception at the commit point, in-process:
     # the folder is what a kill there leaves).

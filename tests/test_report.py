@@ -100,9 +100,7 @@ def make_results(
                 }
             )
     (folder / "results").mkdir(parents=True)
-    pq.write_table(
-        pa.Table.from_pylist(rows, schema=RESULTS_SCHEMA), folder / "results" / "part-000000.parquet"
-    )
+    pq.write_table(pa.Table.from_pylist(rows, schema=RESULTS_SCHEMA), folder / "results" / "part-000000.parquet")
     pairs = [
         {
             "method": method,
@@ -187,15 +185,13 @@ def test_cells_are_the_hand_computed_means_with_the_best_marked(two_methods, tmp
     sup, arf = rows["SUP-NeRF"].split(" | ")[1:], rows["AutoRF"].split(" | ")[1:]
     assert sup[:2] == [r"**11.0**\|**17.0**\|**19.0**", r"**0.60**\|**0.40**\|**0.30**"]  # DE point-weighted
     assert sup[3] == r"**0.60**\|**0.70**\|0.80" and arf[3] == r"5.50\|3.50\|**0.50**"
-    assert (
-        arf[4] == r"9.5\|**12.5**\|**12.0**" and sup[4] == r"**10.5**\|11.5\|**12.0**"
-    )  # a tie: both marked
+    assert arf[4] == r"9.5\|**12.5**\|**12.0**" and sup[4] == r"**10.5**\|11.5\|**12.0**"  # a tie: both marked
     assert arf[5].rstrip(" |") == r"2.00\|1.50\|1.00"
     csv_lines = (tmp_path / "rep" / "tables" / "main_nuscenes_val.csv").read_text().splitlines()
     assert csv_lines[0] == "method,source,PSNR,DE (m),RE (deg),TE (m),PSNR-C,DE-C (m),best"
     assert (
-        csv_lines[2]
-        == "AutoRF,measured,4.0|9.0|12.0,6.00|3.00|1.50,85.00|85.00|85.00,5.50|3.50|0.50,9.5|12.5|12.0,2.00|1.50|1.00,TE (m)@50it;PSNR-C@20it;PSNR-C@50it"
+        csv_lines[2] == "AutoRF,measured,4.0|9.0|12.0,6.00|3.00|1.50,85.00|85.00|85.00,5.50|3.50|0.50,9.5|12.5|12.0,"
+        "2.00|1.50|1.00,TE (m)@50it;PSNR-C@20it;PSNR-C@50it"
     )
     assert "AutoRF (paper)" not in md
 
@@ -247,9 +243,7 @@ def test_folders_with_another_manifest_are_flagged_and_kept_apart(two_methods, t
     assert str(odd) in odd_md and "**" not in odd_md  # nothing ranked there
     assert "not comparable" in (tmp_path / "rep" / "README.md").read_text()
     # Another set of recorded iterations is not comparable either, and says so.
-    short = make_results(
-        tmp_path / "runs" / "short", "autorf", objects={k: OBJECTS["autorf"][k] for k in (0, 20)}
-    )
+    short = make_results(tmp_path / "runs" / "short", "autorf", objects={k: OBJECTS["autorf"][k] for k in (0, 20)})
     _report(two_methods + [short], tmp_path / "rep2")
     text = (tmp_path / "rep2" / "tables" / "incomparable_nuscenes_val.md").read_text()
     assert "recorded iterations 0,20" in text
@@ -325,10 +319,7 @@ def test_ablation_labels_and_table():
         row_label({"method": "supnerf", "pose_module": "pnp", "refiner_iterations": None})[0]
         == "SUP-NeRF (Corners+PnP)"
     )
-    assert (
-        row_label({"method": "supnerf", "refiner_iterations": 1, "init": "gt"})[0]
-        == "SUP-NeRF (GT init, K=1)"
-    )
+    assert row_label({"method": "supnerf", "refiner_iterations": 1, "init": "gt"})[0] == "SUP-NeRF (GT init, K=1)"
     assert row_label({"method": "supnerf"}, {"encoder": {"shortcut": False}}) == (
         "SUP-NeRF w/o SC",
         ("shortcut",),
@@ -355,15 +346,9 @@ def test_ablation_rows_go_to_their_own_table_with_the_papers(two_methods, tmp_pa
 def test_bad_input_names_the_file(two_methods, tmp_path, capsys):
     bad = make_results(tmp_path / "runs" / "bad", "supnerf")
     (bad / "run.json").write_text("{not json")
-    assert (
-        cli_main(["report", "--results", str(two_methods[0]), str(bad), "--out", str(tmp_path / "rep")]) == 2
-    )
+    assert cli_main(["report", "--results", str(two_methods[0]), str(bad), "--out", str(tmp_path / "rep")]) == 2
     err = capsys.readouterr().err.strip()
-    assert (
-        err.startswith("supbench report: error:")
-        and str(bad / "run.json") in err
-        and len(err.splitlines()) == 1
-    )
+    assert err.startswith("supbench report: error:") and str(bad / "run.json") in err and len(err.splitlines()) == 1
     assert not (tmp_path / "rep" / "index.html").exists()
     (bad / "run.json").unlink()
     with pytest.raises(ReportError, match=re.escape(str(bad / "run.json"))):
@@ -389,10 +374,7 @@ def test_runtime_csv_contract(two_methods, tmp_path):
     md = (tmp_path / "rep" / "tables" / "runtime.md").read_text()
     # Equal parameter counts are both marked; an empty peak_gpu_mb (a CPU run) prints as "-".
     assert "| SUP-NeRF (demo, sequential) | **6.123** | 0.012 | 0.456 | 1.000 | cpu | 1 | **812** | - |" in md
-    assert (
-        "| SUP-NeRF (demo, batched) | **6.123** | **0.005** | **0.200** | **0.500** | cpu | 8 | 901 | - |"
-        in md
-    )
+    assert "| SUP-NeRF (demo, batched) | **6.123** | **0.005** | **0.200** | **0.500** | cpu | 8 | 901 | - |" in md
 
 
 def test_report_is_reproducible_and_replaces_the_previous_one(two_methods, tmp_path):
@@ -528,9 +510,7 @@ def test_index_html_shows_its_images_in_headless_chromium(real_report, tmp_path)
         "--hide-scrollbars",
     ]
     try:
-        dom = subprocess.run(
-            flags + ["--dump-dom", probe.as_uri()], capture_output=True, text=True, timeout=120
-        )
+        dom = subprocess.run(flags + ["--dump-dom", probe.as_uri()], capture_output=True, text=True, timeout=120)
         shot = tmp_path / "shot.png"
         subprocess.run(
             flags + [f"--screenshot={shot}", "--window-size=1200,2400", page.as_uri()],
@@ -539,9 +519,7 @@ def test_index_html_shows_its_images_in_headless_chromium(real_report, tmp_path)
         )
     finally:
         probe.unlink()
-    assert f"<title>loaded {len(srcs)} of {len(srcs)}</title>" in dom.stdout, (
-        dom.stdout[:300] + dom.stderr[-500:]
-    )
+    assert f"<title>loaded {len(srcs)} of {len(srcs)}</title>" in dom.stdout, dom.stdout[:300] + dom.stderr[-500:]
     import cv2
 
     img = cv2.imread(str(shot))
@@ -559,10 +537,7 @@ def test_cross_dataset_tables_have_no_cross_view_columns_and_the_papers_kitti_ro
     assert md.startswith("### KITTI val: monocular reconstruction and pose estimation")
     assert "| Method | PSNR ↑ | DE (m) ↓ | RE (deg) ↓ | TE (m) ↓ |\n" in md and "PSNR-C" not in md
     assert "Models trained on nuScenes (cross-dataset test)." in md
-    assert (
-        r"| SUP-NeRF (paper) | 4.0\|12.1\|14.1 | 2.19\|1.60\|1.54 | 6.79\|6.78\|6.89 | 1.06\|1.04\|1.01 |"
-        in md
-    )
+    assert r"| SUP-NeRF (paper) | 4.0\|12.1\|14.1 | 2.19\|1.60\|1.54 | 6.79\|6.78\|6.89 | 1.06\|1.04\|1.01 |" in md
     readme = (tmp_path / "rep" / "README.md").read_text()
     assert "## KITTI val: cross-dataset (trained on nuScenes)" in readme
     runtime = (tmp_path / "rep" / "tables" / "runtime.md").read_text()
@@ -578,7 +553,8 @@ def test_parameter_count_from_the_state_dict_equals_the_built_models(method):
     from supnerf_bench.report.api import checkpoint_parameter_count
 
     model, ckpt = load_checkpoint(CARD_DIR / f"{method}-demo.pt")
-    built = sum(p.numel() for n, p in model.named_parameters()
-                if not n.startswith(("shape_embedding.", "texture_embedding.")))
+    built = sum(
+        p.numel() for n, p in model.named_parameters() if not n.startswith(("shape_embedding.", "texture_embedding."))
+    )
     assert any(k.endswith(".running_var") for k in ckpt["model"])  # there are buffers to leave out
     assert checkpoint_parameter_count(ckpt["model"]) == built

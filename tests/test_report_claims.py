@@ -56,8 +56,11 @@ def test_shortcut_freeze_autorf_and_departure_verdicts():
     assert verdict_shortcut((10.0, 9.5), (9.0, 9.5)).verdict == PARTLY
     assert verdict_shortcut((7.0, 8.0), (7.0, 8.0)).verdict == NOT_REPRODUCED
     # The paper's tab:exp:ablation:freeze:pose: 50it changes RE by -1% (nuScenes) and TE by -7%.
-    paper = {"nuscenes": ((7.01 - 7.07) / 7.01, (0.68 - 0.73) / 0.68), "kitti": ((6.79 - 6.89) / 6.79, 0.047),
-             "waymo": ((10.01 - 10.6) / 10.01, 0.083)}
+    paper = {
+        "nuscenes": ((7.01 - 7.07) / 7.01, (0.68 - 0.73) / 0.68),
+        "kitti": ((6.79 - 6.89) / 6.79, 0.047),
+        "waymo": ((10.01 - 10.6) / 10.01, 0.083),
+    }
     assert verdict_freeze(paper).verdict == REPRODUCED
     assert verdict_freeze({**paper, "kitti": (0.3, 0.0)}).verdict == PARTLY
     assert verdict_freeze({"nuscenes": (0.5, 0.5)}).verdict == NOT_REPRODUCED
@@ -79,20 +82,41 @@ def claims_folder(nuscenes_table, tmp_path_factory):
     cfg.render.grid = 4
     train(cfg, nuscenes_table, ckpt, steps=1, progress=False, log=lambda _m: None)
     runs = {}
-    kw = {"iters": 2, "record": (0, 2), "limit": 3, "progress": False, "log": lambda _m: None,
-          "refiner_iterations": 0}
+    kw = {"iters": 2, "record": (0, 2), "limit": 3, "progress": False, "log": lambda _m: None, "refiner_iterations": 0}
     for deg in (0, 10, 20, 45, 90):
         name = f"o2c-rot-vertical-{deg}"
-        run_benchmark("supnerf", nuscenes_table, ckpt, root / "runs" / "c1" / name, init="gt",
-                      variants=TestTimeVariants(init_rotation_deg=float(deg)), **kw)
-        runs[f"c1/{name}"] = {"claim": "1", "name": name, "seconds": 1.0, "condition": {
-            "frame": "o2c", "perturbation": "rotation", "axis": "vertical", "deg": deg}}
+        run_benchmark(
+            "supnerf",
+            nuscenes_table,
+            ckpt,
+            root / "runs" / "c1" / name,
+            init="gt",
+            variants=TestTimeVariants(init_rotation_deg=float(deg)),
+            **kw,
+        )
+        runs[f"c1/{name}"] = {
+            "claim": "1",
+            "name": name,
+            "seconds": 1.0,
+            "condition": {"frame": "o2c", "perturbation": "rotation", "axis": "vertical", "deg": deg},
+        }
     for name, v in (("baseline-ff", TestTimeVariants()), ("ray-depth-ff", TestTimeVariants(depth_metric="ray"))):
-        run_benchmark("supnerf", nuscenes_table, ckpt, root / "runs" / "c7" / name, iters=0, record=(0,), limit=3,
-                      progress=False, log=lambda _m: None, variants=v)
+        run_benchmark(
+            "supnerf",
+            nuscenes_table,
+            ckpt,
+            root / "runs" / "c7" / name,
+            iters=0,
+            record=(0,),
+            limit=3,
+            progress=False,
+            log=lambda _m: None,
+            variants=v,
+        )
         runs[f"c7/{name}"] = {"claim": "7", "name": name, "seconds": 2.0, "condition": {"departure": name}}
-    (root / "claims_manifest.json").write_text(json.dumps({"runs": runs, "trainings": {},
-                                                           "objects": {"sweep": 3, "tto": 3, "ff": 3}}))
+    (root / "claims_manifest.json").write_text(
+        json.dumps({"runs": runs, "trainings": {}, "objects": {"sweep": 3, "tto": 3, "ff": 3}})
+    )
     return root
 
 
@@ -116,5 +140,7 @@ def test_cli_report_claims_bad_input_exits_2(tmp_path, capsys):
     assert cli_main(["report", "--claims", str(tmp_path / "none"), "--out", str(tmp_path / "o")]) == 2
     assert "claims_manifest.json: not found" in capsys.readouterr().err
     (tmp_path / "x").mkdir()
-    assert cli_main(["report", "--claims", str(tmp_path), "--results", str(tmp_path / "x"), "--out",
-                     str(tmp_path / "o")]) == 2
+    assert (
+        cli_main(["report", "--claims", str(tmp_path), "--results", str(tmp_path / "x"), "--out", str(tmp_path / "o")])
+        == 2
+    )

@@ -17,8 +17,10 @@ from .test_report import make_results
 
 
 def _report(results, out, **kw) -> dict:
-    return write_report(ReportConfig(results=list(results), out=out, formats=("md", "csv"), plots=False,
-                                     paper_reference=False, **kw), log=lambda _m: None)
+    return write_report(
+        ReportConfig(results=list(results), out=out, formats=("md", "csv"), plots=False, paper_reference=False, **kw),
+        log=lambda _m: None,
+    )
 
 
 def _cli(capsys, *argv: str) -> tuple[int, str]:
@@ -38,7 +40,10 @@ def _sha(path: Path) -> str:
 
 @pytest.fixture
 def runs(tmp_path) -> list[Path]:
-    return [make_results(tmp_path / "runs" / "supnerf", "supnerf"), make_results(tmp_path / "runs" / "autorf", "autorf")]
+    return [
+        make_results(tmp_path / "runs" / "supnerf", "supnerf"),
+        make_results(tmp_path / "runs" / "autorf", "autorf"),
+    ]
 
 
 def test_the_listing_records_each_file_with_its_checksum(runs, tmp_path):
@@ -105,9 +110,11 @@ def test_a_file_the_report_did_not_write_is_not_replaced(runs, tmp_path, capsys)
     (out / "README.md").write_text("the user's own page\n")
     code, err = _cli(capsys, "--results", *map(str, runs), "--out", str(out), "--format", "md")
     assert code == 2
-    assert _one_line(err) == (f"supbench report: error: {out / 'README.md'} [--out]: is not listed in "
-                              ".report-files.json as a file an earlier report wrote here, and the report would "
-                              "replace it: move it away, or choose another --out")
+    assert _one_line(err) == (
+        f"supbench report: error: {out / 'README.md'} [--out]: is not listed in "
+        ".report-files.json as a file an earlier report wrote here, and the report would "
+        "replace it: move it away, or choose another --out"
+    )
     assert (out / "README.md").read_text() == "the user's own page\n"
     assert not (out / "tables").exists()
 
@@ -116,8 +123,22 @@ def test_the_same_folder_twice_is_reported_once(runs, tmp_path, capsys):
     out = tmp_path / "rep"
     link = tmp_path / "link-to-supnerf"
     link.symlink_to(runs[0])
-    code = cli_main(["report", "--results", str(runs[0]), str(runs[1]), str(runs[0]), str(link), "--out", str(out),
-                     "--format", "md", "--paper-reference", "off"])
+    code = cli_main(
+        [
+            "report",
+            "--results",
+            str(runs[0]),
+            str(runs[1]),
+            str(runs[0]),
+            str(link),
+            "--out",
+            str(out),
+            "--format",
+            "md",
+            "--paper-reference",
+            "off",
+        ]
+    )
     assert code == 0
     text = capsys.readouterr().out
     assert f"note: --results {runs[0]} is the folder {runs[0]} given before: reported once" in text
@@ -135,11 +156,15 @@ def test_out_equal_to_or_inside_a_results_folder_is_refused(runs, tmp_path, caps
     assert code == 2
     line = _one_line(err)
     if where == "equal":
-        assert line == (f"supbench report: error: {out} [--out]: is the command's input --results {runs[0]}: writing "
-                        "it would replace what is being read; choose another output")
+        assert line == (
+            f"supbench report: error: {out} [--out]: is the command's input --results {runs[0]}: writing "
+            "it would replace what is being read; choose another output"
+        )
     else:
-        assert line == (f"supbench report: error: {out} [--out]: lies inside the command's input --results "
-                        f"{runs[0]}: choose an output outside it")
+        assert line == (
+            f"supbench report: error: {out} [--out]: lies inside the command's input --results "
+            f"{runs[0]}: choose an output outside it"
+        )
     assert sorted(p.relative_to(runs[0]) for p in runs[0].rglob("*")) == before
 
 

@@ -32,8 +32,22 @@ def test_every_option_is_a_field_and_every_field_an_option():
 
 
 def test_the_command_line_holds_only_what_was_typed():
-    args = build_parser().parse_args(["run", "--method", "supnerf", "--out", "x", "--limit", "3", "--freeze-pose",
-                                      "--record", "0,2", "--pose-frame", "c2o"])
+    args = build_parser().parse_args(
+        [
+            "run",
+            "--method",
+            "supnerf",
+            "--out",
+            "x",
+            "--limit",
+            "3",
+            "--freeze-pose",
+            "--record",
+            "0,2",
+            "--pose-frame",
+            "c2o",
+        ]
+    )
     from supnerf_bench.bench.run_config import given_options
 
     given = given_options(args)
@@ -46,22 +60,31 @@ def test_the_command_line_holds_only_what_was_typed():
 
 def test_a_config_file_and_the_command_line_override_it(tmp_path):
     path = tmp_path / "run.yaml"
-    path.write_text(yaml.safe_dump({"common": {"method": "autorf", "limit": 5, "batch_size": 2, "record": [0, 1]},
-                                    "toolkit": {"sampling": "box"}}))
+    path.write_text(
+        yaml.safe_dump(
+            {
+                "common": {"method": "autorf", "limit": 5, "batch_size": 2, "record": [0, 1]},
+                "toolkit": {"sampling": "box"},
+            }
+        )
+    )
     cfg = RunConfig.from_sources({"limit": 7}, path)
     assert (cfg.common.method, cfg.common.limit, cfg.common.batch_size, cfg.common.record) == ("autorf", 7, 2, (0, 1))
     assert cfg.toolkit.sampling == "box"
     assert RunConfig.from_dict(cfg.to_dict()) == cfg  # the tree round-trips through its dict (run.json's config)
 
 
-@pytest.mark.parametrize("tree, message", [
-    ({"commn": {}}, "unknown section 'commn'"),
-    ({"common": {"batchsize": 2}}, "[common]: unknown option 'batchsize'"),
-    ({"common": {"limit": "many"}}, "--limit 'many': not a valid int"),
-    ({"common": {"record": "0,x"}}, "--record '0,x': comma-separated iteration numbers"),
-    ({"toolkit": {"freeze_pose": "yes"}}, "--freeze-pose 'yes': not a valid bool"),
-    ([1, 2], "a run configuration is a mapping of sections"),
-])
+@pytest.mark.parametrize(
+    "tree, message",
+    [
+        ({"commn": {}}, "unknown section 'commn'"),
+        ({"common": {"batchsize": 2}}, "[common]: unknown option 'batchsize'"),
+        ({"common": {"limit": "many"}}, "--limit 'many': not a valid int"),
+        ({"common": {"record": "0,x"}}, "--record '0,x': comma-separated iteration numbers"),
+        ({"toolkit": {"freeze_pose": "yes"}}, "--freeze-pose 'yes': not a valid bool"),
+        ([1, 2], "a run configuration is a mapping of sections"),
+    ],
+)
 def test_a_bad_config_file_names_the_file_and_the_option(tmp_path, tree, message):
     path = tmp_path / "bad.yaml"
     path.write_text(yaml.safe_dump(tree))
@@ -71,12 +94,15 @@ def test_a_bad_config_file_names_the_file_and_the_option(tmp_path, tree, message
     assert message in str(info.value)
 
 
-@pytest.mark.parametrize("section, option, value, message", [
-    ("toolkit", "sampling", "fast", "--sampling 'fast': one of sphere, packed, box"),
-    ("common", "engine", "spark", "--engine 'spark': one of local, ray"),
-    ("variants", "pose_frame", "w2c", "--pose-frame 'w2c': one of o2c, c2o"),
-    ("common", "batch_size", 0, "--batch-size 0: must be at least 1"),
-])
+@pytest.mark.parametrize(
+    "section, option, value, message",
+    [
+        ("toolkit", "sampling", "fast", "--sampling 'fast': one of sphere, packed, box"),
+        ("common", "engine", "spark", "--engine 'spark': one of local, ray"),
+        ("variants", "pose_frame", "w2c", "--pose-frame 'w2c': one of o2c, c2o"),
+        ("common", "batch_size", 0, "--batch-size 0: must be at least 1"),
+    ],
+)
 def test_choices_and_ranges_are_checked_once_from_the_tree(section, option, value, message):
     tree = RunConfig().to_dict()
     tree["common"]["method"] = "supnerf"
@@ -86,13 +112,43 @@ def test_choices_and_ranges_are_checked_once_from_the_tree(section, option, valu
 
 
 def test_run_with_config_equals_the_same_options_on_the_command_line(nuscenes_table, tiny_ckpt, tmp_path, capsys):
-    options = ["--method", "supnerf", "--data", str(nuscenes_table), "--checkpoint", str(tiny_ckpt), "--iters", "2",
-               "--record", "0,2", "--limit", "3", "--batch-size", "2", "--seed", "4", "--quiet"]
+    options = [
+        "--method",
+        "supnerf",
+        "--data",
+        str(nuscenes_table),
+        "--checkpoint",
+        str(tiny_ckpt),
+        "--iters",
+        "2",
+        "--record",
+        "0,2",
+        "--limit",
+        "3",
+        "--batch-size",
+        "2",
+        "--seed",
+        "4",
+        "--quiet",
+    ]
     assert cli_main(["run", *options, "--out", str(tmp_path / "cli")]) == 0
     config = tmp_path / "run.yaml"
-    config.write_text(yaml.safe_dump({"common": {
-        "method": "supnerf", "data": str(nuscenes_table), "checkpoint": str(tiny_ckpt), "iters": 2, "record": [0, 2],
-        "limit": 3, "batch_size": 2, "seed": 4}}))
+    config.write_text(
+        yaml.safe_dump(
+            {
+                "common": {
+                    "method": "supnerf",
+                    "data": str(nuscenes_table),
+                    "checkpoint": str(tiny_ckpt),
+                    "iters": 2,
+                    "record": [0, 2],
+                    "limit": 3,
+                    "batch_size": 2,
+                    "seed": 4,
+                }
+            }
+        )
+    )
     assert cli_main(["run", "--config", str(config), "--quiet", "--out", str(tmp_path / "file")]) == 0
     capsys.readouterr()
     a, b = _rows(tmp_path / "cli"), _rows(tmp_path / "file")
@@ -111,18 +167,40 @@ def test_the_fingerprinted_settings_are_those_of_earlier_versions(nuscenes_table
     from supnerf_bench.fileio import safe_torch_load, sha256_file
 
     out = tmp_path / "run"
-    run_benchmark("supnerf", nuscenes_table, tiny_ckpt, out, iters=2, record=(0, 2), limit=2, seed=3,
-                  progress=False, log=lambda _m: None)
+    run_benchmark(
+        "supnerf",
+        nuscenes_table,
+        tiny_ckpt,
+        out,
+        iters=2,
+        record=(0, 2),
+        limit=2,
+        seed=3,
+        progress=False,
+        log=lambda _m: None,
+    )
     settings = json.loads((out / "run_settings.json").read_text())
     sections = safe_torch_load(tiny_ckpt)["config_sections"]
     manifest = json.loads((Path(nuscenes_table) / "manifest.json").read_text())
     assert settings == {
-        "method": "supnerf", "checkpoint_sha256": sha256_file(tiny_ckpt), "data_manifest": manifest["shards"],
-        "iters": 2, "record": [0, 2], "init": "random", "detections_sha256": None, "freeze_pose": False,
-        "pose_module": sections["pose_module"], "refiner_iterations": sections["refiner"]["iterations"],
-        "seed": 3, "limit": 2, "sampling": sections["render"]["sampling"],
-        "min_weight": sections["render"]["min_weight"], "precision": sections["render"]["precision"],
-        "protocol": "toolkit", "objects_index": None}
+        "method": "supnerf",
+        "checkpoint_sha256": sha256_file(tiny_ckpt),
+        "data_manifest": manifest["shards"],
+        "iters": 2,
+        "record": [0, 2],
+        "init": "random",
+        "detections_sha256": None,
+        "freeze_pose": False,
+        "pose_module": sections["pose_module"],
+        "refiner_iterations": sections["refiner"]["iterations"],
+        "seed": 3,
+        "limit": 2,
+        "sampling": sections["render"]["sampling"],
+        "min_weight": sections["render"]["min_weight"],
+        "precision": sections["render"]["precision"],
+        "protocol": "toolkit",
+        "objects_index": None,
+    }
     run = json.loads((out / "run.json").read_text())
     assert run["model"]["config_sections"] == json.loads(json.dumps(sections)) and run["model"]["parameters"] > 0
     assert run["conventions"]["iteration"].startswith("AdamW steps")

@@ -7,14 +7,17 @@ import pytest
 from supnerf_bench.bench.seeds import object_seed
 
 
-@pytest.mark.parametrize("seed, object_id, scheme, expected", [
-    # Values of the two functions this one replaced (bench/tto.py and bench/release_protocol.py): a change
-    # here would give every old run folder other random starts, and their resumed runs other results.
-    (0, "scene-0103/CAM_FRONT/abc", "toolkit", 2891357723),
-    (7, "x", "toolkit", 2233767162),
-    (0, "scene-0103/CAM_FRONT/abc", "release", 1731339126),
-    (7, "x", "release", 1796579548),
-])
+@pytest.mark.parametrize(
+    "seed, object_id, scheme, expected",
+    [
+        # Values of the two functions this one replaced (bench/tto.py and bench/release_protocol.py): a change
+        # here would give every old run folder other random starts, and their resumed runs other results.
+        (0, "scene-0103/CAM_FRONT/abc", "toolkit", 2891357723),
+        (7, "x", "toolkit", 2233767162),
+        (0, "scene-0103/CAM_FRONT/abc", "release", 1731339126),
+        (7, "x", "release", 1796579548),
+    ],
+)
 def test_each_protocol_keeps_its_seeds(seed, object_id, scheme, expected):
     assert object_seed(seed, object_id, scheme) == expected
 

@@ -1,4 +1,7 @@
-"""`supbench masks` and `supbench train-masks`: known masks-table rows, weights errors, resumption, the demo detector."""
+"""`supbench masks` and `supbench train-masks`.
+
+Known masks-table rows, weights errors, resumption, the demo detector.
+"""
 
 from __future__ import annotations
 
@@ -30,8 +33,7 @@ H, W = 450, 800
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "supnerf_bench.cli", *args], capture_output=True, text=True,
-                          cwd=REPO)
+    return subprocess.run([sys.executable, "-m", "supnerf_bench.cli", *args], capture_output=True, text=True, cwd=REPO)
 
 
 def _rect(y0: int, y1: int, x0: int, x1: int, h: int = H, w: int = W) -> np.ndarray:
@@ -48,9 +50,14 @@ class HandMadeDetector:
         for im in images:
             h, w = im.shape[:2]
             masks = np.stack([_rect(10, 20, 30, 50, h, w), _rect(100, 140, 200, 260, h, w), _rect(0, 5, 0, 5, h, w)])
-            out.append(Prediction(boxes=np.array([[29.5, 9.25, 50.0, 20.0], [199, 99, 261, 141], [0, 0, 5, 5]]),
-                                  labels=["car", "person", "car"], scores=np.array([0.91234567, 0.8, 0.3]),
-                                  masks=masks))
+            out.append(
+                Prediction(
+                    boxes=np.array([[29.5, 9.25, 50.0, 20.0], [199, 99, 261, 141], [0, 0, 5, 5]]),
+                    labels=["car", "person", "car"],
+                    scores=np.array([0.91234567, 0.8, 0.3]),
+                    masks=masks,
+                )
+            )
         return out
 
 
@@ -68,8 +75,9 @@ def random_demo_weights(tmp_path_factory) -> Path:
 
 def test_hand_made_detection_gives_the_expected_row():
     cfg = MasksConfig()  # score >= 0.5, COCO's vehicle classes
-    rows = prediction_records("samples/CAM_FRONT/x.jpg", H, W, HandMadeDetector()([np.zeros((H, W, 3), np.uint8)])[0],
-                              cfg)
+    rows = prediction_records(
+        "samples/CAM_FRONT/x.jpg", H, W, HandMadeDetector()([np.zeros((H, W, 3), np.uint8)])[0], cfg
+    )
     # The person is not a vehicle class, the second car is below 0.5: one row is left.
     assert len(rows) == 1
     r = rows[0]
@@ -99,7 +107,11 @@ def test_coco_ids_map_to_names():
 
     assert len(COCO_CATEGORIES) == 91
     assert (COCO_CATEGORIES[1], COCO_CATEGORIES[3], COCO_CATEGORIES[6], COCO_CATEGORIES[8]) == (
-        "person", "car", "bus", "truck")
+        "person",
+        "car",
+        "bus",
+        "truck",
+    )
     assert COCO_CATEGORIES[12] == "N/A" and COCO_CATEGORIES[90] == "toothbrush"
     assert list(COCO_CATEGORIES) == MaskRCNN_ResNet50_FPN_Weights.COCO_V1.meta["categories"]
     assert set(COCO_VEHICLE_CLASSES) <= set(COCO_CATEGORIES)
@@ -113,8 +125,14 @@ def test_detector_labels_are_written_as_names(random_demo_weights):
 
     class Fixed(torch.nn.Module):
         def forward(self, x):
-            return [{"boxes": torch.tensor([[1.0, 2.0, 3.0, 4.0]]), "labels": torch.tensor([2]),
-                     "scores": torch.tensor([0.7]), "masks": torch.ones(1, 1, 6, 8) * 0.6}]
+            return [
+                {
+                    "boxes": torch.tensor([[1.0, 2.0, 3.0, 4.0]]),
+                    "labels": torch.tensor([2]),
+                    "scores": torch.tensor([0.7]),
+                    "masks": torch.ones(1, 1, 6, 8) * 0.6,
+                }
+            ]
 
     loaded.model = Fixed()
     pred = TorchvisionDetector(loaded)([np.zeros((6, 8, 3), np.uint8)])[0]
@@ -129,8 +147,11 @@ def test_weights_of_another_architecture_are_refused(random_demo_weights, tmp_pa
         load_detector(random_demo_weights, arch="maskrcnn_resnet50_fpn")
     bare = tmp_path / "bare.pth"
     torch.save(load_detector(random_demo_weights).model.state_dict(), bare)
-    with pytest.raises(WeightsError, match=r"does not hold the weights of --arch maskrcnn_resnet50_fpn_v2: tensors "
-                                           r"missing \d+ .*maskrcnn_resnet50_fpn_v2_coco-73cbd019.pth"):
+    with pytest.raises(
+        WeightsError,
+        match=r"does not hold the weights of --arch maskrcnn_resnet50_fpn_v2: tensors "
+        r"missing \d+ .*maskrcnn_resnet50_fpn_v2_coco-73cbd019.pth",
+    ):
         load_detector(bare, arch="maskrcnn_resnet50_fpn_v2")
     with pytest.raises(WeightsError, match="fit no known architecture"):
         load_detector(bare)
@@ -169,8 +190,9 @@ def test_predict_writes_manifest_and_refuses_other_inputs(nuscenes_root, tmp_pat
     assert len(images.keys) == 2 * 3 * 6 and images.keys == tuple(sorted(images.keys))
     out = tmp_path / "masks.jsonl"
     cfg = MasksConfig(limit=5, shard_size=2)
-    m = predict_masks(images, HandMadeDetector(), out, {"weights_sha256": "x"}, cfg, progress=False,
-                      log=lambda _m: None)
+    m = predict_masks(
+        images, HandMadeDetector(), out, {"weights_sha256": "x"}, cfg, progress=False, log=lambda _m: None
+    )
     rows = read_masks_table(out)
     assert m["images"] == 5 and m["shards"] == 3 and m["masks"] == 5 == len(rows)
     assert m["masks_per_class"] == {"car": 5} and m["inputs"]["score_threshold"] == 0.5
@@ -178,16 +200,40 @@ def test_predict_writes_manifest_and_refuses_other_inputs(nuscenes_root, tmp_pat
     # The five images are spread over the sorted list, not its first five.
     assert [r.image for r in rows] == [images.keys[(i * 36) // 5] for i in range(5)]
     with pytest.raises(MasksRunError, match="other inputs.*score_threshold differ.*--overwrite"):
-        predict_masks(images, HandMadeDetector(), out, {"weights_sha256": "x"},
-                      MasksConfig(limit=5, shard_size=2, score_threshold=0.6), progress=False, log=lambda _m: None)
-    again = predict_masks(images, HandMadeDetector(), out, {"weights_sha256": "x"}, cfg, progress=False,
-                          log=lambda _m: None)
+        predict_masks(
+            images,
+            HandMadeDetector(),
+            out,
+            {"weights_sha256": "x"},
+            MasksConfig(limit=5, shard_size=2, score_threshold=0.6),
+            progress=False,
+            log=lambda _m: None,
+        )
+    again = predict_masks(
+        images, HandMadeDetector(), out, {"weights_sha256": "x"}, cfg, progress=False, log=lambda _m: None
+    )
     assert again == m
 
 
 def test_masks_cli_resumes_after_sigkill(nuscenes_root, random_demo_weights, tmp_path):
-    args = ["nuscenes", "--dataroot", str(nuscenes_root), "--split", "all", "--weights", str(random_demo_weights),
-            "--limit", "6", "--shard-size", "2", "--score-threshold", "0.05", "--classes", "all", "--quiet"]
+    args = [
+        "nuscenes",
+        "--dataroot",
+        str(nuscenes_root),
+        "--split",
+        "all",
+        "--weights",
+        str(random_demo_weights),
+        "--limit",
+        "6",
+        "--shard-size",
+        "2",
+        "--score-threshold",
+        "0.05",
+        "--classes",
+        "all",
+        "--quiet",
+    ]
     # Every run in a process of its own: the same torch thread count, so the same floating-point order
     # (this test process's thread settings are whatever earlier tests left).
     whole = tmp_path / "whole.parquet"
@@ -212,10 +258,14 @@ def test_masks_cli_errors_are_one_line(nuscenes_root, random_demo_weights, tmp_p
 
     base = ["masks", "nuscenes", "--dataroot", str(nuscenes_root), "--out", str(tmp_path / "m.jsonl")]
     cases = [
-        (["--weights", str(tmp_path / "none.pth"), "--arch", "maskrcnn_resnet50_fpn"],
-         "maskrcnn_resnet50_fpn_coco-bf2d0c1e.pth"),
-        (["--weights", str(random_demo_weights), "--classes", "car,giraffe"],
-         "giraffe not among the maskrcnn_demo classes"),
+        (
+            ["--weights", str(tmp_path / "none.pth"), "--arch", "maskrcnn_resnet50_fpn"],
+            "maskrcnn_resnet50_fpn_coco-bf2d0c1e.pth",
+        ),
+        (
+            ["--weights", str(random_demo_weights), "--classes", "car,giraffe"],
+            "giraffe not among the maskrcnn_demo classes",
+        ),
         (["--weights", str(random_demo_weights), "--cameras", "CAM_TOP"], "no camera CAM_TOP"),
         (["--weights", str(random_demo_weights), "--out", str(tmp_path / "m.txt")], "must end in .jsonl or .parquet"),
         (["--weights", str(random_demo_weights), "--batch-size", "0"], "--batch-size 0: must be >= 1"),
@@ -271,8 +321,18 @@ def test_train_masks_cli_trains_resumes_and_refuses_other_settings(nuscenes_root
     from supnerf_bench.cli import main
 
     out = tmp_path / "train"
-    base = ["train-masks", "--dataroot", str(nuscenes_root), "--split", "all", "--out", str(out), "--quiet",
-            "--batch-size", "1"]
+    base = [
+        "train-masks",
+        "--dataroot",
+        str(nuscenes_root),
+        "--split",
+        "all",
+        "--out",
+        str(out),
+        "--quiet",
+        "--batch-size",
+        "1",
+    ]
     assert main([*base, "--steps", "2"]) == 0
     loaded = load_detector(out / "detector.pt")
     assert loaded.arch == "maskrcnn_demo" and loaded.training["images"] == 36

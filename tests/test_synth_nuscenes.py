@@ -19,8 +19,21 @@ from supnerf_bench.synth.world import ANNOTATION_MARGIN
 
 from .conftest import SEED
 
-TABLES = ("category", "attribute", "visibility", "instance", "sensor", "calibrated_sensor", "ego_pose",
-          "log", "scene", "sample", "sample_data", "sample_annotation", "map")
+TABLES = (
+    "category",
+    "attribute",
+    "visibility",
+    "instance",
+    "sensor",
+    "calibrated_sensor",
+    "ego_pose",
+    "log",
+    "scene",
+    "sample",
+    "sample_data",
+    "sample_annotation",
+    "map",
+)
 
 
 @pytest.fixture(scope="module")
@@ -200,8 +213,16 @@ def test_simulated_detections_are_labelled_and_calibrated(nusc, nuscenes_root):
     for sample_token, dets in det["results"].items():
         anns = [nusc.get("sample_annotation", a) for a in nusc.get("sample", sample_token)["anns"]]
         for d in dets:
-            assert {"sample_token", "translation", "size", "rotation", "velocity", "detection_name",
-                    "detection_score", "attribute_name"} <= set(d)
+            assert {
+                "sample_token",
+                "translation",
+                "size",
+                "rotation",
+                "velocity",
+                "detection_name",
+                "detection_score",
+                "attribute_name",
+            } <= set(d)
             if d["detection_name"] != "car":
                 continue
             dist = [np.linalg.norm(np.subtract(a["translation"], d["translation"])) for a in anns]
@@ -214,12 +235,16 @@ def test_same_seed_gives_identical_files(tmp_path, tiny_scale, nuscenes_root):
     import dataclasses
     import hashlib
 
-    one_scene = dataclasses.replace(tiny_scale, nuscenes_scenes=tiny_scale.nuscenes_scenes[:1],
-                                    nuscenes_samples_per_scene=2)
+    one_scene = dataclasses.replace(
+        tiny_scale, nuscenes_scenes=tiny_scale.nuscenes_scenes[:1], nuscenes_samples_per_scene=2
+    )
 
     def digest(root: Path) -> dict[str, str]:
-        return {str(p.relative_to(root)): hashlib.md5(p.read_bytes()).hexdigest()
-                for p in sorted(root.rglob("*")) if p.is_file()}
+        return {
+            str(p.relative_to(root)): hashlib.md5(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*"))
+            if p.is_file()
+        }
 
     a, b = tmp_path / "a", tmp_path / "b"
     nw.write_nuscenes(a, SEED, one_scene, workers=1, progress=False)
@@ -267,11 +292,14 @@ def test_one_scene_written_alone_is_the_same_as_in_the_whole_world(tmp_path, tin
     version = tiny_scale.nuscenes_version
     for table in TABLES:
         rows = json.loads((sub / version / f"{table}.json").read_text())
-        whole = {json.dumps(r, sort_keys=True) for r in json.loads((nuscenes_root / version / f"{table}.json").read_text())}
+        whole = {
+            json.dumps(r, sort_keys=True) for r in json.loads((nuscenes_root / version / f"{table}.json").read_text())
+        }
         if table == "map":
             rows = [{k: v for k, v in r.items() if k != "log_tokens"} for r in rows]
-            whole = {json.dumps({k: v for k, v in json.loads(r).items() if k != "log_tokens"}, sort_keys=True)
-                     for r in whole}
+            whole = {
+                json.dumps({k: v for k, v in json.loads(r).items() if k != "log_tokens"}, sort_keys=True) for r in whole
+            }
         assert rows and all(json.dumps(r, sort_keys=True) in whole for r in rows), table
     scenes = json.loads((sub / version / "scene.json").read_text())
     assert [s["name"] for s in scenes] == [last]

@@ -97,9 +97,7 @@ def _decoded_points(tree: dict, frame: int) -> np.ndarray:
     ts = tree["plan"].timestamps[frame]
     (lidar,) = [r for r in _read(tree, "lidar") if r["key.frame_timestamp_micros"] == ts]
     p = "[LiDARComponent]."
-    ri = W.range_image_from_columns(
-        lidar[p + "range_image_return1.values"], lidar[p + "range_image_return1.shape"]
-    )
+    ri = W.range_image_from_columns(lidar[p + "range_image_return1.values"], lidar[p + "range_image_return1.shape"])
     (cal,) = _read(tree, "lidar_calibration")
     q = "[LiDARCalibrationComponent]."
     extrinsic = W.transform_from_list(cal[q + "extrinsic.transform"])
@@ -196,9 +194,7 @@ def test_lidar_calibration_follows_waymo_conventions(tree: dict) -> None:
     assert cal[q + "beam_inclination.min"] == incl[0]
     assert cal[q + "beam_inclination.max"] == incl[-1]
     np.testing.assert_allclose(np.degrees([incl[0], incl[-1]]), [-17.6, 2.4], atol=0.1)
-    (lidar,) = [
-        r for r in _read(tree, "lidar") if r["key.frame_timestamp_micros"] == tree["plan"].timestamps[0]
-    ]
+    (lidar,) = [r for r in _read(tree, "lidar") if r["key.frame_timestamp_micros"] == tree["plan"].timestamps[0]]
     p = "[LiDARComponent]."
     assert lidar["key.laser_name"] == W.LaserName.TOP
     assert lidar[p + "range_image_return1.shape"] == [64, 2650, 4]
@@ -358,8 +354,9 @@ def test_each_scale_has_a_night_segment() -> None:
     # The mini scale's day segments are what they were before it had a night one.
     two = ww.plan_segments(0, dataclasses.replace(mini, waymo_segments=2))
     assert [p.name for p in two] == [p.name for p in ww.plan_segments(0, mini)[:2]]
-    train_like = dataclasses.replace(mini, name="train", waymo_segments=4, waymo_split="training",
-                                     waymo_night_segments=(3,))
+    train_like = dataclasses.replace(
+        mini, name="train", waymo_segments=4, waymo_split="training", waymo_night_segments=(3,)
+    )
     assert [p.night for p in ww.plan_segments(0, train_like)] == [False, False, False, True]
 
 
@@ -409,9 +406,7 @@ def test_lidar_box_projection_contains_unoccluded_car_masks(tree: dict, front_vi
     ts = plan.timestamps[0]
     K, vehicle_from_cam, width, height = _camera(tree, cam)
     cam_from_vehicle = invert_transform(vehicle_from_cam)
-    boxes = {
-        r["key.laser_object_id"]: r for r in _read(tree, "lidar_box") if r["key.frame_timestamp_micros"] == ts
-    }
+    boxes = {r["key.laser_object_id"]: r for r in _read(tree, "lidar_box") if r["key.frame_timestamp_micros"] == ts}
     projected = {
         r["key.laser_object_id"]: r
         for r in _read(tree, "projected_lidar_box")
@@ -478,9 +473,7 @@ def test_camera_boxes_and_associations(tree: dict, front_view: CameraRender) -> 
     cam = int(W.CameraName.FRONT)
     ts = tree["plan"].timestamps[0]
     boxes = [
-        r
-        for r in _read(tree, "camera_box")
-        if r["key.frame_timestamp_micros"] == ts and r["key.camera_name"] == cam
+        r for r in _read(tree, "camera_box") if r["key.frame_timestamp_micros"] == ts and r["key.camera_name"] == cam
     ]
     assoc = {
         r["key.camera_object_id"]: r["key.laser_object_id"]

@@ -61,13 +61,20 @@ def read_detection_results(path: str | Path) -> dict:
     if not path.is_file():
         raise DetectionEvalError(f"results file {path} not found")
     data = read_json(path, DetectionEvalError)
-    if not isinstance(data, dict) or not isinstance(data.get("results"), dict) or not isinstance(
-            data.get("meta"), dict):
-        raise DetectionEvalError(f"{path}: not nuScenes detection results (a 'meta' object and a 'results' object "
-                                 "of sample_token -> list of boxes)")
+    if (
+        not isinstance(data, dict)
+        or not isinstance(data.get("results"), dict)
+        or not isinstance(data.get("meta"), dict)
+    ):
+        raise DetectionEvalError(
+            f"{path}: not nuScenes detection results (a 'meta' object and a 'results' object "
+            "of sample_token -> list of boxes)"
+        )
     if data["meta"].get("frame") == "camera":
-        raise DetectionEvalError(f"{path}: boxes in the camera frame keyed by image (meta.frame 'camera'), not "
-                                 "nuScenes detection results in the global frame")
+        raise DetectionEvalError(
+            f"{path}: boxes in the camera frame keyed by image (meta.frame 'camera'), not "
+            "nuScenes detection results in the global frame"
+        )
     for token, boxes in data["results"].items():
         if not isinstance(boxes, list):
             raise DetectionEvalError(f"{path}: results[{token!r}] is not a list of boxes")
@@ -75,30 +82,38 @@ def read_detection_results(path: str | Path) -> dict:
             where = f"{path}: results[{token!r}][{i}]"
             if not isinstance(box, dict):
                 raise DetectionEvalError(f"{where}: not a box object")
-            missing = [k for k in ("sample_token", *BOX_LISTS, "detection_name", "detection_score",
-                                   "attribute_name") if k not in box]
+            missing = [
+                k
+                for k in ("sample_token", *BOX_LISTS, "detection_name", "detection_score", "attribute_name")
+                if k not in box
+            ]
             if missing:
                 raise DetectionEvalError(f"{where}: missing {', '.join(missing)}")
             if box["sample_token"] != token:
                 raise DetectionEvalError(f"{where}: sample_token {box['sample_token']!r} differs from its key")
             for key, n in BOX_LISTS.items():
                 v = box[key]
-                if (not isinstance(v, list) or len(v) != n
-                        or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in v)):
+                if (
+                    not isinstance(v, list)
+                    or len(v) != n
+                    or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in v)
+                ):
                     raise DetectionEvalError(f"{where}: {key} must be {n} finite numbers, got {v!r}")
             if min(box["size"]) <= 0:
                 raise DetectionEvalError(f"{where}: size {box['size']} must be positive")
             if not 0.99 < math.sqrt(sum(x * x for x in box["rotation"])) < 1.01:
                 raise DetectionEvalError(f"{where}: rotation {box['rotation']} is not a unit quaternion")
             if box["detection_name"] not in DETECTION_NAMES:
-                raise DetectionEvalError(f"{where}: detection_name {box['detection_name']!r} is not a nuScenes "
-                                         "detection class")
+                raise DetectionEvalError(
+                    f"{where}: detection_name {box['detection_name']!r} is not a nuScenes detection class"
+                )
             score = box["detection_score"]
             if not isinstance(score, (int, float)) or not math.isfinite(score):
                 raise DetectionEvalError(f"{where}: detection_score {score!r} is not a finite number")
             if box["attribute_name"] not in (*ATTRIBUTE_NAMES, ""):
-                raise DetectionEvalError(f"{where}: attribute_name {box['attribute_name']!r} is not a nuScenes "
-                                         "attribute")
+                raise DetectionEvalError(
+                    f"{where}: attribute_name {box['attribute_name']!r} is not a nuScenes attribute"
+                )
     return data
 
 
@@ -107,11 +122,19 @@ def eval_set_samples(nusc, eval_set: str) -> list[str]:
     from nuscenes.utils.splits import get_scenes_of_split, is_predefined_split
 
     version = nusc.version
-    needs = {"train": "trainval", "val": "trainval", "train_detect": "trainval", "train_track": "trainval",
-             "mini_train": "mini", "mini_val": "mini", "test": "test"}
+    needs = {
+        "train": "trainval",
+        "val": "trainval",
+        "train_detect": "trainval",
+        "train_track": "trainval",
+        "mini_train": "mini",
+        "mini_val": "mini",
+        "test": "test",
+    }
     if is_predefined_split(eval_set) and not version.endswith(needs[eval_set]):
-        raise DetectionEvalError(f"--eval-set {eval_set}: the devkit scores it on a version ending in "
-                                 f"'{needs[eval_set]}', not {version!r}")
+        raise DetectionEvalError(
+            f"--eval-set {eval_set}: the devkit scores it on a version ending in '{needs[eval_set]}', not {version!r}"
+        )
     try:
         scenes = set(get_scenes_of_split(eval_set, nusc))
     except (ValueError, KeyError, OSError) as exc:
@@ -149,8 +172,9 @@ def restricted_annotations(nusc, table: str | Path) -> tuple[set[str], dict]:
     manifest, rows, kind = _restrict_rows(Path(table))
     other = sorted({r["dataset"] for r in rows} - {"nuscenes"})
     if other or manifest.get("dataset", "nuscenes") != "nuscenes":
-        raise DetectionEvalError(f"--restrict {table}: a table of {', '.join(other) or manifest.get('dataset')}, "
-                                 "not nuScenes")
+        raise DetectionEvalError(
+            f"--restrict {table}: a table of {', '.join(other) or manifest.get('dataset')}, not nuScenes"
+        )
     tokens = set()
     for r in rows:
         try:
@@ -158,14 +182,22 @@ def restricted_annotations(nusc, table: str | Path) -> tuple[set[str], dict]:
         except KeyError:
             raise DetectionEvalError(
                 f"--restrict {table} [{r['object_id']}]: annotation {r['ann_token']!r} is not in {nusc.dataroot} "
-                f"{nusc.version}: a table of another dataset or version") from None
+                f"{nusc.version}: a table of another dataset or version"
+            ) from None
         if ann["sample_token"] != r["frame_id"]:
-            raise DetectionEvalError(f"--restrict {table} [{r['object_id']}]: annotation {r['ann_token']!r} belongs "
-                                     f"to sample {ann['sample_token']}, the table says {r['frame_id']}")
+            raise DetectionEvalError(
+                f"--restrict {table} [{r['object_id']}]: annotation {r['ann_token']!r} belongs "
+                f"to sample {ann['sample_token']}, the table says {r['frame_id']}"
+            )
         tokens.add(r["ann_token"])
     fingerprint = hashlib.sha256("\n".join(sorted(tokens)).encode()).hexdigest()
-    return tokens, {"table": str(table), "kind": kind, "fingerprint": fingerprint[:12], "views": len(rows),
-                    "annotations": len(tokens)}
+    return tokens, {
+        "table": str(table),
+        "kind": kind,
+        "fingerprint": fingerprint[:12],
+        "views": len(rows),
+        "annotations": len(tokens),
+    }
 
 
 def _box_key(translation, size) -> tuple[float, ...]:
@@ -185,8 +217,9 @@ def _restrict(nusc, ev, tokens: set[str]) -> dict:
     for s in samples:
         anns = [nusc.get("sample_annotation", a) for a in nusc.get("sample", s)["anns"]]
         keep = {_box_key(a["translation"], a["size"]) for a in anns if a["token"] in tokens}
-        gt.add_boxes(s, [b for b in ev.gt_boxes[s] if b.detection_name == "car"
-                         and _box_key(b.translation, b.size) in keep])
+        gt.add_boxes(
+            s, [b for b in ev.gt_boxes[s] if b.detection_name == "car" and _box_key(b.translation, b.size) in keep]
+        )
         kept = []
         for b in ev.pred_boxes[s]:
             if b.detection_name != "car":
@@ -210,8 +243,14 @@ class _Centre:
         self.translation = translation
 
 
-def evaluate_detections(results: str | Path, dataroot: str | Path, version: str, eval_set: str,
-                        restrict: str | Path | None = None, out: str | Path | None = None) -> dict:
+def evaluate_detections(
+    results: str | Path,
+    dataroot: str | Path,
+    version: str,
+    eval_set: str,
+    restrict: str | Path | None = None,
+    out: str | Path | None = None,
+) -> dict:
     """The devkit's detection metrics of ``results`` (all ground truth, or ``restrict``'s annotations).
 
     Writes them to ``out`` (default: beside ``results``, ``<stem>.eval-<eval_set>[-restricted].json``)
@@ -226,15 +265,19 @@ def evaluate_detections(results: str | Path, dataroot: str | Path, version: str,
 
     results = Path(results)
     data = read_detection_results(results)
-    out = Path(out) if out is not None else results.with_name(
-        f"{results.stem}.eval-{eval_set}{'-restricted' if restrict else ''}.json")
+    out = (
+        Path(out)
+        if out is not None
+        else results.with_name(f"{results.stem}.eval-{eval_set}{'-restricted' if restrict else ''}.json")
+    )
     if out.is_dir():
         raise DetectionEvalError(f"--out {out}: is a folder; give the metrics file to write")
     # Never over what is read: --out equal to --results would replace the results with their metrics.
     # Of the dataroot, the version folder holds what the devkit reads (its tables); results files such
     # as the simulated detections may sit elsewhere in the dataroot, and their default metrics beside them.
-    refuse_out_in_inputs(out, {"--results": results, "--restrict": restrict,
-                               "--dataroot/--version": Path(dataroot) / version})
+    refuse_out_in_inputs(
+        out, {"--results": results, "--restrict": restrict, "--dataroot/--version": Path(dataroot) / version}
+    )
     try:
         nusc = open_nuscenes(str(dataroot), version)
     except CurationError as exc:
@@ -243,8 +286,10 @@ def evaluate_detections(results: str | Path, dataroot: str | Path, version: str,
     in_set = set(samples)
     unknown = [s for s in data["results"] if not _has_sample(nusc, s)]
     if unknown:
-        raise DetectionEvalError(f"{results}: sample {unknown[0]!r} ({len(unknown)} in all) is not in {dataroot} "
-                                 f"{version}: results of another dataset or version")
+        raise DetectionEvalError(
+            f"{results}: sample {unknown[0]!r} ({len(unknown)} in all) is not in {dataroot} "
+            f"{version}: results of another dataset or version"
+        )
     outside = [s for s in data["results"] if s not in in_set]
     if len(outside) == len(data["results"]):
         raise DetectionEvalError(f"{results}: none of its {len(outside)} samples is in --eval-set {eval_set}")
@@ -252,8 +297,9 @@ def evaluate_detections(results: str | Path, dataroot: str | Path, version: str,
     if tokens is not None:
         in_eval = {a for a in tokens if nusc.get("sample_annotation", a)["sample_token"] in in_set}
         if not in_eval:
-            raise DetectionEvalError(f"--restrict {restrict}: none of its {len(tokens)} annotations lies in "
-                                     f"--eval-set {eval_set}")
+            raise DetectionEvalError(
+                f"--restrict {restrict}: none of its {len(tokens)} annotations lies in --eval-set {eval_set}"
+            )
         scope["annotations_in_eval_set"] = len(in_eval)
     padded = {s: data["results"].get(s, []) for s in samples}
     cfg = config_factory(DEVKIT_CONFIG)
@@ -263,8 +309,14 @@ def evaluate_detections(results: str | Path, dataroot: str | Path, version: str,
         try:
             # The devkit's loaders draw progress bars even when not verbose: kept off the terminal.
             with contextlib.redirect_stderr(io.StringIO()):
-                ev = DetectionEval(nusc, config=cfg, result_path=str(path), eval_set=eval_set,
-                                   output_dir=str(Path(tmp) / "devkit"), verbose=False)
+                ev = DetectionEval(
+                    nusc,
+                    config=cfg,
+                    result_path=str(path),
+                    eval_set=eval_set,
+                    output_dir=str(Path(tmp) / "devkit"),
+                    verbose=False,
+                )
             if tokens is not None:
                 scope.update(_restrict(nusc, ev, tokens))
             metrics, _ = ev.evaluate()

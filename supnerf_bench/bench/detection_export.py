@@ -42,14 +42,22 @@ from supnerf_bench.geometry import pose_in_frame
 from supnerf_bench.synth.detections_sim import DETECTION_NAMES, detection_record
 
 EXPORT_FORMATS = ("nuscenes-detection",)
-FUSION_RULE = ("one box per annotation: of the views of an annotation, the one with the largest target mask "
-               "(mask_area pixels); ties: the higher score, then the first object_id")
-SCORE_RULE = ("detection_score = 1 - 10**(-PSNR/10): one minus the foreground mean squared colour error of the "
-              "render at this iteration (colours in [0, 1]); NaN PSNR (no foreground ray) scores 0")
-SIZE_NOTE = ("size = the box size the run used: the object table's wlh, the ground truth in the paper's protocol; "
-             "the devkit's ASE is 0 by construction and says nothing of the method")
-VELOCITY_NOTE = ("velocity (0, 0) and attribute vehicle.parked: a single-image method estimates no motion; AVE "
-                 "and AAE (and the NDS that includes them) measure the scene's motion, not the method")
+FUSION_RULE = (
+    "one box per annotation: of the views of an annotation, the one with the largest target mask "
+    "(mask_area pixels); ties: the higher score, then the first object_id"
+)
+SCORE_RULE = (
+    "detection_score = 1 - 10**(-PSNR/10): one minus the foreground mean squared colour error of the "
+    "render at this iteration (colours in [0, 1]); NaN PSNR (no foreground ray) scores 0"
+)
+SIZE_NOTE = (
+    "size = the box size the run used: the object table's wlh, the ground truth in the paper's protocol; "
+    "the devkit's ASE is 0 by construction and says nothing of the method"
+)
+VELOCITY_NOTE = (
+    "velocity (0, 0) and attribute vehicle.parked: a single-image method estimates no motion; AVE "
+    "and AAE (and the NDS that includes them) measure the scene's motion, not the method"
+)
 TABLE_COLUMNS = ["object_id", "dataset", "ann_token", "frame_id", "camera", "world_from_camera", "wlh", "mask_area"]
 
 
@@ -110,8 +118,16 @@ def view_box(row: dict, R_o2c: np.ndarray, T_o2c: np.ndarray, psnr: float | None
     """The global-frame box of one object-table ``row`` at a predicted pose (``R_o2c [3, 3]``, ``T_o2c [3]``)."""
     world_from_camera = np.asarray(row["world_from_camera"], dtype=np.float64).reshape(4, 4)
     R, T = pose_in_frame(world_from_camera, np.asarray(R_o2c, dtype=np.float64).reshape(3, 3), T_o2c)
-    return ViewBox(row["ann_token"], row["frame_id"], row["object_id"], R, T,
-                   np.asarray(row["wlh"], dtype=np.float64), int(row["mask_area"]), score_from_psnr(psnr))
+    return ViewBox(
+        row["ann_token"],
+        row["frame_id"],
+        row["object_id"],
+        R,
+        T,
+        np.asarray(row["wlh"], dtype=np.float64),
+        int(row["mask_area"]),
+        score_from_psnr(psnr),
+    )
 
 
 def fuse_views(views: list[ViewBox]) -> ViewBox:
@@ -138,8 +154,9 @@ def read_run(run: str | Path) -> tuple[dict, dict, pa.Table]:
         raise ExportError(f"{run / 'results'}: no result parts (part-*.parquet): the run wrote no results")
     run_json = run / "run.json"
     if not run_json.is_file():
-        raise ExportError(f"{run_json}: missing: the run did not finish (rerun `supbench run` with the same --out "
-                          "to complete it)")
+        raise ExportError(
+            f"{run_json}: missing: the run did not finish (rerun `supbench run` with the same --out to complete it)"
+        )
     try:
         info = json.loads(run_json.read_text())
         settings = json.loads((run / RUN_SETTINGS).read_text())
@@ -150,8 +167,9 @@ def read_run(run: str | Path) -> tuple[dict, dict, pa.Table]:
     return info, settings, results
 
 
-def run_table(run: Path, info: dict, settings: dict, data: str | Path | None = None,
-              columns: list[str] = TABLE_COLUMNS) -> tuple[Path, dict, dict[str, dict]]:
+def run_table(
+    run: Path, info: dict, settings: dict, data: str | Path | None = None, columns: list[str] = TABLE_COLUMNS
+) -> tuple[Path, dict, dict[str, dict]]:
     """The object table a run evaluated: its folder, manifest and ``{object_id: row}`` (``columns``).
 
     ``data`` overrides the path in ``run.json``; either way the table's shards must be the ones in
@@ -163,8 +181,10 @@ def run_table(run: Path, info: dict, settings: dict, data: str | Path | None = N
     try:
         manifest = read_manifest(table_dir)
         if manifest["shards"] != settings.get("data_manifest"):
-            raise ExportError(f"{table_dir}: not the object table {run} evaluated (its manifest's shards differ from "
-                              f"{run / 'run_settings.json'}'s data_manifest)")
+            raise ExportError(
+                f"{table_dir}: not the object table {run} evaluated (its manifest's shards differ from "
+                f"{run / 'run_settings.json'}'s data_manifest)"
+            )
         rows = {r["object_id"]: r for r in read_object_table(table_dir, columns).to_pylist()}
     except (FileNotFoundError, ValueError) as exc:
         if isinstance(exc, ExportError):
@@ -180,14 +200,21 @@ def _detection_name(table: Path, manifest: dict) -> str:
     categories = list((manifest.get("recipe") or {}).get("categories") or [])
     names = {category_to_detection_name(c) for c in categories}
     if len(names) != 1 or None in names or next(iter(names)) not in DETECTION_NAMES:
-        raise ExportError(f"{table}/manifest.json: recipe categories {categories} do not map to one nuScenes "
-                          f"detection class the export writes ({', '.join(sorted(DETECTION_NAMES))}): it labels "
-                          "every box with one class")
+        raise ExportError(
+            f"{table}/manifest.json: recipe categories {categories} do not map to one nuScenes "
+            f"detection class the export writes ({', '.join(sorted(DETECTION_NAMES))}): it labels "
+            "every box with one class"
+        )
     return names.pop()
 
 
-def export_run(run: str | Path, iteration: str | int, out: str | Path, fmt: str = "nuscenes-detection",
-               data: str | Path | None = None) -> dict:
+def export_run(
+    run: str | Path,
+    iteration: str | int,
+    out: str | Path,
+    fmt: str = "nuscenes-detection",
+    data: str | Path | None = None,
+) -> dict:
     """Write the boxes of ``run`` at ``iteration`` to ``out`` as nuScenes detection results.
 
     ``data`` overrides the object table path recorded in ``run.json`` (a table that moved); it must
@@ -205,12 +232,16 @@ def export_run(run: str | Path, iteration: str | int, out: str | Path, fmt: str 
     info, settings, results = read_run(run)
     datasets = sorted(set(results.column("dataset").to_pylist()))
     if datasets != ["nuscenes"]:
-        raise ExportError(f"{run}: a run on {', '.join(datasets)}: the nuscenes-detection format needs a run on "
-                          "a nuScenes object table (sample and annotation tokens, global frame)")
+        raise ExportError(
+            f"{run}: a run on {', '.join(datasets)}: the nuscenes-detection format needs a run on "
+            "a nuScenes object table (sample and annotation tokens, global frame)"
+        )
     recorded = sorted(set(results.column("iteration").to_pylist()))
     if k not in recorded:
-        raise ExportError(f"--iteration {iteration}: {run} did not record iteration {k}; it recorded "
-                          f"{', '.join(iteration_label(x) for x in recorded)}")
+        raise ExportError(
+            f"--iteration {iteration}: {run} did not record iteration {k}; it recorded "
+            f"{', '.join(iteration_label(x) for x in recorded)}"
+        )
     at_k = results.filter(pc.equal(results.column("iteration"), k)).to_pylist()
     table_dir, manifest, rows = run_table(run, info, settings, data)
     if data is None:
@@ -230,8 +261,9 @@ def export_run(run: str | Path, iteration: str | int, out: str | Path, fmt: str 
             raise ExportError(f"{table_dir} [{oid}]: no ann_token or world_from_camera: not a nuScenes row")
         pose = np.concatenate([np.asarray(res["R_o2c"], dtype=np.float64), np.asarray(res["T_o2c"], dtype=np.float64)])
         if pose.shape != (12,) or not np.all(np.isfinite(pose)):
-            raise ExportError(f"{run / 'results'} [{oid}, iteration {k}]: the predicted pose is not finite "
-                              "(NaN or inf)")
+            raise ExportError(
+                f"{run / 'results'} [{oid}, iteration {k}]: the predicted pose is not finite (NaN or inf)"
+            )
         box = view_box(row, res["R_o2c"], res["T_o2c"], res["psnr"])
         by_annotation.setdefault(box.ann_token, []).append(box)
     boxes: dict[str, list[dict]] = {}
@@ -241,20 +273,48 @@ def export_run(run: str | Path, iteration: str | int, out: str | Path, fmt: str 
         chosen = fuse_views(views)
         record = detection_record(chosen.T, chosen.R, chosen.wlh, chosen.score, name, chosen.sample_token)
         boxes.setdefault(chosen.sample_token, []).append(record)
-        sources.append({"sample_token": chosen.sample_token, "ann_token": ann, "object_id": chosen.object_id,
-                        "views": sorted(v.object_id for v in views)})
+        sources.append(
+            {
+                "sample_token": chosen.sample_token,
+                "ann_token": ann,
+                "object_id": chosen.object_id,
+                "views": sorted(v.object_id for v in views),
+            }
+        )
     meta = {
-        "use_camera": True, "use_lidar": False, "use_radar": False, "use_map": False, "use_external": False,
+        "use_camera": True,
+        "use_lidar": False,
+        "use_radar": False,
+        "use_map": False,
+        "use_external": False,
         "supbench": {
-            "format": fmt, "source": "run", "run": str(run), "method": info.get("method"),
-            "protocol": info.get("protocol", "toolkit"), "iteration": k, "iteration_name": iteration_label(k),
-            "data": str(table_dir), "views": len(at_k), "annotations": len(sources),
-            "fusion": FUSION_RULE, "score": SCORE_RULE, "size": SIZE_NOTE, "velocity": VELOCITY_NOTE,
-            "boxes": sources, "toolkit_version": __version__,
+            "format": fmt,
+            "source": "run",
+            "run": str(run),
+            "method": info.get("method"),
+            "protocol": info.get("protocol", "toolkit"),
+            "iteration": k,
+            "iteration_name": iteration_label(k),
+            "data": str(table_dir),
+            "views": len(at_k),
+            "annotations": len(sources),
+            "fusion": FUSION_RULE,
+            "score": SCORE_RULE,
+            "size": SIZE_NOTE,
+            "velocity": VELOCITY_NOTE,
+            "boxes": sources,
+            "toolkit_version": __version__,
         },
     }
     out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out, json.dumps({"meta": meta, "results": {s: boxes[s] for s in sorted(boxes)}}, indent=1,
-                                      sort_keys=True))
-    return {"out": str(out), "boxes": len(sources), "views": len(at_k), "samples": len(boxes),
-            "method": info.get("method"), "iteration": k}
+    atomic_write_text(
+        out, json.dumps({"meta": meta, "results": {s: boxes[s] for s in sorted(boxes)}}, indent=1, sort_keys=True)
+    )
+    return {
+        "out": str(out),
+        "boxes": len(sources),
+        "views": len(at_k),
+        "samples": len(boxes),
+        "method": info.get("method"),
+        "iteration": k,
+    }

@@ -42,16 +42,19 @@ def load_detections(path: str | Path) -> dict[str, list[dict]]:
         raise ValueError(f"{path}: not a nuScenes detection-results file (no 'results')")
     results = data["results"]
     if not isinstance(results, dict):
-        raise ValueError(f"{path}: 'results' is a {type(results).__name__}, not an object of sample token (or "
-                         "image path) -> list of detections")
+        raise ValueError(
+            f"{path}: 'results' is a {type(results).__name__}, not an object of sample token (or "
+            "image path) -> list of detections"
+        )
     for key, boxes in results.items():
         if not isinstance(boxes, list):
             raise ValueError(f"{path}: results[{key!r}] is a {type(boxes).__name__}, not a list of detections")
         for i, box in enumerate(boxes):
             check_detection(box, f"{path}: results[{key!r}][{i}]")
     if not any(results.values()):
-        raise ValueError(f"{path}: 'results' holds no detection: --init detections would start every object from "
-                         "the random pose")
+        raise ValueError(
+            f"{path}: 'results' holds no detection: --init detections would start every object from the random pose"
+        )
     return results
 
 
@@ -63,8 +66,11 @@ def check_detection(box: object, where: str) -> None:
         raise ValueError(f"{where}: detection_name {box.get('detection_name')!r} is not a class name")
     for key, n in (("translation", 3), ("rotation", 4)):
         v = box.get(key)
-        if (not isinstance(v, list) or len(v) != n
-                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)):
+        if (
+            not isinstance(v, list)
+            or len(v) != n
+            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)
+        ):
             raise ValueError(f"{where}: {key} must be {n} finite numbers, got {v!r}")
     if not 0.99 < math.sqrt(sum(x * x for x in box["rotation"])) < 1.01:
         raise ValueError(f"{where}: rotation {box['rotation']} is not a unit quaternion (w, x, y, z)")
@@ -99,8 +105,11 @@ def match_detections(
     return out
 
 
-def resolve_start_poses(rows: list[dict], init: str, dets: dict | None,
-                        ) -> tuple[list[tuple[np.ndarray, np.ndarray] | None], list[bool]]:
+def resolve_start_poses(
+    rows: list[dict],
+    init: str,
+    dets: dict | None,
+) -> tuple[list[tuple[np.ndarray, np.ndarray] | None], list[bool]]:
     """Per object, the start pose ``(R_o2c [3, 3], T_o2c [3])`` that ``init`` names, and whether it was found.
 
     ``gt``: the true pose; ``detections``: the matched detection (None where none matched: the

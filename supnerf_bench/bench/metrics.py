@@ -55,7 +55,6 @@ def translation_error_m(T_pred: torch.Tensor, T_true: torch.Tensor) -> torch.Ten
     return torch.linalg.norm(T_pred - T_true, dim=-1)
 
 
-
 # --------------------------------------------------------------------------- the release's conventions
 # What the authors' release logs (its paper's numbers), from the renders of its pipeline
 # (:mod:`supnerf_bench.models.release.pipeline`), each in the release's own arithmetic.

@@ -67,7 +67,9 @@ def check_device(device: str) -> None:
     raise ValueError(f"--device {device!r}: cpu, cuda or cuda:N")
 
 
-def resolve_iterations(cfg: RunConfig, default_iters: int, default_record: tuple[int, ...]) -> tuple[int, tuple[int, ...]]:
+def resolve_iterations(
+    cfg: RunConfig, default_iters: int, default_record: tuple[int, ...]
+) -> tuple[int, tuple[int, ...]]:
     """``--iters`` and ``--record`` of ``cfg``, or the protocol's defaults, checked against each other."""
     c = cfg.common
     iters = default_iters if c.iters is None else c.iters
@@ -78,8 +80,10 @@ def resolve_iterations(cfg: RunConfig, default_iters: int, default_record: tuple
         return iters, tuple(k for k in sorted(set(default_record)) if k <= iters) or (0,)
     bad = [k for k in c.record if k < 0 or k > iters]
     if bad or not c.record:
-        raise ValueError(f"--record {','.join(map(str, c.record))}: iterations must lie in 0..{iters} "
-                         f"(--iters {iters}); {bad[0] if bad else 'none given'} does not")
+        raise ValueError(
+            f"--record {','.join(map(str, c.record))}: iterations must lie in 0..{iters} "
+            f"(--iters {iters}); {bad[0] if bad else 'none given'} does not"
+        )
     return iters, tuple(sorted(set(c.record)))
 
 
@@ -101,18 +105,24 @@ def load_run_table(cfg: RunConfig, input_size: int = 128) -> ObjectTable:
     """The object table of ``cfg``; an empty one is an error before anything is written."""
     table = ObjectTable(cfg.common.data, input_size=input_size)
     if len(table) == 0:
-        raise ValueError(f"{cfg.common.data}: the object table has no rows (see its manifest.json for what the rules "
-                         "removed)")
+        raise ValueError(
+            f"{cfg.common.data}: the object table has no rows (see its manifest.json for what the rules removed)"
+        )
     return table
 
 
 def base_settings(cfg: RunConfig, iters: int, record: tuple[int, ...], init: str) -> dict:
     """The settings both protocols fingerprint first, in the order they always had."""
     c = cfg.common
-    return {"method": c.method, "checkpoint_sha256": sha256_file(checkpoint_path(c.checkpoint)),
-            "data_manifest": json.loads((Path(c.data) / "manifest.json").read_text())["shards"],
-            "iters": iters, "record": list(record), "init": init,
-            "detections_sha256": sha256_file(Path(c.detections)) if c.detections else None}
+    return {
+        "method": c.method,
+        "checkpoint_sha256": sha256_file(checkpoint_path(c.checkpoint)),
+        "data_manifest": json.loads((Path(c.data) / "manifest.json").read_text())["shards"],
+        "iters": iters,
+        "record": list(record),
+        "init": init,
+        "detections_sha256": sha256_file(Path(c.detections)) if c.detections else None,
+    }
 
 
 def write_parquet_atomic(table: pa.Table, path: Path) -> Path:
@@ -148,7 +158,9 @@ class Protocol(ABC):
         """A non-default option of another protocol's section, an engine or device it lacks: one ``ValueError``."""
         c = cfg.common
         if c.engine not in self.engines:
-            raise ValueError(f"--engine {c.engine}: the {self.name} protocol runs with the local engine in this version")
+            raise ValueError(
+                f"--engine {c.engine}: the {self.name} protocol runs with the local engine in this version"
+            )
         if self.cpu_only and c.device != "cpu":
             check_device(c.device)
             raise ValueError(f"--device {c.device}: the {self.name} protocol runs on the CPU in this version")
@@ -174,8 +186,9 @@ class Protocol(ABC):
         """The run's first log line."""
 
     @abstractmethod
-    def evaluate_chunks(self, run: PreparedRun, cfg: RunConfig, chunks: list[Chunk],
-                        render_ids: frozenset[str]) -> Iterator[tuple[list[dict], list[Render]]]:
+    def evaluate_chunks(
+        self, run: PreparedRun, cfg: RunConfig, chunks: list[Chunk], render_ids: frozenset[str]
+    ) -> Iterator[tuple[list[dict], list[Render]]]:
         """Result rows and renders of each batch, in order."""
 
     @abstractmethod
@@ -202,8 +215,9 @@ class Protocol(ABC):
 
 
 @torch.no_grad()
-def evaluate_state(model, table: ObjectTable, batch: ObjectBatch, state, targets: tuple,
-                   depth_metric: str = "z") -> dict[str, np.ndarray]:
+def evaluate_state(
+    model, table: ObjectTable, batch: ObjectBatch, state, targets: tuple, depth_metric: str = "z"
+) -> dict[str, np.ndarray]:
     """Per-object metrics of ``state``: PSNR on the ROI grid, DE at the lidar points, RE, TE.
 
     ``depth_metric="ray"``: DE of the rendered distance along the ray (the release's convention)
@@ -222,8 +236,9 @@ def evaluate_state(model, table: ObjectTable, batch: ObjectBatch, state, targets
         if len(x) == 0:
             lidar[b, :, :2] = uv[b, 0].cpu().numpy()  # any pixel: masked out below
     lidar_t = torch.from_numpy(lidar).to(batch.K)
-    depth = model.render_rays(state.shape, state.texture, state.R, state.T, batch.K, lidar_t[..., :2],
-                              batch.wlh)["depth"]
+    depth = model.render_rays(state.shape, state.texture, state.R, state.T, batch.K, lidar_t[..., :2], batch.wlh)[
+        "depth"
+    ]
     if depth_metric == "ray":
         from supnerf_bench.models.rendering import camera_rays
 
@@ -305,8 +320,11 @@ def prepare_toolkit_context(cfg: RunConfig) -> ToolkitContext:
     return ToolkitContext(cfg, model, table, dets, iters, record, init, ckpt)
 
 
-def evaluate_toolkit_chunk(ctx: ToolkitContext, chunk: Chunk, render_ids: frozenset[str] = frozenset(),
-                           ) -> tuple[list[dict], list[Render]]:
+def evaluate_toolkit_chunk(
+    ctx: ToolkitContext,
+    chunk: Chunk,
+    render_ids: frozenset[str] = frozenset(),
+) -> tuple[list[dict], list[Render]]:
     """FF and test-time optimisation of the table rows ``chunk`` as one batch.
 
     Returns the result rows (``RESULTS_SCHEMA``) and the renders of the objects in ``render_ids``
@@ -344,30 +362,50 @@ def evaluate_toolkit_chunk(ctx: ToolkitContext, chunk: Chunk, render_ids: frozen
     recorded: dict[int, tuple[dict, float]] = {}
 
     def on_record(k: int, state: ObjectState) -> None:
-        recorded[k] = (evaluate_state(model, table, batch, state, targets, v.depth_metric),
-                       time.perf_counter() - t0)
+        recorded[k] = (evaluate_state(model, table, batch, state, targets, v.depth_metric), time.perf_counter() - t0)
 
-    optimise(model, table, batch, ff, ctx.iters, ctx.record, on_record, optimise_pose=not cfg.toolkit.freeze_pose,
-             pose_frame=v.pose_frame, pose_translation=v.pose_translation)
+    optimise(
+        model,
+        table,
+        batch,
+        ff,
+        ctx.iters,
+        ctx.record,
+        on_record,
+        optimise_pose=not cfg.toolkit.freeze_pose,
+        pose_frame=v.pose_frame,
+        pose_translation=v.pose_translation,
+    )
     out_rows, renders = [], []
     for k, (m, secs) in sorted(recorded.items()):
         for b, r in enumerate(rows):
             n = int(m["depth_points"][b])
-            out_rows.append({
-                "method": c.method, "dataset": r["dataset"], "split": r["split"], "object_id": r["object_id"],
-                "instance_id": r["instance_id"], "iteration": k, "psnr": float(m["psnr"][b]),
-                "depth_error": float(m["depth_error_sum"][b] / n) if n else float("nan"),
-                "depth_error_sum": float(m["depth_error_sum"][b]), "depth_points": n,
-                "rot_error_deg": float(m["rot_error_deg"][b]), "trans_error_m": float(m["trans_error_m"][b]),
-                "R_o2c": m["R"][b].astype(float).tolist(), "T_o2c": m["T"][b].astype(float).tolist(),
-                "seconds": secs / len(rows), "init_matched": matched[b],
-                "shape_code": m["shape"][b].tolist(), "texture_code": m["texture"][b].tolist(),
-                "protocol": "toolkit",
-            })
+            out_rows.append(
+                {
+                    "method": c.method,
+                    "dataset": r["dataset"],
+                    "split": r["split"],
+                    "object_id": r["object_id"],
+                    "instance_id": r["instance_id"],
+                    "iteration": k,
+                    "psnr": float(m["psnr"][b]),
+                    "depth_error": float(m["depth_error_sum"][b] / n) if n else float("nan"),
+                    "depth_error_sum": float(m["depth_error_sum"][b]),
+                    "depth_points": n,
+                    "rot_error_deg": float(m["rot_error_deg"][b]),
+                    "trans_error_m": float(m["trans_error_m"][b]),
+                    "R_o2c": m["R"][b].astype(float).tolist(),
+                    "T_o2c": m["T"][b].astype(float).tolist(),
+                    "seconds": secs / len(rows),
+                    "init_matched": matched[b],
+                    "shape_code": m["shape"][b].tolist(),
+                    "texture_code": m["texture"][b].tolist(),
+                    "protocol": "toolkit",
+                }
+            )
             if (k == 0 or k == max(recorded)) and r["object_id"] in render_ids:
                 renders.append((r, k, m["render_rgb"][b], m["render_depth"][b]))
     return out_rows, renders
-
 
 
 # A Ray worker loads the checkpoint and the table once and keeps them for the next batches of the
@@ -404,16 +442,25 @@ def cross_view(model, table: ObjectTable, out: Path, method: str, depth_metric: 
         shape = torch.tensor(np.stack(g.shape_code.to_numpy()), dtype=batch.K.dtype, device=batch.K.device)
         texture = torch.tensor(np.stack(g.texture_code.to_numpy()), dtype=batch.K.dtype, device=batch.K.device)
         for s, src in enumerate(ids):
-            state = ObjectState(shape[s : s + 1].expand_as(shape), texture[s : s + 1].expand_as(texture),
-                                batch.R_o2c, batch.T_o2c)
+            state = ObjectState(
+                shape[s : s + 1].expand_as(shape), texture[s : s + 1].expand_as(texture), batch.R_o2c, batch.T_o2c
+            )
             m = evaluate_state(model, table, batch, state, tgt, depth_metric)
             for t, dst in enumerate(ids):
                 if t == s:
                     continue
-                rows.append({"method": method, "instance_id": inst, "source_object_id": src, "target_object_id": dst,
-                             "iteration": int(k), "psnr": float(m["psnr"][t]),
-                             "depth_error_sum": float(m["depth_error_sum"][t]),
-                             "depth_points": int(m["depth_points"][t])})
+                rows.append(
+                    {
+                        "method": method,
+                        "instance_id": inst,
+                        "source_object_id": src,
+                        "target_object_id": dst,
+                        "iteration": int(k),
+                        "psnr": float(m["psnr"][t]),
+                        "depth_error_sum": float(m["depth_error_sum"][t]),
+                        "depth_points": int(m["depth_points"][t]),
+                    }
+                )
     write_parquet_atomic(pa.Table.from_pylist(rows, schema=CROSS_VIEW_SCHEMA), Path(out) / "cross_view.parquet")
     return len(rows)
 
@@ -433,11 +480,18 @@ class ToolkitProtocol(Protocol):
         ctx: ToolkitContext = run.context
         mcfg, c = ctx.model.cfg, cfg.common
         settings = {
-            **base_settings(cfg, run.iters, run.record, run.init), "freeze_pose": cfg.toolkit.freeze_pose,
+            **base_settings(cfg, run.iters, run.record, run.init),
+            "freeze_pose": cfg.toolkit.freeze_pose,
             "pose_module": mcfg.pose_module,
             "refiner_iterations": ctx.model.refiner.config.iterations if ctx.model.refiner else None,
-            "seed": c.seed, "limit": c.limit, "sampling": mcfg.render.sampling, "min_weight": mcfg.render.min_weight,
-            "precision": mcfg.render.precision, "protocol": "toolkit", "objects_index": index_info}
+            "seed": c.seed,
+            "limit": c.limit,
+            "sampling": mcfg.render.sampling,
+            "min_weight": mcfg.render.min_weight,
+            "precision": mcfg.render.precision,
+            "protocol": "toolkit",
+            "objects_index": index_info,
+        }
         if cfg.variants.non_default():
             # Only when used, so that the fingerprints of runs without variants stay what they were.
             settings["variants"] = cfg.variants.non_default()
@@ -445,12 +499,15 @@ class ToolkitProtocol(Protocol):
 
     def describe(self, run: PreparedRun, cfg: RunConfig, objects: int, done: int) -> str:
         c, r = cfg.common, run.context.model.cfg.render
-        return (f"run {c.method} on {objects} objects of {c.data} ({done} already done), FF + {run.iters} iterations, "
-                f"init {run.init}, device {c.device}, sampling {r.sampling} (min_weight {r.min_weight}, "
-                f"{r.precision}), engine {c.engine}")
+        return (
+            f"run {c.method} on {objects} objects of {c.data} ({done} already done), FF + {run.iters} iterations, "
+            f"init {run.init}, device {c.device}, sampling {r.sampling} (min_weight {r.min_weight}, "
+            f"{r.precision}), engine {c.engine}"
+        )
 
-    def evaluate_chunks(self, run: PreparedRun, cfg: RunConfig, chunks: list[Chunk],
-                        render_ids: frozenset[str]) -> Iterator[tuple[list[dict], list[Render]]]:
+    def evaluate_chunks(
+        self, run: PreparedRun, cfg: RunConfig, chunks: list[Chunk], render_ids: frozenset[str]
+    ) -> Iterator[tuple[list[dict], list[Render]]]:
         if cfg.common.engine != "ray":
             return (evaluate_toolkit_chunk(run.context, chunk, render_ids) for chunk in chunks)
         # Each batch is a Ray task running the local engine's code; the driver writes the parts, so the
@@ -471,15 +528,19 @@ class ToolkitProtocol(Protocol):
     conventions: ClassVar[dict[str, str]] = {
         "iteration": "AdamW steps of test-time optimisation after FF (0: FF)",
         "metrics": "toolkit (SPEC 6): PSNR of the per-channel mean squared error over the target pixels; DE of "
-                   "rendered z-depth (or ray distance with --depth-metric ray) against lidar z-depth"}
+        "rendered z-depth (or ray distance with --depth-metric ray) against lidar z-depth",
+    }
 
     def model_card(self, run: PreparedRun) -> dict:
         from supnerf_bench.models.registry import checkpoint_parameter_count
 
         ckpt = run.context.checkpoint or {}
         state = ckpt.get("model")
-        return {"method": ckpt.get("method"), "config_sections": ckpt.get("config_sections"),
-                "parameters": checkpoint_parameter_count(state) if isinstance(state, dict) else None}
+        return {
+            "method": ckpt.get("method"),
+            "config_sections": ckpt.get("config_sections"),
+            "parameters": checkpoint_parameter_count(state) if isinstance(state, dict) else None,
+        }
 
 
 # --- the release protocol ----------------------------------------------------------------------
@@ -504,10 +565,12 @@ class ReleaseProtocol(Protocol):
         from supnerf_bench.models.release.pipeline import iteration_after_steps
 
         c = cfg.common
-        ckpt = load_release_checkpoint(checkpoint_path(c.checkpoint), arch=RELEASE_ARCH[c.method],
-                                       trust=c.trust_checkpoint)
-        pcfg = replace(ReleaseProtocolConfig.paper(ckpt.arch),
-                       standardize_quaternion=cfg.release.standardize_quaternion)
+        ckpt = load_release_checkpoint(
+            checkpoint_path(c.checkpoint), arch=RELEASE_ARCH[c.method], trust=c.trust_checkpoint
+        )
+        pcfg = replace(
+            ReleaseProtocolConfig.paper(ckpt.arch), standardize_quaternion=cfg.release.standardize_quaternion
+        )
         iters, record = resolve_iterations(cfg, *default_steps(ckpt.arch))
         pcfg = replace(pcfg, num_iters=iteration_after_steps(pcfg, iters) + 1)
         init, dets = resolve_init(cfg, "detections" if c.method == "autorf-fcos" else "random")
@@ -519,18 +582,26 @@ class ReleaseProtocol(Protocol):
         from dataclasses import asdict
 
         protocol_cfg = {k: v for k, v in asdict(run.context.cfg).items() if k not in ("render_chunk", "encoder_chunk")}
-        return {**base_settings(cfg, run.iters, run.record, run.init), "seed": cfg.common.seed,
-                "limit": cfg.common.limit, "protocol": "release", "release": protocol_cfg,
-                "objects_index": index_info}
+        return {
+            **base_settings(cfg, run.iters, run.record, run.init),
+            "seed": cfg.common.seed,
+            "limit": cfg.common.limit,
+            "protocol": "release",
+            "release": protocol_cfg,
+            "objects_index": index_info,
+        }
 
     def describe(self, run: PreparedRun, cfg: RunConfig, objects: int, done: int) -> str:
         ctx = run.context
-        return (f"run {cfg.common.method} (release protocol, {ctx.ckpt.arch} checkpoint) on {objects} objects of "
-                f"{cfg.common.data} ({done} already done), FF + {run.iters} AdamW steps (release loop "
-                f"iterations 0..{ctx.cfg.num_iters - 1}), init {run.init}")
+        return (
+            f"run {cfg.common.method} (release protocol, {ctx.ckpt.arch} checkpoint) on {objects} objects of "
+            f"{cfg.common.data} ({done} already done), FF + {run.iters} AdamW steps (release loop "
+            f"iterations 0..{ctx.cfg.num_iters - 1}), init {run.init}"
+        )
 
-    def evaluate_chunks(self, run: PreparedRun, cfg: RunConfig, chunks: list[Chunk],
-                        render_ids: frozenset[str]) -> Iterator[tuple[list[dict], list[Render]]]:
+    def evaluate_chunks(
+        self, run: PreparedRun, cfg: RunConfig, chunks: list[Chunk], render_ids: frozenset[str]
+    ) -> Iterator[tuple[list[dict], list[Render]]]:
         from supnerf_bench.bench.release_protocol import evaluate_release_chunk
 
         return ((evaluate_release_chunk(run.context, chunk), []) for chunk in chunks)
@@ -544,11 +615,16 @@ class ReleaseProtocol(Protocol):
         "iteration": "AdamW steps of test-time optimisation after FF (0: FF), as the toolkit counts",
         "release_iteration": "the release's own loop index of the same state (SUP-NeRF: FF = 3, 4 + k after k steps)",
         "metrics": "psnr, depth_error*: the toolkit's definitions; psnr_release, depth_error_release: the paper's "
-                   "(PSNR of the channel-summed squared error, DE of ray distance against lidar z-depth)"}
+        "(PSNR of the channel-summed squared error, DE of ray distance against lidar z-depth)",
+    }
 
     def model_card(self, run: PreparedRun) -> dict:
-        return {"method": run.context.method, "arch": run.context.ckpt.arch, "config_sections": None,
-                "parameters": None}
+        return {
+            "method": run.context.method,
+            "arch": run.context.ckpt.arch,
+            "config_sections": None,
+            "parameters": None,
+        }
 
     def run_fields(self, run: PreparedRun, cfg: RunConfig) -> dict:
         from supnerf_bench.models.release.pipeline import iteration_after_steps
@@ -568,4 +644,3 @@ def checkpoint_protocol(checkpoint: str | Path, trust: bool = False) -> str:
     if not path.exists():
         raise CheckpointError(f"checkpoint {path} not found")
     return "release" if is_release_checkpoint(safe_torch_load(path, trust=trust)) else "toolkit"
-

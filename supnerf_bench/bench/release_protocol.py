@@ -80,8 +80,9 @@ class ReleaseContext:
 def default_steps(arch: str, reg_iters: int = 3) -> tuple[int, tuple[int, ...]]:
     """(iterations, record) in AdamW steps after FF that reach the paper's loop indices 20 and 50."""
     cfg = ReleaseProtocolConfig.paper(arch)
-    steps = [0] + [next(k for k in range(idx + 1) if iteration_after_steps(cfg, k) >= idx)
-                   for idx in RELEASE_RECORD_INDICES]
+    steps = [0] + [
+        next(k for k in range(idx + 1) if iteration_after_steps(cfg, k) >= idx) for idx in RELEASE_RECORD_INDICES
+    ]
     return max(steps), tuple(steps)
 
 
@@ -131,8 +132,16 @@ def release_inputs(table: ObjectTable, chunk: list[int], pose_init: list[np.ndar
             raise ValueError("pose_init: give a start pose for every object of a chunk, or none")
         init = torch.tensor(np.stack(pose_init), dtype=torch.float32)
     box = np.trunc(np.array([r["box2d_gt"] for r in rows], dtype=np.float64)).astype(np.int64)
-    return ReleaseInputs(images=images, masks_occ=masks, depth_maps=depths, K=stack("K", (3, 3)), box2d=box,
-                         wlh=stack("wlh", (3,)), pose_gt=pose_gt, pose_init=init)
+    return ReleaseInputs(
+        images=images,
+        masks_occ=masks,
+        depth_maps=depths,
+        K=stack("K", (3, 3)),
+        box2d=box,
+        wlh=stack("wlh", (3,)),
+        pose_gt=pose_gt,
+        pose_init=init,
+    )
 
 
 def toolkit_psnr(rgb: torch.Tensor, rgb_tgt: torch.Tensor, occ: torch.Tensor) -> np.ndarray:
@@ -172,27 +181,39 @@ def release_metrics(run: ReleaseRun, iters: list[int] | None = None) -> ReleaseM
     """Both conventions' metrics of ``run`` at the loop indices ``iters`` (default: every kept render)."""
     iters = sorted(run.renders) if iters is None else list(iters)
     gt = run.pose_gt
-    rows: dict[str, list] = {k: [] for k in ("psnr", "rot_err_deg", "trans_err", "depth_err_z",
-                                             "depth_err_z_sum", "psnr_release", "rot_err_rad",
-                                             "depth_err_release")}
+    rows: dict[str, list] = {
+        k: []
+        for k in (
+            "psnr",
+            "rot_err_deg",
+            "trans_err",
+            "depth_err_z",
+            "depth_err_z_sum",
+            "psnr_release",
+            "rot_err_rad",
+            "depth_err_release",
+        )
+    }
     for it in iters:
         r, o2c = run.renders[it], run.o2c[it]
         rows["psnr"].append(toolkit_psnr(r.rgb, run.rgb_tgt, run.occ_tgt))
         rows["psnr_release"].append(release_psnr(r.rgb, run.rgb_tgt, run.occ_tgt))
         rows["rot_err_deg"].append(rotation_error_deg(o2c[:, :, :3].double(), gt[:, :, :3].double()).numpy())
         # The release's float32 RE / TE (its logs); TE is one value for both conventions.
-        rows["rot_err_rad"].append(release_rotation_error_rad(o2c[:, :, :3], gt[:, :, :3]).numpy()
-                                   .astype(np.float64))
-        rows["trans_err"].append(release_translation_error_m(o2c[:, :, 3], gt[:, :, 3]).numpy()
-                                 .astype(np.float64))
+        rows["rot_err_rad"].append(release_rotation_error_rad(o2c[:, :, :3], gt[:, :, :3]).numpy().astype(np.float64))
+        rows["trans_err"].append(release_translation_error_m(o2c[:, :, 3], gt[:, :, 3]).numpy().astype(np.float64))
         de_z = [depth_error_at_points(d, z) for d, z in zip(r.lidar_z_depth, run.lidar_z)]
         rows["depth_err_z_sum"].append(np.asarray([s for s, _ in de_z]))
         rows["depth_err_z"].append(np.asarray([m for _, m in de_z]))
-        rows["depth_err_release"].append(np.asarray([release_depth_error(d, z) for d, z in
-                                                     zip(r.lidar_ray_depth, run.lidar_z)], dtype=np.float64))
+        rows["depth_err_release"].append(
+            np.asarray([release_depth_error(d, z) for d, z in zip(r.lidar_ray_depth, run.lidar_z)], dtype=np.float64)
+        )
     B = run.o2c.shape[1]
-    return ReleaseMetrics(iters=np.asarray(iters, dtype=np.int64), lidar_count=run.lidar_count,
-                          **{k: np.stack(v) if v else np.zeros((0, B)) for k, v in rows.items()})
+    return ReleaseMetrics(
+        iters=np.asarray(iters, dtype=np.int64),
+        lidar_count=run.lidar_count,
+        **{k: np.stack(v) if v else np.zeros((0, B)) for k, v in rows.items()},
+    )
 
 
 def evaluate_release_chunk(ctx: ReleaseContext, chunk: list[int]) -> list[dict]:
@@ -217,8 +238,15 @@ def evaluate_release_chunk(ctx: ReleaseContext, chunk: list[int]) -> list[dict]:
     seeds = [object_seed(ctx.seed, r["object_id"], "release") for r in rows]
     loop_index = {k: iteration_after_steps(cfg, k) for k in ctx.record}
     # Only the recorded iterations' renders are kept (and their depth metric rendered).
-    run = run_release_protocol(ctx.ckpt.model, ctx.ckpt.mean_shape, ctx.ckpt.mean_texture, inputs, cfg,
-                               seeds=seeds, keep_renders=set(loop_index.values()))
+    run = run_release_protocol(
+        ctx.ckpt.model,
+        ctx.ckpt.mean_shape,
+        ctx.ckpt.mean_texture,
+        inputs,
+        cfg,
+        seeds=seeds,
+        keep_renders=set(loop_index.values()),
+    )
     m = release_metrics(run)
     secs = (time.perf_counter() - t0) / len(rows)
     out = []
@@ -228,18 +256,32 @@ def evaluate_release_chunk(ctx: ReleaseContext, chunk: list[int]) -> list[dict]:
         for b, r in enumerate(rows):
             n = int(m.lidar_count[b])
             o2c = run.o2c[it, b].numpy().astype(np.float64)
-            out.append({
-                "method": ctx.method, "dataset": r["dataset"], "split": r["split"],
-                "object_id": r["object_id"], "instance_id": r["instance_id"], "iteration": int(k), "psnr": float(m.psnr[j, b]),
-                "depth_error": float(m.depth_err_z_sum[j, b] / n) if n else float("nan"),
-                "depth_error_sum": float(m.depth_err_z_sum[j, b]), "depth_points": n,
-                "rot_error_deg": float(m.rot_err_deg[j, b]), "trans_error_m": float(m.trans_err[j, b]),
-                "R_o2c": o2c[:, :3].ravel().tolist(), "T_o2c": o2c[:, 3].tolist(), "seconds": secs,
-                "init_matched": matched[b], "shape_code": run.shape[it, b].tolist(),
-                "texture_code": run.texture[it, b].tolist(), "protocol": "release", "release_iteration": it,
-                "psnr_release": float(m.psnr_release[j, b]),
-                "depth_error_release": float(m.depth_err_release[j, b]) if n else float("nan"),
-            })
+            out.append(
+                {
+                    "method": ctx.method,
+                    "dataset": r["dataset"],
+                    "split": r["split"],
+                    "object_id": r["object_id"],
+                    "instance_id": r["instance_id"],
+                    "iteration": int(k),
+                    "psnr": float(m.psnr[j, b]),
+                    "depth_error": float(m.depth_err_z_sum[j, b] / n) if n else float("nan"),
+                    "depth_error_sum": float(m.depth_err_z_sum[j, b]),
+                    "depth_points": n,
+                    "rot_error_deg": float(m.rot_err_deg[j, b]),
+                    "trans_error_m": float(m.trans_err[j, b]),
+                    "R_o2c": o2c[:, :3].ravel().tolist(),
+                    "T_o2c": o2c[:, 3].tolist(),
+                    "seconds": secs,
+                    "init_matched": matched[b],
+                    "shape_code": run.shape[it, b].tolist(),
+                    "texture_code": run.texture[it, b].tolist(),
+                    "protocol": "release",
+                    "release_iteration": it,
+                    "psnr_release": float(m.psnr_release[j, b]),
+                    "depth_error_release": float(m.depth_err_release[j, b]) if n else float("nan"),
+                }
+            )
     return out
 
 

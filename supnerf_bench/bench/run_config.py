@@ -41,8 +41,13 @@ ROTATION_UPDATES = ("compose", "additive")
 DEPTH_METRICS = ("z", "ray")
 
 
-def option(default: object = None, help: str = "", choices: tuple[str, ...] | None = None,  # noqa: A002
-           metavar: str | None = None, flag: str | None = None) -> typing.Any:
+def option(
+    default: object = None,
+    help: str = "",
+    choices: tuple[str, ...] | None = None,  # noqa: A002
+    metavar: str | None = None,
+    flag: str | None = None,
+) -> typing.Any:
     """A config field with its command-line help (``flag`` overrides ``--<field-name>``)."""
     return field(default=default, metadata={"help": help, "choices": choices, "metavar": metavar, "flag": flag})
 
@@ -64,21 +69,28 @@ class CommonOptions:
     init: str | None = option(None, "initial pose (default: the method's)", INITS)
     detections: str | None = option(None, "nuScenes detection-results JSON for --init detections")
     objects: str | None = option(
-        None, "only the objects of an index in the authors' format (e.g. their nusc.*.json, or the "
-        "objects_index.json that curate writes); entries not in the table are counted", metavar="INDEX.json")
+        None,
+        "only the objects of an index in the authors' format (e.g. their nusc.*.json, or the "
+        "objects_index.json that curate writes); entries not in the table are counted",
+        metavar="INDEX.json",
+    )
     limit: int | None = option(None, "evaluate N objects drawn with --seed")
     seed: int = option(0, "seed of the object sample and the random initial poses")
     device: str = option("cpu", "cpu, cuda or cuda:N")
     batch_size: int = option(8, "objects per batch (results do not depend on it)")
-    engine: str = option("local", "local (this process) or ray (batches as Ray tasks; same results table)",
-                         ENGINES)
+    engine: str = option("local", "local (this process) or ray (batches as Ray tasks; same results table)", ENGINES)
     workers: int | None = option(None, "--engine ray: CPUs of the local Ray instance")
     protocol: str | None = option(
-        None, "toolkit (the paper's text, our corrected metrics) or release (the authors' code, step by step; "
-        "for their checkpoints). Default: the one the checkpoint file is made for", PROTOCOLS)
+        None,
+        "toolkit (the paper's text, our corrected metrics) or release (the authors' code, step by step; "
+        "for their checkpoints). Default: the one the checkpoint file is made for",
+        PROTOCOLS,
+    )
     trust_checkpoint: bool = option(
-        False, "DANGEROUS: load a checkpoint that holds arbitrary Python objects (a pickle can run any code); "
-        "only for files you made or trust")
+        False,
+        "DANGEROUS: load a checkpoint that holds arbitrary Python objects (a pickle can run any code); "
+        "only for files you made or trust",
+    )
 
 
 @dataclass(frozen=True)
@@ -86,14 +98,19 @@ class ToolkitOptions:
     """Options of the toolkit protocol (refused by the release protocol, which has the release's fixed settings)."""
 
     freeze_pose: bool = option(False, "optimise codes only (the paper's PF ablation)")
-    pose_module: str | None = option(None, "ablation: corners + PnP instead of the trained refiner",
-                                     TEST_TIME_POSE_MODULES)
+    pose_module: str | None = option(
+        None, "ablation: corners + PnP instead of the trained refiner", TEST_TIME_POSE_MODULES
+    )
     refiner_iterations: int | None = option(None, "ablation: refiner iterations at test time")
     sampling: str | None = option(
-        None, "samples through the decoder: sphere (the paper's protocol, default), packed (only those that can "
-        "contribute, all objects in one pass), box (packed, inside the box only)", SAMPLING_MODES)
-    min_weight: float | None = option(None, "packed/box: skip samples whose compositing weight is below this "
-                                      "(e.g. 1e-4)")
+        None,
+        "samples through the decoder: sphere (the paper's protocol, default), packed (only those that can "
+        "contribute, all objects in one pass), box (packed, inside the box only)",
+        SAMPLING_MODES,
+    )
+    min_weight: float | None = option(
+        None, "packed/box: skip samples whose compositing weight is below this (e.g. 1e-4)"
+    )
     precision: str | None = option(None, "decoder precision", PRECISIONS)
 
 
@@ -102,46 +119,60 @@ class ReleaseOptions:
     """Options of the release protocol."""
 
     standardize_quaternion: bool = option(
-        False, "release protocol: the axis-angle of pytorch3d >= 0.7.6 (default: <= 0.7.5, PyPI's newest)")
+        False, "release protocol: the axis-angle of pytorch3d >= 0.7.6 (default: <= 0.7.5, PyPI's newest)"
+    )
 
 
 @dataclass(frozen=True)
 class TestTimeVariants:
-    """The controlled variants of one run (docs/claims.md; the functions are in :mod:`~supnerf_bench.bench.variants`)."""
+    """The controlled variants of one run (docs/claims.md).
+
+    The functions that apply them are in :mod:`~supnerf_bench.bench.variants`.
+    """
 
     __test__ = False  # not a pytest test class, whatever its name
 
     init_rotation_deg: float | None = option(
-        None, "with --init gt: start X degrees (geodesic) from the true rotation", metavar="X")
+        None, "with --init gt: start X degrees (geodesic) from the true rotation", metavar="X"
+    )
     init_axis: str | None = option(
-        None, "axis of --init-rotation-deg: the object's vertical axis (default) or a random one per object",
-        INIT_AXES)
+        None, "axis of --init-rotation-deg: the object's vertical axis (default) or a random one per object", INIT_AXES
+    )
     init_depth_ratio: float | None = option(
-        None, "with --init gt: start at R times the true distance along the centre's ray", metavar="R")
+        None, "with --init gt: start at R times the true distance along the centre's ray", metavar="R"
+    )
     pose_frame: str = option(
-        "o2c", "pose variables of test-time optimisation: object-to-camera (default) or camera-to-object",
-        POSE_FRAMES)
+        "o2c", "pose variables of test-time optimisation: object-to-camera (default) or camera-to-object", POSE_FRAMES
+    )
     pose_translation: str = option(
-        "absolute", "translation variables: metres (default) or image position + log depth ratio (O2C)",
-        POSE_TRANSLATIONS)
+        "absolute",
+        "translation variables: metres (default) or image position + log depth ratio (O2C)",
+        POSE_TRANSLATIONS,
+    )
     intrinsics_scale: float | None = option(
-        None, "test on a camera with A times the focal length (crops, ROI and lidar pixels transformed)",
-        metavar="A")
+        None, "test on a camera with A times the focal length (crops, ROI and lidar pixels transformed)", metavar="A"
+    )
     box_code: str = option(
-        "roi", "refiner box code: ROI-normalised (as trained) or in the native camera's pixels (ablation)",
-        BOX_CODES)
+        "roi", "refiner box code: ROI-normalised (as trained) or in the native camera's pixels (ablation)", BOX_CODES
+    )
     encoder_bn: str = option(
-        "running", "BatchNorm statistics: running (default) or of each image alone (the release)", ENCODER_BN)
+        "running", "BatchNorm statistics: running (default) or of each image alone (the release)", ENCODER_BN
+    )
     refiner_rotation_update: str = option(
-        "compose", "refiner rotation update: composed (the paper) or added rotation vectors (the release)",
-        ROTATION_UPDATES)
+        "compose",
+        "refiner rotation update: composed (the paper) or added rotation vectors (the release)",
+        ROTATION_UPDATES,
+    )
     depth_metric: str = option(
-        "z", "DE of rendered z-depth (default) or ray distance (the release) against lidar z-depth", DEPTH_METRICS)
+        "z", "DE of rendered z-depth (default) or ray distance (the release) against lidar z-depth", DEPTH_METRICS
+    )
 
     def non_default(self) -> dict:
         """The options that differ from the plain runner (what enters the settings fingerprint)."""
         default = TestTimeVariants()
-        return {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) != getattr(default, f.name)}
+        return {
+            f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) != getattr(default, f.name)
+        }
 
     @property
     def perturbs_init(self) -> bool:
@@ -152,10 +183,13 @@ class TestTimeVariants:
         # NaN fails every comparison, so each test is written as "not inside the range".
         if self.init_rotation_deg is not None and not 0.0 <= self.init_rotation_deg <= 180.0:
             raise ValueError(f"--init-rotation-deg {self.init_rotation_deg}: must lie in 0..180")
-        if self.init_depth_ratio is not None and not (math.isfinite(self.init_depth_ratio) and self.init_depth_ratio > 0):
+        if self.init_depth_ratio is not None and not (
+            math.isfinite(self.init_depth_ratio) and self.init_depth_ratio > 0
+        ):
             raise ValueError(f"--init-depth-ratio {self.init_depth_ratio}: must be a positive number")
-        if self.intrinsics_scale is not None and not (math.isfinite(self.intrinsics_scale)
-                                                      and 0.05 <= self.intrinsics_scale <= 20.0):
+        if self.intrinsics_scale is not None and not (
+            math.isfinite(self.intrinsics_scale) and 0.05 <= self.intrinsics_scale <= 20.0
+        ):
             raise ValueError(f"--intrinsics-scale {self.intrinsics_scale}: must lie in 0.05..20")
 
     def check(self, init: str, freeze_pose: bool, has_refiner: bool) -> None:
@@ -171,8 +205,10 @@ class TestTimeVariants:
             raise ValueError("--init-axis needs --init-rotation-deg")
         self.check_ranges()
         if self.pose_translation == "relative" and self.pose_frame == "c2o":
-            raise ValueError("--pose-translation relative is the object centre's image position and depth: "
-                             "an O2C parametrisation (not with --pose-frame c2o)")
+            raise ValueError(
+                "--pose-translation relative is the object centre's image position and depth: "
+                "an O2C parametrisation (not with --pose-frame c2o)"
+            )
         if freeze_pose and (self.pose_frame != "o2c" or self.pose_translation != "absolute"):
             raise ValueError("--pose-frame/--pose-translation: the pose is not optimised with --freeze-pose")
         if not has_refiner and (self.box_code != "roi" or self.refiner_rotation_update != "compose"):
@@ -183,8 +219,12 @@ class TestTimeVariants:
         return asdict(self)
 
 
-SECTIONS: dict[str, type] = {"common": CommonOptions, "toolkit": ToolkitOptions, "release": ReleaseOptions,
-                             "variants": TestTimeVariants}
+SECTIONS: dict[str, type] = {
+    "common": CommonOptions,
+    "toolkit": ToolkitOptions,
+    "release": ReleaseOptions,
+    "variants": TestTimeVariants,
+}
 
 
 def _field_type(cls: type, name: str) -> str:
@@ -309,8 +349,11 @@ class RunConfig:
     def non_default(self, section: str) -> dict[str, object]:
         """The options of ``section`` that differ from their defaults."""
         current, default = getattr(self, section), SECTIONS[section]()
-        return {f.name: getattr(current, f.name) for f in fields(current)
-                if getattr(current, f.name) != getattr(default, f.name)}
+        return {
+            f.name: getattr(current, f.name)
+            for f in fields(current)
+            if getattr(current, f.name) != getattr(default, f.name)
+        }
 
     def check(self) -> None:
         """Every option in range and among its choices: one ``ValueError`` naming the option, before anything is
@@ -338,8 +381,9 @@ class RunConfig:
             raise ValueError(f"--min-weight {t.min_weight}: must be a finite number, 0 or more (e.g. 1e-4)")
         # 0 is a real ablation: FF keeps the initial pose (feed_forward uses the refiner's last step, if any).
         if t.refiner_iterations is not None and not t.refiner_iterations >= 0:
-            raise ValueError(f"--refiner-iterations {t.refiner_iterations}: must be 0 or more (0: the initial pose "
-                             "is kept)")
+            raise ValueError(
+                f"--refiner-iterations {t.refiner_iterations}: must be 0 or more (0: the initial pose is kept)"
+            )
         self.variants.check_ranges()
 
 
@@ -358,11 +402,19 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
     Every option's default is ``argparse.SUPPRESS``: the namespace holds only what was typed, so
     that :meth:`RunConfig.from_sources` lets a ``--config`` file fill the rest.
     """
-    parser.add_argument("--config", default=None, metavar="RUN.yaml",
-                        help="a run configuration file (sections common, toolkit, release, variants; the options "
-                             "given here override it)")
-    titles = {"common": None, "toolkit": "toolkit protocol", "release": "release protocol",
-              "variants": "controlled variants (docs/claims.md)"}
+    parser.add_argument(
+        "--config",
+        default=None,
+        metavar="RUN.yaml",
+        help="a run configuration file (sections common, toolkit, release, variants; the options "
+        "given here override it)",
+    )
+    titles = {
+        "common": None,
+        "toolkit": "toolkit protocol",
+        "release": "release protocol",
+        "variants": "controlled variants (docs/claims.md)",
+    }
     for name, section in SECTIONS.items():
         group = parser if titles[name] is None else parser.add_argument_group(titles[name])
         for f in fields(section):

@@ -35,23 +35,46 @@ from supnerf_bench.fileio import (
     write_temporary,
 )
 
-RESULTS_SCHEMA = pa.schema([
-    ("method", pa.string()), ("dataset", pa.string()), ("split", pa.string()), ("object_id", pa.string()),
-    ("instance_id", pa.string()), ("iteration", pa.int32()), ("psnr", pa.float64()),
-    ("depth_error", pa.float64()), ("depth_error_sum", pa.float64()), ("depth_points", pa.int64()),
-    ("rot_error_deg", pa.float64()), ("trans_error_m", pa.float64()), ("R_o2c", pa.list_(pa.float64(), 9)),
-    ("T_o2c", pa.list_(pa.float64(), 3)), ("seconds", pa.float64()), ("init_matched", pa.bool_()),
-    ("shape_code", pa.list_(pa.float32())), ("texture_code", pa.list_(pa.float32())),
-    # The release protocol also stores its own loop index and the paper's metric conventions
-    # (PSNR on the channel-summed error, DE of ray distance against lidar z-depth); null otherwise.
-    ("protocol", pa.string()), ("release_iteration", pa.int32()), ("psnr_release", pa.float64()),
-    ("depth_error_release", pa.float64()),
-])
-CROSS_VIEW_SCHEMA = pa.schema([
-    ("method", pa.string()), ("instance_id", pa.string()), ("source_object_id", pa.string()),
-    ("target_object_id", pa.string()), ("iteration", pa.int32()), ("psnr", pa.float64()),
-    ("depth_error_sum", pa.float64()), ("depth_points", pa.int64()),
-])
+RESULTS_SCHEMA = pa.schema(
+    [
+        ("method", pa.string()),
+        ("dataset", pa.string()),
+        ("split", pa.string()),
+        ("object_id", pa.string()),
+        ("instance_id", pa.string()),
+        ("iteration", pa.int32()),
+        ("psnr", pa.float64()),
+        ("depth_error", pa.float64()),
+        ("depth_error_sum", pa.float64()),
+        ("depth_points", pa.int64()),
+        ("rot_error_deg", pa.float64()),
+        ("trans_error_m", pa.float64()),
+        ("R_o2c", pa.list_(pa.float64(), 9)),
+        ("T_o2c", pa.list_(pa.float64(), 3)),
+        ("seconds", pa.float64()),
+        ("init_matched", pa.bool_()),
+        ("shape_code", pa.list_(pa.float32())),
+        ("texture_code", pa.list_(pa.float32())),
+        # The release protocol also stores its own loop index and the paper's metric conventions
+        # (PSNR on the channel-summed error, DE of ray distance against lidar z-depth); null otherwise.
+        ("protocol", pa.string()),
+        ("release_iteration", pa.int32()),
+        ("psnr_release", pa.float64()),
+        ("depth_error_release", pa.float64()),
+    ]
+)
+CROSS_VIEW_SCHEMA = pa.schema(
+    [
+        ("method", pa.string()),
+        ("instance_id", pa.string()),
+        ("source_object_id", pa.string()),
+        ("target_object_id", pa.string()),
+        ("iteration", pa.int32()),
+        ("psnr", pa.float64()),
+        ("depth_error_sum", pa.float64()),
+        ("depth_points", pa.int64()),
+    ]
+)
 
 
 RUN_SETTINGS = "run_settings.json"
@@ -76,7 +99,8 @@ def write_result_part(path: Path, rows: list[dict], fingerprint: str, batch_size
     A write failure (a full disk) raises an ``OSError`` naming the file; no part is then in place.
     """
     table = pa.Table.from_pylist(rows, schema=RESULTS_SCHEMA).replace_schema_metadata(
-        {PART_FINGERPRINT: fingerprint.encode(), PART_BATCH_SIZE: str(batch_size).encode()})
+        {PART_FINGERPRINT: fingerprint.encode(), PART_BATCH_SIZE: str(batch_size).encode()}
+    )
     # Encoded in memory (a part is one batch: kilobytes), so the checksum is of the bytes written.
     sink = pa.BufferOutputStream()
     pq.write_table(table, sink)
@@ -84,8 +108,11 @@ def write_result_part(path: Path, rows: list[dict], fingerprint: str, batch_size
     tmp = write_temporary(path, data)
     try:
         commit_point("run-part-written")
-        atomic_write_json(part_record_path(path), {"part": path.name, "sha256": hashlib.sha256(data).hexdigest(),
-                                                   "bytes": len(data)}, indent=1)
+        atomic_write_json(
+            part_record_path(path),
+            {"part": path.name, "sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)},
+            indent=1,
+        )
         commit_point("run-part-recorded")
         replace_file(tmp, path)
     except OSError:
@@ -103,20 +130,30 @@ def _part_record(part: Path) -> dict | None:
     try:
         record = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc}): delete it and {part.name}, and rerun supbench run "
-                         "to compute the part again") from None
-    if not isinstance(record, dict) or not isinstance(record.get("sha256"), str) or not isinstance(
-            record.get("bytes"), int):
-        raise ValueError(f"{path}: not a checksum record of a results part (no 'sha256' and 'bytes'): delete it "
-                         f"and {part.name}, and rerun supbench run to compute the part again")
+        raise ValueError(
+            f"{path}: not valid JSON ({exc}): delete it and {part.name}, and rerun supbench run "
+            "to compute the part again"
+        ) from None
+    if (
+        not isinstance(record, dict)
+        or not isinstance(record.get("sha256"), str)
+        or not isinstance(record.get("bytes"), int)
+    ):
+        raise ValueError(
+            f"{path}: not a checksum record of a results part (no 'sha256' and 'bytes'): delete it "
+            f"and {part.name}, and rerun supbench run to compute the part again"
+        )
     return record
 
 
 def record_part_checksum(part: Path) -> None:
     """Write the checksum record of an existing part (a part of a toolkit that wrote none)."""
     data = part.read_bytes()
-    atomic_write_json(part_record_path(part), {"part": part.name, "sha256": hashlib.sha256(data).hexdigest(),
-                                               "bytes": len(data)}, indent=1)
+    atomic_write_json(
+        part_record_path(part),
+        {"part": part.name, "sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)},
+        indent=1,
+    )
 
 
 def verify_part_checksums(parts: list[Path], adopt: bool = False) -> None:
@@ -134,22 +171,27 @@ def verify_part_checksums(parts: list[Path], adopt: bool = False) -> None:
                 record_part_checksum(part)
         legacy = []
     if legacy:
-        raise ValueError(f"{legacy[0]}: has no checksum record ({part_record_path(legacy[0]).name}), though the other "
-                         "parts of its folder have one, so it cannot be verified: rerun supbench run with the same "
-                         "--out (it records the checksums of such parts), or delete the part and rerun to compute "
-                         "it again")
+        raise ValueError(
+            f"{legacy[0]}: has no checksum record ({part_record_path(legacy[0]).name}), though the other "
+            "parts of its folder have one, so it cannot be verified: rerun supbench run with the same "
+            "--out (it records the checksums of such parts), or delete the part and rerun to compute "
+            "it again"
+        )
     for part, record in records.items():
         if record is None:
             continue
         # The size first: a cut or grown part is found without reading it.
         if part.stat().st_size != record["bytes"] or sha256_file(part) != record["sha256"]:
-            raise ValueError(f"{part}: changed since supbench run wrote it (its size or SHA-256 differs from "
-                             f"{part_record_path(part).name}): delete it and rerun supbench run with the same --out "
-                             "to compute it again")
+            raise ValueError(
+                f"{part}: changed since supbench run wrote it (its size or SHA-256 differs from "
+                f"{part_record_path(part).name}): delete it and rerun supbench run with the same --out "
+                "to compute it again"
+            )
 
 
-def result_parts(out: str | Path, fingerprint: str | None = None, allow_legacy: bool = False,
-                 adopt: bool = False) -> list[Path]:
+def result_parts(
+    out: str | Path, fingerprint: str | None = None, allow_legacy: bool = False, adopt: bool = False
+) -> list[Path]:
     """The result parts of a run folder, each checked to come from this folder's run settings and to
     be unchanged since it was written (:func:`verify_part_checksums`).
 
@@ -177,8 +219,10 @@ def result_parts(out: str | Path, fingerprint: str | None = None, allow_legacy: 
         return parts
     for part, meta in zip(parts, metas):
         if meta.get(PART_FINGERPRINT) != fingerprint.encode():
-            raise ValueError(f"{part}: not made with this folder's {RUN_SETTINGS} (its settings fingerprint "
-                             "differs): delete it and rerun, or use a fresh --out")
+            raise ValueError(
+                f"{part}: not made with this folder's {RUN_SETTINGS} (its settings fingerprint "
+                "differs): delete it and rerun, or use a fresh --out"
+            )
     verify_part_checksums(parts, adopt=adopt)
     return parts
 
@@ -206,8 +250,10 @@ def check_run_settings(out: Path, settings: dict) -> None:
             raise ValueError(f"{path}: not valid JSON ({exc}); delete {out} to start afresh") from exc
         changed = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
         if changed:
-            raise ValueError(f"{out} holds results of another run ({path} differs in {', '.join(changed)}): "
-                             "use a fresh --out, or delete that folder")
+            raise ValueError(
+                f"{out} holds results of another run ({path} differs in {', '.join(changed)}): "
+                "use a fresh --out, or delete that folder"
+            )
     elif not path.exists() or path.read_bytes() != dumps_json(settings, indent=2).encode():
         # dumps_json is json.dumps for settings without NaN (every checked option is finite), so the
         # file, and the fingerprint read back from it, are what they were.

@@ -61,9 +61,17 @@ from supnerf_bench.fileio import (
 from supnerf_bench.models.data import ObjectTable
 
 
-def run_benchmark(method: str, data: str | Path, checkpoint: str | Path, out: str | Path, *, progress: bool = True,
-                  log: Callable[[str], None] = print, variants: TestTimeVariants | None = None,
-                  **options: object) -> dict:
+def run_benchmark(
+    method: str,
+    data: str | Path,
+    checkpoint: str | Path,
+    out: str | Path,
+    *,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+    variants: TestTimeVariants | None = None,
+    **options: object,
+) -> dict:
     """Evaluate a checkpoint on an object table; returns the summary (also in ``run.json``).
 
     ``options`` are the fields of :class:`~supnerf_bench.bench.run_config.RunConfig`'s sections by
@@ -75,8 +83,7 @@ def run_benchmark(method: str, data: str | Path, checkpoint: str | Path, out: st
     for key in ("detections", "objects"):
         if options.get(key) is not None:
             options[key] = str(options[key])
-    cfg = RunConfig.from_flat(method=method, data=str(data), checkpoint=str(checkpoint), variants=variants,
-                              **options)
+    cfg = RunConfig.from_flat(method=method, data=str(data), checkpoint=str(checkpoint), variants=variants, **options)
     return run(cfg, out, progress=progress, log=log)
 
 
@@ -94,13 +101,22 @@ def run(cfg: RunConfig, out: str | Path, progress: bool = True, log: Callable[[s
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: is a file, not a folder")
     # Never among what is read (results and renders inside the object table, say).
-    refuse_out_in_inputs(out, {"--data": c.data, "--checkpoint": checkpoint_path(c.checkpoint),
-                               "--detections": c.detections, "--objects": c.objects})
+    refuse_out_in_inputs(
+        out,
+        {
+            "--data": c.data,
+            "--checkpoint": checkpoint_path(c.checkpoint),
+            "--detections": c.detections,
+            "--objects": c.objects,
+        },
+    )
     found = checkpoint_protocol(c.checkpoint, c.trust_checkpoint)
     if c.protocol is not None and c.protocol != found:
-        raise ValueError(f"--protocol {c.protocol}: {checkpoint_path(c.checkpoint)} is a "
-                         f"{'release' if found == 'release' else 'supnerf-bench'} checkpoint, which runs with "
-                         f"--protocol {found}")
+        raise ValueError(
+            f"--protocol {c.protocol}: {checkpoint_path(c.checkpoint)} is a "
+            f"{'release' if found == 'release' else 'supnerf-bench'} checkpoint, which runs with "
+            f"--protocol {found}"
+        )
     protocol = PROTOCOLS_BY_NAME[found]
     protocol.refuse_foreign_options(cfg)
     prepared = protocol.prepare(cfg)
@@ -127,20 +143,31 @@ def run(cfg: RunConfig, out: str | Path, progress: bool = True, log: Callable[[s
             for r, k, rgb, depth in renders:
                 save_render(out / "renders", r, k, rgb, depth, protocol.render_grid(prepared))
             commit_point("run-renders")
-            write_result_part(out / "results" / f"part-{chunk[0]:06d}.parquet", out_rows, fingerprint,
-                              c.batch_size)
+            write_result_part(out / "results" / f"part-{chunk[0]:06d}.parquet", out_rows, fingerprint, c.batch_size)
             bar.update(len(chunk))
         bar.close()
         protocol.write_cross_view(prepared, cfg, out)
         commit_point("run-cross-view")
         summary = summarise(out)
-        result = {**settings, "checkpoint": c.checkpoint, "data": c.data, "detections": c.detections,
-                  "unmatched_objects": unmatched_count(out) if prepared.init == "detections" else 0,
-                  "device": c.device, "batch_size": part_batch_sizes(out), "engine": c.engine,
-                  "toolkit_version": __version__, "torch": torch.__version__, "python": platform.python_version(),
-                  "summary": summary, "seconds": time.perf_counter() - t_start,
-                  **protocol.run_fields(prepared, cfg), "config": cfg.to_dict(),
-                  "conventions": dict(protocol.conventions), "model": protocol.model_card(prepared)}
+        result = {
+            **settings,
+            "checkpoint": c.checkpoint,
+            "data": c.data,
+            "detections": c.detections,
+            "unmatched_objects": unmatched_count(out) if prepared.init == "detections" else 0,
+            "device": c.device,
+            "batch_size": part_batch_sizes(out),
+            "engine": c.engine,
+            "toolkit_version": __version__,
+            "torch": torch.__version__,
+            "python": platform.python_version(),
+            "summary": summary,
+            "seconds": time.perf_counter() - t_start,
+            **protocol.run_fields(prepared, cfg),
+            "config": cfg.to_dict(),
+            "conventions": dict(protocol.conventions),
+            "model": protocol.model_card(prepared),
+        }
         # Strict JSON: a NaN metric (no lidar point) is written as null.
         atomic_write_text(out / "run.json", dumps_json(result, indent=2))
     return result
@@ -172,8 +199,9 @@ def start_or_resume(out: Path, settings: dict, table: ObjectTable, indices: np.n
     return fingerprint, [int(i) for i in indices if table.rows[int(i)]["object_id"] not in done]
 
 
-def select_objects(table: ObjectTable, objects: str | Path | None, limit: int | None, seed: int,
-                   log: Callable[[str], None]) -> tuple[np.ndarray, dict | None]:
+def select_objects(
+    table: ObjectTable, objects: str | Path | None, limit: int | None, seed: int, log: Callable[[str], None]
+) -> tuple[np.ndarray, dict | None]:
     """The table rows a run evaluates: those of an ``--objects`` index (if given), then ``limit``
     of them drawn with ``seed``. Also what the index matched, for ``run.json``."""
     indices = np.arange(len(table))
@@ -183,11 +211,19 @@ def select_objects(table: ObjectTable, objects: str | Path | None, limit: int | 
 
         pairs = read_object_index(objects)
         keep, missing = select_rows(table.rows, pairs)
-        info = {"file": str(objects), "sha256": sha256_file(Path(objects)), "entries": len(pairs),
-                "found": len(keep), "missing": len(missing), "missing_examples": [list(p) for p in missing[:20]]}
+        info = {
+            "file": str(objects),
+            "sha256": sha256_file(Path(objects)),
+            "entries": len(pairs),
+            "found": len(keep),
+            "missing": len(missing),
+            "missing_examples": [list(p) for p in missing[:20]],
+        }
         if missing:
-            log(f"--objects {objects}: {len(missing)} of {len(pairs)} entries are not in the table, e.g. "
-                f"{', '.join('/'.join(p) for p in missing[:3])}")
+            log(
+                f"--objects {objects}: {len(missing)} of {len(pairs)} entries are not in the table, e.g. "
+                f"{', '.join('/'.join(p) for p in missing[:3])}"
+            )
         if not keep:
             raise ValueError(f"--objects {objects}: none of its {len(pairs)} entries is in the table {table.folder}")
         indices = np.asarray(keep)

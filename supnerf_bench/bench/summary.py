@@ -12,9 +12,7 @@ import numpy as np
 import pandas as pd
 
 
-def summarise_results(
-    results: pd.DataFrame, cross_view: pd.DataFrame | None = None
-) -> dict[int, dict[str, float]]:
+def summarise_results(results: pd.DataFrame, cross_view: pd.DataFrame | None = None) -> dict[int, dict[str, float]]:
     """Per recorded iteration of a results table (and its cross-view table): the table's metrics.
 
     PSNR, RE, TE and seconds are means over objects; DE is point-weighted (sum of per-object error
@@ -37,11 +35,13 @@ def summarise_results(
             # The paper's conventions, as the release's collect_eval_results aggregates them.
             p = g.psnr_release.astype(float)
             de = (g.depth_error_release.astype(float) * g.depth_points).fillna(0.0)
-            summary[int(k)].update({
-                "psnr_release": float(p.where(np.isfinite(p) & (p > 0), 0.0).mean()),
-                "depth_error_release": float(de.sum() / points) if points else math.nan,
-                "release_iteration": int(g.release_iteration.iloc[0]),
-            })
+            summary[int(k)].update(
+                {
+                    "psnr_release": float(p.where(np.isfinite(p) & (p > 0), 0.0).mean()),
+                    "depth_error_release": float(de.sum() / points) if points else math.nan,
+                    "release_iteration": int(g.release_iteration.iloc[0]),
+                }
+            )
     if cross_view is not None and len(cross_view):
         for k, g in cross_view.groupby("iteration"):
             points = int(g.depth_points.sum())

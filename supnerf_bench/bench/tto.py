@@ -75,8 +75,14 @@ def encode(model: ObjectReconstructor, image: torch.Tensor, encoder_bn: str = "r
 
 
 @torch.no_grad()
-def feed_forward(model: ObjectReconstructor, batch: ObjectBatch, R0: torch.Tensor, T0: torch.Tensor,
-                 encoder_bn: str = "running", code_scale: torch.Tensor | None = None) -> ObjectState:
+def feed_forward(
+    model: ObjectReconstructor,
+    batch: ObjectBatch,
+    R0: torch.Tensor,
+    T0: torch.Tensor,
+    encoder_bn: str = "running",
+    code_scale: torch.Tensor | None = None,
+) -> ObjectState:
     """FF: encoder codes (with the mean training code) and, with a refiner, its iterations from ``(R0, T0)``.
 
     ``encoder_bn``: see :func:`encode`; ``code_scale [B]``: the refiner's box-code unit (default the ROI size).
@@ -99,8 +105,9 @@ def grid_targets(model: ObjectReconstructor, table: ObjectTable, batch: ObjectBa
     return uv.to(dev), rgb.to(dev), occ.to(dev), fg.to(dev)
 
 
-def per_object_loss(out: dict, rgb: torch.Tensor, occ: torch.Tensor, fg: torch.Tensor, w_occ: float,
-                    n: torch.Tensor | None = None) -> torch.Tensor:
+def per_object_loss(
+    out: dict, rgb: torch.Tensor, occ: torch.Tensor, fg: torch.Tensor, w_occ: float, n: torch.Tensor | None = None
+) -> torch.Tensor:
     """``[B]`` RGB (foreground and background, not unknown) + ``w_occ`` occupancy loss.
 
     ``n [B]``: the number of known rays the means divide by (default: those given); the losses of
@@ -127,8 +134,16 @@ class PoseParameters:
     With every variable at its initial value, :meth:`pose` returns the FF pose (up to rounding).
     """
 
-    def __init__(self, R_ff: torch.Tensor, T_ff: torch.Tensor, K: torch.Tensor, roi: torch.Tensor,
-                 frame: str = "o2c", translation: str = "absolute", requires_grad: bool = True) -> None:
+    def __init__(
+        self,
+        R_ff: torch.Tensor,
+        T_ff: torch.Tensor,
+        K: torch.Tensor,
+        roi: torch.Tensor,
+        frame: str = "o2c",
+        translation: str = "absolute",
+        requires_grad: bool = True,
+    ) -> None:
         if frame not in ("o2c", "c2o") or translation not in ("absolute", "relative"):
             raise ValueError(f"pose frame {frame!r} / translation {translation!r}: o2c|c2o, absolute|relative")
         if frame == "c2o" and translation == "relative":

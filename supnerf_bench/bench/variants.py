@@ -52,8 +52,9 @@ from supnerf_bench.models.data import ObjectTable, decode_png
 from supnerf_bench.models.pose_ops import axis_angle_to_matrix
 
 
-def perturbed_initial_poses(R_gt: torch.Tensor, T_gt: torch.Tensor, object_ids: list[str], seed: int,
-                            variants: TestTimeVariants) -> tuple[torch.Tensor, torch.Tensor]:
+def perturbed_initial_poses(
+    R_gt: torch.Tensor, T_gt: torch.Tensor, object_ids: list[str], seed: int, variants: TestTimeVariants
+) -> tuple[torch.Tensor, torch.Tensor]:
     """The true poses ``R_gt [B, 3, 3]``, ``T_gt [B, 3]`` perturbed as ``variants`` says.
 
     Rotation: exactly ``init_rotation_deg`` degrees of geodesic error. ``vertical``: about the
@@ -122,6 +123,7 @@ def scale_intrinsics(table: ObjectTable, scale: float) -> None:
 def native_roi_scale(table: ObjectTable, indices: list[int], roi: torch.Tensor) -> torch.Tensor:
     """``[B]`` the ROI size each object would have under its native camera (``--box-code pixels``)."""
     size = (roi[:, 2:] - roi[:, :2]).max(dim=-1).values
-    a = torch.tensor([float(table.rows[int(i)].get("intrinsics_scale", 1.0)) for i in indices],
-                     dtype=roi.dtype, device=roi.device)
+    a = torch.tensor(
+        [float(table.rows[int(i)].get("intrinsics_scale", 1.0)) for i in indices], dtype=roi.dtype, device=roi.device
+    )
     return size / a

@@ -21,14 +21,26 @@ from supnerf_bench.datasets.registry import DEFAULT_SPLITS, dataroot_identity, g
 from supnerf_bench.fileio import refuse_out_in_inputs, sha256_file
 from supnerf_bench.synth.cache import ensure_synthetic_world, synth_cache_dir  # also named here for callers
 
-__all__ = ["BUILDERS", "DEFAULT_SPLITS", "MIN_MASKS_COVERAGE", "curate", "dataroot_identity",
-           "ensure_synthetic_world", "masks_coverage", "masks_identity", "synth_cache_dir"]
+__all__ = [
+    "BUILDERS",
+    "DEFAULT_SPLITS",
+    "MIN_MASKS_COVERAGE",
+    "curate",
+    "dataroot_identity",
+    "ensure_synthetic_world",
+    "masks_coverage",
+    "masks_identity",
+    "synth_cache_dir",
+]
 
 # The builder module of each dataset: its ``unit_function(dataroot, version, split, recipe, masks,
 # box2d, on_error)`` gives the picklable ``unit -> result`` the runner maps over the units. Imported
 # on use, so that curating one dataset loads no other's reader.
-BUILDERS = {"nuscenes": "supnerf_bench.curation.nuscenes", "kitti": "supnerf_bench.curation.kitti",
-            "waymo": "supnerf_bench.curation.waymo"}
+BUILDERS = {
+    "nuscenes": "supnerf_bench.curation.nuscenes",
+    "kitti": "supnerf_bench.curation.kitti",
+    "waymo": "supnerf_bench.curation.waymo",
+}
 
 
 def curate(
@@ -104,37 +116,74 @@ def curate(
     split_images = dataset_source.split_images(dataroot, version, split, units, known)
     unknown = masks_index.check_images(known)
     if unknown and on_error != "skip":
-        raise CurationError(masks_index.source, unknown[0],
-                            f"mask rows name {len(unknown)} image(s) the dataset does not have, e.g. this one")
+        raise CurationError(
+            masks_index.source,
+            unknown[0],
+            f"mask rows name {len(unknown)} image(s) the dataset does not have, e.g. this one",
+        )
     if unknown:
-        log(f"warning: {masks_index.source}: mask rows name {len(unknown)} image(s) the dataset does not have "
-            f"(skipped, --on-error skip): {', '.join(unknown[:3])}{', ...' if len(unknown) > 3 else ''}")
+        log(
+            f"warning: {masks_index.source}: mask rows name {len(unknown)} image(s) the dataset does not have "
+            f"(skipped, --on-error skip): {', '.join(unknown[:3])}{', ...' if len(unknown) > 3 else ''}"
+        )
     if not units:
-        raise CurationError(str(dataroot), f"split {split}", f"the {dataset} split {split!r} has no scenes, frames "
-                            "or segments in this dataroot")
+        raise CurationError(
+            str(dataroot),
+            f"split {split}",
+            f"the {dataset} split {split!r} has no scenes, frames or segments in this dataroot",
+        )
     coverage = masks_coverage(masks_index, split_images)
     if coverage["fraction"] < MIN_MASKS_COVERAGE:
-        what = (f"{masks_index.source} [--masks]: masks for {coverage['images_with_masks']} of the "
-                f"{coverage['images']} images of the {dataset} split {split} ({100 * coverage['fraction']:.1f}%, "
-                f"below {100 * MIN_MASKS_COVERAGE:.0f}%): a masks table of another split or an unfinished masks run? "
-                "Images without masks lose all their views")
+        what = (
+            f"{masks_index.source} [--masks]: masks for {coverage['images_with_masks']} of the "
+            f"{coverage['images']} images of the {dataset} split {split} ({100 * coverage['fraction']:.1f}%, "
+            f"below {100 * MIN_MASKS_COVERAGE:.0f}%): a masks table of another split or an unfinished masks run? "
+            "Images without masks lose all their views"
+        )
         if strict:
             raise CurationError(masks_index.source, "--masks", what.split("]: ", 1)[1] + " (--strict)")
         log(f"warning: {what} (curate --strict makes this an error)")
     log(f"curating {dataset} split {split}: {len(units)} unit(s) from {dataroot} with {workers} worker(s)")
-    source = {"dataroot": str(dataroot), "version": version, "split": split, "masks": str(masks),
-              "synthetic": synthetic, "box2d": box2d, "unknown_mask_images": len(unknown),
-              "unknown_mask_image_examples": unknown[:20]}
-    inputs = {"dataset": dataset, "dataroot": str(dataroot.resolve()),
-              "dataroot_listing_sha256": dataroot_identity(dataset, dataroot, version, split), "version": version,
-              "split": split, "masks": str(Path(masks).resolve()), "masks_sha256": masks_identity(Path(masks)),
-              "box2d": box2d, "recipe": recipe_obj.to_dict(), "units": units}
+    source = {
+        "dataroot": str(dataroot),
+        "version": version,
+        "split": split,
+        "masks": str(masks),
+        "synthetic": synthetic,
+        "box2d": box2d,
+        "unknown_mask_images": len(unknown),
+        "unknown_mask_image_examples": unknown[:20],
+    }
+    inputs = {
+        "dataset": dataset,
+        "dataroot": str(dataroot.resolve()),
+        "dataroot_listing_sha256": dataroot_identity(dataset, dataroot, version, split),
+        "version": version,
+        "split": split,
+        "masks": str(Path(masks).resolve()),
+        "masks_sha256": masks_identity(Path(masks)),
+        "box2d": box2d,
+        "recipe": recipe_obj.to_dict(),
+        "units": units,
+    }
     # The authors' index format goes beside the table (objects_index.json, written by run_units
     # just before the manifest), so their scripts can run on this selection.
     manifest = run_units(
-        dataset, units, process, out, recipe_obj, source=source, inputs=inputs,
-        workers=workers, engine=engine, limit=limit, seed=seed, progress=progress, overwrite=overwrite,
-        extra={"masks_coverage": coverage}, log=log,
+        dataset,
+        units,
+        process,
+        out,
+        recipe_obj,
+        source=source,
+        inputs=inputs,
+        workers=workers,
+        engine=engine,
+        limit=limit,
+        seed=seed,
+        progress=progress,
+        overwrite=overwrite,
+        extra={"masks_coverage": coverage},
+        log=log,
     )
     manifest["_out"] = str(out)
     return manifest

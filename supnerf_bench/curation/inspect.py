@@ -23,10 +23,12 @@ def describe_table(folder: str | Path) -> str:
         counts[i] = counts.get(i, 0) + 1
     dist = np.asarray(t.column("distance").to_pylist() or [0.0])
     removed = ", ".join(f"{k} {v}" for k, v in m["counts"]["removed_by_rule"].items() if v)
-    return (f"{folder}: {m['dataset']} split {m['source']['split']}, {t.num_rows} object views of "
-            f"{len(counts)} instances ({sum(c >= 2 for c in counts.values())} seen in 2+ views); "
-            f"distance {dist.min():.1f}-{dist.max():.1f} m (median {np.median(dist):.1f}); "
-            f"removed by rule: {removed or 'none'}; {len(m['shards'])} shards")
+    return (
+        f"{folder}: {m['dataset']} split {m['source']['split']}, {t.num_rows} object views of "
+        f"{len(counts)} instances ({sum(c >= 2 for c in counts.values())} seen in 2+ views); "
+        f"distance {dist.min():.1f}-{dist.max():.1f} m (median {np.median(dist):.1f}); "
+        f"removed by rule: {removed or 'none'}; {len(m['shards'])} shards"
+    )
 
 
 def draw_object(folder: str | Path, object_id: str | None, png: str | Path) -> Path:

@@ -79,8 +79,9 @@ def split_frame_ids(source: KittiSource) -> list[str]:
     return kitti_dataset.split_frame_ids(source.dataroot, source.split)
 
 
-def unit_function(dataroot: str, version: str | None, split: str, recipe: Recipe, masks: MasksIndex,
-                  box2d: str, on_error: str) -> Callable[[str], dict]:
+def unit_function(
+    dataroot: str, version: str | None, split: str, recipe: Recipe, masks: MasksIndex, box2d: str, on_error: str
+) -> Callable[[str], dict]:
     """``unit name -> unit result dict`` (picklable: the process pools and Ray send it to workers)."""
     source = KittiSource(dataroot, split, recipe, masks, box2d)
     return functools.partial(curate_unit, source, on_error=on_error)
@@ -102,8 +103,9 @@ def _read_labels(path: Path, frame_id: str, on_error: str, skipped: list[str]) -
         record = f"{frame_id} line {lineno}"
         try:
             label = parse_label_line(line, f"{path}:{lineno}")
-            values = np.array([*label.bbox, *label.dimensions, *label.location, label.rotation_y,
-                               label.truncated], dtype=float)
+            values = np.array(
+                [*label.bbox, *label.dimensions, *label.location, label.rotation_y, label.truncated], dtype=float
+            )
             if not np.all(np.isfinite(values)):
                 raise ValueError("a field is not finite (NaN or inf)")
         except ValueError as exc:
@@ -179,8 +181,9 @@ def curate_unit(source: KittiSource, unit: str, on_error: str = "error") -> dict
     result = UnitResult()
     for frame_id in frames:
         try:
-            rows_f, removed_f, n_views = _curate_frame(source, frame_id, on_error, result.skipped,
-                                                       result.nonfinite_points)
+            rows_f, removed_f, n_views = _curate_frame(
+                source, frame_id, on_error, result.skipped, result.nonfinite_points
+            )
         except CurationError as exc:
             result.skip(exc, on_error)
             continue
@@ -188,8 +191,9 @@ def curate_unit(source: KittiSource, unit: str, on_error: str = "error") -> dict
     return result.to_dict()
 
 
-def _curate_frame(source: KittiSource, frame_id: str, on_error: str, skipped: list[str],
-                  nonfinite: dict[str, int] | None = None) -> tuple[list[dict], dict[str, int], int]:
+def _curate_frame(
+    source: KittiSource, frame_id: str, on_error: str, skipped: list[str], nonfinite: dict[str, int] | None = None
+) -> tuple[list[dict], dict[str, int], int]:
     """Rows, removal counts and the number of labelled views of one frame."""
     recipe = source.recipe
     image_rel = f"training/{CAMERA}/{frame_id}.png"
@@ -240,8 +244,7 @@ def _curate_frame(source: KittiSource, frame_id: str, on_error: str, skipped: li
             continue
         if image is None:
             image = load_image_rgb(image_path, frame_id)
-        out_rows.append(build_row(view, image, masks, meas, extra, recipe, "kitti", source.split,
-                                  source.crop_from))
+        out_rows.append(build_row(view, image, masks, meas, extra, recipe, "kitti", source.split, source.crop_from))
     return out_rows, removed, len(labels)
 
 

@@ -46,8 +46,12 @@ def _pred_instance_files(folder: Path) -> tuple[list[Path], str]:
     nested = sorted(folder.glob("*/*.json"))
     flat = sorted(folder.glob("*.json"))
     if nested and flat:
-        raise CurationError(str(folder), "masks", "pred_instance folder mixes the nuScenes layout "
-                            "(<CHANNEL>/<image>.json) and the KITTI layout (<frame>.json)")
+        raise CurationError(
+            str(folder),
+            "masks",
+            "pred_instance folder mixes the nuScenes layout "
+            "(<CHANNEL>/<image>.json) and the KITTI layout (<frame>.json)",
+        )
     if flat:
         return flat, "kitti"
     return nested, "nuscenes"
@@ -96,9 +100,17 @@ def read_pred_instance(folder: Path) -> list[MaskRecord]:
                 box = check_box(boxes[k], f"{js} #{k}")
             except MasksFormatError as exc:
                 raise CurationError(str(js), f"{base}#{k}", str(exc)) from exc
-            records.append(MaskRecord(
-                image=_image_of(js, layout), label=_label_from_pred_instance(label, classes[k]),
-                score=float(score), height=m.shape[0], width=m.shape[1], rle=encode_rle(m > 127), box=box))
+            records.append(
+                MaskRecord(
+                    image=_image_of(js, layout),
+                    label=_label_from_pred_instance(label, classes[k]),
+                    score=float(score),
+                    height=m.shape[0],
+                    width=m.shape[1],
+                    rle=encode_rle(m > 127),
+                    box=box,
+                )
+            )
     return records
 
 
@@ -135,12 +147,19 @@ class MasksIndex:
         if folder is not None:
             index = cls(read_pred_instance(folder), str(folder))
         elif path.is_dir() or path.suffix == "":
-            raise CurationError(str(path), "masks", "no masks here: expected a masks table (.jsonl/.parquet) "
-                                "or a pred_instance folder (nuScenes: pred_instance/<CHANNEL>/<image>.json; "
-                                "KITTI: training/pred_instance/<frame>.json)")
+            raise CurationError(
+                str(path),
+                "masks",
+                "no masks here: expected a masks table (.jsonl/.parquet) "
+                "or a pred_instance folder (nuScenes: pred_instance/<CHANNEL>/<image>.json; "
+                "KITTI: training/pred_instance/<frame>.json)",
+            )
         elif path.suffix not in (".jsonl", ".json", ".parquet"):
-            raise CurationError(str(path), "masks", "unknown masks format: give a .jsonl or .parquet masks "
-                                "table or a pred_instance folder")
+            raise CurationError(
+                str(path),
+                "masks",
+                "unknown masks format: give a .jsonl or .parquet masks table or a pred_instance folder",
+            )
         else:
             try:
                 # A table whose `supbench masks` commit was cut between the table and its manifest
@@ -150,8 +169,11 @@ class MasksIndex:
             except MasksFormatError as exc:
                 raise CurationError(str(path), "masks", str(exc)) from exc
         if not index._by_image:
-            raise CurationError(index.source, "masks", "the masks source holds no mask at all "
-                                "(a pred_instance folder in another layout, or an empty table?)")
+            raise CurationError(
+                index.source,
+                "masks",
+                "the masks source holds no mask at all (a pred_instance folder in another layout, or an empty table?)",
+            )
         return index
 
     def images(self) -> set[str]:
@@ -166,8 +188,12 @@ class MasksIndex:
         mine = self.images()
         if mine and known and not (mine & known):
             example = sorted(mine)[0]
-            raise CurationError(self.source, example, f"none of the {len(mine)} masked image(s) is an image "
-                                f"of the dataset (e.g. this one): wrong masks source or layout?")
+            raise CurationError(
+                self.source,
+                example,
+                f"none of the {len(mine)} masked image(s) is an image "
+                f"of the dataset (e.g. this one): wrong masks source or layout?",
+            )
         return sorted(mine - known)
 
     def get(self, image: str, hw: tuple[int, int]) -> ImageMasks:
@@ -176,13 +202,16 @@ class MasksIndex:
         for k, r in enumerate(recs):
             record = f"{r.source_record}: {image}" if r.source_record else f"{image} #{k}"
             if (r.height, r.width) != tuple(hw):
-                raise CurationError(self.source, record,
-                                    f"mask size {r.height}x{r.width} differs from the image's {hw[0]}x{hw[1]}")
+                raise CurationError(
+                    self.source, record, f"mask size {r.height}x{r.width} differs from the image's {hw[0]}x{hw[1]}"
+                )
             try:
                 masks[k] = decode_rle(r.rle, r.height, r.width, where="")
             except MasksFormatError as exc:
                 raise CurationError(self.source, record, str(exc)) from None
-        boxes = np.array([r.box if r.box is not None else (np.nan,) * 4 for r in recs],
-                         dtype=np.float64).reshape(len(recs), 4)
-        return ImageMasks(labels=[r.label for r in recs], scores=np.array([r.score for r in recs]), masks=masks,
-                          boxes=boxes)
+        boxes = np.array([r.box if r.box is not None else (np.nan,) * 4 for r in recs], dtype=np.float64).reshape(
+            len(recs), 4
+        )
+        return ImageMasks(
+            labels=[r.label for r in recs], scores=np.array([r.score for r in recs]), masks=masks, boxes=boxes
+        )

@@ -56,8 +56,11 @@ def _checked_pose(root: Path, version: str, table: str, record: dict) -> np.ndar
     except (TypeError, ValueError, KeyError):
         values = np.array([np.nan])
     if values.shape != (7,) or not np.all(np.isfinite(values)):
-        raise CurationError(str(root / version / f"{table}.json"), record.get("token", "?"),
-                            "rotation and translation must be 4 + 3 finite numbers")
+        raise CurationError(
+            str(root / version / f"{table}.json"),
+            record.get("token", "?"),
+            "rotation and translation must be 4 + 3 finite numbers",
+        )
     return _pose(record)
 
 
@@ -69,8 +72,9 @@ def camera_intrinsics(root: Path, version: str, cs: dict) -> np.ndarray:
         K = np.zeros(0)
     problem = intrinsics_problem(K) if K.size else "camera_intrinsic is not a 3x3 matrix of numbers"
     if problem is not None:
-        raise CurationError(str(root / version / "calibrated_sensor.json"), cs.get("token", "?"),
-                            f"camera_intrinsic: {problem}")
+        raise CurationError(
+            str(root / version / "calibrated_sensor.json"), cs.get("token", "?"), f"camera_intrinsic: {problem}"
+        )
     return K
 
 
@@ -86,8 +90,9 @@ class NuScenesSource:
     crop_from: str = "mask"
 
 
-def unit_function(dataroot: str, version: str | None, split: str, recipe: Recipe, masks: MasksIndex,
-                  box2d: str, on_error: str) -> Callable[[str], dict]:
+def unit_function(
+    dataroot: str, version: str | None, split: str, recipe: Recipe, masks: MasksIndex, box2d: str, on_error: str
+) -> Callable[[str], dict]:
     """``scene name -> unit result dict`` (picklable: the process pools and Ray send it to workers)."""
     source = NuScenesSource(dataroot, str(version), split, recipe, masks, box2d)
     return functools.partial(curate_scene, source, on_error=on_error)
@@ -119,10 +124,14 @@ def curate_scene(source: NuScenesSource, scene_name: str, on_error: str = "error
             result.skip(exc, on_error)
             continue
         try:
-            world_from_lidar = _checked_pose(root, source.version, "ego_pose", nusc.get(
-                "ego_pose", lidar_sd["ego_pose_token"])) @ _checked_pose(
-                root, source.version, "calibrated_sensor", nusc.get("calibrated_sensor",
-                                                                    lidar_sd["calibrated_sensor_token"]))
+            world_from_lidar = _checked_pose(
+                root, source.version, "ego_pose", nusc.get("ego_pose", lidar_sd["ego_pose_token"])
+            ) @ _checked_pose(
+                root,
+                source.version,
+                "calibrated_sensor",
+                nusc.get("calibrated_sensor", lidar_sd["calibrated_sensor_token"]),
+            )
         except CurationError as exc:
             exc.views = len(sample["anns"])
             result.skip(exc, on_error)
@@ -135,14 +144,18 @@ def curate_scene(source: NuScenesSource, scene_name: str, on_error: str = "error
             if np.all(np.isfinite(values)):
                 good_anns.append(ann_token)
                 continue
-            result.skip(CurationError(str(root / source.version / "sample_annotation.json"), ann_token,
-                                      "pose is not finite (NaN or inf)"), on_error)
+            result.skip(
+                CurationError(
+                    str(root / source.version / "sample_annotation.json"), ann_token, "pose is not finite (NaN or inf)"
+                ),
+                on_error,
+            )
         for channel in sorted(c for c in sample["data"] if c.startswith("CAM")):
             sd = nusc.get("sample_data", sample["data"][channel])
             try:
                 rows_cam, removed_cam, n_views, lidar_world = _curate_camera(
-                    nusc, source, sample, sd, good_anns, daytime, lidar_path, world_from_lidar, lidar_world,
-                    result)
+                    nusc, source, sample, sd, good_anns, daytime, lidar_path, world_from_lidar, lidar_world, result
+                )
             except CurationError as exc:
                 # One unreadable lidar sweep fails every camera of the sample: listed once, and
                 # each camera's views are counted.
@@ -152,9 +165,18 @@ def curate_scene(source: NuScenesSource, scene_name: str, on_error: str = "error
     return result.to_dict()
 
 
-def _curate_camera(nusc, source: NuScenesSource, sample: dict, sd: dict, anns: list[str], daytime: bool,
-                   lidar_path: Path,
-                   world_from_lidar: np.ndarray, lidar_world: np.ndarray | None, result: UnitResult):
+def _curate_camera(
+    nusc,
+    source: NuScenesSource,
+    sample: dict,
+    sd: dict,
+    anns: list[str],
+    daytime: bool,
+    lidar_path: Path,
+    world_from_lidar: np.ndarray,
+    lidar_world: np.ndarray | None,
+    result: UnitResult,
+):
     from nuscenes.utils.geometry_utils import BoxVisibility
 
     root = Path(source.dataroot)
@@ -162,23 +184,50 @@ def _curate_camera(nusc, source: NuScenesSource, sample: dict, sd: dict, anns: l
     # Checked before the devkit projects boxes with them. The camera's views cannot be counted
     # without a usable projection: the record is listed, its views are not.
     K = camera_intrinsics(root, source.version, cs)
-    world_from_cam = _checked_pose(root, source.version, "ego_pose", nusc.get("ego_pose", sd["ego_pose_token"])) @ \
-        _checked_pose(root, source.version, "calibrated_sensor", cs)
+    world_from_cam = _checked_pose(
+        root, source.version, "ego_pose", nusc.get("ego_pose", sd["ego_pose_token"])
+    ) @ _checked_pose(root, source.version, "calibrated_sensor", cs)
     cam_from_world = invert_transform(world_from_cam)
     hw = (int(sd["height"]), int(sd["width"]))
     _, boxes, _ = nusc.get_sample_data(sd["token"], box_vis_level=BoxVisibility.ANY, selected_anntokens=anns)
     try:
-        return _curate_boxes(nusc, source, sample, sd, boxes, daytime, lidar_path, world_from_lidar, lidar_world,
-                             K, world_from_cam, cam_from_world, hw, result)
+        return _curate_boxes(
+            nusc,
+            source,
+            sample,
+            sd,
+            boxes,
+            daytime,
+            lidar_path,
+            world_from_lidar,
+            lidar_world,
+            K,
+            world_from_cam,
+            cam_from_world,
+            hw,
+            result,
+        )
     except CurationError as exc:
         exc.views = len(boxes)
         raise
 
 
-def _curate_boxes(nusc, source: NuScenesSource, sample: dict, sd: dict, boxes: list, daytime: bool,
-                  lidar_path: Path, world_from_lidar: np.ndarray, lidar_world: np.ndarray | None, K: np.ndarray,
-                  world_from_cam: np.ndarray, cam_from_world: np.ndarray, hw: tuple[int, int],
-                  result: UnitResult):
+def _curate_boxes(
+    nusc,
+    source: NuScenesSource,
+    sample: dict,
+    sd: dict,
+    boxes: list,
+    daytime: bool,
+    lidar_path: Path,
+    world_from_lidar: np.ndarray,
+    lidar_world: np.ndarray | None,
+    K: np.ndarray,
+    world_from_cam: np.ndarray,
+    cam_from_world: np.ndarray,
+    hw: tuple[int, int],
+    result: UnitResult,
+):
     from nuscenes.utils.geometry_utils import BoxVisibility, box_in_image
 
     recipe = source.recipe
@@ -221,8 +270,10 @@ def _curate_boxes(nusc, source: NuScenesSource, sample: dict, sd: dict, boxes: l
         if image is None:
             image = load_image_rgb(data_path(root, source.version, sd), sd["token"])
             if image.shape[:2] != hw:
-                raise CurationError(str(root / sd["filename"]), sd["token"],
-                                    f"image is {image.shape[1]}x{image.shape[0]}, sample_data says {hw[1]}x{hw[0]}")
-        out_rows.append(build_row(view, image, masks, meas, extra, recipe, "nuscenes", source.split,
-                                  source.crop_from))
+                raise CurationError(
+                    str(root / sd["filename"]),
+                    sd["token"],
+                    f"image is {image.shape[1]}x{image.shape[0]}, sample_data says {hw[1]}x{hw[0]}",
+                )
+        out_rows.append(build_row(view, image, masks, meas, extra, recipe, "nuscenes", source.split, source.crop_from))
     return out_rows, removed, len(boxes), lidar_world

@@ -59,8 +59,9 @@ class Recipe:
 
     def __post_init__(self) -> None:
         if self.roi_measure not in ROI_MEASURES:
-            raise ValueError(f"recipe {self.dataset}: roi_measure must be one of {ROI_MEASURES}, "
-                             f"got {self.roi_measure!r}")
+            raise ValueError(
+                f"recipe {self.dataset}: roi_measure must be one of {ROI_MEASURES}, got {self.roi_measure!r}"
+            )
         if self.mask_box not in MASK_BOXES:
             raise ValueError(f"recipe {self.dataset}: mask_box must be one of {MASK_BOXES}, got {self.mask_box!r}")
 

@@ -113,11 +113,18 @@ def _run_job(args: tuple[Callable[[str], dict], str, str, str, str, str]) -> dic
     tmp = out / shard_dir / f".{shard}.tmp"
     _write_parquet(table, tmp, final)
     commit_point("curate.shard_tmp")
-    stats = {"unit": unit, "rows": len(rows), "views": result["views"], "removed": result["removed"],
-             "skipped": result["skipped"], "skipped_views": result.get("skipped_views", 0),
-             "nonfinite_lidar_points": result.get("nonfinite_lidar_points", 0),
-             "object_ids": [r["object_id"] for r in rows], "file": f"{shard_dir}/{shard}",
-             "inputs_sha256": fingerprint}
+    stats = {
+        "unit": unit,
+        "rows": len(rows),
+        "views": result["views"],
+        "removed": result["removed"],
+        "skipped": result["skipped"],
+        "skipped_views": result.get("skipped_views", 0),
+        "nonfinite_lidar_points": result.get("nonfinite_lidar_points", 0),
+        "object_ids": [r["object_id"] for r in rows],
+        "file": f"{shard_dir}/{shard}",
+        "inputs_sha256": fingerprint,
+    }
     return _publish(tmp, final, out / STATS_DIR / f"{shard}.json", stats, "curate.shard_stats", "curate.shard_done")
 
 
@@ -168,14 +175,26 @@ def _is_inputs(obj: object) -> bool:
 
 def _is_manifest(obj: object) -> bool:
     """Whether ``obj`` is a ``manifest.json`` that this toolkit wrote."""
-    return (isinstance(obj, dict) and isinstance(obj.get("shards"), list) and isinstance(obj.get("counts"), dict)
-            and isinstance(obj.get("inputs_sha256"), str) and "dataset" in obj and "toolkit_version" in obj)
+    return (
+        isinstance(obj, dict)
+        and isinstance(obj.get("shards"), list)
+        and isinstance(obj.get("counts"), dict)
+        and isinstance(obj.get("inputs_sha256"), str)
+        and "dataset" in obj
+        and "toolkit_version" in obj
+    )
 
 
 def _is_stats(obj: object) -> bool:
     """Whether ``obj`` is a shard's (or a sample's) statistics file that this toolkit wrote."""
-    return (isinstance(obj, dict) and isinstance(obj.get("sha256"), str) and isinstance(obj.get("inputs_sha256"), str)
-            and "unit" in obj and "rows" in obj and "bytes" in obj)
+    return (
+        isinstance(obj, dict)
+        and isinstance(obj.get("sha256"), str)
+        and isinstance(obj.get("inputs_sha256"), str)
+        and "unit" in obj
+        and "rows" in obj
+        and "bytes" in obj
+    )
 
 
 @dataclass
@@ -298,8 +317,10 @@ def _clear_table(out: Path, state: _TableState, log: Callable[[str], None]) -> N
             (out / sub).rmdir()  # only when empty: a folder holding anything else stays
     kept = sorted(set(left) | set(state.foreign))
     if kept:
-        log(f"note: {out}: left {len(kept)} file(s) that the toolkit did not write or that changed since it wrote "
-            f"them: {', '.join(kept[:5])}{', ...' if len(kept) > 5 else ''}")
+        log(
+            f"note: {out}: left {len(kept)} file(s) that the toolkit did not write or that changed since it wrote "
+            f"them: {', '.join(kept[:5])}{', ...' if len(kept) > 5 else ''}"
+        )
 
 
 def _refuse_foreign(out: Path, state: _TableState, overwrite: bool) -> None:
@@ -308,8 +329,10 @@ def _refuse_foreign(out: Path, state: _TableState, overwrite: bool) -> None:
         return
     names = ", ".join(state.foreign[:3]) + (", ..." if len(state.foreign) > 3 else "")
     hint = "--overwrite replaces only a table the toolkit wrote and " if overwrite else ""
-    raise OutputError(f"{out} [--out]: holds files that no supnerf-bench table wrote ({names}): "
-                      f"{hint}nothing there is removed; choose another --out")
+    raise OutputError(
+        f"{out} [--out]: holds files that no supnerf-bench table wrote ({names}): "
+        f"{hint}nothing there is removed; choose another --out"
+    )
 
 
 def check_out(out: Path, overwrite: bool = False) -> None:
@@ -342,18 +365,27 @@ def prepare_output(out: Path, inputs: dict, overwrite: bool = False, log: Callab
         else:
             same = state.inputs == inputs
         if not same:
-            why = (_describe_change(state.inputs, inputs) if state.inputs is not None
-                   else f"it has no readable {INPUTS}, so its inputs are unknown")
+            why = (
+                _describe_change(state.inputs, inputs)
+                if state.inputs is not None
+                else f"it has no readable {INPUTS}, so its inputs are unknown"
+            )
             if state.manifest is not None and not overwrite:
-                raise CurationError(str(out), "--out", f"holds a table made from other inputs ({why}): "
-                                    "pass --overwrite to rebuild it, or choose another --out")
+                raise CurationError(
+                    str(out),
+                    "--out",
+                    f"holds a table made from other inputs ({why}): "
+                    "pass --overwrite to rebuild it, or choose another --out",
+                )
             if state.manifest is None:
                 # A killed or refused run's resumable work, not a table anyone can read: replaced.
                 log(f"note: {out} holds an unfinished table of other inputs ({why}): starting afresh")
             _clear_table(out, state, log)
         elif state.foreign:
-            log(f"note: {out}: {len(state.foreign)} file(s) there that the toolkit did not write are left alone: "
-                f"{', '.join(state.foreign[:5])}{', ...' if len(state.foreign) > 5 else ''}")
+            log(
+                f"note: {out}: {len(state.foreign)} file(s) there that the toolkit did not write are left alone: "
+                f"{', '.join(state.foreign[:5])}{', ...' if len(state.foreign) > 5 else ''}"
+            )
     try:
         # _inputs.json first: whatever a kill leaves after it is recognisably the toolkit's.
         atomic_write_text(out / INPUTS, json.dumps(inputs, indent=2, sort_keys=True))
@@ -373,8 +405,11 @@ def _finished(out: Path, shard: str, fingerprint: str, shard_dir: str = SHARD_DI
         stats = json.loads(stats_path.read_text())
     except json.JSONDecodeError:
         return False
-    return (stats.get("inputs_sha256") == fingerprint and stats.get("bytes") == path.stat().st_size
-            and stats.get("sha256") == sha256_file(path))
+    return (
+        stats.get("inputs_sha256") == fingerprint
+        and stats.get("bytes") == path.stat().st_size
+        and stats.get("sha256") == sha256_file(path)
+    )
 
 
 def _finished_table(out: Path, fingerprint: str) -> dict | None:
@@ -384,8 +419,9 @@ def _finished_table(out: Path, fingerprint: str) -> dict | None:
         return None
     for shard in manifest["shards"]:  # type: ignore[index]
         path = out / str(shard.get("file"))
-        if not (path.is_file() and path.stat().st_size == shard.get("bytes") and sha256_file(path) == shard.get(
-                "sha256")):
+        if not (
+            path.is_file() and path.stat().st_size == shard.get("bytes") and sha256_file(path) == shard.get("sha256")
+        ):
             return None
     return manifest  # type: ignore[return-value]
 
@@ -429,13 +465,42 @@ def run_units(
     out = Path(out_dir)
     check_out(out, overwrite)
     with output_lock(out, "curate"):
-        return _run_units_locked(dataset, units, process, out, recipe, source, inputs, workers, engine, limit,
-                                 seed, progress, overwrite, extra or {}, log)
+        return _run_units_locked(
+            dataset,
+            units,
+            process,
+            out,
+            recipe,
+            source,
+            inputs,
+            workers,
+            engine,
+            limit,
+            seed,
+            progress,
+            overwrite,
+            extra or {},
+            log,
+        )
 
 
-def _run_units_locked(dataset: str, units: list[str], process: Callable[[str], dict], out: Path, recipe: Recipe,
-                      source: dict, inputs: dict | None, workers: int, engine: str, limit: int | None, seed: int,
-                      progress: bool, overwrite: bool, extra: dict, log: Callable[[str], None]) -> dict:
+def _run_units_locked(
+    dataset: str,
+    units: list[str],
+    process: Callable[[str], dict],
+    out: Path,
+    recipe: Recipe,
+    source: dict,
+    inputs: dict | None,
+    workers: int,
+    engine: str,
+    limit: int | None,
+    seed: int,
+    progress: bool,
+    overwrite: bool,
+    extra: dict,
+    log: Callable[[str], None],
+) -> dict:
     t0 = time.perf_counter()
     if inputs is None:
         inputs = {"dataset": dataset, "source": source, "recipe": recipe.to_dict()}
@@ -452,8 +517,11 @@ def _run_units_locked(dataset: str, units: list[str], process: Callable[[str], d
             return _finish(out, done, source, extra, t0, len(units))
         (out / FULL_DIR).mkdir(exist_ok=True)
     _remove_stale(out, shards, shard_dir)
-    todo = [(process, u, str(out), s, fingerprint, shard_dir) for u, s in zip(units, shards)
-            if not _finished(out, s, fingerprint, shard_dir)]
+    todo = [
+        (process, u, str(out), s, fingerprint, shard_dir)
+        for u, s in zip(units, shards)
+        if not _finished(out, s, fingerprint, shard_dir)
+    ]
     resumed = len(units) - len(todo)
     if engine == "ray":
         from supnerf_bench.ray_engine import run_on_ray
@@ -463,11 +531,22 @@ def _run_units_locked(dataset: str, units: list[str], process: Callable[[str], d
         for _ in map_in_order(_run_job, todo, workers=workers, desc=f"curate {dataset}", progress=progress):
             pass
     stats = [json.loads((out / STATS_DIR / f"{s}.json").read_text()) for s in shards]
-    listed = _commit_limit(out, shards, stats, limit, seed, fingerprint) if limit is not None else [
-        {**st, "removed_by_limit": 0} for st in stats]
+    listed = (
+        _commit_limit(out, shards, stats, limit, seed, fingerprint)
+        if limit is not None
+        else [{**st, "removed_by_limit": 0} for st in stats]
+    )
     removed = {rule: sum(s["removed"].get(rule, 0) for s in stats) for rule in RULE_ORDER}
-    shard_info = [{"file": f"{SHARD_DIR}/{s}", "unit": st["unit"], "rows": st["rows"],
-                   "sha256": st["sha256"], "bytes": st["bytes"]} for s, st in zip(shards, listed)]
+    shard_info = [
+        {
+            "file": f"{SHARD_DIR}/{s}",
+            "unit": st["unit"],
+            "rows": st["rows"],
+            "sha256": st["sha256"],
+            "bytes": st["bytes"],
+        }
+        for s, st in zip(shards, listed)
+    ]
     skipped = [x for s in stats for x in s["skipped"]]
     manifest = {
         "dataset": dataset,
@@ -531,8 +610,9 @@ def _index_rows(out: Path, manifest: dict) -> list[dict]:
     return pads.dataset(paths, format="parquet", schema=OBJECT_SCHEMA).to_table(columns=columns).to_pylist()
 
 
-def _commit_limit(out: Path, shards: list[str], stats: list[dict], limit: int, seed: int,
-                  fingerprint: str) -> list[dict]:
+def _commit_limit(
+    out: Path, shards: list[str], stats: list[dict], limit: int, seed: int, fingerprint: str
+) -> list[dict]:
     """Write the ``limit`` objects drawn with ``seed`` from all kept rows (the paper's 5000-object sample).
 
     The unit shards in ``_full/`` are never changed: each unit's sample goes to a new file,
@@ -559,8 +639,21 @@ def _commit_limit(out: Path, shards: list[str], stats: list[dict], limit: int, s
         else:
             _write_parquet(kept, tmp, final)
         commit_point("curate.limit_tmp")
-        sample = {"unit": st["unit"], "rows": kept.num_rows, "removed_by_limit": table.num_rows - kept.num_rows,
-                  "file": f"{SHARD_DIR}/{shard}", "inputs_sha256": fingerprint}
-        listed.append(_publish(tmp, final, out / STATS_DIR / f"{shard}{SAMPLE_STATS}", sample, "curate.limit_stats",
-                               "curate.limit_file"))
+        sample = {
+            "unit": st["unit"],
+            "rows": kept.num_rows,
+            "removed_by_limit": table.num_rows - kept.num_rows,
+            "file": f"{SHARD_DIR}/{shard}",
+            "inputs_sha256": fingerprint,
+        }
+        listed.append(
+            _publish(
+                tmp,
+                final,
+                out / STATS_DIR / f"{shard}{SAMPLE_STATS}",
+                sample,
+                "curate.limit_stats",
+                "curate.limit_file",
+            )
+        )
     return listed

@@ -41,7 +41,9 @@ OBJECT_SCHEMA = pa.schema(
         pa.field("image_path", pa.string(), nullable=False),
         pa.field("image_hw", _fixed(pa.int32(), 2), nullable=False),
         pa.field("K", _fixed(f64, 9), nullable=False),
-        pa.field("world_from_camera", pa.list_(f64)),  # 16 values or null (fixed-size lists with nulls do not read back)
+        pa.field(
+            "world_from_camera", pa.list_(f64)
+        ),  # 16 values or null (fixed-size lists with nulls do not read back)
         pa.field("R_o2c", _fixed(f64, 9), nullable=False),
         pa.field("T_o2c", _fixed(f64, 3), nullable=False),
         pa.field("wlh", _fixed(f64, 3), nullable=False),
@@ -74,6 +76,8 @@ def rows_to_table(rows: list[dict]) -> pa.Table:
     names = OBJECT_SCHEMA.names
     for i, r in enumerate(rows):
         if set(r) != set(names):
-            raise ValueError(f"row {i} columns differ from the schema: "
-                             f"missing {sorted(set(names) - set(r))}, extra {sorted(set(r) - set(names))}")
+            raise ValueError(
+                f"row {i} columns differ from the schema: "
+                f"missing {sorted(set(names) - set(r))}, extra {sorted(set(r) - set(names))}"
+            )
     return pa.Table.from_pylist(rows, schema=OBJECT_SCHEMA)

@@ -60,11 +60,15 @@ def verified_shard_paths(folder: str | Path, manifest: dict | None = None) -> li
             raise TableError(f"{path}: listed in {folder / MANIFEST} but missing")
         size = shard.get("bytes")
         if size is not None and path.stat().st_size != size:
-            raise TableError(f"{path}: {path.stat().st_size} bytes, the manifest says {size}: the shard changed "
-                             "since it was written; curate again")
+            raise TableError(
+                f"{path}: {path.stat().st_size} bytes, the manifest says {size}: the shard changed "
+                "since it was written; curate again"
+            )
         if file_sha256_cached(path) != shard.get("sha256"):
-            raise TableError(f"{path}: SHA-256 differs from {folder / MANIFEST}: the shard changed since it was "
-                             "written; curate again")
+            raise TableError(
+                f"{path}: SHA-256 differs from {folder / MANIFEST}: the shard changed since it was "
+                "written; curate again"
+            )
         paths.append(path)
     return paths
 

@@ -56,9 +56,14 @@ class UnitResult:
             self.nonfinite_points[sweep] = dropped
 
     def to_dict(self) -> dict:
-        return {"rows": self.rows, "removed": self.removed, "skipped": self.skipped, "views": self.views,
-                "skipped_views": self.skipped_views,
-                "nonfinite_lidar_points": sum(self.nonfinite_points.values())}
+        return {
+            "rows": self.rows,
+            "removed": self.removed,
+            "skipped": self.skipped,
+            "views": self.views,
+            "skipped_views": self.skipped_views,
+            "nonfinite_lidar_points": sum(self.nonfinite_points.values()),
+        }
 
 
 @dataclass
@@ -147,8 +152,9 @@ def finite_points(points: np.ndarray) -> tuple[np.ndarray, int]:
     return (points if dropped == 0 else points[ok]), dropped
 
 
-def points_in_box(points_cam: np.ndarray, R: np.ndarray, T: np.ndarray, wlh: np.ndarray,
-                  bottom_crop: float = 0.0) -> np.ndarray:
+def points_in_box(
+    points_cam: np.ndarray, R: np.ndarray, T: np.ndarray, wlh: np.ndarray, bottom_crop: float = 0.0
+) -> np.ndarray:
     """``[N]`` bool: camera-frame points ``[N, 3]`` inside the box, its bottom ``bottom_crop`` share removed."""
     p = (points_cam - T) @ R  # object frame: R^T (p - T)
     w, l, h = wlh
@@ -264,8 +270,14 @@ def measure_view(
             count = int(masks.masks[k][vi, ui].sum()) if len(ui) else 0
             if count > best:
                 target, best = k, count
-    extra: dict = {"target": target, "box2d_gt": box_gt, "box2d_mask": np.zeros(4), "mask_area": 0,
-                   "lidar_uvz": np.zeros((0, 3), dtype=np.float32), "mask_score": 0.0}
+    extra: dict = {
+        "target": target,
+        "box2d_gt": box_gt,
+        "box2d_mask": np.zeros(4),
+        "mask_area": 0,
+        "lidar_uvz": np.zeros((0, 3), dtype=np.float32),
+        "mask_score": 0.0,
+    }
     roi = iou = fill = 0.0
     if target is not None:
         m = masks.masks[target]
@@ -277,8 +289,12 @@ def measure_view(
         iou = box_iou(mb, box_gt)
         fill = area / box_area if box_area > 0 else 0.0
         sel = m[uv[:, 1].astype(int), uv[:, 0].astype(int)]
-        extra.update(box2d_mask=mb, mask_area=area, mask_score=float(masks.scores[target]),
-                     lidar_uvz=np.concatenate([uv[sel], z[sel, None]], axis=1).astype(np.float32))
+        extra.update(
+            box2d_mask=mb,
+            mask_area=area,
+            mask_score=float(masks.scores[target]),
+            lidar_uvz=np.concatenate([uv[sel], z[sel, None]], axis=1).astype(np.float32),
+        )
     meas = ViewMeasurements(
         category_ok=view.category_ok,
         daytime_ok=view.daytime_ok,
@@ -296,8 +312,17 @@ def measure_view(
     return meas, extra
 
 
-def build_row(view: ObjectView, image_rgb: np.ndarray, masks: ImageMasks, meas: ViewMeasurements,
-              extra: dict, recipe: Recipe, dataset: str, split: str, crop_from: str = "mask") -> dict:
+def build_row(
+    view: ObjectView,
+    image_rgb: np.ndarray,
+    masks: ImageMasks,
+    meas: ViewMeasurements,
+    extra: dict,
+    recipe: Recipe,
+    dataset: str,
+    split: str,
+    crop_from: str = "mask",
+) -> dict:
     """The object-table row of a kept view (crops encoded as PNG)."""
     box = extra["box2d_mask"] if crop_from == "mask" else extra["box2d_gt"]
     crop = square_crop_box(box, recipe.crop_margin)
@@ -339,17 +364,27 @@ def build_row(view: ObjectView, image_rgb: np.ndarray, masks: ImageMasks, meas: 
 _EARLY_RULES = ("category", "daytime", "fully_in_image", "occlusion")
 
 
-def select_view(view: ObjectView, masks: ImageMasks | None, lidar_cam: np.ndarray,
-                recipe: Recipe) -> tuple[str | None, ViewMeasurements | None, dict | None]:
+def select_view(
+    view: ObjectView, masks: ImageMasks | None, lidar_cam: np.ndarray, recipe: Recipe
+) -> tuple[str | None, ViewMeasurements | None, dict | None]:
     """Judge one view: ``(first failed rule or None, measurements, extra)``.
 
     The rules that need no mask or lidar run first, so most views of other
     categories or outside the image cost nothing more.
     """
     early = ViewMeasurements(
-        category_ok=view.category_ok, daytime_ok=view.daytime_ok, fully_in_image=view.fully_in_image,
-        truncation=view.truncation, occlusion=view.occlusion, mask_matched=True, roi_pixels=np.inf,
-        mask_iou=1.0, mask_fill=1.0, distance=0.0, depth=np.inf, lidar_in_mask=10**9,
+        category_ok=view.category_ok,
+        daytime_ok=view.daytime_ok,
+        fully_in_image=view.fully_in_image,
+        truncation=view.truncation,
+        occlusion=view.occlusion,
+        mask_matched=True,
+        roi_pixels=np.inf,
+        mask_iou=1.0,
+        mask_fill=1.0,
+        distance=0.0,
+        depth=np.inf,
+        lidar_in_mask=10**9,
     )
     failed = first_failed_rule(early, recipe)
     if failed in _EARLY_RULES:

@@ -80,8 +80,9 @@ class WaymoSource:
     crop_from: str = "mask"
 
 
-def unit_function(dataroot: str, version: str | None, split: str, recipe: Recipe, masks: MasksIndex,
-                  box2d: str, on_error: str) -> Callable[[str], dict]:
+def unit_function(
+    dataroot: str, version: str | None, split: str, recipe: Recipe, masks: MasksIndex, box2d: str, on_error: str
+) -> Callable[[str], dict]:
     """``segment name -> unit result dict`` (picklable: the process pools and Ray send it to workers)."""
     source = WaymoSource(dataroot, split, recipe, masks, box2d)
     return functools.partial(curate_unit, source, on_error=on_error)
@@ -226,8 +227,14 @@ def curate_unit(source: WaymoSource, segment: str, on_error: str = "error") -> d
         # Errors outside one image (a missing component, a bad calibration) lose the segment.
         if on_error != "skip":
             raise
-        return {"rows": [], "removed": {}, "skipped": [str(exc)], "views": 0, "skipped_views": 0,
-                "nonfinite_lidar_points": 0}
+        return {
+            "rows": [],
+            "removed": {},
+            "skipped": [str(exc)],
+            "views": 0,
+            "skipped_views": 0,
+            "nonfinite_lidar_points": 0,
+        }
 
 
 def _curate_segment(source: WaymoSource, segment: str, on_error: str) -> dict:
@@ -257,11 +264,23 @@ def _curate_segment(source: WaymoSource, segment: str, on_error: str) -> dict:
     result = UnitResult()
     boxes: dict[int, list[dict]] = {}
     for r in _read(source, "lidar_box", segment).to_pylist():
-        values = [r[_BOX + k] for k in ("box.center.x", "box.center.y", "box.center.z",
-                                        "box.size.x", "box.size.y", "box.size.z", "box.heading")]
+        values = [
+            r[_BOX + k]
+            for k in (
+                "box.center.x",
+                "box.center.y",
+                "box.center.z",
+                "box.size.x",
+                "box.size.y",
+                "box.size.z",
+                "box.heading",
+            )
+        ]
         if not np.all(np.isfinite(np.asarray(values, dtype=np.float64))):
-            result.skip(CurationError(box_path, f"{r[_TS]}/{r['key.laser_object_id']}",
-                                      "box is not finite (NaN or inf)"), on_error)
+            result.skip(
+                CurationError(box_path, f"{r[_TS]}/{r['key.laser_object_id']}", "box is not finite (NaN or inf)"),
+                on_error,
+            )
             continue
         boxes.setdefault(int(r[_TS]), []).append(r)
 
@@ -295,12 +314,16 @@ def _curate_segment(source: WaymoSource, segment: str, on_error: str) -> dict:
                 image = decode_jpeg(images.column(_IMG + "image")[i].as_py(), images_path, key)
                 _, _, width, height = cameras[cam]
                 if image.shape[:2] != (height, width):
-                    raise CurationError(images_path, key, f"image is {image.shape[1]}x{image.shape[0]}, "
-                                        f"calibration says {width}x{height}")
+                    raise CurationError(
+                        images_path,
+                        key,
+                        f"image is {image.shape[1]}x{image.shape[0]}, calibration says {width}x{height}",
+                    )
                 return image
 
             cam_rows, cam_removed, n_views = _curate_image(
-                source, segment, ts, cam, cameras[cam], boxes.get(ts, []), daytime, load_lidar, load_image)
+                source, segment, ts, cam, cameras[cam], boxes.get(ts, []), daytime, load_lidar, load_image
+            )
         except CurationError as exc:
             result.skip(exc, on_error)
             continue
@@ -327,10 +350,17 @@ def box_in_camera(corners_cam: np.ndarray, K: np.ndarray, hw: tuple[int, int]) -
     return True, bool(front.all() and inside.all())
 
 
-def _curate_image(source: WaymoSource, segment: str, ts: int, cam: int,
-                  calibration: tuple[np.ndarray, np.ndarray, int, int], boxes: list[dict], daytime: bool,
-                  load_lidar: Callable[[], np.ndarray], load_image: Callable[[], np.ndarray],
-                  ) -> tuple[list[dict], dict[str, int], int]:
+def _curate_image(
+    source: WaymoSource,
+    segment: str,
+    ts: int,
+    cam: int,
+    calibration: tuple[np.ndarray, np.ndarray, int, int],
+    boxes: list[dict],
+    daytime: bool,
+    load_lidar: Callable[[], np.ndarray],
+    load_image: Callable[[], np.ndarray],
+) -> tuple[list[dict], dict[str, int], int]:
     """Rows, removal counts and view count of one camera image.
 
     Masks, lidar (``load_lidar() -> [N, 3]`` vehicle frame) and the JPEG
@@ -354,7 +384,8 @@ def _curate_image(source: WaymoSource, segment: str, ts: int, cam: int,
     lidar_cam: np.ndarray | None = None
     for b in boxes:
         pose = cam_from_vehicle @ lidar_box_pose(
-            b[_BOX + "box.center.x"], b[_BOX + "box.center.y"], b[_BOX + "box.center.z"], b[_BOX + "box.heading"])
+            b[_BOX + "box.center.x"], b[_BOX + "box.center.y"], b[_BOX + "box.center.z"], b[_BOX + "box.heading"]
+        )
         wlh = lidar_box_wlh(b[_BOX + "box.size.x"], b[_BOX + "box.size.y"], b[_BOX + "box.size.z"])
         R, T = pose[:3, :3], pose[:3, 3]
         visible, full = box_in_camera(box_corners(wlh, R, T), K, hw)

@@ -126,9 +126,12 @@ class FileImageReader:
         rgb = decode_image(data, str(path), key)
         record = self._records.get(key)
         if record is not None and rgb.shape[:2] != (record.height, record.width):
-            raise CurationError(record.source, record.record,
-                                f"image {key} is {rgb.shape[1]}x{rgb.shape[0]} pixels but the record says "
-                                f"{record.width}x{record.height}")
+            raise CurationError(
+                record.source,
+                record.record,
+                f"image {key} is {rgb.shape[1]}x{rgb.shape[0]} pixels but the record says "
+                f"{record.width}x{record.height}",
+            )
         return rgb
 
 
@@ -138,8 +141,7 @@ def check_cameras(cameras: tuple[str, ...] | None, known: tuple[str, ...], datas
         return known
     unknown = [c for c in cameras if c not in known]
     if unknown:
-        raise ValueError(f"--cameras: {dataset} has no camera {', '.join(unknown)} "
-                         f"(known: {', '.join(known)})")
+        raise ValueError(f"--cameras: {dataset} has no camera {', '.join(unknown)} (known: {', '.join(known)})")
     return tuple(cameras)
 
 
@@ -171,8 +173,9 @@ class DatasetSource(ABC):
         """Every image key the dataroot has (a masks row naming another is for another dataset)."""
 
     @abstractmethod
-    def split_images(self, dataroot: Path, version: str | None, split: str, units: list[str],
-                     known: set[str]) -> set[str]:
+    def split_images(
+        self, dataroot: Path, version: str | None, split: str, units: list[str], known: set[str]
+    ) -> set[str]:
         """The keys of the images curation reads for ``units`` of ``split`` (for the masks coverage);
         ``known`` is what :meth:`known_images` gave, for a dataset whose split images are all of them."""
 
@@ -187,8 +190,7 @@ class DatasetSource(ABC):
         return listing_sha256(dataroot, [p for p in files if p.is_file()])
 
     @abstractmethod
-    def list_images(self, dataroot: Path, split: str, version: str | None,
-                    cameras: tuple[str, ...] | None) -> ImageSet:
+    def list_images(self, dataroot: Path, split: str, version: str | None, cameras: tuple[str, ...] | None) -> ImageSet:
         """The camera images of a split (sorted keys); an unknown camera name raises ValueError."""
 
     def image_reader(self, images: ImageSet) -> Callable[[str], np.ndarray]:

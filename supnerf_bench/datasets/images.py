@@ -26,8 +26,9 @@ from supnerf_bench.datasets.waymo import CAMERAS as WAYMO_CAMERAS
 __all__ = ["NUSCENES_CAMERAS", "WAYMO_CAMERAS", "ImageReader", "ImageRecord", "ImageSet", "list_images"]
 
 
-def list_images(dataset: str, dataroot: str | Path, split: str, version: str | None = None,
-                cameras: tuple[str, ...] | None = None) -> ImageSet:
+def list_images(
+    dataset: str, dataroot: str | Path, split: str, version: str | None = None, cameras: tuple[str, ...] | None = None
+) -> ImageSet:
     """The camera images of a split; an unknown camera name or a missing dataroot raises."""
     root = Path(dataroot)
     if not root.is_dir():

@@ -77,17 +77,20 @@ class KittiDataset(DatasetSource):
         folder = Path(dataroot) / "training" / CAMERA
         return {f"training/{CAMERA}/{p.name}" for p in folder.glob("*.png")}
 
-    def split_images(self, dataroot: Path, version: str | None, split: str, units: list[str],
-                     known: set[str]) -> set[str]:
+    def split_images(
+        self, dataroot: Path, version: str | None, split: str, units: list[str], known: set[str]
+    ) -> set[str]:
         """``training/image_2/<id>.png`` of every frame of the split (the images curation reads)."""
         return {image_key(fid) for fid in split_frame_ids(dataroot, split)}
 
     def identity_files(self, dataroot: Path, version: str | None, split: str) -> list[Path]:
-        return [*dataroot.glob("ImageSets/*.txt"), *dataroot.glob("training/label_2/*.txt"),
-                *dataroot.glob("training/calib/*.txt")]
+        return [
+            *dataroot.glob("ImageSets/*.txt"),
+            *dataroot.glob("training/label_2/*.txt"),
+            *dataroot.glob("training/calib/*.txt"),
+        ]
 
-    def list_images(self, dataroot: Path, split: str, version: str | None,
-                    cameras: tuple[str, ...] | None) -> ImageSet:
+    def list_images(self, dataroot: Path, split: str, version: str | None, cameras: tuple[str, ...] | None) -> ImageSet:
         if cameras not in (None, (CAMERA,)):
             raise ValueError(f"--cameras {','.join(cameras)}: KITTI has one camera here, image_2")
         keys = tuple(image_key(fid) for fid in split_frame_ids(dataroot, split))

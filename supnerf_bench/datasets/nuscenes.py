@@ -15,8 +15,21 @@ from supnerf_bench.fileio import OutsideDatarootError, path_inside
 
 SPLITS = ("train", "val", "mini_train", "mini_val", "all")
 CAMERAS = ("CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_RIGHT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_FRONT_LEFT")
-TABLES = ("category", "attribute", "visibility", "instance", "sensor", "calibrated_sensor",
-          "ego_pose", "log", "scene", "sample", "sample_data", "sample_annotation", "map")
+TABLES = (
+    "category",
+    "attribute",
+    "visibility",
+    "instance",
+    "sensor",
+    "calibrated_sensor",
+    "ego_pose",
+    "log",
+    "scene",
+    "sample",
+    "sample_data",
+    "sample_annotation",
+    "map",
+)
 
 _NUSC_CACHE: dict[tuple[str, str], object] = {}
 
@@ -40,7 +53,8 @@ def open_nuscenes(dataroot: str, version: str):
             _NUSC_CACHE[key] = NuScenes(version=version, dataroot=dataroot, verbose=False)
         except ValueError as exc:  # json.JSONDecodeError is a ValueError
             raise _malformed_table(table_root) or CurationError(
-                str(table_root), "tables", f"malformed JSON table: {exc}") from None
+                str(table_root), "tables", f"malformed JSON table: {exc}"
+            ) from None
     return _NUSC_CACHE[key]
 
 
@@ -50,8 +64,9 @@ def _malformed_table(table_root: Path) -> CurationError | None:
         try:
             json.loads(table.read_text())
         except json.JSONDecodeError as exc:
-            return CurationError(str(table), f"line {exc.lineno} column {exc.colno}",
-                                 f"malformed JSON table: {exc.msg}")
+            return CurationError(
+                str(table), f"line {exc.lineno} column {exc.colno}", f"malformed JSON table: {exc.msg}"
+            )
     return None
 
 
@@ -91,10 +106,10 @@ def _size_record(table: str, sd: dict) -> ImageRecord | None:
     if width is None and height is None:
         return None
     if not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in (width, height)):
-        raise CurationError(table, sd["token"], f"image size width {width!r}, height {height!r} is not two "
-                            "positive integers")
+        raise CurationError(
+            table, sd["token"], f"image size width {width!r}, height {height!r} is not two positive integers"
+        )
     return ImageRecord(table, sd["token"], width, height)  # type: ignore[arg-type]
-
 
 
 def keyframes(nusc, scene_names: set[str]) -> Iterator[dict]:
@@ -107,6 +122,7 @@ def keyframes(nusc, scene_names: set[str]) -> Iterator[dict]:
             sample = nusc.get("sample", token)
             yield sample
             token = sample["next"]
+
 
 class NuScenesDataset(DatasetSource):
     """nuScenes (and the synthetic world's nuScenes tree): a version folder of devkit tables."""
@@ -133,18 +149,22 @@ class NuScenesDataset(DatasetSource):
         nusc = open_nuscenes(str(dataroot), str(version))
         return {sd["filename"] for sd in nusc.sample_data if sd["fileformat"] == "jpg"}
 
-    def split_images(self, dataroot: Path, version: str | None, split: str, units: list[str],
-                     known: set[str]) -> set[str]:
+    def split_images(
+        self, dataroot: Path, version: str | None, split: str, units: list[str], known: set[str]
+    ) -> set[str]:
         """Filenames of the camera images of the keyframes of the scenes ``units``."""
         nusc = open_nuscenes(str(dataroot), str(version))
-        return {nusc.get("sample_data", sd_token)["filename"] for sample in keyframes(nusc, set(units))
-                for channel, sd_token in sample["data"].items() if channel.startswith("CAM")}
+        return {
+            nusc.get("sample_data", sd_token)["filename"]
+            for sample in keyframes(nusc, set(units))
+            for channel, sd_token in sample["data"].items()
+            if channel.startswith("CAM")
+        }
 
     def identity_files(self, dataroot: Path, version: str | None, split: str) -> list[Path]:
         return list((dataroot / str(version)).glob("*.json"))
 
-    def list_images(self, dataroot: Path, split: str, version: str | None,
-                    cameras: tuple[str, ...] | None) -> ImageSet:
+    def list_images(self, dataroot: Path, split: str, version: str | None, cameras: tuple[str, ...] | None) -> ImageSet:
         """The keyframe camera images of the split's scenes, with the size each record states.
 
         Without a version, the first ``v1.0-*`` folder (``supbench masks``' choice, which differs
@@ -153,8 +173,7 @@ class NuScenesDataset(DatasetSource):
         if version is None:
             found = versions(dataroot)
             if not found:
-                raise CurationError(str(dataroot), "version",
-                                    "no v1.0-* version folder in the nuScenes dataroot")
+                raise CurationError(str(dataroot), "version", "no v1.0-* version folder in the nuScenes dataroot")
             version = found[0]
         channels = check_cameras(cameras, CAMERAS, "nuScenes")
         nusc = open_nuscenes(str(dataroot), version)
@@ -170,5 +189,12 @@ class NuScenesDataset(DatasetSource):
                     keys.append(sd["filename"])
                     records[sd["filename"]] = _size_record(table, sd)
         keys.sort()
-        return ImageSet("nuscenes", str(dataroot), split, tuple(keys), version=version, cameras=channels,
-                        records=tuple(records[k] for k in keys))
+        return ImageSet(
+            "nuscenes",
+            str(dataroot),
+            split,
+            tuple(keys),
+            version=version,
+            cameras=channels,
+            records=tuple(records[k] for k in keys),
+        )

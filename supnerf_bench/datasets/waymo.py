@@ -26,8 +26,9 @@ def image_key(segment: str, timestamp: int, camera: int) -> str:
     return f"{segment}/{int(timestamp)}/{int(camera)}"
 
 
-def read_component(dataroot: str, split: str, component: str, segment: str,
-                   columns: list[str] | None = None) -> pa.Table:
+def read_component(
+    dataroot: str, split: str, component: str, segment: str, columns: list[str] | None = None
+) -> pa.Table:
     """One component table of one segment; a missing or unreadable file raises :class:`CurationError`."""
     path = component_path(dataroot, split, component, segment)
     if not path.is_file():
@@ -77,9 +78,15 @@ class WaymoImageReader:
                 t = pq.read_table(path, columns=[SEG, TS, CAM, IMG + "image"])
             except Exception as exc:
                 raise CurationError(str(path), segment, f"unreadable camera_image component: {exc}") from exc
-            jpegs = {image_key(s, ts, c): img for s, ts, c, img in zip(
-                t.column(SEG).to_pylist(), t.column(TS).to_pylist(), t.column(CAM).to_pylist(),
-                t.column(IMG + "image").to_pylist())}
+            jpegs = {
+                image_key(s, ts, c): img
+                for s, ts, c, img in zip(
+                    t.column(SEG).to_pylist(),
+                    t.column(TS).to_pylist(),
+                    t.column(CAM).to_pylist(),
+                    t.column(IMG + "image").to_pylist(),
+                )
+            }
             self._segment = (segment, jpegs, self._sizes(segment))
         _, jpegs, sizes = self._segment
         if key not in jpegs:
@@ -89,9 +96,11 @@ class WaymoImageReader:
         if camera in sizes and rgb.shape[:2] != sizes[camera]:
             calib = component_path(self.images.dataroot, self.images.split, "camera_calibration", segment)
             h, w = sizes[camera]
-            raise CurationError(str(calib), f"{segment}/camera {camera}",
-                                f"image {key} is {rgb.shape[1]}x{rgb.shape[0]} pixels but the calibration "
-                                f"says {w}x{h}")
+            raise CurationError(
+                str(calib),
+                f"{segment}/camera {camera}",
+                f"image {key} is {rgb.shape[1]}x{rgb.shape[0]} pixels but the calibration says {w}x{h}",
+            )
         return rgb
 
     def _sizes(self, segment: str) -> dict[str, tuple[int, int]]:
@@ -103,10 +112,12 @@ class WaymoImageReader:
         try:
             t = pq.read_table(path, columns=[CAM, prefix + "width", prefix + "height"])
         except Exception as exc:
-            raise CurationError(str(path), segment,
-                                f"unreadable camera_calibration component: {exc}") from exc
-        columns = (t.column(CAM).to_pylist(), t.column(prefix + "width").to_pylist(),
-                   t.column(prefix + "height").to_pylist())
+            raise CurationError(str(path), segment, f"unreadable camera_calibration component: {exc}") from exc
+        columns = (
+            t.column(CAM).to_pylist(),
+            t.column(prefix + "width").to_pylist(),
+            t.column(prefix + "height").to_pylist(),
+        )
         return {str(c): (int(h), int(w)) for c, w, h in zip(*columns)}
 
 
@@ -124,16 +135,16 @@ class WaymoDataset(DatasetSource):
     def known_images(self, dataroot: Path, version: str | None, split: str) -> set[str]:
         return split_image_keys(str(dataroot), split)
 
-    def split_images(self, dataroot: Path, version: str | None, split: str, units: list[str],
-                     known: set[str]) -> set[str]:
+    def split_images(
+        self, dataroot: Path, version: str | None, split: str, units: list[str], known: set[str]
+    ) -> set[str]:
         """The split's segments' camera images: every camera image the split has, ``known`` itself."""
         return known
 
     def identity_files(self, dataroot: Path, version: str | None, split: str) -> list[Path]:
         return list(dataroot.glob(f"{split}/*/*.parquet"))
 
-    def list_images(self, dataroot: Path, split: str, version: str | None,
-                    cameras: tuple[str, ...] | None) -> ImageSet:
+    def list_images(self, dataroot: Path, split: str, version: str | None, cameras: tuple[str, ...] | None) -> ImageSet:
         channels = check_cameras(cameras, CAMERAS, "Waymo")
         keys = sorted(k for k in split_image_keys(str(dataroot), split) if k.rsplit("/", 1)[1] in channels)
         return ImageSet("waymo", str(dataroot), split, tuple(keys), cameras=channels)

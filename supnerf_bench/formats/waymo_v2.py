@@ -242,8 +242,7 @@ _COLUMNS: dict[str, list[tuple[str, pa.DataType]]] = {
             ("camera_object_counts.counts", pa.list_(pa.int32())),
         ],
     ),
-    "vehicle_pose": [_SEG, _TS]
-    + _prefixed("VehiclePoseComponent", [("world_from_vehicle.transform", _TRANSFORM)]),
+    "vehicle_pose": [_SEG, _TS] + _prefixed("VehiclePoseComponent", [("world_from_vehicle.transform", _TRANSFORM)]),
 }
 
 SCHEMAS: dict[str, pa.Schema] = {
@@ -339,16 +338,12 @@ def vehicle_from_opencv_camera(vehicle_from_camera: np.ndarray) -> np.ndarray:
     Args:
         vehicle_from_camera: ``[4, 4]`` Waymo extrinsic (Waymo camera frame -> vehicle).
     """
-    return np.asarray(vehicle_from_camera, dtype=np.float64) @ make_transform(
-        OPENCV_FROM_WAYMO_CAMERA.T, np.zeros(3)
-    )
+    return np.asarray(vehicle_from_camera, dtype=np.float64) @ make_transform(OPENCV_FROM_WAYMO_CAMERA.T, np.zeros(3))
 
 
 def waymo_camera_extrinsic(vehicle_from_opencv: np.ndarray) -> np.ndarray:
     """Waymo's ``[4, 4]`` camera extrinsic from an OpenCV-frame camera pose (inverse of above)."""
-    return np.asarray(vehicle_from_opencv, dtype=np.float64) @ make_transform(
-        OPENCV_FROM_WAYMO_CAMERA, np.zeros(3)
-    )
+    return np.asarray(vehicle_from_opencv, dtype=np.float64) @ make_transform(OPENCV_FROM_WAYMO_CAMERA, np.zeros(3))
 
 
 def camera_from_calibration_row(row: dict) -> tuple[np.ndarray, np.ndarray, int, int]:
@@ -392,8 +387,12 @@ RANGE_IMAGE_CHANNELS = ("range", "intensity", "elongation", "is_in_nlz")
 NO_RETURN = -1.0
 
 
-def count_points_in_box(points: np.ndarray, centre: np.ndarray | tuple[float, float, float],
-                        size_xyz: tuple[float, float, float], heading: float) -> int:
+def count_points_in_box(
+    points: np.ndarray,
+    centre: np.ndarray | tuple[float, float, float],
+    size_xyz: tuple[float, float, float],
+    heading: float,
+) -> int:
     """Number of ``[N, 3]`` vehicle-frame points strictly inside a lidar box.
 
     The definition of Google's ``compute_num_points_in_box_3d`` (``num_lidar_points_in_box``):
@@ -436,9 +435,7 @@ def range_image_angles(
     return incl.copy(), azimuth - azimuth_correction(vehicle_from_lidar)
 
 
-def range_image_to_points(
-    range_image: np.ndarray, extrinsic: np.ndarray, inclinations: np.ndarray
-) -> np.ndarray:
+def range_image_to_points(range_image: np.ndarray, extrinsic: np.ndarray, inclinations: np.ndarray) -> np.ndarray:
     """Vehicle-frame points of the returns of a range image.
 
     Args:

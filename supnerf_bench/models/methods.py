@@ -121,7 +121,6 @@ class MethodConfig:
         return dataclasses.asdict(self)
 
 
-
 def _build(cls: type, values: dict[str, Any] | None, where: str) -> Any:
     values = dict(values or {})
     known = {f.name: f for f in dataclasses.fields(cls)}
@@ -135,8 +134,15 @@ def _build(cls: type, values: dict[str, Any] | None, where: str) -> Any:
 
 def config_from_dict(name: str, data: dict[str, Any], where: str = "<config>") -> MethodConfig:
     """A :class:`MethodConfig` from a card section (nested dicts), checking every key."""
-    parts = {"encoder": EncoderConfig, "decoder": DecoderConfig, "refiner": RefinerConfig,
-             "render": RenderConfig, "loss": LossConfig, "train": TrainConfig, "test_time": TestTimeConfig}
+    parts = {
+        "encoder": EncoderConfig,
+        "decoder": DecoderConfig,
+        "refiner": RefinerConfig,
+        "render": RenderConfig,
+        "loss": LossConfig,
+        "train": TrainConfig,
+        "test_time": TestTimeConfig,
+    }
     top = {k: v for k, v in data.items() if k not in parts}
     unknown = sorted(set(top) - {"pose_module", "init"})
     if unknown:
@@ -153,8 +159,9 @@ def load_card(name: str, card_dir: Path = CARD_DIR) -> dict:
         return yaml.safe_load(fh)
 
 
-def get_method(name: str, preset: str = "demo", config_path: str | Path | None = None,
-               **overrides: Any) -> MethodConfig:
+def get_method(
+    name: str, preset: str = "demo", config_path: str | Path | None = None, **overrides: Any
+) -> MethodConfig:
     """The configuration of method ``name`` at ``preset`` (``demo`` or ``paper``).
 
     ``config_path`` replaces the card (a YAML with the same ``paper``/``demo`` layout, or a

@@ -55,8 +55,9 @@ class ObjectReconstructor(nn.Module):
         if cfg.pose_module not in ("refiner", "direct", "pnp", "none"):
             raise ValueError(f"unknown pose module {cfg.pose_module!r}: refiner, direct, pnp or none")
         self.refiner = PoseRefiner(cfg.refiner) if cfg.pose_module == "refiner" else None
-        self.direct_pose = (DirectPoseHead(cfg.encoder.code_dim, cfg.refiner.hidden)
-                            if cfg.pose_module == "direct" else None)
+        self.direct_pose = (
+            DirectPoseHead(cfg.encoder.code_dim, cfg.refiner.hidden) if cfg.pose_module == "direct" else None
+        )
         c = cfg.decoder.code_dim
         self.shape_embedding = nn.Embedding(max(num_instances, 1), c)
         self.texture_embedding = nn.Embedding(max(num_instances, 1), c)
@@ -91,9 +92,16 @@ class ObjectReconstructor(nn.Module):
             t_emb = self.texture_embedding.weight.mean(0, keepdim=True)
         return 0.5 * (enc["shape_code"] + s_emb), 0.5 * (enc["texture_code"] + t_emb)
 
-    def refine(self, enc: dict, R0: torch.Tensor, T0: torch.Tensor, K: torch.Tensor, roi: torch.Tensor,
-               wlh: torch.Tensor, code_scale: torch.Tensor | None = None,
-               ) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+    def refine(
+        self,
+        enc: dict,
+        R0: torch.Tensor,
+        T0: torch.Tensor,
+        K: torch.Tensor,
+        roi: torch.Tensor,
+        wlh: torch.Tensor,
+        code_scale: torch.Tensor | None = None,
+    ) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
         """Pose estimates ``[(R, T, corners_uv), ...]`` of the pose module; empty for AutoRF.
 
         ``refiner``: one entry per iteration from ``(R0, T0)``; ``direct``: one regression;
@@ -180,16 +188,28 @@ class ObjectReconstructor(nn.Module):
                     if boxed:
                         active = active & (box_support_window(pts.detach(), wlh, cfg.support_margin) > 0)
                     elif sampling == "box":
-                        active = active & samples_in_interval(t.detach(), *box_near_far(o.detach(), d_obj.detach(),
-                                                                                         wlh))
-                sigma, rgb = self._decode_packed(pts, t, ray_norm, d_obj, active, wlh, shape, texture,
-                                                 cfg.support_margin if boxed else None)
-        return volume_render(sigma, rgb, t, ray_norm,
-                             torch.full((3,), cfg.background, dtype=sigma.dtype, device=sigma.device))
+                        active = active & samples_in_interval(
+                            t.detach(), *box_near_far(o.detach(), d_obj.detach(), wlh)
+                        )
+                sigma, rgb = self._decode_packed(
+                    pts, t, ray_norm, d_obj, active, wlh, shape, texture, cfg.support_margin if boxed else None
+                )
+        return volume_render(
+            sigma, rgb, t, ray_norm, torch.full((3,), cfg.background, dtype=sigma.dtype, device=sigma.device)
+        )
 
-    def _decode_packed(self, pts: torch.Tensor, t: torch.Tensor, ray_norm: torch.Tensor, d_obj: torch.Tensor,
-                       active: torch.Tensor, wlh: torch.Tensor, shape: torch.Tensor,
-                       texture: torch.Tensor, support_margin: float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def _decode_packed(
+        self,
+        pts: torch.Tensor,
+        t: torch.Tensor,
+        ray_norm: torch.Tensor,
+        d_obj: torch.Tensor,
+        active: torch.Tensor,
+        wlh: torch.Tensor,
+        shape: torch.Tensor,
+        texture: torch.Tensor,
+        support_margin: float | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """``sigma [B, N, S]`` and ``rgb [B, N, S, 3]`` with the decoder run on the ``active`` samples only.
 
         All objects' active samples form one packed tensor ``[P, 3]`` (no loop over objects); each

@@ -38,30 +38,40 @@ class DirectPoseHead(nn.Module):
 
     def __init__(self, code_dim: int, hidden: int) -> None:
         super().__init__()
-        self.mlp = nn.Sequential(nn.Linear(code_dim, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, hidden),
-                                 nn.ReLU(inplace=True), nn.Linear(hidden, 6))
+        self.mlp = nn.Sequential(
+            nn.Linear(code_dim, hidden),
+            nn.ReLU(inplace=True),
+            nn.Linear(hidden, hidden),
+            nn.ReLU(inplace=True),
+            nn.Linear(hidden, 6),
+        )
         nn.init.normal_(self.mlp[-1].weight, std=1e-3)
         nn.init.zeros_(self.mlp[-1].bias)
 
-    def forward(self, pose_code: torch.Tensor, K: torch.Tensor, roi: torch.Tensor,
-                wlh: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+    def forward(
+        self, pose_code: torch.Tensor, K: torch.Tensor, roi: torch.Tensor, wlh: torch.Tensor
+    ) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
         R0, T0 = canonical_pose(roi, K)
         R, T = apply_pose_update(R0, T0, K, roi, self.mlp(pose_code))
         return [(R, T, project_box_corners(wlh, R, T, K))]
 
 
-def pnp_from_corners(corner_code: torch.Tensor, roi: torch.Tensor, K: torch.Tensor,
-                     wlh: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def pnp_from_corners(
+    corner_code: torch.Tensor, roi: torch.Tensor, K: torch.Tensor, wlh: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Pose of boxes ``wlh [B, 3]`` whose projected corners the encoder predicted (``[B, 16]`` ROI units)."""
     uv = unnormalise_box_code(corner_code.detach(), roi).cpu().numpy().astype(np.float64)
     Rs, Ts = [], []
     for b in range(uv.shape[0]):
         obj = box_corners(wlh[b].detach().cpu().numpy().astype(np.float64))
-        ok, rvec, tvec = cv2.solvePnP(obj, uv[b], K[b].detach().cpu().numpy().astype(np.float64), None,
-                                      flags=cv2.SOLVEPNP_ITERATIVE)
+        ok, rvec, tvec = cv2.solvePnP(
+            obj, uv[b], K[b].detach().cpu().numpy().astype(np.float64), None, flags=cv2.SOLVEPNP_ITERATIVE
+        )
         if not ok:
             rvec, tvec = np.zeros(3), np.array([0.0, 0.0, 20.0])
         Rs.append(cv2.Rodrigues(rvec)[0])
         Ts.append(np.asarray(tvec).reshape(3))
-    return (torch.as_tensor(np.stack(Rs), dtype=corner_code.dtype, device=corner_code.device),
-            torch.as_tensor(np.stack(Ts), dtype=corner_code.dtype, device=corner_code.device))
+    return (
+        torch.as_tensor(np.stack(Rs), dtype=corner_code.dtype, device=corner_code.device),
+        torch.as_tensor(np.stack(Ts), dtype=corner_code.dtype, device=corner_code.device),
+    )

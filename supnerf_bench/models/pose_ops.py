@@ -186,9 +186,7 @@ def project_points_torch(points_cam: torch.Tensor, K: torch.Tensor) -> torch.Ten
     return hom[..., :2] / hom[..., 2:3]
 
 
-def project_box_corners(
-    wlh: torch.Tensor, R_o2c: torch.Tensor, T_o2c: torch.Tensor, K: torch.Tensor
-) -> torch.Tensor:
+def project_box_corners(wlh: torch.Tensor, R_o2c: torch.Tensor, T_o2c: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     """Project the 8 corners of boxes posed by ``(R_o2c [B,3,3], T_o2c [B,3])`` -> ``uv [B, 8, 2]``.
 
     Args:
@@ -287,8 +285,13 @@ def sample_initial_pose(
 
 
 def apply_pose_update(
-    R: torch.Tensor, T: torch.Tensor, K: torch.Tensor, roi: torch.Tensor, delta: torch.Tensor,
-    scale: torch.Tensor | None = None, rotation_update: str = "compose",
+    R: torch.Tensor,
+    T: torch.Tensor,
+    K: torch.Tensor,
+    roi: torch.Tensor,
+    delta: torch.Tensor,
+    scale: torch.Tensor | None = None,
+    rotation_update: str = "compose",
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The authors' refiner update of an O2C pose (SPEC section 5).
 

@@ -45,9 +45,7 @@ class PoseRefiner(nn.Module):
         # part of the saved configuration (so checkpoints and resumed trainings are unaffected).
         self.rotation_update = "compose"
         h = config.hidden
-        self.box_mlp = nn.Sequential(
-            nn.Linear(16, h), nn.ReLU(inplace=True), nn.Linear(h, h), nn.ReLU(inplace=True)
-        )
+        self.box_mlp = nn.Sequential(nn.Linear(16, h), nn.ReLU(inplace=True), nn.Linear(h, h), nn.ReLU(inplace=True))
         self.update_mlp = nn.Sequential(
             nn.Linear(h + config.code_dim, h),
             nn.ReLU(inplace=True),
@@ -60,7 +58,10 @@ class PoseRefiner(nn.Module):
         nn.init.zeros_(last.bias)
 
     def predict_delta(
-        self, pose_code: torch.Tensor, corners_uv: torch.Tensor, roi: torch.Tensor,
+        self,
+        pose_code: torch.Tensor,
+        corners_uv: torch.Tensor,
+        roi: torch.Tensor,
         code_scale: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """``[B, code_dim]`` pose code, ``[B, 8, 2]`` current corners, ``[B, 4]`` ROI -> ``[B, 6]`` update.

@@ -32,5 +32,7 @@ def checkpoint_parameter_count(state: dict) -> int:
     per-instance training codes left out. Equal to counting the built model's ``named_parameters``
     (``tests/test_report.py`` checks it on the demo checkpoints), without building the model."""
     return sum(
-        int(v.numel()) for k, v in state.items() if not k.startswith(_TRAINING_ONLY) and not k.endswith(_BUFFER_SUFFIXES)
+        int(v.numel())
+        for k, v in state.items()
+        if not k.startswith(_TRAINING_ONLY) and not k.endswith(_BUFFER_SUFFIXES)
     )

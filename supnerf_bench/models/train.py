@@ -50,8 +50,9 @@ def corner_loss(pred_code: torch.Tensor, true_code: torch.Tensor, scale: float) 
     return torch.sqrt((d**2).sum(-1) + 1e-12).mean()
 
 
-def training_losses(model: ObjectReconstructor, table: ObjectTable, batch: ObjectBatch,
-                    rng: np.random.Generator, gen: torch.Generator) -> dict[str, torch.Tensor]:
+def training_losses(
+    model: ObjectReconstructor, table: ObjectTable, batch: ObjectBatch, rng: np.random.Generator, gen: torch.Generator
+) -> dict[str, torch.Tensor]:
     """Losses of SPEC 5 for one batch: RGB (foreground and background), occupancy, corners."""
     cfg = model.cfg
     enc = model.encoder(batch.image)
@@ -62,8 +63,13 @@ def training_losses(model: ObjectReconstructor, table: ObjectTable, batch: Objec
     x0, y0, x1, y1 = batch.roi.unbind(-1)
     m = cfg.render.margin
     r = torch.rand(b, n, 2, generator=gen)
-    uv = torch.stack([x0[:, None] + m + r[..., 0] * (x1 - x0 - 2 * m)[:, None],
-                      y0[:, None] + m + r[..., 1] * (y1 - y0 - 2 * m)[:, None]], dim=-1)
+    uv = torch.stack(
+        [
+            x0[:, None] + m + r[..., 0] * (x1 - x0 - 2 * m)[:, None],
+            y0[:, None] + m + r[..., 1] * (y1 - y0 - 2 * m)[:, None],
+        ],
+        dim=-1,
+    )
     target_rgb, occ, fg = table.pixel_targets(batch.index.tolist(), uv, cfg.render.background)
     # The decoder learns from ground-truth poses (the paper: more reliable training).
     out = model.render_rays(shape, texture, batch.R_o2c, batch.T_o2c, batch.K, uv, batch.wlh, gen, perturb=True)
@@ -75,8 +81,7 @@ def training_losses(model: ObjectReconstructor, table: ObjectTable, batch: Objec
     total = rgb + cfg.loss.w_occ * occupancy
     if cfg.pose_module in ("refiner", "direct", "pnp"):
         scale = float(cfg.encoder.input_size)
-        true_code = normalised_box_code(project_box_corners(batch.wlh, batch.R_o2c, batch.T_o2c, batch.K),
-                                        batch.roi)
+        true_code = normalised_box_code(project_box_corners(batch.wlh, batch.R_o2c, batch.T_o2c, batch.K), batch.roi)
         direct = corner_loss(enc["corners"], true_code, scale)
         R0, T0 = sample_initial_pose(batch.roi, batch.K, gen, train=True)
         # PnP trains the corner head only (its pose is solved at test time).
@@ -84,8 +89,14 @@ def training_losses(model: ObjectReconstructor, table: ObjectTable, batch: Objec
         for k, (R, T, corners) in enumerate(model.refine(enc, R0, T0, batch.K, batch.roi, batch.wlh)):
             if cfg.loss.pose_loss == "disentangled":
                 parts = pose_with_parts(R, T, batch.R_o2c, batch.T_o2c, batch.K)
-                it = sum(corner_loss(normalised_box_code(project_box_corners(batch.wlh, Rp, Tp, batch.K), batch.roi),
-                                     true_code, scale) for Rp, Tp in parts) / len(parts)
+                it = sum(
+                    corner_loss(
+                        normalised_box_code(project_box_corners(batch.wlh, Rp, Tp, batch.K), batch.roi),
+                        true_code,
+                        scale,
+                    )
+                    for Rp, Tp in parts
+                ) / len(parts)
             else:
                 it = corner_loss(normalised_box_code(corners, batch.roi), true_code, scale)
             losses[f"corners_it{k + 1}"] = it
@@ -122,8 +133,10 @@ def _read_checkpoint(path: str | Path, device: str = "cpu", trust: bool = False)
         raise CheckpointError(f"checkpoint {path} holds a {type(ckpt).__name__}, not a checkpoint dict")
     missing = [k for k in TOOLKIT_KEYS if k not in ckpt]
     if missing:
-        raise CheckpointError(f"checkpoint {path} is not a supnerf-bench checkpoint: no {missing[0]!r} key "
-                              f"(top-level keys: {', '.join(map(str, list(ckpt)[:8])) or 'none'})")
+        raise CheckpointError(
+            f"checkpoint {path} is not a supnerf-bench checkpoint: no {missing[0]!r} key "
+            f"(top-level keys: {', '.join(map(str, list(ckpt)[:8])) or 'none'})"
+        )
     return path, ckpt
 
 
@@ -155,12 +168,16 @@ def init_weights(model: ObjectReconstructor, cfg: MethodConfig, path: str | Path
     mine = _sections(cfg)
     for key in ("pose_module", "encoder", "decoder", "refiner"):
         if ckpt["config_sections"].get(key) != mine[key]:
-            raise ValueError(f"{path}: its {key} ({ckpt['config_sections'].get(key)}) is not this "
-                             f"configuration's ({mine[key]}); fine-tuning needs the same network")
+            raise ValueError(
+                f"{path}: its {key} ({ckpt['config_sections'].get(key)}) is not this "
+                f"configuration's ({mine[key]}); fine-tuning needs the same network"
+            )
     n = model.shape_embedding.num_embeddings
     if int(ckpt["num_instances"]) != n:
-        raise ValueError(f"{path}: trained on {ckpt['num_instances']} instances, this table has {n}; "
-                         "fine-tune on the table it was trained on")
+        raise ValueError(
+            f"{path}: trained on {ckpt['num_instances']} instances, this table has {n}; "
+            "fine-tune on the table it was trained on"
+        )
     model.load_state_dict(_float32_weights(ckpt))
 
 
@@ -230,8 +247,9 @@ def train(
     n_params = sum(p.numel() for p in model.parameters())
     t0 = time.perf_counter()
     last: dict[str, float] = {}
-    bar = tqdm(range(start, total_steps), initial=start, total=total_steps, desc=f"train {cfg.name}",
-               disable=not progress)
+    bar = tqdm(
+        range(start, total_steps), initial=start, total=total_steps, desc=f"train {cfg.name}", disable=not progress
+    )
     with open(out / METRICS, "a") as metrics:
         for step in bar:
             rng, gen = _step_generators(cfg.train.seed, step)
@@ -253,9 +271,25 @@ def train(
                 metrics.flush()
                 bar.set_postfix(loss=f"{last['total']:.4f}")
             if done % cfg.train.checkpoint_every == 0 or done == total_steps:
-                atomic_torch_save({"method": cfg.name, "config_sections": _sections(cfg), "model": model.state_dict(),
-                              "optimizer": opt.state_dict(), "step": done, "num_instances": len(table.instance_index),
-                              "toolkit_version": __version__, "data": str(data),
-                              "init_from": None if init_from is None else str(init_from)}, ckpt_path)
-    return {"steps": total_steps, "resumed_from": start, "losses": last, "seconds": time.perf_counter() - t0,
-            "parameters": n_params, "checkpoint": str(ckpt_path)}
+                atomic_torch_save(
+                    {
+                        "method": cfg.name,
+                        "config_sections": _sections(cfg),
+                        "model": model.state_dict(),
+                        "optimizer": opt.state_dict(),
+                        "step": done,
+                        "num_instances": len(table.instance_index),
+                        "toolkit_version": __version__,
+                        "data": str(data),
+                        "init_from": None if init_from is None else str(init_from),
+                    },
+                    ckpt_path,
+                )
+    return {
+        "steps": total_steps,
+        "resumed_from": start,
+        "losses": last,
+        "seconds": time.perf_counter() - t0,
+        "parameters": n_params,
+        "checkpoint": str(ckpt_path),
+    }

@@ -133,9 +133,7 @@ class Report:
         return [t for s in self.sections for t in s.tables] + [self.runtime]
 
 
-def _caption(
-    iterations: tuple[int, ...], paper_rows: list[PaperRow], cross: bool, marked: bool = True
-) -> str:
+def _caption(iterations: tuple[int, ...], paper_rows: list[PaperRow], cross: bool, marked: bool = True) -> str:
     layout = "|".join(iteration_name(k) for k in iterations)
     text = (
         f"Cells: {layout} (FF = feed-forward, Nit = after N test-time iterations; - = not recorded). "
@@ -190,9 +188,7 @@ def _group_sections(group: DatasetGroup, paper: PaperNumbers | None) -> Section:
         kinds = {k for f in ablated for k in f.ablations}
         rows = [f for f in base if f.method in methods] + ablated
         paper_rows = (
-            [r for r in paper_main if r.method in methods] + paper.ablation_rows(group.dataset, kinds)
-            if paper
-            else []
+            [r for r in paper_main if r.method in methods] + paper.ablation_rows(group.dataset, kinds) if paper else []
         )
         section.tables.append(
             metric_table(
@@ -211,8 +207,7 @@ def _group_sections(group: DatasetGroup, paper: PaperNumbers | None) -> Section:
         fs = [f for f, _ in group.incomparable]
         odd_its = shown_iterations([f.iterations for f in fs])
         notes = [
-            f"{f.path}: not comparable with the table above: {'; '.join(reasons)}."
-            for f, reasons in group.incomparable
+            f"{f.path}: not comparable with the table above: {'; '.join(reasons)}." for f, reasons in group.incomparable
         ]
         section.tables.append(
             metric_table(
@@ -235,10 +230,12 @@ def _release_caption(folders: list[ResultFolder]) -> str:
     """The sentence under a table that holds release-protocol rows: which conventions they use."""
     if not any(f.run.get("protocol") == "release" for f in folders):
         return ""
-    return (" Rows marked [release protocol]: the authors' checkpoints run as their code runs them, in the paper's "
-            "conventions (PSNR of the channel-summed squared error, DE of ray distance against lidar z-depth, "
-            "iterations by the release's loop index: SUP-NeRF FF = index 3, 50it = 46 AdamW steps after FF), so they "
-            "compare with the paper rows; other rows use the toolkit's definitions (SPEC 6).")
+    return (
+        " Rows marked [release protocol]: the authors' checkpoints run as their code runs them, in the paper's "
+        "conventions (PSNR of the channel-summed squared error, DE of ray distance against lidar z-depth, "
+        "iterations by the release's loop index: SUP-NeRF FF = index 3, 50it = 46 AdamW steps after FF), so they "
+        "compare with the paper rows; other rows use the toolkit's definitions (SPEC 6)."
+    )
 
 
 def _paper_only_sections(paper: PaperNumbers) -> list[Section]:
@@ -312,9 +309,7 @@ def read_runtime_csv(path: Path) -> list[RuntimeEntry]:
             reader = csv.DictReader(fh)
             missing = [c for c in RUNTIME_COLUMNS if c not in (reader.fieldnames or [])]
             if missing:
-                raise ReportError(
-                    f"{path}: missing run-time columns {missing} (expected {','.join(RUNTIME_COLUMNS)})"
-                )
+                raise ReportError(f"{path}: missing run-time columns {missing} (expected {','.join(RUNTIME_COLUMNS)})")
             entries = []
             for n, r in enumerate(reader, start=2):
                 mode = r["mode"] or "-"
@@ -425,13 +420,11 @@ def _figures(report: Report, tmp: Path) -> None:
         section.figures.append(
             ReportFigure(
                 stem,
-                f"{group.title}: each metric against test-time iteration"
-                + (" (dashed: paper)" if paper_rows else ""),
+                f"{group.title}: each metric against test-time iteration" + (" (dashed: paper)" if paper_rows else ""),
             )
         )
         tables = [
-            (f, _load_objects(str(f.run["data"]), report.objects))
-            for f in fs + [x for x, _ in group.incomparable]
+            (f, _load_objects(str(f.run["data"]), report.objects)) for f in fs + [x for x, _ in group.incomparable]
         ]
         with_table = [(f, t) for f, t in tables if t is not None]
         for f, t in tables:
@@ -446,20 +439,14 @@ def _figures(report: Report, tmp: Path) -> None:
             stem = f"plots/data_{group.name}"
             plots.data_histograms(tmp / stem, group.title, t0[t0.object_id.isin(ids)])
             section.figures.append(
-                ReportFigure(
-                    stem, f"{group.title}: distance and visibility/occlusion of the evaluated objects"
-                )
+                ReportFigure(stem, f"{group.title}: distance and visibility/occlusion of the evaluated objects")
             )
         for f, t in with_table:
             stem = f"plots/qualitative_{_slug(labels.get(id(f), f.label + ' ' + f.path.name))}_{group.name}"
             if plots.qualitative_grid(tmp / stem, f, t) is None:
-                section.notes.append(
-                    f"{f.path}: no renders at FF and the last iteration: no qualitative grid."
-                )
+                section.notes.append(f"{f.path}: no renders at FF and the last iteration: no qualitative grid.")
             else:
-                section.figures.append(
-                    ReportFigure(stem, f"{labels.get(id(f), f.label)}: qualitative results")
-                )
+                section.figures.append(ReportFigure(stem, f"{labels.get(id(f), f.label)}: qualitative results"))
 
 
 def _slug(text: str) -> str:
@@ -598,8 +585,10 @@ def _write_locked(config: ReportConfig, report: Report, out: Path, t0: float, lo
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     if left:
-        log(f"note: {len(left)} file(s) listed in {out / FILE_LIST} by the previous report were left in place "
-            f"(changed since, not inside {out}, or listed without a checksum by an older toolkit), e.g. {left[0]}")
+        log(
+            f"note: {len(left)} file(s) listed in {out / FILE_LIST} by the previous report were left in place "
+            f"(changed since, not inside {out}, or listed without a checksum by an older toolkit), e.g. {left[0]}"
+        )
     seconds = time.perf_counter() - t0
     log(
         f"report of {len(report.folders)} result folder(s), {len(report.tables)} tables, "
@@ -643,13 +632,21 @@ def check_replaceable(out: Path, files: list[str], previous: dict[str, str | Non
         dst = out / name
         if not dst.exists() and not dst.is_symlink():
             continue
-        owned = name in previous and dst.is_file() and not dst.is_symlink() and (
-            previous[name] is None or sha256_file(dst) == previous[name])
+        owned = (
+            name in previous
+            and dst.is_file()
+            and not dst.is_symlink()
+            and (previous[name] is None or sha256_file(dst) == previous[name])
+        )
         if not owned:
-            why = ("is not listed in " + FILE_LIST + " as a file an earlier report wrote here"
-                   if name not in previous else "changed since the last report wrote it")
-            raise OutputError(f"{dst} [--out]: {why}, and the report would replace it: move it away, or choose "
-                              "another --out")
+            why = (
+                "is not listed in " + FILE_LIST + " as a file an earlier report wrote here"
+                if name not in previous
+                else "changed since the last report wrote it"
+            )
+            raise OutputError(
+                f"{dst} [--out]: {why}, and the report would replace it: move it away, or choose another --out"
+            )
 
 
 def _publish(tmp: Path, out: Path, files: list[str], entry: list[str]) -> list[str]:

@@ -30,58 +30,96 @@ from supnerf_bench.report.plots import STYLE, save_figure
 
 REPRODUCED, PARTLY, NOT_REPRODUCED, NOT_RUN = "reproduced", "partly", "not reproduced", "not run"
 FLIP_DEG = 150.0  # a rotation error at least this large counts as a front/back flip
-CAVEAT = ("The models are the toolkit's small demo models (a few million parameters, trained for minutes on a "
-          "CPU) and the data is the embedded synthetic world, not the paper's networks on real nuScenes, KITTI "
-          "and Waymo: a verdict says whether the claim's *mechanism* shows here, with few objects, not whether "
-          "the paper's numbers are right.")
+CAVEAT = (
+    "The models are the toolkit's small demo models (a few million parameters, trained for minutes on a "
+    "CPU) and the data is the embedded synthetic world, not the paper's networks on real nuScenes, KITTI "
+    "and Waymo: a verdict says whether the claim's *mechanism* shows here, with few objects, not whether "
+    "the paper's numbers are right."
+)
 
 # The paper's words for each claim (paper/supnerf-eccv2024.tex), and the release notes' (release/FORMAT.md).
 QUOTES: dict[str, list[tuple[str, str]]] = {
-    "1": [("Introduction (citing sec:GBP:impact)",
-           "NeRF also struggles with large rotation errors. Sec. GBP:impact shows that NeRF typically requires "
-           "the initial rotation error to be below 25 degrees, and the pose optimization cannot go lower than "
-           "7 degrees."),
-          ("Appendix sec:GBP:impact, setups (ii)-(v)",
-           "(ii) ... using the default O2C pose choice. The rotation exhibits some improvement, but not beyond "
-           "< 8 degrees. (iii) We test the rotation error at 0.4 radians, and while the rotation does improve, "
-           "it appears to be unsatisfyingly slow ... (iv) Applying a longitudinal distance error with a ratio "
-           "of 0.3, where T_o2c is randomly multiplied by a ratio of 0.7 or 1.3, does not effectively optimize "
-           "the pose. ... (v) We conduct the same test as in (iv) using relative translation, which yields a "
-           "certain amount of improvement in the translation, but it is still not satisfying")],
-    "2": [("Appendix sec:GBP:impact, setup (i)",
-           "To verify our claim on the coordinate frame choice, we conduct a NeRF pose optimization in C2O using "
-           "an initial rotation error of 0.2 radians. As expected, the rotation does not show any improvement."),
-          ("Appendix sec:coord:choice (supp:select:frame)",
-           "in practice, which is also verified by our ablation study, P_o2c indeed performs better than P_c2o.")],
-    "3": [("Introduction",
-           "the introduction of a novel projected-box representation in the iterative update refinement also "
-           "enhances the generalization to novel data since the representation makes the deep pose refiner "
-           "independent from camera intrinsic parameters."),
-          ("sec:method, Pose Estimation Module",
-           "Since this representation makes the deep pose refiner's task independent from camera intrinsic "
-           "parameters, it leads to better generalization to different testing domains")],
-    "4": [("sec:method, Cross-task Shortcut; tab:ablation:model:training",
-           "This shortcut turns the conflict into a cooperative relationship, enhancing the joint training of "
-           "different modules ... tab:ablation:model:training shows that SC consistently improves SUP-NeRF "
-           "across all metrics on nuScenes. (RE FF|50it: w/o SC 10.12|9.22, with SC 7.01|7.07 deg.)")],
-    "5": [("Appendix, Impact of freezing pose updating during NeRF (tab:exp:ablation:freeze:pose)",
-           "the integrated optimization of pose and shape within the NeRF framework sometimes causes deviations "
-           "in the estimated pose from the actual pose, confirming our feed-forward pose estimation have reached "
-           "a high accuracy beyond NeRF's capability to refine. By halting the pose update mechanism within NeRF, "
-           "we can avert such decreases in pose accuracy.")],
-    "6": [("Abstract; tab:exp:main:nusc, tab:exp:main:kitti, tab:exp:main:waymo",
-           "SUP-NeRF exhibits exceptional cross-dataset generalization on the KITTI and Waymo datasets, "
-           "surpassing prior methods with up to 50% reduction in rotation and translation error. (RE FF, "
-           "nuScenes: AutoRF 87.52, SUP-NeRF 7.01 deg; KITTI 89.67 vs 6.79; Waymo 86.56 vs 10.01.)")],
-    "7": [("release/FORMAT.md sections 4, 5; SPEC 6",
-           "the release never calls .eval() ... the encoder's BN normalises with the statistics of the single "
-           "input image (batch of 1) ... r = matrix_to_axis_angle(R) + d[0:3] ... (an additive update of the "
-           "rotation vector, not a composition) ... its PSNR sums the squared error over the three channels "
-           "before averaging over pixels (about 4.77 dB below a per-channel mean for the same render), its DE "
-           "compares ray distance with lidar z-depth"),
-          ("sec:method (the paper's text for the rotation update)",
-           "we convert the axis-angle space 3D rotation back to SO(3), compose it with the previous rotation to "
-           "compute the new rotation state")],
+    "1": [
+        (
+            "Introduction (citing sec:GBP:impact)",
+            "NeRF also struggles with large rotation errors. Sec. GBP:impact shows that NeRF typically requires "
+            "the initial rotation error to be below 25 degrees, and the pose optimization cannot go lower than "
+            "7 degrees.",
+        ),
+        (
+            "Appendix sec:GBP:impact, setups (ii)-(v)",
+            "(ii) ... using the default O2C pose choice. The rotation exhibits some improvement, but not beyond "
+            "< 8 degrees. (iii) We test the rotation error at 0.4 radians, and while the rotation does improve, "
+            "it appears to be unsatisfyingly slow ... (iv) Applying a longitudinal distance error with a ratio "
+            "of 0.3, where T_o2c is randomly multiplied by a ratio of 0.7 or 1.3, does not effectively optimize "
+            "the pose. ... (v) We conduct the same test as in (iv) using relative translation, which yields a "
+            "certain amount of improvement in the translation, but it is still not satisfying",
+        ),
+    ],
+    "2": [
+        (
+            "Appendix sec:GBP:impact, setup (i)",
+            "To verify our claim on the coordinate frame choice, we conduct a NeRF pose optimization in C2O using "
+            "an initial rotation error of 0.2 radians. As expected, the rotation does not show any improvement.",
+        ),
+        (
+            "Appendix sec:coord:choice (supp:select:frame)",
+            "in practice, which is also verified by our ablation study, P_o2c indeed performs better than P_c2o.",
+        ),
+    ],
+    "3": [
+        (
+            "Introduction",
+            "the introduction of a novel projected-box representation in the iterative update refinement also "
+            "enhances the generalization to novel data since the representation makes the deep pose refiner "
+            "independent from camera intrinsic parameters.",
+        ),
+        (
+            "sec:method, Pose Estimation Module",
+            "Since this representation makes the deep pose refiner's task independent from camera intrinsic "
+            "parameters, it leads to better generalization to different testing domains",
+        ),
+    ],
+    "4": [
+        (
+            "sec:method, Cross-task Shortcut; tab:ablation:model:training",
+            "This shortcut turns the conflict into a cooperative relationship, enhancing the joint training of "
+            "different modules ... tab:ablation:model:training shows that SC consistently improves SUP-NeRF "
+            "across all metrics on nuScenes. (RE FF|50it: w/o SC 10.12|9.22, with SC 7.01|7.07 deg.)",
+        )
+    ],
+    "5": [
+        (
+            "Appendix, Impact of freezing pose updating during NeRF (tab:exp:ablation:freeze:pose)",
+            "the integrated optimization of pose and shape within the NeRF framework sometimes causes deviations "
+            "in the estimated pose from the actual pose, confirming our feed-forward pose estimation have reached "
+            "a high accuracy beyond NeRF's capability to refine. By halting the pose update mechanism within NeRF, "
+            "we can avert such decreases in pose accuracy.",
+        )
+    ],
+    "6": [
+        (
+            "Abstract; tab:exp:main:nusc, tab:exp:main:kitti, tab:exp:main:waymo",
+            "SUP-NeRF exhibits exceptional cross-dataset generalization on the KITTI and Waymo datasets, "
+            "surpassing prior methods with up to 50% reduction in rotation and translation error. (RE FF, "
+            "nuScenes: AutoRF 87.52, SUP-NeRF 7.01 deg; KITTI 89.67 vs 6.79; Waymo 86.56 vs 10.01.)",
+        )
+    ],
+    "7": [
+        (
+            "release/FORMAT.md sections 4, 5; SPEC 6",
+            "the release never calls .eval() ... the encoder's BN normalises with the statistics of the single "
+            "input image (batch of 1) ... r = matrix_to_axis_angle(R) + d[0:3] ... (an additive update of the "
+            "rotation vector, not a composition) ... its PSNR sums the squared error over the three channels "
+            "before averaging over pixels (about 4.77 dB below a per-channel mean for the same render), its DE "
+            "compares ray distance with lidar z-depth",
+        ),
+        (
+            "sec:method (the paper's text for the rotation update)",
+            "we convert the axis-angle space 3D rotation back to SO(3), compose it with the previous rotation to "
+            "compute the new rotation state",
+        ),
+    ],
 }
 TITLES = {
     "1": "NeRF pose refinement has a narrow basin",
@@ -125,19 +163,26 @@ def verdict_basin(reduction_small: float, reduction_large: float, floor_deg: flo
     """Claim 1. ``reduction_*``: median over conditions of the median per-object fraction of the initial
     rotation error that 50 iterations remove (starts in (0, 25] deg / >= 45 deg); ``floor_deg``: the
     lowest median final RE over starts >= 10 deg."""
-    rule = ("basin: refinement removes >= 10% of the initial RE for starts of 5-25 deg and < 10% for starts "
-            ">= 45 deg; floor: no start >= 10 deg ends below a median of 3.5 deg (half the paper's 7). "
-            "Both: reproduced; one: partly; neither: not reproduced.")
+    rule = (
+        "basin: refinement removes >= 10% of the initial RE for starts of 5-25 deg and < 10% for starts "
+        ">= 45 deg; floor: no start >= 10 deg ends below a median of 3.5 deg (half the paper's 7). "
+        "Both: reproduced; one: partly; neither: not reproduced."
+    )
     if any(math.isnan(x) for x in (reduction_small, reduction_large, floor_deg)):
         return Verdict(NOT_RUN, "-", rule, "the sweep lacks starts of 5-25 deg, >= 45 deg or >= 10 deg")
     basin = reduction_small >= 0.10 and reduction_large < 0.10
     floor = floor_deg >= 3.5
-    decisive = (f"RE removed: {100 * reduction_small:.0f}% (starts <= 25 deg), {100 * reduction_large:.0f}% "
-                f"(>= 45 deg); floor {floor_deg:.1f} deg")
+    decisive = (
+        f"RE removed: {100 * reduction_small:.0f}% (starts <= 25 deg), {100 * reduction_large:.0f}% "
+        f"(>= 45 deg); floor {floor_deg:.1f} deg"
+    )
     reasons = []
     if not basin:
-        reasons.append("refinement does not help within 25 deg" if reduction_small < 0.10
-                       else "refinement still helps from 45 deg or more (a wide basin)")
+        reasons.append(
+            "refinement does not help within 25 deg"
+            if reduction_small < 0.10
+            else "refinement still helps from 45 deg or more (a wide basin)"
+        )
     if not floor:
         reasons.append(f"the optimisation reaches {floor_deg:.1f} deg, below the claimed floor")
     v = REPRODUCED if basin and floor else PARTLY if basin or floor else NOT_REPRODUCED
@@ -146,8 +191,10 @@ def verdict_basin(reduction_small: float, reduction_large: float, floor_deg: flo
 
 def verdict_depth(reduction_absolute: float, reduction_relative: float) -> Verdict:
     """Claim 1, depth part: median per-object fraction of the initial TE removed by 50 iterations."""
-    rule = ("absolute translation removes < 25% of a 0.7/1.3 depth error, relative translation removes more "
-            "than absolute. Both: reproduced; one: partly; neither: not reproduced.")
+    rule = (
+        "absolute translation removes < 25% of a 0.7/1.3 depth error, relative translation removes more "
+        "than absolute. Both: reproduced; one: partly; neither: not reproduced."
+    )
     if math.isnan(reduction_absolute) or math.isnan(reduction_relative):
         return Verdict(NOT_RUN, "-", rule, "a translation parametrisation was not run")
     a, b = reduction_absolute < 0.25, reduction_relative > reduction_absolute
@@ -157,46 +204,65 @@ def verdict_depth(reduction_absolute: float, reduction_relative: float) -> Verdi
         reasons.append("absolute translation does recover the depth")
     if not b:
         reasons.append("relative translation does no better")
-    return Verdict(REPRODUCED if a and b else PARTLY if a or b else NOT_REPRODUCED, decisive, rule,
-                   "; ".join(reasons))
+    return Verdict(REPRODUCED if a and b else PARTLY if a or b else NOT_REPRODUCED, decisive, rule, "; ".join(reasons))
 
 
 def verdict_frames(o2c_wins: int, matched: int) -> Verdict:
     """Claim 2: in how many of the ``matched`` conditions O2C ends with the lower median error."""
-    rule = ("O2C ends with the lower median error (RE for rotation starts, TE for depth starts) in >= 75% of "
-            "the matched conditions: reproduced; >= 50%: partly; else not reproduced.")
+    rule = (
+        "O2C ends with the lower median error (RE for rotation starts, TE for depth starts) in >= 75% of "
+        "the matched conditions: reproduced; >= 50%: partly; else not reproduced."
+    )
     share = o2c_wins / matched if matched else math.nan
     v = NOT_RUN if not matched else REPRODUCED if share >= 0.75 else PARTLY if share >= 0.5 else NOT_REPRODUCED
-    return Verdict(v, f"O2C lower in {o2c_wins} of {matched} conditions", rule,
-                   "" if v in (REPRODUCED, NOT_RUN) else "C2O does as well or better in the other conditions")
+    return Verdict(
+        v,
+        f"O2C lower in {o2c_wins} of {matched} conditions",
+        rule,
+        "" if v in (REPRODUCED, NOT_RUN) else "C2O does as well or better in the other conditions",
+    )
 
 
 def verdict_invariance(roi_re: float, roi_te: float, px_re: float, px_te: float) -> Verdict:
     """Claim 3. Largest deviation over focal scales from the native camera (scale 1): of the median RE
     (deg) and of the median TE (relative), for the trained ROI box code and the pixel-corner ablation."""
-    rule = ("flat: every focal scale keeps the median RE within 2 deg and the median TE within 10% of the native "
-            "camera's. ROI code flat and pixel code not: reproduced; both flat, or the ROI code at least twice "
-            "as flat in TE: partly; else not reproduced.")
+    rule = (
+        "flat: every focal scale keeps the median RE within 2 deg and the median TE within 10% of the native "
+        "camera's. ROI code flat and pixel code not: reproduced; both flat, or the ROI code at least twice "
+        "as flat in TE: partly; else not reproduced."
+    )
     flat = roi_re <= 2.0 and roi_te <= 0.10
     flat_px = px_re <= 2.0 and px_te <= 0.10
-    decisive = (f"max deviation, ROI code: RE {roi_re:.1f} deg, TE {100 * roi_te:.0f}%; pixel code: "
-                f"RE {px_re:.1f} deg, TE {100 * px_te:.0f}%")
+    decisive = (
+        f"max deviation, ROI code: RE {roi_re:.1f} deg, TE {100 * roi_te:.0f}%; pixel code: "
+        f"RE {px_re:.1f} deg, TE {100 * px_te:.0f}%"
+    )
     if flat and not flat_px:
         return Verdict(REPRODUCED, decisive, rule)
     if flat or roi_te * 2 <= px_te:
-        return Verdict(PARTLY, decisive, rule, "the pixel-corner ablation is flat too" if flat
-                       else "the ROI code is not flat, though flatter than pixel corners")
+        return Verdict(
+            PARTLY,
+            decisive,
+            rule,
+            "the pixel-corner ablation is flat too"
+            if flat
+            else "the ROI code is not flat, though flatter than pixel corners",
+        )
     return Verdict(NOT_REPRODUCED, decisive, rule, "the ROI-normalised code is not flatter than pixel corners")
 
 
 def verdict_shortcut(re_ff: tuple[float, float], re_50: tuple[float, float]) -> Verdict:
     """Claim 4: mean RE (w/o shortcut, with shortcut) at FF and at 50 iterations."""
-    rule = ("with the shortcut the mean RE is >= 10% lower at FF and at 50it: reproduced; lower at one of them "
-            "(or by < 10% at both): partly; else not reproduced.")
+    rule = (
+        "with the shortcut the mean RE is >= 10% lower at FF and at 50it: reproduced; lower at one of them "
+        "(or by < 10% at both): partly; else not reproduced."
+    )
     g_ff = (re_ff[0] - re_ff[1]) / re_ff[0]
     g_50 = (re_50[0] - re_50[1]) / re_50[0]
-    decisive = (f"RE w/o SC -> SC: FF {re_ff[0]:.1f} -> {re_ff[1]:.1f} deg ({100 * g_ff:+.0f}%), 50it "
-                f"{re_50[0]:.1f} -> {re_50[1]:.1f} deg ({100 * g_50:+.0f}%)")
+    decisive = (
+        f"RE w/o SC -> SC: FF {re_ff[0]:.1f} -> {re_ff[1]:.1f} deg ({100 * g_ff:+.0f}%), 50it "
+        f"{re_50[0]:.1f} -> {re_50[1]:.1f} deg ({100 * g_50:+.0f}%)"
+    )
     if g_ff >= 0.10 and g_50 >= 0.10:
         return Verdict(REPRODUCED, decisive, rule)
     if g_ff > 0 or g_50 > 0:
@@ -207,40 +273,63 @@ def verdict_shortcut(re_ff: tuple[float, float], re_50: tuple[float, float]) -> 
 def verdict_freeze(gains: dict[str, tuple[float, float]]) -> Verdict:
     """Claim 5. Per dataset, the fraction of the FF rotation and translation error that 50 iterations of
     NeRF refinement remove (``(RE_FF - RE_50) / RE_FF``, same for TE; negative: refinement made it worse)."""
-    rule = ("NeRF refinement adds nothing on a dataset when it removes < 10% of the FF RE and < 10% of the FF TE. "
-            "All datasets: reproduced; some: partly; none: not reproduced.")
+    rule = (
+        "NeRF refinement adds nothing on a dataset when it removes < 10% of the FF RE and < 10% of the FF TE. "
+        "All datasets: reproduced; some: partly; none: not reproduced."
+    )
     holds = {ds: re < 0.10 and te < 0.10 for ds, (re, te) in gains.items()}
     decisive = "; ".join(f"{ds}: RE {100 * re:+.0f}%, TE {100 * te:+.0f}%" for ds, (re, te) in gains.items())
     n = sum(holds.values())
     v = REPRODUCED if n == len(holds) else PARTLY if n else NOT_REPRODUCED
-    return Verdict(v, "removed by 50it: " + decisive, rule,
-                   "" if v == REPRODUCED else "refinement improves the pose on " +
-                   ", ".join(ds for ds, h in holds.items() if not h))
+    return Verdict(
+        v,
+        "removed by 50it: " + decisive,
+        rule,
+        ""
+        if v == REPRODUCED
+        else "refinement improves the pose on " + ", ".join(ds for ds, h in holds.items() if not h),
+    )
 
 
 def verdict_ff_vs_autorf(per_dataset: dict[str, tuple[float, float, float, float]]) -> Verdict:
     """Claim 6. Per dataset: (SUP-NeRF FF median RE, AutoRF 50it median RE, SUP-NeRF FF median TE,
     AutoRF 50it median TE) on the same objects."""
-    rule = ("SUP-NeRF's FF median RE and TE both below AutoRF's after 50 iterations from random starts, on the "
-            "same objects: on all three datasets: reproduced; on some: partly; on none: not reproduced.")
+    rule = (
+        "SUP-NeRF's FF median RE and TE both below AutoRF's after 50 iterations from random starts, on the "
+        "same objects: on all three datasets: reproduced; on some: partly; on none: not reproduced."
+    )
     wins = {ds: s_re < a_re and s_te < a_te for ds, (s_re, a_re, s_te, a_te) in per_dataset.items()}
-    decisive = "; ".join(f"{ds}: RE {s_re:.1f} vs {a_re:.1f} deg, TE {s_te:.2f} vs {a_te:.2f} m"
-                         for ds, (s_re, a_re, s_te, a_te) in per_dataset.items())
+    decisive = "; ".join(
+        f"{ds}: RE {s_re:.1f} vs {a_re:.1f} deg, TE {s_te:.2f} vs {a_te:.2f} m"
+        for ds, (s_re, a_re, s_te, a_te) in per_dataset.items()
+    )
     n = sum(wins.values())
     v = REPRODUCED if n == len(wins) == 3 else PARTLY if n else NOT_REPRODUCED
-    return Verdict(v, decisive, rule, "" if v == REPRODUCED else
-                   "not better on " + (", ".join(ds for ds, w in wins.items() if not w) or "every dataset (some not run)"))
+    return Verdict(
+        v,
+        decisive,
+        rule,
+        ""
+        if v == REPRODUCED
+        else "not better on " + (", ".join(ds for ds, w in wins.items() if not w) or "every dataset (some not run)"),
+    )
 
 
 def verdict_departures(sizes: dict[str, tuple[float, float]]) -> Verdict:
     """Claim 7. Per departure: (measured size, the size below which it counts as negligible)."""
-    rule = ("a departure is measurable when its effect exceeds its threshold (shown per row). All measurable: "
-            "reproduced (the release's conventions change the numbers); some: partly; none: not reproduced.")
+    rule = (
+        "a departure is measurable when its effect exceeds its threshold (shown per row). All measurable: "
+        "reproduced (the release's conventions change the numbers); some: partly; none: not reproduced."
+    )
     big = {k: abs(s) > t for k, (s, t) in sizes.items()}
     n = sum(big.values())
     v = REPRODUCED if n == len(big) else PARTLY if n else NOT_REPRODUCED
-    return Verdict(v, f"{n} of {len(big)} departures measurable", rule,
-                   "" if v == REPRODUCED else "negligible here: " + ", ".join(k for k, b in big.items() if not b))
+    return Verdict(
+        v,
+        f"{n} of {len(big)} departures measurable",
+        rule,
+        "" if v == REPRODUCED else "negligible here: " + ", ".join(k for k, b in big.items() if not b),
+    )
 
 
 # --------------------------------------------------------------------------- loading
@@ -263,8 +352,17 @@ def load_runs(folder: Path, manifest: dict) -> pd.DataFrame:
         if not (run / "run.json").is_file():
             continue  # an interrupted run: its claim shows what finished
         parts = result_parts(run)
-        cols = ["object_id", "dataset", "iteration", "psnr", "depth_error_sum", "depth_points", "rot_error_deg",
-                "trans_error_m", "T_o2c"]
+        cols = [
+            "object_id",
+            "dataset",
+            "iteration",
+            "psnr",
+            "depth_error_sum",
+            "depth_points",
+            "rot_error_deg",
+            "trans_error_m",
+            "T_o2c",
+        ]
         t = pa.concat_tables([pq.read_table(p, columns=cols) for p in parts]).to_pandas()
         t["claim"], t["name"], t["key"] = entry["claim"], entry["name"], key
         for k, v in entry.get("condition", {}).items():
@@ -275,8 +373,13 @@ def load_runs(folder: Path, manifest: dict) -> pd.DataFrame:
 
 def _q(x: pd.Series) -> dict[str, float]:
     x = x.astype(float)
-    return {"n": int(x.notna().sum()), "median": float(x.median()), "q1": float(x.quantile(0.25)),
-            "q3": float(x.quantile(0.75)), "mean": float(x.mean())}
+    return {
+        "n": int(x.notna().sum()),
+        "median": float(x.median()),
+        "q1": float(x.quantile(0.25)),
+        "q3": float(x.quantile(0.75)),
+        "mean": float(x.mean()),
+    }
 
 
 def _run(df: pd.DataFrame, name: str, claim: str) -> pd.DataFrame:
@@ -311,17 +414,38 @@ def claim_sweep(df: pd.DataFrame, frame: str, claim: str) -> tuple[pd.DataFrame,
         if c.c_perturbation == "rotation":
             fin = _q(_at(g, kmax).rot_error_deg)
             red = _reduction(g, "rot_error_deg") if c.c_deg > 0 else pd.Series(dtype=float)
-            rot_rows.append({"frame": frame, "axis": c.c_axis, "initial RE (deg)": float(c.c_deg), "objects": fin["n"],
-                             "final RE median": fin["median"], "final RE q1": fin["q1"], "final RE q3": fin["q3"],
-                             "final RE mean": fin["mean"], "RE removed (median)": float(red.median()) if len(red) else math.nan,
-                             "final TE median (m)": _q(_at(g, kmax).trans_error_m)["median"], "iterations": kmax})
+            rot_rows.append(
+                {
+                    "frame": frame,
+                    "axis": c.c_axis,
+                    "initial RE (deg)": float(c.c_deg),
+                    "objects": fin["n"],
+                    "final RE median": fin["median"],
+                    "final RE q1": fin["q1"],
+                    "final RE q3": fin["q3"],
+                    "final RE mean": fin["mean"],
+                    "RE removed (median)": float(red.median()) if len(red) else math.nan,
+                    "final TE median (m)": _q(_at(g, kmax).trans_error_m)["median"],
+                    "iterations": kmax,
+                }
+            )
         else:
             ini, fin = _q(_at(g, 0).trans_error_m), _q(_at(g, kmax).trans_error_m)
-            depth_rows.append({"frame": frame, "translation": c.c_translation, "depth ratio": float(c.c_ratio),
-                               "objects": fin["n"], "initial TE median (m)": ini["median"],
-                               "final TE median (m)": fin["median"], "final TE q1": fin["q1"], "final TE q3": fin["q3"],
-                               "TE removed (median)": float(_reduction(g, "trans_error_m").median()),
-                               "final RE median (deg)": _q(_at(g, kmax).rot_error_deg)["median"], "iterations": kmax})
+            depth_rows.append(
+                {
+                    "frame": frame,
+                    "translation": c.c_translation,
+                    "depth ratio": float(c.c_ratio),
+                    "objects": fin["n"],
+                    "initial TE median (m)": ini["median"],
+                    "final TE median (m)": fin["median"],
+                    "final TE q1": fin["q1"],
+                    "final TE q3": fin["q3"],
+                    "TE removed (median)": float(_reduction(g, "trans_error_m").median()),
+                    "final RE median (deg)": _q(_at(g, kmax).rot_error_deg)["median"],
+                    "iterations": kmax,
+                }
+            )
     rot = pd.DataFrame(rot_rows)
     if len(rot):
         rot = rot.sort_values(["axis", "initial RE (deg)"], ascending=[False, True]).reset_index(drop=True)
@@ -338,8 +462,15 @@ def _plot_sweep(out: Path, stem: str, rots: list[pd.DataFrame], title: str) -> N
                 x = g["initial RE (deg)"].to_numpy()
                 y = g["final RE median"].to_numpy()
                 err = np.vstack([y - g["final RE q1"].to_numpy(), g["final RE q3"].to_numpy() - y])
-                ax.errorbar(x, y, yerr=err, marker="o" if frame == "o2c" else "s", capsize=2,
-                            linestyle="-" if axis == "vertical" else "--", label=f"{frame.upper()}, {axis} axis")
+                ax.errorbar(
+                    x,
+                    y,
+                    yerr=err,
+                    marker="o" if frame == "o2c" else "s",
+                    capsize=2,
+                    linestyle="-" if axis == "vertical" else "--",
+                    label=f"{frame.upper()}, {axis} axis",
+                )
                 lim = max(lim, float(x.max()), float(g["final RE q3"].max()))
         ax.plot([0, lim], [0, lim], color="0.6", linewidth=0.8, label="no change")
         ax.axhline(7.0, color="tab:red", linewidth=0.6, linestyle=":", label="paper's 7 deg floor")
@@ -353,13 +484,16 @@ def _plot_sweep(out: Path, stem: str, rots: list[pd.DataFrame], title: str) -> N
 
 
 def section_claim1(df: pd.DataFrame, out: Path) -> ClaimSection:
-    s = ClaimSection("1", "AutoRF demo model (NeRF only: its pose moves by gradients alone), FF codes, test-time "
-                     "optimisation (50 iterations, O2C, lr 0.01 on the pose) started from the true pose perturbed by "
-                     "a controlled rotation (about the object's vertical axis; about a random axis per object) or "
-                     "a controlled depth ratio 0.7/1.3 (absolute translation in metres, and the relative "
-                     "parametrisation: image position + log depth). Same nuScenes-synth val objects in every "
-                     "condition (`--init gt --init-rotation-deg X --init-axis vertical|random`, "
-                     "`--init-depth-ratio R [--pose-translation relative]`).")
+    s = ClaimSection(
+        "1",
+        "AutoRF demo model (NeRF only: its pose moves by gradients alone), FF codes, test-time "
+        "optimisation (50 iterations, O2C, lr 0.01 on the pose) started from the true pose perturbed by "
+        "a controlled rotation (about the object's vertical axis; about a random axis per object) or "
+        "a controlled depth ratio 0.7/1.3 (absolute translation in metres, and the relative "
+        "parametrisation: image position + log depth). Same nuScenes-synth val objects in every "
+        "condition (`--init gt --init-rotation-deg X --init-axis vertical|random`, "
+        "`--init-depth-ratio R [--pose-translation relative]`).",
+    )
     rot, depth = claim_sweep(df, "o2c", "1")
     if rot.empty:
         s.verdict = Verdict(NOT_RUN, "-", "-", "no run of this claim finished")
@@ -368,8 +502,9 @@ def section_claim1(df: pd.DataFrame, out: Path) -> ClaimSection:
     if len(depth):
         s.tables["claim1_depth"] = depth
     _plot_sweep(out, "plots/claim1_basin", [rot], "Claim 1: final vs initial rotation error (O2C)")
-    s.plots.append(("plots/claim1_basin", "Median RE after 50 iterations against the initial RE; bars: quartiles "
-                                          "over objects."))
+    s.plots.append(
+        ("plots/claim1_basin", "Median RE after 50 iterations against the initial RE; bars: quartiles over objects.")
+    )
     r = rot[rot["initial RE (deg)"] > 0]
     small = r[r["initial RE (deg)"] <= 25]["RE removed (median)"].median()
     large = r[r["initial RE (deg)"] >= 45]["RE removed (median)"].median()
@@ -379,15 +514,20 @@ def section_claim1(df: pd.DataFrame, out: Path) -> ClaimSection:
         a = depth[depth.translation == "absolute"]["TE removed (median)"].median()
         b = depth[depth.translation == "relative"]["TE removed (median)"].median()
         vd = verdict_depth(float(a), float(b))
-        s.notes.append(f"Depth part (setups iv-v): **{vd.verdict}**: {vd.decisive}. Rule: {vd.rule}"
-                       + (f" Reason: {vd.reason}." if vd.reason else ""))
+        s.notes.append(
+            f"Depth part (setups iv-v): **{vd.verdict}**: {vd.decisive}. Rule: {vd.rule}"
+            + (f" Reason: {vd.reason}." if vd.reason else "")
+        )
     return s
 
 
 def section_claim2(df: pd.DataFrame, out: Path) -> ClaimSection:
-    s = ClaimSection("2", "The sweep of claim 1 with the pose parametrised in C2O (`--pose-frame c2o`: the camera's "
-                     "rotation and position in the object frame are the variables, turned into O2C to render); a "
-                     "subset of its conditions (compute), the same objects and iterations.")
+    s = ClaimSection(
+        "2",
+        "The sweep of claim 1 with the pose parametrised in C2O (`--pose-frame c2o`: the camera's "
+        "rotation and position in the object frame are the variables, turned into O2C to render); a "
+        "subset of its conditions (compute), the same objects and iterations.",
+    )
     o_rot, o_depth = claim_sweep(df, "o2c", "1")
     c_rot, c_depth = claim_sweep(df, "c2o", "2")
     if c_rot.empty or o_rot.empty:
@@ -397,37 +537,59 @@ def section_claim2(df: pd.DataFrame, out: Path) -> ClaimSection:
     for _, c in c_rot.iterrows():
         m = o_rot[(o_rot.axis == c.axis) & (o_rot["initial RE (deg)"] == c["initial RE (deg)"])]
         if len(m):
-            rows.append({"condition": f"rotation {c['initial RE (deg)']:.0f} deg, {c.axis} axis", "metric": "RE (deg)",
-                         "O2C final median": float(m["final RE median"].iloc[0]),
-                         "C2O final median": float(c["final RE median"]), "C2O RE removed": c["RE removed (median)"],
-                         "O2C RE removed": float(m["RE removed (median)"].iloc[0])})
+            rows.append(
+                {
+                    "condition": f"rotation {c['initial RE (deg)']:.0f} deg, {c.axis} axis",
+                    "metric": "RE (deg)",
+                    "O2C final median": float(m["final RE median"].iloc[0]),
+                    "C2O final median": float(c["final RE median"]),
+                    "C2O RE removed": c["RE removed (median)"],
+                    "O2C RE removed": float(m["RE removed (median)"].iloc[0]),
+                }
+            )
     for _, c in c_depth.iterrows():
         m = o_depth[(o_depth.translation == "absolute") & (o_depth["depth ratio"] == c["depth ratio"])]
         if len(m):
-            rows.append({"condition": f"depth ratio {c['depth ratio']}", "metric": "TE (m)",
-                         "O2C final median": float(m["final TE median (m)"].iloc[0]),
-                         "C2O final median": float(c["final TE median (m)"])})
+            rows.append(
+                {
+                    "condition": f"depth ratio {c['depth ratio']}",
+                    "metric": "TE (m)",
+                    "O2C final median": float(m["final TE median (m)"].iloc[0]),
+                    "C2O final median": float(c["final TE median (m)"]),
+                }
+            )
     t = pd.DataFrame(rows)
     s.tables["claim2_frames"] = t
-    _plot_sweep(out, "plots/claim2_frames", [o_rot[o_rot["initial RE (deg)"] <= c_rot["initial RE (deg)"].max()], c_rot],
-                "Claim 2: O2C vs C2O")
-    s.plots.append(("plots/claim2_frames", "Median RE after 50 iterations against the initial RE, O2C (circles) "
-                                           "and C2O (squares); bars: quartiles."))
+    _plot_sweep(
+        out,
+        "plots/claim2_frames",
+        [o_rot[o_rot["initial RE (deg)"] <= c_rot["initial RE (deg)"].max()], c_rot],
+        "Claim 2: O2C vs C2O",
+    )
+    s.plots.append(
+        (
+            "plots/claim2_frames",
+            "Median RE after 50 iterations against the initial RE, O2C (circles) and C2O (squares); bars: quartiles.",
+        )
+    )
     wins = int((t["O2C final median"] < t["C2O final median"]).sum()) if len(t) else 0
     s.verdict = verdict_frames(wins, len(t))
     return s
 
 
 def section_claim3(df: pd.DataFrame, out: Path) -> ClaimSection:
-    s = ClaimSection("3", "SUP-NeRF demo model, feed-forward pose (3 refiner iterations from the random start) on the "
-                     "same nuScenes-synth val objects under other cameras: the focal length times A about the "
-                     "principal point (`--intrinsics-scale A`; a test-time transformation of the object table: K, "
-                     "the crop box and the lidar pixels transformed, the crops resampled; exact for a pinhole, and "
-                     "a change of image resolution at the same field of view is the same transformation), for "
-                     "A = 0.5..2 and the KITTI-synth and Waymo-synth focal lengths relative to nuScenes-synth. The "
-                     "refiner as trained (ROI-normalised box code) against a test-time ablation fed un-normalised "
-                     "corners (`--box-code pixels`: corners and shifts in pixels of the object's native camera; "
-                     "identical at A = 1). No training.")
+    s = ClaimSection(
+        "3",
+        "SUP-NeRF demo model, feed-forward pose (3 refiner iterations from the random start) on the "
+        "same nuScenes-synth val objects under other cameras: the focal length times A about the "
+        "principal point (`--intrinsics-scale A`; a test-time transformation of the object table: K, "
+        "the crop box and the lidar pixels transformed, the crops resampled; exact for a pinhole, and "
+        "a change of image resolution at the same field of view is the same transformation), for "
+        "A = 0.5..2 and the KITTI-synth and Waymo-synth focal lengths relative to nuScenes-synth. The "
+        "refiner as trained (ROI-normalised box code) against a test-time ablation fed un-normalised "
+        "corners (`--box-code pixels`: corners and shifts in pixels of the object's native camera; "
+        "identical at A = 1). No training.",
+    )
     d = df[df.claim == "3"]
     if d.empty:
         s.verdict = Verdict(NOT_RUN, "-", "-", "no run of this claim finished")
@@ -436,10 +598,21 @@ def section_claim3(df: pd.DataFrame, out: Path) -> ClaimSection:
     for (a, code), g in d.groupby(["c_scale", "c_box_code"]):
         f = _at(g, 0)
         re, te = _q(f.rot_error_deg), _q(f.trans_error_m)
-        rows.append({"focal scale": float(a), "camera": g.c_camera.iloc[0], "box code": code, "objects": re["n"],
-                     "RE median (deg)": re["median"], "RE q1": re["q1"], "RE q3": re["q3"],
-                     "TE median (m)": te["median"], "TE q1": te["q1"], "TE q3": te["q3"],
-                     "flips": float((f.rot_error_deg >= FLIP_DEG).mean())})
+        rows.append(
+            {
+                "focal scale": float(a),
+                "camera": g.c_camera.iloc[0],
+                "box code": code,
+                "objects": re["n"],
+                "RE median (deg)": re["median"],
+                "RE q1": re["q1"],
+                "RE q3": re["q3"],
+                "TE median (m)": te["median"],
+                "TE q1": te["q1"],
+                "TE q3": te["q3"],
+                "flips": float((f.rot_error_deg >= FLIP_DEG).mean()),
+            }
+        )
     t = pd.DataFrame(rows).sort_values(["box code", "focal scale"], ascending=[False, True]).reset_index(drop=True)
     s.tables["claim3_cameras"] = t
     dev = {}
@@ -448,7 +621,10 @@ def section_claim3(df: pd.DataFrame, out: Path) -> ClaimSection:
         if base.empty:
             continue
         re0, te0 = float(base["RE median (deg)"].iloc[0]), float(base["TE median (m)"].iloc[0])
-        dev[code] = (float((g["RE median (deg)"] - re0).abs().max()), float(((g["TE median (m)"] - te0) / te0).abs().max()))
+        dev[code] = (
+            float((g["RE median (deg)"] - re0).abs().max()),
+            float(((g["TE median (m)"] - te0) / te0).abs().max()),
+        )
     with matplotlib.rc_context(STYLE):
         fig = Figure(figsize=(7.0, 2.8))
         axes = fig.subplots(1, 2)
@@ -456,8 +632,14 @@ def section_claim3(df: pd.DataFrame, out: Path) -> ClaimSection:
             for ax, m in zip(axes, ("RE median (deg)", "TE median (m)")):
                 q1, q3 = m.split(" median")[0] + " q1", m.split(" median")[0] + " q3"
                 y = g[m].to_numpy()
-                ax.errorbar(g["focal scale"], y, yerr=np.vstack([y - g[q1], g[q3] - y]), marker="o", capsize=2,
-                            label="ROI-normalised (as trained)" if code == "roi" else "pixel corners (ablation)")
+                ax.errorbar(
+                    g["focal scale"],
+                    y,
+                    yerr=np.vstack([y - g[q1], g[q3] - y]),
+                    marker="o",
+                    capsize=2,
+                    label="ROI-normalised (as trained)" if code == "roi" else "pixel corners (ablation)",
+                )
                 ax.set_xscale("log")
                 ax.set_xlabel("focal length / nuScenes-synth focal length")
                 ax.set_ylabel(m.replace(" median", " (median)"))
@@ -469,9 +651,11 @@ def section_claim3(df: pd.DataFrame, out: Path) -> ClaimSection:
     if "roi" in dev and "pixels" in dev:
         s.verdict = verdict_invariance(*dev["roi"], *dev["pixels"])
         roi = t[t["box code"] == "roi"]
-        s.notes.append(f"ROI code: median TE between {roi['TE median (m)'].min():.2f} and {roi['TE median (m)'].max():.2f} m "
-                       "over the scales, not ordered by scale (resampling of the crops changes single objects); pixel "
-                       f"corners: {t[t['box code'] == 'pixels']['TE median (m)'].max():.1f} m at worst.")
+        s.notes.append(
+            f"ROI code: median TE between {roi['TE median (m)'].min():.2f} and {roi['TE median (m)'].max():.2f} m "
+            "over the scales, not ordered by scale (resampling of the crops changes single objects); pixel "
+            f"corners: {t[t['box code'] == 'pixels']['TE median (m)'].max():.1f} m at worst."
+        )
     else:
         s.verdict = Verdict(NOT_RUN, "-", "-", "a box code or the native camera is missing")
     return s
@@ -479,26 +663,41 @@ def section_claim3(df: pd.DataFrame, out: Path) -> ClaimSection:
 
 def _summary_row(g: pd.DataFrame, k: int) -> dict:
     f = _at(g, k)
-    return {"objects": len(f), "PSNR": float(f.psnr.mean()), "DE (m)": _de(f), "RE mean (deg)": float(f.rot_error_deg.mean()),
-            "RE median (deg)": float(f.rot_error_deg.median()), "TE mean (m)": float(f.trans_error_m.mean()),
-            "TE median (m)": float(f.trans_error_m.median())}
+    return {
+        "objects": len(f),
+        "PSNR": float(f.psnr.mean()),
+        "DE (m)": _de(f),
+        "RE mean (deg)": float(f.rot_error_deg.mean()),
+        "RE median (deg)": float(f.rot_error_deg.median()),
+        "TE mean (m)": float(f.trans_error_m.mean()),
+        "TE median (m)": float(f.trans_error_m.median()),
+    }
 
 
 def section_claim4(df: pd.DataFrame, out: Path, manifest: dict) -> ClaimSection:
     tr = manifest.get("trainings", {})
     steps = {k: v.get("steps") for k, v in tr.items()}
-    s = ClaimSection("4", "The demo configuration trained twice from scratch (a short training: "
-                     f"{steps.get('sc', '?')} steps, `benchmarks/claims-supnerf-short.yaml`), on the same data "
-                     "(nuScenes-synth train split of the mini world) with the same seed, with and without the "
-                     "cross-task shortcut (`supbench train --no-shortcut`); then FF on the val objects and FF + 50 "
-                     "iterations on a subset.")
+    s = ClaimSection(
+        "4",
+        "The demo configuration trained twice from scratch (a short training: "
+        f"{steps.get('sc', '?')} steps, `benchmarks/claims-supnerf-short.yaml`), on the same data "
+        "(nuScenes-synth train split of the mini world) with the same seed, with and without the "
+        "cross-task shortcut (`supbench train --no-shortcut`); then FF on the val objects and FF + 50 "
+        "iterations on a subset.",
+    )
     d = df[df.claim == "4"]
     rows = []
     for (model, stage), g in d.groupby(["c_model", "c_stage"]):
         for k in sorted(g.iteration.unique()):
             if stage == "ff" or k > 0:
-                rows.append({"model": "with shortcut" if model == "sc" else "w/o shortcut", "stage": stage,
-                             "iteration": "FF" if k == 0 else f"{k}it", **_summary_row(g, int(k))})
+                rows.append(
+                    {
+                        "model": "with shortcut" if model == "sc" else "w/o shortcut",
+                        "stage": stage,
+                        "iteration": "FF" if k == 0 else f"{k}it",
+                        **_summary_row(g, int(k)),
+                    }
+                )
     if not rows:
         s.verdict = Verdict(NOT_RUN, "-", "-", "the trainings or their runs did not finish")
         return s
@@ -506,28 +705,41 @@ def section_claim4(df: pd.DataFrame, out: Path, manifest: dict) -> ClaimSection:
     s.tables["claim4_shortcut"] = t
     for v in ("sc", "nosc"):
         if v in tr:
-            s.notes.append(f"Training {'with' if v == 'sc' else 'without'} the shortcut: {tr[v].get('steps')} steps in "
-                           f"{tr[v].get('seconds') or float('nan'):.0f} s on one thread.")
+            s.notes.append(
+                f"Training {'with' if v == 'sc' else 'without'} the shortcut: {tr[v].get('steps')} steps in "
+                f"{tr[v].get('seconds') or float('nan'):.0f} s on one thread."
+            )
     try:
-        ff = {m: t[(t.model == m) & (t.stage == "ff")]["RE mean (deg)"].iloc[0] for m in ("w/o shortcut", "with shortcut")}
+        ff = {
+            m: t[(t.model == m) & (t.stage == "ff")]["RE mean (deg)"].iloc[0] for m in ("w/o shortcut", "with shortcut")
+        }
         last = t[t.stage == "tto"].iteration.map(lambda x: int(x[:-2])).max()
-        r50 = {m: t[(t.model == m) & (t.stage == "tto") & (t.iteration == f"{last}it")]["RE mean (deg)"].iloc[0]
-               for m in ("w/o shortcut", "with shortcut")}
+        r50 = {
+            m: t[(t.model == m) & (t.stage == "tto") & (t.iteration == f"{last}it")]["RE mean (deg)"].iloc[0]
+            for m in ("w/o shortcut", "with shortcut")
+        }
     except (IndexError, ValueError):
         s.verdict = Verdict(NOT_RUN, "-", "-", "one of the four runs is missing")
         return s
     s.verdict = verdict_shortcut((ff["w/o shortcut"], ff["with shortcut"]), (r50["w/o shortcut"], r50["with shortcut"]))
-    med = {m: t[(t.model == m) & (t.stage == "ff")]["RE median (deg)"].iloc[0] for m in ("w/o shortcut", "with shortcut")}
-    s.notes.append(f"Both short trainings are far from converged (FF RE median {med['w/o shortcut']:.1f} deg without, "
-                   f"{med['with shortcut']:.1f} deg with the shortcut; the 3000-step demo checkpoint: the FF runs of "
-                   "claim 3 at scale 1): one seed of undertrained models, so a difference of this size says little.")
+    med = {
+        m: t[(t.model == m) & (t.stage == "ff")]["RE median (deg)"].iloc[0] for m in ("w/o shortcut", "with shortcut")
+    }
+    s.notes.append(
+        f"Both short trainings are far from converged (FF RE median {med['w/o shortcut']:.1f} deg without, "
+        f"{med['with shortcut']:.1f} deg with the shortcut; the 3000-step demo checkpoint: the FF runs of "
+        "claim 3 at scale 1): one seed of undertrained models, so a difference of this size says little."
+    )
     return s
 
 
 def section_claim5(df: pd.DataFrame, out: Path) -> ClaimSection:
-    s = ClaimSection("5", "SUP-NeRF demo model, FF + 50 iterations, with and without `--freeze-pose` (PF: codes "
-                     "optimised, pose kept at FF), on the same objects of each dataset (nuScenes-synth val; KITTI-synth "
-                     "and Waymo-synth: cross-dataset, the model trained on nuScenes-synth).")
+    s = ClaimSection(
+        "5",
+        "SUP-NeRF demo model, FF + 50 iterations, with and without `--freeze-pose` (PF: codes "
+        "optimised, pose kept at FF), on the same objects of each dataset (nuScenes-synth val; KITTI-synth "
+        "and Waymo-synth: cross-dataset, the model trained on nuScenes-synth).",
+    )
     d = df[df.claim == "5"]
     if d.empty:
         s.verdict = Verdict(NOT_RUN, "-", "-", "no run of this claim finished")
@@ -539,14 +751,22 @@ def section_claim5(df: pd.DataFrame, out: Path) -> ClaimSection:
             if g.empty:
                 continue
             for k in sorted(g.iteration.unique()):
-                rows.append({"dataset": ds, "pose": "frozen (PF)" if pf else "optimised", "iteration":
-                             "FF" if k == 0 else f"{k}it", **_summary_row(g, int(k))})
+                rows.append(
+                    {
+                        "dataset": ds,
+                        "pose": "frozen (PF)" if pf else "optimised",
+                        "iteration": "FF" if k == 0 else f"{k}it",
+                        **_summary_row(g, int(k)),
+                    }
+                )
         g = d[(d.c_dataset == ds) & (d.c_freeze_pose == False)]  # noqa: E712 (a pandas mask)
         if len(g):
             k = int(g.iteration.max())
             ff, last = _at(g, 0), _at(g, k)
-            gains[ds] = (float((ff.rot_error_deg.mean() - last.rot_error_deg.mean()) / ff.rot_error_deg.mean()),
-                         float((ff.trans_error_m.mean() - last.trans_error_m.mean()) / ff.trans_error_m.mean()))
+            gains[ds] = (
+                float((ff.rot_error_deg.mean() - last.rot_error_deg.mean()) / ff.rot_error_deg.mean()),
+                float((ff.trans_error_m.mean() - last.trans_error_m.mean()) / ff.trans_error_m.mean()),
+            )
     t = pd.DataFrame(rows)
     s.tables["claim5_freeze"] = t
     with matplotlib.rc_context(STYLE):
@@ -569,9 +789,12 @@ def section_claim5(df: pd.DataFrame, out: Path) -> ClaimSection:
 
 
 def section_claim6(df: pd.DataFrame, out: Path) -> ClaimSection:
-    s = ClaimSection("6", "From the runs of claim 5 (SUP-NeRF FF) and AutoRF from its random starts (FF + 50 "
-                     "iterations) on the same objects of each dataset, plus SUP-NeRF FF on a larger draw of objects "
-                     f"for its spread. Flip: RE >= {FLIP_DEG:.0f} deg (the car's front taken for its back).")
+    s = ClaimSection(
+        "6",
+        "From the runs of claim 5 (SUP-NeRF FF) and AutoRF from its random starts (FF + 50 "
+        "iterations) on the same objects of each dataset, plus SUP-NeRF FF on a larger draw of objects "
+        f"for its spread. Flip: RE >= {FLIP_DEG:.0f} deg (the car's front taken for its back).",
+    )
     d5, d6 = df[(df.claim == "5")], df[df.claim == "6"]
     if d6.empty:
         s.verdict = Verdict(NOT_RUN, "-", "-", "no run of this claim finished")
@@ -581,21 +804,41 @@ def section_claim6(df: pd.DataFrame, out: Path) -> ClaimSection:
         sup = d5[(d5.c_dataset == ds) & (d5.c_freeze_pose == False)]  # noqa: E712
         arf = d6[(d6.c_dataset == ds) & (d6.c_method == "autorf")]
         big = d6[(d6.c_dataset == ds) & (d6.c_method == "supnerf")]
-        for label, g, k in (("SUP-NeRF FF (larger draw)", big, 0), ("SUP-NeRF FF", sup, 0),
-                            ("AutoRF random start", arf, 0), ("AutoRF 50it", arf, None)):
+        for label, g, k in (
+            ("SUP-NeRF FF (larger draw)", big, 0),
+            ("SUP-NeRF FF", sup, 0),
+            ("AutoRF random start", arf, 0),
+            ("AutoRF 50it", arf, None),
+        ):
             if g.empty:
                 continue
             k = int(g.iteration.max()) if k is None else k
             f = _at(g, k)
             re, te = _q(f.rot_error_deg), _q(f.trans_error_m)
-            rows.append({"dataset": ds, "method": label, "objects": re["n"], "RE median (deg)": re["median"],
-                         "RE q1": re["q1"], "RE q3": re["q3"], "RE mean": re["mean"], "flips": float((f.rot_error_deg >= FLIP_DEG).mean()),
-                         "TE median (m)": te["median"], "TE q1": te["q1"], "TE q3": te["q3"]})
+            rows.append(
+                {
+                    "dataset": ds,
+                    "method": label,
+                    "objects": re["n"],
+                    "RE median (deg)": re["median"],
+                    "RE q1": re["q1"],
+                    "RE q3": re["q3"],
+                    "RE mean": re["mean"],
+                    "flips": float((f.rot_error_deg >= FLIP_DEG).mean()),
+                    "TE median (m)": te["median"],
+                    "TE q1": te["q1"],
+                    "TE q3": te["q3"],
+                }
+            )
         if len(sup) and len(arf):
             a, b = _at(sup, 0), _at(arf, int(arf.iteration.max()))
             common = a.index.intersection(b.index)
-            paired[ds] = (float(a.loc[common].rot_error_deg.median()), float(b.loc[common].rot_error_deg.median()),
-                          float(a.loc[common].trans_error_m.median()), float(b.loc[common].trans_error_m.median()))
+            paired[ds] = (
+                float(a.loc[common].rot_error_deg.median()),
+                float(b.loc[common].rot_error_deg.median()),
+                float(a.loc[common].trans_error_m.median()),
+                float(b.loc[common].trans_error_m.median()),
+            )
     t = pd.DataFrame(rows)
     s.tables["claim6_spread"] = t
     with matplotlib.rc_context(STYLE):
@@ -603,8 +846,10 @@ def section_claim6(df: pd.DataFrame, out: Path) -> ClaimSection:
         ax = fig.subplots()
         data, labels = [], []
         for ds in ("nuscenes", "kitti", "waymo"):
-            for label, g, k in (("SUP FF", d6[(d6.c_dataset == ds) & (d6.c_method == "supnerf")], 0),
-                                ("AutoRF 50it", d6[(d6.c_dataset == ds) & (d6.c_method == "autorf")], None)):
+            for label, g, k in (
+                ("SUP FF", d6[(d6.c_dataset == ds) & (d6.c_method == "supnerf")], 0),
+                ("AutoRF 50it", d6[(d6.c_dataset == ds) & (d6.c_method == "autorf")], None),
+            ):
                 if len(g):
                     data.append(_at(g, int(g.iteration.max()) if k is None else k).rot_error_deg.to_numpy())
                     labels.append(f"{ds}\n{label}")
@@ -621,11 +866,14 @@ def section_claim6(df: pd.DataFrame, out: Path) -> ClaimSection:
 
 
 def section_claim7(df: pd.DataFrame, out: Path) -> ClaimSection:
-    s = ClaimSection("7", "SUP-NeRF demo model on nuScenes-synth val, each departure of the release alone against the "
-                     "toolkit's default, on the same objects: `--encoder-bn per-image` (BatchNorm statistics of each "
-                     "image, the release) vs running statistics; `--refiner-rotation-update additive` (rotation "
-                     "vectors added, the release) vs composed; `--depth-metric ray` (ray distance against lidar "
-                     "z-depth, the release) vs z-depth; the PSNR convention from the same renders.")
+    s = ClaimSection(
+        "7",
+        "SUP-NeRF demo model on nuScenes-synth val, each departure of the release alone against the "
+        "toolkit's default, on the same objects: `--encoder-bn per-image` (BatchNorm statistics of each "
+        "image, the release) vs running statistics; `--refiner-rotation-update additive` (rotation "
+        "vectors added, the release) vs composed; `--depth-metric ray` (ray distance against lidar "
+        "z-depth, the release) vs z-depth; the PSNR convention from the same renders.",
+    )
     d = df[df.claim == "7"]
     base = _run(df, "baseline-ff", "7")
     if base.empty:
@@ -638,30 +886,52 @@ def section_claim7(df: pd.DataFrame, out: Path) -> ClaimSection:
         g = _run(d, name, "7")
         return None if g.empty else _at(g, 0).loc[b0.index.intersection(_at(g, 0).index)]
 
-    for name, label, thr in (("bn-per-image-ff", "BatchNorm per image vs running statistics (FF)", 0.5),
-                             ("additive-ff", "additive vs composed refiner rotation update (FF)", 0.1)):
+    for name, label, thr in (
+        ("bn-per-image-ff", "BatchNorm per image vs running statistics (FF)", 0.5),
+        ("additive-ff", "additive vs composed refiner rotation update (FF)", 0.1),
+    ):
         v = paired(name)
         if v is None:
             continue
         b = b0.loc[v.index]
-        dre = (v.rot_error_deg - b.rot_error_deg)
-        rows.append({"departure": label, "objects": len(v), "mean |dRE| (deg)": float(dre.abs().mean()),
-                     "mean dRE (deg)": float(dre.mean()), "mean dTE (m)": float((v.trans_error_m - b.trans_error_m).mean()),
-                     "mean dPSNR (dB)": float((v.psnr - b.psnr).mean()),
-                     "objects with |dRE| > 5 deg": int((dre.abs() > 5).sum()), "threshold": f"mean |dRE| > {thr} deg"})
+        dre = v.rot_error_deg - b.rot_error_deg
+        rows.append(
+            {
+                "departure": label,
+                "objects": len(v),
+                "mean |dRE| (deg)": float(dre.abs().mean()),
+                "mean dRE (deg)": float(dre.mean()),
+                "mean dTE (m)": float((v.trans_error_m - b.trans_error_m).mean()),
+                "mean dPSNR (dB)": float((v.psnr - b.psnr).mean()),
+                "objects with |dRE| > 5 deg": int((dre.abs() > 5).sum()),
+                "threshold": f"mean |dRE| > {thr} deg",
+            }
+        )
         sizes[label] = (float(dre.abs().mean()), thr)
     offset = 10 * math.log10(3.0)
-    rows.append({"departure": "PSNR: channel-summed vs per-channel mean squared error", "objects": len(b0),
-                 "mean dPSNR (dB)": -offset, "threshold": "|dPSNR| > 0.01 dB",
-                 "note": f"an identity: the summed error is 3x the mean, so every object's PSNR drops by "
-                         f"10 log10 3 = {offset:.3f} dB (mean PSNR {b0.psnr.mean():.2f} -> {b0.psnr.mean() - offset:.2f} dB)"})
+    rows.append(
+        {
+            "departure": "PSNR: channel-summed vs per-channel mean squared error",
+            "objects": len(b0),
+            "mean dPSNR (dB)": -offset,
+            "threshold": "|dPSNR| > 0.01 dB",
+            "note": f"an identity: the summed error is 3x the mean, so every object's PSNR drops by "
+            f"10 log10 3 = {offset:.3f} dB (mean PSNR {b0.psnr.mean():.2f} -> {b0.psnr.mean() - offset:.2f} dB)",
+        }
+    )
     sizes["PSNR convention"] = (offset, 0.01)
     v = paired("ray-depth-ff")
     if v is not None:
         dde = _de(v) - _de(b0.loc[v.index])
-        rows.append({"departure": "DE: ray distance vs z-depth against lidar z-depth (FF)", "objects": len(v),
-                     "mean dDE (m)": dde, "threshold": "|dDE| > 0.005 m",
-                     "note": f"DE {_de(b0.loc[v.index]):.3f} -> {_de(v):.3f} m"})
+        rows.append(
+            {
+                "departure": "DE: ray distance vs z-depth against lidar z-depth (FF)",
+                "objects": len(v),
+                "mean dDE (m)": dde,
+                "threshold": "|dDE| > 0.005 m",
+                "note": f"DE {_de(b0.loc[v.index]):.3f} -> {_de(v):.3f} m",
+            }
+        )
         sizes["DE convention (FF)"] = (dde, 0.005)
     tto, ref = _run(d, "ray-depth-tto", "7"), df[(df.claim == "5") & (df.name == "nuscenes-supnerf")]
     if len(tto) and len(ref):
@@ -669,12 +939,21 @@ def section_claim7(df: pd.DataFrame, out: Path) -> ClaimSection:
         a, b = _at(tto, k), _at(ref, k)
         common = a.index.intersection(b.index)
         dde = _de(a.loc[common]) - _de(b.loc[common])
-        rows.append({"departure": f"DE: ray distance vs z-depth ({k}it)", "objects": len(common), "mean dDE (m)": dde,
-                     "threshold": "|dDE| > 0.005 m", "note": f"DE {_de(b.loc[common]):.3f} -> {_de(a.loc[common]):.3f} m"})
+        rows.append(
+            {
+                "departure": f"DE: ray distance vs z-depth ({k}it)",
+                "objects": len(common),
+                "mean dDE (m)": dde,
+                "threshold": "|dDE| > 0.005 m",
+                "note": f"DE {_de(b.loc[common]):.3f} -> {_de(a.loc[common]):.3f} m",
+            }
+        )
     s.tables["claim7_departures"] = pd.DataFrame(rows)
-    s.notes.append("The demo checkpoint was trained with BatchNorm running statistics and composed rotation updates: "
-                   "these rows measure what switching to the release's choice at test time does to that model, not "
-                   "the difference between two models each trained its own way.")
+    s.notes.append(
+        "The demo checkpoint was trained with BatchNorm running statistics and composed rotation updates: "
+        "these rows measure what switching to the release's choice at test time does to that model, not "
+        "the difference between two models each trained its own way."
+    )
     s.verdict = verdict_departures(sizes)
     return s
 
@@ -707,9 +986,15 @@ def _html_table(t: pd.DataFrame) -> str:
 def build_sections(folder: Path, out: Path) -> tuple[list[ClaimSection], dict]:
     manifest = load_manifest(folder)
     df = load_runs(folder, manifest)
-    builders: dict[str, Callable] = {"1": section_claim1, "2": section_claim2, "3": section_claim3,
-                                     "4": lambda d, o: section_claim4(d, o, manifest), "5": section_claim5,
-                                     "6": section_claim6, "7": section_claim7}
+    builders: dict[str, Callable] = {
+        "1": section_claim1,
+        "2": section_claim2,
+        "3": section_claim3,
+        "4": lambda d, o: section_claim4(d, o, manifest),
+        "5": section_claim5,
+        "6": section_claim6,
+        "7": section_claim7,
+    }
     sections = []
     for claim, build in builders.items():
         if df.empty or not (df.claim == claim).any():
@@ -732,21 +1017,39 @@ def build_sections(folder: Path, out: Path) -> tuple[list[ClaimSection], dict]:
 
 
 def _summary_rows(sections: list[ClaimSection]) -> list[list[str]]:
-    return [[s.claim, TITLES[s.claim], s.verdict.decisive if s.verdict else "-", s.verdict.verdict if s.verdict else NOT_RUN,
-             f"{s.runs}", f"{s.seconds / 60:.1f}"] for s in sections]
+    return [
+        [
+            s.claim,
+            TITLES[s.claim],
+            s.verdict.decisive if s.verdict else "-",
+            s.verdict.verdict if s.verdict else NOT_RUN,
+            f"{s.runs}",
+            f"{s.seconds / 60:.1f}",
+        ]
+        for s in sections
+    ]
 
 
 SUMMARY_HEAD = ["claim", "statement", "decisive number", "verdict", "runs", "minutes (1 thread)"]
 
 
 def readme(sections: list[ClaimSection], manifest: dict) -> str:
-    lines = ["# The paper's claims, tested on the embedded synthetic world", "",
-             "Written by `supbench report --claims` from the run folders of `benchmarks/claims.py` "
-             "(docs/claims.md says how to rerun it). Each claim: the paper's words, the experiment, its table and "
-             "plot, and a verdict from a rule written in `supnerf_bench/report/claims.py`.", "",
-             f"**Caveat.** {CAVEAT}", "", "## Verdicts", "",
-             _md_table(pd.DataFrame(_summary_rows(sections), columns=SUMMARY_HEAD)), "",
-             _setup_text(manifest), ""]
+    lines = [
+        "# The paper's claims, tested on the embedded synthetic world",
+        "",
+        "Written by `supbench report --claims` from the run folders of `benchmarks/claims.py` "
+        "(docs/claims.md says how to rerun it). Each claim: the paper's words, the experiment, its table and "
+        "plot, and a verdict from a rule written in `supnerf_bench/report/claims.py`.",
+        "",
+        f"**Caveat.** {CAVEAT}",
+        "",
+        "## Verdicts",
+        "",
+        _md_table(pd.DataFrame(_summary_rows(sections), columns=SUMMARY_HEAD)),
+        "",
+        _setup_text(manifest),
+        "",
+    ]
     for s in sections:
         lines += [f"## Claim {s.claim}: {TITLES[s.claim]}", ""]
         for where, quote in QUOTES[s.claim]:
@@ -770,34 +1073,44 @@ def _setup_text(manifest: dict) -> str:
     o = manifest.get("objects", {})
     runs = sum(float(e.get("seconds") or 0) for e in manifest.get("runs", {}).values())
     trains = sum(float(t.get("seconds") or 0) for t in manifest.get("trainings", {}).values())
-    return (f"Compute: {len(manifest.get('runs', {}))} runs in {runs / 60:.1f} min and {len(manifest.get('trainings', {}))} "
-            f"trainings in {trains / 60:.1f} min, one thread each, on {manifest.get('machine', '?')} shared with other "
-            "sessions (wall-clock seconds of each run, so a busy machine inflates them). "
-            f"Setup: the mini synthetic world (seed 0); objects drawn once per claim with seed 0: {o.get('sweep')} "
-            f"per condition in the sweeps of claims 1-2, {o.get('tto')} per run of FF + 50 iterations (claims 4-7), "
-            f"{o.get('ff')} per FF-only run (claims 3, 4, 6, 7). Fast path for every run: "
-            f"`--sampling box --precision float32 --batch-size 16` (exact for these checkpoints, trained with the "
-            f"box support), one thread. Spread: medians with quartiles (q1, q3) over objects; means where the "
-            f"paper reports means.")
+    return (
+        f"Compute: {len(manifest.get('runs', {}))} runs in {runs / 60:.1f} min and "
+        f"{len(manifest.get('trainings', {}))} trainings in {trains / 60:.1f} min, one thread each, on "
+        f"{manifest.get('machine', '?')} shared with other "
+        "sessions (wall-clock seconds of each run, so a busy machine inflates them). "
+        f"Setup: the mini synthetic world (seed 0); objects drawn once per claim with seed 0: {o.get('sweep')} "
+        f"per condition in the sweeps of claims 1-2, {o.get('tto')} per run of FF + 50 iterations (claims 4-7), "
+        f"{o.get('ff')} per FF-only run (claims 3, 4, 6, 7). Fast path for every run: "
+        f"`--sampling box --precision float32 --batch-size 16` (exact for these checkpoints, trained with the "
+        f"box support), one thread. Spread: medians with quartiles (q1, q3) over objects; means where the "
+        f"paper reports means."
+    )
 
 
 def index_html(sections: list[ClaimSection], manifest: dict) -> str:
     e = html.escape
-    css = ("body{font-family:system-ui,sans-serif;margin:2em auto;max-width:1100px;color:#222}table{border-collapse:"
-           "collapse;margin:.5em 0 1em;font-size:85%}th,td{padding:2px 6px;border-bottom:1px solid #ddd}"
-           "blockquote{color:#444;border-left:3px solid #ccc;margin-left:0;padding-left:1em}img{max-width:100%}"
-           ".v{font-weight:bold}")
-    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>Claims</title><style>{css}</style></head><body>",
-             "<h1>The paper's claims, tested on the embedded synthetic world</h1>",
-             f"<p><b>Caveat.</b> {e(CAVEAT)}</p><h2>Verdicts</h2>",
-             _html_table(pd.DataFrame(_summary_rows(sections), columns=SUMMARY_HEAD)), f"<p>{e(_setup_text(manifest))}</p>"]
+    css = (
+        "body{font-family:system-ui,sans-serif;margin:2em auto;max-width:1100px;color:#222}table{border-collapse:"
+        "collapse;margin:.5em 0 1em;font-size:85%}th,td{padding:2px 6px;border-bottom:1px solid #ddd}"
+        "blockquote{color:#444;border-left:3px solid #ccc;margin-left:0;padding-left:1em}img{max-width:100%}"
+        ".v{font-weight:bold}"
+    )
+    parts = [
+        f"<!doctype html><html><head><meta charset='utf-8'><title>Claims</title><style>{css}</style></head><body>",
+        "<h1>The paper's claims, tested on the embedded synthetic world</h1>",
+        f"<p><b>Caveat.</b> {e(CAVEAT)}</p><h2>Verdicts</h2>",
+        _html_table(pd.DataFrame(_summary_rows(sections), columns=SUMMARY_HEAD)),
+        f"<p>{e(_setup_text(manifest))}</p>",
+    ]
     for s in sections:
         parts.append(f"<h2>Claim {e(s.claim)}: {e(TITLES[s.claim])}</h2>")
         for where, quote in QUOTES[s.claim]:
             parts.append(f"<blockquote>{e(quote)}<br>&mdash; {e(where)}</blockquote>")
         parts.append(f"<p><b>Experiment.</b> {e(s.experiment)}</p>")
         for name, t in s.tables.items():
-            parts.append(f"<p>Table <code>{e(name)}</code> (<a href='tables/{e(name)}.csv'>csv</a>)</p>{_html_table(t)}")
+            parts.append(
+                f"<p>Table <code>{e(name)}</code> (<a href='tables/{e(name)}.csv'>csv</a>)</p>{_html_table(t)}"
+            )
         for stem, cap in s.plots:
             parts.append(f"<figure><img src='{e(stem)}.svg' alt='{e(cap)}'><figcaption>{e(cap)}</figcaption></figure>")
         for n in s.notes:
@@ -811,8 +1124,12 @@ def index_html(sections: list[ClaimSection], manifest: dict) -> str:
     return "\n".join(parts)
 
 
-def write_claims_report(folder: str | Path, out: str | Path, formats: tuple[str, ...] = ("md", "csv", "html"),
-                        log: Callable[[str], None] = print) -> dict:
+def write_claims_report(
+    folder: str | Path,
+    out: str | Path,
+    formats: tuple[str, ...] = ("md", "csv", "html"),
+    log: Callable[[str], None] = print,
+) -> dict:
     """Write the Claims page of the claims folder ``folder`` into ``out``; returns the verdicts."""
     folder, out = Path(folder), Path(out)
     tmp = out.parent / f".{out.name}.claims-tmp"

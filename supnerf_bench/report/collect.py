@@ -113,9 +113,7 @@ def load_result_folder(path: str | Path, read_checkpoint: bool = True) -> Result
         raise ReportError(f"{path}: no such results folder")
     run_json = path / "run.json"
     if not run_json.exists():
-        raise ReportError(
-            f"{run_json}: missing (is {path} a `supbench run --out` folder, and did the run finish?)"
-        )
+        raise ReportError(f"{run_json}: missing (is {path} a `supbench run --out` folder, and did the run finish?)")
     run = read_json(run_json, ReportError)
     if not isinstance(run, dict) or any(k not in run for k in RUN_KEYS):
         missing = [k for k in RUN_KEYS if not isinstance(run, dict) or k not in run]
@@ -171,7 +169,8 @@ def load_result_folder(path: str | Path, read_checkpoint: bool = True) -> Result
             "release protocol: the authors' checkpoint run as their code runs it; PSNR and DE in the paper's "
             "convention (PSNR of the channel-summed squared error, about 4.77 dB below a per-channel mean; DE of "
             "ray distance against lidar z-depth); iterations are the release's loop indices (SUP-NeRF: FF = "
-            "index 3, Nit = index N, i.e. N - 4 AdamW steps)")
+            "index 3, Nit = index N, i.e. N - 4 AdamW steps)"
+        )
     return folder
 
 
@@ -200,9 +199,7 @@ def _checkpoint_config(run: dict, notes: list[str]) -> dict | None:
         return dict(card["config_sections"])
     ckpt = checkpoint_file(run)
     if ckpt is None:
-        notes.append(
-            f"checkpoint {run.get('checkpoint')} not found here: its settings (shortcut) are unknown"
-        )
+        notes.append(f"checkpoint {run.get('checkpoint')} not found here: its settings (shortcut) are unknown")
         return None
     from supnerf_bench.fileio import sha256_file
 
@@ -273,8 +270,7 @@ def manifest_key(run: dict) -> tuple:
     entries = run.get("data_manifest") or []
     return tuple(
         sorted(
-            (str(e.get("file")), str(e.get("sha256"))) if isinstance(e, dict) else (json.dumps(e), "")
-            for e in entries
+            (str(e.get("file")), str(e.get("sha256"))) if isinstance(e, dict) else (json.dumps(e), "") for e in entries
         )
     )
 
@@ -330,18 +326,12 @@ def group_comparable(folders: list[ResultFolder]) -> list[DatasetGroup]:
                 continue
             reasons = []
             if key[0] != ref_key[0]:
-                reasons.append(
-                    f"its data manifest differs from that of {ref.path} (another object table or version)"
-                )
+                reasons.append(f"its data manifest differs from that of {ref.path} (another object table or version)")
             if key[1] != ref_key[1]:
                 n, m = f.results.object_id.nunique(), ref.results.object_id.nunique()
-                reasons.append(
-                    f"it evaluated other objects ({n} objects, {ref.path}: {m}; --limit/--seed differ?)"
-                )
+                reasons.append(f"it evaluated other objects ({n} objects, {ref.path}: {m}; --limit/--seed differ?)")
             if key[2] != ref_key[2]:
-                reasons.append(
-                    f"it recorded iterations {_iters(key[2])}, {ref.path} recorded {_iters(ref_key[2])}"
-                )
+                reasons.append(f"it recorded iterations {_iters(key[2])}, {ref.path} recorded {_iters(ref_key[2])}")
             incomparable.append((f, reasons))
         groups.append(DatasetGroup(dataset, split, comparable, incomparable))
     return groups

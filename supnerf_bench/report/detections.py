@@ -47,8 +47,9 @@ def load_detection_eval(path: str | Path) -> dict:
         raise ReportError(f"--detection-eval {path}: no such file")
     data = read_json(path, ReportError, label="--detection-eval ")
     if not isinstance(data, dict) or data.get("kind") != KIND:
-        raise ReportError(f"--detection-eval {path}: not a metrics file of `supbench evaluate-detections` "
-                          f"(no kind {KIND!r})")
+        raise ReportError(
+            f"--detection-eval {path}: not a metrics file of `supbench evaluate-detections` (no kind {KIND!r})"
+        )
     return data
 
 
@@ -112,8 +113,10 @@ def detection_tables(paths: list[str | Path]) -> list[Table]:
         restrict = entries[0][1].get("restrict") or {}
         if scope == "restricted":
             whose = ("evaluated by the run " if restrict.get("kind") == "run" else "of ") + str(restrict.get("table"))
-            where = (f"the annotations {whose} ({restrict.get('annotations_in_eval_set')} in "
-                     f"{eval_set}; ground truth filtered, predictions on objects outside the set not counted)")
+            where = (
+                f"the annotations {whose} ({restrict.get('annotations_in_eval_set')} in "
+                f"{eval_set}; ground truth filtered, predictions on objects outside the set not counted)"
+            )
             name = f"detections_{eval_set}_restricted_{fingerprint}"
         else:
             where = f"all ground truth of {eval_set}"
@@ -123,15 +126,16 @@ def detection_tables(paths: list[str | Path]) -> list[Table]:
             f"devkit's DetectionEval (detection_cvpr_2019) on {where}, {version}. car AP: mean over the 0.5, 1, 2 "
             "and 4 m centre-distance thresholds; TP errors at 2 m; car NDS: the devkit's NDS formula on the car class. "
             + ("mAP and NDS: the devkit's, over its ten classes. " if scope != "restricted" else "")
-            + "Exported runs use the ground-truth box size (the paper's protocol), so their ASE is 0 by construction, and "
-            "velocity 0 (no motion estimate), so their AVE and AAE measure the scene's motion; the simulated detector "
-            "carries the true velocity. ASE, AVE, AAE and the NDS columns that include them are therefore not "
+            + "Exported runs use the ground-truth box size (the paper's protocol), so their ASE is 0 by construction, "
+            "and velocity 0 (no motion estimate), so their AVE and AAE measure the scene's motion; the simulated "
+            "detector carries the true velocity. ASE, AVE, AAE and the NDS columns that include them are therefore not "
             "ranked. Score of an exported box: one minus the foreground colour MSE of its render. Rows labelled "
             "simulated: the input detector, simulated (ground truth plus noise calibrated to FCOS3D), not FCOS3D "
             "itself. The devkit's AP is 0 and its TP errors 1 when recall stays below 10 % (an export of a few "
             "objects against many annotations). Bold: the best measured value of each ranked column."
         )
         notes = [f"{label}: {path}" for (label, _), path, _ in labelled]
-        tables.append(Table(name.replace("-", "_"), f"As detections: {where.split(' (')[0]}", caption, columns, rows,
-                            notes))
+        tables.append(
+            Table(name.replace("-", "_"), f"As detections: {where.split(' (')[0]}", caption, columns, rows, notes)
+        )
     return tables

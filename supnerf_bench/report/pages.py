@@ -217,9 +217,7 @@ def index_html(report: Report, versions: dict[str, str]) -> str:
             body.append(to_html(t))
             links = _table_links(t, report.config.formats)
             if links:
-                body.append(
-                    "<p>Files: " + ", ".join(f'<a href="{e(p)}">{e(x)}</a>' for x, p in links) + "</p>"
-                )
+                body.append("<p>Files: " + ", ".join(f'<a href="{e(p)}">{e(x)}</a>' for x, p in links) + "</p>")
         for fig in section.figures:
             body.append(
                 f'<figure><img src="{e(fig.stem)}.png" alt="{e(fig.caption)}"><figcaption>{e(fig.caption)} '

@@ -58,12 +58,7 @@ class PaperNumbers:
         seen: set[str] = set()
         out = []
         for r in self.rows:
-            if (
-                r.dataset == dataset
-                and r.ablation in kinds
-                and r.method in METHOD_LABELS
-                and r.label not in seen
-            ):
+            if r.dataset == dataset and r.ablation in kinds and r.method in METHOD_LABELS and r.label not in seen:
                 seen.add(r.label)
                 out.append(r)
         return out

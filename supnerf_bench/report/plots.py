@@ -85,9 +85,7 @@ def metric_curves(
                         marker="x",
                         ms=4,
                         lw=0.8,
-                        color=colour_of_method.get(
-                            r.method or "", colours[(len(measured) + j) % len(colours)]
-                        ),
+                        color=colour_of_method.get(r.method or "", colours[(len(measured) + j) % len(colours)]),
                         label=r.display_label,
                     )
             ax.set_title(f"{m.title} ({'higher' if m.higher_is_better else 'lower'} is better)")
@@ -122,9 +120,7 @@ def data_histograms(stem: Path, title: str, objects: pd.DataFrame) -> list[Path]
                 counts = objects[col].dropna().astype(int).value_counts()
                 ax.bar(range(len(levels)), [int(counts.get(k, 0)) for k in levels], color="#66aa55")
                 ax.set_xticks(range(len(levels)), list(levels.values()), rotation=20, ha="right")
-                ax.set_xlabel(
-                    "visibility (nuScenes, all cameras)" if col == "visibility" else "occlusion (KITTI)"
-                )
+                ax.set_xlabel("visibility (nuScenes, all cameras)" if col == "visibility" else "occlusion (KITTI)")
             ax.set_ylabel("objects")
             ax.yaxis.set_major_locator(MaxNLocator(integer=True))  # counts
         fig.suptitle(f"{title}: {len(objects)} evaluated objects")

@@ -329,17 +329,14 @@ def to_html(table: Table) -> str:
     out.append("<table>")
     out.append(f"<thead><tr><th>Method</th>{head}</tr>")
     if any(c.parts for c in table.columns):
-        out.append(
-            "<tr><th></th>" + "".join(f"<th>{esc('|'.join(c.parts))}</th>" for c in table.columns) + "</tr>"
-        )
+        out.append("<tr><th></th>" + "".join(f"<th>{esc('|'.join(c.parts))}</th>" for c in table.columns) + "</tr>")
     out.append("</thead>")
     for source in ("measured", "paper"):
         rows = [r for r in table.rows if r.source == source]
         if rows:
             out.append(f'<tbody class="{source}">')
             out += [
-                f"<tr><td>{esc(r.label)}</td>" + "".join(f"<td>{cell(c)}</td>" for c in r.cells) + "</tr>"
-                for r in rows
+                f"<tr><td>{esc(r.label)}</td>" + "".join(f"<td>{cell(c)}</td>" for c in r.cells) + "</tr>" for r in rows
             ]
             out.append("</tbody>")
     out.append("</table>")

@@ -26,9 +26,15 @@ def _coco(records: list[MaskRecord], image_ids: dict[str, int], label: str, with
         if r.label != label or r.image not in image_ids:
             continue
         rle = {"size": [r.height, r.width], "counts": r.rle}
-        ann = {"id": len(anns) + 1, "image_id": image_ids[r.image], "category_id": 1,
-               "segmentation": rle, "area": float(mask_utils.area(rle)),
-               "bbox": [float(v) for v in mask_utils.toBbox(rle)], "iscrowd": 0}
+        ann = {
+            "id": len(anns) + 1,
+            "image_id": image_ids[r.image],
+            "category_id": 1,
+            "segmentation": rle,
+            "area": float(mask_utils.area(rle)),
+            "bbox": [float(v) for v in mask_utils.toBbox(rle)],
+            "iscrowd": 0,
+        }
         if with_scores:
             ann["score"] = float(r.score)
         anns.append(ann)
@@ -46,8 +52,10 @@ def mask_ap(truth: list[MaskRecord], predicted: list[MaskRecord], keys: Iterable
     image_ids = {k: i + 1 for i, k in enumerate(keys)}
     sizes = {r.image: (r.height, r.width) for r in [*truth, *predicted]}
     gt = {
-        "images": [{"id": i, "file_name": k, "height": sizes.get(k, (0, 0))[0], "width": sizes.get(k, (0, 0))[1]}
-                   for k, i in image_ids.items()],
+        "images": [
+            {"id": i, "file_name": k, "height": sizes.get(k, (0, 0))[0], "width": sizes.get(k, (0, 0))[1]}
+            for k, i in image_ids.items()
+        ],
         "categories": [{"id": 1, "name": label}],
         "annotations": _coco(truth, image_ids, label, with_scores=False),
     }

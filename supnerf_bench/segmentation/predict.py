@@ -106,8 +106,13 @@ class MasksConfig:
             raise ValueError("--classes: names no class (give comma-separated names, e.g. car,truck, or 'all')")
 
 
-def prediction_records(key: str, height: int, width: int, prediction: Prediction, cfg: MasksConfig,
-                       ) -> list[MaskRecord]:
+def prediction_records(
+    key: str,
+    height: int,
+    width: int,
+    prediction: Prediction,
+    cfg: MasksConfig,
+) -> list[MaskRecord]:
     """The masks-table rows of one image's detections: kept by score and class, empty masks dropped.
 
     Rows are in descending score order; ``score`` is rounded to 4 decimals and ``box`` (the
@@ -125,8 +130,11 @@ def prediction_records(key: str, height: int, width: int, prediction: Prediction
         if not mask.any():
             continue
         box = tuple(round(float(v), 2) for v in prediction.boxes[i])
-        out.append(MaskRecord(image=key, label=label, score=round(score, 4), height=height, width=width,
-                              rle=encode_rle(mask), box=box))  # type: ignore[arg-type]
+        out.append(
+            MaskRecord(
+                image=key, label=label, score=round(score, 4), height=height, width=width, rle=encode_rle(mask), box=box
+            )
+        )  # type: ignore[arg-type]
     return out
 
 
@@ -209,8 +217,10 @@ def _prepare(out: Path, inputs: dict, overwrite: bool) -> Path | None:
                     _remove_parts(parts)
                 return None
             if not overwrite:
-                raise MasksRunError(f"{out} is a masks table made from other inputs ({_changed(old, inputs)}): "
-                                    "pass --overwrite to replace it, or choose another --out")
+                raise MasksRunError(
+                    f"{out} is a masks table made from other inputs ({_changed(old, inputs)}): "
+                    "pass --overwrite to replace it, or choose another --out"
+                )
         else:
             staged = _read_json(parts / STAGED_MANIFEST)
             if isinstance(staged, dict) and staged.get("table_sha256") == digest:
@@ -218,27 +228,36 @@ def _prepare(out: Path, inputs: dict, overwrite: bool) -> Path | None:
                 if parts_inputs != inputs:
                     if not overwrite:
                         raise MasksRunError(
-                            f"{out} is the table of an interrupted run of other inputs ({_changed(parts_inputs, inputs)}; "
-                            f"its manifest was never written): rerun that command to finish it, or pass --overwrite "
-                            "to replace it")
+                            f"{out} is the table of an interrupted run of other inputs "
+                            f"({_changed(parts_inputs, inputs)}; its manifest was never written): rerun that "
+                            "command to finish it, or pass --overwrite to replace it"
+                        )
                     # Ours, and being replaced: removed before the parts that prove it ours, so that a
                     # kill in between leaves no table that nothing vouches for.
                     out.unlink()
             elif isinstance(manifest, dict) and "table_sha256" not in manifest and "inputs" in manifest:
                 if not overwrite:
-                    raise MasksRunError(f"{out}: its manifest {done.name} records no SHA-256 of the table (an older "
-                                        "supbench wrote it), so it cannot be checked: pass --overwrite to rebuild it")
+                    raise MasksRunError(
+                        f"{out}: its manifest {done.name} records no SHA-256 of the table (an older "
+                        "supbench wrote it), so it cannot be checked: pass --overwrite to rebuild it"
+                    )
             elif not done.exists():
-                raise MasksRunError(f"{out} exists and was not written by supbench masks (no {done.name} beside it): "
-                                    "it is never replaced, --overwrite or not; move it away or choose another --out")
+                raise MasksRunError(
+                    f"{out} exists and was not written by supbench masks (no {done.name} beside it): "
+                    "it is never replaced, --overwrite or not; move it away or choose another --out"
+                )
             else:
-                raise MasksRunError(f"{out}: its SHA-256 differs from the one {done.name} records (the table was "
-                                    "edited since supbench masks wrote it, or the manifest is unreadable): it is never "
-                                    "replaced, --overwrite or not; move it away or choose another --out")
+                raise MasksRunError(
+                    f"{out}: its SHA-256 differs from the one {done.name} records (the table was "
+                    "edited since supbench masks wrote it, or the manifest is unreadable): it is never "
+                    "replaced, --overwrite or not; move it away or choose another --out"
+                )
     if parts.is_dir() and parts_inputs != inputs:
         if any(parts.glob(_SHARD_GLOB)) and not overwrite:
-            raise MasksRunError(f"{parts} holds an unfinished run of other inputs ({_changed(parts_inputs, inputs)}): "
-                                "pass --overwrite to start afresh")
+            raise MasksRunError(
+                f"{parts} holds an unfinished run of other inputs ({_changed(parts_inputs, inputs)}): "
+                "pass --overwrite to start afresh"
+            )
         # No finished shard (a run refused or killed before its first one), or --overwrite: start afresh.
         _remove_parts(parts)
     return parts
@@ -294,8 +313,13 @@ def _commit(out: Path, parts: Path, n_shards: int, manifest: dict) -> dict:
     per_class: dict[str, int] = {}
     for r in records:
         per_class[r.label] = per_class.get(r.label, 0) + 1
-    manifest = {**manifest, "masks": len(records), "masks_per_class": dict(sorted(per_class.items())),
-                "table_sha256": hashlib.sha256(data).hexdigest(), "table_bytes": len(data)}
+    manifest = {
+        **manifest,
+        "masks": len(records),
+        "masks_per_class": dict(sorted(per_class.items())),
+        "table_sha256": hashlib.sha256(data).hexdigest(),
+        "table_bytes": len(data),
+    }
     staged = _staged_table(parts, out)
     atomic_write_bytes(staged, data)
     atomic_write_text(parts / STAGED_MANIFEST, json.dumps(manifest, indent=1, sort_keys=True))
@@ -331,13 +355,21 @@ def predict_masks(
     keys = selected_keys(images, cfg.limit)
     if not keys:
         raise MasksRunError(f"no images in the {images.split} split of {images.dataroot}")
-    full_inputs = {**inputs, "dataset": images.dataset, "dataroot": str(Path(images.dataroot).resolve()),
-                   "dataroot_sha256": dataroot_identity(images.dataset, Path(images.dataroot), images.version,
-                                                        images.split),
-                   "version": images.version, "split": images.split, "cameras": list(images.cameras),
-                   "images": len(keys), "limit": cfg.limit, "score_threshold": cfg.score_threshold,
-                   "classes": None if cfg.classes is None else list(cfg.classes), "batch_size": cfg.batch_size,
-                   "shard_size": cfg.shard_size}
+    full_inputs = {
+        **inputs,
+        "dataset": images.dataset,
+        "dataroot": str(Path(images.dataroot).resolve()),
+        "dataroot_sha256": dataroot_identity(images.dataset, Path(images.dataroot), images.version, images.split),
+        "version": images.version,
+        "split": images.split,
+        "cameras": list(images.cameras),
+        "images": len(keys),
+        "limit": cfg.limit,
+        "score_threshold": cfg.score_threshold,
+        "classes": None if cfg.classes is None else list(cfg.classes),
+        "batch_size": cfg.batch_size,
+        "shard_size": cfg.shard_size,
+    }
     with output_lock(out, "masks"):
         parts = _prepare(out, full_inputs, overwrite)
         if parts is None:
@@ -346,10 +378,19 @@ def predict_masks(
         return _run_shards(images, detector, out, parts, keys, full_inputs, cfg, progress, log)
 
 
-def _run_shards(images: ImageSet, detector: Detector, out: Path, parts: Path, keys: list[str], inputs: dict,
-                cfg: MasksConfig, progress: bool, log: Callable[[str], None]) -> dict:
+def _run_shards(
+    images: ImageSet,
+    detector: Detector,
+    out: Path,
+    parts: Path,
+    keys: list[str],
+    inputs: dict,
+    cfg: MasksConfig,
+    progress: bool,
+    log: Callable[[str], None],
+) -> dict:
     """The shards still missing from ``parts``, then the commit (under the output's lock)."""
-    shards = [keys[i:i + cfg.shard_size] for i in range(0, len(keys), cfg.shard_size)]
+    shards = [keys[i : i + cfg.shard_size] for i in range(0, len(keys), cfg.shard_size)]
     todo = [(i, s) for i, s in enumerate(shards) if not (parts / _shard_name(i)).is_file()]
     if len(todo) < len(shards):
         log(f"resuming: {len(shards) - len(todo)} of {len(shards)} shard(s) already done in {parts}")
@@ -379,9 +420,15 @@ def _run_shards(images: ImageSet, detector: Detector, out: Path, parts: Path, ke
     if bar is not None:
         bar.close()
     seconds = time.perf_counter() - t0
-    manifest = {"inputs": inputs, "table": out.name, "images": len(keys), "shards": len(shards),
-                "shards_resumed": len(shards) - len(todo), "seconds": round(seconds, 1),
-                "seconds_per_image": round(seconds / done_images, 3) if done_images else None}
+    manifest = {
+        "inputs": inputs,
+        "table": out.name,
+        "images": len(keys),
+        "shards": len(shards),
+        "shards_resumed": len(shards) - len(todo),
+        "seconds": round(seconds, 1),
+        "seconds_per_image": round(seconds / done_images, 3) if done_images else None,
+    }
     return _commit(out, parts, len(shards), manifest)
 
 

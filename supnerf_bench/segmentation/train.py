@@ -95,8 +95,14 @@ class TrainingImage:
     labels: np.ndarray
 
 
-def load_training_images(dataset: str, dataroot: str | Path, split: str, gt_masks: str | Path,
-                         classes: tuple[str, ...], version: str | None = None) -> list[TrainingImage]:
+def load_training_images(
+    dataset: str,
+    dataroot: str | Path,
+    split: str,
+    gt_masks: str | Path,
+    classes: tuple[str, ...],
+    version: str | None = None,
+) -> list[TrainingImage]:
     """The split's images with their true masks of ``classes`` (background first; others ignored)."""
     images = list_images(dataset, dataroot, split, version=version)
     by_image: dict[str, list] = {}
@@ -108,8 +114,11 @@ def load_training_images(dataset: str, dataroot: str | Path, split: str, gt_mask
         rgb = reader.read(key)
         recs = [r for r in by_image.get(key, []) if r.label in classes]
         h, w = rgb.shape[:2]
-        masks = np.stack([decode_rle(r.rle, r.height, r.width, where=f"{gt_masks}: {r.source_record}")
-                          for r in recs]) if recs else np.zeros((0, h, w), bool)
+        masks = (
+            np.stack([decode_rle(r.rle, r.height, r.width, where=f"{gt_masks}: {r.source_record}") for r in recs])
+            if recs
+            else np.zeros((0, h, w), bool)
+        )
         if masks.shape[1:] != (h, w):
             raise ValueError(f"{gt_masks}: masks of {key} are {masks.shape[1:]} but the image is {(h, w)}")
         out.append(TrainingImage(key, rgb, masks, np.array([classes.index(r.label) for r in recs], np.int64)))
@@ -118,8 +127,11 @@ def load_training_images(dataset: str, dataroot: str | Path, split: str, gt_mask
     return out
 
 
-def augmented_sample(image: TrainingImage, cfg: MaskTrainConfig, rng: np.random.Generator,
-                     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+def augmented_sample(
+    image: TrainingImage,
+    cfg: MaskTrainConfig,
+    rng: np.random.Generator,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """A random crop of one image (flipped, brightness scaled) and its targets.
 
     Returns ``image [3, h, w]`` float in ``[0, 1]`` and torchvision's target dict: ``boxes
@@ -129,8 +141,8 @@ def augmented_sample(image: TrainingImage, cfg: MaskTrainConfig, rng: np.random.
     cw, ch = min(cfg.crop[0], W), min(cfg.crop[1], H)
     x0, y0 = int(rng.integers(0, W - cw + 1)), int(rng.integers(0, H - ch + 1))
     flip, gain = bool(rng.random() < 0.5), float(rng.uniform(0.6, 1.4))
-    rgb = image.rgb[y0:y0 + ch, x0:x0 + cw]
-    masks = image.masks[:, y0:y0 + ch, x0:x0 + cw]
+    rgb = image.rgb[y0 : y0 + ch, x0 : x0 + cw]
+    masks = image.masks[:, y0 : y0 + ch, x0 : x0 + cw]
     if flip:
         rgb, masks = rgb[:, ::-1], masks[:, :, ::-1]
     keep = masks.reshape(len(masks), -1).sum(1) >= cfg.min_instance_pixels
@@ -140,8 +152,11 @@ def augmented_sample(image: TrainingImage, cfg: MaskTrainConfig, rng: np.random.
         cols, rows = np.flatnonzero(m.any(0)), np.flatnonzero(m.any(1))
         boxes[i] = (cols[0], rows[0], cols[-1] + 1, rows[-1] + 1)
     x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float().div(255.0).mul(gain).clamp(0, 1)
-    target = {"boxes": torch.from_numpy(boxes), "labels": torch.from_numpy(labels),
-              "masks": torch.from_numpy(masks.astype(np.uint8))}
+    target = {
+        "boxes": torch.from_numpy(boxes),
+        "labels": torch.from_numpy(labels),
+        "masks": torch.from_numpy(masks.astype(np.uint8)),
+    }
     return x, target
 
 
@@ -155,9 +170,13 @@ def learning_rate(step: int, cfg: MaskTrainConfig) -> float:
 
 
 def _settings(cfg: MaskTrainConfig, dataset: str, dataroot: str, split: str, gt_masks: str) -> dict:
-    return {"config": json.loads(json.dumps(asdict(cfg))), "dataset": dataset,
-            "dataroot": str(Path(dataroot).resolve()), "split": split,
-            "gt_masks_sha256": sha256_file(gt_masks)}
+    return {
+        "config": json.loads(json.dumps(asdict(cfg))),
+        "dataset": dataset,
+        "dataroot": str(Path(dataroot).resolve()),
+        "split": split,
+        "gt_masks_sha256": sha256_file(gt_masks),
+    }
 
 
 def train_demo_detector(
@@ -205,8 +224,10 @@ def _check_settings(out: Path, settings: dict) -> None:
         trained = [n for n in ("checkpoint.pt", "detector.pt") if (out / n).exists()]
         if trained:
             changed = sorted(k for k in settings if not isinstance(previous, dict) or previous.get(k) != settings[k])
-            raise ValueError(f"{out} holds a training with other settings ({', '.join(changed)} differ): "
-                             "choose another --out or delete it")
+            raise ValueError(
+                f"{out} holds a training with other settings ({', '.join(changed)} differ): "
+                "choose another --out or delete it"
+            )
     atomic_write_text(settings_path, json.dumps(settings, indent=1, sort_keys=True))
 
 
@@ -226,8 +247,14 @@ def _cut_metrics(path: Path, step: int) -> None:
         atomic_write_text(path, "".join(kept))
 
 
-def _train(out: Path, data: list[TrainingImage], cfg: MaskTrainConfig, settings: dict, progress: bool,
-           log: Callable[[str], None]) -> dict:
+def _train(
+    out: Path,
+    data: list[TrainingImage],
+    cfg: MaskTrainConfig,
+    settings: dict,
+    progress: bool,
+    log: Callable[[str], None],
+) -> dict:
     """The training loop of :func:`train_demo_detector` (under the folder's lock, settings recorded)."""
     torch.manual_seed(cfg.seed)
     model = build_demo_detector(cfg.network)
@@ -243,9 +270,11 @@ def _train(out: Path, data: list[TrainingImage], cfg: MaskTrainConfig, settings:
             step, seconds = int(state["step"]), float(state["seconds"])  # type: ignore[index]
             rng.bit_generator.state = json.loads(state["rng"])  # type: ignore[index]
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-            raise CheckpointError(f"checkpoint {ckpt_path} is not a train-masks checkpoint of these settings "
-                                  f"({type(exc).__name__}: {str(exc).splitlines()[0][:120] if str(exc) else ''}): "
-                                  "delete it to start afresh") from None
+            raise CheckpointError(
+                f"checkpoint {ckpt_path} is not a train-masks checkpoint of these settings "
+                f"({type(exc).__name__}: {str(exc).splitlines()[0][:120] if str(exc) else ''}): "
+                "delete it to start afresh"
+            ) from None
         log(f"resuming {out} at step {step}")
     _cut_metrics(out / "metrics.jsonl", step)
 
@@ -272,17 +301,33 @@ def _train(out: Path, data: list[TrainingImage], cfg: MaskTrainConfig, settings:
         step += 1
         losses = {k: float(v.detach()) for k, v in loss_parts.items()}
         if step % 10 == 0 or step == cfg.steps:
-            line = json.dumps({"step": step, "lr": learning_rate(step - 1, cfg), **losses,
-                               "seconds": round(time.perf_counter() - t_start, 1)}) + "\n"
+            line = (
+                json.dumps(
+                    {
+                        "step": step,
+                        "lr": learning_rate(step - 1, cfg),
+                        **losses,
+                        "seconds": round(time.perf_counter() - t_start, 1),
+                    }
+                )
+                + "\n"
+            )
             try:
                 with open(metrics_path, "a") as fh:
                     fh.write(line)
             except OSError as exc:  # a full disk fails in write(), which names no file
                 raise write_failure(metrics_path, exc) from None
         if step % cfg.save_every == 0 or step == cfg.steps:
-            atomic_torch_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
-                              "seconds": time.perf_counter() - t_start,
-                              "rng": json.dumps(rng.bit_generator.state)}, ckpt_path)
+            atomic_torch_save(
+                {
+                    "model": model.state_dict(),
+                    "optimizer": opt.state_dict(),
+                    "step": step,
+                    "seconds": time.perf_counter() - t_start,
+                    "rng": json.dumps(rng.bit_generator.state),
+                },
+                ckpt_path,
+            )
         if bar is not None:
             bar.update(1)
             bar.set_postfix(loss=f"{float(loss):.3f}")
@@ -290,8 +335,25 @@ def _train(out: Path, data: list[TrainingImage], cfg: MaskTrainConfig, settings:
         bar.close()
     seconds = time.perf_counter() - t_start
     final = out / "detector.pt"
-    write_demo_detector(final, model, cfg.network, {
-        **settings, "seconds": round(seconds, 1), "threads": torch.get_num_threads(), "torch": str(torch.__version__),
-        "images": len(data), "instances": int(sum(len(d.labels) for d in data)), "last_losses": losses})
-    return {"steps": step, "seconds": seconds, "losses": losses, "detector": str(final),
-            "parameters": sum(p.numel() for p in model.parameters()), "images": len(data)}
+    write_demo_detector(
+        final,
+        model,
+        cfg.network,
+        {
+            **settings,
+            "seconds": round(seconds, 1),
+            "threads": torch.get_num_threads(),
+            "torch": str(torch.__version__),
+            "images": len(data),
+            "instances": int(sum(len(d.labels) for d in data)),
+            "last_losses": losses,
+        },
+    )
+    return {
+        "steps": step,
+        "seconds": seconds,
+        "losses": losses,
+        "detector": str(final),
+        "parameters": sum(p.numel() for p in model.parameters()),
+        "images": len(data),
+    }

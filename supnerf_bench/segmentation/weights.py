@@ -88,10 +88,13 @@ def _load_strict(model: nn.Module, state: dict, path: Path, arch: str) -> None:
     unexpected = [k for k in state if k not in own]
     wrong = [k for k in own if k in state and tuple(state[k].shape) != tuple(own[k].shape)]
     detail = "; ".join(
-        f"{what} {len(names)} (e.g. {names[0]})" for what, names in
-        (("missing", missing), ("unexpected", unexpected), ("of another shape", wrong)) if names)
-    raise WeightsError(f"{path} does not hold the weights of --arch {arch}: tensors {detail or 'do not fit'}; "
-                       f"{_expected(arch)}")
+        f"{what} {len(names)} (e.g. {names[0]})"
+        for what, names in (("missing", missing), ("unexpected", unexpected), ("of another shape", wrong))
+        if names
+    )
+    raise WeightsError(
+        f"{path} does not hold the weights of --arch {arch}: tensors {detail or 'do not fit'}; {_expected(arch)}"
+    )
 
 
 def load_detector(path: str | Path, arch: str | None = None, trust: bool = False) -> LoadedDetector:
@@ -120,26 +123,34 @@ def load_detector(path: str | Path, arch: str | None = None, trust: bool = False
         cfg = _demo_network(path, obj)
         state = obj.get("state_dict")
         if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
-            raise WeightsError(f"{path} [state_dict]: not a state dict of tensors (a demo detector file holds its "
-                               "weights there)")
+            raise WeightsError(
+                f"{path} [state_dict]: not a state dict of tensors (a demo detector file holds its weights there)"
+            )
         try:
             model = build_demo_detector(cfg)
         except (TypeError, ValueError, RuntimeError, IndexError) as exc:
             raise WeightsError(f"{path} [network]: these sizes build no network ({exc})") from None
         _load_strict(model, state, path, file_arch)
         training = obj.get("training", {})
-        return LoadedDetector(model.eval(), file_arch, tuple(cfg.classes), digest, None,
-                              dict(training) if isinstance(training, dict) else {})
+        return LoadedDetector(
+            model.eval(),
+            file_arch,
+            tuple(cfg.classes),
+            digest,
+            None,
+            dict(training) if isinstance(training, dict) else {},
+        )
     if "model" in obj and "optimizer" in obj:
-        raise WeightsError(f"{path} is a training checkpoint (model and optimiser state): pass the detector.pt "
-                           "that `supbench train-masks` writes beside it, or torchvision's published file")
+        raise WeightsError(
+            f"{path} is a training checkpoint (model and optimiser state): pass the detector.pt "
+            "that `supbench train-masks` writes beside it, or torchvision's published file"
+        )
     if not all(isinstance(v, torch.Tensor) for v in obj.values()):
         raise WeightsError(f"{path} is not a state dict of tensors (keys {sorted(map(str, obj))[:4]})")
     guessed = _guess_arch(obj)
     chosen = arch or guessed
     if chosen is None:
-        raise WeightsError(f"{path}: its tensors fit no known architecture; pass --arch "
-                           f"({', '.join(ARCHITECTURES)})")
+        raise WeightsError(f"{path}: its tensors fit no known architecture; pass --arch ({', '.join(ARCHITECTURES)})")
     if chosen == "maskrcnn_demo":
         raise WeightsError(f"{path} is a bare state dict; {_expected(chosen)}")
     model = build_network(chosen)
@@ -171,8 +182,10 @@ def _load_file(path: Path, trust: bool) -> object:
     hint = TRUST_HINT.replace("--trust-checkpoint", "--trust-weights")
     if path.stat().st_size and _is_plain_pickle(path):
         if not trust:
-            raise WeightsError(f"weights file {path} is a plain Python pickle (pickle.dump, not torch.save): it holds "
-                               f"Python objects, and loading it would run code from the file; refused; {hint}")
+            raise WeightsError(
+                f"weights file {path} is a plain Python pickle (pickle.dump, not torch.save): it holds "
+                f"Python objects, and loading it would run code from the file; refused; {hint}"
+            )
         try:
             with open(path, "rb") as fh:
                 return pickle.load(fh)  # noqa: S301 - the user passed --trust-weights
@@ -181,8 +194,9 @@ def _load_file(path: Path, trust: bool) -> object:
     try:
         return safe_torch_load(path, trust=trust)
     except CheckpointError as exc:
-        raise WeightsError(str(exc).replace("checkpoint ", "weights file ", 1)
-                           .replace("--trust-checkpoint", "--trust-weights")) from None
+        raise WeightsError(
+            str(exc).replace("checkpoint ", "weights file ", 1).replace("--trust-checkpoint", "--trust-weights")
+        ) from None
 
 
 def _demo_network(path: Path, obj: dict) -> DemoDetectorConfig:
@@ -195,20 +209,25 @@ def _demo_network(path: Path, obj: dict) -> DemoDetectorConfig:
 
     net = obj.get("network")
     if not isinstance(net, dict):
-        raise WeightsError(f"{path} [network]: {type(net).__name__} where a demo detector file holds a mapping of "
-                           "the network's sizes")
+        raise WeightsError(
+            f"{path} [network]: {type(net).__name__} where a demo detector file holds a mapping of the network's sizes"
+        )
     known = {f.name: f for f in fields(DemoDetectorConfig)}
     defaults = DemoDetectorConfig()
     values: dict[str, object] = {}
     for name, value in net.items():
         if name not in known:
-            raise WeightsError(f"{path} [network.{name}]: not a field of the demo detector's network "
-                               f"({', '.join(known)})")
+            raise WeightsError(
+                f"{path} [network.{name}]: not a field of the demo detector's network ({', '.join(known)})"
+            )
         default = getattr(defaults, name)
         if isinstance(default, tuple):
             item = str if name == "classes" else int
-            ok = isinstance(value, (list, tuple)) and len(value) > 0 and all(
-                isinstance(v, item) and not isinstance(v, bool) and (item is str or v > 0) for v in value)
+            ok = (
+                isinstance(value, (list, tuple))
+                and len(value) > 0
+                and all(isinstance(v, item) and not isinstance(v, bool) and (item is str or v > 0) for v in value)
+            )
             if not ok:
                 what = "names" if item is str else "positive integers"
                 raise WeightsError(f"{path} [network.{name}]: {value!r} is not a non-empty list of {what}")
@@ -218,19 +237,31 @@ def _demo_network(path: Path, obj: dict) -> DemoDetectorConfig:
         values[name] = value
     classes = values.get("classes", defaults.classes)
     if len(classes) < 2:  # type: ignore[arg-type]
-        raise WeightsError(f"{path} [network.classes]: {list(classes)!r} names no class besides the "  # type: ignore[call-overload]
-                           "background")
+        raise WeightsError(
+            f"{path} [network.classes]: {list(classes)!r} names no class besides the "  # type: ignore[call-overload]
+            "background"
+        )
     return DemoDetectorConfig(**values)  # type: ignore[arg-type]
 
 
 def write_demo_detector(path: str | Path, model: nn.Module, network: DemoDetectorConfig, training: dict) -> Path:
-    """Save a demo detector in the format :func:`load_detector` reads (weights, sizes, classes, training), atomically."""
+    """Save a demo detector, atomically, in the format :func:`load_detector` reads.
+
+    The file holds the weights, the sizes, the classes and the training record.
+    """
     import json
     from dataclasses import asdict
 
-    return atomic_torch_save({"format": DEMO_CHECKPOINT_FORMAT, "arch": "maskrcnn_demo",
-                              "network": json.loads(json.dumps(asdict(network))), "state_dict": model.state_dict(),
-                              "training": training}, path)
+    return atomic_torch_save(
+        {
+            "format": DEMO_CHECKPOINT_FORMAT,
+            "arch": "maskrcnn_demo",
+            "network": json.loads(json.dumps(asdict(network))),
+            "state_dict": model.state_dict(),
+            "training": training,
+        },
+        path,
+    )
 
 
 @dataclass
@@ -259,13 +290,23 @@ class TorchvisionDetector:
 
     @torch.no_grad()
     def __call__(self, images: list[np.ndarray]) -> list[Prediction]:
-        x = [torch.from_numpy(np.ascontiguousarray(im)).permute(2, 0, 1).float().div(255.0).to(self.device)
-             for im in images]
+        x = [
+            torch.from_numpy(np.ascontiguousarray(im)).permute(2, 0, 1).float().div(255.0).to(self.device)
+            for im in images
+        ]
         out = []
         for o in self.model(x):
-            labels = [self.loaded.classes[int(i)] if int(i) < len(self.loaded.classes) else f"class_{int(i)}"
-                      for i in o["labels"].tolist()]
+            labels = [
+                self.loaded.classes[int(i)] if int(i) < len(self.loaded.classes) else f"class_{int(i)}"
+                for i in o["labels"].tolist()
+            ]
             masks = (o["masks"][:, 0] >= self.mask_threshold).cpu().numpy()
-            out.append(Prediction(o["boxes"].cpu().numpy().astype(np.float64), labels,
-                                  o["scores"].cpu().numpy().astype(np.float64), masks))
+            out.append(
+                Prediction(
+                    o["boxes"].cpu().numpy().astype(np.float64),
+                    labels,
+                    o["scores"].cpu().numpy().astype(np.float64),
+                    masks,
+                )
+            )
         return out

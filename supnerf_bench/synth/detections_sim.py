@@ -21,8 +21,10 @@ import numpy as np
 from supnerf_bench.fileio import atomic_write_text
 from supnerf_bench.geometry import matrix_to_quaternion
 
-SIMULATED_NOTE = ("SIMULATED monocular 3D detections standing in for FCOS3D: ground-truth boxes with noise "
-                  "calibrated to FCOS3D's errors on nuScenes (about 10 deg, 0.85 m).")
+SIMULATED_NOTE = (
+    "SIMULATED monocular 3D detections standing in for FCOS3D: ground-truth boxes with noise "
+    "calibrated to FCOS3D's errors on nuScenes (about 10 deg, 0.85 m)."
+)
 DETECTION_NAMES = {"car": "car", "truck": "truck", "pedestrian": "pedestrian"}
 
 
@@ -32,8 +34,9 @@ def _rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
     return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
 
 
-def perturb_box(centre: np.ndarray, R: np.ndarray, wlh: np.ndarray, viewer: np.ndarray, up: np.ndarray,
-                rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray, float] | None:
+def perturb_box(
+    centre: np.ndarray, R: np.ndarray, wlh: np.ndarray, viewer: np.ndarray, up: np.ndarray, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float] | None:
     """A noisy copy of a box (``centre [3]``, rotation ``R [3,3]``, ``wlh [3]``) seen from ``viewer [3]``,
     all in one frame whose vertical is ``up [3]``; ``None`` when the detector misses it."""
     u_miss, u_flip, u_score = rng.random(3)
@@ -56,17 +59,35 @@ def detection_record(centre, R, wlh, score: float, kind: str, token: str, veloci
     """One box in the nuScenes detection-results format."""
     name = DETECTION_NAMES[kind]
     moving = float(np.linalg.norm(velocity)) > 0.1
-    attr = ("pedestrian.moving" if moving else "pedestrian.standing") if name == "pedestrian" else (
-        "vehicle.moving" if moving else "vehicle.parked")
-    return {"sample_token": token, "translation": np.asarray(centre).tolist(), "size": np.asarray(wlh).tolist(),
-            "rotation": matrix_to_quaternion(R).tolist(), "velocity": list(velocity), "detection_name": name,
-            "detection_score": score, "attribute_name": attr}
+    attr = (
+        ("pedestrian.moving" if moving else "pedestrian.standing")
+        if name == "pedestrian"
+        else ("vehicle.moving" if moving else "vehicle.parked")
+    )
+    return {
+        "sample_token": token,
+        "translation": np.asarray(centre).tolist(),
+        "size": np.asarray(wlh).tolist(),
+        "rotation": matrix_to_quaternion(R).tolist(),
+        "velocity": list(velocity),
+        "detection_name": name,
+        "detection_score": score,
+        "attribute_name": attr,
+    }
 
 
 def write_detections(path: str | Path, results: dict[str, list[dict]], frame: str) -> Path:
     """The detection-results JSON, ``meta`` marking it simulated and naming its frame."""
-    meta = {"use_camera": True, "use_lidar": False, "use_radar": False, "use_map": False, "use_external": False,
-            "simulated": True, "frame": frame, "description": SIMULATED_NOTE}
+    meta = {
+        "use_camera": True,
+        "use_lidar": False,
+        "use_radar": False,
+        "use_map": False,
+        "use_external": False,
+        "simulated": True,
+        "frame": frame,
+        "description": SIMULATED_NOTE,
+    }
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     return atomic_write_text(path, json.dumps({"meta": meta, "results": results}, sort_keys=True))
@@ -81,8 +102,14 @@ def camera_frame_detections(truth_rows: list[dict], seed: int) -> dict[str, list
         if row["kind"] not in DETECTION_NAMES:
             continue
         rng = np.random.default_rng(np.random.SeedSequence([seed, 4242, *row["image"].encode(), row["actor_id"]]))
-        noisy = perturb_box(np.asarray(row["T_o2c"]), np.asarray(row["R_o2c"]).reshape(3, 3), np.asarray(row["wlh"]),
-                            np.zeros(3), np.array([0.0, -1.0, 0.0]), rng)
+        noisy = perturb_box(
+            np.asarray(row["T_o2c"]),
+            np.asarray(row["R_o2c"]).reshape(3, 3),
+            np.asarray(row["wlh"]),
+            np.zeros(3),
+            np.array([0.0, -1.0, 0.0]),
+            rng,
+        )
         if noisy is not None:
             results[row["image"]].append(detection_record(*noisy, row["kind"], row["image"]))
     return results

@@ -66,8 +66,12 @@ def simulate_instance_masks(
         # Draw every random number whatever the branch, so one image's masks do not
         # shift the randomness of the next instance.
         u_miss, u_morph, n_iter, dx, dy, u_score = (
-            rng.random(), rng.random(), int(rng.integers(1, 3)), int(rng.integers(-1, 2)),
-            int(rng.integers(-1, 2)), rng.random(),
+            rng.random(),
+            rng.random(),
+            int(rng.integers(1, 3)),
+            int(rng.integers(-1, 2)),
+            int(rng.integers(-1, 2)),
+            rng.random(),
         )
         if u_miss < p_miss:
             continue
@@ -91,16 +95,25 @@ def simulate_instance_masks(
     return with_boxes
 
 
-def _detector_box(mask: np.ndarray, rng: np.random.Generator, width: int, height: int,
-                  ) -> tuple[float, float, float, float]:
+def _detector_box(
+    mask: np.ndarray,
+    rng: np.random.Generator,
+    width: int,
+    height: int,
+) -> tuple[float, float, float, float]:
     """A detector's box around a non-empty ``[H, W]`` mask: its extent moved out a few pixels per side."""
     cols = np.flatnonzero(mask.any(axis=0))
     rows = np.flatnonzero(mask.any(axis=1))
     x0, y0, x1, y1 = float(cols[0]), float(rows[0]), float(cols[-1] + 1), float(rows[-1] + 1)
     pad = rng.uniform(*BOX_PAD_PX, size=4) + rng.uniform(0.0, BOX_PAD_SHARE, size=4) * np.array(
-        [x1 - x0, y1 - y0, x1 - x0, y1 - y0])
-    box = (max(0.0, x0 - pad[0]), max(0.0, y0 - pad[1]), min(float(width), x1 + pad[2]),
-           min(float(height), y1 + pad[3]))
+        [x1 - x0, y1 - y0, x1 - x0, y1 - y0]
+    )
+    box = (
+        max(0.0, x0 - pad[0]),
+        max(0.0, y0 - pad[1]),
+        min(float(width), x1 + pad[2]),
+        min(float(height), y1 + pad[3]),
+    )
     return tuple(round(float(v), 2) for v in box)  # type: ignore[return-value]
 
 

@@ -95,8 +95,9 @@ def generate_world(
         subset = {"scenes": scene_filter[name]} if name in scene_filter else {}
         info = writers[name](tmp, seed, scale_obj, workers=workers, progress=progress, **subset)
         # Paths relative to the world folder and no timings: two same-seed worlds write the same manifest.
-        info = {k: (str(v).replace(str(tmp), name) if isinstance(v, str) else v) for k, v in info.items()
-                if k != "seconds"}
+        info = {
+            k: (str(v).replace(str(tmp), name) if isinstance(v, str) else v) for k, v in info.items() if k != "seconds"
+        }
         if name in scene_filter:
             info["split"] = nuscenes_split
         if pred_instance and name in ("nuscenes", "kitti"):

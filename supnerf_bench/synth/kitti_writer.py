@@ -86,11 +86,7 @@ CAM0_HEIGHT = 1.65
 # Camera 0's centre in the velodyne frame: 27 cm ahead, a few mm right, 8 cm down.
 CAM0_IN_VELO = np.array([0.2718, -0.0041, CAM0_HEIGHT - VELO_HEIGHT])
 # Camera 0's tilt from the level rect frame: about half a degree, like KITTI's R0_rect.
-R0_RECT = (
-    rotation_about_x(np.radians(0.25))
-    @ rotation_about_y(np.radians(-0.42))
-    @ rotation_about_z(np.radians(-0.56))
-)
+R0_RECT = rotation_about_x(np.radians(0.25)) @ rotation_about_y(np.radians(-0.42)) @ rotation_about_z(np.radians(-0.56))
 # Velodyne axes (x fwd, y left, z up) to OpenCV axes (x right, y down, z fwd).
 CV_FROM_VELO = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
 TR_IMU_TO_VELO = np.hstack(
@@ -314,9 +310,7 @@ def _write_frame(job: _FrameJob) -> dict:
 def split_frames(n_frames: int, seed: int, val_fraction: float) -> tuple[list[int], list[int]]:
     """Train and val frame indices: whole scenes go to val until it holds about
     ``val_fraction`` of the frames, in an order drawn from ``seed``."""
-    scenes = [
-        list(range(s, min(s + FRAMES_PER_SCENE, n_frames))) for s in range(0, n_frames, FRAMES_PER_SCENE)
-    ]
+    scenes = [list(range(s, min(s + FRAMES_PER_SCENE, n_frames))) for s in range(0, n_frames, FRAMES_PER_SCENE)]
     order = np.random.default_rng([seed, 0x4B495454, 1]).permutation(len(scenes))
     target = val_fraction * n_frames
     val: list[int] = []
@@ -382,8 +376,9 @@ def write_kitti(root: Path, seed: int, scale: SynthScale, workers: int = 1, prog
     with open(tmp, "w") as fh:
         fh.writelines(json.dumps(row, sort_keys=True) + "\n" for row in truth)
     os.replace(tmp, root / "synth_truth.jsonl")
-    det = write_detections(root / "detections" / "fcos3d_simulated.json", camera_frame_detections(truth, seed),
-                           frame="camera")
+    det = write_detections(
+        root / "detections" / "fcos3d_simulated.json", camera_frame_detections(truth, seed), frame="camera"
+    )
 
     written = [root / "masks.jsonl", root / "synth_truth.jsonl", det]
     written += [root / "ImageSets" / f"{s}.txt" for s in ("train", "val")]

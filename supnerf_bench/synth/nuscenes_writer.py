@@ -89,10 +89,12 @@ CATEGORIES = {
     "pedestrian": ("human.pedestrian.adult", "Adult subcategory."),
 }
 ATTRIBUTES = ("vehicle.moving", "vehicle.parked", "pedestrian.standing", "pedestrian.moving")
-VISIBILITY = (("1", "v0-40", "visibility of whole object is between 0 and 40%"),
-              ("2", "v40-60", "visibility of whole object is between 40 and 60%"),
-              ("3", "v60-80", "visibility of whole object is between 60 and 80%"),
-              ("4", "v80-100", "visibility of whole object is between 80 and 100%"))
+VISIBILITY = (
+    ("1", "v0-40", "visibility of whole object is between 0 and 40%"),
+    ("2", "v40-60", "visibility of whole object is between 40 and 60%"),
+    ("3", "v60-80", "visibility of whole object is between 60 and 80%"),
+    ("4", "v80-100", "visibility of whole object is between 80 and 100%"),
+)
 LOCATIONS = ("singapore-onenorth", "boston-seaport", "singapore-queenstown", "singapore-hollandvillage")
 
 
@@ -196,8 +198,14 @@ def _logfile(scene_index: int, night: bool, rng: np.random.Generator) -> tuple[s
     return f"{vehicle}-{date}-{hour:02d}-{minute:02d}-{sec:02d}{tz}", date
 
 
-def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, progress: bool = True,
-                   scenes: Collection[str] | None = None) -> dict:
+def write_nuscenes(
+    root: Path,
+    seed: int,
+    scale: SynthScale,
+    workers: int = 1,
+    progress: bool = True,
+    scenes: Collection[str] | None = None,
+) -> dict:
     """Write the nuScenes-synth dataroot of ``scale`` into ``root``.
 
     ``scenes``: write only the scenes of these names (e.g. one split's). Every scene follows
@@ -213,9 +221,24 @@ def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, p
     n_samples = scale.nuscenes_samples_per_scene
     duration = n_samples * KEYFRAME_DT
 
-    tables: dict[str, list[dict]] = {k: [] for k in (
-        "category", "attribute", "visibility", "instance", "sensor", "calibrated_sensor", "ego_pose",
-        "log", "scene", "sample", "sample_data", "sample_annotation", "map")}
+    tables: dict[str, list[dict]] = {
+        k: []
+        for k in (
+            "category",
+            "attribute",
+            "visibility",
+            "instance",
+            "sensor",
+            "calibrated_sensor",
+            "ego_pose",
+            "log",
+            "scene",
+            "sample",
+            "sample_data",
+            "sample_annotation",
+            "map",
+        )
+    }
     for kind, (name, desc) in CATEGORIES.items():
         tables["category"].append({"token": make_token("category", name), "name": name, "description": desc})
     for name in ATTRIBUTES:
@@ -224,8 +247,9 @@ def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, p
         tables["visibility"].append({"token": tok, "level": level, "description": desc})
     channels = [c.channel for c in CAMERAS] + [LIDAR_CHANNEL]
     for ch in channels:
-        tables["sensor"].append({"token": make_token("sensor", ch), "channel": ch,
-                                 "modality": "lidar" if ch == LIDAR_CHANNEL else "camera"})
+        tables["sensor"].append(
+            {"token": make_token("sensor", ch), "channel": ch, "modality": "lidar" if ch == LIDAR_CHANNEL else "camera"}
+        )
 
     jobs: list[_SampleJob] = []
     scene_meta = []
@@ -254,30 +278,54 @@ def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, p
         scene = _scene(seed, si, duration, spec.night)
         actor_by_id = {a.actor_id: a for a in scene.actors}
         log_token = make_token(seed, "log", logfile)
-        tables["log"].append({"token": log_token, "logfile": logfile, "vehicle": logfile[:4],
-                              "date_captured": date, "location": location})
+        tables["log"].append(
+            {
+                "token": log_token,
+                "logfile": logfile,
+                "vehicle": logfile[:4],
+                "date_captured": date,
+                "location": location,
+            }
+        )
         maps_by_location.setdefault(location, []).append(log_token)
         cs_tokens = {}
         for cam in CAMERAS:
             tok = make_token(seed, "cs", spec.name, cam.channel)
             cs_tokens[cam.channel] = tok
-            tables["calibrated_sensor"].append({
-                "token": tok, "sensor_token": make_token("sensor", cam.channel),
-                "translation": list(cam.translation),
-                "rotation": matrix_to_quaternion(cam.ego_from_cam()[:3, :3]).tolist(),
-                "camera_intrinsic": cam.K().tolist()})
+            tables["calibrated_sensor"].append(
+                {
+                    "token": tok,
+                    "sensor_token": make_token("sensor", cam.channel),
+                    "translation": list(cam.translation),
+                    "rotation": matrix_to_quaternion(cam.ego_from_cam()[:3, :3]).tolist(),
+                    "camera_intrinsic": cam.K().tolist(),
+                }
+            )
         cs_tokens[LIDAR_CHANNEL] = make_token(seed, "cs", spec.name, LIDAR_CHANNEL)
-        tables["calibrated_sensor"].append({
-            "token": cs_tokens[LIDAR_CHANNEL], "sensor_token": make_token("sensor", LIDAR_CHANNEL),
-            "translation": list(LIDAR_TRANSLATION),
-            "rotation": matrix_to_quaternion(rotation_about_z(LIDAR_YAW)).tolist(), "camera_intrinsic": []})
+        tables["calibrated_sensor"].append(
+            {
+                "token": cs_tokens[LIDAR_CHANNEL],
+                "sensor_token": make_token("sensor", LIDAR_CHANNEL),
+                "translation": list(LIDAR_TRANSLATION),
+                "rotation": matrix_to_quaternion(rotation_about_z(LIDAR_YAW)).tolist(),
+                "camera_intrinsic": [],
+            }
+        )
 
         scene_token = make_token(seed, "scene", spec.name)
         sample_tokens = [make_token(seed, "sample", spec.name, k) for k in range(n_samples)]
         desc = "Night, parked cars, dark street" if spec.night else "Day, parked cars, street, peds"
-        tables["scene"].append({"token": scene_token, "log_token": log_token, "nbr_samples": n_samples,
-                                "first_sample_token": sample_tokens[0], "last_sample_token": sample_tokens[-1],
-                                "name": spec.name, "description": desc})
+        tables["scene"].append(
+            {
+                "token": scene_token,
+                "log_token": log_token,
+                "nbr_samples": n_samples,
+                "first_sample_token": sample_tokens[0],
+                "last_sample_token": sample_tokens[-1],
+                "name": spec.name,
+                "description": desc,
+            }
+        )
         ann_chain: dict[int, list[str]] = {}
         sd_prev = {ch: "" for ch in channels}
         for k in range(n_samples):
@@ -285,32 +333,70 @@ def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, p
             ts = t0 + k * 500_000
             t = k * KEYFRAME_DT
             world_from_ego = scene.world_from_ego(t)
-            tables["sample"].append({"token": sample_tokens[k], "timestamp": ts, "scene_token": scene_token,
-                                     "prev": sample_tokens[k - 1] if k else "",
-                                     "next": sample_tokens[k + 1] if k + 1 < n_samples else ""})
+            tables["sample"].append(
+                {
+                    "token": sample_tokens[k],
+                    "timestamp": ts,
+                    "scene_token": scene_token,
+                    "prev": sample_tokens[k - 1] if k else "",
+                    "next": sample_tokens[k + 1] if k + 1 < n_samples else "",
+                }
+            )
             files = {cam.channel: res["cams"][cam.channel]["file"] for cam in CAMERAS}
             files[LIDAR_CHANNEL] = res["lidar_file"]
             for ch in channels:
                 sd_token = make_token(seed, "sd", spec.name, k, ch)
                 # Real nuScenes gives every sample_data its own ego_pose, with the same token.
-                tables["ego_pose"].append({"token": sd_token, "timestamp": ts,
-                                           "rotation": matrix_to_quaternion(world_from_ego[:3, :3]).tolist(),
-                                           "translation": world_from_ego[:3, 3].tolist()})
+                tables["ego_pose"].append(
+                    {
+                        "token": sd_token,
+                        "timestamp": ts,
+                        "rotation": matrix_to_quaternion(world_from_ego[:3, :3]).tolist(),
+                        "translation": world_from_ego[:3, 3].tolist(),
+                    }
+                )
                 is_cam = ch != LIDAR_CHANNEL
-                tables["sample_data"].append({
-                    "token": sd_token, "sample_token": sample_tokens[k], "ego_pose_token": sd_token,
-                    "calibrated_sensor_token": cs_tokens[ch], "timestamp": ts,
-                    "fileformat": "jpg" if is_cam else "pcd", "is_key_frame": True,
-                    "height": IMAGE_H if is_cam else 0, "width": IMAGE_W if is_cam else 0,
-                    "filename": files[ch], "prev": sd_prev[ch],
-                    "next": make_token(seed, "sd", spec.name, k + 1, ch) if k + 1 < n_samples else ""})
+                tables["sample_data"].append(
+                    {
+                        "token": sd_token,
+                        "sample_token": sample_tokens[k],
+                        "ego_pose_token": sd_token,
+                        "calibrated_sensor_token": cs_tokens[ch],
+                        "timestamp": ts,
+                        "fileformat": "jpg" if is_cam else "pcd",
+                        "is_key_frame": True,
+                        "height": IMAGE_H if is_cam else 0,
+                        "width": IMAGE_W if is_cam else 0,
+                        "filename": files[ch],
+                        "prev": sd_prev[ch],
+                        "next": make_token(seed, "sd", spec.name, k + 1, ch) if k + 1 < n_samples else "",
+                    }
+                )
                 sd_prev[ch] = sd_token
             for m in res["masks"]:
-                masks.append(MaskRecord(image=m["image"], label=m["label"], score=m["score"],
-                                        height=IMAGE_H, width=IMAGE_W, rle=m["rle"], box=m["box"]))
+                masks.append(
+                    MaskRecord(
+                        image=m["image"],
+                        label=m["label"],
+                        score=m["score"],
+                        height=IMAGE_H,
+                        width=IMAGE_W,
+                        rle=m["rle"],
+                        box=m["box"],
+                    )
+                )
             for m in res["gt_masks"]:
-                gt_masks.append(MaskRecord(image=m["image"], label=m["label"], score=m["score"],
-                                           height=IMAGE_H, width=IMAGE_W, rle=m["rle"], box=m["box"]))
+                gt_masks.append(
+                    MaskRecord(
+                        image=m["image"],
+                        label=m["label"],
+                        score=m["score"],
+                        height=IMAGE_H,
+                        width=IMAGE_W,
+                        rle=m["rle"],
+                        box=m["box"],
+                    )
+                )
             ego_from_world = invert_transform(world_from_ego)
             vis_total: dict[int, int] = {}
             alone_total: dict[int, int] = {}
@@ -335,31 +421,53 @@ def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, p
                 chain = ann_chain.setdefault(actor.actor_id, [])
                 chain.append(ann_token)
                 moving = actor.speed > 0.1
-                attr = {"car": "vehicle.moving" if moving else "vehicle.parked",
-                        "truck": "vehicle.moving" if moving else "vehicle.parked",
-                        "pedestrian": "pedestrian.moving" if moving else "pedestrian.standing"}[actor.kind]
-                tables["sample_annotation"].append({
-                    "token": ann_token, "sample_token": sample_tokens[k], "instance_token": inst_token,
-                    "visibility_token": visibility_token(vis_total.get(actor.actor_id, 0),
-                                                         alone_total.get(actor.actor_id, 0)),
-                    "attribute_tokens": [make_token("attribute", attr)],
-                    "translation": world_from_obj[:3, 3].tolist(), "size": actor.label_wlh.tolist(),
-                    "rotation": matrix_to_quaternion(world_from_obj[:3, :3]).tolist(),
-                    "prev": "", "next": "", "num_lidar_pts": n_lidar, "num_radar_pts": 0})
+                attr = {
+                    "car": "vehicle.moving" if moving else "vehicle.parked",
+                    "truck": "vehicle.moving" if moving else "vehicle.parked",
+                    "pedestrian": "pedestrian.moving" if moving else "pedestrian.standing",
+                }[actor.kind]
+                tables["sample_annotation"].append(
+                    {
+                        "token": ann_token,
+                        "sample_token": sample_tokens[k],
+                        "instance_token": inst_token,
+                        "visibility_token": visibility_token(
+                            vis_total.get(actor.actor_id, 0), alone_total.get(actor.actor_id, 0)
+                        ),
+                        "attribute_tokens": [make_token("attribute", attr)],
+                        "translation": world_from_obj[:3, 3].tolist(),
+                        "size": actor.label_wlh.tolist(),
+                        "rotation": matrix_to_quaternion(world_from_obj[:3, :3]).tolist(),
+                        "prev": "",
+                        "next": "",
+                        "num_lidar_pts": n_lidar,
+                        "num_radar_pts": 0,
+                    }
+                )
                 for cam in CAMERAS:
                     c = res["cams"][cam.channel]
                     if actor.actor_id not in c["visible"]:
                         continue
                     cam_from_obj = invert_transform(world_from_ego @ cam.ego_from_cam()) @ world_from_obj
                     corners_uv, _ = project_points(
-                        box_corners(actor.label_wlh, cam_from_obj[:3, :3], cam_from_obj[:3, 3]), cam.K())
-                    truth.append({
-                        "image": c["file"], "ann_token": ann_token, "instance_token": inst_token,
-                        "actor_id": actor.actor_id, "kind": actor.kind, "K": cam.K().ravel().tolist(),
-                        "R_o2c": cam_from_obj[:3, :3].ravel().tolist(), "T_o2c": cam_from_obj[:3, 3].tolist(),
-                        "wlh": actor.label_wlh.tolist(), "visible_pixels": c["visible"][actor.actor_id],
-                        "unoccluded_pixels": c["alone"].get(actor.actor_id, 0),
-                        "box2d_corners": projected_box_extent(corners_uv).tolist()})
+                        box_corners(actor.label_wlh, cam_from_obj[:3, :3], cam_from_obj[:3, 3]), cam.K()
+                    )
+                    truth.append(
+                        {
+                            "image": c["file"],
+                            "ann_token": ann_token,
+                            "instance_token": inst_token,
+                            "actor_id": actor.actor_id,
+                            "kind": actor.kind,
+                            "K": cam.K().ravel().tolist(),
+                            "R_o2c": cam_from_obj[:3, :3].ravel().tolist(),
+                            "T_o2c": cam_from_obj[:3, 3].tolist(),
+                            "wlh": actor.label_wlh.tolist(),
+                            "visible_pixels": c["visible"][actor.actor_id],
+                            "unoccluded_pixels": c["alone"].get(actor.actor_id, 0),
+                            "box2d_corners": projected_box_extent(corners_uv).tolist(),
+                        }
+                    )
                 det = _simulate_detection(seed, spec.name, k, actor, world_from_obj, world_from_ego, seen)
                 if det is not None:
                     det["sample_token"] = sample_tokens[k]
@@ -368,9 +476,15 @@ def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, p
         for a_id, chain in ann_chain.items():
             actor = actor_by_id[a_id]
             inst_token = make_token(seed, "instance", spec.name, a_id)
-            tables["instance"].append({"token": inst_token, "category_token": cat_token[actor.kind],
-                                       "nbr_annotations": len(chain), "first_annotation_token": chain[0],
-                                       "last_annotation_token": chain[-1]})
+            tables["instance"].append(
+                {
+                    "token": inst_token,
+                    "category_token": cat_token[actor.kind],
+                    "nbr_annotations": len(chain),
+                    "first_annotation_token": chain[0],
+                    "last_annotation_token": chain[-1],
+                }
+            )
         index = {r["token"]: r for r in tables["sample_annotation"]}
         for chain in ann_chain.values():
             for a, b in zip(chain[:-1], chain[1:]):
@@ -380,8 +494,14 @@ def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, p
     for location, log_tokens in maps_by_location.items():
         filename = f"maps/{make_token(seed, 'map', location)}.png"
         _write_map_png(root / filename, seed, location)
-        tables["map"].append({"token": make_token(seed, "map", location), "log_tokens": log_tokens,
-                              "category": "semantic_prior", "filename": filename})
+        tables["map"].append(
+            {
+                "token": make_token(seed, "map", location),
+                "log_tokens": log_tokens,
+                "category": "semantic_prior",
+                "filename": filename,
+            }
+        )
     for name, rows in tables.items():
         atomic_write_text(root / version / f"{name}.json", json.dumps(rows, indent=0, sort_keys=True))
     write_masks_table(masks, root / "masks.jsonl")
@@ -389,20 +509,35 @@ def write_nuscenes(root: Path, seed: int, scale: SynthScale, workers: int = 1, p
     with open(root / "synth_truth.jsonl", "w") as fh:
         fh.writelines(json.dumps(row, sort_keys=True) + "\n" for row in truth)
     det_path = write_detections(root / "detections" / "fcos3d_simulated.json", detections, frame="global")
-    return {"dataset": "nuscenes", "version": version, "scenes": len(scene_meta),
-            "samples": len(jobs), "images": len(jobs) * len(CAMERAS),
-            "annotations": len(tables["sample_annotation"]), "instances": len(tables["instance"]),
-            "masks": len(masks), "gt_masks": len(gt_masks), "detections_file": str(det_path)}
+    return {
+        "dataset": "nuscenes",
+        "version": version,
+        "scenes": len(scene_meta),
+        "samples": len(jobs),
+        "images": len(jobs) * len(CAMERAS),
+        "annotations": len(tables["sample_annotation"]),
+        "instances": len(tables["instance"]),
+        "masks": len(masks),
+        "gt_masks": len(gt_masks),
+        "detections_file": str(det_path),
+    }
 
 
-def _simulate_detection(seed: int, scene_name: str, k: int, actor, world_from_obj: np.ndarray,
-                        world_from_ego: np.ndarray, seen: bool) -> dict | None:
+def _simulate_detection(
+    seed: int, scene_name: str, k: int, actor, world_from_obj: np.ndarray, world_from_ego: np.ndarray, seen: bool
+) -> dict | None:
     """A noisy copy of a ground-truth box (:mod:`supnerf_bench.synth.detections_sim`), global frame."""
     if not seen:
         return None
     rng = np.random.default_rng([seed, int(make_token(scene_name)[:8], 16), k, actor.actor_id, 99])
-    noisy = perturb_box(world_from_obj[:3, 3], world_from_obj[:3, :3], actor.label_wlh, world_from_ego[:3, 3],
-                        np.array([0.0, 0.0, 1.0]), rng)
+    noisy = perturb_box(
+        world_from_obj[:3, 3],
+        world_from_obj[:3, :3],
+        actor.label_wlh,
+        world_from_ego[:3, 3],
+        np.array([0.0, 0.0, 1.0]),
+        rng,
+    )
     if noisy is None:
         return None
     return detection_record(*noisy, actor.kind, "", velocity=tuple(actor.velocity()[:2].tolist()))

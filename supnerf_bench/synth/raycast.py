@@ -83,8 +83,12 @@ def _intersect_primitives(
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = 1.0 / d  # [n, 3]
         # Rays that miss the actor's overall box miss every part: drop them first.
-        lo_all = np.minimum(prim.box_min.min(axis=0), (prim.wheel_centre - prim.wheel_radius[:, None]).min(axis=0, initial=np.inf))
-        hi_all = np.maximum(prim.box_max.max(axis=0), (prim.wheel_centre + prim.wheel_radius[:, None]).max(axis=0, initial=-np.inf))
+        lo_all = np.minimum(
+            prim.box_min.min(axis=0), (prim.wheel_centre - prim.wheel_radius[:, None]).min(axis=0, initial=np.inf)
+        )
+        hi_all = np.maximum(
+            prim.box_max.max(axis=0), (prim.wheel_centre + prim.wheel_radius[:, None]).max(axis=0, initial=-np.inf)
+        )
         tn, tf, _ = _slabs(lo_all[None], hi_all[None], o, inv)
         keep = np.nonzero((tn[:, 0] <= tf[:, 0]) & (tf[:, 0] > 1e-4))[0]
         if keep.size == 0:

@@ -80,7 +80,9 @@ def shade(scene: Scene, hits, dirs: np.ndarray, origin: np.ndarray) -> np.ndarra
     return np.clip(rgb, 0.0, 1.0)
 
 
-def camera_ray_directions(K: np.ndarray, width: int, height: int, world_from_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def camera_ray_directions(
+    K: np.ndarray, width: int, height: int, world_from_cam: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Unit world-frame directions through pixel centres.
 
     Returns ``dirs [H*W, 3]`` (row-major over pixels) and ``z_per_t [H*W]``, the

@@ -660,9 +660,7 @@ def _segment_tables(plan: SegmentPlan, results: dict[tuple[int, int], dict]) -> 
             rows["camera_to_lidar_box_association"].extend(
                 r for r in cam["association"] if r["key.laser_object_id"] in boxed
             )
-            rows["projected_lidar_box"].extend(
-                r for r in cam["projected"] if r["key.laser_object_id"] in boxed
-            )
+            rows["projected_lidar_box"].extend(r for r in cam["projected"] if r["key.laser_object_id"] in boxed)
             camera_types.update(cam["camera_box_types"])
         lt, lc = _type_counts([r["[LiDARBoxComponent].type"] for r in lidar["lidar_box"]])
         ct, cc = _type_counts([camera_types[i] for i in sorted(camera_types)])
@@ -753,8 +751,11 @@ def write_waymo(
             fh.write(json.dumps(row, sort_keys=True) + "\n")
     os.replace(tmp, truth_path)
     written.append(truth_path)
-    written.append(write_detections(root / "detections" / "fcos3d_simulated.json",
-                                    camera_frame_detections(truth, seed), frame="camera"))
+    written.append(
+        write_detections(
+            root / "detections" / "fcos3d_simulated.json", camera_frame_detections(truth, seed), frame="camera"
+        )
+    )
     return {
         "dataset": "waymo",
         "split": scale.waymo_split,

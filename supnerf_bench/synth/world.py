@@ -220,8 +220,14 @@ def generate_scene(
             for l_abs in (12.5, 18.5):
                 if rng.random() < 0.45:
                     wlh = sample_car_size(rng)
-                    add("car", wlh, build_car(wlh, rng), s + rng.normal(0, 0.5), side * (l_abs + rng.normal(0, 0.4)),
-                        rng.uniform(-np.pi, np.pi))
+                    add(
+                        "car",
+                        wlh,
+                        build_car(wlh, rng),
+                        s + rng.normal(0, 0.5),
+                        side * (l_abs + rng.normal(0, 0.4)),
+                        rng.uniform(-np.pi, np.pi),
+                    )
     # Moving traffic: one speed per lane so cars in a lane never collide.
     lane_speeds = {-LANE_CENTRE: speed + rng.uniform(0.5, 2.0), LANE_CENTRE: -rng.uniform(5.0, 9.0)}
     for l, v in lane_speeds.items():
@@ -238,13 +244,26 @@ def generate_scene(
     # Pedestrians on the sidewalks.
     for _ in range(int(rng.integers(4, 10))):
         wlh = np.array([rng.uniform(0.5, 0.7), rng.uniform(0.4, 0.6), rng.uniform(1.55, 1.9)])
-        add("pedestrian", wlh, build_pedestrian(wlh, rng), rng.uniform(s_min, s_max),
-            rng.choice([-1, 1]) * rng.uniform(7.0, 8.6), rng.uniform(-np.pi, np.pi), 0.0)
+        add(
+            "pedestrian",
+            wlh,
+            build_pedestrian(wlh, rng),
+            rng.uniform(s_min, s_max),
+            rng.choice([-1, 1]) * rng.uniform(7.0, 8.6),
+            rng.uniform(-np.pi, np.pi),
+            0.0,
+        )
     # Clutter: poles, trees, bins at the kerb; buildings behind the lots.
     for side in (-1.0, 1.0):
         for s in np.arange(s_min, s_max, 17.0):
-            add("pole", [0.18, 0.18, 6.0], build_block(np.array([0.18, 0.18, 6.0]), np.array([0.35, 0.35, 0.38])),
-                s + rng.uniform(-3, 3), side * 6.9, 0.0)
+            add(
+                "pole",
+                [0.18, 0.18, 6.0],
+                build_block(np.array([0.18, 0.18, 6.0]), np.array([0.35, 0.35, 0.38])),
+                s + rng.uniform(-3, 3),
+                side * 6.9,
+                0.0,
+            )
         for s in np.arange(s_min, s_max, 11.0):
             if rng.random() < 0.6:
                 h = rng.uniform(3.5, 6.5)

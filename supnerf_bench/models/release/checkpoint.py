@@ -28,14 +28,27 @@ import torch
 from supnerf_bench.fileio import CheckpointError, safe_torch_load
 from supnerf_bench.models.release.network import ARCHS, ReleaseModel, ReleaseModelConfig, build_release_model
 
-RELEASE_TOP_KEYS = ("model_params", "shape_code_params", "texture_code_params", "niter", "nepoch",
-                    "instoken2idx", "optimized_idx")
+RELEASE_TOP_KEYS = (
+    "model_params",
+    "shape_code_params",
+    "texture_code_params",
+    "niter",
+    "nepoch",
+    "instoken2idx",
+    "optimized_idx",
+)
 REQUIRED_TOP_KEYS = ("model_params", "shape_code_params", "texture_code_params")
 TOOLKIT_MARKER_KEYS = ("model", "method", "config_sections")
 
 # Keys that only one architecture has (the SUP-NeRF pose branch and refiner).
-_SUPNERF_ONLY_PREFIXES = ("img_encoder.layer4_pose.", "img_encoder.fc_pose.", "img_encoder.fc_uv.", "pose_layer_",
-                          "regress_layer_", "out_delta_layer.")
+_SUPNERF_ONLY_PREFIXES = (
+    "img_encoder.layer4_pose.",
+    "img_encoder.fc_pose.",
+    "img_encoder.fc_uv.",
+    "pose_layer_",
+    "regress_layer_",
+    "out_delta_layer.",
+)
 _COMMON_MARKERS = ("img_encoder.conv1.weight", "encoding_xyz.0.weight")
 
 
@@ -107,8 +120,9 @@ def read_checkpoint_file(path: str | Path, trust: bool = False) -> object:
         raise ReleaseCheckpointError(str(exc)) from None
 
 
-def check_model_params(path: Path, arch: str, params: Mapping[str, object],
-                       expected: Mapping[str, torch.Tensor]) -> list[str]:
+def check_model_params(
+    path: Path, arch: str, params: Mapping[str, object], expected: Mapping[str, torch.Tensor]
+) -> list[str]:
     """Validate ``params`` against the network's ``expected`` state dict; returns the keys whose
     floating dtype needs a cast to float32. Raises naming the first offending key."""
     for key in params:
@@ -119,30 +133,35 @@ def check_model_params(path: Path, arch: str, params: Mapping[str, object],
     if unexpected:
         raise ReleaseCheckpointError(
             f"checkpoint {path}: unexpected key {unexpected[0]!r} in model_params for arch {arch!r} "
-            f"({len(unexpected)} unexpected, {len(missing)} missing)")
+            f"({len(unexpected)} unexpected, {len(missing)} missing)"
+        )
     if missing:
         raise ReleaseCheckpointError(
-            f"checkpoint {path}: missing key {missing[0]!r} in model_params for arch {arch!r} "
-            f"({len(missing)} missing)")
+            f"checkpoint {path}: missing key {missing[0]!r} in model_params for arch {arch!r} ({len(missing)} missing)"
+        )
     cast = []
     for key, ref in expected.items():
         val = params[key]
         if not isinstance(val, torch.Tensor):
             raise ReleaseCheckpointError(
-                f"checkpoint {path}: model_params[{key!r}] is a {type(val).__name__}, not a tensor")
+                f"checkpoint {path}: model_params[{key!r}] is a {type(val).__name__}, not a tensor"
+            )
         if tuple(val.shape) != tuple(ref.shape):
             raise ReleaseCheckpointError(
                 f"checkpoint {path}: model_params[{key!r}] has shape {tuple(val.shape)}, expected "
-                f"{tuple(ref.shape)} for arch {arch!r}")
+                f"{tuple(ref.shape)} for arch {arch!r}"
+            )
         if ref.is_floating_point():
             if not val.is_floating_point():
                 raise ReleaseCheckpointError(
-                    f"checkpoint {path}: model_params[{key!r}] has dtype {val.dtype}, expected floating point")
+                    f"checkpoint {path}: model_params[{key!r}] has dtype {val.dtype}, expected floating point"
+                )
             if val.dtype != torch.float32:
                 cast.append(key)
         elif val.is_floating_point() or val.is_complex():
             raise ReleaseCheckpointError(
-                f"checkpoint {path}: model_params[{key!r}] has dtype {val.dtype}, expected {ref.dtype}")
+                f"checkpoint {path}: model_params[{key!r}] has dtype {val.dtype}, expected {ref.dtype}"
+            )
     return cast
 
 
@@ -160,8 +179,9 @@ def _code_table(path: Path, ckpt: Mapping[str, object], name: str, latent: int) 
     return w.to(torch.float32)
 
 
-def load_release_checkpoint(path: str | Path, arch: str | None = None, trust: bool = False,
-                            cfg: ReleaseModelConfig | None = None) -> ReleaseCheckpoint:
+def load_release_checkpoint(
+    path: str | Path, arch: str | None = None, trust: bool = False, cfg: ReleaseModelConfig | None = None
+) -> ReleaseCheckpoint:
     """Load a release checkpoint file into the release network.
 
     Args:
@@ -188,13 +208,15 @@ def load_release_checkpoint(path: str | Path, arch: str | None = None, trust: bo
         if any(k in ckpt for k in TOOLKIT_MARKER_KEYS):
             raise ReleaseCheckpointError(
                 f"checkpoint {path}: a supnerf-bench checkpoint (key 'model'), not an authors' release checkpoint; "
-                f"load it with supnerf_bench.models.train.load_checkpoint")
+                f"load it with supnerf_bench.models.train.load_checkpoint"
+            )
         missing = [k for k in REQUIRED_TOP_KEYS if k not in ckpt]
         first = missing[0] if missing else "model_params"
         keys = ", ".join(repr(k) for k in list(ckpt)[:6])
         raise ReleaseCheckpointError(
             f"checkpoint {path}: not a release checkpoint - key {first!r} missing or not a dict "
-            f"(top-level keys: {keys or 'none'}; expected {', '.join(RELEASE_TOP_KEYS)})")
+            f"(top-level keys: {keys or 'none'}; expected {', '.join(RELEASE_TOP_KEYS)})"
+        )
     unknown = [k for k in ckpt if k not in RELEASE_TOP_KEYS]
     if unknown:
         raise ReleaseCheckpointError(f"checkpoint {path}: unexpected top-level key {unknown[0]!r}")
@@ -204,7 +226,8 @@ def load_release_checkpoint(path: str | Path, arch: str | None = None, trust: bo
         first = next(iter(params), None)
         raise ReleaseCheckpointError(
             f"checkpoint {path}: model_params is neither SUP-NeRF nor AutoRF-mix (missing "
-            f"{next(m for m in _COMMON_MARKERS if m not in params)!r}; first key {first!r})")
+            f"{next(m for m in _COMMON_MARKERS if m not in params)!r}; first key {first!r})"
+        )
     if arch is not None and detected != arch:
         if detected == "supnerf":
             first = next(k for k in params if k.startswith(_SUPNERF_ONLY_PREFIXES))
@@ -232,13 +255,15 @@ def load_release_checkpoint(path: str | Path, arch: str | None = None, trust: bo
     if shape_codes.shape != texture_codes.shape:
         raise ReleaseCheckpointError(
             f"checkpoint {path}: shape_code_params has {shape_codes.shape[0]} rows, texture_code_params "
-            f"{texture_codes.shape[0]}")
+            f"{texture_codes.shape[0]}"
+        )
     opt_idx = ckpt.get("optimized_idx")
     if opt_idx is not None:
         if not isinstance(opt_idx, torch.Tensor) or tuple(opt_idx.shape) != (shape_codes.shape[0],):
             what = tuple(opt_idx.shape) if isinstance(opt_idx, torch.Tensor) else type(opt_idx).__name__
             raise ReleaseCheckpointError(
-                f"checkpoint {path}: optimized_idx is {what}, expected a tensor [{shape_codes.shape[0]}]")
+                f"checkpoint {path}: optimized_idx is {what}, expected a tensor [{shape_codes.shape[0]}]"
+            )
         rows = opt_idx > 0
         if not bool(rows.any()):
             raise ReleaseCheckpointError(f"checkpoint {path}: optimized_idx marks no row as trained")
@@ -251,7 +276,16 @@ def load_release_checkpoint(path: str | Path, arch: str | None = None, trust: bo
         if ckpt.get(name) is not None and not isinstance(ckpt[name], int):
             raise ReleaseCheckpointError(f"checkpoint {path}: {name} is a {type(ckpt[name]).__name__}, not an int")
     return ReleaseCheckpoint(
-        path=path, arch=arch, model=model, shape_codes=shape_codes, texture_codes=texture_codes,
-        optimized_idx=opt_idx, mean_shape=shape_codes[rows].mean(0, keepdim=True),
-        mean_texture=texture_codes[rows].mean(0, keepdim=True), instoken2idx=dict(tok),
-        niter=ckpt.get("niter"), nepoch=ckpt.get("nepoch"), cast_keys=cast)
+        path=path,
+        arch=arch,
+        model=model,
+        shape_codes=shape_codes,
+        texture_codes=texture_codes,
+        optimized_idx=opt_idx,
+        mean_shape=shape_codes[rows].mean(0, keepdim=True),
+        mean_texture=texture_codes[rows].mean(0, keepdim=True),
+        instoken2idx=dict(tok),
+        niter=ckpt.get("niter"),
+        nepoch=ckpt.get("nepoch"),
+        cast_keys=cast,
+    )

@@ -92,4 +92,3 @@ def iteration_after_steps(cfg: ReleaseProtocolConfig, k: int) -> int:
         # iteration reg_iters + 1 + k.
         return cfg.reg_iters if k == 0 else cfg.reg_iters + 1 + k
     return k
-

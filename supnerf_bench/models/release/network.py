@@ -61,8 +61,7 @@ class ReleaseBatchNorm2d(nn.BatchNorm2d):
             # instance_norm without running statistics = batch-of-one training-mode BatchNorm.
             return F.instance_norm(x, None, None, self.weight, self.bias, True, 0.0, self.eps)
         if self.mode == "running":
-            return F.batch_norm(x, self.running_mean, self.running_var, self.weight, self.bias, False, 0.0,
-                                self.eps)
+            return F.batch_norm(x, self.running_mean, self.running_var, self.weight, self.bias, False, 0.0, self.eps)
         return super().forward(x)
 
 
@@ -248,11 +247,14 @@ class ReleaseModelConfig:
     def paper(cls, arch: str) -> ReleaseModelConfig:
         """The configuration of the released checkpoints (``jsonfiles/<arch>.nusc.vehicle.car.json``)."""
         if arch == "supnerf":
-            return cls(arch, ReleaseEncoderConfig(pose_branch=True, pose_shortcut=True), ReleaseDecoderConfig(),
-                       ReleaseRefinerConfig())
+            return cls(
+                arch,
+                ReleaseEncoderConfig(pose_branch=True, pose_shortcut=True),
+                ReleaseDecoderConfig(),
+                ReleaseRefinerConfig(),
+            )
         if arch == "autorfmix":
-            return cls(arch, ReleaseEncoderConfig(pose_branch=False, pose_shortcut=False), ReleaseDecoderConfig(),
-                       None)
+            return cls(arch, ReleaseEncoderConfig(pose_branch=False, pose_shortcut=False), ReleaseDecoderConfig(), None)
         raise ValueError(f"release arch {arch!r}: one of {', '.join(ARCHS)}")
 
 
@@ -266,7 +268,7 @@ def _per_row(layer: nn.Module, codes: torch.Tensor) -> torch.Tensor:
     differently from the same row inside a B-row product, and the codes are few."""
     if codes.shape[0] == 1:
         return layer(codes)
-    return torch.cat([layer(codes[i:i + 1]) for i in range(codes.shape[0])])
+    return torch.cat([layer(codes[i : i + 1]) for i in range(codes.shape[0])])
 
 
 class ReleaseModel(nn.Module):
@@ -343,8 +345,9 @@ class ReleaseModel(nn.Module):
             y = getattr(self, f"texture_layer_{j}")(y + z)
         return DecoderOutput(sigma, self.rgb(y))
 
-    def forward(self, xyz: torch.Tensor, viewdir: torch.Tensor, shape_code: torch.Tensor,
-                texture_code: torch.Tensor) -> DecoderOutput:
+    def forward(
+        self, xyz: torch.Tensor, viewdir: torch.Tensor, shape_code: torch.Tensor, texture_code: torch.Tensor
+    ) -> DecoderOutput:
         """The release's ``model(xyz, viewdir, shape, texture)`` (see :meth:`decode`)."""
         return self.decode(xyz, viewdir, shape_code, texture_code)
 

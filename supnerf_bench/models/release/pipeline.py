@@ -89,13 +89,41 @@ from supnerf_bench.models.release.rotations import axis_angle_to_matrix, matrix_
 
 # The parts' names, re-exported: callers import the pipeline's steps from this module.
 __all__ = [
-    "R_UNIT", "IterationRenders", "PreparedObjects", "RefinerTrace", "ReleaseInputs", "ReleaseOptimiser",
-    "ReleaseProtocolConfig", "ReleaseRun", "box_corners", "encode_objects", "grid_pixels", "grid_rays",
-    "initial_codes", "invert_pose", "iteration_after_steps", "lidar_pixels", "masked_crop", "near_far",
-    "pixel_rays", "prepare_objects", "preprocess_img_square", "process_roi", "random_start_pose",
+    "R_UNIT",
+    "IterationRenders",
+    "PreparedObjects",
+    "RefinerTrace",
+    "ReleaseInputs",
+    "ReleaseOptimiser",
+    "ReleaseProtocolConfig",
+    "ReleaseRun",
+    "box_corners",
+    "encode_objects",
+    "grid_pixels",
+    "grid_rays",
+    "initial_codes",
+    "invert_pose",
+    "iteration_after_steps",
+    "lidar_pixels",
+    "masked_crop",
+    "near_far",
+    "pixel_rays",
+    "prepare_objects",
+    "preprocess_img_square",
+    "process_roi",
+    "random_start_pose",
     "refiner_step",
-    "release_loss", "render_grid", "render_lidar_depth", "render_rays", "resize_targets", "run_refiner",
-    "run_release_protocol", "sample_depths", "start_poses", "stratified_depths", "volume_rendering2",
+    "release_loss",
+    "render_grid",
+    "render_lidar_depth",
+    "render_rays",
+    "resize_targets",
+    "run_refiner",
+    "run_release_protocol",
+    "sample_depths",
+    "start_poses",
+    "stratified_depths",
+    "volume_rendering2",
 ]
 
 
@@ -180,8 +208,7 @@ class ReleaseRun:
 
 
 def _adamw(cfg: ReleaseProtocolConfig, params: list[torch.Tensor], lrs: list[float]) -> torch.optim.AdamW:
-    return torch.optim.AdamW([{"params": [p], "lr": lr} for p, lr in zip(params, lrs)],
-                             weight_decay=cfg.weight_decay)
+    return torch.optim.AdamW([{"params": [p], "lr": lr} for p, lr in zip(params, lrs)], weight_decay=cfg.weight_decay)
 
 
 LEAVES = ("shape", "texture", "rotvec", "trans")
@@ -195,14 +222,17 @@ class ReleaseOptimiser:
     Every ``lr_half_interval`` iterations AdamW is rebuilt (fresh moments) with scaled rates.
     """
 
-    def __init__(self, cfg: ReleaseProtocolConfig, shape: torch.Tensor, texture: torch.Tensor,
-                 start_o2c: torch.Tensor):
+    def __init__(self, cfg: ReleaseProtocolConfig, shape: torch.Tensor, texture: torch.Tensor, start_o2c: torch.Tensor):
         self.cfg = cfg
         B = start_o2c.shape[0]
         self.shape = shape.detach().clone().requires_grad_()
         self.texture = texture.detach().clone().requires_grad_()
-        self.rotvec = torch.cat([matrix_to_axis_angle(start_o2c[b:b + 1, :, :3], cfg.standardize_quaternion)
-                                 for b in range(B)]).detach().clone().requires_grad_()
+        self.rotvec = (
+            torch.cat([matrix_to_axis_angle(start_o2c[b : b + 1, :, :3], cfg.standardize_quaternion) for b in range(B)])
+            .detach()
+            .clone()
+            .requires_grad_()
+        )
         self.trans = start_o2c[:, :, 3].detach().clone().requires_grad_()
         self.params = [self.shape, self.texture, self.rotvec, self.trans]
         self.lrs = [cfg.lr_shape, cfg.lr_texture, cfg.lr_pose, cfg.lr_pose]
@@ -221,7 +251,7 @@ class ReleaseOptimiser:
         """The current O2C ``[hi - lo, 3, 4]`` of objects ``lo:hi`` (a fresh graph per call)."""
         # Per object: sin/cos of a 1-element tensor vs the same element in a longer one can take
         # different (vectorised / scalar) kernel paths.
-        R_obj = torch.cat([axis_angle_to_matrix(self.rotvec[b:b + 1]) for b in range(lo, hi)])
+        R_obj = torch.cat([axis_angle_to_matrix(self.rotvec[b : b + 1]) for b in range(lo, hi)])
         return torch.cat([R_obj, self.trans[lo:hi].unsqueeze(-1)], dim=-1)
 
     def zero_grad(self) -> None:
@@ -256,9 +286,16 @@ class ReleaseOptimiser:
 # --------------------------------------------------------------------------- the loop
 
 
-def _render_and_backprop(model: ReleaseModel, objs: PreparedObjects, cfg: ReleaseProtocolConfig,
-                         pose_of: Callable[[int, int], torch.Tensor], z: torch.Tensor, shape: torch.Tensor,
-                         texture: torch.Tensor, stepping: bool) -> tuple[torch.Tensor, ...]:
+def _render_and_backprop(
+    model: ReleaseModel,
+    objs: PreparedObjects,
+    cfg: ReleaseProtocolConfig,
+    pose_of: Callable[[int, int], torch.Tensor],
+    z: torch.Tensor,
+    shape: torch.Tensor,
+    texture: torch.Tensor,
+    stepping: bool,
+) -> tuple[torch.Tensor, ...]:
     """One iteration's grid renders and losses, ``render_chunk`` objects at a time; with ``stepping``
     each chunk's loss is backpropagated (into the leaves' ``.grad``) before the next is built.
 
@@ -273,8 +310,9 @@ def _render_and_backprop(model: ReleaseModel, objs: PreparedObjects, cfg: Releas
         e = min(B, s + ch)
         with torch.set_grad_enabled(stepping):
             # The pose -> rays part is rebuilt per chunk: each chunk's backward frees its graph.
-            rgb, depth, acc = render_grid(model, objs.K[s:e], pose_of(s, e), objs.grid[s:e], z[s:e],
-                                          diag_t[s:e], shape[s:e], texture[s:e])
+            rgb, depth, acc = render_grid(
+                model, objs.K[s:e], pose_of(s, e), objs.grid[s:e], z[s:e], diag_t[s:e], shape[s:e], texture[s:e]
+            )
             L, L_rgb, L_occ = release_loss(rgb, objs.rgb_tgt[s:e], objs.occ_tgt[s:e], acc, cfg.loss_occ_coef)
             if stepping:
                 # Objects are independent: the sum's gradient is each object's own gradient.
@@ -284,8 +322,9 @@ def _render_and_backprop(model: ReleaseModel, objs: PreparedObjects, cfg: Releas
     return tuple(torch.cat(p) for p in parts)
 
 
-def _rendered_c2o(cfg: ReleaseProtocolConfig, trace: RefinerTrace | None, opt: ReleaseOptimiser, it: int,
-                  lo: int, hi: int) -> torch.Tensor:
+def _rendered_c2o(
+    cfg: ReleaseProtocolConfig, trace: RefinerTrace | None, opt: ReleaseOptimiser, it: int, lo: int, hi: int
+) -> torch.Tensor:
     """C2O ``[hi - lo, 3, 4]`` rendered at loop iteration ``it`` for objects ``lo:hi``: the refiner's
     poses up to ``n_refiner_iters`` (SUP-NeRF), then the optimiser's (a fresh graph per call)."""
     on_refiner = trace is not None and it <= cfg.n_refiner_iters
@@ -342,32 +381,51 @@ def run_release_protocol(
 
     # ---- encoder, start codes, start pose, refiner
     if enc is None:
-        enc = encode_objects(model, objs.enc_in if enc_in is None else enc_in.to(torch.float32), cfg.bn_mode,
-                             cfg.encoder_chunk)
-    shape0, texture0 = initial_codes(cfg.arch, enc, mean_shape.to(torch.float32),
-                                     mean_texture.to(torch.float32))
+        enc = encode_objects(
+            model, objs.enc_in if enc_in is None else enc_in.to(torch.float32), cfg.bn_mode, cfg.encoder_chunk
+        )
+    shape0, texture0 = initial_codes(cfg.arch, enc, mean_shape.to(torch.float32), mean_texture.to(torch.float32))
     pose_init = start_poses(objs.K, inputs.box2d, inputs.pose_init, seeds, cfg)
     trace = None
     if cfg.arch == "supnerf":
         roi_enc = torch.from_numpy(objs.roi_enc.astype(np.int64))
-        trace = run_refiner(model, enc.pose, pose_init, objs.wlh, roi_enc, objs.K, cfg.n_refiner_iters,
-                            cfg.standardize_quaternion)
+        trace = run_refiner(
+            model, enc.pose, pose_init, objs.wlh, roi_enc, objs.K, cfg.n_refiner_iters, cfg.standardize_quaternion
+        )
     opt = ReleaseOptimiser(cfg, shape0, texture0, trace.poses[-1] if trace is not None else pose_init)
 
     rec = _loop(model, objs, cfg, opt, trace, seeds, z_vals, depth_z_vals, keep_renders)
     return ReleaseRun(
-        cfg=cfg, **rec, step_iters=np.asarray(opt.step_iters, dtype=np.int64), **opt.trace(),
-        roi_enc=objs.roi_enc, roi_render=objs.roi_render, enc_in=objs.enc_in, enc=enc,
-        rgb_tgt=objs.rgb_tgt, occ_tgt=objs.occ_tgt, pose_init=pose_init, pose_gt=objs.pose_gt, refiner=trace,
+        cfg=cfg,
+        **rec,
+        step_iters=np.asarray(opt.step_iters, dtype=np.int64),
+        **opt.trace(),
+        roi_enc=objs.roi_enc,
+        roi_render=objs.roi_render,
+        enc_in=objs.enc_in,
+        enc=enc,
+        rgb_tgt=objs.rgb_tgt,
+        occ_tgt=objs.occ_tgt,
+        pose_init=pose_init,
+        pose_gt=objs.pose_gt,
+        refiner=trace,
         lidar_xy=[np.stack([x, y], axis=1).astype(np.int32) for x, y, _ in objs.lidar],
         lidar_z=[z for _, _, z in objs.lidar],
         lidar_count=np.asarray([len(x) for x, _, _ in objs.lidar], dtype=np.int64),
     )
 
 
-def _loop(model: ReleaseModel, objs: PreparedObjects, cfg: ReleaseProtocolConfig, opt: ReleaseOptimiser,
-          trace: RefinerTrace | None, seeds: list[int], z_vals: torch.Tensor | None,
-          depth_z_vals: torch.Tensor | None, keep_renders: Collection[int] | None) -> dict:
+def _loop(
+    model: ReleaseModel,
+    objs: PreparedObjects,
+    cfg: ReleaseProtocolConfig,
+    opt: ReleaseOptimiser,
+    trace: RefinerTrace | None,
+    seeds: list[int],
+    z_vals: torch.Tensor | None,
+    depth_z_vals: torch.Tensor | None,
+    keep_renders: Collection[int] | None,
+) -> dict:
     """The ``cfg.num_iters`` loop iterations: render, (maybe) keep the renders, (maybe) step.
 
     Returns :class:`ReleaseRun`'s per-iteration fields (``c2o`` ... ``n_steps``, ``renders``).
@@ -376,8 +434,10 @@ def _loop(model: ReleaseModel, objs: PreparedObjects, cfg: ReleaseProtocolConfig
     gens = [torch.Generator().manual_seed(int(s)) for s in seeds]
     diag_t = torch.tensor(objs.diag, dtype=torch.float32)
     keep = None if keep_renders is None else set(keep_renders)
-    rec: dict[str, list] = {k: [] for k in ("c2o", "o2c", "shape", "texture", "z_vals", "depth_z_vals",
-                                            "loss", "loss_rgb", "loss_occ", "n_steps")}
+    rec: dict[str, list] = {
+        k: []
+        for k in ("c2o", "o2c", "shape", "texture", "z_vals", "depth_z_vals", "loss", "loss_rgb", "loss_occ", "n_steps")
+    }
     renders: dict[int, IterationRenders] = {}
     for it in range(cfg.num_iters):
         stepping = it >= cfg.first_step_iter
@@ -386,17 +446,27 @@ def _loop(model: ReleaseModel, objs: PreparedObjects, cfg: ReleaseProtocolConfig
         with torch.no_grad():
             c2o = pose_of(0, B)
         z_it = sample_depths(c2o, objs.diag, gens, S, None if z_vals is None else z_vals[it])
-        rgb, depth, acc, loss, l_rgb, l_occ = _render_and_backprop(model, objs, cfg, pose_of, z_it, opt.shape,
-                                                                   opt.texture, stepping)
+        rgb, depth, acc, loss, l_rgb, l_occ = _render_and_backprop(
+            model, objs, cfg, pose_of, z_it, opt.shape, opt.texture, stepping
+        )
         # The depth metric's render has its own jitter, drawn at every iteration.
         dz_it = sample_depths(c2o, objs.diag, gens, S, None if depth_z_vals is None else depth_z_vals[it])
         if keep is None or it in keep:
-            ray_d, z_d = render_lidar_depth(model, objs.K, c2o, objs.roi_render, objs.lidar, dz_it, diag_t,
-                                            opt.shape.detach(), opt.texture.detach())
+            ray_d, z_d = render_lidar_depth(
+                model, objs.K, c2o, objs.roi_render, objs.lidar, dz_it, diag_t, opt.shape.detach(), opt.texture.detach()
+            )
             renders[it] = IterationRenders(rgb, depth, acc, ray_d, z_d)
-        for k, v in (("c2o", c2o), ("o2c", invert_pose(c2o)), ("shape", opt.shape.detach().clone()),
-                     ("texture", opt.texture.detach().clone()), ("z_vals", z_it), ("depth_z_vals", dz_it),
-                     ("loss", loss), ("loss_rgb", l_rgb), ("loss_occ", l_occ)):
+        for k, v in (
+            ("c2o", c2o),
+            ("o2c", invert_pose(c2o)),
+            ("shape", opt.shape.detach().clone()),
+            ("texture", opt.texture.detach().clone()),
+            ("z_vals", z_it),
+            ("depth_z_vals", dz_it),
+            ("loss", loss),
+            ("loss_rgb", l_rgb),
+            ("loss_occ", l_occ),
+        ):
             rec[k].append(v)
         rec["n_steps"].append(opt.n_steps)
         if stepping:

@@ -40,8 +40,7 @@ def process_roi(box2d: np.ndarray | torch.Tensor, H: int, W: int, margin: int, s
     return roi.astype(np.int32)
 
 
-def masked_crop(image: torch.Tensor, mask_occ: torch.Tensor,
-                roi: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+def masked_crop(image: torch.Tensor, mask_occ: torch.Tensor, roi: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
     """``image [H, W, 3]`` in [0, 1], ``mask_occ [H, W]`` (1 target, 0 unknown, -1 background) ->
     ``crop [h, w, 3]`` (``img[y0:y1, x0:x1]``, every pixel with mask <= 0 set to white) and
     ``mask [h, w]``."""
@@ -69,18 +68,18 @@ def preprocess_img_square(crop: torch.Tensor, size: int = 128, antialias: bool =
     img = _resize(crop.permute(2, 0, 1).unsqueeze(0), (nh, nw), antialias)[0]
     out = torch.ones((3, size, size), dtype=torch.float32)
     ys, xs = int(size / 2 - nh / 2), int(size / 2 - nw / 2)
-    out[:, ys:ys + nh, xs:xs + nw] = img
+    out[:, ys : ys + nh, xs : xs + nw] = img
     return out
 
 
-def resize_targets(crop: torch.Tensor, mask: torch.Tensor,
-                   size: int = 32) -> tuple[torch.Tensor, torch.Tensor]:
+def resize_targets(crop: torch.Tensor, mask: torch.Tensor, size: int = 32) -> tuple[torch.Tensor, torch.Tensor]:
     """Render targets of ``render_rays_v2``: ``crop [h, w, 3]``, ``mask [h, w]`` ->
     ``rgb [size*size, 3]`` and ``occ [size*size]`` (bilinear; the mask cast to int, truncating,
     so only exact +-1 survive). Row-major: ray ``k`` is grid row ``k // size``, column ``k % size``."""
     rgb = _resize(crop.permute(2, 0, 1).unsqueeze(0), (size, size), False)[0].permute(1, 2, 0).reshape(-1, 3)
     occ = _resize(mask[None, None], (size, size), False)[0, 0].to(torch.int32).to(torch.float32)
     return rgb, occ.reshape(-1)
+
 
 def lidar_pixels(depth_map: np.ndarray, mask_occ: np.ndarray, roi: np.ndarray) -> tuple[np.ndarray, ...]:
     """Lidar pixels of the target inside ``roi``: ``(x, y, z)`` with ``x, y`` relative to the ROI's
@@ -124,12 +123,15 @@ class ReleaseInputs:
     def subset(self, idx: list[int]) -> ReleaseInputs:
         """The objects ``idx``, in that order."""
         return ReleaseInputs(
-            [self.images[i] for i in idx], [self.masks_occ[i] for i in idx],
+            [self.images[i] for i in idx],
+            [self.masks_occ[i] for i in idx],
             None if self.depth_maps is None else [self.depth_maps[i] for i in idx],
-            self.K[idx], np.asarray(self.box2d)[idx], self.wlh[idx], self.pose_gt[idx],
-            None if self.pose_init is None else self.pose_init[idx])
-
-
+            self.K[idx],
+            np.asarray(self.box2d)[idx],
+            self.wlh[idx],
+            self.pose_gt[idx],
+            None if self.pose_init is None else self.pose_init[idx],
+        )
 
 
 @dataclass
@@ -187,8 +189,15 @@ def prepare_objects(inputs: ReleaseInputs, cfg: ReleaseProtocolConfig) -> Prepar
             lidar.append((np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32)))
     roi_ren_a = np.stack(roi_ren)
     return PreparedObjects(
-        K=inputs.K.to(torch.float32), wlh=wlh, pose_gt=inputs.pose_gt.to(torch.float32),
+        K=inputs.K.to(torch.float32),
+        wlh=wlh,
+        pose_gt=inputs.pose_gt.to(torch.float32),
         diag=[float(np.linalg.norm(wlh[b].numpy()).astype(np.float32)) for b in range(len(inputs))],
-        roi_enc=np.stack(roi_enc), roi_render=roi_ren_a, enc_in=torch.stack(enc_in),
-        rgb_tgt=torch.stack(tgt_rgb), occ_tgt=torch.stack(tgt_occ),
-        grid=[grid_pixels(roi_ren_a[b], cfg.render_im_sz) for b in range(len(inputs))], lidar=lidar)
+        roi_enc=np.stack(roi_enc),
+        roi_render=roi_ren_a,
+        enc_in=torch.stack(enc_in),
+        rgb_tgt=torch.stack(tgt_rgb),
+        occ_tgt=torch.stack(tgt_occ),
+        grid=[grid_pixels(roi_ren_a[b], cfg.render_im_sz) for b in range(len(inputs))],
+        lidar=lidar,
+    )

@@ -27,20 +27,24 @@ Y_SIGNS = (1, -1, -1, 1, 1, -1, -1, 1)
 Z_SIGNS = (1, 1, -1, -1, 1, 1, -1, -1)
 
 
-def encode_objects(model: ReleaseModel, enc_in: torch.Tensor, bn_mode: BNMode = "per_sample",
-                   chunk: int = 1) -> EncoderOutput:
+def encode_objects(
+    model: ReleaseModel, enc_in: torch.Tensor, bn_mode: BNMode = "per_sample", chunk: int = 1
+) -> EncoderOutput:
     """``enc_in [B, 3, 128, 128]`` -> codes, ``chunk`` images per encoder call (no gradients)."""
     parts = []
     with torch.no_grad():
         for s in range(0, enc_in.shape[0], max(1, chunk)):
-            parts.append(model.encode(enc_in[s:s + max(1, chunk)], bn_mode))
+            parts.append(model.encode(enc_in[s : s + max(1, chunk)], bn_mode))
+
     def cat(i: int) -> torch.Tensor | None:
         return None if parts[0][i] is None else torch.cat([p[i] for p in parts])
+
     return EncoderOutput(cat(0), cat(1), cat(2), cat(3))
 
 
-def initial_codes(arch: str, enc: EncoderOutput, mean_shape: torch.Tensor,
-                  mean_texture: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def initial_codes(
+    arch: str, enc: EncoderOutput, mean_shape: torch.Tensor, mean_texture: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Test-time start codes ``[B, 256]``: SUP-NeRF ``(encoder + mean embedding) / 2``;
     AutoRF-mix the encoder's codes as they are."""
     if arch == "supnerf":
@@ -51,8 +55,15 @@ def initial_codes(arch: str, enc: EncoderOutput, mean_shape: torch.Tensor,
 # --------------------------------------------------------------------------- poses
 
 
-def random_start_pose(K: np.ndarray, box2d: np.ndarray, rng: random.Random, yaw_lim: float = math.pi,
-                      angle_lim: float = 0.0, trans_lim: float = 0.3, depth_fix: float = 20.0) -> np.ndarray:
+def random_start_pose(
+    K: np.ndarray,
+    box2d: np.ndarray,
+    rng: random.Random,
+    yaw_lim: float = math.pi,
+    angle_lim: float = 0.0,
+    trans_lim: float = 0.3,
+    depth_fix: float = 20.0,
+) -> np.ndarray:
     """The release's ``get_random_pose2`` (``--add_pose_err 2``): float32 O2C ``[3, 4]``.
 
     Draws (in this order, from ``rng``): ``u = cx + U(-t w, t w)``, ``v = cy + U(-t h, t h)`` with
@@ -77,14 +88,19 @@ def random_start_pose(K: np.ndarray, box2d: np.ndarray, rng: random.Random, yaw_
     return np.concatenate([R, T[:, None]], axis=1).astype(np.float32)
 
 
-def start_poses(K: torch.Tensor, box2d: np.ndarray, pose_init: torch.Tensor | None, seeds: list[int],
-                cfg: ReleaseProtocolConfig) -> torch.Tensor:
+def start_poses(
+    K: torch.Tensor, box2d: np.ndarray, pose_init: torch.Tensor | None, seeds: list[int], cfg: ReleaseProtocolConfig
+) -> torch.Tensor:
     """O2C start poses ``[B, 3, 4]`` float32: ``pose_init`` if given, else each object's random start
     (:func:`random_start_pose` from ``random.Random(seed)``)."""
     if pose_init is not None:
         return pose_init.to(torch.float32)
-    poses = [random_start_pose(K[b].numpy(), box2d[b], random.Random(s), cfg.yaw_lim, cfg.angle_lim,
-                               cfg.trans_lim, cfg.depth_fix) for b, s in enumerate(seeds)]
+    poses = [
+        random_start_pose(
+            K[b].numpy(), box2d[b], random.Random(s), cfg.yaw_lim, cfg.angle_lim, cfg.trans_lim, cfg.depth_fix
+        )
+        for b, s in enumerate(seeds)
+    ]
     return torch.stack([torch.from_numpy(p) for p in poses])
 
 
@@ -141,9 +157,16 @@ class RefinerTrace:
     delta_raw: torch.Tensor
 
 
-def refiner_step(model: ReleaseModel, pose_code: torch.Tensor, pose: torch.Tensor, wlh: torch.Tensor,
-                 roi: torch.Tensor, K: torch.Tensor, K_inv: torch.Tensor,
-                 standardize: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def refiner_step(
+    model: ReleaseModel,
+    pose_code: torch.Tensor,
+    pose: torch.Tensor,
+    wlh: torch.Tensor,
+    roi: torch.Tensor,
+    K: torch.Tensor,
+    K_inv: torch.Tensor,
+    standardize: bool = False,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """One ``fw_pose_one_step`` (FORMAT.md sec. 5): ``pose [B, 3, 4]`` -> (new pose, box input
     ``[B, 16]``, raw update ``[B, 6]``). ``roi`` is the encoder ROI; ``standardize`` picks the
     pytorch3d behaviour of ``matrix_to_axis_angle``."""
@@ -165,9 +188,16 @@ def refiner_step(model: ReleaseModel, pose_code: torch.Tensor, pose: torch.Tenso
     return torch.cat([R, T_new], dim=2), box_uv, raw
 
 
-def run_refiner(model: ReleaseModel, pose_code: torch.Tensor, pose0: torch.Tensor, wlh: torch.Tensor,
-                roi: torch.Tensor, K: torch.Tensor, iters: int = 3,
-                standardize: bool = False) -> RefinerTrace:
+def run_refiner(
+    model: ReleaseModel,
+    pose_code: torch.Tensor,
+    pose0: torch.Tensor,
+    wlh: torch.Tensor,
+    roi: torch.Tensor,
+    K: torch.Tensor,
+    iters: int = 3,
+    standardize: bool = False,
+) -> RefinerTrace:
     """``fw_pose_update`` from ``pose0 [B, 3, 4]`` for ``iters`` iterations (no gradients).
 
     Runs one object at a time: the refiner is tiny, and a one-row matrix product can round
@@ -182,13 +212,15 @@ def run_refiner(model: ReleaseModel, pose_code: torch.Tensor, pose0: torch.Tenso
             p = pose0[sl]
             poses, uvs, raws = [p], [], []
             for _ in range(iters):
-                p, uv, raw = refiner_step(model, pose_code[sl], p, wlh[sl], roi[sl], K[sl], K_inv,
-                                          standardize)
+                p, uv, raw = refiner_step(model, pose_code[sl], p, wlh[sl], roi[sl], K[sl], K_inv, standardize)
                 poses.append(p)
                 uvs.append(uv)
                 raws.append(raw)
-            traces.append((torch.stack(poses), torch.stack(uvs) if uvs else torch.zeros(0, 1, 16),
-                           torch.stack(raws) if raws else torch.zeros(0, 1, 6)))
+            traces.append(
+                (
+                    torch.stack(poses),
+                    torch.stack(uvs) if uvs else torch.zeros(0, 1, 16),
+                    torch.stack(raws) if raws else torch.zeros(0, 1, 6),
+                )
+            )
     return RefinerTrace(*(torch.cat([t[i] for t in traces], dim=1) for i in range(3)))
-
-

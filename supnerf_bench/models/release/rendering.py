@@ -13,8 +13,9 @@ import torch
 from supnerf_bench.models.release.network import ReleaseModel
 
 
-def _rays_from_pixels(K: torch.Tensor, c2o: torch.Tensor, i: torch.Tensor,
-                      j: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def _rays_from_pixels(
+    K: torch.Tensor, c2o: torch.Tensor, i: torch.Tensor, j: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Pixels ``i (x), j (y) [N]`` of one camera -> origin ``[3]``, unit object-frame directions
     ``[N, 3]`` and ``1 / ||d_cam||`` ``[N]`` (the camera-z of a unit ray, for z-depth)."""
     dirs = torch.stack([(i - K[0, 2]) / K[0, 0], (j - K[1, 2]) / K[1, 1], torch.ones_like(i)], -1)
@@ -32,19 +33,22 @@ def grid_pixels(roi: np.ndarray, n: int = 32) -> tuple[torch.Tensor, torch.Tenso
     return u.repeat(n), v.repeat_interleave(n)
 
 
-def grid_rays(K: torch.Tensor, c2o: torch.Tensor, roi: np.ndarray,
-              n: int = 32) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def grid_rays(
+    K: torch.Tensor, c2o: torch.Tensor, roi: np.ndarray, n: int = 32
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``get_rays`` with ``uv_steps = [n, n]`` for one object: origin ``[3]``, directions
     ``[n*n, 3]``, ``1/||d_cam|| [n*n]``."""
     x, y = grid_pixels(roi, n)
     return _rays_from_pixels(K, c2o, x, y)
 
 
-def pixel_rays(K: torch.Tensor, c2o: torch.Tensor, x: np.ndarray,
-               y: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def pixel_rays(
+    K: torch.Tensor, c2o: torch.Tensor, x: np.ndarray, y: np.ndarray
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``get_rays_specified`` at integer full-image pixels ``x, y [P]``."""
-    return _rays_from_pixels(K, c2o, torch.from_numpy(np.asarray(x, dtype=np.int64)),
-                             torch.from_numpy(np.asarray(y, dtype=np.int64)))
+    return _rays_from_pixels(
+        K, c2o, torch.from_numpy(np.asarray(x, dtype=np.int64)), torch.from_numpy(np.asarray(y, dtype=np.int64))
+    )
 
 
 def near_far(c2o: torch.Tensor, diag: float) -> tuple[float, float]:
@@ -69,8 +73,9 @@ def to_decoder_frame(x: torch.Tensor, diag: float | None = None) -> torch.Tensor
     return torch.stack([-x[..., 1], x[..., 0], x[..., 2]], dim=-1)
 
 
-def volume_rendering2(sigma: torch.Tensor, rgb: torch.Tensor,
-                      z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def volume_rendering2(
+    sigma: torch.Tensor, rgb: torch.Tensor, z: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The release's ``volume_rendering2``: ``sigma [R, S, 1]``, ``rgb [R, S, 3]``, ``z [R, S]``
     (ray distances) -> ``rgb [R, 3]``, ``depth [R]`` (expected ray distance), ``acc_trans [R]``
     (transmittance in front of the last sample).
@@ -86,9 +91,16 @@ def volume_rendering2(sigma: torch.Tensor, rgb: torch.Tensor,
     return torch.sum(w.unsqueeze(-1) * rgb, -2), torch.sum(w * z, -1), acc[..., -1]
 
 
-def render_rays(model: ReleaseModel, origin: torch.Tensor, dirs: torch.Tensor, z: torch.Tensor,
-                diag: torch.Tensor, shape_code: torch.Tensor, texture_code: torch.Tensor,
-                owner: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def render_rays(
+    model: ReleaseModel,
+    origin: torch.Tensor,
+    dirs: torch.Tensor,
+    z: torch.Tensor,
+    diag: torch.Tensor,
+    shape_code: torch.Tensor,
+    texture_code: torch.Tensor,
+    owner: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Render rays of several objects at once.
 
     Args:
@@ -110,9 +122,9 @@ def render_rays(model: ReleaseModel, origin: torch.Tensor, dirs: torch.Tensor, z
 # --------------------------------------------------------------------------- one iteration's renders
 
 
-def release_loss(rgb: torch.Tensor, rgb_tgt: torch.Tensor, occ: torch.Tensor,
-                 acc_trans: torch.Tensor,
-                 occ_coef: float = 0.1) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def release_loss(
+    rgb: torch.Tensor, rgb_tgt: torch.Tensor, occ: torch.Tensor, acc_trans: torch.Tensor, occ_coef: float = 0.1
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The release's loss per object: ``rgb, rgb_tgt [B, R, 3]``, ``occ, acc_trans [B, R]`` ->
     ``(L, L_rgb, L_occ)`` each ``[B]``.
 
@@ -127,10 +139,9 @@ def release_loss(rgb: torch.Tensor, rgb_tgt: torch.Tensor, occ: torch.Tensor,
     return l_rgb + occ_coef * l_occ, l_rgb, l_occ
 
 
-
-
-def sample_depths(c2o: torch.Tensor, diag: list[float], gens: list[torch.Generator], n: int,
-                  recorded: torch.Tensor | None = None) -> torch.Tensor:
+def sample_depths(
+    c2o: torch.Tensor, diag: list[float], gens: list[torch.Generator], n: int, recorded: torch.Tensor | None = None
+) -> torch.Tensor:
     """One jitter per render and object: ``[B, n]`` sample distances for the poses ``c2o [B, 3, 4]``.
 
     Each object draws ``rand(n)`` from its own generator even where ``recorded [B, n]`` (e.g. a
@@ -144,9 +155,16 @@ def sample_depths(c2o: torch.Tensor, diag: list[float], gens: list[torch.Generat
     return torch.stack(zs)
 
 
-def render_grid(model: ReleaseModel, K: torch.Tensor, c2o: torch.Tensor,
-                grid: list[tuple[torch.Tensor, torch.Tensor]], z: torch.Tensor, diag: torch.Tensor,
-                shape_code: torch.Tensor, texture_code: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def render_grid(
+    model: ReleaseModel,
+    K: torch.Tensor,
+    c2o: torch.Tensor,
+    grid: list[tuple[torch.Tensor, torch.Tensor]],
+    z: torch.Tensor,
+    diag: torch.Tensor,
+    shape_code: torch.Tensor,
+    texture_code: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The ROI grids of ``n`` objects in one decoder call (differentiable in ``c2o`` and the codes).
 
     Args:
@@ -163,15 +181,30 @@ def render_grid(model: ReleaseModel, K: torch.Tensor, c2o: torch.Tensor,
         origins.append(o.expand(R, 3))
         dirs.append(d)
     owner = torch.arange(n).repeat_interleave(R)
-    rgb, depth, acc = render_rays(model, torch.cat(origins), torch.cat(dirs), z.repeat_interleave(R, dim=0),
-                                  diag[owner], shape_code, texture_code, owner)
+    rgb, depth, acc = render_rays(
+        model,
+        torch.cat(origins),
+        torch.cat(dirs),
+        z.repeat_interleave(R, dim=0),
+        diag[owner],
+        shape_code,
+        texture_code,
+        owner,
+    )
     return rgb.view(n, R, 3), depth.view(n, R), acc.view(n, R)
 
 
-def render_lidar_depth(model: ReleaseModel, K: torch.Tensor, c2o: torch.Tensor, roi: np.ndarray,
-                       lidar: list[tuple[np.ndarray, np.ndarray, np.ndarray]], z: torch.Tensor,
-                       diag: torch.Tensor, shape_code: torch.Tensor,
-                       texture_code: torch.Tensor) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def render_lidar_depth(
+    model: ReleaseModel,
+    K: torch.Tensor,
+    c2o: torch.Tensor,
+    roi: np.ndarray,
+    lidar: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+    z: torch.Tensor,
+    diag: torch.Tensor,
+    shape_code: torch.Tensor,
+    texture_code: torch.Tensor,
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Rendered depth at the lidar pixels of ``B`` objects (no gradients), for the depth metrics.
 
     Args:
@@ -197,8 +230,9 @@ def render_lidar_depth(model: ReleaseModel, K: torch.Tensor, c2o: torch.Tensor, 
         ray_depth, z_depth = [], []
         if o_l:
             own = torch.cat(own_l)
-            _, dpred, _ = render_rays(model, torch.cat(o_l), torch.cat(d_l), torch.cat(z_l), diag[own],
-                                      shape_code, texture_code, own)
+            _, dpred, _ = render_rays(
+                model, torch.cat(o_l), torch.cat(d_l), torch.cat(z_l), diag[own], shape_code, texture_code, own
+            )
             zdepth = dpred * torch.cat(inv_l)
         for b, (xv, _, _) in enumerate(lidar):
             if len(xv):
