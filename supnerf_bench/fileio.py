@@ -23,6 +23,7 @@ import os
 import signal
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 
@@ -295,27 +296,37 @@ TRUST_HINT = (
 )
 
 
-def safe_torch_load(path: str | Path, *, trust: bool = False, map_location: str = "cpu") -> object:
-    """The object saved in ``path`` by ``torch.save``, read without running code from the file.
-
-    ``weights_only=True`` admits tensors, containers and plain Python values, which is all
-    that the toolkit's checkpoints and the authors' released ones hold. A file that needs any
-    other global is refused (``trust=True`` loads it anyway, as a full pickle). Every failure
-    raises :class:`CheckpointError` naming the file.
-    """
-    import pickle
-
-    import torch
-
-    path = Path(path)
+def _check_checkpoint_file(path: Path) -> None:
     if not path.exists():
         raise CheckpointError(f"checkpoint {path} not found")
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} is not a file")
     if path.stat().st_size == 0:
         raise CheckpointError(f"checkpoint {path} is empty (0 bytes)")
+
+
+def safe_torch_load(
+    path: str | Path, *, trust: bool = False, map_location: str = "cpu", data: bytes | None = None
+) -> object:
+    """The object saved in ``path`` by ``torch.save``, read without running code from the file.
+
+    ``weights_only=True`` admits tensors, containers and plain Python values, which is all
+    that the toolkit's checkpoints and the authors' released ones hold. A file that needs any
+    other global is refused (``trust=True`` loads it anyway, as a full pickle). Every failure
+    raises :class:`CheckpointError` naming the file. ``data``: the file's bytes, already read
+    (:func:`read_checkpoint`), so the file is not read again.
+    """
+    import io
+    import pickle
+
+    import torch
+
+    path = Path(path)
+    if data is None:
+        _check_checkpoint_file(path)
     try:
-        return torch.load(path, map_location=map_location, weights_only=not trust)
+        source = path if data is None else io.BytesIO(data)
+        return torch.load(source, map_location=map_location, weights_only=not trust)
     except pickle.UnpicklingError as exc:
         text = str(exc)
         if "Unsupported global:" in text:
@@ -335,6 +346,32 @@ def safe_torch_load(path: str | Path, *, trust: bool = False, map_location: str 
         raise CheckpointError(
             f"checkpoint {path} could not be read: truncated, corrupt or not a PyTorch checkpoint ({first})"
         ) from None
+
+
+@dataclass(frozen=True)
+class CheckpointFile:
+    """A checkpoint read once: its file, the SHA-256 of its bytes and what ``torch.load`` made of them.
+
+    A run needs all three (which protocol the file is for, the fingerprint of its results, the
+    weights); reading the file once for all of them also makes them agree when the file is
+    replaced while the run starts.
+    """
+
+    path: Path
+    sha256: str
+    content: object
+
+
+def read_checkpoint(path: str | Path, *, trust: bool = False) -> CheckpointFile:
+    """Read the checkpoint file ``path`` once (see :func:`safe_torch_load`; the same errors)."""
+    path = Path(path)
+    _check_checkpoint_file(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise CheckpointError(f"checkpoint {path} could not be read ({exc.strerror or exc})") from None
+    content = safe_torch_load(path, trust=trust, data=data)
+    return CheckpointFile(path=path, sha256=hashlib.sha256(data).hexdigest(), content=content)
 
 
 class OutsideDatarootError(ValueError):

@@ -34,7 +34,6 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 
 from supnerf_bench import __version__
 from supnerf_bench.fileio import atomic_write_text, refuse_out_in_inputs
@@ -141,7 +140,7 @@ def fuse_views(views: list[ViewBox]) -> ViewBox:
 
 def read_run(run: str | Path) -> tuple[dict, dict, pa.Table]:
     """``run.json``, ``run_settings.json`` and the results table of a finished ``supbench run`` folder."""
-    from supnerf_bench.bench.run_folder import RUN_SETTINGS, result_parts
+    from supnerf_bench.bench.run_folder import RUN_SETTINGS, read_result_parts, result_parts
 
     run = Path(run)
     if not run.is_dir():
@@ -163,7 +162,7 @@ def read_run(run: str | Path) -> tuple[dict, dict, pa.Table]:
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ExportError(f"{run}: run.json or {RUN_SETTINGS} is not valid JSON ({exc})") from None
     columns = ["method", "dataset", "object_id", "iteration", "psnr", "R_o2c", "T_o2c"]
-    results = pa.concat_tables([pq.read_table(p, columns=columns) for p in parts])
+    results = read_result_parts(parts, columns)
     return info, settings, results
 
 

@@ -40,8 +40,8 @@ from supnerf_bench.bench.metrics import (
     translation_error_m,
 )
 from supnerf_bench.bench.run_config import SECTIONS, RunConfig, flag_of
-from supnerf_bench.bench.run_folder import CROSS_VIEW_SCHEMA, result_parts
-from supnerf_bench.fileio import atomic_write_bytes, sha256_file
+from supnerf_bench.bench.run_folder import CROSS_VIEW_SCHEMA, ResultRow, read_result_parts, result_parts
+from supnerf_bench.fileio import CheckpointFile, atomic_write_bytes, sha256_file
 from supnerf_bench.models.data import ObjectBatch, ObjectTable
 
 Chunk = list[int]  # table row indices evaluated as one batch
@@ -111,16 +111,16 @@ def load_run_table(cfg: RunConfig, input_size: int = 128) -> ObjectTable:
     return table
 
 
-def base_settings(cfg: RunConfig, iters: int, record: tuple[int, ...], init: str) -> dict:
+def base_settings(run: PreparedRun, cfg: RunConfig) -> dict:
     """The settings both protocols fingerprint first, in the order they always had."""
     c = cfg.common
     return {
         "method": c.method,
-        "checkpoint_sha256": sha256_file(checkpoint_path(c.checkpoint)),
+        "checkpoint_sha256": run.checkpoint_sha256,
         "data_manifest": json.loads((Path(c.data) / "manifest.json").read_text())["shards"],
-        "iters": iters,
-        "record": list(record),
-        "init": init,
+        "iters": run.iters,
+        "record": list(run.record),
+        "init": run.init,
         "detections_sha256": sha256_file(Path(c.detections)) if c.detections else None,
     }
 
@@ -141,6 +141,7 @@ class PreparedRun:
     iters: int
     record: tuple[int, ...]
     init: str
+    checkpoint_sha256: str  # of the bytes the model was built from (the file is read once per run)
 
 
 class Protocol(ABC):
@@ -174,8 +175,9 @@ class Protocol(ABC):
                 raise ValueError(f"{name}: an option of the {owner} protocol{self.foreign_hint}")
 
     @abstractmethod
-    def prepare(self, cfg: RunConfig) -> PreparedRun:
-        """Load the checkpoint and the table, apply the options; everything checked before any write."""
+    def prepare(self, cfg: RunConfig, checkpoint: CheckpointFile) -> PreparedRun:
+        """Build the model of ``checkpoint`` (read once by the driver), load the table, apply the
+        options; everything checked before any write."""
 
     @abstractmethod
     def settings(self, run: PreparedRun, cfg: RunConfig, index_info: dict | None) -> dict:
@@ -188,7 +190,7 @@ class Protocol(ABC):
     @abstractmethod
     def evaluate_chunks(
         self, run: PreparedRun, cfg: RunConfig, chunks: list[Chunk], render_ids: frozenset[str]
-    ) -> Iterator[tuple[list[dict], list[Render]]]:
+    ) -> Iterator[tuple[list[ResultRow], list[Render]]]:
         """Result rows and renders of each batch, in order."""
 
     @abstractmethod
@@ -274,14 +276,17 @@ class ToolkitContext:
     checkpoint: dict | None = None  # the loaded checkpoint (its config sections and state dict)
 
 
-def prepare_toolkit_context(cfg: RunConfig) -> ToolkitContext:
-    """Load the checkpoint and the table of ``cfg``, apply its test-time ablations, check its settings."""
+def prepare_toolkit_context(cfg: RunConfig, checkpoint: CheckpointFile | None = None) -> ToolkitContext:
+    """Load the checkpoint and the table of ``cfg``, apply its test-time ablations, check its settings.
+
+    ``checkpoint``: the file already read (the driver's); a Ray worker reads it itself.
+    """
     from supnerf_bench.bench.variants import scale_intrinsics
     from supnerf_bench.models.train import load_checkpoint
 
     c, t, v = cfg.common, cfg.toolkit, cfg.variants
     check_device(c.device)
-    model, ckpt = load_checkpoint(c.checkpoint, c.device, trust=c.trust_checkpoint)
+    model, ckpt = load_checkpoint(c.checkpoint, c.device, trust=c.trust_checkpoint, loaded=checkpoint)
     # autorf and autorf-fcos are one network: they differ only in the initial pose.
     family = {"autorf-fcos": "autorf"}
     if family.get(ckpt["method"], ckpt["method"]) != family.get(c.method, c.method):
@@ -324,7 +329,7 @@ def evaluate_toolkit_chunk(
     ctx: ToolkitContext,
     chunk: Chunk,
     render_ids: frozenset[str] = frozenset(),
-) -> tuple[list[dict], list[Render]]:
+) -> tuple[list[ResultRow], list[Render]]:
     """FF and test-time optimisation of the table rows ``chunk`` as one batch.
 
     Returns the result rows (``RESULTS_SCHEMA``) and the renders of the objects in ``render_ids``
@@ -381,27 +386,27 @@ def evaluate_toolkit_chunk(
         for b, r in enumerate(rows):
             n = int(m["depth_points"][b])
             out_rows.append(
-                {
-                    "method": c.method,
-                    "dataset": r["dataset"],
-                    "split": r["split"],
-                    "object_id": r["object_id"],
-                    "instance_id": r["instance_id"],
-                    "iteration": k,
-                    "psnr": float(m["psnr"][b]),
-                    "depth_error": float(m["depth_error_sum"][b] / n) if n else float("nan"),
-                    "depth_error_sum": float(m["depth_error_sum"][b]),
-                    "depth_points": n,
-                    "rot_error_deg": float(m["rot_error_deg"][b]),
-                    "trans_error_m": float(m["trans_error_m"][b]),
-                    "R_o2c": m["R"][b].astype(float).tolist(),
-                    "T_o2c": m["T"][b].astype(float).tolist(),
-                    "seconds": secs / len(rows),
-                    "init_matched": matched[b],
-                    "shape_code": m["shape"][b].tolist(),
-                    "texture_code": m["texture"][b].tolist(),
-                    "protocol": "toolkit",
-                }
+                ResultRow.reported_as_toolkit(
+                    method=c.method,
+                    dataset=r["dataset"],
+                    split=r["split"],
+                    object_id=r["object_id"],
+                    instance_id=r["instance_id"],
+                    iteration=k,
+                    psnr=float(m["psnr"][b]),
+                    depth_error=float(m["depth_error_sum"][b] / n) if n else float("nan"),
+                    depth_error_sum=float(m["depth_error_sum"][b]),
+                    depth_points=n,
+                    rot_error_deg=float(m["rot_error_deg"][b]),
+                    trans_error_m=float(m["trans_error_m"][b]),
+                    R_o2c=m["R"][b].astype(float).tolist(),
+                    T_o2c=m["T"][b].astype(float).tolist(),
+                    seconds=secs / len(rows),
+                    init_matched=matched[b],
+                    shape_code=m["shape"][b].tolist(),
+                    texture_code=m["texture"][b].tolist(),
+                    protocol="toolkit",
+                )
             )
             if (k == 0 or k == max(recorded)) and r["object_id"] in render_ids:
                 renders.append((r, k, m["render_rgb"][b], m["render_depth"][b]))
@@ -429,7 +434,7 @@ def cross_view(model, table: ObjectTable, out: Path, method: str, depth_metric: 
     from supnerf_bench.bench.tto import ObjectState, grid_targets
 
     parts = result_parts(out)
-    res = pa.concat_tables([pq.read_table(p) for p in parts]).to_pandas()
+    res = read_result_parts(parts).to_pandas()
     index_of = {r["object_id"]: i for i, r in enumerate(table.rows)}
     rows: list[dict] = []
     for (inst, k), g in res.groupby(["instance_id", "iteration"]):
@@ -472,15 +477,15 @@ class ToolkitProtocol(Protocol):
     sections = ("toolkit", "variants")
     rendered_objects = 6
 
-    def prepare(self, cfg: RunConfig) -> PreparedRun:
-        ctx = prepare_toolkit_context(cfg)
-        return PreparedRun(ctx, ctx.table, ctx.iters, ctx.record, ctx.init)
+    def prepare(self, cfg: RunConfig, checkpoint: CheckpointFile) -> PreparedRun:
+        ctx = prepare_toolkit_context(cfg, checkpoint)
+        return PreparedRun(ctx, ctx.table, ctx.iters, ctx.record, ctx.init, checkpoint.sha256)
 
     def settings(self, run: PreparedRun, cfg: RunConfig, index_info: dict | None) -> dict:
         ctx: ToolkitContext = run.context
         mcfg, c = ctx.model.cfg, cfg.common
         settings = {
-            **base_settings(cfg, run.iters, run.record, run.init),
+            **base_settings(run, cfg),
             "freeze_pose": cfg.toolkit.freeze_pose,
             "pose_module": mcfg.pose_module,
             "refiner_iterations": ctx.model.refiner.config.iterations if ctx.model.refiner else None,
@@ -507,7 +512,7 @@ class ToolkitProtocol(Protocol):
 
     def evaluate_chunks(
         self, run: PreparedRun, cfg: RunConfig, chunks: list[Chunk], render_ids: frozenset[str]
-    ) -> Iterator[tuple[list[dict], list[Render]]]:
+    ) -> Iterator[tuple[list[ResultRow], list[Render]]]:
         if cfg.common.engine != "ray":
             return (evaluate_toolkit_chunk(run.context, chunk, render_ids) for chunk in chunks)
         # Each batch is a Ray task running the local engine's code; the driver writes the parts, so the
@@ -529,6 +534,8 @@ class ToolkitProtocol(Protocol):
         "iteration": "AdamW steps of test-time optimisation after FF (0: FF)",
         "metrics": "toolkit (SPEC 6): PSNR of the per-channel mean squared error over the target pixels; DE of "
         "rendered z-depth (or ray distance with --depth-metric ray) against lidar z-depth",
+        "reported": "metric_convention toolkit: reported_iteration, reported_psnr and reported_depth_error_sum "
+        "are iteration, psnr and depth_error_sum",
     }
 
     def model_card(self, run: PreparedRun) -> dict:
@@ -557,7 +564,7 @@ class ReleaseProtocol(Protocol):
     cpu_only = True
     foreign_hint = "; the release protocol has the release's fixed settings"
 
-    def prepare(self, cfg: RunConfig) -> PreparedRun:
+    def prepare(self, cfg: RunConfig, checkpoint: CheckpointFile) -> PreparedRun:
         from dataclasses import replace
 
         from supnerf_bench.bench.release_protocol import ReleaseContext, default_steps
@@ -566,7 +573,7 @@ class ReleaseProtocol(Protocol):
 
         c = cfg.common
         ckpt = load_release_checkpoint(
-            checkpoint_path(c.checkpoint), arch=RELEASE_ARCH[c.method], trust=c.trust_checkpoint
+            checkpoint.path, arch=RELEASE_ARCH[c.method], trust=c.trust_checkpoint, loaded=checkpoint
         )
         pcfg = replace(
             ReleaseProtocolConfig.paper(ckpt.arch), standardize_quaternion=cfg.release.standardize_quaternion
@@ -576,14 +583,14 @@ class ReleaseProtocol(Protocol):
         init, dets = resolve_init(cfg, "detections" if c.method == "autorf-fcos" else "random")
         table = load_run_table(cfg)
         ctx = ReleaseContext(ckpt, pcfg, table, dets, iters, record, init, c.method, c.seed)
-        return PreparedRun(ctx, table, iters, record, init)
+        return PreparedRun(ctx, table, iters, record, init, checkpoint.sha256)
 
     def settings(self, run: PreparedRun, cfg: RunConfig, index_info: dict | None) -> dict:
         from dataclasses import asdict
 
         protocol_cfg = {k: v for k, v in asdict(run.context.cfg).items() if k not in ("render_chunk", "encoder_chunk")}
         return {
-            **base_settings(cfg, run.iters, run.record, run.init),
+            **base_settings(run, cfg),
             "seed": cfg.common.seed,
             "limit": cfg.common.limit,
             "protocol": "release",
@@ -601,7 +608,7 @@ class ReleaseProtocol(Protocol):
 
     def evaluate_chunks(
         self, run: PreparedRun, cfg: RunConfig, chunks: list[Chunk], render_ids: frozenset[str]
-    ) -> Iterator[tuple[list[dict], list[Render]]]:
+    ) -> Iterator[tuple[list[ResultRow], list[Render]]]:
         from supnerf_bench.bench.release_protocol import evaluate_release_chunk
 
         return ((evaluate_release_chunk(run.context, chunk), []) for chunk in chunks)
@@ -616,6 +623,9 @@ class ReleaseProtocol(Protocol):
         "release_iteration": "the release's own loop index of the same state (SUP-NeRF: FF = 3, 4 + k after k steps)",
         "metrics": "psnr, depth_error*: the toolkit's definitions; psnr_release, depth_error_release: the paper's "
         "(PSNR of the channel-summed squared error, DE of ray distance against lidar z-depth)",
+        "reported": "metric_convention release: reported_iteration is the loop index (FF: 0), reported_psnr "
+        "psnr_release with non-positive or infinite values counted 0 and reported_depth_error_sum "
+        "depth_error_release times depth_points, as the release's collect_eval_results aggregates them",
     }
 
     def model_card(self, run: PreparedRun) -> dict:
@@ -635,12 +645,8 @@ class ReleaseProtocol(Protocol):
 PROTOCOLS_BY_NAME: dict[str, Protocol] = {p.name: p for p in (ToolkitProtocol(), ReleaseProtocol())}
 
 
-def checkpoint_protocol(checkpoint: str | Path, trust: bool = False) -> str:
+def checkpoint_protocol(checkpoint: CheckpointFile) -> str:
     """``"release"`` for an authors' released checkpoint file, ``"toolkit"`` for one of ``supbench train``."""
-    from supnerf_bench.fileio import CheckpointError, safe_torch_load
     from supnerf_bench.models.release import is_release_checkpoint
 
-    path = checkpoint_path(checkpoint)
-    if not path.exists():
-        raise CheckpointError(f"checkpoint {path} not found")
-    return "release" if is_release_checkpoint(safe_torch_load(path, trust=trust)) else "toolkit"
+    return "release" if is_release_checkpoint(checkpoint.content) else "toolkit"

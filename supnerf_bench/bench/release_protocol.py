@@ -44,6 +44,7 @@ from supnerf_bench.bench.metrics import (
     release_translation_error_m,
     rotation_error_deg,
 )
+from supnerf_bench.bench.run_folder import ResultRow
 from supnerf_bench.bench.seeds import object_seed
 from supnerf_bench.models.data import ObjectTable
 from supnerf_bench.models.release import (
@@ -216,7 +217,7 @@ def release_metrics(run: ReleaseRun, iters: list[int] | None = None) -> ReleaseM
     )
 
 
-def evaluate_release_chunk(ctx: ReleaseContext, chunk: list[int]) -> list[dict]:
+def evaluate_release_chunk(ctx: ReleaseContext, chunk: list[int]) -> list[ResultRow]:
     """The release protocol on the table rows ``chunk`` as one batch: result rows at ``ctx.record``."""
     rows = [ctx.table.rows[i] for i in chunk]
     t0 = time.perf_counter()
@@ -257,30 +258,30 @@ def evaluate_release_chunk(ctx: ReleaseContext, chunk: list[int]) -> list[dict]:
             n = int(m.lidar_count[b])
             o2c = run.o2c[it, b].numpy().astype(np.float64)
             out.append(
-                {
-                    "method": ctx.method,
-                    "dataset": r["dataset"],
-                    "split": r["split"],
-                    "object_id": r["object_id"],
-                    "instance_id": r["instance_id"],
-                    "iteration": int(k),
-                    "psnr": float(m.psnr[j, b]),
-                    "depth_error": float(m.depth_err_z_sum[j, b] / n) if n else float("nan"),
-                    "depth_error_sum": float(m.depth_err_z_sum[j, b]),
-                    "depth_points": n,
-                    "rot_error_deg": float(m.rot_err_deg[j, b]),
-                    "trans_error_m": float(m.trans_err[j, b]),
-                    "R_o2c": o2c[:, :3].ravel().tolist(),
-                    "T_o2c": o2c[:, 3].tolist(),
-                    "seconds": secs,
-                    "init_matched": matched[b],
-                    "shape_code": run.shape[it, b].tolist(),
-                    "texture_code": run.texture[it, b].tolist(),
-                    "protocol": "release",
-                    "release_iteration": it,
-                    "psnr_release": float(m.psnr_release[j, b]),
-                    "depth_error_release": float(m.depth_err_release[j, b]) if n else float("nan"),
-                }
+                ResultRow.reported_as_release(
+                    method=ctx.method,
+                    dataset=r["dataset"],
+                    split=r["split"],
+                    object_id=r["object_id"],
+                    instance_id=r["instance_id"],
+                    iteration=int(k),
+                    psnr=float(m.psnr[j, b]),
+                    depth_error=float(m.depth_err_z_sum[j, b] / n) if n else float("nan"),
+                    depth_error_sum=float(m.depth_err_z_sum[j, b]),
+                    depth_points=n,
+                    rot_error_deg=float(m.rot_err_deg[j, b]),
+                    trans_error_m=float(m.trans_err[j, b]),
+                    R_o2c=o2c[:, :3].ravel().tolist(),
+                    T_o2c=o2c[:, 3].tolist(),
+                    seconds=secs,
+                    init_matched=matched[b],
+                    shape_code=run.shape[it, b].tolist(),
+                    texture_code=run.texture[it, b].tolist(),
+                    protocol="release",
+                    release_iteration=it,
+                    psnr_release=float(m.psnr_release[j, b]),
+                    depth_error_release=float(m.depth_err_release[j, b]) if n else float("nan"),
+                )
             )
     return out
 

@@ -20,6 +20,8 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import math
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import pyarrow as pa
@@ -55,14 +57,140 @@ RESULTS_SCHEMA = pa.schema(
         ("init_matched", pa.bool_()),
         ("shape_code", pa.list_(pa.float32())),
         ("texture_code", pa.list_(pa.float32())),
-        # The release protocol also stores its own loop index and the paper's metric conventions
-        # (PSNR on the channel-summed error, DE of ray distance against lidar z-depth); null otherwise.
         ("protocol", pa.string()),
         ("release_iteration", pa.int32()),
         ("psnr_release", pa.float64()),
         ("depth_error_release", pa.float64()),
+        ("metric_convention", pa.string()),
+        ("reported_iteration", pa.int32()),
+        ("reported_psnr", pa.float64()),
+        ("reported_depth_error_sum", pa.float64()),
     ]
 )
+
+
+@dataclass(frozen=True)
+class ResultRow:
+    """One object at one recorded iteration: a row of ``results/part-*.parquet`` (``RESULTS_SCHEMA``).
+
+    Both protocols write this row. ``iteration`` counts AdamW steps of test-time optimisation
+    after FF (0: FF) in both; ``psnr`` and ``depth_error*`` use the toolkit's definitions (SPEC 6)
+    in both, so two protocols' rows compare column for column.
+
+    The ``reported_*`` columns are what a results table shows for the row, in the definitions its
+    ``metric_convention`` names: ``"toolkit"`` (the columns above, again) or ``"release"`` (the
+    paper's: PSNR of the channel-summed squared error, non-positive or infinite values counted 0 as
+    the release's ``collect_eval_results`` does; DE of ray distance against lidar z-depth; the
+    iteration by the release's loop index, FF staying 0). The protocol fills them, so a reader of
+    a run folder converts nothing.
+    """
+
+    method: str
+    dataset: str
+    split: str
+    object_id: str
+    instance_id: str
+    iteration: int
+    psnr: float
+    depth_error: float  # metres per lidar point (NaN without points)
+    depth_error_sum: float  # metres, summed over the object's lidar points
+    depth_points: int
+    rot_error_deg: float
+    trans_error_m: float
+    R_o2c: list[float]  # [9], row-major
+    T_o2c: list[float]  # [3], metres
+    seconds: float
+    init_matched: bool
+    shape_code: list[float]
+    texture_code: list[float]
+    protocol: str  # "toolkit" | "release"
+    metric_convention: str  # "toolkit" | "release": the definitions of the reported_* columns
+    reported_iteration: int
+    reported_psnr: float
+    reported_depth_error_sum: float
+    # The release protocol's own loop index and its per-object metrics as its code computes them.
+    release_iteration: int | None = None
+    psnr_release: float | None = None
+    depth_error_release: float | None = None
+
+    @classmethod
+    def reported_as_toolkit(cls, **values) -> ResultRow:
+        """A row whose reported columns are its toolkit columns (the toolkit protocol)."""
+        return cls(
+            **values,
+            metric_convention="toolkit",
+            reported_iteration=values["iteration"],
+            reported_psnr=values["psnr"],
+            reported_depth_error_sum=values["depth_error_sum"],
+        )
+
+    @classmethod
+    def reported_as_release(cls, **values) -> ResultRow:
+        """A row whose reported columns are the paper's, from its ``release_*`` values (the release protocol)."""
+        return cls(**values, metric_convention="release", **release_reported(values))
+
+    def to_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+def release_reported(row: dict) -> dict:
+    """The ``reported_*`` columns of a release-protocol row (see :class:`ResultRow`)."""
+    psnr, de, n = row["psnr_release"], row["depth_error_release"], row["depth_points"]
+    finite = psnr is not None and math.isfinite(psnr) and psnr > 0
+    return {
+        "reported_iteration": 0 if row["iteration"] == 0 else int(row["release_iteration"]),
+        "reported_psnr": float(psnr) if finite else 0.0,
+        "reported_depth_error_sum": float(de) * n if n and de is not None and not math.isnan(de) else 0.0,
+    }
+
+
+def read_result_parts(parts: list[Path], columns: list[str] | None = None) -> pa.Table:
+    """The rows of result ``parts`` (checked by :func:`result_parts`), cast to ``RESULTS_SCHEMA``.
+
+    The one reader of parts. A part written before a column existed gets it here: no protocol
+    column means the toolkit protocol (nothing else wrote parts then), null release columns, and
+    the ``reported_*`` columns the protocol now fills (:class:`ResultRow`), computed from the
+    part's own columns by the same rule. ``columns``: only these, in this order.
+    """
+    tables = []
+    for part in parts:
+        try:
+            table = pq.read_table(part)
+        except (OSError, pa.ArrowException) as exc:
+            raise ValueError(f"{part}: not a readable Parquet file ({exc})") from None
+        tables.append(_upgraded(table, part))
+    table = pa.concat_tables(tables) if tables else RESULTS_SCHEMA.empty_table()
+    return table.select(columns) if columns is not None else table
+
+
+def _upgraded(table: pa.Table, path: Path) -> pa.Table:
+    if all(n in table.column_names for n in RESULTS_SCHEMA.names) and not table["metric_convention"].null_count:
+        return table.select(RESULTS_SCHEMA.names).cast(RESULTS_SCHEMA)
+    try:
+        rows = [_upgraded_row(row) for row in table.to_pylist()]
+        return pa.Table.from_pylist(rows, schema=RESULTS_SCHEMA)
+    except (KeyError, TypeError, pa.ArrowException) as exc:
+        raise ValueError(f"{path}: not a results part of supbench run ({type(exc).__name__}: {exc})") from None
+
+
+def _upgraded_row(row: dict) -> dict:
+    if row.get("protocol") is None:
+        row["protocol"] = "toolkit"
+    for name in ("release_iteration", "psnr_release", "depth_error_release"):
+        row.setdefault(name, None)
+    if row.get("metric_convention") is None:
+        if row["protocol"] == "release":
+            row.update(metric_convention="release", **release_reported(row))
+        else:
+            row.update(
+                metric_convention="toolkit",
+                reported_iteration=row["iteration"],
+                reported_psnr=row["psnr"],
+                reported_depth_error_sum=row["depth_error_sum"],
+            )
+    return row
+
+
 CROSS_VIEW_SCHEMA = pa.schema(
     [
         ("method", pa.string()),
@@ -92,13 +220,17 @@ def part_record_path(part: Path) -> Path:
     return part.with_name(f"_{part.name}.checksum.json")
 
 
-def write_result_part(path: Path, rows: list[dict], fingerprint: str, batch_size: int) -> None:
+def write_result_part(path: Path, rows: list[ResultRow | dict], fingerprint: str, batch_size: int) -> None:
     """One results part, stamped with the run's settings and the batch size it was made with, and
     its checksum record; committed as the module docstring says (the rename is the switch).
 
+    ``rows``: :class:`ResultRow` (the protocols), or dicts of its columns (hand-made folders: the
+    columns they lack are filled as :func:`read_result_parts` fills those of older parts).
+
     A write failure (a full disk) raises an ``OSError`` naming the file; no part is then in place.
     """
-    table = pa.Table.from_pylist(rows, schema=RESULTS_SCHEMA).replace_schema_metadata(
+    records = [r.to_dict() if isinstance(r, ResultRow) else _upgraded_row(dict(r)) for r in rows]
+    table = pa.Table.from_pylist(records, schema=RESULTS_SCHEMA).replace_schema_metadata(
         {PART_FINGERPRINT: fingerprint.encode(), PART_BATCH_SIZE: str(batch_size).encode()}
     )
     # Encoded in memory (a part is one batch: kilobytes), so the checksum is of the bytes written.

@@ -28,7 +28,6 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 
@@ -43,6 +42,7 @@ from supnerf_bench.bench.run_config import RunConfig
 from supnerf_bench.bench.run_folder import (
     check_run_settings,
     part_batch_sizes,
+    read_result_parts,
     result_parts,
     settings_fingerprint,
     write_result_part,
@@ -55,6 +55,7 @@ from supnerf_bench.fileio import (
     commit_point,
     dumps_json,
     output_lock,
+    read_checkpoint,
     refuse_out_in_inputs,
     sha256_file,
 )
@@ -110,7 +111,8 @@ def run(cfg: RunConfig, out: str | Path, progress: bool = True, log: Callable[[s
             "--objects": c.objects,
         },
     )
-    found = checkpoint_protocol(c.checkpoint, c.trust_checkpoint)
+    checkpoint = read_checkpoint(checkpoint_path(c.checkpoint), trust=c.trust_checkpoint)  # once per run
+    found = checkpoint_protocol(checkpoint)
     if c.protocol is not None and c.protocol != found:
         raise ValueError(
             f"--protocol {c.protocol}: {checkpoint_path(c.checkpoint)} is a "
@@ -119,7 +121,8 @@ def run(cfg: RunConfig, out: str | Path, progress: bool = True, log: Callable[[s
         )
     protocol = PROTOCOLS_BY_NAME[found]
     protocol.refuse_foreign_options(cfg)
-    prepared = protocol.prepare(cfg)
+    prepared = protocol.prepare(cfg, checkpoint)
+    del checkpoint  # the model holds the weights now; the prepared run keeps the file's hash
     table = prepared.table
     indices, index_info = select_objects(table, c.objects, c.limit, c.seed, log)
     render_ids = frozenset(table.rows[int(i)]["object_id"] for i in indices[: protocol.rendered_objects])
@@ -258,7 +261,7 @@ def save_render(folder: Path, row: dict, iteration: int, rgb: np.ndarray, depth:
 def unmatched_count(out: str | Path) -> int:
     """Objects whose detection init found no match (they started from the random pose)."""
     parts = result_parts(out)
-    t = pa.concat_tables([pq.read_table(p, columns=["object_id", "init_matched"]) for p in parts]).to_pandas()
+    t = read_result_parts(parts, ["object_id", "init_matched"]).to_pandas()
     return int((~t.groupby("object_id").init_matched.first()).sum())
 
 
@@ -267,6 +270,6 @@ def summarise(out: str | Path) -> dict[int, dict[str, float]]:
     parts = result_parts(out)
     if not parts:
         return {}
-    results = pa.concat_tables([pq.read_table(p) for p in parts]).to_pandas()
+    results = read_result_parts(parts).to_pandas()
     cross = Path(out) / "cross_view.parquet"
     return summarise_results(results, pq.read_table(cross).to_pandas() if cross.exists() else None)

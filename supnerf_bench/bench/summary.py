@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import pandas as pd
 
 
@@ -31,14 +30,13 @@ def summarise_results(results: pd.DataFrame, cross_view: pd.DataFrame | None = N
             "trans_error_m": float(g.trans_error_m.mean()),
             "seconds": float(g.seconds.mean()),
         }
-        if "psnr_release" in g and g.psnr_release.notna().any():
-            # The paper's conventions, as the release's collect_eval_results aggregates them.
-            p = g.psnr_release.astype(float)
-            de = (g.depth_error_release.astype(float) * g.depth_points).fillna(0.0)
+        if "reported_psnr" in g and (g.metric_convention == "release").any():
+            # The paper's conventions, as the release's collect_eval_results aggregates them: the rows'
+            # reported columns (bench.run_folder.ResultRow).
             summary[int(k)].update(
                 {
-                    "psnr_release": float(p.where(np.isfinite(p) & (p > 0), 0.0).mean()),
-                    "depth_error_release": float(de.sum() / points) if points else math.nan,
+                    "psnr_release": float(g.reported_psnr.mean()),
+                    "depth_error_release": float(g.reported_depth_error_sum.sum() / points) if points else math.nan,
                     "release_iteration": int(g.release_iteration.iloc[0]),
                 }
             )

@@ -20,7 +20,7 @@ import torch
 from tqdm import tqdm
 
 from supnerf_bench import __version__
-from supnerf_bench.fileio import CheckpointError, atomic_torch_save, safe_torch_load
+from supnerf_bench.fileio import CheckpointError, CheckpointFile, atomic_torch_save, safe_torch_load
 from supnerf_bench.models.data import ObjectBatch, ObjectTable
 from supnerf_bench.models.methods import MethodConfig, TrainConfig, config_from_dict
 from supnerf_bench.models.model import ObjectReconstructor
@@ -119,16 +119,19 @@ def learning_rate(cfg: TrainConfig, step: int) -> float:
 TOOLKIT_KEYS = ("method", "config_sections", "model", "num_instances")
 
 
-def _read_checkpoint(path: str | Path, device: str = "cpu", trust: bool = False) -> tuple[Path, dict]:
+def _read_checkpoint(
+    path: str | Path, device: str = "cpu", trust: bool = False, loaded: CheckpointFile | None = None
+) -> tuple[Path, dict]:
     """The checkpoint file of ``path`` (a file, or a training folder) and its contents.
 
     Read without running code from the file (see :func:`supnerf_bench.fileio.safe_torch_load`);
     raises :class:`CheckpointError` naming the file when it is not a toolkit checkpoint.
+    ``loaded``: the file already read (:func:`supnerf_bench.fileio.read_checkpoint`; on the CPU).
     """
     path = Path(path)
     if path.is_dir():
         path = path / CHECKPOINT
-    ckpt = safe_torch_load(path, trust=trust, map_location=device)
+    ckpt = loaded.content if loaded is not None else safe_torch_load(path, trust=trust, map_location=device)
     if not isinstance(ckpt, dict):
         raise CheckpointError(f"checkpoint {path} holds a {type(ckpt).__name__}, not a checkpoint dict")
     missing = [k for k in TOOLKIT_KEYS if k not in ckpt]
@@ -145,9 +148,12 @@ def _float32_weights(ckpt: dict) -> dict[str, torch.Tensor]:
     return {k: v.float() if v.is_floating_point() else v for k, v in ckpt["model"].items()}
 
 
-def load_checkpoint(path: str | Path, device: str = "cpu", trust: bool = False) -> tuple[ObjectReconstructor, dict]:
-    """A model and the checkpoint dict from ``path`` (a file, or a training folder)."""
-    path, ckpt = _read_checkpoint(path, "cpu", trust)
+def load_checkpoint(
+    path: str | Path, device: str = "cpu", trust: bool = False, loaded: CheckpointFile | None = None
+) -> tuple[ObjectReconstructor, dict]:
+    """A model and the checkpoint dict from ``path`` (a file, or a training folder; ``loaded``: its
+    contents, already read by :func:`supnerf_bench.fileio.read_checkpoint`)."""
+    path, ckpt = _read_checkpoint(path, "cpu", trust, loaded)
     cfg = config_from_dict(ckpt["method"], ckpt["config_sections"], str(path))
     model = ObjectReconstructor(cfg, num_instances=ckpt["num_instances"])
     try:

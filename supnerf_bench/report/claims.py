@@ -21,8 +21,6 @@ from pathlib import Path
 import matplotlib
 import numpy as np
 import pandas as pd
-import pyarrow as pa
-import pyarrow.parquet as pq
 from matplotlib.figure import Figure
 
 from supnerf_bench.fileio import read_json
@@ -344,7 +342,7 @@ def load_manifest(folder: Path) -> dict:
 
 def load_runs(folder: Path, manifest: dict) -> pd.DataFrame:
     """One row per (run, object, iteration): the manifest's claim, name and condition with the results."""
-    from supnerf_bench.bench.run_folder import result_parts
+    from supnerf_bench.bench.run_folder import read_result_parts, result_parts
 
     frames = []
     for key, entry in manifest.get("runs", {}).items():
@@ -363,7 +361,7 @@ def load_runs(folder: Path, manifest: dict) -> pd.DataFrame:
             "trans_error_m",
             "T_o2c",
         ]
-        t = pa.concat_tables([pq.read_table(p, columns=cols) for p in parts]).to_pandas()
+        t = read_result_parts(parts, cols).to_pandas()
         t["claim"], t["name"], t["key"] = entry["claim"], entry["name"], key
         for k, v in entry.get("condition", {}).items():
             t[f"c_{k}"] = v

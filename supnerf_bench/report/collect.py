@@ -50,8 +50,8 @@ RESULT_COLUMNS = [
     "T_o2c",
     "seconds",
 ]
-# Written by the release protocol (supnerf_bench.bench.release_protocol).
-RELEASE_COLUMNS = ["release_iteration", "psnr_release", "depth_error_release"]
+# What each row reports, in its own metric convention (bench.run_folder.ResultRow).
+REPORTED_COLUMNS = ["metric_convention", "reported_iteration", "reported_psnr", "reported_depth_error_sum"]
 CROSS_VIEW_COLUMNS = [
     "instance_id",
     "source_object_id",
@@ -118,7 +118,7 @@ def load_result_folder(path: str | Path, read_checkpoint: bool = True) -> Result
     if not isinstance(run, dict) or any(k not in run for k in RUN_KEYS):
         missing = [k for k in RUN_KEYS if not isinstance(run, dict) or k not in run]
         raise ReportError(f"{run_json}: missing keys {missing}")
-    from supnerf_bench.bench.run_folder import RUN_SETTINGS, result_parts
+    from supnerf_bench.bench.run_folder import RUN_SETTINGS, read_result_parts, result_parts
 
     if (path / RUN_SETTINGS).is_file():
         try:
@@ -130,12 +130,13 @@ def load_result_folder(path: str | Path, read_checkpoint: bool = True) -> Result
     if not parts:
         raise ReportError(f"{path / 'results'}: no part-*.parquet result files")
     release = run.get("protocol") == "release"
-    columns = RESULT_COLUMNS + (RELEASE_COLUMNS if release else [])
-    results = pd.concat([_read_parquet(p, columns) for p in parts], ignore_index=True)
+    try:
+        results = read_result_parts(parts, RESULT_COLUMNS + REPORTED_COLUMNS).to_pandas()
+    except ValueError as exc:  # names the part
+        raise ReportError(str(exc)) from None
     if results.empty:
         raise ReportError(f"{path / 'results'}: the result files hold no rows")
-    if release:
-        results = in_paper_convention(results)
+    results = reported(results)
     dup = results.duplicated(["object_id", "iteration"])
     if dup.any():
         r = results[dup].iloc[0]
@@ -174,21 +175,23 @@ def load_result_folder(path: str | Path, read_checkpoint: bool = True) -> Result
     return folder
 
 
-def in_paper_convention(results: pd.DataFrame) -> pd.DataFrame:
-    """Release-protocol results as the paper reports them, to stand beside its published rows.
+def reported(results: pd.DataFrame) -> pd.DataFrame:
+    """The rows as a results table shows them: each row's ``reported_*`` columns, in the convention
+    its ``metric_convention`` names (the protocol filled them; see ``bench.run_folder.ResultRow``).
 
-    PSNR on the channel-summed squared error (negative or infinite values count 0, as the release's
-    ``collect_eval_results`` does) and DE of ray distance against lidar z-depth; iterations by the
-    release's loop index (FF stays 0; SUP-NeRF's "50it" is loop index 50, i.e. 46 AdamW steps after
-    FF). The toolkit's own definitions stay in ``psnr_toolkit`` and ``depth_error_sum_toolkit``.
+    The toolkit's own definitions of release-protocol rows stay in ``psnr_toolkit`` and
+    ``depth_error_sum_toolkit``; the steps-after-FF count in ``steps``.
     """
-    out = results.copy()
-    out["psnr_toolkit"], out["depth_error_sum_toolkit"] = out["psnr"], out["depth_error_sum"]
-    psnr = out["psnr_release"].astype(float)
-    out["psnr"] = psnr.where(np.isfinite(psnr) & (psnr > 0), 0.0)
-    out["depth_error_sum"] = (out["depth_error_release"].astype(float) * out["depth_points"]).fillna(0.0)
-    out["iteration"] = np.where(out["iteration"] == 0, 0, out["release_iteration"]).astype(int)
-    return out
+    out = results.rename(
+        columns={"psnr": "psnr_toolkit", "depth_error_sum": "depth_error_sum_toolkit", "iteration": "steps"}
+    )
+    return out.rename(
+        columns={
+            "reported_psnr": "psnr",
+            "reported_depth_error_sum": "depth_error_sum",
+            "reported_iteration": "iteration",
+        }
+    )
 
 
 def _checkpoint_config(run: dict, notes: list[str]) -> dict | None:

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import torch
 
-from supnerf_bench.fileio import CheckpointError, safe_torch_load
+from supnerf_bench.fileio import CheckpointError, CheckpointFile, safe_torch_load
 from supnerf_bench.models.release.network import ARCHS, ReleaseModel, ReleaseModelConfig, build_release_model
 
 RELEASE_TOP_KEYS = (
@@ -180,7 +180,11 @@ def _code_table(path: Path, ckpt: Mapping[str, object], name: str, latent: int) 
 
 
 def load_release_checkpoint(
-    path: str | Path, arch: str | None = None, trust: bool = False, cfg: ReleaseModelConfig | None = None
+    path: str | Path,
+    arch: str | None = None,
+    trust: bool = False,
+    cfg: ReleaseModelConfig | None = None,
+    loaded: CheckpointFile | None = None,
 ) -> ReleaseCheckpoint:
     """Load a release checkpoint file into the release network.
 
@@ -190,6 +194,7 @@ def load_release_checkpoint(
         trust: load with ``weights_only=False`` (see the module docstring) - never for files from
             an untrusted source.
         cfg: network configuration (default: the paper configuration of the arch).
+        loaded: the file already read (:func:`supnerf_bench.fileio.read_checkpoint`): not read again.
 
     Returns:
         :class:`ReleaseCheckpoint` with the model loaded (``load_state_dict(strict=True)``).
@@ -201,7 +206,7 @@ def load_release_checkpoint(
     path = Path(path)
     if arch is not None and arch not in ARCHS:
         raise ValueError(f"arch {arch!r}: one of {', '.join(ARCHS)}")
-    ckpt = read_checkpoint_file(path, trust=trust)
+    ckpt = loaded.content if loaded is not None else read_checkpoint_file(path, trust=trust)
     if not isinstance(ckpt, Mapping):
         raise ReleaseCheckpointError(f"checkpoint {path}: holds a {type(ckpt).__name__}, not a checkpoint dict")
     if not is_release_checkpoint(ckpt):
