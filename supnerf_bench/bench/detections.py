@@ -1,6 +1,7 @@
 """Initial poses from a monocular 3D detector (``autorf-fcos``).
 
-Reads a nuScenes detection-results JSON (what mmdet3d's FCOS3D writes:
+Two inputs: the authors' per-image ``pred_det3d`` folder (:mod:`supnerf_bench.bench.pred_det3d`),
+or a nuScenes detection-results JSON (what mmdet3d's FCOS3D writes:
 ``{"meta": ..., "results": {sample_token: [box, ...]}}``, boxes in the global
 frame) and matches each object view to the detection of its sample whose centre
 is nearest to the object's true centre, within ``max_distance`` metres (nuScenes'
@@ -15,11 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
+from supnerf_bench.bench.pred_det3d import PredDet3d, find_pred_det3d, load_pred_det3d, match_pred_det3d
 from supnerf_bench.geometry import invert_transform, pose_in_frame, quaternion_to_matrix
 
 
-def load_detections(path: str | Path) -> dict[str, list[dict]]:
-    """``{sample_token: [detection, ...]}`` (or ``{image_path: [...]}`` for camera-frame detections).
+def load_detections(path: str | Path) -> dict[str, list[dict]] | PredDet3d:
+    """``{sample_token: [detection, ...]}`` (or ``{image_path: [...]}`` for camera-frame detections),
+    or, where ``path`` is a folder, the authors' per-image ``pred_det3d`` layout
+    (:func:`supnerf_bench.bench.pred_det3d.load_pred_det3d`: the folder itself or a dataroot holding it).
 
     The whole file is checked here, before a run writes anything: a missing file, malformed JSON,
     ``results`` that is not an object of lists, no detection at all, or a detection without a
@@ -30,6 +34,8 @@ def load_detections(path: str | Path) -> dict[str, list[dict]]:
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"detections file {path} not found")
+    if path.is_dir():
+        return load_pred_det3d(path)
     if not path.is_file():
         raise ValueError(f"--detections {path}: not a file")
     try:
@@ -38,6 +44,10 @@ def load_detections(path: str | Path) -> dict[str, list[dict]]:
         raise ValueError(f"{path}: malformed JSON: {exc.msg} (line {exc.lineno})") from exc
     except UnicodeDecodeError as exc:
         raise ValueError(f"{path}: not a JSON text file ({exc})") from None
+    if isinstance(data, dict) and "results" not in data and "boxes_yaw" in data:
+        raise ValueError(
+            f"{path}: one image's pred_det3d file: pass its folder (<dataroot>/pred_det3d) to --detections"
+        )
     if not isinstance(data, dict) or "results" not in data:
         raise ValueError(f"{path}: not a nuScenes detection-results file (no 'results')")
     results = data["results"]
@@ -56,6 +66,21 @@ def load_detections(path: str | Path) -> dict[str, list[dict]]:
             f"{path}: 'results' holds no detection: --init detections would start every object from the random pose"
         )
     return results
+
+
+def detections_sha256(path: str | Path) -> str:
+    """The fingerprint of ``--detections`` for ``run_settings.json``: a file's SHA-256, or for a
+    ``pred_det3d`` folder the SHA-256 of its listing (each ``<CHANNEL>/<image>.json`` with its SHA-256,
+    sorted), so that a run is never resumed with other detections."""
+    import hashlib
+
+    from supnerf_bench.fileio import sha256_file
+
+    folder = find_pred_det3d(path)
+    if folder is None:
+        return sha256_file(Path(path))
+    listing = sorted(f"{f.relative_to(folder).as_posix()}\t{sha256_file(f)}\n" for f in folder.glob("*/*.json"))
+    return hashlib.sha256("".join(listing).encode()).hexdigest()
 
 
 def check_detection(box: object, where: str) -> None:
@@ -108,17 +133,19 @@ def match_detections(
 def resolve_start_poses(
     rows: list[dict],
     init: str,
-    dets: dict | None,
+    dets: dict | PredDet3d | None,
 ) -> tuple[list[tuple[np.ndarray, np.ndarray] | None], list[bool]]:
     """Per object, the start pose ``(R_o2c [3, 3], T_o2c [3])`` that ``init`` names, and whether it was found.
 
     ``gt``: the true pose; ``detections``: the matched detection (None where none matched: the
-    protocol's own start applies and the object is counted in ``run.json``); ``random``: None
+    protocol's own start applies and the object is counted in ``run.json``): by centre distance
+    for a results file (:func:`match_detections`), by the release's mask association for a
+    ``pred_det3d`` folder (:func:`supnerf_bench.bench.pred_det3d.match_pred_det3d`); ``random``: None
     everywhere (each protocol draws its own random start, with its own per-object seeds).
     """
     if init == "gt":
         return [(np.reshape(r["R_o2c"], (3, 3)), np.reshape(r["T_o2c"], (3,))) for r in rows], [True] * len(rows)
     if init == "detections":
-        found = match_detections(rows, dets or {})
+        found = match_pred_det3d(rows, dets) if isinstance(dets, PredDet3d) else match_detections(rows, dets or {})
         return found, [m is not None for m in found]
     return [None] * len(rows), [True] * len(rows)

@@ -97,7 +97,11 @@ def resolve_init(cfg: RunConfig, default_init: str) -> tuple[str, dict | None]:
     from supnerf_bench.bench.detections import load_detections
 
     if cfg.common.detections is None:
-        raise ValueError("--init detections needs --detections FILE (a nuScenes detection-results JSON)")
+        raise ValueError(
+            "--init detections needs --detections PATH: a nuScenes detection-results JSON (the synthetic "
+            "world's <world>/<dataset>/detections/fcos3d_simulated.json) or the authors' per-image folder "
+            "<dataroot>/pred_det3d/<CHANNEL>/<image>.json (the world writes <world>/<dataset>/pred_det3d)"
+        )
     return init, load_detections(cfg.common.detections)
 
 

@@ -107,6 +107,11 @@ def generate_world(
             # pred_instance/<CHANNEL>/<image>.json, KITTI training/pred_instance/<frame>.json
             # (+ one PNG per instance). Waymo has no such layout in their release.
             info["pred_instance_images"] = write_pred_instance_layout(read_masks_table(tmp / "masks.jsonl"), tmp)
+        from supnerf_bench.synth.pred_det3d import write_world_pred_det3d
+
+        # The same simulated detections in the authors' per-image FCOS3D layout
+        # (<dataset>/pred_det3d/<CHANNEL>/<image>.json), for --detections <folder>.
+        info["pred_det3d_images"] = write_world_pred_det3d(name, tmp, info.get("version"))
         seconds = time.perf_counter() - t0  # logged, not stored: same-seed worlds write identical manifests
         info["bytes"] = folder_size(tmp)
         if final.exists():
