@@ -622,8 +622,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("evaluate-detections", help="the nuScenes devkit's DetectionEval on a detection-results file")
     p.add_argument("--results", required=True, help="nuScenes detection-results JSON (e.g. of `supbench export`)")
     p.add_argument("--dataroot", required=True, help="nuScenes dataroot")
-    p.add_argument("--version", required=True, help="version folder, e.g. v1.0-trainval")
-    p.add_argument("--eval-set", required=True, help="devkit split, e.g. val or mini_val")
+    p.add_argument(
+        "--version", default=None, help="version folder, e.g. v1.0-trainval (default: detected as `curate` does)"
+    )
+    p.add_argument("--eval-set", required=True, help="devkit split, e.g. val or mini_val (or one of splits.json)")
     p.add_argument(
         "--restrict",
         default=None,

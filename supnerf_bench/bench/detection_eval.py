@@ -135,6 +135,14 @@ def eval_set_samples(nusc, eval_set: str) -> list[str]:
         raise DetectionEvalError(
             f"--eval-set {eval_set}: the devkit scores it on a version ending in '{needs[eval_set]}', not {version!r}"
         )
+    custom = _custom_splits(nusc)
+    if not is_predefined_split(eval_set) and eval_set not in custom:
+        # The valid names here: the devkit's splits of this version, then <version>/splits.json's.
+        valid = [name for name, ending in needs.items() if version.endswith(ending)] + sorted(custom)
+        raise DetectionEvalError(
+            f"--eval-set {eval_set}: not a split of {version}; choose from {', '.join(valid) or 'none'}"
+            + ("" if custom else f" (no {version}/splits.json for custom splits)")
+        )
     try:
         scenes = set(get_scenes_of_split(eval_set, nusc))
     except (ValueError, KeyError, OSError) as exc:
@@ -144,6 +152,16 @@ def eval_set_samples(nusc, eval_set: str) -> list[str]:
     if not samples:
         raise DetectionEvalError(f"--eval-set {eval_set}: none of its scenes is in {nusc.dataroot} {version}")
     return samples
+
+
+def _custom_splits(nusc) -> dict:
+    """The custom splits of ``<dataroot>/<version>/splits.json`` (what the devkit reads), or {} without one."""
+    path = Path(nusc.dataroot) / nusc.version / "splits.json"
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
 
 
 def _restrict_rows(path: Path) -> tuple[dict, list[dict], str]:
@@ -246,12 +264,14 @@ class _Centre:
 def evaluate_detections(
     results: str | Path,
     dataroot: str | Path,
-    version: str,
+    version: str | None,
     eval_set: str,
     restrict: str | Path | None = None,
     out: str | Path | None = None,
 ) -> dict:
     """The devkit's detection metrics of ``results`` (all ground truth, or ``restrict``'s annotations).
+
+    ``version`` None: the one ``supbench curate`` takes (``NuScenesDataset.detect_version``).
 
     Writes them to ``out`` (default: beside ``results``, ``<stem>.eval-<eval_set>[-restricted].json``)
     and returns them: ``car`` (``ap``, ``ap_by_distance``, the TP errors), ``mean_ap``, ``nd_score``,
@@ -265,6 +285,13 @@ def evaluate_detections(
 
     results = Path(results)
     data = read_detection_results(results)
+    if version is None:
+        from supnerf_bench.datasets.registry import get_source
+
+        try:
+            version = get_source("nuscenes").detect_version(Path(dataroot))
+        except CurationError as exc:
+            raise DetectionEvalError(f"{exc} (or give --version)") from None
     out = (
         Path(out)
         if out is not None

@@ -60,6 +60,16 @@ def _expected(arch: str) -> str:
     return f"torchvision publishes its COCO weights as {spec.published_file} ({spec.published_url})"
 
 
+def _all_expected() -> str:
+    """Where each known weights file comes from (the download URL of each torchvision file)."""
+    published = [
+        f"{spec.published_file} ({spec.published_url}) for --arch {name}"
+        for name, spec in ARCHITECTURES.items()
+        if spec.published_file is not None
+    ]
+    return f"torchvision publishes its COCO weights as {', '.join(published)}; {_expected('maskrcnn_demo')}"
+
+
 def _guess_arch(state: dict) -> str | None:
     """The torchvision architecture whose parameter names a state dict has, if any."""
     if "backbone.body.layer4.0.conv1.weight" not in state:
@@ -110,8 +120,9 @@ def load_detector(path: str | Path, arch: str | None = None, trust: bool = False
     if arch is not None and arch not in ARCHITECTURES:
         raise WeightsError(f"unknown --arch {arch!r}: choose from {', '.join(ARCHITECTURES)}")
     if not path.is_file():
-        hint = f"; {_expected(arch)}" if arch else ""
-        raise WeightsError(f"weights file {path} not found{hint} (weights are never downloaded)")
+        # Without --arch every file this command reads is named, with where it is published.
+        hint = _expected(arch) if arch else _all_expected()
+        raise WeightsError(f"weights file {path} not found; {hint} (weights are never downloaded)")
     obj = _load_file(path, trust)
     if not isinstance(obj, dict):
         raise WeightsError(f"{path} holds a {type(obj).__name__}, not a state dict of detector weights")
