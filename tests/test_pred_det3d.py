@@ -60,7 +60,7 @@ def _rows(table):
     return ObjectTable(table).rows
 
 
-def _compare(rows, results_file, folder, tilt_deg: float = 0.0) -> int:
+def _compare(rows, results_file, folder, tilt_deg: float = 0.0, atol: float = 1e-6) -> int:
     """Start poses from both formats: identical where the results file matches; where only the
     folder's association finds a box, that box is not the object's own (over 2 m off: the results
     matching's gate). Returns how many rows both matched."""
@@ -73,9 +73,9 @@ def _compare(rows, results_file, folder, tilt_deg: float = 0.0) -> int:
             continue
         assert y is not None, row["object_id"]
         both += 1
-        np.testing.assert_allclose(y[1], x[1], atol=1e-6)
+        np.testing.assert_allclose(y[1], x[1], atol=atol)
         if tilt_deg == 0.0:
-            np.testing.assert_allclose(y[0], x[0], atol=1e-6)
+            np.testing.assert_allclose(y[0], x[0], atol=atol)
         else:
             # The layout keeps the heading about the camera's y axis only (a camera pitched by
             # tilt_deg loses that pitch): the same heading, and an angle within the tilt.
@@ -106,6 +106,12 @@ def test_kitti_and_waymo_folders_give_the_results_file_poses(side_world):
         assert files and manifest["datasets"][ds]["pred_det3d_images"] == len(files)
         assert {f.parent.name for f in files} == ({"image_2"} if ds == "kitti" else {"FRONT_LEFT", "FRONT_RIGHT"})
         _compare(_rows(tables[ds]), out / ds / "detections" / "fcos3d_simulated.json", out / ds, tilt_deg=tilt)
+    # The authors' KITTI layout (training/pred/<frame>.txt, KITTI's 2 decimals: 0.01 m, 0.005 rad).
+    pred = out / "kitti" / "training" / "pred"
+    frames = sorted(pred.glob("*.txt"))
+    assert frames and manifest["datasets"]["kitti"]["kitti_pred_frames"] == len(frames) == 3
+    assert load_detections(pred).kind == "kitti" and load_detections(out / "kitti").kind == "json"
+    _compare(_rows(tables["kitti"]), out / "kitti" / "detections" / "fcos3d_simulated.json", pred, atol=0.01)
 
 
 def _row(mask_box=(100, 50, 159, 89), K=((500.0, 0, 320), (0, 500.0, 240), (0, 0, 1))) -> dict:
@@ -153,7 +159,7 @@ def test_known_answer_pose_and_association():
     }
     best, iou = associate_box(boxes, np.array([100.0, 50, 159, 89]), K)
     assert best == 1 and iou == pytest.approx(1.0)
-    dets = PredDet3d(folder=None, images={("CAM_FRONT", "frame_01"): boxes})
+    dets = PredDet3d(folder=None, kind="json", images={("CAM_FRONT", "frame_01"): boxes})
     ((R, T),) = match_pred_det3d([_row()], dets)
     np.testing.assert_allclose(T, [-4.0, 0.8, 17.5])
     c, s = math.cos(-0.7), math.sin(-0.7)
@@ -161,6 +167,45 @@ def test_known_answer_pose_and_association():
     # No car overlapping the mask: no start; no file for the image: no start.
     assert match_pred_det3d([_row(mask_box=(160, 90, 185, 115))], dets) == [None]
     assert match_pred_det3d([dict(_row(), camera="CAM_BACK")], dets) == [None]
+
+
+def test_kitti_pred_known_answer_and_bad_lines(tmp_path):
+    """One label line: the release's pose (rotation_y about rect y, bottom centre + K^-1 P2[:, 3]) in
+    our convention (box centre h / 2 higher), associated by its 2D box."""
+    from supnerf_bench.formats.kitti import KittiCalib, write_calib
+
+    P2 = np.array([[700.0, 0, 600, 35.0], [0, 700.0, 180, 0.7], [0, 0, 1, 0.0035]])
+    eye34 = np.hstack([np.eye(3), np.zeros((3, 1))])
+    calib = KittiCalib(eye34, eye34, P2, eye34, np.eye(3), eye34, eye34)
+    (tmp_path / "calib").mkdir()
+    write_calib(tmp_path / "calib" / "000007.txt", calib)
+    (tmp_path / "pred").mkdir()
+    lines = [
+        "Car 0.00 0 -1.20 100.00 50.00 159.00 89.00 1.50 1.80 4.20 2.00 1.60 15.00 0.30 0.9000",
+        "Van 0.00 0 0.00 100.00 50.00 159.00 89.00 1.50 1.80 4.20 9.00 1.60 15.00 0.00 0.9500",
+    ]
+    (tmp_path / "pred" / "000007.txt").write_text("\n".join(lines) + "\n")
+    dets = load_detections(tmp_path / "pred")
+    row = dict(_row(), image_path="training/image_2/000007.png", camera="image_2")
+    ((R, T),) = match_pred_det3d([row], dets)
+    offset = np.linalg.solve(P2[:, :3], P2[:, 3])  # K^-1 P2[:, 3] = (0.0495.., 0.00075.., 0.0035)
+    np.testing.assert_allclose(T, np.array([2.0, 1.6 - 0.75, 15.0]) + offset, atol=1e-12)
+    c, s = math.cos(0.3), math.sin(0.3)
+    np.testing.assert_allclose(R @ [1, 0, 0], [c, 0, -s], atol=1e-12)
+    np.testing.assert_allclose(R, pose_from_yaw(0.3, T)[0], atol=1e-12)
+    (tmp_path / "pred" / "000007.txt").write_text("Car 0.00 0 1.0 2.0\n")
+    with pytest.raises(PredDet3dError, match=r"000007.txt:1: expected 15 fields"):
+        load_detections(tmp_path / "pred")
+    (tmp_path / "pred" / "000007.txt").write_text(lines[0] + "\n")
+    (tmp_path / "calib" / "000007.txt").unlink()
+    with pytest.raises(PredDet3dError, match=r"calib/000007.txt: the calibration of .*000007.txt cannot be read"):
+        load_detections(tmp_path / "pred")
+
+
+def test_the_authors_waymo_pred_folder_is_refused_with_the_reason(tmp_path):
+    (tmp_path / "validation" / "pred").mkdir(parents=True)
+    with pytest.raises(PredDet3dError, match="numbered by their own KITTI-format conversion"):
+        load_detections(tmp_path)
 
 
 def _folder(tmp_path, record) -> object:
@@ -210,7 +255,7 @@ def test_bad_files_name_the_file_and_the_record(tmp_path, record, message):
 
 def test_a_folder_without_pred_det3d_files_and_a_single_file_are_refused(tmp_path):
     (tmp_path / "empty" / "CAM_FRONT").mkdir(parents=True)
-    with pytest.raises(PredDet3dError, match="no pred_det3d file"):
+    with pytest.raises(PredDet3dError, match="no detections file"):
         load_detections(tmp_path / "empty")
     path = _folder(tmp_path, image_record([]))
     with pytest.raises(ValueError, match="pass its folder"):

@@ -76,10 +76,12 @@ def detections_sha256(path: str | Path) -> str:
 
     from supnerf_bench.fileio import sha256_file
 
-    folder = find_pred_det3d(path)
-    if folder is None:
+    found = find_pred_det3d(path)
+    if found is None:
         return sha256_file(Path(path))
-    listing = sorted(f"{f.relative_to(folder).as_posix()}\t{sha256_file(f)}\n" for f in folder.glob("*/*.json"))
+    folder, kind = found
+    files = folder.glob("*.txt") if kind == "kitti" else folder.glob("*/*.json")
+    listing = sorted(f"{f.relative_to(folder).as_posix()}\t{sha256_file(f)}\n" for f in files)
     return hashlib.sha256("".join(listing).encode()).hexdigest()
 
 

@@ -15,6 +15,11 @@ A folder is checked whole when it is loaded, before a run writes anything: a fil
 JSON, lacks a key the release reads, or holds lists of unequal lengths or non-finite numbers
 raises :class:`PredDet3dError` naming the file and the record. Files are only ever looked up
 by the rows' own image names inside the folder (no path from a file or a row is followed).
+
+KITTI's layout (``training/pred/<frame>.txt``, the KITTI label format, ``src/data_kitti.py``'s
+``get_associate_box_3d``) is read too: the same association with the label's 2D box in place of
+projected corners, class ``Car`` (compared in lower case), and the pose of the label
+(:func:`supnerf_bench.formats.kitti.label_to_pose`) moved into camera 2 by the frame's calibration.
 """
 
 from __future__ import annotations
@@ -28,6 +33,8 @@ import numpy as np
 
 from supnerf_bench.synth.pred_det3d import PRED_DET3D, REQUIRED_KEYS, pose_from_yaw, pred_det3d_location
 
+KITTI_CAMERA = "image_2"
+
 
 class PredDet3dError(ValueError):
     """A ``pred_det3d`` folder (or one of its files) that cannot be read as the authors' layout."""
@@ -37,11 +44,14 @@ class PredDet3dError(ValueError):
 class PredDet3d:
     """The boxes of a ``pred_det3d`` folder, by ``(channel, file stem)``.
 
-    Each value holds ``classes`` (list of str), ``corners_3d [N, 8, 3]``, ``boxes_center [N, 3]``
-    and ``boxes_yaw [N]`` (radians), camera frame of that image.
+    Each value holds ``classes`` (list of str) and, for the JSON layout (``kind == "json"``),
+    ``corners_3d [N, 8, 3]``, ``boxes_center [N, 3]`` and ``boxes_yaw [N]`` (radians), camera frame
+    of that image; for the KITTI layout (``"kitti"``) ``boxes2d [N, 4]`` and the poses ``R [N, 3, 3]``,
+    ``T [N, 3]``.
     """
 
     folder: Path
+    kind: str = "json"
     images: dict[tuple[str, str], dict] = field(default_factory=dict)
 
     def boxes_of(self, row: dict) -> dict | None:
@@ -49,16 +59,30 @@ class PredDet3d:
         return self.images.get(pred_det3d_location(row["image_path"], row["camera"]))
 
 
-def find_pred_det3d(path: str | Path) -> Path | None:
-    """The ``pred_det3d`` folder that ``--detections PATH`` names, or None where PATH is not a folder.
+def find_pred_det3d(path: str | Path) -> tuple[Path, str] | None:
+    """The detections folder that ``--detections PATH`` names and its kind, or None where PATH is not a folder.
 
-    PATH may be the folder itself (``.../pred_det3d``, or any folder of ``<CHANNEL>/<image>.json``)
-    or a dataroot holding ``pred_det3d/``.
+    ``json``: the per-image JSON layout, PATH being the folder itself (``.../pred_det3d``, or any
+    folder of ``<CHANNEL>/<image>.json``) or a dataroot holding ``pred_det3d/`` (preferred where a
+    dataroot holds both). ``kitti``: the authors' KITTI layout, PATH being a KITTI root holding
+    ``training/pred/`` or that ``pred`` folder itself (beside ``calib/``).
     """
     path = Path(path)
     if not path.is_dir():
         return None
-    return path / PRED_DET3D if (path / PRED_DET3D).is_dir() else path
+    if (path / PRED_DET3D).is_dir():
+        return path / PRED_DET3D, "json"
+    if (path / "training" / "pred").is_dir():
+        return path / "training" / "pred", "kitti"
+    if path.name == "pred" and (path.parent / "calib").is_dir() and any(path.glob("*.txt")):
+        return path, "kitti"
+    if (path / "validation" / "pred").is_dir():
+        raise PredDet3dError(
+            f"--detections {path}: validation/pred is the authors' Waymo layout, whose files are numbered by "
+            "their own KITTI-format conversion of Waymo (frame indices the v2 files do not carry): it cannot be "
+            "matched to a v2 object table; give a pred_det3d/<CHANNEL>/<segment>_<timestamp>.json folder"
+        )
+    return path, "json"
 
 
 def _numbers(value, shape: tuple[int, ...], where: str, key: str) -> np.ndarray:
@@ -104,28 +128,59 @@ def read_image_file(path: Path) -> dict:
 
 
 def load_pred_det3d(path: str | Path) -> PredDet3d:
-    """Every ``<CHANNEL>/<stem>.json`` of a ``pred_det3d`` folder (see :func:`find_pred_det3d`), checked.
+    """Every file of a detections folder (see :func:`find_pred_det3d`), checked.
 
     A folder with no such file raises :class:`PredDet3dError` (a wrong folder would otherwise
     start every object from the random pose).
     """
-    folder = find_pred_det3d(path)
-    if folder is None:
+    found = find_pred_det3d(path)
+    if found is None:
         raise PredDet3dError(f"--detections {path}: not a folder")
-    out = PredDet3d(folder)
+    folder, kind = found
+    out = PredDet3d(folder, kind)
     inside = folder.resolve()
-    for channel in sorted(p for p in folder.iterdir() if p.is_dir()):
-        for f in sorted(channel.glob("*.json")):
-            if not f.resolve().is_relative_to(inside):
-                raise PredDet3dError(f"{f}: a link to {f.resolve()}, outside the --detections folder {folder}")
-            if f.is_file():
-                out.images[(channel.name, f.stem)] = read_image_file(f)
+    files = sorted(folder.glob("*.txt")) if kind == "kitti" else sorted(folder.glob("*/*.json"))
+    for f in files:
+        if not f.resolve().is_relative_to(inside):
+            raise PredDet3dError(f"{f}: a link to {f.resolve()}, outside the --detections folder {folder}")
+        if not f.is_file():
+            continue
+        if kind == "kitti":
+            out.images[(KITTI_CAMERA, f.stem)] = read_kitti_pred(f)
+        else:
+            out.images[(f.parent.name, f.stem)] = read_image_file(f)
     if not out.images:
+        expected = "<frame>.txt" if kind == "kitti" else "<CHANNEL>/<image>.json"
         raise PredDet3dError(
-            f"--detections {path}: no pred_det3d file (<CHANNEL>/<image>.json) in {folder}; "
-            "expected the authors' layout <dataroot>/pred_det3d/<CHANNEL>/<image>.json"
+            f"--detections {path}: no detections file ({expected}) in {folder}; expected the authors' layout "
+            "<dataroot>/pred_det3d/<CHANNEL>/<image>.json (or KITTI's training/pred/<frame>.txt)"
         )
     return out
+
+
+def read_kitti_pred(path: Path) -> dict:
+    """One frame of the authors' KITTI layout: classes (lower case), 2D boxes ``[N, 4]`` and the
+    start poses ``R [N, 3, 3]``, ``T [N, 3]`` (box centre, camera 2), from the label lines and the
+    frame's ``../calib/<frame>.txt`` (``src/data_kitti.py``'s rule, in our box convention)."""
+    from supnerf_bench.formats.kitti import label_to_pose, read_calib, read_labels
+
+    try:
+        labels = read_labels(path)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise PredDet3dError(str(exc) if str(path) in str(exc) else f"{path}: {exc}") from None
+    calib_path = path.parent.parent / "calib" / f"{path.stem}.txt"
+    try:
+        offset = read_calib(calib_path).cam_from_rect(2)[:3, 3] if labels else np.zeros(3)
+    except (OSError, ValueError) as exc:
+        raise PredDet3dError(f"{calib_path}: the calibration of {path} cannot be read ({exc})") from None
+    poses = [label_to_pose(lab) for lab in labels]
+    n = len(labels)
+    return {
+        "classes": [lab.type.lower() for lab in labels],
+        "boxes2d": np.array([lab.bbox for lab in labels], dtype=np.float64).reshape(n, 4),
+        "R": np.array([p[0] for p in poses], dtype=np.float64).reshape(n, 3, 3),
+        "T": np.array([p[1] + offset for p in poses], dtype=np.float64).reshape(n, 3),
+    }
 
 
 def target_mask_extent(row: dict) -> np.ndarray | None:
@@ -158,7 +213,9 @@ def associate_box(
     for i, cls in enumerate(boxes["classes"]):
         if cls not in names:
             continue
-        iou = box_iou(mask_extent, projected_extent(boxes["corners_3d"][i], K))
+        # KITTI's files carry the 2D box the release compares; the JSON layout its 3D corners.
+        other = boxes["boxes2d"][i] if "boxes2d" in boxes else projected_extent(boxes["corners_3d"][i], K)
+        iou = box_iou(mask_extent, other)
         if iou > best_iou:
             best, best_iou = i, iou
     return best, best_iou
@@ -176,5 +233,8 @@ def match_pred_det3d(
         if best < 0 or not iou > 0 or not math.isfinite(iou):
             out.append(None)
             continue
-        out.append(pose_from_yaw(boxes["boxes_yaw"][best], boxes["boxes_center"][best]))
+        if "R" in boxes:
+            out.append((boxes["R"][best], boxes["T"][best]))
+        else:
+            out.append(pose_from_yaw(boxes["boxes_yaw"][best], boxes["boxes_center"][best]))
     return out

@@ -112,6 +112,10 @@ def generate_world(
         # The same simulated detections in the authors' per-image FCOS3D layout
         # (<dataset>/pred_det3d/<CHANNEL>/<image>.json), for --detections <folder>.
         info["pred_det3d_images"] = write_world_pred_det3d(name, tmp, info.get("version"))
+        if name == "kitti":  # and the authors' KITTI layout, training/pred/<frame>.txt
+            from supnerf_bench.synth.pred_det3d import write_world_kitti_pred
+
+            info["kitti_pred_frames"] = write_world_kitti_pred(tmp)
         seconds = time.perf_counter() - t0  # logged, not stored: same-seed worlds write identical manifests
         info["bytes"] = folder_size(tmp)
         if final.exists():

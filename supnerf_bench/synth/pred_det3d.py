@@ -20,7 +20,15 @@ yaw 0 (forward along camera +x, up along camera -y, left along camera +z); ``T_o
 With this ``R_UNIT`` (the release's, kept although its comment calls it odd) the pose is a proper
 rotation in our box convention: no other change of frame is needed.
 
-This toolkit writes the layout for its three datasets with one file naming rule
+KITTI (and the authors' KITTI-format conversion of Waymo) comes in another layout:
+``<root>/training/pred/<frame>.txt`` in the KITTI label format (``src/data_kitti.py``,
+``KittiData.__getitem__``, ``kitti_object.get_pred_objects``): the box is associated by its 2D
+box (columns 5-8) and posed by ``rotation_y`` about the rect y axis (KITTI's object frame, x
+forward, y down, z left: ``R_y(ry) @ R_UNIT`` in ours, :func:`supnerf_bench.formats.kitti.label_to_pose`)
+and its bottom centre moved into camera 2 (``+ K^-1 P2[:, 3]``); the box centre is ``h / 2`` above
+it. :func:`write_world_kitti_pred` writes it for KITTI-synth (KITTI's 2 decimals).
+
+This toolkit writes the per-image JSON layout for its three datasets with one file naming rule
 (:func:`pred_det3d_location`): the channel folder is the object table's ``camera``
 (``CAM_FRONT``, ``image_2``, ``FRONT``), the file stem the image file's stem (nuScenes, KITTI)
 or ``<segment>_<timestamp>`` (Waymo v2, whose image keys are ``segment/timestamp/camera``).
@@ -172,3 +180,41 @@ def write_world_pred_det3d(
     else:
         raise ValueError(f"no pred_det3d layout for dataset {dataset!r}")
     return _write(Path(out) if out is not None else root, images)
+
+
+KITTI_TYPES = {"car": "Car", "truck": "Truck", "pedestrian": "Pedestrian"}
+
+
+def write_world_kitti_pred(root: str | Path, out: str | Path | None = None) -> int:
+    """Write ``<out or root>/training/pred/<frame>.txt`` (the authors' KITTI layout) from KITTI-synth's
+    ``detections/fcos3d_simulated.json``: per box, the label fields of its pose in the rect frame
+    (``pose_to_label_fields``), its 2D box the projected corners' extent clipped to the image, and its
+    score. Returns the number of frames written."""
+    import cv2
+
+    from supnerf_bench.formats.kitti import KittiLabel, pose_to_label_fields, read_calib, write_labels
+
+    root = Path(root)
+    results = json.loads((root / "detections" / "fcos3d_simulated.json").read_text())["results"]
+    folder = (Path(out) if out is not None else root) / "training" / "pred"
+    folder.mkdir(parents=True, exist_ok=True)
+    for image, dets in sorted(results.items()):
+        frame = PurePosixPath(image).stem
+        calib = read_calib(root / "training" / "calib" / f"{frame}.txt")
+        h_img, w_img = cv2.imread(str(root / image), cv2.IMREAD_UNCHANGED).shape[:2]
+        K, offset = calib.K(2), calib.cam_from_rect(2)[:3, 3]
+        labels = []
+        for name, score, T, R, wlh in _camera_boxes(dets, np.eye(4)):
+            dims, loc, ry, alpha = pose_to_label_fields(R, T - offset, wlh)
+            corners = box_corners(wlh, R, T)
+            uv = corners @ K.T
+            uv = uv[:, :2] / uv[:, 2:3]
+            bbox = (
+                float(np.clip(uv[:, 0].min(), 0, w_img - 1)),
+                float(np.clip(uv[:, 1].min(), 0, h_img - 1)),
+                float(np.clip(uv[:, 0].max(), 0, w_img - 1)),
+                float(np.clip(uv[:, 1].max(), 0, h_img - 1)),
+            )
+            labels.append(KittiLabel(KITTI_TYPES.get(name, name), 0.0, 0, alpha, bbox, dims, loc, ry, float(score)))
+        write_labels(folder / f"{frame}.txt", labels)
+    return len(results)
