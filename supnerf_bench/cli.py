@@ -373,8 +373,10 @@ def _cmd_report(args: argparse.Namespace) -> int:
 def _cmd_export(args: argparse.Namespace) -> int:
     from supnerf_bench.bench.detection_export import ExportError, export_run
 
+    if args.format == "mesh":
+        return _cmd_export_mesh(args)
     try:
-        done = export_run(args.run, args.iteration, args.out, fmt=args.format, data=args.data)
+        done = export_run(args.run, args.iteration or "FF", args.out, fmt=args.format, data=args.data)
     except ExportError as exc:
         print(f"supbench export: error: {exc}", file=sys.stderr)
         return 2
@@ -382,6 +384,42 @@ def _cmd_export(args: argparse.Namespace) -> int:
         f"exported {done['boxes']} boxes ({done['views']} views, {done['samples']} samples) of {done['method']} at "
         f"iteration {args.iteration} -> {done['out']} (sizes are the run's ground-truth sizes: ASE is 0 by "
         "construction)"
+    )
+    return 0
+
+
+def _cmd_export_mesh(args: argparse.Namespace) -> int:
+    from supnerf_bench.bench.detection_export import ExportError
+    from supnerf_bench.bench.mesh_export import MeshExportOptions, export_meshes
+    from supnerf_bench.fileio import CheckpointError
+
+    objects = tuple(o.strip() for o in args.objects.split(",") if o.strip()) if args.objects else None
+    options = MeshExportOptions(
+        objects=objects,
+        limit=args.limit,
+        iteration=args.iteration,
+        frame=args.frame,
+        resolution=args.resolution,
+        level=args.level,
+        turntable=args.turntable,
+    )
+    try:
+        index = export_meshes(
+            args.run,
+            args.out,
+            options,
+            data=args.data,
+            checkpoint=args.checkpoint,
+            overwrite=args.overwrite,
+            trust_checkpoint=args.trust_checkpoint,
+            log=print,
+        )
+    except (ExportError, CheckpointError) as exc:
+        print(f"supbench export: error: {exc}", file=sys.stderr)
+        return 2
+    print(
+        f"exported {len(index['objects'])} mesh(es) of {index['method']} at {index['iteration_name']} "
+        f"({index['inputs']['frame']} frame) -> {args.out}/export.json"
     )
     return 0
 
@@ -609,13 +647,40 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--png", default=None, help="where to draw it")
     p.set_defaults(func=_cmd_inspect)
 
-    p = sub.add_parser("export", help="a run's refined boxes as nuScenes detection results (auto-labels)")
-    p.add_argument("--run", required=True, metavar="DIR", help="result folder of `supbench run --out`")
-    p.add_argument("--format", choices=("nuscenes-detection",), default="nuscenes-detection")
-    p.add_argument("--iteration", default="FF", help="recorded iteration: FF, 20, 50 (or 20it, 50it); default FF")
-    p.add_argument("--out", required=True, help="results JSON to write")
+    p = sub.add_parser(
+        "export", help="a run's refined boxes as nuScenes detection results, or its objects as meshes (docs/meshes.md)"
+    )
+    p.add_argument(
+        "--run", "--results", dest="run", required=True, metavar="DIR", help="result folder of `supbench run --out`"
+    )
+    p.add_argument("--format", choices=("nuscenes-detection", "mesh"), default="nuscenes-detection")
+    p.add_argument(
+        "--iteration",
+        default=None,
+        help="recorded iteration: FF, 20, 50 (or 20it, 50it); default FF (nuscenes-detection), last recorded (mesh)",
+    )
+    p.add_argument("--out", required=True, help="results JSON to write (nuscenes-detection), or a folder (mesh)")
     p.add_argument(
         "--data", default=None, metavar="TABLE", help="the run's object table, when it moved from the path in run.json"
+    )
+    m = p.add_argument_group("--format mesh")
+    m.add_argument("--objects", default=None, metavar="ID,...", help="object ids to export (default: the first ones)")
+    m.add_argument("--limit", type=int, default=None, help="at most N objects (default 3 without --objects)")
+    m.add_argument(
+        "--frame",
+        choices=("object", "camera", "world"),
+        default="object",
+        help="object frame (default), camera frame by the refined pose, or the dataset's global frame",
+    )
+    m.add_argument("--resolution", type=int, default=64, help="grid cells along the longest axis (default 64)")
+    m.add_argument("--level", type=float, default=10.0, help="iso-density of the surface, per metre (default 10)")
+    m.add_argument("--turntable", type=int, default=0, metavar="N", help="also render N views around each object")
+    m.add_argument("--checkpoint", default=None, help="the run's checkpoint, when it moved from the path in run.json")
+    m.add_argument("--overwrite", action="store_true", help="replace an export of other inputs in --out")
+    m.add_argument(
+        "--trust-checkpoint",
+        action="store_true",
+        help="DANGEROUS: load a checkpoint that holds arbitrary Python objects (a pickle can run any code)",
     )
     p.set_defaults(func=_cmd_export)
 
