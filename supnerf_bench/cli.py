@@ -361,6 +361,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
                 runtime=args.runtime,
                 detection_eval=args.detection_eval,
                 claims=args.claims,
+                exports=[Path(p) for p in args.exports],
             ),
             log=print,
         )
@@ -673,7 +674,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="object frame (default), camera frame by the refined pose, or the dataset's global frame",
     )
     m.add_argument("--resolution", type=int, default=64, help="grid cells along the longest axis (default 64)")
-    m.add_argument("--level", type=float, default=10.0, help="iso-density of the surface, per metre (default 10)")
+    m.add_argument("--level", type=float, default=3.0, help="iso-density of the surface, per metre (default 3)")
     m.add_argument("--turntable", type=int, default=0, metavar="N", help="also render N views around each object")
     m.add_argument("--checkpoint", default=None, help="the run's checkpoint, when it moved from the path in run.json")
     m.add_argument("--overwrite", action="store_true", help="replace an export of other inputs in --out")
@@ -737,6 +738,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="DIR",
         help="write the Claims page from the folder of benchmarks/claims.py (docs/claims.md)",
+    )
+    p.add_argument(
+        "--exports",
+        nargs="+",
+        action="extend",
+        default=[],
+        metavar="DIR",
+        help="folders of `supbench export --format mesh` of these runs: the per-object rows link their meshes",
     )
     p.set_defaults(func=_cmd_report)
     return parser

@@ -56,8 +56,10 @@ EXPORT_INDEX = "export.json"
 MESH_EXTRA_HINT = "pip install 'supnerf-bench[mesh]' (PyMCubes and trimesh)"
 # Chosen objects when neither --objects nor --limit is given.
 DEFAULT_LIMIT = 3
-# The iso-density of the surface, per metre: a 10 cm slab of it absorbs 1 - e^-1 (63 %) of a ray.
-DEFAULT_LEVEL = 10.0
+# The iso-density of the surface, per metre: a 33 cm slab of it absorbs 1 - e^-1 (63 %) of a ray. The demo
+# checkpoints reach 6-8 /m inside a car and ~0 away from it (measured on 4 nuScenes-synth objects); where a
+# field's density rises slowly, --level moves the surface.
+DEFAULT_LEVEL = 3.0
 DEFAULT_RESOLUTION = 64
 MESH_TABLE_COLUMNS = ["object_id", "dataset", "wlh", "world_from_camera"]
 

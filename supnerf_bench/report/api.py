@@ -97,6 +97,7 @@ class ReportConfig:
     plots: bool = True
     detection_eval: list[Path] = field(default_factory=list)  # metrics files of `supbench evaluate-detections`
     claims: Path | None = None  # a folder of benchmarks/claims.py: write the Claims page instead (report/claims.py)
+    exports: list[Path] = field(default_factory=list)  # mesh exports of the runs: linked from the per-object rows
 
 
 @dataclass
@@ -127,6 +128,8 @@ class Report:
     warnings: list[str]
     paper: PaperNumbers | None
     objects: dict[str, pd.DataFrame | None]  # object tables by path (None: not readable here)
+    per_object: list = field(default_factory=list)  # report.objects.PerObjectTable, one per result folder
+    per_object_notes: list[str] = field(default_factory=list)
 
     @property
     def tables(self) -> list[Table]:
@@ -483,7 +486,14 @@ def build_report(config: ReportConfig, log: Callable[[str], None] = print) -> Re
 
         # After the dataset sections: _figures pairs those with report.groups by position.
         sections.append(Section("As detections (nuScenes detection metrics)", detection_tables(config.detection_eval)))
-    return Report(config, folders, groups, sections, _runtime(config, folders, paper), warnings, paper, {})
+    report = Report(config, folders, groups, sections, _runtime(config, folders, paper), warnings, paper, {})
+    if config.exports and not folders:
+        raise ReportError("--exports: give the --results folders the exports were made from")
+    if folders:
+        from supnerf_bench.report.objects import per_object_tables
+
+        report.per_object, report.per_object_notes = per_object_tables(folders, config.exports, config.out)
+    return report
 
 
 def unique_folders(results: list, log: Callable[[str], None] = print) -> list[Path]:
@@ -509,6 +519,7 @@ def refuse_out_in_report_inputs(config: ReportConfig) -> None:
     inputs: list[tuple[str, Path | None]] = [("--results", Path(p)) for p in config.results]
     inputs += [("--runtime", config.runtime), ("--claims", config.claims)]
     inputs += [("--detection-eval", Path(p)) for p in config.detection_eval]
+    inputs += [("--exports", Path(p)) for p in config.exports]
     for option, path in inputs:
         refuse_out_in_inputs(config.out, {option: path})
 
@@ -575,6 +586,10 @@ def _write_locked(config: ReportConfig, report: Report, out: Path, t0: float, lo
                 (tmp / "tables" / f"{t.name}.csv").write_text(to_csv(t))
         if "csv" in config.formats:
             long_metrics(report).to_csv(tmp / "tables" / "metrics_long.csv", index=False, float_format="%.6f")
+            from supnerf_bench.report.objects import to_frame
+
+            for t in report.per_object:
+                to_frame(t).to_csv(tmp / "tables" / f"{t.name}.csv", index=False, float_format="%.6f")
         (tmp / "README.md").write_text(pages.readme(report, versions()))
         entry = ["README.md"]
         if "html" in config.formats:

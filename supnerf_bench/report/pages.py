@@ -8,6 +8,7 @@ import html
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from supnerf_bench.report import objects
 from supnerf_bench.report.collect import ResultFolder, manifest_digest
 from supnerf_bench.report.tables import Table, to_html, to_markdown
 
@@ -170,6 +171,9 @@ def readme(report: Report, versions: dict[str, str]) -> str:
         for fig in section.figures:
             out += [f"![{fig.caption}]({fig.stem}.png)", "", f"*{fig.caption}* ([SVG]({fig.stem}.svg))", ""]
         out += [f"- {n}" for n in section.notes] + ([""] if section.notes else [])
+    if report.per_object:
+        out += ["## Per object", "", objects.to_markdown(report.per_object)]
+        out += [f"- {n}" for n in report.per_object_notes] + ([""] if report.per_object_notes else [])
     out += [to_markdown(report.runtime, heading="##")]
     if report.folders:
         out += [
@@ -225,6 +229,10 @@ def index_html(report: Report, versions: dict[str, str]) -> str:
             )
         if section.notes:
             body.append("<ul>" + "".join(f"<li>{e(n)}</li>" for n in section.notes) + "</ul>")
+    if report.per_object:
+        body += ["<h2>Per object</h2>", objects.to_html(report.per_object)]
+        if report.per_object_notes:
+            body.append("<ul>" + "".join(f"<li>{e(n)}</li>" for n in report.per_object_notes) + "</ul>")
     body.append(to_html(report.runtime).replace("<h3>", "<h2>").replace("</h3>", "</h2>"))
     if report.folders:
         body += [
