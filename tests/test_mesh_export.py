@@ -317,3 +317,43 @@ def test_a_release_run_exports_a_mesh_and_turntable(nuscenes_table, tmp_path):
     radius = 0.5 * float(np.linalg.norm(wlh))
     assert len(mesh.faces) and np.linalg.norm(mesh.vertices, axis=-1).max() <= radius * (1 + 2 / 16)
     assert index["protocol"] == "release" and (out / entry["folder"] / "turntable.gif").is_file()
+
+
+def test_the_report_links_each_exported_object_to_its_mesh_and_turntable(toolkit_run, tmp_path, capsys):
+    exp = tmp_path / "exp"
+    level = _bounds_level(toolkit_run)
+    export_meshes(toolkit_run, exp, MeshExportOptions(limit=1, resolution=12, level=level, turntable=2), log=_quiet)
+    oid = json.loads((exp / "export.json").read_text())["objects"][0]["object_id"]
+    rep = tmp_path / "rep"
+    args = [
+        "report",
+        "--results",
+        str(toolkit_run),
+        "--exports",
+        str(exp),
+        "--out",
+        str(rep),
+        "--format",
+        "md,csv,html",
+    ]
+    assert cli_main(args) == 0
+    page = (rep / "README.md").read_text()
+    assert "## Per object" in page and "RE° FF" in page and "PSNR 2it" in page
+    row = next(line for line in page.splitlines() if f"`{oid}`" in line)
+    assert f"[mesh](../exp/{oid}/mesh.glb)" in row and f"[turntable](../exp/{oid}/turntable.gif)" in row
+    assert f'src="../exp/{oid}/turntable.png"' in (rep / "index.html").read_text()
+    # The numbers are the run's: RE at FF of the first row equals the results table's.
+    res = pq.ParquetDataset(str(toolkit_run / "results")).read().to_pandas()
+    re_ff = float(res[(res.object_id == oid) & (res.iteration == 0)].rot_error_deg.iloc[0])
+    assert f"| `{oid}` | {re_ff:.1f} |" in row
+    csv = next((rep / "tables").glob("objects_*.csv")).read_text()
+    assert len(csv.splitlines()) == 1 + res.object_id.nunique()
+    # An export of another run is refused by name.
+    other = tmp_path / "other"
+    shutil.copytree(exp, other)
+    index = json.loads((other / "export.json").read_text())
+    index["inputs"]["run_json_sha256"] = "0" * 64
+    (other / "export.json").write_text(json.dumps(index))
+    args[args.index(str(exp))] = str(other)
+    assert cli_main(args) == 2
+    assert f"--exports {other}: exported from the run" in capsys.readouterr().err
