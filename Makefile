@@ -10,7 +10,7 @@ DEMO_OBJECTS ?= 20
 
 .PHONY: demo test lint format clean runtime gpu-check
 
-# The demo needs the package only; the tests also need the dev and ray extras (installed on top).
+# The demo needs the package only; the tests also need the dev, ray and mesh extras (installed on top).
 # uv installs the same pinned releases as pip in a third of the time (parallel downloads and
 # unpacking: 79 s against 214 s for the package on this 2-core machine, docs/speed-and-scale.md).
 # It goes into the venv with the system's pip (`pip --python`), so the venv is made without its
@@ -31,7 +31,7 @@ $(STAMP): setup.cfg pyproject.toml
 	touch $(STAMP)
 
 # In a variable, so that $(call) does not split the extras at their comma.
-DEV_SPEC := -e '.[dev,ray]'
+DEV_SPEC := -e '.[dev,ray,mesh]'
 $(DEV_STAMP): $(STAMP)
 	$(call INSTALL,$(DEV_SPEC))
 	touch $(DEV_STAMP)
