@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import shutil
@@ -24,7 +25,7 @@ from supnerf_bench.bench.mesh_export import (  # noqa: E402
     toolkit_field,
 )
 from supnerf_bench.bench.runner import run_benchmark  # noqa: E402
-from supnerf_bench.bench.turntable import orbit_poses  # noqa: E402
+from supnerf_bench.bench.turntable import orbit_poses, render_turntable, write_turntable  # noqa: E402
 from supnerf_bench.cli import main as cli_main  # noqa: E402
 
 LEVEL = 10.0
@@ -307,16 +308,24 @@ def test_a_release_run_exports_a_mesh_and_turntable(nuscenes_table, tmp_path):
     wlh = np.array(
         read_object_table(nuscenes_table, ["object_id", "wlh"]).to_pandas().set_index("object_id").wlh[res["object_id"]]
     )
-    field = release_field(load_decoder(ckpt, "release"), res["shape_code"], res["texture_code"], wlh)
+    model = load_decoder(ckpt, "release")
+    field = release_field(model, res["shape_code"], res["texture_code"], wlh)
     g = np.linspace(-0.3, 0.3, 7)
     level = float(np.median(field.density(np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3))))
     out = tmp_path / "m"
-    index = export_meshes(run, out, MeshExportOptions(resolution=16, level=max(level, 1e-6), turntable=2), log=_quiet)
+    index = export_meshes(run, out, MeshExportOptions(resolution=16, level=max(level, 1e-6)), log=_quiet)
     entry = index["objects"][0]
     mesh = trimesh.load(out / entry["folder"] / "mesh.glb", force="mesh")
     radius = 0.5 * float(np.linalg.norm(wlh))
     assert len(mesh.faces) and np.linalg.norm(mesh.vertices, axis=-1).max() <= radius * (1 + 2 / 16)
-    assert index["protocol"] == "release" and (out / entry["folder"] / "turntable.gif").is_file()
+    assert index["protocol"] == "release"
+    # The release's turntable through its own renderer (small views: a 256-wide decoder on the CPU).
+    from PIL import Image
+
+    views = render_turntable(model, "release", res["shape_code"], res["texture_code"], wlh, 3, size=12)
+    assert views.shape == (3, 12, 12, 3) and np.isfinite(views).all() and views.std() > 0
+    with Image.open(io.BytesIO(write_turntable(views)["turntable.gif"])) as gif:
+        assert gif.n_frames == 3
 
 
 def test_the_report_links_each_exported_object_to_its_mesh_and_turntable(toolkit_run, tmp_path, capsys):

@@ -462,8 +462,8 @@ def export_meshes(
             raise ExportError(f"{run / 'results'} [{oid}, iteration {k}]: the refined pose is not finite")
     model = load_decoder(ckpt, protocol, trust_checkpoint)
     sampling = settings.get("sampling") or "sphere"
+    # What decides the files (a rerun with the same inputs is the same export; paths may be spelled otherwise).
     inputs = {
-        "run": str(run),
         "run_json_sha256": sha256_file(run / "run.json"),
         "checkpoint_sha256": settings.get("checkpoint_sha256"),
         "objects": chosen,
@@ -496,14 +496,12 @@ def export_meshes(
             if len(surface.faces) == 0:
                 log(f"note: {oid}: no density above {options.level}/m at iteration {k}: an empty mesh")
             R, T = np.reshape(poses[oid]["R_o2c"], (3, 3)), np.asarray(poses[oid]["T_o2c"])
-            vertices = surface.vertices
-            if options.frame != "object":
-                vertices = placed(vertices, R, T)
             if options.frame == "world":
                 from supnerf_bench.geometry import pose_in_frame
 
-                Rw, Tw = pose_in_frame(np.reshape(row["world_from_camera"], (4, 4)), R, T)
-                vertices = placed(surface.vertices, Rw, Tw)
+                # Object to world: the table's camera placement after the refined object-to-camera pose.
+                R, T = pose_in_frame(np.reshape(row["world_from_camera"], (4, 4)), R, T)
+            vertices = surface.vertices if options.frame == "object" else placed(surface.vertices, R, T)
             framed = Surface(vertices, surface.faces)
             folder = object_folder(oid)
             entry = {
@@ -533,6 +531,7 @@ def export_meshes(
             log(f"{oid}: {entry['vertices']} vertices, {entry['faces']} faces -> {out / folder}")
         index = {
             "format": "mesh",
+            "run": str(run),
             "inputs": inputs,
             "protocol": protocol,
             "method": info.get("method"),

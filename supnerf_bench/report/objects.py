@@ -91,7 +91,7 @@ def per_object_tables(
         folder = by_sha.get(ex.run_json_sha256)
         if folder is None:
             raise ReportError(
-                f"--exports {given}: exported from the run {ex.index['inputs'].get('run')} (run.json SHA-256 "
+                f"--exports {given}: exported from the run {ex.index.get('run')} (run.json SHA-256 "
                 f"{ex.run_json_sha256[:12]}...), which is none of the --results folders (or it changed since)"
             )
         if id(folder) in linked:
