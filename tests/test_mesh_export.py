@@ -366,3 +366,19 @@ def test_the_report_links_each_exported_object_to_its_mesh_and_turntable(toolkit
     args[args.index(str(exp))] = str(other)
     assert cli_main(args) == 2
     assert f"--exports {other}: exported from the run" in capsys.readouterr().err
+
+
+def test_world_frame_without_a_camera_placement_says_so(toolkit_run, tmp_path, monkeypatch):
+    """A table that places no camera in a global frame (KITTI's rows: world_from_camera null)."""
+    import supnerf_bench.bench.mesh_export as mesh_export
+
+    real = mesh_export.run_table
+
+    def without_world(*args, **kwargs):
+        table_dir, manifest, rows = real(*args, **kwargs)
+        return table_dir, manifest, {k: {**r, "world_from_camera": None, "dataset": "kitti"} for k, r in rows.items()}
+
+    monkeypatch.setattr(mesh_export, "run_table", without_world)
+    with pytest.raises(ExportError, match=r"--frame world: .* no world_from_camera \(the kitti table"):
+        export_meshes(toolkit_run, tmp_path / "k", MeshExportOptions(limit=1, frame="world"), log=_quiet)
+    assert not (tmp_path / "k").exists()
