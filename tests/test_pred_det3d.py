@@ -18,7 +18,6 @@ from supnerf_bench.bench.pred_det3d import (
     load_pred_det3d,
     match_pred_det3d,
 )
-from supnerf_bench.fileio import sha256_file as protocols_sha256
 from supnerf_bench.synth.pred_det3d import R_UNIT, image_record, pose_from_yaw, write_world_pred_det3d
 
 from .conftest import SEED
@@ -281,22 +280,15 @@ def test_detections_fingerprint_of_a_folder(tmp_path):
     assert detections_sha256(tmp_path) != first
 
 
-def test_run_starts_from_a_pred_det3d_folder(nuscenes_root, nuscenes_table, tmp_path, monkeypatch):
+def test_run_starts_from_a_pred_det3d_folder(nuscenes_root, nuscenes_table, tmp_path):
     """``supbench run --init detections --detections <folder>``: AutoRF's iteration 0 is its start
     pose, so the translation error there is the associated box's distance to the truth."""
     import pyarrow.parquet as pq
 
-    import supnerf_bench.bench.protocols as protocols
-    from supnerf_bench.bench.detections import detections_sha256
     from supnerf_bench.cli import main as cli_main
     from supnerf_bench.models.train import train
 
     from .test_models_train import tiny
-
-    # run_settings.json fingerprints --detections with sha256_file, which a folder cannot give:
-    # bench.protocols.base_settings is to call detections_sha256 (same value for a file). Until it
-    # does, the run's settings take it here (harmless after: it equals sha256_file on files).
-    monkeypatch.setattr(protocols, "sha256_file", lambda p: detections_sha256(p) if p.is_dir() else protocols_sha256(p))
 
     write_world_pred_det3d("nuscenes", nuscenes_root, "v1.0-synth-mini", out=tmp_path / "dets")
     cfg = tiny("autorf-fcos")

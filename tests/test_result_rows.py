@@ -190,8 +190,12 @@ def test_the_checkpoint_is_read_once_per_run(nuscenes_table, tiny_ckpt, tmp_path
         hashed.append(Path(path))
         return real_hash(path)
 
-    for module in ("supnerf_bench.fileio", "supnerf_bench.bench.protocols", "supnerf_bench.bench.runner"):
-        monkeypatch.setattr(f"{module}.sha256_file", counting_hash)
+    import supnerf_bench.bench.detections as detections
+    import supnerf_bench.bench.runner as runner
+
+    for module in (fileio, detections, runner):
+        if hasattr(module, "sha256_file"):
+            monkeypatch.setattr(module, "sha256_file", counting_hash)
     result = _run(nuscenes_table, tiny_ckpt, tmp_path / "run")
     assert len(loads) == 1
     assert Path(tiny_ckpt) not in hashed

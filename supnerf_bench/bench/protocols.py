@@ -32,7 +32,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 
-from supnerf_bench.bench.detections import resolve_start_poses
+from supnerf_bench.bench.detections import detections_sha256, resolve_start_poses
 from supnerf_bench.bench.metrics import (
     depth_error_sums,
     psnr_foreground,
@@ -41,7 +41,7 @@ from supnerf_bench.bench.metrics import (
 )
 from supnerf_bench.bench.run_config import SECTIONS, RunConfig, flag_of
 from supnerf_bench.bench.run_folder import CROSS_VIEW_SCHEMA, ResultRow, read_result_parts, result_parts
-from supnerf_bench.fileio import CheckpointFile, atomic_write_bytes, sha256_file
+from supnerf_bench.fileio import CheckpointFile, atomic_write_bytes
 from supnerf_bench.models.data import ObjectBatch, ObjectTable
 
 Chunk = list[int]  # table row indices evaluated as one batch
@@ -125,7 +125,7 @@ def base_settings(run: PreparedRun, cfg: RunConfig) -> dict:
         "iters": run.iters,
         "record": list(run.record),
         "init": run.init,
-        "detections_sha256": sha256_file(Path(c.detections)) if c.detections else None,
+        "detections_sha256": detections_sha256(c.detections) if c.detections else None,
     }
 
 

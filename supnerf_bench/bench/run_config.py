@@ -67,7 +67,11 @@ class CommonOptions:
     iters: int | None = option(None, "test-time iterations (default 50)")
     record: tuple[int, ...] | None = option(None, "iterations to record, e.g. 0,20,50")
     init: str | None = option(None, "initial pose (default: the method's)", INITS)
-    detections: str | None = option(None, "nuScenes detection-results JSON for --init detections")
+    detections: str | None = option(
+        None,
+        "for --init detections: a nuScenes detection-results JSON, or the authors' per-image FCOS3D outputs "
+        "(a pred_det3d folder, a dataroot holding one, or KITTI's training/pred)",
+    )
     objects: str | None = option(
         None,
         "only the objects of an index in the authors' format (e.g. their nusc.*.json, or the "
