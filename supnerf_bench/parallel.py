@@ -23,13 +23,16 @@ R = TypeVar("R")
 def tune_worker_process() -> None:
     """Settings for a process that crunches numpy arrays beside other such processes.
 
-    One BLAS thread: the workers already fill the cores and the small matrix products
-    of the ray caster gain nothing from threads, which would only contend. And glibc
+    One BLAS thread (and one torch thread): the workers already fill the cores and the small
+    matrix products of the ray caster gain nothing from threads, which would only contend. And glibc
     keeps freed large blocks instead of returning them to the kernel, which otherwise
     costs a page fault per page for every large temporary array.
     """
     if not _LIMITS:
         _LIMITS.append(threadpool_limits(limits=1))
+        torch = sys.modules.get("torch")  # one intra-op thread too, where the work is torch's
+        if torch is not None:
+            torch.set_num_threads(1)
     if sys.platform.startswith("linux"):
         try:
             libc = ctypes.CDLL("libc.so.6")

@@ -192,10 +192,37 @@ class Protocol(ABC):
         """The run's first log line."""
 
     @abstractmethod
+    def evaluate_chunk(
+        self, run: PreparedRun, chunk: Chunk, render_ids: frozenset[str]
+    ) -> tuple[list[ResultRow], list[Render]]:
+        """Result rows and renders of one batch (the table rows ``chunk``), in this process."""
+
     def evaluate_chunks(
         self, run: PreparedRun, cfg: RunConfig, chunks: list[Chunk], render_ids: frozenset[str]
     ) -> Iterator[tuple[list[ResultRow], list[Render]]]:
-        """Result rows and renders of each batch, in order."""
+        """Result rows and renders of each batch, in order, whichever engine computes them.
+
+        Every engine runs :meth:`evaluate_chunk` on the same batches and the driver writes the parts,
+        so the results table is the same: ``engine="ray"`` runs each batch as a Ray task (``workers``:
+        CPUs of a local Ray instance started when none is running; one GPU per task on CUDA); the local
+        engine with ``workers`` N > 1 runs them in N processes of one thread each (on a CPU, where
+        the gain is in the cores, not in the batch); else in this process.
+        """
+        c = cfg.common
+        items = [(self.name, cfg, chunk, frozenset(render_ids)) for chunk in chunks]
+        if c.engine == "ray":
+            from supnerf_bench.ray_engine import run_on_ray
+
+            gpus = 1.0 if str(c.device).startswith("cuda") else 0.0
+            return run_on_ray(evaluate_chunk_task, items, num_cpus=c.workers, num_gpus_per_task=gpus)
+        if (c.workers or 1) > 1 and len(chunks) > 1 and c.device == "cpu":
+            from supnerf_bench.parallel import map_in_order
+
+            # The forked workers inherit the prepared run: nothing is loaded again.
+            _WORKER_RUNS.clear()
+            _WORKER_RUNS[cfg] = run
+            return map_in_order(evaluate_chunk_task, items, workers=c.workers or 1, progress=False)
+        return (self.evaluate_chunk(run, chunk, render_ids) for chunk in chunks)
 
     @abstractmethod
     def write_cross_view(self, run: PreparedRun, cfg: RunConfig, out: Path) -> None:
@@ -417,17 +444,24 @@ def evaluate_toolkit_chunk(
     return out_rows, renders
 
 
-# A Ray worker loads the checkpoint and the table once and keeps them for the next batches of the
-# same run (one run per worker at a time).
-_RAY_CONTEXTS: dict = {}
+# A worker process (forked: inherited from the driver) or a Ray worker (prepared there, once) keeps
+# the prepared run for the next batches of the same run (one run per worker at a time).
+_WORKER_RUNS: dict = {}
 
 
-def _ray_chunk_task(item: tuple) -> tuple[list, list]:
-    cfg, chunk, render_ids = item
-    if cfg not in _RAY_CONTEXTS:
-        _RAY_CONTEXTS.clear()
-        _RAY_CONTEXTS[cfg] = prepare_toolkit_context(cfg)
-    return evaluate_toolkit_chunk(_RAY_CONTEXTS[cfg], chunk, render_ids)
+def evaluate_chunk_task(item: tuple) -> tuple[list[ResultRow], list[Render]]:
+    """One batch in a worker: ``item = (protocol name, RunConfig, chunk, render ids)``."""
+    from supnerf_bench.fileio import read_checkpoint
+
+    name, cfg, chunk, render_ids = item
+    protocol = PROTOCOLS_BY_NAME[name]
+    if cfg not in _WORKER_RUNS:
+        _WORKER_RUNS.clear()
+        c = cfg.common
+        _WORKER_RUNS[cfg] = protocol.prepare(
+            cfg, read_checkpoint(checkpoint_path(c.checkpoint), trust=c.trust_checkpoint)
+        )
+    return protocol.evaluate_chunk(_WORKER_RUNS[cfg], chunk, render_ids)
 
 
 @torch.no_grad()
@@ -514,19 +548,10 @@ class ToolkitProtocol(Protocol):
             f"{r.precision}), engine {c.engine}"
         )
 
-    def evaluate_chunks(
-        self, run: PreparedRun, cfg: RunConfig, chunks: list[Chunk], render_ids: frozenset[str]
-    ) -> Iterator[tuple[list[ResultRow], list[Render]]]:
-        if cfg.common.engine != "ray":
-            return (evaluate_toolkit_chunk(run.context, chunk, render_ids) for chunk in chunks)
-        # Each batch is a Ray task running the local engine's code; the driver writes the parts, so the
-        # results table is the local engine's. ``workers``: CPUs of a local Ray instance started when none
-        # is running (ignored on a cluster named by RAY_ADDRESS). On CUDA every task takes one GPU.
-        from supnerf_bench.ray_engine import run_on_ray
-
-        items = [(cfg, chunk, frozenset(render_ids)) for chunk in chunks]
-        gpus = 1.0 if str(cfg.common.device).startswith("cuda") else 0.0
-        return run_on_ray(_ray_chunk_task, items, num_cpus=cfg.common.workers, num_gpus_per_task=gpus)
+    def evaluate_chunk(
+        self, run: PreparedRun, chunk: Chunk, render_ids: frozenset[str]
+    ) -> tuple[list[ResultRow], list[Render]]:
+        return evaluate_toolkit_chunk(run.context, chunk, render_ids)
 
     def write_cross_view(self, run: PreparedRun, cfg: RunConfig, out: Path) -> None:
         cross_view(run.context.model, run.table, out, cfg.common.method, cfg.variants.depth_metric)
@@ -564,7 +589,6 @@ class ReleaseProtocol(Protocol):
 
     name = "release"
     sections = ("release",)
-    engines = ("local",)
     cpu_only = True
     foreign_hint = "; the release protocol has the release's fixed settings"
 
@@ -610,12 +634,12 @@ class ReleaseProtocol(Protocol):
             f"iterations 0..{ctx.cfg.num_iters - 1}), init {run.init}"
         )
 
-    def evaluate_chunks(
-        self, run: PreparedRun, cfg: RunConfig, chunks: list[Chunk], render_ids: frozenset[str]
-    ) -> Iterator[tuple[list[ResultRow], list[Render]]]:
+    def evaluate_chunk(
+        self, run: PreparedRun, chunk: Chunk, render_ids: frozenset[str]
+    ) -> tuple[list[ResultRow], list[Render]]:
         from supnerf_bench.bench.release_protocol import evaluate_release_chunk
 
-        return ((evaluate_release_chunk(run.context, chunk), []) for chunk in chunks)
+        return evaluate_release_chunk(run.context, chunk), []
 
     def write_cross_view(self, run: PreparedRun, cfg: RunConfig, out: Path) -> None:
         # Cross-view renders need the release's renderer at other views' poses: not part of this

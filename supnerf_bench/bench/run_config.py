@@ -83,7 +83,11 @@ class CommonOptions:
     device: str = option("cpu", "cpu, cuda or cuda:N")
     batch_size: int = option(8, "objects per batch (results do not depend on it)")
     engine: str = option("local", "local (this process) or ray (batches as Ray tasks; same results table)", ENGINES)
-    workers: int | None = option(None, "--engine ray: CPUs of the local Ray instance")
+    workers: int | None = option(
+        None,
+        "local engine: evaluate the batches in N processes of one thread each (on the CPU; batches are "
+        "then at most objects/N); --engine ray: CPUs of the local Ray instance",
+    )
     protocol: str | None = option(
         None,
         "toolkit (the paper's text, our corrected metrics) or release (the authors' code, step by step; "

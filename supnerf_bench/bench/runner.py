@@ -137,7 +137,11 @@ def run(cfg: RunConfig, out: str | Path, progress: bool = True, log: Callable[[s
         t_start = time.perf_counter()
         from tqdm import tqdm
 
-        chunks = [todo[start : start + c.batch_size] for start in range(0, len(todo), c.batch_size)]
+        size = c.batch_size
+        if c.engine == "local" and (c.workers or 1) > 1:
+            # Every worker gets a batch (results do not depend on the batch: tested for both protocols).
+            size = max(1, min(size, -(-len(todo) // c.workers)))
+        chunks = [todo[start : start + size] for start in range(0, len(todo), size)]
         results = protocol.evaluate_chunks(prepared, cfg, chunks, render_ids)
         desc = f"run {c.method}" + ("" if found == "toolkit" else f" ({found})")
         bar = tqdm(total=len(todo), desc=desc, disable=not progress)
@@ -146,7 +150,7 @@ def run(cfg: RunConfig, out: str | Path, progress: bool = True, log: Callable[[s
             for r, k, rgb, depth in renders:
                 save_render(out / "renders", r, k, rgb, depth, protocol.render_grid(prepared))
             commit_point("run-renders")
-            write_result_part(out / "results" / f"part-{chunk[0]:06d}.parquet", out_rows, fingerprint, c.batch_size)
+            write_result_part(out / "results" / f"part-{chunk[0]:06d}.parquet", out_rows, fingerprint, size)
             bar.update(len(chunk))
         bar.close()
         protocol.write_cross_view(prepared, cfg, out)
