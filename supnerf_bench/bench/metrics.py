@@ -60,14 +60,24 @@ def translation_error_m(T_pred: torch.Tensor, T_true: torch.Tensor) -> torch.Ten
 # (:mod:`supnerf_bench.models.release.pipeline`), each in the release's own arithmetic.
 
 
+def release_psnr_mse(pred: torch.Tensor, target: torch.Tensor, occ: torch.Tensor) -> torch.Tensor:
+    """The squared error behind :func:`release_psnr`, ``[B]`` float32 on the inputs' device: the
+    channel-summed squared error averaged over target pixels (``occ [B, N] > 0``)."""
+    m = occ.clamp(min=0).unsqueeze(-1)
+    return ((pred - target) ** 2 * m).sum((-2, -1)) / (m.sum((-2, -1)) + 1e-9)
+
+
+def psnr_from_mse_release(mse: np.ndarray) -> np.ndarray:
+    """``-10 log10(mse)`` in float64 on the host, as the release logs it (``mse`` 0 gives inf)."""
+    with np.errstate(divide="ignore"):
+        return -10 * np.log(np.asarray(mse, dtype=np.float64)) / np.log(10)
+
+
 def release_psnr(pred: torch.Tensor, target: torch.Tensor, occ: torch.Tensor) -> np.ndarray:
     """The release's logged PSNR ``[B]`` (float64): ``-10 log10`` of the channel-summed squared
     error averaged over target pixels (``occ [B, N] > 0``) - about 4.77 dB below
     :func:`psnr_foreground`'s per-channel mean. ``pred, target [B, N, 3]`` float32."""
-    m = occ.clamp(min=0).unsqueeze(-1)
-    mse = ((pred - target) ** 2 * m).sum((-2, -1)) / (m.sum((-2, -1)) + 1e-9)
-    with np.errstate(divide="ignore"):
-        return -10 * np.log(mse.detach().double().cpu().numpy()) / np.log(10)
+    return psnr_from_mse_release(release_psnr_mse(pred, target, occ).detach().double().cpu().numpy())
 
 
 def release_rotation_error_rad(R: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:

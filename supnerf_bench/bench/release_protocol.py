@@ -38,8 +38,9 @@ from supnerf_bench.bench.detections import resolve_start_poses
 from supnerf_bench.bench.metrics import (
     depth_error_at_points,
     psnr_foreground,
+    psnr_from_mse_release,
     release_depth_error,
-    release_psnr,
+    release_psnr_mse,
     release_rotation_error_rad,
     release_translation_error_m,
     rotation_error_deg,
@@ -75,6 +76,7 @@ class ReleaseContext:
     init: str
     method: str
     seed: int
+    precision: str = "float32"
 
 
 def default_steps(arch: str, reg_iters: int = 3) -> tuple[int, tuple[int, ...]]:
@@ -178,9 +180,16 @@ class ReleaseMetrics:
 
 
 def release_metrics(run: ReleaseRun, iters: list[int] | None = None) -> ReleaseMetrics:
-    """Both conventions' metrics of ``run`` at the loop indices ``iters`` (default: every kept render)."""
+    """Both conventions' metrics of ``run`` at the loop indices ``iters`` (default: every kept render).
+
+    Per recorded iteration the device-side parts (PSNRs' squared errors, RE, TE, the rendered
+    depths at the lidar pixels) are computed where the run's tensors are, and read back to the host
+    in one copy; the rest is the host arithmetic of :mod:`~supnerf_bench.bench.metrics` (the
+    release's numpy sums). On the CPU the copy is a no-op and every value is unchanged.
+    """
     iters = sorted(run.renders) if iters is None else list(iters)
     gt = run.pose_gt
+    counts = [len(z) for z in run.lidar_z]
     rows: dict[str, list] = {
         k: []
         for k in (
@@ -196,17 +205,33 @@ def release_metrics(run: ReleaseRun, iters: list[int] | None = None) -> ReleaseM
     }
     for it in iters:
         r, o2c = run.renders[it], run.o2c[it]
-        rows["psnr"].append(toolkit_psnr(r.rgb, run.rgb_tgt, run.occ_tgt))
-        rows["psnr_release"].append(release_psnr(r.rgb, run.rgb_tgt, run.occ_tgt))
-        rows["rot_err_deg"].append(rotation_error_deg(o2c[:, :, :3].double(), gt[:, :, :3].double()).numpy())
-        # The release's float32 RE / TE (its logs); TE is one value for both conventions.
-        rows["rot_err_rad"].append(release_rotation_error_rad(o2c[:, :, :3], gt[:, :, :3]).numpy().astype(np.float64))
-        rows["trans_err"].append(release_translation_error_m(o2c[:, :, 3], gt[:, :, 3]).numpy().astype(np.float64))
-        de_z = [depth_error_at_points(d, z) for d, z in zip(r.lidar_z_depth, run.lidar_z)]
+        with torch.no_grad():
+            # float32 values widened to float64 are exact, so one float64 copy carries them all.
+            parts = [
+                psnr_foreground(r.rgb.detach().double(), run.rgb_tgt.double(), run.occ_tgt > 0),
+                release_psnr_mse(r.rgb.detach(), run.rgb_tgt, run.occ_tgt).double(),
+                rotation_error_deg(o2c[:, :, :3].double(), gt[:, :, :3].double()),
+                # The release's float32 RE / TE (its logs); TE is one value for both conventions.
+                release_rotation_error_rad(o2c[:, :, :3], gt[:, :, :3]).double(),
+                release_translation_error_m(o2c[:, :, 3], gt[:, :, 3]).double(),
+                *(d.detach().double() for d in r.lidar_z_depth),
+                *(d.detach().double() for d in r.lidar_ray_depth),
+            ]
+            host = torch.cat([p.reshape(-1) for p in parts]).cpu().numpy()
+        B = len(counts)
+        psnr, mse, re_deg, re_rad, te = (host[i * B : (i + 1) * B] for i in range(5))
+        lidar = np.split(host[5 * B :], np.cumsum(counts + counts)[:-1])
+        z_depth, ray_depth = lidar[:B], [d.astype(np.float32) for d in lidar[B:]]
+        rows["psnr"].append(psnr)
+        rows["psnr_release"].append(psnr_from_mse_release(mse))
+        rows["rot_err_deg"].append(re_deg)
+        rows["rot_err_rad"].append(re_rad)
+        rows["trans_err"].append(te)
+        de_z = [depth_error_at_points(d, z) for d, z in zip(z_depth, run.lidar_z)]
         rows["depth_err_z_sum"].append(np.asarray([s for s, _ in de_z]))
         rows["depth_err_z"].append(np.asarray([m for _, m in de_z]))
         rows["depth_err_release"].append(
-            np.asarray([release_depth_error(d, z) for d, z in zip(r.lidar_ray_depth, run.lidar_z)], dtype=np.float64)
+            np.asarray([release_depth_error(d, z) for d, z in zip(ray_depth, run.lidar_z)], dtype=np.float64)
         )
     B = run.o2c.shape[1]
     return ReleaseMetrics(
@@ -246,8 +271,11 @@ def evaluate_release_chunk(ctx: ReleaseContext, chunk: list[int]) -> list[dict]:
         cfg,
         seeds=seeds,
         keep_renders=set(loop_index.values()),
+        precision=ctx.precision,
     )
     m = release_metrics(run)
+    # The rows read poses and codes one by one: from one host copy of the run.
+    run = run.to_host()
     secs = (time.perf_counter() - t0) / len(rows)
     out = []
     for k in ctx.record:

@@ -180,7 +180,11 @@ def _code_table(path: Path, ckpt: Mapping[str, object], name: str, latent: int) 
 
 
 def load_release_checkpoint(
-    path: str | Path, arch: str | None = None, trust: bool = False, cfg: ReleaseModelConfig | None = None
+    path: str | Path,
+    arch: str | None = None,
+    trust: bool = False,
+    cfg: ReleaseModelConfig | None = None,
+    device: torch.device | str = "cpu",
 ) -> ReleaseCheckpoint:
     """Load a release checkpoint file into the release network.
 
@@ -190,6 +194,8 @@ def load_release_checkpoint(
         trust: load with ``weights_only=False`` (see the module docstring) - never for files from
             an untrusted source.
         cfg: network configuration (default: the paper configuration of the arch).
+        device: where the model and the code tables go. The file is always read on the CPU
+            (:func:`~supnerf_bench.fileio.safe_torch_load`) and checked there, then moved.
 
     Returns:
         :class:`ReleaseCheckpoint` with the model loaded (``load_state_dict(strict=True)``).
@@ -275,15 +281,17 @@ def load_release_checkpoint(
     for name in ("niter", "nepoch"):
         if ckpt.get(name) is not None and not isinstance(ckpt[name], int):
             raise ReleaseCheckpointError(f"checkpoint {path}: {name} is a {type(ckpt[name]).__name__}, not an int")
+    device = torch.device(device)
     return ReleaseCheckpoint(
         path=path,
         arch=arch,
-        model=model,
-        shape_codes=shape_codes,
-        texture_codes=texture_codes,
+        model=model.to(device),
+        shape_codes=shape_codes.to(device),
+        texture_codes=texture_codes.to(device),
         optimized_idx=opt_idx,
-        mean_shape=shape_codes[rows].mean(0, keepdim=True),
-        mean_texture=texture_codes[rows].mean(0, keepdim=True),
+        # The means are taken on the CPU (the same numbers on every device), then moved.
+        mean_shape=shape_codes[rows].mean(0, keepdim=True).to(device),
+        mean_texture=texture_codes[rows].mean(0, keepdim=True).to(device),
         instoken2idx=dict(tok),
         niter=ckpt.get("niter"),
         nepoch=ckpt.get("nepoch"),

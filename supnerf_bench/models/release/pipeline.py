@@ -42,7 +42,7 @@ there (its jitter is still drawn at every iteration, so the results do not depen
 from __future__ import annotations
 
 from collections.abc import Callable, Collection
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, replace
 from functools import partial
 
 import numpy as np
@@ -73,9 +73,12 @@ from supnerf_bench.models.release.refiner import (
     start_poses,
 )
 from supnerf_bench.models.release.rendering import (
+    PRECISION_MODES,
     grid_pixels,
     grid_rays,
+    matmul_precision,
     near_far,
+    object_generators,
     pixel_rays,
     release_loss,
     render_grid,
@@ -83,12 +86,14 @@ from supnerf_bench.models.release.rendering import (
     render_rays,
     sample_depths,
     stratified_depths,
+    stratified_depths_batched,
     volume_rendering2,
 )
 from supnerf_bench.models.release.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 
 # The parts' names, re-exported: callers import the pipeline's steps from this module.
 __all__ = [
+    "PRECISION_MODES",
     "R_UNIT",
     "IterationRenders",
     "PreparedObjects",
@@ -107,6 +112,7 @@ __all__ = [
     "lidar_pixels",
     "masked_crop",
     "near_far",
+    "object_generators",
     "pixel_rays",
     "prepare_objects",
     "preprocess_img_square",
@@ -123,6 +129,7 @@ __all__ = [
     "sample_depths",
     "start_poses",
     "stratified_depths",
+    "stratified_depths_batched",
     "volume_rendering2",
 ]
 
@@ -139,13 +146,15 @@ class IterationRenders:
         lidar_ray_depth: ``B`` float32 ``[P_b]``: the depth metric's render at the lidar pixels,
             expected ray distance (what the release compares with the lidar z-depth).
         lidar_z_depth: ``B`` float32 ``[P_b]``: the same render as camera z-depth.
+
+    All tensors on the run's device (the loop reads nothing back; :meth:`ReleaseRun.to_host`).
     """
 
     rgb: torch.Tensor
     depth: torch.Tensor
     acc_trans: torch.Tensor
-    lidar_ray_depth: list[np.ndarray]
-    lidar_z_depth: list[np.ndarray]
+    lidar_ray_depth: list[torch.Tensor]
+    lidar_z_depth: list[torch.Tensor]
 
 
 @dataclass
@@ -202,6 +211,26 @@ class ReleaseRun:
     def final_codes(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Codes after the last step ``[B, 256]`` each."""
         return self.opt_shape[-1], self.opt_texture[-1]
+
+    def to_host(self) -> ReleaseRun:
+        """The same run with every tensor on the CPU (one copy per tensor; itself on the CPU)."""
+        return _to_device(self, torch.device("cpu"))
+
+
+def _to_device(obj, device: torch.device):
+    """``obj`` with its tensors on ``device``: tensors, lists / tuples / dicts of them and the
+    dataclasses of this module (others, e.g. numpy arrays and numbers, as they are)."""
+    if isinstance(obj, torch.Tensor):
+        return obj.to(device)
+    if isinstance(obj, EncoderOutput):
+        return EncoderOutput(*(_to_device(v, device) for v in obj))
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(_to_device(v, device) for v in obj)
+    if isinstance(obj, dict):
+        return {k: _to_device(v, device) for k, v in obj.items()}
+    if isinstance(obj, (ReleaseRun, IterationRenders, RefinerTrace)):
+        return replace(obj, **{f.name: _to_device(getattr(obj, f.name), device) for f in fields(obj) if f.init})
+    return obj
 
 
 # --------------------------------------------------------------------------- the optimiser
@@ -295,6 +324,7 @@ def _render_and_backprop(
     shape: torch.Tensor,
     texture: torch.Tensor,
     stepping: bool,
+    precision: str = "float32",
 ) -> tuple[torch.Tensor, ...]:
     """One iteration's grid renders and losses, ``render_chunk`` objects at a time; with ``stepping``
     each chunk's loss is backpropagated (into the leaves' ``.grad``) before the next is built.
@@ -303,7 +333,7 @@ def _render_and_backprop(
     (detached) ``rgb [B, R, 3]``, ``depth, acc_trans [B, R]``, ``loss, loss_rgb, loss_occ [B]``.
     """
     B = len(objs)
-    diag_t = torch.tensor(objs.diag, dtype=torch.float32)
+    diag_t = objs.diag_t
     parts: list[list[torch.Tensor]] = [[] for _ in range(6)]
     ch = max(1, cfg.render_chunk)
     for s in range(0, B, ch):
@@ -311,7 +341,15 @@ def _render_and_backprop(
         with torch.set_grad_enabled(stepping):
             # The pose -> rays part is rebuilt per chunk: each chunk's backward frees its graph.
             rgb, depth, acc = render_grid(
-                model, objs.K[s:e], pose_of(s, e), objs.grid[s:e], z[s:e], diag_t[s:e], shape[s:e], texture[s:e]
+                model,
+                objs.K[s:e],
+                pose_of(s, e),
+                objs.grid[s:e],
+                z[s:e],
+                diag_t[s:e],
+                shape[s:e],
+                texture[s:e],
+                precision,
             )
             L, L_rgb, L_occ = release_loss(rgb, objs.rgb_tgt[s:e], objs.occ_tgt[s:e], acc, cfg.loss_occ_coef)
             if stepping:
@@ -352,6 +390,7 @@ def run_release_protocol(
     keep_renders: Collection[int] | None = None,
     enc_in: torch.Tensor | None = None,
     enc: EncoderOutput | None = None,
+    precision: str = "float32",
 ) -> ReleaseRun:
     """The release's test-time pipeline for ``B`` objects at once (results independent of ``B``).
 
@@ -369,32 +408,60 @@ def run_release_protocol(
         enc_in: ``[B, 3, 128, 128]`` encoder inputs to use instead of the ones built from the
             images (e.g. a reference's recorded tensor; ``ReleaseRun.enc_in`` keeps the built ones).
         enc: encoder outputs to use instead of running the encoder (e.g. a reference's).
+        precision: the decoder's arithmetic, one of :data:`PRECISION_MODES`: ``float32`` (the
+            release's, exact), ``bfloat16`` (autocast of the decoder, on any device) or ``tf32``
+            (TensorFloat-32 CUDA matmuls; refused elsewhere).
+
+    The run happens on the model's device: the inputs (host tensors, or anywhere) are copied there
+    once, and from the first loop iteration to the last nothing is read back to the host (the jitter
+    comes from per-object generators on the device; the returned tensors stay there:
+    :meth:`ReleaseRun.to_host`). On the CPU every result is the release's arithmetic bit for bit;
+    elsewhere it is the same computation in that device's kernels.
 
     Returns:
         :class:`ReleaseRun` (see there; iteration indexing in :mod:`.config`).
     """
     B = len(inputs)
     seeds = _check(model, cfg, B, seeds)
+    device = next(model.parameters()).device
     for p in model.parameters():
         p.requires_grad_(False)
-    objs = prepare_objects(inputs, cfg)
+    with matmul_precision(precision, device):
+        if precision not in PRECISION_MODES:
+            raise ValueError(f"precision {precision!r}: one of {', '.join(PRECISION_MODES)}")
+        objs = prepare_objects(inputs, cfg, device)
 
-    # ---- encoder, start codes, start pose, refiner
-    if enc is None:
-        enc = encode_objects(
-            model, objs.enc_in if enc_in is None else enc_in.to(torch.float32), cfg.bn_mode, cfg.encoder_chunk
+        # ---- encoder, start codes, start pose, refiner
+        if enc is None:
+            enc = encode_objects(
+                model,
+                objs.enc_in if enc_in is None else enc_in.to(device=device, dtype=torch.float32),
+                cfg.bn_mode,
+                cfg.encoder_chunk,
+            )
+        else:
+            enc = _to_device(enc, device)
+        shape0, texture0 = initial_codes(
+            cfg.arch,
+            enc,
+            mean_shape.to(device=device, dtype=torch.float32),
+            mean_texture.to(device=device, dtype=torch.float32),
         )
-    shape0, texture0 = initial_codes(cfg.arch, enc, mean_shape.to(torch.float32), mean_texture.to(torch.float32))
-    pose_init = start_poses(objs.K, inputs.box2d, inputs.pose_init, seeds, cfg)
-    trace = None
-    if cfg.arch == "supnerf":
-        roi_enc = torch.from_numpy(objs.roi_enc.astype(np.int64))
-        trace = run_refiner(
-            model, enc.pose, pose_init, objs.wlh, roi_enc, objs.K, cfg.n_refiner_iters, cfg.standardize_quaternion
-        )
-    opt = ReleaseOptimiser(cfg, shape0, texture0, trace.poses[-1] if trace is not None else pose_init)
+        pose_init = start_poses(objs.K, inputs.box2d, inputs.pose_init, seeds, cfg)
+        trace = None
+        if cfg.arch == "supnerf":
+            roi_enc = torch.from_numpy(objs.roi_enc.astype(np.int64)).to(device)
+            trace = run_refiner(
+                model, enc.pose, pose_init, objs.wlh, roi_enc, objs.K, cfg.n_refiner_iters, cfg.standardize_quaternion
+            )
+        opt = ReleaseOptimiser(cfg, shape0, texture0, trace.poses[-1] if trace is not None else pose_init)
 
-    rec = _loop(model, objs, cfg, opt, trace, seeds, z_vals, depth_z_vals, keep_renders)
+        def on_device(t: torch.Tensor | None) -> torch.Tensor | None:
+            return None if t is None else t.to(device)
+
+        rec = _loop(
+            model, objs, cfg, opt, trace, seeds, on_device(z_vals), on_device(depth_z_vals), keep_renders, precision
+        )
     return ReleaseRun(
         cfg=cfg,
         **rec,
@@ -425,14 +492,17 @@ def _loop(
     z_vals: torch.Tensor | None,
     depth_z_vals: torch.Tensor | None,
     keep_renders: Collection[int] | None,
+    precision: str = "float32",
 ) -> dict:
     """The ``cfg.num_iters`` loop iterations: render, (maybe) keep the renders, (maybe) step.
 
     Returns :class:`ReleaseRun`'s per-iteration fields (``c2o`` ... ``n_steps``, ``renders``).
+    Everything stays on the device: no iteration reads a value back to the host (its control flow
+    depends only on the iteration number), so the device is never waited for inside the loop.
     """
     B, S = len(objs), cfg.n_samples
-    gens = [torch.Generator().manual_seed(int(s)) for s in seeds]
-    diag_t = torch.tensor(objs.diag, dtype=torch.float32)
+    gens = object_generators(seeds, objs.diag_t.device)
+    diag_t = objs.diag_t
     keep = None if keep_renders is None else set(keep_renders)
     rec: dict[str, list] = {
         k: []
@@ -445,15 +515,15 @@ def _loop(
         pose_of = partial(_rendered_c2o, cfg, trace, opt, it)
         with torch.no_grad():
             c2o = pose_of(0, B)
-        z_it = sample_depths(c2o, objs.diag, gens, S, None if z_vals is None else z_vals[it])
+        z_it = sample_depths(c2o, objs.diag, gens, S, None if z_vals is None else z_vals[it], diag_t)
         rgb, depth, acc, loss, l_rgb, l_occ = _render_and_backprop(
-            model, objs, cfg, pose_of, z_it, opt.shape, opt.texture, stepping
+            model, objs, cfg, pose_of, z_it, opt.shape, opt.texture, stepping, precision
         )
         # The depth metric's render has its own jitter, drawn at every iteration.
-        dz_it = sample_depths(c2o, objs.diag, gens, S, None if depth_z_vals is None else depth_z_vals[it])
+        dz_it = sample_depths(c2o, objs.diag, gens, S, None if depth_z_vals is None else depth_z_vals[it], diag_t)
         if keep is None or it in keep:
             ray_d, z_d = render_lidar_depth(
-                model, objs.K, c2o, objs.roi_render, objs.lidar, dz_it, diag_t, opt.shape.detach(), opt.texture.detach()
+                model, objs.K, c2o, objs.lidar_px, dz_it, diag_t, opt.shape.detach(), opt.texture.detach(), precision
             )
             renders[it] = IterationRenders(rgb, depth, acc, ray_d, z_d)
         for k, v in (

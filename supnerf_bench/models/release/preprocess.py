@@ -66,7 +66,7 @@ def preprocess_img_square(crop: torch.Tensor, size: int = 128, antialias: bool =
     ratio = size / max(h, w)
     nh, nw = int(h * ratio), int(w * ratio)
     img = _resize(crop.permute(2, 0, 1).unsqueeze(0), (nh, nw), antialias)[0]
-    out = torch.ones((3, size, size), dtype=torch.float32)
+    out = torch.ones((3, size, size), dtype=torch.float32, device=crop.device)
     ys, xs = int(size / 2 - nh / 2), int(size / 2 - nw / 2)
     out[:, ys : ys + nh, xs : xs + nw] = img
     return out
@@ -138,14 +138,20 @@ class ReleaseInputs:
 class PreparedObjects:
     """What the loop needs of ``B`` objects, computed once before it (``R = render_im_sz^2`` rays).
 
+    Every tensor lives on the run's device; the ROIs, ``diag`` and ``lidar`` are host values (the
+    loop reads them only as shapes and python numbers fixed before it starts).
+
     Attributes:
         K: ``[B, 3, 3]`` float32; wlh ``[B, 3]`` float32; pose_gt ``[B, 3, 4]`` float32 O2C.
-        diag: ``B`` floats, ``||wlh||`` rounded to float32 (the decoder's scene scale).
+        diag: ``B`` floats, ``||wlh||`` rounded to float32 (the decoder's scene scale); diag_t the
+            same ``[B]`` float32 on the device.
         roi_enc, roi_render: ``[B, 4]`` int32 ROIs of the encoder crop and of the render grid.
         enc_in: ``[B, 3, in_img_sz, in_img_sz]`` encoder inputs built from the images.
         rgb_tgt: ``[B, R, 3]`` and occ_tgt ``[B, R]``: the render targets.
         grid: ``B`` pixel grids ``(x [R], y [R])`` over ``roi_render`` (:func:`~.rendering.grid_pixels`).
         lidar: ``B`` tuples ``(x, y, z)`` of :func:`lidar_pixels` (ROI-relative pixels, lidar z-depth).
+        lidar_px: ``B`` pairs ``(x [P_b], y [P_b])`` int64 on the device: the same pixels in the
+            full image (what the depth metric's rays go through).
     """
 
     K: torch.Tensor
@@ -159,18 +165,27 @@ class PreparedObjects:
     occ_tgt: torch.Tensor
     grid: list[tuple[torch.Tensor, torch.Tensor]]
     lidar: list[tuple[np.ndarray, np.ndarray, np.ndarray]]
+    diag_t: torch.Tensor
+    lidar_px: list[tuple[torch.Tensor, torch.Tensor]]
 
     def __len__(self) -> int:
         return len(self.diag)
 
 
-def prepare_objects(inputs: ReleaseInputs, cfg: ReleaseProtocolConfig) -> PreparedObjects:
-    """ROIs, crops, encoder inputs, render targets and lidar pixels of every object of ``inputs``."""
-    wlh = inputs.wlh.to(torch.float32)
+def prepare_objects(
+    inputs: ReleaseInputs, cfg: ReleaseProtocolConfig, device: torch.device | str | None = None
+) -> PreparedObjects:
+    """ROIs, crops, encoder inputs, render targets and lidar pixels of every object of ``inputs``.
+
+    ``device`` (default: ``inputs.K``'s): where the crops, targets and every other tensor are
+    made; the ROIs and the lidar pixel selection are host arithmetic on host copies of the inputs.
+    """
+    device = torch.device(device) if device is not None else inputs.K.device
+    wlh_host = inputs.wlh.to(torch.float32).cpu()
     roi_enc, roi_ren, enc_in, tgt_rgb, tgt_occ, lidar = [], [], [], [], [], []
     for b in range(len(inputs)):
-        img = inputs.images[b].to(torch.float32)
-        mask = inputs.masks_occ[b].to(torch.float32)
+        img = inputs.images[b].to(device=device, dtype=torch.float32)
+        mask = inputs.masks_occ[b].to(device=device, dtype=torch.float32)
         H, W = img.shape[:2]
         r2 = process_roi(inputs.box2d[b], H, W, cfg.roi_margin, sq_pad=True)
         # SUP-NeRF crops its encoder input without squaring the ROI; AutoRF-mix uses the square one.
@@ -184,20 +199,31 @@ def prepare_objects(inputs: ReleaseInputs, cfg: ReleaseProtocolConfig) -> Prepar
         roi_enc.append(r1)
         roi_ren.append(r2)
         if inputs.depth_maps is not None:
-            lidar.append(lidar_pixels(inputs.depth_maps[b], mask.numpy(), r2))
+            mask_host = inputs.masks_occ[b].to(torch.float32).cpu().numpy()
+            lidar.append(lidar_pixels(inputs.depth_maps[b], mask_host, r2))
         else:
             lidar.append((np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32)))
     roi_ren_a = np.stack(roi_ren)
+    diag = [float(np.linalg.norm(wlh_host[b].numpy()).astype(np.float32)) for b in range(len(inputs))]
+
+    def full_image(v: np.ndarray, offset: int) -> torch.Tensor:
+        return torch.from_numpy(np.asarray(v, dtype=np.int64) + offset).to(device)
+
     return PreparedObjects(
-        K=inputs.K.to(torch.float32),
-        wlh=wlh,
-        pose_gt=inputs.pose_gt.to(torch.float32),
-        diag=[float(np.linalg.norm(wlh[b].numpy()).astype(np.float32)) for b in range(len(inputs))],
+        K=inputs.K.to(device=device, dtype=torch.float32),
+        wlh=wlh_host.to(device),
+        pose_gt=inputs.pose_gt.to(device=device, dtype=torch.float32),
+        diag=diag,
         roi_enc=np.stack(roi_enc),
         roi_render=roi_ren_a,
         enc_in=torch.stack(enc_in),
         rgb_tgt=torch.stack(tgt_rgb),
         occ_tgt=torch.stack(tgt_occ),
-        grid=[grid_pixels(roi_ren_a[b], cfg.render_im_sz) for b in range(len(inputs))],
+        grid=[grid_pixels(roi_ren_a[b], cfg.render_im_sz, device) for b in range(len(inputs))],
         lidar=lidar,
+        diag_t=torch.tensor(diag, dtype=torch.float32, device=device),
+        lidar_px=[
+            (full_image(x, int(roi_ren_a[b, 0])), full_image(y, int(roi_ren_a[b, 1])))
+            for b, (x, y, _) in enumerate(lidar)
+        ],
     )

@@ -91,17 +91,19 @@ def random_start_pose(
 def start_poses(
     K: torch.Tensor, box2d: np.ndarray, pose_init: torch.Tensor | None, seeds: list[int], cfg: ReleaseProtocolConfig
 ) -> torch.Tensor:
-    """O2C start poses ``[B, 3, 4]`` float32: ``pose_init`` if given, else each object's random start
-    (:func:`random_start_pose` from ``random.Random(seed)``)."""
+    """O2C start poses ``[B, 3, 4]`` float32 on ``K``'s device: ``pose_init`` if given, else each
+    object's random start (:func:`random_start_pose` from ``random.Random(seed)``, host arithmetic
+    on a host copy of ``K``, once before the loop)."""
     if pose_init is not None:
-        return pose_init.to(torch.float32)
+        return pose_init.to(device=K.device, dtype=torch.float32)
+    K_host = K.detach().cpu()
     poses = [
         random_start_pose(
-            K[b].numpy(), box2d[b], random.Random(s), cfg.yaw_lim, cfg.angle_lim, cfg.trans_lim, cfg.depth_fix
+            K_host[b].numpy(), box2d[b], random.Random(s), cfg.yaw_lim, cfg.angle_lim, cfg.trans_lim, cfg.depth_fix
         )
         for b, s in enumerate(seeds)
     ]
-    return torch.stack([torch.from_numpy(p) for p in poses])
+    return torch.stack([torch.from_numpy(p) for p in poses]).to(K.device)
 
 
 def _rotvec_to_matrix64(rv: np.ndarray) -> np.ndarray:
@@ -123,9 +125,9 @@ def invert_pose(pose: torch.Tensor) -> torch.Tensor:
 def box_corners(pose: torch.Tensor, wlh: torch.Tensor) -> torch.Tensor:
     """``pose [B, 3, 4]`` O2C, ``wlh [B, 3]`` -> camera-frame corners ``[B, 3, 8]`` (nuScenes order)."""
     w, l, h = wlh[:, 0:1, None], wlh[:, 1:2, None], wlh[:, 2:3, None]
-    sx = torch.tensor(X_SIGNS, dtype=wlh.dtype).view(1, 1, 8)
-    sy = torch.tensor(Y_SIGNS, dtype=wlh.dtype).view(1, 1, 8)
-    sz = torch.tensor(Z_SIGNS, dtype=wlh.dtype).view(1, 1, 8)
+    sx = torch.tensor(X_SIGNS, dtype=wlh.dtype, device=wlh.device).view(1, 1, 8)
+    sy = torch.tensor(Y_SIGNS, dtype=wlh.dtype, device=wlh.device).view(1, 1, 8)
+    sz = torch.tensor(Z_SIGNS, dtype=wlh.dtype, device=wlh.device).view(1, 1, 8)
     c = torch.cat([l / 2 * sx, w / 2 * sy, h / 2 * sz], dim=1)
     return pose[:, :, :3] @ c + pose[:, :, 3:]
 
@@ -219,8 +221,8 @@ def run_refiner(
             traces.append(
                 (
                     torch.stack(poses),
-                    torch.stack(uvs) if uvs else torch.zeros(0, 1, 16),
-                    torch.stack(raws) if raws else torch.zeros(0, 1, 6),
+                    torch.stack(uvs) if uvs else pose0.new_zeros(0, 1, 16),
+                    torch.stack(raws) if raws else pose0.new_zeros(0, 1, 6),
                 )
             )
     return RefinerTrace(*(torch.cat([t[i] for t in traces], dim=1) for i in range(3)))

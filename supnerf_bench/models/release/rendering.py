@@ -7,6 +7,9 @@ batching).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 import numpy as np
 import torch
 
@@ -24,12 +27,14 @@ def _rays_from_pixels(
     return c2o[:3, 3], d / torch.norm(d, dim=-1, keepdim=True), 1.0 / torch.norm(dirs, dim=-1)
 
 
-def grid_pixels(roi: np.ndarray, n: int = 32) -> tuple[torch.Tensor, torch.Tensor]:
+def grid_pixels(
+    roi: np.ndarray, n: int = 32, device: torch.device | str | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """``n x n`` pixel grid over ``roi``: ``u = linspace(x0, x1 - 1, n)``, ``v = linspace(y0, y1 - 1,
-    n)``, row-major (v slow, u fast): ``x [n*n]``, ``y [n*n]``."""
+    n)``, row-major (v slow, u fast): ``x [n*n]``, ``y [n*n]``, float32 on ``device`` (default CPU)."""
     x0, y0, x1, y1 = (float(v) for v in roi)
-    u = torch.linspace(x0, x1 - 1, n)
-    v = torch.linspace(y0, y1 - 1, n)
+    u = torch.linspace(x0, x1 - 1, n, device=device)
+    v = torch.linspace(y0, y1 - 1, n, device=device)
     return u.repeat(n), v.repeat_interleave(n)
 
 
@@ -43,12 +48,17 @@ def grid_rays(
 
 
 def pixel_rays(
-    K: torch.Tensor, c2o: torch.Tensor, x: np.ndarray, y: np.ndarray
+    K: torch.Tensor, c2o: torch.Tensor, x: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """``get_rays_specified`` at integer full-image pixels ``x, y [P]``."""
-    return _rays_from_pixels(
-        K, c2o, torch.from_numpy(np.asarray(x, dtype=np.int64)), torch.from_numpy(np.asarray(y, dtype=np.int64))
-    )
+    """``get_rays_specified`` at integer full-image pixels ``x, y [P]`` (int64 tensors on ``K``'s
+    device, or arrays, copied there)."""
+    return _rays_from_pixels(K, c2o, _long_pixels(x, K.device), _long_pixels(y, K.device))
+
+
+def _long_pixels(v: np.ndarray | torch.Tensor, device: torch.device) -> torch.Tensor:
+    if isinstance(v, torch.Tensor):
+        return v.to(device=device, dtype=torch.int64)
+    return torch.from_numpy(np.asarray(v, dtype=np.int64)).to(device)
 
 
 def near_far(c2o: torch.Tensor, diag: float) -> tuple[float, float]:
@@ -64,6 +74,77 @@ def stratified_depths(near: float, far: float, u: torch.Tensor) -> torch.Tensor:
     n = u.shape[0]
     d = (far - near) / (2 * n)
     return torch.linspace(near + d, far - d, n) + u * ((far - near) / (2 * n))
+
+
+def stratified_depths_batched(c2o: torch.Tensor, diag: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """:func:`near_far` and :func:`stratified_depths` of ``B`` renders at once, on ``c2o``'s device
+    with no host read: ``c2o [B, 3, 4]``, ``diag [B]`` float32, ``u [B, N]`` in [0, 1) -> ``[B, N]``
+    float32.
+
+    The same arithmetic (near / far in float64, then torch's float32 ``linspace``: ``start + step k``
+    for the first half of the samples, ``end - step (N - 1 - k)`` for the rest); only the float64
+    norm is torch's rather than numpy's, which can move ``near`` by one float64 ulp. The CPU keeps
+    the host path (:func:`sample_depths`), bit for bit the release's.
+    """
+    n = u.shape[-1]
+    dist = torch.linalg.vector_norm(c2o[:, :3, 3].detach().double(), dim=-1)
+    half = diag.detach().to(torch.float32).double() / 2
+    near, far = dist - half, dist + half
+    d = (far - near) / (2 * n)
+    start, end = (near + d).to(torch.float32), (far - d).to(torch.float32)
+    k = torch.arange(n, device=u.device, dtype=torch.float32)
+    if n == 1:
+        lin = start[:, None].expand(-1, 1)
+    else:
+        step = ((end - start) / (n - 1))[:, None]
+        lin = torch.where(k < n // 2, start[:, None] + step * k, end[:, None] - step * (n - 1 - k))
+    return lin + u * d.to(torch.float32)[:, None]
+
+
+def object_generators(seeds: list[int], device: torch.device | str) -> list[torch.Generator]:
+    """One ``torch.Generator`` per object on ``device``, seeded with its seed (the jitter of
+    :func:`sample_depths`). The meta device (shape-only runs, the device tests) has no generator of
+    its own; torch accepts a CPU one there."""
+    device = torch.device(device)
+    gen_device = torch.device("cpu") if device.type == "meta" else device
+    return [torch.Generator(device=gen_device).manual_seed(int(s)) for s in seeds]
+
+
+PRECISION_MODES = ("float32", "tf32", "bfloat16")
+
+
+@contextmanager
+def decoder_precision(precision: str, device: torch.device) -> Iterator[None]:
+    """The decoder's arithmetic: ``float32`` (exact), ``bfloat16`` (autocast, CPU or GPU), or
+    ``tf32`` (nothing here: TensorFloat-32 matmuls are switched on for the whole run by
+    :func:`matmul_precision`)."""
+    if precision not in PRECISION_MODES:
+        raise ValueError(f"precision {precision!r}: one of {', '.join(PRECISION_MODES)}")
+    if precision == "bfloat16":
+        with torch.autocast(device_type=device.type, dtype=torch.bfloat16):
+            yield
+    else:
+        yield
+
+
+@contextmanager
+def matmul_precision(precision: str, device: torch.device) -> Iterator[None]:
+    """``tf32``: TensorFloat-32 CUDA matmuls and convolutions for the duration (restored after);
+    refused on any other device (it is a CUDA mode; on a CPU use float32 or bfloat16)."""
+    if precision != "tf32":
+        yield
+        return
+    if device.type not in ("cuda", "meta"):
+        raise ValueError(
+            f"precision tf32: TensorFloat-32 is a CUDA matmul mode, not available on {device.type} "
+            "(use float32 or bfloat16 there)"
+        )
+    saved = torch.backends.cuda.matmul.allow_tf32, torch.backends.cudnn.allow_tf32
+    torch.backends.cuda.matmul.allow_tf32 = torch.backends.cudnn.allow_tf32 = True
+    try:
+        yield
+    finally:
+        torch.backends.cuda.matmul.allow_tf32, torch.backends.cudnn.allow_tf32 = saved
 
 
 def to_decoder_frame(x: torch.Tensor, diag: float | None = None) -> torch.Tensor:
@@ -100,6 +181,7 @@ def render_rays(
     shape_code: torch.Tensor,
     texture_code: torch.Tensor,
     owner: torch.Tensor,
+    precision: str = "float32",
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Render rays of several objects at once.
 
@@ -108,6 +190,7 @@ def render_rays(
         z: ``[R, S]`` sample distances along each ray (the release: one ``[S]`` row per render).
         diag: ``[R]`` the owning object's ``||wlh||``.
         shape_code, texture_code: ``[B, 256]``; owner ``[R]`` long, each ray's object.
+        precision: the decoder's (:func:`decoder_precision`); the compositing stays float32.
 
     Returns:
         ``rgb [R, 3]``, ``depth [R]``, ``acc_trans [R]`` (:func:`volume_rendering2`).
@@ -115,8 +198,9 @@ def render_rays(
     xyz = origin.unsqueeze(-2) + dirs.unsqueeze(-2) * z.unsqueeze(-1)
     xyz = xyz / diag.view(-1, 1, 1)
     vd = dirs.unsqueeze(-2).expand(xyz.shape)
-    out = model.decode(to_decoder_frame(xyz), to_decoder_frame(vd), shape_code, texture_code, owner)
-    return volume_rendering2(out.sigma, out.rgb, z)
+    with decoder_precision(precision, xyz.device):
+        out = model.decode(to_decoder_frame(xyz), to_decoder_frame(vd), shape_code, texture_code, owner)
+    return volume_rendering2(out.sigma.to(torch.float32), out.rgb.to(torch.float32), z)
 
 
 # --------------------------------------------------------------------------- one iteration's renders
@@ -140,19 +224,35 @@ def release_loss(
 
 
 def sample_depths(
-    c2o: torch.Tensor, diag: list[float], gens: list[torch.Generator], n: int, recorded: torch.Tensor | None = None
+    c2o: torch.Tensor,
+    diag: list[float],
+    gens: list[torch.Generator],
+    n: int,
+    recorded: torch.Tensor | None = None,
+    diag_t: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """One jitter per render and object: ``[B, n]`` sample distances for the poses ``c2o [B, 3, 4]``.
 
-    Each object draws ``rand(n)`` from its own generator even where ``recorded [B, n]`` (e.g. a
-    reference's draws) replaces the result, so the later draws do not depend on it.
+    Each object draws ``rand(n)`` from its own generator (on ``c2o``'s device) even where
+    ``recorded [B, n]`` (e.g. a reference's draws) replaces the result, so the later draws do not
+    depend on it. On the CPU the distances come from :func:`near_far` / :func:`stratified_depths`
+    (the release's host arithmetic, bit for bit); elsewhere from :func:`stratified_depths_batched`
+    (``diag_t [B]`` on the device, default ``diag`` copied there), with no host read.
     """
-    zs = []
-    for b in range(c2o.shape[0]):
-        near, far = near_far(c2o[b], diag[b])
-        u = torch.rand(n, generator=gens[b])
-        zs.append(recorded[b].to(torch.float32) if recorded is not None else stratified_depths(near, far, u))
-    return torch.stack(zs)
+    dev = c2o.device
+    if dev.type == "cpu":
+        zs = []
+        for b in range(c2o.shape[0]):
+            near, far = near_far(c2o[b], diag[b])
+            u = torch.rand(n, generator=gens[b])
+            zs.append(recorded[b].to(torch.float32) if recorded is not None else stratified_depths(near, far, u))
+        return torch.stack(zs)
+    u = torch.stack([torch.rand(n, generator=g, device=dev) for g in gens])
+    if recorded is not None:
+        return recorded.to(device=dev, dtype=torch.float32)
+    if diag_t is None:
+        diag_t = torch.tensor(diag, dtype=torch.float32, device=dev)
+    return stratified_depths_batched(c2o, diag_t, u)
 
 
 def render_grid(
@@ -164,12 +264,14 @@ def render_grid(
     diag: torch.Tensor,
     shape_code: torch.Tensor,
     texture_code: torch.Tensor,
+    precision: str = "float32",
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The ROI grids of ``n`` objects in one decoder call (differentiable in ``c2o`` and the codes).
 
     Args:
         K: ``[n, 3, 3]``; c2o ``[n, 3, 4]``; grid: ``n`` pixel grids ``(x [R], y [R])``.
-        z: ``[n, S]`` each object's sample distances; diag ``[n]``; codes ``[n, 256]``.
+        z: ``[n, S]`` each object's sample distances; diag ``[n]``; codes ``[n, 256]``; all on one
+            device. precision: the decoder's (:func:`render_rays`).
 
     Returns:
         ``rgb [n, R, 3]``, ``depth [n, R]`` (ray distance), ``acc_trans [n, R]``.
@@ -180,7 +282,7 @@ def render_grid(
         o, d, _ = _rays_from_pixels(K[b], c2o[b], *grid[b])
         origins.append(o.expand(R, 3))
         dirs.append(d)
-    owner = torch.arange(n).repeat_interleave(R)
+    owner = torch.arange(n, device=c2o.device).repeat_interleave(R)
     rgb, depth, acc = render_rays(
         model,
         torch.cat(origins),
@@ -190,6 +292,7 @@ def render_grid(
         shape_code,
         texture_code,
         owner,
+        precision,
     )
     return rgb.view(n, R, 3), depth.view(n, R), acc.view(n, R)
 
@@ -198,48 +301,43 @@ def render_lidar_depth(
     model: ReleaseModel,
     K: torch.Tensor,
     c2o: torch.Tensor,
-    roi: np.ndarray,
-    lidar: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+    pixels: list[tuple[torch.Tensor, torch.Tensor]],
     z: torch.Tensor,
     diag: torch.Tensor,
     shape_code: torch.Tensor,
     texture_code: torch.Tensor,
-) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    precision: str = "float32",
+) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
     """Rendered depth at the lidar pixels of ``B`` objects (no gradients), for the depth metrics.
 
     Args:
-        K: ``[B, 3, 3]``; c2o ``[B, 3, 4]``; roi ``[B, 4]`` the render ROIs the lidar pixels are
-            relative to; lidar: ``B`` tuples ``(x, y, z)`` of :func:`~.preprocess.lidar_pixels`.
+        K: ``[B, 3, 3]``; c2o ``[B, 3, 4]``; pixels: ``B`` pairs ``(x [P_b], y [P_b])`` of int64
+            full-image pixels on the device (:attr:`~.preprocess.PreparedObjects.lidar_px`).
         z: ``[B, S]`` sample distances; diag ``[B]``; codes ``[B, 256]``.
 
     Returns:
-        ``B`` float32 arrays ``[P_b]`` each of the expected ray distance and of the camera z-depth
-        (ray distance times ``1 / ||d_cam||``).
+        ``B`` float32 tensors ``[P_b]`` (on the device) each of the expected ray distance and of
+        the camera z-depth (ray distance times ``1 / ||d_cam||``). The split uses the host's point
+        counts (the pixels' shapes), so nothing is read back from the device.
     """
     S = z.shape[1]
+    counts = [int(x.shape[0]) for x, _ in pixels]
     with torch.no_grad():
         o_l, d_l, z_l, inv_l, own_l = [], [], [], [], []
-        for b, (xv, yv, _) in enumerate(lidar):
-            if len(xv):
-                o, d, inv = pixel_rays(K[b], c2o[b], xv + int(roi[b, 0]), yv + int(roi[b, 1]))
-                o_l.append(o.expand(len(xv), 3))
+        for b, (xv, yv) in enumerate(pixels):
+            if counts[b]:
+                o, d, inv = _rays_from_pixels(K[b], c2o[b], xv, yv)
+                o_l.append(o.expand(counts[b], 3))
                 d_l.append(d)
                 inv_l.append(inv)
-                z_l.append(z[b].expand(len(xv), S))
-                own_l.append(torch.full((len(xv),), b, dtype=torch.long))
-        ray_depth, z_depth = [], []
-        if o_l:
-            own = torch.cat(own_l)
-            _, dpred, _ = render_rays(
-                model, torch.cat(o_l), torch.cat(d_l), torch.cat(z_l), diag[own], shape_code, texture_code, own
-            )
-            zdepth = dpred * torch.cat(inv_l)
-        for b, (xv, _, _) in enumerate(lidar):
-            if len(xv):
-                sel = own == b
-                ray_depth.append(dpred[sel].numpy())
-                z_depth.append(zdepth[sel].numpy())
-            else:
-                ray_depth.append(np.zeros(0, np.float32))
-                z_depth.append(np.zeros(0, np.float32))
-    return ray_depth, z_depth
+                z_l.append(z[b].expand(counts[b], S))
+                own_l.append(torch.full((counts[b],), b, dtype=torch.long, device=c2o.device))
+        if not o_l:
+            empty = [c2o.new_zeros(0) for _ in pixels]
+            return empty, list(empty)
+        own = torch.cat(own_l)
+        _, dpred, _ = render_rays(
+            model, torch.cat(o_l), torch.cat(d_l), torch.cat(z_l), diag[own], shape_code, texture_code, own, precision
+        )
+        zdepth = dpred * torch.cat(inv_l)
+    return list(torch.split(dpred, counts)), list(torch.split(zdepth, counts))
