@@ -549,13 +549,42 @@ RELEASE_ARCH = {"supnerf": "supnerf", "autorf": "autorfmix", "autorf-fcos": "aut
 
 
 class ReleaseProtocol(Protocol):
-    """The authors' released checkpoints, run as their code runs them (:mod:`supnerf_bench.bench.release_protocol`)."""
+    """The authors' released checkpoints, run as their code runs them (:mod:`supnerf_bench.bench.release_protocol`).
+
+    Runs on ``--device cpu``, ``cuda`` or ``cuda:N`` (on the CPU bit for bit the release's
+    arithmetic) with ``--precision float32`` (default), ``bfloat16`` (autocast of the decoder) or
+    ``tf32`` (CUDA only). ``--precision`` lives in the toolkit's section of the option tree; it is
+    the one option of that section this protocol reads.
+    """
 
     name = "release"
     sections = ("release",)
     engines = ("local",)
-    cpu_only = True
     foreign_hint = "; the release protocol has the release's fixed settings"
+    # Options of other sections that this protocol reads too.
+    shared_options: ClassVar[dict[str, tuple[str, ...]]] = {"toolkit": ("precision",)}
+
+    def refuse_foreign_options(self, cfg: RunConfig) -> None:
+        from dataclasses import replace
+
+        check_device(cfg.common.device)
+        self.precision(cfg)  # tf32 off CUDA: refused before anything is loaded
+        shared = {
+            section: replace(getattr(cfg, section), **{n: getattr(SECTIONS[section](), n) for n in names})
+            for section, names in self.shared_options.items()
+        }
+        super().refuse_foreign_options(replace(cfg, **shared))
+
+    @staticmethod
+    def precision(cfg: RunConfig) -> str:
+        """``--precision`` of the run (default float32); ``tf32`` needs a CUDA device."""
+        precision = cfg.toolkit.precision or "float32"
+        if precision == "tf32" and not str(cfg.common.device).startswith("cuda"):
+            raise ValueError(
+                f"--precision tf32: TensorFloat-32 is a CUDA matmul mode (got --device {cfg.common.device}); "
+                "on the CPU use float32 (exact) or bfloat16"
+            )
+        return precision
 
     def prepare(self, cfg: RunConfig) -> PreparedRun:
         from dataclasses import replace
@@ -565,8 +594,9 @@ class ReleaseProtocol(Protocol):
         from supnerf_bench.models.release.pipeline import iteration_after_steps
 
         c = cfg.common
+        check_device(c.device)
         ckpt = load_release_checkpoint(
-            checkpoint_path(c.checkpoint), arch=RELEASE_ARCH[c.method], trust=c.trust_checkpoint
+            checkpoint_path(c.checkpoint), arch=RELEASE_ARCH[c.method], trust=c.trust_checkpoint, device=c.device
         )
         pcfg = replace(
             ReleaseProtocolConfig.paper(ckpt.arch), standardize_quaternion=cfg.release.standardize_quaternion
@@ -575,14 +605,14 @@ class ReleaseProtocol(Protocol):
         pcfg = replace(pcfg, num_iters=iteration_after_steps(pcfg, iters) + 1)
         init, dets = resolve_init(cfg, "detections" if c.method == "autorf-fcos" else "random")
         table = load_run_table(cfg)
-        ctx = ReleaseContext(ckpt, pcfg, table, dets, iters, record, init, c.method, c.seed)
+        ctx = ReleaseContext(ckpt, pcfg, table, dets, iters, record, init, c.method, c.seed, self.precision(cfg))
         return PreparedRun(ctx, table, iters, record, init)
 
     def settings(self, run: PreparedRun, cfg: RunConfig, index_info: dict | None) -> dict:
         from dataclasses import asdict
 
         protocol_cfg = {k: v for k, v in asdict(run.context.cfg).items() if k not in ("render_chunk", "encoder_chunk")}
-        return {
+        out = {
             **base_settings(cfg, run.iters, run.record, run.init),
             "seed": cfg.common.seed,
             "limit": cfg.common.limit,
@@ -590,13 +620,23 @@ class ReleaseProtocol(Protocol):
             "release": protocol_cfg,
             "objects_index": index_info,
         }
+        # Only what changes the numbers, and only when it differs from the CPU in float32, so that
+        # the run folders of earlier versions (CPU, float32) keep their fingerprint and resume.
+        # cuda:0 and cuda:1 give the same results: the device type is what is recorded.
+        device_type = str(cfg.common.device).split(":")[0]
+        if device_type != "cpu":
+            out["device"] = device_type
+        if run.context.precision != "float32":
+            out["precision"] = run.context.precision
+        return out
 
     def describe(self, run: PreparedRun, cfg: RunConfig, objects: int, done: int) -> str:
         ctx = run.context
         return (
             f"run {cfg.common.method} (release protocol, {ctx.ckpt.arch} checkpoint) on {objects} objects of "
             f"{cfg.common.data} ({done} already done), FF + {run.iters} AdamW steps (release loop "
-            f"iterations 0..{ctx.cfg.num_iters - 1}), init {run.init}"
+            f"iterations 0..{ctx.cfg.num_iters - 1}), init {run.init}, device {cfg.common.device}, "
+            f"precision {ctx.precision}"
         )
 
     def evaluate_chunks(

@@ -30,7 +30,7 @@ from supnerf_bench.models.registry import METHODS, SAMPLING_MODES
 PROTOCOLS = ("toolkit", "release")
 INITS = ("random", "detections", "gt")
 ENGINES = ("local", "ray")
-PRECISIONS = ("float32", "bfloat16")
+PRECISIONS = ("float32", "bfloat16", "tf32")
 TEST_TIME_POSE_MODULES = ("pnp",)
 INIT_AXES = ("vertical", "random")
 POSE_FRAMES = ("o2c", "c2o")
@@ -111,7 +111,12 @@ class ToolkitOptions:
     min_weight: float | None = option(
         None, "packed/box: skip samples whose compositing weight is below this (e.g. 1e-4)"
     )
-    precision: str | None = option(None, "decoder precision", PRECISIONS)
+    precision: str | None = option(
+        None,
+        "decoder precision: float32 (default, exact), bfloat16, or tf32 (TensorFloat-32 matmuls: the release "
+        "protocol on CUDA only); the one option of this section the release protocol reads too",
+        PRECISIONS,
+    )
 
 
 @dataclass(frozen=True)

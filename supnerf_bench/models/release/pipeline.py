@@ -447,7 +447,8 @@ def run_release_protocol(
             mean_shape.to(device=device, dtype=torch.float32),
             mean_texture.to(device=device, dtype=torch.float32),
         )
-        pose_init = start_poses(objs.K, inputs.box2d, inputs.pose_init, seeds, cfg)
+        # The random start is host arithmetic (python's random, numpy) on the host's K.
+        pose_init = start_poses(inputs.K.to(torch.float32).cpu(), inputs.box2d, inputs.pose_init, seeds, cfg).to(device)
         trace = None
         if cfg.arch == "supnerf":
             roi_enc = torch.from_numpy(objs.roi_enc.astype(np.int64)).to(device)
