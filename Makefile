@@ -100,7 +100,9 @@ lint: $(DEV_STAMP)
 format: $(DEV_STAMP)
 	$(BIN)/ruff format $(PY_SOURCES)
 
-# Run-time table (benchmarks/runtime.py; the report's run-time table) and the one-command GPU check.
+# Run-time table (benchmarks/runtime.py; the report's run-time table) and the one-command GPU check
+# (benchmarks/gpu_check.sh: the release protocol's parity and speed on CUDA, the toolkit's run time
+# beside it; exits 3 without a GPU; `make gpu-check DRY_RUN=1`: the CPU dry run at toy sizes).
 runtime: $(STAMP)
 	$(BIN)/python benchmarks/runtime.py --out reports/runtime
 

@@ -129,18 +129,19 @@ def decoder_precision(precision: str, device: torch.device) -> Iterator[None]:
 
 @contextmanager
 def matmul_precision(precision: str, device: torch.device) -> Iterator[None]:
-    """``tf32``: TensorFloat-32 CUDA matmuls and convolutions for the duration (restored after);
-    refused on any other device (it is a CUDA mode; on a CPU use float32 or bfloat16)."""
-    if precision != "tf32":
-        yield
-        return
-    if device.type not in ("cuda", "meta"):
+    """CUDA's TensorFloat-32 switches for the duration of a run (restored after): on for ``tf32``,
+    off otherwise (torch lets cuDNN convolutions use TF32 by default; ``float32`` means float32).
+    ``tf32`` is refused on any device but CUDA (on a CPU use float32 or bfloat16)."""
+    if precision == "tf32" and device.type not in ("cuda", "meta"):
         raise ValueError(
             f"precision tf32: TensorFloat-32 is a CUDA matmul mode, not available on {device.type} "
             "(use float32 or bfloat16 there)"
         )
+    if device.type != "cuda":
+        yield
+        return
     saved = torch.backends.cuda.matmul.allow_tf32, torch.backends.cudnn.allow_tf32
-    torch.backends.cuda.matmul.allow_tf32 = torch.backends.cudnn.allow_tf32 = True
+    torch.backends.cuda.matmul.allow_tf32 = torch.backends.cudnn.allow_tf32 = precision == "tf32"
     try:
         yield
     finally:
