@@ -23,7 +23,19 @@ Choices where the release leaves room (each stated once here):
 * **Randomness.** Each object owns its generators: a ``random.Random(seed)`` for the random start
   (the release's python ``random`` draws, in its order) and a ``torch.Generator`` seeded with
   ``seed`` for the sample jitter (one ``rand(64)`` per render, shared by all rays of that render,
-  first the render's, then the depth metric's), so results do not depend on the batch.
+  first the render's, then the depth metric's), so results do not depend on the batch. The
+  generators live on the run's device (a CPU generator's stream and a CUDA one's differ: a result
+  is reproducible on a given device type, bit for bit the release's on the CPU).
+* **Devices.** Everything runs where the model is (:func:`~.checkpoint.load_release_checkpoint`'s
+  ``device``). The loop reads nothing back to the host: near / far and the stratified depths are
+  computed on the device (:func:`~.rendering.stratified_depths_batched`) except on the CPU, which
+  keeps the release's host arithmetic (numpy's float64 norm, torch's CPU ``linspace``, whose vector
+  lanes round differently from an elementwise formula by up to a few ulps); the lidar pixels are
+  device tensors made once; the renders stay on the device until the metrics read each recorded
+  iteration in one copy.
+* **Precision.** ``float32`` (default; TF32 off on CUDA), ``tf32`` (CUDA matmuls and convolutions
+  in TensorFloat-32) or ``bfloat16`` (autocast of the decoder's forward and backward on any
+  device; the encoder, refiner, compositing, loss and optimiser stay float32).
 * **Decoder batching.** Rays of several objects are decoded together with a per-ray code index;
   the decoder's MLP is row-wise, so this is the release's computation per object. Bit-exact
   batching also needs each object's tensors to fill whole SIMD blocks of torch's elementwise
