@@ -185,6 +185,7 @@ def load_release_checkpoint(
     trust: bool = False,
     cfg: ReleaseModelConfig | None = None,
     loaded: CheckpointFile | None = None,
+    device: torch.device | str = "cpu",
 ) -> ReleaseCheckpoint:
     """Load a release checkpoint file into the release network.
 
@@ -195,6 +196,8 @@ def load_release_checkpoint(
             an untrusted source.
         cfg: network configuration (default: the paper configuration of the arch).
         loaded: the file already read (:func:`supnerf_bench.fileio.read_checkpoint`): not read again.
+        device: where the model and the code tables go. The file is always read on the CPU
+            (:func:`~supnerf_bench.fileio.safe_torch_load`) and checked there, then moved.
 
     Returns:
         :class:`ReleaseCheckpoint` with the model loaded (``load_state_dict(strict=True)``).
@@ -280,15 +283,17 @@ def load_release_checkpoint(
     for name in ("niter", "nepoch"):
         if ckpt.get(name) is not None and not isinstance(ckpt[name], int):
             raise ReleaseCheckpointError(f"checkpoint {path}: {name} is a {type(ckpt[name]).__name__}, not an int")
+    device = torch.device(device)
     return ReleaseCheckpoint(
         path=path,
         arch=arch,
-        model=model,
-        shape_codes=shape_codes,
-        texture_codes=texture_codes,
+        model=model.to(device),
+        shape_codes=shape_codes.to(device),
+        texture_codes=texture_codes.to(device),
         optimized_idx=opt_idx,
-        mean_shape=shape_codes[rows].mean(0, keepdim=True),
-        mean_texture=texture_codes[rows].mean(0, keepdim=True),
+        # The means are taken on the CPU (the same numbers on every device), then moved.
+        mean_shape=shape_codes[rows].mean(0, keepdim=True).to(device),
+        mean_texture=texture_codes[rows].mean(0, keepdim=True).to(device),
         instoken2idx=dict(tok),
         niter=ckpt.get("niter"),
         nepoch=ckpt.get("nepoch"),
