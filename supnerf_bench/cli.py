@@ -17,21 +17,12 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _cmd_synth(args: argparse.Namespace) -> int:
-    from supnerf_bench.synth.generate import SynthError, generate_world
+    from supnerf_bench import api
+    from supnerf_bench.synth.generate import SynthError
 
     t0 = time.perf_counter()
     try:
-        manifest = generate_world(
-            args.out,
-            seed=args.seed,
-            scale=args.scale,
-            workers=args.workers,
-            datasets=tuple(args.datasets.split(",")),
-            progress=not args.quiet,
-            log=print,
-            pred_instance=args.pred_instance,
-            nuscenes_split=args.nuscenes_split,
-        )
+        manifest = api.synth(**api.given_options(args, "synth"), log=print).record
     except SynthError as exc:
         print(f"supbench synth: error: {exc}", file=sys.stderr)
         return 2
@@ -44,30 +35,12 @@ def _cmd_synth(args: argparse.Namespace) -> int:
 
 
 def _cmd_curate(args: argparse.Namespace) -> int:
-    from supnerf_bench.curation.api import curate
+    from supnerf_bench import api
     from supnerf_bench.curation.views import CurationError
     from supnerf_bench.parallel import WorkerError
 
     try:
-        m = curate(
-            args.dataset,
-            dataroot=args.dataroot,
-            version=getattr(args, "version", None),
-            split=args.split,
-            masks=args.masks,
-            out=args.out,
-            recipe=args.recipe,
-            workers=args.workers,
-            engine=args.engine,
-            on_error=args.on_error,
-            limit=args.limit,
-            seed=args.seed,
-            box2d=args.box2d,
-            progress=not args.quiet,
-            log=print,
-            overwrite=args.overwrite,
-            strict=args.strict,
-        )
+        m = api.curate(args.dataset, **api.given_options(args, "curate", args.dataset), log=print).record
     except (CurationError, ValueError, FileNotFoundError, WorkerError) as exc:
         print(f"supbench curate: error: {exc}", file=sys.stderr)
         return 2
@@ -141,98 +114,13 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _cmd_masks(args: argparse.Namespace) -> int:
+    from supnerf_bench import api
     from supnerf_bench.curation.views import CurationError
-    from supnerf_bench.fileio import refuse_out_in_inputs
-    from supnerf_bench.segmentation.architectures import ARCHITECTURES, COCO_VEHICLE_CLASSES
-    from supnerf_bench.segmentation.images import list_images
-    from supnerf_bench.segmentation.predict import (
-        MasksConfig,
-        MasksRunError,
-        check_out_path,
-        predict_masks,
-        versions,
-    )
-    from supnerf_bench.segmentation.weights import TorchvisionDetector, WeightsError, load_detector
+    from supnerf_bench.segmentation.predict import MasksRunError
+    from supnerf_bench.segmentation.weights import WeightsError
 
     try:
-        # Every option is checked before anything is loaded or written (0 is a value, never "the default").
-        weights = args.weights
-        if weights is None:
-            from supnerf_bench.models.registry import CARD_DIR
-
-            weights = str(CARD_DIR / "maskrcnn-demo.pt")
-        refuse_out_in_inputs(args.out, {"--weights": weights})
-        check_out_path(args.out)
-        MasksConfig(
-            score_threshold=args.score_threshold,
-            classes=None,
-            batch_size=args.batch_size,
-            workers=args.workers,
-            limit=args.limit,
-            shard_size=args.shard_size,
-        )
-        names = (
-            None if args.classes in (None, "all") else tuple(c.strip() for c in args.classes.split(",") if c.strip())
-        )
-        if names == ():
-            raise ValueError(
-                f"--classes {args.classes!r}: names no class (give comma-separated names, e.g. car,truck, or 'all')"
-            )
-        if args.device.startswith("cuda"):
-            import torch
-
-            if not torch.cuda.is_available():
-                raise ValueError(f"--device {args.device}: no CUDA device is available here")
-        if args.weights is None:
-            print(f"no --weights given: the demo detector {weights} (trained on the synthetic world only)")
-        loaded = load_detector(weights, arch=args.arch, trust=args.trust_weights)
-        if args.classes is None:  # COCO's vehicle classes, those the detector knows
-            classes: tuple[str, ...] | None = tuple(c for c in COCO_VEHICLE_CLASSES if c in loaded.classes)
-        elif names is None:  # all
-            classes = None
-        else:
-            classes = names
-            unknown = [c for c in classes if c not in loaded.classes]
-            if unknown:
-                raise ValueError(
-                    f"--classes: {', '.join(unknown)} not among the {loaded.arch} classes "
-                    f"({', '.join(c for c in loaded.classes[1:] if c != 'N/A')})"
-                )
-        cfg = MasksConfig(
-            score_threshold=args.score_threshold,
-            classes=classes,
-            batch_size=args.batch_size,
-            workers=args.workers,
-            limit=args.limit,
-            shard_size=args.shard_size,
-        )
-        dataroot = args.dataroot
-        if dataroot is None:
-            from supnerf_bench.synth.cache import ensure_synthetic_world
-
-            dataroot = str(ensure_synthetic_world(log=print) / args.dataset)
-            print(f"no --dataroot given: the embedded synthetic {args.dataset} dataset at {dataroot}")
-        cameras = tuple(c.strip() for c in args.cameras.split(",")) if args.cameras else None
-        images = list_images(
-            args.dataset, dataroot, args.split, version=getattr(args, "version", None), cameras=cameras
-        )
-        detector = TorchvisionDetector(loaded, device=args.device)
-        inputs = {
-            "weights_sha256": loaded.sha256,
-            "arch": loaded.arch,
-            "device": args.device,
-            "mask_threshold": detector.mask_threshold,
-            **versions(),
-        }
-        if loaded.published is False:
-            spec = ARCHITECTURES[loaded.arch]
-            print(
-                f"note: {weights} is not torchvision's published {spec.published_file} (its SHA-256 does not "
-                "start with the file's hash); using it as the weights of this architecture"
-            )
-        m = predict_masks(
-            images, detector, args.out, inputs, cfg, overwrite=args.overwrite, progress=not args.quiet, log=print
-        )
+        m = api.masks(args.dataset, **api.given_options(args, "masks", args.dataset), log=print).record
     except (CurationError, WeightsError, MasksRunError, ValueError, FileNotFoundError) as exc:
         print(f"supbench masks: error: {exc}", file=sys.stderr)
         return 2
@@ -302,28 +190,11 @@ def _cmd_train_masks(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from dataclasses import replace
-
-    from supnerf_bench.bench.run_config import RunConfig, given_options
-    from supnerf_bench.models.registry import CARD_DIR
+    from supnerf_bench import api
+    from supnerf_bench.bench.run_config import given_options
 
     try:
-        # The options resolved and checked first: a bad one is refused before the default table is curated.
-        cfg = RunConfig.from_sources(given_options(args), args.config)
-        cfg.check()
-        c = cfg.common
-        if c.checkpoint is None:
-            default = "autorf" if c.method == "autorf-fcos" else c.method
-            cfg = replace(cfg, common=replace(c, checkpoint=str(CARD_DIR / f"{default}-demo.pt")))
-        if cfg.common.data is None:
-            from supnerf_bench.curation.api import curate
-
-            print("no --data given: using the embedded synthetic nuScenes val split")
-            data = curate("nuscenes", split="val", out="data/curated/nuscenes-val", progress=False, log=print)["_out"]
-            cfg = replace(cfg, common=replace(cfg.common, data=str(data)))
-        from supnerf_bench.bench import runner
-
-        run = runner.run(cfg, args.out, progress=not args.quiet)
+        run = api.run(args.config, out=args.out, quiet=args.quiet, **given_options(args), log=print).record
     except (KeyError, ValueError, FileNotFoundError, RuntimeError) as exc:
         print(f"supbench run: error: {exc}", file=sys.stderr)
         return 2
@@ -349,22 +220,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from supnerf_bench.report import ReportConfig, ReportError, write_report
+    from supnerf_bench import api
+    from supnerf_bench.report import ReportError
 
     try:
-        write_report(
-            ReportConfig(
-                results=args.results,
-                out=args.out,
-                formats=tuple(args.format.split(",")),
-                paper_reference=args.paper_reference == "on",
-                runtime=args.runtime,
-                detection_eval=args.detection_eval,
-                claims=args.claims,
-                exports=[Path(p) for p in args.exports],
-            ),
-            log=print,
-        )
+        api.report(**api.given_options(args, "report"), log=print)
     except (ReportError, FileNotFoundError, ValueError) as exc:
         print(f"supbench report: error: {exc}", file=sys.stderr)
         return 2
@@ -372,55 +232,27 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from supnerf_bench.bench.detection_export import ExportError, export_run
+    from supnerf_bench import api
+    from supnerf_bench.bench.detection_export import ExportError
+    from supnerf_bench.fileio import CheckpointError
 
-    if args.format == "mesh":
-        return _cmd_export_mesh(args)
+    mesh = args.format == "mesh"
+    errors = (ExportError, CheckpointError) if mesh else (ExportError,)
     try:
-        done = export_run(args.run, args.iteration or "FF", args.out, fmt=args.format, data=args.data)
-    except ExportError as exc:
+        done = api.export(**api.given_options(args, "export"), log=print).record
+    except errors as exc:
         print(f"supbench export: error: {exc}", file=sys.stderr)
         return 2
+    if mesh:
+        print(
+            f"exported {len(done['objects'])} mesh(es) of {done['method']} at {done['iteration_name']} "
+            f"({done['inputs']['frame']} frame) -> {args.out}/export.json"
+        )
+        return 0
     print(
         f"exported {done['boxes']} boxes ({done['views']} views, {done['samples']} samples) of {done['method']} at "
         f"iteration {args.iteration} -> {done['out']} (sizes are the run's ground-truth sizes: ASE is 0 by "
         "construction)"
-    )
-    return 0
-
-
-def _cmd_export_mesh(args: argparse.Namespace) -> int:
-    from supnerf_bench.bench.detection_export import ExportError
-    from supnerf_bench.bench.mesh_export import MeshExportOptions, export_meshes
-    from supnerf_bench.fileio import CheckpointError
-
-    objects = tuple(o.strip() for o in args.objects.split(",") if o.strip()) if args.objects else None
-    options = MeshExportOptions(
-        objects=objects,
-        limit=args.limit,
-        iteration=args.iteration,
-        frame=args.frame,
-        resolution=args.resolution,
-        level=args.level,
-        turntable=args.turntable,
-    )
-    try:
-        index = export_meshes(
-            args.run,
-            args.out,
-            options,
-            data=args.data,
-            checkpoint=args.checkpoint,
-            overwrite=args.overwrite,
-            trust_checkpoint=args.trust_checkpoint,
-            log=print,
-        )
-    except (ExportError, CheckpointError) as exc:
-        print(f"supbench export: error: {exc}", file=sys.stderr)
-        return 2
-    print(
-        f"exported {len(index['objects'])} mesh(es) of {index['method']} at {index['iteration_name']} "
-        f"({index['inputs']['frame']} frame) -> {args.out}/export.json"
     )
     return 0
 
@@ -464,63 +296,20 @@ def _cmd_evaluate_detections(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="supbench", description="Object-level benchmarks for monocular 3D reconstruction.")
-    from supnerf_bench import __version__
+    from supnerf_bench import __version__, api
 
     parser.add_argument("--version", action="version", version=f"supnerf-bench {__version__}")
     parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
     sub = parser.add_subparsers(dest="command", metavar="command", parser_class=_Parser)
     p = sub.add_parser("synth", help="write the embedded synthetic nuScenes, KITTI and Waymo datasets")
-    p.add_argument("--out", required=True, help="output folder (gets nuscenes/, kitti/, waymo/)")
-    p.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
-    p.add_argument("--scale", choices=("mini", "train"), default="mini", help="mini (default) or train")
-    p.add_argument("--workers", type=int, default=None, help="processes (default: CPU count)")
-    p.add_argument("--datasets", default="nuscenes,kitti,waymo", help="comma-separated subset to write")
-    p.add_argument(
-        "--pred-instance",
-        action="store_true",
-        help="also write the nuScenes and KITTI masks in the authors' pred_instance layouts",
-    )
-    p.add_argument(
-        "--nuscenes-split",
-        default=None,
-        metavar="SPLIT",
-        help="write only the nuScenes scenes of this devkit split (e.g. val; the same scenes as in the whole world)",
-    )
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    api.add_synth_options(p)
     p.set_defaults(func=_cmd_synth)
 
     p = sub.add_parser("curate", help="curate a dataset split into a Parquet object table")
     ds = p.add_subparsers(dest="dataset", metavar="dataset", parser_class=_Parser, required=True)
-    for name, splits in (
-        ("nuscenes", ("train", "val", "mini_train", "mini_val", "all")),
-        ("kitti", ("val", "train", "all")),
-        ("waymo", ("validation", "training")),
-    ):
+    for name in api.CURATE_SPLITS:
         q = ds.add_parser(name, help=f"curate {name} (embedded synthetic data when no dataroot is given)")
-        q.add_argument("--dataroot", "--root", dest="dataroot", default=None, help="dataset root folder")
-        if name == "nuscenes":
-            q.add_argument("--version", default=None, help="version folder, e.g. v1.0-trainval")
-        q.add_argument("--split", choices=splits, default=None)
-        q.add_argument("--masks", default=None, help="masks table (.jsonl/.parquet) or pred_instance folder")
-        q.add_argument("--out", default=None, help="output folder (default data/curated/<dataset>-<split>)")
-        q.add_argument("--recipe", default=None, help=f"recipe YAML (default curation/{name}.yaml)")
-        q.add_argument("--workers", type=int, default=None)
-        q.add_argument("--engine", choices=("local", "ray"), default="local")
-        q.add_argument("--on-error", choices=("error", "skip"), default="error")
-        q.add_argument("--limit", type=int, default=None, help="keep N random objects (with --seed)")
-        q.add_argument("--seed", type=int, default=0)
-        q.add_argument("--box2d", choices=("gt", "mask"), default="mask", help="box the ROI crop is cut around")
-        q.add_argument(
-            "--overwrite",
-            action="store_true",
-            help="rebuild --out from scratch when it holds a table made from other inputs",
-        )
-        q.add_argument(
-            "--strict",
-            action="store_true",
-            help="make a masks source that covers under half of the split's images an error",
-        )
-        q.add_argument("--quiet", action="store_true")
+        api.add_curate_options(q, name)
         q.set_defaults(func=_cmd_curate)
 
     from supnerf_bench.models.registry import METHODS
@@ -553,62 +342,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("masks", help="run a Mask R-CNN over a dataset split into the canonical masks table")
     ds = p.add_subparsers(dest="dataset", metavar="dataset", parser_class=_Parser, required=True)
-    for name, splits, default in (
-        ("nuscenes", ("train", "val", "mini_train", "mini_val", "all"), "val"),
-        ("kitti", ("val", "train", "all"), "val"),
-        ("waymo", ("validation", "training"), "validation"),
-    ):
+    for name in api.MASKS_SPLITS:
         q = ds.add_parser(name, help=f"instance masks of {name} images (embedded synthetic data without --dataroot)")
-        q.add_argument("--dataroot", "--root", dest="dataroot", default=None, help="dataset root folder")
-        if name == "nuscenes":
-            q.add_argument("--version", default=None, help="version folder, e.g. v1.0-trainval")
-        q.add_argument("--split", choices=splits, default=default, help=f"default {default}")
-        q.add_argument(
-            "--cameras",
-            default=None,
-            help="comma-separated cameras (default: all; nuScenes CAM_* names, Waymo numbers 1-5)",
-        )
-        q.add_argument("--out", required=True, help="masks table to write (.parquet or .jsonl); reruns resume")
-        q.add_argument(
-            "--weights",
-            default=None,
-            help="weights file: torchvision's COCO Mask R-CNN file, or the "
-            "demo detector (default models/maskrcnn-demo.pt); never downloaded",
-        )
-        q.add_argument(
-            "--arch",
-            default=None,
-            choices=("maskrcnn_resnet50_fpn", "maskrcnn_resnet50_fpn_v2", "maskrcnn_demo"),
-            help="network (default: the one the weights file states or fits)",
-        )
-        q.add_argument(
-            "--score-threshold",
-            type=float,
-            default=0.5,
-            help="keep instances of at least this score (default 0.5, the paper's Mask R-CNN setting)",
-        )
-        q.add_argument(
-            "--classes",
-            default=None,
-            help="comma-separated class names to keep, or 'all' "
-            "(default: COCO's vehicle classes that the detector knows: bicycle, car, motorcycle, "
-            "airplane, bus, train, truck, boat)",
-        )
-        q.add_argument("--device", default="cpu", help="cpu (default) or cuda")
-        q.add_argument("--batch-size", type=int, default=2, help="images per forward pass (default 2)")
-        q.add_argument("--workers", type=int, default=2, help="threads decoding images ahead (default 2)")
-        q.add_argument("--limit", type=int, default=None, help="keep N images, evenly spaced over the split")
-        q.add_argument(
-            "--shard-size", type=int, default=32, help="images per shard, the unit a rerun resumes from (default 32)"
-        )
-        q.add_argument("--overwrite", action="store_true", help="replace a table (or unfinished run) of other inputs")
-        q.add_argument(
-            "--trust-weights",
-            action="store_true",
-            help="DANGEROUS: load a weights file that holds arbitrary Python objects (a pickle can run "
-            "any code); only for files you made or trust",
-        )
-        q.add_argument("--quiet", action="store_true")
+        api.add_masks_options(q, name)
         q.set_defaults(func=_cmd_masks)
 
     p = sub.add_parser("train-masks", help="train the small demo Mask R-CNN on a split with exact instance masks")
@@ -635,11 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_train_masks)
 
     p = sub.add_parser("run", help="evaluate a method: FF, then test-time optimisation, metrics per iteration")
-    from supnerf_bench.bench.run_config import add_run_options
-
-    p.add_argument("--out", required=True, help="result folder (results/, renders/, run.json); reruns resume")
-    p.add_argument("--quiet", action="store_true")
-    add_run_options(p)
+    api.add_run_command_options(p)
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("inspect", help="print an object table's counts and draw one object")
@@ -651,38 +383,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "export", help="a run's refined boxes as nuScenes detection results, or its objects as meshes (docs/meshes.md)"
     )
-    p.add_argument(
-        "--run", "--results", dest="run", required=True, metavar="DIR", help="result folder of `supbench run --out`"
-    )
-    p.add_argument("--format", choices=("nuscenes-detection", "mesh"), default="nuscenes-detection")
-    p.add_argument(
-        "--iteration",
-        default=None,
-        help="recorded iteration: FF, 20, 50 (or 20it, 50it); default FF (nuscenes-detection), last recorded (mesh)",
-    )
-    p.add_argument("--out", required=True, help="results JSON to write (nuscenes-detection), or a folder (mesh)")
-    p.add_argument(
-        "--data", default=None, metavar="TABLE", help="the run's object table, when it moved from the path in run.json"
-    )
-    m = p.add_argument_group("--format mesh")
-    m.add_argument("--objects", default=None, metavar="ID,...", help="object ids to export (default: the first ones)")
-    m.add_argument("--limit", type=int, default=None, help="at most N objects (default 3 without --objects)")
-    m.add_argument(
-        "--frame",
-        choices=("object", "camera", "world"),
-        default="object",
-        help="object frame (default), camera frame by the refined pose, or the dataset's global frame",
-    )
-    m.add_argument("--resolution", type=int, default=64, help="grid cells along the longest axis (default 64)")
-    m.add_argument("--level", type=float, default=3.0, help="iso-density of the surface, per metre (default 3)")
-    m.add_argument("--turntable", type=int, default=0, metavar="N", help="also render N views around each object")
-    m.add_argument("--checkpoint", default=None, help="the run's checkpoint, when it moved from the path in run.json")
-    m.add_argument("--overwrite", action="store_true", help="replace an export of other inputs in --out")
-    m.add_argument(
-        "--trust-checkpoint",
-        action="store_true",
-        help="DANGEROUS: load a checkpoint that holds arbitrary Python objects (a pickle can run any code)",
-    )
+    api.add_export_options(p)
     p.set_defaults(func=_cmd_export)
 
     p = sub.add_parser("evaluate-detections", help="the nuScenes devkit's DetectionEval on a detection-results file")
@@ -705,50 +406,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_evaluate_detections)
 
     p = sub.add_parser("report", help="the paper's tables, plots and published numbers from `run` result folders")
-    p.add_argument(
-        "--results",
-        nargs="+",
-        action="extend",
-        default=[],
-        metavar="DIR",
-        help="result folders of `supbench run --out` (any number, methods x datasets)",
-    )
-    p.add_argument("--out", required=True, help="report folder (index.html, README.md, tables/, plots/)")
-    p.add_argument("--format", default="md,tex,csv,html", help="comma-separated subset of md,tex,csv,html")
-    p.add_argument(
-        "--paper-reference",
-        choices=("on", "off"),
-        default="on",
-        help="rows with the paper's published numbers (default on)",
-    )
-    p.add_argument(
-        "--runtime",
-        default=None,
-        metavar="FILE",
-        help="run-time CSV of benchmarks/runtime.py (default: timings from the results)",
-    )
-    p.add_argument(
-        "--detection-eval",
-        nargs="+",
-        action="extend",
-        default=[],
-        metavar="FILE",
-        help='metrics files of `supbench evaluate-detections`: the "as detections" tables',
-    )
-    p.add_argument(
-        "--claims",
-        default=None,
-        metavar="DIR",
-        help="write the Claims page from the folder of benchmarks/claims.py (docs/claims.md)",
-    )
-    p.add_argument(
-        "--exports",
-        nargs="+",
-        action="extend",
-        default=[],
-        metavar="DIR",
-        help="folders of `supbench export --format mesh` of these runs: the per-object rows link their meshes",
-    )
+    api.add_report_options(p)
     p.set_defaults(func=_cmd_report)
     return parser
 

@@ -1,5 +1,5 @@
 """Stages depend downward only, no cycles:
-datasets <- synth <- segmentation <- curation <- models <- bench <- report <- cli.
+datasets <- synth <- segmentation <- curation <- models <- bench <- report <- api <- cli.
 
 ``datasets`` reads each dataset's layout (splits, units, images, identity) for the stages above it;
 segmentation (``supbench masks``) runs before curation and reads datasets through it, never through
@@ -16,7 +16,7 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "supnerf_bench"
 # Shared helpers below every stage; each stage may import the ones before it.
-LAYERS = ["base", "datasets", "synth", "segmentation", "curation", "models", "bench", "report", "cli"]
+LAYERS = ["base", "datasets", "synth", "segmentation", "curation", "models", "bench", "report", "api", "cli"]
 BASE = {"fileio", "geometry", "parallel", "ray_engine", "masks", "formats", "__init__"}
 
 
