@@ -189,15 +189,11 @@ def parity(arch: str, ckpt_path: Path, device: torch.device, iters: int | None) 
 
 
 def objects(arch: str, n: int) -> ReleaseInputs:
-    """``n`` objects from the reference sample, boxes shifted by a few pixels each (host tensors)."""
-    ref = np.load(RELEASE / f"reference_{arch}.npz")
-    img, mask = torch.from_numpy(ref["in_image"]), torch.from_numpy(ref["in_mask_occ"])
-    box = ref["in_box2d"].astype(np.int64)
-    boxes = np.stack([box + np.array([i % 5 - 2, i % 3 - 1, i % 5 - 2, i % 3 - 1]) for i in range(n)])
-    rep = lambda k: torch.from_numpy(ref[k])[None].repeat(n, *([1] * ref[k].ndim))  # noqa: E731
-    return ReleaseInputs(
-        [img] * n, [mask] * n, [ref["in_depth_map"]] * n, rep("in_K"), boxes, rep("in_wlh"), rep("in_obj_pose_gt")
-    )
+    """``n`` objects from the reference sample (host tensors): those of ``release_runtime.py``."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from release_runtime import objects as reference_objects
+
+    return reference_objects(arch, n)
 
 
 def time_ff(ck, objs: ReleaseInputs, cfg: ReleaseProtocolConfig, device: torch.device) -> float:

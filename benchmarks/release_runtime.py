@@ -10,7 +10,7 @@ FF+50it = one :func:`run_release_protocol` call with ``first_step_iter + 50`` lo
 does), 1024 rays x 64 samples per render, with the per-iteration metrics (including the release's
 separate depth render at the lidar pixels). Objects: the sample of ``reference_<arch>.npz`` with
 its box shifted per object, batched ``B`` at a time. The machine is shared: report it beside the
-figures. CUDA is not wired into the release pipeline yet (CPU tensors throughout).
+figures. On CUDA: `benchmarks/gpu_check.py` (`make gpu-check`).
 """
 
 from __future__ import annotations

@@ -317,6 +317,10 @@ def prepare_toolkit_context(cfg: RunConfig, checkpoint: CheckpointFile | None = 
 
     c, t, v = cfg.common, cfg.toolkit, cfg.variants
     check_device(c.device)
+    if t.precision == "tf32":  # before the model is built
+        raise ValueError(
+            "--precision tf32: a mode of the release protocol on CUDA; the toolkit protocol runs float32 or bfloat16"
+        )
     model, ckpt = load_checkpoint(c.checkpoint, c.device, trust=c.trust_checkpoint, loaded=checkpoint)
     # autorf and autorf-fcos are one network: they differ only in the initial pose.
     family = {"autorf-fcos": "autorf"}
