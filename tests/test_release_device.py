@@ -185,6 +185,7 @@ def test_precision_enters_the_settings_only_when_not_float32(nuscenes_table):
     exactly the keys they always had; bfloat16 adds one key and changes nothing else."""
     from supnerf_bench.bench.protocols import ReleaseProtocol
     from supnerf_bench.bench.run_config import RunConfig
+    from supnerf_bench.fileio import read_checkpoint
 
     ckpt = release_checkpoint("autorfmix")
     protocol = ReleaseProtocol()
@@ -194,7 +195,7 @@ def test_precision_enters_the_settings_only_when_not_float32(nuscenes_table):
             method="autorf", data=str(nuscenes_table), checkpoint=str(ckpt), iters=0, precision=precision
         )
         protocol.refuse_foreign_options(cfg)
-        settings[precision] = protocol.settings(protocol.prepare(cfg), cfg, None)
+        settings[precision] = protocol.settings(protocol.prepare(cfg, read_checkpoint(ckpt)), cfg, None)
     keys = ["method", "checkpoint_sha256", "data_manifest", "iters", "record", "init", "detections_sha256"]
     assert list(settings[None]) == keys + ["seed", "limit", "protocol", "release", "objects_index"]
     assert settings["float32"] == settings[None]
