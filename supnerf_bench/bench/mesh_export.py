@@ -32,6 +32,7 @@ inputs into the same folder needs ``--overwrite``.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from collections.abc import Callable
@@ -301,8 +302,9 @@ class MeshExportOptions:
             raise ExportError(f"--turntable {self.turntable}: 0 (none) or 2 to 120 views")
 
 
-def run_checkpoint(run: Path, info: dict, settings: dict, checkpoint: str | Path | None) -> Path:
-    """The checkpoint the run evaluated (``run.json``'s, or ``checkpoint``), checked by its SHA-256."""
+def run_checkpoint(run: Path, info: dict, settings: dict, checkpoint: str | Path | None) -> tuple[Path, bytes]:
+    """The checkpoint the run evaluated (``run.json``'s, or ``checkpoint``), checked by its SHA-256, and
+    its bytes (read once: the hash and the weights come from the same read)."""
     from supnerf_bench.bench.protocols import checkpoint_path
 
     given = checkpoint if checkpoint is not None else info.get("checkpoint")
@@ -312,27 +314,33 @@ def run_checkpoint(run: Path, info: dict, settings: dict, checkpoint: str | Path
     if not path.is_file():
         raise ExportError(f"checkpoint {path} (of {run / 'run.json'}): not found; pass --checkpoint FILE if it moved")
     want = settings.get("checkpoint_sha256")
-    if sha256_file(path) != want:
+    data = path.read_bytes()
+    if hashlib.sha256(data).hexdigest() != want:
         raise ExportError(
             f"checkpoint {path}: not the checkpoint {run} evaluated (its SHA-256 differs from "
             f"{run / 'run_settings.json'}'s checkpoint_sha256 {str(want)[:12]}...): the codes would be decoded by "
             "other weights"
         )
-    return path
+    return path, data
 
 
-def load_decoder(path: Path, protocol: str, trust: bool = False):
-    """The network of a toolkit or release checkpoint, in float32 on the CPU, read safely."""
-    from supnerf_bench.fileio import CheckpointError
+def load_decoder(path: Path, protocol: str, trust: bool = False, data: bytes | None = None):
+    """The network of a toolkit or release checkpoint, in float32 on the CPU, read safely (``data``: the
+    file's bytes, already read)."""
+    from supnerf_bench.fileio import CheckpointError, CheckpointFile, safe_torch_load
 
     try:
+        loaded = None
+        if data is not None:
+            content = safe_torch_load(path, trust=trust, data=data)
+            loaded = CheckpointFile(path=path, sha256=hashlib.sha256(data).hexdigest(), content=content)
         if protocol == "release":
             from supnerf_bench.models.release import load_release_checkpoint
 
-            return load_release_checkpoint(path, trust=trust).model.eval()
+            return load_release_checkpoint(path, trust=trust, loaded=loaded).model.eval()
         from supnerf_bench.models.train import load_checkpoint
 
-        model, _ = load_checkpoint(path, "cpu", trust=trust)
+        model, _ = load_checkpoint(path, "cpu", trust=trust, loaded=loaded)
         return model.eval()
     except CheckpointError as exc:
         raise ExportError(str(exc)) from None
@@ -436,17 +444,16 @@ def export_meshes(
             f"{', '.join(iteration_label(x) for x in recorded)}"
         )
     import pyarrow.compute as pc
-    import pyarrow.parquet as pq
 
-    from supnerf_bench.bench.run_folder import result_parts
+    from supnerf_bench.bench.run_folder import read_result_parts, result_parts
 
-    full = pq.read_table(result_parts(run), columns=["object_id", "iteration", "shape_code", "texture_code"])
+    full = read_result_parts(result_parts(run), ["object_id", "iteration", "shape_code", "texture_code"])
     at_k = {r["object_id"]: r for r in full.filter(pc.equal(full.column("iteration"), k)).to_pylist()}
     poses = {r["object_id"]: r for r in results.filter(pc.equal(results.column("iteration"), k)).to_pylist()}
     chosen = choose_objects(run, sorted(at_k), options)
     table_dir, _, rows = run_table(run, info, settings, data, MESH_TABLE_COLUMNS)
     refuse_out_in_inputs(out, {"the run's object table": table_dir})
-    ckpt = run_checkpoint(run, info, settings, checkpoint)
+    ckpt, ckpt_bytes = run_checkpoint(run, info, settings, checkpoint)
     if checkpoint is None:
         refuse_out_in_inputs(out, {"the run's checkpoint": ckpt})
     for oid in chosen:
@@ -460,7 +467,7 @@ def export_meshes(
         pose = np.concatenate([poses[oid]["R_o2c"], poses[oid]["T_o2c"]])
         if options.frame != "object" and not np.all(np.isfinite(pose)):
             raise ExportError(f"{run / 'results'} [{oid}, iteration {k}]: the refined pose is not finite")
-    model = load_decoder(ckpt, protocol, trust_checkpoint)
+    model = load_decoder(ckpt, protocol, trust_checkpoint, ckpt_bytes)
     sampling = settings.get("sampling") or "sphere"
     # What decides the files (a rerun with the same inputs is the same export; paths may be spelled otherwise).
     inputs = {

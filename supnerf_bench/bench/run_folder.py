@@ -116,13 +116,7 @@ class ResultRow:
     @classmethod
     def reported_as_toolkit(cls, **values) -> ResultRow:
         """A row whose reported columns are its toolkit columns (the toolkit protocol)."""
-        return cls(
-            **values,
-            metric_convention="toolkit",
-            reported_iteration=values["iteration"],
-            reported_psnr=values["psnr"],
-            reported_depth_error_sum=values["depth_error_sum"],
-        )
+        return cls(**values, metric_convention="toolkit", **toolkit_reported(values))
 
     @classmethod
     def reported_as_release(cls, **values) -> ResultRow:
@@ -131,6 +125,15 @@ class ResultRow:
 
     def to_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+def toolkit_reported(row: dict) -> dict:
+    """The ``reported_*`` columns of a toolkit-protocol row: its own columns (see :class:`ResultRow`)."""
+    return {
+        "reported_iteration": row["iteration"],
+        "reported_psnr": row["psnr"],
+        "reported_depth_error_sum": row["depth_error_sum"],
+    }
 
 
 def release_reported(row: dict) -> dict:
@@ -182,12 +185,7 @@ def _upgraded_row(row: dict) -> dict:
         if row["protocol"] == "release":
             row.update(metric_convention="release", **release_reported(row))
         else:
-            row.update(
-                metric_convention="toolkit",
-                reported_iteration=row["iteration"],
-                reported_psnr=row["psnr"],
-                reported_depth_error_sum=row["depth_error_sum"],
-            )
+            row.update(metric_convention="toolkit", **toolkit_reported(row))
     return row
 
 
