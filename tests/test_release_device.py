@@ -91,10 +91,19 @@ def test_the_loop_never_reads_back_nor_touches_a_cpu_tensor(arch, monkeypatch):
             return loop(*args, **kwargs)
 
     monkeypatch.setattr(pipeline, "_loop", watched_loop)
+    ended: list[int] = []  # the progress hook: called once per loop iteration, adding no host read
     run = run_release_protocol(
-        ck.model, ck.mean_shape, ck.mean_texture, _inputs(ref, 2), cfg, seeds=[3, 4], keep_renders={3, 5}
+        ck.model,
+        ck.mean_shape,
+        ck.mean_texture,
+        _inputs(ref, 2),
+        cfg,
+        seeds=[3, 4],
+        keep_renders={3, 5},
+        on_iteration=ended.append,
     )
     assert traffic.host_reads == [] and traffic.cpu_ops == [], (traffic.host_reads, traffic.cpu_ops[:10])
+    assert ended == list(range(6))
     # The loop did run: steps taken, renders kept, all of it left on the device.
     assert run.step_iters.tolist() == ([4, 5] if arch == "supnerf" else list(range(6)))
     assert sorted(run.renders) == [3, 5] and run.c2o.shape == (6, 2, 3, 4)

@@ -77,6 +77,8 @@ def test_release_checkpoint_runs_end_to_end_and_batches_like_single_objects(nusc
             "0,1",
             "--batch-size",
             "2",
+            "--workers",
+            "1",  # one process, so the two objects share one batch (the CPU default runs one per core)
             "--quiet",
         ]
     )
@@ -84,8 +86,13 @@ def test_release_checkpoint_runs_end_to_end_and_batches_like_single_objects(nusc
     assert code == 0 and "release loop index 5" in printed
     run = json.loads((out / "run.json").read_text())
     assert run["protocol"] == "release" and run["release_iterations"] == {"0": 3, "1": 5}
+    assert run["batch_size"] == 2 and run["objects_this_run"] == 2
+    assert run["seconds_per_object"] == pytest.approx(run["seconds"] / 2)
     a = _results(out)
     assert list(a.release_iteration) == [3, 5, 3, 5] and set(a.protocol) == {"release"}
+    # seconds: the time up to each recorded iteration (FF's row before the step's), never the total.
+    ff, last = a[a.iteration == 0].seconds.to_numpy(), a[a.iteration == 1].seconds.to_numpy()
+    assert (0 < ff).all() and (ff < last).all() and (last <= run["seconds"] / 2 + 1e-6).all()
     # The paper's PSNR sums the channels: 10 log10(3) = 4.77 dB below the per-channel mean.
     assert np.allclose(a.psnr - a.psnr_release, 10 * np.log10(3), atol=1e-3)
     run_benchmark(
@@ -101,6 +108,11 @@ def test_release_checkpoint_runs_end_to_end_and_batches_like_single_objects(nusc
         log=_quiet,
     )
     b = _results(tmp_path / "b1")
+    # No --workers on a CPU: the release runs one process of one thread per core, one object each.
+    from supnerf_bench.bench.runner import available_cores
+
+    run_b = json.loads((tmp_path / "b1" / "run.json").read_text())
+    assert run_b["config"]["common"]["workers"] == available_cores()
     for col in ("psnr", "psnr_release", "rot_error_deg", "trans_error_m", "depth_error_sum", "depth_error_release"):
         assert np.allclose(a[col], b[col], rtol=1e-6, atol=1e-6, equal_nan=True), col
     # The report puts the paper's conventions beside the paper's rows and says so.

@@ -40,11 +40,12 @@ def test_two_release_workers_write_the_rows_of_one(nuscenes_table, tmp_path):
     finally:
         torch.set_num_threads(threads)
     _run(nuscenes_table, ckpt, tmp_path / "two", batch_size=8, workers=2)
-    # Three objects over two workers: batches of at most 2 (every worker gets one).
+    # The release on a CPU with workers: one object per batch (batching gains nothing there), so
+    # parts and the progress bar advance object by object.
     parts = sorted(p.name for p in (tmp_path / "two" / "results").glob("part-*.parquet"))
-    assert len(parts) == 2
+    assert len(parts) == 3
     run = json.loads((tmp_path / "two" / "run.json").read_text())
-    assert run["batch_size"] == 2
+    assert run["batch_size"] == 1
     assert _rows(tmp_path / "one") == _rows(tmp_path / "two")  # bit for bit: one thread each, any batch
 
 

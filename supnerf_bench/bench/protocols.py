@@ -22,8 +22,9 @@ from __future__ import annotations
 import json
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, fields
+from functools import partial
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -46,6 +47,7 @@ from supnerf_bench.models.data import ObjectBatch, ObjectTable
 
 Chunk = list[int]  # table row indices evaluated as one batch
 Render = tuple[dict, int, np.ndarray, np.ndarray]  # (table row, iteration, rgb [G*G, 3], depth [G*G])
+Progress = Callable[[float], None]  # the share of one batch's work done, in (0, 1]
 
 
 def checkpoint_path(checkpoint: str | Path) -> Path:
@@ -193,14 +195,23 @@ class Protocol(ABC):
 
     @abstractmethod
     def evaluate_chunk(
-        self, run: PreparedRun, chunk: Chunk, render_ids: frozenset[str]
+        self, run: PreparedRun, chunk: Chunk, render_ids: frozenset[str], progress: Progress | None = None
     ) -> tuple[list[ResultRow], list[Render]]:
-        """Result rows and renders of one batch (the table rows ``chunk``), in this process."""
+        """Result rows and renders of one batch (the table rows ``chunk``), in this process;
+        ``progress(share)`` is called as the batch's work advances (``share`` in ``(0, 1]``)."""
 
     def evaluate_chunks(
-        self, run: PreparedRun, cfg: RunConfig, chunks: list[Chunk], render_ids: frozenset[str]
+        self,
+        run: PreparedRun,
+        cfg: RunConfig,
+        chunks: list[Chunk],
+        render_ids: frozenset[str],
+        progress: Callable[[int, float], None] | None = None,
     ) -> Iterator[tuple[list[ResultRow], list[Render]]]:
         """Result rows and renders of each batch, in order, whichever engine computes them.
+
+        ``progress(i, share)``: the share of batch ``i`` done, as it advances where the batch runs in
+        this process (other engines report nothing before a batch's results arrive).
 
         Every engine runs :meth:`evaluate_chunk` on the same batches and the driver writes the parts,
         so the results table is the same: ``engine="ray"`` runs each batch as a Ray task (``workers``:
@@ -222,7 +233,10 @@ class Protocol(ABC):
             _WORKER_RUNS.clear()
             _WORKER_RUNS[cfg] = run
             return map_in_order(evaluate_chunk_task, items, workers=c.workers or 1, progress=False)
-        return (self.evaluate_chunk(run, chunk, render_ids) for chunk in chunks)
+        return (
+            self.evaluate_chunk(run, chunk, render_ids, None if progress is None else partial(progress, i))
+            for i, chunk in enumerate(chunks)
+        )
 
     @abstractmethod
     def write_cross_view(self, run: PreparedRun, cfg: RunConfig, out: Path) -> None:
@@ -364,8 +378,10 @@ def evaluate_toolkit_chunk(
     ctx: ToolkitContext,
     chunk: Chunk,
     render_ids: frozenset[str] = frozenset(),
+    progress: Progress | None = None,
 ) -> tuple[list[ResultRow], list[Render]]:
-    """FF and test-time optimisation of the table rows ``chunk`` as one batch.
+    """FF and test-time optimisation of the table rows ``chunk`` as one batch (``progress(share)``
+    at each recorded iteration).
 
     Returns the result rows (``RESULTS_SCHEMA``) and the renders of the objects in ``render_ids``
     at FF and at the last recorded iteration. The same code runs in the local engine and in every
@@ -403,6 +419,8 @@ def evaluate_toolkit_chunk(
 
     def on_record(k: int, state: ObjectState) -> None:
         recorded[k] = (evaluate_state(model, table, batch, state, targets, v.depth_metric), time.perf_counter() - t0)
+        if progress is not None and ctx.iters:
+            progress(k / ctx.iters)
 
     optimise(
         model,
@@ -553,9 +571,9 @@ class ToolkitProtocol(Protocol):
         )
 
     def evaluate_chunk(
-        self, run: PreparedRun, chunk: Chunk, render_ids: frozenset[str]
+        self, run: PreparedRun, chunk: Chunk, render_ids: frozenset[str], progress: Progress | None = None
     ) -> tuple[list[ResultRow], list[Render]]:
-        return evaluate_toolkit_chunk(run.context, chunk, render_ids)
+        return evaluate_toolkit_chunk(run.context, chunk, render_ids, progress)
 
     def write_cross_view(self, run: PreparedRun, cfg: RunConfig, out: Path) -> None:
         cross_view(run.context.model, run.table, out, cfg.common.method, cfg.variants.depth_metric)
@@ -683,11 +701,11 @@ class ReleaseProtocol(Protocol):
         )
 
     def evaluate_chunk(
-        self, run: PreparedRun, chunk: Chunk, render_ids: frozenset[str]
+        self, run: PreparedRun, chunk: Chunk, render_ids: frozenset[str], progress: Progress | None = None
     ) -> tuple[list[ResultRow], list[Render]]:
         from supnerf_bench.bench.release_protocol import evaluate_release_chunk
 
-        return evaluate_release_chunk(run.context, chunk), []
+        return evaluate_release_chunk(run.context, chunk, progress), []
 
     def write_cross_view(self, run: PreparedRun, cfg: RunConfig, out: Path) -> None:
         # Cross-view renders need the release's renderer at other views' poses: not part of this

@@ -29,6 +29,7 @@ release's logged ones (channel-summed PSNR, DE of ray distance against lidar z-d
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -242,8 +243,15 @@ def release_metrics(run: ReleaseRun, iters: list[int] | None = None) -> ReleaseM
     )
 
 
-def evaluate_release_chunk(ctx: ReleaseContext, chunk: list[int]) -> list[ResultRow]:
-    """The release protocol on the table rows ``chunk`` as one batch: result rows at ``ctx.record``."""
+def evaluate_release_chunk(
+    ctx: ReleaseContext, chunk: list[int], progress: Callable[[float], None] | None = None
+) -> list[ResultRow]:
+    """The release protocol on the table rows ``chunk`` as one batch: result rows at ``ctx.record``.
+
+    A row's ``seconds`` is the batch's time from its start to the end of that row's recorded
+    iteration, per object (FF's row: the encoder, the refiner and FF's render; the last one: the
+    whole batch). ``progress`` is called with the share of the batch's loop done, in ``(0, 1]``.
+    """
     rows = [ctx.table.rows[i] for i in chunk]
     t0 = time.perf_counter()
     found, matched = resolve_start_poses(rows, ctx.init, ctx.dets)
@@ -263,6 +271,18 @@ def evaluate_release_chunk(ctx: ReleaseContext, chunk: list[int]) -> list[Result
         cfg = replace(cfg, roi_margin=ROI_MARGIN[dataset])
     seeds = [object_seed(ctx.seed, r["object_id"], "release") for r in rows]
     loop_index = {k: iteration_after_steps(cfg, k) for k in ctx.record}
+    recorded_loop = set(loop_index.values())
+    device = next(ctx.ckpt.model.parameters()).device
+    stamps: dict[int, float] = {}
+
+    def on_iteration(it: int) -> None:
+        if it in recorded_loop:
+            if device.type == "cuda":  # the time of work done, not of work queued
+                torch.cuda.synchronize(device)
+            stamps[it] = time.perf_counter()
+        if progress is not None:
+            progress((it + 1) / cfg.num_iters)
+
     # Only the recorded iterations' renders are kept (and their depth metric rendered).
     run = run_release_protocol(
         ctx.ckpt.model,
@@ -271,17 +291,18 @@ def evaluate_release_chunk(ctx: ReleaseContext, chunk: list[int]) -> list[Result
         inputs,
         cfg,
         seeds=seeds,
-        keep_renders=set(loop_index.values()),
+        keep_renders=recorded_loop,
         precision=ctx.precision,
+        on_iteration=on_iteration,
     )
     m = release_metrics(run)
     # The rows read poses and codes one by one: from one host copy of the run.
     run = run.to_host()
-    secs = (time.perf_counter() - t0) / len(rows)
     out = []
     for k in ctx.record:
         it = loop_index[k]
         j = m.index(it)
+        secs = (stamps[it] - t0) / len(rows)
         for b, r in enumerate(rows):
             n = int(m.lidar_count[b])
             o2c = run.o2c[it, b].numpy().astype(np.float64)

@@ -22,9 +22,11 @@ run with objects left removes it first). A part in place therefore means its ren
 from __future__ import annotations
 
 import errno
+import os
 import platform
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +36,7 @@ import torch
 from supnerf_bench import __version__
 from supnerf_bench.bench.protocols import (  # noqa: F401 (re-exported: the runner's public names)
     PROTOCOLS_BY_NAME,
+    Protocol,
     checkpoint_path,
     checkpoint_protocol,
     write_parquet_atomic,
@@ -121,6 +124,10 @@ def run(cfg: RunConfig, out: str | Path, progress: bool = True, log: Callable[[s
         )
     protocol = PROTOCOLS_BY_NAME[found]
     protocol.refuse_foreign_options(cfg)
+    if c.workers is None and found == "release" and c.engine == "local" and c.device == "cpu":
+        # The release's loop gains nothing from batching on a CPU: its gain there is in the cores.
+        cfg = replace(cfg, common=replace(c, workers=available_cores()))
+        c = cfg.common
     prepared = protocol.prepare(cfg, checkpoint)
     del checkpoint  # the model holds the weights now; the prepared run keeps the file's hash
     table = prepared.table
@@ -135,24 +142,19 @@ def run(cfg: RunConfig, out: str | Path, progress: bool = True, log: Callable[[s
             (out / "run.json").unlink(missing_ok=True)  # the switch of a complete folder, written again last
         log(protocol.describe(prepared, cfg, len(indices), len(indices) - len(todo)))
         t_start = time.perf_counter()
-        from tqdm import tqdm
-
-        size = c.batch_size
-        if c.engine == "local" and (c.workers or 1) > 1:
-            # Every worker gets a batch (results do not depend on the batch: tested for both protocols).
-            size = max(1, min(size, -(-len(todo) // c.workers)))
+        size = batch_size_for(protocol, cfg, len(todo))
         chunks = [todo[start : start + size] for start in range(0, len(todo), size)]
-        results = protocol.evaluate_chunks(prepared, cfg, chunks, render_ids)
-        desc = f"run {c.method}" + ("" if found == "toolkit" else f" ({found})")
-        bar = tqdm(total=len(todo), desc=desc, disable=not progress)
+        bar = ObjectProgress(len(todo), f"run {c.method}" + ("" if found == "toolkit" else f" ({found})"), progress)
+        results = protocol.evaluate_chunks(prepared, cfg, chunks, render_ids, bar.within_batch(chunks))
         for chunk, (out_rows, renders) in zip(chunks, results):
             # Renders before the part: a resumed run skips the objects of finished parts, renders included.
             for r, k, rgb, depth in renders:
                 save_render(out / "renders", r, k, rgb, depth, protocol.render_grid(prepared))
             commit_point("run-renders")
             write_result_part(out / "results" / f"part-{chunk[0]:06d}.parquet", out_rows, fingerprint, size)
-            bar.update(len(chunk))
+            bar.batch_done(len(chunk))
         bar.close()
+        seconds = time.perf_counter() - t_start
         protocol.write_cross_view(prepared, cfg, out)
         commit_point("run-cross-view")
         summary = summarise(out)
@@ -169,7 +171,10 @@ def run(cfg: RunConfig, out: str | Path, progress: bool = True, log: Callable[[s
             "torch": torch.__version__,
             "python": platform.python_version(),
             "summary": summary,
-            "seconds": time.perf_counter() - t_start,
+            "seconds": seconds,
+            # This invocation's objects only: a resumed run's earlier objects were timed by their own run.
+            "objects_this_run": len(todo),
+            "seconds_per_object": seconds / len(todo) if todo else None,
             **protocol.run_fields(prepared, cfg),
             "config": cfg.to_dict(),
             "conventions": dict(protocol.conventions),
@@ -178,6 +183,68 @@ def run(cfg: RunConfig, out: str | Path, progress: bool = True, log: Callable[[s
         # Strict JSON: a NaN metric (no lidar point) is written as null.
         atomic_write_text(out / "run.json", dumps_json(result, indent=2))
     return result
+
+
+def available_cores() -> int:
+    """CPU cores this process may run on (its affinity, not the machine's count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # no affinity call (macOS)
+        return max(1, os.cpu_count() or 1)
+
+
+def batch_size_for(protocol: Protocol, cfg: RunConfig, todo: int) -> int:
+    """Objects per batch: ``--batch-size``, but with local worker processes every worker gets a batch,
+    and the release protocol, which batching does not speed up on a CPU, runs one object per
+    batch there, so that parts (and the bar) advance object by object. Results never depend on it
+    (tested for both protocols)."""
+    c = cfg.common
+    size = c.batch_size
+    if c.engine == "local" and (c.workers or 1) > 1:
+        size = max(1, min(size, -(-todo // c.workers)))
+        if protocol.name == "release" and c.device == "cpu":
+            size = 1
+    return size
+
+
+class ObjectProgress:
+    """The run's progress bar, in objects, with an ETA: it moves within a batch as the batch's work
+    advances (the engine in this process reports it), else when a batch's results arrive."""
+
+    def __init__(self, total: int, desc: str, enabled: bool) -> None:
+        from tqdm import tqdm
+
+        self.bar = tqdm(
+            total=total,
+            desc=desc,
+            unit="obj",
+            disable=not enabled,
+            bar_format="{l_bar}{bar}| {n:.1f}/{total} objects [{elapsed}<{remaining}, {rate_inv_fmt}]",
+        )
+        self.finished = 0.0  # objects of finished batches
+        self.inside = 0.0  # objects' worth of the running batch
+
+    def within_batch(self, chunks: list[list[int]]) -> Callable[[int, float], None]:
+        def advance(i: int, share: float) -> None:
+            now = share * len(chunks[i])
+            if now > self.inside:
+                self.bar.update(now - self.inside)
+                self.inside = now
+
+        return advance
+
+    def batch_done(self, objects: int) -> None:
+        self.bar.update(objects - self.inside)
+        self.finished += objects
+        self.inside = 0.0
+
+    @property
+    def done(self) -> float:
+        """Objects' worth of work done so far."""
+        return self.finished + self.inside
+
+    def close(self) -> None:
+        self.bar.close()
 
 
 def prepare_out_folder(out: Path) -> None:

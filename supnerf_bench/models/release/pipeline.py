@@ -403,6 +403,7 @@ def run_release_protocol(
     enc_in: torch.Tensor | None = None,
     enc: EncoderOutput | None = None,
     precision: str = "float32",
+    on_iteration: Callable[[int], None] | None = None,
 ) -> ReleaseRun:
     """The release's test-time pipeline for ``B`` objects at once (results independent of ``B``).
 
@@ -423,6 +424,8 @@ def run_release_protocol(
         precision: the decoder's arithmetic, one of :data:`PRECISION_MODES`: ``float32`` (the
             release's, exact), ``bfloat16`` (autocast of the decoder, on any device) or ``tf32``
             (TensorFloat-32 CUDA matmuls; refused elsewhere).
+        on_iteration: called with the loop index at the end of each loop iteration (progress, and
+            the time up to a recorded one); the loop itself never waits for the device for it.
 
     The run happens on the model's device: the inputs (host tensors, or anywhere) are copied there
     once, and from the first loop iteration to the last nothing is read back to the host (the jitter
@@ -473,7 +476,17 @@ def run_release_protocol(
             return None if t is None else t.to(device)
 
         rec = _loop(
-            model, objs, cfg, opt, trace, seeds, on_device(z_vals), on_device(depth_z_vals), keep_renders, precision
+            model,
+            objs,
+            cfg,
+            opt,
+            trace,
+            seeds,
+            on_device(z_vals),
+            on_device(depth_z_vals),
+            keep_renders,
+            precision,
+            on_iteration,
         )
     return ReleaseRun(
         cfg=cfg,
@@ -506,6 +519,7 @@ def _loop(
     depth_z_vals: torch.Tensor | None,
     keep_renders: Collection[int] | None,
     precision: str = "float32",
+    on_iteration: Callable[[int], None] | None = None,
 ) -> dict:
     """The ``cfg.num_iters`` loop iterations: render, (maybe) keep the renders, (maybe) step.
 
@@ -555,5 +569,7 @@ def _loop(
         if stepping:
             opt.step(it)
         opt.end_iteration(it)
+        if on_iteration is not None:
+            on_iteration(it)
     out = {k: torch.stack(v) for k, v in rec.items() if k != "n_steps"}
     return {**out, "n_steps": np.asarray(rec["n_steps"], dtype=np.int64), "renders": renders}
