@@ -226,7 +226,7 @@ def test_latex_is_a_well_formed_booktabs_table_body(two_methods, tmp_path):
             depth += {"{": 1, "}": -1}.get(ch, 0)
             assert depth >= 0, p
         assert depth == 0, p
-        assert "$|$" in tex or p.stem == "runtime"
+        assert "$|$" in tex or p.stem == "runtime" or p.stem.startswith("spread_")
 
 
 def test_folders_with_another_manifest_are_flagged_and_kept_apart(two_methods, tmp_path, capsys):

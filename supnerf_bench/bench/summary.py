@@ -51,3 +51,32 @@ def summarise_results(results: pd.DataFrame, cross_view: pd.DataFrame | None = N
                 }
             )
     return summary
+
+
+FLIP_DEG = 90.0  # a rotation error above this: the box faces the wrong way (a front/back flip, or worse)
+
+
+def error_distribution(results: pd.DataFrame) -> dict[int, dict[str, float]]:
+    """Per recorded iteration: how RE and TE spread over the objects, beside the means of
+    :func:`summarise_results` (RE is bimodal where fronts and backs are confused: a mean alone hides it).
+
+    Keys: ``objects``; ``re_mean``, ``re_median``, ``re_q1``, ``re_q3`` (deg; quartiles by linear
+    interpolation, pandas' default); ``flipped`` (share of objects with RE > :data:`FLIP_DEG`, in
+    ``[0, 1]``); the same ``te_*`` in metres.
+    """
+    out: dict[int, dict[str, float]] = {}
+    for k, g in results.groupby("iteration"):
+        re, te = g.rot_error_deg.astype(float), g.trans_error_m.astype(float)
+        out[int(k)] = {
+            "objects": int(len(g)),
+            "re_mean": float(re.mean()),
+            "re_median": float(re.median()),
+            "re_q1": float(re.quantile(0.25)),
+            "re_q3": float(re.quantile(0.75)),
+            "flipped": float((re > FLIP_DEG).mean()),
+            "te_mean": float(te.mean()),
+            "te_median": float(te.median()),
+            "te_q1": float(te.quantile(0.25)),
+            "te_q3": float(te.quantile(0.75)),
+        }
+    return out

@@ -27,6 +27,7 @@ from pathlib import Path
 import pandas as pd
 
 from supnerf_bench import __version__
+from supnerf_bench.bench.summary import error_distribution
 from supnerf_bench.models.registry import checkpoint_parameter_count  # noqa: F401 (counted where the runner counts)
 from supnerf_bench.report.collect import (
     DATASET_LABELS,
@@ -46,6 +47,7 @@ from supnerf_bench.report.tables import (
     PAPER_ITERATIONS,
     RuntimeEntry,
     Table,
+    distribution_table,
     iteration_name,
     metric_table,
     runtime_table,
@@ -184,6 +186,19 @@ def _group_sections(group: DatasetGroup, paper: PaperNumbers | None) -> Section:
                 its,
                 metrics,
                 caption=_caption(its, paper_main, group.cross_dataset) + _release_caption(base),
+            )
+        )
+    if base:
+        section.tables.append(
+            distribution_table(
+                f"spread_{group.name}",
+                f"{group.title}: how the pose errors spread over the objects",
+                [(labels[id(f)], error_distribution(f.results)) for f in base],
+                its,
+                caption="RE is bimodal where a method confuses an object's front and back, so a mean alone "
+                "can hide a method that is right on most objects: per method and iteration, the mean beside the "
+                "median, the quartiles (Q1-Q3) and the objects whose RE exceeds 90 degrees. Measured rows only "
+                "(the paper publishes means).",
             )
         )
     if ablated:

@@ -220,6 +220,50 @@ def runtime_table(
     return Table("runtime", "Run time", caption, columns, rows, list(notes or []))
 
 
+def distribution_table(
+    name: str,
+    title: str,
+    measured: list[tuple[str, dict[int, dict[str, float]]]],
+    iterations: tuple[int, ...],
+    caption: str = "",
+) -> Table:
+    """One row per method and iteration: RE and TE mean, median and quartiles, and the flip share.
+
+    ``measured``: ``(label, error distribution)`` pairs (``bench.summary.error_distribution``).
+    Nothing is ranked: these rows describe spreads, the metric table ranks the means.
+    """
+    columns = [
+        Column("Iteration"),
+        Column("Objects"),
+        Column("RE mean (deg)"),
+        Column("RE median (deg)"),
+        Column("RE Q1-Q3 (deg)"),
+        Column("Flipped (RE > 90 deg)"),
+        Column("TE mean (m)"),
+        Column("TE median (m)"),
+        Column("TE Q1-Q3 (m)"),
+    ]
+    rows = []
+    for label, dist in measured:
+        for k in iterations:
+            d = dist.get(k)
+            if d is None:
+                continue
+            texts = [
+                iteration_name(k),
+                str(d["objects"]),
+                format_value(d["re_mean"], 2),
+                format_value(d["re_median"], 2),
+                f"{format_value(d['re_q1'], 2)}-{format_value(d['re_q3'], 2)}",
+                f"{round(d['flipped'] * d['objects'])} of {d['objects']} ({100 * d['flipped']:.0f}%)",
+                format_value(d["te_mean"], 2),
+                format_value(d["te_median"], 2),
+                f"{format_value(d['te_q1'], 2)}-{format_value(d['te_q3'], 2)}",
+            ]
+            rows.append(Row(label, [[(t, False)] for t in texts]))
+    return Table(name, title, caption, columns, rows)
+
+
 # --- writers -----------------------------------------------------------------------------------
 
 

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from pycocotools import mask as mask_utils
 
 from supnerf_bench.fileio import (
     CheckpointError,
@@ -87,12 +88,21 @@ class MaskTrainConfig:
 
 @dataclass
 class TrainingImage:
-    """One training image: ``rgb [H, W, 3]`` uint8, ``masks [N, H, W]`` bool, ``labels [N]`` class indices."""
+    """One training image: ``rgb [H, W, 3]`` uint8, its instances' masks as COCO RLE (decoded when the
+    image is drawn, so thousands of images fit in memory) and ``labels [N]`` class indices."""
 
     key: str
     rgb: np.ndarray
-    masks: np.ndarray
+    rles: list[dict]  # pycocotools' {"size": [H, W], "counts": bytes}, one per instance
     labels: np.ndarray
+
+    @property
+    def masks(self) -> np.ndarray:
+        """``[N, H, W]`` bool."""
+        h, w = self.rgb.shape[:2]
+        if not self.rles:
+            return np.zeros((0, h, w), bool)
+        return np.moveaxis(mask_utils.decode(self.rles), -1, 0).astype(bool)
 
 
 def load_training_images(
@@ -103,7 +113,11 @@ def load_training_images(
     classes: tuple[str, ...],
     version: str | None = None,
 ) -> list[TrainingImage]:
-    """The split's images with their true masks of ``classes`` (background first; others ignored)."""
+    """The split's images with their true masks of ``classes`` (background first; others ignored).
+
+    Every RLE is decoded once here (a bad one names the file and record, before anything is
+    written); only its compressed form is kept.
+    """
     images = list_images(dataset, dataroot, split, version=version)
     by_image: dict[str, list] = {}
     for r in read_masks_table(gt_masks):
@@ -114,14 +128,12 @@ def load_training_images(
         rgb = reader.read(key)
         recs = [r for r in by_image.get(key, []) if r.label in classes]
         h, w = rgb.shape[:2]
-        masks = (
-            np.stack([decode_rle(r.rle, r.height, r.width, where=f"{gt_masks}: {r.source_record}") for r in recs])
-            if recs
-            else np.zeros((0, h, w), bool)
-        )
-        if masks.shape[1:] != (h, w):
-            raise ValueError(f"{gt_masks}: masks of {key} are {masks.shape[1:]} but the image is {(h, w)}")
-        out.append(TrainingImage(key, rgb, masks, np.array([classes.index(r.label) for r in recs], np.int64)))
+        for r in recs:
+            decode_rle(r.rle, r.height, r.width, where=f"{gt_masks}: {r.source_record}")
+            if (r.height, r.width) != (h, w):
+                raise ValueError(f"{gt_masks}: masks of {key} are {(r.height, r.width)} but the image is {(h, w)}")
+        rles = [{"size": [h, w], "counts": r.rle.encode("ascii")} for r in recs]
+        out.append(TrainingImage(key, rgb, rles, np.array([classes.index(r.label) for r in recs], np.int64)))
     if not out:
         raise ValueError(f"no images in the {split} split of {dataroot}")
     return out
