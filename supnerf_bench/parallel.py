@@ -42,6 +42,15 @@ def tune_worker_process() -> None:
             pass
 
 
+def tune_torch_worker_process() -> None:
+    """:func:`tune_worker_process` for a worker that runs torch, started fresh (``spawn``): torch is
+    imported here so that its one intra-op thread is set before any of its work."""
+    import torch
+
+    tune_worker_process()
+    torch.set_num_threads(1)
+
+
 class WorkerError(RuntimeError):
     """A worker process that failed in a way its exception cannot describe across the process boundary:
     it ended abruptly (killed, out of memory) or raised an exception that does not pickle."""
@@ -71,8 +80,15 @@ def map_in_order(
     workers: int = 1,
     desc: str | None = None,
     progress: bool = True,
+    start_method: str = "fork",
+    initializer: Callable[[], None] = tune_worker_process,
 ) -> Iterator[R]:
     """Yield ``fn(item)`` for each item, in input order, using ``workers`` processes.
+
+    ``start_method``: ``fork`` (the workers inherit what the parent loaded) or ``spawn`` (fresh
+    interpreters), which torch work needs: a child forked after the parent ran a multi-threaded
+    OpenMP region (libgomp) waits forever in its first parallel region. ``initializer`` runs once
+    in each worker.
 
     ``fn`` must be a module-level function (it is pickled). With ``workers <= 1``
     everything runs in this process, which keeps tracebacks simple. A worker's exception is
@@ -87,10 +103,8 @@ def map_in_order(
                 yield fn(item)
                 bar.update()
             return
-        ctx = mp.get_context("fork")
-        pool = ProcessPoolExecutor(
-            max_workers=min(workers, len(items)), mp_context=ctx, initializer=tune_worker_process
-        )
+        ctx = mp.get_context(start_method)
+        pool = ProcessPoolExecutor(max_workers=min(workers, len(items)), mp_context=ctx, initializer=initializer)
         try:
             futures = [pool.submit(_guarded, fn, item) for item in items]
             for future in futures:

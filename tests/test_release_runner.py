@@ -55,7 +55,16 @@ def test_full_size_inputs_rebuilt_from_a_row(nuscenes_table):
 
 @pytest.mark.slow
 def test_release_checkpoint_runs_end_to_end_and_batches_like_single_objects(nuscenes_table, tmp_path, capsys):
-    torch.set_num_threads(2)
+    # One thread, as each worker of the default run below has: the convolutions' sums depend on it.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        _release_end_to_end(nuscenes_table, tmp_path, capsys)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _release_end_to_end(nuscenes_table, tmp_path, capsys) -> None:
     ckpt = release_checkpoint("supnerf")
     out = tmp_path / "b2"
     code = cli_main(

@@ -84,3 +84,29 @@ def test_the_release_protocol_runs_on_ray_with_the_local_engines_parts(nuscenes_
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert json.loads((tmp_path / "ray" / "run.json").read_text())["engine"] == "ray"
     assert _rows(tmp_path / "local") == _rows(tmp_path / "ray")
+
+
+@pytest.mark.slow
+def test_workers_start_after_the_parent_ran_multithreaded_torch(nuscenes_table, tmp_path):
+    """A fork of a process whose OpenMP (libgomp) threads had run waits forever in its first parallel
+    region: the run's workers are fresh interpreters. Here the parent multiplies with 2 threads just
+    before the run, as the CLI does when it curates and loads first."""
+    ckpt = release_checkpoint("autorfmix")
+    script = (
+        "import sys, torch\n"
+        "from supnerf_bench.bench.runner import run_benchmark\n"
+        "torch.set_num_threads(2)\n"
+        "x = torch.rand(4_000_000)\n"
+        "for _ in range(20): x = x * 1.0001\n"
+        "run_benchmark('autorf', sys.argv[1], sys.argv[2], sys.argv[3], iters=1, record=(0, 1), limit=2,\n"
+        "              workers=2, progress=False, log=lambda _m: None)\n"
+    )
+    out = tmp_path / "run"
+    done = subprocess.run(
+        [sys.executable, "-c", script, str(nuscenes_table), str(ckpt), str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert len(list((out / "results").glob("part-*.parquet"))) == 2

@@ -227,12 +227,18 @@ class Protocol(ABC):
             gpus = 1.0 if str(c.device).startswith("cuda") else 0.0
             return run_on_ray(evaluate_chunk_task, items, num_cpus=c.workers, num_gpus_per_task=gpus)
         if (c.workers or 1) > 1 and len(chunks) > 1 and c.device == "cpu":
-            from supnerf_bench.parallel import map_in_order
+            from supnerf_bench.parallel import map_in_order, tune_torch_worker_process
 
-            # The forked workers inherit the prepared run: nothing is loaded again.
-            _WORKER_RUNS.clear()
-            _WORKER_RUNS[cfg] = run
-            return map_in_order(evaluate_chunk_task, items, workers=c.workers or 1, progress=False)
+            # Fresh interpreters, not forks of this one (whose OpenMP threads a fork would deadlock on):
+            # each worker prepares the run once, from the same files, for all its batches.
+            return map_in_order(
+                evaluate_chunk_task,
+                items,
+                workers=c.workers or 1,
+                progress=False,
+                start_method="spawn",
+                initializer=tune_torch_worker_process,
+            )
         return (
             self.evaluate_chunk(run, chunk, render_ids, None if progress is None else partial(progress, i))
             for i, chunk in enumerate(chunks)
@@ -466,8 +472,8 @@ def evaluate_toolkit_chunk(
     return out_rows, renders
 
 
-# A worker process (forked: inherited from the driver) or a Ray worker (prepared there, once) keeps
-# the prepared run for the next batches of the same run (one run per worker at a time).
+# A worker process or a Ray worker (prepared there, once) keeps the prepared run for the next
+# batches of the same run (one run per worker at a time).
 _WORKER_RUNS: dict = {}
 
 

@@ -22,6 +22,7 @@ run with objects left removes it first). A part in place therefore means its ren
 from __future__ import annotations
 
 import errno
+import json
 import os
 import platform
 import time
@@ -162,6 +163,8 @@ def run(cfg: RunConfig, out: str | Path, progress: bool = True, log: Callable[[s
             **settings,
             "checkpoint": c.checkpoint,
             "data": c.data,
+            # What the table was curated from (dataroot, version, masks, synthetic), for the report's header.
+            "data_source": table_source(c.data),
             "detections": c.detections,
             "unmatched_objects": unmatched_count(out) if prepared.init == "detections" else 0,
             "device": c.device,
@@ -183,6 +186,15 @@ def run(cfg: RunConfig, out: str | Path, progress: bool = True, log: Callable[[s
         # Strict JSON: a NaN metric (no lidar point) is written as null.
         atomic_write_text(out / "run.json", dumps_json(result, indent=2))
     return result
+
+
+def table_source(data: str | None) -> dict | None:
+    """The ``source`` block of an object table's ``manifest.json`` (None where it has none)."""
+    try:
+        source = json.loads((Path(str(data)) / "manifest.json").read_text()).get("source")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return source if isinstance(source, dict) else None
 
 
 def available_cores() -> int:

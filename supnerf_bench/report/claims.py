@@ -25,6 +25,7 @@ from matplotlib.figure import Figure
 
 from supnerf_bench.fileio import read_json
 from supnerf_bench.report.plots import STYLE, save_figure
+from supnerf_bench.report.tables import inline_markdown
 
 REPRODUCED, PARTLY, NOT_REPRODUCED, NOT_RUN = "reproduced", "partly", "not reproduced", "not run"
 FLIP_DEG = 150.0  # a rotation error at least this large counts as a front/back flip
@@ -977,7 +978,9 @@ def _md_table(t: pd.DataFrame) -> str:
 def _html_table(t: pd.DataFrame) -> str:
     e = html.escape
     head = "".join(f"<th>{e(str(c))}</th>" for c in t.columns)
-    body = "".join("<tr>" + "".join(f"<td>{e(_fmt(v))}</td>" for v in r) + "</tr>" for r in t.itertuples(index=False))
+    body = "".join(
+        "<tr>" + "".join(f"<td>{inline_markdown(_fmt(v))}</td>" for v in r) + "</tr>" for r in t.itertuples(index=False)
+    )
     return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
 
 
@@ -1087,6 +1090,7 @@ def _setup_text(manifest: dict) -> str:
 
 def index_html(sections: list[ClaimSection], manifest: dict) -> str:
     e = html.escape
+    md = inline_markdown  # the prose is Markdown: rendered, never printed raw
     css = (
         "body{font-family:system-ui,sans-serif;margin:2em auto;max-width:1100px;color:#222}table{border-collapse:"
         "collapse;margin:.5em 0 1em;font-size:85%}th,td{padding:2px 6px;border-bottom:1px solid #ddd}"
@@ -1096,27 +1100,27 @@ def index_html(sections: list[ClaimSection], manifest: dict) -> str:
     parts = [
         f"<!doctype html><html><head><meta charset='utf-8'><title>Claims</title><style>{css}</style></head><body>",
         "<h1>The paper's claims, tested on the embedded synthetic world</h1>",
-        f"<p><b>Caveat.</b> {e(CAVEAT)}</p><h2>Verdicts</h2>",
+        f"<p><b>Caveat.</b> {md(CAVEAT)}</p><h2>Verdicts</h2>",
         _html_table(pd.DataFrame(_summary_rows(sections), columns=SUMMARY_HEAD)),
-        f"<p>{e(_setup_text(manifest))}</p>",
+        f"<p>{md(_setup_text(manifest))}</p>",
     ]
     for s in sections:
-        parts.append(f"<h2>Claim {e(s.claim)}: {e(TITLES[s.claim])}</h2>")
+        parts.append(f"<h2>Claim {e(s.claim)}: {md(TITLES[s.claim])}</h2>")
         for where, quote in QUOTES[s.claim]:
-            parts.append(f"<blockquote>{e(quote)}<br>&mdash; {e(where)}</blockquote>")
-        parts.append(f"<p><b>Experiment.</b> {e(s.experiment)}</p>")
+            parts.append(f"<blockquote>{md(quote)}<br>&mdash; {md(where)}</blockquote>")
+        parts.append(f"<p><b>Experiment.</b> {md(s.experiment)}</p>")
         for name, t in s.tables.items():
             parts.append(
                 f"<p>Table <code>{e(name)}</code> (<a href='tables/{e(name)}.csv'>csv</a>)</p>{_html_table(t)}"
             )
         for stem, cap in s.plots:
-            parts.append(f"<figure><img src='{e(stem)}.svg' alt='{e(cap)}'><figcaption>{e(cap)}</figcaption></figure>")
+            parts.append(f"<figure><img src='{e(stem)}.svg' alt='{e(cap)}'><figcaption>{md(cap)}</figcaption></figure>")
         for n in s.notes:
-            parts.append(f"<p>{e(n)}</p>")
+            parts.append(f"<p>{md(n)}</p>")
         v = s.verdict
-        parts.append(f"<p class='v'>Verdict: {e(v.verdict)}. Decisive: {e(v.decisive)}.</p><p>Rule: {e(v.rule)}</p>")
+        parts.append(f"<p class='v'>Verdict: {md(v.verdict)}. Decisive: {md(v.decisive)}.</p><p>Rule: {md(v.rule)}</p>")
         if v.reason:
-            parts.append(f"<p>Reason: {e(v.reason)}.</p>")
+            parts.append(f"<p>Reason: {md(v.reason)}.</p>")
         parts.append(f"<p>Runs: {s.runs}, {s.seconds / 60:.1f} min of one thread.</p>")
     parts.append("</body></html>")
     return "\n".join(parts)

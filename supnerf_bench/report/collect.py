@@ -297,8 +297,15 @@ class DatasetGroup:
         return f"{self.dataset}_{self.split}"
 
     @property
+    def synthetic(self) -> bool:
+        """Every result folder here evaluated a table curated from the synthetic world."""
+        folders = self.comparable + [f for f, _ in self.incomparable]
+        return bool(folders) and all((data_source(f.run) or {}).get("synthetic") is True for f in folders)
+
+    @property
     def title(self) -> str:
-        return f"{DATASET_LABELS.get(self.dataset, self.dataset)} {self.split}"
+        label = DATASET_LABELS.get(self.dataset, self.dataset)
+        return f"{label}-synth {self.split}" if self.synthetic else f"{label} {self.split}"
 
     @property
     def cross_dataset(self) -> bool:
@@ -352,6 +359,20 @@ def unique_labels(folders: list[ResultFolder]) -> dict[int, str]:
 
 def is_finite(v: float | None) -> bool:
     return v is not None and isinstance(v, (int, float, np.floating)) and math.isfinite(float(v))
+
+
+def data_source(run: dict) -> dict | None:
+    """The ``source`` block of the evaluated table's manifest (dataroot, version, masks, ``synthetic``):
+    from ``run.json`` (runs since it is recorded there), else from the table's manifest if it is there."""
+    source = run.get("data_source")
+    if isinstance(source, dict):
+        return source
+    try:
+        manifest = json.loads((Path(str(run.get("data"))) / "manifest.json").read_text())
+    except (OSError, ValueError, TypeError):
+        return None
+    source = manifest.get("source") if isinstance(manifest, dict) else None
+    return source if isinstance(source, dict) else None
 
 
 def manifest_digest(run: dict) -> str:

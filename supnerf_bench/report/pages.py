@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 
 from supnerf_bench.report import objects
 from supnerf_bench.report.collect import ResultFolder, manifest_digest
-from supnerf_bench.report.tables import Table, to_html, to_markdown
+from supnerf_bench.report.tables import Table, inline_markdown, to_html, to_markdown
 
 if TYPE_CHECKING:  # the pages are written from a Report; api imports this module, not the reverse
     from supnerf_bench.report.api import Report
@@ -84,6 +84,68 @@ def _settings_rows(folders: list[ResultFolder]) -> list[list[str]]:
     return rows
 
 
+def _masks_text(source: dict) -> str:
+    """Where a table's instance masks came from, in words."""
+    masks = source.get("masks")
+    if not masks:
+        return "instance masks: not recorded"
+    path = Path(str(masks))
+    if source.get("synthetic") and path.name == "masks.jsonl" and str(path.parent) == str(source.get("dataroot")):
+        return f"instance masks: the world's simulated masks (perturbed true masks, `{display_path(masks)}`)"
+    arch = None
+    try:
+        import json
+
+        manifest = json.loads(Path(f"{masks}.manifest.json").read_text())
+        arch = manifest.get("arch") or (manifest.get("inputs") or {}).get("arch")
+    except (OSError, ValueError, AttributeError):
+        pass
+    by = f", predicted by {arch} (`supbench masks`)" if arch else ""
+    return f"instance masks: `{display_path(masks)}`{by}"
+
+
+def setup_lines(report: Report) -> list[str]:
+    """What was evaluated, in Markdown list items: the data (synthetic or real), the masks, each row's
+    model (checkpoint, parameters) and start (detections), and what the paper rows are."""
+    from supnerf_bench.report.collect import DATASET_LABELS, data_source
+
+    lines: list[str] = []
+    seen: set[str] = set()
+    synthetic = False
+    for f in report.folders:
+        data = display_path(f.run.get("data"))
+        if data in seen:
+            continue
+        seen.add(data)
+        source = data_source(f.run) or {}
+        label = DATASET_LABELS.get(f.dataset, f.dataset)
+        if source.get("synthetic"):
+            synthetic = True
+            where = (
+                f"curated from the toolkit's **synthetic world** ({source.get('version', '?')}: rendered scenes in "
+                f"{label}'s format), **not real {label} data**"
+            )
+        else:
+            where = f"curated from `{display_path(source.get('dataroot', '?'))}`" if source else "source not recorded"
+        lines.append(f"{label} {f.split}: object table `{data}`, {where}; {_masks_text(source)}.")
+    for f in report.folders:
+        params = (f.run.get("model") or {}).get("parameters")
+        size = f", {params / 1e6:.2f} M parameters" if isinstance(params, (int, float)) and params else ""
+        start = f"initial pose {f.run.get('init', '?')}"
+        if f.run.get("detections"):
+            start += f" from `{display_path(f.run['detections'])}`"
+            if synthetic:
+                start += " (the world's simulated FCOS3D detections: true boxes with noise)"
+        lines.append(f"{f.label}: checkpoint `{display_path(f.run.get('checkpoint'))}`{size}; {start}.")
+    if synthetic and report.config.paper_reference:
+        lines.append(
+            "Rows labelled *paper* are the published numbers on the **real** datasets. Measured rows on the "
+            "synthetic world are no reproduction of them: they show what the toolkit measures with small demo "
+            "models trained on that world."
+        )
+    return lines
+
+
 def _manifest_rows(report: Report) -> list[list[str]]:
     rows = [["dataset", "split", "object table", "shards", "rows", "fingerprint", "results"]]
     seen: dict[tuple[str, str], list[str]] = {}
@@ -150,6 +212,8 @@ def readme(report: Report, versions: dict[str, str]) -> str:
             "the measured rows for reference and are never ranked with them.",
             "",
         ]
+    if report.folders:
+        out += ["## What was evaluated", ""] + [f"- {line}" for line in setup_lines(report)] + [""]
     out += ["## Comparability", ""]
     if report.warnings:
         out += [f"- **{w}**" for w in report.warnings]
@@ -207,6 +271,10 @@ def index_html(report: Report, versions: dict[str, str]) -> str:
             "<p>Rows labelled <i>paper</i> are the published numbers of the SUP-NeRF paper on the real "
             "datasets; they are never ranked with the measured rows.</p>"
         )
+    if report.folders:
+        body.append("<h2>What was evaluated</h2><ul>")
+        body += [f"<li>{inline_markdown(line)}</li>" for line in setup_lines(report)]
+        body.append("</ul>")
     body.append("<h2>Comparability</h2><ul>")
     if report.warnings:
         body += [f'<li class="warn">{e(w)}</li>' for w in report.warnings]
