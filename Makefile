@@ -42,9 +42,9 @@ $(DEV_STAMP): $(STAMP)
 # with the box support; docs/speed-and-scale.md). `supbench run` itself keeps the paper's protocol as
 # its default (--sampling sphere --precision float32).
 DEMO_REPORT ?= reports/demo
-# bfloat16 decoder weights where the CPU has native bfloat16 matmuls (AMX or AVX512-BF16); elsewhere
-# oneDNN emulates them and float32 is about 3.5x faster (measured on an AVX512 Xeon without them).
-DEMO_PRECISION ?= $(shell grep -qwE 'amx_bf16|avx512_bf16' /proc/cpuinfo 2>/dev/null && echo bfloat16 || echo float32)
+# float32 on every machine, so that a fresh `make demo` equals the committed report to float order on
+# any CPU; bfloat16 (`make demo DEMO_PRECISION=bfloat16`) is an option, measured in benchmarks/runtime.py.
+DEMO_PRECISION ?= float32
 DEMO_FAST := --sampling box --precision $(DEMO_PRECISION) --batch-size 16
 DEMO_DATA := $(DEMO_DIR)/curated/nuscenes-val
 # Where the demo's instance masks come from: the demo detector (default), or the world's simulated

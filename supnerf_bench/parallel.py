@@ -9,6 +9,7 @@ import sys
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from typing import TypeVar
 
 from threadpoolctl import threadpool_limits
@@ -24,15 +25,21 @@ def tune_worker_process() -> None:
     """Settings for a process that crunches numpy arrays beside other such processes.
 
     One BLAS thread (and one torch thread): the workers already fill the cores and the small
-    matrix products of the ray caster gain nothing from threads, which would only contend. And glibc
-    keeps freed large blocks instead of returning them to the kernel, which otherwise
-    costs a page fault per page for every large temporary array.
+    matrix products of the ray caster gain nothing from threads, which would only contend; and
+    :func:`keep_freed_memory`. For the process's lifetime: a worker's own, never a caller's (there,
+    :func:`single_threaded`).
     """
     if not _LIMITS:
         _LIMITS.append(threadpool_limits(limits=1))
         torch = sys.modules.get("torch")  # one intra-op thread too, where the work is torch's
         if torch is not None:
             torch.set_num_threads(1)
+    keep_freed_memory()
+
+
+def keep_freed_memory() -> None:
+    """glibc keeps freed large blocks instead of returning them to the kernel (else every large
+    temporary array costs a page fault per page). Only speed depends on it."""
     if sys.platform.startswith("linux"):
         try:
             libc = ctypes.CDLL("libc.so.6")
@@ -40,6 +47,23 @@ def tune_worker_process() -> None:
             libc.mallopt(-1, 1 << 30)  # M_TRIM_THRESHOLD
         except (OSError, AttributeError):  # not glibc: only speed depends on it
             pass
+
+
+@contextmanager
+def single_threaded() -> Iterator[None]:
+    """One BLAS and one torch thread inside the block, in this process (work that runs here as one of
+    its own workers would), and the caller's thread counts back after it: a library call must not
+    leave the caller's later torch work on one thread."""
+    torch = sys.modules.get("torch")
+    threads = torch.get_num_threads() if torch is not None else None
+    with threadpool_limits(limits=1):
+        if torch is not None:
+            torch.set_num_threads(1)
+        try:
+            yield
+        finally:
+            if torch is not None and threads is not None:
+                torch.set_num_threads(threads)
 
 
 def tune_torch_worker_process() -> None:

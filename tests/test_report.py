@@ -16,6 +16,7 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
@@ -558,3 +559,37 @@ def test_parameter_count_from_the_state_dict_equals_the_built_models(method):
     )
     assert any(k.endswith(".running_var") for k in ckpt["model"])  # there are buffers to leave out
     assert checkpoint_parameter_count(ckpt["model"]) == built
+
+
+def test_every_object_page_lists_each_object_worst_first_with_its_images(real_report):
+    runs, out = real_report
+    page = out / "objects" / "sup-nerf_nuscenes_all.html"
+    text = page.read_text()
+    res = load_result_folder(runs[0]).results
+    last = res[res.iteration == res.iteration.max()]
+    last = last.sort_values(["rot_error_deg", "object_id"], ascending=[False, True])
+    positions = [text.index(f"<code>{oid}</code>") for oid in last.object_id]
+    assert positions == sorted(positions)  # worst first
+    for oid in last.object_id:
+        safe = oid.replace("/", "_")
+        assert (out / "objects" / "sup-nerf_nuscenes_all" / f"{safe}_crop.png").is_file()
+        for k in (0, max(ITERS)):
+            render = runs[0] / "renders" / f"{safe}_it{k:03d}.png"
+            copied = out / "objects" / "sup-nerf_nuscenes_all" / render.name
+            assert copied.read_bytes() == render.read_bytes()
+    assert "objects/sup-nerf_nuscenes_all.html" in (out / "README.md").read_text()
+    assert 'href="objects/autorf_nuscenes_all.html"' in (out / "index.html").read_text()
+
+
+def test_object_order_puts_failed_objects_first_then_largest_error():
+    from supnerf_bench.report.objects import object_order
+
+    res = pd.DataFrame(
+        {
+            "object_id": ["a", "a", "b", "b", "c", "c", "d"],
+            "iteration": [0, 5, 0, 5, 0, 5, 0],
+            "rot_error_deg": [1.0, 2.0, 90.0, 10.0, 3.0, float("nan"), 50.0],
+        }
+    )
+    # c has no finite RE at the last iteration, d none at all: failures first (by id), then b 10, a 2.
+    assert object_order(res) == ["c", "d", "b", "a"]

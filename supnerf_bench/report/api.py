@@ -41,6 +41,7 @@ from supnerf_bench.report.collect import (
     load_result_folder,
     unique_labels,
 )
+from supnerf_bench.report.objects import per_object_tables, to_frame, write_object_page
 from supnerf_bench.report.paper import PaperNumbers, PaperRow, load_paper_numbers
 from supnerf_bench.report.tables import (
     METRICS,
@@ -116,6 +117,7 @@ class Section:
     tables: list[Table]
     figures: list[ReportFigure] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    object_pages: list[tuple[str, str]] = field(default_factory=list)  # (row label, page path in the report)
 
 
 @dataclass
@@ -460,7 +462,13 @@ def _figures(report: Report, tmp: Path) -> None:
                 ReportFigure(stem, f"{group.title}: distance and visibility/occlusion of the evaluated objects")
             )
         for f, t in with_table:
-            stem = f"plots/qualitative_{_slug(labels.get(id(f), f.label + ' ' + f.path.name))}_{group.name}"
+            slug = _slug(labels.get(id(f), f.label + " " + f.path.name))
+            label = labels.get(id(f), f.label)
+            page = write_object_page(
+                tmp, f"objects/{slug}_{group.name}.html", f, t, f"{label}, {group.title}: every object"
+            )
+            section.object_pages.append((label, page))
+            stem = f"plots/qualitative_{slug}_{group.name}"
             if plots.qualitative_grid(tmp / stem, f, t) is None:
                 section.notes.append(f"{f.path}: no renders at FF and the last iteration: no qualitative grid.")
             else:
@@ -505,8 +513,6 @@ def build_report(config: ReportConfig, log: Callable[[str], None] = print) -> Re
     if config.exports and not folders:
         raise ReportError("--exports: give the --results folders the exports were made from")
     if folders:
-        from supnerf_bench.report.objects import per_object_tables
-
         report.per_object, report.per_object_notes = per_object_tables(folders, config.exports, config.out)
     return report
 
@@ -601,8 +607,6 @@ def _write_locked(config: ReportConfig, report: Report, out: Path, t0: float, lo
                 (tmp / "tables" / f"{t.name}.csv").write_text(to_csv(t))
         if "csv" in config.formats:
             long_metrics(report).to_csv(tmp / "tables" / "metrics_long.csv", index=False, float_format="%.6f")
-            from supnerf_bench.report.objects import to_frame
-
             for t in report.per_object:
                 to_frame(t).to_csv(tmp / "tables" / f"{t.name}.csv", index=False, float_format="%.6f")
         (tmp / "README.md").write_text(pages.readme(report, versions()))

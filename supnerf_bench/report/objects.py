@@ -216,3 +216,83 @@ def to_frame(t: PerObjectTable) -> pd.DataFrame:
         rec.update({f"link_{k}": r.links.get(k, "") for k, _ in LINKED_FILES})
         records.append(rec)
     return pd.DataFrame(records)
+
+
+# --- the per-object page: every object with its crop, renders and metrics -----------------------
+
+# Five stops of matplotlib's viridis, the colour map of the depth renders (bench.runner.save_render).
+VIRIDIS_STOPS = ("#440154", "#3b528b", "#21918c", "#5ec962", "#fde725")
+
+
+def object_order(results: pd.DataFrame) -> list[str]:
+    """The objects of a run, worst first: by RE at the last recorded iteration, descending (an object
+    without a finite RE there comes first: it failed), ties by id."""
+    last = int(results.iteration.max())
+    at_last = results[results.iteration == last].set_index("object_id").rot_error_deg.astype(float)
+    key = {str(o): float(at_last.get(o, math.nan)) for o in results.object_id.unique()}
+    return sorted(key, key=lambda o: (-(key[o] if _finite(key[o]) else math.inf), o))
+
+
+def write_object_page(out: Path, page: str, folder: ResultFolder, objects: pd.DataFrame, title: str) -> str:
+    """Write ``out/page`` (HTML) and its images in ``out/<page stem>/``: every evaluated object of
+    ``folder``, worst first (:func:`object_order`), with its whole id, distance, mask area, input crop,
+    the renders (RGB | depth) at FF and the last iteration where the run kept them, and RE / TE / PSNR
+    at every recorded iteration. ``objects``: the run's object table (``object_id``, ``distance``,
+    ``mask_area``, ``rgb_png``). Returns ``page``."""
+    import html
+    import shutil
+
+    e = html.escape
+    stem = Path(page).with_suffix("")
+    (out / stem).mkdir(parents=True, exist_ok=True)
+    its = folder.iterations
+    shown = tuple(sorted({its[0], its[-1]}))
+    res = folder.results.set_index(["object_id", "iteration"])
+    table = objects.set_index("object_id")
+    gradient = ",".join(VIRIDIS_STOPS)
+    head = ["#", "object", "distance (m)", "mask area (px)", "input crop"]
+    head += [f"render at {iteration_name(k)}" for k in shown]
+    head += [f"{m} {iteration_name(k)}" for k in its for m in ("RE°", "TE m", "PSNR")]
+    rows = []
+    for rank, oid in enumerate(object_order(folder.results), start=1):
+        safe = oid.replace("/", "_")
+        rec = table.loc[oid].to_dict() if oid in table.index else {}
+        cells = [str(rank), f"<code>{e(oid)}</code>"]
+        cells += [_cell(float(rec.get("distance", math.nan)), 1), str(rec.get("mask_area", "-"))]
+        if rec.get("rgb_png"):
+            (out / stem / f"{safe}_crop.png").write_bytes(rec["rgb_png"])
+            cells.append(f'<img src="{e(f"{stem.name}/{safe}_crop.png")}" alt="crop" height="64">')
+        else:
+            cells.append("-")
+        for k in shown:
+            render = folder.path / "renders" / f"{safe}_it{k:03d}.png"
+            if render.is_file():
+                shutil.copyfile(render, out / stem / render.name)
+                cells.append(f'<img src="{e(f"{stem.name}/{render.name}")}" alt="render" height="64">')
+            else:
+                cells.append("-")
+        for k in its:
+            r = res.loc[(oid, k)] if (oid, k) in res.index else None
+            if r is None:
+                cells += ["-"] * 3
+            else:
+                cells += [_cell(float(r.rot_error_deg), 1), _cell(float(r.trans_error_m), 2), _cell(float(r.psnr), 2)]
+        rows.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+    css = (
+        "body{font-family:system-ui,sans-serif;margin:1.5em}table{border-collapse:collapse;font-size:80%}"
+        "th,td{padding:2px 5px;border-bottom:1px solid #ddd;text-align:right}td:nth-child(2){text-align:left}"
+        f".scale{{display:inline-block;width:160px;height:10px;background:linear-gradient(to right,{gradient})}}"
+    )
+    doc = [
+        f"<!doctype html><html><head><meta charset='utf-8'><title>{e(title)}</title><style>{css}</style></head><body>",
+        f"<h1>{e(title)}</h1>",
+        f"<p>{len(rows)} objects of <code>{e(str(folder.path))}</code>, worst first (RE at "
+        f"{e(iteration_name(its[-1]))}). RE: rotation error (degrees), TE: translation error (metres), PSNR (dB). "
+        "Renders: RGB | depth, the depth coloured near <span class='scale'></span> far over each render's 2nd to "
+        "98th percentile; a dash where the run kept no render of that object.</p>",
+        "<table><thead><tr>" + "".join(f"<th>{e(h)}</th>" for h in head) + "</tr></thead><tbody>",
+        *rows,
+        "</tbody></table></body></html>",
+    ]
+    (out / page).write_text("\n".join(doc))
+    return page

@@ -235,6 +235,9 @@ def readme(report: Report, versions: dict[str, str]) -> str:
         for fig in section.figures:
             out += [f"![{fig.caption}]({fig.stem}.png)", "", f"*{fig.caption}* ([SVG]({fig.stem}.svg))", ""]
         out += [f"- {n}" for n in section.notes] + ([""] if section.notes else [])
+        if section.object_pages:
+            pages = ", ".join(f"[{label}]({page})" for label, page in section.object_pages)
+            out += [f"Every object, worst first, with its crop, renders and metrics: {pages}.", ""]
     if report.per_object:
         out += ["## Per object", "", objects.to_markdown(report.per_object)]
         out += [f"- {n}" for n in report.per_object_notes] + ([""] if report.per_object_notes else [])
@@ -297,6 +300,9 @@ def index_html(report: Report, versions: dict[str, str]) -> str:
             )
         if section.notes:
             body.append("<ul>" + "".join(f"<li>{e(n)}</li>" for n in section.notes) + "</ul>")
+        if section.object_pages:
+            pages = ", ".join(f'<a href="{e(page)}">{e(label)}</a>' for label, page in section.object_pages)
+            body.append(f"<p>Every object, worst first, with its crop, renders and metrics: {pages}.</p>")
     if report.per_object:
         body += ["<h2>Per object</h2>", objects.to_html(report.per_object)]
         if report.per_object_notes:

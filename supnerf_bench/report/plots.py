@@ -12,6 +12,7 @@ from pathlib import Path
 
 import cv2
 import matplotlib
+import matplotlib.cm
 import matplotlib.image
 import numpy as np
 import pandas as pd
@@ -144,31 +145,56 @@ def _draw_box(ax: Axes, row: dict, R: np.ndarray, T: np.ndarray, scale: float, c
         ax.plot(uv[[a, b], 0], uv[[a, b], 1], color=colour, lw=1.0)
 
 
+def grid_objects(rot_errors: pd.Series, n: int = MAX_GRID_OBJECTS) -> list[str]:
+    """The objects a qualitative grid shows: ``n`` at evenly spaced quantiles of the FF rotation error
+    (best, ..., median, ..., worst), so the grid shows the spread, never a chosen few.
+
+    ``rot_errors``: FF RE in degrees indexed by object id (the objects that have both renders).
+    Returns the ids ordered from the smallest error to the largest; ties keep the id order.
+    """
+    ordered = rot_errors.sort_index().sort_values(kind="stable")
+    if len(ordered) <= n:
+        return list(ordered.index)
+    positions = np.unique(np.round(np.linspace(0, len(ordered) - 1, n)).astype(int))
+    return [ordered.index[p] for p in positions]
+
+
+def _metrics_line(pred: pd.Series) -> str:
+    def fmt(v: float, spec: str) -> str:
+        return format(float(v), spec) if v is not None and np.isfinite(float(v)) else "-"
+
+    return (
+        f"RE {fmt(pred.rot_error_deg, '.1f')} deg, TE {fmt(pred.trans_error_m, '.2f')} m, PSNR {fmt(pred.psnr, '.1f')}"
+    )
+
+
 def qualitative_grid(stem: Path, folder: ResultFolder, objects: pd.DataFrame) -> list[Path] | None:
-    """Per rendered object: the input crop with the true (green) and predicted (red) box and the
-    rendered RGB | depth, at FF and at the last recorded iteration. None when no object has both renders."""
+    """Per shown object: the input crop with the true (green) and predicted (red) box and the
+    rendered RGB | depth, at FF and at the last recorded iteration, with RE / TE / PSNR under each
+    and the whole object id. The objects are those at evenly spaced quantiles of FF RE
+    (:func:`grid_objects`). None when no object has both renders."""
     last = max(folder.iterations)
     res = folder.results.set_index(["object_id", "iteration"])
     rows = objects.set_index("object_id")
-    chosen = []
+    renders: dict[str, tuple[Path, Path]] = {}
     for oid in sorted(folder.results.object_id.unique()):
         safe = oid.replace("/", "_")
         ff, fin = (folder.path / "renders" / f"{safe}_it{k:03d}.png" for k in (0, last))
-        if oid in rows.index and ff.exists() and fin.exists():
-            chosen.append((oid, ff, fin))
-        if len(chosen) == MAX_GRID_OBJECTS:
-            break
-    if not chosen:
+        if oid in rows.index and ff.exists() and fin.exists() and (oid, 0) in res.index:
+            renders[oid] = (ff, fin)
+    if not renders:
         return None
+    ff_errors = pd.Series({oid: float(res.loc[(oid, 0)].rot_error_deg) for oid in renders}).fillna(np.inf)
+    chosen = grid_objects(ff_errors)
     with matplotlib.rc_context(STYLE):
-        fig = Figure(figsize=(9.0, 1.6 * len(chosen) + 0.5))
+        fig = Figure(figsize=(9.6, 1.9 * len(chosen) + 0.9))
         axes = fig.subplots(len(chosen), 4, squeeze=False, gridspec_kw={"width_ratios": [1, 2, 1, 2]})
-        for i, (oid, ff_png, last_png) in enumerate(chosen):
+        for i, oid in enumerate(chosen):
             row = rows.loc[oid].to_dict()
             crop = _decode(row["rgb_png"])
             scale = crop.shape[1] / float(row["crop_box"][2] - row["crop_box"][0])
             R_true = np.asarray(row["R_o2c"], dtype=np.float64).reshape(3, 3)
-            for j, (k, render) in enumerate(((0, ff_png), (last, last_png))):
+            for j, (k, render) in enumerate(zip((0, last), renders[oid])):
                 pred = res.loc[(oid, k)]
                 ax = axes[i, 2 * j]
                 ax.imshow(crop)
@@ -184,15 +210,27 @@ def qualitative_grid(stem: Path, folder: ResultFolder, objects: pd.DataFrame) ->
                 ax.set_xlim(0, crop.shape[1])
                 ax.set_ylim(crop.shape[0], 0)
                 axes[i, 2 * j + 1].imshow(matplotlib.image.imread(render))
+                axes[i, 2 * j + 1].set_xlabel(f"{iteration_name(k)}: {_metrics_line(pred)}", fontsize=6)
                 if i == 0:
                     name = iteration_name(k)
                     ax.set_title(f"input, boxes at {name}")
                     axes[i, 2 * j + 1].set_title(f"render at {name}: RGB | depth")
-            axes[i, 0].set_ylabel(oid if len(oid) <= 18 else "..." + oid[-15:], fontsize=6)
+            wrapped = "\n".join(oid[p : p + 20] for p in range(0, len(oid), 20))  # the whole id, never cut
+            axes[i, 0].set_ylabel(wrapped, fontsize=5)
         for ax in axes.flat:
             ax.set_xticks([])
             ax.set_yticks([])
+        fig.tight_layout(rect=(0, 0, 0.95, 1))
+        bar = fig.colorbar(
+            matplotlib.cm.ScalarMappable(cmap="viridis"), ax=list(axes[:, 3]), fraction=0.03, pad=0.02, ticks=[0, 1]
+        )
+        bar.ax.set_yticklabels(["near", "far"])
+        bar.set_label("depth (each render's 2nd to 98th percentile)", fontsize=6)
         dataset = DATASET_LABELS.get(folder.dataset, folder.dataset)
-        fig.suptitle(f"{folder.label}, {dataset} {folder.split} (green: true box, red: predicted)")
-        fig.tight_layout()
+        fig.suptitle(
+            f"{folder.label}, {dataset} {folder.split} (green: true box, red: predicted)\n"
+            f"{len(chosen)} of {len(renders)} rendered objects, at evenly spaced quantiles of FF RE "
+            "(best to worst, top to bottom)",
+            fontsize=8,
+        )
         return save_figure(fig, stem)

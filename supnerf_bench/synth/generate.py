@@ -11,7 +11,7 @@ from pathlib import Path
 
 from supnerf_bench import __version__
 from supnerf_bench.fileio import atomic_write_text
-from supnerf_bench.parallel import tune_worker_process
+from supnerf_bench.parallel import keep_freed_memory, single_threaded
 from supnerf_bench.synth.scales import SynthScale, get_scale
 
 DATASETS = ("nuscenes", "kitti", "waymo")
@@ -82,47 +82,50 @@ def generate_world(
         scene_filter["nuscenes"] = nuscenes_split_scenes(scale_obj, nuscenes_split)
     _check_writable(out)
     workers = workers or max(1, min(os.cpu_count() or 1, 8))
-    tune_worker_process()
-    writers = _writers()
-    summary: dict = {"toolkit_version": __version__, "seed": seed, "scale": scale_obj.name, "datasets": {}}
-    for name in datasets:
-        final = out / name
-        tmp = out / f".{name}.partial"
-        if tmp.exists():
-            shutil.rmtree(tmp)
-        tmp.mkdir(parents=True)
-        t0 = time.perf_counter()
-        subset = {"scenes": scene_filter[name]} if name in scene_filter else {}
-        info = writers[name](tmp, seed, scale_obj, workers=workers, progress=progress, **subset)
-        # Paths relative to the world folder and no timings: two same-seed worlds write the same manifest.
-        info = {
-            k: (str(v).replace(str(tmp), name) if isinstance(v, str) else v) for k, v in info.items() if k != "seconds"
-        }
-        if name in scene_filter:
-            info["split"] = nuscenes_split
-        if pred_instance and name in ("nuscenes", "kitti"):
-            from supnerf_bench.masks import read_masks_table, write_pred_instance_layout
+    keep_freed_memory()
+    with single_threaded():  # the world's numpy work, on this core, without leaving it so
+        writers = _writers()
+        summary: dict = {"toolkit_version": __version__, "seed": seed, "scale": scale_obj.name, "datasets": {}}
+        for name in datasets:
+            final = out / name
+            tmp = out / f".{name}.partial"
+            if tmp.exists():
+                shutil.rmtree(tmp)
+            tmp.mkdir(parents=True)
+            t0 = time.perf_counter()
+            subset = {"scenes": scene_filter[name]} if name in scene_filter else {}
+            info = writers[name](tmp, seed, scale_obj, workers=workers, progress=progress, **subset)
+            # Paths relative to the world folder and no timings: two same-seed worlds write the same manifest.
+            info = {
+                k: (str(v).replace(str(tmp), name) if isinstance(v, str) else v)
+                for k, v in info.items()
+                if k != "seconds"
+            }
+            if name in scene_filter:
+                info["split"] = nuscenes_split
+            if pred_instance and name in ("nuscenes", "kitti"):
+                from supnerf_bench.masks import read_masks_table, write_pred_instance_layout
 
-            # The authors' scripts read masks in their own layouts: nuScenes
-            # pred_instance/<CHANNEL>/<image>.json, KITTI training/pred_instance/<frame>.json
-            # (+ one PNG per instance). Waymo has no such layout in their release.
-            info["pred_instance_images"] = write_pred_instance_layout(read_masks_table(tmp / "masks.jsonl"), tmp)
-        from supnerf_bench.synth.pred_det3d import write_world_pred_det3d
+                # The authors' scripts read masks in their own layouts: nuScenes
+                # pred_instance/<CHANNEL>/<image>.json, KITTI training/pred_instance/<frame>.json
+                # (+ one PNG per instance). Waymo has no such layout in their release.
+                info["pred_instance_images"] = write_pred_instance_layout(read_masks_table(tmp / "masks.jsonl"), tmp)
+            from supnerf_bench.synth.pred_det3d import write_world_pred_det3d
 
-        # The same simulated detections in the authors' per-image FCOS3D layout
-        # (<dataset>/pred_det3d/<CHANNEL>/<image>.json), for --detections <folder>.
-        info["pred_det3d_images"] = write_world_pred_det3d(name, tmp, info.get("version"))
-        if name == "kitti":  # and the authors' KITTI layout, training/pred/<frame>.txt
-            from supnerf_bench.synth.pred_det3d import write_world_kitti_pred
+            # The same simulated detections in the authors' per-image FCOS3D layout
+            # (<dataset>/pred_det3d/<CHANNEL>/<image>.json), for --detections <folder>.
+            info["pred_det3d_images"] = write_world_pred_det3d(name, tmp, info.get("version"))
+            if name == "kitti":  # and the authors' KITTI layout, training/pred/<frame>.txt
+                from supnerf_bench.synth.pred_det3d import write_world_kitti_pred
 
-            info["kitti_pred_frames"] = write_world_kitti_pred(tmp)
-        seconds = time.perf_counter() - t0  # logged, not stored: same-seed worlds write identical manifests
-        info["bytes"] = folder_size(tmp)
-        if final.exists():
-            shutil.rmtree(final)
-        os.replace(tmp, final)
-        summary["datasets"][name] = info
-        log(f"{name}: {_describe(info, seconds)} -> {final}")
+                info["kitti_pred_frames"] = write_world_kitti_pred(tmp)
+            seconds = time.perf_counter() - t0  # logged, not stored: same-seed worlds write identical manifests
+            info["bytes"] = folder_size(tmp)
+            if final.exists():
+                shutil.rmtree(final)
+            os.replace(tmp, final)
+            summary["datasets"][name] = info
+            log(f"{name}: {_describe(info, seconds)} -> {final}")
     atomic_write_text(out / "synth_manifest.json", json.dumps(summary, indent=2, sort_keys=True))
     return summary
 
