@@ -107,6 +107,22 @@ def test_limit_keeps_n_random_objects_deterministically(nuscenes_root, tmp_path)
     assert ids_a == ids_b
 
 
+def test_a_world_written_by_synth_is_recorded_as_synthetic(curated, nuscenes_root, tmp_path):
+    # The fixture writes the dataset alone (no synth_manifest.json above it): a plain dataroot.
+    assert curated[1]["source"]["synthetic"] is False
+    world = tmp_path / "world"
+    world.mkdir()
+    (world / "nuscenes").symlink_to(nuscenes_root, target_is_directory=True)
+    (world / "synth_manifest.json").write_text(json.dumps({"datasets": {"nuscenes": {}}}))
+    assert _curate(world / "nuscenes", tmp_path / "t", limit=2)["source"]["synthetic"] is True
+    # The manifest alone (another dataset's folder, no generator truth in it) is not enough.
+    (world / "kitti").mkdir()
+    from supnerf_bench.synth.cache import is_synthetic_dataroot
+
+    assert not is_synthetic_dataroot(world / "kitti", "kitti")
+    assert not is_synthetic_dataroot(nuscenes_root, "nuscenes")
+
+
 def test_killed_run_resumes_to_the_uninterrupted_table(curated, nuscenes_root, tmp_path):
     out, m = curated
     target = tmp_path / "killed"

@@ -19,7 +19,11 @@ from supnerf_bench.curation.views import CurationError
 from supnerf_bench.datasets.base import listing_sha256
 from supnerf_bench.datasets.registry import DEFAULT_SPLITS, dataroot_identity, get_source
 from supnerf_bench.fileio import refuse_out_in_inputs, sha256_file
-from supnerf_bench.synth.cache import ensure_synthetic_world, synth_cache_dir  # also named here for callers
+from supnerf_bench.synth.cache import (  # also named here for callers
+    ensure_synthetic_world,
+    is_synthetic_dataroot,
+    synth_cache_dir,
+)
 
 __all__ = [
     "BUILDERS",
@@ -90,6 +94,9 @@ def curate(
     dataroot = Path(dataroot)
     if not dataroot.is_dir():
         raise CurationError(str(dataroot), "dataroot", f"{dataset} dataroot not found")
+    # A world written by `supbench synth --out DIR` and given as --dataroot DIR/<dataset> is as
+    # synthetic as the embedded default; the report's header and titles depend on it.
+    synthetic = synthetic or is_synthetic_dataroot(dataroot, dataset)
     split = split or DEFAULT_SPLITS[dataset]
     if recipe is None:
         recipe_obj = default_recipe(dataset)

@@ -30,6 +30,20 @@ def _is_whole_world(root: Path) -> bool:
     return all(name in datasets for name in DATASETS) and "split" not in datasets.get("nuscenes", {})
 
 
+def is_synthetic_dataroot(dataroot: Path | str, dataset: str) -> bool:
+    """Whether ``dataroot`` is a dataset of a world ``supbench synth`` wrote: its parent's
+    ``synth_manifest.json`` lists ``dataset``, and the dataroot holds the generator's
+    ``synth_truth.jsonl``. A real dataset has neither, so reports never call it synthetic."""
+    root = Path(dataroot)
+    if not (root / "synth_truth.jsonl").is_file():
+        return False
+    try:
+        datasets = json.loads((root.parent / "synth_manifest.json").read_text())["datasets"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    return isinstance(datasets, dict) and dataset in datasets
+
+
 def ensure_synthetic_world(seed: int = 0, scale: str = "mini", log: Callable[[str], None] = print) -> Path:
     """The embedded synthetic world, generated into the cache folder if it is not there yet.
 
