@@ -186,6 +186,25 @@ def plan(tables: dict[str, Path], train_dir: Path, world: Path) -> list[dict]:
             record=(0,),
             limit=N_FF,
         )
+    # Claim 8, the headline: SUP-NeRF FF against AutoRF started from the FCOS3D detections, same objects.
+    headline = {"data": nus, "iters": 0, "record": (0,), "limit": N_FF}
+    add(
+        "8",
+        "nuscenes-supnerf-ff",
+        {"method": "supnerf", "stage": "ff"},
+        method="supnerf",
+        checkpoint=ckpt("supnerf"),
+        **headline,
+    )
+    add(
+        "8",
+        "nuscenes-autorf-fcos-ff",
+        {"method": "autorf-fcos", "stage": "ff"},
+        method="autorf-fcos",
+        checkpoint=ckpt("autorf"),
+        detections=world / "nuscenes" / "detections" / "fcos3d_simulated.json",
+        **headline,
+    )
     # Claim 7: the release's departures, one at a time, against the toolkit's defaults.
     ff = {"method": "supnerf", "data": nus, "checkpoint": ckpt("supnerf"), "iters": 0, "record": (0,), "limit": N_FF}
     add("7", "baseline-ff", {"departure": "none"}, **ff)
@@ -228,7 +247,7 @@ def priority(run: dict) -> int:
     cond = run["condition"]
     if run["claim"] == "1":
         return 3 if cond.get("axis") == "random" else 0
-    return {"2": 2, "4": 4}.get(run["claim"], 1)
+    return {"2": 2, "4": 4, "8": 0}.get(run["claim"], 1)
 
 
 def camera_name(a: float, tables: dict[str, Path], f_nus: float) -> str:
@@ -242,7 +261,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--world", default=str(synth_cache_dir(0, "mini")), help="the mini synthetic world")
     ap.add_argument("--out", default="data/claims")
-    ap.add_argument("--claims", default="1,2,3,4,5,6,7", help="subset to run (runs resume)")
+    ap.add_argument("--claims", default="1,2,3,4,5,6,7,8", help="subset to run (runs resume)")
     ap.add_argument("--dry-run", action="store_true", help="print the plan only")
     args = ap.parse_args()
     import torch

@@ -22,6 +22,7 @@ from supnerf_bench.report.claims import (
     verdict_ff_vs_autorf,
     verdict_frames,
     verdict_freeze,
+    verdict_headline,
     verdict_invariance,
     verdict_shortcut,
 )
@@ -72,9 +73,22 @@ def test_shortcut_freeze_autorf_and_departure_verdicts():
     assert verdict_departures({"a": (0.1, 0.5)}).verdict == NOT_REPRODUCED
 
 
+def test_headline_verdict_on_the_paper_numbers_and_its_reverse():
+    paper_sup = {"re_mean": 7.01, "re_median": 4.0, "te_mean": 0.68, "te_median": 0.5}
+    paper_fcos = {"re_mean": 9.77, "re_median": 5.0, "te_mean": 0.85, "te_median": 0.6}
+    v = verdict_headline(paper_sup, paper_fcos)
+    assert v.verdict == REPRODUCED and "RE mean 7.0 vs 9.8 deg" in v.decisive
+    assert verdict_headline(paper_fcos, paper_sup).verdict == NOT_REPRODUCED
+    # The demo's shape today: better medians, a mean lost to front/back flips.
+    v = verdict_headline({**paper_sup, "re_mean": 30.0}, paper_fcos)
+    assert v.verdict == PARTLY and v.reason == "not below on RE mean"
+    assert verdict_headline({**paper_sup, "te_mean": float("nan")}, paper_fcos).verdict == NOT_RUN
+
+
 @pytest.fixture(scope="module")
-def claims_folder(nuscenes_table, tmp_path_factory):
-    """A claims folder as benchmarks/claims.py writes it: a claim-1 sweep and a claim-7 pair, tiny."""
+def claims_folder(nuscenes_table, nuscenes_root, tmp_path_factory):
+    """A claims folder as benchmarks/claims.py writes it: a claim-1 sweep, a claim-7 pair and the
+    claim-8 pair (SUP-NeRF FF, AutoRF from the simulated FCOS3D detections), tiny."""
     torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("claims")
     ckpt = root / "ckpt"
@@ -114,6 +128,31 @@ def claims_folder(nuscenes_table, tmp_path_factory):
             variants=v,
         )
         runs[f"c7/{name}"] = {"claim": "7", "name": name, "seconds": 2.0, "condition": {"departure": name}}
+    acfg = tiny("autorf")
+    acfg.render.grid = 4
+    train(acfg, nuscenes_table, root / "ackpt", steps=1, progress=False, log=lambda _m: None)
+    for name, method, c, extra in (
+        ("nuscenes-supnerf-ff", "supnerf", ckpt, {}),
+        (
+            "nuscenes-autorf-fcos-ff",
+            "autorf-fcos",
+            root / "ackpt",
+            {"detections": nuscenes_root / "detections" / "fcos3d_simulated.json"},
+        ),
+    ):
+        run_benchmark(
+            method,
+            nuscenes_table,
+            c,
+            root / "runs" / "c8" / name,
+            iters=0,
+            record=(0,),
+            limit=3,
+            progress=False,
+            log=lambda _m: None,
+            **extra,
+        )
+        runs[f"c8/{name}"] = {"claim": "8", "name": name, "seconds": 1.0, "condition": {"method": method}}
     (root / "claims_manifest.json").write_text(
         json.dumps({"runs": runs, "trainings": {}, "objects": {"sweep": 3, "tto": 3, "ff": 3}})
     )
@@ -130,6 +169,11 @@ def test_cli_report_claims_writes_the_page_with_verdicts_and_not_run_claims(clai
     for claim in ("2", "3", "4", "5", "6"):
         assert f"| {claim} |" in text
     assert text.count("| not run |") == 5  # claims without runs are not given a verdict
+    assert "## Claim 8: SUP-NeRF's FF pose beats AutoRF started from FCOS3D detections" in text
+    assert "outperforms two baselines" in text  # the paper's words for the headline
+    head = (out / "tables" / "claim8_headline.csv").read_text().splitlines()
+    assert head[0].startswith("method,objects,RE mean (deg),RE median (deg)") and len(head) == 3
+    assert head[1].startswith("SUP-NeRF FF,3,") and head[2].startswith("AutoRF+FCOS3D FF,3,")
     assert "10 log10 3 = 4.771 dB" in text
     assert (out / "index.html").exists() and (out / "plots" / "claim1_basin.png").exists()
     assert (out / "tables" / "claim1_rotation.csv").read_text().startswith("frame,axis,initial RE (deg)")

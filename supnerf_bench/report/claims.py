@@ -119,6 +119,13 @@ QUOTES: dict[str, list[tuple[str, str]]] = {
             "compute the new rotation state",
         ),
     ],
+    "8": [
+        (
+            "sec:exp, nuScenes results (tab:exp:main:nusc)",
+            "SUP-NeRF outperforms two baselines, AutoRF and its combination with FCOS3D on nuScenes val set. "
+            "(FF means: RE AutoRF+FCOS3D 9.77, SUP-NeRF 7.01 deg; TE 0.85 vs 0.68 m.)",
+        )
+    ],
 }
 TITLES = {
     "1": "NeRF pose refinement has a narrow basin",
@@ -128,6 +135,7 @@ TITLES = {
     "5": "Feed-forward pose is already beyond what NeRF refinement adds",
     "6": "SUP-NeRF's FF pose beats AutoRF from random starts, and generalises across datasets",
     "7": "Where the release departs from the paper",
+    "8": "SUP-NeRF's FF pose beats AutoRF started from FCOS3D detections (the headline)",
 }
 
 
@@ -311,6 +319,33 @@ def verdict_ff_vs_autorf(per_dataset: dict[str, tuple[float, float, float, float
         ""
         if v == REPRODUCED
         else "not better on " + (", ".join(ds for ds, w in wins.items() if not w) or "every dataset (some not run)"),
+    )
+
+
+def verdict_headline(sup: dict[str, float], fcos: dict[str, float]) -> Verdict:
+    """Claim 8. ``sup`` and ``fcos``: SUP-NeRF FF and AutoRF+FCOS3D FF on the same objects, keys
+    ``re_mean``, ``re_median`` (deg), ``te_mean``, ``te_median`` (m)."""
+    rule = (
+        "SUP-NeRF's FF RE and TE each below AutoRF+FCOS3D's FF, in the mean (what the paper reports) and in "
+        "the median, on the same objects: all four: reproduced; some: partly; none: not reproduced."
+    )
+    keys = ("re_mean", "re_median", "te_mean", "te_median")
+    if not all(math.isfinite(sup.get(k, math.nan)) and math.isfinite(fcos.get(k, math.nan)) for k in keys):
+        return Verdict(NOT_RUN, "-", rule, "a statistic is missing or not finite")
+    wins = {k: sup[k] < fcos[k] for k in keys}
+    decisive = (
+        f"RE mean {sup['re_mean']:.1f} vs {fcos['re_mean']:.1f} deg, median {sup['re_median']:.1f} vs "
+        f"{fcos['re_median']:.1f}; TE mean {sup['te_mean']:.2f} vs {fcos['te_mean']:.2f} m, median "
+        f"{sup['te_median']:.2f} vs {fcos['te_median']:.2f}"
+    )
+    n = sum(wins.values())
+    v = REPRODUCED if n == len(keys) else PARTLY if n else NOT_REPRODUCED
+    names = {"re_mean": "RE mean", "re_median": "RE median", "te_mean": "TE mean", "te_median": "TE median"}
+    return Verdict(
+        v,
+        decisive,
+        rule,
+        "" if v == REPRODUCED else "not below on " + ", ".join(names[k] for k, w in wins.items() if not w),
     )
 
 
@@ -957,6 +992,53 @@ def section_claim7(df: pd.DataFrame, out: Path) -> ClaimSection:
     return s
 
 
+def section_claim8(df: pd.DataFrame, out: Path) -> ClaimSection:
+    s = ClaimSection(
+        "8",
+        "SUP-NeRF demo model and AutoRF demo model started from the world's simulated FCOS3D detections "
+        "(true boxes with noise), both feed-forward only, on the same objects of nuScenes-synth val, masks "
+        f"as the claims' table has them. Flip: RE >= {FLIP_DEG:.0f} deg.",
+    )
+    d = df[df.claim == "8"]
+    sup, fcos = _run(d, "nuscenes-supnerf-ff", "8"), _run(d, "nuscenes-autorf-fcos-ff", "8")
+    if sup.empty or fcos.empty:
+        s.verdict = Verdict(NOT_RUN, "-", "-", "one of the two runs did not finish")
+        return s
+    a, b = _at(sup, 0), _at(fcos, 0)
+    common = a.index.intersection(b.index)
+    stats, rows = {}, []
+    for label, f in (("SUP-NeRF FF", a.loc[common]), ("AutoRF+FCOS3D FF", b.loc[common])):
+        re, te = _q(f.rot_error_deg), _q(f.trans_error_m)
+        stats[label] = {
+            "re_mean": re["mean"],
+            "re_median": re["median"],
+            "te_mean": te["mean"],
+            "te_median": te["median"],
+        }
+        rows.append(
+            {
+                "method": label,
+                "objects": re["n"],
+                "RE mean (deg)": re["mean"],
+                "RE median (deg)": re["median"],
+                "RE q1": re["q1"],
+                "RE q3": re["q3"],
+                "flips": float((f.rot_error_deg >= FLIP_DEG).mean()),
+                "TE mean (m)": te["mean"],
+                "TE median (m)": te["median"],
+                "TE q1": te["q1"],
+                "TE q3": te["q3"],
+            }
+        )
+    s.tables["claim8_headline"] = pd.DataFrame(rows)
+    s.notes.append(
+        "The paper's FCOS3D is a real detector trained on nuScenes; the world's simulated detections are its "
+        "stand-in (noise chosen by the world generator), so AutoRF+FCOS3D here is only as good as that noise."
+    )
+    s.verdict = verdict_headline(stats["SUP-NeRF FF"], stats["AutoRF+FCOS3D FF"])
+    return s
+
+
 # --------------------------------------------------------------------------- pages
 
 
@@ -995,6 +1077,7 @@ def build_sections(folder: Path, out: Path) -> tuple[list[ClaimSection], dict]:
         "5": section_claim5,
         "6": section_claim6,
         "7": section_claim7,
+        "8": section_claim8,
     }
     sections = []
     for claim, build in builders.items():
