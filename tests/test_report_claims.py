@@ -172,7 +172,7 @@ def test_cli_report_claims_writes_the_page_with_verdicts_and_not_run_claims(clai
     assert "## Claim 8: SUP-NeRF's FF pose beats AutoRF started from FCOS3D detections" in text
     assert "outperforms two baselines" in text  # the paper's words for the headline
     head = (out / "tables" / "claim8_headline.csv").read_text().splitlines()
-    assert head[0].startswith("method,objects,RE mean (deg),RE median (deg)") and len(head) == 3
+    assert head[0].startswith("method,objects,RE median (deg),RE q1,RE q3,RE mean,flips") and len(head) == 3
     assert head[1].startswith("SUP-NeRF FF,3,") and head[2].startswith("AutoRF+FCOS3D FF,3,")
     assert "10 log10 3 = 4.771 dB" in text
     assert (out / "index.html").exists() and (out / "plots" / "claim1_basin.png").exists()

@@ -416,6 +416,23 @@ def _q(x: pd.Series) -> dict[str, float]:
     }
 
 
+def _pose_spread(f: pd.DataFrame) -> dict[str, float]:
+    """RE and TE over the objects of ``f`` (one row per object): median, quartiles, mean, flip share."""
+    re, te = _q(f.rot_error_deg), _q(f.trans_error_m)
+    return {
+        "objects": re["n"],
+        "RE median (deg)": re["median"],
+        "RE q1": re["q1"],
+        "RE q3": re["q3"],
+        "RE mean": re["mean"],
+        "flips": float((f.rot_error_deg >= FLIP_DEG).mean()),
+        "TE median (m)": te["median"],
+        "TE q1": te["q1"],
+        "TE q3": te["q3"],
+        "TE mean": te["mean"],
+    }
+
+
 def _run(df: pd.DataFrame, name: str, claim: str) -> pd.DataFrame:
     return df[(df["name"] == name) & (df["claim"] == claim)]
 
@@ -847,23 +864,7 @@ def section_claim6(df: pd.DataFrame, out: Path) -> ClaimSection:
             if g.empty:
                 continue
             k = int(g.iteration.max()) if k is None else k
-            f = _at(g, k)
-            re, te = _q(f.rot_error_deg), _q(f.trans_error_m)
-            rows.append(
-                {
-                    "dataset": ds,
-                    "method": label,
-                    "objects": re["n"],
-                    "RE median (deg)": re["median"],
-                    "RE q1": re["q1"],
-                    "RE q3": re["q3"],
-                    "RE mean": re["mean"],
-                    "flips": float((f.rot_error_deg >= FLIP_DEG).mean()),
-                    "TE median (m)": te["median"],
-                    "TE q1": te["q1"],
-                    "TE q3": te["q3"],
-                }
-            )
+            rows.append({"dataset": ds, "method": label, **_pose_spread(_at(g, k))})
         if len(sup) and len(arf):
             a, b = _at(sup, 0), _at(arf, int(arf.iteration.max()))
             common = a.index.intersection(b.index)
@@ -1008,28 +1009,14 @@ def section_claim8(df: pd.DataFrame, out: Path) -> ClaimSection:
     common = a.index.intersection(b.index)
     stats, rows = {}, []
     for label, f in (("SUP-NeRF FF", a.loc[common]), ("AutoRF+FCOS3D FF", b.loc[common])):
-        re, te = _q(f.rot_error_deg), _q(f.trans_error_m)
+        row = _pose_spread(f)
         stats[label] = {
-            "re_mean": re["mean"],
-            "re_median": re["median"],
-            "te_mean": te["mean"],
-            "te_median": te["median"],
+            "re_mean": row["RE mean"],
+            "re_median": row["RE median (deg)"],
+            "te_mean": row["TE mean"],
+            "te_median": row["TE median (m)"],
         }
-        rows.append(
-            {
-                "method": label,
-                "objects": re["n"],
-                "RE mean (deg)": re["mean"],
-                "RE median (deg)": re["median"],
-                "RE q1": re["q1"],
-                "RE q3": re["q3"],
-                "flips": float((f.rot_error_deg >= FLIP_DEG).mean()),
-                "TE mean (m)": te["mean"],
-                "TE median (m)": te["median"],
-                "TE q1": te["q1"],
-                "TE q3": te["q3"],
-            }
-        )
+        rows.append({"method": label, **row})
     s.tables["claim8_headline"] = pd.DataFrame(rows)
     s.notes.append(
         "The paper's FCOS3D is a real detector trained on nuScenes; the world's simulated detections are its "

@@ -1,0 +1,58 @@
+#!/usr/bin/env bash
+# The demo models of models/, trained the way the paper trains: the instance masks of the object
+# table come from the same detector at training time as at test time (`make demo` curates its val
+# split from the demo detector's masks).
+#
+#   bash benchmarks/train_demo_models.sh [WORK]        (default WORK = data/demo-models)
+#   EXPORT=1 bash benchmarks/train_demo_models.sh      (also writes models/*.pt at the end)
+#
+# 1. WORK/world: the train-scale synthetic world's nuScenes (32 train scenes, 3072 images).
+# 2. WORK/maskrcnn: the demo detector trained on that split's exact instance masks
+#    (supbench train-masks, DETECTOR_STEPS steps of 2 images, 2 threads).
+# 3. WORK/masks/train.parquet: that detector's masks over the split; WORK/curated: the split
+#    curated from them (the release's rules, as make demo).
+# 4. WORK/runs/<method> then WORK/runs/<method>-box: SUP-NeRF and AutoRF, the demo card
+#    (models/<method>.yaml) then the box-support fine-tuning (models/finetune/), side by side on one
+#    thread each.
+# 5. With EXPORT=1: models/maskrcnn-demo.pt, models/supnerf-demo.pt, models/autorf-demo.pt.
+#
+# Every step resumes: a rerun skips what is finished and goes on with what was interrupted (the
+# trainings from their last checkpoint, the masks from their last shard), so it can run in several
+# sittings. Measured times are in the model cards.
+set -euo pipefail
+WORK="${1:-data/demo-models}"
+HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+ROOT="$HERE/.."
+BIN="${BIN:-$ROOT/.venv/bin}"
+DETECTOR_STEPS="${DETECTOR_STEPS:-3000}"
+mkdir -p "$WORK"
+world="$WORK/world"
+if [ ! -f "$world/synth_manifest.json" ]; then
+  "$BIN/supbench" synth --out "$world" --scale train --seed 0 --datasets nuscenes --quiet
+fi
+"$BIN/supbench" train-masks --dataroot "$world/nuscenes" --split train --out "$WORK/maskrcnn" \
+  --steps "$DETECTOR_STEPS" --batch-size 2 --threads 2 --quiet
+"$BIN/supbench" masks nuscenes --dataroot "$world/nuscenes" --split train --classes all \
+  --weights "$WORK/maskrcnn/detector.pt" --out "$WORK/masks/train.parquet"
+"$BIN/supbench" curate nuscenes --dataroot "$world/nuscenes" --split train \
+  --masks "$WORK/masks/train.parquet" --out "$WORK/curated/nuscenes-train"
+train() {  # method: the card's demo stage, then the box-support fine-tuning, one thread
+  local m="$1"
+  OMP_NUM_THREADS=1 "$BIN/supbench" train --method "$m" --data "$WORK/curated/nuscenes-train" \
+    --out "$WORK/runs/$m" --quiet
+  OMP_NUM_THREADS=1 "$BIN/supbench" train --method "$m" --config "$ROOT/models/finetune/$m-box-support.yaml" \
+    --init "$WORK/runs/$m/checkpoint.pt" --data "$WORK/curated/nuscenes-train" --out "$WORK/runs/$m-box" --quiet
+}
+train supnerf > "$WORK/train-supnerf.log" 2>&1 &
+sup=$!
+train autorf > "$WORK/train-autorf.log" 2>&1 &
+arf=$!
+wait "$sup" || { echo "SUP-NeRF training failed: $WORK/train-supnerf.log" >&2; exit 1; }
+wait "$arf" || { echo "AutoRF training failed: $WORK/train-autorf.log" >&2; exit 1; }
+if [ -n "${EXPORT:-}" ]; then
+  cp "$WORK/maskrcnn/detector.pt" "$ROOT/models/maskrcnn-demo.pt"
+  for m in supnerf autorf; do
+    "$BIN/python" -c "from supnerf_bench.models.train import export_checkpoint as e; e('$WORK/runs/$m-box', '$ROOT/models/$m-demo.pt')"
+  done
+fi
+echo "trained: $WORK/maskrcnn/detector.pt, $WORK/runs/supnerf-box, $WORK/runs/autorf-box"
