@@ -34,7 +34,9 @@ array): a float array is within tolerance when ``max|x - r| <= rtol * max(max|r|
 relative to the array's scale, and absolute (``rtol``) for arrays whose values are all below the
 floor. ``rtol = 1e-5`` with ``floor = 1`` for every float array, except ``tto_grad_rotvec`` /
 ``tto_grad_trans`` (``rtol = 2e-2`` relative, ``floor = 0``) and the rows of ``tto_rotvec`` /
-``tto_trans`` after the second AdamW step (``5e-4`` absolute); integer arrays must be equal.
+``tto_trans`` after the second AdamW step (``5e-4`` absolute), and the encoder's codes and the code
+gradients (``rtol = 5e-5``: their sums' order is the CPU kernels' choice, see ``KERNEL_ORDER_RTOL``);
+integer arrays must be equal.
 The README's 5e-4 after the second step is applied to ``tto_shape`` / ``tto_texture`` too: AdamW's
 second step divides by the root of the mean squared gradient, so where a gradient component
 changes sign between the two steps (e.g. -1.0e-3 then +6.4e-4) a 1e-6 gradient difference moves
@@ -93,6 +95,13 @@ FED_RANDOM = ("rend_z_vals", "log_depth_z_vals", "gt_z_vals")
 RTOL = 1e-5
 GRAD_RTOL = 2e-2
 POSE_ATOL_AFTER_STEP2 = 5e-4
+# The arrays that sum the most float32 products in an order the CPU's kernels choose: the encoder's
+# codes in training-mode BatchNorm (36 convolutions of a ResNet-34 after the first) and the code
+# gradients (back through the decoder's 256-wide matmuls over 6 x 1024 x 64 points). Measured: within
+# 1e-5 on the 2-core Intel Xeon (AVX-512) of the earlier runs, up to 1.7e-5 (codes) and 1.1e-5 (code
+# gradients) on a 2-core AMD EPYC (AVX2) of 2026-12-22, where every other array stays within 1e-5.
+KERNEL_ORDER_RTOL = 5e-5
+KERNEL_ORDER_ARRAYS = re.compile(r"enc_(eval_)?[AB]_(shape|texture|pose|uv)|tto_grad_(shape|texture)")
 
 
 @dataclass
@@ -381,6 +390,8 @@ def run_parity(
             rows.append(compare(name, got[name], ref[name], GRAD_RTOL, floor=0.0))
         elif name in ("tto_rotvec", "tto_trans", "tto_shape", "tto_texture"):
             rows.append(compare(name, got[name], ref[name], atol_rows=(2, POSE_ATOL_AFTER_STEP2)))
+        elif KERNEL_ORDER_ARRAYS.fullmatch(name):
+            rows.append(compare(name, got[name], ref[name], KERNEL_ORDER_RTOL))
         else:
             rows.append(compare(name, got[name], ref[name]))
 
