@@ -23,11 +23,16 @@ demo:
   loss: {w_occ: 0.1, w_pose: 0.01, pose_loss: disentangled}
   train: {lr: 5.0e-4, batch_size: 16, steps: 3000, checkpoint_every: 100, grad_clip: 5.0, lr_schedule: cosine}
   test_time: {iters: 50, lr_code: 0.02, lr_pose: 0.01, record: [0, 20, 50]}
-# Demo checkpoint (models/supnerf-demo.pt): this demo configuration for 3000 steps of 16 objects on
-# nuScenes-synth train (1685 s on one thread of this 2-core CPU), then 400 steps of fine-tuning with the box
-# support (models/finetune/supnerf-box-support.yaml, 244 s), which makes `--sampling box` exact. Feed-forward
-# pose on all 329 nuScenes-synth val views, from the random initial pose (RE 84.0 deg, TE 6.00 m): RE mean
-# 12.4 / median 3.7 deg, TE mean 0.66 / median 0.38 m (before the fine-tuning: 14.5 / 4.0 deg, 0.64 / 0.39 m).
+# Demo checkpoint (models/supnerf-demo.pt, 2026-12-22): trained as the paper trains, on an object table
+# curated from the demo detector's own masks (benchmarks/train_demo_models.sh: the train-scale world's
+# nuScenes train split, models/maskrcnn-demo.pt's masks, 4254 views), this demo configuration for 3000
+# steps of 16 objects (1959 s of one thread of a 2-core AMD EPYC, beside other jobs), then 400 steps of
+# fine-tuning with the box support (models/finetune/supnerf-box-support.yaml, 242 s), which makes
+# `--sampling box` exact. Loss (total / rgb / corners after the 3rd refiner iteration) at steps 100, 1000,
+# 2000, 3000: 0.878 / 0.061 / 18.6, 0.510 / 0.032 / 9.1, 0.216 / 0.028 / 2.9, 0.203 / 0.040 / 2.9
+# (every 10 steps: data/demo-models/runs/supnerf/metrics.jsonl). make demo (20 val objects, the
+# detector's masks): FF RE mean 42.1 / median 12.6 deg, 5 of 20 flipped, TE mean 0.58 / median 0.37 m.
+# The previous checkpoint (trained on the world's simulated masks): 73.6 / 52.0 deg, 7 flipped, 1.78 m.
 # Departures from the paper's training, for a short CPU run (the paper preset keeps the paper's choices):
 # - loss.pose_loss: disentangled. With the plain corner loss the refiner learns to push boxes away (a box
 #   shrunk to the ROI centre lowers the loss while the rotation is unknown; val depth 20 m -> 60-260 m).
