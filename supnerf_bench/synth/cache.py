@@ -18,13 +18,21 @@ def synth_cache_dir(seed: int = 0, scale: str = "mini") -> Path:
     return base / f"synth-{scale}-seed{seed}"
 
 
+def _world_datasets(root: Path) -> dict | None:
+    """The ``datasets`` block of ``root/synth_manifest.json`` (what a finished world wrote), or None."""
+    try:
+        datasets = json.loads((root / "synth_manifest.json").read_text())["datasets"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return datasets if isinstance(datasets, dict) else None
+
+
 def _is_whole_world(root: Path) -> bool:
     """Whether ``root`` holds a finished world with every dataset and every nuScenes scene."""
     from supnerf_bench.synth.generate import DATASETS
 
-    try:
-        datasets = json.loads((root / "synth_manifest.json").read_text())["datasets"]
-    except (OSError, ValueError, KeyError, TypeError):
+    datasets = _world_datasets(root)
+    if datasets is None:
         return False
     # A world written with --nuscenes-split holds one split only: not the embedded default.
     return all(name in datasets for name in DATASETS) and "split" not in datasets.get("nuscenes", {})
@@ -37,11 +45,7 @@ def is_synthetic_dataroot(dataroot: Path | str, dataset: str) -> bool:
     root = Path(dataroot)
     if not (root / "synth_truth.jsonl").is_file():
         return False
-    try:
-        datasets = json.loads((root.parent / "synth_manifest.json").read_text())["datasets"]
-    except (OSError, ValueError, KeyError, TypeError):
-        return False
-    return isinstance(datasets, dict) and dataset in datasets
+    return dataset in (_world_datasets(root.parent) or {})
 
 
 def ensure_synthetic_world(seed: int = 0, scale: str = "mini", log: Callable[[str], None] = print) -> Path:
