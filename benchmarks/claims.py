@@ -20,6 +20,8 @@ and shared by all its conditions.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import fcntl
 import json
 import os
 import sys
@@ -34,6 +36,7 @@ sys.path.insert(0, str(ROOT))
 from supnerf_bench.bench.runner import run_benchmark  # noqa: E402
 from supnerf_bench.bench.variants import TestTimeVariants  # noqa: E402
 from supnerf_bench.curation.api import curate, synth_cache_dir  # noqa: E402
+from supnerf_bench.fileio import atomic_write_json  # noqa: E402
 from supnerf_bench.models.methods import CARD_DIR  # noqa: E402
 
 FAST = {"sampling": "box", "precision": "float32", "batch_size": 16}
@@ -241,6 +244,18 @@ def training_seconds(folder: Path) -> float | None:
     return float(json.loads(lines[-1]).get("seconds", "nan")) if lines else None
 
 
+@contextlib.contextmanager
+def shared_manifest(path: Path):
+    """The claims manifest, read and rewritten under an exclusive lock: two ``claims.py`` processes with
+    disjoint ``--claims`` may share one OUT (one per core), and neither loses the other's entries."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(".claims_manifest.lock"), "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        manifest = json.loads(path.read_text()) if path.exists() else {"runs": {}, "trainings": {}}
+        yield manifest
+        atomic_write_json(path, manifest, indent=2)
+
+
 def priority(run: dict) -> int:
     """Run order: one experiment of every claim first, the extensions of the sweeps last (a stopped run
     leaves every claim with data; finished runs are skipped on the next start)."""
@@ -268,12 +283,14 @@ def main() -> None:
 
     torch.set_num_threads(1)
     world, out = Path(args.world), Path(args.out)
+    manifest_path = out / "claims_manifest.json"
     tables = {}
-    for ds, split in (*DATASETS, ("nuscenes", "train")):
-        dest = out / "tables" / f"{ds}-{split}"
-        if not (dest / "manifest.json").exists():
-            curate(ds, dataroot=world / ds, split=split, out=dest, workers=1, progress=False, log=lambda _m: None)
-        tables[ds if split != "train" else "nuscenes-train"] = dest
+    with shared_manifest(manifest_path):  # a second process waits for the first one's curation
+        for ds, split in (*DATASETS, ("nuscenes", "train")):
+            dest = out / "tables" / f"{ds}-{split}"
+            if not (dest / "manifest.json").exists():
+                curate(ds, dataroot=world / ds, split=split, out=dest, workers=1, progress=False, log=lambda _m: None)
+            tables[ds if split != "train" else "nuscenes-train"] = dest
     train_dir = out / "train"
     chosen = set(args.claims.split(","))
     runs = sorted((r for r in plan(tables, train_dir, world) if r["claim"] in chosen), key=priority)
@@ -282,8 +299,6 @@ def main() -> None:
             print(r["claim"], r["name"], r["condition"])
         print(len(runs), "runs")
         return
-    manifest_path = out / "claims_manifest.json"
-    manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {"runs": {}, "trainings": {}}
     if "4" in chosen:
         from supnerf_bench.models.methods import get_method
         from supnerf_bench.models.train import train
@@ -295,34 +310,36 @@ def main() -> None:
             summary = train(
                 cfg, tables["nuscenes-train"], train_dir / f"supnerf-{variant}", progress=False, log=lambda _m: None
             )
-            prior = manifest["trainings"].get(variant, {})
-            manifest["trainings"][variant] = {
-                "folder": str(train_dir / f"supnerf-{variant}"),
-                "steps": summary["steps"],
-                "shortcut": variant == "sc",
-                "data": str(tables["nuscenes-train"]),
-                "card": str(TRAIN_CARD.relative_to(ROOT)),
-                # A resumed (already finished) training reports ~0 s: keep the first measurement.
-                "seconds": (prior.get("seconds") or training_seconds(train_dir / f"supnerf-{variant}"))
-                if summary["resumed_from"] == summary["steps"]
-                else summary["seconds"],
-                "parameters": summary["parameters"],
-            }
+            with shared_manifest(manifest_path) as manifest:
+                prior = manifest["trainings"].get(variant, {})
+                manifest["trainings"][variant] = {
+                    "folder": str(train_dir / f"supnerf-{variant}"),
+                    "steps": summary["steps"],
+                    "shortcut": variant == "sc",
+                    "data": str(tables["nuscenes-train"]),
+                    "card": str(TRAIN_CARD.relative_to(ROOT)),
+                    # A resumed (already finished) training reports ~0 s: keep the first measurement.
+                    "seconds": (prior.get("seconds") or training_seconds(train_dir / f"supnerf-{variant}"))
+                    if summary["resumed_from"] == summary["steps"]
+                    else summary["seconds"],
+                    "parameters": summary["parameters"],
+                }
             print(f"train {variant}: {manifest['trainings'][variant]['seconds']} s", flush=True)
-    manifest.update(
-        {
-            "world": str(world),
-            "objects": {"sweep": N_SWEEP, "ff": N_FF, "tto": N_TTO},
-            "fast_path": FAST,
-            "threads": 1,
-            "tables": {k: str(v) for k, v in tables.items()},
-            "machine": f"{os.cpu_count()} CPUs",
-        }
-    )
+    with shared_manifest(manifest_path) as manifest:
+        manifest.update(
+            {
+                "world": str(world),
+                "objects": {"sweep": N_SWEEP, "ff": N_FF, "tto": N_TTO},
+                "fast_path": FAST,
+                "threads": 1,
+                "tables": {k: str(v) for k, v in tables.items()},
+                "machine": f"{os.cpu_count()} CPUs",
+            }
+        )
+        finished = {k for k, v in manifest["runs"].items() if (Path(v["folder"]) / "run.json").exists()}
     for r in runs:
         folder = out / "runs" / f"c{r['claim']}" / r["name"]
-        done = manifest["runs"].get(f"c{r['claim']}/{r['name']}")
-        if done and (folder / "run.json").exists():
+        if f"c{r['claim']}/{r['name']}" in finished:
             continue
         t0 = time.perf_counter()
         kw = dict(r["kwargs"])
@@ -338,18 +355,15 @@ def main() -> None:
             **kw,
         )
         seconds = time.perf_counter() - t0
-        manifest["runs"][f"c{r['claim']}/{r['name']}"] = {
-            "claim": r["claim"],
-            "name": r["name"],
-            "condition": r["condition"],
-            "folder": str(folder),
-            "seconds": seconds,
-            "objects": run["summary"].get(0, {}).get("objects"),
-        }
-        manifest_path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = manifest_path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(manifest, indent=2))
-        os.replace(tmp, manifest_path)
+        with shared_manifest(manifest_path) as manifest:
+            manifest["runs"][f"c{r['claim']}/{r['name']}"] = {
+                "claim": r["claim"],
+                "name": r["name"],
+                "condition": r["condition"],
+                "folder": str(folder),
+                "seconds": seconds,
+                "objects": run["summary"].get(0, {}).get("objects"),
+            }
         print(f"c{r['claim']} {r['name']}: {seconds:.0f} s", flush=True)
     print(f"done: {len(runs)} runs -> {manifest_path}")
 
