@@ -593,3 +593,23 @@ def test_object_order_puts_failed_objects_first_then_largest_error():
     )
     # c has no finite RE at the last iteration, d none at all: failures first (by id), then b 10, a 2.
     assert object_order(res) == ["c", "d", "b", "a"]
+
+
+def test_what_was_evaluated_names_each_method_once_and_no_missing_version():
+    """Two synthetic datasets (KITTI has no version), one checkpoint per method: one line per method."""
+    from types import SimpleNamespace
+
+    from supnerf_bench.report.pages import setup_lines
+
+    def folder(dataset: str, label: str, version: str | None) -> SimpleNamespace:
+        source = {"synthetic": True, "dataroot": f"w/{dataset}", "masks": f"w/{dataset}/masks.jsonl"}
+        if version:
+            source["version"] = version
+        run = {"data": f"t/{dataset}", "data_source": source, "checkpoint": f"models/{label}.pt", "init": "random"}
+        return SimpleNamespace(run=run, dataset=dataset, split="val", label=label)
+
+    folders = [folder(ds, m, v) for ds, v in (("nuscenes", "v1.0-synth-mini"), ("kitti", None)) for m in "AB"]
+    lines = setup_lines(SimpleNamespace(folders=folders, config=SimpleNamespace(paper_reference=False)))
+    assert [ln.split(":")[0] for ln in lines] == ["nuScenes val", "KITTI val", "A", "B"], lines
+    assert "(v1.0-synth-mini: rendered scenes in nuScenes's format)" in lines[0]
+    assert "(rendered scenes in KITTI's format)" in lines[1] and "None" not in lines[1]

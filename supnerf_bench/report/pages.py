@@ -121,8 +121,9 @@ def setup_lines(report: Report) -> list[str]:
         label = DATASET_LABELS.get(f.dataset, f.dataset)
         if source.get("synthetic"):
             synthetic = True
+            version = f"{source['version']}: " if source.get("version") else ""  # KITTI and Waymo have none
             where = (
-                f"curated from the toolkit's **synthetic world** ({source.get('version', '?')}: rendered scenes in "
+                f"curated from the toolkit's **synthetic world** ({version}rendered scenes in "
                 f"{label}'s format), **not real {label} data**"
             )
         else:
@@ -136,7 +137,9 @@ def setup_lines(report: Report) -> list[str]:
             start += f" from `{display_path(f.run['detections'])}`"
             if synthetic:
                 start += " (the world's simulated FCOS3D detections: true boxes with noise)"
-        lines.append(f"{f.label}: checkpoint `{display_path(f.run.get('checkpoint'))}`{size}; {start}.")
+        line = f"{f.label}: checkpoint `{display_path(f.run.get('checkpoint'))}`{size}; {start}."
+        if line not in lines:  # one line per method, not per dataset, where they agree
+            lines.append(line)
     if synthetic and report.config.paper_reference:
         lines.append(
             "Rows labelled *paper* are the published numbers on the **real** datasets. Measured rows on the "
