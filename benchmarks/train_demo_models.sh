@@ -13,7 +13,7 @@
 #    curated from them (the release's rules, as make demo).
 # 4. WORK/runs/<method> then WORK/runs/<method>-box: SUP-NeRF and AutoRF, the demo card
 #    (models/<method>.yaml) then the box-support fine-tuning (models/finetune/), side by side on one
-#    thread each.
+#    thread each; then WORK/runs/supnerf-long, SUP-NeRF's third stage (models/finetune/supnerf-box-long.yaml).
 # 5. With EXPORT=1: models/maskrcnn-demo.pt, models/supnerf-demo.pt, models/autorf-demo.pt.
 #
 # Every step resumes: a rerun skips what is finished and goes on with what was interrupted (the
@@ -36,12 +36,19 @@ fi
   --weights "$WORK/maskrcnn/detector.pt" --out "$WORK/masks/train.parquet"
 "$BIN/supbench" curate nuscenes --dataroot "$world/nuscenes" --split train \
   --masks "$WORK/masks/train.parquet" --out "$WORK/curated/nuscenes-train"
-train() {  # method: the card's demo stage, then the box-support fine-tuning, one thread
+last_stage() {  # the folder of a method's final stage
+  if [ -f "$ROOT/models/finetune/$1-box-long.yaml" ]; then echo "$WORK/runs/$1-long"; else echo "$WORK/runs/$1-box"; fi
+}
+train() {  # method: the card's demo stage, the box-support fine-tuning, then (SUP-NeRF) the long stage
   local m="$1"
   OMP_NUM_THREADS=1 "$BIN/supbench" train --method "$m" --data "$WORK/curated/nuscenes-train" \
     --out "$WORK/runs/$m" --quiet
   OMP_NUM_THREADS=1 "$BIN/supbench" train --method "$m" --config "$ROOT/models/finetune/$m-box-support.yaml" \
     --init "$WORK/runs/$m/checkpoint.pt" --data "$WORK/curated/nuscenes-train" --out "$WORK/runs/$m-box" --quiet
+  if [ -f "$ROOT/models/finetune/$m-box-long.yaml" ]; then
+    OMP_NUM_THREADS=1 "$BIN/supbench" train --method "$m" --config "$ROOT/models/finetune/$m-box-long.yaml" \
+      --init "$WORK/runs/$m-box/checkpoint.pt" --data "$WORK/curated/nuscenes-train" --out "$WORK/runs/$m-long" --quiet
+  fi
 }
 train supnerf > "$WORK/train-supnerf.log" 2>&1 &
 sup=$!
@@ -52,7 +59,7 @@ wait "$arf" || { echo "AutoRF training failed: $WORK/train-autorf.log" >&2; exit
 if [ -n "${EXPORT:-}" ]; then
   cp "$WORK/maskrcnn/detector.pt" "$ROOT/models/maskrcnn-demo.pt"
   for m in supnerf autorf; do
-    "$BIN/python" -c "from supnerf_bench.models.train import export_checkpoint as e; e('$WORK/runs/$m-box', '$ROOT/models/$m-demo.pt')"
+    "$BIN/python" -c "from supnerf_bench.models.train import export_checkpoint as e; e('$(last_stage $m)', '$ROOT/models/$m-demo.pt')"
   done
 fi
-echo "trained: $WORK/maskrcnn/detector.pt, $WORK/runs/supnerf-box, $WORK/runs/autorf-box"
+echo "trained: $WORK/maskrcnn/detector.pt, $(last_stage supnerf), $(last_stage autorf)"

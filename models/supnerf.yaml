@@ -25,14 +25,19 @@ demo:
   test_time: {iters: 50, lr_code: 0.02, lr_pose: 0.01, record: [0, 20, 50]}
 # Demo checkpoint (models/supnerf-demo.pt, 2026-12-22): trained as the paper trains, on an object table
 # curated from the demo detector's own masks (benchmarks/train_demo_models.sh: the train-scale world's
-# nuScenes train split, models/maskrcnn-demo.pt's masks, 4254 views), this demo configuration for 3000
-# steps of 16 objects (1959 s of one thread of a 2-core AMD EPYC, beside other jobs), then 400 steps of
-# fine-tuning with the box support (models/finetune/supnerf-box-support.yaml, 242 s), which makes
-# `--sampling box` exact. Loss (total / rgb / corners after the 3rd refiner iteration) at steps 100, 1000,
-# 2000, 3000: 0.878 / 0.061 / 18.6, 0.510 / 0.032 / 9.1, 0.216 / 0.028 / 2.9, 0.203 / 0.040 / 2.9
-# (every 10 steps: data/demo-models/runs/supnerf/metrics.jsonl). make demo (20 val objects, the
-# detector's masks): FF RE mean 42.1 / median 12.6 deg, 5 of 20 flipped, TE mean 0.58 / median 0.37 m.
-# The previous checkpoint (trained on the world's simulated masks): 73.6 / 52.0 deg, 7 flipped, 1.78 m.
+# nuScenes train split, models/maskrcnn-demo.pt's masks, 4254 views), in three stages on one thread of a
+# 2-core AMD EPYC (beside other jobs): this demo configuration for 3000 steps of 16 objects (1959 s),
+# 400 steps of fine-tuning with the box support (models/finetune/supnerf-box-support.yaml, 242 s), which
+# makes `--sampling box` exact, then 2000 more steps with the box support from lr 1e-4
+# (models/finetune/supnerf-box-long.yaml, 1592 s; from 3e-4 the refiner diverged after 600 steps).
+# Loss (total / rgb / corners after the 3rd refiner iteration), first stage at steps 100, 1000, 2000,
+# 3000: 0.878 / 0.061 / 18.6, 0.510 / 0.032 / 9.1, 0.216 / 0.028 / 2.9, 0.203 / 0.040 / 2.9; third
+# stage, mean over steps 1-200, 901-1100, 1801-2000: total 0.248, 0.247, 0.194, corners 3.39, 3.50, 2.46
+# (every 10 steps: data/demo-models/runs/supnerf*/metrics.jsonl). FF on all 307 views of the demo's val
+# split (the detector's masks): after stage 2 RE mean 30.1 / median 5.7 deg, 45 flipped (14.7 %), TE
+# mean 0.86 / median 0.49 m; after stage 3 26.7 / 4.6 deg, 39 flipped (12.7 %), 0.80 / 0.43 m (on the
+# train split after stage 2: 6.7 % flipped, so part of the flips is the small training set). make demo
+# (20 objects): FF RE mean 36.3 / median 6.6 deg, 4 of 20 flipped, TE mean 0.47 / median 0.31 m.
 # Departures from the paper's training, for a short CPU run (the paper preset keeps the paper's choices):
 # - loss.pose_loss: disentangled. With the plain corner loss the refiner learns to push boxes away (a box
 #   shrunk to the ROI centre lowers the loss while the rotation is unknown; val depth 20 m -> 60-260 m).
