@@ -204,8 +204,10 @@ def test_cross_view_pairs_and_renders_are_written(nuscenes_table, tiny_checkpoin
     assert expected > 0 and len(cv[cv.iteration == 0]) == expected  # off-diagonal pairs only
     assert (cv.source_object_id != cv.target_object_id).all()
     assert "psnr_c" in run["summary"][0] and "depth_error_c" in run["summary"][1]
-    renders = sorted((tmp_path / "cv" / "renders").glob("*.png"))
-    assert any(p.name.endswith("_it000.png") for p in renders) and any(p.name.endswith("_it001.png") for p in renders)
+    renders = {p.name for p in (tmp_path / "cv" / "renders").glob("*.png")}
+    ids = sorted(res[res.iteration == 0].object_id)
+    assert len(ids) > 6  # more objects than the qualitative grid shows: every one is rendered (cap: 200)
+    assert renders == {f"{oid.replace('/', '_')}_it{k:03d}.png" for oid in ids for k in (0, 1)}
 
 
 def test_killed_run_resumes_to_the_uninterrupted_table(nuscenes_table, tiny_checkpoint, tmp_path):

@@ -570,6 +570,14 @@ def test_every_object_page_lists_each_object_worst_first_with_its_images(real_re
     last = last.sort_values(["rot_error_deg", "object_id"], ascending=[False, True])
     positions = [text.index(f"<code>{oid}</code>") for oid in last.object_id]
     assert positions == sorted(positions)  # worst first
+    from supnerf_bench.curation.table import read_object_table
+
+    data = json.loads((runs[0] / "run.json").read_text())["data"]
+    areas = read_object_table(data, columns=["object_id", "mask_area"])
+    area = dict(zip(areas.column("object_id").to_pylist(), areas.column("mask_area").to_pylist()))
+    for oid in last.object_id:  # the mask area of each object, in the cell after its distance
+        row = text[text.index(f"<code>{oid}</code>") :].split("</tr>", 1)[0]
+        assert f"<td>{int(area[oid])}</td>" in row, row[:300]
     for oid in last.object_id:
         safe = oid.replace("/", "_")
         assert (out / "objects" / "sup-nerf_nuscenes_all" / f"{safe}_crop.png").is_file()

@@ -541,7 +541,9 @@ class ToolkitProtocol(Protocol):
 
     name = "toolkit"
     sections = ("toolkit", "variants")
-    rendered_objects = 6
+    # Every object of a demo-sized run, so that the report's per-object page and its quantile grid see
+    # the failures too; capped so that a run over a whole val list does not write 10,000 images.
+    rendered_objects = 200
 
     def prepare(self, cfg: RunConfig, checkpoint: CheckpointFile) -> PreparedRun:
         ctx = prepare_toolkit_context(cfg, checkpoint)

@@ -77,6 +77,7 @@ TMP_PREFIX = ".report-tmp-"
 OBJECT_COLUMNS = [
     "object_id",
     "distance",
+    "mask_area",
     "visibility",
     "occlusion",
     "rgb_png",

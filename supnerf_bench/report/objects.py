@@ -258,7 +258,9 @@ def write_object_page(out: Path, page: str, folder: ResultFolder, objects: pd.Da
         safe = oid.replace("/", "_")
         rec = table.loc[oid].to_dict() if oid in table.index else {}
         cells = [str(rank), f"<code>{e(oid)}</code>"]
-        cells += [_cell(float(rec.get("distance", math.nan)), 1), str(rec.get("mask_area", "-"))]
+        area = rec.get("mask_area")
+        area_text = f"{int(area)}" if isinstance(area, (int, float)) and math.isfinite(area) else "-"
+        cells += [_cell(float(rec.get("distance", math.nan)), 1), area_text]
         if rec.get("rgb_png"):
             (out / stem / f"{safe}_crop.png").write_bytes(rec["rgb_png"])
             cells.append(f'<img src="{e(f"{stem.name}/{safe}_crop.png")}" alt="crop" height="64">')
