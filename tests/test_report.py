@@ -11,8 +11,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +25,8 @@ from supnerf_bench.cli import main as cli_main
 from supnerf_bench.report import ReportConfig, ReportError, write_report
 from supnerf_bench.report.collect import load_result_folder, row_label
 from supnerf_bench.report.paper import load_paper_numbers
+
+from .browser import check_page_in_chromium
 
 GOLDEN = Path(__file__).parent / "data" / "report_golden"
 UPDATE_GOLDEN = os.environ.get("SUPBENCH_UPDATE_GOLDEN") == "1"
@@ -476,59 +476,14 @@ def test_end_to_end_report_of_real_runs(real_report):
     assert "![" in readme and "plots/metrics_nuscenes_all.png" in readme and str(runs[0]) in readme
 
 
-def _chromium() -> str | None:
-    for name in ("chromium", "chromium-browser", "google-chrome"):
-        if shutil.which(name):
-            return shutil.which(name)
-    return None
-
-
 def test_index_html_shows_its_images_in_headless_chromium(real_report, tmp_path):
-    browser = _chromium()
-    if browser is None:
-        pytest.skip("chromium not installed: apt-get install chromium to run this test")
     _, out = real_report
-    page = out / "index.html"
-    html_text = page.read_text()
-    srcs = re.findall(r'<img src="([^"]+)"', html_text)
-    assert srcs and all(not s.startswith(("/", "http")) for s in srcs) and "<script" not in html_text
-    # A copy beside the page (same relative links) reports how many images decoded into its title.
-    probe = out / ".probe.html"
-    probe.write_text(
-        html_text.replace(
-            "</body>",
-            "<script>window.onload=()=>{const i=[...document.images];document.title="
-            "'loaded '+i.filter(x=>x.complete&&x.naturalWidth>0).length+' of '+i.length;}</script></body>",
-        )
-    )
-    flags = [
-        browser,
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--allow-file-access-from-files",
-        "--virtual-time-budget=10000",
-        "--hide-scrollbars",
-    ]
-    try:
-        dom = subprocess.run(flags + ["--dump-dom", probe.as_uri()], capture_output=True, text=True, timeout=120)
-        shot = tmp_path / "shot.png"
-        subprocess.run(
-            flags + [f"--screenshot={shot}", "--window-size=1200,2400", page.as_uri()],
-            capture_output=True,
-            timeout=120,
-        )
-    finally:
-        probe.unlink()
-    assert f"<title>loaded {len(srcs)} of {len(srcs)}</title>" in dom.stdout, dom.stdout[:300] + dom.stderr[-500:]
-    import cv2
+    check_page_in_chromium(out / "index.html", tmp_path / "shot.png")
 
-    img = cv2.imread(str(shot))
-    assert img is not None and img.shape[0] > 100
-    assert img.std() > 10  # not a blank page
-    # Some of the page is neither white nor grey text: the figures' colours are there.
-    colourful = (img.max(axis=2).astype(int) - img.min(axis=2).astype(int)) > 60
-    assert colourful.mean() > 0.002
+
+def test_object_page_shows_its_images_in_headless_chromium(real_report, tmp_path):
+    _, out = real_report
+    check_page_in_chromium(out / "objects" / "sup-nerf_nuscenes_all.html", tmp_path / "shot.png", "1400,1600")
 
 
 def test_cross_dataset_tables_have_no_cross_view_columns_and_the_papers_kitti_rows(two_methods, tmp_path):

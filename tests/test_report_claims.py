@@ -27,6 +27,7 @@ from supnerf_bench.report.claims import (
     verdict_shortcut,
 )
 
+from .browser import check_page_in_chromium
 from .test_models_train import tiny
 
 
@@ -178,6 +179,8 @@ def test_cli_report_claims_writes_the_page_with_verdicts_and_not_run_claims(clai
     assert (out / "index.html").exists() and (out / "plots" / "claim1_basin.png").exists()
     assert (out / "tables" / "claim1_rotation.csv").read_text().startswith("frame,axis,initial RE (deg)")
     assert "claims page:" in capsys.readouterr().out
+    # Every figure decodes; the page's colour is its plots' thin lines, hence the low share.
+    check_page_in_chromium(out / "index.html", tmp_path / "shot.png", "1200,4000", min_colour=1e-4)
 
 
 def test_cli_report_claims_bad_input_exits_2(tmp_path, capsys):
