@@ -576,3 +576,22 @@ def test_what_was_evaluated_names_each_method_once_and_no_missing_version():
     assert [ln.split(":")[0] for ln in lines] == ["nuScenes val", "KITTI val", "A", "B"], lines
     assert "(v1.0-synth-mini: rendered scenes in nuScenes's format)" in lines[0]
     assert "(rendered scenes in KITTI's format)" in lines[1] and "None" not in lines[1]
+
+
+def test_spread_caption_checks_the_papers_headline_on_hand_made_numbers(two_methods, tmp_path):
+    """SUP-NeRF FF RE 6, 8 and TE 0.5, 0.7 against AutoRF+FCOS3D FF RE 4, 9 and TE 1.0, 1.2 (same objects):
+    SUP-NeRF is higher in RE (7.0 vs 6.5, mean = median with two objects) and lower in TE (0.60 vs 1.10)."""
+    fcos_objects = {k: [(p, de, re, te, s) for p, de, re, te, s in OBJECTS["autorf"][k]] for k in ITERS}
+    fcos_objects[0] = [(3.0, (20.0, 4), 4.0, 1.0, 0.01), (5.0, (10.0, 1), 9.0, 1.2, 0.01)]
+    fcos = make_results(
+        tmp_path / "runs" / "fcos", "autorf-fcos", objects=fcos_objects, cross=CROSS["autorf"], init="detections"
+    )
+    _report([two_methods[0], fcos], tmp_path / "rep")
+    text = (tmp_path / "rep" / "README.md").read_text()
+    assert (
+        "Here, SUP-NeRF FF vs AutoRF+FCOS3D FF: RE mean 7.0 vs 6.5 deg, median 7.0 vs 6.5; TE mean 0.60 vs 1.10 m, "
+        "median 0.60 vs 1.10; RE > 90 deg on 0 vs 0 of 2 objects. Below on all four: no (not below on RE mean, "
+        "RE median)." in text
+    ), text
+    _report(two_methods, tmp_path / "rep2")  # no AutoRF+FCOS3D row: no headline sentence
+    assert "The paper's headline" not in (tmp_path / "rep2" / "README.md").read_text()

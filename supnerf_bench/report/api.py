@@ -170,6 +170,30 @@ def _metrics(folders: list[ResultFolder], paper_rows: list[PaperRow]) -> tuple:
     return tuple(m for m in METRICS if cross or not m.cross_view)
 
 
+def headline_sentence(base: list[ResultFolder]) -> str:
+    """The paper's headline checked on one dataset's rows (claim 8's rule): SUP-NeRF's FF pose against
+    AutoRF+FCOS3D's, on the same objects, RE and TE, mean and median; "" unless both rows are there."""
+    from supnerf_bench.report.claims import verdict_headline
+
+    sup = [f for f in base if f.method == "supnerf"]
+    fcos = [f for f in base if f.method == "autorf-fcos"]
+    if len(sup) != 1 or len(fcos) != 1:
+        return ""
+    a, b = error_distribution(sup[0].results).get(0), error_distribution(fcos[0].results).get(0)
+    if not a or not b:
+        return ""
+    v = verdict_headline(a, b)
+    flips = (
+        f"; RE > 90 deg on {round(a['flipped'] * a['objects'])} vs {round(b['flipped'] * b['objects'])} "
+        f"of {a['objects']} objects"
+    )
+    return (
+        " The paper's headline is SUP-NeRF's FF pose below AutoRF+FCOS3D's, in RE and TE (its nuScenes means: "
+        f"7.01 vs 9.77 deg, 0.68 vs 0.85 m). Here, SUP-NeRF FF vs AutoRF+FCOS3D FF: {v.decisive}{flips}. "
+        f"Below on all four: {'yes' if v.verdict == 'reproduced' else 'no'}" + (f" ({v.reason})." if v.reason else ".")
+    )
+
+
 def _group_sections(group: DatasetGroup, paper: PaperNumbers | None) -> Section:
     title = group.title + (": cross-dataset (trained on nuScenes)" if group.cross_dataset else "")
     section = Section(title, [])
@@ -201,7 +225,7 @@ def _group_sections(group: DatasetGroup, paper: PaperNumbers | None) -> Section:
                 caption="RE is bimodal where a method confuses an object's front and back, so a mean alone "
                 "can hide a method that is right on most objects: per method and iteration, the mean beside the "
                 "median, the quartiles (Q1-Q3) and the objects whose RE exceeds 90 degrees. Measured rows only "
-                "(the paper publishes means).",
+                "(the paper publishes means)." + headline_sentence(base),
             )
         )
     if ablated:
