@@ -581,7 +581,7 @@ def test_what_was_evaluated_names_each_method_once_and_no_missing_version():
 def test_spread_caption_checks_the_papers_headline_on_hand_made_numbers(two_methods, tmp_path):
     """SUP-NeRF FF RE 6, 8 and TE 0.5, 0.7 against AutoRF+FCOS3D FF RE 4, 9 and TE 1.0, 1.2 (same objects):
     SUP-NeRF is higher in RE (7.0 vs 6.5, mean = median with two objects) and lower in TE (0.60 vs 1.10)."""
-    fcos_objects = {k: [(p, de, re, te, s) for p, de, re, te, s in OBJECTS["autorf"][k]] for k in ITERS}
+    fcos_objects = {k: list(rows) for k, rows in OBJECTS["autorf"].items()}
     fcos_objects[0] = [(3.0, (20.0, 4), 4.0, 1.0, 0.01), (5.0, (10.0, 1), 9.0, 1.2, 0.01)]
     fcos = make_results(
         tmp_path / "runs" / "fcos", "autorf-fcos", objects=fcos_objects, cross=CROSS["autorf"], init="detections"
@@ -593,5 +593,6 @@ def test_spread_caption_checks_the_papers_headline_on_hand_made_numbers(two_meth
         "median 0.60 vs 1.10; RE > 90 deg on 0 vs 0 of 2 objects. Below on all four: no (not below on RE mean, "
         "RE median)." in text
     ), text
+    assert "(its means on this dataset: 7.01 vs 9.77 deg, 0.68 vs 0.85 m)" in text  # the paper's nuScenes rows
     _report(two_methods, tmp_path / "rep2")  # no AutoRF+FCOS3D row: no headline sentence
     assert "The paper's headline" not in (tmp_path / "rep2" / "README.md").read_text()

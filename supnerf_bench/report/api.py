@@ -170,26 +170,31 @@ def _metrics(folders: list[ResultFolder], paper_rows: list[PaperRow]) -> tuple:
     return tuple(m for m in METRICS if cross or not m.cross_view)
 
 
-def headline_sentence(base: list[ResultFolder]) -> str:
+def headline_sentence(spreads: list[tuple[str, dict]], paper_main: list[PaperRow]) -> str:
     """The paper's headline checked on one dataset's rows (claim 8's rule): SUP-NeRF's FF pose against
-    AutoRF+FCOS3D's, on the same objects, RE and TE, mean and median; "" unless both rows are there."""
+    AutoRF+FCOS3D's, on the same objects, RE and TE, mean and median; "" unless both rows are there.
+    ``spreads``: (method, :func:`error_distribution`) per measured row; ``paper_main``: the dataset's
+    published rows, whose FF means are quoted beside it."""
     from supnerf_bench.report.claims import verdict_headline
 
-    sup = [f for f in base if f.method == "supnerf"]
-    fcos = [f for f in base if f.method == "autorf-fcos"]
-    if len(sup) != 1 or len(fcos) != 1:
+    sup = [d.get(0) for m, d in spreads if m == "supnerf"]
+    fcos = [d.get(0) for m, d in spreads if m == "autorf-fcos"]
+    if len(sup) != 1 or len(fcos) != 1 or not sup[0] or not fcos[0]:
         return ""
-    a, b = error_distribution(sup[0].results).get(0), error_distribution(fcos[0].results).get(0)
-    if not a or not b:
-        return ""
+    a, b = sup[0], fcos[0]
     v = verdict_headline(a, b)
     flips = (
         f"; RE > 90 deg on {round(a['flipped'] * a['objects'])} vs {round(b['flipped'] * b['objects'])} "
         f"of {a['objects']} objects"
     )
+    published = {r.method: [r.values.get(k, {}).get(0) for k in ("rot_error_deg", "trans_error_m")] for r in paper_main}
+    ps, pf = published.get("supnerf"), published.get("autorf-fcos")
+    quoted = ""
+    if ps and pf and None not in ps + pf:
+        quoted = f" (its means on this dataset: {ps[0]:.2f} vs {pf[0]:.2f} deg, {ps[1]:.2f} vs {pf[1]:.2f} m)"
     return (
-        " The paper's headline is SUP-NeRF's FF pose below AutoRF+FCOS3D's, in RE and TE (its nuScenes means: "
-        f"7.01 vs 9.77 deg, 0.68 vs 0.85 m). Here, SUP-NeRF FF vs AutoRF+FCOS3D FF: {v.decisive}{flips}. "
+        f" The paper's headline is SUP-NeRF's FF pose below AutoRF+FCOS3D's, in RE and TE{quoted}. Here, "
+        f"SUP-NeRF FF vs AutoRF+FCOS3D FF: {v.decisive}{flips}. "
         f"Below on all four: {'yes' if v.verdict == 'reproduced' else 'no'}" + (f" ({v.reason})." if v.reason else ".")
     )
 
@@ -216,16 +221,17 @@ def _group_sections(group: DatasetGroup, paper: PaperNumbers | None) -> Section:
             )
         )
     if base:
+        spreads = [(f.method, error_distribution(f.results)) for f in base]
         section.tables.append(
             distribution_table(
                 f"spread_{group.name}",
                 f"{group.title}: how the pose errors spread over the objects",
-                [(labels[id(f)], error_distribution(f.results)) for f in base],
+                [(labels[id(f)], d) for f, (_, d) in zip(base, spreads)],
                 its,
                 caption="RE is bimodal where a method confuses an object's front and back, so a mean alone "
                 "can hide a method that is right on most objects: per method and iteration, the mean beside the "
                 "median, the quartiles (Q1-Q3) and the objects whose RE exceeds 90 degrees. Measured rows only "
-                "(the paper publishes means)." + headline_sentence(base),
+                "(the paper publishes means)." + headline_sentence(spreads, paper_main),
             )
         )
     if ablated:

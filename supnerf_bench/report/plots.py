@@ -187,7 +187,8 @@ def qualitative_grid(stem: Path, folder: ResultFolder, objects: pd.DataFrame) ->
     ff_errors = pd.Series({oid: float(res.loc[(oid, 0)].rot_error_deg) for oid in renders}).fillna(np.inf)
     chosen = grid_objects(ff_errors)
     with matplotlib.rc_context(STYLE):
-        fig = Figure(figsize=(9.6, 1.9 * len(chosen) + 0.9))  # inches
+        height = 1.9 * len(chosen) + 0.9  # inches
+        fig = Figure(figsize=(9.6, height))
         axes = fig.subplots(len(chosen), 4, squeeze=False, gridspec_kw={"width_ratios": [1, 2, 1, 2]})
         for i, oid in enumerate(chosen):
             row = rows.loc[oid].to_dict()
@@ -220,7 +221,6 @@ def qualitative_grid(stem: Path, folder: ResultFolder, objects: pd.DataFrame) ->
         for ax in axes.flat:
             ax.set_xticks([])
             ax.set_yticks([])
-        height = 1.9 * len(chosen) + 0.9
         fig.tight_layout(rect=(0, 0, 0.95, 1 - 0.6 / height))  # the two-line title keeps its own band
         bar = fig.colorbar(
             matplotlib.cm.ScalarMappable(cmap="viridis"), ax=list(axes[:, 3]), fraction=0.03, pad=0.02, ticks=[0, 1]
