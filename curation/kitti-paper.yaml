@@ -13,7 +13,7 @@ mask_labels: [car]
 min_mask_score: 0.5
 daytime_max_log_hour: null      # KITTI is daytime only: no daytime rule
 daytime_exclude_description: null
-fully_in_image: false           # replaced by max_truncation, which the rules check first
+fully_in_image: false           # replaced by max_truncation (its removals counted as "truncation")
 max_truncation: 0.0             # label truncation must be 0: the object wholly inside the image
 max_occlusion: 2                # label occluded < 3 (3 = unknown)
 # ROI: paper: "ROI no less than 2500 pixels" (the release: mask pixels > 1600).

@@ -64,13 +64,10 @@ def _cmd_curate(args: argparse.Namespace) -> int:
 
 
 def _cmd_inspect(args: argparse.Namespace) -> int:
-    from supnerf_bench.curation.inspect import describe_table, draw_object
+    from supnerf_bench.curation.inspect import inspect_table
 
     try:
-        print(describe_table(args.table))
-        if args.object or args.png:
-            path = draw_object(args.table, args.object, args.png or "object.png")
-            print(f"drew {args.object or 'the first object'} -> {path}")
+        inspect_table(args.table, args.object, args.png, log=print)  # an empty table: counts, then exit 2
     except (FileNotFoundError, KeyError, ValueError) as exc:
         print(f"supbench inspect: error: {exc}", file=sys.stderr)
         return 2

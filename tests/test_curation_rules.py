@@ -23,7 +23,7 @@ PASSING = ViewMeasurements(
     category_ok=True,
     daytime_ok=True,
     fully_in_image=True,
-    truncation=0.0,
+    truncation=None,  # no truncation recorded (nuScenes): the truncation twin sets one
     occlusion=0,
     mask_matched=True,
     roi_pixels=3000.0,
@@ -39,6 +39,7 @@ TWINS = {
     "category": {"category_ok": False},
     "daytime": {"daytime_ok": False},
     "fully_in_image": {"fully_in_image": False},
+    "truncation": {"truncation": 0.6},
     "occlusion": {"occlusion": 3},
     "mask_matched": {"mask_matched": False},
     "roi_pixels": {"roi_pixels": 2499.0},
@@ -51,7 +52,7 @@ TWINS = {
 
 @pytest.mark.parametrize("rule", RULE_ORDER)
 def test_each_rule_keeps_one_twin_and_drops_the_other(rule):
-    recipe = dataclasses.replace(default_recipe("nuscenes"), max_occlusion=2)
+    recipe = dataclasses.replace(default_recipe("nuscenes"), max_occlusion=2, max_truncation=0.5)
     assert first_failed_rule(PASSING, recipe) is None
     assert first_failed_rule(dataclasses.replace(PASSING, **TWINS[rule]), recipe) == rule
 

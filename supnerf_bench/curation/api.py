@@ -12,6 +12,7 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 
+from supnerf_bench.curation.inspect import why_empty
 from supnerf_bench.curation.masks_index import MasksIndex
 from supnerf_bench.curation.recipe import Recipe, default_recipe, load_recipe
 from supnerf_bench.curation.runner import check_out, run_units
@@ -193,6 +194,14 @@ def curate(
         log=log,
     )
     manifest["_out"] = str(out)
+    if manifest["counts"]["rows"] == 0:
+        # The table is written (its manifest says what removed every view, and `inspect` shows it),
+        # but it is a dead end: `run` refuses a table with no rows. Said here, where the
+        # recipe and the masks that emptied it can still be changed.
+        log(
+            f"warning: {out}: the curated table has no rows: {why_empty(manifest)}; check --recipe and --masks "
+            "(supbench run refuses a table with no rows)"
+        )
     return manifest
 
 

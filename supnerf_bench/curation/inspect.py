@@ -2,18 +2,51 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from supnerf_bench.curation.recipe import RULE_ORDER
 from supnerf_bench.curation.table import read_manifest, read_object_table
 from supnerf_bench.geometry import box_corners, project_points
 
 _EDGES = ((0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7))
 
 
+class EmptyTableError(ValueError):
+    """An object table with no rows: there is no object to draw, and ``run`` refuses it too."""
+
+
+def removed_by_rule_text(manifest: dict) -> str:
+    """``"category 110, truncation 2"``: the rules that removed views, with their counts (``"none"``)."""
+    removed = manifest["counts"]["removed_by_rule"]
+    # In the order the rules run (the manifest's JSON keys are sorted by name).
+    names = [r for r in RULE_ORDER if r in removed] + sorted(set(removed) - set(RULE_ORDER))
+    return ", ".join(f"{k} {removed[k]}" for k in names if removed[k]) or "none"
+
+
+def why_empty(manifest: dict) -> str:
+    """Why a curated table has no rows, from its manifest's counts (the rules that removed the views,
+    the bad records skipped), so that an empty table never passes without a reason."""
+    c = manifest["counts"]
+    reasons = []
+    removed = sum(c["removed_by_rule"].values())
+    if removed:
+        reasons.append(f"the rules removed all {removed} object views ({removed_by_rule_text(manifest)})")
+    if c.get("skipped_records"):
+        reasons.append(
+            f"{c['skipped_records']} bad record(s) were skipped with their {c.get('skipped_views', 0)} view(s) "
+            "(--on-error skip)"
+        )
+    if not reasons:
+        reasons.append("the split's frames hold no annotated object view")
+    return "; ".join(reasons)
+
+
 def describe_table(folder: str | Path) -> str:
+    """One line of counts: views, instances, instances seen twice or more, distances, removals per rule."""
     folder = Path(folder)
     m = read_manifest(folder)
     t = read_object_table(folder, ["instance_id", "distance", "camera"])
@@ -21,19 +54,43 @@ def describe_table(folder: str | Path) -> str:
     counts: dict[str, int] = {}
     for i in inst:
         counts[i] = counts.get(i, 0) + 1
-    dist = np.asarray(t.column("distance").to_pylist() or [0.0])
-    removed = ", ".join(f"{k} {v}" for k, v in m["counts"]["removed_by_rule"].items() if v)
+    dist = np.asarray(t.column("distance").to_pylist())
+    # An empty table has no distances: a range of 0.0-0.0 m would read as objects at the camera.
+    distance = (
+        f"distance {dist.min():.1f}-{dist.max():.1f} m (median {np.median(dist):.1f})" if len(dist) else "no rows"
+    )
     return (
         f"{folder}: {m['dataset']} split {m['source']['split']}, {t.num_rows} object views of "
         f"{len(counts)} instances ({sum(c >= 2 for c in counts.values())} seen in 2+ views); "
-        f"distance {dist.min():.1f}-{dist.max():.1f} m (median {np.median(dist):.1f}); "
-        f"removed by rule: {removed or 'none'}; {len(m['shards'])} shards"
+        f"{distance}; removed by rule: {removed_by_rule_text(m)}; {len(m['shards'])} shards"
     )
+
+
+def inspect_table(
+    folder: str | Path, object_id: str | None = None, png: str | Path | None = None, log: Callable[[str], None] = print
+) -> Path | None:
+    """``supbench inspect``: log the table's counts, then draw one object when ``object_id`` or ``png``
+    is given (into ``png``, default ``object.png``); returns the drawing's path.
+
+    Raises :class:`EmptyTableError` after the counts when the table has no rows, with or without a
+    drawing asked for: such a table is a dead end for every later command, and the counts logged
+    first say which rules emptied it.
+    """
+    log(describe_table(folder))
+    if read_object_table(folder, ["object_id"]).num_rows == 0:
+        raise EmptyTableError(f"{folder}: the object table has no rows: {why_empty(read_manifest(folder))}")
+    if not (object_id or png):
+        return None
+    path = draw_object(folder, object_id, png or "object.png")
+    log(f"drew {object_id or 'the first object'} -> {path}")
+    return path
 
 
 def draw_object(folder: str | Path, object_id: str | None, png: str | Path) -> Path:
     """Crop, occupancy mask (grey = unknown), projected box and lidar points, side by side."""
     t = read_object_table(folder)
+    if t.num_rows == 0:
+        raise EmptyTableError(f"{folder}: the object table has no rows: {why_empty(read_manifest(folder))}")
     ids = t.column("object_id").to_pylist()
     if object_id is None:
         k = 0

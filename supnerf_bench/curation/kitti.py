@@ -229,7 +229,7 @@ def _curate_frame(
             category_ok=label.type in recipe.categories,
             daytime_ok=True,  # KITTI was recorded in daylight only
             # KITTI's "fully in image" is truncation == 0 (SPEC 4.1); the recipe's
-            # max_truncation takes precedence in the rules when set.
+            # max_truncation (the rule "truncation") replaces it in the rules when set.
             fully_in_image=label.truncated <= 0.0,
             box2d_gt=np.asarray(label.bbox, dtype=np.float64),  # KITTI's GT 2D box is the label bbox
             occlusion=label.occluded,

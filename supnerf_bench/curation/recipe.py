@@ -17,6 +17,8 @@ class Recipe:
 
     Rules are applied in :data:`RULE_ORDER`; an object is counted against the
     first rule it fails, so the per-rule counts add up to the objects removed.
+    ``max_truncation`` is the rule ``truncation``: where it is set and a view has a truncation
+    (KITTI's labels), it replaces ``fully_in_image`` for that view, and counts its own removals.
 
     Where the authors' released preprocess and the paper's text differ, the defaults follow
     the release (its preprocess produced the published object sets) and the paper's reading
@@ -80,6 +82,7 @@ RULE_ORDER = (
     "category",
     "daytime",
     "fully_in_image",
+    "truncation",
     "occlusion",
     "mask_matched",
     "roi_pixels",

@@ -34,15 +34,22 @@ class ViewMeasurements:
     lidar_in_mask: int
 
 
+def _truncation_applies(m: ViewMeasurements, r: Recipe) -> bool:
+    """Whether the recipe's ``max_truncation`` judges this view (set, and the view has a truncation)."""
+    return r.max_truncation is not None and m.truncation is not None
+
+
 def _fails(rule: str, m: ViewMeasurements, r: Recipe) -> bool:
     if rule == "category":
         return not m.category_ok
     if rule == "daytime":
         return not m.daytime_ok
     if rule == "fully_in_image":
-        if r.max_truncation is not None and m.truncation is not None:
-            return m.truncation > r.max_truncation
-        return r.fully_in_image and not m.fully_in_image
+        # Where the recipe's truncation limit applies (a KITTI label's truncation), it replaces
+        # this rule; the views it removes are counted under "truncation", not here.
+        return r.fully_in_image and not m.fully_in_image and not _truncation_applies(m, r)
+    if rule == "truncation":
+        return _truncation_applies(m, r) and m.truncation > r.max_truncation  # type: ignore[operator]
     if rule == "occlusion":
         return r.max_occlusion is not None and m.occlusion is not None and m.occlusion > r.max_occlusion
     if rule == "mask_matched":

@@ -361,7 +361,7 @@ def build_row(
     }
 
 
-_EARLY_RULES = ("category", "daytime", "fully_in_image", "occlusion")
+_EARLY_RULES = ("category", "daytime", "fully_in_image", "truncation", "occlusion")
 
 
 def select_view(

@@ -1,0 +1,133 @@
+"""Findings of the fourth audit on curation and inspection, each a known answer.
+
+The KITTI cases run on a small synthetic KITTI tree (4 frames, written once per module); the
+nuScenes cases on the session's tiny synthetic world (``tests/conftest.py``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import pytest
+
+from supnerf_bench.cli import main as cli_main
+from supnerf_bench.curation.api import curate
+from supnerf_bench.curation.recipe import default_recipe
+from supnerf_bench.curation.rules import first_failed_rule
+from supnerf_bench.formats.kitti import read_labels
+from supnerf_bench.synth.kitti_writer import write_kitti
+from supnerf_bench.synth.scales import get_scale
+
+from .test_curation_rules import PASSING
+
+
+def _quiet(_m: str) -> None:
+    """A ``log`` that prints nothing."""
+
+
+def _curate_kitti(root: Path, out: Path, split: str = "all", **kw) -> dict:
+    return curate("kitti", dataroot=root, split=split, out=out, workers=1, progress=False, log=_quiet, **kw)
+
+
+@pytest.fixture(scope="module")
+def kitti_root(tmp_path_factory) -> Path:
+    """A synthetic KITTI tree of 4 frames (trucks, pedestrians and truncated cars among its labels)."""
+    root = tmp_path_factory.mktemp("kitti4")
+    write_kitti(root, 0, dataclasses.replace(get_scale("mini"), kitti_frames=4), workers=1, progress=False)
+    return root
+
+
+@pytest.fixture(scope="module")
+def kitti_table(kitti_root, tmp_path_factory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("kitti4-table") / "all"
+    return out, _curate_kitti(kitti_root, out)
+
+
+def _labels(root: Path) -> list:
+    """Every label of the tree's frames, in frame order."""
+    return [lab for p in sorted((root / "training" / "label_2").glob("*.txt")) for lab in read_labels(p)]
+
+
+# --- finding 3: each rule counts its own removals --------------------------------------------------------------
+
+
+def test_max_truncation_is_a_rule_of_its_own():
+    kitti = default_recipe("kitti")  # fully_in_image off, max_truncation 0.0
+    truncated = dataclasses.replace(PASSING, truncation=0.3, fully_in_image=False)
+    assert first_failed_rule(truncated, kitti) == "truncation"
+    # A view without a truncation (nuScenes, Waymo) is judged by fully_in_image, as before.
+    outside = dataclasses.replace(PASSING, truncation=None, fully_in_image=False)
+    assert first_failed_rule(outside, dataclasses.replace(kitti, fully_in_image=True)) == "fully_in_image"
+
+
+def test_kitti_truncated_cars_are_counted_under_truncation(kitti_table, kitti_root):
+    _, manifest = kitti_table
+    removed = manifest["counts"]["removed_by_rule"]
+    # Truncation is checked right after the category: every Car label with a truncation above
+    # 0 is removed by it, and nothing by fully_in_image, which kitti.yaml switches off.
+    expected = sum(1 for lab in _labels(kitti_root) if lab.type == "Car" and lab.truncated > 0.0)
+    assert expected > 0
+    assert removed["truncation"] == expected
+    assert removed["fully_in_image"] == 0
+
+
+# --- findings 1 and 5: an empty table is named, with the rules that emptied it -----------------------------------
+
+
+@pytest.fixture(scope="module")
+def empty_table(kitti_root, tmp_path_factory) -> tuple[Path, list[str], int]:
+    """The tree curated with a recipe whose only category is absent: every view removed by ``category``."""
+    out = tmp_path_factory.mktemp("kitti4-empty") / "empty"
+    logged: list[str] = []
+    recipe = dataclasses.replace(default_recipe("kitti"), categories=("Tram",))
+    curate(
+        "kitti", dataroot=kitti_root, split="all", out=out, recipe=recipe, workers=1, progress=False, log=logged.append
+    )
+    views = len(_labels(kitti_root))  # every label line of the 4 frames, all in the train or val list
+    assert views > 0 and not any(lab.type == "Tram" for lab in _labels(kitti_root))
+    return out, logged, views
+
+
+def test_curate_warns_when_every_object_is_removed(empty_table):
+    out, logged, views = empty_table
+    warnings = [m for m in logged if m.startswith("warning:")]
+    assert warnings == [
+        f"warning: {out}: the curated table has no rows: the rules removed all {views} object views "
+        f"(category {views}); check --recipe and --masks (supbench run refuses a table with no rows)"
+    ]
+    # The table is still written: its manifest is what says why it is empty.
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["counts"]["rows"] == 0 and manifest["counts"]["removed_by_rule"]["category"] == views
+
+
+def test_curate_cli_prints_the_empty_table_warning_and_exits_0(empty_table, kitti_root, tmp_path, capsys):
+    _, _, views = empty_table
+    recipe = tmp_path / "tram.yaml"
+    text = (Path(__file__).resolve().parents[1] / "curation" / "kitti.yaml").read_text()
+    recipe.write_text(text.replace("categories: [Car]", "categories: [Tram]"))
+    out = tmp_path / "empty"
+    argv = ["curate", "kitti", "--dataroot", str(kitti_root), "--split", "all", "--out", str(out), "--quiet"]
+    code = cli_main([*argv, "--recipe", str(recipe), "--workers", "1"])
+    printed = capsys.readouterr().out
+    assert code == 0
+    assert f"warning: {out}: the curated table has no rows: the rules removed all {views} object views" in printed
+
+
+@pytest.mark.parametrize("draw", [False, True])
+def test_inspect_of_an_empty_table_prints_its_counts_and_one_error_line(empty_table, tmp_path, capsys, draw):
+    out, _, views = empty_table
+    png = tmp_path / "object.png"
+    code = cli_main(["inspect", str(out), *(["--png", str(png)] if draw else [])])
+    captured = capsys.readouterr()
+    assert code == 2
+    assert captured.out.splitlines() == [
+        f"{out}: kitti split all, 0 object views of 0 instances (0 seen in 2+ views); no rows; "
+        f"removed by rule: category {views}; 1 shards"
+    ]
+    assert captured.err.splitlines() == [
+        f"supbench inspect: error: {out}: the object table has no rows: the rules removed all {views} object "
+        f"views (category {views})"
+    ]
+    assert not png.exists()
