@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -16,6 +18,9 @@ from supnerf_bench.cli import main as cli_main
 from supnerf_bench.curation.api import curate
 from supnerf_bench.curation.recipe import default_recipe
 from supnerf_bench.curation.rules import first_failed_rule
+from supnerf_bench.curation.table import read_object_table
+from supnerf_bench.curation.views import CurationError
+from supnerf_bench.datasets.kitti import split_frame_ids
 from supnerf_bench.formats.kitti import read_labels
 from supnerf_bench.synth.kitti_writer import write_kitti
 from supnerf_bench.synth.scales import get_scale
@@ -131,3 +136,81 @@ def test_inspect_of_an_empty_table_prints_its_counts_and_one_error_line(empty_ta
         f"views (category {views})"
     ]
     assert not png.exists()
+
+
+# --- finding 4: KITTI --split all with one list, or none -------------------------------------------------------
+
+
+def _linked_tree(root: Path, dest: Path, keep_lists: tuple[str, ...]) -> Path:
+    """A tree of symlinks to ``root``'s files (no copy of the data) holding only the ImageSets lists ``keep_lists``."""
+    shutil.copytree(root, dest, copy_function=os.symlink)
+    for p in (dest / "ImageSets").glob("*.txt"):
+        if p.stem not in keep_lists:
+            p.unlink()
+    return dest
+
+
+def _list_ids(root: Path, name: str) -> set[str]:
+    return {line.strip() for line in (root / "ImageSets" / f"{name}.txt").read_text().splitlines() if line.strip()}
+
+
+@pytest.mark.parametrize("keep", [("train",), ("val",), ()])
+def test_kitti_split_all_is_every_listed_frame_or_every_image(kitti_root, tmp_path, keep):
+    root = _linked_tree(kitti_root, tmp_path / "k", keep)
+    images = {p.stem for p in (kitti_root / "training" / "image_2").glob("*.png")}
+    expected = set().union(*(_list_ids(kitti_root, n) for n in keep)) if keep else images
+    assert expected and (not keep or expected < images)  # the synthetic tree splits its 4 frames
+    assert split_frame_ids(root, "all") == sorted(expected)
+    manifest = _curate_kitti(root, tmp_path / "out")
+    # Every label line of those frames is a view of the table's counts.
+    labels = root / "training" / "label_2"
+    assert manifest["counts"]["views"] == sum(len(read_labels(labels / f"{fid}.txt")) for fid in expected)
+    frames = set(read_object_table(tmp_path / "out", ["frame_id"]).column("frame_id").to_pylist())
+    assert frames <= expected
+
+
+def test_kitti_split_all_without_lists_or_images_is_named(tmp_path):
+    (tmp_path / "k" / "training" / "image_2").mkdir(parents=True)
+    with pytest.raises(CurationError) as info:
+        split_frame_ids(tmp_path / "k", "all")
+    assert str(info.value) == (
+        f"{tmp_path / 'k'} [split all]: no ImageSets list (train.txt, val.txt, trainval.txt) and no "
+        "training/image_2/<frame>.png image: not a KITTI object root"
+    )
+
+
+def test_kitti_split_val_without_its_list_still_names_the_file(kitti_root, tmp_path):
+    root = _linked_tree(kitti_root, tmp_path / "k", ("train",))
+    with pytest.raises(CurationError) as info:
+        split_frame_ids(root, "val")
+    assert str(info.value).startswith(f"{root / 'ImageSets' / 'val.txt'} [val]: ImageSets split file not found")
+
+
+# --- finding 6: KITTI masks default to training/pred_instance, where the authors' layout keeps them ------------
+
+
+def test_kitti_without_masks_reads_training_pred_instance(kitti_root, kitti_table, tmp_path):
+    from supnerf_bench.masks import read_masks_table, write_pred_instance_layout
+
+    root = _linked_tree(kitti_root, tmp_path / "k", ("train", "val"))
+    (root / "masks.jsonl").unlink()
+    write_pred_instance_layout(read_masks_table(kitti_root / "masks.jsonl"), root)
+    assert sorted(p.name for p in (root / "training" / "pred_instance").glob("*.json"))
+    manifest = _curate_kitti(root, tmp_path / "out")  # no masks= given
+    assert manifest["source"]["masks"] == str(root / "training" / "pred_instance")
+    ids = read_object_table(tmp_path / "out", ["object_id"]).column("object_id").to_pylist()
+    # The same masks in the other layout: the same objects as the tree's masks.jsonl gives.
+    assert sorted(ids) == sorted(read_object_table(kitti_table[0], ["object_id"]).column("object_id").to_pylist())
+
+
+def test_kitti_without_any_masks_names_every_place_looked_at(kitti_root, tmp_path, capsys):
+    root = _linked_tree(kitti_root, tmp_path / "k", ("train", "val"))
+    (root / "masks.jsonl").unlink()
+    code = cli_main(["curate", "kitti", "--dataroot", str(root), "--out", str(tmp_path / "out"), "--quiet"])
+    assert code == 2
+    assert capsys.readouterr().err.splitlines() == [
+        f"supbench curate: error: {root} [--masks]: no masks found: no {root}/masks.jsonl, "
+        f"{root}/training/pred_instance or {root}/pred_instance; pass --masks with a masks table "
+        "(`supbench masks kitti` writes one) or the authors' pred_instance folder"
+    ]
+    assert not (tmp_path / "out").exists()

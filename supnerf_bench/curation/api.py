@@ -106,8 +106,7 @@ def curate(
     else:
         recipe_obj = load_recipe(recipe)
     if masks is None:
-        table = dataroot / "masks.jsonl"
-        masks = table if table.exists() else dataroot / "pred_instance"
+        masks = default_masks(dataset, dataroot)
     out = Path(out) if out is not None else Path("data") / "curated" / f"{dataset}-{split}"
     # Writing the table into the dataset or the masks folder would mix it with what is read.
     refuse_out_in_inputs(out, {"--dataroot": dataroot, "--masks": masks})
@@ -203,6 +202,33 @@ def curate(
             "(supbench run refuses a table with no rows)"
         )
     return manifest
+
+
+def default_masks(dataset: str, dataroot: Path) -> Path:
+    """The masks source ``curate`` reads without ``--masks``: the first of :func:`default_masks_candidates`
+    that exists; none raises :class:`CurationError` naming every place looked at."""
+    candidates = default_masks_candidates(dataset, dataroot)
+    for path in candidates:
+        if path.exists():
+            return path
+    looked = ", ".join(str(p) for p in candidates[:-1]) + f" or {candidates[-1]}"
+    raise CurationError(
+        str(dataroot),
+        "--masks",
+        f"no masks found: no {looked}; pass --masks with a masks table (`supbench masks {dataset}` writes one) "
+        "or the authors' pred_instance folder",
+    )
+
+
+def default_masks_candidates(dataset: str, dataroot: Path) -> list[Path]:
+    """Where ``curate`` looks for masks without ``--masks``, in order: the dataroot's ``masks.jsonl`` (the
+    synthetic world's), then the authors' ``pred_instance`` folder where their layout keeps it (KITTI:
+    ``training/pred_instance``, beside ``image_2``), then ``<dataroot>/pred_instance``."""
+    candidates = [dataroot / "masks.jsonl"]
+    if dataset == "kitti":
+        candidates.append(dataroot / "training" / "pred_instance")
+    candidates.append(dataroot / "pred_instance")
+    return candidates
 
 
 # Below this share of the split's images with at least one mask row, curate warns (an error

@@ -11,6 +11,10 @@ from pathlib import Path
 from supnerf_bench.datasets.base import CurationError, DatasetSource, ImageSet
 
 SPLITS = ("train", "val", "all")
+# The lists whose union is the split ``all``: the train/val halves of KITTI's training frames and
+# ``trainval`` (their union, as mmdet3d ships it). ``test.txt`` names frames of ``testing/``, which
+# has no labels to curate, so it is never read.
+ALL_LISTS = ("train", "val", "trainval")
 UNIT_SIZE = 50  # frame ids per work unit (one shard): small enough to spread over workers
 CAMERA = "image_2"
 
@@ -18,7 +22,12 @@ CAMERA = "image_2"
 def _read_split_file(path: Path) -> list[str]:
     """Frame ids of one ``ImageSets/*.txt`` file; a missing file or a non-numeric id raises."""
     if not path.exists():
-        raise CurationError(str(path), path.stem, "ImageSets split file not found")
+        raise CurationError(
+            str(path),
+            path.stem,
+            "ImageSets split file not found (--split all takes every frame the lists present name, "
+            "or every frame of training/image_2 where there is no list)",
+        )
     ids = []
     for lineno, line in enumerate(path.read_text().splitlines(), start=1):
         text = line.strip()
@@ -31,12 +40,31 @@ def _read_split_file(path: Path) -> list[str]:
 
 
 def split_frame_ids(dataroot: str | Path, split: str) -> list[str]:
-    """Sorted unique frame ids of ``split`` (``all``: train and val)."""
+    """Sorted unique frame ids of ``split``.
+
+    ``train`` and ``val`` read their ``ImageSets`` list (a missing one raises). ``all`` is every
+    frame that the lists of :data:`ALL_LISTS` present name (their union: a root with only one of
+    them is curated whole), or, where the root has none of them, every ``training/image_2/<id>.png``:
+    a KITTI download unpacked without the split files is still one split.
+    """
     if split not in SPLITS:
         raise ValueError(f"unknown KITTI split {split!r}: choose from {SPLITS}")
-    names = ("train", "val") if split == "all" else (split,)
     sets = Path(dataroot) / "ImageSets"
-    return sorted({fid for name in names for fid in _read_split_file(sets / f"{name}.txt")})
+    if split != "all":
+        return sorted(set(_read_split_file(sets / f"{split}.txt")))
+    lists = [sets / f"{name}.txt" for name in ALL_LISTS if (sets / f"{name}.txt").is_file()]
+    if lists:
+        return sorted({fid for path in lists for fid in _read_split_file(path)})
+    images = Path(dataroot) / "training" / CAMERA
+    ids = sorted(p.stem for p in images.glob("*.png") if p.stem.isdigit())
+    if not ids:
+        raise CurationError(
+            str(Path(dataroot)),
+            "split all",
+            f"no ImageSets list ({', '.join(f'{n}.txt' for n in ALL_LISTS)}) and no training/{CAMERA}/<frame>.png "
+            "image: not a KITTI object root",
+        )
+    return ids
 
 
 def unit_name(index: int) -> str:
