@@ -291,6 +291,18 @@ def _cmd_evaluate_detections(args: argparse.Namespace) -> int:
     return 0
 
 
+class _CurateHelp(argparse.HelpFormatter):
+    """``curate --help`` states each option's default where it has one (``--box2d``: ``mask``, ...),
+    so that no default is known only from the code."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        no_default = action.default is None or action.default is False or action.default is argparse.SUPPRESS
+        if no_default or not action.option_strings or "default" in text:
+            return action.help
+        return f"{text} (default: %(default)s)".lstrip()
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="supbench", description="Object-level benchmarks for monocular 3D reconstruction.")
     from supnerf_bench import __version__, api
@@ -305,7 +317,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("curate", help="curate a dataset split into a Parquet object table")
     ds = p.add_subparsers(dest="dataset", metavar="dataset", parser_class=_Parser, required=True)
     for name in api.CURATE_SPLITS:
-        q = ds.add_parser(name, help=f"curate {name} (embedded synthetic data when no dataroot is given)")
+        q = ds.add_parser(
+            name, help=f"curate {name} (embedded synthetic data when no dataroot is given)", formatter_class=_CurateHelp
+        )
         api.add_curate_options(q, name)
         q.set_defaults(func=_cmd_curate)
 

@@ -12,6 +12,8 @@ import os
 import shutil
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 
 from supnerf_bench.cli import main as cli_main
@@ -21,6 +23,7 @@ from supnerf_bench.curation.rules import first_failed_rule
 from supnerf_bench.curation.table import read_object_table
 from supnerf_bench.curation.views import CurationError
 from supnerf_bench.datasets.kitti import split_frame_ids
+from supnerf_bench.datasets.nuscenes import TABLES
 from supnerf_bench.formats.kitti import read_labels
 from supnerf_bench.synth.kitti_writer import write_kitti
 from supnerf_bench.synth.scales import get_scale
@@ -214,3 +217,72 @@ def test_kitti_without_any_masks_names_every_place_looked_at(kitti_root, tmp_pat
         "(`supbench masks kitti` writes one) or the authors' pred_instance folder"
     ]
     assert not (tmp_path / "out").exists()
+
+
+# --- finding 11: a split with no scenes here names the splits that have some -----------------------------------
+
+
+@pytest.fixture(scope="module")
+def one_scene_nuscenes(tmp_path_factory) -> Path:
+    """A nuScenes tree whose only scene is scene-0103 (a val and mini_val scene of the devkit's lists),
+    with no samples: the split check needs the scene table only, and the devkit loads it in a moment."""
+    root = tmp_path_factory.mktemp("nus1")
+    tables = root / "v1.0-mini"
+    tables.mkdir()
+    records = {
+        "scene": [
+            {
+                "token": "s0",
+                "name": "scene-0103",
+                "log_token": "l0",
+                "nbr_samples": 0,
+                "first_sample_token": "",
+                "last_sample_token": "",
+                "description": "",
+            }
+        ],
+        "log": [
+            {"token": "l0", "logfile": "x", "vehicle": "v", "date_captured": "2018-08-01", "location": "boston-seaport"}
+        ],
+        "map": [{"token": "m0", "log_tokens": ["l0"], "category": "semantic_prior", "filename": "maps/m0.png"}],
+    }
+    for name in TABLES:
+        (tables / f"{name}.json").write_text(json.dumps(records.get(name, [])))
+    (root / "maps").mkdir()
+    cv2.imwrite(str(root / "maps" / "m0.png"), np.zeros((16, 16), np.uint8))  # the devkit opens the map image
+    return root
+
+
+def test_empty_split_names_the_splits_present(one_scene_nuscenes, tmp_path, capsys):
+    from nuscenes.utils.splits import create_splits_scenes
+
+    lists = create_splits_scenes(verbose=False)
+    # The devkit's own lists say which of curate's splits hold the tree's one scene.
+    expected = [s for s in ("train", "val", "mini_train", "mini_val") if "scene-0103" in lists[s]]
+    assert expected == ["val", "mini_val"]
+    root = one_scene_nuscenes
+    argv = ["curate", "nuscenes", "--dataroot", str(root), "--split", "train", "--out", str(tmp_path / "o")]
+    masks = tmp_path / "none.jsonl"  # never read: the split is refused first
+    code = cli_main([*argv, "--masks", str(masks)])
+    assert code == 2
+    assert capsys.readouterr().err.splitlines() == [
+        f"supbench curate: error: {root} [split train]: the nuscenes split 'train' has no scenes, frames or "
+        "segments in this dataroot; splits that have some here: val, mini_val"
+    ]
+
+
+# --- finding 7: the --box2d default is in --help and in docs/curation.md ---------------------------------------
+
+
+def test_curate_help_and_docs_state_the_box2d_default(capsys):
+    from supnerf_bench.cli import build_parser
+
+    assert build_parser().parse_args(["curate", "kitti"]).box2d == "mask"
+    with pytest.raises(SystemExit) as info:
+        cli_main(["curate", "kitti", "--help"])
+    assert info.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())  # argparse wraps at the terminal's width
+    assert "--box2d {gt,mask} box the ROI crop is cut around (default: mask)" in text
+    docs = (Path(__file__).resolve().parents[1] / "docs" / "curation.md").read_text()
+    row = next(line for line in docs.splitlines() if line.startswith("| `--box2d"))
+    assert "`mask` (default)" in row and "`gt`" in row

@@ -111,14 +111,22 @@ def curate(
     # Writing the table into the dataset or the masks folder would mix it with what is read.
     refuse_out_in_inputs(out, {"--dataroot": dataroot, "--masks": masks})
     check_out(out, overwrite)  # a file, or a folder of someone else's: refused before the dataset is read
-    masks_index = MasksIndex.load(masks)
-    workers = workers or max(1, min(os.cpu_count() or 1, 8))
-
     if version is None:
         version = dataset_source.detect_version(dataroot)  # None for a dataset without versions
+    units = dataset_source.units(dataroot, version, split)
+    # A split with no units is refused before the masks (possibly a large table) are read.
+    if not units:
+        present = splits_with_units(dataset, dataroot, version)
+        raise CurationError(
+            str(dataroot),
+            f"split {split}",
+            f"the {dataset} split {split!r} has no scenes, frames or segments in this dataroot; "
+            + (f"splits that have some here: {', '.join(present)}" if present else "no split has any here"),
+        )
+    masks_index = MasksIndex.load(masks)
+    workers = workers or max(1, min(os.cpu_count() or 1, 8))
     builder = importlib.import_module(BUILDERS[dataset])
     process = builder.unit_function(str(dataroot), version, split, recipe_obj, masks_index, box2d, on_error)
-    units = dataset_source.units(dataroot, version, split)
     known = dataset_source.known_images(dataroot, version, split)
     split_images = dataset_source.split_images(dataroot, version, split, units, known)
     unknown = masks_index.check_images(known)
@@ -132,12 +140,6 @@ def curate(
         log(
             f"warning: {masks_index.source}: mask rows name {len(unknown)} image(s) the dataset does not have "
             f"(skipped, --on-error skip): {', '.join(unknown[:3])}{', ...' if len(unknown) > 3 else ''}"
-        )
-    if not units:
-        raise CurationError(
-            str(dataroot),
-            f"split {split}",
-            f"the {dataset} split {split!r} has no scenes, frames or segments in this dataroot",
         )
     coverage = masks_coverage(masks_index, split_images)
     if coverage["fraction"] < MIN_MASKS_COVERAGE:
@@ -202,6 +204,23 @@ def curate(
             "(supbench run refuses a table with no rows)"
         )
     return manifest
+
+
+def splits_with_units(dataset: str, dataroot: Path, version: str | None) -> list[str]:
+    """The splits of ``dataset`` (``all`` aside) with at least one scene, frame chunk or segment in
+    ``dataroot``, in the dataset's order: what to suggest when the split asked for has none (a
+    v1.0-mini root has ``mini_train`` and ``mini_val`` scenes, not ``val`` ones)."""
+    source = get_source(dataset)
+    found = []
+    for name in source.splits:
+        if name == "all":
+            continue
+        try:
+            if source.units(dataroot, version, name):
+                found.append(name)
+        except (CurationError, ValueError):
+            continue  # a split whose list file is missing (KITTI) has nothing here either
+    return found
 
 
 def default_masks(dataset: str, dataroot: Path) -> Path:
