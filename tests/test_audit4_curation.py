@@ -286,3 +286,56 @@ def test_curate_help_and_docs_state_the_box2d_default(capsys):
     docs = (Path(__file__).resolve().parents[1] / "docs" / "curation.md").read_text()
     row = next(line for line in docs.splitlines() if line.startswith("| `--box2d"))
     assert "`mask` (default)" in row and "`gt`" in row
+
+
+# --- finding 8: crop pixels outside the image are unknown, and black -------------------------------------------
+
+
+def test_crop_pixels_outside_the_image_are_unknown_and_black():
+    from supnerf_bench.curation.views import ImageMasks, ObjectView, build_row
+
+    h, w = 30, 40
+    image = np.full((h, w, 3), 200, np.uint8)
+    masks = np.zeros((2, h, w), bool)
+    masks[0, 0:10, 0:10] = True  # the target, in the image's top-left corner
+    masks[1, 20:30, 20:25] = True  # another instance: unknown
+    recipe = default_recipe("kitti")  # crop margin 15 px
+    view = ObjectView(
+        object_id="000000_0",
+        instance_id="000000_0",
+        ann_token=None,
+        frame_id="000000",
+        camera="image_2",
+        image_path="training/image_2/000000.png",
+        image_hw=(h, w),
+        K=np.array([[100.0, 0, 20], [0, 100, 15], [0, 0, 1]]),
+        R_o2c=np.eye(3),
+        T_o2c=np.array([0.0, 0.0, 10.0]),
+        wlh=np.array([1.6, 3.9, 1.5]),
+        category_ok=True,
+        daytime_ok=True,
+        fully_in_image=True,
+    )
+    box = np.array([0.0, 0.0, 10.0, 10.0])
+    extra = {
+        "target": 0,
+        "box2d_gt": box,
+        "box2d_mask": box,
+        "mask_area": 100,
+        "lidar_uvz": np.zeros((0, 3), np.float32),
+        "mask_score": 0.9,
+    }
+    row = build_row(
+        view, image, ImageMasks(["car", "car"], np.array([0.9, 0.9]), masks), PASSING, extra, recipe, "kitti", "val"
+    )
+    # Side 10 + 2 * 15 = 40 centred on (5, 5): x and y from -15 to 25, the first 15 rows and columns off the image.
+    assert row["crop_box"] == [-15, -15, 25, 25]
+    occ = cv2.imdecode(np.frombuffer(row["occ_png"], np.uint8), cv2.IMREAD_UNCHANGED)
+    rgb = cv2.imdecode(np.frombuffer(row["rgb_png"], np.uint8), cv2.IMREAD_COLOR)
+    outside = np.ones((40, 40), bool)
+    outside[15:, 15:] = False
+    assert (occ[outside] == 2).all() and (rgb[outside] == 0).all()
+    inside = occ[15:, 15:]  # image pixels 0..24 in x and y
+    assert (inside[0:10, 0:10] == 1).all()  # the target
+    assert (inside[20:25, 20:25] == 2).all()  # the other instance
+    assert inside[12, 12] == 0 and (rgb[15:, 15:] == 200).all()  # background inside the image keeps its pixels

@@ -7,9 +7,10 @@ x forward / y left / z up, into the OpenCV camera frame of ``K`` (3x3 row-major)
 target mask that the rules tested (the recipe's ``mask_box``: the detector's box where the
 masks source has one, else the mask's extent), ``mask_area`` the target mask's pixel count,
 ``mask_fill`` that count over ``box2d_mask``'s area. ``crop_box`` is the square
-ROI cut from the image (it may reach outside the image; outside pixels are 0 in
-``rgb_png`` and background in ``occ_png``). ``occ_png`` values: 0 background,
-1 foreground (target mask), 2 unknown (any other instance). ``lidar_uvz`` holds
+ROI cut from the image (it may reach outside the image; outside pixels are black,
+0 in every channel, in ``rgb_png`` and 2, unknown, in ``occ_png``: nothing was observed
+there). ``occ_png`` values: 0 background, 1 foreground (target mask), 2 unknown (any
+other instance, and outside the image). ``lidar_uvz`` holds
 the lidar points inside the box (its bottom 10 % removed) and inside the target
 mask, as full-image pixel ``u, v`` and camera z-depth, flattened ``[N * 3]``.
 ``world_from_camera`` (4x4 row-major, nullable) places the camera in the dataset's global

@@ -17,6 +17,8 @@ from supnerf_bench.fileio import image_truncation
 from supnerf_bench.geometry import box_corners, project_points, projected_box_extent
 
 OCC_BACKGROUND, OCC_FOREGROUND, OCC_UNKNOWN = 0, 1, 2
+# The value of every channel of the RGB crop's pixels outside the image (their occupancy is OCC_UNKNOWN).
+RGB_OUTSIDE = 0
 
 
 @dataclass
@@ -326,8 +328,11 @@ def build_row(
     """The object-table row of a kept view (crops encoded as PNG)."""
     box = extra["box2d_mask"] if crop_from == "mask" else extra["box2d_gt"]
     crop = square_crop_box(box, recipe.crop_margin)
-    rgb = crop_padded(image_rgb, crop)
-    occ = crop_padded(occupancy_mask(masks, extra["target"]), crop, fill=OCC_BACKGROUND)
+    # The square crop may reach past the image border. Nothing was observed there, so its pixels are
+    # black in the RGB crop (RGB_OUTSIDE) and unknown in the occupancy crop, which the losses skip;
+    # labelled background, they would teach the model that the object ends at the border.
+    rgb = crop_padded(image_rgb, crop, fill=RGB_OUTSIDE)
+    occ = crop_padded(occupancy_mask(masks, extra["target"]), crop, fill=OCC_UNKNOWN)
     return {
         "dataset": dataset,
         "split": split,
