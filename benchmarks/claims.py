@@ -6,7 +6,7 @@ Usage:
 
 Curates the world's nuScenes val (and train, for claim 4), KITTI val and Waymo validation splits, runs
 every experiment as ordinary ``supbench run`` folders (``OUT/runs/c<k>/<name>``, through
-:func:`supnerf_bench.bench.runner.run_benchmark`, so they resume) and the two trainings of claim 4
+:func:`supnerf_bench.run.driver.run_benchmark`, so they resume) and the two trainings of claim 4
 (``supbench train``), and writes ``OUT/claims_manifest.json``: for each run its claim, condition and
 folder, and the seconds it took. ``supbench report --claims OUT`` turns that into the Claims page.
 
@@ -33,11 +33,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from supnerf_bench.bench.runner import run_benchmark  # noqa: E402
-from supnerf_bench.bench.variants import TestTimeVariants  # noqa: E402
 from supnerf_bench.curation.api import curate, synth_cache_dir  # noqa: E402
 from supnerf_bench.fileio import atomic_write_json  # noqa: E402
 from supnerf_bench.models.methods import CARD_DIR  # noqa: E402
+from supnerf_bench.run.config import TestTimeVariants  # noqa: E402
+from supnerf_bench.run.driver import run_benchmark  # noqa: E402
 
 FAST = {"sampling": "box", "precision": "float32", "batch_size": 16}
 ITERS, RECORD = 50, (0, 10, 20, 50)

@@ -15,9 +15,9 @@ import argparse
 import json
 from pathlib import Path
 
-from supnerf_bench.bench.runner import run_benchmark
 from supnerf_bench.curation.api import curate
 from supnerf_bench.models.methods import CARD_DIR
+from supnerf_bench.run.driver import run_benchmark
 
 
 def cell(summary: dict, key: str, fmt: str = "{:.2f}") -> str:

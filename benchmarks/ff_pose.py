@@ -14,10 +14,10 @@ import argparse
 import numpy as np
 import torch
 
-from supnerf_bench.bench.metrics import rotation_error_deg, translation_error_m
-from supnerf_bench.bench.tto import feed_forward, random_initial_poses
+from supnerf_bench.evaluation.metrics import rotation_error_deg, translation_error_m
 from supnerf_bench.models.data import ObjectTable
 from supnerf_bench.models.train import load_checkpoint
+from supnerf_bench.protocols.test_time import feed_forward, random_initial_poses
 
 
 def main() -> None:

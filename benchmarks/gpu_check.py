@@ -42,7 +42,6 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from supnerf_bench.bench.release_protocol import release_metrics  # noqa: E402
 from supnerf_bench.models.release import (  # noqa: E402
     ReleaseInputs,
     ReleaseProtocolConfig,
@@ -58,6 +57,7 @@ from supnerf_bench.models.release.pipeline import (  # noqa: E402
     run_refiner,
     start_poses,
 )
+from supnerf_bench.protocols.release import release_metrics  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 RELEASE = HERE.parents[1] / "shared" / "release"

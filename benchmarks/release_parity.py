@@ -69,7 +69,6 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from supnerf_bench.bench.release_protocol import release_metrics  # noqa: E402
 from supnerf_bench.models.release import load_release_checkpoint  # noqa: E402
 from supnerf_bench.models.release.network import EncoderOutput  # noqa: E402
 from supnerf_bench.models.release.pipeline import (  # noqa: E402
@@ -89,6 +88,7 @@ from supnerf_bench.models.release.pipeline import (  # noqa: E402
     stratified_depths,
 )
 from supnerf_bench.models.release.rotations import matrix_to_axis_angle  # noqa: E402
+from supnerf_bench.protocols.release import release_metrics  # noqa: E402
 
 INPUT_ARRAYS = ("enc_in_B", "dec_xyz", "dec_viewdir", "dec_shape_code", "dec_texture_code")
 FED_RANDOM = ("rend_z_vals", "log_depth_z_vals", "gt_z_vals")

@@ -36,7 +36,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from supnerf_bench.bench.runner import run_benchmark  # noqa: E402
+from supnerf_bench.run.driver import run_benchmark  # noqa: E402
 
 RELEASE = Path(__file__).resolve().parents[2] / "shared" / "release"
 METRICS = (("psnr", "PSNR dB"), ("depth_error", "DE m"), ("rot_error_deg", "RE deg"), ("trans_error_m", "TE m"))

@@ -39,8 +39,8 @@ def main() -> int:
     import pyarrow.parquet as pq
     import torch
 
-    from supnerf_bench.bench.runner import run_benchmark
     from supnerf_bench.curation.api import curate
+    from supnerf_bench.run.driver import run_benchmark
     from supnerf_bench.synth.cache import ensure_synthetic_world
 
     with tempfile.TemporaryDirectory() as tmp:

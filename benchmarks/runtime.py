@@ -58,13 +58,13 @@ from pathlib import Path
 
 import torch
 
-from supnerf_bench.bench.tto import ObjectState, feed_forward, optimise, random_initial_poses
 from supnerf_bench.models.data import ObjectBatch, ObjectTable
 from supnerf_bench.models.methods import CARD_DIR, get_method
 from supnerf_bench.models.model import ObjectReconstructor
 from supnerf_bench.models.pose_ops import axis_angle_to_matrix, project_box_corners
 from supnerf_bench.models.rendering import box_near_far, camera_rays, rays_to_object
 from supnerf_bench.models.train import load_checkpoint
+from supnerf_bench.protocols.test_time import ObjectState, feed_forward, optimise, random_initial_poses
 
 COLUMNS = [
     "method",
@@ -421,7 +421,7 @@ def per_object_deltas(ref_folder: Path, other_folder: Path, iteration: int) -> d
 def run_accuracy(args: argparse.Namespace) -> int:
     """The paper's protocol and the fast path on the same objects; with ``--noise-floor`` also the paper's
     protocol at the fast path's batch size, which changes nothing but the floating-point order."""
-    from supnerf_bench.bench.runner import run_benchmark
+    from supnerf_bench.run.driver import run_benchmark
 
     if args.data is None:
         print("runtime.py: --accuracy needs --data TABLE (a curated object table)", file=sys.stderr)

@@ -188,7 +188,7 @@ def _cmd_train_masks(args: argparse.Namespace) -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from supnerf_bench import api
-    from supnerf_bench.bench.run_config import given_options
+    from supnerf_bench.run.config import given_options
 
     try:
         run = api.run(args.config, out=args.out, quiet=args.quiet, **given_options(args), log=print).record
@@ -230,7 +230,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 def _cmd_export(args: argparse.Namespace) -> int:
     from supnerf_bench import api
-    from supnerf_bench.bench.detection_export import ExportError
+    from supnerf_bench.export.detections import ExportError
     from supnerf_bench.fileio import CheckpointError
 
     mesh = args.format == "mesh"
@@ -255,7 +255,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate_detections(args: argparse.Namespace) -> int:
-    from supnerf_bench.bench.detection_eval import DetectionEvalError, evaluate_detections
+    from supnerf_bench.export.detection_eval import DetectionEvalError, evaluate_detections
 
     try:
         m = evaluate_detections(

@@ -13,9 +13,9 @@ from pathlib import Path
 import pytest
 
 from supnerf_bench import api
-from supnerf_bench.bench.run_config import RunConfig
 from supnerf_bench.cli import build_parser
 from supnerf_bench.cli import main as cli_main
+from supnerf_bench.run.config import RunConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -143,7 +143,7 @@ def test_load_table_reads_the_manifest_listed_shards(nuscenes_table):
 
 
 def test_api_run_equals_the_cli_run_and_load_results_reads_it(nuscenes_table, tiny_ckpt, tmp_path, capsys):
-    from supnerf_bench.bench.run_folder import RESULTS_SCHEMA
+    from supnerf_bench.evaluation.rows import RESULTS_SCHEMA
 
     common = {"method": "supnerf", "data": str(nuscenes_table), "checkpoint": str(tiny_ckpt), "limit": 3, "seed": 4}
     flags = [f"--{k.replace('_', '-')}={v}" for k, v in common.items()]

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import torch
 
-from supnerf_bench.bench.metrics import (
+from supnerf_bench.evaluation.metrics import (
     depth_error_sums,
     psnr_foreground,
     rotation_error_deg,

@@ -10,9 +10,9 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from supnerf_bench.bench.runner import run_benchmark
 from supnerf_bench.cli import main as cli_main
 from supnerf_bench.models.train import train
+from supnerf_bench.run.driver import run_benchmark
 
 from .test_models_train import tiny
 
@@ -140,7 +140,7 @@ def test_cli_run_end_to_end(nuscenes_table, tiny_checkpoint, tmp_path, capsys):
 def test_detection_init_matches_by_centre_distance():
     import numpy as np
 
-    from supnerf_bench.bench.detections import match_detections
+    from supnerf_bench.evaluation.starts import match_detections
     from supnerf_bench.geometry import make_transform, matrix_to_quaternion, rotation_about_z
 
     world_from_cam = make_transform(rotation_about_z(0.3), [100.0, 200.0, 1.5])
@@ -252,7 +252,7 @@ def test_killed_run_resumes_to_the_uninterrupted_table(nuscenes_table, tiny_chec
 def test_camera_frame_detections_are_matched_by_image():
     import numpy as np
 
-    from supnerf_bench.bench.detections import match_detections
+    from supnerf_bench.evaluation.starts import match_detections
     from supnerf_bench.synth.detections_sim import camera_frame_detections
 
     truth = [
@@ -280,9 +280,9 @@ def test_camera_frame_detections_are_matched_by_image():
 
 
 def test_recorded_states_do_not_move_with_the_optimiser(nuscenes_table, tiny_checkpoint):
-    from supnerf_bench.bench.tto import feed_forward, optimise, random_initial_poses
     from supnerf_bench.models.data import ObjectTable
     from supnerf_bench.models.train import load_checkpoint
+    from supnerf_bench.protocols.test_time import feed_forward, optimise, random_initial_poses
 
     model, _ = load_checkpoint(tiny_checkpoint)
     table = ObjectTable(nuscenes_table, input_size=model.cfg.encoder.input_size)
@@ -297,9 +297,9 @@ def test_recorded_states_do_not_move_with_the_optimiser(nuscenes_table, tiny_che
 
 @pytest.mark.parametrize("sampling", ["sphere", "packed"])
 def test_batched_optimisation_matches_one_object_at_a_time(nuscenes_table, tiny_checkpoint, sampling):
-    from supnerf_bench.bench.tto import feed_forward, optimise, random_initial_poses
     from supnerf_bench.models.data import ObjectTable
     from supnerf_bench.models.train import load_checkpoint
+    from supnerf_bench.protocols.test_time import feed_forward, optimise, random_initial_poses
 
     model, _ = load_checkpoint(tiny_checkpoint)
     model.eval()

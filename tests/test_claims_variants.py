@@ -10,9 +10,6 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from supnerf_bench.bench.runner import run_benchmark
-from supnerf_bench.bench.tto import PoseParameters, encode
-from supnerf_bench.bench.variants import TestTimeVariants, perturbed_initial_poses, scale_intrinsics
 from supnerf_bench.cli import main as cli_main
 from supnerf_bench.models.data import ObjectTable
 from supnerf_bench.models.pose_ops import (
@@ -23,6 +20,10 @@ from supnerf_bench.models.pose_ops import (
     project_box_corners,
 )
 from supnerf_bench.models.train import load_checkpoint, train
+from supnerf_bench.protocols.test_time import PoseParameters, encode
+from supnerf_bench.protocols.variants import perturbed_initial_poses, scale_intrinsics
+from supnerf_bench.run.config import TestTimeVariants
+from supnerf_bench.run.driver import run_benchmark
 
 from .test_models_train import tiny
 

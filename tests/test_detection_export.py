@@ -16,8 +16,10 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from supnerf_bench.bench.detection_eval import DetectionEvalError, car_nds, evaluate_detections
-from supnerf_bench.bench.detection_export import (
+from supnerf_bench.cli import main as cli_main
+from supnerf_bench.curation.schema import rows_to_table
+from supnerf_bench.export.detection_eval import DetectionEvalError, car_nds, evaluate_detections
+from supnerf_bench.export.detections import (
     TABLE_COLUMNS,
     ExportError,
     ViewBox,
@@ -27,17 +29,15 @@ from supnerf_bench.bench.detection_export import (
     score_from_psnr,
     view_box,
 )
-from supnerf_bench.bench.run_folder import (
+from supnerf_bench.fileio import sha256_file
+from supnerf_bench.formats.nuscenes_results import detection_record
+from supnerf_bench.geometry import rotation_about_z
+from supnerf_bench.run.folder import (
     RESULTS_SCHEMA,
     RUN_SETTINGS,
     settings_fingerprint,
     write_result_part,
 )
-from supnerf_bench.cli import main as cli_main
-from supnerf_bench.curation.schema import rows_to_table
-from supnerf_bench.fileio import sha256_file
-from supnerf_bench.geometry import rotation_about_z
-from supnerf_bench.synth.detections_sim import detection_record
 
 VERSION = "v1.0-synth-mini"
 EVAL_SET = "mini_val"  # the tiny world's day scene, scene-0103, is in mini_val

@@ -16,7 +16,21 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "supnerf_bench"
 # Shared helpers below every stage; each stage may import the ones before it.
-LAYERS = ["base", "datasets", "synth", "segmentation", "curation", "models", "bench", "report", "api", "cli"]
+LAYERS = [
+    "base",
+    "datasets",
+    "synth",
+    "segmentation",
+    "curation",
+    "models",
+    "evaluation",
+    "protocols",
+    "run",
+    "export",
+    "report",
+    "api",
+    "cli",
+]
 BASE = {"fileio", "geometry", "parallel", "ray_engine", "masks", "formats", "__init__"}
 
 
@@ -132,10 +146,10 @@ def test_no_import_cycles():
 def test_the_walker_sees_a_known_cycle(tmp_path):
     # The checker itself: a lazy import inside a function still counts, TYPE_CHECKING does not.
     tree = ast.parse(
-        "def f():\n    from supnerf_bench.bench import runner\n"
+        "def f():\n    from supnerf_bench.run import driver\n"
         "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from supnerf_bench.report import api\n"
     )
-    assert _runtime_imports(tree, "supnerf_bench.x", False) == {"supnerf_bench.bench", "supnerf_bench.bench.runner"}
+    assert _runtime_imports(tree, "supnerf_bench.x", False) == {"supnerf_bench.run", "supnerf_bench.run.driver"}
 
 
 def test_commands_that_need_no_network_start_without_torch():
@@ -149,7 +163,7 @@ def test_commands_that_need_no_network_start_without_torch():
         "from supnerf_bench.cli import build_parser\n"
         "build_parser().parse_args(['run', '--method', 'supnerf', '--out', 'x'])\n"
         "import supnerf_bench.synth.generate, supnerf_bench.curation.api, supnerf_bench.curation.inspect\n"
-        "import supnerf_bench.report, supnerf_bench.report.claims, supnerf_bench.bench.run_folder\n"
+        "import supnerf_bench.report, supnerf_bench.report.claims, supnerf_bench.run.folder\n"
         "print(sorted(m for m in ('torch', 'torchvision') if m in sys.modules))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

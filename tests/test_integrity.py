@@ -13,12 +13,12 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from supnerf_bench.bench.runner import run_benchmark
 from supnerf_bench.cli import main as cli_main
 from supnerf_bench.curation.api import curate
 from supnerf_bench.curation.table import TableError, read_object_table
 from supnerf_bench.curation.views import CurationError
 from supnerf_bench.fileio import CheckpointError, safe_torch_load
+from supnerf_bench.run.driver import run_benchmark
 
 
 def _quiet(_m: str) -> None:

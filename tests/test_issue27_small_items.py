@@ -19,8 +19,8 @@ def _results(nuscenes_root):
 
 
 def test_evaluate_detections_detects_the_version_as_curate_does(nuscenes_root, tmp_path, capsys):
-    from supnerf_bench.bench.detection_eval import evaluate_detections
     from supnerf_bench.datasets.registry import get_source
+    from supnerf_bench.export.detection_eval import evaluate_detections
 
     assert get_source("nuscenes").detect_version(nuscenes_root) == VERSION
     given = evaluate_detections(_results(nuscenes_root), nuscenes_root, VERSION, "mini_val", out=tmp_path / "g.json")
@@ -45,7 +45,7 @@ def test_evaluate_detections_detects_the_version_as_curate_does(nuscenes_root, t
 
 
 def test_a_wrong_eval_set_lists_the_valid_ones(nuscenes_root, tmp_path):
-    from supnerf_bench.bench.detection_eval import DetectionEvalError, evaluate_detections
+    from supnerf_bench.export.detection_eval import DetectionEvalError, evaluate_detections
 
     with pytest.raises(DetectionEvalError) as err:
         evaluate_detections(_results(nuscenes_root), nuscenes_root, VERSION, "mini-val", out=tmp_path / "m.json")
@@ -55,8 +55,8 @@ def test_a_wrong_eval_set_lists_the_valid_ones(nuscenes_root, tmp_path):
 
 
 def test_the_needs_detections_error_points_to_the_world_files():
-    from supnerf_bench.bench.protocols import resolve_init
-    from supnerf_bench.bench.run_config import RunConfig
+    from supnerf_bench.protocols.base import resolve_init
+    from supnerf_bench.run.config import RunConfig
 
     cfg = RunConfig.from_flat(method="autorf-fcos", data="t", checkpoint="c", init="detections")
     with pytest.raises(ValueError) as err:

@@ -16,17 +16,17 @@ import torch
 pytest.importorskip("mcubes")
 trimesh = pytest.importorskip("trimesh")
 
-from supnerf_bench.bench.detection_export import ExportError  # noqa: E402
-from supnerf_bench.bench.mesh_export import (  # noqa: E402
+from supnerf_bench.cli import main as cli_main  # noqa: E402
+from supnerf_bench.export.detections import ExportError  # noqa: E402
+from supnerf_bench.export.mesh import (  # noqa: E402
     MeshExportOptions,
     export_meshes,
     extract_surface,
     release_field,
     toolkit_field,
 )
-from supnerf_bench.bench.runner import run_benchmark  # noqa: E402
-from supnerf_bench.bench.turntable import orbit_poses, render_turntable, write_turntable  # noqa: E402
-from supnerf_bench.cli import main as cli_main  # noqa: E402
+from supnerf_bench.export.turntable import orbit_poses, render_turntable, write_turntable  # noqa: E402
+from supnerf_bench.run.driver import run_benchmark  # noqa: E402
 
 LEVEL = 10.0
 SLOPE = 200.0  # density per metre gained per metre inside the surface
@@ -164,8 +164,8 @@ def toolkit_run(nuscenes_table, tiny_ckpt, tmp_path_factory):
 
 def _bounds_level(run) -> float:
     """A level the tiny (barely trained) decoder crosses inside its ball: its median density there."""
-    from supnerf_bench.bench.mesh_export import load_decoder
     from supnerf_bench.curation.table import read_object_table
+    from supnerf_bench.export.mesh import load_decoder
 
     info = json.loads((run / "run.json").read_text())
     model = load_decoder(Path(info["checkpoint"]), "toolkit")
@@ -301,8 +301,8 @@ def test_a_release_run_exports_a_mesh_and_turntable(nuscenes_table, tmp_path):
         "autorf", nuscenes_table, ckpt, run, iters=0, record=(0,), limit=1, batch_size=1, progress=False, log=_quiet
     )
     assert json.loads((run / "run.json").read_text())["protocol"] == "release"
-    from supnerf_bench.bench.mesh_export import load_decoder
     from supnerf_bench.curation.table import read_object_table
+    from supnerf_bench.export.mesh import load_decoder
 
     res = pq.ParquetDataset(str(run / "results")).read().to_pylist()[-1]
     wlh = np.array(
@@ -370,7 +370,7 @@ def test_the_report_links_each_exported_object_to_its_mesh_and_turntable(toolkit
 
 def test_world_frame_without_a_camera_placement_says_so(toolkit_run, tmp_path, monkeypatch):
     """A table that places no camera in a global frame (KITTI's rows: world_from_camera null)."""
-    import supnerf_bench.bench.mesh_export as mesh_export
+    import supnerf_bench.export.mesh as mesh_export
 
     real = mesh_export.run_table
 

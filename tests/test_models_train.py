@@ -119,8 +119,8 @@ def test_exported_checkpoint_is_slim_and_loads(nuscenes_table, tmp_path):
 
 @pytest.mark.parametrize("module", ["direct", "pnp"])
 def test_ablation_pose_modules_train_and_estimate(module, nuscenes_table, tmp_path):
-    from supnerf_bench.bench.tto import feed_forward, random_initial_poses
     from supnerf_bench.models.data import ObjectTable
+    from supnerf_bench.protocols.test_time import feed_forward, random_initial_poses
 
     cfg = tiny("supnerf")
     cfg.pose_module = module
@@ -139,9 +139,9 @@ def test_ablation_pose_modules_train_and_estimate(module, nuscenes_table, tmp_pa
 
 
 def test_test_time_gradients_reach_codes_and_the_o2c_pose(nuscenes_table, tmp_path):
-    from supnerf_bench.bench.tto import feed_forward, grid_targets, per_object_loss, random_initial_poses
     from supnerf_bench.models.data import ObjectTable
     from supnerf_bench.models.pose_ops import axis_angle_to_matrix
+    from supnerf_bench.protocols.test_time import feed_forward, grid_targets, per_object_loss, random_initial_poses
 
     cfg = tiny("supnerf")
     cfg.render.grid = 6

@@ -7,7 +7,6 @@ import json
 import pytest
 import torch
 
-from supnerf_bench.bench.runner import run_benchmark
 from supnerf_bench.curation.object_index import (
     ObjectIndexError,
     index_pair,
@@ -16,6 +15,7 @@ from supnerf_bench.curation.object_index import (
 )
 from supnerf_bench.curation.table import read_object_table
 from supnerf_bench.models.train import train
+from supnerf_bench.run.driver import run_benchmark
 
 from .test_models_train import tiny
 

@@ -10,15 +10,16 @@ import math
 import numpy as np
 import pytest
 
-from supnerf_bench.bench.detections import load_detections, resolve_start_poses
-from supnerf_bench.bench.pred_det3d import (
+from supnerf_bench.evaluation.starts import associate_box, load_detections, decide_starts, match_pred_det3d
+from supnerf_bench.formats.pred_det3d import (
+    R_UNIT,
     PredDet3d,
     PredDet3dError,
-    associate_box,
+    image_record,
     load_pred_det3d,
-    match_pred_det3d,
+    pose_from_yaw,
 )
-from supnerf_bench.synth.pred_det3d import R_UNIT, image_record, pose_from_yaw, write_world_pred_det3d
+from supnerf_bench.synth.pred_det3d import write_world_pred_det3d
 
 from .conftest import SEED
 
@@ -63,8 +64,8 @@ def _compare(rows, results_file, folder, tilt_deg: float = 0.0, atol: float = 1e
     """Start poses from both formats: identical where the results file matches; where only the
     folder's association finds a box, that box is not the object's own (over 2 m off: the results
     matching's gate). Returns how many rows both matched."""
-    a, ma = resolve_start_poses(rows, "detections", load_detections(results_file))
-    b, mb = resolve_start_poses(rows, "detections", load_detections(folder))
+    a = [None if s.R is None else (s.R, s.T) for s in decide_starts(rows, "detections", load_detections(results_file))]
+    b = [None if s.R is None else (s.R, s.T) for s in decide_starts(rows, "detections", load_detections(folder))]
     both = 0
     for row, x, y in zip(rows, a, b):
         if x is None:
@@ -83,7 +84,7 @@ def _compare(rows, results_file, folder, tilt_deg: float = 0.0, atol: float = 1e
             np.testing.assert_allclose(y[0], expected, atol=1e-6)
             angle = np.degrees(np.arccos(np.clip((np.trace(y[0].T @ R) - 1) / 2, -1, 1)))
             assert angle < tilt_deg
-    assert both >= 1 and sum(mb) >= sum(ma), (both, len(rows))
+    assert both >= 1 and sum(y is not None for y in b) >= sum(x is not None for x in a), (both, len(rows))
     return both
 
 
@@ -271,7 +272,7 @@ def test_a_link_out_of_the_folder_is_refused(tmp_path):
 
 
 def test_detections_fingerprint_of_a_folder(tmp_path):
-    from supnerf_bench.bench.detections import detections_sha256
+    from supnerf_bench.evaluation.starts import detections_sha256
 
     path = _folder(tmp_path, image_record([]))
     first = detections_sha256(tmp_path)

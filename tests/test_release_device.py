@@ -18,7 +18,6 @@ import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils._pytree import tree_flatten
 
-from supnerf_bench.bench.release_protocol import release_metrics
 from supnerf_bench.cli import main as cli_main
 from supnerf_bench.models.release import (
     ReleaseInputs,
@@ -28,6 +27,7 @@ from supnerf_bench.models.release import (
     run_release_protocol,
 )
 from supnerf_bench.models.release.pipeline import near_far, stratified_depths, stratified_depths_batched
+from supnerf_bench.protocols.release import release_metrics
 from tests.release_support import release_checkpoint, release_dir
 
 
@@ -189,12 +189,12 @@ def test_device_and_precision_refused_by_name(nuscenes_table, tmp_path, capsys):
         assert not out.exists()
 
 
-def test_precision_enters_the_settings_only_when_not_float32(nuscenes_table):
-    """Run folders of earlier versions (CPU, float32) keep their fingerprint: the settings have
-    exactly the keys they always had; bfloat16 adds one key and changes nothing else."""
-    from supnerf_bench.bench.protocols import ReleaseProtocol
-    from supnerf_bench.bench.run_config import RunConfig
+def test_the_resolved_precision_is_in_the_fingerprint(nuscenes_table):
+    """The settings carry the precision the run resolved (derived from the option's declaration): no
+    precision and float32 are the same run; bfloat16 differs in that key only."""
     from supnerf_bench.fileio import read_checkpoint
+    from supnerf_bench.protocols.release import ReleaseProtocol
+    from supnerf_bench.run.config import RunConfig
 
     ckpt = release_checkpoint("autorfmix")
     protocol = ReleaseProtocol()
@@ -203,9 +203,11 @@ def test_precision_enters_the_settings_only_when_not_float32(nuscenes_table):
         cfg = RunConfig.from_flat(
             method="autorf", data=str(nuscenes_table), checkpoint=str(ckpt), iters=0, precision=precision
         )
-        protocol.refuse_foreign_options(cfg)
-        settings[precision] = protocol.settings(protocol.prepare(cfg, read_checkpoint(ckpt)), cfg, None)
-    keys = ["method", "checkpoint_sha256", "data_manifest", "iters", "record", "init", "detections_sha256"]
-    assert list(settings[None]) == keys + ["seed", "limit", "protocol", "release", "objects_index"]
-    assert settings["float32"] == settings[None]
+        cfg.refuse_options_not_of(protocol.name)
+        predictor = protocol.load(cfg, read_checkpoint(ckpt))
+        settings[precision] = cfg.settings(
+            protocol.name, {"checkpoint_sha256": "x", "data_manifest": []}, predictor.resolved()
+        )
+    assert settings["float32"] == settings[None] and settings[None]["precision"] == "float32"
     assert settings["bfloat16"] == {**settings[None], "precision": "bfloat16"}
+    assert settings[None]["format_version"] == 2 and settings[None]["protocol"] == "release"

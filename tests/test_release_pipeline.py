@@ -11,8 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from supnerf_bench.bench.metrics import release_psnr
-from supnerf_bench.bench.release_protocol import release_metrics, toolkit_psnr
+from supnerf_bench.evaluation.metrics import release_psnr
 from supnerf_bench.models.release import (
     ReleaseInputs,
     ReleaseProtocolConfig,
@@ -27,6 +26,7 @@ from supnerf_bench.models.release.pipeline import (
     volume_rendering2,
 )
 from supnerf_bench.models.release.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from supnerf_bench.protocols.release import release_metrics, toolkit_psnr
 from tests.release_support import release_checkpoint, release_dir
 
 

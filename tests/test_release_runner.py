@@ -9,10 +9,10 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from supnerf_bench.bench.release_protocol import default_steps, row_to_full_inputs
-from supnerf_bench.bench.runner import run_benchmark
 from supnerf_bench.cli import main as cli_main
 from supnerf_bench.models.data import ObjectTable
+from supnerf_bench.protocols.release import default_steps, row_to_full_inputs
+from supnerf_bench.run.driver import run_benchmark
 
 from .release_support import release_checkpoint
 
@@ -118,7 +118,7 @@ def _release_end_to_end(nuscenes_table, tmp_path, capsys) -> None:
     )
     b = _results(tmp_path / "b1")
     # No --workers on a CPU: the release runs one process of one thread per core, one object each.
-    from supnerf_bench.bench.runner import available_cores
+    from supnerf_bench.run.driver import available_cores
 
     run_b = json.loads((tmp_path / "b1" / "run.json").read_text())
     assert run_b["config"]["common"]["workers"] == available_cores()

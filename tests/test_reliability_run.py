@@ -23,16 +23,16 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from supnerf_bench.bench import runner
-from supnerf_bench.bench.run_folder import (
+from supnerf_bench.cli import main as cli_main
+from supnerf_bench.fileio import KILL_ENV, output_lock
+from supnerf_bench.run import driver as runner
+from supnerf_bench.run.driver import run_benchmark
+from supnerf_bench.run.folder import (
     PART_FINGERPRINT,
     RUN_SETTINGS,
     part_record_path,
     settings_fingerprint,
 )
-from supnerf_bench.bench.runner import run_benchmark
-from supnerf_bench.cli import main as cli_main
-from supnerf_bench.fileio import KILL_ENV, output_lock
 
 # The kill tests' run: two batches of two objects, FF and two iterations (all four objects rendered).
 OPTS = dict(iters=2, record=(0, 2), limit=4, batch_size=2)
@@ -434,7 +434,7 @@ def test_a_resumed_run_with_objects_left_is_not_complete_until_it_ends(
     # A finished folder that lost a part: run.json goes first, and comes back only when the part does.
     # The process stops right after the part is back (an exception at the commit point, in-process:
     # the folder is what a kill there leaves).
-    from supnerf_bench.bench import run_folder
+    from supnerf_bench.run import folder as run_folder
 
     out = tmp_path / "run"
     run_benchmark("supnerf", nuscenes_table, tiny_ckpt, out, progress=False, log=_quiet, **OPTS)

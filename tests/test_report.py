@@ -19,12 +19,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from supnerf_bench.bench.run_folder import CROSS_VIEW_SCHEMA, RESULTS_SCHEMA
-from supnerf_bench.bench.summary import summarise_results
 from supnerf_bench.cli import main as cli_main
+from supnerf_bench.evaluation.summary import summarise_results
 from supnerf_bench.report import ReportConfig, ReportError, write_report
 from supnerf_bench.report.collect import load_result_folder, row_label
 from supnerf_bench.report.paper import load_paper_numbers
+from supnerf_bench.evaluation.rows import CROSS_VIEW_SCHEMA, RESULTS_SCHEMA
 
 from .browser import check_page_in_chromium
 
@@ -413,8 +413,8 @@ def real_report(nuscenes_table, tmp_path_factory):
     """Two tiny trained models run by the real runner on the synthetic nuScenes table, then reported."""
     import torch
 
-    from supnerf_bench.bench.runner import run_benchmark
     from supnerf_bench.models.train import train
+    from supnerf_bench.run.driver import run_benchmark
 
     from .test_models_train import tiny
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pandas as pd
 import pytest
 
-from supnerf_bench.bench.summary import error_distribution
+from supnerf_bench.evaluation.summary import error_distribution
 from supnerf_bench.report.tables import distribution_table, to_markdown
 
 

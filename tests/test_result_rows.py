@@ -1,6 +1,5 @@
-"""Self-describing result rows: one ``ResultRow`` for both protocols, the reported columns filled by
-the protocol, parts written before those columns read (and resumed) as they were, the checkpoint
-read once per run."""
+"""Self-describing result rows: one ``ResultRow`` for every protocol, the reported columns filled by
+the evaluator, run folders of another format refused by name, the checkpoint read once per run."""
 
 from __future__ import annotations
 
@@ -13,17 +12,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from supnerf_bench.bench.run_folder import (
-    RESULTS_SCHEMA,
-    ResultRow,
-    read_result_parts,
-    record_part_checksum,
-    release_reported,
-    result_parts,
-)
-
-# The columns parts had before the reported ones (toolkit 1.x up to the one driver).
-OLD_COLUMNS = RESULTS_SCHEMA.names[: RESULTS_SCHEMA.names.index("metric_convention")]
+from supnerf_bench.evaluation.rows import RESULTS_SCHEMA, ResultRow
+from supnerf_bench.run.folder import read_result_parts, result_parts
 
 BASE = dict(
     method="supnerf",
@@ -82,36 +72,6 @@ def test_release_rows_report_the_papers_conventions(steps, loop, psnr_release, d
     assert row.psnr == 20.0 and row.iteration == steps  # the toolkit's columns stay as they were
 
 
-def _write_old_part(path: Path, rows: list[dict]) -> None:
-    schema = pa.schema([RESULTS_SCHEMA.field(n) for n in OLD_COLUMNS])
-    pq.write_table(pa.Table.from_pylist(rows, schema=schema), path)
-
-
-def test_parts_without_the_reported_columns_get_them_by_the_same_rule(tmp_path):
-    toolkit = {**BASE, "iteration": 20, "protocol": "toolkit"}
-    release = {
-        **BASE,
-        "object_id": "o2",
-        "iteration": 46,
-        "protocol": "release",
-        "release_iteration": 50,
-        "psnr_release": -1.0,
-        "depth_error_release": 0.25,
-    }
-    _write_old_part(tmp_path / "part-000000.parquet", [toolkit, release])
-    # The oldest parts: no protocol column at all (only the toolkit wrote parts then).
-    oldest = pa.Table.from_pylist([{**BASE, "iteration": 0}])
-    pq.write_table(oldest, tmp_path / "part-000001.parquet")
-    table = read_result_parts(sorted(tmp_path.glob("part-*.parquet")))
-    assert table.schema.names == RESULTS_SCHEMA.names
-    rows = {(r["object_id"], r["iteration"]): r for r in table.to_pylist()}
-    t, r, o = rows[("o1", 20)], rows[("o2", 46)], rows[("o1", 0)]
-    assert (t["metric_convention"], t["reported_iteration"], t["reported_psnr"]) == ("toolkit", 20, 20.0)
-    assert (r["metric_convention"], r["reported_iteration"], r["reported_psnr"]) == ("release", 50, 0.0)
-    assert r["reported_depth_error_sum"] == 1.0 and release_reported(release)["reported_depth_error_sum"] == 1.0
-    assert (o["protocol"], o["metric_convention"], o["reported_iteration"]) == ("toolkit", "toolkit", 0)
-
-
 def test_a_part_that_is_no_results_part_names_its_file(tmp_path):
     bad = tmp_path / "part-000000.parquet"
     pq.write_table(pa.table({"object_id": ["a"]}), bad)
@@ -123,7 +83,7 @@ def test_a_part_that_is_no_results_part_names_its_file(tmp_path):
 
 
 def _run(data, ckpt, out, **kw):
-    from supnerf_bench.bench.runner import run_benchmark
+    from supnerf_bench.run.driver import run_benchmark
 
     return run_benchmark(
         "supnerf",
@@ -140,41 +100,29 @@ def _run(data, ckpt, out, **kw):
     )
 
 
-def test_a_folder_written_before_the_reported_columns_resumes_and_reports_the_same(nuscenes_table, tiny_ckpt, tmp_path):
-    """A run folder of the previous version (parts without the reported columns) resumes: its parts
-    are kept, the missing objects are added in the new schema, and the summary is the one of an
-    uninterrupted run."""
-    from supnerf_bench.report.collect import load_result_folder
+def test_a_folder_of_another_format_is_refused_with_the_command_that_reruns_it(nuscenes_table, tiny_ckpt, tmp_path):
+    """A run folder of format 1 (its run_settings.json has no format_version) is neither resumed nor read
+    through a compatibility layer: resume, the report's reader and the exports refuse it, naming the
+    command that runs it again from its own run.json."""
+    from supnerf_bench.cli import main as cli_main
+    from supnerf_bench.export.detections import ExportError, read_run
 
-    whole = tmp_path / "whole"
-    expected = _run(nuscenes_table, tiny_ckpt, whole)
     old = tmp_path / "old"
     _run(nuscenes_table, tiny_ckpt, old)
-    parts = result_parts(old)
-    assert len(parts) == 2
-    # As the previous version wrote it: its parts in the old schema (with the run's fingerprint),
-    # and the last part not written yet (killed).
-    for part in parts:
-        table = pq.read_table(part)
-        meta = table.schema.metadata
-        table = table.select(OLD_COLUMNS).replace_schema_metadata(meta)
-        pq.write_table(table, part)
-        record_part_checksum(part)
-    parts[-1].unlink()
-    (parts[-1].parent / f"_{parts[-1].name}.checksum.json").unlink()
-    (old / "run.json").unlink()
-    resumed = _run(nuscenes_table, tiny_ckpt, old)
-    assert pq.read_schema(parts[0]).names == list(OLD_COLUMNS)  # kept as it was
-    assert pq.read_schema(parts[-1]).names == RESULTS_SCHEMA.names  # the new part: the new schema
-    for k, m in expected["summary"].items():
-        for key, value in m.items():
-            if key != "seconds":
-                assert resumed["summary"][k][key] == pytest.approx(value, rel=1e-12, nan_ok=True), (k, key)
-    a, b = load_result_folder(whole), load_result_folder(old)
-    cols = ["object_id", "iteration", "psnr", "depth_error_sum", "rot_error_deg", "metric_convention"]
-    left = a.results[cols].sort_values(["object_id", "iteration"]).reset_index(drop=True)
-    right = b.results[cols].sort_values(["object_id", "iteration"]).reset_index(drop=True)
-    assert left.equals(right)
+    settings = json.loads((old / "run_settings.json").read_text())
+    del settings["format_version"]
+    (old / "run_settings.json").write_text(json.dumps(settings))
+    want = rf"{old}: a run folder of format 1 \(this supnerf-bench reads format 2\)"
+    with pytest.raises(ValueError, match=want):
+        result_parts(old)
+    with pytest.raises(ValueError, match=want):
+        _run(nuscenes_table, tiny_ckpt, old)
+    with pytest.raises(ExportError, match=want):
+        read_run(old)
+    # The command it names works: the options of the old run, from its run.json, into a fresh folder.
+    fresh = tmp_path / "fresh"
+    assert cli_main(["run", "--config", str(old / "run.json"), "--out", str(fresh), "--quiet"]) == 0
+    assert json.loads((fresh / "run_settings.json").read_text())["format_version"] == 2
 
 
 def test_the_checkpoint_is_read_once_per_run(nuscenes_table, tiny_ckpt, tmp_path, monkeypatch):
@@ -190,8 +138,8 @@ def test_the_checkpoint_is_read_once_per_run(nuscenes_table, tiny_ckpt, tmp_path
         hashed.append(Path(path))
         return real_hash(path)
 
-    import supnerf_bench.bench.detections as detections
-    import supnerf_bench.bench.runner as runner
+    import supnerf_bench.evaluation.starts as detections
+    import supnerf_bench.run.driver as runner
 
     for module in (fileio, detections, runner):
         if hasattr(module, "sha256_file"):

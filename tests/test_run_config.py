@@ -9,9 +9,9 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 
-from supnerf_bench.bench.run_config import RunConfig, TestTimeVariants
 from supnerf_bench.cli import build_parser
 from supnerf_bench.cli import main as cli_main
+from supnerf_bench.run.config import RunConfig, TestTimeVariants
 
 
 def _rows(out: Path) -> list[dict]:
@@ -48,7 +48,7 @@ def test_the_command_line_holds_only_what_was_typed():
             "c2o",
         ]
     )
-    from supnerf_bench.bench.run_config import given_options
+    from supnerf_bench.run.config import given_options
 
     given = given_options(args)
     assert given == {"method": "supnerf", "limit": 3, "freeze_pose": True, "record": "0,2", "pose_frame": "c2o"}
@@ -163,8 +163,8 @@ def test_run_with_config_equals_the_same_options_on_the_command_line(nuscenes_ta
 def test_the_fingerprinted_settings_are_those_of_earlier_versions(nuscenes_table, tiny_ckpt, tmp_path):
     """Old run folders resume only if run_settings.json holds the same keys and values as before the
     one driver: the toolkit protocol's set, by hand."""
-    from supnerf_bench.bench.runner import run_benchmark
     from supnerf_bench.fileio import safe_torch_load, sha256_file
+    from supnerf_bench.run.driver import run_benchmark
 
     out = tmp_path / "run"
     run_benchmark(

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import pytest
 
-from supnerf_bench.bench.protocols import PROTOCOLS_BY_NAME
-from supnerf_bench.bench.run_config import RunConfig
-from supnerf_bench.bench.runner import ObjectProgress, batch_size_for
+from supnerf_bench.protocols.registry import protocol_named
+from supnerf_bench.run.engines import evaluate_batch
+from supnerf_bench.run.config import RunConfig
+from supnerf_bench.run.driver import ObjectProgress, batch_size_for
 
 from .release_support import release_checkpoint
 
@@ -24,7 +25,7 @@ from .release_support import release_checkpoint
 )
 def test_batch_size_for(protocol, workers, device, todo, expected):
     cfg = RunConfig.from_flat(method="supnerf", workers=workers, device=device, batch_size=8)
-    assert batch_size_for(PROTOCOLS_BY_NAME[protocol], cfg, todo) == expected
+    assert batch_size_for(protocol_named(protocol), cfg, todo) == expected
 
 
 def test_object_progress_moves_inside_a_batch_and_ends_at_the_total():
@@ -50,13 +51,12 @@ def test_each_protocol_reports_its_batch_advancing(protocol, nuscenes_table, tin
     ckpt = tiny_ckpt if protocol == "toolkit" else release_checkpoint("autorfmix")
     method = "supnerf" if protocol == "toolkit" else "autorf"
     cfg = RunConfig.from_flat(method=method, data=str(nuscenes_table), checkpoint=str(ckpt), iters=3, record=(0, 3))
-    p = PROTOCOLS_BY_NAME[protocol]
-    prepared = p.prepare(cfg, read_checkpoint(ckpt))
+    predictor = protocol_named(protocol).load(cfg, read_checkpoint(ckpt))
     shares: list[float] = []
-    rows, _ = p.evaluate_chunk(prepared, [0, 1], frozenset(), shares.append)
+    rows, _ = evaluate_batch(predictor, protocol, [0, 1], frozenset(), shares.append)
     assert len(rows) == 4
     assert shares == sorted(shares) and shares[-1] == pytest.approx(1.0) and 0 <= shares[0] < 1
     if protocol == "release":  # once per loop iteration of the release's loop (3 steps: indices 0..3)
-        assert len(shares) == prepared.context.cfg.num_iters
+        assert len(shares) == predictor.pcfg.num_iters
     else:  # at each recorded iteration
         assert shares == [0.0, 1.0]

@@ -10,7 +10,7 @@ import sys
 import pyarrow.parquet as pq
 import pytest
 
-from supnerf_bench.bench.runner import run_benchmark
+from supnerf_bench.run.driver import run_benchmark
 
 from .release_support import release_checkpoint
 
@@ -94,7 +94,7 @@ def test_workers_start_after_the_parent_ran_multithreaded_torch(nuscenes_table, 
     ckpt = release_checkpoint("autorfmix")
     script = (
         "import sys, torch\n"
-        "from supnerf_bench.bench.runner import run_benchmark\n"
+        "from supnerf_bench.run.driver import run_benchmark\n"
         "torch.set_num_threads(2)\n"
         "x = torch.rand(4_000_000)\n"
         "for _ in range(20): x = x * 1.0001\n"

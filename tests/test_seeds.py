@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from supnerf_bench.bench.seeds import object_seed
+from supnerf_bench.evaluation.seeds import object_seed
 
 
 @pytest.mark.parametrize(

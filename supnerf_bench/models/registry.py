@@ -17,6 +17,23 @@ METHODS = {
     "supnerf": "SUP-NeRF: encoder + iterative pose refiner + NeRF decoder, trained jointly.",
 }
 
+# Methods from other packages: an entry point of this group names a callable returning a
+# supnerf_bench.protocols.registry.MethodSpec (docs/adding-a-method.md).
+ENTRY_POINT_GROUP = "supnerf_bench.methods"
+
+
+def plugin_entry_points() -> dict[str, object]:
+    """The installed packages' method entry points by name (nothing of them imported)."""
+    from importlib.metadata import entry_points
+
+    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def method_names() -> list[str]:
+    """Every method ``supbench run --method`` accepts: the built-in ones, then the plugins', sorted."""
+    return sorted(METHODS) + sorted(n for n in plugin_entry_points() if n not in METHODS)
+
+
 # How samples pass through the decoder (RenderConfig.sampling): here, so that `supbench run` lists them
 # without loading torch.
 SAMPLING_MODES = ("sphere", "packed", "box")

@@ -19,13 +19,12 @@ from pathlib import Path
 import numpy as np
 
 from supnerf_bench.fileio import atomic_write_text
-from supnerf_bench.geometry import matrix_to_quaternion
+from supnerf_bench.formats.nuscenes_results import DETECTION_NAMES, detection_record
 
 SIMULATED_NOTE = (
     "SIMULATED monocular 3D detections standing in for FCOS3D: ground-truth boxes with noise "
     "calibrated to FCOS3D's errors on nuScenes (about 10 deg, 0.85 m)."
 )
-DETECTION_NAMES = {"car": "car", "truck": "truck", "pedestrian": "pedestrian"}
 
 
 def _rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -53,27 +52,6 @@ def perturb_box(
     yaw = np.radians(7.0) * gauss[2] + (np.pi if u_flip < 0.025 else 0.0)
     new_R = _rotation_about(up, yaw) @ R
     return new_centre, new_R, wlh * (1.0 + 0.04 * gauss[3]), round(float(0.3 + 0.65 * u_score), 4)
-
-
-def detection_record(centre, R, wlh, score: float, kind: str, token: str, velocity=(0.0, 0.0)) -> dict:
-    """One box in the nuScenes detection-results format."""
-    name = DETECTION_NAMES[kind]
-    moving = float(np.linalg.norm(velocity)) > 0.1
-    attr = (
-        ("pedestrian.moving" if moving else "pedestrian.standing")
-        if name == "pedestrian"
-        else ("vehicle.moving" if moving else "vehicle.parked")
-    )
-    return {
-        "sample_token": token,
-        "translation": np.asarray(centre).tolist(),
-        "size": np.asarray(wlh).tolist(),
-        "rotation": matrix_to_quaternion(R).tolist(),
-        "velocity": list(velocity),
-        "detection_name": name,
-        "detection_score": score,
-        "attribute_name": attr,
-    }
 
 
 def write_detections(path: str | Path, results: dict[str, list[dict]], frame: str) -> Path:

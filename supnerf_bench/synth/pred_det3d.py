@@ -1,110 +1,17 @@
-"""The authors' per-image FCOS3D layout (``pred_det3d``), and the world's copy of its simulated detections in it.
+"""The synthetic world's copy of its simulated detections in the authors' ``pred_det3d`` layouts.
 
-The SUP-NeRF release reads third-party monocular 3D detections for its AutoRF+FCOS3D row from
-``<dataroot>/pred_det3d/<CHANNEL>/<image stem>.json`` (``src/data_nuscenes.py``,
-``NuScenesData.__getitem__`` with ``add_pose_err == 3``), one JSON object per camera image whose
-keys are parallel lists, one entry per detected box, all in that camera's (OpenCV) frame:
-
-* ``classes``: class names (``"car"``; compared with the last part of ``vehicle.car``);
-* ``corners_3d``: ``[8, 3]`` box corners (the association projects them with the intrinsics);
-* ``boxes_center``: ``[3]`` the box centre, metres (the start pose's translation as it is);
-* ``boxes_yaw``: the heading, radians, a rotation about the camera's y axis;
-* ``boxes_dims``: ``[3]`` sizes in mmdet3d's camera-box order ``(l, h, w)`` (the release's
-  commented-out code reorders them with ``[2, 0, 1]`` into ``w, l, h``), ``scores``, ``labels``
-  (mmdet3d's nuScenes class index): written, but not read by the release.
-
-Pose rule of the release (the same function reads it back in :mod:`supnerf_bench.bench.pred_det3d`):
-``R_o2c = R_y(yaw) @ R_UNIT`` with ``R_UNIT`` taking the box frame of
-:mod:`supnerf_bench.geometry` (x forward, y left, z up) to the camera-aligned frame of a box at
-yaw 0 (forward along camera +x, up along camera -y, left along camera +z); ``T_o2c = boxes_center``.
-With this ``R_UNIT`` (the release's, kept although its comment calls it odd) the pose is a proper
-rotation in our box convention: no other change of frame is needed.
-
-KITTI (and the authors' KITTI-format conversion of Waymo) comes in another layout:
-``<root>/training/pred/<frame>.txt`` in the KITTI label format (``src/data_kitti.py``,
-``KittiData.__getitem__``, ``kitti_object.get_pred_objects``): the box is associated by its 2D
-box (columns 5-8) and posed by ``rotation_y`` about the rect y axis (KITTI's object frame, x
-forward, y down, z left: ``R_y(ry) @ R_UNIT`` in ours, :func:`supnerf_bench.formats.kitti.label_to_pose`)
-and its bottom centre moved into camera 2 (``+ K^-1 P2[:, 3]``); the box centre is ``h / 2`` above
-it. :func:`write_world_kitti_pred` writes it for KITTI-synth (KITTI's 2 decimals).
-
-This toolkit writes the per-image JSON layout for its three datasets with one file naming rule
-(:func:`pred_det3d_location`): the channel folder is the object table's ``camera``
-(``CAM_FRONT``, ``image_2``, ``FRONT``), the file stem the image file's stem (nuScenes, KITTI)
-or ``<segment>_<timestamp>`` (Waymo v2, whose image keys are ``segment/timestamp/camera``).
+The layout, its pose rule and its readers are :mod:`supnerf_bench.formats.pred_det3d`.
 """
 
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path, PurePosixPath
 
 import numpy as np
 
-from supnerf_bench.geometry import (
-    box_corners,
-    invert_transform,
-    make_transform,
-    pose_in_frame,
-    quaternion_to_matrix,
-    rotation_about_y,
-)
-
-PRED_DET3D = "pred_det3d"
-# mmdet3d's nuScenes class order (the ``labels`` of FCOS3D's nuScenes model).
-NUSCENES_CLASSES = (
-    "car",
-    "truck",
-    "trailer",
-    "bus",
-    "construction_vehicle",
-    "bicycle",
-    "motorcycle",
-    "pedestrian",
-    "traffic_cone",
-    "barrier",
-)
-# Box frame (x forward, y left, z up) -> camera-aligned frame of a yaw-0 box (src/data_nuscenes.py's R_unit).
-R_UNIT = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
-# What the reader requires in every file (what the release reads of it).
-REQUIRED_KEYS = ("classes", "corners_3d", "boxes_center", "boxes_yaw")
-
-
-def pred_det3d_location(image_path: str, camera: str) -> tuple[str, str]:
-    """``(channel folder, file stem)`` of an image in the layout (see the module docstring)."""
-    p = PurePosixPath(image_path)
-    if p.suffix:
-        return camera, p.stem
-    parts = p.parts  # Waymo v2 key: segment/timestamp/camera number
-    return camera, f"{parts[0]}_{parts[1]}" if len(parts) >= 2 else p.name
-
-
-def pose_from_yaw(yaw: float, centre) -> tuple[np.ndarray, np.ndarray]:
-    """The release's start pose of one box: ``R_o2c [3, 3] = R_y(yaw) @ R_UNIT``, ``T_o2c [3] = centre``."""
-    return rotation_about_y(float(yaw)) @ R_UNIT, np.asarray(centre, dtype=np.float64).reshape(3)
-
-
-def yaw_of(R_o2c: np.ndarray) -> float:
-    """The heading about the camera's y axis of a box rotation (inverse of :func:`pose_from_yaw`
-    where ``R_o2c`` has no tilt): the angle of the box's forward axis in the camera's x-z plane."""
-    R = np.asarray(R_o2c, dtype=np.float64).reshape(3, 3)
-    return math.atan2(-R[2, 0], R[0, 0])
-
-
-def image_record(boxes: list[tuple[str, float, np.ndarray, np.ndarray, np.ndarray]]) -> dict:
-    """One image's JSON object from ``(class, score, centre [3], R_o2c [3, 3], wlh [3])`` camera-frame boxes."""
-    rec: dict[str, list] = {k: [] for k in ("classes", "labels", "scores", *REQUIRED_KEYS[1:], "boxes_dims")}
-    for name, score, centre, R, wlh in boxes:
-        w, l, h = (float(v) for v in wlh)
-        rec["classes"].append(name)
-        rec["labels"].append(NUSCENES_CLASSES.index(name) if name in NUSCENES_CLASSES else -1)
-        rec["scores"].append(float(score))
-        rec["corners_3d"].append(box_corners(wlh, R, centre).tolist())
-        rec["boxes_center"].append([float(v) for v in centre])
-        rec["boxes_yaw"].append(yaw_of(R))
-        rec["boxes_dims"].append([l, h, w])
-    return rec
+from supnerf_bench.formats.pred_det3d import PRED_DET3D, image_record, pred_det3d_location
+from supnerf_bench.geometry import box_corners, invert_transform, make_transform, pose_in_frame, quaternion_to_matrix
 
 
 def _camera_boxes(dets: list[dict], cam_from_frame: np.ndarray) -> list[tuple]:

@@ -10,7 +10,7 @@
 * :mod:`.rendering` - rays, sample depths, volume rendering, the loss.
 * :mod:`.pipeline` - the optimisation loop :func:`run_release_protocol` (batched; equal to one
   object at a time), returning a :class:`ReleaseRun` (poses, codes, renders; the metrics are
-  computed from it in :mod:`supnerf_bench.bench.release_protocol`).
+  computed from it in :mod:`supnerf_bench.protocols.release`).
 * :mod:`.rotations` - pytorch3d's axis-angle conversions, both behaviours.
 
 Reference: ``../shared/release/FORMAT.md`` (checkpoint format and pipeline, with the release's

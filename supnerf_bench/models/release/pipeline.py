@@ -6,7 +6,7 @@ order of operations, batched over ``B`` independent objects, in one module per p
 pixels), :mod:`.refiner` (encoder, start pose, pose refiner), :mod:`.rendering` (rays, volume
 rendering, loss). This module is the optimisation loop, :func:`run_release_protocol`, which chains
 them and returns what it rendered and estimated; the metrics (both conventions) are the benchmark
-stage's (:func:`supnerf_bench.bench.release_protocol.release_metrics`). The parts' functions are
+stage's (:func:`supnerf_bench.protocols.release.release_metrics`). The parts' functions are
 re-exported here.
 
 Choices where the release leaves room (each stated once here):

@@ -37,8 +37,8 @@ import pyarrow.compute as pc
 
 from supnerf_bench import __version__
 from supnerf_bench.fileio import atomic_write_text, refuse_out_in_inputs
+from supnerf_bench.formats.nuscenes_results import DETECTION_NAMES, detection_record
 from supnerf_bench.geometry import pose_in_frame
-from supnerf_bench.synth.detections_sim import DETECTION_NAMES, detection_record
 
 EXPORT_FORMATS = ("nuscenes-detection",)
 FUSION_RULE = (
@@ -140,7 +140,7 @@ def fuse_views(views: list[ViewBox]) -> ViewBox:
 
 def read_run(run: str | Path) -> tuple[dict, dict, pa.Table]:
     """``run.json``, ``run_settings.json`` and the results table of a finished ``supbench run`` folder."""
-    from supnerf_bench.bench.run_folder import RUN_SETTINGS, read_result_parts, result_parts
+    from supnerf_bench.run.folder import read_result_parts, read_run_settings, result_parts
 
     run = Path(run)
     if not run.is_dir():
@@ -158,9 +158,13 @@ def read_run(run: str | Path) -> tuple[dict, dict, pa.Table]:
         )
     try:
         info = json.loads(run_json.read_text())
-        settings = json.loads((run / RUN_SETTINGS).read_text())
+        settings = read_run_settings(run)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ExportError(f"{run}: run.json or {RUN_SETTINGS} is not valid JSON ({exc})") from None
+        raise ExportError(f"{run_json}: not valid JSON ({exc})") from None
+    except ValueError as exc:
+        raise ExportError(str(exc)) from None
+    if not isinstance(info, dict):
+        raise ExportError(f"{run_json}: not a run record (a JSON {type(info).__name__}, not an object)")
     columns = ["method", "dataset", "object_id", "iteration", "psnr", "R_o2c", "T_o2c"]
     results = read_result_parts(parts, columns)
     return info, settings, results

@@ -1,6 +1,6 @@
-"""Initial poses from a monocular 3D detector (``autorf-fcos``).
+"""Start poses: the one rule of which pose each object starts from, and the detections it reads.
 
-Two inputs: the authors' per-image ``pred_det3d`` folder (:mod:`supnerf_bench.bench.pred_det3d`),
+Two inputs: the authors' per-image ``pred_det3d`` folder (:mod:`supnerf_bench.formats.pred_det3d`),
 or a nuScenes detection-results JSON (what mmdet3d's FCOS3D writes:
 ``{"meta": ..., "results": {sample_token: [box, ...]}}``, boxes in the global
 frame) and matches each object view to the detection of its sample whose centre
@@ -12,18 +12,20 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from supnerf_bench.bench.pred_det3d import PredDet3d, find_pred_det3d, load_pred_det3d, match_pred_det3d
+from supnerf_bench.formats.nuscenes_results import check_detection
+from supnerf_bench.formats.pred_det3d import PredDet3d, find_pred_det3d, load_pred_det3d, pose_from_yaw
 from supnerf_bench.geometry import invert_transform, pose_in_frame, quaternion_to_matrix
 
 
 def load_detections(path: str | Path) -> dict[str, list[dict]] | PredDet3d:
     """``{sample_token: [detection, ...]}`` (or ``{image_path: [...]}`` for camera-frame detections),
     or, where ``path`` is a folder, the authors' per-image ``pred_det3d`` layout
-    (:func:`supnerf_bench.bench.pred_det3d.load_pred_det3d`: the folder itself or a dataroot holding it).
+    (:func:`supnerf_bench.formats.pred_det3d.load_pred_det3d`: the folder itself or a dataroot holding it).
 
     The whole file is checked here, before a run writes anything: a missing file, malformed JSON,
     ``results`` that is not an object of lists, no detection at all, or a detection without a
@@ -85,24 +87,6 @@ def detections_sha256(path: str | Path) -> str:
     return hashlib.sha256("".join(listing).encode()).hexdigest()
 
 
-def check_detection(box: object, where: str) -> None:
-    """One detection of a results file: what :func:`match_detections` reads of it, valid (else ``ValueError``)."""
-    if not isinstance(box, dict):
-        raise ValueError(f"{where}: not a detection object")
-    if not isinstance(box.get("detection_name"), str):
-        raise ValueError(f"{where}: detection_name {box.get('detection_name')!r} is not a class name")
-    for key, n in (("translation", 3), ("rotation", 4)):
-        v = box.get(key)
-        if (
-            not isinstance(v, list)
-            or len(v) != n
-            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)
-        ):
-            raise ValueError(f"{where}: {key} must be {n} finite numbers, got {v!r}")
-    if not 0.99 < math.sqrt(sum(x * x for x in box["rotation"])) < 1.01:
-        raise ValueError(f"{where}: rotation {box['rotation']} is not a unit quaternion (w, x, y, z)")
-
-
 def match_detections(
     rows: list[dict], detections: dict[str, list[dict]], max_distance: float = 2.0, names: tuple[str, ...] = ("car",)
 ) -> list[tuple[np.ndarray, np.ndarray] | None]:
@@ -132,22 +116,102 @@ def match_detections(
     return out
 
 
-def resolve_start_poses(
-    rows: list[dict],
-    init: str,
-    dets: dict | PredDet3d | None,
-) -> tuple[list[tuple[np.ndarray, np.ndarray] | None], list[bool]]:
-    """Per object, the start pose ``(R_o2c [3, 3], T_o2c [3])`` that ``init`` names, and whether it was found.
+@dataclass(frozen=True)
+class StartPose:
+    """Where one object's FF starts, decided for that object alone (never by the other objects of its batch).
 
-    ``gt``: the true pose; ``detections``: the matched detection (None where none matched: the
-    protocol's own start applies and the object is counted in ``run.json``): by centre distance
-    for a results file (:func:`match_detections`), by the release's mask association for a
-    ``pred_det3d`` folder (:func:`supnerf_bench.bench.pred_det3d.match_pred_det3d`); ``random``: None
-    everywhere (each protocol draws its own random start, with its own per-object seeds).
+    ``source``: ``"gt"`` (the true pose), ``"detection"`` (the matched detection) or ``"random"`` (the
+    protocol's random start for this object, drawn from a seed of the run's seed and the object's id);
+    ``R [3, 3]``, ``T [3]``: the pose where ``source`` gives one (None for ``random``);
+    ``matched``: False only for an object that ``--init detections`` found no detection for (it then
+    starts from its random pose, is counted in ``run.json`` and marked in its rows).
+    """
+
+    source: str
+    R: np.ndarray | None = None
+    T: np.ndarray | None = None
+    matched: bool = True
+
+    @property
+    def o2c(self) -> np.ndarray | None:
+        """``[3, 4]`` ``[R | T]``, or None for a random start."""
+        return None if self.R is None else np.concatenate([self.R, np.reshape(self.T, (3, 1))], axis=1)
+
+
+def decide_starts(rows: list[dict], init: str, dets: dict | PredDet3d | None) -> list[StartPose]:
+    """The one start-pose rule, per object (so a result never depends on the batch or the worker count).
+
+    ``gt``: the true pose; ``detections``: the matched detection, by centre distance for a results file
+    (:func:`match_detections`) or by the release's mask association for a ``pred_det3d`` folder
+    (:func:`match_pred_det3d`); an object without a match starts from its own random start, exactly as
+    under ``--init random``; ``random``: every object from its random start (each protocol draws it
+    with its own per-object seed, :mod:`~supnerf_bench.evaluation.seeds`).
     """
     if init == "gt":
-        return [(np.reshape(r["R_o2c"], (3, 3)), np.reshape(r["T_o2c"], (3,))) for r in rows], [True] * len(rows)
+        return [StartPose("gt", np.reshape(r["R_o2c"], (3, 3)), np.reshape(r["T_o2c"], (3,))) for r in rows]
     if init == "detections":
         found = match_pred_det3d(rows, dets) if isinstance(dets, PredDet3d) else match_detections(rows, dets or {})
-        return found, [m is not None for m in found]
-    return [None] * len(rows), [True] * len(rows)
+        return [StartPose("random", matched=False) if f is None else StartPose("detection", *f) for f in found]
+    if init == "random":
+        return [StartPose("random") for _ in rows]
+    raise ValueError(f"--init {init!r}: choose random, detections or gt")
+
+
+# --- the release's association of the authors' per-image boxes (pred_det3d) ---------------------
+
+
+def target_mask_extent(row: dict) -> np.ndarray | None:
+    """``[4]`` inclusive pixel extent ``min_x, min_y, max_x, max_y`` of a row's target mask, full image."""
+    from supnerf_bench.models.data import decode_png
+
+    occ = decode_png(row["occ_png"])
+    ys, xs = np.nonzero(occ == 1)
+    if len(xs) == 0:
+        return None
+    x0, y0 = int(row["crop_box"][0]), int(row["crop_box"][1])
+    return np.array([xs.min() + x0, ys.min() + y0, xs.max() + x0, ys.max() + y0], dtype=np.float64)
+
+
+def projected_extent(corners: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """``[4]`` extent of ``[8, 3]`` camera-frame corners divided by their depth (``view_points`` normalised)."""
+    hom = corners @ np.asarray(K, dtype=np.float64).reshape(3, 3).T
+    uv = hom[:, :2] / hom[:, 2:3]
+    return np.concatenate([uv.min(axis=0), uv.max(axis=0)])
+
+
+def associate_box(
+    boxes: dict, mask_extent: np.ndarray, K: np.ndarray, names: tuple[str, ...] = ("car",)
+) -> tuple[int, float]:
+    """Index of the box of a class in ``names`` with the highest IoU (above 0) with ``mask_extent``, and that IoU;
+    ``(-1, 0.0)`` where none overlaps (the release's ``get_associate_box_3d``)."""
+    from supnerf_bench.curation.views import box_iou
+
+    best, best_iou = -1, 0.0
+    for i, cls in enumerate(boxes["classes"]):
+        if cls not in names:
+            continue
+        # KITTI's files carry the 2D box the release compares; the JSON layout its 3D corners.
+        other = boxes["boxes2d"][i] if "boxes2d" in boxes else projected_extent(boxes["corners_3d"][i], K)
+        iou = box_iou(mask_extent, other)
+        if iou > best_iou:
+            best, best_iou = i, iou
+    return best, best_iou
+
+
+def match_pred_det3d(
+    rows: list[dict], dets: PredDet3d, names: tuple[str, ...] = ("car",)
+) -> list[tuple[np.ndarray, np.ndarray] | None]:
+    """Per row, the associated box's start pose ``(R_o2c [3, 3], T_o2c [3])`` (:func:`pose_from_yaw`) or None."""
+    out: list[tuple[np.ndarray, np.ndarray] | None] = []
+    for r in rows:
+        boxes = dets.boxes_of(r)
+        extent = target_mask_extent(r) if boxes is not None else None
+        best, iou = (-1, 0.0) if extent is None else associate_box(boxes, extent, r["K"], names)
+        if best < 0 or not iou > 0 or not math.isfinite(iou):
+            out.append(None)
+            continue
+        if "R" in boxes:
+            out.append((boxes["R"][best], boxes["T"][best]))
+        else:
+            out.append(pose_from_yaw(boxes["boxes_yaw"][best], boxes["boxes_center"][best]))
+    return out

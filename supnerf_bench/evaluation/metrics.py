@@ -12,9 +12,9 @@
 
 The release protocol reports each also in the authors' release's convention (``release_*``
 below: channel-summed PSNR, ray-distance DE, its float32 RE / TE); both are computed from the
-renders its pipeline returns, by :func:`supnerf_bench.bench.release_protocol.release_metrics`.
+renders its pipeline returns, by :func:`supnerf_bench.protocols.release.release_metrics`.
 
-Their aggregation over a results table is :mod:`supnerf_bench.bench.summary`.
+Their aggregation over a results table is :mod:`supnerf_bench.evaluation.summary`.
 """
 
 from __future__ import annotations

@@ -1,14 +1,14 @@
 """``supbench run``: FF and test-time optimisation over an object table, per object and iteration.
 
-One driver, :func:`run`, for both protocols (:mod:`supnerf_bench.bench.protocols`): the
+One driver, :func:`run`, for both protocols (:mod:`supnerf_bench.protocols.base`): the
 protocol prepares the model and the table and evaluates batches; the driver selects the objects,
 fingerprints the settings, resumes, writes the parts and renders, the cross-view table, the
-summary and ``run.json``. Options come as one :class:`~supnerf_bench.bench.run_config.RunConfig`
+summary and ``run.json``. Options come as one :class:`~supnerf_bench.run.config.RunConfig`
 (``run_benchmark`` builds it from keywords, ``supbench run`` from the command line and
 ``--config``).
 
 Results go to ``<out>/results/part-<k>.parquet`` (one part per batch, written
-atomically with its checksum record, see :mod:`supnerf_bench.bench.run_folder`), so a
+atomically with its checksum record, see :mod:`supnerf_bench.run.folder`), so a
 killed run, rerun, skips finished objects and ends with the same table; ``<out>/run.json``
 records the settings, the resolved configuration and versions.
 
@@ -31,28 +31,13 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 
 from supnerf_bench import __version__
-from supnerf_bench.bench.protocols import (  # noqa: F401 (re-exported: the runner's public names)
-    PROTOCOLS_BY_NAME,
-    Protocol,
-    checkpoint_path,
-    checkpoint_protocol,
-    write_parquet_atomic,
-)
-from supnerf_bench.bench.run_config import RunConfig
-from supnerf_bench.bench.run_folder import (
-    check_run_settings,
-    part_batch_sizes,
-    read_result_parts,
-    result_parts,
-    settings_fingerprint,
-    write_result_part,
-)
-from supnerf_bench.bench.summary import summarise_results
-from supnerf_bench.bench.variants import TestTimeVariants
+from supnerf_bench.evaluation.starts import detections_sha256
+from supnerf_bench.evaluation.summary import summarise_results
 from supnerf_bench.fileio import (
     atomic_write_bytes,
     atomic_write_text,
@@ -64,6 +49,16 @@ from supnerf_bench.fileio import (
     sha256_file,
 )
 from supnerf_bench.models.data import ObjectTable
+from supnerf_bench.protocols.base import Protocol, checkpoint_path
+from supnerf_bench.run.config import RunConfig, TestTimeVariants
+from supnerf_bench.run.folder import (
+    check_run_settings,
+    part_batch_sizes,
+    read_result_parts,
+    result_parts,
+    settings_fingerprint,
+    write_result_part,
+)
 
 
 def run_benchmark(
@@ -79,7 +74,7 @@ def run_benchmark(
 ) -> dict:
     """Evaluate a checkpoint on an object table; returns the summary (also in ``run.json``).
 
-    ``options`` are the fields of :class:`~supnerf_bench.bench.run_config.RunConfig`'s sections by
+    ``options`` are the fields of :class:`~supnerf_bench.run.config.RunConfig`'s sections by
     name (``iters``, ``record``, ``init``, ``limit``, ``seed``, ``device``, ``batch_size``, ``engine``,
     ``sampling``, ``min_weight``, ``precision``, ``protocol``, ...; an unknown name is a ``TypeError``),
     ``variants`` the controlled test-time variants (default: none). See :func:`run`.
@@ -93,18 +88,26 @@ def run_benchmark(
 
 
 def run(cfg: RunConfig, out: str | Path, progress: bool = True, log: Callable[[str], None] = print) -> dict:
-    """Run ``cfg`` into the result folder ``out``: the one driver loop of both protocols.
+    """Run ``cfg`` into the result folder ``out``: the one driver loop of every protocol.
 
     ``engine="ray"`` shards the batches over Ray tasks (``workers`` CPUs for a local Ray
     instance; one GPU per task with ``device="cuda"``); the driver writes the same parts, so
     the results table is the one the local engine writes. Everything is loaded and checked
     before the first file is written.
     """
+    from supnerf_bench.protocols.registry import get_method
+    from supnerf_bench.run.engines import evaluate_batches
+
     cfg.check()
-    c = cfg.common
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: is a file, not a folder")
+    spec = get_method(cfg.common.method)
+    if cfg.common.checkpoint is None:
+        if spec.default_checkpoint is None:
+            raise ValueError(f"--checkpoint: required for --method {spec.name} (it has no default checkpoint)")
+        cfg = replace(cfg, common=replace(cfg.common, checkpoint=str(spec.default_checkpoint)))
+    c = cfg.common
     # Never among what is read (results and renders inside the object table, say).
     refuse_out_in_inputs(
         out,
@@ -116,76 +119,107 @@ def run(cfg: RunConfig, out: str | Path, progress: bool = True, log: Callable[[s
         },
     )
     checkpoint = read_checkpoint(checkpoint_path(c.checkpoint), trust=c.trust_checkpoint)  # once per run
-    found = checkpoint_protocol(checkpoint)
-    if c.protocol is not None and c.protocol != found:
+    protocol = spec.protocol_for(checkpoint)
+    if c.protocol is not None and c.protocol != protocol.name:
         raise ValueError(
-            f"--protocol {c.protocol}: {checkpoint_path(c.checkpoint)} is a "
-            f"{'release' if found == 'release' else 'supnerf-bench'} checkpoint, which runs with "
-            f"--protocol {found}"
+            f"--protocol {c.protocol}: {checkpoint_path(c.checkpoint)} is a checkpoint of the {protocol.name} "
+            f"protocol, which runs with --protocol {protocol.name}"
         )
-    protocol = PROTOCOLS_BY_NAME[found]
-    protocol.refuse_foreign_options(cfg)
-    if c.workers is None and found == "release" and c.engine == "local" and c.device == "cpu":
-        # The release's loop gains nothing from batching on a CPU: its gain there is in the cores.
-        cfg = replace(cfg, common=replace(c, workers=available_cores()))
+    protocol.check(cfg)
+    cfg.refuse_options_not_of(protocol.name)
+    if c.workers is None:
+        cfg = replace(cfg, common=replace(c, workers=protocol.default_workers(cfg, available_cores())))
         c = cfg.common
-    prepared = protocol.prepare(cfg, checkpoint)
-    del checkpoint  # the model holds the weights now; the prepared run keeps the file's hash
-    table = prepared.table
+    predictor = protocol.load(cfg, checkpoint)
+    sha256 = checkpoint.sha256
+    del checkpoint  # the model holds the weights now; the run keeps the file's hash
+    table = predictor.table
     indices, index_info = select_objects(table, c.objects, c.limit, c.seed, log)
-    render_ids = frozenset(table.rows[int(i)]["object_id"] for i in indices[: protocol.rendered_objects])
+    render_ids = frozenset(table.rows[int(i)]["object_id"] for i in indices[: predictor.rendered_objects])
+    inputs = {
+        "checkpoint_sha256": sha256,
+        "data_manifest": json.loads((Path(c.data) / "manifest.json").read_text())["shards"],
+        "detections_sha256": detections_sha256(c.detections) if c.detections else None,
+        "objects_index": index_info,
+    }
     # What decides the results: checked on resume, and the start of run.json.
-    settings = protocol.settings(prepared, cfg, index_info)
+    settings = cfg.settings(protocol.name, inputs, predictor.resolved())
     prepare_out_folder(out)
     with output_lock(out, "run"):  # one writer per folder: a second run into it is refused by name
         fingerprint, todo = start_or_resume(out, settings, table, indices)
         if todo:
             (out / "run.json").unlink(missing_ok=True)  # the switch of a complete folder, written again last
-        log(protocol.describe(prepared, cfg, len(indices), len(indices) - len(todo)))
+        log(predictor.describe(len(indices), len(indices) - len(todo), cfg))
         t_start = time.perf_counter()
         size = batch_size_for(protocol, cfg, len(todo))
         chunks = [todo[start : start + size] for start in range(0, len(todo), size)]
-        bar = ObjectProgress(len(todo), f"run {c.method}" + ("" if found == "toolkit" else f" ({found})"), progress)
-        results = protocol.evaluate_chunks(prepared, cfg, chunks, render_ids, bar.within_batch(chunks))
+        bar = ObjectProgress(len(todo), f"run {c.method}{protocol.label}", progress)
+        results = evaluate_batches(predictor, protocol.name, cfg, sha256, chunks, render_ids, bar.within_batch(chunks))
         for chunk, (out_rows, renders) in zip(chunks, results):
             # Renders before the part: a resumed run skips the objects of finished parts, renders included.
             for r, k, rgb, depth in renders:
-                save_render(out / "renders", r, k, rgb, depth, protocol.render_grid(prepared))
+                save_render(out / "renders", r, k, rgb, depth, predictor.render_grid())
             commit_point("run-renders")
             write_result_part(out / "results" / f"part-{chunk[0]:06d}.parquet", out_rows, fingerprint, size)
             bar.batch_done(len(chunk))
         bar.close()
         seconds = time.perf_counter() - t_start
-        protocol.write_cross_view(prepared, cfg, out)
+        write_cross_view(predictor, out, c.method)
         commit_point("run-cross-view")
-        summary = summarise(out)
-        result = {
-            **settings,
-            "checkpoint": c.checkpoint,
-            "data": c.data,
-            # What the table was curated from (dataroot, version, masks, synthetic), for the report's header.
-            "data_source": table_source(c.data),
-            "detections": c.detections,
-            "unmatched_objects": unmatched_count(out) if prepared.init == "detections" else 0,
-            "device": c.device,
-            "batch_size": part_batch_sizes(out),
-            "engine": c.engine,
-            "toolkit_version": __version__,
-            "torch": torch.__version__,
-            "python": platform.python_version(),
-            "summary": summary,
-            "seconds": seconds,
-            # This invocation's objects only: a resumed run's earlier objects were timed by their own run.
-            "objects_this_run": len(todo),
-            "seconds_per_object": seconds / len(todo) if todo else None,
-            **protocol.run_fields(prepared, cfg),
-            "config": cfg.to_dict(),
-            "conventions": dict(protocol.conventions),
-            "model": protocol.model_card(prepared),
-        }
+        result = run_record(out, settings, cfg, predictor, seconds, len(todo), spec.card)
         # Strict JSON: a NaN metric (no lidar point) is written as null.
         atomic_write_text(out / "run.json", dumps_json(result, indent=2))
     return result
+
+
+def run_record(out: Path, settings: dict, cfg: RunConfig, predictor, seconds: float, todo: int, card: dict) -> dict:
+    """``run.json``: the settings, then what this invocation did, versions, the summary and the model card."""
+    c = cfg.common
+    return {
+        **settings,
+        "checkpoint": c.checkpoint,
+        "data": c.data,
+        # What the table was curated from (dataroot, version, masks, synthetic), for the report's header.
+        "data_source": table_source(c.data),
+        "detections": c.detections,
+        "unmatched_objects": unmatched_count(out) if predictor.init == "detections" else 0,
+        "device": c.device,
+        "batch_size": part_batch_sizes(out),
+        "engine": c.engine,
+        "toolkit_version": __version__,
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+        "summary": summarise(out),
+        "seconds": seconds,
+        # This invocation's objects only: a resumed run's earlier objects were timed by their own run.
+        "objects_this_run": todo,
+        "seconds_per_object": seconds / todo if todo else None,
+        **predictor.run_fields(),
+        "config": cfg.to_dict(),
+        "conventions": dict(predictor.conventions),
+        "model": {**predictor.model_card(), **({"card": card} if card else {})},
+    }
+
+
+def write_cross_view(predictor, out: Path, method: str) -> int:
+    """``out/cross_view.parquet`` (all or nothing): the predictor's cross-view renders, scored by the
+    evaluator; empty where the predictor renders none (the report then says so). Returns its pairs."""
+    from supnerf_bench.evaluation.evaluator import score_cross_view
+    from supnerf_bench.evaluation.rows import CROSS_VIEW_SCHEMA
+
+    results = read_result_parts(result_parts(out)).to_pandas()
+    rows: list[dict] = []
+    for view, targets in predictor.cross_view(results):
+        rows += score_cross_view(view, targets, method)
+    write_parquet_atomic(pa.Table.from_pylist(rows, schema=CROSS_VIEW_SCHEMA), out / "cross_view.parquet")
+    return len(rows)
+
+
+def write_parquet_atomic(table: pa.Table, path: Path) -> Path:
+    """``table`` as Parquet at ``path``, all or nothing; a failure (a full disk) names the file."""
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    return atomic_write_bytes(path, sink.getvalue().to_pybytes())
 
 
 def table_source(data: str | None) -> dict | None:
@@ -206,17 +240,14 @@ def available_cores() -> int:
 
 
 def batch_size_for(protocol: Protocol, cfg: RunConfig, todo: int) -> int:
-    """Objects per batch: ``--batch-size``, but with local worker processes every worker gets a batch,
-    and the release protocol, which batching does not speed up on a CPU, runs one object per
-    batch there, so that parts (and the bar) advance object by object. Results never depend on it
-    (tested for both protocols)."""
+    """Objects per batch: ``--batch-size``, but with local worker processes every worker gets a batch
+    (and the protocol may ask for smaller ones, :meth:`~supnerf_bench.protocols.base.Protocol.batch_size`).
+    Results never depend on it (tested for both built-in protocols)."""
     c = cfg.common
     size = c.batch_size
     if c.engine == "local" and (c.workers or 1) > 1:
         size = max(1, min(size, -(-todo // c.workers)))
-        if protocol.name == "release" and c.device == "cpu":
-            size = 1
-    return size
+    return protocol.batch_size(cfg, size)
 
 
 class ObjectProgress:
@@ -279,8 +310,7 @@ def start_or_resume(out: Path, settings: dict, table: ObjectTable, indices: np.n
     check_run_settings(out, settings)
     fingerprint = settings_fingerprint(settings)
     done: set[str] = set()
-    # Parts of a toolkit that wrote no checksum records get them now, before this run adds its own.
-    for part in result_parts(out, fingerprint, adopt=True):
+    for part in result_parts(out, fingerprint):
         done |= set(pq.read_table(part, columns=["object_id"]).column("object_id").to_pylist())
     return fingerprint, [int(i) for i in indices if table.rows[int(i)]["object_id"] not in done]
 

@@ -56,74 +56,14 @@ def orbit_poses(n: int, radius: float, size: int = VIEW_SIZE) -> tuple[np.ndarra
     return np.stack(R), np.stack(T), K
 
 
-def render_toolkit_views(
-    model, shape_code, texture_code, wlh, R: np.ndarray, T: np.ndarray, K: np.ndarray, size: int, sampling: str
-) -> np.ndarray:
-    """``[n, size, size, 3]`` float in [0, 1]: a toolkit model's renders at the poses ``R [n, 3, 3]``, ``T [n, 3]``."""
-    import torch
-
-    from supnerf_bench.models.rendering import roi_pixel_grid
-
-    uv = roi_pixel_grid(torch.tensor([[0.0, 0.0, size, size]]), size)  # [1, G*G, 2] pixel centres
-    shape = torch.as_tensor(np.asarray(shape_code, dtype=np.float32))[None]
-    texture = torch.as_tensor(np.asarray(texture_code, dtype=np.float32))[None]
-    K_t = torch.as_tensor(K, dtype=torch.float32)[None]
-    wlh_t = torch.as_tensor(np.asarray(wlh, dtype=np.float32))[None]
-    views = []
-    with torch.no_grad():
-        for k in range(len(R)):
-            R_t = torch.as_tensor(R[k], dtype=torch.float32)[None]
-            T_t = torch.as_tensor(T[k], dtype=torch.float32)[None]
-            rgb = [
-                model.render_rays(shape, texture, R_t, T_t, K_t, uv[:, i : i + RAY_CHUNK], wlh_t, sampling=sampling)[
-                    "rgb"
-                ][0]
-                for i in range(0, uv.shape[1], RAY_CHUNK)
-            ]
-            views.append(torch.cat(rgb).reshape(size, size, 3).numpy())
-    return np.clip(np.stack(views), 0.0, 1.0)
-
-
-def render_release_views(
-    model, shape_code, texture_code, wlh, R: np.ndarray, T: np.ndarray, K: np.ndarray, size: int, samples: int = 64
-) -> np.ndarray:
-    """``[n, size, size, 3]`` in [0, 1]: a release network's renders (its ``render_grid``, bin-centre depths)."""
-    import torch
-
-    from supnerf_bench.models.release.rendering import grid_pixels, near_far, render_grid, stratified_depths
-
-    x, y = grid_pixels(np.array([0, 0, size, size]), size)  # [G*G] each, row-major
-    shape = torch.as_tensor(np.asarray(shape_code, dtype=np.float32))[None]
-    texture = torch.as_tensor(np.asarray(texture_code, dtype=np.float32))[None]
-    diag = torch.tensor([float(np.linalg.norm(np.asarray(wlh, dtype=np.float32)))])
-    K_t = torch.as_tensor(K, dtype=torch.float32)[None]
-    views = []
-    with torch.no_grad():
-        for k in range(len(R)):
-            # The release renders from camera-to-object poses [3, 4].
-            c2o = np.concatenate([R[k].T, (-R[k].T @ T[k])[:, None]], axis=1)
-            c2o_t = torch.as_tensor(c2o, dtype=torch.float32)[None]
-            near, far = near_far(c2o_t[0], float(diag[0]))
-            z = stratified_depths(near, far, torch.full((samples,), 0.5))[None]
-            rgb = [
-                render_grid(model, K_t, c2o_t, [(x[i : i + RAY_CHUNK], y[i : i + RAY_CHUNK])], z, diag, shape, texture)[
-                    0
-                ][0]
-                for i in range(0, len(x), RAY_CHUNK)
-            ]
-            views.append(torch.cat(rgb).reshape(size, size, 3).numpy())
-    return np.clip(np.stack(views), 0.0, 1.0)
-
-
 def render_turntable(
-    model, protocol: str, shape_code, texture_code, wlh, n: int, size: int = VIEW_SIZE, sampling: str = "sphere"
+    model, protocol, shape_code, texture_code, wlh, n: int, size: int = VIEW_SIZE, sampling: str = "sphere"
 ) -> np.ndarray:
-    """``n`` views ``[n, size, size, 3]`` in [0, 1] around one object (module docstring)."""
+    """``n`` views ``[n, size, size, 3]`` in [0, 1] around one object (module docstring), rendered by
+    ``protocol``'s network (:meth:`~supnerf_bench.protocols.base.Protocol.render_views`)."""
     radius = 0.5 * float(np.linalg.norm(np.asarray(wlh, dtype=np.float64)))
     R, T, K = orbit_poses(n, radius, size)
-    if protocol == "release":
-        return render_release_views(model, shape_code, texture_code, wlh, R, T, K, size)
-    return render_toolkit_views(model, shape_code, texture_code, wlh, R, T, K, size, sampling)
+    return protocol.render_views(model, (shape_code, texture_code), wlh, (R, T, K, size), sampling=sampling)
 
 
 def _frames(views: np.ndarray) -> list[np.ndarray]:

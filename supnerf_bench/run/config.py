@@ -25,9 +25,9 @@ import typing
 from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 from pathlib import Path
 
-from supnerf_bench.models.registry import METHODS, SAMPLING_MODES
+from supnerf_bench.models.registry import SAMPLING_MODES, method_names
 
-PROTOCOLS = ("toolkit", "release")
+PROTOCOLS = ("toolkit", "release")  # the built-in ones; a method from a plugin brings its own
 INITS = ("random", "detections", "gt")
 ENGINES = ("local", "ray")
 PRECISIONS = ("float32", "bfloat16", "tf32")
@@ -41,15 +41,49 @@ ROTATION_UPDATES = ("compose", "additive")
 DEPTH_METRICS = ("z", "ray")
 
 
+# ``results=INPUT``: the option names a file or folder; what enters the fingerprint is its content as the
+# run read it (the driver supplies it under the option's ``input_key``), never its path.
+INPUT = "input"
+
+
+def device_type(device: str) -> str:
+    """What of ``--device`` decides results: its type (``cuda:0`` and ``cuda:1`` compute the same)."""
+    return str(device).split(":")[0]
+
+
 def option(
     default: object = None,
     help: str = "",
     choices: tuple[str, ...] | None = None,  # noqa: A002
     metavar: str | None = None,
     flag: str | None = None,
+    *,
+    results: bool | str | typing.Callable[[typing.Any], typing.Any],
+    protocols: tuple[str, ...] | None = None,
+    input_key: str | None = None,
 ) -> typing.Any:
-    """A config field with its command-line help (``flag`` overrides ``--<field-name>``)."""
-    return field(default=default, metadata={"help": help, "choices": choices, "metavar": metavar, "flag": flag})
+    """A config field with its command-line help (``flag`` overrides ``--<field-name>``), declared once.
+
+    ``results`` (required, so that no option is declared without saying it): whether the option
+    changes a run's results. ``True``: its value enters the run's fingerprint; a function: what of the
+    value does (``device_type``); :data:`INPUT`: the content of the file it names does, under
+    ``input_key``; ``False``: it never does (batching, engines). ``protocols``: the protocols that accept
+    it (default: its section's, :data:`SECTION_PROTOCOLS`); another protocol refuses a non-default value.
+    """
+    if results == INPUT and not input_key:
+        raise TypeError("an INPUT option needs its input_key")
+    return field(
+        default=default,
+        metadata={
+            "help": help,
+            "choices": choices,
+            "metavar": metavar,
+            "flag": flag,
+            "results": results,
+            "protocols": protocols,
+            "input_key": input_key,
+        },
+    )
 
 
 def flag_of(f: typing.Any) -> str:
@@ -61,43 +95,59 @@ def flag_of(f: typing.Any) -> str:
 class CommonOptions:
     """Options every protocol reads."""
 
-    method: str = option(None, "method of the model zoo (required)", tuple(sorted(METHODS)))
-    data: str | None = option(None, "object table folder (default: the synthetic nuScenes val split)")
-    checkpoint: str | None = option(None, "checkpoint (default models/<method>-demo.pt)")
-    iters: int | None = option(None, "test-time iterations (default 50)")
-    record: tuple[int, ...] | None = option(None, "iterations to record, e.g. 0,20,50")
-    init: str | None = option(None, "initial pose (default: the method's)", INITS)
+    method: str = option(None, "method of the model zoo (required)", tuple(method_names()), results=True)
+    data: str | None = option(
+        None,
+        "object table folder (default: the synthetic nuScenes val split)",
+        results=INPUT,
+        input_key="data_manifest",
+    )
+    checkpoint: str | None = option(
+        None, "checkpoint (default models/<method>-demo.pt)", results=INPUT, input_key="checkpoint_sha256"
+    )
+    iters: int | None = option(None, "test-time iterations (default 50)", results=True)
+    record: tuple[int, ...] | None = option(None, "iterations to record, e.g. 0,20,50", results=True)
+    init: str | None = option(None, "initial pose (default: the method's)", INITS, results=True)
     detections: str | None = option(
         None,
         "for --init detections: a nuScenes detection-results JSON, or the authors' per-image FCOS3D outputs "
         "(a pred_det3d folder, a dataroot holding one, or KITTI's training/pred)",
+        results=INPUT,
+        input_key="detections_sha256",
     )
     objects: str | None = option(
         None,
         "only the objects of an index in the authors' format (e.g. their nusc.*.json, or the "
         "objects_index.json that curate writes); entries not in the table are counted",
         metavar="INDEX.json",
+        results=INPUT,
+        input_key="objects_index",
     )
-    limit: int | None = option(None, "evaluate N objects drawn with --seed")
-    seed: int = option(0, "seed of the object sample and the random initial poses")
-    device: str = option("cpu", "cpu, cuda or cuda:N")
-    batch_size: int = option(8, "objects per batch (results do not depend on it)")
-    engine: str = option("local", "local (this process) or ray (batches as Ray tasks; same results table)", ENGINES)
+    limit: int | None = option(None, "evaluate N objects drawn with --seed", results=True)
+    seed: int = option(0, "seed of the object sample and the random initial poses", results=True)
+    device: str = option("cpu", "cpu, cuda or cuda:N", results=device_type)
+    batch_size: int = option(8, "objects per batch (results do not depend on it)", results=False)
+    engine: str = option(
+        "local", "local (this process) or ray (batches as Ray tasks; same results table)", ENGINES, results=False
+    )
     workers: int | None = option(
         None,
         "local engine: evaluate the batches in N processes of one thread each (on the CPU; batches are "
         "then at most objects/N); --engine ray: CPUs of the local Ray instance",
+        results=False,
     )
     protocol: str | None = option(
         None,
         "toolkit (the paper's text, our corrected metrics) or release (the authors' code, step by step; "
         "for their checkpoints). Default: the one the checkpoint file is made for",
         PROTOCOLS,
+        results=False,
     )
     trust_checkpoint: bool = option(
         False,
         "DANGEROUS: load a checkpoint that holds arbitrary Python objects (a pickle can run any code); "
         "only for files you made or trust",
+        results=False,
     )
 
 
@@ -105,25 +155,28 @@ class CommonOptions:
 class ToolkitOptions:
     """Options of the toolkit protocol (refused by the release protocol, which has the release's fixed settings)."""
 
-    freeze_pose: bool = option(False, "optimise codes only (the paper's PF ablation)")
+    freeze_pose: bool = option(False, "optimise codes only (the paper's PF ablation)", results=True)
     pose_module: str | None = option(
-        None, "ablation: corners + PnP instead of the trained refiner", TEST_TIME_POSE_MODULES
+        None, "ablation: corners + PnP instead of the trained refiner", TEST_TIME_POSE_MODULES, results=True
     )
-    refiner_iterations: int | None = option(None, "ablation: refiner iterations at test time")
+    refiner_iterations: int | None = option(None, "ablation: refiner iterations at test time", results=True)
     sampling: str | None = option(
         None,
         "samples through the decoder: sphere (the paper's protocol, default), packed (only those that can "
         "contribute, all objects in one pass), box (packed, inside the box only)",
         SAMPLING_MODES,
+        results=True,
     )
     min_weight: float | None = option(
-        None, "packed/box: skip samples whose compositing weight is below this (e.g. 1e-4)"
+        None, "packed/box: skip samples whose compositing weight is below this (e.g. 1e-4)", results=True
     )
     precision: str | None = option(
         None,
         "decoder precision: float32 (default, exact), bfloat16, or tf32 (TensorFloat-32 matmuls: the release "
         "protocol on CUDA only); the one option of this section the release protocol reads too",
         PRECISIONS,
+        results=True,
+        protocols=("toolkit", "release"),
     )
 
 
@@ -132,7 +185,7 @@ class ReleaseOptions:
     """Options of the release protocol."""
 
     standardize_quaternion: bool = option(
-        False, "release protocol: the axis-angle of pytorch3d >= 0.7.6 (default: <= 0.7.5, PyPI's newest)"
+        False, "release protocol: the axis-angle of pytorch3d >= 0.7.6 (default: <= 0.7.5, PyPI's newest)", results=True
     )
 
 
@@ -140,44 +193,64 @@ class ReleaseOptions:
 class TestTimeVariants:
     """The controlled variants of one run (docs/claims.md).
 
-    The functions that apply them are in :mod:`~supnerf_bench.bench.variants`.
+    The functions that apply them are in :mod:`~supnerf_bench.protocols.variants`.
     """
 
     __test__ = False  # not a pytest test class, whatever its name
 
     init_rotation_deg: float | None = option(
-        None, "with --init gt: start X degrees (geodesic) from the true rotation", metavar="X"
+        None, "with --init gt: start X degrees (geodesic) from the true rotation", metavar="X", results=True
     )
     init_axis: str | None = option(
-        None, "axis of --init-rotation-deg: the object's vertical axis (default) or a random one per object", INIT_AXES
+        None,
+        "axis of --init-rotation-deg: the object's vertical axis (default) or a random one per object",
+        INIT_AXES,
+        results=True,
     )
     init_depth_ratio: float | None = option(
-        None, "with --init gt: start at R times the true distance along the centre's ray", metavar="R"
+        None, "with --init gt: start at R times the true distance along the centre's ray", metavar="R", results=True
     )
     pose_frame: str = option(
-        "o2c", "pose variables of test-time optimisation: object-to-camera (default) or camera-to-object", POSE_FRAMES
+        "o2c",
+        "pose variables of test-time optimisation: object-to-camera (default) or camera-to-object",
+        POSE_FRAMES,
+        results=True,
     )
     pose_translation: str = option(
         "absolute",
         "translation variables: metres (default) or image position + log depth ratio (O2C)",
         POSE_TRANSLATIONS,
+        results=True,
     )
     intrinsics_scale: float | None = option(
-        None, "test on a camera with A times the focal length (crops, ROI and lidar pixels transformed)", metavar="A"
+        None,
+        "test on a camera with A times the focal length (crops, ROI and lidar pixels transformed)",
+        metavar="A",
+        results=True,
     )
     box_code: str = option(
-        "roi", "refiner box code: ROI-normalised (as trained) or in the native camera's pixels (ablation)", BOX_CODES
+        "roi",
+        "refiner box code: ROI-normalised (as trained) or in the native camera's pixels (ablation)",
+        BOX_CODES,
+        results=True,
     )
     encoder_bn: str = option(
-        "running", "BatchNorm statistics: running (default) or of each image alone (the release)", ENCODER_BN
+        "running",
+        "BatchNorm statistics: running (default) or of each image alone (the release)",
+        ENCODER_BN,
+        results=True,
     )
     refiner_rotation_update: str = option(
         "compose",
         "refiner rotation update: composed (the paper) or added rotation vectors (the release)",
         ROTATION_UPDATES,
+        results=True,
     )
     depth_metric: str = option(
-        "z", "DE of rendered z-depth (default) or ray distance (the release) against lidar z-depth", DEPTH_METRICS
+        "z",
+        "DE of rendered z-depth (default) or ray distance (the release) against lidar z-depth",
+        DEPTH_METRICS,
+        results=True,
     )
 
     def non_default(self) -> dict:
@@ -238,6 +311,25 @@ SECTIONS: dict[str, type] = {
     "release": ReleaseOptions,
     "variants": TestTimeVariants,
 }
+# The protocols that accept a section's options (None: every protocol, a method's own included),
+# unless an option declares its own (``option(protocols=...)``).
+SECTION_PROTOCOLS: dict[str, tuple[str, ...] | None] = {
+    "common": None,
+    "toolkit": ("toolkit",),
+    "release": ("release",),
+    "variants": ("toolkit",),
+}
+
+
+def accepting_protocols(section: str, f: typing.Any) -> tuple[str, ...] | None:
+    """The protocols that accept option ``f`` of ``section`` (None: all)."""
+    declared = f.metadata.get("protocols")
+    return declared if declared is not None else SECTION_PROTOCOLS[section]
+
+
+def declared_options() -> list[tuple[str, typing.Any]]:
+    """Every run option as ``(section, field)``, in the tree's order."""
+    return [(name, f) for name, section in SECTIONS.items() for f in fields(section)]
 
 
 def _field_type(cls: type, name: str) -> str:
@@ -309,6 +401,8 @@ class RunConfig:
     @classmethod
     def from_dict(cls, tree: dict, source: str = "config") -> RunConfig:
         """The tree from its dict form (``{"common": {...}, "toolkit": {...}, ...}``), every name checked."""
+        if isinstance(tree, dict) and "config" in tree and "summary" in tree:
+            tree = tree["config"]  # a run folder's run.json: the options that run was given
         if not isinstance(tree, dict):
             raise ValueError(f"{source}: a run configuration is a mapping of sections {', '.join(SECTIONS)}")
         unknown = sorted(set(tree) - set(SECTIONS))
@@ -367,6 +461,43 @@ class RunConfig:
             for f in fields(current)
             if getattr(current, f.name) != getattr(default, f.name)
         }
+
+    def refuse_options_not_of(self, protocol: str) -> None:
+        """A non-default option that ``protocol`` does not accept (its declaration says which do): one
+        ``ValueError`` naming the option and the protocols it belongs to."""
+        for section, f in declared_options():
+            allowed = accepting_protocols(section, f)
+            if allowed is None or protocol in allowed:
+                continue
+            if getattr(getattr(self, section), f.name) != f.default:
+                hint = "; the release protocol has the release's fixed settings" if protocol == "release" else ""
+                raise ValueError(f"{flag_of(f)}: an option of the {' and '.join(allowed)} protocol{hint}")
+
+    def settings(self, protocol: str, inputs: dict[str, object], resolved: dict) -> dict:
+        """What decides this run's results (``run_settings.json``; its SHA-256 stamps every part), derived
+        from the declarations: every option that changes results and that ``protocol`` accepts (the
+        variants as one section), each :data:`INPUT` option by the content fingerprint the driver read
+        (``inputs``, by ``input_key``: a missing one is an error, never a silent gap), and what the
+        options ``resolved`` to for this checkpoint (the predictor's, overriding the raw values it
+        resolves). Nothing here is listed by hand."""
+        from supnerf_bench.run.folder import FORMAT_VERSION
+
+        out: dict[str, object] = {"format_version": FORMAT_VERSION, "protocol": protocol}
+        for section, f in declared_options():
+            kind, allowed = f.metadata["results"], accepting_protocols(section, f)
+            if kind is False or (allowed is not None and protocol not in allowed):
+                continue
+            value = getattr(getattr(self, section), f.name)
+            if kind == INPUT:
+                out[f.metadata["input_key"]] = None if value is None else inputs[f.metadata["input_key"]]
+                continue
+            value = kind(value) if callable(kind) else value
+            value = list(value) if isinstance(value, tuple) else value
+            if section == "variants":
+                out.setdefault("variants", {})[f.name] = value  # type: ignore[union-attr]
+            else:
+                out[f.name] = value
+        return {**out, **resolved}
 
     def check(self) -> None:
         """Every option in range and among its choices: one ``ValueError`` naming the option, before anything is

@@ -33,23 +33,17 @@ reproduce the plain runner exactly.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 import torch
 
-from supnerf_bench.bench.run_config import (  # noqa: F401 (the variants' options and choices live with the run config)
-    BOX_CODES,
-    DEPTH_METRICS,
-    ENCODER_BN,
-    INIT_AXES,
-    POSE_FRAMES,
-    POSE_TRANSLATIONS,
-    ROTATION_UPDATES,
-    TestTimeVariants,
-)
 from supnerf_bench.models.data import ObjectTable, decode_png
 from supnerf_bench.models.pose_ops import axis_angle_to_matrix
+
+if TYPE_CHECKING:  # the variants' options are declared with the run configuration (supnerf_bench.run.config)
+    from supnerf_bench.run.config import TestTimeVariants
 
 
 def perturbed_initial_poses(
@@ -63,7 +57,7 @@ def perturbed_initial_poses(
     Depth: ``T0 = init_depth_ratio * T_gt`` (the same viewing ray, that ratio of the distance).
     The draws depend on ``seed`` and the object id only, not on the batch.
     """
-    from supnerf_bench.bench.seeds import object_seed
+    from supnerf_bench.evaluation.seeds import object_seed
 
     R0, T0 = R_gt.clone(), T_gt.clone()
     if variants.init_rotation_deg is not None:

@@ -23,7 +23,7 @@ samples along a ray always include that ball), or the box (``--sampling box``), 
 layer of empty cells around the grid closes every surface.
 
 Outputs (``--out DIR``): ``DIR/<object>/mesh.ply``, ``mesh.glb`` and, with ``--turntable N``,
-``turntable.png`` and ``turntable.gif`` (:mod:`supnerf_bench.bench.turntable`); ``DIR/export.json``
+``turntable.png`` and ``turntable.gif`` (:mod:`supnerf_bench.export.turntable`); ``DIR/export.json``
 last (the run, its ``run.json`` SHA-256, the options, each file's SHA-256), written atomically. The
 folder follows docs/bad-input.md#outputs-own-their-files: one writer (``output_lock``), never inside
 an input, only files listed in ``export.json`` and unchanged since are replaced; an export of other
@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from supnerf_bench import __version__
-from supnerf_bench.bench.detection_export import ExportError, iteration_label, parse_iteration, read_run, run_table
+from supnerf_bench.export.detections import ExportError, iteration_label, parse_iteration, read_run, run_table
 from supnerf_bench.fileio import (
     atomic_write_bytes,
     atomic_write_text,
@@ -51,6 +51,7 @@ from supnerf_bench.fileio import (
     remove_owned_files,
     sha256_file,
 )
+from supnerf_bench.protocols.base import ObjectField
 
 FRAMES = ("object", "camera", "world")
 EXPORT_INDEX = "export.json"
@@ -142,106 +143,6 @@ def vertex_normals(surface: Surface) -> np.ndarray:
 # --- the decoders of both families, in object-frame metres ----------------------------------------
 
 
-@dataclass
-class ObjectField:
-    """One object's refined field in object-frame metres (what :func:`extract_surface` evaluates).
-
-    Attributes:
-        density: ``points [P, 3] -> sigma [P]`` (per metre; 0 outside the rendered region).
-        colour: ``(points [P, 3], view directions [P, 3]) -> rgb [P, 3]`` in [0, 1].
-        half_extent: ``[3]`` half sizes of the box the grid covers (the rendered region's).
-        region: what that region is (for ``export.json``).
-    """
-
-    density: DensityFn
-    colour: Callable[[np.ndarray, np.ndarray], np.ndarray]
-    half_extent: np.ndarray
-    region: str
-
-
-def _ball(points: np.ndarray, radius: float) -> np.ndarray:
-    return np.linalg.norm(points, axis=-1) <= radius
-
-
-def toolkit_field(
-    model, shape_code: np.ndarray, texture_code: np.ndarray, wlh: np.ndarray, sampling: str
-) -> ObjectField:
-    """The field of a toolkit model (:class:`~supnerf_bench.models.model.ObjectReconstructor`) at codes ``[C]``.
-
-    ``sampling``: the run's ``render.sampling``; with ``box`` the renderer never sampled outside the box.
-    """
-    import torch
-
-    from supnerf_bench.models.decoder import normalise_points
-    from supnerf_bench.models.rendering import box_support_window
-
-    cfg = model.cfg.render
-    wlh_t = torch.as_tensor(np.asarray(wlh, dtype=np.float32))[None]  # [1, 3]
-    shape = torch.as_tensor(np.asarray(shape_code, dtype=np.float32))[None]
-    texture = torch.as_tensor(np.asarray(texture_code, dtype=np.float32))[None]
-    radius = 0.5 * float(np.linalg.norm(wlh))
-    lwh = np.array([wlh[1], wlh[0], wlh[2]], dtype=np.float64) / 2.0  # half extents along x, y, z
-    if cfg.support == "box":
-        half, region = lwh * (1.0 + cfg.support_margin), f"box x (1 + {cfg.support_margin}) with the support window"
-    elif sampling == "box":
-        half, region = lwh, "box (--sampling box)"
-    else:
-        half, region = np.full(3, radius), f"ball of radius |wlh|/2 = {radius:.3f} m (--sampling {sampling})"
-
-    def inside(p: np.ndarray) -> np.ndarray:
-        keep = _ball(p, radius) if sampling != "box" else np.all(np.abs(p) <= lwh, axis=-1)
-        return keep if cfg.support != "box" else np.all(np.abs(p) <= half, axis=-1)
-
-    @torch.no_grad()
-    def density(p: np.ndarray) -> np.ndarray:
-        x = torch.as_tensor(p, dtype=torch.float32)[None]  # [1, P, 3]
-        sigma, _ = model.decoder.density(normalise_points(x, wlh_t), shape)
-        if cfg.support == "box":
-            sigma = sigma * box_support_window(x, wlh_t, cfg.support_margin)
-        return sigma[0].double().numpy() * inside(p)
-
-    @torch.no_grad()
-    def colour(p: np.ndarray, view: np.ndarray) -> np.ndarray:
-        x = torch.as_tensor(p, dtype=torch.float32)[None]
-        d = torch.as_tensor(view, dtype=torch.float32)[None]
-        _, rgb = model.decoder(normalise_points(x, wlh_t), d, shape, texture)
-        return rgb[0].double().numpy()
-
-    return ObjectField(density, colour, half, region)
-
-
-def release_field(model, shape_code: np.ndarray, texture_code: np.ndarray, wlh: np.ndarray) -> ObjectField:
-    """The field of a release network (:class:`~supnerf_bench.models.release.ReleaseModel`) at codes ``[256]``."""
-    import torch
-
-    from supnerf_bench.models.release.rendering import to_decoder_frame
-
-    diag = float(np.linalg.norm(np.asarray(wlh, dtype=np.float32)))
-    shape = torch.as_tensor(np.asarray(shape_code, dtype=np.float32))[None]
-    texture = torch.as_tensor(np.asarray(texture_code, dtype=np.float32))[None]
-    radius = diag / 2.0
-
-    @torch.no_grad()
-    def decode(p: np.ndarray, view: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        # [R = P, S = 1, 3]: one sample per "ray", all owned by the one code.
-        x = to_decoder_frame(torch.as_tensor(p, dtype=torch.float32), diag)[:, None]
-        d = to_decoder_frame(torch.as_tensor(view, dtype=torch.float32))[:, None]
-        out = model.decode(x, d, shape, texture, torch.zeros(len(p), dtype=torch.long))
-        return torch.relu(out.sigma[:, 0, 0]).double().numpy(), out.rgb[:, 0].double().clamp(0, 1).numpy()
-
-    def density(p: np.ndarray) -> np.ndarray:
-        # The density trunk ignores the view; any unit direction will do.
-        sigma, _ = decode(p, np.tile([1.0, 0.0, 0.0], (len(p), 1)))
-        return sigma * _ball(p, radius)
-
-    return ObjectField(
-        density,
-        lambda p, view: decode(p, view)[1],
-        np.full(3, radius),
-        f"ball of radius |wlh|/2 = {radius:.3f} m (the release's samples)",
-    )
-
-
 def coloured_surface(field: ObjectField, resolution: int, level: float) -> tuple[Surface, np.ndarray]:
     """The surface of ``field`` and its vertex colours ``[V, 3]`` uint8 (viewed along the inward normal)."""
     surface = extract_surface(field.density, field.half_extent, resolution, level)
@@ -305,7 +206,7 @@ class MeshExportOptions:
 def run_checkpoint(run: Path, info: dict, settings: dict, checkpoint: str | Path | None) -> tuple[Path, bytes]:
     """The checkpoint the run evaluated (``run.json``'s, or ``checkpoint``), checked by its SHA-256, and
     its bytes (read once: the hash and the weights come from the same read)."""
-    from supnerf_bench.bench.protocols import checkpoint_path
+    from supnerf_bench.protocols.base import checkpoint_path
 
     given = checkpoint if checkpoint is not None else info.get("checkpoint")
     if not given:
@@ -324,8 +225,18 @@ def run_checkpoint(run: Path, info: dict, settings: dict, checkpoint: str | Path
     return path, data
 
 
-def load_decoder(path: Path, protocol: str, trust: bool = False, data: bytes | None = None):
-    """The network of a toolkit or release checkpoint, in float32 on the CPU, read safely (``data``: the
+def run_protocol(settings: dict):
+    """The protocol a run folder's settings name (built in, or its plugin method's own)."""
+    from supnerf_bench.protocols.registry import protocol_named
+
+    try:
+        return protocol_named(str(settings.get("protocol")), settings.get("method"))
+    except ValueError as exc:
+        raise ExportError(f"run_settings.json: {exc}") from None
+
+
+def load_decoder(path: Path, protocol, trust: bool = False, data: bytes | None = None):
+    """The network of a checkpoint for ``protocol``, in float32 on the CPU, read safely (``data``: the
     file's bytes, already read)."""
     from supnerf_bench.fileio import CheckpointError, CheckpointFile, safe_torch_load
 
@@ -334,14 +245,7 @@ def load_decoder(path: Path, protocol: str, trust: bool = False, data: bytes | N
         if data is not None:
             content = safe_torch_load(path, trust=trust, data=data)
             loaded = CheckpointFile(path=path, sha256=hashlib.sha256(data).hexdigest(), content=content)
-        if protocol == "release":
-            from supnerf_bench.models.release import load_release_checkpoint
-
-            return load_release_checkpoint(path, trust=trust, loaded=loaded).model.eval()
-        from supnerf_bench.models.train import load_checkpoint
-
-        model, _ = load_checkpoint(path, "cpu", trust=trust, loaded=loaded)
-        return model.eval()
+        return protocol.load_model(path, trust=trust, loaded=loaded)
     except CheckpointError as exc:
         raise ExportError(str(exc)) from None
 
@@ -435,7 +339,7 @@ def export_meshes(
     refuse_out_in_inputs(out, {"--run": run, "--data": data, "--checkpoint": checkpoint})
     mesh_libraries()
     info, settings, results = read_run(run)
-    protocol = info.get("protocol", settings.get("protocol", "toolkit"))
+    protocol = run_protocol(settings)
     recorded = sorted(set(results.column("iteration").to_pylist()))
     k = recorded[-1] if options.iteration is None else parse_iteration(options.iteration)
     if k not in recorded:
@@ -445,7 +349,7 @@ def export_meshes(
         )
     import pyarrow.compute as pc
 
-    from supnerf_bench.bench.run_folder import read_result_parts, result_parts
+    from supnerf_bench.run.folder import read_result_parts, result_parts
 
     full = read_result_parts(result_parts(run), ["object_id", "iteration", "shape_code", "texture_code"])
     at_k = {r["object_id"]: r for r in full.filter(pc.equal(full.column("iteration"), k)).to_pylist()}
@@ -495,10 +399,7 @@ def export_meshes(
         for oid in chosen:
             row, res = rows[oid], at_k[oid]
             wlh = np.asarray(row["wlh"], dtype=np.float64)
-            if protocol == "release":
-                field = release_field(model, res["shape_code"], res["texture_code"], wlh)
-            else:
-                field = toolkit_field(model, res["shape_code"], res["texture_code"], wlh, sampling)
+            field = protocol.field(model, res["shape_code"], res["texture_code"], wlh, sampling)
             surface, colours = coloured_surface(field, options.resolution, options.level)
             if len(surface.faces) == 0:
                 log(f"note: {oid}: no density above {options.level}/m at iteration {k}: an empty mesh")
@@ -525,7 +426,7 @@ def export_meshes(
                 atomic_write_bytes(out / folder / name, mesh_bytes(framed, colours, ftype))
                 files[f"{folder}/{name}"] = sha256_file(out / folder / name)
             if options.turntable:
-                from supnerf_bench.bench.turntable import render_turntable, write_turntable
+                from supnerf_bench.export.turntable import render_turntable, write_turntable
 
                 views = render_turntable(
                     model, protocol, res["shape_code"], res["texture_code"], wlh, options.turntable, sampling=sampling
@@ -540,7 +441,7 @@ def export_meshes(
             "format": "mesh",
             "run": str(run),
             "inputs": inputs,
-            "protocol": protocol,
+            "protocol": protocol.name,
             "method": info.get("method"),
             "iteration_name": iteration_label(k),
             "data": str(table_dir),

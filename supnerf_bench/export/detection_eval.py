@@ -166,9 +166,9 @@ def _custom_splits(nusc) -> dict:
 
 def _restrict_rows(path: Path) -> tuple[dict, list[dict], str]:
     """Manifest, rows and kind (``table`` or ``run``) of a ``--restrict`` folder."""
-    from supnerf_bench.bench.detection_export import ExportError, read_run, run_table
-    from supnerf_bench.bench.run_folder import RUN_SETTINGS
     from supnerf_bench.curation.table import read_manifest, read_object_table
+    from supnerf_bench.export.detections import ExportError, read_run, run_table
+    from supnerf_bench.run.folder import RUN_SETTINGS
 
     columns = ["dataset", "ann_token", "frame_id", "object_id"]
     try:

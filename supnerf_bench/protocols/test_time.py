@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import torch
 
-from supnerf_bench.bench.seeds import object_seed
+from supnerf_bench.evaluation.seeds import object_seed
 from supnerf_bench.models.data import ObjectBatch, ObjectTable
 from supnerf_bench.models.model import ObjectReconstructor
 from supnerf_bench.models.pose_ops import (

@@ -1,7 +1,40 @@
-"""Initial poses from the authors' per-image FCOS3D outputs (the ``pred_det3d`` layout).
+"""The authors' per-image FCOS3D layout (``pred_det3d``), and the world's copy of its simulated detections in it.
 
-The layout and its pose rule are described in :mod:`supnerf_bench.synth.pred_det3d` (which
-writes it for the synthetic world). The association of a box to an object view follows the
+The SUP-NeRF release reads third-party monocular 3D detections for its AutoRF+FCOS3D row from
+``<dataroot>/pred_det3d/<CHANNEL>/<image stem>.json`` (``src/data_nuscenes.py``,
+``NuScenesData.__getitem__`` with ``add_pose_err == 3``), one JSON object per camera image whose
+keys are parallel lists, one entry per detected box, all in that camera's (OpenCV) frame:
+
+* ``classes``: class names (``"car"``; compared with the last part of ``vehicle.car``);
+* ``corners_3d``: ``[8, 3]`` box corners (the association projects them with the intrinsics);
+* ``boxes_center``: ``[3]`` the box centre, metres (the start pose's translation as it is);
+* ``boxes_yaw``: the heading, radians, a rotation about the camera's y axis;
+* ``boxes_dims``: ``[3]`` sizes in mmdet3d's camera-box order ``(l, h, w)`` (the release's
+  commented-out code reorders them with ``[2, 0, 1]`` into ``w, l, h``), ``scores``, ``labels``
+  (mmdet3d's nuScenes class index): written, but not read by the release.
+
+Pose rule of the release (the same function reads it back in :mod:`supnerf_bench.formats.pred_det3d`):
+``R_o2c = R_y(yaw) @ R_UNIT`` with ``R_UNIT`` taking the box frame of
+:mod:`supnerf_bench.geometry` (x forward, y left, z up) to the camera-aligned frame of a box at
+yaw 0 (forward along camera +x, up along camera -y, left along camera +z); ``T_o2c = boxes_center``.
+With this ``R_UNIT`` (the release's, kept although its comment calls it odd) the pose is a proper
+rotation in our box convention: no other change of frame is needed.
+
+KITTI (and the authors' KITTI-format conversion of Waymo) comes in another layout:
+``<root>/training/pred/<frame>.txt`` in the KITTI label format (``src/data_kitti.py``,
+``KittiData.__getitem__``, ``kitti_object.get_pred_objects``): the box is associated by its 2D
+box (columns 5-8) and posed by ``rotation_y`` about the rect y axis (KITTI's object frame, x
+forward, y down, z left: ``R_y(ry) @ R_UNIT`` in ours, :func:`supnerf_bench.formats.kitti.label_to_pose`)
+and its bottom centre moved into camera 2 (``+ K^-1 P2[:, 3]``); the box centre is ``h / 2`` above
+it. :func:`supnerf_bench.synth.pred_det3d.write_world_kitti_pred` writes it for KITTI-synth (KITTI's 2 decimals).
+
+This toolkit writes the per-image JSON layout for its three datasets with one file naming rule
+(:func:`pred_det3d_location`): the channel folder is the object table's ``camera``
+(``CAM_FRONT``, ``image_2``, ``FRONT``), the file stem the image file's stem (nuScenes, KITTI)
+or ``<segment>_<timestamp>`` (Waymo v2, whose image keys are ``segment/timestamp/camera``).
+
+Reading (shared by the run stage's start poses and by anyone checking a folder):
+The association of a box to an object view follows the
 release's ``get_associate_box_3d`` (``src/data_nuscenes.py``): among the image's boxes of the
 target class (``car``), the one whose projected corners' extent has the highest IoU with the
 extent of the target's instance mask wins, ties to the first; no box with an IoU above 0 leaves
@@ -27,11 +60,68 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 import numpy as np
 
-from supnerf_bench.synth.pred_det3d import PRED_DET3D, REQUIRED_KEYS, pose_from_yaw, pred_det3d_location
+from supnerf_bench.geometry import box_corners, rotation_about_y
+
+PRED_DET3D = "pred_det3d"
+# mmdet3d's nuScenes class order (the ``labels`` of FCOS3D's nuScenes model).
+NUSCENES_CLASSES = (
+    "car",
+    "truck",
+    "trailer",
+    "bus",
+    "construction_vehicle",
+    "bicycle",
+    "motorcycle",
+    "pedestrian",
+    "traffic_cone",
+    "barrier",
+)
+# Box frame (x forward, y left, z up) -> camera-aligned frame of a yaw-0 box (src/data_nuscenes.py's R_unit).
+R_UNIT = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+# What the reader requires in every file (what the release reads of it).
+REQUIRED_KEYS = ("classes", "corners_3d", "boxes_center", "boxes_yaw")
+
+
+def pred_det3d_location(image_path: str, camera: str) -> tuple[str, str]:
+    """``(channel folder, file stem)`` of an image in the layout (see the module docstring)."""
+    p = PurePosixPath(image_path)
+    if p.suffix:
+        return camera, p.stem
+    parts = p.parts  # Waymo v2 key: segment/timestamp/camera number
+    return camera, f"{parts[0]}_{parts[1]}" if len(parts) >= 2 else p.name
+
+
+def pose_from_yaw(yaw: float, centre) -> tuple[np.ndarray, np.ndarray]:
+    """The release's start pose of one box: ``R_o2c [3, 3] = R_y(yaw) @ R_UNIT``, ``T_o2c [3] = centre``."""
+    return rotation_about_y(float(yaw)) @ R_UNIT, np.asarray(centre, dtype=np.float64).reshape(3)
+
+
+def yaw_of(R_o2c: np.ndarray) -> float:
+    """The heading about the camera's y axis of a box rotation (inverse of :func:`pose_from_yaw`
+    where ``R_o2c`` has no tilt): the angle of the box's forward axis in the camera's x-z plane."""
+    R = np.asarray(R_o2c, dtype=np.float64).reshape(3, 3)
+    return math.atan2(-R[2, 0], R[0, 0])
+
+
+def image_record(boxes: list[tuple[str, float, np.ndarray, np.ndarray, np.ndarray]]) -> dict:
+    """One image's JSON object from ``(class, score, centre [3], R_o2c [3, 3], wlh [3])`` camera-frame boxes."""
+    rec: dict[str, list] = {k: [] for k in ("classes", "labels", "scores", *REQUIRED_KEYS[1:], "boxes_dims")}
+    for name, score, centre, R, wlh in boxes:
+        w, l, h = (float(v) for v in wlh)
+        rec["classes"].append(name)
+        rec["labels"].append(NUSCENES_CLASSES.index(name) if name in NUSCENES_CLASSES else -1)
+        rec["scores"].append(float(score))
+        rec["corners_3d"].append(box_corners(wlh, R, centre).tolist())
+        rec["boxes_center"].append([float(v) for v in centre])
+        rec["boxes_yaw"].append(yaw_of(R))
+        rec["boxes_dims"].append([l, h, w])
+    return rec
+
+
 
 KITTI_CAMERA = "image_2"
 
@@ -181,60 +271,3 @@ def read_kitti_pred(path: Path) -> dict:
         "R": np.array([p[0] for p in poses], dtype=np.float64).reshape(n, 3, 3),
         "T": np.array([p[1] + offset for p in poses], dtype=np.float64).reshape(n, 3),
     }
-
-
-def target_mask_extent(row: dict) -> np.ndarray | None:
-    """``[4]`` inclusive pixel extent ``min_x, min_y, max_x, max_y`` of a row's target mask, full image."""
-    from supnerf_bench.models.data import decode_png
-
-    occ = decode_png(row["occ_png"])
-    ys, xs = np.nonzero(occ == 1)
-    if len(xs) == 0:
-        return None
-    x0, y0 = int(row["crop_box"][0]), int(row["crop_box"][1])
-    return np.array([xs.min() + x0, ys.min() + y0, xs.max() + x0, ys.max() + y0], dtype=np.float64)
-
-
-def projected_extent(corners: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """``[4]`` extent of ``[8, 3]`` camera-frame corners divided by their depth (``view_points`` normalised)."""
-    hom = corners @ np.asarray(K, dtype=np.float64).reshape(3, 3).T
-    uv = hom[:, :2] / hom[:, 2:3]
-    return np.concatenate([uv.min(axis=0), uv.max(axis=0)])
-
-
-def associate_box(
-    boxes: dict, mask_extent: np.ndarray, K: np.ndarray, names: tuple[str, ...] = ("car",)
-) -> tuple[int, float]:
-    """Index of the box of a class in ``names`` with the highest IoU (above 0) with ``mask_extent``, and that IoU;
-    ``(-1, 0.0)`` where none overlaps (the release's ``get_associate_box_3d``)."""
-    from supnerf_bench.curation.views import box_iou
-
-    best, best_iou = -1, 0.0
-    for i, cls in enumerate(boxes["classes"]):
-        if cls not in names:
-            continue
-        # KITTI's files carry the 2D box the release compares; the JSON layout its 3D corners.
-        other = boxes["boxes2d"][i] if "boxes2d" in boxes else projected_extent(boxes["corners_3d"][i], K)
-        iou = box_iou(mask_extent, other)
-        if iou > best_iou:
-            best, best_iou = i, iou
-    return best, best_iou
-
-
-def match_pred_det3d(
-    rows: list[dict], dets: PredDet3d, names: tuple[str, ...] = ("car",)
-) -> list[tuple[np.ndarray, np.ndarray] | None]:
-    """Per row, the associated box's start pose ``(R_o2c [3, 3], T_o2c [3])`` (:func:`pose_from_yaw`) or None."""
-    out: list[tuple[np.ndarray, np.ndarray] | None] = []
-    for r in rows:
-        boxes = dets.boxes_of(r)
-        extent = target_mask_extent(r) if boxes is not None else None
-        best, iou = (-1, 0.0) if extent is None else associate_box(boxes, extent, r["K"], names)
-        if best < 0 or not iou > 0 or not math.isfinite(iou):
-            out.append(None)
-            continue
-        if "R" in boxes:
-            out.append((boxes["R"][best], boxes["T"][best]))
-        else:
-            out.append(pose_from_yaw(boxes["boxes_yaw"][best], boxes["boxes_center"][best]))
-    return out

@@ -1,0 +1,72 @@
+"""One start-pose rule, decided per object: an object without a matched detection starts as under
+``--init random``, whatever the other objects of its batch, so rows do not depend on the batch size or
+the worker count (before, the release protocol put it at the ROI centre 20 m deep only when another
+object of its batch had matched: FF RE up to 80 deg apart between batch 6 and batch 1)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from supnerf_bench.evaluation.starts import decide_starts
+from supnerf_bench.models.data import ObjectTable
+from supnerf_bench.run.driver import run_benchmark
+
+from .release_support import release_checkpoint
+
+COLUMNS = ["object_id", "iteration", "rot_error_deg", "trans_error_m", "psnr", "init_matched", "R_o2c", "T_o2c"]
+
+
+def _half_detections(nuscenes_root, table, tmp_path):
+    """The world's simulated detections with those of every other sample removed (keys sorted)."""
+    src = json.loads((nuscenes_root / "detections" / "fcos3d_simulated.json").read_text())
+    frames = sorted({r["frame_id"] for r in ObjectTable(table).rows})
+    drop = set(frames[::2])
+    src["results"] = {k: ([] if k in drop else v) for k, v in src["results"].items()}
+    path = tmp_path / "half.json"
+    path.write_text(json.dumps(src))
+    return path
+
+
+def test_an_unmatched_object_starts_from_its_random_start():
+    rows = [{"frame_id": "s", "world_from_camera": None, "image_path": "a.jpg", "T_o2c": [0, 0, 10]}]
+    (start,) = decide_starts(rows, "detections", {"a.jpg": []})
+    assert start.source == "random" and start.R is None and not start.matched
+    (start,) = decide_starts(rows, "random", None)
+    assert start.source == "random" and start.matched
+
+
+def _rows(out):
+    t = pq.read_table(sorted((out / "results").glob("part-*.parquet")), columns=COLUMNS).to_pandas()
+    return t.sort_values(["object_id", "iteration"]).reset_index(drop=True)
+
+
+@pytest.mark.parametrize("protocol", ["toolkit", "release"])
+def test_unmatched_objects_give_the_same_rows_at_any_batch_and_worker_count(
+    protocol, nuscenes_root, nuscenes_table, tiny_ckpt, tmp_path
+):
+    dets = _half_detections(nuscenes_root, nuscenes_table, tmp_path)
+    if protocol == "toolkit":
+        method, ckpt, kw = "autorf-fcos", tiny_ckpt, {"iters": 2, "record": (0, 2)}
+        method = "supnerf"  # the tiny checkpoint is a SUP-NeRF model; --init detections gives it the starts
+    else:
+        method, ckpt, kw = "autorf-fcos", release_checkpoint("autorfmix"), {"iters": 1, "record": (0, 1)}
+    common = dict(init="detections", detections=str(dets), limit=6, seed=3, progress=False, log=lambda _m: None, **kw)
+    runs = {}
+    for name, extra in (("b1", {"batch_size": 1, "workers": 1}), ("b8", {"batch_size": 8, "workers": 1})):
+        run_benchmark(method, nuscenes_table, ckpt, tmp_path / name, **common, **extra)
+        runs[name] = _rows(tmp_path / name)
+    run_benchmark(method, nuscenes_table, ckpt, tmp_path / "w2", **common, batch_size=8, workers=2)
+    runs["w2"] = _rows(tmp_path / "w2")
+    first = runs["b1"]
+    unmatched = (~first.groupby("object_id").init_matched.first()).sum()
+    assert 0 < unmatched < first.object_id.nunique(), "the fixture must mix matched and unmatched objects"
+    for name in ("b8", "w2"):
+        other = runs[name]
+        assert list(other.object_id) == list(first.object_id)
+        assert list(other.init_matched) == list(first.init_matched)
+        for col in ("rot_error_deg", "trans_error_m", "psnr"):
+            np.testing.assert_allclose(other[col], first[col], rtol=1e-5, atol=1e-5, err_msg=f"{name} {col}")
