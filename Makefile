@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEV_STAMP := $(VENV)/.installed-dev
-PY_SOURCES := supnerf_bench tests benchmarks
+PY_SOURCES := supnerf_bench tests benchmarks examples
 DEMO_DIR ?= data/demo
 DEMO_OBJECTS ?= 20
 
@@ -30,9 +30,11 @@ $(STAMP): setup.cfg pyproject.toml
 	$(call INSTALL,-e .)
 	touch $(STAMP)
 
-# In a variable, so that $(call) does not split the extras at their comma.
-DEV_SPEC := -e '.[dev,ray,mesh]'
-$(DEV_STAMP): $(STAMP)
+# In a variable, so that $(call) does not split the extras at their comma. The example method plugin
+# (examples/box-prior, docs/adding-a-method.md) goes in with them, so that tests/test_plugin_method.py runs.
+EXAMPLE_PLUGIN := examples/box-prior
+DEV_SPEC := -e '.[dev,ray,mesh]' -e $(EXAMPLE_PLUGIN)
+$(DEV_STAMP): $(STAMP) $(EXAMPLE_PLUGIN)/pyproject.toml
 	$(call INSTALL,$(DEV_SPEC))
 	touch $(DEV_STAMP)
 
