@@ -33,6 +33,7 @@ from supnerf_bench.fileio import sha256_file
 from supnerf_bench.formats.nuscenes_results import detection_record
 from supnerf_bench.geometry import rotation_about_z
 from supnerf_bench.run.folder import (
+    FORMAT_VERSION,
     RESULTS_SCHEMA,
     RUN_SETTINGS,
     settings_fingerprint,
@@ -132,6 +133,7 @@ def write_run(folder: Path, table: Path, results: list[dict], method: str = "sup
         "data_manifest": manifest["shards"],
         "record": sorted({r["iteration"] for r in results}),
         "protocol": "toolkit",
+        "format_version": FORMAT_VERSION,
     }
     (folder / "results").mkdir(parents=True)
     (folder / RUN_SETTINGS).write_text(json.dumps(settings))
@@ -246,6 +248,7 @@ def test_export_of_a_hand_made_run_folder_gives_the_expected_json(tmp_path):
         "samples": 2,
         "method": "supnerf",
         "iteration": 50,
+        "unmatched_views": 0,
     }
     data = json.loads((tmp_path / "out" / "results.json").read_text())
     assert_json_close(data["results"], EXPECTED_RESULTS)
@@ -270,6 +273,7 @@ def test_export_of_a_hand_made_run_folder_gives_the_expected_json(tmp_path):
         {"sample_token": "S2", "ann_token": "annB", "object_id": "annB_CAM_FRONT", "views": ["annB_CAM_FRONT"]},
     ]
     assert "ground truth" in ours["size"] and "ASE" in ours["size"] and "PSNR" in ours["score"]
+    assert ours["unmatched_views"] == []  # every view's start was found (or none was asked for)
     # FF is another iteration: each box 5 m further along its camera's z axis (world +x for CAM_FRONT).
     export_run(run, "FF", tmp_path / "ff.json")
     ff = json.loads((tmp_path / "ff.json").read_text())["results"]
@@ -325,7 +329,7 @@ def test_export_bad_input_names_the_file_and_record(tmp_path):
     empty.mkdir()
     with pytest.raises(ExportError, match="no run_settings.json"):
         export_run(empty, "FF", tmp_path / "x.json")
-    (empty / RUN_SETTINGS).write_text("{}")
+    (empty / RUN_SETTINGS).write_text(json.dumps({"format_version": FORMAT_VERSION}))
     with pytest.raises(ExportError, match=r"empty/results: no result parts"):
         export_run(empty, "FF", tmp_path / "x.json")
     with pytest.raises(ExportError, match="no such run folder"):

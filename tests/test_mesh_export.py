@@ -22,10 +22,11 @@ from supnerf_bench.export.mesh import (  # noqa: E402
     MeshExportOptions,
     export_meshes,
     extract_surface,
-    release_field,
-    toolkit_field,
 )
 from supnerf_bench.export.turntable import orbit_poses, render_turntable, write_turntable  # noqa: E402
+from supnerf_bench.protocols.registry import protocol_named  # noqa: E402
+from supnerf_bench.protocols.release_fields import release_field  # noqa: E402
+from supnerf_bench.protocols.toolkit_fields import toolkit_field  # noqa: E402
 from supnerf_bench.run.driver import run_benchmark  # noqa: E402
 
 LEVEL = 10.0
@@ -168,7 +169,7 @@ def _bounds_level(run) -> float:
     from supnerf_bench.export.mesh import load_decoder
 
     info = json.loads((run / "run.json").read_text())
-    model = load_decoder(Path(info["checkpoint"]), "toolkit")
+    model = load_decoder(Path(info["checkpoint"]), protocol_named("toolkit"))
 
     res = pq.ParquetDataset(str(run / "results")).read().to_pylist()
     row = sorted(res, key=lambda r: r["object_id"])[-1]
@@ -308,7 +309,7 @@ def test_a_release_run_exports_a_mesh_and_turntable(nuscenes_table, tmp_path):
     wlh = np.array(
         read_object_table(nuscenes_table, ["object_id", "wlh"]).to_pandas().set_index("object_id").wlh[res["object_id"]]
     )
-    model = load_decoder(ckpt, "release")
+    model = load_decoder(ckpt, protocol_named("release"))
     field = release_field(model, res["shape_code"], res["texture_code"], wlh)
     g = np.linspace(-0.3, 0.3, 7)
     level = float(np.median(field.density(np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3))))
@@ -322,7 +323,7 @@ def test_a_release_run_exports_a_mesh_and_turntable(nuscenes_table, tmp_path):
     # The release's turntable through its own renderer (small views: a 256-wide decoder on the CPU).
     from PIL import Image
 
-    views = render_turntable(model, "release", res["shape_code"], res["texture_code"], wlh, 3, size=12)
+    views = render_turntable(model, protocol_named("release"), res["shape_code"], res["texture_code"], wlh, 3, size=12)
     assert views.shape == (3, 12, 12, 3) and np.isfinite(views).all() and views.std() > 0
     with Image.open(io.BytesIO(write_turntable(views)["turntable.gif"])) as gif:
         assert gif.n_frames == 3
@@ -382,3 +383,28 @@ def test_world_frame_without_a_camera_placement_says_so(toolkit_run, tmp_path, m
     with pytest.raises(ExportError, match=r"--frame world: .* no world_from_camera \(the kitti table"):
         export_meshes(toolkit_run, tmp_path / "k", MeshExportOptions(limit=1, frame="world"), log=_quiet)
     assert not (tmp_path / "k").exists()
+
+
+def test_an_export_killed_after_its_first_mesh_resumes(toolkit_run, tmp_path, monkeypatch):
+    """Stopped after one object's files (a kill, a full disk), the folder is not wedged: the same command
+    finishes it, without --overwrite, and gives the export an uninterrupted run gives."""
+    import supnerf_bench.export.mesh as mesh
+
+    out = tmp_path / "meshes"
+    real, done = mesh.export_object, []
+
+    def stop_after_one(plan, oid, options, folder, log):
+        if done:
+            raise KeyboardInterrupt  # what a kill leaves: the first object's files, an unfinished index
+        done.append(oid)
+        return real(plan, oid, options, folder, log)
+
+    options = MeshExportOptions(limit=2, resolution=12)
+    monkeypatch.setattr(mesh, "export_object", stop_after_one)
+    with pytest.raises(KeyboardInterrupt):
+        export_meshes(toolkit_run, out, options, log=lambda _m: None)
+    assert json.loads((out / "export.json").read_text())["complete"] is False
+    monkeypatch.setattr(mesh, "export_object", real)
+    resumed = export_meshes(toolkit_run, out, options, log=lambda _m: None)
+    whole = export_meshes(toolkit_run, tmp_path / "whole", options, log=lambda _m: None)
+    assert resumed["complete"] and resumed["files"] == whole["files"]

@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from supnerf_bench.evaluation.starts import associate_box, load_detections, decide_starts, match_pred_det3d
+from supnerf_bench.evaluation.starts import associate_box, decide_starts, load_detections, match_pred_det3d
 from supnerf_bench.formats.pred_det3d import (
     R_UNIT,
     PredDet3d,

@@ -20,11 +20,11 @@ import pyarrow.parquet as pq
 import pytest
 
 from supnerf_bench.cli import main as cli_main
+from supnerf_bench.evaluation.rows import CROSS_VIEW_SCHEMA, RESULTS_SCHEMA
 from supnerf_bench.evaluation.summary import summarise_results
 from supnerf_bench.report import ReportConfig, ReportError, write_report
 from supnerf_bench.report.collect import load_result_folder, row_label
 from supnerf_bench.report.paper import load_paper_numbers
-from supnerf_bench.evaluation.rows import CROSS_VIEW_SCHEMA, RESULTS_SCHEMA
 
 from .browser import check_page_in_chromium
 

@@ -9,7 +9,6 @@ import torch
 
 from supnerf_bench.cli import main as cli_main
 from supnerf_bench.models.train import train
-from supnerf_bench.run.config import TestTimeVariants
 from supnerf_bench.report.claims import (
     NOT_REPRODUCED,
     NOT_RUN,
@@ -25,6 +24,7 @@ from supnerf_bench.report.claims import (
     verdict_invariance,
     verdict_shortcut,
 )
+from supnerf_bench.run.config import TestTimeVariants
 from supnerf_bench.run.driver import run_benchmark
 
 from .browser import check_page_in_chromium

@@ -67,7 +67,7 @@ def test_release_rows_report_the_papers_conventions(steps, loop, psnr_release, d
         psnr_release=psnr_release,
         depth_error_release=de_release,
     )
-    assert row.metric_convention == "release"
+    assert row.metric_convention == "paper"
     assert (row.reported_iteration, row.reported_psnr, row.reported_depth_error_sum) == expected
     assert row.psnr == 20.0 and row.iteration == steps  # the toolkit's columns stay as they were
 

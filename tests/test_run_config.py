@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -11,7 +12,7 @@ import yaml
 
 from supnerf_bench.cli import build_parser
 from supnerf_bench.cli import main as cli_main
-from supnerf_bench.run.config import RunConfig, TestTimeVariants
+from supnerf_bench.run.config import SECTIONS, RunConfig, TestTimeVariants
 
 
 def _rows(out: Path) -> list[dict]:
@@ -160,47 +161,77 @@ def test_run_with_config_equals_the_same_options_on_the_command_line(nuscenes_ta
     assert RunConfig.from_dict(stored) == RunConfig.from_yaml(config)
 
 
-def test_the_fingerprinted_settings_are_those_of_earlier_versions(nuscenes_table, tiny_ckpt, tmp_path):
-    """Old run folders resume only if run_settings.json holds the same keys and values as before the
-    one driver: the toolkit protocol's set, by hand."""
+def test_the_settings_are_derived_from_the_declarations(nuscenes_table, tiny_ckpt, tmp_path):
+    """run_settings.json holds the format, the protocol, every result-changing option the protocol accepts,
+    each input by its content, and what the checkpoint resolved the options to: nothing listed by hand."""
     from supnerf_bench.fileio import safe_torch_load, sha256_file
     from supnerf_bench.run.driver import run_benchmark
 
     out = tmp_path / "run"
-    run_benchmark(
-        "supnerf",
-        nuscenes_table,
-        tiny_ckpt,
-        out,
-        iters=2,
-        record=(0, 2),
-        limit=2,
-        seed=3,
-        progress=False,
-        log=lambda _m: None,
-    )
+    kw = dict(iters=2, record=(0, 2), limit=2, seed=3, progress=False, log=lambda _m: None)
+    run_benchmark("supnerf", nuscenes_table, tiny_ckpt, out, **kw)
     settings = json.loads((out / "run_settings.json").read_text())
     sections = safe_torch_load(tiny_ckpt)["config_sections"]
     manifest = json.loads((Path(nuscenes_table) / "manifest.json").read_text())
-    assert settings == {
-        "method": "supnerf",
-        "checkpoint_sha256": sha256_file(tiny_ckpt),
-        "data_manifest": manifest["shards"],
-        "iters": 2,
-        "record": [0, 2],
-        "init": "random",
-        "detections_sha256": None,
-        "freeze_pose": False,
-        "pose_module": sections["pose_module"],
-        "refiner_iterations": sections["refiner"]["iterations"],
-        "seed": 3,
-        "limit": 2,
-        "sampling": sections["render"]["sampling"],
-        "min_weight": sections["render"]["min_weight"],
-        "precision": sections["render"]["precision"],
-        "protocol": "toolkit",
-        "objects_index": None,
-    }
-    run = json.loads((out / "run.json").read_text())
-    assert run["model"]["config_sections"] == json.loads(json.dumps(sections)) and run["model"]["parameters"] > 0
-    assert run["conventions"]["iteration"].startswith("AdamW steps")
+    assert settings["format_version"] == 2 and settings["protocol"] == "toolkit"
+    assert settings["checkpoint_sha256"] == sha256_file(tiny_ckpt)
+    assert settings["data_manifest"] == manifest["shards"]
+    assert (settings["detections_sha256"], settings["objects_index"]) == (None, None)
+    assert (settings["iters"], settings["record"], settings["init"], settings["seed"], settings["limit"]) == (
+        2,
+        [0, 2],
+        "random",
+        3,
+        2,
+    )
+    assert settings["sampling"] == sections["render"]["sampling"]  # resolved from the checkpoint
+    assert settings["refiner_iterations"] == sections["refiner"]["iterations"]
+    assert settings["device"] == "cpu" and settings["variants"]["depth_metric"] == "z"
+    for never in ("batch_size", "engine", "workers", "trust_checkpoint", "checkpoint", "data"):
+        assert never not in settings, never
+    assert "standardize_quaternion" not in settings  # the release protocol's option
+
+
+def _other_value(section: str, f) -> object:
+    """A valid value of option ``f`` other than its default (choices, numbers, flags, paths)."""
+    choices = f.metadata.get("choices")
+    if choices:
+        return next(c for c in choices if c != f.default)
+    annotation = str(SECTIONS[section].__annotations__[f.name])
+    if annotation.startswith("bool"):
+        return not f.default
+    if annotation.startswith("tuple"):
+        return (0, 1)
+    if "float" in annotation:
+        return 0.5 if f.default is None else float(f.default) + 0.5
+    if "int" in annotation:
+        return 1 if f.default is None else int(f.default) + 1
+    return "cuda:1" if f.name == "device" else "other"
+
+
+def test_a_forgotten_fingerprint_is_impossible():
+    """Every option says whether it changes results (``option(results=...)`` is required), and every one
+    that does, changed alone, changes the settings of each protocol that accepts it."""
+    from supnerf_bench.run.config import INPUT, accepting_protocols, declared_options, option
+
+    with pytest.raises(TypeError):
+        option(None, "an option that forgot to say")  # type: ignore[call-arg]
+    base = RunConfig.from_flat(method="supnerf")
+    inputs = {"checkpoint_sha256": "c", "data_manifest": ["d"], "detections_sha256": "e", "objects_index": {"f": 1}}
+    checked = 0
+    for section, f in declared_options():
+        kind = f.metadata["results"]
+        assert kind is not None, f.name
+        for protocol in accepting_protocols(section, f) or ("toolkit", "release"):
+            changed = dataclasses.replace(
+                base, **{section: dataclasses.replace(getattr(base, section), **{f.name: _other_value(section, f)})}
+            )
+            a, b = base.settings(protocol, inputs, {}), changed.settings(protocol, inputs, {})
+            if kind is False:
+                assert a == b, f"{f.name} is declared results=False but changes the settings"
+            elif kind == INPUT:
+                assert b[f.metadata["input_key"]] == inputs[f.metadata["input_key"]] and a != b, f.name
+            else:
+                assert a != b, f"{f.name} changes results but not the settings of {protocol}"
+            checked += 1
+    assert checked > 30

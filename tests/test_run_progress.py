@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 
 from supnerf_bench.protocols.registry import protocol_named
-from supnerf_bench.run.engines import evaluate_batch
 from supnerf_bench.run.config import RunConfig
 from supnerf_bench.run.driver import ObjectProgress, batch_size_for
+from supnerf_bench.run.engines import evaluate_batch
 
 from .release_support import release_checkpoint
 

@@ -12,10 +12,10 @@ from supnerf_bench.evaluation.seeds import object_seed
     [
         # Values of the two functions this one replaced (bench/tto.py and bench/release_protocol.py): a change
         # here would give every old run folder other random starts, and their resumed runs other results.
-        (0, "scene-0103/CAM_FRONT/abc", "toolkit", 2891357723),
-        (7, "x", "toolkit", 2233767162),
-        (0, "scene-0103/CAM_FRONT/abc", "release", 1731339126),
-        (7, "x", "release", 1796579548),
+        (0, "scene-0103/CAM_FRONT/abc", "seed-sequence", 2891357723),
+        (7, "x", "seed-sequence", 2233767162),
+        (0, "scene-0103/CAM_FRONT/abc", "sha256", 1731339126),
+        (7, "x", "sha256", 1796579548),
     ],
 )
 def test_each_protocol_keeps_its_seeds(seed, object_id, scheme, expected):
@@ -24,6 +24,6 @@ def test_each_protocol_keeps_its_seeds(seed, object_id, scheme, expected):
 
 def test_seeds_differ_by_object_and_scheme_and_an_unknown_scheme_is_refused():
     assert object_seed(0, "a") != object_seed(0, "b")
-    assert object_seed(0, "a", "toolkit") != object_seed(0, "a", "release")
+    assert object_seed(0, "a", "seed-sequence") != object_seed(0, "a", "sha256")
     with pytest.raises(ValueError, match="seed scheme 'x'"):
         object_seed(0, "a", "x")

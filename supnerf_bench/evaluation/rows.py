@@ -10,6 +10,11 @@ from dataclasses import dataclass, fields
 
 import pyarrow as pa
 
+# The two definitions a row's reported_* columns can be in: the toolkit's (SPEC 6) or the paper's, as the
+# authors' released code computes them (channel-summed PSNR, ray-distance DE, the release's loop index).
+TOOLKIT_CONVENTION = "toolkit"
+PAPER_CONVENTION = "paper"
+
 RESULTS_SCHEMA = pa.schema(
     [
         ("method", pa.string()),
@@ -51,7 +56,8 @@ class ResultRow:
     in both, so two protocols' rows compare column for column.
 
     The ``reported_*`` columns are what a results table shows for the row, in the definitions its
-    ``metric_convention`` names: ``"toolkit"`` (the columns above, again) or ``"release"`` (the
+    ``metric_convention`` names: :data:`TOOLKIT_CONVENTION` (the columns above, again) or
+    :data:`PAPER_CONVENTION` (the
     paper's: PSNR of the channel-summed squared error, non-positive or infinite values counted 0 as
     the release's ``collect_eval_results`` does; DE of ray distance against lidar z-depth; the
     iteration by the release's loop index, FF staying 0). The protocol fills them, so a reader of
@@ -76,8 +82,8 @@ class ResultRow:
     init_matched: bool
     shape_code: list[float]
     texture_code: list[float]
-    protocol: str  # "toolkit" | "release"
-    metric_convention: str  # "toolkit" | "release": the definitions of the reported_* columns
+    protocol: str  # the protocol that predicted the row (a built-in one or a plugin method's)
+    metric_convention: str  # TOOLKIT_CONVENTION | PAPER_CONVENTION: the definitions of the reported_* columns
     reported_iteration: int
     reported_psnr: float
     reported_depth_error_sum: float
@@ -89,12 +95,12 @@ class ResultRow:
     @classmethod
     def reported_as_toolkit(cls, **values) -> ResultRow:
         """A row whose reported columns are its toolkit columns (the toolkit protocol)."""
-        return cls(**values, metric_convention="toolkit", **toolkit_reported(values))
+        return cls(**values, metric_convention=TOOLKIT_CONVENTION, **toolkit_reported(values))
 
     @classmethod
     def reported_as_release(cls, **values) -> ResultRow:
         """A row whose reported columns are the paper's, from its ``release_*`` values (the release protocol)."""
-        return cls(**values, metric_convention="release", **release_reported(values))
+        return cls(**values, metric_convention=PAPER_CONVENTION, **release_reported(values))
 
     def to_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)}

@@ -73,7 +73,8 @@ def load_detections(path: str | Path) -> dict[str, list[dict]] | PredDet3d:
 def detections_sha256(path: str | Path) -> str:
     """The fingerprint of ``--detections`` for ``run_settings.json``: a file's SHA-256, or for a
     ``pred_det3d`` folder the SHA-256 of its listing (each ``<CHANNEL>/<image>.json`` with its SHA-256,
-    sorted), so that a run is never resumed with other detections."""
+    sorted; for KITTI's ``training/pred`` each ``<frame>.txt`` and the ``calib/<frame>.txt`` that places
+    its boxes), so that a run is never resumed with other detections."""
     import hashlib
 
     from supnerf_bench.fileio import sha256_file
@@ -82,8 +83,15 @@ def detections_sha256(path: str | Path) -> str:
     if found is None:
         return sha256_file(Path(path))
     folder, kind = found
-    files = folder.glob("*.txt") if kind == "kitti" else folder.glob("*/*.json")
-    listing = sorted(f"{f.relative_to(folder).as_posix()}\t{sha256_file(f)}\n" for f in files)
+    # Regular files only: a named pipe among them would block the read forever.
+    files = sorted(f for f in (folder.glob("*.txt") if kind == "kitti" else folder.glob("*/*.json")) if f.is_file())
+    if kind == "kitti":
+        # KITTI's boxes are placed with the frame's calibration (training/calib/<frame>.txt): it decides the
+        # start poses as much as the boxes do, so a calibration changed between a kill and the rerun is a
+        # different input.
+        calib = folder.parent / "calib"
+        files += [calib / f"{f.stem}.txt" for f in files if (calib / f"{f.stem}.txt").is_file()]
+    listing = sorted(f"{f.relative_to(folder.parent).as_posix()}\t{sha256_file(f)}\n" for f in files)
     return hashlib.sha256("".join(listing).encode()).hexdigest()
 
 

@@ -10,6 +10,9 @@ import math
 
 import pandas as pd
 
+from supnerf_bench.evaluation.conventions import FLIP_DEG
+from supnerf_bench.evaluation.rows import PAPER_CONVENTION
+
 
 def summarise_results(results: pd.DataFrame, cross_view: pd.DataFrame | None = None) -> dict[int, dict[str, float]]:
     """Per recorded iteration of a results table (and its cross-view table): the table's metrics.
@@ -30,7 +33,7 @@ def summarise_results(results: pd.DataFrame, cross_view: pd.DataFrame | None = N
             "trans_error_m": float(g.trans_error_m.mean()),
             "seconds": float(g.seconds.mean()),
         }
-        if "reported_psnr" in g and (g.metric_convention == "release").any():
+        if "reported_psnr" in g and (g.metric_convention == PAPER_CONVENTION).any():
             # The paper's conventions, as the release's collect_eval_results aggregates them: the rows'
             # reported columns (bench.run_folder.ResultRow).
             summary[int(k)].update(
@@ -51,9 +54,6 @@ def summarise_results(results: pd.DataFrame, cross_view: pd.DataFrame | None = N
                 }
             )
     return summary
-
-
-FLIP_DEG = 90.0  # a rotation error above this: the box faces the wrong way (a front/back flip, or worse)
 
 
 def error_distribution(results: pd.DataFrame) -> dict[int, dict[str, float]]:

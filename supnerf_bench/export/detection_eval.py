@@ -277,8 +277,6 @@ def evaluate_detections(
     and returns them: ``car`` (``ap``, ``ap_by_distance``, the TP errors), ``mean_ap``, ``nd_score``,
     the counts of boxes evaluated, the results file's ``meta`` and the scope.
     """
-    from nuscenes.eval.common.config import config_factory
-    from nuscenes.eval.detection.evaluate import DetectionEval
 
     from supnerf_bench.datasets.base import CurationError
     from supnerf_bench.datasets.nuscenes import open_nuscenes
@@ -328,6 +326,23 @@ def evaluate_detections(
                 f"--restrict {restrict}: none of its {len(tokens)} annotations lies in --eval-set {eval_set}"
             )
         scope["annotations_in_eval_set"] = len(in_eval)
+    metrics, ev = _run_devkit(nusc, data, samples, eval_set, tokens, scope, results)
+    context = {"dataroot": str(dataroot), "version": version, "eval_set": eval_set, "restrict": restrict}
+    report = _metrics_report(
+        metrics, ev, data, results, samples, outside, context, scope if tokens is not None else None
+    )
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out, json.dumps(_finite(report), indent=1, sort_keys=True))
+    report["out"] = str(out)
+    return report
+
+
+def _run_devkit(nusc, data: dict, samples: list[str], eval_set: str, tokens, scope, results: Path):
+    """The devkit's DetectionEval on ``data`` padded to every sample of ``eval_set`` (``tokens``: only
+    those annotations); its metrics and the evaluator (its boxes)."""
+    from nuscenes.eval.common.config import config_factory
+    from nuscenes.eval.detection.evaluate import DetectionEval
+
     padded = {s: data["results"].get(s, []) for s in samples}
     cfg = config_factory(DEVKIT_CONFIG)
     with tempfile.TemporaryDirectory(prefix="supbench-deteval-") as tmp:
@@ -349,6 +364,14 @@ def evaluate_detections(
             metrics, _ = ev.evaluate()
         except AssertionError as exc:
             raise DetectionEvalError(f"{results}: the devkit refused it: {exc}") from None
+    return metrics, ev
+
+
+def _metrics_report(metrics, ev, data: dict, results: Path, samples: list[str], outside: list[str], context, scope):
+    """The metrics file's content: the car class's AP, TP errors and NDS, the counts, the scope."""
+    from nuscenes.eval.common.config import config_factory
+
+    cfg = config_factory(DEVKIT_CONFIG)
     summary = metrics.serialize()
     gt_cars = sum(1 for b in ev.gt_boxes.all if b.detection_name == "car")
     pred_cars = sum(1 for b in ev.pred_boxes.all if b.detection_name == "car")
@@ -357,10 +380,8 @@ def evaluate_detections(
         "results": str(results),
         "results_sha256": sha256_file(results),
         "results_meta": data["meta"],
-        "dataroot": str(dataroot),
-        "version": version,
-        "eval_set": eval_set,
-        "scope": "restricted" if tokens is not None else "all",
+        **{k: context[k] for k in ("dataroot", "version", "eval_set")},
+        "scope": "restricted" if scope is not None else "all",
         "restrict": scope,
         "padded_samples": len([s for s in samples if s not in data["results"]]),
         "samples_outside_eval_set": len(outside),
@@ -380,9 +401,6 @@ def evaluate_detections(
         "devkit": {"config": DEVKIT_CONFIG, "metrics_summary": summary},
         "toolkit_version": __version__,
     }
-    out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out, json.dumps(_finite(report), indent=1, sort_keys=True))
-    report["out"] = str(out)
     return report
 
 

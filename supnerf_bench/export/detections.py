@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import json
 import math
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,6 +35,8 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from supnerf_bench import __version__
+from supnerf_bench.evaluation import conventions
+from supnerf_bench.evaluation.conventions import iteration_label
 from supnerf_bench.fileio import atomic_write_text, refuse_out_in_inputs
 from supnerf_bench.formats.nuscenes_results import DETECTION_NAMES, detection_record
 from supnerf_bench.geometry import pose_in_frame
@@ -65,19 +66,12 @@ class ExportError(ValueError):
 
 
 def parse_iteration(text: str | int) -> int:
-    """The iteration number of ``FF`` (0), ``20``, ``20it``: the names the report prints."""
-    value = str(text).strip()
-    if value.lower() == "ff":
-        return 0
-    match = re.fullmatch(r"(\d+)(it)?", value, flags=re.IGNORECASE)
-    if not match:
-        raise ExportError(f"--iteration {text!r}: FF, or a number of test-time iterations such as 20 or 50it")
-    return int(match.group(1))
-
-
-def iteration_label(k: int) -> str:
-    """``FF`` for 0, else ``<k>it`` (as the report's tables name iterations)."""
-    return "FF" if k == 0 else f"{k}it"
+    """The iteration number of ``FF`` (0), ``20``, ``20it``, as the conventions parse it;
+    an unknown name is an :class:`ExportError`."""
+    try:
+        return conventions.parse_iteration(text)
+    except ValueError as exc:
+        raise ExportError(str(exc)) from None
 
 
 def score_from_psnr(psnr: float | None) -> float:
@@ -165,7 +159,7 @@ def read_run(run: str | Path) -> tuple[dict, dict, pa.Table]:
         raise ExportError(str(exc)) from None
     if not isinstance(info, dict):
         raise ExportError(f"{run_json}: not a run record (a JSON {type(info).__name__}, not an object)")
-    columns = ["method", "dataset", "object_id", "iteration", "psnr", "R_o2c", "T_o2c"]
+    columns = ["method", "dataset", "object_id", "iteration", "psnr", "R_o2c", "T_o2c", "init_matched"]
     results = read_result_parts(parts, columns)
     return info, settings, results
 
@@ -211,6 +205,67 @@ def _detection_name(table: Path, manifest: dict) -> str:
     return names.pop()
 
 
+def _view_boxes(run: Path, table_dir: Path, rows: dict, at_k: list[dict], k: int) -> dict[str, list[ViewBox]]:
+    """The global-frame box of every view at iteration ``k``, by annotation; each view checked."""
+    by_annotation: dict[str, list[ViewBox]] = {}
+    seen: set[str] = set()
+    for res in at_k:
+        oid = res["object_id"]
+        if oid in seen:
+            raise ExportError(f"{run / 'results'}: object {oid!r} iteration {k} appears twice")
+        seen.add(oid)
+        row = rows.get(oid)
+        if row is None:
+            raise ExportError(f"{run / 'results'}: object {oid!r} is not in the object table {table_dir}")
+        if row["ann_token"] is None or row["world_from_camera"] is None:
+            raise ExportError(f"{table_dir} [{oid}]: no ann_token or world_from_camera: not a nuScenes row")
+        pose = np.concatenate([np.asarray(res["R_o2c"], dtype=np.float64), np.asarray(res["T_o2c"], dtype=np.float64)])
+        if pose.shape != (12,) or not np.all(np.isfinite(pose)):
+            raise ExportError(
+                f"{run / 'results'} [{oid}, iteration {k}]: the predicted pose is not finite (NaN or inf)"
+            )
+        box = view_box(row, res["R_o2c"], res["T_o2c"], res["psnr"])
+        by_annotation.setdefault(box.ann_token, []).append(box)
+    return by_annotation
+
+
+def _fused_boxes(by_annotation: dict[str, list[ViewBox]], name: str) -> tuple[dict[str, list[dict]], list[dict]]:
+    """One detection record per annotation (:data:`FUSION_RULE`), by sample, and where each came from."""
+    boxes: dict[str, list[dict]] = {}
+    sources: list[dict] = []
+    for ann in sorted(by_annotation):
+        views = by_annotation[ann]
+        chosen = fuse_views(views)
+        record = detection_record(chosen.T, chosen.R, chosen.wlh, chosen.score, name, chosen.sample_token)
+        boxes.setdefault(chosen.sample_token, []).append(record)
+        sources.append(
+            {
+                "sample_token": chosen.sample_token,
+                "ann_token": ann,
+                "object_id": chosen.object_id,
+                "views": sorted(v.object_id for v in views),
+            }
+        )
+    return boxes, sources
+
+
+def _nuscenes_rows_at(run: Path, results: pa.Table, k: int, iteration: str | int) -> list[dict]:
+    """The result rows of a nuScenes run at iteration ``k`` (another dataset or iteration is refused)."""
+    datasets = sorted(set(results.column("dataset").to_pylist()))
+    if datasets != ["nuscenes"]:
+        raise ExportError(
+            f"{run}: a run on {', '.join(datasets)}: the nuscenes-detection format needs a run on "
+            "a nuScenes object table (sample and annotation tokens, global frame)"
+        )
+    recorded = sorted(set(results.column("iteration").to_pylist()))
+    if k not in recorded:
+        raise ExportError(
+            f"--iteration {iteration}: {run} did not record iteration {k}; it recorded "
+            f"{', '.join(iteration_label(x) for x in recorded)}"
+        )
+    return results.filter(pc.equal(results.column("iteration"), k)).to_pylist()
+
+
 def export_run(
     run: str | Path,
     iteration: str | int,
@@ -233,57 +288,14 @@ def export_run(
     # Never into what is read: --out RUN/run.json would leave the run folder unreadable.
     refuse_out_in_inputs(out, {"--run": run, "--data": data})
     info, settings, results = read_run(run)
-    datasets = sorted(set(results.column("dataset").to_pylist()))
-    if datasets != ["nuscenes"]:
-        raise ExportError(
-            f"{run}: a run on {', '.join(datasets)}: the nuscenes-detection format needs a run on "
-            "a nuScenes object table (sample and annotation tokens, global frame)"
-        )
-    recorded = sorted(set(results.column("iteration").to_pylist()))
-    if k not in recorded:
-        raise ExportError(
-            f"--iteration {iteration}: {run} did not record iteration {k}; it recorded "
-            f"{', '.join(iteration_label(x) for x in recorded)}"
-        )
-    at_k = results.filter(pc.equal(results.column("iteration"), k)).to_pylist()
+    at_k = _nuscenes_rows_at(run, results, k, iteration)
     table_dir, manifest, rows = run_table(run, info, settings, data)
     if data is None:
         refuse_out_in_inputs(out, {"the run's object table (run.json data)": table_dir})
     name = _detection_name(table_dir, manifest)
-    by_annotation: dict[str, list[ViewBox]] = {}
-    seen: set[str] = set()
-    for res in at_k:
-        oid = res["object_id"]
-        if oid in seen:
-            raise ExportError(f"{run / 'results'}: object {oid!r} iteration {k} appears twice")
-        seen.add(oid)
-        row = rows.get(oid)
-        if row is None:
-            raise ExportError(f"{run / 'results'}: object {oid!r} is not in the object table {table_dir}")
-        if row["ann_token"] is None or row["world_from_camera"] is None:
-            raise ExportError(f"{table_dir} [{oid}]: no ann_token or world_from_camera: not a nuScenes row")
-        pose = np.concatenate([np.asarray(res["R_o2c"], dtype=np.float64), np.asarray(res["T_o2c"], dtype=np.float64)])
-        if pose.shape != (12,) or not np.all(np.isfinite(pose)):
-            raise ExportError(
-                f"{run / 'results'} [{oid}, iteration {k}]: the predicted pose is not finite (NaN or inf)"
-            )
-        box = view_box(row, res["R_o2c"], res["T_o2c"], res["psnr"])
-        by_annotation.setdefault(box.ann_token, []).append(box)
-    boxes: dict[str, list[dict]] = {}
-    sources: list[dict] = []
-    for ann in sorted(by_annotation):
-        views = by_annotation[ann]
-        chosen = fuse_views(views)
-        record = detection_record(chosen.T, chosen.R, chosen.wlh, chosen.score, name, chosen.sample_token)
-        boxes.setdefault(chosen.sample_token, []).append(record)
-        sources.append(
-            {
-                "sample_token": chosen.sample_token,
-                "ann_token": ann,
-                "object_id": chosen.object_id,
-                "views": sorted(v.object_id for v in views),
-            }
-        )
+    by_annotation = _view_boxes(run, table_dir, rows, at_k, k)
+    boxes, sources = _fused_boxes(by_annotation, name)
+    unmatched = sorted(r["object_id"] for r in at_k if r.get("init_matched") is False)
     meta = {
         "use_camera": True,
         "use_lidar": False,
@@ -295,7 +307,7 @@ def export_run(
             "source": "run",
             "run": str(run),
             "method": info.get("method"),
-            "protocol": info.get("protocol", "toolkit"),
+            "protocol": info.get("protocol"),
             "iteration": k,
             "iteration_name": iteration_label(k),
             "data": str(table_dir),
@@ -306,6 +318,8 @@ def export_run(
             "size": SIZE_NOTE,
             "velocity": VELOCITY_NOTE,
             "boxes": sources,
+            # Views whose --init detections found no detection: they started from their random pose.
+            "unmatched_views": unmatched,
             "toolkit_version": __version__,
         },
     }
@@ -320,4 +334,5 @@ def export_run(
         "samples": len(boxes),
         "method": info.get("method"),
         "iteration": k,
+        "unmatched_views": len(unmatched),
     }

@@ -38,6 +38,7 @@ import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -290,7 +291,12 @@ def _previous_index(out: Path) -> dict | None:
 
 
 def _check_ownership(out: Path, names: list[str], previous: dict | None, inputs: dict, overwrite: bool) -> None:
-    """Refuse an export of other inputs without ``overwrite``, and replacing a file the export did not write."""
+    """Refuse an export of other inputs without ``overwrite``, and replacing a file the export did not write.
+
+    Ours: a file the previous index lists with its SHA-256, or, where the previous export did not finish
+    (its index says ``complete: false``), one it was about to write (``pending``): a killed export never
+    wedges its folder.
+    """
     from supnerf_bench.fileio import OutputError
 
     if previous is not None and previous.get("inputs") != inputs and not overwrite:
@@ -301,18 +307,145 @@ def _check_ownership(out: Path, names: list[str], previous: dict | None, inputs:
             "pass --overwrite to replace it, or choose another --out"
         )
     listed = (previous or {}).get("files", {})
+    pending = set((previous or {}).get("pending", [])) if (previous or {}).get("complete") is False else set()
     for name in names + [EXPORT_INDEX]:
         dst = out / name
         if not dst.exists() and not dst.is_symlink():
             continue
         if name == EXPORT_INDEX and previous is not None:
             continue
-        owned = name in listed and dst.is_file() and not dst.is_symlink() and sha256_file(dst) == listed[name]
+        regular = dst.is_file() and not dst.is_symlink()
+        owned = regular and (name in pending or (name in listed and sha256_file(dst) == listed[name]))
         if not owned:
             raise OutputError(
                 f"{dst} [--out]: not a file an earlier export wrote here (or changed since), and the export would "
                 "replace it: move it away, or choose another --out"
             )
+
+
+@dataclass
+class MeshExportPlan:
+    """What an export reads and decides before it writes: the run's protocol and network, the iteration,
+    the objects (their table rows, codes and poses at it) and the inputs that decide the files."""
+
+    protocol: Any
+    model: Any
+    k: int
+    chosen: list[str]
+    rows: dict
+    codes: dict
+    poses: dict
+    table_dir: Path
+    checkpoint: Path
+    sampling: str
+    inputs: dict
+    method: str | None
+
+
+def plan_mesh_export(
+    run: Path,
+    out: Path,
+    options: MeshExportOptions,
+    data: str | Path | None,
+    checkpoint: str | Path | None,
+    trust: bool,
+) -> MeshExportPlan:
+    """Read and check everything an export needs (nothing is written): see :func:`export_meshes`."""
+    import pyarrow.compute as pc
+
+    from supnerf_bench.run.folder import read_result_parts, result_parts
+
+    info, settings, results = read_run(run)
+    protocol = run_protocol(settings)
+    recorded = sorted(set(results.column("iteration").to_pylist()))
+    k = recorded[-1] if options.iteration is None else parse_iteration(options.iteration)
+    if k not in recorded:
+        raise ExportError(
+            f"--iteration {options.iteration}: {run} did not record iteration {k}; it recorded "
+            f"{', '.join(iteration_label(x) for x in recorded)}"
+        )
+    full = read_result_parts(result_parts(run), ["object_id", "iteration", "shape_code", "texture_code"])
+    at_k = {r["object_id"]: r for r in full.filter(pc.equal(full.column("iteration"), k)).to_pylist()}
+    poses = {r["object_id"]: r for r in results.filter(pc.equal(results.column("iteration"), k)).to_pylist()}
+    chosen = choose_objects(run, sorted(at_k), options)
+    table_dir, _, rows = run_table(run, info, settings, data, MESH_TABLE_COLUMNS)
+    refuse_out_in_inputs(out, {"the run's object table": table_dir})
+    ckpt, ckpt_bytes = run_checkpoint(run, info, settings, checkpoint)
+    if checkpoint is None:
+        refuse_out_in_inputs(out, {"the run's checkpoint": ckpt})
+    for oid in chosen:
+        _check_object(run, table_dir, oid, rows, poses, options.frame, k)
+    # What decides the files (a rerun with the same inputs is the same export; paths may be spelled otherwise).
+    inputs = {
+        "run_json_sha256": sha256_file(run / "run.json"),
+        "checkpoint_sha256": settings.get("checkpoint_sha256"),
+        "objects": chosen,
+        "iteration": k,
+        **{f: v for f, v in asdict(options).items() if f in ("frame", "resolution", "level", "turntable")},
+    }
+    model = load_decoder(ckpt, protocol, trust, ckpt_bytes)
+    sampling = settings.get("sampling") or "sphere"
+    return MeshExportPlan(
+        protocol, model, k, chosen, rows, at_k, poses, table_dir, ckpt, sampling, inputs, info.get("method")
+    )
+
+
+def _check_object(run: Path, table_dir: Path, oid: str, rows: dict, poses: dict, frame: str, k: int) -> None:
+    """One chosen object: in the table, placeable in ``frame``, with a finite pose at iteration ``k``."""
+    if oid not in rows:
+        raise ExportError(f"{run / 'results'}: object {oid!r} is not in the object table {table_dir}")
+    if frame == "world" and rows[oid]["world_from_camera"] is None:
+        raise ExportError(
+            f"--frame world: {table_dir} [{oid}]: no world_from_camera (the {rows[oid]['dataset']} table "
+            "places no camera in a global frame); use --frame camera or object"
+        )
+    pose = np.concatenate([poses[oid]["R_o2c"], poses[oid]["T_o2c"]])
+    if frame != "object" and not np.all(np.isfinite(pose)):
+        raise ExportError(f"{run / 'results'} [{oid}, iteration {k}]: the refined pose is not finite")
+
+
+def export_object(plan: MeshExportPlan, oid: str, options: MeshExportOptions, out: Path, log) -> tuple[dict, dict]:
+    """Write one object's mesh (and turntable) under ``out``; its index entry and ``{file: SHA-256}``."""
+    row, res = plan.rows[oid], plan.codes[oid]
+    wlh = np.asarray(row["wlh"], dtype=np.float64)
+    field = plan.protocol.field(plan.model, res["shape_code"], res["texture_code"], wlh, plan.sampling)
+    surface, colours = coloured_surface(field, options.resolution, options.level)
+    if len(surface.faces) == 0:
+        log(f"note: {oid}: no density above {options.level}/m at iteration {plan.k}: an empty mesh")
+    R, T = np.reshape(plan.poses[oid]["R_o2c"], (3, 3)), np.asarray(plan.poses[oid]["T_o2c"])
+    if options.frame == "world":
+        from supnerf_bench.geometry import pose_in_frame
+
+        # Object to world: the table's camera placement after the refined object-to-camera pose.
+        R, T = pose_in_frame(np.reshape(row["world_from_camera"], (4, 4)), R, T)
+    vertices = surface.vertices if options.frame == "object" else placed(surface.vertices, R, T)
+    framed = Surface(vertices, surface.faces)
+    folder = object_folder(oid)
+    entry = {
+        "object_id": oid,
+        "folder": folder,
+        "vertices": int(len(vertices)),
+        "faces": int(len(surface.faces)),
+        "bounds": [vertices.min(0).tolist(), vertices.max(0).tolist()] if len(vertices) else None,
+        "wlh": wlh.tolist(),
+        "grid_region": field.region,
+    }
+    (out / folder).mkdir(exist_ok=True)
+    files: dict[str, str] = {}
+    for name, ftype in (("mesh.ply", "ply"), ("mesh.glb", "glb")):
+        atomic_write_bytes(out / folder / name, mesh_bytes(framed, colours, ftype))
+        files[f"{folder}/{name}"] = sha256_file(out / folder / name)
+    if options.turntable:
+        from supnerf_bench.export.turntable import render_turntable, write_turntable
+
+        codes = (res["shape_code"], res["texture_code"])
+        views = render_turntable(plan.model, plan.protocol, *codes, wlh, options.turntable, sampling=plan.sampling)
+        for name, data_bytes in write_turntable(views).items():
+            atomic_write_bytes(out / folder / name, data_bytes)
+            files[f"{folder}/{name}"] = sha256_file(out / folder / name)
+        entry["turntable_views"] = options.turntable
+    log(f"{oid}: {entry['vertices']} vertices, {entry['faces']} faces -> {out / folder}")
+    return entry, files
 
 
 def export_meshes(
@@ -329,7 +462,9 @@ def export_meshes(
     """Export meshes (and turntables) of chosen objects of ``run`` into the folder ``out``.
 
     ``data``/``checkpoint`` override the paths recorded in ``run.json`` (moved inputs); both are
-    checked to be what the run used. Returns the index written to ``out/export.json``.
+    checked to be what the run used. Returns the index written to ``out/export.json``. While it writes,
+    the index says ``complete: false`` and lists the files it is about to write (``pending``), so a
+    killed export is resumed by the same command (no ``--overwrite`` needed) instead of refused.
     """
     options = options or MeshExportOptions()
     options.check()
@@ -338,124 +473,52 @@ def export_meshes(
         raise ExportError(f"--out {out}: is a file; --format mesh writes a folder")
     refuse_out_in_inputs(out, {"--run": run, "--data": data, "--checkpoint": checkpoint})
     mesh_libraries()
-    info, settings, results = read_run(run)
-    protocol = run_protocol(settings)
-    recorded = sorted(set(results.column("iteration").to_pylist()))
-    k = recorded[-1] if options.iteration is None else parse_iteration(options.iteration)
-    if k not in recorded:
-        raise ExportError(
-            f"--iteration {options.iteration}: {run} did not record iteration {k}; it recorded "
-            f"{', '.join(iteration_label(x) for x in recorded)}"
-        )
-    import pyarrow.compute as pc
-
-    from supnerf_bench.run.folder import read_result_parts, result_parts
-
-    full = read_result_parts(result_parts(run), ["object_id", "iteration", "shape_code", "texture_code"])
-    at_k = {r["object_id"]: r for r in full.filter(pc.equal(full.column("iteration"), k)).to_pylist()}
-    poses = {r["object_id"]: r for r in results.filter(pc.equal(results.column("iteration"), k)).to_pylist()}
-    chosen = choose_objects(run, sorted(at_k), options)
-    table_dir, _, rows = run_table(run, info, settings, data, MESH_TABLE_COLUMNS)
-    refuse_out_in_inputs(out, {"the run's object table": table_dir})
-    ckpt, ckpt_bytes = run_checkpoint(run, info, settings, checkpoint)
-    if checkpoint is None:
-        refuse_out_in_inputs(out, {"the run's checkpoint": ckpt})
-    for oid in chosen:
-        if oid not in rows:
-            raise ExportError(f"{run / 'results'}: object {oid!r} is not in the object table {table_dir}")
-        if options.frame == "world" and rows[oid]["world_from_camera"] is None:
-            raise ExportError(
-                f"--frame world: {table_dir} [{oid}]: no world_from_camera (the {rows[oid]['dataset']} table "
-                "places no camera in a global frame); use --frame camera or object"
-            )
-        pose = np.concatenate([poses[oid]["R_o2c"], poses[oid]["T_o2c"]])
-        if options.frame != "object" and not np.all(np.isfinite(pose)):
-            raise ExportError(f"{run / 'results'} [{oid}, iteration {k}]: the refined pose is not finite")
-    model = load_decoder(ckpt, protocol, trust_checkpoint, ckpt_bytes)
-    sampling = settings.get("sampling") or "sphere"
-    # What decides the files (a rerun with the same inputs is the same export; paths may be spelled otherwise).
-    inputs = {
-        "run_json_sha256": sha256_file(run / "run.json"),
-        "checkpoint_sha256": settings.get("checkpoint_sha256"),
-        "objects": chosen,
-        "iteration": k,
-        **{f: v for f, v in asdict(options).items() if f in ("frame", "resolution", "level", "turntable")},
-    }
+    plan = plan_mesh_export(run, out, options, data, checkpoint, trust_checkpoint)
     out.mkdir(parents=True, exist_ok=True)
     with output_lock(out, "export"):
         previous = _previous_index(out)
-        planned = [
-            f"{object_folder(o)}/{name}"
-            for o in chosen
-            for name in ["mesh.ply", "mesh.glb"] + (["turntable.png", "turntable.gif"] if options.turntable else [])
-        ]
-        _check_ownership(out, planned, previous, inputs, overwrite)
-        # The index goes first and comes back last: a folder without it is an unfinished export.
-        (out / EXPORT_INDEX).unlink(missing_ok=True)
-        if previous is not None:
-            remove_owned_files(out, {n: d for n, d in previous["files"].items() if n not in planned})
-        files: dict[str, str] = {}
+        turntable = ["turntable.png", "turntable.gif"] if options.turntable else []
+        planned = [f"{object_folder(o)}/{name}" for o in plan.chosen for name in ["mesh.ply", "mesh.glb"] + turntable]
+        _check_ownership(out, planned, previous, plan.inputs, overwrite)
+        old = (previous or {}).get("files", {})
+        pending = sorted(set(planned) | set((previous or {}).get("pending", [])))
+        files = {n: d for n, d in old.items() if n in planned}
+        _write_index(out, {"complete": False, "inputs": plan.inputs, "files": files, "pending": pending})
+        remove_owned_files(out, {n: d for n, d in old.items() if n not in planned})
         objects: list[dict] = []
-        for oid in chosen:
-            row, res = rows[oid], at_k[oid]
-            wlh = np.asarray(row["wlh"], dtype=np.float64)
-            field = protocol.field(model, res["shape_code"], res["texture_code"], wlh, sampling)
-            surface, colours = coloured_surface(field, options.resolution, options.level)
-            if len(surface.faces) == 0:
-                log(f"note: {oid}: no density above {options.level}/m at iteration {k}: an empty mesh")
-            R, T = np.reshape(poses[oid]["R_o2c"], (3, 3)), np.asarray(poses[oid]["T_o2c"])
-            if options.frame == "world":
-                from supnerf_bench.geometry import pose_in_frame
-
-                # Object to world: the table's camera placement after the refined object-to-camera pose.
-                R, T = pose_in_frame(np.reshape(row["world_from_camera"], (4, 4)), R, T)
-            vertices = surface.vertices if options.frame == "object" else placed(surface.vertices, R, T)
-            framed = Surface(vertices, surface.faces)
-            folder = object_folder(oid)
-            entry = {
-                "object_id": oid,
-                "folder": folder,
-                "vertices": int(len(vertices)),
-                "faces": int(len(surface.faces)),
-                "bounds": [vertices.min(0).tolist(), vertices.max(0).tolist()] if len(vertices) else None,
-                "wlh": wlh.tolist(),
-                "grid_region": field.region,
-            }
-            (out / folder).mkdir(exist_ok=True)
-            for name, ftype in (("mesh.ply", "ply"), ("mesh.glb", "glb")):
-                atomic_write_bytes(out / folder / name, mesh_bytes(framed, colours, ftype))
-                files[f"{folder}/{name}"] = sha256_file(out / folder / name)
-            if options.turntable:
-                from supnerf_bench.export.turntable import render_turntable, write_turntable
-
-                views = render_turntable(
-                    model, protocol, res["shape_code"], res["texture_code"], wlh, options.turntable, sampling=sampling
-                )
-                for name, data_bytes in write_turntable(views).items():
-                    atomic_write_bytes(out / folder / name, data_bytes)
-                    files[f"{folder}/{name}"] = sha256_file(out / folder / name)
-                entry["turntable_views"] = options.turntable
+        for oid in plan.chosen:
+            entry, written = export_object(plan, oid, options, out, log)
             objects.append(entry)
-            log(f"{oid}: {entry['vertices']} vertices, {entry['faces']} faces -> {out / folder}")
-        index = {
-            "format": "mesh",
-            "run": str(run),
-            "inputs": inputs,
-            "protocol": protocol.name,
-            "method": info.get("method"),
-            "iteration_name": iteration_label(k),
-            "data": str(table_dir),
-            "checkpoint": str(ckpt),
-            "frame_note": {
-                "object": "object frame: x forward, y left, z up, origin at the box centre, metres",
-                "camera": "camera frame (OpenCV: x right, y down, z forward) by the refined R_o2c, T_o2c",
-                "world": "the dataset's global frame: world_from_camera of the object table times the refined pose",
-            }[options.frame],
-            "surface": f"iso-surface sigma = {options.level}/m (marching cubes, PyMCubes), {options.resolution} cells "
-            "along the longest axis; vertex colours: the texture branch viewed along the inward normal",
-            "objects": objects,
-            "files": dict(sorted(files.items())),
-            "toolkit_version": __version__,
-        }
-        atomic_write_text(out / EXPORT_INDEX, json.dumps(index, indent=1, sort_keys=True) + "\n")
+            files.update(written)
+        index = _mesh_index(plan, run, options, objects, files)
+        _write_index(out, index)
     return index
+
+
+def _write_index(out: Path, index: dict) -> None:
+    atomic_write_text(out / EXPORT_INDEX, json.dumps(index, indent=1, sort_keys=True) + "\n")
+
+
+def _mesh_index(plan: MeshExportPlan, run: Path, options: MeshExportOptions, objects: list, files: dict) -> dict:
+    """The finished export's ``export.json``."""
+    return {
+        "complete": True,
+        "format": "mesh",
+        "run": str(run),
+        "inputs": plan.inputs,
+        "protocol": plan.protocol.name,
+        "method": plan.method,
+        "iteration_name": iteration_label(plan.k),
+        "data": str(plan.table_dir),
+        "checkpoint": str(plan.checkpoint),
+        "frame_note": {
+            "object": "object frame: x forward, y left, z up, origin at the box centre, metres",
+            "camera": "camera frame (OpenCV: x right, y down, z forward) by the refined R_o2c, T_o2c",
+            "world": "the dataset's global frame: world_from_camera of the object table times the refined pose",
+        }[options.frame],
+        "surface": f"iso-surface sigma = {options.level}/m (marching cubes, PyMCubes), {options.resolution} cells "
+        "along the longest axis; vertex colours: the texture branch viewed along the inward normal",
+        "objects": objects,
+        "files": dict(sorted(files.items())),
+        "toolkit_version": __version__,
+    }

@@ -180,8 +180,8 @@ class Protocol(ABC):
     cpu_only: ClassVar[bool] = False
     #: Progress-bar and log suffix, e.g. " (release)".
     label: ClassVar[str] = ""
-    #: Seeds of the random starts (:func:`~supnerf_bench.evaluation.seeds.object_seed`'s scheme).
-    seed_scheme: ClassVar[str] = "toolkit"
+    #: Added to the refusal of another protocol's option.
+    foreign_hint: ClassVar[str] = ""
 
     @abstractmethod
     def recognises(self, checkpoint: CheckpointFile) -> bool:

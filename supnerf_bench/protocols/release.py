@@ -239,7 +239,7 @@ class ReleasePredictor(Predictor):
         "release_iteration": "the release's own loop index of the same state (SUP-NeRF: FF = 3, 4 + k after k steps)",
         "metrics": "psnr, depth_error*: the toolkit's definitions; psnr_release, depth_error_release: the paper's "
         "(PSNR of the channel-summed squared error, DE of ray distance against lidar z-depth)",
-        "reported": "metric_convention release: reported_iteration is the loop index (FF: 0), reported_psnr "
+        "reported": "metric_convention paper: reported_iteration is the loop index (FF: 0), reported_psnr "
         "psnr_release with non-positive or infinite values counted 0 and reported_depth_error_sum "
         "depth_error_release times depth_points, as the release's collect_eval_results aggregates them",
     }
@@ -303,7 +303,7 @@ class ReleasePredictor(Predictor):
         dataset = rows[0]["dataset"]
         if dataset in ROI_MARGIN and cfg.roi_margin != ROI_MARGIN[dataset]:
             cfg = replace(cfg, roi_margin=ROI_MARGIN[dataset])
-        seeds = [object_seed(self.seed, r["object_id"], "release") for r in rows]
+        seeds = [object_seed(self.seed, r["object_id"], "sha256") for r in rows]
         inputs = release_inputs(self.table, chunk, self.start_poses(rows, starts, seeds, cfg) or [None] * len(rows))
         loop_index = {k: iteration_after_steps(cfg, k) for k in self.record}
         recorded_loop = set(loop_index.values())
@@ -347,7 +347,7 @@ class ReleaseProtocol(Protocol):
 
     name = "release"
     label = " (release)"
-    seed_scheme = "release"
+    foreign_hint = "; the release protocol has the release's fixed settings"
 
     def recognises(self, checkpoint: CheckpointFile) -> bool:
         from supnerf_bench.models.release import is_release_checkpoint

@@ -41,7 +41,7 @@ def random_initial_poses(batch: ObjectBatch, object_ids: list[str], seed: int) -
     """The SPEC 5 random initial pose (test-time: no pitch or roll), drawn per object."""
     Rs, Ts = [], []
     for b, oid in enumerate(object_ids):
-        g = torch.Generator().manual_seed(object_seed(seed, oid, "toolkit"))
+        g = torch.Generator().manual_seed(object_seed(seed, oid, "seed-sequence"))
         R, T = sample_initial_pose(batch.roi[b : b + 1].cpu(), batch.K[b : b + 1].cpu(), g, train=False)
         Rs.append(R)
         Ts.append(T)

@@ -42,8 +42,8 @@ import torch
 from supnerf_bench.models.data import ObjectTable, decode_png
 from supnerf_bench.models.pose_ops import axis_angle_to_matrix
 
-if TYPE_CHECKING:  # the variants' options are declared with the run configuration (supnerf_bench.run.config)
-    from supnerf_bench.run.config import TestTimeVariants
+if TYPE_CHECKING:  # the variants are declared in supnerf_bench.protocols.toolkit_options
+    from supnerf_bench.protocols.toolkit_options import TestTimeVariants
 
 
 def perturbed_initial_poses(
@@ -63,7 +63,7 @@ def perturbed_initial_poses(
     if variants.init_rotation_deg is not None:
         angle = math.radians(variants.init_rotation_deg)
         for b, oid in enumerate(object_ids):
-            g = np.random.default_rng(object_seed(seed, "init-perturbation:" + oid, "toolkit"))
+            g = np.random.default_rng(object_seed(seed, "init-perturbation:" + oid, "seed-sequence"))
             if (variants.init_axis or "vertical") == "vertical":
                 sign = 1.0 if g.random() < 0.5 else -1.0
                 rz = axis_angle_to_matrix(torch.tensor([0.0, 0.0, sign * angle], dtype=torch.float64))

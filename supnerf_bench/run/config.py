@@ -22,78 +22,40 @@ from __future__ import annotations
 import argparse
 import math
 import typing
-from dataclasses import MISSING, asdict, dataclass, field, fields, replace
+from dataclasses import MISSING, asdict, dataclass, fields, replace
 from pathlib import Path
+from typing import ClassVar
 
-from supnerf_bench.models.registry import SAMPLING_MODES, method_names
+from supnerf_bench.models.registry import method_names
+from supnerf_bench.options import INPUT, convert_value, device_type, field_type, flag_of, option
+from supnerf_bench.protocols.release_options import ReleaseOptions
+from supnerf_bench.protocols.toolkit_options import (  # noqa: F401 (the variants' choices, where they were)
+    BOX_CODES,
+    DEPTH_METRICS,
+    ENCODER_BN,
+    INIT_AXES,
+    POSE_FRAMES,
+    POSE_TRANSLATIONS,
+    PRECISIONS,
+    ROTATION_UPDATES,
+    TEST_TIME_POSE_MODULES,
+    TestTimeVariants,
+    ToolkitOptions,
+)
 
-PROTOCOLS = ("toolkit", "release")  # the built-in ones; a method from a plugin brings its own
+# The built-in protocols (a method from a plugin brings its own): those of the option sections.
+PROTOCOLS = tuple(dict.fromkeys(p for s in (ToolkitOptions, ReleaseOptions) for p in s.protocols))
+
 INITS = ("random", "detections", "gt")
 ENGINES = ("local", "ray")
-PRECISIONS = ("float32", "bfloat16", "tf32")
-TEST_TIME_POSE_MODULES = ("pnp",)
-INIT_AXES = ("vertical", "random")
-POSE_FRAMES = ("o2c", "c2o")
-POSE_TRANSLATIONS = ("absolute", "relative")
-BOX_CODES = ("roi", "pixels")
-ENCODER_BN = ("running", "per-image")
-ROTATION_UPDATES = ("compose", "additive")
-DEPTH_METRICS = ("z", "ray")
-
-
-# ``results=INPUT``: the option names a file or folder; what enters the fingerprint is its content as the
-# run read it (the driver supplies it under the option's ``input_key``), never its path.
-INPUT = "input"
-
-
-def device_type(device: str) -> str:
-    """What of ``--device`` decides results: its type (``cuda:0`` and ``cuda:1`` compute the same)."""
-    return str(device).split(":")[0]
-
-
-def option(
-    default: object = None,
-    help: str = "",
-    choices: tuple[str, ...] | None = None,  # noqa: A002
-    metavar: str | None = None,
-    flag: str | None = None,
-    *,
-    results: bool | str | typing.Callable[[typing.Any], typing.Any],
-    protocols: tuple[str, ...] | None = None,
-    input_key: str | None = None,
-) -> typing.Any:
-    """A config field with its command-line help (``flag`` overrides ``--<field-name>``), declared once.
-
-    ``results`` (required, so that no option is declared without saying it): whether the option
-    changes a run's results. ``True``: its value enters the run's fingerprint; a function: what of the
-    value does (``device_type``); :data:`INPUT`: the content of the file it names does, under
-    ``input_key``; ``False``: it never does (batching, engines). ``protocols``: the protocols that accept
-    it (default: its section's, :data:`SECTION_PROTOCOLS`); another protocol refuses a non-default value.
-    """
-    if results == INPUT and not input_key:
-        raise TypeError("an INPUT option needs its input_key")
-    return field(
-        default=default,
-        metadata={
-            "help": help,
-            "choices": choices,
-            "metavar": metavar,
-            "flag": flag,
-            "results": results,
-            "protocols": protocols,
-            "input_key": input_key,
-        },
-    )
-
-
-def flag_of(f: typing.Any) -> str:
-    """The command-line flag of a config field: ``--batch-size`` for ``batch_size``."""
-    return f.metadata.get("flag") or "--" + f.name.replace("_", "-")
 
 
 @dataclass(frozen=True)
 class CommonOptions:
     """Options every protocol reads."""
+
+    protocols: ClassVar[tuple[str, ...] | None] = None
+    title: ClassVar[str | None] = None
 
     method: str = option(None, "method of the model zoo (required)", tuple(method_names()), results=True)
     data: str | None = option(
@@ -151,224 +113,16 @@ class CommonOptions:
     )
 
 
-@dataclass(frozen=True)
-class ToolkitOptions:
-    """Options of the toolkit protocol (refused by the release protocol, which has the release's fixed settings)."""
-
-    freeze_pose: bool = option(False, "optimise codes only (the paper's PF ablation)", results=True)
-    pose_module: str | None = option(
-        None, "ablation: corners + PnP instead of the trained refiner", TEST_TIME_POSE_MODULES, results=True
-    )
-    refiner_iterations: int | None = option(None, "ablation: refiner iterations at test time", results=True)
-    sampling: str | None = option(
-        None,
-        "samples through the decoder: sphere (the paper's protocol, default), packed (only those that can "
-        "contribute, all objects in one pass), box (packed, inside the box only)",
-        SAMPLING_MODES,
-        results=True,
-    )
-    min_weight: float | None = option(
-        None, "packed/box: skip samples whose compositing weight is below this (e.g. 1e-4)", results=True
-    )
-    precision: str | None = option(
-        None,
-        "decoder precision: float32 (default, exact), bfloat16, or tf32 (TensorFloat-32 matmuls: the release "
-        "protocol on CUDA only); the one option of this section the release protocol reads too",
-        PRECISIONS,
-        results=True,
-        protocols=("toolkit", "release"),
-    )
-
-
-@dataclass(frozen=True)
-class ReleaseOptions:
-    """Options of the release protocol."""
-
-    standardize_quaternion: bool = option(
-        False, "release protocol: the axis-angle of pytorch3d >= 0.7.6 (default: <= 0.7.5, PyPI's newest)", results=True
-    )
-
-
-@dataclass(frozen=True)
-class TestTimeVariants:
-    """The controlled variants of one run (docs/claims.md).
-
-    The functions that apply them are in :mod:`~supnerf_bench.protocols.variants`.
-    """
-
-    __test__ = False  # not a pytest test class, whatever its name
-
-    init_rotation_deg: float | None = option(
-        None, "with --init gt: start X degrees (geodesic) from the true rotation", metavar="X", results=True
-    )
-    init_axis: str | None = option(
-        None,
-        "axis of --init-rotation-deg: the object's vertical axis (default) or a random one per object",
-        INIT_AXES,
-        results=True,
-    )
-    init_depth_ratio: float | None = option(
-        None, "with --init gt: start at R times the true distance along the centre's ray", metavar="R", results=True
-    )
-    pose_frame: str = option(
-        "o2c",
-        "pose variables of test-time optimisation: object-to-camera (default) or camera-to-object",
-        POSE_FRAMES,
-        results=True,
-    )
-    pose_translation: str = option(
-        "absolute",
-        "translation variables: metres (default) or image position + log depth ratio (O2C)",
-        POSE_TRANSLATIONS,
-        results=True,
-    )
-    intrinsics_scale: float | None = option(
-        None,
-        "test on a camera with A times the focal length (crops, ROI and lidar pixels transformed)",
-        metavar="A",
-        results=True,
-    )
-    box_code: str = option(
-        "roi",
-        "refiner box code: ROI-normalised (as trained) or in the native camera's pixels (ablation)",
-        BOX_CODES,
-        results=True,
-    )
-    encoder_bn: str = option(
-        "running",
-        "BatchNorm statistics: running (default) or of each image alone (the release)",
-        ENCODER_BN,
-        results=True,
-    )
-    refiner_rotation_update: str = option(
-        "compose",
-        "refiner rotation update: composed (the paper) or added rotation vectors (the release)",
-        ROTATION_UPDATES,
-        results=True,
-    )
-    depth_metric: str = option(
-        "z",
-        "DE of rendered z-depth (default) or ray distance (the release) against lidar z-depth",
-        DEPTH_METRICS,
-        results=True,
-    )
-
-    def non_default(self) -> dict:
-        """The options that differ from the plain runner (what enters the settings fingerprint)."""
-        default = TestTimeVariants()
-        return {
-            f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) != getattr(default, f.name)
-        }
-
-    @property
-    def perturbs_init(self) -> bool:
-        return self.init_rotation_deg is not None or self.init_depth_ratio is not None
-
-    def check_ranges(self) -> None:
-        """The numeric options alone, each finite and in range (``run`` checks them before loading anything)."""
-        # NaN fails every comparison, so each test is written as "not inside the range".
-        if self.init_rotation_deg is not None and not 0.0 <= self.init_rotation_deg <= 180.0:
-            raise ValueError(f"--init-rotation-deg {self.init_rotation_deg}: must lie in 0..180")
-        if self.init_depth_ratio is not None and not (
-            math.isfinite(self.init_depth_ratio) and self.init_depth_ratio > 0
-        ):
-            raise ValueError(f"--init-depth-ratio {self.init_depth_ratio}: must be a positive number")
-        if self.intrinsics_scale is not None and not (
-            math.isfinite(self.intrinsics_scale) and 0.05 <= self.intrinsics_scale <= 20.0
-        ):
-            raise ValueError(f"--intrinsics-scale {self.intrinsics_scale}: must lie in 0.05..20")
-
-    def check(self, init: str, freeze_pose: bool, has_refiner: bool) -> None:
-        """One clear ``ValueError`` for a bad or contradictory combination (the CLI prints it, exit 2)."""
-        for f in fields(self):
-            value, allowed = getattr(self, f.name), f.metadata.get("choices")
-            if allowed and value is not None and value not in allowed:
-                raise ValueError(f"{flag_of(f)} {value!r}: one of {', '.join(allowed)}")
-        if self.perturbs_init and init != "gt":
-            opt = "--init-rotation-deg" if self.init_rotation_deg is not None else "--init-depth-ratio"
-            raise ValueError(f"{opt} perturbs the true pose: it needs --init gt (got --init {init})")
-        if self.init_axis is not None and self.init_rotation_deg is None:
-            raise ValueError("--init-axis needs --init-rotation-deg")
-        self.check_ranges()
-        if self.pose_translation == "relative" and self.pose_frame == "c2o":
-            raise ValueError(
-                "--pose-translation relative is the object centre's image position and depth: "
-                "an O2C parametrisation (not with --pose-frame c2o)"
-            )
-        if freeze_pose and (self.pose_frame != "o2c" or self.pose_translation != "absolute"):
-            raise ValueError("--pose-frame/--pose-translation: the pose is not optimised with --freeze-pose")
-        if not has_refiner and (self.box_code != "roi" or self.refiner_rotation_update != "compose"):
-            opt = "--box-code" if self.box_code != "roi" else "--refiner-rotation-update"
-            raise ValueError(f"{opt}: a setting of the pose refiner; this model has none")
-
-    def as_dict(self) -> dict:
-        return asdict(self)
-
-
-SECTIONS: dict[str, type] = {
-    "common": CommonOptions,
-    "toolkit": ToolkitOptions,
-    "release": ReleaseOptions,
-    "variants": TestTimeVariants,
-}
-# The protocols that accept a section's options (None: every protocol, a method's own included),
-# unless an option declares its own (``option(protocols=...)``).
-SECTION_PROTOCOLS: dict[str, tuple[str, ...] | None] = {
-    "common": None,
-    "toolkit": ("toolkit",),
-    "release": ("release",),
-    "variants": ("toolkit",),
-}
-
-
 def accepting_protocols(section: str, f: typing.Any) -> tuple[str, ...] | None:
-    """The protocols that accept option ``f`` of ``section`` (None: all)."""
+    """The protocols that accept option ``f`` of ``section``: its own declaration, else its section's
+    (``protocols`` of the section class; None: every protocol, a plugin method's included)."""
     declared = f.metadata.get("protocols")
-    return declared if declared is not None else SECTION_PROTOCOLS[section]
+    return declared if declared is not None else SECTIONS[section].protocols
 
 
 def declared_options() -> list[tuple[str, typing.Any]]:
     """Every run option as ``(section, field)``, in the tree's order."""
     return [(name, f) for name, section in SECTIONS.items() for f in fields(section)]
-
-
-def _field_type(cls: type, name: str) -> str:
-    """The annotation of a field as text (``from __future__ import annotations`` keeps them as strings)."""
-    return cls.__annotations__[name]
-
-
-def _parse_record(text: str) -> tuple[int, ...]:
-    try:
-        return tuple(int(x) for x in str(text).split(","))
-    except ValueError:
-        raise ValueError(f"--record {text!r}: comma-separated iteration numbers, e.g. 0,20,50") from None
-
-
-def _convert(cls: type, f: typing.Any, value: object) -> object:
-    """A value from the command line or a config file as the field's type (one error naming the option)."""
-    if value is None:
-        return None
-    kind = _field_type(cls, f.name)
-    try:
-        if kind.startswith("bool"):
-            if not isinstance(value, bool):
-                raise ValueError
-            return value
-        if kind.startswith("int"):
-            if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
-                raise ValueError
-            return int(value)  # type: ignore[call-overload]
-        if kind.startswith("float"):
-            return float(value)  # type: ignore[arg-type]
-        if kind.startswith("tuple"):
-            if isinstance(value, (list, tuple)):
-                return tuple(int(x) for x in value)
-            return _parse_record(str(value))
-        return str(value)
-    except (TypeError, ValueError) as exc:
-        if str(exc).startswith("--"):
-            raise
-        raise ValueError(f"{flag_of(f)} {value!r}: not a valid {kind.split(' ')[0]}") from None
 
 
 @dataclass(frozen=True)
@@ -462,15 +216,14 @@ class RunConfig:
             if getattr(current, f.name) != getattr(default, f.name)
         }
 
-    def refuse_options_not_of(self, protocol: str) -> None:
+    def refuse_options_not_of(self, protocol: str, hint: str = "") -> None:
         """A non-default option that ``protocol`` does not accept (its declaration says which do): one
-        ``ValueError`` naming the option and the protocols it belongs to."""
+        ``ValueError`` naming the option and the protocols it belongs to (``hint`` added)."""
         for section, f in declared_options():
             allowed = accepting_protocols(section, f)
             if allowed is None or protocol in allowed:
                 continue
             if getattr(getattr(self, section), f.name) != f.default:
-                hint = "; the release protocol has the release's fixed settings" if protocol == "release" else ""
                 raise ValueError(f"{flag_of(f)}: an option of the {' and '.join(allowed)} protocol{hint}")
 
     def settings(self, protocol: str, inputs: dict[str, object], resolved: dict) -> dict:
@@ -531,12 +284,17 @@ class RunConfig:
         self.variants.check_ranges()
 
 
+# The sections of the tree, by name: derived from RunConfig's fields (each a section class that says
+# which protocols accept its options and its title in --help).
+SECTIONS: dict[str, type] = {f.name: type(f.default) for f in fields(RunConfig)}
+
+
 def _build(section: type, values: dict[str, object]) -> object:
     """One section from ``values`` (field name -> raw value), each converted to its field's type."""
     converted = {}
     for f in fields(section):
         if f.name in values:
-            converted[f.name] = _convert(section, f, values[f.name])
+            converted[f.name] = convert_value(section, f, values[f.name])
     return section(**converted)
 
 
@@ -550,19 +308,13 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
         "--config",
         default=None,
         metavar="RUN.yaml",
-        help="a run configuration file (sections common, toolkit, release, variants; the options "
-        "given here override it)",
+        help=f"a run configuration file (sections {', '.join(SECTIONS)}; or a run folder's run.json; the "
+        "options given here override it)",
     )
-    titles = {
-        "common": None,
-        "toolkit": "toolkit protocol",
-        "release": "release protocol",
-        "variants": "controlled variants (docs/claims.md)",
-    }
-    for name, section in SECTIONS.items():
-        group = parser if titles[name] is None else parser.add_argument_group(titles[name])
+    for section in SECTIONS.values():
+        group = parser if section.title is None else parser.add_argument_group(section.title)
         for f in fields(section):
-            kind = _field_type(section, f.name)
+            kind = field_type(section, f.name)
             kw: dict[str, object] = {"dest": f.name, "default": argparse.SUPPRESS, "help": f.metadata["help"]}
             if f.default is not MISSING and f.default not in (None, False) and "default" not in f.metadata["help"]:
                 kw["help"] = f"{f.metadata['help']} (default {f.default})"

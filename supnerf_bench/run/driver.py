@@ -95,44 +95,14 @@ def run(cfg: RunConfig, out: str | Path, progress: bool = True, log: Callable[[s
     the results table is the one the local engine writes. Everything is loaded and checked
     before the first file is written.
     """
-    from supnerf_bench.protocols.registry import get_method
     from supnerf_bench.run.engines import evaluate_batches
 
     cfg.check()
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: is a file, not a folder")
-    spec = get_method(cfg.common.method)
-    if cfg.common.checkpoint is None:
-        if spec.default_checkpoint is None:
-            raise ValueError(f"--checkpoint: required for --method {spec.name} (it has no default checkpoint)")
-        cfg = replace(cfg, common=replace(cfg.common, checkpoint=str(spec.default_checkpoint)))
+    cfg, spec, protocol, predictor, sha256 = load_run(cfg, out)
     c = cfg.common
-    # Never among what is read (results and renders inside the object table, say).
-    refuse_out_in_inputs(
-        out,
-        {
-            "--data": c.data,
-            "--checkpoint": checkpoint_path(c.checkpoint),
-            "--detections": c.detections,
-            "--objects": c.objects,
-        },
-    )
-    checkpoint = read_checkpoint(checkpoint_path(c.checkpoint), trust=c.trust_checkpoint)  # once per run
-    protocol = spec.protocol_for(checkpoint)
-    if c.protocol is not None and c.protocol != protocol.name:
-        raise ValueError(
-            f"--protocol {c.protocol}: {checkpoint_path(c.checkpoint)} is a checkpoint of the {protocol.name} "
-            f"protocol, which runs with --protocol {protocol.name}"
-        )
-    protocol.check(cfg)
-    cfg.refuse_options_not_of(protocol.name)
-    if c.workers is None:
-        cfg = replace(cfg, common=replace(c, workers=protocol.default_workers(cfg, available_cores())))
-        c = cfg.common
-    predictor = protocol.load(cfg, checkpoint)
-    sha256 = checkpoint.sha256
-    del checkpoint  # the model holds the weights now; the run keeps the file's hash
     table = predictor.table
     indices, index_info = select_objects(table, c.objects, c.limit, c.seed, log)
     render_ids = frozenset(table.rows[int(i)]["object_id"] for i in indices[: predictor.rendered_objects])
@@ -170,6 +140,36 @@ def run(cfg: RunConfig, out: str | Path, progress: bool = True, log: Callable[[s
         # Strict JSON: a NaN metric (no lidar point) is written as null.
         atomic_write_text(out / "run.json", dumps_json(result, indent=2))
     return result
+
+
+def load_run(cfg: RunConfig, out: Path) -> tuple[RunConfig, object, Protocol, object, str]:
+    """The method of ``cfg``, its checkpoint read once, the protocol that runs it and its loaded predictor
+    (everything checked before any write): ``(cfg with defaults filled, method, protocol, predictor,
+    the checkpoint's SHA-256)``."""
+    from supnerf_bench.protocols.registry import get_method
+
+    spec = get_method(cfg.common.method)
+    if cfg.common.checkpoint is None:
+        if spec.default_checkpoint is None:
+            raise ValueError(f"--checkpoint: required for --method {spec.name} (it has no default checkpoint)")
+        cfg = replace(cfg, common=replace(cfg.common, checkpoint=str(spec.default_checkpoint)))
+    c = cfg.common
+    # Never among what is read (results and renders inside the object table, say).
+    inputs = {"--data": c.data, "--checkpoint": checkpoint_path(c.checkpoint), "--detections": c.detections}
+    refuse_out_in_inputs(out, {**inputs, "--objects": c.objects})
+    checkpoint = read_checkpoint(checkpoint_path(c.checkpoint), trust=c.trust_checkpoint)  # once per run
+    protocol = spec.protocol_for(checkpoint)
+    if c.protocol is not None and c.protocol != protocol.name:
+        raise ValueError(
+            f"--protocol {c.protocol}: {checkpoint_path(c.checkpoint)} is a checkpoint of the {protocol.name} "
+            f"protocol, which runs with --protocol {protocol.name}"
+        )
+    protocol.check(cfg)
+    cfg.refuse_options_not_of(protocol.name, protocol.foreign_hint)
+    if c.workers is None:
+        cfg = replace(cfg, common=replace(c, workers=protocol.default_workers(cfg, available_cores())))
+    # The model holds the weights once loaded; the run keeps the file's hash (workers check theirs against it).
+    return cfg, spec, protocol, protocol.load(cfg, checkpoint), checkpoint.sha256
 
 
 def run_record(out: Path, settings: dict, cfg: RunConfig, predictor, seconds: float, todo: int, card: dict) -> dict:
