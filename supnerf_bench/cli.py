@@ -212,8 +212,30 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 f"  iteration {k} (release loop index {m['release_iteration']}): PSNR {m['psnr_release']:.2f}, "
                 f"DE {m['depth_error_release']:.2f} m"
             )
+    for line in run_notes(run):
+        print(line)
     print(f"results -> {args.out}/results, {args.out}/run.json ({run['seconds']:.0f} s)")
     return 0
+
+
+def run_notes(run: dict) -> list[str]:
+    """What a run's table alone does not say: objects that started without their detection, objects that
+    diverged (counted, left out of the means)."""
+    notes = []
+    unmatched = run.get("unmatched_objects") or 0
+    if unmatched:
+        radius = (run.get("config") or {}).get("common", {}).get("match_radius", 2.0)
+        notes.append(
+            f"note: {unmatched} object(s) had no detection within {radius:g} m (or none associated): they started "
+            "from their random pose (init_matched false in their rows; --match-radius widens the match)"
+        )
+    for k, m in sorted(run["summary"].items()):
+        if m.get("failed"):
+            notes.append(
+                f"note: iteration {k}: {m['failed']} of {m['objects']} object(s) diverged (non-finite metrics or "
+                f"pose): the means are over the other {m['objects'] - m['failed']}"
+            )
+    return notes
 
 
 def _cmd_report(args: argparse.Namespace) -> int:

@@ -1,5 +1,6 @@
 """Stages depend downward only, no cycles:
-datasets <- synth <- segmentation <- curation <- models <- bench <- report <- api <- cli.
+datasets <- synth <- segmentation <- curation <- models <- evaluation <- protocols <- run <- export <- report
+<- api <- cli.
 
 ``datasets`` reads each dataset's layout (splits, units, images, identity) for the stages above it;
 segmentation (``supbench masks``) runs before curation and reads datasets through it, never through
@@ -31,7 +32,7 @@ LAYERS = [
     "api",
     "cli",
 ]
-BASE = {"fileio", "geometry", "parallel", "ray_engine", "masks", "formats", "__init__"}
+BASE = {"fileio", "geometry", "parallel", "ray_engine", "masks", "formats", "options", "__init__"}
 
 
 def _module_name(path: Path) -> str:

@@ -337,11 +337,6 @@ def test_the_driver_uses_the_plugins_default_checkpoint(nuscenes_table, tmp_path
 
 
 @needs_entry_point
-@pytest.mark.xfail(
-    strict=True,
-    reason="supnerf_bench.api.run fills a missing --checkpoint with models/<method>-demo.pt before the driver "
-    "asks the MethodSpec for its default_checkpoint: a plugin's default is never used from the command line",
-)
 def test_supbench_run_without_checkpoint_uses_the_plugins_default(nuscenes_table, tmp_path):
     from supnerf_bench import cli
 
@@ -409,3 +404,14 @@ def test_fit_depth_scale_corrects_the_masks_shortfall(nuscenes_table):
         for r in rows
     ]
     assert np.median(ratios) == pytest.approx(1.0, abs=1e-9)
+
+
+@needs_entry_point
+def test_a_mesh_export_of_a_method_without_a_field_is_one_error_line(box_prior_runs, tmp_path, capsys):
+    """The plugin renders no radiance field: ``export --format mesh`` says so in one line, exit 2."""
+    from supnerf_bench import cli
+
+    run = next(iter(box_prior_runs.values()))
+    code = cli.main(["export", "--format", "mesh", "--results", str(run), "--out", str(tmp_path / "m")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "--format mesh: the box-prior protocol exports no meshes" in err

@@ -39,6 +39,16 @@ def test_an_unmatched_object_starts_from_its_random_start():
     assert start.source == "random" and start.matched
 
 
+def test_match_radius_decides_which_detection_matches():
+    """A detection 3 m from the object's centre: no match within nuScenes' 2 m, a match within 4 m."""
+    row = {"frame_id": "s", "world_from_camera": None, "image_path": "a.jpg", "T_o2c": [0.0, 0.0, 30.0]}
+    det = {"detection_name": "car", "translation": [3.0, 0.0, 30.0], "rotation": [1.0, 0.0, 0.0, 0.0]}
+    (near,) = decide_starts([row], "detections", {"a.jpg": [det]})
+    (far,) = decide_starts([row], "detections", {"a.jpg": [det]}, match_radius=4.0)
+    assert not near.matched and near.R is None
+    assert far.matched and far.source == "detection" and np.allclose(far.T, [3.0, 0.0, 30.0])
+
+
 def _rows(out):
     t = pq.read_table(sorted((out / "results").glob("part-*.parquet")), columns=COLUMNS).to_pandas()
     return t.sort_values(["object_id", "iteration"]).reset_index(drop=True)

@@ -146,11 +146,14 @@ class StartPose:
         return None if self.R is None else np.concatenate([self.R, np.reshape(self.T, (3, 1))], axis=1)
 
 
-def decide_starts(rows: list[dict], init: str, dets: dict | PredDet3d | None) -> list[StartPose]:
+def decide_starts(
+    rows: list[dict], init: str, dets: dict | PredDet3d | None, match_radius: float = 2.0
+) -> list[StartPose]:
     """The one start-pose rule, per object (so a result never depends on the batch or the worker count).
 
     ``gt``: the true pose; ``detections``: the matched detection, by centre distance for a results file
-    (:func:`match_detections`) or by the release's mask association for a ``pred_det3d`` folder
+    (:func:`match_detections`, within ``match_radius`` metres) or by the release's mask association for a
+    ``pred_det3d`` folder
     (:func:`match_pred_det3d`); an object without a match starts from its own random start, exactly as
     under ``--init random``; ``random``: every object from its random start (each protocol draws it
     with its own per-object seed, :mod:`~supnerf_bench.evaluation.seeds`).
@@ -158,7 +161,10 @@ def decide_starts(rows: list[dict], init: str, dets: dict | PredDet3d | None) ->
     if init == "gt":
         return [StartPose("gt", np.reshape(r["R_o2c"], (3, 3)), np.reshape(r["T_o2c"], (3,))) for r in rows]
     if init == "detections":
-        found = match_pred_det3d(rows, dets) if isinstance(dets, PredDet3d) else match_detections(rows, dets or {})
+        if isinstance(dets, PredDet3d):
+            found = match_pred_det3d(rows, dets)
+        else:
+            found = match_detections(rows, dets or {}, max_distance=match_radius)
         return [StartPose("random", matched=False) if f is None else StartPose("detection", *f) for f in found]
     if init == "random":
         return [StartPose("random") for _ in rows]

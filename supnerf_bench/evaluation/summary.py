@@ -14,33 +14,50 @@ from supnerf_bench.evaluation.conventions import FLIP_DEG
 from supnerf_bench.evaluation.rows import PAPER_CONVENTION
 
 
+def finite_rows(rows: pd.DataFrame) -> pd.Series:
+    """Per row, whether the object was evaluated: its PSNR, RE and TE finite, and its DE sum finite where it
+    has lidar points. A diverged object (NaN renders or pose) fails: it is counted in ``failed`` and left out
+    of every mean, and its lidar points out of the point-weighted DE (never counted as zero error)."""
+    ok = rows.psnr.map(math.isfinite) & rows.rot_error_deg.map(math.isfinite) & rows.trans_error_m.map(math.isfinite)
+    de_ok = (rows.depth_points == 0) | rows.depth_error_sum.map(lambda v: v is not None and math.isfinite(v))
+    return ok & de_ok
+
+
 def summarise_results(results: pd.DataFrame, cross_view: pd.DataFrame | None = None) -> dict[int, dict[str, float]]:
     """Per recorded iteration of a results table (and its cross-view table): the table's metrics.
 
-    PSNR, RE, TE and seconds are means over objects; DE is point-weighted (sum of per-object error
+    ``objects`` counts every object, ``failed`` those that diverged (:func:`finite_rows`); PSNR, RE and TE
+    are means over the ``objects - failed`` evaluated ones, seconds over all; DE is point-weighted
+    (sum of per-object error
     sums over the sum of lidar points); PSNR-C is the mean over off-diagonal view pairs and DE-C is
     point-weighted over them. A DE with no lidar point at all is NaN, not 0: there is nothing to
     measure. The runner's ``run.json`` and the report both aggregate with this function.
     """
     summary: dict[int, dict[str, float]] = {}
-    for k, g in results.groupby("iteration"):
+    for k, all_rows in results.groupby("iteration"):
+        ok = finite_rows(all_rows)
+        g = all_rows[ok]
         points = int(g.depth_points.sum())
         summary[int(k)] = {
-            "objects": int(len(g)),
+            "objects": int(len(all_rows)),
+            # Diverged objects (a non-finite metric or pose) are counted, never averaged in as if absent.
+            "failed": int((~ok).sum()),
             "psnr": float(g.psnr.mean()),
             "depth_error": float(g.depth_error_sum.sum() / points) if points else math.nan,
             "rot_error_deg": float(g.rot_error_deg.mean()),
             "trans_error_m": float(g.trans_error_m.mean()),
-            "seconds": float(g.seconds.mean()),
+            "seconds": float(all_rows.seconds.mean()),
         }
-        if "reported_psnr" in g and (g.metric_convention == PAPER_CONVENTION).any():
-            # The paper's conventions, as the release's collect_eval_results aggregates them: the rows'
-            # reported columns (bench.run_folder.ResultRow).
+        if "reported_psnr" in all_rows and (all_rows.metric_convention == PAPER_CONVENTION).any():
+            # The paper's conventions, as the release's collect_eval_results aggregates them (every object,
+            # a non-finite value counted 0 by the rows' own rule): the rows' reported columns.
+            p = all_rows
+            pts = int(p.depth_points.sum())
             summary[int(k)].update(
                 {
-                    "psnr_release": float(g.reported_psnr.mean()),
-                    "depth_error_release": float(g.reported_depth_error_sum.sum() / points) if points else math.nan,
-                    "release_iteration": int(g.release_iteration.iloc[0]),
+                    "psnr_release": float(p.reported_psnr.mean()),
+                    "depth_error_release": float(p.reported_depth_error_sum.sum() / pts) if pts else math.nan,
+                    "release_iteration": int(p.release_iteration.iloc[0]),
                 }
             )
     if cross_view is not None and len(cross_view):

@@ -249,6 +249,8 @@ def load_decoder(path: Path, protocol, trust: bool = False, data: bytes | None =
         return protocol.load_model(path, trust=trust, loaded=loaded)
     except CheckpointError as exc:
         raise ExportError(str(exc)) from None
+    except NotImplementedError as exc:  # a method (a plugin's, say) without a field to export
+        raise ExportError(f"--format mesh: {exc}") from None
 
 
 def choose_objects(run: Path, recorded_ids: list[str], options: MeshExportOptions) -> list[str]:

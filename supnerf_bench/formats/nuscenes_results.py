@@ -15,6 +15,8 @@ import numpy as np
 
 from supnerf_bench.geometry import matrix_to_quaternion
 
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+
 DETECTION_NAMES = {"car": "car", "truck": "truck", "pedestrian": "pedestrian"}
 
 
@@ -53,5 +55,7 @@ def check_detection(box: object, where: str) -> None:
             or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)
         ):
             raise ValueError(f"{where}: {key} must be {n} finite numbers, got {v!r}")
+        if any(abs(x) > FLOAT32_MAX for x in v):
+            raise ValueError(f"{where}: {key} {v!r} is beyond float32's range (the models compute in float32)")
     if not 0.99 < math.sqrt(sum(x * x for x in box["rotation"])) < 1.01:
         raise ValueError(f"{where}: rotation {box['rotation']} is not a unit quaternion (w, x, y, z)")

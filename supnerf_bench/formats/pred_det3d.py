@@ -122,7 +122,6 @@ def image_record(boxes: list[tuple[str, float, np.ndarray, np.ndarray, np.ndarra
     return rec
 
 
-
 KITTI_CAMERA = "image_2"
 
 
@@ -175,13 +174,22 @@ def find_pred_det3d(path: str | Path) -> tuple[Path, str] | None:
     return path, "json"
 
 
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
 def _numbers(value, shape: tuple[int, ...], where: str, key: str) -> np.ndarray:
+    """``value`` as a float64 array of ``shape`` whose numbers are finite in float32 too (the models compute
+    in float32: a centre of 1e39 m would give rows of inf and NaN, not an error)."""
+    if shape and shape[0] == 0 and value == []:
+        return np.zeros(shape, dtype=np.float64)  # an image where the detector found nothing
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
         raise PredDet3dError(f"{where}: {key} is not a list of numbers") from None
     if arr.shape != shape or not np.all(np.isfinite(arr)):
         raise PredDet3dError(f"{where}: {key} must be {list(shape)} finite numbers, got shape {list(arr.shape)}")
+    if np.any(np.abs(arr) > FLOAT32_MAX):
+        raise PredDet3dError(f"{where}: {key} holds {np.abs(arr).max():g}, beyond float32's range")
     return arr
 
 

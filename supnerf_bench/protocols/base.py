@@ -124,8 +124,8 @@ class Predictor(ABC):
     conventions: ClassVar[dict[str, str]] = {}
 
     @abstractmethod
-    def predict(self, chunk: list[int], starts: list[StartPose], progress: Progress | None = None) -> BatchEstimates:
-        """Estimates of the table rows ``chunk`` as one batch, started from ``starts`` (one per row),
+    def predict(self, indices: list[int], starts: list[StartPose], progress: Progress | None = None) -> BatchEstimates:
+        """Estimates of the table rows ``indices`` as one batch, started from ``starts`` (one per row),
         at every recorded iteration; ``progress(share)`` as the batch's work advances."""
 
     @abstractmethod

@@ -52,7 +52,9 @@ _BUILTIN_PROTOCOLS = (ReleaseProtocol(), ToolkitProtocol())
 
 
 def _builtin(name: str) -> MethodSpec:
-    return MethodSpec(name, METHODS[name], _BUILTIN_PROTOCOLS, CARD_DIR / f"{name}-demo.pt")
+    # AutoRF+FCOS3D is AutoRF's network started from detections: it has AutoRF's demo checkpoint.
+    checkpoint = CARD_DIR / f"{'autorf' if name == 'autorf-fcos' else name}-demo.pt"
+    return MethodSpec(name, METHODS[name], _BUILTIN_PROTOCOLS, checkpoint)
 
 
 @cache

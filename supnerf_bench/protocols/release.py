@@ -98,15 +98,15 @@ def row_to_full_inputs(table: ObjectTable, i: int) -> tuple[torch.Tensor, torch.
     return torch.from_numpy(image), torch.from_numpy(labels), depth
 
 
-def release_inputs(table: ObjectTable, chunk: list[int], pose_init: list[np.ndarray | None]) -> ReleaseInputs:
-    """The release's dataset sample for the table rows ``chunk`` (see the module docstring)."""
+def release_inputs(table: ObjectTable, indices: list[int], pose_init: list[np.ndarray | None]) -> ReleaseInputs:
+    """The release's dataset sample for the table rows ``indices`` (see the module docstring)."""
     images, masks, depths = [], [], []
-    for i in chunk:
+    for i in indices:
         img, occ, depth = row_to_full_inputs(table, i)
         images.append(img)
         masks.append(occ)
         depths.append(depth)
-    rows = [table.rows[i] for i in chunk]
+    rows = [table.rows[i] for i in indices]
 
     def stack(key: str, shape: tuple[int, ...]) -> torch.Tensor:
         return torch.tensor(np.array([np.reshape(r[key], shape) for r in rows]), dtype=torch.float32)
@@ -116,7 +116,7 @@ def release_inputs(table: ObjectTable, chunk: list[int], pose_init: list[np.ndar
     init = None
     if any(p is not None for p in pose_init):
         if not all(p is not None for p in pose_init):
-            raise ValueError("pose_init: give a start pose for every object of a chunk, or none")
+            raise ValueError("pose_init: give a start pose for every object of a batch, or none")
         init = torch.tensor(np.stack(pose_init), dtype=torch.float32)
     box = np.trunc(np.array([r["box2d_gt"] for r in rows], dtype=np.float64)).astype(np.int64)
     return ReleaseInputs(
@@ -296,15 +296,15 @@ class ReleasePredictor(Predictor):
             out.append(start_poses(K, box, None, [seed], cfg)[0].numpy().astype(np.float64))
         return out
 
-    def predict(self, chunk: list[int], starts: list[StartPose], progress: Progress | None = None) -> BatchEstimates:
-        rows = [self.table.rows[i] for i in chunk]
+    def predict(self, indices: list[int], starts: list[StartPose], progress: Progress | None = None) -> BatchEstimates:
+        rows = [self.table.rows[i] for i in indices]
         t0 = time.perf_counter()
         cfg = self.pcfg
         dataset = rows[0]["dataset"]
         if dataset in ROI_MARGIN and cfg.roi_margin != ROI_MARGIN[dataset]:
             cfg = replace(cfg, roi_margin=ROI_MARGIN[dataset])
         seeds = [object_seed(self.seed, r["object_id"], "sha256") for r in rows]
-        inputs = release_inputs(self.table, chunk, self.start_poses(rows, starts, seeds, cfg) or [None] * len(rows))
+        inputs = release_inputs(self.table, indices, self.start_poses(rows, starts, seeds, cfg) or [None] * len(rows))
         loop_index = {k: iteration_after_steps(cfg, k) for k in self.record}
         recorded_loop = set(loop_index.values())
         device = next(self.ckpt.model.parameters()).device

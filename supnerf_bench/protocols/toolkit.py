@@ -147,15 +147,15 @@ class ToolkitPredictor(Predictor):
             R0, T0 = perturbed_initial_poses(R0, T0, ids, self.seed, v)
         return R0, T0
 
-    def predict(self, chunk: list[int], starts: list[StartPose], progress: Progress | None = None) -> BatchEstimates:
+    def predict(self, indices: list[int], starts: list[StartPose], progress: Progress | None = None) -> BatchEstimates:
         from supnerf_bench.protocols.test_time import feed_forward, grid_targets, optimise
         from supnerf_bench.protocols.variants import native_roi_scale
 
         model, table, v = self.model, self.table, self.cfg.variants
-        batch = table.batch(chunk).to(self.device)
+        batch = table.batch(indices).to(self.device)
         t0 = time.perf_counter()
-        R0, T0 = self.start_poses(batch, [table.rows[i]["object_id"] for i in chunk], starts)
-        code_scale = native_roi_scale(table, chunk, batch.roi) if v.box_code == "pixels" else None
+        R0, T0 = self.start_poses(batch, [table.rows[i]["object_id"] for i in indices], starts)
+        code_scale = native_roi_scale(table, indices, batch.roi) if v.box_code == "pixels" else None
         ff = feed_forward(model, batch, R0, T0, encoder_bn=v.encoder_bn, code_scale=code_scale)
         targets = grid_targets(model, table, batch)
         lidar = LidarPoints.of(table, batch, targets[0])

@@ -77,6 +77,13 @@ class CommonOptions:
         results=INPUT,
         input_key="detections_sha256",
     )
+    match_radius: float = option(
+        2.0,
+        "for --init detections from a results file: the largest distance (m) between a detection's centre and the "
+        "object's for a match (nuScenes' 2 m threshold; farther cars are detected less precisely)",
+        metavar="M",
+        results=True,
+    )
     objects: str | None = option(
         None,
         "only the objects of an index in the authors' format (e.g. their nusc.*.json, or the "
@@ -274,6 +281,8 @@ class RunConfig:
             raise ValueError(f"--iters {c.iters}: must be 0 or more")
         if not c.seed >= 0:
             raise ValueError(f"--seed {c.seed}: must be 0 or more")
+        if not (math.isfinite(c.match_radius) and c.match_radius > 0):
+            raise ValueError(f"--match-radius {c.match_radius}: must be a positive number of metres")
         if t.min_weight is not None and not (math.isfinite(t.min_weight) and t.min_weight >= 0):
             raise ValueError(f"--min-weight {t.min_weight}: must be a finite number, 0 or more (e.g. 1e-4)")
         # 0 is a real ablation: FF keeps the initial pose (feed_forward uses the refiner's last step, if any).

@@ -122,16 +122,18 @@ def run(cfg: RunConfig, out: str | Path, progress: bool = True, log: Callable[[s
         log(predictor.describe(len(indices), len(indices) - len(todo), cfg))
         t_start = time.perf_counter()
         size = batch_size_for(protocol, cfg, len(todo))
-        chunks = [todo[start : start + size] for start in range(0, len(todo), size)]
+        batches = [todo[start : start + size] for start in range(0, len(todo), size)]
         bar = ObjectProgress(len(todo), f"run {c.method}{protocol.label}", progress)
-        results = evaluate_batches(predictor, protocol.name, cfg, sha256, chunks, render_ids, bar.within_batch(chunks))
-        for chunk, (out_rows, renders) in zip(chunks, results):
+        results = evaluate_batches(
+            predictor, protocol.name, cfg, sha256, batches, render_ids, bar.within_batch(batches)
+        )
+        for batch, (out_rows, renders) in zip(batches, results):
             # Renders before the part: a resumed run skips the objects of finished parts, renders included.
             for r, k, rgb, depth in renders:
                 save_render(out / "renders", r, k, rgb, depth, predictor.render_grid())
             commit_point("run-renders")
-            write_result_part(out / "results" / f"part-{chunk[0]:06d}.parquet", out_rows, fingerprint, size)
-            bar.batch_done(len(chunk))
+            write_result_part(out / "results" / f"part-{batch[0]:06d}.parquet", out_rows, fingerprint, size)
+            bar.batch_done(len(batch))
         bar.close()
         seconds = time.perf_counter() - t_start
         write_cross_view(predictor, out, c.method)
@@ -267,9 +269,9 @@ class ObjectProgress:
         self.finished = 0.0  # objects of finished batches
         self.inside = 0.0  # objects' worth of the running batch
 
-    def within_batch(self, chunks: list[list[int]]) -> Callable[[int, float], None]:
+    def within_batch(self, batches: list[list[int]]) -> Callable[[int, float], None]:
         def advance(i: int, share: float) -> None:
-            now = share * len(chunks[i])
+            now = share * len(batches[i])
             if now > self.inside:
                 self.bar.update(now - self.inside)
                 self.inside = now

@@ -20,12 +20,18 @@ BatchResult = tuple[list[ResultRow], list[Render]]
 
 
 def evaluate_batch(
-    predictor: Predictor, protocol: str, chunk: list[int], render_ids: frozenset[str], progress: Progress | None = None
+    predictor: Predictor,
+    protocol: str,
+    indices: list[int],
+    render_ids: frozenset[str],
+    progress: Progress | None = None,
+    match_radius: float = 2.0,
 ) -> BatchResult:
-    """Result rows and renders of the table rows ``chunk`` as one batch: starts (per object), prediction, scores."""
-    rows = [predictor.table.rows[i] for i in chunk]
-    starts = decide_starts(rows, predictor.init, predictor.detections)
-    estimates = predictor.predict(chunk, starts, progress)
+    """Result rows and renders of the table rows ``indices`` as one batch: starts (per object, detections
+    matched within ``match_radius`` metres), prediction, scores."""
+    rows = [predictor.table.rows[i] for i in indices]
+    starts = decide_starts(rows, predictor.init, predictor.detections, match_radius)
+    estimates = predictor.predict(indices, starts, progress)
     return score_batch(rows, estimates, predictor.method, protocol, render_ids)
 
 
@@ -36,7 +42,7 @@ _WORKER_RUNS: dict = {}
 
 
 def evaluate_batch_task(item: tuple) -> BatchResult:
-    """One batch in a worker: ``item = (protocol name, RunConfig, checkpoint SHA-256, chunk, render ids)``.
+    """One batch in a worker: ``item = (protocol name, RunConfig, checkpoint SHA-256, indices, render ids)``.
 
     The worker reads the checkpoint itself and refuses one whose SHA-256 is not the one the run
     fingerprinted (a file replaced after the run started would otherwise be evaluated under the old hash).
@@ -45,7 +51,7 @@ def evaluate_batch_task(item: tuple) -> BatchResult:
     from supnerf_bench.protocols.base import checkpoint_path
     from supnerf_bench.protocols.registry import protocol_named
 
-    name, cfg, sha256, chunk, render_ids = item
+    name, cfg, sha256, indices, render_ids = item
     key = (cfg, sha256)
     if key not in _WORKER_RUNS:
         _WORKER_RUNS.clear()
@@ -57,7 +63,7 @@ def evaluate_batch_task(item: tuple) -> BatchResult:
                 "rerun when it no longer changes"
             )
         _WORKER_RUNS[key] = protocol_named(name, c.method).load(cfg, checkpoint)
-    return evaluate_batch(_WORKER_RUNS[key], name, chunk, render_ids)
+    return evaluate_batch(_WORKER_RUNS[key], name, indices, render_ids, match_radius=cfg.common.match_radius)
 
 
 def evaluate_batches(
@@ -65,7 +71,7 @@ def evaluate_batches(
     protocol: str,
     cfg: Any,
     checkpoint_sha256: str,
-    chunks: list[list[int]],
+    batches: list[list[int]],
     render_ids: frozenset[str],
     progress: Callable[[int, float], None] | None = None,
 ) -> Iterator[BatchResult]:
@@ -78,13 +84,13 @@ def evaluate_batches(
     each (on a CPU, where the gain is in the cores, not in the batch); else in this process.
     """
     c = cfg.common
-    items = [(protocol, cfg, checkpoint_sha256, chunk, frozenset(render_ids)) for chunk in chunks]
+    items = [(protocol, cfg, checkpoint_sha256, indices, frozenset(render_ids)) for indices in batches]
     if c.engine == "ray":
         from supnerf_bench.ray_engine import run_on_ray
 
         gpus = 1.0 if str(c.device).startswith("cuda") else 0.0
         return run_on_ray(evaluate_batch_task, items, num_cpus=c.workers, num_gpus_per_task=gpus)
-    if (c.workers or 1) > 1 and len(chunks) > 1 and c.device == "cpu":
+    if (c.workers or 1) > 1 and len(batches) > 1 and c.device == "cpu":
         from supnerf_bench.parallel import map_in_order, tune_torch_worker_process
 
         # Fresh interpreters, not forks of this one (whose OpenMP threads a fork would deadlock on):
@@ -92,12 +98,19 @@ def evaluate_batches(
         return map_in_order(
             evaluate_batch_task,
             items,
-            workers=min(c.workers or 1, len(chunks)),
+            workers=min(c.workers or 1, len(batches)),
             progress=False,
             start_method="spawn",
             initializer=tune_torch_worker_process,
         )
     return (
-        evaluate_batch(predictor, protocol, chunk, render_ids, None if progress is None else partial(progress, i))
-        for i, chunk in enumerate(chunks)
+        evaluate_batch(
+            predictor,
+            protocol,
+            indices,
+            render_ids,
+            None if progress is None else partial(progress, i),
+            match_radius=c.match_radius,
+        )
+        for i, indices in enumerate(batches)
     )

@@ -121,8 +121,8 @@ class BoxPriorPredictor(Predictor):
             tol_px=self.tol_px,
         )
 
-    def predict(self, chunk: list[int], starts: list[StartPose], progress: Progress | None = None) -> BatchEstimates:
-        """Estimates of the table rows ``chunk`` (``B`` objects) from ``starts`` (one per row).
+    def predict(self, indices: list[int], starts: list[StartPose], progress: Progress | None = None) -> BatchEstimates:
+        """Estimates of the table rows ``indices`` (``B`` objects) from ``starts`` (one per row).
 
         One FF estimate, repeated at every recorded iteration: ``R_o2c [B, 3, 3]``, ``T_o2c [B, 3]``;
         ``shape_code [B, 3]`` the box size ``wlh`` and ``texture_code [B, 3]`` its colour; ``rgb``,
@@ -130,13 +130,13 @@ class BoxPriorPredictor(Predictor):
         box's z-depth at its ``P_b`` lidar points (``lidar_depth``) beside their z-depths (``lidar_z``).
         """
         t0 = time.perf_counter()
-        rows = [self.table.rows[i] for i in chunk]
+        rows = [self.table.rows[i] for i in indices]
         placed = [self.place(r, s) for r, s in zip(rows, starts)]
-        colours = np.stack([mean_target_colour(self.table, i) for i in chunk])
+        colours = np.stack([mean_target_colour(self.table, i) for i in indices])
         shape = np.stack([np.asarray(r["wlh"], dtype=np.float64) for r in rows])
         R = np.stack([p.R for p in placed])
         T = np.stack([p.T for p in placed])
-        render = render_boxes(self.table, chunk, R, T, shape, colours, self.grid)
+        render = render_boxes(self.table, indices, R, T, shape, colours, self.grid)
         seconds = time.perf_counter() - t0
         if progress is not None:
             progress(1.0)
@@ -166,13 +166,13 @@ class BoxPriorPredictor(Predictor):
             colours = np.stack(g.texture_code.to_numpy()).astype(np.float64)
             for s, src in enumerate(ids):
                 keep = [t for t in range(len(ids)) if t != s]
-                chunk = [index_of[ids[t]] for t in keep]
-                rows = [self.table.rows[i] for i in chunk]
+                indices = [index_of[ids[t]] for t in keep]
+                rows = [self.table.rows[i] for i in indices]
                 R = np.stack([np.reshape(r["R_o2c"], (3, 3)) for r in rows])
                 T = np.stack([np.reshape(r["T_o2c"], (3,)) for r in rows])
                 n = len(keep)
                 size, colour = np.repeat(shapes[s : s + 1], n, 0), np.repeat(colours[s : s + 1], n, 0)
-                render = render_boxes(self.table, chunk, R, T, size, colour, self.grid)
+                render = render_boxes(self.table, indices, R, T, size, colour, self.grid)
                 est = IterationEstimate(
                     iteration=int(k),
                     seconds=0.0,
@@ -186,10 +186,10 @@ class BoxPriorPredictor(Predictor):
 
 
 def render_boxes(
-    table: Any, chunk: list[int], R: np.ndarray, T: np.ndarray, wlh: np.ndarray, colours: np.ndarray, grid: int
+    table: Any, indices: list[int], R: np.ndarray, T: np.ndarray, wlh: np.ndarray, colours: np.ndarray, grid: int
 ) -> dict[str, Any]:
     """The renders of ``B`` boxes ``(wlh [B, 3], R [B, 3, 3], T [B, 3])`` painted ``colours [B, 3]`` in the
-    views of the table rows ``chunk``, as the fields of an :class:`IterationEstimate`.
+    views of the table rows ``indices``, as the fields of an :class:`IterationEstimate`.
 
     ``rgb [B, G*G, 3]``: the colour where the ROI grid's ray meets the box, else 0 (the background the
     masked targets show); ``rgb_target``, ``foreground`` at those pixels
@@ -198,12 +198,12 @@ def render_boxes(
     error, as a flat stand-in at the centre would give); ``lidar_z`` their lidar z-depths; ``grid_rgb``,
     ``grid_depth [B, G*G]`` the saved render (where the ray misses: the box's farthest visible depth).
     """
-    uv = np.stack([roi_grid(table.rows[i]["crop_box"], grid) for i in chunk])
-    rgb_target, _, foreground = table.pixel_targets(chunk, torch.from_numpy(uv).float())
+    uv = np.stack([roi_grid(table.rows[i]["crop_box"], grid) for i in indices])
+    rgb_target, _, foreground = table.pixel_targets(indices, torch.from_numpy(uv).float())
     rgb = np.zeros(uv.shape[:2] + (3,))
     depth = np.zeros(uv.shape[:2])
     lidar_depth, lidar_z = [], []
-    for b, i in enumerate(chunk):
+    for b, i in enumerate(indices):
         row = table.rows[i]
         K = np.reshape(row["K"], (3, 3))
         d, hit = ray_box_depth(uv[b], K, wlh[b], R[b], T[b])

@@ -1,0 +1,153 @@
+"""The fourth audit's findings in the run stage and the exports (issue 34: items 2, 14, 16, 17, 18, 20)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+
+import pandas as pd
+import pytest
+
+from supnerf_bench.cli import main as cli_main
+from supnerf_bench.cli import run_notes
+from supnerf_bench.evaluation.starts import detections_sha256, load_detections
+from supnerf_bench.evaluation.summary import summarise_results
+from supnerf_bench.export.detections import ExportError, read_run
+from supnerf_bench.formats.pred_det3d import PredDet3dError, load_pred_det3d
+from supnerf_bench.run.driver import run_benchmark
+
+
+def _row(oid: str, k: int, psnr: float, re: float, te: float, de_sum: float, points: int) -> dict:
+    return {
+        "object_id": oid,
+        "iteration": k,
+        "psnr": psnr,
+        "rot_error_deg": re,
+        "trans_error_m": te,
+        "depth_error_sum": de_sum,
+        "depth_points": points,
+        "seconds": 1.0,
+    }
+
+
+def test_a_diverged_object_is_counted_and_left_out_of_every_mean():
+    """Item 17: three objects, one with NaN metrics. Before, the summary said 3 objects, averaged 2 and
+    counted the NaN object's 10 lidar points as zero error (DE 6 / 14 m instead of 6 / 4 m)."""
+    rows = pd.DataFrame(
+        [
+            _row("a", 0, 20.0, 10.0, 1.0, 2.0, 2),
+            _row("b", 0, 10.0, 30.0, 3.0, 4.0, 2),
+            _row("c", 0, math.nan, math.nan, math.nan, math.nan, 10),
+        ]
+    )
+    m = summarise_results(rows)[0]
+    assert (m["objects"], m["failed"]) == (3, 1)
+    assert (m["psnr"], m["rot_error_deg"], m["trans_error_m"]) == (15.0, 20.0, 2.0)
+    assert m["depth_error"] == pytest.approx(6.0 / 4)
+    notes = run_notes({"summary": {0: m}, "unmatched_objects": 0})
+    assert notes == [
+        "note: iteration 0: 1 of 3 object(s) diverged (non-finite metrics or pose): the means are over the other 2"
+    ]
+
+
+def test_an_unmatched_detection_is_said_on_the_command_line():
+    """Item 2: the CLI's run summary says how many objects started without their detection, and how to widen it."""
+    run = {
+        "summary": {0: {"objects": 4, "failed": 0}},
+        "unmatched_objects": 1,
+        "config": {"common": {"match_radius": 2.0}},
+    }
+    (note,) = run_notes(run)
+    assert note.startswith("note: 1 object(s) had no detection within 2 m") and "--match-radius" in note
+
+
+def _write_image(folder, channel: str, stem: str, record: dict) -> None:
+    (folder / channel).mkdir(parents=True, exist_ok=True)
+    (folder / channel / f"{stem}.json").write_text(json.dumps(record))
+
+
+EMPTY = {"classes": [], "corners_3d": [], "boxes_center": [], "boxes_yaw": []}
+ONE = {
+    "classes": ["car"],
+    "corners_3d": [[[0.0, 0.0, 10.0]] * 8],
+    "boxes_center": [[0.0, 0.0, 10.0]],
+    "boxes_yaw": [0.0],
+}
+
+
+def test_a_pred_det3d_image_without_boxes_is_an_image_without_detections(tmp_path):
+    """Item 16: a detector that found nothing in an image writes empty lists: that refused the whole run."""
+    folder = tmp_path / "pred_det3d"
+    _write_image(folder, "CAM_FRONT", "a", EMPTY)
+    _write_image(folder, "CAM_FRONT", "b", ONE)
+    dets = load_pred_det3d(folder)
+    assert dets.images[("CAM_FRONT", "a")]["corners_3d"].shape == (0, 8, 3)
+    assert dets.images[("CAM_FRONT", "b")]["boxes_center"].shape == (1, 3)
+
+
+def test_centres_beyond_float32_are_refused_by_name(tmp_path):
+    """Item 16: finite in JSON, infinite in the models' float32: rows of inf and NaN with exit 0 before."""
+    folder = tmp_path / "pred_det3d"
+    _write_image(folder, "CAM_FRONT", "a", {**ONE, "boxes_center": [[0.0, 0.0, 1e39]]})
+    with pytest.raises(PredDet3dError, match=r"a\.json: boxes_center holds 1e\+39, beyond float32's range"):
+        load_pred_det3d(folder)
+    results = tmp_path / "results.json"
+    box = {"detection_name": "car", "translation": [1e39, 0.0, 0.0], "rotation": [1.0, 0.0, 0.0, 0.0]}
+    results.write_text(json.dumps({"results": {"s": [box]}}))
+    with pytest.raises(ValueError, match=r"results\['s'\]\[0\]: translation .* beyond float32's range"):
+        load_detections(results)
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no named pipes on this system")
+def test_a_named_pipe_among_the_detections_is_skipped_not_read(tmp_path):
+    """Item 16: the fingerprint read every file of the folder, a FIFO included, and hung forever."""
+    folder = tmp_path / "pred_det3d"
+    _write_image(folder, "CAM_FRONT", "a", ONE)
+    os.mkfifo(folder / "CAM_FRONT" / "b.json")
+    assert len(detections_sha256(folder)) == 64
+    assert list(load_pred_det3d(folder).images) == [("CAM_FRONT", "a")]
+
+
+def test_kitti_detections_are_fingerprinted_with_their_calibration(tmp_path):
+    """Item 14: KITTI's pred boxes are placed with training/calib: a calibration changed between a kill and
+    the rerun must change the fingerprint (it covered only the pred/*.txt listing)."""
+    root = tmp_path / "training"
+    (root / "pred").mkdir(parents=True)
+    (root / "calib").mkdir()
+    (root / "pred" / "000001.txt").write_text("Car 0 0 0 10 10 50 50 1.5 1.6 4.0 1.0 1.5 20.0 0.1\n")
+    (root / "calib" / "000001.txt").write_text("P2: 700 0 600 45 0 700 180 0 0 0 1 0\n")
+    before = detections_sha256(root / "pred")
+    (root / "calib" / "000001.txt").write_text("P2: 700 0 600 44 0 700 180 0 0 0 1 0\n")
+    assert detections_sha256(root / "pred") != before
+
+
+@pytest.fixture(scope="module")
+def small_run(nuscenes_table, tiny_ckpt, tmp_path_factory):
+    out = tmp_path_factory.mktemp("audit4-run") / "run"
+    run_benchmark("supnerf", nuscenes_table, tiny_ckpt, out, iters=0, limit=2, progress=False, log=lambda _m: None)
+    return out
+
+
+@pytest.mark.parametrize("name", ["run.json", "run_settings.json"])
+def test_json_that_is_not_an_object_is_named_by_export_and_resume(
+    small_run, nuscenes_table, tiny_ckpt, tmp_path, name, capsys
+):
+    """Item 20: valid JSON that is not an object (a list) gave tracebacks in both exports and in a resumed run."""
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(small_run, run)
+    (run / name).write_text("[1, 2]")
+    with pytest.raises(ExportError, match=rf"{name}: not a run"):
+        read_run(run)
+    for fmt in ("nuscenes-detection", "mesh"):
+        args = ["export", "--format", fmt, "--results", str(run), "--out", str(tmp_path / f"out-{fmt}")]
+        code = cli_main(args)
+        err = capsys.readouterr().err.strip()
+        assert code == 2 and len(err.splitlines()) == 1 and name in err, (fmt, err)
+    if name == "run_settings.json":
+        with pytest.raises(ValueError, match=r"run_settings\.json: not a run's settings"):
+            run_benchmark(
+                "supnerf", nuscenes_table, tiny_ckpt, run, iters=0, limit=3, progress=False, log=lambda _m: None
+            )
