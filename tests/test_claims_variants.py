@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -241,7 +242,16 @@ def test_cli_init_rotation_yields_that_exact_initial_error(nuscenes_table, ckpt,
     t = _results(tmp_path / "r")
     assert np.allclose(t.rot_error_deg, 30.0, atol=1e-3) and np.allclose(t.trans_error_m, 0.0, atol=1e-5)
     settings = json.loads((tmp_path / "r" / "run_settings.json").read_text())
-    assert settings["variants"] == {"init_rotation_deg": 30.0, "init_axis": "vertical"}
+    # The whole section enters the fingerprint (derived from the declarations), the two options as given.
+    assert {k: settings["variants"][k] for k in ("init_rotation_deg", "init_axis")} == {
+        "init_rotation_deg": 30.0,
+        "init_axis": "vertical",
+    }
+    assert settings["variants"] == {
+        **dataclasses.asdict(TestTimeVariants()),
+        "init_rotation_deg": 30.0,
+        "init_axis": "vertical",
+    }
 
 
 def test_cli_init_depth_ratio_yields_that_translation(nuscenes_table, ckpt, tmp_path):

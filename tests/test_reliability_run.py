@@ -350,31 +350,25 @@ def test_an_edited_part_is_refused_by_run_report_and_export(nuscenes_table, tiny
     assert _cli(capsys, "export", "--run", str(out), "--out", str(tmp_path / "boxes.json"))[0] == 0
 
 
-def test_a_folder_without_checksum_records_reads_resumes_and_is_recorded(nuscenes_table, tiny_ckpt, tmp_path, capsys):
-    from supnerf_bench.report import ReportConfig, write_report
-
+def test_a_part_without_its_checksum_record_is_refused_by_report_and_resume(
+    nuscenes_table, tiny_ckpt, tmp_path, capsys
+):
+    """Every part of this format has its checksum record: one without it cannot be verified, and neither the
+    report nor a resumed run reads it (no adoption of unrecorded parts: a folder of another format is
+    refused with the command that reruns it)."""
     out = tmp_path / "run"
     argv = _run_argv(
         nuscenes_table, tiny_ckpt, out, "--iters", "0", "--record", "0", "--limit", "2", "--batch-size", "1", "--quiet"
     )
     assert _cli(capsys, *argv)[0] == 0
     parts = sorted((out / "results").glob("part-*.parquet"))
-    data = [p.read_bytes() for p in parts]
-    for p in parts:  # as the toolkit wrote folders before parts carried checksums
-        part_record_path(p).unlink()
-    config = ReportConfig(results=[out], out=tmp_path / "rep", formats=("md",), plots=False, paper_reference=False)
-    write_report(config, log=_quiet)
-    assert (tmp_path / "rep" / "README.md").is_file()
-    # The rerun resumes it (nothing left to do) and records the parts' checksums, unchanged parts.
-    code, err = _cli(capsys, *argv)
-    assert code == 0, err
-    assert [p.read_bytes() for p in parts] == data and all(part_record_path(p).is_file() for p in parts)
-    # Once a folder has records, a part without one cannot be verified.
     part_record_path(parts[0]).unlink()
     code, err = _cli(capsys, "report", "--results", str(out), "--out", str(tmp_path / "rep"), "--format", "md")
     assert code == 2 and _one_line(err).startswith(
-        f"supbench report: error: {parts[0]}: has no checksum record ({part_record_path(parts[0]).name}), though"
+        f"supbench report: error: {parts[0]}: has no checksum record ({part_record_path(parts[0]).name}), so it"
     )
+    code, err = _cli(capsys, *argv)
+    assert code == 2 and f"{parts[0]}: has no checksum record" in _one_line(err)
 
 
 def test_a_second_run_into_the_same_folder_is_refused_by_name(nuscenes_table, tiny_ckpt, tmp_path, capsys):

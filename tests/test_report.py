@@ -20,11 +20,12 @@ import pyarrow.parquet as pq
 import pytest
 
 from supnerf_bench.cli import main as cli_main
-from supnerf_bench.evaluation.rows import CROSS_VIEW_SCHEMA, RESULTS_SCHEMA
+from supnerf_bench.evaluation.rows import CROSS_VIEW_SCHEMA, ResultRow
 from supnerf_bench.evaluation.summary import summarise_results
 from supnerf_bench.report import ReportConfig, ReportError, write_report
 from supnerf_bench.report.collect import load_result_folder, row_label
 from supnerf_bench.report.paper import load_paper_numbers
+from supnerf_bench.run.folder import FORMAT_VERSION, RUN_SETTINGS, settings_fingerprint, write_result_part
 
 from .browser import check_page_in_chromium
 
@@ -101,7 +102,11 @@ def make_results(
                 }
             )
     (folder / "results").mkdir(parents=True)
-    pq.write_table(pa.Table.from_pylist(rows, schema=RESULTS_SCHEMA), folder / "results" / "part-000000.parquet")
+    # A folder of this format: its settings (the run's fingerprint) and one stamped, checksummed part.
+    settings = {"format_version": FORMAT_VERSION, "protocol": run.get("protocol", "toolkit"), "method": method}
+    (folder / RUN_SETTINGS).write_text(json.dumps(settings))
+    full = [ResultRow.reported_as_toolkit(**r, protocol=settings["protocol"]) for r in rows]
+    write_result_part(folder / "results" / "part-000000.parquet", full, settings_fingerprint(settings), 8)
     pairs = [
         {
             "method": method,
