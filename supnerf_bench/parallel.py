@@ -34,7 +34,41 @@ def tune_worker_process() -> None:
         torch = sys.modules.get("torch")  # one intra-op thread too, where the work is torch's
         if torch is not None:
             torch.set_num_threads(1)
+        end_with_parent()
     keep_freed_memory()
+
+
+def end_with_parent(poll_seconds: float = 1.0) -> None:
+    """End this worker when the process that started it dies (a ``kill -9`` of the command): else it would
+    wait on its parent's pipes forever, holding its memory. Linux: the kernel's parent-death signal; every
+    system: a daemon thread that exits once the parent pid changes (the orphan is adopted)."""
+    import os
+    import threading
+    import time
+
+    import multiprocessing
+
+    # The pid of the process that started this one, as multiprocessing recorded it at the start (the
+    # parent may already have died, while torch was being imported: getppid() would then be the reaper's).
+    started_by = multiprocessing.parent_process()
+    parent = started_by.pid if started_by is not None and started_by.pid else os.getppid()
+    if sys.platform.startswith("linux"):
+        try:
+            import signal
+
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:  # died before the signal was armed
+        os._exit(1)
+
+    def watch() -> None:
+        while True:
+            time.sleep(poll_seconds)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="end-with-parent", daemon=True).start()
 
 
 def keep_freed_memory() -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -151,3 +152,93 @@ def test_json_that_is_not_an_object_is_named_by_export_and_resume(
             run_benchmark(
                 "supnerf", nuscenes_table, tiny_ckpt, run, iters=0, limit=3, progress=False, log=lambda _m: None
             )
+
+
+def test_a_worker_reloads_a_checkpoint_retrained_at_the_same_path(nuscenes_table, tiny_ckpt, tmp_path):
+    """Item 13: the worker cache (Ray's and the spawned workers') was keyed by the configuration alone: a
+    second run with the checkpoint retrained at the same path recorded the new hash and evaluated the old
+    weights. Keyed by the checkpoint's content, the second batch is the new model's; a file that changed
+    after the run fingerprinted it is refused by name."""
+    import shutil
+
+    import torch
+
+    from supnerf_bench.fileio import sha256_file
+    from supnerf_bench.models.train import train
+    from supnerf_bench.run.config import RunConfig
+    from supnerf_bench.run.engines import evaluate_batch_task
+
+    from .test_models_train import tiny
+
+    path = tmp_path / "ckpt.pt"
+    shutil.copy(tiny_ckpt, path)
+    cfg = RunConfig.from_flat(method="supnerf", data=str(nuscenes_table), checkpoint=str(path), iters=0)
+    first, _ = evaluate_batch_task(("toolkit", cfg, sha256_file(path), [0], frozenset()))
+    torch.manual_seed(1)
+    other = tiny("supnerf")
+    other.render.grid = 4
+    train(other, nuscenes_table, tmp_path / "retrained", steps=3, progress=False, log=lambda _m: None)
+    shutil.copy(tmp_path / "retrained" / "checkpoint.pt", path)
+    second, _ = evaluate_batch_task(("toolkit", cfg, sha256_file(path), [0], frozenset()))
+    assert first[0].shape_code != second[0].shape_code
+    with pytest.raises(ValueError, match=r"ckpt\.pt: changed since this run started"):
+        evaluate_batch_task(("toolkit", cfg, "0" * 64, [0], frozenset()))
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc to find the worker processes")
+def test_workers_end_when_their_parent_is_killed(nuscenes_table, tiny_ckpt, tmp_path):
+    """Item 15: after ``kill -9`` of ``supbench run --workers 2`` its workers lived on forever (about 1 GB
+    each), blocked on the dead parent's pipes. They now end with it."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    cmd = [sys.executable, "-m", "supnerf_bench.cli", "run", "--method", "supnerf", "--data", str(nuscenes_table)]
+    cmd += ["--checkpoint", str(tiny_ckpt), "--iters", "400", "--workers", "2", "--out", str(tmp_path / "r")]
+    proc = subprocess.Popen([*cmd, "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline, workers = time.time() + 120, []
+    while time.time() < deadline and len(workers) < 2 and proc.poll() is None:
+        time.sleep(0.2)
+        # The pool's children (the spawn start method adds a resource tracker; the workers import torch).
+        workers = [c for c in _children(proc.pid) if "torch" in Path(f"/proc/{c}/maps").read_text(errors="ignore")]
+    assert proc.poll() is None and len(workers) >= 2, "the run ended before its workers were seen"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    deadline = time.time() + 15
+    while time.time() < deadline and any(Path(f"/proc/{w}").exists() for w in workers):
+        time.sleep(0.2)
+    alive = [w for w in workers if Path(f"/proc/{w}").exists() and "Z" not in Path(f"/proc/{w}/stat").read_text()]
+    assert not alive, f"workers {alive} outlived their parent"
+
+
+def test_more_workers_than_cores_are_capped(nuscenes_table, tiny_ckpt, tmp_path):
+    """Item 15: ``--workers 1000000`` started one process per batch with no cap."""
+    from supnerf_bench.run.driver import available_cores
+
+    lines: list[str] = []
+    run_benchmark(
+        "supnerf",
+        nuscenes_table,
+        tiny_ckpt,
+        tmp_path / "r",
+        iters=0,
+        limit=2,
+        workers=1000000,
+        progress=False,
+        log=lines.append,
+    )
+    cores = available_cores()
+    assert f"--workers 1000000: this process may run on {cores} core(s): {cores} worker processes" in lines

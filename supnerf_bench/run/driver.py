@@ -101,7 +101,7 @@ def run(cfg: RunConfig, out: str | Path, progress: bool = True, log: Callable[[s
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: is a file, not a folder")
-    cfg, spec, protocol, predictor, sha256 = load_run(cfg, out)
+    cfg, spec, protocol, predictor, sha256 = load_run(cfg, out, log)
     c = cfg.common
     table = predictor.table
     indices, index_info = select_objects(table, c.objects, c.limit, c.seed, log)
@@ -144,7 +144,9 @@ def run(cfg: RunConfig, out: str | Path, progress: bool = True, log: Callable[[s
     return result
 
 
-def load_run(cfg: RunConfig, out: Path) -> tuple[RunConfig, object, Protocol, object, str]:
+def load_run(
+    cfg: RunConfig, out: Path, log: Callable[[str], None] = print
+) -> tuple[RunConfig, object, Protocol, object, str]:
     """The method of ``cfg``, its checkpoint read once, the protocol that runs it and its loaded predictor
     (everything checked before any write): ``(cfg with defaults filled, method, protocol, predictor,
     the checkpoint's SHA-256)``."""
@@ -168,8 +170,13 @@ def load_run(cfg: RunConfig, out: Path) -> tuple[RunConfig, object, Protocol, ob
         )
     protocol.check(cfg)
     cfg.refuse_options_not_of(protocol.name, protocol.foreign_hint)
+    cores = available_cores()
     if c.workers is None:
-        cfg = replace(cfg, common=replace(c, workers=protocol.default_workers(cfg, available_cores())))
+        cfg = replace(cfg, common=replace(c, workers=protocol.default_workers(cfg, cores)))
+    elif c.engine == "local" and c.workers > cores:
+        # More processes than cores only contend (each worker holds a model: about 1 GB).
+        log(f"--workers {c.workers}: this process may run on {cores} core(s): {cores} worker processes")
+        cfg = replace(cfg, common=replace(c, workers=cores))
     # The model holds the weights once loaded; the run keeps the file's hash (workers check theirs against it).
     return cfg, spec, protocol, protocol.load(cfg, checkpoint), checkpoint.sha256
 
