@@ -42,11 +42,10 @@ def end_with_parent(poll_seconds: float = 1.0) -> None:
     """End this worker when the process that started it dies (a ``kill -9`` of the command): else it would
     wait on its parent's pipes forever, holding its memory. Linux: the kernel's parent-death signal; every
     system: a daemon thread that exits once the parent pid changes (the orphan is adopted)."""
+    import multiprocessing
     import os
     import threading
     import time
-
-    import multiprocessing
 
     # The pid of the process that started this one, as multiprocessing recorded it at the start (the
     # parent may already have died, while torch was being imported: getppid() would then be the reaper's).

@@ -80,3 +80,30 @@ def test_unmatched_objects_give_the_same_rows_at_any_batch_and_worker_count(
         assert list(other.init_matched) == list(first.init_matched)
         for col in ("rot_error_deg", "trans_error_m", "psnr"):
             np.testing.assert_allclose(other[col], first[col], rtol=1e-5, atol=1e-5, err_msg=f"{name} {col}")
+
+
+def test_the_authors_mask_rule_matches_without_the_true_centre():
+    """``--match-rule mask-iou``: the detection whose projected box overlaps the target mask wins, however far
+    its centre is from the truth (here 5 m deeper: no match by centre within 2 m)."""
+    import cv2
+
+    K = np.array([[500.0, 0, 160], [0, 500.0, 120], [0, 0, 1]])
+    occ = np.zeros((240, 320), dtype=np.uint8)
+    occ[100:140, 130:190] = 1  # the target mask: x 130..189, y 100..139
+    ok, png = cv2.imencode(".png", occ)
+    row = {
+        "frame_id": "s",
+        "world_from_camera": None,
+        "image_path": "a.jpg",
+        "T_o2c": [0.0, 0.0, 10.0],
+        "K": K.ravel().tolist(),
+        "occ_png": png.tobytes(),
+        "crop_box": [0, 0, 320, 240],
+    }
+    # Boxes at the camera's axis (over the mask) and 6 m to the side (nowhere near it), both 15 m deep.
+    on = {"detection_name": "car", "translation": [0.0, 0.0, 15.0], "rotation": [1.0, 0, 0, 0], "size": [1.8, 4.5, 1.5]}
+    off = {**on, "translation": [6.0, 0.0, 15.0]}
+    (by_centre,) = decide_starts([row], "detections", {"a.jpg": [off, on]})
+    (by_mask,) = decide_starts([row], "detections", {"a.jpg": [off, on]}, match_rule="mask-iou")
+    assert not by_centre.matched
+    assert by_mask.matched and np.allclose(by_mask.T, [0.0, 0.0, 15.0])

@@ -95,10 +95,23 @@ def detections_sha256(path: str | Path) -> str:
     return hashlib.sha256("".join(listing).encode()).hexdigest()
 
 
+MATCH_RULES = ("centre", "mask-iou")
+
+
 def match_detections(
-    rows: list[dict], detections: dict[str, list[dict]], max_distance: float = 2.0, names: tuple[str, ...] = ("car",)
+    rows: list[dict],
+    detections: dict[str, list[dict]],
+    max_distance: float = 2.0,
+    names: tuple[str, ...] = ("car",),
+    rule: str = "centre",
 ) -> list[tuple[np.ndarray, np.ndarray] | None]:
-    """Per row (an object-table row), the matched detection as ``(R_o2c [3,3], T_o2c [3])`` or ``None``."""
+    """Per row (an object-table row), the matched detection as ``(R_o2c [3,3], T_o2c [3])`` or ``None``.
+
+    ``rule``: ``centre``, the detection of the row's sample whose centre is nearest the object's true
+    centre, within ``max_distance`` metres (nuScenes' matching); ``mask-iou``, the authors' association
+    (their ``get_associate_box_3d``): the detection whose projected box has the highest IoU (above 0)
+    with the extent of the object's target mask, which uses no ground truth.
+    """
     out: list[tuple[np.ndarray, np.ndarray] | None] = []
     for r in rows:
         if r.get("world_from_camera") is None:
@@ -109,19 +122,43 @@ def match_detections(
             world_from_cam = np.asarray(r["world_from_camera"], dtype=np.float64).reshape(4, 4)
             candidates = detections.get(r["frame_id"], [])
         cam_from_world = invert_transform(world_from_cam)
-        true_centre = world_from_cam[:3, :3] @ np.asarray(r["T_o2c"]) + world_from_cam[:3, 3]
-        best, best_d = None, max_distance
-        for det in candidates:
-            if det.get("detection_name") not in names:
-                continue
-            d = float(np.linalg.norm(np.asarray(det["translation"]) - true_centre))
-            if d <= best_d:
-                best, best_d = det, d
-        if best is None:
-            out.append(None)
-            continue
-        out.append(pose_in_frame(cam_from_world, quaternion_to_matrix(best["rotation"]), best["translation"]))
+        candidates = [d for d in candidates if d.get("detection_name") in names]
+        poses = [
+            pose_in_frame(cam_from_world, quaternion_to_matrix(d["rotation"]), d["translation"]) for d in candidates
+        ]
+        if rule == "mask-iou":
+            best = _best_by_mask_iou(r, candidates, poses)
+        else:
+            true_centre = world_from_cam[:3, :3] @ np.asarray(r["T_o2c"]) + world_from_cam[:3, 3]
+            best, best_d = None, max_distance
+            for i, det in enumerate(candidates):
+                d = float(np.linalg.norm(np.asarray(det["translation"]) - true_centre))
+                if d <= best_d:
+                    best, best_d = i, d
+        out.append(None if best is None else poses[best])
     return out
+
+
+def _best_by_mask_iou(row: dict, candidates: list[dict], poses: list) -> int | None:
+    """Index of the candidate whose projected box overlaps the row's target mask extent most (None: none does)."""
+    from supnerf_bench.curation.views import box_iou
+    from supnerf_bench.geometry import box_corners
+
+    extent = target_mask_extent(row)
+    if extent is None:
+        return None
+    best, best_iou = None, 0.0
+    for i, (det, (R, T)) in enumerate(zip(candidates, poses)):
+        size = det.get("size")
+        if not isinstance(size, list) or len(size) != 3:
+            continue
+        corners = box_corners(np.asarray(size, dtype=np.float64), R, T)
+        if np.any(corners[:, 2] <= 0.1):  # partly behind the camera: no image extent
+            continue
+        iou = box_iou(extent, projected_extent(corners, row["K"]))
+        if iou > best_iou:
+            best, best_iou = i, iou
+    return best
 
 
 @dataclass(frozen=True)
@@ -147,13 +184,13 @@ class StartPose:
 
 
 def decide_starts(
-    rows: list[dict], init: str, dets: dict | PredDet3d | None, match_radius: float = 2.0
+    rows: list[dict], init: str, dets: dict | PredDet3d | None, match_radius: float = 2.0, match_rule: str = "centre"
 ) -> list[StartPose]:
     """The one start-pose rule, per object (so a result never depends on the batch or the worker count).
 
     ``gt``: the true pose; ``detections``: the matched detection, by centre distance for a results file
-    (:func:`match_detections`, within ``match_radius`` metres) or by the release's mask association for a
-    ``pred_det3d`` folder
+    (:func:`match_detections`: ``match_rule`` centre, within ``match_radius`` metres, or mask-iou, the
+    authors' association) or by the release's mask association for a ``pred_det3d`` folder
     (:func:`match_pred_det3d`); an object without a match starts from its own random start, exactly as
     under ``--init random``; ``random``: every object from its random start (each protocol draws it
     with its own per-object seed, :mod:`~supnerf_bench.evaluation.seeds`).
@@ -164,7 +201,7 @@ def decide_starts(
         if isinstance(dets, PredDet3d):
             found = match_pred_det3d(rows, dets)
         else:
-            found = match_detections(rows, dets or {}, max_distance=match_radius)
+            found = match_detections(rows, dets or {}, max_distance=match_radius, rule=match_rule)
         return [StartPose("random", matched=False) if f is None else StartPose("detection", *f) for f in found]
     if init == "random":
         return [StartPose("random") for _ in rows]

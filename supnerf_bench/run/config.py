@@ -26,6 +26,7 @@ from dataclasses import MISSING, asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import ClassVar
 
+from supnerf_bench.evaluation.starts import MATCH_RULES
 from supnerf_bench.models.registry import method_names
 from supnerf_bench.options import INPUT, convert_value, device_type, field_type, flag_of, option
 from supnerf_bench.protocols.release_options import ReleaseOptions
@@ -82,6 +83,14 @@ class CommonOptions:
         "for --init detections from a results file: the largest distance (m) between a detection's centre and the "
         "object's for a match (nuScenes' 2 m threshold; farther cars are detected less precisely)",
         metavar="M",
+        results=True,
+    )
+    match_rule: str = option(
+        "centre",
+        "for --init detections from a results file: centre (the nearest detection centre within --match-radius of "
+        "the object's true centre, nuScenes' matching) or mask-iou (the authors' association: the detection whose "
+        "projected box overlaps the target mask most; no ground truth used)",
+        MATCH_RULES,
         results=True,
     )
     objects: str | None = option(

@@ -26,11 +26,12 @@ def evaluate_batch(
     render_ids: frozenset[str],
     progress: Progress | None = None,
     match_radius: float = 2.0,
+    match_rule: str = "centre",
 ) -> BatchResult:
     """Result rows and renders of the table rows ``indices`` as one batch: starts (per object, detections
     matched within ``match_radius`` metres), prediction, scores."""
     rows = [predictor.table.rows[i] for i in indices]
-    starts = decide_starts(rows, predictor.init, predictor.detections, match_radius)
+    starts = decide_starts(rows, predictor.init, predictor.detections, match_radius, match_rule)
     estimates = predictor.predict(indices, starts, progress)
     return score_batch(rows, estimates, predictor.method, protocol, render_ids)
 
@@ -63,7 +64,10 @@ def evaluate_batch_task(item: tuple) -> BatchResult:
                 "rerun when it no longer changes"
             )
         _WORKER_RUNS[key] = protocol_named(name, c.method).load(cfg, checkpoint)
-    return evaluate_batch(_WORKER_RUNS[key], name, indices, render_ids, match_radius=cfg.common.match_radius)
+    c = cfg.common
+    return evaluate_batch(
+        _WORKER_RUNS[key], name, indices, render_ids, match_radius=c.match_radius, match_rule=c.match_rule
+    )
 
 
 def evaluate_batches(
@@ -111,6 +115,7 @@ def evaluate_batches(
             render_ids,
             None if progress is None else partial(progress, i),
             match_radius=c.match_radius,
+            match_rule=c.match_rule,
         )
         for i, indices in enumerate(batches)
     )
