@@ -14,6 +14,7 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal, get_args
 
 import numpy as np
 
@@ -95,7 +96,8 @@ def detections_sha256(path: str | Path) -> str:
     return hashlib.sha256("".join(listing).encode()).hexdigest()
 
 
-MATCH_RULES = ("centre", "mask-iou")
+MatchRule = Literal["centre", "mask-iou"]
+MATCH_RULES: tuple[str, ...] = get_args(MatchRule)
 
 
 def match_detections(

@@ -9,20 +9,29 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, fields
-from typing import ClassVar
+from typing import ClassVar, Literal, get_args
 
 from supnerf_bench.models.registry import SAMPLING_MODES
 from supnerf_bench.options import flag_of, option
 
-PRECISIONS = ("float32", "bfloat16", "tf32")
-TEST_TIME_POSE_MODULES = ("pnp",)
-INIT_AXES = ("vertical", "random")
-POSE_FRAMES = ("o2c", "c2o")
-POSE_TRANSLATIONS = ("absolute", "relative")
-BOX_CODES = ("roi", "pixels")
-ENCODER_BN = ("running", "per-image")
-ROTATION_UPDATES = ("compose", "additive")
-DEPTH_METRICS = ("z", "ray")
+Precision = Literal["float32", "bfloat16", "tf32"]
+PRECISIONS: tuple[str, ...] = get_args(Precision)
+TestTimePoseModule = Literal["pnp"]
+TEST_TIME_POSE_MODULES: tuple[str, ...] = get_args(TestTimePoseModule)
+InitAxis = Literal["vertical", "random"]
+INIT_AXES: tuple[str, ...] = get_args(InitAxis)
+PoseFrame = Literal["o2c", "c2o"]
+POSE_FRAMES: tuple[str, ...] = get_args(PoseFrame)
+PoseTranslation = Literal["absolute", "relative"]
+POSE_TRANSLATIONS: tuple[str, ...] = get_args(PoseTranslation)
+BoxCode = Literal["roi", "pixels"]
+BOX_CODES: tuple[str, ...] = get_args(BoxCode)
+EncoderBN = Literal["running", "per-image"]
+ENCODER_BN: tuple[str, ...] = get_args(EncoderBN)
+RotationUpdate = Literal["compose", "additive"]
+ROTATION_UPDATES: tuple[str, ...] = get_args(RotationUpdate)
+DepthMetric = Literal["z", "ray"]
+DEPTH_METRICS: tuple[str, ...] = get_args(DepthMetric)
 
 
 @dataclass(frozen=True)
@@ -33,7 +42,7 @@ class ToolkitOptions:
     title: ClassVar[str] = "toolkit protocol"
 
     freeze_pose: bool = option(False, "optimise codes only (the paper's PF ablation)", results=True)
-    pose_module: str | None = option(
+    pose_module: TestTimePoseModule | None = option(
         None, "ablation: corners + PnP instead of the trained refiner", TEST_TIME_POSE_MODULES, results=True
     )
     refiner_iterations: int | None = option(None, "ablation: refiner iterations at test time", results=True)
@@ -47,7 +56,7 @@ class ToolkitOptions:
     min_weight: float | None = option(
         None, "packed/box: skip samples whose compositing weight is below this (e.g. 1e-4)", results=True
     )
-    precision: str | None = option(
+    precision: Precision | None = option(
         None,
         "decoder precision: float32 (default, exact), bfloat16, or tf32 (TensorFloat-32 matmuls: the release "
         "protocol on CUDA only); the one option of this section the release protocol reads too",
@@ -71,7 +80,7 @@ class TestTimeVariants:
     init_rotation_deg: float | None = option(
         None, "with --init gt: start X degrees (geodesic) from the true rotation", metavar="X", results=True
     )
-    init_axis: str | None = option(
+    init_axis: InitAxis | None = option(
         None,
         "axis of --init-rotation-deg: the object's vertical axis (default) or a random one per object",
         INIT_AXES,
@@ -80,13 +89,13 @@ class TestTimeVariants:
     init_depth_ratio: float | None = option(
         None, "with --init gt: start at R times the true distance along the centre's ray", metavar="R", results=True
     )
-    pose_frame: str = option(
+    pose_frame: PoseFrame = option(
         "o2c",
         "pose variables of test-time optimisation: object-to-camera (default) or camera-to-object",
         POSE_FRAMES,
         results=True,
     )
-    pose_translation: str = option(
+    pose_translation: PoseTranslation = option(
         "absolute",
         "translation variables: metres (default) or image position + log depth ratio (O2C)",
         POSE_TRANSLATIONS,
@@ -98,25 +107,25 @@ class TestTimeVariants:
         metavar="A",
         results=True,
     )
-    box_code: str = option(
+    box_code: BoxCode = option(
         "roi",
         "refiner box code: ROI-normalised (as trained) or in the native camera's pixels (ablation)",
         BOX_CODES,
         results=True,
     )
-    encoder_bn: str = option(
+    encoder_bn: EncoderBN = option(
         "running",
         "BatchNorm statistics: running (default) or of each image alone (the release)",
         ENCODER_BN,
         results=True,
     )
-    refiner_rotation_update: str = option(
+    refiner_rotation_update: RotationUpdate = option(
         "compose",
         "refiner rotation update: composed (the paper) or added rotation vectors (the release)",
         ROTATION_UPDATES,
         results=True,
     )
-    depth_metric: str = option(
+    depth_metric: DepthMetric = option(
         "z",
         "DE of rendered z-depth (default) or ray distance (the release) against lidar z-depth",
         DEPTH_METRICS,

@@ -24,9 +24,9 @@ import math
 import typing
 from dataclasses import MISSING, asdict, dataclass, fields, replace
 from pathlib import Path
-from typing import ClassVar
+from typing import ClassVar, Literal, get_args
 
-from supnerf_bench.evaluation.starts import MATCH_RULES
+from supnerf_bench.evaluation.starts import MATCH_RULES, MatchRule
 from supnerf_bench.models.registry import method_names
 from supnerf_bench.options import INPUT, convert_value, device_type, field_type, flag_of, option
 from supnerf_bench.protocols.release_options import ReleaseOptions
@@ -47,8 +47,10 @@ from supnerf_bench.protocols.toolkit_options import (  # noqa: F401 (the variant
 # The built-in protocols (a method from a plugin brings its own): those of the option sections.
 PROTOCOLS = tuple(dict.fromkeys(p for s in (ToolkitOptions, ReleaseOptions) for p in s.protocols))
 
-INITS = ("random", "detections", "gt")
-ENGINES = ("local", "ray")
+Init = Literal["random", "detections", "gt"]
+INITS: tuple[str, ...] = get_args(Init)
+Engine = Literal["local", "ray"]
+ENGINES: tuple[str, ...] = get_args(Engine)
 
 
 @dataclass(frozen=True)
@@ -70,7 +72,7 @@ class CommonOptions:
     )
     iters: int | None = option(None, "test-time iterations (default 50)", results=True)
     record: tuple[int, ...] | None = option(None, "iterations to record, e.g. 0,20,50", results=True)
-    init: str | None = option(None, "initial pose (default: the method's)", INITS, results=True)
+    init: Init | None = option(None, "initial pose (default: the method's)", INITS, results=True)
     detections: str | None = option(
         None,
         "for --init detections: a nuScenes detection-results JSON, or the authors' per-image FCOS3D outputs "
@@ -85,7 +87,7 @@ class CommonOptions:
         metavar="M",
         results=True,
     )
-    match_rule: str = option(
+    match_rule: MatchRule = option(
         "centre",
         "for --init detections from a results file: centre (the nearest detection centre within --match-radius of "
         "the object's true centre, nuScenes' matching) or mask-iou (the authors' association: the detection whose "
@@ -105,7 +107,7 @@ class CommonOptions:
     seed: int = option(0, "seed of the object sample and the random initial poses", results=True)
     device: str = option("cpu", "cpu, cuda or cuda:N", results=device_type)
     batch_size: int = option(8, "objects per batch (results do not depend on it)", results=False)
-    engine: str = option(
+    engine: Engine = option(
         "local", "local (this process) or ray (batches as Ray tasks; same results table)", ENGINES, results=False
     )
     workers: int | None = option(
