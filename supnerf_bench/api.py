@@ -4,7 +4,7 @@ Each function takes the options of its command as keyword arguments, named as th
 ``dest`` (``--on-error`` is ``on_error``) and with the same defaults, because both come from one
 definition:
 
-* ``run``: the typed tree :class:`~supnerf_bench.bench.run_config.RunConfig` (the command line is
+* ``run``: the typed tree :class:`~supnerf_bench.run.config.RunConfig` (the command line is
   generated from it by ``add_run_options``);
 * ``synth``, ``curate``, ``masks``, ``export``, ``report``: the ``add_*_options`` functions below,
   which ``supbench``'s :func:`~supnerf_bench.cli.build_parser` calls to build those commands.
@@ -23,6 +23,8 @@ stage when it is called.
 from __future__ import annotations
 
 import argparse
+import numbers
+import os
 import typing
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -32,7 +34,7 @@ from pathlib import Path
 if typing.TYPE_CHECKING:
     import pandas as pd
 
-    from supnerf_bench.bench.run_config import RunConfig
+    from supnerf_bench.run.config import RunConfig
 
 COMMANDS = ("synth", "curate", "masks", "run", "report", "export")
 DATASETS = ("nuscenes", "kitti", "waymo")
@@ -242,7 +244,7 @@ def add_report_options(p: argparse.ArgumentParser) -> None:
 
 def add_run_command_options(p: argparse.ArgumentParser) -> None:
     """The options of ``supbench run``: ``--out`` and ``--quiet``, then the :class:`RunConfig` tree's."""
-    from supnerf_bench.bench.run_config import add_run_options
+    from supnerf_bench.run.config import add_run_options
 
     p.add_argument("--out", required=True, help="result folder (results/, renders/, run.json); reruns resume")
     p.add_argument("--quiet", action="store_true")
@@ -270,6 +272,8 @@ class Option:
     choices: tuple | None
     help: str
     many: bool = False  # takes a list (nargs "+"); a single path is taken as a list of one
+    type: Callable[[str], object] | None = None  # what the CLI converts the typed text with (int, float)
+    comma: bool = False  # one comma-separated value on the command line (--format md,tex): a list is joined
 
 
 def options(command: str, dataset: str | None = None) -> dict[str, Option]:
@@ -289,7 +293,7 @@ def options(command: str, dataset: str | None = None) -> dict[str, Option]:
     if command == "run":
         from dataclasses import fields
 
-        from supnerf_bench.bench.run_config import SECTIONS
+        from supnerf_bench.run.config import SECTIONS
 
         defaults = {f.name: f.default for section in SECTIONS.values() for f in fields(section)}
     found = {}
@@ -304,8 +308,44 @@ def options(command: str, dataset: str | None = None) -> dict[str, Option]:
             choices=tuple(action.choices) if action.choices else None,
             help=action.help or "",
             many=action.nargs == "+",
+            type=action.type if callable(action.type) else None,
+            # The definitions say "comma-separated" in the help or show it in the metavar (ID,...).
+            comma="comma-separated" in (action.help or "") or "," in str(action.metavar or ""),
         )
     return found
+
+
+def _as_typed(where: str, name: str, opt: Option, value: object) -> object:
+    """A keyword value as the command line gives it to the command: a list or tuple for a comma-separated
+    option joined with commas, a numeric string converted as the CLI converts it (``resolution="16"``),
+    a number for a text option as its text. A value of another kind is a ``TypeError`` naming the
+    argument, never an ``AttributeError`` from inside the command."""
+    what = {int: "an integer", float: "a number"}.get(opt.type)  # type: ignore[call-overload]
+    if opt.many or isinstance(opt.default, bool):  # lists of paths (handled by the caller), flags
+        return value
+    if isinstance(value, bool) and opt.choices == ("on", "off"):
+        return "on" if value else "off"  # paper_reference=True
+    if isinstance(value, (list, tuple)):
+        if not opt.comma:
+            raise TypeError(f"{where}: {name}={value!r}: takes one value, not a {type(value).__name__}")
+        if not all(isinstance(v, (str, int)) and not isinstance(v, bool) and "," not in str(v) for v in value):
+            raise TypeError(f"{where}: {name}={value!r}: the items must be names or numbers without a comma")
+        return ",".join(str(v) for v in value)
+    if what is not None:
+        if isinstance(value, str):
+            try:
+                return opt.type(value.strip())  # type: ignore[misc]
+            except ValueError:
+                raise ValueError(f"{opt.flag} {value!r}: must be {what}") from None
+        kind = numbers.Integral if opt.type is int else numbers.Real
+        if isinstance(value, bool) or not isinstance(value, kind):
+            raise TypeError(f"{where}: {name}={value!r}: must be {what} (or a string of one, as on the command line)")
+        return value
+    if isinstance(value, numbers.Real) and not isinstance(value, bool):
+        return str(value)  # a text option (--iteration 20): what the command line would give
+    if not isinstance(value, (str, os.PathLike)):
+        raise TypeError(f"{where}: {name}={value!r}: must be text or a path, not a {type(value).__name__}")
+    return value
 
 
 def _resolve(command: str, given: dict[str, object], dataset: str | None = None) -> argparse.Namespace:
@@ -322,6 +362,8 @@ def _resolve(command: str, given: dict[str, object], dataset: str | None = None)
             raise TypeError(f"{where}: missing the required option {name!r} ({opt.flag})")
         if opt.many and isinstance(value, (str, Path)):
             value = [value]
+        if name in given and value is not None and command != "run":  # run's values: RunConfig converts them
+            value = _as_typed(where, name, opt, value)
         if opt.choices and name in given and value is not None and value not in opt.choices:
             raise ValueError(f"{opt.flag} {value!r}: one of {', '.join(map(str, opt.choices))}")
         if isinstance(value, list):
@@ -377,12 +419,12 @@ def load_results(run_folder: str | Path, columns: list[str] | None = None) -> pd
     """The results of a ``run`` folder as a DataFrame: one row per object and recorded iteration.
 
     The parts are those made with the folder's ``run_settings.json`` and unchanged since
-    (:func:`~supnerf_bench.bench.run_folder.result_parts`), read by the one reader of parts
-    (:func:`~supnerf_bench.bench.run_folder.read_result_parts`, results schema).
+    (:func:`~supnerf_bench.run.folder.result_parts`), read by the one reader of parts
+    (:func:`~supnerf_bench.run.folder.read_result_parts`, results schema).
     """
-    from supnerf_bench.bench.run_folder import read_result_parts, result_parts
+    from supnerf_bench.run.folder import read_result_parts, result_parts
 
-    return read_result_parts(result_parts(run_folder, allow_legacy=True), columns).to_pandas()
+    return read_result_parts(result_parts(run_folder), columns).to_pandas()
 
 
 # --- the commands -----------------------------------------------------------------------------------------------
@@ -544,8 +586,7 @@ def run(config: RunConfig | str | Path | None = None, *, log: Callable[[str], No
     """
     from dataclasses import replace
 
-    from supnerf_bench.bench.run_config import RunConfig, given_options
-    from supnerf_bench.models.registry import CARD_DIR
+    from supnerf_bench.run.config import RunConfig, given_options
 
     a = _resolve("run", opts)
     # Only the options given reach the tree: the config file (or object) keeps the rest.
@@ -562,17 +603,14 @@ def run(config: RunConfig | str | Path | None = None, *, log: Callable[[str], No
         # The options resolved and checked first: a bad one is refused before the default table is curated.
         cfg = RunConfig.from_sources(given, config)
     cfg.check()
-    c = cfg.common
-    if c.checkpoint is None:
-        default = "autorf" if c.method == "autorf-fcos" else c.method
-        cfg = replace(cfg, common=replace(c, checkpoint=str(CARD_DIR / f"{default}-demo.pt")))
+    # No --checkpoint: the driver takes the method's own default (MethodSpec.default_checkpoint).
     if cfg.common.data is None:
         from supnerf_bench.curation.api import curate as curate_split
 
         log("no --data given: using the embedded synthetic nuScenes val split")
         data = curate_split("nuscenes", split="val", out="data/curated/nuscenes-val", progress=False, log=log)["_out"]
         cfg = replace(cfg, common=replace(cfg.common, data=str(data)))
-    from supnerf_bench.bench import runner
+    from supnerf_bench.run import driver as runner
 
     record = runner.run(cfg, a.out, progress=not a.quiet, log=log)
     return Result("run", Path(a.out), record)
@@ -585,13 +623,13 @@ def export(*, log: Callable[[str], None] = print, **opts: object) -> Result:
 
     Raises ``ExportError`` or ``CheckpointError`` for bad input.
     """
-    from supnerf_bench.bench.detection_export import export_run
+    from supnerf_bench.export.detections import export_run
 
     a = _resolve("export", opts)
     if a.format != "mesh":
         done = export_run(a.run, a.iteration or "FF", a.out, fmt=a.format, data=a.data)
         return Result("export", Path(done["out"]), done)
-    from supnerf_bench.bench.mesh_export import MeshExportOptions, export_meshes
+    from supnerf_bench.export.mesh import MeshExportOptions, export_meshes
 
     objects = tuple(o.strip() for o in a.objects.split(",") if o.strip()) if a.objects else None
     mesh_options = MeshExportOptions(

@@ -10,6 +10,10 @@ The rules every command's outputs follow (docs/bad-input.md):
   (:func:`remove_owned_files`);
 * every multi-file commit has named commit points (:func:`commit_point`) at which the tests kill
   the process, to show that a rerun resumes exactly.
+
+And one rule for what commands read from a folder the user supplies (a result folder, a dataroot):
+nothing read through the folder leaves it, only regular files are read, and every read is bounded
+(:func:`open_inside`, :func:`read_bytes_inside`, :func:`iter_files_inside`, :func:`checked_inside`).
 """
 
 from __future__ import annotations
@@ -21,10 +25,12 @@ import json
 import math
 import os
 import signal
+import stat
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import BinaryIO
 
 
 def sha256_file(path: str | Path) -> str:
@@ -391,6 +397,178 @@ def path_inside(root: str | Path, relative: str) -> Path:
     if os.path.isabs(rel) or norm == ".." or norm.startswith("../") or "\0" in rel:
         raise OutsideDatarootError(f"path {relative!r} points outside the dataroot {root}")
     return Path(root) / norm
+
+
+# --- reading a folder the user supplies ---------------------------------------------------------
+
+MAX_INPUT_BYTES = 1 << 30
+"""The default cap of one read through :func:`open_inside` (1 GiB); readers of small files pass less."""
+
+_FILE_KINDS = (
+    (stat.S_ISDIR, "a folder"),
+    (stat.S_ISFIFO, "a FIFO"),
+    (stat.S_ISCHR, "a character device"),
+    (stat.S_ISBLK, "a block device"),
+    (stat.S_ISSOCK, "a socket"),
+)
+
+
+class InputFileError(ValueError):
+    """A file of a user-supplied folder that the reading rule refuses (:func:`checked_inside`).
+
+    ``path``: the file as named (``root / relative``); ``reason``: why, in a few words (what a page
+    shows in place of the file); ``detail``: the rest of the message (the link's target, the size).
+    """
+
+    def __init__(self, path: str | Path, reason: str, detail: str = "") -> None:
+        self.path = path
+        self.reason = reason
+        self.detail = detail
+        super().__init__(f"{path}: {reason}{detail}: refused")
+
+    def __reduce__(self) -> tuple:  # the three arguments, not the message (worker errors are pickled)
+        return type(self), (self.path, self.reason, self.detail)
+
+
+def _file_kind(mode: int) -> str:
+    return next((name for test, name in _FILE_KINDS if test(mode)), "not a regular file")
+
+
+def _link_on_the_way(root: Path, parts: tuple[str, ...]) -> Path | None:
+    """The first symbolic link among ``root / parts[:1]``, ``root / parts[:2]``, ... (None: none)."""
+    path = root
+    for part in parts:
+        path = path / part
+        if path.is_symlink():
+            return path
+    return None
+
+
+def checked_inside(root: str | Path, relative: str | Path, *, max_bytes: int | None = MAX_INPUT_BYTES) -> Path:
+    """The real path of the file ``root / relative`` once the reading rule admits it; nothing is read.
+
+    The rule for every file read through a folder the user supplies (a result folder of ``supbench
+    run``, a dataroot), where the folder may come from a tarball or another machine:
+
+    * ``relative`` must stay inside ``root`` as written: not absolute, no ``..`` above it;
+    * symbolic links are followed only while they stay inside ``root``: a link (the file itself or
+      any folder on the way) that resolves outside ``root`` is refused, so nothing outside the
+      folder is ever read through it (links inside it, and a ``root`` that is itself a link, are fine);
+    * only a regular file: a folder, FIFO, socket or device is refused (a FIFO would hang the reader);
+    * at most ``max_bytes`` bytes (None: no cap).
+
+    A refusal raises :class:`InputFileError` naming ``root / relative`` and why; a missing file
+    raises ``FileNotFoundError`` naming it. Readers that parse the file use :func:`open_inside` or
+    :func:`read_bytes_inside` (which check the opened file again); a reader that must hand a path to
+    a library checks it here first, which leaves a window only to a concurrent local writer.
+    """
+    root = Path(root)
+    named = root / relative
+    rel = str(relative).replace("\\", "/")
+    norm = os.path.normpath(rel)
+    if os.path.isabs(rel) or norm == ".." or norm.startswith("../") or "\0" in rel:
+        raise InputFileError(named, "a path out of the folder", f" ({str(relative)!r} leaves {root})")
+    real_root = os.path.realpath(root)
+    real = os.path.realpath(root / norm)
+    if os.path.commonpath([real_root, real]) != real_root:
+        link = _link_on_the_way(root, Path(norm).parts)
+        via = "" if link is None or link == named else f"through the symbolic link {link}, "
+        raise InputFileError(named, "a symbolic link out of the folder", f" ({via}to {real}, outside {root})")
+    try:
+        st = os.stat(real)
+    except FileNotFoundError:
+        raise FileNotFoundError(errno.ENOENT, "no such file", str(named)) from None
+    except OSError as exc:  # a link loop, a folder without permission
+        raise InputFileError(named, "cannot be examined", f" ({exc.strerror or exc})") from None
+    _check_stat(named, st, max_bytes)
+    return Path(real)
+
+
+def _check_stat(named: Path, st: os.stat_result, max_bytes: int | None) -> None:
+    if not stat.S_ISREG(st.st_mode):
+        raise InputFileError(named, f"not a regular file ({_file_kind(st.st_mode)})")
+    if max_bytes is not None and st.st_size > max_bytes:
+        raise InputFileError(named, "over the size limit", f" ({st.st_size} bytes, more than {max_bytes})")
+
+
+@contextlib.contextmanager
+def open_inside(
+    root: str | Path, relative: str | Path, *, max_bytes: int | None = MAX_INPUT_BYTES
+) -> Iterator[BinaryIO]:
+    """The file ``root / relative`` opened for reading in binary, under the rule of :func:`checked_inside`.
+
+    The resolved file is opened without following a last link (``O_NOFOLLOW``) and without waiting
+    on a FIFO (``O_NONBLOCK``), and the opened file is checked again (a regular file, at most
+    ``max_bytes``), so a file swapped after the check is refused too. :func:`read_bytes_inside`
+    also caps what it reads from a file that grows while it is read.
+    """
+    named = Path(root) / relative
+    real = checked_inside(root, relative, max_bytes=max_bytes)
+    flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(real, flags)
+    except FileNotFoundError:
+        raise FileNotFoundError(errno.ENOENT, "no such file", str(named)) from None
+    except OSError as exc:  # ELOOP: it became a link since the check
+        raise InputFileError(named, "cannot be opened", f" ({exc.strerror or exc})") from None
+    fh = os.fdopen(fd, "rb")
+    try:
+        _check_stat(named, os.fstat(fd), max_bytes)
+        yield fh
+    finally:
+        fh.close()
+
+
+def read_bytes_inside(root: str | Path, relative: str | Path, *, max_bytes: int | None = MAX_INPUT_BYTES) -> bytes:
+    """The bytes of ``root / relative`` under the rule of :func:`checked_inside`: never more than
+    ``max_bytes`` of them (a file that grew past the cap while it was read is refused)."""
+    with open_inside(root, relative, max_bytes=max_bytes) as fh:
+        data = fh.read() if max_bytes is None else fh.read(max_bytes + 1)
+    if max_bytes is not None and len(data) > max_bytes:
+        raise InputFileError(Path(root) / relative, "over the size limit", f" (more than {max_bytes} bytes)")
+    return data
+
+
+def iter_files_inside(
+    root: str | Path,
+    folder: str | Path = ".",
+    pattern: str = "*",
+    *,
+    max_bytes: int | None = MAX_INPUT_BYTES,
+    on_refused: Callable[[InputFileError], None] | None = None,
+) -> list[Path]:
+    """The entries of ``root / folder`` whose names match ``pattern`` (not recursive), sorted, as paths
+    ``root / folder / name``, each admitted by :func:`checked_inside`; a missing folder has none.
+
+    ``folder`` itself must resolve inside ``root`` (a folder linked to another place is refused as
+    a whole). A refused entry raises :class:`InputFileError`, or, with ``on_refused``, is passed to it
+    and left out: a reader that skips what it cannot use still names it.
+    """
+    root = Path(root)
+    base = root / folder
+    if not base.is_dir() and not base.is_symlink():
+        return []
+    real_root, real_base = os.path.realpath(root), os.path.realpath(base)
+    if os.path.commonpath([real_root, real_base]) != real_root:
+        link = _link_on_the_way(root, Path(os.path.normpath(str(folder))).parts)
+        via = "" if link in (None, base) else f"through the symbolic link {link}, "
+        raise InputFileError(base, "a symbolic link out of the folder", f" ({via}to {real_base}, outside {root})")
+    found = []
+    for path in sorted(base.glob(pattern)):
+        try:
+            checked_inside(root, path.relative_to(root), max_bytes=max_bytes)
+        except InputFileError as exc:
+            if on_refused is None:
+                raise
+            on_refused(exc)
+            continue
+        except FileNotFoundError:  # a dangling link, or removed since the listing
+            if on_refused is None:
+                raise
+            on_refused(InputFileError(path, "a link to nothing, or removed while listed"))
+            continue
+        found.append(path)
+    return found
 
 
 # --- image files -------------------------------------------------------------------------------

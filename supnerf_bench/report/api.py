@@ -27,7 +27,7 @@ from pathlib import Path
 import pandas as pd
 
 from supnerf_bench import __version__
-from supnerf_bench.bench.summary import error_distribution
+from supnerf_bench.evaluation.summary import error_distribution
 from supnerf_bench.models.registry import checkpoint_parameter_count  # noqa: F401 (counted where the runner counts)
 from supnerf_bench.report.collect import (
     DATASET_LABELS,
@@ -459,6 +459,7 @@ def _figures(report: Report, tmp: Path) -> None:
     from supnerf_bench.report import plots
 
     paper = report.paper
+    used: set[str] = set()  # page and grid names given so far: each result folder gets its own
     for group, section in zip(report.groups, report.sections):
         fs = group.comparable
         paper_rows = paper.main_rows(group.dataset) if paper else []
@@ -493,8 +494,10 @@ def _figures(report: Report, tmp: Path) -> None:
                 ReportFigure(stem, f"{group.title}: distance and visibility/occlusion of the evaluated objects")
             )
         for f, t in with_table:
-            slug = _slug(labels.get(id(f), f.label + " " + f.path.name))
+            slug = _page_slug(labels.get(id(f), f.label + " " + f.path.name), f, group.name, used)
             label = labels.get(id(f), f.label)
+            if any(shown == label for shown, _ in section.object_pages):  # two links of one name: say which
+                label = f"{label} [{f.path}]"
             page = write_object_page(
                 tmp, f"objects/{slug}_{group.name}.html", f, t, f"{label}, {group.title}: every object"
             )
@@ -504,6 +507,21 @@ def _figures(report: Report, tmp: Path) -> None:
                 section.notes.append(f"{f.path}: no renders at FF and the last iteration: no qualitative grid.")
             else:
                 section.figures.append(ReportFigure(stem, f"{labels.get(id(f), f.label)}: qualitative results"))
+
+
+def _page_slug(base: str, folder: ResultFolder, group: str, used: set[str]) -> str:
+    """The name of ``folder``'s per-object page and grid, ``<slug>_<group>``: the slug of ``base`` (its row
+    label), unless another folder has that name already (two folders of one basename, ``runs/2/supnerf`` and
+    ``runs/4/supnerf``, would overwrite each other's page): then the slug of its label and whole path, and
+    a counter if even that is taken (paths that differ only in punctuation)."""
+    slug = _slug(base) or "run"
+    if f"{slug}_{group}" in used:
+        slug = _slug(f"{folder.label} {folder.path}") or "run"
+    first, n = slug, 2
+    while f"{slug}_{group}" in used:
+        slug, n = f"{first}-{n}", n + 1
+    used.add(f"{slug}_{group}")
+    return slug
 
 
 def _slug(text: str) -> str:
@@ -617,6 +635,24 @@ def _make_out(out: Path) -> None:
         raise OutputError(f"{out} [--out]: cannot write there ({exc.strerror or exc})") from None
 
 
+def _render_warnings(report: Report, log: Callable[[str], None]) -> None:
+    """One warning per result folder naming each render not shown (damaged or refused), and a note
+    on the pages beside its run settings."""
+    from supnerf_bench.report.renders import render_warning
+
+    for f in report.folders:
+        warning = render_warning(f)
+        if warning is None:
+            continue
+        log(warning)
+        names = sorted(os.path.relpath(p, f.path) for p in f.render_problems)
+        more = f" and {len(names) - 5} more" if len(names) > 5 else ""
+        f.notes.append(
+            f"{len(names)} render(s) not shown, damaged or refused by the reading rule (a placeholder in their "
+            f"place; the report's warning says why): {', '.join(names[:5])}{more}"
+        )
+
+
 def _write_locked(config: ReportConfig, report: Report, out: Path, t0: float, log: Callable[[str], None]) -> dict:
     """:func:`write_report` once ``out`` is locked: build into a temporary folder, then publish."""
     from supnerf_bench.report import pages
@@ -628,6 +664,7 @@ def _write_locked(config: ReportConfig, report: Report, out: Path, t0: float, lo
     try:
         if config.plots:
             _figures(report, tmp)
+            _render_warnings(report, log)
         (tmp / "tables").mkdir()
         for t in report.tables:
             if "md" in config.formats:

@@ -23,7 +23,8 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from supnerf_bench.fileio import read_json
+from supnerf_bench.fileio import InputFileError, checked_inside, read_json
+from supnerf_bench.report.collect import admit_run_folder_files
 from supnerf_bench.report.plots import STYLE, save_figure
 from supnerf_bench.report.tables import inline_markdown
 
@@ -378,13 +379,19 @@ def load_manifest(folder: Path) -> dict:
 
 def load_runs(folder: Path, manifest: dict) -> pd.DataFrame:
     """One row per (run, object, iteration): the manifest's claim, name and condition with the results."""
-    from supnerf_bench.bench.run_folder import read_result_parts, result_parts
+    from supnerf_bench.run.folder import read_result_parts, result_parts
 
     frames = []
     for key, entry in manifest.get("runs", {}).items():
         run = Path(folder) / "runs" / f"c{entry['claim']}" / entry["name"]
         if not (run / "run.json").is_file():
             continue  # an interrupted run: its claim shows what finished
+        # The manifest's names and the run folders are read under the reading rule, as --results are.
+        try:
+            checked_inside(folder, run.relative_to(folder) / "run.json", max_bytes=None)
+        except InputFileError as exc:
+            raise ClaimsError(str(exc)) from None
+        admit_run_folder_files(run)
         parts = result_parts(run)
         cols = [
             "object_id",

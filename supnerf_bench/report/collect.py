@@ -1,10 +1,14 @@
 """Load ``supbench run`` result folders, aggregate them, and group the comparable ones.
 
-A result folder (see :mod:`supnerf_bench.bench.runner`) holds ``run.json``, ``results/part-*.parquet``,
+A result folder (see :mod:`supnerf_bench.run.driver`) holds ``run.json``, ``results/part-*.parquet``,
 ``cross_view.parquet`` and ``renders/``. Each folder covers one object table, hence one dataset and
 split. Folders of the same dataset and split are *comparable* when they were evaluated on the same
 data manifest (shard checksums), the same objects and the same recorded iterations; the report puts
 the others in a separate table and says why.
+
+Every file is read from a result folder under the toolkit's reading rule for user-supplied folders
+(:func:`supnerf_bench.fileio.checked_inside`): regular files only, never through a symbolic link out
+of the folder, each read bounded (:data:`RUN_JSON_MAX_BYTES`, :data:`PART_MAX_BYTES`).
 """
 
 from __future__ import annotations
@@ -12,6 +16,8 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
+import re
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,8 +27,8 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from supnerf_bench.bench.summary import summarise_results
-from supnerf_bench.fileio import read_json
+from supnerf_bench.evaluation.summary import summarise_results
+from supnerf_bench.fileio import InputFileError, checked_inside, iter_files_inside, read_bytes_inside
 
 # Display names of the toolkit's methods, as the paper names them.
 METHOD_LABELS = {"autorf": "AutoRF", "autorf-fcos": "AutoRF+FCOS3D", "supnerf": "SUP-NeRF"}
@@ -62,6 +68,10 @@ CROSS_VIEW_COLUMNS = [
     "depth_points",
 ]
 RUN_KEYS = ("method", "data", "data_manifest", "record")
+# Caps of the reading rule: run.json holds settings and a summary (kilobytes); a part is one batch's
+# rows, cross_view.parquet every pair's (megabytes at the paper's scale).
+RUN_JSON_MAX_BYTES = 64 << 20
+PART_MAX_BYTES = 1 << 30
 
 
 class ReportError(Exception):
@@ -82,6 +92,9 @@ class ResultFolder:
     ablations: tuple[str, ...]  # ablation kinds in the label; () for a method as published
     checkpoint_config: dict | None = None  # the checkpoint's config sections, when it could be read
     notes: list[str] = field(default_factory=list)
+    run_json_sha256: str = ""  # of the run.json bytes read (the export folders name their run by it)
+    # Renders that could not be shown (damaged, or refused by the reading rule): file -> why (report.renders).
+    render_problems: dict[str, str] = field(default_factory=dict)
 
     @property
     def method(self) -> str:
@@ -95,9 +108,37 @@ class ResultFolder:
         return summarise_results(self.results, self.cross_view)
 
 
-def _read_parquet(path: Path, columns: list[str]) -> pd.DataFrame:
+def read_inside(folder: Path, relative: str, max_bytes: int) -> bytes:
+    """The bytes of ``folder / relative`` under the reading rule; a refusal is a :class:`ReportError`
+    naming the file (a missing file stays ``FileNotFoundError``, for the caller to word)."""
     try:
-        table = pq.read_table(path)
+        return read_bytes_inside(folder, relative, max_bytes=max_bytes)
+    except InputFileError as exc:
+        raise ReportError(str(exc)) from None
+
+
+def admit_run_folder_files(path: Path) -> None:
+    """Apply the reading rule to every file of the result folder ``path`` that the run folder's reader
+    (:mod:`supnerf_bench.run.folder`) opens by path: ``run_settings.json``, ``results/part-*.parquet``
+    and their checksum records. A refused one is a :class:`ReportError` naming it, before any is read."""
+    from supnerf_bench.run.folder import RUN_SETTINGS, part_record_path
+
+    try:
+        names = [RUN_SETTINGS] if os.path.lexists(path / RUN_SETTINGS) else []
+        for part in iter_files_inside(path, "results", "part-*.parquet", max_bytes=PART_MAX_BYTES):
+            names.append(str(part.relative_to(path)))
+            if os.path.lexists(part_record_path(part)):
+                names.append(str(part_record_path(part).relative_to(path)))
+        for name in names:
+            checked_inside(path, name, max_bytes=PART_MAX_BYTES)
+    except InputFileError as exc:
+        raise ReportError(str(exc)) from None
+
+
+def _read_parquet(path: Path, columns: list[str], root: Path) -> pd.DataFrame:
+    """The ``columns`` of the Parquet file ``path`` of the result folder ``root`` (read under the rule)."""
+    try:
+        table = pq.read_table(pa.BufferReader(read_inside(root, str(path.relative_to(root)), PART_MAX_BYTES)))
     except (OSError, pa.ArrowException) as exc:
         raise ReportError(f"{path}: not a readable Parquet file ({exc})") from exc
     missing = [c for c in columns if c not in table.column_names]
@@ -112,21 +153,26 @@ def load_result_folder(path: str | Path, read_checkpoint: bool = True) -> Result
     if not path.is_dir():
         raise ReportError(f"{path}: no such results folder")
     run_json = path / "run.json"
-    if not run_json.exists():
-        raise ReportError(f"{run_json}: missing (is {path} a `supbench run --out` folder, and did the run finish?)")
-    run = read_json(run_json, ReportError)
+    try:
+        run_bytes = read_inside(path, "run.json", RUN_JSON_MAX_BYTES)
+    except FileNotFoundError:
+        raise ReportError(
+            f"{run_json}: missing (is {path} a `supbench run --out` folder, and did the run finish?)"
+        ) from None
+    try:
+        run = json.loads(run_bytes)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ReportError(f"{run_json}: not valid JSON ({exc})") from None
     if not isinstance(run, dict) or any(k not in run for k in RUN_KEYS):
         missing = [k for k in RUN_KEYS if not isinstance(run, dict) or k not in run]
         raise ReportError(f"{run_json}: missing keys {missing}")
-    from supnerf_bench.bench.run_folder import RUN_SETTINGS, read_result_parts, result_parts
+    from supnerf_bench.run.folder import read_result_parts, result_parts
 
-    if (path / RUN_SETTINGS).is_file():
-        try:
-            parts = result_parts(path, allow_legacy=True)
-        except ValueError as exc:
-            raise ReportError(str(exc)) from None
-    else:  # a folder of an older toolkit, before parts carried their run's fingerprint
-        parts = sorted((path / "results").glob("part-*.parquet"))
+    admit_run_folder_files(path)  # the reader below opens them by path
+    try:
+        parts = result_parts(path)  # a folder of another format is refused by name, with the rerun command
+    except ValueError as exc:
+        raise ReportError(str(exc)) from None
     if not parts:
         raise ReportError(f"{path / 'results'}: no part-*.parquet result files")
     release = run.get("protocol") == "release"
@@ -147,8 +193,8 @@ def load_result_folder(path: str | Path, read_checkpoint: bool = True) -> Result
         raise ReportError(f"{path / 'results'}: one folder must hold one dataset and split, found {found}")
     dataset, split = (str(v) for v in keys.iloc[0])
     cross_file = path / "cross_view.parquet"
-    if cross_file.exists():
-        cross = _read_parquet(cross_file, CROSS_VIEW_COLUMNS)
+    if os.path.lexists(cross_file):
+        cross = _read_parquet(cross_file, CROSS_VIEW_COLUMNS, path)
     else:
         cross = pd.DataFrame({c: [] for c in CROSS_VIEW_COLUMNS})
     folder = ResultFolder(
@@ -160,6 +206,7 @@ def load_result_folder(path: str | Path, read_checkpoint: bool = True) -> Result
         split=split,
         label="",
         ablations=(),
+        run_json_sha256=hashlib.sha256(run_bytes).hexdigest(),
     )
     if read_checkpoint and not release:
         folder.checkpoint_config = _checkpoint_config(run, folder.notes)
@@ -294,7 +341,8 @@ class DatasetGroup:
 
     @property
     def name(self) -> str:
-        return f"{self.dataset}_{self.split}"
+        """The stem of this group's file names (``nuscenes_val``)."""
+        return file_name_part(f"{self.dataset}_{self.split}")
 
     @property
     def synthetic(self) -> bool:
@@ -347,6 +395,14 @@ def group_comparable(folders: list[ResultFolder]) -> list[DatasetGroup]:
     return groups
 
 
+def file_name_part(text: str) -> str:
+    """``text`` made safe as part of a file name: each character other than a letter, digit, ``_``, ``-``
+    or ``.`` becomes ``-`` (a ``/`` in a method name from a run.json must not name another folder) and
+    leading dots go (no hidden or parent names). The toolkit's own method, dataset and split names are
+    unchanged by it."""
+    return re.sub(r"[^A-Za-z0-9_.-]", "-", text).lstrip(".") or "unnamed"
+
+
 def _iters(its: tuple[int, ...]) -> str:
     return ",".join(str(k) for k in its)
 
@@ -373,6 +429,28 @@ def data_source(run: dict) -> dict | None:
         return None
     source = manifest.get("source") if isinstance(manifest, dict) else None
     return source if isinstance(source, dict) else None
+
+
+# Where the synthetic world writes its simulated detections, relative to a dataset's root
+# (synth/detections_sim.py), and its copies of them in the authors' layouts (synth/pred_det3d.py).
+WORLD_DETECTIONS = ("detections/fcos3d_simulated.json", "pred_det3d", "training/pred")
+
+
+def world_detections(run: dict) -> bool:
+    """Whether a run's ``detections`` are the synthetic world's simulated FCOS3D file (or its copies in the
+    authors' layouts) of the world its table was curated from: the table's source is synthetic and the
+    path is that world's own. Decided from ``run.json`` alone (the file need not be here); a copy
+    elsewhere, or any detector's file, is not (the report then names the file, no more)."""
+    detections, source = run.get("detections"), data_source(run) or {}
+    if not detections or source.get("synthetic") is not True or not source.get("dataroot"):
+        return False
+    for rel in WORLD_DETECTIONS:
+        base = os.path.join(str(source["dataroot"]), rel)
+        for norm in (os.path.normpath, os.path.abspath, os.path.realpath):
+            path, root = norm(str(detections)), norm(base)
+            if path == root or path.startswith(root + os.sep):
+                return True
+    return False
 
 
 def manifest_digest(run: dict) -> str:

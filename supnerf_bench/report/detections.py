@@ -10,8 +10,10 @@ they are the baseline the refinement starts from.
 Columns: the devkit's car AP (mean over its 0.5, 1, 2, 4 m thresholds), ATE (m), ASE, AOE (rad),
 AVE (m/s), AAE and car NDS (the devkit's NDS formula on cars), then, on all ground truth, the devkit's
 all-class mAP and NDS. ASE, AVE, AAE and both NDS are not ranked: exported runs use the ground-truth
-size (ASE 0 by construction) and estimate no motion, while the simulated detector carries the true
-velocity.
+size (ASE 0 by construction) and estimate no motion. What the caption says of the detector rows
+comes from their own files: the simulated detector's true velocity and the note on simulated rows
+only where a row is the synthetic world's simulated file (its ``meta.simulated``), else the file is
+named (:func:`detector_sentences`).
 """
 
 from __future__ import annotations
@@ -64,6 +66,27 @@ def row_label(data: dict) -> tuple[str, bool]:
     if meta.get("simulated"):
         return ("FCOS3D (simulated)" if "fcos3d" in name.lower() else f"{name} (simulated)"), True
     return name, True
+
+
+def detector_sentences(detectors: list[tuple[str, dict]]) -> tuple[str, str]:
+    """What the caption says of the detector rows ``(label, metrics file)``, from their own files: the
+    clause on their velocity and the sentence on simulated rows (``("", "")`` without detector rows).
+
+    A row is the synthetic world's simulated detector only when its results file says so
+    (``meta.simulated``, which the world's writer sets); any other detections are named by their row
+    label (the file's name), never called FCOS3D."""
+    simulated = [label for label, d in detectors if (d.get("results_meta") or {}).get("simulated")]
+    given = [label for label, d in detectors if not (d.get("results_meta") or {}).get("simulated")]
+    velocity, rows = "", ""
+    if simulated:
+        velocity = "; the simulated detector carries the true velocity"
+        rows = (
+            " Rows labelled simulated: the input detector, simulated (ground truth plus noise calibrated to FCOS3D), "
+            "not FCOS3D itself."
+        )
+    if given:
+        velocity += f"; {', '.join(given)}: the velocities of the detections file as given"
+    return velocity, rows
 
 
 def _method_and_iteration(data: dict) -> tuple[str, int]:
@@ -121,17 +144,19 @@ def detection_tables(paths: list[str | Path]) -> list[Table]:
         else:
             where = f"all ground truth of {eval_set}"
             name = f"detections_{eval_set}_all"
+        detectors = [(label, d) for (label, is_detector), _, d in labelled if is_detector]
         caption = (
             f"Refined poses exported as nuScenes detection results (`supbench export`) and scored by the nuScenes "
             f"devkit's DetectionEval (detection_cvpr_2019) on {where}, {version}. car AP: mean over the 0.5, 1, 2 "
             "and 4 m centre-distance thresholds; TP errors at 2 m; car NDS: the devkit's NDS formula on the car class. "
             + ("mAP and NDS: the devkit's, over its ten classes. " if scope != "restricted" else "")
             + "Exported runs use the ground-truth box size (the paper's protocol), so their ASE is 0 by construction, "
-            "and velocity 0 (no motion estimate), so their AVE and AAE measure the scene's motion; the simulated "
-            "detector carries the true velocity. ASE, AVE, AAE and the NDS columns that include them are therefore not "
-            "ranked. Score of an exported box: one minus the foreground colour MSE of its render. Rows labelled "
-            "simulated: the input detector, simulated (ground truth plus noise calibrated to FCOS3D), not FCOS3D "
-            "itself. The devkit's AP is 0 and its TP errors 1 when recall stays below 10 % (an export of a few "
+            "and velocity 0 (no motion estimate), so their AVE and AAE measure the scene's motion"
+            + detector_sentences(detectors)[0]
+            + ". ASE, AVE, AAE and the NDS columns that include them are therefore not "
+            "ranked. Score of an exported box: one minus the foreground colour MSE of its render."
+            + detector_sentences(detectors)[1]
+            + " The devkit's AP is 0 and its TP errors 1 when recall stays below 10 % (an export of a few "
             "objects against many annotations). Bold: the best measured value of each ranked column."
         )
         notes = [f"{label}: {path}" for (label, _), path, _ in labelled]

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from supnerf_bench.fileio import sha256_file
-from supnerf_bench.report.collect import ReportError, ResultFolder
+from supnerf_bench.report.collect import ReportError, ResultFolder, file_name_part
+from supnerf_bench.report.renders import PLACEHOLDER, read_render
 from supnerf_bench.report.tables import iteration_name
 
 MAX_ROWS = 20
@@ -84,7 +84,8 @@ def per_object_tables(
     Each export must belong to one of ``folders`` (by ``run.json``'s SHA-256): else a ``ReportError``.
     """
     report_out = Path(report_out)
-    by_sha = {sha256_file(f.path / "run.json"): f for f in folders if (f.path / "run.json").is_file()}
+    # The checksum of the run.json bytes the report read (under the reading rule), not of a second read.
+    by_sha = {f.run_json_sha256: f for f in folders if f.run_json_sha256}
     linked: dict[int, ExportFolder] = {}
     for given in exports:
         ex = read_export(given)
@@ -126,7 +127,7 @@ def per_object_tables(
         rows.sort(key=lambda r: (not r.links, r.object_id))  # exported objects first
         tables.append(
             PerObjectTable(
-                f"objects_{n}_{f.method}",
+                f"objects_{n}_{file_name_part(f.method)}",
                 f"{f.label} [{f.path}]: per object",
                 shown,
                 rows,
@@ -240,7 +241,6 @@ def write_object_page(out: Path, page: str, folder: ResultFolder, objects: pd.Da
     at every recorded iteration. ``objects``: the run's object table (``object_id``, ``distance``,
     ``mask_area``, ``rgb_png``). Returns ``page``."""
     import html
-    import shutil
 
     e = html.escape
     stem = Path(page).with_suffix("")
@@ -267,10 +267,15 @@ def write_object_page(out: Path, page: str, folder: ResultFolder, objects: pd.Da
         else:
             cells.append("-")
         for k in shown:
-            render = folder.path / "renders" / f"{safe}_it{k:03d}.png"
-            if render.is_file():
-                shutil.copyfile(render, out / stem / render.name)
-                cells.append(f'<img src="{e(f"{stem.name}/{render.name}")}" alt="render" height="64">')
+            # Read under the reading rule and checked whole: the page holds the bytes read, never a
+            # copy of what a link points to; a damaged or refused render gets a placeholder.
+            data, why = read_render(folder, oid, k)
+            name = f"{safe}_it{k:03d}.png"
+            if data is not None:
+                (out / stem / name).write_bytes(data)
+                cells.append(f'<img src="{e(f"{stem.name}/{name}")}" alt="render" height="64">')
+            elif why is not None:
+                cells.append(f'<span style="color:#a40">{e(PLACEHOLDER)}: {e(why)}</span>')
             else:
                 cells.append("-")
         for k in its:

@@ -20,9 +20,14 @@ INTRO = (
     "(Markdown, LaTeX booktabs, CSV; `metrics_long.csv` holds every recorded iteration at full precision), "
     "figures in `plots/` (PNG and SVG)."
 )
-CSS = """body{font-family:system-ui,sans-serif;margin:2em auto;max-width:1100px;color:#222}
+# The page column is 1200 px wide (less on a narrower window). A table must fit in it, not run out of
+# the page behind a scrollbar: metric cells keep one line (a value is never split), but headers wrap
+# between words (the spread table's ten headers on one line each are wider than the column) and the
+# row labels wrap anywhere (a label that names its folder's path is one long word).
+CSS = """body{font-family:system-ui,sans-serif;margin:2em auto;max-width:1200px;color:#222}
 table{border-collapse:collapse;margin:.5em 0 1em}th,td{padding:2px 8px;border-bottom:1px solid #ddd;
 text-align:center;white-space:nowrap}td:first-child,th:first-child{text-align:left}
+th{white-space:normal}td:first-child{white-space:normal;overflow-wrap:anywhere}
 tbody.paper td{color:#555;font-style:italic}p.caption{font-size:90%;color:#444}
 img{max-width:100%;border:1px solid #eee}.warn{color:#a40}code{font-size:90%}"""
 
@@ -107,7 +112,7 @@ def _masks_text(source: dict) -> str:
 def setup_lines(report: Report) -> list[str]:
     """What was evaluated, in Markdown list items: the data (synthetic or real), the masks, each row's
     model (checkpoint, parameters) and start (detections), and what the paper rows are."""
-    from supnerf_bench.report.collect import DATASET_LABELS, data_source
+    from supnerf_bench.report.collect import DATASET_LABELS, data_source, world_detections
 
     lines: list[str] = []
     seen: set[str] = set()
@@ -135,7 +140,8 @@ def setup_lines(report: Report) -> list[str]:
         start = f"initial pose {f.run.get('init', '?')}"
         if f.run.get("detections"):
             start += f" from `{display_path(f.run['detections'])}`"
-            if synthetic:
+            # Called simulated FCOS3D only where it is the world's own file; any other file is named only.
+            if world_detections(f.run):
                 start += " (the world's simulated FCOS3D detections: true boxes with noise)"
         line = f"{f.label}: checkpoint `{display_path(f.run.get('checkpoint'))}`{size}; {start}."
         if line not in lines:  # one line per method, not per dataset, where they agree

@@ -4,10 +4,15 @@ Figures are built with matplotlib's object API (``Figure``, drawn by the Agg can
 no display, no global figure state, whatever backend the caller has chosen. Reproducible: a fixed
 SVG hash salt, no creation date in the SVG and no software tag in the PNG metadata, and nothing
 drawn from the clock or an unseeded random source.
+
+Text from the inputs (method labels from a run.json, object ids, titles) is drawn literally: a
+``$`` is escaped (:func:`literal`) so that it never opens mathtext, and TeX is off whatever the
+caller's matplotlibrc says, so ``_``, ``^`` and ``%`` print as themselves.
 """
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import cv2
@@ -23,14 +28,27 @@ from matplotlib.ticker import MaxNLocator
 from supnerf_bench.geometry import box_corners, project_points
 from supnerf_bench.report.collect import DATASET_LABELS, ResultFolder
 from supnerf_bench.report.paper import PaperRow
+from supnerf_bench.report.renders import PLACEHOLDER, read_render, render_present
 from supnerf_bench.report.tables import Metric, iteration_name
 
-STYLE = {"svg.hashsalt": "supbench-report", "font.size": 8, "axes.titlesize": 9, "figure.dpi": 100}
+STYLE = {
+    "svg.hashsalt": "supbench-report",
+    "font.size": 8,
+    "axes.titlesize": 9,
+    "figure.dpi": 100,
+    "text.usetex": False,  # labels are the inputs' text, not TeX (a user's rc could turn it on)
+}
 # Edges between the corners of geometry.box_corners (front face 0-3, rear face 4-7).
 BOX_EDGES = ((0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7))
 VISIBILITY_LEVELS = {1: "0-40%", 2: "40-60%", 3: "60-80%", 4: "80-100%"}  # nuScenes visibility tokens
 OCCLUSION_LEVELS = {0: "fully visible", 1: "partly occluded", 2: "largely occluded", 3: "unknown"}  # KITTI
 MAX_GRID_OBJECTS = 6
+
+
+def literal(text: object) -> str:
+    """``text`` as matplotlib draws it literally: each ``$`` escaped, so a label such as ``a$b$`` never
+    opens mathtext (which would set it in italics, or fail on a ``^`` without a base)."""
+    return str(text).replace("$", r"\$")
 
 
 def save_figure(fig: Figure, stem: Path) -> list[Path]:
@@ -73,7 +91,7 @@ def metric_curves(
                     ms=3,
                     lw=1.2,
                     color=colours[i % len(colours)],
-                    label=label,
+                    label=literal(label),
                 )
             for j, r in enumerate(paper_rows):
                 vals = r.values.get(m.key, {})
@@ -87,7 +105,7 @@ def metric_curves(
                         ms=4,
                         lw=0.8,
                         color=colour_of_method.get(r.method or "", colours[(len(measured) + j) % len(colours)]),
-                        label=r.display_label,
+                        label=literal(r.display_label),
                     )
             ax.set_title(f"{m.title} ({'higher' if m.higher_is_better else 'lower'} is better)")
             ax.set_xlabel("test-time iteration (0 = FF)")
@@ -96,7 +114,7 @@ def metric_curves(
             ax.axis("off")
         handles, labels = axes.flat[0].get_legend_handles_labels()
         fig.legend(handles, labels, loc="lower center", ncol=min(4, max(1, len(labels))), frameon=False)
-        fig.suptitle(title)
+        fig.suptitle(literal(title))
         fig.tight_layout(rect=(0, 0.06 + 0.03 * ((len(labels) - 1) // 4), 1, 1))
         return save_figure(fig, stem)
 
@@ -124,7 +142,7 @@ def data_histograms(stem: Path, title: str, objects: pd.DataFrame) -> list[Path]
                 ax.set_xlabel("visibility (nuScenes, all cameras)" if col == "visibility" else "occlusion (KITTI)")
             ax.set_ylabel("objects")
             ax.yaxis.set_major_locator(MaxNLocator(integer=True))  # counts
-        fig.suptitle(f"{title}: {len(objects)} evaluated objects")
+        fig.suptitle(literal(f"{title}: {len(objects)} evaluated objects"))
         fig.tight_layout()
         return save_figure(fig, stem)
 
@@ -168,6 +186,12 @@ def _metrics_line(pred: pd.Series) -> str:
     )
 
 
+def _placeholder(ax: Axes, why: str) -> None:
+    """The panel of a render that is not shown: grey, with the reason (the report's warning names the file)."""
+    ax.set_facecolor("#e8e8e8")
+    ax.text(0.5, 0.5, literal(f"{PLACEHOLDER}:\n{why}"), ha="center", va="center", fontsize=5, transform=ax.transAxes)
+
+
 def qualitative_grid(stem: Path, folder: ResultFolder, objects: pd.DataFrame) -> list[Path] | None:
     """Per shown object: the input crop with the true (green) and predicted (red) box and the
     rendered RGB | depth, at FF and at the last recorded iteration, with RE / TE / PSNR under each
@@ -176,12 +200,12 @@ def qualitative_grid(stem: Path, folder: ResultFolder, objects: pd.DataFrame) ->
     last = max(folder.iterations)
     res = folder.results.set_index(["object_id", "iteration"])
     rows = objects.set_index("object_id")
-    renders: dict[str, tuple[Path, Path]] = {}
+    renders: list[str] = []  # the objects with both renders
     for oid in sorted(folder.results.object_id.unique()):
-        safe = oid.replace("/", "_")
-        ff, fin = (folder.path / "renders" / f"{safe}_it{k:03d}.png" for k in (0, last))
-        if oid in rows.index and ff.exists() and fin.exists() and (oid, 0) in res.index:
-            renders[oid] = (ff, fin)
+        # Chosen by the files' presence; read (under the reading rule) only once chosen, and a damaged
+        # or refused one is drawn as a placeholder, so a bad file never changes which objects are shown.
+        if oid in rows.index and all(render_present(folder, oid, k) for k in (0, last)) and (oid, 0) in res.index:
+            renders.append(oid)
     if not renders:
         return None
     ff_errors = pd.Series({oid: float(res.loc[(oid, 0)].rot_error_deg) for oid in renders}).fillna(np.inf)
@@ -195,7 +219,7 @@ def qualitative_grid(stem: Path, folder: ResultFolder, objects: pd.DataFrame) ->
             crop = _decode(row["rgb_png"])
             scale = crop.shape[1] / float(row["crop_box"][2] - row["crop_box"][0])
             R_true = np.asarray(row["R_o2c"], dtype=np.float64).reshape(3, 3)
-            for j, (k, render) in enumerate(zip((0, last), renders[oid])):
+            for j, k in enumerate((0, last)):
                 pred = res.loc[(oid, k)]
                 ax = axes[i, 2 * j]
                 ax.imshow(crop)
@@ -210,14 +234,18 @@ def qualitative_grid(stem: Path, folder: ResultFolder, objects: pd.DataFrame) ->
                 )
                 ax.set_xlim(0, crop.shape[1])
                 ax.set_ylim(crop.shape[0], 0)
-                axes[i, 2 * j + 1].imshow(matplotlib.image.imread(render))
+                data, why = read_render(folder, oid, k)
+                if data is not None:
+                    axes[i, 2 * j + 1].imshow(matplotlib.image.imread(io.BytesIO(data), format="png"))
+                else:
+                    _placeholder(axes[i, 2 * j + 1], why or "")
                 axes[i, 2 * j + 1].set_xlabel(f"{iteration_name(k)}: {_metrics_line(pred)}", fontsize=6)
                 if i == 0:
                     name = iteration_name(k)
                     ax.set_title(f"input, boxes at {name}")
                     axes[i, 2 * j + 1].set_title(f"render at {name}: RGB | depth")
             wrapped = "\n".join(oid[p : p + 20] for p in range(0, len(oid), 20))  # the whole id, never cut
-            axes[i, 0].set_ylabel(wrapped, fontsize=5)
+            axes[i, 0].set_ylabel(literal(wrapped), fontsize=5)
         for ax in axes.flat:
             ax.set_xticks([])
             ax.set_yticks([])
@@ -229,9 +257,11 @@ def qualitative_grid(stem: Path, folder: ResultFolder, objects: pd.DataFrame) ->
         bar.set_label("depth (each render's 2nd to 98th percentile)", fontsize=6)
         dataset = DATASET_LABELS.get(folder.dataset, folder.dataset)
         fig.suptitle(
-            f"{folder.label}, {dataset} {folder.split} (green: true box, red: predicted)\n"
-            f"{len(chosen)} of {len(renders)} rendered objects, at evenly spaced quantiles of FF RE "
-            "(best to worst, top to bottom)",
+            literal(
+                f"{folder.label}, {dataset} {folder.split} (green: true box, red: predicted)\n"
+                f"{len(chosen)} of {len(renders)} rendered objects, at evenly spaced quantiles of FF RE "
+                "(best to worst, top to bottom)"
+            ),
             fontsize=8,
         )
         return save_figure(fig, stem)
