@@ -107,3 +107,24 @@ def test_the_authors_mask_rule_matches_without_the_true_centre():
     (by_mask,) = decide_starts([row], "detections", {"a.jpg": [off, on]}, match_rule="mask-iou")
     assert not by_centre.matched
     assert by_mask.matched and np.allclose(by_mask.T, [0.0, 0.0, 15.0])
+
+
+def test_unmatched_objects_are_marked_on_every_page(nuscenes_root, nuscenes_table, tiny_ckpt, tmp_path, capsys):
+    """Issue 34 item 2: only run.json said an object had started without its detection. The CLI's summary, the
+    report's notes, the per-object page (its start column) and the export's meta now say it."""
+    from supnerf_bench.cli import main as cli_main
+
+    dets = _half_detections(nuscenes_root, nuscenes_table, tmp_path)
+    out = tmp_path / "run"
+    args = ["run", "--method", "supnerf", "--data", str(nuscenes_table), "--checkpoint", str(tiny_ckpt)]
+    args += ["--init", "detections", "--detections", str(dets), "--iters", "1", "--record", "0,1", "--limit", "6"]
+    assert cli_main([*args, "--out", str(out), "--quiet"]) == 0
+    unmatched = json.loads((out / "run.json").read_text())["unmatched_objects"]
+    assert unmatched > 0 and f"note: {unmatched} object(s) had no detection within 2 m" in capsys.readouterr().out
+    report = tmp_path / "report"
+    assert cli_main(["report", "--results", str(out), "--out", str(report), "--paper-reference", "off"]) in (0, None)
+    index = (report / "README.md").read_text()
+    assert f"{unmatched} of 6 object(s) had no matched detection" in index
+    pages = list((report / "objects").glob("*.html")) if (report / "objects").is_dir() else list(report.glob("*.html"))
+    text = "".join(p.read_text() for p in pages)
+    assert text.count("no detection: random start") == unmatched

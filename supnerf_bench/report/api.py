@@ -279,7 +279,7 @@ def _group_sections(group: DatasetGroup, paper: PaperNumbers | None) -> Section:
 
 def _release_caption(folders: list[ResultFolder]) -> str:
     """The sentence under a table that holds release-protocol rows: which conventions they use."""
-    if not any(f.run.get("protocol") == "release" for f in folders):
+    if not any(f.reports_paper_convention for f in folders):
         return ""
     return (
         " Rows marked [release protocol]: the authors' checkpoints run as their code runs them, in the paper's "

@@ -55,8 +55,9 @@ RESULT_COLUMNS = [
     "R_o2c",
     "T_o2c",
     "seconds",
+    "init_matched",
 ]
-# What each row reports, in its own metric convention (bench.run_folder.ResultRow).
+# What each row reports, in its own metric convention (evaluation.rows.ResultRow).
 REPORTED_COLUMNS = ["metric_convention", "reported_iteration", "reported_psnr", "reported_depth_error_sum"]
 CROSS_VIEW_COLUMNS = [
     "instance_id",
@@ -106,6 +107,20 @@ class ResultFolder:
 
     def summary(self) -> dict[int, dict[str, float]]:
         return summarise_results(self.results, self.cross_view)
+
+    @property
+    def reports_paper_convention(self) -> bool:
+        """Whether its rows report in the paper's convention (``evaluation.rows.PAPER_CONVENTION``)."""
+        from supnerf_bench.evaluation.rows import PAPER_CONVENTION
+
+        r = self.results
+        return "metric_convention" in r and bool((r.metric_convention == PAPER_CONVENTION).any())
+
+    @property
+    def unmatched(self) -> set[str]:
+        """Objects whose ``--init detections`` found no detection (they started from their random pose)."""
+        r = self.results
+        return set(r.object_id[r.init_matched == False].astype(str))  # noqa: E712 (a pandas mask)
 
 
 def read_inside(folder: Path, relative: str, max_bytes: int) -> bytes:
@@ -175,7 +190,6 @@ def load_result_folder(path: str | Path, read_checkpoint: bool = True) -> Result
         raise ReportError(str(exc)) from None
     if not parts:
         raise ReportError(f"{path / 'results'}: no part-*.parquet result files")
-    release = run.get("protocol") == "release"
     try:
         results = read_result_parts(parts, RESULT_COLUMNS + REPORTED_COLUMNS).to_pandas()
     except ValueError as exc:  # names the part
@@ -208,11 +222,20 @@ def load_result_folder(path: str | Path, read_checkpoint: bool = True) -> Result
         ablations=(),
         run_json_sha256=hashlib.sha256(run_bytes).hexdigest(),
     )
-    if read_checkpoint and not release:
+    # Rows in the paper's convention come from a protocol that runs the authors' code (their checkpoints
+    # hold no toolkit config to read); the label names that protocol.
+    paper = folder.reports_paper_convention
+    if read_checkpoint and not paper:
         folder.checkpoint_config = _checkpoint_config(run, folder.notes)
     folder.label, folder.ablations = row_label(run, folder.checkpoint_config)
-    if release:
-        folder.label += " [release protocol]"
+    if folder.unmatched:
+        n, total = len(folder.unmatched), folder.results.object_id.nunique()
+        folder.notes.append(
+            f"{n} of {total} object(s) had no matched detection (--init detections): they started from their random "
+            "pose; marked 'no detection' on the per-object page and in the qualitative grid"
+        )
+    if paper:
+        folder.label += f" [{run.get('protocol')} protocol]"
         folder.notes.append(
             "release protocol: the authors' checkpoint run as their code runs it; PSNR and DE in the paper's "
             "convention (PSNR of the channel-summed squared error, about 4.77 dB below a per-channel mean; DE of "
@@ -224,7 +247,7 @@ def load_result_folder(path: str | Path, read_checkpoint: bool = True) -> Result
 
 def reported(results: pd.DataFrame) -> pd.DataFrame:
     """The rows as a results table shows them: each row's ``reported_*`` columns, in the convention
-    its ``metric_convention`` names (the protocol filled them; see ``bench.run_folder.ResultRow``).
+    its ``metric_convention`` names (the evaluator filled them; see ``evaluation.rows.ResultRow``).
 
     The toolkit's own definitions of release-protocol rows stay in ``psnr_toolkit`` and
     ``depth_error_sum_toolkit``; the steps-after-FF count in ``steps``.

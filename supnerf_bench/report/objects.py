@@ -234,6 +234,13 @@ def object_order(results: pd.DataFrame) -> list[str]:
     return sorted(key, key=lambda o: (-(key[o] if _finite(key[o]) else math.inf), o))
 
 
+def start_cell(folder: ResultFolder, unmatched: bool) -> str:
+    """The per-object page's start column: the run's ``--init``, marked where the object's detection is missing."""
+    if unmatched:
+        return '<span style="color:#a40">no detection: random start</span>'
+    return str(folder.run.get("init") or "-")
+
+
 def write_object_page(out: Path, page: str, folder: ResultFolder, objects: pd.DataFrame, title: str) -> str:
     """Write ``out/page`` (HTML) and its images in ``out/<page stem>/``: every evaluated object of
     ``folder``, worst first (:func:`object_order`), with its whole id, distance, mask area, input crop,
@@ -250,14 +257,15 @@ def write_object_page(out: Path, page: str, folder: ResultFolder, objects: pd.Da
     res = folder.results.set_index(["object_id", "iteration"])
     table = objects.set_index("object_id")
     gradient = ",".join(VIRIDIS_STOPS)
-    head = ["#", "object", "distance (m)", "mask area (px)", "input crop"]
+    head = ["#", "object", "start", "distance (m)", "mask area (px)", "input crop"]
+    unmatched = folder.unmatched
     head += [f"render at {iteration_name(k)}" for k in shown]
     head += [f"{m} {iteration_name(k)}" for k in its for m in ("RE°", "TE m", "PSNR")]
     rows = []
     for rank, oid in enumerate(object_order(folder.results), start=1):
         safe = oid.replace("/", "_")
         rec = table.loc[oid].to_dict() if oid in table.index else {}
-        cells = [str(rank), f"<code>{e(oid)}</code>"]
+        cells = [str(rank), f"<code>{e(oid)}</code>", start_cell(folder, oid in unmatched)]
         area = rec.get("mask_area")
         area_text = f"{int(area)}" if isinstance(area, (int, float)) and math.isfinite(area) else "-"
         cells += [_cell(float(rec.get("distance", math.nan)), 1), area_text]
@@ -296,7 +304,13 @@ def write_object_page(out: Path, page: str, folder: ResultFolder, objects: pd.Da
         f"<p>{len(rows)} objects of <code>{e(str(folder.path))}</code>, worst first (RE at "
         f"{e(iteration_name(its[-1]))}). RE: rotation error (degrees), TE: translation error (metres), PSNR (dB). "
         "Renders: RGB | depth, the depth coloured near <span class='scale'></span> far over each render's 2nd to "
-        "98th percentile; a dash where the run kept no render of that object.</p>",
+        "98th percentile; a dash where the run kept no render of that object."
+        + (
+            f" <b>{len(unmatched)} object(s) had no matched detection</b> (start: <span style='color:#a40'>"
+            "no detection</span>): they started from their random pose.</p>"
+            if unmatched
+            else "</p>"
+        ),
         "<table><thead><tr>" + "".join(f"<th>{e(h)}</th>" for h in head) + "</tr></thead><tbody>",
         *rows,
         "</tbody></table></body></html>",

@@ -245,7 +245,10 @@ def qualitative_grid(stem: Path, folder: ResultFolder, objects: pd.DataFrame) ->
                     ax.set_title(f"input, boxes at {name}")
                     axes[i, 2 * j + 1].set_title(f"render at {name}: RGB | depth")
             wrapped = "\n".join(oid[p : p + 20] for p in range(0, len(oid), 20))  # the whole id, never cut
-            axes[i, 0].set_ylabel(literal(wrapped), fontsize=5)
+            marked = oid in folder.unmatched  # its detection was missing: the FF box is a random start's
+            if marked:
+                wrapped += "\nNO DETECTION:\nrandom start"
+            axes[i, 0].set_ylabel(literal(wrapped), fontsize=5, color="#aa4400" if marked else "black")
         for ax in axes.flat:
             ax.set_xticks([])
             ax.set_yticks([])

@@ -172,7 +172,7 @@ class RunConfig:
 
     @classmethod
     def from_dict(cls, tree: dict, source: str = "config") -> RunConfig:
-        """The tree from its dict form (``{"common": {...}, "toolkit": {...}, ...}``), every name checked."""
+        """The tree from its dict form (``{"common": {...}, <section>: {...}, ...}``), every name checked."""
         if isinstance(tree, dict) and "config" in tree and "summary" in tree:
             tree = tree["config"]  # a run folder's run.json: the options that run was given
         if not isinstance(tree, dict):
