@@ -242,3 +242,28 @@ def test_more_workers_than_cores_are_capped(nuscenes_table, tiny_ckpt, tmp_path)
     )
     cores = available_cores()
     assert f"--workers 1000000: this process may run on {cores} core(s): {cores} worker processes" in lines
+
+
+def test_a_diverged_object_is_stated_by_the_report(small_run, tmp_path):
+    """Item 17: the report's tables average the evaluated objects and the page says how many failed."""
+    import shutil
+
+    import pyarrow.parquet as pq
+
+    from supnerf_bench.report.collect import load_result_folder
+    from supnerf_bench.run.folder import PART_FINGERPRINT, part_record_path, write_result_part
+
+    run = tmp_path / "run"
+    shutil.copytree(small_run, run)
+    part = sorted((run / "results").glob("part-*.parquet"))[0]
+    table = pq.read_table(part)
+    rows = table.to_pylist()
+    rows[0].update(psnr=math.nan, rot_error_deg=math.nan, trans_error_m=math.nan, depth_error_sum=math.nan)
+    fingerprint = table.schema.metadata[PART_FINGERPRINT].decode()
+    part_record_path(part).unlink()
+    write_result_part(part, rows, fingerprint, 8)
+    folder = load_result_folder(run)
+    assert folder.summary()[0]["failed"] == 1
+    assert any(
+        n.startswith("diverged objects (a non-finite metric or pose): 1 of 2 at iteration 0") for n in folder.notes
+    )

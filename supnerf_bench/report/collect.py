@@ -234,6 +234,13 @@ def load_result_folder(path: str | Path, read_checkpoint: bool = True) -> Result
             f"{n} of {total} object(s) had no matched detection (--init detections): they started from their random "
             "pose; marked 'no detection' on the per-object page and in the qualitative grid"
         )
+    failed = {k: m for k, m in folder.summary().items() if m.get("failed")}
+    if failed:
+        where = ", ".join(f"{m['failed']} of {m['objects']} at iteration {k}" for k, m in sorted(failed.items()))
+        folder.notes.append(
+            f"diverged objects (a non-finite metric or pose): {where}; they are counted as failed and every mean of "
+            "this row is over the other objects"
+        )
     if paper:
         folder.label += f" [{run.get('protocol')} protocol]"
         folder.notes.append(
