@@ -267,3 +267,26 @@ def test_a_diverged_object_is_stated_by_the_report(small_run, tmp_path):
     assert any(
         n.startswith("diverged objects (a non-finite metric or pose): 1 of 2 at iteration 0") for n in folder.notes
     )
+
+
+def test_the_run_folder_is_read_under_the_reading_rule(small_run, tmp_path):
+    """Item 12's rule for every reader: a run_settings.json or a part linked out of the result folder is refused
+    by name (by resume, report and exports alike, which all read through run.folder)."""
+    import shutil
+
+    from supnerf_bench.run.folder import result_parts
+
+    run = tmp_path / "run"
+    shutil.copytree(small_run, run)
+    outside = tmp_path / "elsewhere.json"
+    shutil.move(run / "run_settings.json", outside)
+    (run / "run_settings.json").symlink_to(outside)
+    with pytest.raises(ValueError, match=r"run_settings\.json: a symbolic link out of the folder"):
+        result_parts(run)
+    (run / "run_settings.json").unlink()
+    shutil.move(outside, run / "run_settings.json")
+    part = sorted((run / "results").glob("part-*.parquet"))[0]
+    shutil.move(part, tmp_path / "part.parquet")
+    part.symlink_to(tmp_path / "part.parquet")
+    with pytest.raises(ValueError, match=r"part-\d+\.parquet: a symbolic link out of the folder"):
+        result_parts(run)

@@ -64,7 +64,10 @@ from pathlib import Path, PurePosixPath
 
 import numpy as np
 
+from supnerf_bench.fileio import InputFileError, checked_inside
 from supnerf_bench.geometry import box_corners, rotation_about_y
+
+DETECTIONS_FILE_MAX_BYTES = 64 << 20  # one image's boxes: kilobytes
 
 PRED_DET3D = "pred_det3d"
 # mmdet3d's nuScenes class order (the ``labels`` of FCOS3D's nuScenes model).
@@ -242,7 +245,11 @@ def load_pred_det3d(path: str | Path) -> PredDet3d:
         if not f.resolve().is_relative_to(inside):
             raise PredDet3dError(f"{f}: a link to {f.resolve()}, outside the --detections folder {folder}")
         if not f.is_file():
-            continue
+            continue  # a folder, or a named pipe (reading one would block forever)
+        try:
+            checked_inside(folder, f.relative_to(folder), max_bytes=DETECTIONS_FILE_MAX_BYTES)
+        except InputFileError as exc:
+            raise PredDet3dError(str(exc)) from None
         if kind == "kitti":
             out.images[(KITTI_CAMERA, f.stem)] = read_kitti_pred(f)
         else:

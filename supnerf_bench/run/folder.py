@@ -29,8 +29,10 @@ from supnerf_bench.evaluation.rows import RESULTS_SCHEMA, ResultRow
 from supnerf_bench.fileio import (
     atomic_write_json,
     atomic_write_text,
+    checked_inside,
     commit_point,
     dumps_json,
+    read_bytes_inside,
     replace_file,
     sha256_file,
     write_temporary,
@@ -61,6 +63,7 @@ RUN_SETTINGS = "run_settings.json"
 # The layout of a run folder: its settings' keys, the parts' columns. A folder of another version is
 # refused by name (:func:`read_run_settings`), never read through a compatibility layer.
 FORMAT_VERSION = 2
+SETTINGS_MAX_BYTES = 64 << 20  # a run's settings are kilobytes; an object index listed in them, megabytes
 PART_FINGERPRINT = b"supbench.settings_sha256"
 PART_BATCH_SIZE = b"supbench.batch_size"
 
@@ -155,10 +158,11 @@ def read_run_settings(out: str | Path) -> dict:
     with the command that makes a current one (runs are not converted: their numbers would be of older code)."""
     out = Path(out)
     path = out / RUN_SETTINGS
-    if not path.is_file():
+    if not path.exists() and not path.is_symlink():
         raise ValueError(f"{out}: no {RUN_SETTINGS}: not a result folder of supbench run")
     try:
-        settings = json.loads(path.read_text())
+        # The reading rule of user-supplied folders: a regular file inside the folder, a bounded read.
+        settings = json.loads(read_bytes_inside(out, RUN_SETTINGS, max_bytes=SETTINGS_MAX_BYTES))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ValueError(f"{path}: not valid JSON ({exc}); delete {out} to start afresh") from None
     if not isinstance(settings, dict):
@@ -186,6 +190,7 @@ def result_parts(out: str | Path, fingerprint: str | None = None) -> list[Path]:
         fingerprint = settings_fingerprint(read_run_settings(out))
     parts = sorted((out / "results").glob("part-*.parquet"))
     for part in parts:
+        checked_inside(out, part.relative_to(out))  # no link out of the folder, a regular file
         try:
             meta = pq.read_schema(part).metadata or {}
         except (OSError, pa.ArrowInvalid) as exc:
