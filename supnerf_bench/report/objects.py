@@ -64,6 +64,11 @@ def read_export(path: str | Path) -> ExportFolder:
         raise ReportError(f"--exports {path}: no export.json (not a finished `supbench export --format mesh` folder)")
     try:
         index = json.loads(index_path.read_text())
+        if isinstance(index, dict) and index.get("complete") is False:
+            raise ReportError(
+                f"{index_path}: an unfinished export (stopped while it wrote): rerun the same `supbench export "
+                "--format mesh` command to finish it"
+            )
         sha = index["inputs"]["run_json_sha256"]
         if index.get("format") != "mesh" or not isinstance(sha, str) or not isinstance(index.get("files"), dict):
             raise KeyError("format")
