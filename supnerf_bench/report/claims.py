@@ -23,13 +23,16 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
+from supnerf_bench.evaluation.conventions import FRONT_BACK_FLIP_DEG, iteration_label
 from supnerf_bench.fileio import InputFileError, checked_inside, read_json
 from supnerf_bench.report.collect import admit_run_folder_files
 from supnerf_bench.report.plots import STYLE, save_figure
 from supnerf_bench.report.tables import inline_markdown
 
 REPRODUCED, PARTLY, NOT_REPRODUCED, NOT_RUN = "reproduced", "partly", "not reproduced", "not run"
-FLIP_DEG = 150.0  # a rotation error at least this large counts as a front/back flip
+# A front/back flip: RE >= 150 degrees (defined in the conventions module, beside the pages' 90).
+FLIP_DEG = FRONT_BACK_FLIP_DEG
+
 CAVEAT = (
     "The models are the toolkit's small demo models (a few million parameters, trained for minutes on a "
     "CPU) and the data is the embedded synthetic world, not the paper's networks on real nuScenes, KITTI "
@@ -752,7 +755,7 @@ def section_claim4(df: pd.DataFrame, out: Path, manifest: dict) -> ClaimSection:
                     {
                         "model": "with shortcut" if model == "sc" else "w/o shortcut",
                         "stage": stage,
-                        "iteration": "FF" if k == 0 else f"{k}it",
+                        "iteration": iteration_label(k),
                         **_summary_row(g, int(k)),
                     }
                 )
@@ -813,7 +816,7 @@ def section_claim5(df: pd.DataFrame, out: Path) -> ClaimSection:
                     {
                         "dataset": ds,
                         "pose": "frozen (PF)" if pf else "optimised",
-                        "iteration": "FF" if k == 0 else f"{k}it",
+                        "iteration": iteration_label(k),
                         **_summary_row(g, int(k)),
                     }
                 )

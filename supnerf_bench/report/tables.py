@@ -25,6 +25,7 @@ import math
 import re
 from dataclasses import dataclass, field
 
+from supnerf_bench.evaluation.conventions import iteration_label
 from supnerf_bench.report.paper import PaperRow
 
 Summary = dict[int, dict[str, float]]
@@ -88,7 +89,8 @@ class Table:
 
 
 def iteration_name(k: int) -> str:
-    return "FF" if k == 0 else f"{k}it"
+    """``FF`` or ``<k>it``: the one naming of :mod:`supnerf_bench.evaluation.conventions`."""
+    return iteration_label(k)
 
 
 def shown_iterations(recorded: list[tuple[int, ...]]) -> tuple[int, ...]:
