@@ -38,7 +38,7 @@ from supnerf_bench import __version__
 from supnerf_bench.evaluation import conventions
 from supnerf_bench.evaluation.conventions import iteration_label
 from supnerf_bench.fileio import atomic_write_text, refuse_out_in_inputs
-from supnerf_bench.formats.nuscenes_results import DETECTION_NAMES, detection_record
+from supnerf_bench.formats.nuscenes_results import DETECTION_NAMES, detection_record, results_meta
 from supnerf_bench.geometry import pose_in_frame
 
 EXPORT_FORMATS = ("nuscenes-detection",)
@@ -296,13 +296,8 @@ def export_run(
     by_annotation = _view_boxes(run, table_dir, rows, at_k, k)
     boxes, sources = _fused_boxes(by_annotation, name)
     unmatched = sorted(r["object_id"] for r in at_k if r.get("init_matched") is False)
-    meta = {
-        "use_camera": True,
-        "use_lidar": False,
-        "use_radar": False,
-        "use_map": False,
-        "use_external": False,
-        "supbench": {
+    meta = results_meta(
+        supbench={
             "format": fmt,
             "source": "run",
             "run": str(run),
@@ -322,7 +317,7 @@ def export_run(
             "unmatched_views": unmatched,
             "toolkit_version": __version__,
         },
-    }
+    )
     out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(
         out, json.dumps({"meta": meta, "results": {s: boxes[s] for s in sorted(boxes)}}, indent=1, sort_keys=True)

@@ -17,6 +17,20 @@ from supnerf_bench.geometry import matrix_to_quaternion
 
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 
+
+def results_meta(**extra: object) -> dict:
+    """The ``meta`` of a detection-results file from camera images alone (the devkit's modality flags),
+    then ``extra`` (what the writer records of itself)."""
+    return {
+        "use_camera": True,
+        "use_lidar": False,
+        "use_radar": False,
+        "use_map": False,
+        "use_external": False,
+        **extra,
+    }
+
+
 DETECTION_NAMES = {"car": "car", "truck": "truck", "pedestrian": "pedestrian"}
 
 

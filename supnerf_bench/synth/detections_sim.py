@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from supnerf_bench.fileio import atomic_write_text
-from supnerf_bench.formats.nuscenes_results import DETECTION_NAMES, detection_record
+from supnerf_bench.formats.nuscenes_results import DETECTION_NAMES, detection_record, results_meta
 
 SIMULATED_NOTE = (
     "SIMULATED monocular 3D detections standing in for FCOS3D: ground-truth boxes with noise "
@@ -56,16 +56,7 @@ def perturb_box(
 
 def write_detections(path: str | Path, results: dict[str, list[dict]], frame: str) -> Path:
     """The detection-results JSON, ``meta`` marking it simulated and naming its frame."""
-    meta = {
-        "use_camera": True,
-        "use_lidar": False,
-        "use_radar": False,
-        "use_map": False,
-        "use_external": False,
-        "simulated": True,
-        "frame": frame,
-        "description": SIMULATED_NOTE,
-    }
+    meta = results_meta(simulated=True, frame=frame, description=SIMULATED_NOTE)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     return atomic_write_text(path, json.dumps({"meta": meta, "results": results}, sort_keys=True))
