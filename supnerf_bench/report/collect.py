@@ -228,19 +228,7 @@ def load_result_folder(path: str | Path, read_checkpoint: bool = True) -> Result
     if read_checkpoint and not paper:
         folder.checkpoint_config = _checkpoint_config(run, folder.notes)
     folder.label, folder.ablations = row_label(run, folder.checkpoint_config)
-    if folder.unmatched:
-        n, total = len(folder.unmatched), folder.results.object_id.nunique()
-        folder.notes.append(
-            f"{n} of {total} object(s) had no matched detection (--init detections): they started from their random "
-            "pose; marked 'no detection' on the per-object page and in the qualitative grid"
-        )
-    failed = {k: m for k, m in folder.summary().items() if m.get("failed")}
-    if failed:
-        where = ", ".join(f"{m['failed']} of {m['objects']} at iteration {k}" for k, m in sorted(failed.items()))
-        folder.notes.append(
-            f"diverged objects (a non-finite metric or pose): {where}; they are counted as failed and every mean of "
-            "this row is over the other objects"
-        )
+    folder.notes += start_and_failure_notes(folder)
     if paper:
         folder.label += f" [{run.get('protocol')} protocol]"
         folder.notes.append(
@@ -269,6 +257,25 @@ def reported(results: pd.DataFrame) -> pd.DataFrame:
             "reported_iteration": "iteration",
         }
     )
+
+
+def start_and_failure_notes(folder: ResultFolder) -> list[str]:
+    """What a row's numbers do not say: objects that started without their detection, objects that diverged."""
+    notes = []
+    if folder.unmatched:
+        n, total = len(folder.unmatched), folder.results.object_id.nunique()
+        notes.append(
+            f"{n} of {total} object(s) had no matched detection (--init detections): they started from their random "
+            "pose; marked 'no detection' on the per-object page and in the qualitative grid"
+        )
+    failed = {k: m for k, m in folder.summary().items() if m.get("failed")}
+    if failed:
+        where = ", ".join(f"{m['failed']} of {m['objects']} at iteration {k}" for k, m in sorted(failed.items()))
+        notes.append(
+            f"diverged objects (a non-finite metric or pose): {where}; they are counted as failed and every mean of "
+            "this row is over the other objects"
+        )
+    return notes
 
 
 def _checkpoint_config(run: dict, notes: list[str]) -> dict | None:
