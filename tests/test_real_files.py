@@ -12,6 +12,8 @@ own projection of its boxes.
 
 from __future__ import annotations
 
+import json
+import math
 import re
 from pathlib import Path
 
@@ -278,3 +280,72 @@ def test_nuscenes_inspect_prints_the_counts(nuscenes, capsys):
         f"distance 20.7-37.7 m (median {np.median(dist):.1f}); removed by rule: category 74, fully_in_image 2, "
         "mask_matched 2, roi_pixels 3, distance 1, lidar_in_mask 1; 1 shards"
     ]
+
+
+# --- run, report and export on the genuine files ---------------------------------------------------------
+
+
+def _run_cli(*args: str) -> int:
+    return cli_main(list(args))
+
+
+def test_kitti_run_from_the_pred_detections_report_and_mesh_export(kitti, tmp_path, capsys):
+    """The demo SUP-NeRF on the real KITTI cars, started from the authors' KITTI `training/pred` layout: every
+    curated car is matched, its FF start within the simulated detector's noise of the label's pose, the report
+    shows the row, and a mesh of one car is exported."""
+    table, _, rows = kitti
+    out = tmp_path / "run"
+    ckpt = Path(__file__).resolve().parents[1] / "models" / "supnerf-demo.pt"
+    args = ["run", "--method", "supnerf", "--data", str(table), "--checkpoint", str(ckpt), "--iters", "2"]
+    args += ["--record", "0,2", "--init", "detections", "--detections", str(REAL_DIR / "kitti" / "training" / "pred")]
+    assert _run_cli(*args, "--sampling", "box", "--out", str(out), "--quiet") == 0
+    record = json.loads((out / "run.json").read_text())
+    assert record["unmatched_objects"] == 0 and record["summary"][str(0)]["objects"] == len(rows)
+    assert math.isfinite(record["summary"]["2"]["trans_error_m"])
+    report = tmp_path / "report"
+    assert _run_cli("report", "--results", str(out), "--out", str(report), "--paper-reference", "off") == 0
+    assert "SUP-NeRF" in (report / "README.md").read_text()
+    meshes = tmp_path / "meshes"
+    args = ["export", "--format", "mesh", "--results", str(out), "--out", str(meshes), "--limit", "1"]
+    assert _run_cli(*args, "--resolution", "16") == 0
+    index = json.loads((meshes / "export.json").read_text())
+    assert index["complete"] and len(index["objects"]) == 1 and (meshes / index["objects"][0]["folder"]).is_dir()
+
+
+def test_nuscenes_run_report_and_detection_export_of_the_real_sample(nuscenes, tmp_path, capsys):
+    """The demo AutoRF+FCOS3D on the real nuScenes sample from the simulated detections shipped with it, the
+    report, and its boxes exported as nuScenes detection results whose sample and annotation tokens are the
+    real ones; the devkit's DetectionEval scores them against the sample's own ground truth."""
+    table, _, rows = nuscenes
+    out = tmp_path / "run"
+    ckpt = Path(__file__).resolve().parents[1] / "models" / "autorf-demo.pt"
+    dets = REAL_DIR / "detections" / "nuscenes-simulated-fcos3d.json"
+    args = ["run", "--method", "autorf-fcos", "--data", str(table), "--checkpoint", str(ckpt), "--iters", "2"]
+    args += ["--record", "0,2", "--detections", str(dets)]
+    # The car 37.7 m away has its simulated detection 2.57 m off (the detector's depth noise grows with the
+    # distance): nuScenes' 2 m leaves it unmatched, and the run says so; 3 m matches both.
+    assert _run_cli(*args, "--out", str(tmp_path / "tight"), "--quiet") == 0
+    assert json.loads((tmp_path / "tight" / "run.json").read_text())["unmatched_objects"] == 1
+    assert "note: 1 object(s) had no detection within 2 m" in capsys.readouterr().out
+    assert _run_cli(*args, "--match-radius", "3", "--out", str(out), "--quiet") == 0
+    record = json.loads((out / "run.json").read_text())
+    assert record["summary"]["0"]["objects"] == len(rows) and record["unmatched_objects"] == 0
+    # The simulated detector's noise (about 10 deg, 1-3 m at these distances) bounds the start's error.
+    assert record["summary"]["0"]["trans_error_m"] < 3.0
+    report = tmp_path / "report"
+    assert _run_cli("report", "--results", str(out), "--out", str(report), "--paper-reference", "off") == 0
+    results = tmp_path / "boxes.json"
+    assert _run_cli("export", "--results", str(out), "--iteration", "FF", "--out", str(results)) == 0
+    exported = json.loads(results.read_text())
+    tokens = {r["frame_id"] for r in rows}
+    assert set(exported["results"]) == tokens
+    assert {b["ann_token"] for b in exported["meta"]["supbench"]["boxes"]} == {r["ann_token"] for r in rows}
+    metrics = tmp_path / "metrics.json"
+    args = ["evaluate-detections", "--results", str(results), "--dataroot", str(REAL_DIR / "nuscenes-mini")]
+    args += ["--eval-set", "mini_train", "--restrict", str(table), "--out", str(metrics)]
+    assert _run_cli(*args) == 0
+    car = json.loads(metrics.read_text())["car"]
+    # Restricted to the curated cars, each exported once at its FF box (the detections' starts: 1.0 and 2.6 m
+    # off): both are found at the devkit's 4 m threshold, the far one is missed at 2 m.
+    assert car["ground_truth_boxes"] == len({r["ann_token"] for r in rows}) == 2
+    assert car["ap_by_distance"]["4.0"] == pytest.approx(1.0) and car["ap_by_distance"]["2.0"] < 0.5
