@@ -290,3 +290,20 @@ def test_the_run_folder_is_read_under_the_reading_rule(small_run, tmp_path):
     part.symlink_to(tmp_path / "part.parquet")
     with pytest.raises(ValueError, match=r"part-\d+\.parquet: a symbolic link out of the folder"):
         result_parts(run)
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no named pipes on this system")
+def test_a_named_pipe_in_a_dataroot_is_named_not_read(tmp_path):
+    """The reading rule's 'regular files only' for dataroots too: an image or a lidar sweep that is a named pipe
+    blocked curation forever. (Dataroots keep following the links their owner placed, e.g. samples/ on another
+    disk, as nuScenes installs do; result folders, which are shared and published, refuse links out.)"""
+    from supnerf_bench.curation.nuscenes import load_lidar_points
+    from supnerf_bench.curation.views import read_image_bytes
+    from supnerf_bench.datasets.base import CurationError
+
+    os.mkfifo(tmp_path / "a.jpg")
+    os.mkfifo(tmp_path / "a.pcd.bin")
+    with pytest.raises(CurationError, match=r"a\.jpg.*not a regular file"):
+        read_image_bytes(tmp_path / "a.jpg", "sample_data/x")
+    with pytest.raises(CurationError, match=r"a\.pcd\.bin.*not a regular file"):
+        load_lidar_points(tmp_path / "a.pcd.bin", "sample_data/y")

@@ -38,6 +38,8 @@ def load_lidar_points(path: Path, record: str) -> tuple[np.ndarray, int]:
     points were dropped for a NaN or inf coordinate (see :func:`finite_points`)."""
     if not path.exists():
         raise CurationError(str(path), record, "lidar file not found")
+    if not path.is_file():  # a named pipe would block the read forever
+        raise CurationError(str(path), record, "not a regular file")
     raw = np.fromfile(path, dtype=np.float32)
     if raw.size % 5:
         raise CurationError(str(path), record, f"{raw.size} floats is not a whole number of 5-float points")

@@ -121,6 +121,8 @@ def read_image_bytes(path: Path, record: str) -> bytes:
     """
     if not path.exists():
         raise CurationError(str(path), record, "image file not found")
+    if not path.is_file():  # a named pipe would block the read forever
+        raise CurationError(str(path), record, "not a regular file")
     try:
         data = path.read_bytes()
     except OSError as exc:

@@ -119,6 +119,8 @@ class FileImageReader:
 
     def __call__(self, key: str) -> np.ndarray:
         path = path_inside(self.images.dataroot, key)
+        if path.exists() and not path.is_file():  # a named pipe would block the read forever
+            raise CurationError(str(path), key, "not a regular file")
         try:
             data = path.read_bytes()
         except OSError:
