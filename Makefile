@@ -44,9 +44,10 @@ $(DEV_STAMP): $(STAMP) $(EXAMPLE_PLUGIN)/pyproject.toml
 # with the box support; docs/speed-and-scale.md). `supbench run` itself keeps the paper's protocol as
 # its default (--sampling sphere --precision float32).
 DEMO_REPORT ?= reports/demo
-# float32 on every machine, so that a fresh `make demo` equals the committed report to float order on
-# any CPU; bfloat16 (`make demo DEMO_PRECISION=bfloat16`) is an option, measured in benchmarks/runtime.py.
-DEMO_PRECISION ?= float32
+# --precision auto: float32 on a CPU without native bfloat16 (this project's), so that a fresh `make demo` equals
+# the committed report to float order there; auto takes bfloat16 where the CPU multiplies it natively (AMX,
+# AVX512-BF16), which moves the second decimal: `make demo DEMO_PRECISION=float32` gives the committed numbers.
+DEMO_PRECISION ?= auto
 DEMO_FAST := --sampling box --precision $(DEMO_PRECISION) --batch-size 16
 DEMO_DATA := $(DEMO_DIR)/curated/nuscenes-val
 # Where the demo's instance masks come from: the demo detector (default), or the world's simulated

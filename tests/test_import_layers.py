@@ -32,7 +32,7 @@ LAYERS = [
     "api",
     "cli",
 ]
-BASE = {"fileio", "geometry", "parallel", "ray_engine", "masks", "formats", "options", "__init__"}
+BASE = {"fileio", "geometry", "hardware", "parallel", "ray_engine", "masks", "formats", "options", "__init__"}
 
 
 def _module_name(path: Path) -> str:

@@ -118,6 +118,8 @@ class Predictor(ABC):
     detections: Any = None
     seed: int = 0
     method: str = ""
+    #: A line the driver prints before the run (an emulated bfloat16, say), or None.
+    warning: str | None = None
     #: Objects whose FF and final renders are saved for the report (0: none).
     rendered_objects: ClassVar[int] = 0
     #: How its rows count iterations and define metrics (``run.json``'s ``conventions``).

@@ -221,8 +221,11 @@ RELEASE_ARCH = {"supnerf": "supnerf", "autorf": "autorfmix", "autorf-fcos": "aut
 
 
 def release_precision(cfg: Any) -> str:
-    """``--precision`` of a release run (default float32); ``tf32`` needs a CUDA device."""
-    precision = cfg.toolkit.precision or "float32"
+    """``--precision`` of a release run (default float32; ``auto`` by the hardware, tf32 on a CUDA device
+    without bf16); ``tf32`` needs a CUDA device."""
+    from supnerf_bench.hardware import resolve_precision
+
+    precision = resolve_precision(cfg.toolkit.precision, cfg.common.device, tf32=True)
     if precision == "tf32" and not str(cfg.common.device).startswith("cuda"):
         raise ValueError(
             f"--precision tf32: TensorFloat-32 is a CUDA matmul mode (got --device {cfg.common.device}); "
@@ -259,6 +262,9 @@ class ReleasePredictor(Predictor):
         self.init, self.detections = resolve_init(cfg, "detections" if c.method == "autorf-fcos" else "random")
         self.table = load_run_table(cfg)
         self.method, self.seed, self.precision = c.method, c.seed, release_precision(cfg)
+        from supnerf_bench.hardware import precision_warning
+
+        self.warning = precision_warning(self.precision, c.device)
 
     def describe(self, objects: int, done: int, cfg: Any) -> str:
         return (

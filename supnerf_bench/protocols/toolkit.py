@@ -20,6 +20,7 @@ import torch
 from supnerf_bench.evaluation.estimates import BatchEstimates, CrossViewEstimate, IterationEstimate
 from supnerf_bench.evaluation.starts import StartPose
 from supnerf_bench.fileio import CheckpointFile
+from supnerf_bench.hardware import precision_warning, resolve_precision
 from supnerf_bench.protocols.base import (
     Predictor,
     Progress,
@@ -39,8 +40,8 @@ def apply_test_time_options(model: Any, cfg: Any) -> None:
         mcfg.render.sampling = t.sampling
     if t.min_weight is not None:
         mcfg.render.min_weight = float(t.min_weight)
-    if t.precision is not None:
-        mcfg.render.precision = t.precision
+    # auto: bfloat16 only where the hardware multiplies it natively (supnerf_bench.hardware).
+    mcfg.render.precision = resolve_precision(t.precision, c.device, default=mcfg.render.precision)
     model.set_decoder_precision(mcfg.render.precision)
     if t.pose_module == "pnp":
         if model.encoder.corner_head is None:
@@ -89,6 +90,7 @@ class ToolkitPredictor(Predictor):
             model.cfg.init = "detections"
         model.eval()
         apply_test_time_options(model, cfg)
+        self.warning = precision_warning(model.cfg.render.precision, c.device)
         self.iters, self.record = resolve_iterations(cfg, model.cfg.test_time.iters, model.cfg.test_time.record)
         self.init, self.detections = resolve_init(cfg, model.cfg.init)
         v.check(self.init, t.freeze_pose, model.refiner is not None)

@@ -14,7 +14,7 @@ from typing import ClassVar, Literal, get_args
 from supnerf_bench.models.registry import SAMPLING_MODES
 from supnerf_bench.options import flag_of, option
 
-Precision = Literal["float32", "bfloat16", "tf32"]
+Precision = Literal["auto", "float32", "bfloat16", "tf32"]
 PRECISIONS: tuple[str, ...] = get_args(Precision)
 TestTimePoseModule = Literal["pnp"]
 TEST_TIME_POSE_MODULES: tuple[str, ...] = get_args(TestTimePoseModule)
@@ -58,8 +58,10 @@ class ToolkitOptions:
     )
     precision: Precision | None = option(
         None,
-        "decoder precision: float32 (default, exact), bfloat16, or tf32 (TensorFloat-32 matmuls: the release "
-        "protocol on CUDA only); the one option of this section the release protocol reads too",
+        "decoder precision: float32 (default, exact), bfloat16, tf32 (TensorFloat-32 matmuls: the release "
+        "protocol on CUDA only), or auto (bfloat16 only where the hardware multiplies it natively: AMX or "
+        "AVX512-BF16 on a CPU, compute capability 8.0+ on CUDA; else tf32 on CUDA or float32); the resolved one "
+        "is recorded in run_settings.json. The one option of this section the release protocol reads too",
         PRECISIONS,
         results=True,
         protocols=("toolkit", "release"),

@@ -120,6 +120,8 @@ def run(cfg: RunConfig, out: str | Path, progress: bool = True, log: Callable[[s
         if todo:
             (out / "run.json").unlink(missing_ok=True)  # the switch of a complete folder, written again last
         log(predictor.describe(len(indices), len(indices) - len(todo), cfg))
+        if predictor.warning:
+            log(predictor.warning)
         t_start = time.perf_counter()
         size = batch_size_for(protocol, cfg, len(todo))
         batches = [todo[start : start + size] for start in range(0, len(todo), size)]
