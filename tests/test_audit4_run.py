@@ -307,3 +307,18 @@ def test_a_named_pipe_in_a_dataroot_is_named_not_read(tmp_path):
         read_image_bytes(tmp_path / "a.jpg", "sample_data/x")
     with pytest.raises(CurationError, match=r"a\.pcd\.bin.*not a regular file"):
         load_lidar_points(tmp_path / "a.pcd.bin", "sample_data/y")
+
+
+def test_kitti_pred_boxes_beyond_float32_are_refused_by_name(tmp_path):
+    """Item 16 in the authors' KITTI layout too: a location of 1e39 m is finite in the text, not in float32."""
+    root = tmp_path / "training"
+    (root / "pred").mkdir(parents=True)
+    (root / "calib").mkdir()
+    (root / "pred" / "000001.txt").write_text("Car 0 0 0 10 10 50 50 1.5 1.6 4.0 1e39 1.5 20.0 0.1\n")
+    (root / "calib" / "000001.txt").write_text(
+        "P0: 700 0 600 0 0 700 180 0 0 0 1 0\nP1: 700 0 600 0 0 700 180 0 0 0 1 0\n"
+        "P2: 700 0 600 45 0 700 180 0 0 0 1 0\nP3: 700 0 600 0 0 700 180 0 0 0 1 0\n"
+        "R0_rect: 1 0 0 0 1 0 0 0 1\nTr_velo_to_cam: 1 0 0 0 0 1 0 0 0 0 1 0\nTr_imu_to_velo: 1 0 0 0 0 1 0 0 0 0 1 0\n"
+    )
+    with pytest.raises(PredDet3dError, match=r"000001\.txt: line 1: a box beyond float32's range"):
+        load_pred_det3d(root / "pred")

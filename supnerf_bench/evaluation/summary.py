@@ -77,15 +77,20 @@ def error_distribution(results: pd.DataFrame) -> dict[int, dict[str, float]]:
     """Per recorded iteration: how RE and TE spread over the objects, beside the means of
     :func:`summarise_results` (RE is bimodal where fronts and backs are confused: a mean alone hides it).
 
-    Keys: ``objects``; ``re_mean``, ``re_median``, ``re_q1``, ``re_q3`` (deg; quartiles by linear
-    interpolation, pandas' default); ``flipped`` (share of objects with RE > :data:`FLIP_DEG`, in
-    ``[0, 1]``); the same ``te_*`` in metres.
+    Keys: ``objects`` (evaluated: finite RE and TE), ``failed`` (the others, left out of every figure);
+    ``re_mean``, ``re_median``, ``re_q1``, ``re_q3`` (deg; quartiles by linear interpolation, pandas'
+    default); ``flipped`` (share of objects with RE > :data:`FLIP_DEG`, in ``[0, 1]``); the same ``te_*``
+    in metres.
     """
     out: dict[int, dict[str, float]] = {}
-    for k, g in results.groupby("iteration"):
+    for k, all_rows in results.groupby("iteration"):
+        # Over the evaluated objects, as the means of summarise_results; the failed ones counted apart.
+        ok = all_rows.rot_error_deg.map(math.isfinite) & all_rows.trans_error_m.map(math.isfinite)
+        g = all_rows[ok]
         re, te = g.rot_error_deg.astype(float), g.trans_error_m.astype(float)
         out[int(k)] = {
             "objects": int(len(g)),
+            "failed": int((~ok).sum()),
             "re_mean": float(re.mean()),
             "re_median": float(re.median()),
             "re_q1": float(re.quantile(0.25)),

@@ -280,6 +280,10 @@ def read_kitti_pred(path: Path) -> dict:
         raise PredDet3dError(f"{calib_path}: the calibration of {path} cannot be read ({exc})") from None
     poses = [label_to_pose(lab) for lab in labels]
     n = len(labels)
+    for i, lab in enumerate(labels):
+        numbers = np.concatenate([np.ravel(lab.bbox), np.ravel(poses[i][1])])
+        if not np.all(np.abs(numbers) <= FLOAT32_MAX):  # finite in the text, infinite in the models' float32
+            raise PredDet3dError(f"{path}: line {i + 1}: a box beyond float32's range ({np.abs(numbers).max():g})")
     return {
         "classes": [lab.type.lower() for lab in labels],
         "boxes2d": np.array([lab.bbox for lab in labels], dtype=np.float64).reshape(n, 4),

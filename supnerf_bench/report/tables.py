@@ -253,7 +253,7 @@ def distribution_table(
                 continue
             texts = [
                 iteration_name(k),
-                str(d["objects"]),
+                str(d["objects"]) + (f" (+{d['failed']} failed)" if d.get("failed") else ""),
                 format_value(d["re_mean"], 2),
                 format_value(d["re_median"], 2),
                 f"{format_value(d['re_q1'], 2)}-{format_value(d['re_q3'], 2)}",
