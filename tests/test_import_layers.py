@@ -110,8 +110,8 @@ def test_segmentation_reads_datasets_not_curation():
     assert not bad, "\n".join(sorted(bad))
 
 
-def test_no_import_cycles():
-    graph = _graph()
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan's algorithm)."""
     index, low, stack, on_stack, cycles = {}, {}, [], set(), []
 
     def strongconnect(v: str) -> None:  # Tarjan's algorithm
@@ -132,16 +132,30 @@ def test_no_import_cycles():
                 comp.append(w)
                 if w == v:
                     break
-            # A package importing its own submodules (its __init__ re-exporting them) is no cycle.
-            if len(comp) > 1 and not all(
-                c.startswith(min(comp, key=len) + ".") or c == min(comp, key=len) for c in comp
-            ):
+            # No exemption, package inits included: an __init__ that re-exports a submodule which imports the
+            # package back is a cycle like any other (import the submodule by its own path instead).
+            if len(comp) > 1:
                 cycles.append(sorted(comp))
 
     for v in graph:
         if v not in index:
             strongconnect(v)
+    return cycles
+
+
+def test_no_import_cycles():
+    cycles = _cycles(_graph())
     assert not cycles, f"import cycles: {cycles}"
+
+
+def test_a_package_init_cycle_is_a_cycle():
+    """The report's former cycle (pages -> the report package -> its api -> pages) is found, not exempted."""
+    graph = {
+        "supnerf_bench.report": {"supnerf_bench.report.api"},
+        "supnerf_bench.report.api": {"supnerf_bench.report.pages"},
+        "supnerf_bench.report.pages": {"supnerf_bench.report"},
+    }
+    assert _cycles(graph) == [sorted(graph)]
 
 
 def test_the_walker_sees_a_known_cycle(tmp_path):

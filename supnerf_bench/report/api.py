@@ -456,7 +456,7 @@ def _load_objects(data: str, cache: dict[str, pd.DataFrame | None]) -> pd.DataFr
 
 def _figures(report: Report, tmp: Path) -> None:
     """Metric curves, data histograms and qualitative grids into ``tmp/plots``; notes where skipped."""
-    from supnerf_bench.report import plots
+    import supnerf_bench.report.plots as plots
 
     paper = report.paper
     used: set[str] = set()  # page and grid names given so far: each result folder gets its own
@@ -655,7 +655,7 @@ def _render_warnings(report: Report, log: Callable[[str], None]) -> None:
 
 def _write_locked(config: ReportConfig, report: Report, out: Path, t0: float, log: Callable[[str], None]) -> dict:
     """:func:`write_report` once ``out`` is locked: build into a temporary folder, then publish."""
-    from supnerf_bench.report import pages
+    import supnerf_bench.report.pages as pages
 
     for stale in out.glob(TMP_PREFIX + "*"):
         shutil.rmtree(stale, ignore_errors=True)  # left by an interrupted report

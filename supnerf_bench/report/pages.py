@@ -8,7 +8,7 @@ import html
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from supnerf_bench.report import objects
+import supnerf_bench.report.objects as objects
 from supnerf_bench.report.collect import ResultFolder, manifest_digest
 from supnerf_bench.report.tables import Table, inline_markdown, to_html, to_markdown
 
