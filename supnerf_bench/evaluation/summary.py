@@ -73,32 +73,34 @@ def summarise_results(results: pd.DataFrame, cross_view: pd.DataFrame | None = N
     return summary
 
 
-def error_distribution(results: pd.DataFrame) -> dict[int, dict[str, float]]:
-    """Per recorded iteration: how RE and TE spread over the objects, beside the means of
-    :func:`summarise_results` (RE is bimodal where fronts and backs are confused: a mean alone hides it).
+def pose_spread(rows: pd.DataFrame, flip_deg: float = FLIP_DEG, at_least: bool = False) -> dict[str, float]:
+    """How RE and TE spread over the objects of ``rows`` (one row per object): the one spread function of the
+    report and the claims page.
 
     Keys: ``objects`` (evaluated: finite RE and TE), ``failed`` (the others, left out of every figure);
     ``re_mean``, ``re_median``, ``re_q1``, ``re_q3`` (deg; quartiles by linear interpolation, pandas'
-    default); ``flipped`` (share of objects with RE > :data:`FLIP_DEG`, in ``[0, 1]``); the same ``te_*``
-    in metres.
+    default); ``flipped`` (share of the objects with RE above ``flip_deg``, or at least it with
+    ``at_least``, in ``[0, 1]``); the same ``te_*`` in metres.
     """
-    out: dict[int, dict[str, float]] = {}
-    for k, all_rows in results.groupby("iteration"):
-        # Over the evaluated objects, as the means of summarise_results; the failed ones counted apart.
-        ok = all_rows.rot_error_deg.map(math.isfinite) & all_rows.trans_error_m.map(math.isfinite)
-        g = all_rows[ok]
-        re, te = g.rot_error_deg.astype(float), g.trans_error_m.astype(float)
-        out[int(k)] = {
-            "objects": int(len(g)),
-            "failed": int((~ok).sum()),
-            "re_mean": float(re.mean()),
-            "re_median": float(re.median()),
-            "re_q1": float(re.quantile(0.25)),
-            "re_q3": float(re.quantile(0.75)),
-            "flipped": float((re > FLIP_DEG).mean()),
-            "te_mean": float(te.mean()),
-            "te_median": float(te.median()),
-            "te_q1": float(te.quantile(0.25)),
-            "te_q3": float(te.quantile(0.75)),
-        }
-    return out
+    ok = rows.rot_error_deg.map(math.isfinite) & rows.trans_error_m.map(math.isfinite)
+    g = rows[ok]
+    re, te = g.rot_error_deg.astype(float), g.trans_error_m.astype(float)
+    return {
+        "objects": int(len(g)),
+        "failed": int((~ok).sum()),
+        "re_mean": float(re.mean()),
+        "re_median": float(re.median()),
+        "re_q1": float(re.quantile(0.25)),
+        "re_q3": float(re.quantile(0.75)),
+        "flipped": float(((re >= flip_deg) if at_least else (re > flip_deg)).mean()),
+        "te_mean": float(te.mean()),
+        "te_median": float(te.median()),
+        "te_q1": float(te.quantile(0.25)),
+        "te_q3": float(te.quantile(0.75)),
+    }
+
+
+def error_distribution(results: pd.DataFrame) -> dict[int, dict[str, float]]:
+    """Per recorded iteration: :func:`pose_spread` of its objects, beside the means of
+    :func:`summarise_results` (RE is bimodal where fronts and backs are confused: a mean alone hides it)."""
+    return {int(k): pose_spread(g) for k, g in results.groupby("iteration")}

@@ -24,6 +24,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from supnerf_bench.evaluation.conventions import FRONT_BACK_FLIP_DEG, iteration_label
+from supnerf_bench.evaluation.summary import pose_spread
 from supnerf_bench.fileio import InputFileError, checked_inside, read_json
 from supnerf_bench.report.collect import admit_run_folder_files
 from supnerf_bench.report.plots import STYLE, save_figure
@@ -427,19 +428,20 @@ def _q(x: pd.Series) -> dict[str, float]:
 
 
 def _pose_spread(f: pd.DataFrame) -> dict[str, float]:
-    """RE and TE over the objects of ``f`` (one row per object): median, quartiles, mean, flip share."""
-    re, te = _q(f.rot_error_deg), _q(f.trans_error_m)
+    """RE and TE over the objects of ``f`` (one row per object): median, quartiles, mean, front/back flip
+    share (RE >= 150 deg), in the claims' column names (:func:`~supnerf_bench.evaluation.summary.pose_spread`)."""
+    s = pose_spread(f, FLIP_DEG, at_least=True)
     return {
-        "objects": re["n"],
-        "RE median (deg)": re["median"],
-        "RE q1": re["q1"],
-        "RE q3": re["q3"],
-        "RE mean": re["mean"],
-        "flips": float((f.rot_error_deg >= FLIP_DEG).mean()),
-        "TE median (m)": te["median"],
-        "TE q1": te["q1"],
-        "TE q3": te["q3"],
-        "TE mean": te["mean"],
+        "objects": s["objects"],
+        "RE median (deg)": s["re_median"],
+        "RE q1": s["re_q1"],
+        "RE q3": s["re_q3"],
+        "RE mean": s["re_mean"],
+        "flips": s["flipped"],
+        "TE median (m)": s["te_median"],
+        "TE q1": s["te_q1"],
+        "TE q3": s["te_q3"],
+        "TE mean": s["te_mean"],
     }
 
 
