@@ -69,20 +69,24 @@ def _quiet(_m: str) -> None:
 # --- KITTI ---------------------------------------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def kitti(tmp_path_factory) -> tuple[Path, dict, list[dict]]:
-    out = tmp_path_factory.mktemp("real-kitti") / "all"
+def _curate_real(out: Path, dataset: str, root: str, split: str, masks: str) -> tuple[Path, dict, list[dict]]:
+    """One real dataset curated with its oracle masks: the table folder, its manifest and its rows."""
     manifest = curate(
-        "kitti",
-        dataroot=REAL_DIR / "kitti",
-        split="all",
-        masks=REAL_DIR / "masks" / "kitti-oracle.jsonl",
+        dataset,
+        dataroot=REAL_DIR / root,
+        split=split,
+        masks=REAL_DIR / "masks" / masks,
         out=out,
         workers=1,
         progress=False,
         log=_quiet,
     )
     return out, manifest, read_object_table(out).to_pylist()
+
+
+@pytest.fixture(scope="module")
+def kitti(tmp_path_factory) -> tuple[Path, dict, list[dict]]:
+    return _curate_real(tmp_path_factory.mktemp("real-kitti") / "all", "kitti", "kitti", "all", "kitti-oracle.jsonl")
 
 
 def _kitti_labels() -> dict[str, list]:
@@ -192,17 +196,7 @@ def test_kitti_inspect_prints_the_counts_and_draws_an_object(kitti, tmp_path, ca
 @pytest.fixture(scope="module")
 def nuscenes(tmp_path_factory) -> tuple[Path, dict, list[dict]]:
     out = tmp_path_factory.mktemp("real-nuscenes") / "mini_train"
-    manifest = curate(
-        "nuscenes",
-        dataroot=REAL_DIR / "nuscenes-mini",
-        split="mini_train",
-        masks=REAL_DIR / "masks" / "nuscenes-oracle.jsonl",
-        out=out,
-        workers=1,
-        progress=False,
-        log=_quiet,
-    )
-    return out, manifest, read_object_table(out).to_pylist()
+    return _curate_real(out, "nuscenes", "nuscenes-mini", "mini_train", "nuscenes-oracle.jsonl")
 
 
 def _devkit():
