@@ -119,12 +119,13 @@ def _row(
     b: int,
     est: IterationEstimate,
     m: IterationScores,
-    R: np.ndarray,
-    T: np.ndarray,
+    host: tuple[np.ndarray, ...],
     labels: tuple[str, str, bool],
 ) -> ResultRow:
-    """Object ``b`` (table row ``r``) of one scored iteration as a result row; ``labels``: (method,
-    protocol, whether its detection matched)."""
+    """Object ``b`` (table row ``r``) of one scored iteration as a result row; ``host``: the iteration's
+    ``R [B, 3, 3]``, ``T [B, 3]`` (float64) and codes ``[B, C]`` (float32) read to the host once;
+    ``labels``: (method, protocol, whether its detection matched)."""
+    R, T, shape, texture = host
     method, protocol, matched = labels
     n = int(m.depth_points[b])
     values = dict(
@@ -144,8 +145,8 @@ def _row(
         T_o2c=T[b].reshape(3).tolist(),
         seconds=float(est.seconds) / est.R_o2c.shape[0],
         init_matched=matched,
-        shape_code=[float(v) for v in est.shape_code[b]],
-        texture_code=[float(v) for v in est.texture_code[b]],
+        shape_code=[float(v) for v in shape[b]],
+        texture_code=[float(v) for v in texture[b]],
         protocol=protocol,
     )
     if est.release is None:
@@ -173,13 +174,15 @@ def score_batch(
     out, renders = [], []
     for est in estimates.iterations:
         m = score_iteration(est, R_true, T_true)
-        R = est.R_o2c.detach().double().cpu().numpy()
-        T = est.T_o2c.detach().double().cpu().numpy()
-        # Codes as float32 values, read once per iteration (the rows read them object by object).
-        est.shape_code = est.shape_code.detach().float().cpu().numpy()
-        est.texture_code = est.texture_code.detach().float().cpu().numpy()
+        # Read to the host once per iteration (the rows read them object by object); the estimate is left as given.
+        host = (
+            est.R_o2c.detach().double().cpu().numpy(),
+            est.T_o2c.detach().double().cpu().numpy(),
+            est.shape_code.detach().float().cpu().numpy(),
+            est.texture_code.detach().float().cpu().numpy(),
+        )
         for b, r in enumerate(rows):
-            out.append(_row(r, b, est, m, R, T, (method, protocol, matched[b])))
+            out.append(_row(r, b, est, m, host, (method, protocol, matched[b])))
             keep = est.grid_rgb is not None and (est.iteration == 0 or est.iteration == last)
             if keep and r["object_id"] in render_ids:
                 renders.append((r, est.iteration, est.grid_rgb[b], est.grid_depth[b]))

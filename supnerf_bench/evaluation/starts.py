@@ -125,11 +125,12 @@ def match_detections(
             candidates = detections.get(r["frame_id"], [])
         cam_from_world = invert_transform(world_from_cam)
         candidates = [d for d in candidates if d.get("detection_name") in names]
-        poses = [
-            pose_in_frame(cam_from_world, quaternion_to_matrix(d["rotation"]), d["translation"]) for d in candidates
-        ]
+
+        def pose(det: dict, cam_from_world: np.ndarray = cam_from_world) -> tuple[np.ndarray, np.ndarray]:
+            return pose_in_frame(cam_from_world, quaternion_to_matrix(det["rotation"]), det["translation"])
+
         if rule == "mask-iou":
-            best = _best_by_mask_iou(r, candidates, poses)
+            best = _best_by_mask_iou(r, candidates, pose)
         else:
             true_centre = world_from_cam[:3, :3] @ np.asarray(r["T_o2c"]) + world_from_cam[:3, 3]
             best, best_d = None, max_distance
@@ -137,12 +138,14 @@ def match_detections(
                 d = float(np.linalg.norm(np.asarray(det["translation"]) - true_centre))
                 if d <= best_d:
                     best, best_d = i, d
-        out.append(None if best is None else poses[best])
+        # Only the chosen detection is turned into a camera-frame pose (the centre rule compares centres).
+        out.append(None if best is None else pose(candidates[best]))
     return out
 
 
-def _best_by_mask_iou(row: dict, candidates: list[dict], poses: list) -> int | None:
-    """Index of the candidate whose projected box overlaps the row's target mask extent most (None: none does)."""
+def _best_by_mask_iou(row: dict, candidates: list[dict], pose) -> int | None:
+    """Index of the candidate whose projected box overlaps the row's target mask extent most (None: none does);
+    ``pose(detection)``: its camera-frame ``(R, T)``."""
     from supnerf_bench.curation.views import box_iou
     from supnerf_bench.geometry import box_corners
 
@@ -150,10 +153,11 @@ def _best_by_mask_iou(row: dict, candidates: list[dict], poses: list) -> int | N
     if extent is None:
         return None
     best, best_iou = None, 0.0
-    for i, (det, (R, T)) in enumerate(zip(candidates, poses)):
+    for i, det in enumerate(candidates):
         size = det.get("size")
         if not isinstance(size, list) or len(size) != 3:
             continue
+        R, T = pose(det)
         corners = box_corners(np.asarray(size, dtype=np.float64), R, T)
         if np.any(corners[:, 2] <= 0.1):  # partly behind the camera: no image extent
             continue

@@ -9,8 +9,9 @@ one evaluator. Between them:
 * a :class:`Predictor` predicts a batch of objects into per-object estimates at each recorded
   iteration (:meth:`~Predictor.predict`, :class:`~supnerf_bench.evaluation.estimates.BatchEstimates`),
   from start poses decided per object by :func:`~supnerf_bench.evaluation.starts.decide_starts`; it
-  never computes a metric. It exposes what an export needs (:meth:`~Predictor.field_of`,
-  :meth:`~Predictor.render_view`).
+  never computes a metric. What an export needs (the network of a checkpoint, an object's field, its
+  renders from other views) the protocol gives: :meth:`~Protocol.load_model`, :meth:`~Protocol.field`,
+  :meth:`~Protocol.render_views`.
 
 A protocol never reads the run's options by name outside its own: options are declared once with the
 protocols that accept them (:mod:`supnerf_bench.run.config`), which refuses the others and derives the
