@@ -217,7 +217,13 @@ def test_a_forgotten_fingerprint_is_impossible():
     with pytest.raises(TypeError):
         option(None, "an option that forgot to say")  # type: ignore[call-arg]
     base = RunConfig.from_flat(method="supnerf")
-    inputs = {"checkpoint_sha256": "c", "data_manifest": ["d"], "detections_sha256": "e", "objects_index": {"f": 1}}
+    inputs = {
+        "checkpoint_sha256": "c",
+        "data_manifest": ["d"],
+        "detections_sha256": "e",
+        "objects_index": {"f": 1},
+        "pose_network_sha256": "g",
+    }
     checked = 0
     for section, f in declared_options():
         kind = f.metadata["results"]

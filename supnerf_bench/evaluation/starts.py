@@ -171,9 +171,11 @@ def _best_by_mask_iou(row: dict, candidates: list[dict], pose) -> int | None:
 class StartPose:
     """Where one object's FF starts, decided for that object alone (never by the other objects of its batch).
 
-    ``source``: ``"gt"`` (the true pose), ``"detection"`` (the matched detection) or ``"random"`` (the
-    protocol's random start for this object, drawn from a seed of the run's seed and the object's id);
-    ``R [3, 3]``, ``T [3]``: the pose where ``source`` gives one (None for ``random``);
+    ``source``: ``"gt"`` (the true pose), ``"detection"`` (the matched detection), ``"random"`` (the
+    protocol's random start for this object, drawn from a seed of the run's seed and the object's id) or
+    ``"pose-network"`` (the FF pose of a separately trained pose network, which the predictor computes
+    from the object's random start); ``R [3, 3]``, ``T [3]``: the pose where ``source`` gives one (None
+    for ``random`` and ``pose-network``);
     ``matched``: False only for an object that ``--init detections`` found no detection for (it then
     starts from its random pose, is counted in ``run.json`` and marked in its rows).
     """
@@ -209,9 +211,9 @@ def decide_starts(
         else:
             found = match_detections(rows, dets or {}, max_distance=match_radius, rule=match_rule)
         return [StartPose("random", matched=False) if f is None else StartPose("detection", *f) for f in found]
-    if init == "random":
-        return [StartPose("random") for _ in rows]
-    raise ValueError(f"--init {init!r}: choose random, detections or gt")
+    if init in ("random", "pose-network"):  # a pose network's start is the predictor's (from the random one)
+        return [StartPose(init) for _ in rows]
+    raise ValueError(f"--init {init!r}: choose random, detections, gt or pose-network")
 
 
 # --- the release's association of the authors' per-image boxes (pred_det3d) ---------------------

@@ -76,10 +76,11 @@ class ObjectTable:
             self._crops[i] = (bgr[:, :, ::-1].copy(), occ)
         return self._crops[i]
 
-    def encoder_input(self, i: int) -> np.ndarray:
-        """``[4, S, S]`` float32: the crop masked to its target, and the target mask, at ``input_size``."""
+    def encoder_input(self, i: int, size: int | None = None) -> np.ndarray:
+        """``[4, S, S]`` float32: the crop masked to its target, and the target mask, at ``size`` (default
+        ``input_size``)."""
         rgb, occ = self.crops(i)
-        s = self.input_size
+        s = self.input_size if size is None else size
         fg = (occ == 1).astype(np.float32)
         img = rgb.astype(np.float32) / 255.0 * fg[:, :, None]
         img = cv2.resize(img, (s, s), interpolation=cv2.INTER_AREA)

@@ -57,6 +57,8 @@ class EncoderConfig:
         weights_path: local state-dict file to load after construction (``None`` = random init).
         pose_branch: build the pose layer-4 branch and the corner head (AutoRF has no pose
             module, so its encoder does without them; the shortcut then has nothing to subtract).
+        code_branches: build the shape and texture layer-4 branches and their projections (a pose
+            network alone, the paper's PNet = E + P, does without them: its codes are ``None``).
     """
 
     depth: int = 34
@@ -67,6 +69,7 @@ class EncoderConfig:
     input_size: int = 128
     weights_path: str | None = None
     pose_branch: bool = True
+    code_branches: bool = True
 
 
 class ImageEncoder(nn.Module):
@@ -77,6 +80,8 @@ class ImageEncoder(nn.Module):
         self.config = config = config or EncoderConfig()
         if config.depth not in _LAYOUTS:
             raise ValueError(f"depth must be one of {sorted(_LAYOUTS)}, got {config.depth}")
+        if not (config.code_branches or config.pose_branch):
+            raise ValueError("an encoder needs its code branches, its pose branch or both")
         block, counts = _LAYOUTS[config.depth]
         widths = [max(8, round(w * config.width_multiplier)) for w in (64, 128, 256, 512)]
 
@@ -94,7 +99,7 @@ class ImageEncoder(nn.Module):
         trunk_planes = self._inplanes
         # Three independent layer-4 branches all start from the shared layer-3 output.
         branches = {}
-        names = ("shape", "texture", "pose") if config.pose_branch else ("shape", "texture")
+        names = (("shape", "texture") if config.code_branches else ()) + (("pose",) if config.pose_branch else ())
         for name in names:
             self._inplanes = trunk_planes
             branches[name] = self._make_layer(widths[3], counts[3], stride=2)
@@ -102,10 +107,12 @@ class ImageEncoder(nn.Module):
         feat_dim = widths[3] * block.expansion
 
         self.pool = nn.AdaptiveAvgPool2d(1)
-        self.shape_fc = nn.Linear(feat_dim, config.code_dim)
-        self.texture_fc = nn.Linear(feat_dim, config.code_dim)
+        self.shape_fc = nn.Linear(feat_dim, config.code_dim) if config.code_branches else None
+        self.texture_fc = nn.Linear(feat_dim, config.code_dim) if config.code_branches else None
         self.pose_fc = nn.Linear(feat_dim, config.code_dim) if config.pose_branch else None
         self.corner_head = nn.Linear(config.code_dim, 16) if config.pose_branch else None
+        if config.predict_dimensions and not config.code_branches:
+            raise ValueError("predict_dimensions regresses wlh from the shape and texture codes: needs code_branches")
         self.dimension_head = nn.Linear(2 * config.code_dim, 3) if config.predict_dimensions else None
 
         self._init_weights()
@@ -151,7 +158,8 @@ class ImageEncoder(nn.Module):
         """Encode ``image [B, 4, H, W]`` (masked RGB + foreground mask).
 
         Returns:
-            ``shape_code``, ``texture_code``, ``pose_code`` ``[B, code_dim]``; ``corners`` ``[B, 16]``
+            ``shape_code``, ``texture_code``, ``pose_code`` ``[B, code_dim]`` (``None`` for a branch the
+            encoder does not have); ``corners`` ``[B, 16]``
             (projected corners in normalised ROI units, ``u0, v0, u1, v1, ...``); ``wlh`` ``[B, 3]``
             in metres, or ``None`` without the dimension head.
         """
@@ -159,14 +167,15 @@ class ImageEncoder(nn.Module):
             raise ValueError(f"expected image [B, {IN_CHANNELS}, H, W], got {tuple(image.shape)}")
         x = self.layer3(self.layer2(self.layer1(self.stem(image))))
         pose_feat = self.layer4["pose"](x) if self.config.pose_branch else None
-        shape_feat = self.layer4["shape"](x)
-        texture_feat = self.layer4["texture"](x)
-        if self.config.shortcut and pose_feat is not None:
-            shape_feat = shape_feat - pose_feat
-            texture_feat = texture_feat - pose_feat
-
-        shape_code = self.shape_fc(self.pool(shape_feat).flatten(1))
-        texture_code = self.texture_fc(self.pool(texture_feat).flatten(1))
+        shape_code = texture_code = None
+        if self.config.code_branches:
+            shape_feat = self.layer4["shape"](x)
+            texture_feat = self.layer4["texture"](x)
+            if self.config.shortcut and pose_feat is not None:
+                shape_feat = shape_feat - pose_feat
+                texture_feat = texture_feat - pose_feat
+            shape_code = self.shape_fc(self.pool(shape_feat).flatten(1))
+            texture_code = self.texture_fc(self.pool(texture_feat).flatten(1))
         pose_code = self.pose_fc(self.pool(pose_feat).flatten(1)) if pose_feat is not None else None
         wlh = None
         if self.dimension_head is not None:

@@ -103,12 +103,26 @@ class MethodConfig:
 
     ``pose_module``: ``refiner`` (SUP-NeRF), ``direct`` (an MLP regressing the pose),
     ``none`` (AutoRF: the pose comes from the initialisation and NeRF gradients only).
-    ``init``: ``random`` (the seeded sampler of SPEC 5) or ``detections`` (a 3D detector's box).
+    ``init``: ``random`` (the seeded sampler of SPEC 5), ``detections`` (a 3D detector's box) or
+    ``pose-network`` (the pose a separately trained pose network gives, the paper's "+PNet").
+    ``codes``: where the decoder's codes come from. ``encoder`` (AutoRF, SUP-NeRF): the mean of the
+    encoder's code and the instance's embedding in training, of the encoder's code and the mean
+    embedding at test time; ``embedding`` (CodeNeRF, an auto-decoder): the instance's embedding in
+    training, the mean embedding at test time (the encoder's code branches are then not built).
+    ``nerf``: False for a pose network alone (the paper's PNet, E + P): no decoder, trained on the
+    pose loss only; it renders nothing and gives other methods their start (``--init pose-network``).
+
+    The paper's ablation "Impact of object NeRF framework" in these terms: CodeNeRF (D) is
+    ``codes: embedding, pose_module: none``; AutoRF (E+D) ``codes: encoder, pose_module: none``;
+    SUP-NeRF (E+D+P) ``codes: encoder, pose_module: refiner``; PNet (E+P) ``nerf: false,
+    pose_module: refiner``.
     """
 
     name: str
     pose_module: str = "refiner"
     init: str = "random"
+    codes: str = "encoder"
+    nerf: bool = True
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     decoder: DecoderConfig = field(default_factory=DecoderConfig)
     refiner: RefinerConfig = field(default_factory=RefinerConfig)
@@ -144,7 +158,7 @@ def config_from_dict(name: str, data: dict[str, Any], where: str = "<config>") -
         "test_time": TestTimeConfig,
     }
     top = {k: v for k, v in data.items() if k not in parts}
-    unknown = sorted(set(top) - {"pose_module", "init"})
+    unknown = sorted(set(top) - {"pose_module", "init", "codes", "nerf"})
     if unknown:
         raise ValueError(f"{where}: unknown keys {unknown}")
     kwargs = {k: _build(cls, data.get(k), f"{where}.{k}") for k, cls in parts.items()}

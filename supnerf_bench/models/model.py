@@ -44,25 +44,42 @@ class ObjectReconstructor(nn.Module):
 
     ``num_instances`` sizes the per-instance training codes: the decoder is trained on
     the mean of an instance's embedding and the encoder's code (SPEC 5); at test time the
-    mean embedding stands in for the instance's.
+    mean embedding stands in for the instance's. With ``codes: embedding`` (CodeNeRF) the
+    embedding alone is the code, and without a pose module there is no encoder at all
+    (``encoder`` is None); with ``nerf: false`` (a pose network alone) there is no decoder and
+    no embedding (``decoder`` is None).
     """
 
     def __init__(self, cfg: MethodConfig, num_instances: int = 1) -> None:
         super().__init__()
         self.cfg = cfg
-        self.encoder = ImageEncoder(cfg.encoder)
-        self.decoder = CodeNeRFDecoder(cfg.decoder)
         if cfg.pose_module not in ("refiner", "direct", "pnp", "none"):
             raise ValueError(f"unknown pose module {cfg.pose_module!r}: refiner, direct, pnp or none")
+        if cfg.codes not in ("encoder", "embedding"):
+            raise ValueError(f"codes {cfg.codes!r}: encoder or embedding")
+        if not cfg.nerf and cfg.pose_module == "none":
+            raise ValueError("nerf: false (a pose network alone) needs a pose module")
+        uses_codes = cfg.nerf and cfg.codes == "encoder"
+        if cfg.encoder.code_branches != uses_codes and (uses_codes or cfg.pose_module != "none"):
+            raise ValueError(
+                f"encoder.code_branches: {str(cfg.encoder.code_branches).lower()} with nerf: "
+                f"{str(cfg.nerf).lower()} and codes: {cfg.codes}: the encoder's code branches are built exactly "
+                "when the decoder takes its codes from the encoder"
+            )
+        needs_encoder = uses_codes or cfg.pose_module != "none"
+        self.encoder = ImageEncoder(cfg.encoder) if needs_encoder else None
+        self.decoder = CodeNeRFDecoder(cfg.decoder) if cfg.nerf else None
         self.refiner = PoseRefiner(cfg.refiner) if cfg.pose_module == "refiner" else None
         self.direct_pose = (
             DirectPoseHead(cfg.encoder.code_dim, cfg.refiner.hidden) if cfg.pose_module == "direct" else None
         )
-        c = cfg.decoder.code_dim
-        self.shape_embedding = nn.Embedding(max(num_instances, 1), c)
-        self.texture_embedding = nn.Embedding(max(num_instances, 1), c)
-        nn.init.normal_(self.shape_embedding.weight, std=0.01)
-        nn.init.normal_(self.texture_embedding.weight, std=0.01)
+        self.shape_embedding = self.texture_embedding = None
+        if cfg.nerf:
+            c = cfg.decoder.code_dim
+            self.shape_embedding = nn.Embedding(max(num_instances, 1), c)
+            self.texture_embedding = nn.Embedding(max(num_instances, 1), c)
+            nn.init.normal_(self.shape_embedding.weight, std=0.01)
+            nn.init.normal_(self.texture_embedding.weight, std=0.01)
         self._decoder_float32: dict[str, torch.Tensor] | None = None
 
     def set_decoder_precision(self, precision: str) -> None:
@@ -74,6 +91,8 @@ class ObjectReconstructor(nn.Module):
         """
         if precision not in ("float32", "bfloat16"):
             raise ValueError(f"precision {precision!r}: float32 or bfloat16")
+        if self.decoder is None:  # a pose network: nothing to render
+            return
         if self._decoder_float32 is None:
             if self.decoder.dtype == torch.float32 and precision == "float32":
                 return
@@ -83,13 +102,27 @@ class ObjectReconstructor(nn.Module):
         if precision == "bfloat16":
             self.decoder.to(torch.bfloat16)
 
-    def codes(self, enc: dict, instance: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """``shape [B, C]`` and ``texture [B, C]`` codes: with instances (training) or the mean embedding."""
+    def codes(
+        self, enc: dict, instance: torch.Tensor | None = None, batch_size: int | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``shape [B, C]`` and ``texture [B, C]`` codes: with instances ``[B]`` (training) or the mean embedding.
+
+        ``codes: encoder``: the mean of the encoder's code and the embedding; ``codes: embedding``
+        (CodeNeRF): the embedding alone, the mean one repeated ``batch_size`` times at test time.
+        """
+        if self.shape_embedding is None or self.texture_embedding is None:
+            raise ValueError(f"{self.cfg.name} is a pose network (nerf: false): it has no codes")
         if instance is not None:
             s_emb, t_emb = self.shape_embedding(instance), self.texture_embedding(instance)
         else:
             s_emb = self.shape_embedding.weight.mean(0, keepdim=True)
             t_emb = self.texture_embedding.weight.mean(0, keepdim=True)
+        if self.cfg.codes == "embedding":
+            if instance is None:
+                if batch_size is None:
+                    raise ValueError("codes: embedding at test time needs the batch size")
+                s_emb, t_emb = s_emb.repeat(batch_size, 1), t_emb.repeat(batch_size, 1)
+            return s_emb, t_emb
         return 0.5 * (enc["shape_code"] + s_emb), 0.5 * (enc["texture_code"] + t_emb)
 
     def refine(
@@ -153,6 +186,8 @@ class ObjectReconstructor(nn.Module):
         Rays left out render what a ray of zero density renders: background colour, occupancy 0
         and the depth of the last sample. ``ray_mask`` is ignored by ``sphere``.
         """
+        if self.decoder is None:
+            raise ValueError(f"{self.cfg.name} is a pose network (nerf: false): it renders nothing")
         cfg = self.cfg.render
         sampling = sampling or cfg.sampling
         if sampling not in SAMPLING_MODES:

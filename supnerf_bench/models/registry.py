@@ -15,7 +15,24 @@ METHODS = {
     "autorf": "AutoRF: encoder + NeRF decoder; random initial pose, refined by NeRF gradients only.",
     "autorf-fcos": "AutoRF with its initial pose from a monocular 3D detector (FCOS3D-format JSON).",
     "supnerf": "SUP-NeRF: encoder + iterative pose refiner + NeRF decoder, trained jointly.",
+    "codenerf": "CodeNeRF: NeRF decoder alone (an auto-decoder: per-instance codes, their mean at test time).",
+    "pnet": "PNet: encoder + SUP-NeRF's pose refiner trained alone (E + P); the start pose of the +PNet methods.",
+    "autorf-pnet": "AutoRF (E + D) started from a separately trained pose network (the paper's AutoRF+PNet).",
+    "codenerf-pnet": "CodeNeRF (D) started from a separately trained pose network (the paper's CodeNeRF+PNet).",
 }
+
+# Methods that run another method's network from another start: the network whose checkpoint they read
+# (and whose demo checkpoint is theirs), and the start (--init) they default to.
+NETWORK_OF = {"autorf-fcos": "autorf", "autorf-pnet": "autorf", "codenerf-pnet": "codenerf"}
+START_OF = {"autorf-fcos": "detections", "autorf-pnet": "pose-network", "codenerf-pnet": "pose-network"}
+# The pose network --init pose-network uses when --pose-network is not given.
+DEMO_POSE_NETWORK = "pnet-demo.pt"
+
+
+def network_of(method: str) -> str:
+    """The method whose network (and checkpoint) ``method`` runs: itself, or the one it starts differently."""
+    return NETWORK_OF.get(method, method)
+
 
 # Methods from other packages: an entry point of this group names a callable returning a
 # supnerf_bench.protocols.registry.MethodSpec (docs/adding-a-method.md).

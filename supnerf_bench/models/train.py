@@ -53,9 +53,30 @@ def corner_loss(pred_code: torch.Tensor, true_code: torch.Tensor, scale: float) 
 def training_losses(
     model: ObjectReconstructor, table: ObjectTable, batch: ObjectBatch, rng: np.random.Generator, gen: torch.Generator
 ) -> dict[str, torch.Tensor]:
-    """Losses of SPEC 5 for one batch: RGB (foreground and background), occupancy, corners."""
+    """Losses of SPEC 5 for one batch: RGB (foreground and background), occupancy, corners.
+
+    A pose network alone (``nerf: false``) has the pose loss only; a method without an encoder
+    (CodeNeRF) the rendering losses only.
+    """
     cfg = model.cfg
-    enc = model.encoder(batch.image)
+    enc = model.encoder(batch.image) if model.encoder is not None else {}
+    losses: dict[str, torch.Tensor] = {}
+    total = torch.zeros((), device=batch.K.device)
+    if cfg.nerf:
+        losses = rendering_losses(model, table, batch, enc, gen)
+        total = losses["rgb"] + cfg.loss.w_occ * losses["occupancy"]
+    if cfg.pose_module in ("refiner", "direct", "pnp"):
+        pose = pose_losses(model, batch, enc, gen, losses)
+        total = total + cfg.loss.w_pose * pose
+    losses["total"] = total
+    return losses
+
+
+def rendering_losses(
+    model: ObjectReconstructor, table: ObjectTable, batch: ObjectBatch, enc: dict, gen: torch.Generator
+) -> dict[str, torch.Tensor]:
+    """RGB and occupancy losses of ``train_rays`` random rays per object, rendered at the true pose."""
+    cfg = model.cfg
     shape, texture = model.codes(enc, batch.instance)
     b = batch.image.shape[0]
     n = cfg.render.train_rays
@@ -77,34 +98,38 @@ def training_losses(
     denom = known.sum().clamp(min=1.0)
     rgb = (((out["rgb"] - target_rgb) ** 2).sum(-1) * known).sum() / denom
     occupancy = (((out["occupancy"] - fg.float()) ** 2) * known).sum() / denom
-    losses = {"rgb": rgb, "occupancy": occupancy}
-    total = rgb + cfg.loss.w_occ * occupancy
-    if cfg.pose_module in ("refiner", "direct", "pnp"):
-        scale = float(cfg.encoder.input_size)
-        true_code = normalised_box_code(project_box_corners(batch.wlh, batch.R_o2c, batch.T_o2c, batch.K), batch.roi)
-        direct = corner_loss(enc["corners"], true_code, scale)
-        R0, T0 = sample_initial_pose(batch.roi, batch.K, gen, train=True)
-        # PnP trains the corner head only (its pose is solved at test time).
-        pose = direct
-        for k, (R, T, corners) in enumerate(model.refine(enc, R0, T0, batch.K, batch.roi, batch.wlh)):
-            if cfg.loss.pose_loss == "disentangled":
-                parts = pose_with_parts(R, T, batch.R_o2c, batch.T_o2c, batch.K)
-                it = sum(
-                    corner_loss(
-                        normalised_box_code(project_box_corners(batch.wlh, Rp, Tp, batch.K), batch.roi),
-                        true_code,
-                        scale,
-                    )
-                    for Rp, Tp in parts
-                ) / len(parts)
-            else:
-                it = corner_loss(normalised_box_code(corners, batch.roi), true_code, scale)
-            losses[f"corners_it{k + 1}"] = it
-            pose = pose + it
-        losses["corners_direct"] = direct
-        total = total + cfg.loss.w_pose * pose
-    losses["total"] = total
-    return losses
+    return {"rgb": rgb, "occupancy": occupancy}
+
+
+def pose_losses(
+    model: ObjectReconstructor, batch: ObjectBatch, enc: dict, gen: torch.Generator, losses: dict[str, torch.Tensor]
+) -> torch.Tensor:
+    """The pose loss: the corner head's plus every refiner iteration's from a random start (each
+    recorded in ``losses``)."""
+    cfg = model.cfg
+    scale = float(cfg.encoder.input_size)
+    true_code = normalised_box_code(project_box_corners(batch.wlh, batch.R_o2c, batch.T_o2c, batch.K), batch.roi)
+    direct = corner_loss(enc["corners"], true_code, scale)
+    R0, T0 = sample_initial_pose(batch.roi, batch.K, gen, train=True)
+    # PnP trains the corner head only (its pose is solved at test time).
+    pose = direct
+    for k, (R, T, corners) in enumerate(model.refine(enc, R0, T0, batch.K, batch.roi, batch.wlh)):
+        if cfg.loss.pose_loss == "disentangled":
+            parts = pose_with_parts(R, T, batch.R_o2c, batch.T_o2c, batch.K)
+            it = sum(
+                corner_loss(
+                    normalised_box_code(project_box_corners(batch.wlh, Rp, Tp, batch.K), batch.roi),
+                    true_code,
+                    scale,
+                )
+                for Rp, Tp in parts
+            ) / len(parts)
+        else:
+            it = corner_loss(normalised_box_code(corners, batch.roi), true_code, scale)
+        losses[f"corners_it{k + 1}"] = it
+        pose = pose + it
+    losses["corners_direct"] = direct
+    return pose
 
 
 def learning_rate(cfg: TrainConfig, step: int) -> float:
@@ -171,11 +196,11 @@ def init_weights(model: ObjectReconstructor, cfg: MethodConfig, path: str | Path
     match; losses, rendering, training and test-time settings may differ.
     """
     path, ckpt = _read_checkpoint(path, device)
-    mine = _sections(cfg)
-    for key in ("pose_module", "encoder", "decoder", "refiner"):
-        if ckpt["config_sections"].get(key) != mine[key]:
+    mine, theirs = _sections(cfg), _stored_sections(ckpt, path)
+    for key in ("pose_module", "codes", "nerf", "encoder", "decoder", "refiner"):
+        if theirs.get(key) != mine[key]:
             raise ValueError(
-                f"{path}: its {key} ({ckpt['config_sections'].get(key)}) is not this "
+                f"{path}: its {key} ({theirs.get(key)}) is not this "
                 f"configuration's ({mine[key]}); fine-tuning needs the same network"
             )
     n = model.shape_embedding.num_embeddings
@@ -203,6 +228,12 @@ def _sections(cfg: MethodConfig) -> dict:
     d = cfg.to_dict()
     d.pop("name")
     return d
+
+
+def _stored_sections(ckpt: dict, path: Path) -> dict:
+    """A checkpoint's configuration with every key of this version (the defaults filled in for keys
+    added since it was written), comparable with :func:`_sections`."""
+    return _sections(config_from_dict(ckpt["method"], ckpt["config_sections"], str(path)))
 
 
 def train(
@@ -238,7 +269,7 @@ def train(
     ckpt_path = out / CHECKPOINT
     if ckpt_path.exists():
         _, ckpt = _read_checkpoint(ckpt_path, device)
-        if ckpt["config_sections"] != _sections(cfg) or ckpt["method"] != cfg.name:
+        if _stored_sections(ckpt, ckpt_path) != _sections(cfg) or ckpt["method"] != cfg.name:
             raise ValueError(f"{ckpt_path} was trained with another configuration; use a fresh --out")
         model.load_state_dict(ckpt["model"])
         opt.load_state_dict(ckpt["optimizer"])

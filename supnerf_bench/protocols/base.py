@@ -74,11 +74,18 @@ def resolve_iterations(cfg: Any, default_iters: int, default_record: tuple[int, 
     return iters, tuple(sorted(set(c.record)))
 
 
-def resolve_init(cfg: Any, default_init: str) -> tuple[str, Any]:
-    """The initial pose of ``cfg`` (or the method's) and, for ``detections``, the loaded detections."""
+def resolve_init(
+    cfg: Any, default_init: str, accepted: tuple[str, ...] = ("random", "gt", "detections")
+) -> tuple[str, Any]:
+    """The initial pose of ``cfg`` (or the method's) and, for ``detections``, the loaded detections.
+
+    ``accepted``: the starts the protocol can run (``pose-network`` is the toolkit protocol's alone).
+    """
     init = cfg.common.init or default_init
-    if init not in ("random", "gt", "detections"):
-        raise ValueError(f"--init {init!r}: choose random, detections or gt")
+    if init not in accepted:
+        raise ValueError(f"--init {init!r}: this protocol runs {', '.join(accepted)}")
+    if getattr(cfg.common, "pose_network", None) and init != "pose-network":
+        raise ValueError(f"--pose-network: only with --init pose-network (this run starts from {init})")
     if init != "detections":
         return init, None
     from supnerf_bench.evaluation.starts import load_detections

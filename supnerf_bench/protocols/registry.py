@@ -16,7 +16,7 @@ from functools import cache
 from pathlib import Path
 
 from supnerf_bench.fileio import CheckpointFile
-from supnerf_bench.models.registry import CARD_DIR, METHODS, plugin_entry_points
+from supnerf_bench.models.registry import CARD_DIR, METHODS, network_of, plugin_entry_points
 from supnerf_bench.protocols.base import Protocol
 from supnerf_bench.protocols.release import ReleaseProtocol
 from supnerf_bench.protocols.toolkit import ToolkitProtocol
@@ -51,10 +51,16 @@ class MethodSpec:
 _BUILTIN_PROTOCOLS = (ReleaseProtocol(), ToolkitProtocol())
 
 
+# The authors' release has checkpoints of SUP-NeRF and AutoRF (autorfmix) only: the paper's ablation
+# networks (CodeNeRF, PNet and the methods started from PNet) are the toolkit's.
+_TOOLKIT_ONLY = ("codenerf", "pnet", "autorf-pnet", "codenerf-pnet")
+
+
 def _builtin(name: str) -> MethodSpec:
-    # AutoRF+FCOS3D is AutoRF's network started from detections: it has AutoRF's demo checkpoint.
-    checkpoint = CARD_DIR / f"{'autorf' if name == 'autorf-fcos' else name}-demo.pt"
-    return MethodSpec(name, METHODS[name], _BUILTIN_PROTOCOLS, checkpoint)
+    # AutoRF+FCOS3D is AutoRF's network started from detections: it has AutoRF's demo checkpoint (and so on).
+    checkpoint = CARD_DIR / f"{network_of(name)}-demo.pt"
+    protocols = _BUILTIN_PROTOCOLS[1:] if name in _TOOLKIT_ONLY else _BUILTIN_PROTOCOLS
+    return MethodSpec(name, METHODS[name], protocols, checkpoint)
 
 
 @cache

@@ -54,8 +54,11 @@ def encode(model: ObjectReconstructor, image: torch.Tensor, encoder_bn: str = "r
     ``encoder_bn="per-image"``: BatchNorm normalises with the statistics of each image alone, as the
     authors' release does at test time (it never calls ``.eval()``): each object is encoded as a
     batch of one with the BatchNorm layers in training mode, and their running statistics, which
-    that updates, are restored afterwards so the model is left as it was.
+    that updates, are restored afterwards so the model is left as it was. A method without an
+    encoder (CodeNeRF) gets ``{}``.
     """
+    if model.encoder is None:
+        return {}
     if encoder_bn == "running":
         return model.encoder(image)
     if encoder_bn != "per-image":
@@ -88,7 +91,7 @@ def feed_forward(
     ``encoder_bn``: see :func:`encode`; ``code_scale [B]``: the refiner's box-code unit (default the ROI size).
     """
     enc = encode(model, batch.image, encoder_bn)
-    shape, texture = model.codes(enc)
+    shape, texture = model.codes(enc, batch_size=batch.image.shape[0])
     R, T = R0, T0
     steps = model.refine(enc, R0, T0, batch.K, batch.roi, batch.wlh, code_scale=code_scale)
     if steps:

@@ -57,6 +57,53 @@ def apply_test_time_options(model: Any, cfg: Any) -> None:
         model.refiner.rotation_update = v.refiner_rotation_update
 
 
+# The starts the toolkit protocol runs: the common ones and a separately trained pose network's.
+TOOLKIT_STARTS = ("random", "gt", "detections", "pose-network")
+
+
+class PoseNetwork:
+    """A pose network (a toolkit checkpoint with a pose module: PNet, or a SUP-NeRF model) that gives
+    each object its start: its FF pose from the object's random start (``--init pose-network``)."""
+
+    def __init__(self, model: Any, path: Path, sha256: str) -> None:
+        self.model, self.path, self.sha256 = model, path, sha256
+
+    @classmethod
+    def load(cls, cfg: Any) -> PoseNetwork:
+        """The pose network of ``cfg`` (``--pose-network``, or the demo one), read as ``--checkpoint`` is."""
+        from supnerf_bench.fileio import read_checkpoint
+        from supnerf_bench.models.registry import CARD_DIR, DEMO_POSE_NETWORK
+        from supnerf_bench.models.train import load_checkpoint
+
+        c = cfg.common
+        path = Path(c.pose_network) if c.pose_network else CARD_DIR / DEMO_POSE_NETWORK
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"--pose-network {path}: no such file (train one with supbench train --method pnet)"
+            )
+        loaded = read_checkpoint(path, trust=c.trust_checkpoint)
+        model, _ = load_checkpoint(path, c.device, trust=c.trust_checkpoint, loaded=loaded)
+        if model.refiner is None and model.direct_pose is None:
+            raise ValueError(
+                f"--pose-network {path}: a {model.cfg.name!r} model has no pose module (refiner or direct) to start"
+            )
+        return cls(model.eval(), path, loaded.sha256)
+
+    @torch.no_grad()
+    def start(self, table: Any, batch: Any, R0: torch.Tensor, T0: torch.Tensor, encoder_bn: str) -> tuple:
+        """``R [B, 3, 3]``, ``T [B, 3]``: the network's FF pose of ``batch``'s objects from ``(R0, T0)``."""
+        from supnerf_bench.protocols.test_time import encode
+
+        size = self.model.cfg.encoder.input_size
+        image = batch.image
+        if size != table.input_size:  # its own input size: the same crop, resized as the table resizes it
+            image = torch.from_numpy(np.stack([table.encoder_input(int(i), size) for i in batch.index]))
+            image = image.to(batch.K.device)
+        enc = encode(self.model, image, encoder_bn)
+        R, T, _ = self.model.refine(enc, R0, T0, batch.K, batch.roi, batch.wlh)[-1]
+        return R, T
+
+
 class ToolkitPredictor(Predictor):
     """A toolkit model on an object table (see the module docstring)."""
 
@@ -81,20 +128,27 @@ class ToolkitPredictor(Predictor):
                 "--precision tf32: a mode of the release protocol on CUDA; the toolkit protocol runs float32 or "
                 "bfloat16"
             )
+        from supnerf_bench.models.registry import START_OF, network_of
+
         model, ckpt = load_checkpoint(c.checkpoint, c.device, trust=c.trust_checkpoint, loaded=checkpoint)
-        # autorf and autorf-fcos are one network: they differ only in the initial pose.
-        family = {"autorf-fcos": "autorf"}
-        if family.get(ckpt["method"], ckpt["method"]) != family.get(c.method, c.method):
+        # autorf, autorf-fcos and autorf-pnet are one network: they differ only in the initial pose.
+        if network_of(ckpt["method"]) != network_of(c.method):
             raise ValueError(f"{c.checkpoint} holds a {ckpt['method']!r} model, not {c.method!r}")
-        if c.method == "autorf-fcos":
-            model.cfg.init = "detections"
+        if not model.cfg.nerf:
+            raise ValueError(
+                f"{c.checkpoint}: a pose network alone ({ckpt['method']}, nerf: false) renders nothing; it gives "
+                "another method its start: --method autorf-pnet or codenerf-pnet with --pose-network "
+                f"{c.checkpoint}"
+            )
+        model.cfg.init = START_OF.get(c.method, model.cfg.init)
         model.eval()
         apply_test_time_options(model, cfg)
         self.warning = precision_warning(model.cfg.render.precision, c.device)
         self.iters, self.record = resolve_iterations(cfg, model.cfg.test_time.iters, model.cfg.test_time.record)
-        self.init, self.detections = resolve_init(cfg, model.cfg.init)
+        self.init, self.detections = resolve_init(cfg, model.cfg.init, TOOLKIT_STARTS)
         v.check(self.init, t.freeze_pose, model.refiner is not None)
         self.table = load_run_table(cfg, model.cfg.encoder.input_size)
+        self.pose_network = PoseNetwork.load(cfg) if self.init == "pose-network" else None
         if v.intrinsics_scale is not None:
             scale_intrinsics(self.table, v.intrinsics_scale)
         self.cfg, self.model, self.checkpoint = cfg, model, ckpt
@@ -110,8 +164,10 @@ class ToolkitPredictor(Predictor):
 
     def resolved(self) -> dict:
         mcfg = self.model.cfg
+        net = self.pose_network
         return {
             **super().resolved(),
+            **({"pose_network_sha256": net.sha256} if net is not None else {}),
             "pose_module": mcfg.pose_module,
             "refiner_iterations": self.model.refiner.config.iterations if self.model.refiner else None,
             "sampling": mcfg.render.sampling,
@@ -140,6 +196,8 @@ class ToolkitPredictor(Predictor):
         from supnerf_bench.protocols.variants import perturbed_initial_poses
 
         R0, T0 = random_initial_poses(batch, ids, self.seed)
+        if self.pose_network is not None:
+            R0, T0 = self.pose_network.start(self.table, batch, R0, T0, self.cfg.variants.encoder_bn)
         for b, start in enumerate(starts):
             if start.R is not None:
                 R0[b] = torch.as_tensor(start.R, dtype=R0.dtype)

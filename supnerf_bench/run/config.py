@@ -47,7 +47,7 @@ from supnerf_bench.protocols.toolkit_options import (  # noqa: F401 (the variant
 # The built-in protocols (a method from a plugin brings its own): those of the option sections.
 PROTOCOLS = tuple(dict.fromkeys(p for s in (ToolkitOptions, ReleaseOptions) for p in s.protocols))
 
-Init = Literal["random", "detections", "gt"]
+Init = Literal["random", "detections", "gt", "pose-network"]
 INITS: tuple[str, ...] = get_args(Init)
 Engine = Literal["local", "ray"]
 ENGINES: tuple[str, ...] = get_args(Engine)
@@ -79,6 +79,15 @@ class CommonOptions:
         "(a pred_det3d folder, a dataroot holding one, or KITTI's training/pred)",
         results=INPUT,
         input_key="detections_sha256",
+    )
+    pose_network: str | None = option(
+        None,
+        "for --init pose-network: a toolkit checkpoint with a pose module (supbench train --method pnet, the "
+        "paper's PNet = E + P; any SUP-NeRF checkpoint too) whose FF pose, from each object's random start, starts "
+        "the method (default models/pnet-demo.pt)",
+        metavar="CHECKPOINT",
+        results=INPUT,
+        input_key="pose_network_sha256",
     )
     match_radius: float = option(
         2.0,

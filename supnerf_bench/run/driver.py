@@ -110,6 +110,7 @@ def run(cfg: RunConfig, out: str | Path, progress: bool = True, log: Callable[[s
         "checkpoint_sha256": sha256,
         "data_manifest": json.loads((Path(c.data) / "manifest.json").read_text())["shards"],
         "detections_sha256": detections_sha256(c.detections) if c.detections else None,
+        "pose_network_sha256": sha256_file(c.pose_network) if c.pose_network else None,
         "objects_index": index_info,
     }
     # What decides the results: checked on resume, and the start of run.json.
