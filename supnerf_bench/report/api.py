@@ -251,7 +251,8 @@ def _group_sections(group: DatasetGroup, paper: PaperNumbers | None) -> Section:
                 metrics,
                 caption=_caption(its, paper_rows, group.cross_dataset)
                 + " Labels: w/o SC = no cross-task shortcut, PF = pose frozen during test-time optimisation, "
-                "K = refiner iterations, MLP pose / Corners+PnP = pose module.",
+                "K = refiner iterations, MLP pose / Corners+PnP = pose module, CodeNeRF / AutoRF+PNet = the object "
+                "NeRF framework ablation (the decoder alone / AutoRF, started from a separately trained pose network).",
             )
         )
     if group.incomparable:
@@ -310,7 +311,7 @@ def _paper_only_sections(paper: PaperNumbers) -> list[Section]:
                 caption=_caption(PAPER_ITERATIONS, rows, cross),
             )
         ]
-        abl = [r for r in paper.ablation_rows(dataset, {"freeze_pose", "shortcut", "pose_module", "init"})]
+        abl = [r for r in paper.ablation_rows(dataset, {"freeze_pose", "shortcut", "pose_module", "init", "framework"})]
         if abl:
             tables.append(
                 metric_table(

@@ -29,11 +29,23 @@ import pyarrow.parquet as pq
 
 from supnerf_bench.evaluation.summary import summarise_results
 from supnerf_bench.fileio import InputFileError, checked_inside, iter_files_inside, read_bytes_inside
+from supnerf_bench.models.registry import START_OF
 
 # Display names of the toolkit's methods, as the paper names them.
-METHOD_LABELS = {"autorf": "AutoRF", "autorf-fcos": "AutoRF+FCOS3D", "supnerf": "SUP-NeRF"}
+METHOD_LABELS = {
+    "autorf": "AutoRF",
+    "autorf-fcos": "AutoRF+FCOS3D",
+    "supnerf": "SUP-NeRF",
+    "codenerf": "CodeNeRF",
+    "pnet": "PNet",
+    "autorf-pnet": "AutoRF+PNet",
+    "codenerf-pnet": "CodeNeRF+PNet",
+}
 # The initial pose each method is published with; any other --init is an ablation.
-DEFAULT_INIT = {"autorf": "random", "autorf-fcos": "detections", "supnerf": "random"}
+DEFAULT_INIT = {m: START_OF.get(m, "random") for m in METHOD_LABELS}
+# The networks of the paper's ablation "Impact of object NeRF framework" (tab:ablation:model:training):
+# their rows are the ablation kind "framework", beside the published ones.
+FRAMEWORK_ABLATIONS = ("codenerf", "autorf-pnet", "codenerf-pnet")
 PAPER_REFINER_ITERATIONS = 3
 DATASET_LABELS = {"nuscenes": "nuScenes", "kitti": "KITTI", "waymo": "Waymo"}
 DATASET_ORDER = ("nuscenes", "kitti", "waymo")
@@ -346,7 +358,7 @@ def row_label(run: dict, checkpoint_config: dict | None = None) -> tuple[str, tu
     (refiner iterations other than the paper's 3). E.g. ``SUP-NeRF w/o SC (PF, K=1)``.
     """
     label = method_label(run)
-    kinds: list[str] = []
+    kinds: list[str] = ["framework"] if run["method"] in FRAMEWORK_ABLATIONS else []
     tags: list[str] = []
     encoder = (checkpoint_config or {}).get("encoder") or {}
     # Without a pose branch (AutoRF) the shortcut has nothing to subtract: its absence is no ablation.
@@ -359,7 +371,9 @@ def row_label(run: dict, checkpoint_config: dict | None = None) -> tuple[str, tu
         kinds.append("pose_module")
     init = run.get("init")
     if init and init != default_init(run):
-        tags.append({"gt": "GT init", "detections": "FCOS3D init"}.get(init, f"{init} init"))
+        tags.append(
+            {"gt": "GT init", "detections": "FCOS3D init", "pose-network": "PNet init"}.get(init, f"{init} init")
+        )
         kinds.append("init")
     if run.get("freeze_pose"):
         tags.append("PF")

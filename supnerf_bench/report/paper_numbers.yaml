@@ -12,7 +12,7 @@
 #               paper_label: the row as the paper names it; method: the toolkit method it
 #               corresponds to (null: not in the toolkit's model zoo, kept for completeness but not
 #               printed); ablation: null for the method as published, else the ablation kind
-#               (freeze_pose, shortcut, pose_module, init); metrics as lists, null = not reported.
+#               (freeze_pose, shortcut, pose_module, init, framework); metrics as lists, null = not reported.
 # Metrics: psnr, depth_error (m), rot_error_deg, trans_error_m, psnr_c, depth_error_c (m).
 # Obvious typesetting slips of the source are fixed and noted where they occur.
 source: shared/paper/supnerf-eccv2024.tex
@@ -225,10 +225,10 @@ blocks:
       - {label: SUP-NeRF w/o SC, paper_label: SUP-NeRF(E+D+P) w/o SC, method: supnerf, ablation: shortcut,
          psnr: [8.7, 18.0], depth_error: [0.94, 0.73], rot_error_deg: [10.12, 9.22], trans_error_m: [0.75, 0.74],
          psnr_c: [10.8, 10.9], depth_error_c: [1.23, 1.11]}
-      - {label: CodeNeRF+PNet, paper_label: CodeNeRF(D)+PNet(E+P), method: null, ablation: shortcut,
+      - {label: CodeNeRF+PNet, paper_label: CodeNeRF(D)+PNet(E+P), method: codenerf-pnet, ablation: framework,
          psnr: [7.6, 16.0], depth_error: [0.87, 0.69], rot_error_deg: [10.57, 9.75], trans_error_m: [0.72, 0.76],
          psnr_c: [11.0, 11.2], depth_error_c: [1.01, 1.04]}
-      - {label: AutoRF+PNet, paper_label: AutoRF(E+D)+PNet(E+P), method: null, ablation: shortcut,
+      - {label: AutoRF+PNet, paper_label: AutoRF(E+D)+PNet(E+P), method: autorf-pnet, ablation: framework,
          psnr: [9.7, 17.5], depth_error: [0.79, 0.66], rot_error_deg: [8.26, 7.87], trans_error_m: [0.7, 0.74],
          psnr_c: [5.6, 10.1], depth_error_c: [1.24, 1.16]}
       - {label: SUP-NeRF, paper_label: SUP-NeRF(E+D+P), method: supnerf, ablation: null,
