@@ -37,6 +37,29 @@ def cpu_flags() -> frozenset[str]:
     return frozenset()
 
 
+@functools.cache
+def cpu_model() -> str:
+    """The CPU's model name (Linux ``/proc/cpuinfo``), else the platform's machine name; for benchmarks' headers."""
+    import platform
+
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def cpu_description() -> str:
+    """``model, N cores, flags: ...``: the CPU and the flags that decide the fast paths (AVX2, AVX-512,
+    bfloat16), as every benchmark prints it."""
+    import os
+
+    relevant = sorted(f for f in cpu_flags() if f in ("avx2", "fma", "avx512f", "avx512_vnni", *BF16_CPU_FLAGS))
+    return f"{cpu_model()}, {os.cpu_count()} cores, flags: {' '.join(relevant) or 'none read'}"
+
+
 def cpu_has_native_bf16(flags: frozenset[str] | None = None) -> bool:
     """Whether the CPU multiplies bfloat16 natively (``flags``: the CPU's, by default :func:`cpu_flags`)."""
     return any(f in (cpu_flags() if flags is None else flags) for f in BF16_CPU_FLAGS)

@@ -243,3 +243,17 @@ def test_matches_the_fork_bit_for_bit(generator: TriplaneGenerator, field) -> No
     assert torch.equal(our_pts, ref_pts) and torch.equal(our_depths, ref_depths)
     assert torch.equal(our_pdf, ref_pdf)
     assert math.isfinite(float(our_pdf.sum()))
+
+
+def test_a_smaller_generator_has_the_layout_its_sizes_say():
+    """The sizes are configurable for a CPU training (benchmarks/bootinv_gan_attempt.py); the authors' stay
+    the default: 15 ws (14 synthesis + the palette's) at 256 x 256, 2 log2(R) - 1 in general."""
+    cfg = GeneratorConfig(
+        latent_dim=16, w_dim=24, plane_resolution=16, plane_channels=4, channel_base=256, channel_max=32
+    )
+    gen = TriplaneGenerator(cfg)
+    assert gen.num_ws == 2 * 4 - 1
+    field = gen(torch.randn(2, 16))
+    assert field.planes.shape == (2, 3, 4, 16, 16) and field.palette.shape == (2, 10, 3)
+    assert gen.latent_to_ws(torch.randn(2, 16)).shape == (2, 7, 24)
+    assert GeneratorConfig().w_dim == 512 and GeneratorConfig().plane_resolution == 256

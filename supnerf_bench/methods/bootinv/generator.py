@@ -46,8 +46,6 @@ W_DIM = 512
 NUM_PLANES = 3
 PLANE_CHANNELS = 32
 PLANE_RESOLUTION = 256
-# 13 modulated convs + the last block's torgb (4x4 .. 256x256), plus one latent for the palette.
-SYNTHESIS_NUM_WS = 14
 DECODER_HIDDEN = 64
 COLOUR_MAPPER_HIDDEN = 512
 # Initial VolSDF parameters of the authors' model (learned; checkpoints overwrite them).
@@ -87,6 +85,11 @@ class GeneratorConfig:
         use_viewdir, use_encoder: view-dependent colour / image encoder (False required).
         disable_stylegan_noise: no per-pixel noise in the synthesis network (True required).
         num_classes: class-conditional mapping (None required).
+        w_dim, plane_resolution, plane_channels, channel_base, channel_max, decoder_hidden,
+        colour_hidden: the network's sizes. The defaults are the authors' (w 512, three 32-channel
+        256 x 256 planes, StyleGAN2's channel rule, a 64-wide decoder, a 512-wide palette MLP), the
+        only ones their checkpoints have; smaller ones are for a GAN trained on a CPU
+        (``benchmarks/bootinv_gan_attempt.py``).
     """
 
     latent_dim: int = 512
@@ -97,6 +100,13 @@ class GeneratorConfig:
     use_encoder: bool = False
     disable_stylegan_noise: bool = True
     num_classes: int | None = None
+    w_dim: int = W_DIM
+    plane_resolution: int = PLANE_RESOLUTION
+    plane_channels: int = PLANE_CHANNELS
+    channel_base: int = 32768
+    channel_max: int = 512
+    decoder_hidden: int = DECODER_HIDDEN
+    colour_hidden: int = COLOUR_MAPPER_HIDDEN
 
     def validate(self) -> None:
         """Raise ``ValueError`` naming the field for any branch this port does not implement."""
@@ -152,9 +162,8 @@ class AttentionColourMapper(nn.Module):
     queries are the decoder's per-point logits.
     """
 
-    def __init__(self, w_dim: int, num_values: int) -> None:
+    def __init__(self, w_dim: int, num_values: int, hidden: int = COLOUR_MAPPER_HIDDEN) -> None:
         super().__init__()
-        hidden = COLOUR_MAPPER_HIDDEN
         self.num_values = num_values
         self.const = nn.Parameter(torch.randn(1, hidden))
         self.fc1 = EqualizedLinear(hidden, hidden, bias=False)
@@ -209,13 +218,13 @@ class MappingWithAverage(nn.Module):
 class TriplaneDecoder(nn.Module):
     """Samples the three planes at a point, averages them and decodes ``1 + num_features`` channels."""
 
-    def __init__(self, plane_channels: int, num_features: int) -> None:
+    def __init__(self, plane_channels: int, num_features: int, hidden: int = DECODER_HIDDEN) -> None:
         super().__init__()
         self.plane_channels = plane_channels
         self.net = nn.Sequential(
-            EqualizedLinear(plane_channels, DECODER_HIDDEN),
+            EqualizedLinear(plane_channels, hidden),
             nn.Softplus(),
-            EqualizedLinear(DECODER_HIDDEN, 1 + num_features),
+            EqualizedLinear(hidden, 1 + num_features),
         )
 
     def forward(self, planes: tuple[Tensor, Tensor, Tensor], grid: Tensor) -> tuple[Tensor, Tensor]:
@@ -348,20 +357,25 @@ class TriplaneGenerator(nn.Module):
         config = config if config is not None else GeneratorConfig()
         config.validate()
         self.config = config
-        self.num_ws = SYNTHESIS_NUM_WS + 1
+        synthesis = SynthesisConfig(
+            w_dim=config.w_dim,
+            resolution=config.plane_resolution,
+            out_channels=NUM_PLANES * config.plane_channels,
+            channel_base=config.channel_base,
+            channel_max=config.channel_max,
+        )
+        # The synthesis network's ws, then one more for the palette (15 at the authors' 256 x 256).
+        self.synthesis_ws = SynthesisNetwork.ws_count(synthesis)
+        self.num_ws = self.synthesis_ws + 1
         # Registration order mirrors the checkpoints' key order (own parameters come first).
         self.mapping_network = MappingWithAverage(
-            MappingNetwork(MappingConfig(z_dim=config.latent_dim, w_dim=W_DIM, num_ws=self.num_ws))
+            MappingNetwork(MappingConfig(z_dim=config.latent_dim, w_dim=config.w_dim, num_ws=self.num_ws))
         )
-        self.synthesis_network = SynthesisNetwork(
-            SynthesisConfig(w_dim=W_DIM, resolution=PLANE_RESOLUTION, out_channels=NUM_PLANES * PLANE_CHANNELS)
-        )
-        if self.synthesis_network.num_ws != SYNTHESIS_NUM_WS:
-            raise AssertionError("synthesis network layout changed")
-        self.decoder = TriplaneDecoder(PLANE_CHANNELS, config.attention_values)
+        self.synthesis_network = SynthesisNetwork(synthesis)
+        self.decoder = TriplaneDecoder(config.plane_channels, config.attention_values, config.decoder_hidden)
         self.beta = nn.Parameter(torch.tensor([INITIAL_BETA], dtype=torch.float32))
         self.alpha = nn.Parameter(torch.tensor([INITIAL_ALPHA], dtype=torch.float32))
-        self.texture_mapper = AttentionColourMapper(W_DIM, config.attention_values)
+        self.texture_mapper = AttentionColourMapper(config.w_dim, config.attention_values, config.colour_hidden)
 
     @property
     def scene_range(self) -> float:
@@ -384,19 +398,20 @@ class TriplaneGenerator(nn.Module):
         if latent.ndim == 3 and latent.shape[1] == self.num_ws:
             return latent
         raise ValueError(
-            f"latent must be [B, {self.config.latent_dim}], [B, 1, {W_DIM}] or [B, {self.num_ws}, {W_DIM}], "
+            f"latent must be [B, {self.config.latent_dim}], [B, 1, {self.config.w_dim}] or "
+            f"[B, {self.num_ws}, {self.config.w_dim}], "
             f"got {tuple(latent.shape)}"
         )
 
     def synthesize_planes(self, ws: Tensor) -> Tensor:
         """``ws [B, 15, 512]`` -> triplanes ``[B, 3, 32, 256, 256]`` (planes xy, xz, yz; unbounded features)."""
-        planes = self.synthesis_network(ws[:, :SYNTHESIS_NUM_WS])
-        return planes.view(ws.shape[0], NUM_PLANES, PLANE_CHANNELS, planes.shape[-2], planes.shape[-1])
+        planes = self.synthesis_network(ws[:, : self.synthesis_ws])
+        return planes.view(ws.shape[0], NUM_PLANES, self.config.plane_channels, planes.shape[-2], planes.shape[-1])
 
     def forward(self, latent: Tensor) -> TriplaneField:
         """Build the field of ``latent`` (any form :meth:`latent_to_ws` accepts)."""
         ws = self.latent_to_ws(latent)
-        palette = self.texture_mapper(ws[:, SYNTHESIS_NUM_WS])
+        palette = self.texture_mapper(ws[:, self.synthesis_ws])
         planes = self.synthesize_planes(ws)
         return TriplaneField(self, planes, palette)
 

@@ -389,6 +389,12 @@ class SynthesisNetwork(nn.Module):
     the last ``torgb`` (14 at 256x256).
     """
 
+    @staticmethod
+    def ws_count(config: SynthesisConfig) -> int:
+        """The ``num_ws`` a network of ``config`` takes: two per block, one less for the 4x4 block, one
+        more for the last ``torgb`` (14 at 256 x 256)."""
+        return 2 * int(math.log2(config.resolution)) - 2
+
     def __init__(self, config: SynthesisConfig) -> None:
         super().__init__()
         self.config = config
@@ -406,6 +412,8 @@ class SynthesisNetwork(nn.Module):
             self.num_ws += block.num_conv
             setattr(self, f"b{res}", block)
         self.num_ws += 1  # the last block's torgb
+        if self.num_ws != self.ws_count(config):
+            raise AssertionError("synthesis network layout changed")
 
     def forward(self, ws: Tensor) -> Tensor:
         """``ws [B, num_ws, w_dim]`` -> ``[B, out_channels, resolution, resolution]`` (unbounded)."""
