@@ -8,7 +8,7 @@ PY_SOURCES := supnerf_bench tests benchmarks examples
 DEMO_DIR ?= data/demo
 DEMO_OBJECTS ?= 20
 
-.PHONY: demo test lint format clean runtime gpu-check
+.PHONY: demo demo-ablations test lint format clean runtime gpu-check
 
 # The demo needs the package only; the tests also need the dev, ray and mesh extras (installed on top).
 # uv installs the same pinned releases as pip in a third of the time (parallel downloads and
@@ -89,6 +89,23 @@ endif
 	$(BIN)/supbench report --results $(DEMO_DIR)/runs/supnerf $(DEMO_DIR)/runs/autorf $(DEMO_DIR)/runs/autorf-fcos \
 		--out $(DEMO_REPORT)
 	@echo "== done: open $(DEMO_REPORT)/index.html (or read $(DEMO_REPORT)/README.md)"
+
+# The paper's framework ablation (tab:ablation:model:training) beside the demo's three systems, on the demo's
+# objects (run `make demo` first): CodeNeRF (the decoder alone) from a random pose, CodeNeRF and AutoRF started
+# from the demo pose network (models/pnet-demo.pt, PNet = E + P trained alone), then one report of all six runs.
+DEMO_ABLATIONS_REPORT ?= reports/demo-ablations
+demo-ablations: $(STAMP)
+	@test -d $(DEMO_DATA) || { echo "run make demo first ($(DEMO_DATA) is missing)"; exit 2; }
+	rm -rf $(DEMO_DIR)/runs-ablations
+	@echo "== [1/2] CodeNeRF, CodeNeRF+PNet and AutoRF+PNet on $(DEMO_OBJECTS) objects ($(DEMO_FAST))"
+	for m in codenerf codenerf-pnet autorf-pnet; do \
+		$(BIN)/supbench run --method $$m --data $(DEMO_DATA) --limit $(DEMO_OBJECTS) $(DEMO_FAST) \
+			--out $(DEMO_DIR)/runs-ablations/$$m || exit 1; \
+	done
+	@echo "== [2/2] report -> $(DEMO_ABLATIONS_REPORT)"
+	$(BIN)/supbench report --results $(DEMO_DIR)/runs/supnerf $(DEMO_DIR)/runs/autorf $(DEMO_DIR)/runs/autorf-fcos \
+		$(DEMO_DIR)/runs-ablations/codenerf $(DEMO_DIR)/runs-ablations/codenerf-pnet \
+		$(DEMO_DIR)/runs-ablations/autorf-pnet --out $(DEMO_ABLATIONS_REPORT)
 
 # Lint (ruff.toml: line length 120 enforced) and the formatter's check run before the suite.
 test: $(DEV_STAMP)

@@ -262,7 +262,10 @@ def measure_authors_size(log=print) -> None:
     """One forward + backward of the authors'-size generator and renderer (batch 1, 128 x 128)."""
     torch.manual_seed(0)
     gen = TriplaneGenerator()
-    cam = o2c_to_cam2world(torch.eye(3, dtype=torch.float64)[None], torch.tensor([[0.0, 0.0, 8.0]])).float()
+    cam = o2c_to_cam2world(
+        torch.eye(3, dtype=torch.float64)[None], torch.tensor([[0.0, 0.0, 8.0]], dtype=torch.float64)
+    )
+    cam = cam.float()
     z = torch.randn(1, gen.config.latent_dim)
     for trial in range(2):
         t0 = time.perf_counter()

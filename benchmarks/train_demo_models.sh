@@ -14,7 +14,12 @@
 # 4. WORK/runs/<method> then WORK/runs/<method>-box: SUP-NeRF and AutoRF, the demo card
 #    (models/<method>.yaml) then the box-support fine-tuning (models/finetune/), side by side on one
 #    thread each; then WORK/runs/supnerf-long, SUP-NeRF's third stage (models/finetune/supnerf-box-long.yaml).
-# 5. With EXPORT=1: models/maskrcnn-demo.pt, models/supnerf-demo.pt, models/autorf-demo.pt.
+# 5. WORK/runs/pnet and WORK/runs/codenerf: the networks of the paper's framework ablation (PNet = E + P
+#    trained alone on the pose loss; CodeNeRF = the decoder alone), their demo cards, side by side on one
+#    thread each. MODELS=ablations runs this step alone (with the masks and the table of steps 1-3 made
+#    with DETECTOR=models/maskrcnn-demo.pt, the committed detector, instead of training one).
+# 6. With EXPORT=1: models/maskrcnn-demo.pt, models/supnerf-demo.pt, models/autorf-demo.pt (and
+#    models/pnet-demo.pt, models/codenerf-demo.pt).
 #
 # Every step resumes: a rerun skips what is finished and goes on with what was interrupted (the
 # trainings from their last checkpoint, the masks from their last shard), so it can run in several
@@ -25,15 +30,19 @@ HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 ROOT="$HERE/.."
 BIN="${BIN:-$ROOT/.venv/bin}"
 DETECTOR_STEPS="${DETECTOR_STEPS:-3000}"
+MODELS="${MODELS:-all}"  # all, or ablations (PNet and CodeNeRF only)
 mkdir -p "$WORK"
 world="$WORK/world"
 if [ ! -f "$world/synth_manifest.json" ]; then
   "$BIN/supbench" synth --out "$world" --scale train --seed 0 --datasets nuscenes --quiet
 fi
-"$BIN/supbench" train-masks --dataroot "$world/nuscenes" --split train --out "$WORK/maskrcnn" \
-  --steps "$DETECTOR_STEPS" --batch-size 2 --threads 2 --quiet
+detector="${DETECTOR:-$WORK/maskrcnn/detector.pt}"
+if [ -z "${DETECTOR:-}" ]; then
+  "$BIN/supbench" train-masks --dataroot "$world/nuscenes" --split train --out "$WORK/maskrcnn" \
+    --steps "$DETECTOR_STEPS" --batch-size 2 --threads 2 --quiet
+fi
 "$BIN/supbench" masks nuscenes --dataroot "$world/nuscenes" --split train --classes all \
-  --weights "$WORK/maskrcnn/detector.pt" --out "$WORK/masks/train.parquet"
+  --weights "$detector" --out "$WORK/masks/train.parquet"
 "$BIN/supbench" curate nuscenes --dataroot "$world/nuscenes" --split train \
   --masks "$WORK/masks/train.parquet" --out "$WORK/curated/nuscenes-train"
 last_stage() {  # the folder of a method's final stage
@@ -50,16 +59,30 @@ train() {  # method: the card's demo stage, the box-support fine-tuning, then (S
       --init "$WORK/runs/$m-box/checkpoint.pt" --data "$WORK/curated/nuscenes-train" --out "$WORK/runs/$m-long" --quiet
   fi
 }
-train supnerf > "$WORK/train-supnerf.log" 2>&1 &
-sup=$!
-train autorf > "$WORK/train-autorf.log" 2>&1 &
-arf=$!
-wait "$sup" || { echo "SUP-NeRF training failed: $WORK/train-supnerf.log" >&2; exit 1; }
-wait "$arf" || { echo "AutoRF training failed: $WORK/train-autorf.log" >&2; exit 1; }
-if [ -n "${EXPORT:-}" ]; then
-  cp "$WORK/maskrcnn/detector.pt" "$ROOT/models/maskrcnn-demo.pt"
-  for m in supnerf autorf; do
-    "$BIN/python" -c "from supnerf_bench.models.train import export_checkpoint as e; e('$(last_stage $m)', '$ROOT/models/$m-demo.pt')"
-  done
+train_card() {  # method: its demo card alone (the ablation networks have one stage)
+  OMP_NUM_THREADS=1 "$BIN/supbench" train --method "$1" --data "$WORK/curated/nuscenes-train" \
+    --out "$WORK/runs/$1" --quiet
+}
+side_by_side() {  # two "function method" jobs on one thread each
+  "$1" "$2" > "$WORK/train-$2.log" 2>&1 &
+  local a=$!
+  "$3" "$4" > "$WORK/train-$4.log" 2>&1 &
+  local b=$!
+  wait "$a" || { echo "$2 training failed: $WORK/train-$2.log" >&2; exit 1; }
+  wait "$b" || { echo "$4 training failed: $WORK/train-$4.log" >&2; exit 1; }
+}
+export_to() {  # run folder, models/<name>-demo.pt
+  "$BIN/python" -c "from supnerf_bench.models.train import export_checkpoint as e; e('$1', '$ROOT/models/$2-demo.pt')"
+}
+if [ "$MODELS" = all ]; then
+  side_by_side train supnerf train autorf
 fi
-echo "trained: $WORK/maskrcnn/detector.pt, $(last_stage supnerf), $(last_stage autorf)"
+side_by_side train_card pnet train_card codenerf
+if [ -n "${EXPORT:-}" ]; then
+  if [ "$MODELS" = all ]; then
+    cp "$detector" "$ROOT/models/maskrcnn-demo.pt"
+    for m in supnerf autorf; do export_to "$(last_stage $m)" "$m"; done
+  fi
+  for m in pnet codenerf; do export_to "$WORK/runs/$m" "$m"; done
+fi
+echo "trained in $WORK/runs: $([ "$MODELS" = all ] && echo "$(last_stage supnerf), $(last_stage autorf), ")pnet, codenerf"
