@@ -15,7 +15,8 @@ def parameter_counts(name: str, preset: str) -> dict[str, int]:
     parts = {"encoder": model.encoder, "decoder": model.decoder}
     if model.refiner is not None:
         parts["refiner"] = model.refiner
-    counts = {k: sum(p.numel() for p in m.parameters()) for k, m in parts.items()}
+    # A part a method does not have (CodeNeRF's encoder, PNet's decoder) counts 0.
+    counts = {k: sum(p.numel() for p in m.parameters()) if m is not None else 0 for k, m in parts.items()}
     counts["total"] = sum(counts.values())
     return counts
 
