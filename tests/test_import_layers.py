@@ -1,7 +1,11 @@
 """Stages depend downward only, no cycles:
 datasets <- synth <- segmentation <- curation <- models <- evaluation <- protocols <- methods <- run <- export
-<- report <- api <- cli. ``methods`` are the zoo's shipped plugins: the stages above reach them only
+<- claims <- report <- api <- cli. ``methods`` are the zoo's shipped plugins: the stages above reach them only
 through the registry's entry points, never by import.
+
+``claims`` (the paper's claims: each one's run plan, analysis and verdict rule, and the Claims page) sits
+below ``report``: the report writes that page for ``--claims`` and applies claim 8's rule to its own rows;
+what both draw with (figures, inline Markdown) is the base module ``publish``.
 
 ``datasets`` reads each dataset's layout (splits, units, images, identity) for the stages above it;
 segmentation (``supbench masks``) runs before curation and reads datasets through it, never through
@@ -30,11 +34,23 @@ LAYERS = [
     "methods",
     "run",
     "export",
+    "claims",
     "report",
     "api",
     "cli",
 ]
-BASE = {"fileio", "geometry", "hardware", "parallel", "ray_engine", "masks", "formats", "options", "__init__"}
+BASE = {
+    "fileio",
+    "geometry",
+    "hardware",
+    "parallel",
+    "ray_engine",
+    "masks",
+    "formats",
+    "options",
+    "publish",
+    "__init__",
+}
 
 
 def _module_name(path: Path) -> str:
@@ -180,7 +196,7 @@ def test_commands_that_need_no_network_start_without_torch():
         "from supnerf_bench.cli import build_parser\n"
         "build_parser().parse_args(['run', '--method', 'supnerf', '--out', 'x'])\n"
         "import supnerf_bench.synth.generate, supnerf_bench.curation.api, supnerf_bench.curation.inspect\n"
-        "import supnerf_bench.report, supnerf_bench.report.claims, supnerf_bench.run.folder\n"
+        "import supnerf_bench.report, supnerf_bench.claims.page, supnerf_bench.run.folder\n"
         "print(sorted(m for m in ('torch', 'torchvision') if m in sys.modules))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

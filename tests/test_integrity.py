@@ -537,8 +537,8 @@ def _bad_json(path: Path, text: bytes) -> Path:
 def test_a_json_file_that_does_not_parse_gives_one_line_naming_it(tmp_path, text):
     """Every reader of a JSON contract (table manifest, run.json, claims manifest, detection-eval
     metrics) names the file and says it is not valid JSON, for broken JSON and for bytes not UTF-8."""
+    from supnerf_bench.claims.runs import ClaimsError, load_manifest
     from supnerf_bench.curation.table import read_manifest
-    from supnerf_bench.report.claims import ClaimsError, load_manifest
     from supnerf_bench.report.collect import ReportError, load_result_folder
     from supnerf_bench.report.detections import load_detection_eval
 

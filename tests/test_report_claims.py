@@ -1,4 +1,4 @@
-"""The Claims page (report/claims.py): verdict rules on hand-made numbers, the page end to end."""
+"""The Claims page (supnerf_bench/claims/): verdict rules on hand-made numbers, the page end to end."""
 
 from __future__ import annotations
 
@@ -7,9 +7,7 @@ import json
 import pytest
 import torch
 
-from supnerf_bench.cli import main as cli_main
-from supnerf_bench.models.train import train
-from supnerf_bench.report.claims import (
+from supnerf_bench.claims.verdicts import (
     NOT_REPRODUCED,
     NOT_RUN,
     PARTLY,
@@ -24,6 +22,8 @@ from supnerf_bench.report.claims import (
     verdict_invariance,
     verdict_shortcut,
 )
+from supnerf_bench.cli import main as cli_main
+from supnerf_bench.models.train import train
 from supnerf_bench.run.config import TestTimeVariants
 from supnerf_bench.run.driver import run_benchmark
 

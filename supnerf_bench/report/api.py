@@ -100,7 +100,7 @@ class ReportConfig:
     runtime: Path | None = None  # a CSV of benchmarks/runtime.py (RUNTIME_COLUMNS); else from the results
     plots: bool = True
     detection_eval: list[Path] = field(default_factory=list)  # metrics files of `supbench evaluate-detections`
-    claims: Path | None = None  # a folder of benchmarks/claims.py: write the Claims page instead (report/claims.py)
+    claims: Path | None = None  # a folder of benchmarks/claims.py: write the Claims page instead (claims/page.py)
     exports: list[Path] = field(default_factory=list)  # mesh exports of the runs: linked from the per-object rows
 
 
@@ -175,7 +175,7 @@ def headline_sentence(spreads: list[tuple[str, dict]], paper_main: list[PaperRow
     AutoRF+FCOS3D's, on the same objects, RE and TE, mean and median; "" unless both rows are there.
     ``spreads``: (method, :func:`error_distribution`) per measured row; ``paper_main``: the dataset's
     published rows, whose FF means are quoted beside it."""
-    from supnerf_bench.report.claims import verdict_headline
+    from supnerf_bench.claims.verdicts import verdict_headline
 
     sup = [d.get(0) for m, d in spreads if m == "supnerf"]
     fcos = [d.get(0) for m, d in spreads if m == "autorf-fcos"]
@@ -603,7 +603,7 @@ def write_report(config: ReportConfig, log: Callable[[str], None] = print) -> di
         raise ReportError("--claims writes the Claims page from a claims folder: give it without --results")
     refuse_out_in_report_inputs(config)
     if config.claims is not None:
-        from supnerf_bench.report.claims import ClaimsError, load_manifest, write_claims_report
+        from supnerf_bench.claims.page import ClaimsError, load_manifest, write_claims_report
 
         try:
             load_manifest(Path(config.claims))  # a folder without one is refused before --out is made

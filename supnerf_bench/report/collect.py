@@ -28,7 +28,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from supnerf_bench.evaluation.summary import summarise_results
-from supnerf_bench.fileio import InputFileError, checked_inside, iter_files_inside, read_bytes_inside
+from supnerf_bench.fileio import InputFileError, read_bytes_inside
 from supnerf_bench.models.registry import START_OF
 
 # Display names of the toolkit's methods, as the paper names them.
@@ -146,18 +146,12 @@ def read_inside(folder: Path, relative: str, max_bytes: int) -> bytes:
 
 def admit_run_folder_files(path: Path) -> None:
     """Apply the reading rule to every file of the result folder ``path`` that the run folder's reader
-    (:mod:`supnerf_bench.run.folder`) opens by path: ``run_settings.json``, ``results/part-*.parquet``
-    and their checksum records. A refused one is a :class:`ReportError` naming it, before any is read."""
-    from supnerf_bench.run.folder import RUN_SETTINGS, part_record_path
+    opens by path (:func:`supnerf_bench.run.folder.admit_result_files`). A refused one is a
+    :class:`ReportError` naming it, before any is read."""
+    from supnerf_bench.run.folder import admit_result_files
 
     try:
-        names = [RUN_SETTINGS] if os.path.lexists(path / RUN_SETTINGS) else []
-        for part in iter_files_inside(path, "results", "part-*.parquet", max_bytes=PART_MAX_BYTES):
-            names.append(str(part.relative_to(path)))
-            if os.path.lexists(part_record_path(part)):
-                names.append(str(part_record_path(part).relative_to(path)))
-        for name in names:
-            checked_inside(path, name, max_bytes=PART_MAX_BYTES)
+        admit_result_files(path, PART_MAX_BYTES)
     except InputFileError as exc:
         raise ReportError(str(exc)) from None
 

@@ -9,8 +9,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import supnerf_bench.report.objects as objects
+from supnerf_bench.publish import inline_markdown
 from supnerf_bench.report.collect import ResultFolder, manifest_digest
-from supnerf_bench.report.tables import Table, inline_markdown, to_html, to_markdown
+from supnerf_bench.report.tables import Table, to_html, to_markdown
 
 if TYPE_CHECKING:  # the pages are written from a Report; api imports this module, not the reverse
     from supnerf_bench.report.api import Report

@@ -26,18 +26,12 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
 from supnerf_bench.geometry import box_corners, project_points
+from supnerf_bench.publish import STYLE, save_figure
 from supnerf_bench.report.collect import DATASET_LABELS, ResultFolder
 from supnerf_bench.report.paper import PaperRow
 from supnerf_bench.report.renders import PLACEHOLDER, read_render, render_present
 from supnerf_bench.report.tables import Metric, iteration_name
 
-STYLE = {
-    "svg.hashsalt": "supbench-report",
-    "font.size": 8,
-    "axes.titlesize": 9,
-    "figure.dpi": 100,
-    "text.usetex": False,  # labels are the inputs' text, not TeX (a user's rc could turn it on)
-}
 # Edges between the corners of geometry.box_corners (front face 0-3, rear face 4-7).
 BOX_EDGES = ((0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7))
 VISIBILITY_LEVELS = {1: "0-40%", 2: "40-60%", 3: "60-80%", 4: "80-100%"}  # nuScenes visibility tokens
@@ -49,15 +43,6 @@ def literal(text: object) -> str:
     """``text`` as matplotlib draws it literally: each ``$`` escaped, so a label such as ``a$b$`` never
     opens mathtext (which would set it in italics, or fail on a ``^`` without a base)."""
     return str(text).replace("$", r"\$")
-
-
-def save_figure(fig: Figure, stem: Path) -> list[Path]:
-    """``stem.png`` and ``stem.svg``, with no timestamp or version that would change between runs."""
-    stem.parent.mkdir(parents=True, exist_ok=True)
-    png, svg = stem.with_suffix(".png"), stem.with_suffix(".svg")
-    fig.savefig(png, metadata={"Software": None})
-    fig.savefig(svg, metadata={"Date": None, "Creator": None})
-    return [png, svg]
 
 
 def metric_curves(

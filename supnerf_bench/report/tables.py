@@ -269,14 +269,6 @@ def distribution_table(
 # --- writers -----------------------------------------------------------------------------------
 
 
-def inline_markdown(text: str) -> str:
-    """HTML of one line of Markdown's inline marks (``code``, **bold**, *italic*), the rest escaped."""
-    out = html.escape(text, quote=False)
-    out = re.sub(r"`([^`]+)`", r"<code>\1</code>", out)
-    out = re.sub(r"\*\*([^*]+)\*\*", r"<b>\1</b>", out)
-    return re.sub(r"(?<![*\w])\*([^*\s][^*]*)\*(?![*\w])", r"<i>\1</i>", out)
-
-
 def _arrow(col: Column, up: str, down: str) -> str:
     return {"higher": up, "lower": down}.get(col.better or "", "")
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import os
 from pathlib import Path
 
 import pyarrow as pa
@@ -32,6 +33,7 @@ from supnerf_bench.fileio import (
     checked_inside,
     commit_point,
     dumps_json,
+    iter_files_inside,
     read_bytes_inside,
     replace_file,
     sha256_file,
@@ -76,6 +78,20 @@ def settings_fingerprint(settings: dict) -> str:
 def part_record_path(part: Path) -> Path:
     """The checksum record of the results part ``part``: ``_<name>.checksum.json`` beside it."""
     return part.with_name(f"_{part.name}.checksum.json")
+
+
+def admit_result_files(out: Path, max_bytes: int) -> None:
+    """Apply the reading rule to every file of the result folder ``out`` that this module's readers open by
+    path: ``run_settings.json``, ``results/part-*.parquet`` and their checksum records, each at most
+    ``max_bytes``. A refused one is an :class:`~supnerf_bench.fileio.InputFileError` naming it, before any
+    is read (the report and the Claims page word it as theirs)."""
+    names = [RUN_SETTINGS] if os.path.lexists(out / RUN_SETTINGS) else []
+    for part in iter_files_inside(out, "results", "part-*.parquet", max_bytes=max_bytes):
+        names.append(str(part.relative_to(out)))
+        if os.path.lexists(part_record_path(part)):
+            names.append(str(part_record_path(part).relative_to(out)))
+    for name in names:
+        checked_inside(out, name, max_bytes=max_bytes)
 
 
 def write_result_part(path: Path, rows: list[ResultRow | dict], fingerprint: str, batch_size: int) -> None:
