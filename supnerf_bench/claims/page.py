@@ -139,7 +139,7 @@ def readme(sections: list[ClaimSection], manifest: dict) -> str:
         "",
         "Written by `supbench report --claims` from the run folders of `benchmarks/claims.py` "
         "(docs/claims.md says how to rerun it). Each claim: the paper's words, the experiment, its table and "
-        "plot, and a verdict from a rule written in `supnerf_bench/report/claims.py`.",
+        "plot, and a verdict from a rule written in `supnerf_bench/claims/verdicts.py`.",
         "",
         f"**Caveat.** {CAVEAT}",
         "",
