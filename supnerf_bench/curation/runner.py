@@ -523,6 +523,19 @@ def _run_units_locked(
         if not _finished(out, s, fingerprint, shard_dir)
     ]
     resumed = len(units) - len(todo)
+    _run_todo(todo, engine, workers, dataset, progress)
+    stats = [json.loads((out / STATS_DIR / f"{s}.json").read_text()) for s in shards]
+    listed = (
+        _commit_limit(out, shards, stats, limit, seed, fingerprint)
+        if limit is not None
+        else [{**st, "removed_by_limit": 0} for st in stats]
+    )
+    manifest = _manifest(dataset, source, recipe, limit, seed, fingerprint, shards, stats, listed, extra)
+    return _finish(out, manifest, source, extra, t0, resumed)
+
+
+def _run_todo(todo: list[tuple], engine: str, workers: int, dataset: str, progress: bool) -> None:
+    """Run the unit jobs ``todo`` (:func:`_run_job`'s arguments) on Ray or on local processes."""
     if engine == "ray":
         from supnerf_bench.ray_engine import run_on_ray
 
@@ -530,12 +543,22 @@ def _run_units_locked(
     else:
         for _ in map_in_order(_run_job, todo, workers=workers, desc=f"curate {dataset}", progress=progress):
             pass
-    stats = [json.loads((out / STATS_DIR / f"{s}.json").read_text()) for s in shards]
-    listed = (
-        _commit_limit(out, shards, stats, limit, seed, fingerprint)
-        if limit is not None
-        else [{**st, "removed_by_limit": 0} for st in stats]
-    )
+
+
+def _manifest(
+    dataset: str,
+    source: dict,
+    recipe: Recipe,
+    limit: int | None,
+    seed: int,
+    fingerprint: str,
+    shards: list[str],
+    stats: list[dict],
+    listed: list[dict],
+    extra: dict,
+) -> dict:
+    """The table's manifest from the units' shard stats (``stats``) and the shards as listed (``listed``:
+    their rows after ``--limit``)."""
     removed = {rule: sum(s["removed"].get(rule, 0) for s in stats) for rule in RULE_ORDER}
     shard_info = [
         {
@@ -548,7 +571,7 @@ def _run_units_locked(
         for s, st in zip(shards, listed)
     ]
     skipped = [x for s in stats for x in s["skipped"]]
-    manifest = {
+    return {
         "dataset": dataset,
         "toolkit_version": __version__,
         "source": source,
@@ -569,7 +592,6 @@ def _run_units_locked(
         "shards": shard_info,
         **extra,
     }
-    return _finish(out, manifest, source, extra, t0, resumed)
 
 
 def _finish(out: Path, manifest: dict, source: dict, extra: dict, t0: float, resumed: int) -> dict:

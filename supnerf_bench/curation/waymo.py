@@ -238,51 +238,20 @@ def curate_unit(source: WaymoSource, segment: str, on_error: str = "error") -> d
 
 
 def _curate_segment(source: WaymoSource, segment: str, on_error: str) -> dict:
+    """:func:`curate_unit`'s result, raising the errors that lose the whole segment."""
     recipe = source.recipe
     root, split = source.dataroot, source.split
     images = _read(source, "camera_image", segment)
     images_path = str(component_path(root, split, "camera_image", segment))
     calib_path = str(component_path(root, split, "camera_calibration", segment))
-    # A camera with a bad calibration loses its images only: each is skipped naming the record.
-    cameras: dict[int, tuple[np.ndarray, np.ndarray, int, int]] = {}
-    bad_cameras: dict[int, CurationError] = {}
-    for r in _read(source, "camera_calibration", segment).to_pylist():
-        try:
-            cameras[int(r[_CAM])] = _camera_calibration(r, calib_path, segment)
-        except CurationError as exc:
-            bad_cameras[int(r[_CAM])] = exc
+    cameras, bad_cameras = _segment_cameras(source, segment, calib_path)
     lidar = _top_lidar(source, segment)
     sweeps = _top_range_images(source, segment)
     lidar_path = str(component_path(root, split, "lidar", segment))
-    box_path = str(component_path(root, split, "lidar_box", segment))
     stats_path = str(component_path(root, split, "stats", segment))
-    time_of_day: dict[int, str] = {}
-    if recipe.daytime_time_of_day is not None:  # the stats file is needed for the daytime rule only
-        stats = _read(source, "stats", segment, columns=[_TS, _STATS + "time_of_day"])
-        time_of_day = dict(zip(stats.column(_TS).to_pylist(), stats.column(_STATS + "time_of_day").to_pylist()))
-
+    time_of_day = _time_of_day(source, segment)
     result = UnitResult()
-    boxes: dict[int, list[dict]] = {}
-    for r in _read(source, "lidar_box", segment).to_pylist():
-        values = [
-            r[_BOX + k]
-            for k in (
-                "box.center.x",
-                "box.center.y",
-                "box.center.z",
-                "box.size.x",
-                "box.size.y",
-                "box.size.z",
-                "box.heading",
-            )
-        ]
-        if not np.all(np.isfinite(np.asarray(values, dtype=np.float64))):
-            result.skip(
-                CurationError(box_path, f"{r[_TS]}/{r['key.laser_object_id']}", "box is not finite (NaN or inf)"),
-                on_error,
-            )
-            continue
-        boxes.setdefault(int(r[_TS]), []).append(r)
+    boxes = _segment_boxes(source, segment, result, on_error)
 
     keys = list(zip(images.column(_TS).to_pylist(), images.column(_CAM).to_pylist()))
     order = sorted(range(len(keys)), key=lambda i: (int(keys[i][0]), int(keys[i][1])))
@@ -329,6 +298,58 @@ def _curate_segment(source: WaymoSource, segment: str, on_error: str) -> dict:
             continue
         result.add(cam_rows, cam_removed, n_views)
     return result.to_dict()
+
+
+def _segment_cameras(
+    source: WaymoSource, segment: str, calib_path: str
+) -> tuple[dict[int, tuple[np.ndarray, np.ndarray, int, int]], dict[int, CurationError]]:
+    """The checked calibration of each camera of the segment (:func:`_camera_calibration`), and the
+    error of each camera whose calibration is bad."""
+    # A camera with a bad calibration loses its images only: each is skipped naming the record.
+    cameras: dict[int, tuple[np.ndarray, np.ndarray, int, int]] = {}
+    bad_cameras: dict[int, CurationError] = {}
+    for r in _read(source, "camera_calibration", segment).to_pylist():
+        try:
+            cameras[int(r[_CAM])] = _camera_calibration(r, calib_path, segment)
+        except CurationError as exc:
+            bad_cameras[int(r[_CAM])] = exc
+    return cameras, bad_cameras
+
+
+def _time_of_day(source: WaymoSource, segment: str) -> dict[int, str]:
+    """``timestamp -> time_of_day`` of the segment's frames; empty when the recipe has no daytime rule."""
+    time_of_day: dict[int, str] = {}
+    if source.recipe.daytime_time_of_day is not None:  # the stats file is needed for the daytime rule only
+        stats = _read(source, "stats", segment, columns=[_TS, _STATS + "time_of_day"])
+        time_of_day = dict(zip(stats.column(_TS).to_pylist(), stats.column(_STATS + "time_of_day").to_pylist()))
+    return time_of_day
+
+
+def _segment_boxes(source: WaymoSource, segment: str, result: UnitResult, on_error: str) -> dict[int, list[dict]]:
+    """``timestamp -> lidar_box rows`` of the segment; a box with a NaN or inf field is skipped into ``result``."""
+    box_path = str(component_path(source.dataroot, source.split, "lidar_box", segment))
+    boxes: dict[int, list[dict]] = {}
+    for r in _read(source, "lidar_box", segment).to_pylist():
+        values = [
+            r[_BOX + k]
+            for k in (
+                "box.center.x",
+                "box.center.y",
+                "box.center.z",
+                "box.size.x",
+                "box.size.y",
+                "box.size.z",
+                "box.heading",
+            )
+        ]
+        if not np.all(np.isfinite(np.asarray(values, dtype=np.float64))):
+            result.skip(
+                CurationError(box_path, f"{r[_TS]}/{r['key.laser_object_id']}", "box is not finite (NaN or inf)"),
+                on_error,
+            )
+            continue
+        boxes.setdefault(int(r[_TS]), []).append(r)
+    return boxes
 
 
 def box_in_camera(corners_cam: np.ndarray, K: np.ndarray, hw: tuple[int, int]) -> tuple[bool, bool]:
