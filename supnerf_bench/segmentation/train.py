@@ -272,22 +272,8 @@ def _train(
     model = build_demo_detector(cfg.network)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     rng = np.random.default_rng(cfg.seed)
-    step, seconds = 0, 0.0
     ckpt_path = out / "checkpoint.pt"
-    if ckpt_path.exists():
-        state = safe_torch_load(ckpt_path)
-        try:
-            model.load_state_dict(state["model"])  # type: ignore[index]
-            opt.load_state_dict(state["optimizer"])  # type: ignore[index]
-            step, seconds = int(state["step"]), float(state["seconds"])  # type: ignore[index]
-            rng.bit_generator.state = json.loads(state["rng"])  # type: ignore[index]
-        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-            raise CheckpointError(
-                f"checkpoint {ckpt_path} is not a train-masks checkpoint of these settings "
-                f"({type(exc).__name__}: {str(exc).splitlines()[0][:120] if str(exc) else ''}): "
-                "delete it to start afresh"
-            ) from None
-        log(f"resuming {out} at step {step}")
+    step, seconds = _resume(out, ckpt_path, model, opt, rng, log)
     _cut_metrics(out / "metrics.jsonl", step)
 
     model.train()
@@ -300,35 +286,10 @@ def _train(
     losses: dict[str, float] = {}
     t_start = time.perf_counter() - seconds
     while step < cfg.steps:
-        for group in opt.param_groups:
-            group["lr"] = learning_rate(step, cfg)
-        picks = rng.integers(0, len(data), size=cfg.batch_size)
-        batch = [augmented_sample(data[int(i)], cfg, rng) for i in picks]
-        loss_parts = model([b[0] for b in batch], [b[1] for b in batch])
-        loss = sum(loss_parts.values())
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-        opt.step()
+        loss, losses = _train_step(model, opt, data, cfg, rng, step)
         step += 1
-        losses = {k: float(v.detach()) for k, v in loss_parts.items()}
         if step % 10 == 0 or step == cfg.steps:
-            line = (
-                json.dumps(
-                    {
-                        "step": step,
-                        "lr": learning_rate(step - 1, cfg),
-                        **losses,
-                        "seconds": round(time.perf_counter() - t_start, 1),
-                    }
-                )
-                + "\n"
-            )
-            try:
-                with open(metrics_path, "a") as fh:
-                    fh.write(line)
-            except OSError as exc:  # a full disk fails in write(), which names no file
-                raise write_failure(metrics_path, exc) from None
+            _append_metrics(metrics_path, step, cfg, losses, t_start)
         if step % cfg.save_every == 0 or step == cfg.steps:
             atomic_torch_save(
                 {
@@ -369,3 +330,76 @@ def _train(
         "parameters": sum(p.numel() for p in model.parameters()),
         "images": len(data),
     }
+
+
+def _resume(
+    out: Path,
+    ckpt_path: Path,
+    model: torch.nn.Module,
+    opt: torch.optim.Optimizer,
+    rng: np.random.Generator,
+    log: Callable[[str], None],
+) -> tuple[int, float]:
+    """Load ``ckpt_path`` (if there is one) into ``model``, ``opt`` and ``rng``; returns the step
+    reached and the seconds trained so far (``0, 0.0`` without a checkpoint)."""
+    step, seconds = 0, 0.0
+    if ckpt_path.exists():
+        state = safe_torch_load(ckpt_path)
+        try:
+            model.load_state_dict(state["model"])  # type: ignore[index]
+            opt.load_state_dict(state["optimizer"])  # type: ignore[index]
+            step, seconds = int(state["step"]), float(state["seconds"])  # type: ignore[index]
+            rng.bit_generator.state = json.loads(state["rng"])  # type: ignore[index]
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise CheckpointError(
+                f"checkpoint {ckpt_path} is not a train-masks checkpoint of these settings "
+                f"({type(exc).__name__}: {str(exc).splitlines()[0][:120] if str(exc) else ''}): "
+                "delete it to start afresh"
+            ) from None
+        log(f"resuming {out} at step {step}")
+    return step, seconds
+
+
+def _train_step(
+    model: torch.nn.Module,
+    opt: torch.optim.Optimizer,
+    data: list[TrainingImage],
+    cfg: MaskTrainConfig,
+    rng: np.random.Generator,
+    step: int,
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """One optimiser step (``step`` counts those before it) on a batch drawn from ``data`` with ``rng``;
+    returns the total loss (a scalar tensor) and its parts."""
+    for group in opt.param_groups:
+        group["lr"] = learning_rate(step, cfg)
+    picks = rng.integers(0, len(data), size=cfg.batch_size)
+    batch = [augmented_sample(data[int(i)], cfg, rng) for i in picks]
+    loss_parts = model([b[0] for b in batch], [b[1] for b in batch])
+    loss = sum(loss_parts.values())
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+    opt.step()
+    return loss, {k: float(v.detach()) for k, v in loss_parts.items()}
+
+
+def _append_metrics(
+    metrics_path: Path, step: int, cfg: MaskTrainConfig, losses: dict[str, float], t_start: float
+) -> None:
+    """Append the line of ``step`` (learning rate, losses, seconds since ``t_start``) to ``metrics.jsonl``."""
+    line = (
+        json.dumps(
+            {
+                "step": step,
+                "lr": learning_rate(step - 1, cfg),
+                **losses,
+                "seconds": round(time.perf_counter() - t_start, 1),
+            }
+        )
+        + "\n"
+    )
+    try:
+        with open(metrics_path, "a") as fh:
+            fh.write(line)
+    except OSError as exc:  # a full disk fails in write(), which names no file
+        raise write_failure(metrics_path, exc) from None
