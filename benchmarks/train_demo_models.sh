@@ -16,8 +16,10 @@
 #    thread each; then WORK/runs/supnerf-long, SUP-NeRF's third stage (models/finetune/supnerf-box-long.yaml).
 # 5. WORK/runs/pnet and WORK/runs/codenerf: the networks of the paper's framework ablation (PNet = E + P
 #    trained alone on the pose loss; CodeNeRF = the decoder alone), their demo cards, side by side on one
-#    thread each. MODELS=ablations runs this step alone (with the masks and the table of steps 1-3 made
-#    with DETECTOR=models/maskrcnn-demo.pt, the committed detector, instead of training one).
+#    thread each. MODELS=ablations runs this step alone; DETECTOR=models/maskrcnn-demo.pt takes the
+#    committed detector instead of training one; TABLE_MASKS=simulated curates the table from the world's
+#    simulated masks instead (the committed PNet and CodeNeRF:
+#    MODELS=ablations TABLE_MASKS=simulated EXPORT=1 bash benchmarks/train_demo_models.sh).
 # 6. With EXPORT=1: models/maskrcnn-demo.pt, models/supnerf-demo.pt, models/autorf-demo.pt (and
 #    models/pnet-demo.pt, models/codenerf-demo.pt).
 #
@@ -37,31 +39,38 @@ if [ ! -f "$world/synth_manifest.json" ]; then
   "$BIN/supbench" synth --out "$world" --scale train --seed 0 --datasets nuscenes --quiet
 fi
 detector="${DETECTOR:-$WORK/maskrcnn/detector.pt}"
-if [ -z "${DETECTOR:-}" ]; then
-  "$BIN/supbench" train-masks --dataroot "$world/nuscenes" --split train --out "$WORK/maskrcnn" \
-    --steps "$DETECTOR_STEPS" --batch-size 2 --threads 2 --quiet
+# TABLE_MASKS=simulated: the table curated from the world's simulated masks (no detector, no masks run;
+# how the committed PNet and CodeNeRF were trained, for time), else from the detector's masks.
+if [ "${TABLE_MASKS:-detector}" = simulated ]; then
+  table="$WORK/curated/nuscenes-train-simulated"
+  "$BIN/supbench" curate nuscenes --dataroot "$world/nuscenes" --split train --out "$table"
+else
+  table="$WORK/curated/nuscenes-train"
+  if [ -z "${DETECTOR:-}" ]; then
+    "$BIN/supbench" train-masks --dataroot "$world/nuscenes" --split train --out "$WORK/maskrcnn" \
+      --steps "$DETECTOR_STEPS" --batch-size 2 --threads 2 --quiet
+  fi
+  "$BIN/supbench" masks nuscenes --dataroot "$world/nuscenes" --split train --classes all \
+    --weights "$detector" --out "$WORK/masks/train.parquet"
+  "$BIN/supbench" curate nuscenes --dataroot "$world/nuscenes" --split train \
+    --masks "$WORK/masks/train.parquet" --out "$table"
 fi
-"$BIN/supbench" masks nuscenes --dataroot "$world/nuscenes" --split train --classes all \
-  --weights "$detector" --out "$WORK/masks/train.parquet"
-"$BIN/supbench" curate nuscenes --dataroot "$world/nuscenes" --split train \
-  --masks "$WORK/masks/train.parquet" --out "$WORK/curated/nuscenes-train"
 last_stage() {  # the folder of a method's final stage
   if [ -f "$ROOT/models/finetune/$1-box-long.yaml" ]; then echo "$WORK/runs/$1-long"; else echo "$WORK/runs/$1-box"; fi
 }
 train() {  # method: the card's demo stage, the box-support fine-tuning, then (SUP-NeRF) the long stage
   local m="$1"
-  OMP_NUM_THREADS=1 "$BIN/supbench" train --method "$m" --data "$WORK/curated/nuscenes-train" \
+  OMP_NUM_THREADS=1 "$BIN/supbench" train --method "$m" --data "$table" \
     --out "$WORK/runs/$m" --quiet
   OMP_NUM_THREADS=1 "$BIN/supbench" train --method "$m" --config "$ROOT/models/finetune/$m-box-support.yaml" \
-    --init "$WORK/runs/$m/checkpoint.pt" --data "$WORK/curated/nuscenes-train" --out "$WORK/runs/$m-box" --quiet
+    --init "$WORK/runs/$m/checkpoint.pt" --data "$table" --out "$WORK/runs/$m-box" --quiet
   if [ -f "$ROOT/models/finetune/$m-box-long.yaml" ]; then
     OMP_NUM_THREADS=1 "$BIN/supbench" train --method "$m" --config "$ROOT/models/finetune/$m-box-long.yaml" \
-      --init "$WORK/runs/$m-box/checkpoint.pt" --data "$WORK/curated/nuscenes-train" --out "$WORK/runs/$m-long" --quiet
+      --init "$WORK/runs/$m-box/checkpoint.pt" --data "$table" --out "$WORK/runs/$m-long" --quiet
   fi
 }
 train_card() {  # method: its demo card alone (the ablation networks have one stage)
-  OMP_NUM_THREADS=1 "$BIN/supbench" train --method "$1" --data "$WORK/curated/nuscenes-train" \
-    --out "$WORK/runs/$1" --quiet
+  OMP_NUM_THREADS=1 "$BIN/supbench" train --method "$1" --data "$table" --out "$WORK/runs/$1" --quiet
 }
 side_by_side() {  # two "function method" jobs on one thread each
   "$1" "$2" > "$WORK/train-$2.log" 2>&1 &
