@@ -257,31 +257,14 @@ def train(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.train.seed)
-    table = ObjectTable(data, input_size=cfg.encoder.input_size)
-    if len(table) < cfg.train.batch_size:
-        raise ValueError(f"{data}: {len(table)} objects, fewer than the batch size {cfg.train.batch_size}")
-    if cfg.loss.pose_loss not in ("corners", "disentangled"):
-        raise ValueError(f"loss.pose_loss {cfg.loss.pose_loss!r}: choose corners or disentangled")
+    table = _training_table(cfg, data)
     model = ObjectReconstructor(cfg, num_instances=len(table.instance_index)).to(device)
     learning_rate(cfg.train, 0)  # an unknown schedule fails before any work
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
-    start = 0
     ckpt_path = out / CHECKPOINT
-    if ckpt_path.exists():
-        _, ckpt = _read_checkpoint(ckpt_path, device)
-        if _stored_sections(ckpt, ckpt_path) != _sections(cfg) or ckpt["method"] != cfg.name:
-            raise ValueError(f"{ckpt_path} was trained with another configuration; use a fresh --out")
-        model.load_state_dict(ckpt["model"])
-        opt.load_state_dict(ckpt["optimizer"])
-        start = int(ckpt["step"])
-        init_from = ckpt.get("init_from")
-        log(f"resuming {cfg.name} from step {start} ({ckpt_path})")
-    elif init_from is not None:
-        init_weights(model, cfg, init_from, device)
-        log(f"fine-tuning {cfg.name} from the weights of {init_from}")
+    start, init_from = _start(model, opt, cfg, ckpt_path, init_from, device, log)
     total_steps = steps if steps is not None else cfg.train.steps
     use_amp = cfg.train.amp and device.startswith("cuda")
-    n_params = sum(p.numel() for p in model.parameters())
     t0 = time.perf_counter()
     last: dict[str, float] = {}
     bar = tqdm(
@@ -289,44 +272,107 @@ def train(
     )
     with open(out / METRICS, "a") as metrics:
         for step in bar:
-            rng, gen = _step_generators(cfg.train.seed, step)
-            idx = np.sort(rng.choice(len(table), size=cfg.train.batch_size, replace=False))
-            batch = table.batch(idx).to(device)
-            with torch.autocast(device_type="cuda", dtype=torch.bfloat16, enabled=use_amp):
-                losses = training_losses(model, table, batch, rng, gen)
-            opt.zero_grad(set_to_none=True)
-            for group in opt.param_groups:  # set every step, so a resumed run follows the same schedule
-                group["lr"] = learning_rate(cfg.train, step)
-            losses["total"].backward()
-            if cfg.train.grad_clip > 0:
-                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.train.grad_clip)
-            opt.step()
-            last = {k: float(v.detach()) for k, v in losses.items()}
+            last = _training_step(model, opt, table, cfg, step, device, use_amp)
             done = step + 1
             if done % cfg.train.log_every == 0 or done == total_steps:
                 metrics.write(json.dumps({"step": done, **last, "seconds": time.perf_counter() - t0}) + "\n")
                 metrics.flush()
                 bar.set_postfix(loss=f"{last['total']:.4f}")
             if done % cfg.train.checkpoint_every == 0 or done == total_steps:
-                atomic_torch_save(
-                    {
-                        "method": cfg.name,
-                        "config_sections": _sections(cfg),
-                        "model": model.state_dict(),
-                        "optimizer": opt.state_dict(),
-                        "step": done,
-                        "num_instances": len(table.instance_index),
-                        "toolkit_version": __version__,
-                        "data": str(data),
-                        "init_from": None if init_from is None else str(init_from),
-                    },
-                    ckpt_path,
-                )
+                _save(model, opt, cfg, table, data, init_from, done, ckpt_path)
     return {
         "steps": total_steps,
         "resumed_from": start,
         "losses": last,
         "seconds": time.perf_counter() - t0,
-        "parameters": n_params,
+        "parameters": sum(p.numel() for p in model.parameters()),
         "checkpoint": str(ckpt_path),
     }
+
+
+def _training_table(cfg: MethodConfig, data: str | Path) -> ObjectTable:
+    """The object table of a training, checked against the configuration before any work."""
+    table = ObjectTable(data, input_size=cfg.encoder.input_size)
+    if len(table) < cfg.train.batch_size:
+        raise ValueError(f"{data}: {len(table)} objects, fewer than the batch size {cfg.train.batch_size}")
+    if cfg.loss.pose_loss not in ("corners", "disentangled"):
+        raise ValueError(f"loss.pose_loss {cfg.loss.pose_loss!r}: choose corners or disentangled")
+    return table
+
+
+def _start(
+    model: ObjectReconstructor,
+    opt: torch.optim.Optimizer,
+    cfg: MethodConfig,
+    ckpt_path: Path,
+    init_from: str | Path | None,
+    device: str,
+    log: Callable[[str], None],
+) -> tuple[int, str | Path | None]:
+    """The step a training starts at and its fine-tuning source: resumed from ``ckpt_path`` (same
+    configuration only), fine-tuned from ``init_from``, or fresh."""
+    if ckpt_path.exists():
+        _, ckpt = _read_checkpoint(ckpt_path, device)
+        if _stored_sections(ckpt, ckpt_path) != _sections(cfg) or ckpt["method"] != cfg.name:
+            raise ValueError(f"{ckpt_path} was trained with another configuration; use a fresh --out")
+        model.load_state_dict(ckpt["model"])
+        opt.load_state_dict(ckpt["optimizer"])
+        start = int(ckpt["step"])
+        log(f"resuming {cfg.name} from step {start} ({ckpt_path})")
+        return start, ckpt.get("init_from")
+    if init_from is not None:
+        init_weights(model, cfg, init_from, device)
+        log(f"fine-tuning {cfg.name} from the weights of {init_from}")
+    return 0, init_from
+
+
+def _training_step(
+    model: ObjectReconstructor,
+    opt: torch.optim.Optimizer,
+    table: ObjectTable,
+    cfg: MethodConfig,
+    step: int,
+    device: str,
+    use_amp: bool,
+) -> dict[str, float]:
+    """One optimiser step (its objects, rays and jitter from the step's seeded generators); its losses."""
+    rng, gen = _step_generators(cfg.train.seed, step)
+    idx = np.sort(rng.choice(len(table), size=cfg.train.batch_size, replace=False))
+    batch = table.batch(idx).to(device)
+    with torch.autocast(device_type="cuda", dtype=torch.bfloat16, enabled=use_amp):
+        losses = training_losses(model, table, batch, rng, gen)
+    opt.zero_grad(set_to_none=True)
+    for group in opt.param_groups:  # set every step, so a resumed run follows the same schedule
+        group["lr"] = learning_rate(cfg.train, step)
+    losses["total"].backward()
+    if cfg.train.grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.train.grad_clip)
+    opt.step()
+    return {k: float(v.detach()) for k, v in losses.items()}
+
+
+def _save(
+    model: ObjectReconstructor,
+    opt: torch.optim.Optimizer,
+    cfg: MethodConfig,
+    table: ObjectTable,
+    data: str | Path,
+    init_from: str | Path | None,
+    step: int,
+    path: Path,
+) -> None:
+    """The training checkpoint at ``step``: weights, optimiser state and what a resume checks."""
+    atomic_torch_save(
+        {
+            "method": cfg.name,
+            "config_sections": _sections(cfg),
+            "model": model.state_dict(),
+            "optimizer": opt.state_dict(),
+            "step": step,
+            "num_instances": len(table.instance_index),
+            "toolkit_version": __version__,
+            "data": str(data),
+            "init_from": None if init_from is None else str(init_from),
+        },
+        path,
+    )
