@@ -325,26 +325,8 @@ class _CurateHelp(argparse.HelpFormatter):
         return f"{text} (default: %(default)s)".lstrip()
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="supbench", description="Object-level benchmarks for monocular 3D reconstruction.")
-    from supnerf_bench import __version__, api
-
-    parser.add_argument("--version", action="version", version=f"supnerf-bench {__version__}")
-    parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
-    sub = parser.add_subparsers(dest="command", metavar="command", parser_class=_Parser)
-    p = sub.add_parser("synth", help="write the embedded synthetic nuScenes, KITTI and Waymo datasets")
-    api.add_synth_options(p)
-    p.set_defaults(func=_cmd_synth)
-
-    p = sub.add_parser("curate", help="curate a dataset split into a Parquet object table")
-    ds = p.add_subparsers(dest="dataset", metavar="dataset", parser_class=_Parser, required=True)
-    for name in api.CURATE_SPLITS:
-        q = ds.add_parser(
-            name, help=f"curate {name} (embedded synthetic data when no dataroot is given)", formatter_class=_CurateHelp
-        )
-        api.add_curate_options(q, name)
-        q.set_defaults(func=_cmd_curate)
-
+def _add_train_parser(sub: argparse._SubParsersAction) -> None:
+    """``supbench train``: the model zoo's training."""
     from supnerf_bench.models.registry import METHODS
 
     p = sub.add_parser("train", help="train a method of the model zoo on an object table")
@@ -373,13 +355,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_train)
 
-    p = sub.add_parser("masks", help="run a Mask R-CNN over a dataset split into the canonical masks table")
-    ds = p.add_subparsers(dest="dataset", metavar="dataset", parser_class=_Parser, required=True)
-    for name in api.MASKS_SPLITS:
-        q = ds.add_parser(name, help=f"instance masks of {name} images (embedded synthetic data without --dataroot)")
-        api.add_masks_options(q, name)
-        q.set_defaults(func=_cmd_masks)
 
+def _add_train_masks_parser(sub: argparse._SubParsersAction) -> None:
+    """``supbench train-masks``: the demo Mask R-CNN's training."""
     p = sub.add_parser("train-masks", help="train the small demo Mask R-CNN on a split with exact instance masks")
     p.add_argument(
         "--dataroot",
@@ -403,22 +381,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_train_masks)
 
-    p = sub.add_parser("run", help="evaluate a method: FF, then test-time optimisation, metrics per iteration")
-    api.add_run_command_options(p)
-    p.set_defaults(func=_cmd_run)
 
+def _add_inspect_parser(sub: argparse._SubParsersAction) -> None:
+    """``supbench inspect``: an object table's counts and one object drawn."""
     p = sub.add_parser("inspect", help="print an object table's counts and draw one object")
     p.add_argument("table", help="object table folder (with manifest.json)")
     p.add_argument("--object", default=None, help="object_id to draw")
     p.add_argument("--png", default=None, help="where to draw it")
     p.set_defaults(func=_cmd_inspect)
 
-    p = sub.add_parser(
-        "export", help="a run's refined boxes as nuScenes detection results, or its objects as meshes (docs/meshes.md)"
-    )
-    api.add_export_options(p)
-    p.set_defaults(func=_cmd_export)
 
+def _add_evaluate_detections_parser(sub: argparse._SubParsersAction) -> None:
+    """``supbench evaluate-detections``: the devkit's DetectionEval."""
     p = sub.add_parser("evaluate-detections", help="the nuScenes devkit's DetectionEval on a detection-results file")
     p.add_argument("--results", required=True, help="nuScenes detection-results JSON (e.g. of `supbench export`)")
     p.add_argument("--dataroot", required=True, help="nuScenes dataroot")
@@ -437,6 +411,52 @@ def build_parser() -> argparse.ArgumentParser:
         "--out", default=None, help="metrics JSON (default: beside --results, <stem>.eval-<set>[-restricted].json)"
     )
     p.set_defaults(func=_cmd_evaluate_detections)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="supbench", description="Object-level benchmarks for monocular 3D reconstruction.")
+    from supnerf_bench import __version__, api
+
+    parser.add_argument("--version", action="version", version=f"supnerf-bench {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
+    sub = parser.add_subparsers(dest="command", metavar="command", parser_class=_Parser)
+    p = sub.add_parser("synth", help="write the embedded synthetic nuScenes, KITTI and Waymo datasets")
+    api.add_synth_options(p)
+    p.set_defaults(func=_cmd_synth)
+
+    p = sub.add_parser("curate", help="curate a dataset split into a Parquet object table")
+    ds = p.add_subparsers(dest="dataset", metavar="dataset", parser_class=_Parser, required=True)
+    for name in api.CURATE_SPLITS:
+        q = ds.add_parser(
+            name, help=f"curate {name} (embedded synthetic data when no dataroot is given)", formatter_class=_CurateHelp
+        )
+        api.add_curate_options(q, name)
+        q.set_defaults(func=_cmd_curate)
+
+    _add_train_parser(sub)
+
+    p = sub.add_parser("masks", help="run a Mask R-CNN over a dataset split into the canonical masks table")
+    ds = p.add_subparsers(dest="dataset", metavar="dataset", parser_class=_Parser, required=True)
+    for name in api.MASKS_SPLITS:
+        q = ds.add_parser(name, help=f"instance masks of {name} images (embedded synthetic data without --dataroot)")
+        api.add_masks_options(q, name)
+        q.set_defaults(func=_cmd_masks)
+
+    _add_train_masks_parser(sub)
+
+    p = sub.add_parser("run", help="evaluate a method: FF, then test-time optimisation, metrics per iteration")
+    api.add_run_command_options(p)
+    p.set_defaults(func=_cmd_run)
+
+    _add_inspect_parser(sub)
+
+    p = sub.add_parser(
+        "export", help="a run's refined boxes as nuScenes detection results, or its objects as meshes (docs/meshes.md)"
+    )
+    api.add_export_options(p)
+    p.set_defaults(func=_cmd_export)
+
+    _add_evaluate_detections_parser(sub)
 
     p = sub.add_parser("report", help="the paper's tables, plots and published numbers from `run` result folders")
     api.add_report_options(p)
