@@ -17,7 +17,7 @@ import functools
 import hashlib
 import json
 from collections.abc import Collection
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -40,8 +40,8 @@ from supnerf_bench.parallel import map_in_order
 from supnerf_bench.synth.detections_sim import detection_record, perturb_box, write_detections
 from supnerf_bench.synth.detector_sim import exact_instance_masks, simulate_instance_masks
 from supnerf_bench.synth.render import cast_lidar, render_camera
-from supnerf_bench.synth.scales import SynthScale
-from supnerf_bench.synth.world import LABELLED_KINDS, Scene, generate_scene
+from supnerf_bench.synth.scales import NuScenesSceneSpec, SynthScale
+from supnerf_bench.synth.world import LABELLED_KINDS, Actor, Scene, generate_scene
 
 IMAGE_W, IMAGE_H = 800, 450  # half of nuScenes' 1600x900, same field of view
 KEYFRAME_DT = 0.5  # seconds: nuScenes keyframes are at 2 Hz
@@ -198,6 +198,63 @@ def _logfile(scene_index: int, night: bool, rng: np.random.Generator) -> tuple[s
     return f"{vehicle}-{date}-{hour:02d}-{minute:02d}-{sec:02d}{tz}", date
 
 
+_TABLE_NAMES = (
+    "category",
+    "attribute",
+    "visibility",
+    "instance",
+    "sensor",
+    "calibrated_sensor",
+    "ego_pose",
+    "log",
+    "scene",
+    "sample",
+    "sample_data",
+    "sample_annotation",
+    "map",
+)
+_CHANNELS = tuple(c.channel for c in CAMERAS) + (LIDAR_CHANNEL,)
+
+
+@dataclass(frozen=True)
+class _SceneMeta:
+    """One scene to write: its index in the scale, its spec, log name, capture date, location and
+    first keyframe's timestamp (microseconds)."""
+
+    index: int
+    spec: NuScenesSceneSpec
+    logfile: str
+    date: str
+    location: str
+    t0: int
+
+
+@dataclass
+class _Gathered:
+    """What :func:`write_nuscenes` gathers over the scenes besides the tables: the simulated and the
+    exact masks, the truth rows, the simulated detections per sample token and the log tokens per
+    map location."""
+
+    masks: list[MaskRecord] = field(default_factory=list)
+    gt_masks: list[MaskRecord] = field(default_factory=list)
+    truth: list[dict] = field(default_factory=list)
+    detections: dict[str, list[dict]] = field(default_factory=dict)
+    maps_by_location: dict[str, list[str]] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class _SceneRows:
+    """One scene while its rows are written: the world seed, the scene's name and layout, and the
+    tokens its rows refer to (scene, one per keyframe, one calibrated sensor per channel)."""
+
+    seed: int
+    name: str
+    scene: Scene
+    scene_token: str
+    sample_tokens: list[str]
+    cs_tokens: dict[str, str]
+
+
 def write_nuscenes(
     root: Path,
     seed: int,
@@ -220,278 +277,17 @@ def write_nuscenes(
         (root / d).mkdir(parents=True, exist_ok=True)
     n_samples = scale.nuscenes_samples_per_scene
     duration = n_samples * KEYFRAME_DT
-
-    tables: dict[str, list[dict]] = {
-        k: []
-        for k in (
-            "category",
-            "attribute",
-            "visibility",
-            "instance",
-            "sensor",
-            "calibrated_sensor",
-            "ego_pose",
-            "log",
-            "scene",
-            "sample",
-            "sample_data",
-            "sample_annotation",
-            "map",
-        )
-    }
-    for kind, (name, desc) in CATEGORIES.items():
-        tables["category"].append({"token": make_token("category", name), "name": name, "description": desc})
-    for name in ATTRIBUTES:
-        tables["attribute"].append({"token": make_token("attribute", name), "name": name, "description": name})
-    for tok, level, desc in VISIBILITY:
-        tables["visibility"].append({"token": tok, "level": level, "description": desc})
-    channels = [c.channel for c in CAMERAS] + [LIDAR_CHANNEL]
-    for ch in channels:
-        tables["sensor"].append(
-            {"token": make_token("sensor", ch), "channel": ch, "modality": "lidar" if ch == LIDAR_CHANNEL else "camera"}
-        )
-
-    jobs: list[_SampleJob] = []
-    scene_meta = []
-    rng_meta = np.random.default_rng([seed, 31337])
-    for si, spec in enumerate(scale.nuscenes_scenes):
-        # Drawn for every scene of the scale, written or not, so that each scene's log and time stay its own.
-        logfile, date = _logfile(si, spec.night, rng_meta)
-        location = LOCATIONS[si % len(LOCATIONS)]
-        t0 = 1_530_000_000_000_000 + si * 86_400_000_000 + int(rng_meta.integers(0, 10**9))
-        if scenes is not None and spec.name not in scenes:
-            continue
-        scene_meta.append((si, spec, logfile, date, location, t0))
-        for k in range(n_samples):
-            jobs.append(_SampleJob(str(root), seed, si, duration, spec.night, k, t0 + k * 500_000, logfile))
+    tables = _fixed_tables()
+    scene_meta, jobs = _plan_scenes(root, seed, scale, duration, scenes)
 
     rendered = map_in_order(_render_sample, jobs, workers=workers, desc="nuScenes-synth", progress=progress)
     results = {(job.scene_index, job.sample_index): res for job, res in zip(jobs, rendered)}
 
-    masks: list[MaskRecord] = []
-    gt_masks: list[MaskRecord] = []
-    truth: list[dict] = []
-    detections: dict[str, list[dict]] = {}
-    cat_token = {kind: make_token("category", name) for kind, (name, _) in CATEGORIES.items()}
-    maps_by_location: dict[str, list[str]] = {}
-    for si, spec, logfile, date, location, t0 in scene_meta:
-        scene = _scene(seed, si, duration, spec.night)
-        actor_by_id = {a.actor_id: a for a in scene.actors}
-        log_token = make_token(seed, "log", logfile)
-        tables["log"].append(
-            {
-                "token": log_token,
-                "logfile": logfile,
-                "vehicle": logfile[:4],
-                "date_captured": date,
-                "location": location,
-            }
-        )
-        maps_by_location.setdefault(location, []).append(log_token)
-        cs_tokens = {}
-        for cam in CAMERAS:
-            tok = make_token(seed, "cs", spec.name, cam.channel)
-            cs_tokens[cam.channel] = tok
-            tables["calibrated_sensor"].append(
-                {
-                    "token": tok,
-                    "sensor_token": make_token("sensor", cam.channel),
-                    "translation": list(cam.translation),
-                    "rotation": matrix_to_quaternion(cam.ego_from_cam()[:3, :3]).tolist(),
-                    "camera_intrinsic": cam.K().tolist(),
-                }
-            )
-        cs_tokens[LIDAR_CHANNEL] = make_token(seed, "cs", spec.name, LIDAR_CHANNEL)
-        tables["calibrated_sensor"].append(
-            {
-                "token": cs_tokens[LIDAR_CHANNEL],
-                "sensor_token": make_token("sensor", LIDAR_CHANNEL),
-                "translation": list(LIDAR_TRANSLATION),
-                "rotation": matrix_to_quaternion(rotation_about_z(LIDAR_YAW)).tolist(),
-                "camera_intrinsic": [],
-            }
-        )
+    gathered = _Gathered()
+    for meta in scene_meta:
+        _scene_rows(tables, gathered, seed, meta, n_samples, duration, results)
 
-        scene_token = make_token(seed, "scene", spec.name)
-        sample_tokens = [make_token(seed, "sample", spec.name, k) for k in range(n_samples)]
-        desc = "Night, parked cars, dark street" if spec.night else "Day, parked cars, street, peds"
-        tables["scene"].append(
-            {
-                "token": scene_token,
-                "log_token": log_token,
-                "nbr_samples": n_samples,
-                "first_sample_token": sample_tokens[0],
-                "last_sample_token": sample_tokens[-1],
-                "name": spec.name,
-                "description": desc,
-            }
-        )
-        ann_chain: dict[int, list[str]] = {}
-        sd_prev = {ch: "" for ch in channels}
-        for k in range(n_samples):
-            res = results[si, k]
-            ts = t0 + k * 500_000
-            t = k * KEYFRAME_DT
-            world_from_ego = scene.world_from_ego(t)
-            tables["sample"].append(
-                {
-                    "token": sample_tokens[k],
-                    "timestamp": ts,
-                    "scene_token": scene_token,
-                    "prev": sample_tokens[k - 1] if k else "",
-                    "next": sample_tokens[k + 1] if k + 1 < n_samples else "",
-                }
-            )
-            files = {cam.channel: res["cams"][cam.channel]["file"] for cam in CAMERAS}
-            files[LIDAR_CHANNEL] = res["lidar_file"]
-            for ch in channels:
-                sd_token = make_token(seed, "sd", spec.name, k, ch)
-                # Real nuScenes gives every sample_data its own ego_pose, with the same token.
-                tables["ego_pose"].append(
-                    {
-                        "token": sd_token,
-                        "timestamp": ts,
-                        "rotation": matrix_to_quaternion(world_from_ego[:3, :3]).tolist(),
-                        "translation": world_from_ego[:3, 3].tolist(),
-                    }
-                )
-                is_cam = ch != LIDAR_CHANNEL
-                tables["sample_data"].append(
-                    {
-                        "token": sd_token,
-                        "sample_token": sample_tokens[k],
-                        "ego_pose_token": sd_token,
-                        "calibrated_sensor_token": cs_tokens[ch],
-                        "timestamp": ts,
-                        "fileformat": "jpg" if is_cam else "pcd",
-                        "is_key_frame": True,
-                        "height": IMAGE_H if is_cam else 0,
-                        "width": IMAGE_W if is_cam else 0,
-                        "filename": files[ch],
-                        "prev": sd_prev[ch],
-                        "next": make_token(seed, "sd", spec.name, k + 1, ch) if k + 1 < n_samples else "",
-                    }
-                )
-                sd_prev[ch] = sd_token
-            for m in res["masks"]:
-                masks.append(
-                    MaskRecord(
-                        image=m["image"],
-                        label=m["label"],
-                        score=m["score"],
-                        height=IMAGE_H,
-                        width=IMAGE_W,
-                        rle=m["rle"],
-                        box=m["box"],
-                    )
-                )
-            for m in res["gt_masks"]:
-                gt_masks.append(
-                    MaskRecord(
-                        image=m["image"],
-                        label=m["label"],
-                        score=m["score"],
-                        height=IMAGE_H,
-                        width=IMAGE_W,
-                        rle=m["rle"],
-                        box=m["box"],
-                    )
-                )
-            ego_from_world = invert_transform(world_from_ego)
-            vis_total: dict[int, int] = {}
-            alone_total: dict[int, int] = {}
-            for cam in CAMERAS:
-                c = res["cams"][cam.channel]
-                for a_id, v in c["visible"].items():
-                    vis_total[a_id] = vis_total.get(a_id, 0) + v
-                for a_id, v in c["alone"].items():
-                    alone_total[a_id] = alone_total.get(a_id, 0) + v
-            sample_dets = []
-            for actor in scene.actors:
-                if actor.kind not in LABELLED_KINDS:
-                    continue
-                world_from_obj = actor.world_from_object(t)
-                centre_ego = transform_points(ego_from_world, world_from_obj[:3, 3][None])[0]
-                n_lidar = res["lidar_counts"].get(actor.actor_id, 0)
-                seen = alone_total.get(actor.actor_id, 0) > 0
-                if np.linalg.norm(centre_ego[:2]) > ANNOTATION_RANGE or (n_lidar == 0 and not seen):
-                    continue
-                ann_token = make_token(seed, "ann", spec.name, k, actor.actor_id)
-                inst_token = make_token(seed, "instance", spec.name, actor.actor_id)
-                chain = ann_chain.setdefault(actor.actor_id, [])
-                chain.append(ann_token)
-                moving = actor.speed > 0.1
-                attr = {
-                    "car": "vehicle.moving" if moving else "vehicle.parked",
-                    "truck": "vehicle.moving" if moving else "vehicle.parked",
-                    "pedestrian": "pedestrian.moving" if moving else "pedestrian.standing",
-                }[actor.kind]
-                tables["sample_annotation"].append(
-                    {
-                        "token": ann_token,
-                        "sample_token": sample_tokens[k],
-                        "instance_token": inst_token,
-                        "visibility_token": visibility_token(
-                            vis_total.get(actor.actor_id, 0), alone_total.get(actor.actor_id, 0)
-                        ),
-                        "attribute_tokens": [make_token("attribute", attr)],
-                        "translation": world_from_obj[:3, 3].tolist(),
-                        "size": actor.label_wlh.tolist(),
-                        "rotation": matrix_to_quaternion(world_from_obj[:3, :3]).tolist(),
-                        "prev": "",
-                        "next": "",
-                        "num_lidar_pts": n_lidar,
-                        "num_radar_pts": 0,
-                    }
-                )
-                for cam in CAMERAS:
-                    c = res["cams"][cam.channel]
-                    if actor.actor_id not in c["visible"]:
-                        continue
-                    cam_from_obj = invert_transform(world_from_ego @ cam.ego_from_cam()) @ world_from_obj
-                    corners_uv, _ = project_points(
-                        box_corners(actor.label_wlh, cam_from_obj[:3, :3], cam_from_obj[:3, 3]), cam.K()
-                    )
-                    truth.append(
-                        {
-                            "image": c["file"],
-                            "ann_token": ann_token,
-                            "instance_token": inst_token,
-                            "actor_id": actor.actor_id,
-                            "kind": actor.kind,
-                            "K": cam.K().ravel().tolist(),
-                            "R_o2c": cam_from_obj[:3, :3].ravel().tolist(),
-                            "T_o2c": cam_from_obj[:3, 3].tolist(),
-                            "wlh": actor.label_wlh.tolist(),
-                            "visible_pixels": c["visible"][actor.actor_id],
-                            "unoccluded_pixels": c["alone"].get(actor.actor_id, 0),
-                            "box2d_corners": projected_box_extent(corners_uv).tolist(),
-                        }
-                    )
-                det = _simulate_detection(seed, spec.name, k, actor, world_from_obj, world_from_ego, seen)
-                if det is not None:
-                    det["sample_token"] = sample_tokens[k]
-                    sample_dets.append(det)
-            detections[sample_tokens[k]] = sample_dets
-        for a_id, chain in ann_chain.items():
-            actor = actor_by_id[a_id]
-            inst_token = make_token(seed, "instance", spec.name, a_id)
-            tables["instance"].append(
-                {
-                    "token": inst_token,
-                    "category_token": cat_token[actor.kind],
-                    "nbr_annotations": len(chain),
-                    "first_annotation_token": chain[0],
-                    "last_annotation_token": chain[-1],
-                }
-            )
-        index = {r["token"]: r for r in tables["sample_annotation"]}
-        for chain in ann_chain.values():
-            for a, b in zip(chain[:-1], chain[1:]):
-                index[a]["next"] = b
-                index[b]["prev"] = a
-
-    for location, log_tokens in maps_by_location.items():
+    for location, log_tokens in gathered.maps_by_location.items():
         filename = f"maps/{make_token(seed, 'map', location)}.png"
         _write_map_png(root / filename, seed, location)
         tables["map"].append(
@@ -504,11 +300,11 @@ def write_nuscenes(
         )
     for name, rows in tables.items():
         atomic_write_text(root / version / f"{name}.json", json.dumps(rows, indent=0, sort_keys=True))
-    write_masks_table(masks, root / "masks.jsonl")
-    write_masks_table(gt_masks, root / GT_MASKS_FILE)
+    write_masks_table(gathered.masks, root / "masks.jsonl")
+    write_masks_table(gathered.gt_masks, root / GT_MASKS_FILE)
     with open(root / "synth_truth.jsonl", "w") as fh:
-        fh.writelines(json.dumps(row, sort_keys=True) + "\n" for row in truth)
-    det_path = write_detections(root / "detections" / "fcos3d_simulated.json", detections, frame="global")
+        fh.writelines(json.dumps(row, sort_keys=True) + "\n" for row in gathered.truth)
+    det_path = write_detections(root / "detections" / "fcos3d_simulated.json", gathered.detections, frame="global")
     return {
         "dataset": "nuscenes",
         "version": version,
@@ -517,10 +313,339 @@ def write_nuscenes(
         "images": len(jobs) * len(CAMERAS),
         "annotations": len(tables["sample_annotation"]),
         "instances": len(tables["instance"]),
-        "masks": len(masks),
-        "gt_masks": len(gt_masks),
+        "masks": len(gathered.masks),
+        "gt_masks": len(gathered.gt_masks),
         "detections_file": str(det_path),
     }
+
+
+def _fixed_tables() -> dict[str, list[dict]]:
+    """The 13 tables, holding the rows that are the same in every world (categories, attributes,
+    visibility levels, sensors)."""
+    tables: dict[str, list[dict]] = {k: [] for k in _TABLE_NAMES}
+    for kind, (name, desc) in CATEGORIES.items():
+        tables["category"].append({"token": make_token("category", name), "name": name, "description": desc})
+    for name in ATTRIBUTES:
+        tables["attribute"].append({"token": make_token("attribute", name), "name": name, "description": name})
+    for tok, level, desc in VISIBILITY:
+        tables["visibility"].append({"token": tok, "level": level, "description": desc})
+    for ch in _CHANNELS:
+        tables["sensor"].append(
+            {"token": make_token("sensor", ch), "channel": ch, "modality": "lidar" if ch == LIDAR_CHANNEL else "camera"}
+        )
+    return tables
+
+
+def _plan_scenes(
+    root: Path, seed: int, scale: SynthScale, duration: float, scenes: Collection[str] | None
+) -> tuple[list[_SceneMeta], list[_SampleJob]]:
+    """The scenes to write (all of ``scale``'s, or those named in ``scenes``) and their keyframes' jobs."""
+    jobs: list[_SampleJob] = []
+    scene_meta = []
+    rng_meta = np.random.default_rng([seed, 31337])
+    for si, spec in enumerate(scale.nuscenes_scenes):
+        # Drawn for every scene of the scale, written or not, so that each scene's log and time stay its own.
+        logfile, date = _logfile(si, spec.night, rng_meta)
+        location = LOCATIONS[si % len(LOCATIONS)]
+        t0 = 1_530_000_000_000_000 + si * 86_400_000_000 + int(rng_meta.integers(0, 10**9))
+        if scenes is not None and spec.name not in scenes:
+            continue
+        scene_meta.append(_SceneMeta(si, spec, logfile, date, location, t0))
+        for k in range(scale.nuscenes_samples_per_scene):
+            jobs.append(_SampleJob(str(root), seed, si, duration, spec.night, k, t0 + k * 500_000, logfile))
+    return scene_meta, jobs
+
+
+def _scene_rows(
+    tables: dict[str, list[dict]],
+    gathered: _Gathered,
+    seed: int,
+    meta: _SceneMeta,
+    n_samples: int,
+    duration: float,
+    results: dict[tuple[int, int], dict],
+) -> None:
+    """Append the rows of one scene to ``tables`` (log to instances) and its masks, truth rows and
+    detections to ``gathered``; ``results``: :func:`_render_sample`'s, by (scene index, keyframe)."""
+    spec = meta.spec
+    scene = _scene(seed, meta.index, duration, spec.night)
+    log_token = make_token(seed, "log", meta.logfile)
+    tables["log"].append(
+        {
+            "token": log_token,
+            "logfile": meta.logfile,
+            "vehicle": meta.logfile[:4],
+            "date_captured": meta.date,
+            "location": meta.location,
+        }
+    )
+    gathered.maps_by_location.setdefault(meta.location, []).append(log_token)
+    rows = _SceneRows(
+        seed=seed,
+        name=spec.name,
+        scene=scene,
+        scene_token=make_token(seed, "scene", spec.name),
+        sample_tokens=[make_token(seed, "sample", spec.name, k) for k in range(n_samples)],
+        cs_tokens=_calibration_rows(tables, seed, spec.name),
+    )
+    desc = "Night, parked cars, dark street" if spec.night else "Day, parked cars, street, peds"
+    tables["scene"].append(
+        {
+            "token": rows.scene_token,
+            "log_token": log_token,
+            "nbr_samples": n_samples,
+            "first_sample_token": rows.sample_tokens[0],
+            "last_sample_token": rows.sample_tokens[-1],
+            "name": spec.name,
+            "description": desc,
+        }
+    )
+    ann_chain: dict[int, list[str]] = {}
+    sd_prev = {ch: "" for ch in _CHANNELS}
+    for k in range(n_samples):
+        res = results[meta.index, k]
+        t = k * KEYFRAME_DT
+        world_from_ego = scene.world_from_ego(t)
+        _sample_rows(tables, rows, k, meta.t0 + k * 500_000, world_from_ego, res, sd_prev)
+        gathered.masks += _mask_records(res["masks"])
+        gathered.gt_masks += _mask_records(res["gt_masks"])
+        sample_dets = _annotate_sample(tables, gathered.truth, rows, k, world_from_ego, res, ann_chain)
+        gathered.detections[rows.sample_tokens[k]] = sample_dets
+    _instance_rows(tables, rows, ann_chain)
+
+
+def _calibration_rows(tables: dict[str, list[dict]], seed: int, scene_name: str) -> dict[str, str]:
+    """Append the ``calibrated_sensor`` rows of one scene's channels; returns their tokens by channel."""
+    cs_tokens = {}
+    for cam in CAMERAS:
+        tok = make_token(seed, "cs", scene_name, cam.channel)
+        cs_tokens[cam.channel] = tok
+        tables["calibrated_sensor"].append(
+            {
+                "token": tok,
+                "sensor_token": make_token("sensor", cam.channel),
+                "translation": list(cam.translation),
+                "rotation": matrix_to_quaternion(cam.ego_from_cam()[:3, :3]).tolist(),
+                "camera_intrinsic": cam.K().tolist(),
+            }
+        )
+    cs_tokens[LIDAR_CHANNEL] = make_token(seed, "cs", scene_name, LIDAR_CHANNEL)
+    tables["calibrated_sensor"].append(
+        {
+            "token": cs_tokens[LIDAR_CHANNEL],
+            "sensor_token": make_token("sensor", LIDAR_CHANNEL),
+            "translation": list(LIDAR_TRANSLATION),
+            "rotation": matrix_to_quaternion(rotation_about_z(LIDAR_YAW)).tolist(),
+            "camera_intrinsic": [],
+        }
+    )
+    return cs_tokens
+
+
+def _sample_rows(
+    tables: dict[str, list[dict]],
+    rows: _SceneRows,
+    k: int,
+    ts: int,
+    world_from_ego: np.ndarray,
+    res: dict,
+    sd_prev: dict[str, str],
+) -> None:
+    """Append keyframe ``k``'s ``sample`` row and its ``ego_pose`` and ``sample_data`` rows (one per
+    channel, at ``ts`` microseconds, ego pose ``world_from_ego [4, 4]``); ``sd_prev`` holds each
+    channel's previous sample_data token and is moved on."""
+    seed, name, sample_tokens = rows.seed, rows.name, rows.sample_tokens
+    n_samples = len(sample_tokens)
+    tables["sample"].append(
+        {
+            "token": sample_tokens[k],
+            "timestamp": ts,
+            "scene_token": rows.scene_token,
+            "prev": sample_tokens[k - 1] if k else "",
+            "next": sample_tokens[k + 1] if k + 1 < n_samples else "",
+        }
+    )
+    files = {cam.channel: res["cams"][cam.channel]["file"] for cam in CAMERAS}
+    files[LIDAR_CHANNEL] = res["lidar_file"]
+    for ch in _CHANNELS:
+        sd_token = make_token(seed, "sd", name, k, ch)
+        # Real nuScenes gives every sample_data its own ego_pose, with the same token.
+        tables["ego_pose"].append(
+            {
+                "token": sd_token,
+                "timestamp": ts,
+                "rotation": matrix_to_quaternion(world_from_ego[:3, :3]).tolist(),
+                "translation": world_from_ego[:3, 3].tolist(),
+            }
+        )
+        is_cam = ch != LIDAR_CHANNEL
+        tables["sample_data"].append(
+            {
+                "token": sd_token,
+                "sample_token": sample_tokens[k],
+                "ego_pose_token": sd_token,
+                "calibrated_sensor_token": rows.cs_tokens[ch],
+                "timestamp": ts,
+                "fileformat": "jpg" if is_cam else "pcd",
+                "is_key_frame": True,
+                "height": IMAGE_H if is_cam else 0,
+                "width": IMAGE_W if is_cam else 0,
+                "filename": files[ch],
+                "prev": sd_prev[ch],
+                "next": make_token(seed, "sd", name, k + 1, ch) if k + 1 < n_samples else "",
+            }
+        )
+        sd_prev[ch] = sd_token
+
+
+def _mask_records(masks: list[dict]) -> list[MaskRecord]:
+    """:class:`MaskRecord` s of the mask dicts :func:`_render_sample` returns (full-size images)."""
+    return [
+        MaskRecord(
+            image=m["image"],
+            label=m["label"],
+            score=m["score"],
+            height=IMAGE_H,
+            width=IMAGE_W,
+            rle=m["rle"],
+            box=m["box"],
+        )
+        for m in masks
+    ]
+
+
+def _pixel_totals(res: dict) -> tuple[dict[int, int], dict[int, int]]:
+    """Visible and unoccluded pixels of each actor over all cameras of one rendered keyframe."""
+    vis_total: dict[int, int] = {}
+    alone_total: dict[int, int] = {}
+    for cam in CAMERAS:
+        c = res["cams"][cam.channel]
+        for a_id, v in c["visible"].items():
+            vis_total[a_id] = vis_total.get(a_id, 0) + v
+        for a_id, v in c["alone"].items():
+            alone_total[a_id] = alone_total.get(a_id, 0) + v
+    return vis_total, alone_total
+
+
+def _annotate_sample(
+    tables: dict[str, list[dict]],
+    truth: list[dict],
+    rows: _SceneRows,
+    k: int,
+    world_from_ego: np.ndarray,
+    res: dict,
+    ann_chain: dict[int, list[str]],
+) -> list[dict]:
+    """Append keyframe ``k``'s ``sample_annotation`` rows (labelled actors in range that the lidar or a
+    camera sees) and their truth rows, and chain each annotation to its actor's in ``ann_chain``.
+
+    Returns the keyframe's simulated detections.
+    """
+    seed, t = rows.seed, k * KEYFRAME_DT
+    ego_from_world = invert_transform(world_from_ego)
+    vis_total, alone_total = _pixel_totals(res)
+    sample_dets = []
+    for actor in rows.scene.actors:
+        if actor.kind not in LABELLED_KINDS:
+            continue
+        world_from_obj = actor.world_from_object(t)
+        centre_ego = transform_points(ego_from_world, world_from_obj[:3, 3][None])[0]
+        n_lidar = res["lidar_counts"].get(actor.actor_id, 0)
+        seen = alone_total.get(actor.actor_id, 0) > 0
+        if np.linalg.norm(centre_ego[:2]) > ANNOTATION_RANGE or (n_lidar == 0 and not seen):
+            continue
+        ann_token = make_token(seed, "ann", rows.name, k, actor.actor_id)
+        inst_token = make_token(seed, "instance", rows.name, actor.actor_id)
+        chain = ann_chain.setdefault(actor.actor_id, [])
+        chain.append(ann_token)
+        moving = actor.speed > 0.1
+        attr = {
+            "car": "vehicle.moving" if moving else "vehicle.parked",
+            "truck": "vehicle.moving" if moving else "vehicle.parked",
+            "pedestrian": "pedestrian.moving" if moving else "pedestrian.standing",
+        }[actor.kind]
+        tables["sample_annotation"].append(
+            {
+                "token": ann_token,
+                "sample_token": rows.sample_tokens[k],
+                "instance_token": inst_token,
+                "visibility_token": visibility_token(
+                    vis_total.get(actor.actor_id, 0), alone_total.get(actor.actor_id, 0)
+                ),
+                "attribute_tokens": [make_token("attribute", attr)],
+                "translation": world_from_obj[:3, 3].tolist(),
+                "size": actor.label_wlh.tolist(),
+                "rotation": matrix_to_quaternion(world_from_obj[:3, :3]).tolist(),
+                "prev": "",
+                "next": "",
+                "num_lidar_pts": n_lidar,
+                "num_radar_pts": 0,
+            }
+        )
+        truth += _truth_rows(actor, res, world_from_ego, world_from_obj, ann_token, inst_token)
+        det = _simulate_detection(seed, rows.name, k, actor, world_from_obj, world_from_ego, seen)
+        if det is not None:
+            det["sample_token"] = rows.sample_tokens[k]
+            sample_dets.append(det)
+    return sample_dets
+
+
+def _truth_rows(
+    actor: Actor,
+    res: dict,
+    world_from_ego: np.ndarray,
+    world_from_obj: np.ndarray,
+    ann_token: str,
+    inst_token: str,
+) -> list[dict]:
+    """The truth rows of one annotated actor (pose ``world_from_obj [4, 4]``): one per camera that sees it."""
+    out = []
+    for cam in CAMERAS:
+        c = res["cams"][cam.channel]
+        if actor.actor_id not in c["visible"]:
+            continue
+        cam_from_obj = invert_transform(world_from_ego @ cam.ego_from_cam()) @ world_from_obj
+        corners_uv, _ = project_points(box_corners(actor.label_wlh, cam_from_obj[:3, :3], cam_from_obj[:3, 3]), cam.K())
+        out.append(
+            {
+                "image": c["file"],
+                "ann_token": ann_token,
+                "instance_token": inst_token,
+                "actor_id": actor.actor_id,
+                "kind": actor.kind,
+                "K": cam.K().ravel().tolist(),
+                "R_o2c": cam_from_obj[:3, :3].ravel().tolist(),
+                "T_o2c": cam_from_obj[:3, 3].tolist(),
+                "wlh": actor.label_wlh.tolist(),
+                "visible_pixels": c["visible"][actor.actor_id],
+                "unoccluded_pixels": c["alone"].get(actor.actor_id, 0),
+                "box2d_corners": projected_box_extent(corners_uv).tolist(),
+            }
+        )
+    return out
+
+
+def _instance_rows(tables: dict[str, list[dict]], rows: _SceneRows, ann_chain: dict[int, list[str]]) -> None:
+    """Append one scene's ``instance`` rows and link each instance's annotations (prev / next)."""
+    actor_by_id = {a.actor_id: a for a in rows.scene.actors}
+    cat_token = {kind: make_token("category", name) for kind, (name, _) in CATEGORIES.items()}
+    for a_id, chain in ann_chain.items():
+        actor = actor_by_id[a_id]
+        inst_token = make_token(rows.seed, "instance", rows.name, a_id)
+        tables["instance"].append(
+            {
+                "token": inst_token,
+                "category_token": cat_token[actor.kind],
+                "nbr_annotations": len(chain),
+                "first_annotation_token": chain[0],
+                "last_annotation_token": chain[-1],
+            }
+        )
+    index = {r["token"]: r for r in tables["sample_annotation"]}
+    for chain in ann_chain.values():
+        for a, b in zip(chain[:-1], chain[1:]):
+            index[a]["next"] = b
+            index[b]["prev"] = a
 
 
 def _simulate_detection(
