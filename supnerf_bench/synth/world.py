@@ -146,6 +146,44 @@ def _ground_texture(rng: np.random.Generator, size: int = 256) -> np.ndarray:
     return acc.astype(np.float32)
 
 
+@dataclass
+class _Layout:
+    """A scene being filled with actors: its random stream, the stretch of road ``[s_min, s_max)``
+    the ego sees (road-frame metres) and the id the next actor gets."""
+
+    scene: Scene
+    rng: np.random.Generator
+    s_min: float
+    s_max: float
+    next_id: int = 0
+
+    def add(self, kind: str, wlh, prim, s: float, l: float, yaw_road: float, speed_: float = 0.0) -> None:
+        """Place one actor at road coordinates ``(s, l)``, heading ``yaw_road`` from the road's."""
+        scene = self.scene
+        xy = scene.road_to_world(np.array(s), np.array(l))
+        scene.actors.append(
+            Actor(
+                actor_id=self.next_id,
+                kind=kind,
+                wlh=np.asarray(wlh, dtype=np.float64),
+                primitives=prim,
+                start_xy=np.asarray(xy, dtype=np.float64),
+                yaw=float(np.mod(scene.heading + yaw_road + np.pi, 2 * np.pi) - np.pi),
+                speed=speed_,
+            )
+        )
+        self.next_id += 1
+
+    def car_or_truck(self, truck_p: float) -> tuple[str, np.ndarray, Primitives]:
+        """A truck with probability ``truck_p``, else a car: ``(kind, wlh [3], primitives)``."""
+        rng = self.rng
+        if rng.random() < truck_p:
+            wlh = np.array([rng.uniform(2.3, 2.6), rng.uniform(6.5, 8.5), rng.uniform(2.8, 3.4)])
+            return "truck", wlh, build_truck(wlh, rng)
+        wlh = sample_car_size(rng)
+        return "car", wlh, build_car(wlh, rng)
+
+
 def generate_scene(
     seed: int,
     index: int,
@@ -177,44 +215,35 @@ def generate_scene(
         sun_dir=sun,
         ground_texture=_ground_texture(rng),
     )
-    s_min, s_max = -45.0, speed * duration_s + 60.0
-    next_id = [0]
+    # The order of these steps is the order of the draws from ``rng``: changing it changes every scene.
+    layout = _Layout(scene, rng, -45.0, speed * duration_s + 60.0)
+    _add_parked_cars(layout)
+    _add_lot_cars(layout)
+    _add_traffic(layout, speed)
+    _add_pedestrians(layout)
+    _add_clutter(layout)
+    return scene
 
-    def add(kind: str, wlh, prim, s: float, l: float, yaw_road: float, speed_: float = 0.0) -> None:
-        xy = scene.road_to_world(np.array(s), np.array(l))
-        scene.actors.append(
-            Actor(
-                actor_id=next_id[0],
-                kind=kind,
-                wlh=np.asarray(wlh, dtype=np.float64),
-                primitives=prim,
-                start_xy=np.asarray(xy, dtype=np.float64),
-                yaw=float(np.mod(scene.heading + yaw_road + np.pi, 2 * np.pi) - np.pi),
-                speed=speed_,
-            )
-        )
-        next_id[0] += 1
 
-    def car_or_truck(truck_p: float):
-        if rng.random() < truck_p:
-            wlh = np.array([rng.uniform(2.3, 2.6), rng.uniform(6.5, 8.5), rng.uniform(2.8, 3.4)])
-            return "truck", wlh, build_truck(wlh, rng)
-        wlh = sample_car_size(rng)
-        return "car", wlh, build_car(wlh, rng)
-
-    # Parking strips on both sides: rows of cars that occlude each other.
+def _add_parked_cars(layout: _Layout) -> None:
+    """Parking strips on both sides: rows of cars that occlude each other."""
+    rng, add, s_min, s_max = layout.rng, layout.add, layout.s_min, layout.s_max
     for side in (-1.0, 1.0):
         s = s_min + rng.uniform(0, 6)
         while s < s_max:
             if rng.random() < 0.22:
                 s += rng.uniform(4, 9)
                 continue
-            kind, wlh, prim = car_or_truck(0.06)
+            kind, wlh, prim = layout.car_or_truck(0.06)
             length = wlh[1]
             yaw = (0.0 if rng.random() < 0.7 else np.pi) + rng.normal(0, 0.06)
             add(kind, wlh, prim, s + length / 2, side * (PARKING_L + rng.normal(0, 0.15)), yaw)
             s += length + rng.uniform(0.9, 4.0)
-    # Open lots behind the sidewalk: cars at any yaw, for orientation diversity.
+
+
+def _add_lot_cars(layout: _Layout) -> None:
+    """Open lots behind the sidewalk: cars at any yaw, for orientation diversity."""
+    rng, add, s_min, s_max = layout.rng, layout.add, layout.s_min, layout.s_max
     for side in (-1.0, 1.0):
         for s in np.arange(s_min, s_max, 6.2):
             for l_abs in (12.5, 18.5):
@@ -228,7 +257,12 @@ def generate_scene(
                         side * (l_abs + rng.normal(0, 0.4)),
                         rng.uniform(-np.pi, np.pi),
                     )
-    # Moving traffic: one speed per lane so cars in a lane never collide.
+
+
+def _add_traffic(layout: _Layout, speed: float) -> None:
+    """Moving traffic around the ego (driving at ``speed`` m/s): one speed per lane so cars in a
+    lane never collide."""
+    rng, add, s_min, s_max = layout.rng, layout.add, layout.s_min, layout.s_max
     lane_speeds = {-LANE_CENTRE: speed + rng.uniform(0.5, 2.0), LANE_CENTRE: -rng.uniform(5.0, 9.0)}
     for l, v in lane_speeds.items():
         s = s_min + rng.uniform(0, 10)
@@ -237,11 +271,15 @@ def generate_scene(
             if l < 0 and -10 < s < 18:
                 s += 18
                 continue
-            kind, wlh, prim = car_or_truck(0.08)
+            kind, wlh, prim = layout.car_or_truck(0.08)
             yaw = 0.0 if v > 0 else np.pi
             add(kind, wlh, prim, s, l + rng.normal(0, 0.1), yaw, abs(v))
             s += wlh[1] + rng.uniform(10, 28)
-    # Pedestrians on the sidewalks.
+
+
+def _add_pedestrians(layout: _Layout) -> None:
+    """Pedestrians standing on the sidewalks."""
+    rng, add, s_min, s_max = layout.rng, layout.add, layout.s_min, layout.s_max
     for _ in range(int(rng.integers(4, 10))):
         wlh = np.array([rng.uniform(0.5, 0.7), rng.uniform(0.4, 0.6), rng.uniform(1.55, 1.9)])
         add(
@@ -253,7 +291,11 @@ def generate_scene(
             rng.uniform(-np.pi, np.pi),
             0.0,
         )
-    # Clutter: poles, trees, bins at the kerb; buildings behind the lots.
+
+
+def _add_clutter(layout: _Layout) -> None:
+    """Clutter: poles, trees, bins at the kerb; buildings behind the lots."""
+    rng, add, s_min, s_max = layout.rng, layout.add, layout.s_min, layout.s_max
     for side in (-1.0, 1.0):
         for s in np.arange(s_min, s_max, 17.0):
             add(
@@ -277,4 +319,3 @@ def generate_scene(
             wlh = np.array([rng.uniform(8, 14), length, h])
             add("building", wlh, build_block(wlh, rgb), s + length / 2, side * (24 + wlh[0] / 2), 0.0)
             s += length + rng.uniform(0.5, 6)
-    return scene
