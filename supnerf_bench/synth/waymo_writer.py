@@ -449,6 +449,7 @@ def _instance_extents(instance: np.ndarray) -> tuple[dict[int, int], dict[int, t
 
 
 def _camera_job(plan: SegmentPlan, frame: int, camera: int) -> dict:
+    """Render one camera image of a frame; returns its rows of every camera component, masks and truth."""
     cal = plan.camera(camera)
     scene = segment_scene(plan)
     t = plan.times[frame]
@@ -460,13 +461,37 @@ def _camera_job(plan: SegmentPlan, frame: int, camera: int) -> dict:
     ok, jpeg = cv2.imencode(".jpg", view.rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
     if not ok:
         raise RuntimeError(f"JPEG encoding failed for {plan.name} frame {frame} camera {camera}")
+    image_row = _camera_image_row(plan, scene, t, ts, camera, jpeg.tobytes())
+    key = image_key(plan.name, ts, camera)
+    kinds = {a.actor_id: a.kind for a in scene.actors}
+
+    rng = np.random.default_rng([plan.seed, plan.index, frame, int(camera), 1])
+    masks = [
+        MaskRecord(key, label, score, cal.height, cal.width, encode_rle(m), box)
+        for label, score, m, box in simulate_instance_masks(view.instance, kinds, rng, plan.night)
+    ]
+    truth, camera_boxes, assoc_candidates = _camera_object_rows(plan, scene, t, ts, camera, cam_from_world, view)
+    return {
+        "camera_image": image_row,
+        "camera_box": camera_boxes,
+        "association": assoc_candidates,
+        "projected": _projected_box_rows(plan, scene, t, ts, camera, cam_from_vehicle),
+        "masks": masks,
+        "truth": truth,
+        "camera_box_types": {r["key.camera_object_id"]: r["[CameraBoxComponent].type"] for r in camera_boxes},
+    }
+
+
+def _camera_image_row(plan: SegmentPlan, scene: Scene, t: float, ts: int, camera: int, jpeg: bytes) -> dict:
+    """The ``camera_image`` row of one image (``jpeg``: its encoded bytes) at time ``t`` s, timestamp ``ts`` us."""
+    world_from_vehicle = scene.world_from_ego(t)
     lin, yaw_rate = _ego_velocity(scene, t)
     c = "[CameraImageComponent]."
-    image_row = {
+    return {
         "key.segment_context_name": plan.name,
         "key.frame_timestamp_micros": ts,
         "key.camera_name": int(camera),
-        c + "image": jpeg.tobytes(),
+        c + "image": jpeg,
         c + "pose.transform": transform_to_list(world_from_vehicle),
         c + "velocity.linear_velocity.x": float(lin[0]),
         c + "velocity.linear_velocity.y": float(lin[1]),
@@ -480,19 +505,24 @@ def _camera_job(plan: SegmentPlan, frame: int, camera: int) -> dict:
         c + "rolling_shutter_params.camera_trigger_time": ts / 1e6,
         c + "rolling_shutter_params.camera_readout_done_time": ts / 1e6,
     }
+
+
+def _camera_object_rows(
+    plan: SegmentPlan,
+    scene: Scene,
+    t: float,
+    ts: int,
+    camera: int,
+    cam_from_world: np.ndarray,
+    view: CameraRender,
+) -> tuple[list[dict], list[dict], list[dict]]:
+    """Truth rows (actors with a visible pixel), ``camera_box`` rows (at least
+    :data:`CAMERA_BOX_MIN_PIXELS`) and pedestrians' association candidates of one image's labelled actors."""
+    cal = plan.camera(camera)
     key = image_key(plan.name, ts, camera)
-    kinds = {a.actor_id: a.kind for a in scene.actors}
     visible, extents = _instance_extents(view.instance)
-
-    rng = np.random.default_rng([plan.seed, plan.index, frame, int(camera), 1])
-    masks = [
-        MaskRecord(key, label, score, cal.height, cal.width, encode_rle(m), box)
-        for label, score, m, box in simulate_instance_masks(view.instance, kinds, rng, plan.night)
-    ]
-
-    truth, camera_boxes, assoc_candidates, projected = [], [], [], []
+    truth, camera_boxes, assoc_candidates = [], [], []
     b2 = "[CameraBoxComponent]."
-    pb = "[ProjectedLiDARBoxComponent]."
     for a in scene.actors:
         if a.kind not in LABELLED_KINDS:
             continue
@@ -543,6 +573,17 @@ def _camera_job(plan: SegmentPlan, frame: int, camera: int) -> dict:
                         "key.laser_object_id": lid,
                     }
                 )
+    return truth, camera_boxes, assoc_candidates
+
+
+def _projected_box_rows(
+    plan: SegmentPlan, scene: Scene, t: float, ts: int, camera: int, cam_from_vehicle: np.ndarray
+) -> list[dict]:
+    """``projected_lidar_box`` rows of one image: every labelled box in front of the camera and
+    overlapping the image, its projection's extent clamped to the image."""
+    cal = plan.camera(camera)
+    pb = "[ProjectedLiDARBoxComponent]."
+    projected = []
     for b in _labelled_boxes(scene, t):
         pts = transform_points(cam_from_vehicle, b.corners())
         if (pts[:, 2] <= 0.1).any():
@@ -568,15 +609,7 @@ def _camera_job(plan: SegmentPlan, frame: int, camera: int) -> dict:
                 pb + "type": int(KIND_TO_BOX_TYPE[b.kind]),
             }
         )
-    return {
-        "camera_image": image_row,
-        "camera_box": camera_boxes,
-        "association": assoc_candidates,
-        "projected": projected,
-        "masks": masks,
-        "truth": truth,
-        "camera_box_types": {r["key.camera_object_id"]: r[b2 + "type"] for r in camera_boxes},
-    }
+    return projected
 
 
 def _run_job(job: _Job) -> dict:
