@@ -35,6 +35,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -198,7 +199,6 @@ def _write_frame(job: _FrameJob) -> dict:
     name = frame_name(job.frame)
     calib = kitti_calib()
     K = calib.K(2)
-    t2 = camera_offset(calib.P2)
     world_from_velo = scene.world_from_ego(job.time_s) @ ego_from_velo()
     rect_from_world = calib.rect_from_velo() @ invert_transform(world_from_velo)
     cam2_from_world = calib.cam_from_rect(2) @ rect_from_world
@@ -220,55 +220,7 @@ def _write_frame(job: _FrameJob) -> dict:
     image_rel = f"training/image_2/{name}.png"
     cv2.imwrite(str(root / image_rel), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
 
-    ids, counts = np.unique(instance[instance >= 0], return_counts=True)
-    visible_counts = dict(zip(ids.tolist(), counts.tolist()))
-    labels: list[KittiLabel] = []
-    truth: list[dict] = []
-    for actor in scene.actors:
-        visible = visible_counts.get(actor.actor_id, 0)
-        if actor.kind not in LABELLED_KINDS or visible == 0:
-            continue
-        rect_from_obj = rect_from_world @ actor.world_from_object(job.time_s)
-        R, T = rect_from_obj[:3, :3], rect_from_obj[:3, 3]
-        if not 0.0 < T[2] <= MAX_DEPTH:
-            continue
-        corners = box_corners(actor.label_wlh, R, T + t2)
-        # A corner at or behind the camera plane projects to infinity; pinning it just in
-        # front keeps the extent finite and the object duly (heavily) truncated.
-        corners[:, 2] = np.maximum(corners[:, 2], 0.1)
-        uv, _ = project_points(corners, K)
-        truncated = _truncation(projected_box_extent(uv))
-        unoccluded = int(render.alone_counts.get(actor.actor_id, visible))
-        bbox = _mask_extent(instance == actor.actor_id)
-        dims, loc, rotation_y, _ = pose_to_label_fields(R, T, actor.label_wlh)
-        # Alpha from the rounded fields, so that a reader recomputing it agrees with the file.
-        alpha = alpha_from_rotation_y(round(rotation_y, 2), round(loc[0], 2), round(loc[2], 2))
-        labels.append(
-            KittiLabel(
-                type=KITTI_TYPES[actor.kind],
-                truncated=truncated,
-                occluded=occlusion_level(visible, unoccluded),
-                alpha=alpha,
-                bbox=bbox,
-                dimensions=dims,
-                location=loc,
-                rotation_y=rotation_y,
-            )
-        )
-        truth.append(
-            {
-                "image": image_rel,
-                "label_index": len(labels) - 1,
-                "actor_id": int(actor.actor_id),
-                "kind": actor.kind,
-                "K": [_r(v) for v in K.ravel()],
-                "R_o2c": [_r(v) for v in R.ravel()],
-                "T_o2c": [_r(v) for v in T + t2],
-                "wlh": [_r(v) for v in actor.label_wlh],
-                "visible_pixels": int(visible),
-                "unoccluded_pixels": unoccluded,
-            }
-        )
+    labels, truth = _frame_labels(scene, job.time_s, calib, rect_from_world, render.alone_counts, instance, image_rel)
     write_labels(root / "training" / "label_2" / f"{name}.txt", labels)
     write_calib(root / "training" / "calib" / f"{name}.txt", calib)
 
@@ -307,6 +259,71 @@ def _write_frame(job: _FrameJob) -> dict:
     }
 
 
+def _frame_labels(
+    scene: Scene,
+    time_s: float,
+    calib: KittiCalib,
+    rect_from_world: np.ndarray,
+    alone_counts: dict[int, int],
+    instance: np.ndarray,
+    image_rel: str,
+) -> tuple[list[KittiLabel], list[dict]]:
+    """The KITTI labels of the labelled actors seen in image 2 (``instance [H, W]`` actor ids) at
+    ``time_s``, and their ``synth_truth`` rows (camera 2's pinhole frame)."""
+    K = calib.K(2)
+    t2 = camera_offset(calib.P2)
+    ids, counts = np.unique(instance[instance >= 0], return_counts=True)
+    visible_counts = dict(zip(ids.tolist(), counts.tolist()))
+    labels: list[KittiLabel] = []
+    truth: list[dict] = []
+    for actor in scene.actors:
+        visible = visible_counts.get(actor.actor_id, 0)
+        if actor.kind not in LABELLED_KINDS or visible == 0:
+            continue
+        rect_from_obj = rect_from_world @ actor.world_from_object(time_s)
+        R, T = rect_from_obj[:3, :3], rect_from_obj[:3, 3]
+        if not 0.0 < T[2] <= MAX_DEPTH:
+            continue
+        corners = box_corners(actor.label_wlh, R, T + t2)
+        # A corner at or behind the camera plane projects to infinity; pinning it just in
+        # front keeps the extent finite and the object duly (heavily) truncated.
+        corners[:, 2] = np.maximum(corners[:, 2], 0.1)
+        uv, _ = project_points(corners, K)
+        truncated = _truncation(projected_box_extent(uv))
+        unoccluded = int(alone_counts.get(actor.actor_id, visible))
+        bbox = _mask_extent(instance == actor.actor_id)
+        dims, loc, rotation_y, _ = pose_to_label_fields(R, T, actor.label_wlh)
+        # Alpha from the rounded fields, so that a reader recomputing it agrees with the file.
+        alpha = alpha_from_rotation_y(round(rotation_y, 2), round(loc[0], 2), round(loc[2], 2))
+        labels.append(
+            KittiLabel(
+                type=KITTI_TYPES[actor.kind],
+                truncated=truncated,
+                occluded=occlusion_level(visible, unoccluded),
+                alpha=alpha,
+                bbox=bbox,
+                dimensions=dims,
+                location=loc,
+                rotation_y=rotation_y,
+            )
+        )
+        truth.append(
+            {
+                "image": image_rel,
+                "label_index": len(labels) - 1,
+                "actor_id": int(actor.actor_id),
+                "kind": actor.kind,
+                "K": [_r(v) for v in K.ravel()],
+                "R_o2c": [_r(v) for v in R.ravel()],
+                "T_o2c": [_r(v) for v in T + t2],
+                "wlh": [_r(v) for v in actor.label_wlh],
+                "visible_pixels": int(visible),
+                "unoccluded_pixels": unoccluded,
+            }
+        )
+    return labels, truth
+
+
 def split_frames(n_frames: int, seed: int, val_fraction: float) -> tuple[list[int], list[int]]:
     """Train and val frame indices: whole scenes go to val until it holds about
     ``val_fraction`` of the frames, in an order drawn from ``seed``."""
@@ -337,23 +354,8 @@ def write_kitti(root: Path, seed: int, scale: SynthScale, workers: int = 1, prog
         (root / "training" / sub).mkdir(parents=True, exist_ok=True)
     (root / "ImageSets").mkdir(parents=True, exist_ok=True)
     n = int(scale.kitti_frames)
-    duration = FRAME_DT * (FRAMES_PER_SCENE - 1) + 2.0
-    frame_jobs = [
-        _FrameJob(
-            root=str(root),
-            seed=seed,
-            frame=k,
-            scene_index=SCENE_INDEX_BASE + k // FRAMES_PER_SCENE,
-            time_s=FRAME_DT * (k % FRAMES_PER_SCENE),
-            duration_s=duration,
-        )
-        for k in range(n)
-    ]
+    frame_jobs = _frame_jobs(root, seed, n)
     scene_jobs = [tuple(frame_jobs[k : k + FRAMES_PER_SCENE]) for k in range(0, n, FRAMES_PER_SCENE)]
-    masks: list[MaskRecord] = []
-    truth: list[dict] = []
-    label_counts: dict[str, int] = {}
-    lidar_points = 0
     results = map_in_order(
         _write_scene_frames,
         scene_jobs,
@@ -361,12 +363,9 @@ def write_kitti(root: Path, seed: int, scale: SynthScale, workers: int = 1, prog
         desc="kitti scenes",
         progress=progress,
     )
-    for res in (frame for scene_frames in results for frame in scene_frames):
-        masks += res["masks"]
-        truth += res["truth"]
-        lidar_points += res["lidar_points"]
-        for t in res["labels"]:
-            label_counts[t] = label_counts.get(t, 0) + 1
+    masks, truth, label_counts, lidar_points = _gather_frames(
+        frame for scene_frames in results for frame in scene_frames
+    )
 
     train, val = split_frames(n, seed, scale.kitti_val_fraction)
     for split, frames in (("train", train), ("val", val)):
@@ -379,17 +378,6 @@ def write_kitti(root: Path, seed: int, scale: SynthScale, workers: int = 1, prog
     det = write_detections(
         root / "detections" / "fcos3d_simulated.json", camera_frame_detections(truth, seed), frame="camera"
     )
-
-    written = [root / "masks.jsonl", root / "synth_truth.jsonl", det]
-    written += [root / "ImageSets" / f"{s}.txt" for s in ("train", "val")]
-    for k in range(n):
-        name = frame_name(k)
-        written += [
-            root / "training" / "image_2" / f"{name}.png",
-            root / "training" / "label_2" / f"{name}.txt",
-            root / "training" / "calib" / f"{name}.txt",
-            root / "training" / "velodyne" / f"{name}.bin",
-        ]
     return {
         "dataset": "kitti",
         "root": str(root),
@@ -402,6 +390,52 @@ def write_kitti(root: Path, seed: int, scale: SynthScale, workers: int = 1, prog
         "truth_rows": len(truth),
         "masks": len(masks),
         "lidar_points": lidar_points,
-        "bytes": sum(p.stat().st_size for p in written),
+        "bytes": sum(p.stat().st_size for p in _written_files(root, det, n)),
         "seconds": round(time.perf_counter() - start, 2),
     }
+
+
+def _frame_jobs(root: Path, seed: int, n: int) -> list[_FrameJob]:
+    """The jobs of frames ``0 .. n - 1``: ``FRAMES_PER_SCENE`` consecutive frames per scene, ``FRAME_DT`` apart."""
+    duration = FRAME_DT * (FRAMES_PER_SCENE - 1) + 2.0
+    return [
+        _FrameJob(
+            root=str(root),
+            seed=seed,
+            frame=k,
+            scene_index=SCENE_INDEX_BASE + k // FRAMES_PER_SCENE,
+            time_s=FRAME_DT * (k % FRAMES_PER_SCENE),
+            duration_s=duration,
+        )
+        for k in range(n)
+    ]
+
+
+def _gather_frames(frames: Iterable[dict]) -> tuple[list[MaskRecord], list[dict], dict[str, int], int]:
+    """The masks, truth rows, label counts per type and lidar points of the frames' results, in frame order."""
+    masks: list[MaskRecord] = []
+    truth: list[dict] = []
+    label_counts: dict[str, int] = {}
+    lidar_points = 0
+    for res in frames:
+        masks += res["masks"]
+        truth += res["truth"]
+        lidar_points += res["lidar_points"]
+        for t in res["labels"]:
+            label_counts[t] = label_counts.get(t, 0) + 1
+    return masks, truth, label_counts, lidar_points
+
+
+def _written_files(root: Path, det: Path, n: int) -> list[Path]:
+    """The files :func:`write_kitti` wrote for ``n`` frames (``det``: the detections file)."""
+    written = [root / "masks.jsonl", root / "synth_truth.jsonl", det]
+    written += [root / "ImageSets" / f"{s}.txt" for s in ("train", "val")]
+    for k in range(n):
+        name = frame_name(k)
+        written += [
+            root / "training" / "image_2" / f"{name}.png",
+            root / "training" / "label_2" / f"{name}.txt",
+            root / "training" / "calib" / f"{name}.txt",
+            root / "training" / "velodyne" / f"{name}.bin",
+        ]
+    return written
