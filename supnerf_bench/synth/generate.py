@@ -70,6 +70,38 @@ def generate_world(
     """
     out = Path(out)
     scale_obj = get_scale(scale) if isinstance(scale, str) else scale
+    scene_filter = _check_arguments(datasets, seed, scale_obj, nuscenes_split)
+    _check_writable(out)
+    workers = workers or max(1, min(os.cpu_count() or 1, 8))
+    keep_freed_memory()
+    with single_threaded():  # the world's numpy work, on this core, without leaving it so
+        writers = _writers()
+        summary: dict = {"toolkit_version": __version__, "seed": seed, "scale": scale_obj.name, "datasets": {}}
+        for name in datasets:
+            final = out / name
+            info, seconds = _write_dataset(
+                writers[name],
+                name,
+                out,
+                seed,
+                scale_obj,
+                workers,
+                progress,
+                pred_instance,
+                scene_filter,
+                nuscenes_split,
+            )
+            summary["datasets"][name] = info
+            log(f"{name}: {_describe(info, seconds)} -> {final}")
+    atomic_write_text(out / "synth_manifest.json", json.dumps(summary, indent=2, sort_keys=True))
+    return summary
+
+
+def _check_arguments(
+    datasets: tuple[str, ...], seed: int, scale: SynthScale, nuscenes_split: str | None
+) -> dict[str, tuple[str, ...]]:
+    """Refuse unknown datasets, a negative seed or a split without its dataset; returns the scene
+    names to write per dataset that writes only some (nuScenes with ``nuscenes_split``)."""
     unknown = [d for d in datasets if d not in DATASETS]
     if unknown:
         raise SynthError(f"unknown dataset(s) {unknown}: choose from {list(DATASETS)}")
@@ -79,55 +111,58 @@ def generate_world(
     if nuscenes_split is not None:
         if "nuscenes" not in datasets:
             raise SynthError(f"a nuScenes split ({nuscenes_split!r}) was given, but not the nuscenes dataset")
-        scene_filter["nuscenes"] = nuscenes_split_scenes(scale_obj, nuscenes_split)
-    _check_writable(out)
-    workers = workers or max(1, min(os.cpu_count() or 1, 8))
-    keep_freed_memory()
-    with single_threaded():  # the world's numpy work, on this core, without leaving it so
-        writers = _writers()
-        summary: dict = {"toolkit_version": __version__, "seed": seed, "scale": scale_obj.name, "datasets": {}}
-        for name in datasets:
-            final = out / name
-            tmp = out / f".{name}.partial"
-            if tmp.exists():
-                shutil.rmtree(tmp)
-            tmp.mkdir(parents=True)
-            t0 = time.perf_counter()
-            subset = {"scenes": scene_filter[name]} if name in scene_filter else {}
-            info = writers[name](tmp, seed, scale_obj, workers=workers, progress=progress, **subset)
-            # Paths relative to the world folder and no timings: two same-seed worlds write the same manifest.
-            info = {
-                k: (str(v).replace(str(tmp), name) if isinstance(v, str) else v)
-                for k, v in info.items()
-                if k != "seconds"
-            }
-            if name in scene_filter:
-                info["split"] = nuscenes_split
-            if pred_instance and name in ("nuscenes", "kitti"):
-                from supnerf_bench.masks import read_masks_table, write_pred_instance_layout
+        scene_filter["nuscenes"] = nuscenes_split_scenes(scale, nuscenes_split)
+    return scene_filter
 
-                # The authors' scripts read masks in their own layouts: nuScenes
-                # pred_instance/<CHANNEL>/<image>.json, KITTI training/pred_instance/<frame>.json
-                # (+ one PNG per instance). Waymo has no such layout in their release.
-                info["pred_instance_images"] = write_pred_instance_layout(read_masks_table(tmp / "masks.jsonl"), tmp)
-            from supnerf_bench.synth.pred_det3d import write_world_pred_det3d
 
-            # The same simulated detections in the authors' per-image FCOS3D layout
-            # (<dataset>/pred_det3d/<CHANNEL>/<image>.json), for --detections <folder>.
-            info["pred_det3d_images"] = write_world_pred_det3d(name, tmp, info.get("version"))
-            if name == "kitti":  # and the authors' KITTI layout, training/pred/<frame>.txt
-                from supnerf_bench.synth.pred_det3d import write_world_kitti_pred
+def _write_dataset(
+    writer: Callable[..., dict],
+    name: str,
+    out: Path,
+    seed: int,
+    scale: SynthScale,
+    workers: int,
+    progress: bool,
+    pred_instance: bool,
+    scene_filter: dict[str, tuple[str, ...]],
+    nuscenes_split: str | None,
+) -> tuple[dict, float]:
+    """Write dataset ``name`` into a hidden folder, add the authors' layouts, and rename it to
+    ``out/<name>``; returns its manifest entry and the seconds it took."""
+    final = out / name
+    tmp = out / f".{name}.partial"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    t0 = time.perf_counter()
+    subset = {"scenes": scene_filter[name]} if name in scene_filter else {}
+    info = writer(tmp, seed, scale, workers=workers, progress=progress, **subset)
+    # Paths relative to the world folder and no timings: two same-seed worlds write the same manifest.
+    info = {k: (str(v).replace(str(tmp), name) if isinstance(v, str) else v) for k, v in info.items() if k != "seconds"}
+    if name in scene_filter:
+        info["split"] = nuscenes_split
+    if pred_instance and name in ("nuscenes", "kitti"):
+        from supnerf_bench.masks import read_masks_table, write_pred_instance_layout
 
-                info["kitti_pred_frames"] = write_world_kitti_pred(tmp)
-            seconds = time.perf_counter() - t0  # logged, not stored: same-seed worlds write identical manifests
-            info["bytes"] = folder_size(tmp)
-            if final.exists():
-                shutil.rmtree(final)
-            os.replace(tmp, final)
-            summary["datasets"][name] = info
-            log(f"{name}: {_describe(info, seconds)} -> {final}")
-    atomic_write_text(out / "synth_manifest.json", json.dumps(summary, indent=2, sort_keys=True))
-    return summary
+        # The authors' scripts read masks in their own layouts: nuScenes
+        # pred_instance/<CHANNEL>/<image>.json, KITTI training/pred_instance/<frame>.json
+        # (+ one PNG per instance). Waymo has no such layout in their release.
+        info["pred_instance_images"] = write_pred_instance_layout(read_masks_table(tmp / "masks.jsonl"), tmp)
+    from supnerf_bench.synth.pred_det3d import write_world_pred_det3d
+
+    # The same simulated detections in the authors' per-image FCOS3D layout
+    # (<dataset>/pred_det3d/<CHANNEL>/<image>.json), for --detections <folder>.
+    info["pred_det3d_images"] = write_world_pred_det3d(name, tmp, info.get("version"))
+    if name == "kitti":  # and the authors' KITTI layout, training/pred/<frame>.txt
+        from supnerf_bench.synth.pred_det3d import write_world_kitti_pred
+
+        info["kitti_pred_frames"] = write_world_kitti_pred(tmp)
+    seconds = time.perf_counter() - t0  # logged, not stored: same-seed worlds write identical manifests
+    info["bytes"] = folder_size(tmp)
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    return info, seconds
 
 
 def nuscenes_split_scenes(scale: SynthScale, split: str) -> tuple[str, ...]:
