@@ -195,6 +195,76 @@ def _group_cones(dirs: np.ndarray, group: int) -> tuple[np.ndarray, np.ndarray]:
     return axis, np.clip(cos_half, -1.0, 1.0)
 
 
+@dataclass(frozen=True)
+class _BundleCones:
+    """Cones around the ray bundles of :func:`cast_rays` (``group > 1``).
+
+    Attributes:
+        group: rays per bundle.
+        axis: ``[G, 3]`` unit axis of each bundle's cone.
+        angle: ``[G]`` half-angle of each bundle's cone, radians.
+        all_axis: ``[3]`` unit axis of one cone around all the bundles.
+        all_angle: half-angle of that cone, radians.
+    """
+
+    group: int
+    axis: np.ndarray
+    angle: np.ndarray
+    all_axis: np.ndarray
+    all_angle: float
+
+
+def _bundle_cones(dirs: np.ndarray, group: int) -> _BundleCones:
+    """The cones of the bundles of ``group`` consecutive rays of ``dirs [N, 3]``, and one around them all."""
+    cone_axis, cone_cos = _group_cones(dirs, group)
+    cone_angle = np.arccos(cone_cos)
+    # One cone around all bundles rejects actors behind or beside the camera at once.
+    all_axis = cone_axis.mean(axis=0)
+    all_axis /= max(float(np.linalg.norm(all_axis)), 1e-12)
+    all_angle = float((np.arccos(np.clip(cone_axis @ all_axis, -1.0, 1.0)) + cone_angle).max())
+    return _BundleCones(group, cone_axis, cone_angle, all_axis, all_angle)
+
+
+def _candidate_rays(rel: np.ndarray, radius: float, dirs: np.ndarray, cones: _BundleCones | None) -> np.ndarray:
+    """Indices ``[M]`` of the rays ``dirs [N, 3]`` that may meet a bounding sphere of ``radius`` whose
+    centre is ``rel [3]`` from the rays' origin (all of them when the origin is inside it)."""
+    n = dirs.shape[0]
+    dist = float(np.linalg.norm(rel))
+    if dist > radius:
+        half = float(np.arcsin(radius / dist))
+        if cones is not None:
+            group = cones.group
+            if np.arccos(np.clip(cones.all_axis @ (rel / dist), -1.0, 1.0)) > cones.all_angle + half:
+                return np.arange(0)
+            ang = np.arccos(np.clip(cones.axis @ (rel / dist), -1.0, 1.0))
+            groups = np.nonzero(ang <= cones.angle + half + 1e-6)[0]
+            if groups.size == 0:
+                return np.arange(0)
+            cand = (groups[:, None] * group + np.arange(group)[None, :]).ravel()
+        else:
+            cand = np.arange(n)
+        return cand[dirs[cand] @ (rel / dist).astype(np.float32) >= np.cos(half) - 1e-6]
+    return np.arange(n)
+
+
+def _ground_hits(origin: np.ndarray, dirs: np.ndarray) -> RayHits:
+    """The hits of rays ``dirs [N, 3]`` (float32) from ``origin [3]`` on the ground plane z = 0 alone
+    (the sky elsewhere), as the buffers the actors' hits then overwrite."""
+    n = dirs.shape[0]
+    t = np.full(n, np.inf, dtype=np.float32)
+    actor = np.full(n, SKY_ID, dtype=np.int32)
+    normal = np.zeros((n, 3), dtype=np.float32)
+    albedo = np.zeros((n, 3), dtype=np.float32)
+    emissive = np.zeros(n, dtype=bool)
+    down = dirs[:, 2] < -1e-9
+    t_ground = np.where(down, np.float32(-origin[2]) / np.where(down, dirs[:, 2], np.float32(-1.0)), np.inf)
+    ground = np.isfinite(t_ground) & (t_ground > 0)
+    t[ground] = t_ground[ground]
+    actor[ground] = GROUND_ID
+    normal[ground] = (0.0, 0.0, 1.0)
+    return RayHits(t=t, actor=actor, normal=normal, albedo=albedo, emissive=emissive, alone_counts={})
+
+
 def cast_rays(
     actors: list[PlacedActor],
     origin: np.ndarray,
@@ -213,53 +283,21 @@ def cast_rays(
             speed comes from. ``N`` must then be a multiple of ``group``.
         max_distance: actors whose bounding sphere lies beyond this are ignored.
     """
-    n = dirs.shape[0]
     # float32 halves the memory traffic, which is what the ray caster is bound by;
     # at 100 m it still resolves 10 micrometres.
     dirs = dirs.astype(np.float32)
     origin = np.asarray(origin, dtype=np.float64)
-    t = np.full(n, np.inf, dtype=np.float32)
-    actor = np.full(n, SKY_ID, dtype=np.int32)
-    normal = np.zeros((n, 3), dtype=np.float32)
-    albedo = np.zeros((n, 3), dtype=np.float32)
-    emissive = np.zeros(n, dtype=bool)
-    down = dirs[:, 2] < -1e-9
-    t_ground = np.where(down, np.float32(-origin[2]) / np.where(down, dirs[:, 2], np.float32(-1.0)), np.inf)
-    ground = np.isfinite(t_ground) & (t_ground > 0)
-    t[ground] = t_ground[ground]
-    actor[ground] = GROUND_ID
-    normal[ground] = (0.0, 0.0, 1.0)
-    if group > 1:
-        cone_axis, cone_cos = _group_cones(dirs, group)
-        cone_angle = np.arccos(cone_cos)
-        # One cone around all bundles rejects actors behind or beside the camera at once.
-        all_axis = cone_axis.mean(axis=0)
-        all_axis /= max(float(np.linalg.norm(all_axis)), 1e-12)
-        all_angle = float((np.arccos(np.clip(cone_axis @ all_axis, -1.0, 1.0)) + cone_angle).max())
-    alone: dict[int, int] = {}
+    hits = _ground_hits(origin, dirs)
+    t, actor, normal, albedo, emissive = hits.t, hits.actor, hits.normal, hits.albedo, hits.emissive
+    cones = _bundle_cones(dirs, group) if group > 1 else None
+    alone = hits.alone_counts
     for a in actors:
         alone[a.actor_id] = 0
         centre = a.world_from_object[:3, 3]
         rel = centre - origin
-        dist = float(np.linalg.norm(rel))
-        radius = a.primitives.bounding_radius
-        if dist - radius > max_distance:
+        if float(np.linalg.norm(rel)) - a.primitives.bounding_radius > max_distance:
             continue
-        if dist > radius:
-            half = float(np.arcsin(radius / dist))
-            if group > 1:
-                if np.arccos(np.clip(all_axis @ (rel / dist), -1.0, 1.0)) > all_angle + half:
-                    continue
-                ang = np.arccos(np.clip(cone_axis @ (rel / dist), -1.0, 1.0))
-                groups = np.nonzero(ang <= cone_angle + half + 1e-6)[0]
-                if groups.size == 0:
-                    continue
-                cand = (groups[:, None] * group + np.arange(group)[None, :]).ravel()
-            else:
-                cand = np.arange(n)
-            cand = cand[dirs[cand] @ (rel / dist).astype(np.float32) >= np.cos(half) - 1e-6]
-        else:
-            cand = np.arange(n)
+        cand = _candidate_rays(rel, a.primitives.bounding_radius, dirs, cones)
         if cand.size == 0:
             continue
         R = a.world_from_object[:3, :3]
@@ -275,4 +313,4 @@ def cast_rays(
         normal[idx] = n_obj[closer] @ R.T
         albedo[idx] = alb[closer]
         emissive[idx] = emi[closer]
-    return RayHits(t=t, actor=actor, normal=normal, albedo=albedo, emissive=emissive, alone_counts=alone)
+    return hits
