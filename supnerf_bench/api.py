@@ -483,6 +483,32 @@ def curate(dataset: str, *, log: Callable[[str], None] = print, **opts: object) 
     return Result("curate", Path(m["_out"]), m)
 
 
+def _masks_class_names(a: argparse.Namespace) -> tuple[str, ...] | None:
+    """``--classes`` as names (None: the default or all), every other option checked first, before the
+    detector is loaded: ``MasksConfig``'s ranges, a class list that names none, a CUDA device that is absent."""
+    from supnerf_bench.segmentation.predict import MasksConfig
+
+    MasksConfig(
+        score_threshold=a.score_threshold,
+        classes=None,
+        batch_size=a.batch_size,
+        workers=a.workers,
+        limit=a.limit,
+        shard_size=a.shard_size,
+    )
+    names = None if a.classes in (None, "all") else tuple(c.strip() for c in a.classes.split(",") if c.strip())
+    if names == ():
+        raise ValueError(
+            f"--classes {a.classes!r}: names no class (give comma-separated names, e.g. car,truck, or 'all')"
+        )
+    if a.device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise ValueError(f"--device {a.device}: no CUDA device is available here")
+    return names
+
+
 def masks(dataset: str, *, log: Callable[[str], None] = print, **opts: object) -> Result:
     """Instance masks of a split of ``dataset`` (``supbench masks <dataset>``); ``path``: the masks table.
 
@@ -504,24 +530,7 @@ def masks(dataset: str, *, log: Callable[[str], None] = print, **opts: object) -
         weights = str(CARD_DIR / "maskrcnn-demo.pt")
     refuse_out_in_inputs(a.out, {"--weights": weights})
     check_out_path(a.out)
-    MasksConfig(
-        score_threshold=a.score_threshold,
-        classes=None,
-        batch_size=a.batch_size,
-        workers=a.workers,
-        limit=a.limit,
-        shard_size=a.shard_size,
-    )
-    names = None if a.classes in (None, "all") else tuple(c.strip() for c in a.classes.split(",") if c.strip())
-    if names == ():
-        raise ValueError(
-            f"--classes {a.classes!r}: names no class (give comma-separated names, e.g. car,truck, or 'all')"
-        )
-    if a.device.startswith("cuda"):
-        import torch
-
-        if not torch.cuda.is_available():
-            raise ValueError(f"--device {a.device}: no CUDA device is available here")
+    names = _masks_class_names(a)
     if a.weights is None:
         log(f"no --weights given: the demo detector {weights} (trained on the synthetic world only)")
     loaded = load_detector(weights, arch=a.arch, trust=a.trust_weights)
