@@ -208,14 +208,9 @@ class ObjectReconstructor(nn.Module):
         autocast = cfg.precision == "bfloat16" and self.decoder.dtype == torch.float32
         with torch.autocast(pts.device.type, dtype=torch.bfloat16, enabled=autocast):
             if sampling == "sphere":
-                x = normalise_points(pts.reshape(b, n * s, 3), wlh)
-                view = torch.nn.functional.normalize(d_obj, dim=-1)[:, :, None, :].expand(b, n, s, 3)
-                sigma, rgb = self.decoder(x, view.reshape(b, n * s, 3), shape, texture)
-                sigma = sigma.reshape(b, n, s) * hit[..., None]
-                if boxed:
-                    # The window depends on the pose through the points: its ramp carries pose gradient.
-                    sigma = sigma * box_support_window(pts, wlh, cfg.support_margin)
-                rgb = rgb.reshape(b, n, s, 3)
+                sigma, rgb = self._decode_dense(
+                    pts, d_obj, hit, wlh, shape, texture, cfg.support_margin if boxed else None
+                )
             else:
                 with torch.no_grad():
                     keep = hit if ray_mask is None else hit & ray_mask.to(torch.bool)
@@ -232,6 +227,29 @@ class ObjectReconstructor(nn.Module):
         return volume_render(
             sigma, rgb, t, ray_norm, torch.full((3,), cfg.background, dtype=sigma.dtype, device=sigma.device)
         )
+
+    def _decode_dense(
+        self,
+        pts: torch.Tensor,
+        d_obj: torch.Tensor,
+        hit: torch.Tensor,
+        wlh: torch.Tensor,
+        shape: torch.Tensor,
+        texture: torch.Tensor,
+        support_margin: float | None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``sigma [B, N, S]`` and ``rgb [B, N, S, 3]`` with the decoder run on every sample ``pts [B, N, S, 3]``
+        (the paper's protocol); rays that miss the sphere (``hit [B, N]`` False) get zero density, and with
+        ``support_margin`` (``render.support: box``) the density is multiplied by the support window."""
+        b, n, s, _ = pts.shape
+        x = normalise_points(pts.reshape(b, n * s, 3), wlh)
+        view = torch.nn.functional.normalize(d_obj, dim=-1)[:, :, None, :].expand(b, n, s, 3)
+        sigma, rgb = self.decoder(x, view.reshape(b, n * s, 3), shape, texture)
+        sigma = sigma.reshape(b, n, s) * hit[..., None]
+        if support_margin is not None:
+            # The window depends on the pose through the points: its ramp carries pose gradient.
+            sigma = sigma * box_support_window(pts, wlh, support_margin)
+        return sigma, rgb.reshape(b, n, s, 3)
 
     def _decode_packed(
         self,
