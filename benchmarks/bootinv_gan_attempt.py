@@ -167,6 +167,11 @@ def train(data: Path, out: Path, cfg: AttemptConfig, log=print) -> None:
             # Discriminator: logistic loss on reals and (detached) fakes, lazy R1 on reals.
             real = reals.images[real_idx].clone().requires_grad_(step % cfg.r1_every == 0)
             fake = render_fakes(gen, z, reals, cam_idx, cfg)
+            if not bool(torch.isfinite(fake).all()):
+                # A NaN render would reach grid_sample's backward with NaN coordinates (a crash on the CPU).
+                log(f"step {step + 1}: the generator's render is not finite: the training diverged; stopping")
+                metrics.write(json.dumps({"step": step + 1, "diverged": True}) + "\n")
+                break
             d_real, d_fake = disc(real), disc(fake.detach())
             d_loss = F.softplus(d_fake).mean() + F.softplus(-d_real).mean()
             r1 = torch.zeros(())
@@ -224,7 +229,9 @@ def figures(out: Path, ema: TriplaneGenerator, reals: RealCrops, cfg: AttemptCon
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    # A resumed run logs again the steps after its checkpoint: the last line of each step counts.
+    by_step = {r["step"]: r for r in map(json.loads, (out / "metrics.jsonl").read_text().splitlines()) if "d_loss" in r}
+    rows = [by_step[k] for k in sorted(by_step)]
     steps = [r["step"] for r in rows]
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.4))
     for key in ("d_loss", "g_loss"):
@@ -281,6 +288,7 @@ def main() -> None:
     p.add_argument("--out", type=Path, default=Path("data/bootinv-gan"))
     p.add_argument("--steps", type=int, default=AttemptConfig.steps)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--lr", type=float, default=AttemptConfig.lr, help="Adam's rate of both networks")
     p.add_argument("--measure", action="store_true", help="time the authors'-size generator instead")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
@@ -290,7 +298,7 @@ def main() -> None:
         return
     if args.data is None:
         p.error("--data is required for a training")
-    train(args.data, args.out, AttemptConfig(steps=args.steps))
+    train(args.data, args.out, AttemptConfig(steps=args.steps, lr=args.lr))
 
 
 if __name__ == "__main__":
