@@ -210,40 +210,9 @@ def load_release_checkpoint(
     if arch is not None and arch not in ARCHS:
         raise ValueError(f"arch {arch!r}: one of {', '.join(ARCHS)}")
     ckpt = loaded.content if loaded is not None else read_checkpoint_file(path, trust=trust)
-    if not isinstance(ckpt, Mapping):
-        raise ReleaseCheckpointError(f"checkpoint {path}: holds a {type(ckpt).__name__}, not a checkpoint dict")
-    if not is_release_checkpoint(ckpt):
-        if any(k in ckpt for k in TOOLKIT_MARKER_KEYS):
-            raise ReleaseCheckpointError(
-                f"checkpoint {path}: a supnerf-bench checkpoint (key 'model'), not an authors' release checkpoint; "
-                f"load it with supnerf_bench.models.train.load_checkpoint"
-            )
-        missing = [k for k in REQUIRED_TOP_KEYS if k not in ckpt]
-        first = missing[0] if missing else "model_params"
-        keys = ", ".join(repr(k) for k in list(ckpt)[:6])
-        raise ReleaseCheckpointError(
-            f"checkpoint {path}: not a release checkpoint - key {first!r} missing or not a dict "
-            f"(top-level keys: {keys or 'none'}; expected {', '.join(RELEASE_TOP_KEYS)})"
-        )
-    unknown = [k for k in ckpt if k not in RELEASE_TOP_KEYS]
-    if unknown:
-        raise ReleaseCheckpointError(f"checkpoint {path}: unexpected top-level key {unknown[0]!r}")
+    _check_top_level(path, ckpt)
     params = ckpt["model_params"]
-    detected = detect_arch(params)
-    if detected is None:
-        first = next(iter(params), None)
-        raise ReleaseCheckpointError(
-            f"checkpoint {path}: model_params is neither SUP-NeRF nor AutoRF-mix (missing "
-            f"{next(m for m in _COMMON_MARKERS if m not in params)!r}; first key {first!r})"
-        )
-    if arch is not None and detected != arch:
-        if detected == "supnerf":
-            first = next(k for k in params if k.startswith(_SUPNERF_ONLY_PREFIXES))
-            why = f"has SUP-NeRF key {first!r}"
-        else:
-            why = "lacks SUP-NeRF key 'img_encoder.layer4_pose.0.conv1.weight'"
-        raise ReleaseCheckpointError(f"checkpoint {path}: a {detected} checkpoint, not {arch} (model_params {why})")
-    arch = detected
+    arch = _checked_arch(path, params, arch)
     cfg = cfg or ReleaseModelConfig.paper(arch)
     model = build_release_model(arch, cfg)
     expected = model.state_dict()
@@ -256,27 +225,7 @@ def load_release_checkpoint(
     model.eval()
     for p in model.parameters():
         p.requires_grad_(False)
-
-    latent = cfg.decoder.latent_dim
-    shape_codes = _code_table(path, ckpt, "shape_code_params", latent)
-    texture_codes = _code_table(path, ckpt, "texture_code_params", latent)
-    if shape_codes.shape != texture_codes.shape:
-        raise ReleaseCheckpointError(
-            f"checkpoint {path}: shape_code_params has {shape_codes.shape[0]} rows, texture_code_params "
-            f"{texture_codes.shape[0]}"
-        )
-    opt_idx = ckpt.get("optimized_idx")
-    if opt_idx is not None:
-        if not isinstance(opt_idx, torch.Tensor) or tuple(opt_idx.shape) != (shape_codes.shape[0],):
-            what = tuple(opt_idx.shape) if isinstance(opt_idx, torch.Tensor) else type(opt_idx).__name__
-            raise ReleaseCheckpointError(
-                f"checkpoint {path}: optimized_idx is {what}, expected a tensor [{shape_codes.shape[0]}]"
-            )
-        rows = opt_idx > 0
-        if not bool(rows.any()):
-            raise ReleaseCheckpointError(f"checkpoint {path}: optimized_idx marks no row as trained")
-    else:
-        rows = torch.ones(shape_codes.shape[0], dtype=torch.bool)
+    shape_codes, texture_codes, opt_idx, rows = _code_tables(path, ckpt, cfg.decoder.latent_dim)
     tok = ckpt.get("instoken2idx") or {}
     if not isinstance(tok, Mapping):
         raise ReleaseCheckpointError(f"checkpoint {path}: instoken2idx is a {type(tok).__name__}, not a dict")
@@ -299,3 +248,70 @@ def load_release_checkpoint(
         nepoch=ckpt.get("nepoch"),
         cast_keys=cast,
     )
+
+
+def _check_top_level(path: Path, ckpt: object) -> None:
+    """A release checkpoint's top level: a dict of the release's keys only (a toolkit checkpoint named as one)."""
+    if not isinstance(ckpt, Mapping):
+        raise ReleaseCheckpointError(f"checkpoint {path}: holds a {type(ckpt).__name__}, not a checkpoint dict")
+    if not is_release_checkpoint(ckpt):
+        if any(k in ckpt for k in TOOLKIT_MARKER_KEYS):
+            raise ReleaseCheckpointError(
+                f"checkpoint {path}: a supnerf-bench checkpoint (key 'model'), not an authors' release checkpoint; "
+                f"load it with supnerf_bench.models.train.load_checkpoint"
+            )
+        missing = [k for k in REQUIRED_TOP_KEYS if k not in ckpt]
+        first = missing[0] if missing else "model_params"
+        keys = ", ".join(repr(k) for k in list(ckpt)[:6])
+        raise ReleaseCheckpointError(
+            f"checkpoint {path}: not a release checkpoint - key {first!r} missing or not a dict "
+            f"(top-level keys: {keys or 'none'}; expected {', '.join(RELEASE_TOP_KEYS)})"
+        )
+    unknown = [k for k in ckpt if k not in RELEASE_TOP_KEYS]
+    if unknown:
+        raise ReleaseCheckpointError(f"checkpoint {path}: unexpected top-level key {unknown[0]!r}")
+
+
+def _checked_arch(path: Path, params: Mapping, arch: str | None) -> str:
+    """The architecture ``model_params`` holds, which must be ``arch`` where one is expected."""
+    detected = detect_arch(params)
+    if detected is None:
+        first = next(iter(params), None)
+        raise ReleaseCheckpointError(
+            f"checkpoint {path}: model_params is neither SUP-NeRF nor AutoRF-mix (missing "
+            f"{next(m for m in _COMMON_MARKERS if m not in params)!r}; first key {first!r})"
+        )
+    if arch is not None and detected != arch:
+        if detected == "supnerf":
+            first = next(k for k in params if k.startswith(_SUPNERF_ONLY_PREFIXES))
+            why = f"has SUP-NeRF key {first!r}"
+        else:
+            why = "lacks SUP-NeRF key 'img_encoder.layer4_pose.0.conv1.weight'"
+        raise ReleaseCheckpointError(f"checkpoint {path}: a {detected} checkpoint, not {arch} (model_params {why})")
+    return detected
+
+
+def _code_tables(
+    path: Path, ckpt: Mapping, latent: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor]:
+    """The shape and texture code tables ``[N, latent]``, ``optimized_idx`` (or None) and the rows ``[N]``
+    (bool) that were trained, whose mean is the test-time start."""
+    shape_codes = _code_table(path, ckpt, "shape_code_params", latent)
+    texture_codes = _code_table(path, ckpt, "texture_code_params", latent)
+    if shape_codes.shape != texture_codes.shape:
+        raise ReleaseCheckpointError(
+            f"checkpoint {path}: shape_code_params has {shape_codes.shape[0]} rows, texture_code_params "
+            f"{texture_codes.shape[0]}"
+        )
+    opt_idx = ckpt.get("optimized_idx")
+    if opt_idx is None:
+        return shape_codes, texture_codes, None, torch.ones(shape_codes.shape[0], dtype=torch.bool)
+    if not isinstance(opt_idx, torch.Tensor) or tuple(opt_idx.shape) != (shape_codes.shape[0],):
+        what = tuple(opt_idx.shape) if isinstance(opt_idx, torch.Tensor) else type(opt_idx).__name__
+        raise ReleaseCheckpointError(
+            f"checkpoint {path}: optimized_idx is {what}, expected a tensor [{shape_codes.shape[0]}]"
+        )
+    rows = opt_idx > 0
+    if not bool(rows.any()):
+        raise ReleaseCheckpointError(f"checkpoint {path}: optimized_idx marks no row as trained")
+    return shape_codes, texture_codes, opt_idx, rows

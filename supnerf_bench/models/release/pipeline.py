@@ -445,67 +445,71 @@ def run_release_protocol(
         if precision not in PRECISION_MODES:
             raise ValueError(f"precision {precision!r}: one of {', '.join(PRECISION_MODES)}")
         objs = prepare_objects(inputs, cfg, device)
-
-        # ---- encoder, start codes, start pose, refiner
-        if enc is None:
-            enc = encode_objects(
-                model,
-                objs.enc_in if enc_in is None else enc_in.to(device=device, dtype=torch.float32),
-                cfg.bn_mode,
-                cfg.encoder_chunk,
-            )
-        else:
-            enc = _to_device(enc, device)
-        shape0, texture0 = initial_codes(
-            cfg.arch,
-            enc,
-            mean_shape.to(device=device, dtype=torch.float32),
-            mean_texture.to(device=device, dtype=torch.float32),
+        enc, shape0, texture0, pose_init, trace = _feed_forward(
+            model, inputs, objs, cfg, seeds, (mean_shape, mean_texture), enc, enc_in, device
         )
-        # The random start is host arithmetic (python's random, numpy) on the host's K.
-        pose_init = start_poses(inputs.K.to(torch.float32).cpu(), inputs.box2d, inputs.pose_init, seeds, cfg).to(device)
-        trace = None
-        if cfg.arch == "supnerf":
-            roi_enc = torch.from_numpy(objs.roi_enc.astype(np.int64)).to(device)
-            trace = run_refiner(
-                model, enc.pose, pose_init, objs.wlh, roi_enc, objs.K, cfg.n_refiner_iters, cfg.standardize_quaternion
-            )
         opt = ReleaseOptimiser(cfg, shape0, texture0, trace.poses[-1] if trace is not None else pose_init)
-
-        def on_device(t: torch.Tensor | None) -> torch.Tensor | None:
-            return None if t is None else t.to(device)
-
-        rec = _loop(
-            model,
-            objs,
-            cfg,
-            opt,
-            trace,
-            seeds,
-            on_device(z_vals),
-            on_device(depth_z_vals),
-            keep_renders,
-            precision,
-            on_iteration,
-        )
+        z_vals, depth_z_vals = (None if t is None else t.to(device) for t in (z_vals, depth_z_vals))
+        rec = _loop(model, objs, cfg, opt, trace, seeds, z_vals, depth_z_vals, keep_renders, precision, on_iteration)
     return ReleaseRun(
         cfg=cfg,
         **rec,
         step_iters=np.asarray(opt.step_iters, dtype=np.int64),
         **opt.trace(),
-        roi_enc=objs.roi_enc,
-        roi_render=objs.roi_render,
-        enc_in=objs.enc_in,
+        **_object_fields(objs),
         enc=enc,
-        rgb_tgt=objs.rgb_tgt,
-        occ_tgt=objs.occ_tgt,
         pose_init=pose_init,
-        pose_gt=objs.pose_gt,
         refiner=trace,
-        lidar_xy=[np.stack([x, y], axis=1).astype(np.int32) for x, y, _ in objs.lidar],
-        lidar_z=[z for _, _, z in objs.lidar],
-        lidar_count=np.asarray([len(x) for x, _, _ in objs.lidar], dtype=np.int64),
     )
+
+
+def _feed_forward(
+    model: ReleaseModel,
+    inputs: ReleaseInputs,
+    objs: PreparedObjects,
+    cfg: ReleaseProtocolConfig,
+    seeds: list[int],
+    means: tuple[torch.Tensor, torch.Tensor],
+    enc: EncoderOutput | None,
+    enc_in: torch.Tensor | None,
+    device: torch.device,
+) -> tuple[EncoderOutput, torch.Tensor, torch.Tensor, torch.Tensor, RefinerTrace | None]:
+    """The encoder's outputs (or the given ones), the start codes ``[B, 256]`` x 2, the start pose and
+    (SUP-NeRF) the refiner's trace from it."""
+    if enc is None:
+        enc = encode_objects(
+            model,
+            objs.enc_in if enc_in is None else enc_in.to(device=device, dtype=torch.float32),
+            cfg.bn_mode,
+            cfg.encoder_chunk,
+        )
+    else:
+        enc = _to_device(enc, device)
+    shape0, texture0 = initial_codes(cfg.arch, enc, *(m.to(device=device, dtype=torch.float32) for m in means))
+    # The random start is host arithmetic (python's random, numpy) on the host's K.
+    pose_init = start_poses(inputs.K.to(torch.float32).cpu(), inputs.box2d, inputs.pose_init, seeds, cfg).to(device)
+    trace = None
+    if cfg.arch == "supnerf":
+        roi_enc = torch.from_numpy(objs.roi_enc.astype(np.int64)).to(device)
+        trace = run_refiner(
+            model, enc.pose, pose_init, objs.wlh, roi_enc, objs.K, cfg.n_refiner_iters, cfg.standardize_quaternion
+        )
+    return enc, shape0, texture0, pose_init, trace
+
+
+def _object_fields(objs: PreparedObjects) -> dict[str, object]:
+    """The per-object inputs a :class:`ReleaseRun` keeps: ROIs, encoder inputs, targets, true pose, lidar."""
+    return {
+        "roi_enc": objs.roi_enc,
+        "roi_render": objs.roi_render,
+        "enc_in": objs.enc_in,
+        "rgb_tgt": objs.rgb_tgt,
+        "occ_tgt": objs.occ_tgt,
+        "pose_gt": objs.pose_gt,
+        "lidar_xy": [np.stack([x, y], axis=1).astype(np.int32) for x, y, _ in objs.lidar],
+        "lidar_z": [z for _, _, z in objs.lidar],
+        "lidar_count": np.asarray([len(x) for x, _, _ in objs.lidar], dtype=np.int64),
+    }
 
 
 def _loop(
