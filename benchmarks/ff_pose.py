@@ -4,7 +4,8 @@ Usage: python benchmarks/ff_pose.py --checkpoint models/supnerf-demo.pt --data d
 
 FF = the encoder and the pose module (SUP-NeRF: refiner iterations from the seeded random initial pose of
 SPEC 5, the one ``supbench run`` uses); no test-time optimisation. Prints mean and median RE and TE of the
-initial and the FF pose: the quick check of a pose module during or after training.
+initial and the FF pose (and the RE above 90 degrees: front/back flips): the quick check of a pose module
+during or after training. A pose network alone (PNet) works as any model with a pose module.
 """
 
 from __future__ import annotations
@@ -43,7 +44,12 @@ def main() -> None:
     print(f"{args.checkpoint} (step {ckpt.get('step')}) on {len(table)} views of {args.data}")
     for name, parts in errors.items():
         e = torch.cat(parts)
-        print(f"  {name}: mean {float(e.mean()):.2f}, median {float(e.median()):.2f}")
+        flips = (
+            f", above 90 deg {int((e > 90).sum())} ({100 * float((e > 90).float().mean()):.1f} %)"
+            if "RE" in name
+            else ""
+        )
+        print(f"  {name}: mean {float(e.mean()):.2f}, median {float(e.median()):.2f}{flips}")
 
 
 if __name__ == "__main__":

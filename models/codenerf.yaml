@@ -27,3 +27,10 @@ demo:
   loss: {w_occ: 0.1, w_pose: 0.01}
   train: {lr: 5.0e-4, batch_size: 16, steps: 1200, checkpoint_every: 100, grad_clip: 5.0, lr_schedule: cosine}
   test_time: {iters: 50, lr_code: 0.02, lr_pose: 0.01, record: [0, 20, 50]}
+# Demo checkpoint (models/codenerf-demo.pt, 2026-12-24): this demo configuration, 1200 steps of 16 objects in
+# 1069 s of one thread of a 2-core AMD EPYC (beside the PNet training and other jobs), on the train-scale world's
+# nuScenes train split curated from the world's simulated masks (4168 views, 1 embedding pair per instance;
+# MODELS=ablations TABLE_MASKS=simulated bash benchmarks/train_demo_models.sh). Loss (total / rgb / occupancy) at
+# steps 100, 400, 800, 1200: 0.068 / 0.061 / 0.061, 0.043 / 0.038 / 0.048, 0.032 / 0.029 / 0.031, 0.043 / 0.039 /
+# 0.034 (one batch each; every 10 steps: data/demo-models/runs/codenerf/metrics.jsonl). codenerf-pnet uses this
+# network started from models/pnet-demo.pt (make demo-ablations).

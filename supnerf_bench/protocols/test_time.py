@@ -91,7 +91,9 @@ def feed_forward(
     ``encoder_bn``: see :func:`encode`; ``code_scale [B]``: the refiner's box-code unit (default the ROI size).
     """
     enc = encode(model, batch.image, encoder_bn)
-    shape, texture = model.codes(enc, batch_size=batch.image.shape[0])
+    b = batch.image.shape[0]
+    # A pose network alone (nerf: false) has no codes: [B, 0].
+    shape, texture = model.codes(enc, batch_size=b) if model.cfg.nerf else (batch.image.new_zeros(b, 0),) * 2
     R, T = R0, T0
     steps = model.refine(enc, R0, T0, batch.K, batch.roi, batch.wlh, code_scale=code_scale)
     if steps:

@@ -237,6 +237,8 @@ def _group_sections(group: DatasetGroup, paper: PaperNumbers | None) -> Section:
     if ablated:
         methods = {f.method for f in ablated}
         kinds = {k for f in ablated for k in f.ablations}
+        if "framework" in kinds:  # the paper's framework table compares with SUP-NeRF (E+D+P), trained jointly
+            methods.add("supnerf")
         rows = [f for f in base if f.method in methods] + ablated
         paper_rows = (
             [r for r in paper_main if r.method in methods] + paper.ablation_rows(group.dataset, kinds) if paper else []
