@@ -27,7 +27,7 @@ import numbers
 import os
 import typing
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
 
@@ -35,6 +35,7 @@ if typing.TYPE_CHECKING:
     import pandas as pd
 
     from supnerf_bench.run.config import RunConfig
+    from supnerf_bench.segmentation.predict import MasksConfig
 
 COMMANDS = ("synth", "curate", "masks", "run", "report", "export")
 DATASETS = ("nuscenes", "kitti", "waymo")
@@ -483,12 +484,13 @@ def curate(dataset: str, *, log: Callable[[str], None] = print, **opts: object) 
     return Result("curate", Path(m["_out"]), m)
 
 
-def _masks_class_names(a: argparse.Namespace) -> tuple[str, ...] | None:
-    """``--classes`` as names (None: the default or all), every other option checked first, before the
-    detector is loaded: ``MasksConfig``'s ranges, a class list that names none, a CUDA device that is absent."""
+def _masks_class_names(a: argparse.Namespace) -> tuple[MasksConfig, tuple[str, ...] | None]:
+    """The options of ``masks`` as a ``MasksConfig`` of every class and ``--classes`` as names (None: the
+    default or all), all checked before the detector is loaded: ``MasksConfig``'s ranges, a class list
+    that names none, a CUDA device that is absent."""
     from supnerf_bench.segmentation.predict import MasksConfig
 
-    MasksConfig(
+    cfg = MasksConfig(
         score_threshold=a.score_threshold,
         classes=None,
         batch_size=a.batch_size,
@@ -506,7 +508,7 @@ def _masks_class_names(a: argparse.Namespace) -> tuple[str, ...] | None:
 
         if not torch.cuda.is_available():
             raise ValueError(f"--device {a.device}: no CUDA device is available here")
-    return names
+    return cfg, names
 
 
 def masks(dataset: str, *, log: Callable[[str], None] = print, **opts: object) -> Result:
@@ -518,7 +520,7 @@ def masks(dataset: str, *, log: Callable[[str], None] = print, **opts: object) -
     from supnerf_bench.fileio import refuse_out_in_inputs
     from supnerf_bench.segmentation.architectures import ARCHITECTURES, COCO_VEHICLE_CLASSES
     from supnerf_bench.segmentation.images import list_images
-    from supnerf_bench.segmentation.predict import MasksConfig, check_out_path, predict_masks, versions
+    from supnerf_bench.segmentation.predict import check_out_path, predict_masks, versions
     from supnerf_bench.segmentation.weights import TorchvisionDetector, load_detector
 
     a = _resolve("masks", opts, dataset)
@@ -530,7 +532,7 @@ def masks(dataset: str, *, log: Callable[[str], None] = print, **opts: object) -
         weights = str(CARD_DIR / "maskrcnn-demo.pt")
     refuse_out_in_inputs(a.out, {"--weights": weights})
     check_out_path(a.out)
-    names = _masks_class_names(a)
+    every_class, names = _masks_class_names(a)
     if a.weights is None:
         log(f"no --weights given: the demo detector {weights} (trained on the synthetic world only)")
     loaded = load_detector(weights, arch=a.arch, trust=a.trust_weights)
@@ -546,14 +548,7 @@ def masks(dataset: str, *, log: Callable[[str], None] = print, **opts: object) -
                 f"--classes: {', '.join(unknown)} not among the {loaded.arch} classes "
                 f"({', '.join(c for c in loaded.classes[1:] if c != 'N/A')})"
             )
-    cfg = MasksConfig(
-        score_threshold=a.score_threshold,
-        classes=classes,
-        batch_size=a.batch_size,
-        workers=a.workers,
-        limit=a.limit,
-        shard_size=a.shard_size,
-    )
+    cfg = replace(every_class, classes=classes)
     dataroot = a.dataroot
     if dataroot is None:
         from supnerf_bench.synth.cache import ensure_synthetic_world

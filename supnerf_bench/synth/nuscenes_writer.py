@@ -23,6 +23,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from supnerf_bench.datasets.nuscenes import TABLES as NUSCENES_TABLES
 from supnerf_bench.fileio import atomic_write_text
 from supnerf_bench.geometry import (
     box_corners,
@@ -198,21 +199,6 @@ def _logfile(scene_index: int, night: bool, rng: np.random.Generator) -> tuple[s
     return f"{vehicle}-{date}-{hour:02d}-{minute:02d}-{sec:02d}{tz}", date
 
 
-_TABLE_NAMES = (
-    "category",
-    "attribute",
-    "visibility",
-    "instance",
-    "sensor",
-    "calibrated_sensor",
-    "ego_pose",
-    "log",
-    "scene",
-    "sample",
-    "sample_data",
-    "sample_annotation",
-    "map",
-)
 _CHANNELS = tuple(c.channel for c in CAMERAS) + (LIDAR_CHANNEL,)
 
 
@@ -322,7 +308,7 @@ def write_nuscenes(
 def _fixed_tables() -> dict[str, list[dict]]:
     """The 13 tables, holding the rows that are the same in every world (categories, attributes,
     visibility levels, sensors)."""
-    tables: dict[str, list[dict]] = {k: [] for k in _TABLE_NAMES}
+    tables: dict[str, list[dict]] = {k: [] for k in NUSCENES_TABLES}
     for kind, (name, desc) in CATEGORIES.items():
         tables["category"].append({"token": make_token("category", name), "name": name, "description": desc})
     for name in ATTRIBUTES:
