@@ -27,7 +27,7 @@ import os
 import signal
 import stat
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Collection, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
@@ -220,6 +220,25 @@ def refuse_out_in_inputs(out: str | Path, inputs: dict[str, str | Path | None], 
 def owned_file_entry(folder: str | Path, name: str) -> tuple[str, str]:
     """``(name, sha256)`` of a file a command wrote into ``folder``, for its listing of owned files."""
     return name, sha256_file(Path(folder) / name)
+
+
+def owns_file(
+    folder: str | Path, name: str, listing: Mapping[str, str | None], pending: Collection[str] = frozenset()
+) -> bool:
+    """Whether ``folder/name`` is a file the command that writes ``folder`` wrote, so that it may replace it.
+
+    The one ownership rule of every command that writes a folder (report, mesh export; curation and the
+    run folder keep their own listings in the same form): a regular file (no symbolic link), and either
+    ``pending`` (a name an interrupted run was about to write) or listed in ``listing`` (``{name: sha256}``,
+    the command's index of its files) with its SHA-256 unchanged. A name listed without a checksum (the
+    listing of an older version) counts as the command's own.
+    """
+    path = Path(folder) / name
+    if not path.is_file() or path.is_symlink():
+        return False
+    if name in pending:
+        return True
+    return name in listing and (listing[name] is None or sha256_file(path) == listing[name])
 
 
 def remove_owned_files(folder: str | Path, listing: object, keep: frozenset[str] | set[str] = frozenset()) -> list[str]:

@@ -178,3 +178,21 @@ def test_a_second_report_into_the_same_folder_is_refused_by_name(runs, tmp_path,
     assert line.startswith(f"supbench report: error: {out} [--out]: being written by another supbench process (pid ")
     assert "supbench report" in line.split("(", 1)[1]
     assert not (out / "README.md").exists()
+
+
+def test_the_one_ownership_rule(tmp_path):
+    """fileio.owns_file, which the report and the mesh export both apply: a regular file listed with its
+    unchanged SHA-256 (or listed without one, an older listing), or pending; never a link or a changed file."""
+    from supnerf_bench.fileio import owns_file, sha256_file
+
+    (tmp_path / "a.md").write_text("mine")
+    (tmp_path / "b.md").write_text("theirs")
+    (tmp_path / "link.md").symlink_to(tmp_path / "a.md")
+    digest = sha256_file(tmp_path / "a.md")
+    assert owns_file(tmp_path, "a.md", {"a.md": digest})
+    assert owns_file(tmp_path, "a.md", {"a.md": None})  # an older listing, without checksums
+    assert not owns_file(tmp_path, "a.md", {"a.md": "0" * 64})  # changed since it was written
+    assert not owns_file(tmp_path, "b.md", {"a.md": digest})  # not listed
+    assert owns_file(tmp_path, "b.md", {}, pending={"b.md"})  # an interrupted run was writing it
+    assert not owns_file(tmp_path, "link.md", {"link.md": digest}, pending={"link.md"})
+    assert not owns_file(tmp_path, "missing.md", {"missing.md": None})

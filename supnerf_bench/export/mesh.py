@@ -299,7 +299,7 @@ def _check_ownership(out: Path, names: list[str], previous: dict | None, inputs:
     (its index says ``complete: false``), one it was about to write (``pending``): a killed export never
     wedges its folder.
     """
-    from supnerf_bench.fileio import OutputError
+    from supnerf_bench.fileio import OutputError, owns_file
 
     if previous is not None and previous.get("inputs") != inputs and not overwrite:
         before = previous.get("inputs") or {}
@@ -308,7 +308,8 @@ def _check_ownership(out: Path, names: list[str], previous: dict | None, inputs:
             f"{out / EXPORT_INDEX} [--out]: holds an export of other inputs (differs in {', '.join(changed)}): "
             "pass --overwrite to replace it, or choose another --out"
         )
-    listed = (previous or {}).get("files", {})
+    # An export's index always records the SHA-256: a name listed without one is not the export's.
+    listed = {k: v for k, v in (previous or {}).get("files", {}).items() if isinstance(v, str)}
     pending = set((previous or {}).get("pending", [])) if (previous or {}).get("complete") is False else set()
     for name in names + [EXPORT_INDEX]:
         dst = out / name
@@ -316,9 +317,7 @@ def _check_ownership(out: Path, names: list[str], previous: dict | None, inputs:
             continue
         if name == EXPORT_INDEX and previous is not None:
             continue
-        regular = dst.is_file() and not dst.is_symlink()
-        owned = regular and (name in pending or (name in listed and sha256_file(dst) == listed[name]))
-        if not owned:
+        if not owns_file(out, name, listed, pending):
             raise OutputError(
                 f"{dst} [--out]: not a file an earlier export wrote here (or changed since), and the export would "
                 "replace it: move it away, or choose another --out"

@@ -731,19 +731,13 @@ def check_replaceable(out: Path, files: list[str], previous: dict[str, str | Non
     A name the listing records without a checksum (a listing of an older toolkit) counts as the
     report's: its names were the report's own, and only its removal needs the checksum.
     """
-    from supnerf_bench.fileio import OutputError, sha256_file
+    from supnerf_bench.fileio import OutputError, owns_file
 
     for name in files:
         dst = out / name
         if not dst.exists() and not dst.is_symlink():
             continue
-        owned = (
-            name in previous
-            and dst.is_file()
-            and not dst.is_symlink()
-            and (previous[name] is None or sha256_file(dst) == previous[name])
-        )
-        if not owned:
+        if not owns_file(out, name, previous):
             why = (
                 "is not listed in " + FILE_LIST + " as a file an earlier report wrote here"
                 if name not in previous
