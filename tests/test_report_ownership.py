@@ -196,3 +196,16 @@ def test_the_one_ownership_rule(tmp_path):
     assert owns_file(tmp_path, "b.md", {}, pending={"b.md"})  # an interrupted run was writing it
     assert not owns_file(tmp_path, "link.md", {"link.md": digest}, pending={"link.md"})
     assert not owns_file(tmp_path, "missing.md", {"missing.md": None})
+
+
+def test_the_one_table_writer():
+    """publish.markdown_table / html_table, the grid every page writes (report tables, per-object tables, the
+    report's grids and the Claims page): known answers."""
+    from supnerf_bench.publish import html_table, markdown_table
+
+    assert markdown_table(["a", "b"], [["1", "2"]], [":--", ":-:"]) == ["| a | b |", "|:--|:-:|", "| 1 | 2 |"]
+    assert markdown_table(["x"], []) == ["| x |", "|---|"]
+    assert html_table(["<b>h</b>"], [["1"], ["2"]]) == (
+        "<table><thead><tr><th><b>h</b></th></tr></thead><tbody><tr><td>1</td></tr><tr><td>2</td></tr></tbody></table>"
+    )
+    assert html_table(["h"], [["1"]], row_sep="\n").count("\n<tr>") == 1

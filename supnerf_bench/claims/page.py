@@ -28,7 +28,8 @@ from supnerf_bench.claims.base import ClaimSection, Plot
 from supnerf_bench.claims.registry import BY_ID, CLAIMS
 from supnerf_bench.claims.runs import ClaimsError, ClaimsFolder, load_manifest
 from supnerf_bench.claims.verdicts import NOT_RUN, VerdictConfig
-from supnerf_bench.publish import STYLE, inline_markdown, save_figure
+from supnerf_bench.publish import STYLE, inline_markdown, markdown_table, save_figure
+from supnerf_bench.publish import html_table as publish_html_table
 
 __all__ = ["ClaimsError", "build_sections", "index_html", "load_manifest", "readme", "write_claims_report"]
 
@@ -51,18 +52,13 @@ def _fmt(v: object) -> str:
 
 def md_table(t: pd.DataFrame) -> str:
     cols = [str(c).replace("|", "\\|") for c in t.columns]
-    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join(":--" if i == 0 else ":-:" for i in range(len(cols))) + "|"]
-    lines += ["| " + " | ".join(_fmt(v).replace("|", "\\|") for v in r) + " |" for r in t.itertuples(index=False)]
-    return "\n".join(lines)
+    rows = [[_fmt(v).replace("|", "\\|") for v in r] for r in t.itertuples(index=False)]
+    return "\n".join(markdown_table(cols, rows, [":--"] + [":-:"] * (len(cols) - 1)))
 
 
 def html_table(t: pd.DataFrame) -> str:
-    e = html.escape
-    head = "".join(f"<th>{e(str(c))}</th>" for c in t.columns)
-    body = "".join(
-        "<tr>" + "".join(f"<td>{inline_markdown(_fmt(v))}</td>" for v in r) + "</tr>" for r in t.itertuples(index=False)
-    )
-    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+    rows = [[inline_markdown(_fmt(v)) for v in r] for r in t.itertuples(index=False)]
+    return publish_html_table([html.escape(str(c)) for c in t.columns], rows)
 
 
 def build_sections(folder: str | Path, config: VerdictConfig | None = None) -> tuple[list[ClaimSection], dict]:

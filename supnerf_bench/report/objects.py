@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from supnerf_bench.publish import markdown_table
 from supnerf_bench.report.collect import ReportError, ResultFolder, file_name_part
 from supnerf_bench.report.renders import PLACEHOLDER, read_render
 from supnerf_bench.report.tables import iteration_name
@@ -182,11 +183,11 @@ def to_markdown(tables: list[PerObjectTable]) -> str:
     """The tables as Markdown (one ``###`` heading each), at most :data:`MAX_ROWS` rows each."""
     out = []
     for t in tables:
-        head = _header(t)
-        out += [f"### {t.title}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-        for r in t.rows[:MAX_ROWS]:
-            links = ", ".join(f"[{k}]({p})" for k, p in r.links.items()) or "-"
-            out.append("| " + " | ".join([f"`{r.object_id}`", *_values(t, r), links]) + " |")
+        rows = [
+            [f"`{r.object_id}`", *_values(t, r), ", ".join(f"[{k}]({p})" for k, p in r.links.items()) or "-"]
+            for r in t.rows[:MAX_ROWS]
+        ]
+        out += [f"### {t.title}", "", *markdown_table(_header(t), rows)]
         out += ["", _caption(t, max(0, len(t.rows) - MAX_ROWS)), ""]
     return "\n".join(out)
 

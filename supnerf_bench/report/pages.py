@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import supnerf_bench.report.objects as objects
-from supnerf_bench.publish import inline_markdown
+from supnerf_bench.publish import html_table, inline_markdown, markdown_table
 from supnerf_bench.report.collect import ResultFolder, manifest_digest
 from supnerf_bench.report.tables import Table, to_html, to_markdown
 
@@ -196,16 +196,12 @@ def _versions_rows(report: Report) -> list[list[str]]:
 
 def _md_grid(rows: list[list[str]]) -> str:
     esc = [[c.replace("|", "\\|") for c in r] for r in rows]
-    lines = ["| " + " | ".join(esc[0]) + " |", "|" + "|".join("---" for _ in esc[0]) + "|"]
-    lines += ["| " + " | ".join(r) + " |" for r in esc[1:]]
-    return "\n".join(lines) + "\n"
+    return "\n".join(markdown_table(esc[0], esc[1:])) + "\n"
 
 
 def _html_grid(rows: list[list[str]]) -> str:
-    e = html.escape
-    out = ["<table><thead><tr>" + "".join(f"<th>{e(c)}</th>" for c in rows[0]) + "</tr></thead><tbody>"]
-    out += ["<tr>" + "".join(f"<td>{e(c)}</td>" for c in r) + "</tr>" for r in rows[1:]]
-    return "\n".join(out) + "</tbody></table>\n"
+    esc = [[html.escape(c) for c in r] for r in rows]
+    return html_table(esc[0], esc[1:], row_sep="\n") + "\n"
 
 
 def _table_links(table: Table, formats: tuple[str, ...]) -> list[tuple[str, str]]:

@@ -26,6 +26,7 @@ import re
 from dataclasses import dataclass, field
 
 from supnerf_bench.evaluation.conventions import iteration_label
+from supnerf_bench.publish import markdown_table
 from supnerf_bench.report.paper import PaperRow
 
 Summary = dict[int, dict[str, float]]
@@ -283,10 +284,8 @@ def to_markdown(table: Table, heading: str = "###") -> str:
     lines = [f"{heading} {table.title}", ""]
     if table.caption:
         lines += [table.caption, ""]
-    lines.append("| " + " | ".join(head) + " |")
-    lines.append("|:--|" + "|".join(":-:" for _ in table.columns) + "|")
-    for r in table.rows:
-        lines.append("| " + " | ".join([r.label.replace("|", "\\|")] + [cell(c) for c in r.cells]) + " |")
+    rows = [[r.label.replace("|", "\\|")] + [cell(c) for c in r.cells] for r in table.rows]
+    lines += markdown_table(head, rows, [":--"] + [":-:"] * len(table.columns))
     if table.notes:
         lines.append("")
         lines += [f"- {n}" for n in table.notes]
