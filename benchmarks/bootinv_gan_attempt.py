@@ -67,6 +67,9 @@ class AttemptConfig:
     r1_gamma: float = 1.0
     r1_every: int = 4
     ema_beta: float = 0.99
+    # VolSDF's lower bound on the Laplace scale (normalised units; 0: none, the evaluation code's raw beta):
+    # without it beta fell from 0.1 to 0.001 in 250 steps and the density's gradient (1 / beta^2) blew up.
+    beta_min: float = 0.0
     log_every: int = 10
     checkpoint_every: int = 50
     seed: int = 0
@@ -187,6 +190,9 @@ def train(data: Path, out: Path, cfg: AttemptConfig, log=print) -> None:
             opt_g.zero_grad(set_to_none=True)
             g_loss.backward()
             opt_g.step()
+            if cfg.beta_min > 0:
+                with torch.no_grad():
+                    gen.beta.clamp_(min=cfg.beta_min)
             with torch.no_grad():
                 for pe, p in zip(ema.parameters(), gen.parameters()):
                     pe.lerp_(p, 1 - cfg.ema_beta)
@@ -289,6 +295,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=AttemptConfig.steps)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--lr", type=float, default=AttemptConfig.lr, help="Adam's rate of both networks")
+    p.add_argument("--beta-min", type=float, default=AttemptConfig.beta_min, help="lower bound of the SDF's beta")
     p.add_argument("--measure", action="store_true", help="time the authors'-size generator instead")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
@@ -298,7 +305,7 @@ def main() -> None:
         return
     if args.data is None:
         p.error("--data is required for a training")
-    train(args.data, args.out, AttemptConfig(steps=args.steps, lr=args.lr))
+    train(args.data, args.out, AttemptConfig(steps=args.steps, lr=args.lr, beta_min=args.beta_min))
 
 
 if __name__ == "__main__":
