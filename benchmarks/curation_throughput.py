@@ -10,7 +10,6 @@ the speed-up of 2 workers over 1, measured in this one process run.
 from __future__ import annotations
 
 import argparse
-import os
 import platform
 import tempfile
 import time
@@ -27,7 +26,9 @@ def main() -> None:
     args = ap.parse_args()
     world = Path(args.world) if args.world else ensure_synthetic_world()
     root = world / "nuscenes"
-    print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}")
+    from supnerf_bench.hardware import cpu_description
+
+    print(f"machine: {cpu_description()}, Python {platform.python_version()}")
     results = {}
     for workers in (1, 2):
         best = None
