@@ -421,6 +421,22 @@ def _fine_pass(
     return merged_depths, merged
 
 
+def _coarse_samples(
+    camera: tuple, scene_range: float, num_samples: int, randomize: bool, detach_camera: bool
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The rays of ``camera`` (:func:`ray_bundle`'s arguments) and their coarse samples in the box
+    interval: origins, unit directions ``[B, H, W, 3]``, points ``[B, H, W, S, 3]``, depths ``[B, H, W, S]``;
+    with ``detach_camera`` the points, depths and directions carry no gradient (the origins still do)."""
+    origins, directions = ray_bundle(*camera)
+    directions = F.normalize(directions, dim=-1)
+    with torch.no_grad():
+        near, far = near_far_planes(origins.detach(), directions.detach(), scene_range)
+    points, depths = stratified_depths(origins, directions, near, far, num_samples, randomize)
+    if detach_camera:
+        points, depths, directions = points.detach(), depths.detach(), directions.detach()
+    return origins, directions, points, depths
+
+
 def render(
     generator: TriplaneGenerator,
     ws: Tensor,
@@ -483,16 +499,9 @@ def render(
     scene_range = config.scene_range if config.scene_range is not None else generator.scene_range
     num_samples = config.depth_samples_per_ray
 
-    origins, directions = ray_bundle(height, width, focal, cam2world, center, pixels)
-    directions = F.normalize(directions, dim=-1)
-    with torch.no_grad():
-        near, far = near_far_planes(origins.detach(), directions.detach(), scene_range)
-    points, depths = stratified_depths(origins, directions, near, far, num_samples, randomize)
-    if detach_camera:
-        points = points.detach()
-        depths = depths.detach()
-        directions = directions.detach()
-
+    origins, directions, points, depths = _coarse_samples(
+        (height, width, focal, cam2world, center, pixels), scene_range, num_samples, randomize, detach_camera
+    )
     field = generator(ws)
     samples = _query(field, points, compute_normals, compute_semantics, compute_coords)
 
@@ -500,6 +509,14 @@ def render(
         outputs = (compute_normals, compute_semantics, compute_coords)
         depths, samples = _fine_pass(field, origins, directions, depths, samples, randomize, outputs)
 
+    return _composited(samples, directions, depths, cam2world, config.white_background)
+
+
+def _composited(
+    samples: dict, directions: Tensor, depths: Tensor, cam2world: Tensor, white_background: bool
+) -> RenderOutput:
+    """The :class:`RenderOutput` of the (merged) samples along ``directions`` at ``depths``: composited
+    maps, the rendered distance turned into camera z-depth."""
     maps = composite(
         samples["sigma"].squeeze(-1),
         samples["rgb"],
@@ -508,12 +525,11 @@ def render(
         normals=samples.get("normals"),
         semantics=samples.get("semantics"),
         coords=samples.get("coords"),
-        white_background=config.white_background,
+        white_background=white_background,
     )
-    depth = distance_to_z_depth(maps.distance, directions, cam2world)
     return RenderOutput(
         rgb=maps.rgb,
-        depth=depth,
+        depth=distance_to_z_depth(maps.distance, directions, cam2world),
         alpha=maps.alpha,
         normals=maps.normals,
         semantics=maps.semantics,
