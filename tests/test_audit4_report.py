@@ -4,7 +4,7 @@ of folders with one basename, method names that are no file name, the detections
 column's width, and the Python API's natural types.
 
 Hand-made result folders (``tests/test_report.make_results``) with renders; the object table the pages
-and grids need is a small frame put in place of the run's table (``report.api._load_objects``).
+and grids need is a small frame put in place of the run's table (``report.build._load_objects``).
 """
 
 from __future__ import annotations
@@ -77,7 +77,7 @@ def object_table(monkeypatch) -> pd.DataFrame:
             "wlh": [[1.8, 4.5, 1.6]] * 2,
         }
     )
-    monkeypatch.setattr("supnerf_bench.report.api._load_objects", lambda data, cache: table)
+    monkeypatch.setattr("supnerf_bench.report.build._load_objects", lambda data, cache: table)
     return table
 
 

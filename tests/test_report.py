@@ -511,7 +511,7 @@ def test_parameter_count_from_the_state_dict_equals_the_built_models(method):
     model: the count must be the built model's test-time parameters, buffers left out."""
     from supnerf_bench.models.registry import CARD_DIR
     from supnerf_bench.models.train import load_checkpoint
-    from supnerf_bench.report.api import checkpoint_parameter_count
+    from supnerf_bench.report.runtime import checkpoint_parameter_count
 
     model, ckpt = load_checkpoint(CARD_DIR / f"{method}-demo.pt")
     built = sum(

@@ -13,8 +13,8 @@ from supnerf_bench.publish import html_table, inline_markdown, markdown_table
 from supnerf_bench.report.collect import ResultFolder, manifest_digest
 from supnerf_bench.report.tables import Table, to_html, to_markdown
 
-if TYPE_CHECKING:  # the pages are written from a Report; api imports this module, not the reverse
-    from supnerf_bench.report.api import Report
+if TYPE_CHECKING:  # the pages are written from a Report; publishing imports this module, not the reverse
+    from supnerf_bench.report.model import Report
 
 INTRO = (
     "Written by `supbench report` from `supbench run` result folders. Tables are also in `tables/` "
