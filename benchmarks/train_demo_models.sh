@@ -62,10 +62,10 @@ train() {  # method: the card's demo stage, the box-support fine-tuning, then (S
   local m="$1"
   OMP_NUM_THREADS=1 "$BIN/supbench" train --method "$m" --data "$table" \
     --out "$WORK/runs/$m" --quiet
-  OMP_NUM_THREADS=1 "$BIN/supbench" train --method "$m" --config "$ROOT/models/finetune/$m-box-support.yaml" \
+  OMP_NUM_THREADS=1 "$BIN/supbench" train --method "$m" --card "$ROOT/models/finetune/$m-box-support.yaml" \
     --init "$WORK/runs/$m/checkpoint.pt" --data "$table" --out "$WORK/runs/$m-box" --quiet
   if [ -f "$ROOT/models/finetune/$m-box-long.yaml" ]; then
-    OMP_NUM_THREADS=1 "$BIN/supbench" train --method "$m" --config "$ROOT/models/finetune/$m-box-long.yaml" \
+    OMP_NUM_THREADS=1 "$BIN/supbench" train --method "$m" --card "$ROOT/models/finetune/$m-box-long.yaml" \
       --init "$WORK/runs/$m-box/checkpoint.pt" --data "$table" --out "$WORK/runs/$m-long" --quiet
   fi
 }

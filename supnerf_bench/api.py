@@ -1,14 +1,16 @@
 """The Python API: the ``supbench`` commands as functions, for notebooks and scripts.
 
-Each function takes the options of its command as keyword arguments, named as the option's
-``dest`` (``--on-error`` is ``on_error``) and with the same defaults, because both come from one
-definition:
+Each function takes the options of its command as typed keyword arguments (lists, bools, numbers,
+paths), named as the option's field (``--on-error`` is ``on_error``) and with the same defaults, because
+both come from one declaration:
 
 * ``run``: the typed tree :class:`~supnerf_bench.run.config.RunConfig` (the command line is
   generated from it by ``add_run_options``);
-* ``synth``, ``curate``, ``masks``, ``export``, ``report``: the ``add_*_options`` functions below,
-  which ``supbench``'s :func:`~supnerf_bench.cli.build_parser` calls to build those commands.
-  :func:`options` reads a command's options back from the same functions.
+* the nine others: their options classes in :mod:`supnerf_bench.command_options` (``SynthOptions``,
+  ``CurateOptions``, ...), from which ``supbench``'s parser, the functions' signatures, the
+  ``config=FILE`` files (``--config FILE`` on the command line) and the option table on each command's
+  docs page are generated.
+  :func:`options` reads a command's options back from the same declaration.
 
 An unknown keyword is a ``TypeError`` naming the valid ones; a bad value raises the error class the
 command line turns into ``supbench <cmd>: error: ...`` (exit 2): the CLI is a thin layer over these
@@ -23,13 +25,40 @@ stage when it is called.
 from __future__ import annotations
 
 import argparse
-import numbers
-import os
+import inspect
 import typing
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from dataclasses import fields as dataclass_fields
 from functools import cached_property
 from pathlib import Path
+
+from supnerf_bench.command_options import (  # noqa: F401 (the splits, where they were)
+    COMMAND_OPTIONS,
+    CURATE_SPLITS,
+    DATASETS,
+    MASKS_SPLITS,
+    CurateOptions,
+    EvaluateDetectionsOptions,
+    ExportOptions,
+    InspectOptions,
+    MasksOptions,
+    ReportOptions,
+    SynthOptions,
+    TrainMasksOptions,
+    TrainOptions,
+)
+from supnerf_bench.options import (
+    add_options,
+    command_fields,
+    field_choices,
+    field_default,
+    field_type,
+    flag_of,
+    options_markdown,
+    resolve_options,
+    typed_options,
+)
 
 if typing.TYPE_CHECKING:
     import pandas as pd
@@ -37,210 +66,22 @@ if typing.TYPE_CHECKING:
     from supnerf_bench.run.config import RunConfig
     from supnerf_bench.segmentation.predict import MasksConfig
 
-COMMANDS = ("synth", "curate", "masks", "run", "report", "export")
-DATASETS = ("nuscenes", "kitti", "waymo")
-# Splits of each dataset (``curate``: no default split, each dataset module picks its own).
-CURATE_SPLITS = {
-    "nuscenes": ("train", "val", "mini_train", "mini_val", "all"),
-    "kitti": ("val", "train", "all"),
-    "waymo": ("validation", "training"),
-}
-MASKS_SPLITS = {
-    "nuscenes": (("train", "val", "mini_train", "mini_val", "all"), "val"),
-    "kitti": (("val", "train", "all"), "val"),
-    "waymo": (("validation", "training"), "validation"),
-}
+# The ten commands, in the order of the pipeline.
+COMMANDS = (
+    "synth",
+    "curate",
+    "masks",
+    "train",
+    "train-masks",
+    "inspect",
+    "run",
+    "export",
+    "evaluate-detections",
+    "report",
+)
 
 
-# --- the option definitions (the CLI's parser is built from these) ---------------------------------------------
-
-
-def add_synth_options(p: argparse.ArgumentParser) -> None:
-    """The options of ``supbench synth``."""
-    p.add_argument("--out", required=True, help="output folder (gets nuscenes/, kitti/, waymo/)")
-    p.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
-    p.add_argument("--scale", choices=("mini", "train"), default="mini", help="mini (default) or train")
-    p.add_argument("--workers", type=int, default=None, help="processes (default: CPU count)")
-    p.add_argument("--datasets", default="nuscenes,kitti,waymo", help="comma-separated subset to write")
-    p.add_argument(
-        "--pred-instance",
-        action="store_true",
-        help="also write the nuScenes and KITTI masks in the authors' pred_instance layouts",
-    )
-    p.add_argument(
-        "--nuscenes-split",
-        default=None,
-        metavar="SPLIT",
-        help="write only the nuScenes scenes of this devkit split (e.g. val; the same scenes as in the whole world)",
-    )
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
-
-
-def add_curate_options(q: argparse.ArgumentParser, dataset: str) -> None:
-    """The options of ``supbench curate <dataset>``."""
-    q.add_argument("--dataroot", "--root", dest="dataroot", default=None, help="dataset root folder")
-    if dataset == "nuscenes":
-        q.add_argument("--version", default=None, help="version folder, e.g. v1.0-trainval")
-    q.add_argument("--split", choices=CURATE_SPLITS[dataset], default=None)
-    q.add_argument("--masks", default=None, help="masks table (.jsonl/.parquet) or pred_instance folder")
-    q.add_argument("--out", default=None, help="output folder (default data/curated/<dataset>-<split>)")
-    q.add_argument("--recipe", default=None, help=f"recipe YAML (default curation/{dataset}.yaml)")
-    q.add_argument("--workers", type=int, default=None)
-    q.add_argument("--engine", choices=("local", "ray"), default="local")
-    q.add_argument("--on-error", choices=("error", "skip"), default="error")
-    q.add_argument("--limit", type=int, default=None, help="keep N random objects (with --seed)")
-    q.add_argument("--seed", type=int, default=0)
-    q.add_argument("--box2d", choices=("gt", "mask"), default="mask", help="box the ROI crop is cut around")
-    q.add_argument(
-        "--overwrite",
-        action="store_true",
-        help="rebuild --out from scratch when it holds a table made from other inputs",
-    )
-    q.add_argument(
-        "--strict",
-        action="store_true",
-        help="make a masks source that covers under half of the split's images an error",
-    )
-    q.add_argument("--quiet", action="store_true")
-
-
-def add_masks_options(q: argparse.ArgumentParser, dataset: str) -> None:
-    """The options of ``supbench masks <dataset>``."""
-    splits, default = MASKS_SPLITS[dataset]
-    q.add_argument("--dataroot", "--root", dest="dataroot", default=None, help="dataset root folder")
-    if dataset == "nuscenes":
-        q.add_argument("--version", default=None, help="version folder, e.g. v1.0-trainval")
-    q.add_argument("--split", choices=splits, default=default, help=f"default {default}")
-    q.add_argument(
-        "--cameras",
-        default=None,
-        help="comma-separated cameras (default: all; nuScenes CAM_* names, Waymo numbers 1-5)",
-    )
-    q.add_argument("--out", required=True, help="masks table to write (.parquet or .jsonl); reruns resume")
-    q.add_argument(
-        "--weights",
-        default=None,
-        help="weights file: torchvision's COCO Mask R-CNN file, or the "
-        "demo detector (default models/maskrcnn-demo.pt); never downloaded",
-    )
-    q.add_argument(
-        "--arch",
-        default=None,
-        choices=("maskrcnn_resnet50_fpn", "maskrcnn_resnet50_fpn_v2", "maskrcnn_demo"),
-        help="network (default: the one the weights file states or fits)",
-    )
-    q.add_argument(
-        "--score-threshold",
-        type=float,
-        default=0.5,
-        help="keep instances of at least this score (default 0.5, the paper's Mask R-CNN setting)",
-    )
-    q.add_argument(
-        "--classes",
-        default=None,
-        help="comma-separated class names to keep, or 'all' "
-        "(default: COCO's vehicle classes that the detector knows: bicycle, car, motorcycle, "
-        "airplane, bus, train, truck, boat)",
-    )
-    q.add_argument("--device", default="cpu", help="cpu (default) or cuda")
-    q.add_argument("--batch-size", type=int, default=2, help="images per forward pass (default 2)")
-    q.add_argument("--workers", type=int, default=2, help="threads decoding images ahead (default 2)")
-    q.add_argument("--limit", type=int, default=None, help="keep N images, evenly spaced over the split")
-    q.add_argument(
-        "--shard-size", type=int, default=32, help="images per shard, the unit a rerun resumes from (default 32)"
-    )
-    q.add_argument("--overwrite", action="store_true", help="replace a table (or unfinished run) of other inputs")
-    q.add_argument(
-        "--trust-weights",
-        action="store_true",
-        help="DANGEROUS: load a weights file that holds arbitrary Python objects (a pickle can run "
-        "any code); only for files you made or trust",
-    )
-    q.add_argument("--quiet", action="store_true")
-
-
-def add_export_options(p: argparse.ArgumentParser) -> None:
-    """The options of ``supbench export``."""
-    p.add_argument(
-        "--run", "--results", dest="run", required=True, metavar="DIR", help="result folder of `supbench run --out`"
-    )
-    p.add_argument("--format", choices=("nuscenes-detection", "mesh"), default="nuscenes-detection")
-    p.add_argument(
-        "--iteration",
-        default=None,
-        help="recorded iteration: FF, 20, 50 (or 20it, 50it); default FF (nuscenes-detection), last recorded (mesh)",
-    )
-    p.add_argument("--out", required=True, help="results JSON to write (nuscenes-detection), or a folder (mesh)")
-    p.add_argument(
-        "--data", default=None, metavar="TABLE", help="the run's object table, when it moved from the path in run.json"
-    )
-    m = p.add_argument_group("--format mesh")
-    m.add_argument("--objects", default=None, metavar="ID,...", help="object ids to export (default: the first ones)")
-    m.add_argument("--limit", type=int, default=None, help="at most N objects (default 3 without --objects)")
-    m.add_argument(
-        "--frame",
-        choices=("object", "camera", "world"),
-        default="object",
-        help="object frame (default), camera frame by the refined pose, or the dataset's global frame",
-    )
-    m.add_argument("--resolution", type=int, default=64, help="grid cells along the longest axis (default 64)")
-    m.add_argument("--level", type=float, default=3.0, help="iso-density of the surface, per metre (default 3)")
-    m.add_argument("--turntable", type=int, default=0, metavar="N", help="also render N views around each object")
-    m.add_argument("--checkpoint", default=None, help="the run's checkpoint, when it moved from the path in run.json")
-    m.add_argument("--overwrite", action="store_true", help="replace an export of other inputs in --out")
-    m.add_argument(
-        "--trust-checkpoint",
-        action="store_true",
-        help="DANGEROUS: load a checkpoint that holds arbitrary Python objects (a pickle can run any code)",
-    )
-
-
-def add_report_options(p: argparse.ArgumentParser) -> None:
-    """The options of ``supbench report``."""
-    p.add_argument(
-        "--results",
-        nargs="+",
-        action="extend",
-        default=[],
-        metavar="DIR",
-        help="result folders of `supbench run --out` (any number, methods x datasets)",
-    )
-    p.add_argument("--out", required=True, help="report folder (index.html, README.md, tables/, plots/)")
-    p.add_argument("--format", default="md,tex,csv,html", help="comma-separated subset of md,tex,csv,html")
-    p.add_argument(
-        "--paper-reference",
-        choices=("on", "off"),
-        default="on",
-        help="rows with the paper's published numbers (default on)",
-    )
-    p.add_argument(
-        "--runtime",
-        default=None,
-        metavar="FILE",
-        help="run-time CSV of benchmarks/runtime.py (default: timings from the results)",
-    )
-    p.add_argument(
-        "--detection-eval",
-        nargs="+",
-        action="extend",
-        default=[],
-        metavar="FILE",
-        help='metrics files of `supbench evaluate-detections`: the "as detections" tables',
-    )
-    p.add_argument(
-        "--claims",
-        default=None,
-        metavar="DIR",
-        help="write the Claims page from the folder of benchmarks/claims.py (docs/claims.md)",
-    )
-    p.add_argument(
-        "--exports",
-        nargs="+",
-        action="extend",
-        default=[],
-        metavar="DIR",
-        help="folders of `supbench export --format mesh` of these runs: the per-object rows link their meshes",
-    )
+# --- the options (declared once in command_options and run.config; the CLI's parser is built from them) ---------
 
 
 def add_run_command_options(p: argparse.ArgumentParser) -> None:
@@ -252,130 +93,121 @@ def add_run_command_options(p: argparse.ArgumentParser) -> None:
     add_run_options(p)
 
 
-_ADDERS: dict[str, Callable[..., None]] = {
-    "synth": add_synth_options,
-    "curate": add_curate_options,
-    "masks": add_masks_options,
-    "run": add_run_command_options,
-    "report": add_report_options,
-    "export": add_export_options,
-}
+def add_command_options(p: argparse.ArgumentParser, command: str, dataset: str | None = None) -> None:
+    """The options of ``supbench <command> [dataset]``, generated from their declaration."""
+    if command == "run":
+        add_run_command_options(p)
+        return
+    add_options(p, _options_class(command), dataset)
+
+
+def _options_class(command: str) -> type:
+    if command not in COMMANDS:
+        raise ValueError(f"unknown command {command!r}: one of {', '.join(COMMANDS)}")
+    return COMMAND_OPTIONS[command]
 
 
 @dataclass(frozen=True)
 class Option:
-    """One option of a command, as its parser defines it."""
+    """One option of a command, as it is declared."""
 
-    name: str  # the keyword argument (argparse's dest)
+    name: str  # the keyword argument (the field's name)
     flag: str  # the command-line flag, e.g. --on-error
     default: object
     required: bool
     choices: tuple | None
     help: str
-    many: bool = False  # takes a list (nargs "+"); a single path is taken as a list of one
-    type: Callable[[str], object] | None = None  # what the CLI converts the typed text with (int, float)
-    comma: bool = False  # one comma-separated value on the command line (--format md,tex): a list is joined
+    many: bool = False  # a list (given as several values or one comma-separated text on the command line)
+    type: str = "str"  # the field's type, as declared (``int | None``, ``tuple[str, ...]``)
 
 
 def options(command: str, dataset: str | None = None) -> dict[str, Option]:
-    """The options of ``command`` (one of :data:`COMMANDS`) by keyword name, read from the definition the CLI's
-    parser is built from. ``curate`` and ``masks`` take a ``dataset`` (their options differ: ``version`` is
-    nuScenes' only). For ``run`` the defaults are those of :class:`RunConfig` (the parser leaves them to it)."""
-    if command not in _ADDERS:
-        raise ValueError(f"unknown command {command!r}: one of {', '.join(COMMANDS)}")
-    parser = argparse.ArgumentParser(prog=f"supbench {command}", add_help=False)
-    if command in ("curate", "masks"):
-        if dataset not in DATASETS:
-            raise ValueError(f"{command}: dataset {dataset!r}: one of {', '.join(DATASETS)}")
-        _ADDERS[command](parser, dataset)
-    else:
-        _ADDERS[command](parser)
-    defaults: dict[str, object] = {}
+    """The options of ``command`` (one of :data:`COMMANDS`) by keyword name, read from their declaration (the
+    one the CLI's parser is built from). ``curate`` and ``masks`` take a ``dataset`` (their options differ:
+    ``version`` is nuScenes' only). For ``run``: the fields of :class:`RunConfig`, ``out``, ``quiet`` and
+    ``config``."""
+    if command in ("curate", "masks") and dataset not in DATASETS:
+        raise ValueError(f"{command}: dataset {dataset!r}: one of {', '.join(DATASETS)}")
     if command == "run":
-        from dataclasses import fields
-
-        from supnerf_bench.run.config import SECTIONS
-
-        defaults = {f.name: f.default for section in SECTIONS.values() for f in fields(section)}
-    found = {}
-    for action in parser._actions:
-        flags = [o for o in action.option_strings if o.startswith("--")]
-        default = defaults.get(action.dest, action.default)
-        found[action.dest] = Option(
-            name=action.dest,
-            flag=flags[0],
-            default=None if default is argparse.SUPPRESS else default,
-            required=bool(action.required),
-            choices=tuple(action.choices) if action.choices else None,
-            help=action.help or "",
-            many=action.nargs == "+",
-            type=action.type if callable(action.type) else None,
-            # The definitions say "comma-separated" in the help or show it in the metavar (ID,...).
-            comma="comma-separated" in (action.help or "") or "," in str(action.metavar or ""),
+        return _run_options()
+    cls = _options_class(command)
+    found = {
+        f.name: Option(
+            name=f.name,
+            flag=flag_of(f),
+            default=field_default(cls, f, dataset),
+            required=bool(f.metadata.get("required")),
+            choices=field_choices(cls, f, dataset),
+            help=f.metadata.get("help") or "",
+            many=field_type(cls, f.name).startswith("tuple"),
+            type=field_type(cls, f.name),
         )
+        for f in command_fields(cls, dataset)
+    }
+    found["config"] = Option("config", "--config", None, False, None, "a YAML file of the command's options")
     return found
 
 
-def _as_typed(where: str, name: str, opt: Option, value: object) -> object:
-    """A keyword value as the command line gives it to the command: a list or tuple for a comma-separated
-    option joined with commas, a numeric string converted as the CLI converts it (``resolution="16"``),
-    a number for a text option as its text. A value of another kind is a ``TypeError`` naming the
-    argument, never an ``AttributeError`` from inside the command."""
-    what = {int: "an integer", float: "a number"}.get(opt.type)  # type: ignore[call-overload]
-    if opt.many or isinstance(opt.default, bool):  # lists of paths (handled by the caller), flags
-        return value
-    if isinstance(value, bool) and opt.choices == ("on", "off"):
-        return "on" if value else "off"  # paper_reference=True
-    if isinstance(value, (list, tuple)):
-        if not opt.comma:
-            raise TypeError(f"{where}: {name}={value!r}: takes one value, not a {type(value).__name__}")
-        if not all(isinstance(v, (str, int)) and not isinstance(v, bool) and "," not in str(v) for v in value):
-            raise TypeError(f"{where}: {name}={value!r}: the items must be names or numbers without a comma")
-        return ",".join(str(v) for v in value)
-    if what is not None:
-        if isinstance(value, str):
-            try:
-                return opt.type(value.strip())  # type: ignore[misc]
-            except ValueError:
-                raise ValueError(f"{opt.flag} {value!r}: must be {what}") from None
-        kind = numbers.Integral if opt.type is int else numbers.Real
-        if isinstance(value, bool) or not isinstance(value, kind):
-            raise TypeError(f"{where}: {name}={value!r}: must be {what} (or a string of one, as on the command line)")
-        return value
-    if isinstance(value, numbers.Real) and not isinstance(value, bool):
-        return str(value)  # a text option (--iteration 20): what the command line would give
-    if not isinstance(value, (str, os.PathLike)):
-        raise TypeError(f"{where}: {name}={value!r}: must be text or a path, not a {type(value).__name__}")
-    return value
+def _run_options() -> dict[str, Option]:
+    from dataclasses import fields
+
+    from supnerf_bench.run.config import SECTIONS
+
+    found = {
+        "out": Option("out", "--out", None, True, None, "result folder (results/, renders/, run.json)"),
+        "quiet": Option("quiet", "--quiet", False, False, None, "no progress bars", type="bool"),
+        "config": Option("config", "--config", None, False, None, "a run configuration file"),
+    }
+    for section in SECTIONS.values():
+        for f in fields(section):
+            found[f.name] = Option(
+                name=f.name,
+                flag=flag_of(f),
+                default=f.default,
+                required=False,
+                choices=f.metadata.get("choices"),
+                help=f.metadata.get("help") or "",
+                type=field_type(section, f.name),
+            )
+    return found
 
 
-def _resolve(command: str, given: dict[str, object], dataset: str | None = None) -> argparse.Namespace:
-    """``given`` keyword options checked against the command's definition and completed with its defaults."""
-    spec = options(command, dataset)
+def _resolve(command: str, given: dict[str, object], dataset: str | None = None) -> typing.Any:
+    """``given`` keyword options (and a ``config`` file among them) checked against the command's declaration,
+    converted to their types and completed with the defaults: an instance of the command's options class."""
+    if command in ("curate", "masks") and dataset not in DATASETS:
+        raise ValueError(f"{command}: dataset {dataset!r}: one of {', '.join(DATASETS)}")
     where = f"{command}({dataset!r})" if dataset else f"{command}()"
-    unknown = sorted(set(given) - set(spec))
-    if unknown:
-        raise TypeError(f"{where}: unknown option {unknown[0]!r}; the valid ones: {', '.join(sorted(spec))}")
-    values = {}
-    for name, opt in spec.items():
-        value = given.get(name, opt.default)
-        if opt.required and value is None:
-            raise TypeError(f"{where}: missing the required option {name!r} ({opt.flag})")
-        if opt.many and isinstance(value, (str, Path)):
-            value = [value]
-        if name in given and value is not None and command != "run":  # run's values: RunConfig converts them
-            value = _as_typed(where, name, opt, value)
-        if opt.choices and name in given and value is not None and value not in opt.choices:
-            raise ValueError(f"{opt.flag} {value!r}: one of {', '.join(map(str, opt.choices))}")
-        if isinstance(value, list):
-            value = list(value)  # never the definition's own default list
-        values[name] = value
-    return argparse.Namespace(**values)
+    return resolve_options(_options_class(command), given, where, dataset)
 
 
 def given_options(args: argparse.Namespace, command: str, dataset: str | None = None) -> dict[str, object]:
-    """The options of ``command`` in a parsed namespace (the CLI passes them on to the function here)."""
-    return {name: getattr(args, name) for name in options(command, dataset) if hasattr(args, name)}
+    """The options of ``command`` typed on a command line (and ``config``), by keyword name."""
+    return typed_options(args, _options_class(command), dataset)
+
+
+def _takes(cls: type, *leading: str) -> Callable[[Callable], Callable]:
+    """Give an API function the signature of its command's options: typed keyword arguments with their
+    defaults (what ``help()`` and an editor show), declared once in ``cls``."""
+
+    def decorate(fn: Callable) -> Callable:
+        params = [inspect.Parameter(name, inspect.Parameter.POSITIONAL_OR_KEYWORD) for name in leading]
+        for f in dataclass_fields(cls):
+            if f.name in leading:
+                continue
+            params.append(
+                inspect.Parameter(
+                    f.name, inspect.Parameter.KEYWORD_ONLY, default=f.default, annotation=field_type(cls, f.name)
+                )
+            )
+        params.append(
+            inspect.Parameter("config", inspect.Parameter.KEYWORD_ONLY, default=None, annotation="str | None")
+        )
+        params.append(inspect.Parameter("log", inspect.Parameter.KEYWORD_ONLY, default=print))
+        fn.__signature__ = inspect.Signature(params, return_annotation="Result")  # type: ignore[attr-defined]
+        return fn
+
+    return decorate
 
 
 # --- results ------------------------------------------------------------------------------------------------------
@@ -383,11 +215,14 @@ def given_options(args: argparse.Namespace, command: str, dataset: str | None = 
 
 @dataclass
 class Result:
-    """What a command wrote: ``path`` (the folder or file), ``record`` (its manifest, run.json, export index)."""
+    """What a command wrote: ``path`` (the folder or file), ``record`` (its manifest, run.json, export index,
+    training summary, metrics) and ``options`` (what it ran with, defaults and ``--config`` file resolved)."""
 
     command: str
     path: Path
     record: dict = field(repr=False)
+    # The options the command ran with, resolved (its options class; run: the RunConfig).
+    options: object = field(default=None, repr=False)
 
     @property
     def summary(self) -> dict | None:
@@ -431,6 +266,7 @@ def load_results(run_folder: str | Path, columns: list[str] | None = None) -> pd
 # --- the commands -----------------------------------------------------------------------------------------------
 
 
+@_takes(SynthOptions)
 def synth(*, log: Callable[[str], None] = print, **opts: object) -> Result:
     """Write the embedded synthetic world (``supbench synth``); ``path``: the world's root folder.
 
@@ -444,15 +280,16 @@ def synth(*, log: Callable[[str], None] = print, **opts: object) -> Result:
         seed=a.seed,
         scale=a.scale,
         workers=a.workers,
-        datasets=tuple(a.datasets.split(",")),
+        datasets=tuple(a.datasets),
         progress=not a.quiet,
         log=log,
         pred_instance=a.pred_instance,
         nuscenes_split=a.nuscenes_split,
     )
-    return Result("synth", Path(a.out), manifest)
+    return Result("synth", Path(a.out), manifest, options=a)
 
 
+@_takes(CurateOptions, "dataset")
 def curate(dataset: str, *, log: Callable[[str], None] = print, **opts: object) -> Result:
     """Curate a split of ``dataset`` into an object table (``supbench curate <dataset>``); ``path``: the table
     folder, ``record``: its manifest, ``table``: its rows (:func:`load_table`).
@@ -465,7 +302,7 @@ def curate(dataset: str, *, log: Callable[[str], None] = print, **opts: object) 
     m = curate_split(
         dataset,
         dataroot=a.dataroot,
-        version=getattr(a, "version", None),
+        version=a.version,
         split=a.split,
         masks=a.masks,
         out=a.out,
@@ -481,10 +318,10 @@ def curate(dataset: str, *, log: Callable[[str], None] = print, **opts: object) 
         overwrite=a.overwrite,
         strict=a.strict,
     )
-    return Result("curate", Path(m["_out"]), m)
+    return Result("curate", Path(m["_out"]), m, options=a)
 
 
-def _masks_class_names(a: argparse.Namespace) -> tuple[MasksConfig, tuple[str, ...] | None]:
+def _masks_class_names(a: MasksOptions) -> tuple[MasksConfig, tuple[str, ...] | None]:
     """The options of ``masks`` as a ``MasksConfig`` of every class and ``--classes`` as names (None: the
     default or all), all checked before the detector is loaded: ``MasksConfig``'s ranges, a class list
     that names none, a CUDA device that is absent."""
@@ -494,15 +331,13 @@ def _masks_class_names(a: argparse.Namespace) -> tuple[MasksConfig, tuple[str, .
         score_threshold=a.score_threshold,
         classes=None,
         batch_size=a.batch_size,
-        workers=a.workers,
-        limit=a.limit,
+        workers=a.decode_threads,
+        limit=a.max_images,
         shard_size=a.shard_size,
     )
-    names = None if a.classes in (None, "all") else tuple(c.strip() for c in a.classes.split(",") if c.strip())
+    names = None if a.classes is None or a.classes == ("all",) else a.classes
     if names == ():
-        raise ValueError(
-            f"--classes {a.classes!r}: names no class (give comma-separated names, e.g. car,truck, or 'all')"
-        )
+        raise ValueError("--classes '': names no class (give comma-separated names, e.g. car,truck, or 'all')")
     if a.device.startswith("cuda"):
         import torch
 
@@ -511,6 +346,7 @@ def _masks_class_names(a: argparse.Namespace) -> tuple[MasksConfig, tuple[str, .
     return cfg, names
 
 
+@_takes(MasksOptions, "dataset")
 def masks(dataset: str, *, log: Callable[[str], None] = print, **opts: object) -> Result:
     """Instance masks of a split of ``dataset`` (``supbench masks <dataset>``); ``path``: the masks table.
 
@@ -555,8 +391,7 @@ def masks(dataset: str, *, log: Callable[[str], None] = print, **opts: object) -
 
         dataroot = str(ensure_synthetic_world(log=log) / dataset)
         log(f"no --dataroot given: the embedded synthetic {dataset} dataset at {dataroot}")
-    cameras = tuple(c.strip() for c in a.cameras.split(",")) if a.cameras else None
-    images = list_images(dataset, dataroot, a.split, version=getattr(a, "version", None), cameras=cameras)
+    images = list_images(dataset, dataroot, a.split, version=a.version, cameras=a.cameras)
     detector = TorchvisionDetector(loaded, device=a.device)
     inputs = {
         "weights_sha256": loaded.sha256,
@@ -572,7 +407,134 @@ def masks(dataset: str, *, log: Callable[[str], None] = print, **opts: object) -
             "start with the file's hash); using it as the weights of this architecture"
         )
     m = predict_masks(images, detector, a.out, inputs, cfg, overwrite=a.overwrite, progress=not a.quiet, log=log)
-    return Result("masks", Path(a.out), m)
+    return Result("masks", Path(a.out), m, options=a)
+
+
+def _refuse_a_model_card_as_config(config: object) -> None:
+    """``train --config`` named a model card before ``--card`` existed: say so, rather than a list of
+    unknown options (a card's top level is its presets)."""
+    if config is None:
+        return
+    from supnerf_bench.options import read_options_file
+
+    try:
+        keys = set(read_options_file(config))
+    except (FileNotFoundError, ValueError):
+        return  # resolve_options reports it
+    if keys and keys <= {"demo", "paper", "description"}:
+        raise ValueError(
+            f"--config {config}: a model card (presets {', '.join(sorted(keys))}); pass it as --card "
+            "(--config is a file of train's options)"
+        )
+
+
+@_takes(TrainOptions)
+def train(*, log: Callable[[str], None] = print, **opts: object) -> Result:
+    """Train a method of the model zoo on an object table (``supbench train``); ``path``: the training folder,
+    ``record``: the training summary (``steps``, ``seconds``, ``parameters``, last ``losses``, ``checkpoint``).
+
+    Without ``data`` the embedded synthetic nuScenes train split is curated first (into ``<out>-data``).
+    Raises ``KeyError``, ``ValueError`` or ``FileNotFoundError`` for bad input.
+    """
+    from supnerf_bench.models.methods import get_method
+    from supnerf_bench.models.train import train as train_method
+
+    _refuse_a_model_card_as_config(opts.get("config"))
+    a = _resolve("train", opts)
+    cfg = get_method(a.method, preset=a.preset, config_path=a.card)
+    if a.seed is not None:
+        cfg.train.seed = a.seed
+    if a.no_shortcut:
+        cfg.encoder.shortcut = False
+    if a.pose_module:
+        cfg.pose_module = a.pose_module
+        cfg.encoder.pose_branch = a.pose_module != "none"
+    if a.refiner_iterations is not None:
+        cfg.refiner.iterations = a.refiner_iterations
+    data = a.data
+    if data is None:
+        from supnerf_bench.curation.api import curate as curate_split
+
+        log("no --data given: curating the embedded synthetic nuScenes train split")
+        data = curate_split("nuscenes", split="train", out=a.out.rstrip("/") + "-data", progress=False, log=log)["_out"]
+    summary = train_method(cfg, data, a.out, device=a.device, steps=a.steps, progress=not a.quiet, init_from=a.init)
+    return Result("train", Path(a.out), summary, options=a)
+
+
+@_takes(TrainMasksOptions)
+def train_masks(*, log: Callable[[str], None] = print, **opts: object) -> Result:
+    """Train the small demo Mask R-CNN on a split with exact instance masks (``supbench train-masks``); ``path``:
+    the training folder, ``record``: the summary (``images``, ``steps``, ``seconds``, ``losses``, ``detector``).
+
+    Every option is checked before anything is written. Raises ``CurationError``, ``MasksFormatError``,
+    ``CheckpointError``, ``ValueError`` or ``FileNotFoundError`` for bad input.
+    """
+    from supnerf_bench.segmentation.train import MaskTrainConfig, train_demo_detector
+
+    a = _resolve("train-masks", opts)
+    # 0 is a value, never "the default".
+    for flag, value, least in (
+        ("--steps", a.steps, 1),
+        ("--batch-size", a.batch_size, 1),
+        ("--threads", a.threads, 1),
+        ("--seed", a.seed, 0),
+    ):
+        if value is not None and value < least:
+            raise ValueError(f"{flag} {value}: must be >= {least}")
+    if a.threads is not None:
+        import torch
+
+        torch.set_num_threads(a.threads)
+    dataroot = a.dataroot
+    if dataroot is None:
+        from supnerf_bench.synth.cache import ensure_synthetic_world
+
+        dataroot = str(ensure_synthetic_world(log=log) / "nuscenes")
+        log(f"no --dataroot given: training on the embedded synthetic nuScenes ({dataroot})")
+    gt_masks = a.gt_masks or str(Path(dataroot) / "instance_masks_gt.jsonl")
+    defaults = MaskTrainConfig()
+    cfg = MaskTrainConfig(
+        steps=defaults.steps if a.steps is None else a.steps,
+        batch_size=defaults.batch_size if a.batch_size is None else a.batch_size,
+        seed=a.seed,
+    )
+    summary = train_demo_detector(
+        a.out, dataroot, gt_masks, cfg, split=a.split, version=a.version, progress=not a.quiet, log=log
+    )
+    return Result("train-masks", Path(a.out), summary, options=a)
+
+
+@_takes(InspectOptions, "table")
+def inspect_table(table: str | Path | None = None, *, log: Callable[[str], None] = print, **opts: object) -> Result:
+    """An object table's counts (logged), and one object drawn when ``object`` or ``png`` is given
+    (``supbench inspect``); ``path``: the drawing (or the table when none was asked for), ``record``:
+    ``{"table": ..., "drawing": ... or None}``.
+
+    Raises ``EmptyTableError`` (a ``ValueError``) after the counts when the table has no rows,
+    ``FileNotFoundError`` or ``KeyError`` (an unknown object) for bad input.
+    """
+    from supnerf_bench.curation.inspect import inspect_table as inspect_folder
+
+    if table is not None:
+        opts["table"] = table
+    a = _resolve("inspect", opts)
+    drawing = inspect_folder(a.table, a.object, a.png, log=log)
+    record = {"table": str(a.table), "drawing": None if drawing is None else str(drawing)}
+    return Result("inspect", Path(drawing or a.table), record, options=a)
+
+
+@_takes(EvaluateDetectionsOptions)
+def evaluate_detections(*, log: Callable[[str], None] = print, **opts: object) -> Result:
+    """The nuScenes devkit's DetectionEval on a detection-results file (``supbench evaluate-detections``);
+    ``path``: the metrics JSON written, ``record``: its content (``car``, ``mean_ap``, ``nd_score``, ...).
+
+    Raises ``DetectionEvalError`` for bad input.
+    """
+    from supnerf_bench.export.detection_eval import evaluate_detections as evaluate
+
+    a = _resolve("evaluate-detections", opts)
+    m = evaluate(a.detections, a.dataroot, a.version, a.eval_set, restrict=a.restrict, out=a.out)
+    return Result("evaluate-detections", Path(m["out"]), m, options=a)
 
 
 def run(config: RunConfig | str | Path | None = None, *, log: Callable[[str], None] = print, **opts: object) -> Result:
@@ -592,7 +554,13 @@ def run(config: RunConfig | str | Path | None = None, *, log: Callable[[str], No
 
     from supnerf_bench.run.config import RunConfig, given_options
 
-    a = _resolve("run", opts)
+    spec = _run_options()
+    unknown = sorted(set(opts) - set(spec))
+    if unknown:
+        raise TypeError(f"run(): unknown option {unknown[0]!r}; the valid ones: {', '.join(sorted(spec))}")
+    if opts.get("out") is None:
+        raise TypeError("run(): missing the required option 'out' (--out)")
+    a = argparse.Namespace(out=opts["out"], quiet=bool(opts.get("quiet", False)), config=opts.get("config"))
     # Only the options given reach the tree: the config file (or object) keeps the rest.
     given = given_options(argparse.Namespace(**{k: v for k, v in opts.items() if k not in ("out", "quiet", "config")}))
     if config is None:
@@ -617,9 +585,10 @@ def run(config: RunConfig | str | Path | None = None, *, log: Callable[[str], No
     from supnerf_bench.run import driver as runner
 
     record = runner.run(cfg, a.out, progress=not a.quiet, log=log)
-    return Result("run", Path(a.out), record)
+    return Result("run", Path(a.out), record, options=cfg)
 
 
+@_takes(ExportOptions)
 def export(*, log: Callable[[str], None] = print, **opts: object) -> Result:
     """Export a run (``supbench export``): its refined boxes as nuScenes detection results (``format``
     ``nuscenes-detection``, ``path`` the JSON file) or its objects as meshes and turntables (``format``
@@ -632,13 +601,12 @@ def export(*, log: Callable[[str], None] = print, **opts: object) -> Result:
     a = _resolve("export", opts)
     if a.format != "mesh":
         done = export_run(a.run, a.iteration or "FF", a.out, fmt=a.format, data=a.data)
-        return Result("export", Path(done["out"]), done)
+        return Result("export", Path(done["out"]), done, options=a)
     from supnerf_bench.export.mesh import MeshExportOptions, export_meshes
 
-    objects = tuple(o.strip() for o in a.objects.split(",") if o.strip()) if a.objects else None
     mesh_options = MeshExportOptions(
-        objects=objects,
-        limit=a.limit,
+        objects=a.objects,
+        limit=a.max_objects,
         iteration=a.iteration,
         frame=a.frame,
         resolution=a.resolution,
@@ -655,9 +623,10 @@ def export(*, log: Callable[[str], None] = print, **opts: object) -> Result:
         trust_checkpoint=a.trust_checkpoint,
         log=log,
     )
-    return Result("export", Path(a.out), index)
+    return Result("export", Path(a.out), index, options=a)
 
 
+@_takes(ReportOptions)
 def report(*, log: Callable[[str], None] = print, **opts: object) -> Result:
     """The paper's tables, plots and published numbers from run folders (``supbench report``); ``path``: the
     report folder (``index.html``, ``README.md``, ``tables/``, ``plots/``).
@@ -672,8 +641,8 @@ def report(*, log: Callable[[str], None] = print, **opts: object) -> Result:
         ReportConfig(
             results=[str(p) for p in a.results],
             out=a.out,
-            formats=tuple(a.format.split(",")),
-            paper_reference=a.paper_reference == "on",
+            formats=tuple(a.format),
+            paper_reference=a.paper_reference,
             runtime=a.runtime,
             detection_eval=[str(p) for p in a.detection_eval],
             claims=a.claims,
@@ -681,7 +650,7 @@ def report(*, log: Callable[[str], None] = print, **opts: object) -> Result:
         ),
         log=log,
     )
-    return Result("report", Path(a.out), written if isinstance(written, dict) else {})
+    return Result("report", Path(a.out), written if isinstance(written, dict) else {}, options=a)
 
 
 __all__ = [
@@ -689,7 +658,9 @@ __all__ = [
     "Option",
     "Result",
     "curate",
+    "evaluate_detections",
     "export",
+    "inspect_table",
     "load_results",
     "load_table",
     "masks",
@@ -697,4 +668,61 @@ __all__ = [
     "report",
     "run",
     "synth",
+    "train",
+    "train_masks",
 ]
+
+
+# --- the docs' option tables ----------------------------------------------------------------------------------------
+
+
+def options_table(command: str) -> str:
+    """The options of ``command`` as the Markdown table its docs page carries (generated, never typed: see
+    :func:`update_docs_tables`). ``curate`` and ``masks``: nuScenes' options, with each dataset's splits."""
+    if command == "run":
+        from supnerf_bench.run.config import SECTIONS
+
+        rows = [
+            "| option | type | default | meaning |",
+            "|---|---|---|---|",
+            "| `--out` | text | required | result folder (results/, renders/, run.json); reruns resume |",
+            "| `--quiet` | bool | | no progress bars |",
+            "| `--config RUN.yaml` | path | | a run configuration file (its sections as below; or a run folder's "
+            "run.json); the options given on the command line override it |",
+        ]
+        for section in SECTIONS.values():
+            rows += options_markdown(section).splitlines()[2:]
+        return "\n".join(rows) + "\n"
+    cls = _options_class(command)
+    dataset = "nuscenes" if command in ("curate", "masks") else None
+    text = options_markdown(cls, dataset)
+    if dataset:
+        splits = CURATE_SPLITS if command == "curate" else {k: v[0] for k, v in MASKS_SPLITS.items()}
+        text += "\nSplits: " + "; ".join(f"{d} {', '.join(s)}" for d, s in splits.items()) + ".\n"
+    return text
+
+
+_TABLE_MARK = "<!-- options of `supbench {command}`: generated from its declaration (api.update_docs_tables) -->"
+_TABLE_END = "<!-- end of the generated options -->"
+
+
+def update_docs_tables(docs: str | Path, check: bool = False) -> list[str]:
+    """Rewrite the generated option table of every command in the pages of ``docs`` that carry its marker;
+    with ``check``, write nothing and return the commands whose table is stale (or missing)."""
+    stale = []
+    for command in COMMANDS:
+        mark = _TABLE_MARK.format(command=command)
+        pages = [p for p in sorted(Path(docs).glob("*.md")) if mark in p.read_text()]
+        if not pages:
+            stale.append(command)
+            continue
+        for page in pages:
+            text = page.read_text()
+            start = text.index(mark) + len(mark)
+            end = text.index(_TABLE_END, start)
+            new = text[:start] + "\n" + options_table(command) + text[end:]
+            if new != text:
+                stale.append(command)
+                if not check:
+                    page.write_text(new)
+    return stale

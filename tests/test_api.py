@@ -55,16 +55,24 @@ def _same(a: list[dict], b: list[dict]) -> bool:
     ],
 )
 def test_the_options_are_those_of_the_command_line(path, command, dataset):
-    """Names, defaults, choices and required flags read back from the definition the parser is built from."""
+    """Names and choices of the parser are the declared options'; with nothing typed but the required
+    options, the command line resolves to the declared defaults (the parser's own are SUPPRESS, so that a
+    --config file can fill them)."""
     parser = _command(*path)
-    want = {
-        a.dest: (a.default, a.required, tuple(a.choices) if a.choices else None)
-        for a in parser._actions
-        if a.dest != "help"
+    actions = {a.dest: a for a in parser._actions if a.dest != "help" and a.help != argparse.SUPPRESS}
+    declared = api.options(command, dataset)
+    assert set(actions) == set(declared)
+    for name, o in declared.items():
+        if not o.type.startswith("tuple") and o.type != "bool":
+            assert (tuple(actions[name].choices) if actions[name].choices else None) == o.choices, name
+    required = [o for o in declared.values() if o.required]
+    argv = [x for o in required for x in (o.flag, "x")]
+    given = api.given_options(parser.parse_args(argv), command, dataset)
+    resolved = api._resolve(command, given, dataset)
+    assert {n: getattr(resolved, n) for n in declared if n != "config"} == {
+        n: ("x" if o.required else o.default) for n, o in declared.items() if n != "config"
     }
-    got = {n: (o.default, o.required, o.choices) for n, o in api.options(command, dataset).items()}
-    assert got == want
-    assert ("version" in got) == (dataset == "nuscenes")  # nuScenes' version folder only
+    assert ("version" in declared) == (dataset == "nuscenes")  # nuScenes' version folder only
 
 
 def test_run_options_are_the_config_tree_fields_and_defaults():

@@ -406,7 +406,7 @@ def test_the_simulated_detector_is_scored_on_both_scopes(nuscenes_root, nuscenes
     code = cli_main(
         [
             "evaluate-detections",
-            "--results",
+            "--detections",
             str(sim),
             "--dataroot",
             str(nuscenes_root),
@@ -422,7 +422,7 @@ def test_the_simulated_detector_is_scored_on_both_scopes(nuscenes_root, nuscenes
     code = cli_main(
         [
             "evaluate-detections",
-            "--results",
+            "--detections",
             str(sim),
             "--dataroot",
             str(nuscenes_root),
@@ -562,7 +562,7 @@ def test_cli_export_evaluate_and_report_end_to_end(nuscenes_root, nuscenes_table
                 cli_main(
                     [
                         "evaluate-detections",
-                        "--results",
+                        "--detections",
                         str(results),
                         "--dataroot",
                         str(nuscenes_root),
@@ -590,7 +590,7 @@ def test_cli_export_evaluate_and_report_end_to_end(nuscenes_root, nuscenes_table
         cli_main(
             [
                 "evaluate-detections",
-                "--results",
+                "--detections",
                 str(nuscenes_root / "detections" / "fcos3d_simulated.json"),
                 "--dataroot",
                 str(nuscenes_root),
@@ -642,7 +642,7 @@ def test_cli_errors_use_one_style(tmp_path, capsys):
         cli_main(
             [
                 "evaluate-detections",
-                "--results",
+                "--detections",
                 str(tmp_path / "r.json"),
                 "--dataroot",
                 str(tmp_path),
@@ -687,14 +687,14 @@ def test_evaluate_detections_never_replaces_its_results(nuscenes_root, truth_res
     results.write_bytes(truth_results[0].read_bytes())
     before = results.read_bytes()
     base = ["evaluate-detections", "--dataroot", str(nuscenes_root), "--version", VERSION, "--eval-set", EVAL_SET]
-    assert cli_main([*base, "--results", str(results), "--out", str(results)]) == 2
+    assert cli_main([*base, "--detections", str(results), "--out", str(results)]) == 2
     assert capsys.readouterr().err == (
         f"supbench evaluate-detections: error: {results} [--out]: is the command's "
-        f"input --results {results}: writing it would replace what is being read; "
+        f"input --detections {results}: writing it would replace what is being read; "
         "choose another output\n"
     )
     assert results.read_bytes() == before
     # Nor over the tables the devkit reads.
     table = nuscenes_root / VERSION / "sample.json"
-    assert cli_main([*base, "--results", str(results), "--out", str(table)]) == 2
+    assert cli_main([*base, "--detections", str(results), "--out", str(table)]) == 2
     assert "lies inside the command's input --dataroot/--version" in capsys.readouterr().err

@@ -36,6 +36,7 @@ LAYERS = [
     "export",
     "claims",
     "report",
+    "command_options",
     "api",
     "cli",
 ]

@@ -27,7 +27,7 @@ def test_evaluate_detections_detects_the_version_as_curate_does(nuscenes_root, t
     found = evaluate_detections(_results(nuscenes_root), nuscenes_root, None, "mini_val", out=tmp_path / "f.json")
     assert given["car"] == found["car"] and given["car"]["ground_truth_boxes"] > 0
     assert json.loads((tmp_path / "g.json").read_text())["car"] == json.loads((tmp_path / "f.json").read_text())["car"]
-    argv = ["evaluate-detections", "--results", str(_results(nuscenes_root)), "--dataroot", str(nuscenes_root)]
+    argv = ["evaluate-detections", "--detections", str(_results(nuscenes_root)), "--dataroot", str(nuscenes_root)]
     assert cli_main([*argv, "--eval-set", "mini_val", "--out", str(tmp_path / "c.json")]) == 0
     assert json.loads((tmp_path / "c.json").read_text())["car"] == given["car"]
     capsys.readouterr()
@@ -35,7 +35,7 @@ def test_evaluate_detections_detects_the_version_as_curate_does(nuscenes_root, t
     (tmp_path / "empty").mkdir()
     assert (
         cli_main(
-            ["evaluate-detections", "--results", str(_results(nuscenes_root)), "--dataroot"]
+            ["evaluate-detections", "--detections", str(_results(nuscenes_root)), "--dataroot"]
             + [str(tmp_path / "empty"), "--eval-set", "mini_val", "--out", str(tmp_path / "e.json")]
         )
         == 2

@@ -89,7 +89,7 @@ def test_cli_train_end_to_end(nuscenes_table, tmp_path, capsys):
             str(nuscenes_table),
             "--out",
             str(tmp_path / "t"),
-            "--config",
+            "--card",
             str(cfg_path),
             "--steps",
             "2",

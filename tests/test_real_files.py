@@ -300,7 +300,7 @@ def test_kitti_run_from_the_pred_detections_report_and_mesh_export(kitti, tmp_pa
     assert _run_cli("report", "--results", str(out), "--out", str(report), "--paper-reference", "off") == 0
     assert "SUP-NeRF" in (report / "README.md").read_text()
     meshes = tmp_path / "meshes"
-    args = ["export", "--format", "mesh", "--results", str(out), "--out", str(meshes), "--limit", "1"]
+    args = ["export", "--format", "mesh", "--results", str(out), "--out", str(meshes), "--max-objects", "1"]
     assert _run_cli(*args, "--resolution", "16") == 0
     index = json.loads((meshes / "export.json").read_text())
     assert index["complete"] and len(index["objects"]) == 1 and (meshes / index["objects"][0]["folder"]).is_dir()
@@ -335,7 +335,7 @@ def test_nuscenes_run_report_and_detection_export_of_the_real_sample(nuscenes, t
     assert set(exported["results"]) == tokens
     assert {b["ann_token"] for b in exported["meta"]["supbench"]["boxes"]} == {r["ann_token"] for r in rows}
     metrics = tmp_path / "metrics.json"
-    args = ["evaluate-detections", "--results", str(results), "--dataroot", str(REAL_DIR / "nuscenes-mini")]
+    args = ["evaluate-detections", "--detections", str(results), "--dataroot", str(REAL_DIR / "nuscenes-mini")]
     args += ["--eval-set", "mini_train", "--restrict", str(table), "--out", str(metrics)]
     assert _run_cli(*args) == 0
     car = json.loads(metrics.read_text())["car"]

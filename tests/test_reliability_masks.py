@@ -182,7 +182,7 @@ def _args(root: Path, *extra: str) -> list[str]:
         str(root),
         "--split",
         "all",
-        "--limit",
+        "--max-images",
         "2",
         "--shard-size",
         "1",
@@ -321,7 +321,7 @@ def test_two_masks_runs_into_one_out_the_second_is_refused_naming_the_first(serv
 def _jsonl_table(tmp_path: Path, nuscenes_root: Path) -> Path:
     """A finished .jsonl masks table of one image, written in-process."""
     out = tmp_path / "m.jsonl"
-    assert main([*_args(nuscenes_root), "--limit", "1", "--out", str(out)]) == 0
+    assert main([*_args(nuscenes_root), "--max-images", "1", "--out", str(out)]) == 0
     return out
 
 
@@ -338,7 +338,7 @@ def test_verify_masks_manifest_finds_an_edited_table(nuscenes_root, tmp_path, ca
         verify_masks_manifest(out)
     # An edited table is the user's: never replaced, --overwrite or not.
     capsys.readouterr()
-    assert main([*_args(nuscenes_root), "--limit", "1", "--out", str(out), "--overwrite"]) == 2
+    assert main([*_args(nuscenes_root), "--max-images", "1", "--out", str(out), "--overwrite"]) == 2
     assert "its SHA-256 differs from the one m.jsonl.manifest.json records" in capsys.readouterr().err
     assert '"bus"' in out.read_text()
     # curate refuses it too: it is not the table its manifest describes.
@@ -410,7 +410,7 @@ def test_a_truncated_jpeg_is_an_unreadable_image_and_its_fix_reruns(nuscenes_roo
     outdir = tmp_path / "out"
     outdir.mkdir()
     out = outdir / "m.jsonl"
-    assert main([*_args(root), "--limit", "1", "--out", str(out)]) == 2
+    assert main([*_args(root), "--max-images", "1", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert err.strip() == (
         f"supbench masks: error: {image} [{key}]: truncated JPEG ({len(whole) // 2} bytes, no "
@@ -418,7 +418,7 @@ def test_a_truncated_jpeg_is_an_unreadable_image_and_its_fix_reruns(nuscenes_roo
     )
     assert _left_in(outdir) == []  # nothing written, no inputs file that could block the rerun
     image.write_bytes(whole)
-    assert main([*_args(root), "--limit", "1", "--out", str(out)]) == 0
+    assert main([*_args(root), "--max-images", "1", "--out", str(out)]) == 0
     assert _left_in(outdir) == ["m.jsonl", "m.jsonl.manifest.json"]
 
 
@@ -508,8 +508,8 @@ def test_image_reader_refuses_cut_pngs_and_waymo_images_of_another_size(tmp_path
 
 MASKS_OPTION_CASES = [
     (("--batch-size", "0"), "--batch-size 0: must be >= 1"),
-    (("--workers", "0"), "--workers 0: must be >= 1"),
-    (("--limit", "0"), "--limit 0: must be >= 1"),
+    (("--decode-threads", "0"), "--decode-threads 0: must be >= 1"),
+    (("--max-images", "0"), "--max-images 0: must be >= 1"),
     (("--shard-size", "0"), "--shard-size 0: must be >= 1"),
     (("--score-threshold", "nan"), "--score-threshold nan: must be a number in [0, 1]"),
     (("--score-threshold", "inf"), "--score-threshold inf: must be a number in [0, 1]"),
@@ -570,12 +570,12 @@ def test_a_write_failure_names_the_file_and_blocks_no_rerun(nuscenes_root, tmp_p
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr("supnerf_bench.fileio.os.fsync", full_disk)
-    assert main([*_args(nuscenes_root), "--limit", "1", "--out", str(out)]) == 2
+    assert main([*_args(nuscenes_root), "--max-images", "1", "--out", str(out)]) == 2
     assert capsys.readouterr().err.strip() == (
         f"supbench masks: error: {out}.parts/_inputs.json No space left on device (--debug shows the traceback)"
     )
     monkeypatch.undo()
-    assert main([*_args(nuscenes_root), "--limit", "1", "--out", str(out)]) == 0
+    assert main([*_args(nuscenes_root), "--max-images", "1", "--out", str(out)]) == 0
     assert _left_in(tmp_path) == ["m.jsonl", "m.jsonl.manifest.json"]
 
 

@@ -1,7 +1,7 @@
 # Fine-tuning card of the committed models/autorf-demo.pt: the demo network, 400 more steps with the box
 # support (render.support: box), starting from the weights of the first stage (models/autorf.yaml at
 # render.support: sphere):
-#   supbench train --method autorf --config models/finetune/autorf-box-support.yaml \
+#   supbench train --method autorf --card models/finetune/autorf-box-support.yaml \
 #     --init runs/train-autorf/checkpoint.pt --data data/curated/nuscenes-train --out runs/finetune-autorf
 demo:
   pose_module: none

@@ -1,7 +1,7 @@
 # Third stage of the committed models/supnerf-demo.pt: the demo network, 2000 more steps with the box
 # support, a fresh cosine schedule from 1e-4 (from 3e-4 the refiner diverged after 600 steps), starting from the box-support fine-tuning
 # (models/finetune/supnerf-box-support.yaml); for the front/back flips the first 3400 steps left:
-#   supbench train --method supnerf --config models/finetune/supnerf-box-long.yaml \
+#   supbench train --method supnerf --card models/finetune/supnerf-box-long.yaml \
 #     --init runs/finetune-supnerf/checkpoint.pt --data data/curated/nuscenes-train --out runs/supnerf-long
 demo:
   pose_module: refiner

@@ -1,7 +1,7 @@
 # Fine-tuning card of the committed models/supnerf-demo.pt: the demo network, 400 more steps with the box
 # support (render.support: box), starting from the weights of the first stage (models/supnerf.yaml at
 # render.support: sphere):
-#   supbench train --method supnerf --config models/finetune/supnerf-box-support.yaml \
+#   supbench train --method supnerf --card models/finetune/supnerf-box-support.yaml \
 #     --init runs/train-supnerf/checkpoint.pt --data data/curated/nuscenes-train --out runs/finetune-supnerf
 demo:
   pose_module: refiner

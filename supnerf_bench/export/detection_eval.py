@@ -297,11 +297,11 @@ def evaluate_detections(
     )
     if out.is_dir():
         raise DetectionEvalError(f"--out {out}: is a folder; give the metrics file to write")
-    # Never over what is read: --out equal to --results would replace the results with their metrics.
+    # Never over what is read: --out equal to --detections would replace the results with their metrics.
     # Of the dataroot, the version folder holds what the devkit reads (its tables); results files such
     # as the simulated detections may sit elsewhere in the dataroot, and their default metrics beside them.
     refuse_out_in_inputs(
-        out, {"--results": results, "--restrict": restrict, "--dataroot/--version": Path(dataroot) / version}
+        out, {"--detections": results, "--restrict": restrict, "--dataroot/--version": Path(dataroot) / version}
     )
     try:
         nusc = open_nuscenes(str(dataroot), version)

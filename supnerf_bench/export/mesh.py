@@ -57,7 +57,7 @@ from supnerf_bench.protocols.base import ObjectField
 FRAMES = ("object", "camera", "world")
 EXPORT_INDEX = "export.json"
 MESH_EXTRA_HINT = "pip install 'supnerf-bench[mesh]' (PyMCubes and trimesh)"
-# Chosen objects when neither --objects nor --limit is given.
+# Chosen objects when neither --objects nor --max-objects is given.
 DEFAULT_LIMIT = 3
 # The iso-density of the surface, per metre: a 33 cm slab of it absorbs 1 - e^-1 (63 %) of a ray. The demo
 # checkpoints reach 6-8 /m inside a car and ~0 away from it (measured on 4 nuScenes-synth objects); where a
@@ -199,7 +199,7 @@ class MeshExportOptions:
         if not (math.isfinite(self.level) and self.level > 0):
             raise ExportError(f"--level {self.level}: a density per metre, finite and > 0")
         if self.limit is not None and self.limit < 1:
-            raise ExportError(f"--limit {self.limit}: at least 1")
+            raise ExportError(f"--max-objects {self.limit}: at least 1")
         if self.turntable != 0 and not 2 <= self.turntable <= 120:
             raise ExportError(f"--turntable {self.turntable}: 0 (none) or 2 to 120 views")
 
@@ -254,7 +254,7 @@ def load_decoder(path: Path, protocol, trust: bool = False, data: bytes | None =
 
 
 def choose_objects(run: Path, recorded_ids: list[str], options: MeshExportOptions) -> list[str]:
-    """The object ids to export, in the order given (``--objects``) or sorted, cut to ``--limit``."""
+    """The object ids to export, in the order given (``--objects``) or sorted, cut to ``--max-objects``."""
     known = set(recorded_ids)
     if options.objects:
         unknown = [o for o in options.objects if o not in known]

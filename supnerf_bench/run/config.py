@@ -22,13 +22,13 @@ from __future__ import annotations
 import argparse
 import math
 import typing
-from dataclasses import MISSING, asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import ClassVar, Literal, get_args
 
 from supnerf_bench.evaluation.starts import MATCH_RULES, MatchRule
 from supnerf_bench.models.registry import method_names
-from supnerf_bench.options import INPUT, convert_value, device_type, field_type, flag_of, option
+from supnerf_bench.options import INPUT, add_field_argument, convert_value, device_type, flag_of, option
 from supnerf_bench.protocols.release_options import ReleaseOptions
 from supnerf_bench.protocols.toolkit_options import (  # noqa: F401 (the variants' choices, where they were)
     BOX_CODES,
@@ -343,22 +343,7 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
     for section in SECTIONS.values():
         group = parser if section.title is None else parser.add_argument_group(section.title)
         for f in fields(section):
-            kind = field_type(section, f.name)
-            kw: dict[str, object] = {"dest": f.name, "default": argparse.SUPPRESS, "help": f.metadata["help"]}
-            if f.default is not MISSING and f.default not in (None, False) and "default" not in f.metadata["help"]:
-                kw["help"] = f"{f.metadata['help']} (default {f.default})"
-            if kind.startswith("bool"):
-                kw["action"] = "store_true"
-            else:
-                if f.metadata.get("choices"):
-                    kw["choices"] = f.metadata["choices"]
-                if kind.startswith("int"):
-                    kw["type"] = int
-                elif kind.startswith("float"):
-                    kw["type"] = float
-                if f.metadata.get("metavar"):
-                    kw["metavar"] = f.metadata["metavar"]
-            group.add_argument(flag_of(f), **kw)  # type: ignore[arg-type]
+            add_field_argument(group, section, f)
 
 
 def given_options(args: argparse.Namespace) -> dict[str, object]:

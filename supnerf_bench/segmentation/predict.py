@@ -96,11 +96,16 @@ class MasksConfig:
         # NaN fails both comparisons, so "not in [0, 1]" refuses it as well as infinity.
         if not 0.0 <= self.score_threshold <= 1.0:
             raise ValueError(f"--score-threshold {self.score_threshold}: must be a number in [0, 1]")
-        for name in ("batch_size", "workers", "shard_size"):
+        # The flags of `supbench masks` (its --decode-threads sets ``workers``).
+        for name, flag in (
+            ("batch_size", "--batch-size"),
+            ("workers", "--decode-threads"),
+            ("shard_size", "--shard-size"),
+        ):
             if getattr(self, name) < 1:
-                raise ValueError(f"--{name.replace('_', '-')} {getattr(self, name)}: must be >= 1")
+                raise ValueError(f"{flag} {getattr(self, name)}: must be >= 1")
         if self.limit is not None and self.limit < 1:
-            raise ValueError(f"--limit {self.limit}: must be >= 1")
+            raise ValueError(f"--max-images {self.limit}: must be >= 1")
         if self.classes is not None and not self.classes:
             # An empty list would keep no instance: an empty table, exit 0, and curation finding nothing.
             raise ValueError("--classes: names no class (give comma-separated names, e.g. car,truck, or 'all')")
