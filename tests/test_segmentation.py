@@ -224,7 +224,7 @@ def test_masks_cli_resumes_after_sigkill(nuscenes_root, random_demo_weights, tmp
         "all",
         "--weights",
         str(random_demo_weights),
-        "--limit",
+        "--max-images",
         "6",
         "--shard-size",
         "2",
