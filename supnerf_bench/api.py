@@ -637,19 +637,8 @@ def report(*, log: Callable[[str], None] = print, **opts: object) -> Result:
     from supnerf_bench.report import ReportConfig, write_report
 
     a = _resolve("report", opts)
-    written = write_report(
-        ReportConfig(
-            results=[str(p) for p in a.results],
-            out=a.out,
-            formats=tuple(a.format),
-            paper_reference=a.paper_reference,
-            runtime=a.runtime,
-            detection_eval=[str(p) for p in a.detection_eval],
-            claims=a.claims,
-            exports=[Path(p) for p in a.exports],
-        ),
-        log=log,
-    )
+    # One field per option, the same names (tests/test_command_options.py): nothing to map by hand.
+    written = write_report(ReportConfig(**{f.name: getattr(a, f.name) for f in dataclass_fields(a)}), log=log)
     return Result("report", Path(a.out), written if isinstance(written, dict) else {}, options=a)
 
 

@@ -164,3 +164,30 @@ def test_the_docs_option_tables_are_the_declarations():
     text = (ROOT / "docs" / "curation.md").read_text()
     assert "| `--limit` | int | | keep N random objects (with --seed) |" in text or "`--limit`" in text
     assert json.dumps(api.options_table("report")).count("--config") == 1
+
+
+def test_a_new_report_option_is_written_once_and_reaches_the_report():
+    """ReportOptions (the declaration) and ReportConfig (what the report stage reads) have the same fields,
+    so api.report passes them on by name: a new option is declared once and read where it is used."""
+    import dataclasses
+
+    from supnerf_bench.report.model import ReportConfig
+
+    declared = {f.name for f in dataclasses.fields(ReportOptions)}
+    assert declared == {f.name for f in dataclasses.fields(ReportConfig)} - {"plots"}
+    seen = {}
+
+    def fake_write(config, log):
+        seen["config"] = config
+        return {}
+
+    import supnerf_bench.report as report
+
+    original = report.write_report
+    report.write_report = fake_write
+    try:
+        api.report(out="o", results="r", format="md", paper_reference=False, log=lambda m: None)
+    finally:
+        report.write_report = original
+    c = seen["config"]
+    assert (c.results, c.out, c.format, c.paper_reference, c.exports) == (["r"], "o", ("md",), False, [])

@@ -18,7 +18,7 @@ from .test_report import make_results
 
 def _report(results, out, **kw) -> dict:
     return write_report(
-        ReportConfig(results=list(results), out=out, formats=("md", "csv"), plots=False, paper_reference=False, **kw),
+        ReportConfig(results=list(results), out=out, format=("md", "csv"), plots=False, paper_reference=False, **kw),
         log=lambda _m: None,
     )
 

@@ -319,7 +319,7 @@ def _slug(text: str) -> str:
 
 def build_report(config: ReportConfig, log: Callable[[str], None] = print) -> Report:
     """Load, check and tabulate (no files written)."""
-    bad = [f for f in config.formats if f not in FORMATS]
+    bad = [f for f in config.format if f not in FORMATS]
     if bad:
         raise ReportError(f"unknown format(s) {bad}: choose from {','.join(FORMATS)}")
     folders = [load_result_folder(p) for p in unique_folders(config.results, log)]

@@ -51,17 +51,27 @@ OBJECT_COLUMNS = [
 
 @dataclass
 class ReportConfig:
-    """What ``supbench report`` reads and writes."""
+    """What ``supbench report`` reads and writes. Its options are declared in
+    :class:`supnerf_bench.command_options.ReportOptions` (the command line, the API's keywords, ``--config``
+    files, the docs' table), under the same names: ``api.report`` passes them on field by field, and a test
+    checks that the two classes have the same fields (``plots``: this class only, for the tests' speed)."""
 
     results: list[Path] = field(default_factory=list)
     out: Path = Path("reports")
-    formats: tuple[str, ...] = FORMATS
+    format: tuple[str, ...] = FORMATS  # noqa: A003 (the option --format)
     paper_reference: bool = True
     runtime: Path | None = None  # a CSV of benchmarks/runtime.py (RUNTIME_COLUMNS); else from the results
     plots: bool = True
     detection_eval: list[Path] = field(default_factory=list)  # metrics files of `supbench evaluate-detections`
     claims: Path | None = None  # a folder of benchmarks/claims.py: write the Claims page instead (claims/page.py)
     exports: list[Path] = field(default_factory=list)  # mesh exports of the runs: linked from the per-object rows
+
+    def __post_init__(self) -> None:
+        # Lists as the stages read them, whether a list, a tuple (the declared options) or one path was given.
+        self.results = list(self.results)
+        self.detection_eval = list(self.detection_eval)
+        self.exports = [Path(p) for p in self.exports]
+        self.format = tuple(self.format)
 
 
 @dataclass

@@ -235,7 +235,7 @@ def readme(report: Report, versions: dict[str, str]) -> str:
         out += [f"## {section.title}", ""]
         for t in section.tables:
             out.append(to_markdown(t, heading="###"))
-            links = _table_links(t, report.config.formats)
+            links = _table_links(t, report.config.format)
             if links:
                 out += ["Files: " + ", ".join(f"[{ext}]({path})" for ext, path in links), ""]
         for fig in section.figures:
@@ -296,7 +296,7 @@ def index_html(report: Report, versions: dict[str, str]) -> str:
         body.append(f"<h2>{e(section.title)}</h2>")
         for t in section.tables:
             body.append(to_html(t))
-            links = _table_links(t, report.config.formats)
+            links = _table_links(t, report.config.format)
             if links:
                 body.append("<p>Files: " + ", ".join(f'<a href="{e(p)}">{e(x)}</a>' for x, p in links) + "</p>")
         for fig in section.figures:

@@ -62,7 +62,7 @@ def write_report(config: ReportConfig, log: Callable[[str], None] = print) -> di
         _make_out(out)
         with output_lock(out, "report"):
             try:
-                return write_claims_report(config.claims, config.out, config.formats, log)
+                return write_claims_report(config.claims, config.out, config.format, log)
             except ClaimsError as exc:
                 raise ReportError(str(exc)) from None
     t0 = time.perf_counter()
@@ -117,19 +117,19 @@ def _write_locked(config: ReportConfig, report: Report, out: Path, t0: float, lo
             _render_warnings(report, log)
         (tmp / "tables").mkdir()
         for t in report.tables:
-            if "md" in config.formats:
+            if "md" in config.format:
                 (tmp / "tables" / f"{t.name}.md").write_text(to_markdown(t))
-            if "tex" in config.formats:
+            if "tex" in config.format:
                 (tmp / "tables" / f"{t.name}.tex").write_text(to_latex(t))
-            if "csv" in config.formats:
+            if "csv" in config.format:
                 (tmp / "tables" / f"{t.name}.csv").write_text(to_csv(t))
-        if "csv" in config.formats:
+        if "csv" in config.format:
             long_metrics(report).to_csv(tmp / "tables" / "metrics_long.csv", index=False, float_format="%.6f")
             for t in report.per_object:
                 to_frame(t).to_csv(tmp / "tables" / f"{t.name}.csv", index=False, float_format="%.6f")
         (tmp / "README.md").write_text(pages.readme(report, versions()))
         entry = ["README.md"]
-        if "html" in config.formats:
+        if "html" in config.format:
             (tmp / "index.html").write_text(pages.index_html(report, versions()))
             entry.append("index.html")
         files = sorted(str(p.relative_to(tmp)) for p in tmp.rglob("*") if p.is_file())
