@@ -34,11 +34,14 @@ import platform
 import subprocess
 import sys
 import time
+import types
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import torch
+from numpy.lib.npyio import NpzFile
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -49,15 +52,17 @@ from supnerf_bench.models.release import (  # noqa: E402
     load_release_checkpoint,
     run_release_protocol,
 )
+from supnerf_bench.models.release.checkpoint import ReleaseCheckpoint  # noqa: E402
 from supnerf_bench.models.release.network import EncoderOutput  # noqa: E402
 from supnerf_bench.models.release.pipeline import (  # noqa: E402
+    ReleaseRun,
     encode_objects,
     matmul_precision,
     prepare_objects,
     run_refiner,
     start_poses,
 )
-from supnerf_bench.protocols.release import release_metrics  # noqa: E402
+from supnerf_bench.protocols.release import ReleaseMetrics, release_metrics  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 RELEASE = HERE.parents[1] / "shared" / "release"
@@ -95,18 +100,15 @@ def sync(device: torch.device) -> None:
 # --------------------------------------------------------------------------- parity
 
 
-def parity(arch: str, ckpt_path: Path, device: torch.device, iters: int | None) -> list[dict]:
-    """Rows ``{arch, array, shape, max_abs, max_rel, tol, ok}`` of the reference's arrays recomputed
-    on ``device`` (``iters``: only the first loop iterations, for the dry run)."""
-    par = _parity_module()
-    ref = np.load(RELEASE / f"reference_{arch}.npz")
-    meta = json.loads(str(ref["meta_json"]))
-    cfg = par.protocol_from_meta(meta, arch)
-    n = cfg.num_iters if iters is None else min(iters, cfg.num_iters)
-    cfg = replace(cfg, num_iters=n)
-    ck = load_release_checkpoint(ckpt_path, arch=arch, device=device)
-    t = lambda k: torch.from_numpy(np.ascontiguousarray(ref[k]))  # noqa: E731
-    inputs = ReleaseInputs(
+def _reference_tensor(ref: NpzFile, key: str) -> torch.Tensor:
+    """One array of the reference as a contiguous (host) tensor."""
+    return torch.from_numpy(np.ascontiguousarray(ref[key]))
+
+
+def _reference_inputs(ref: NpzFile) -> ReleaseInputs:
+    """The reference's dataset sample (``in_*``) as the protocol's one-object inputs."""
+    t = partial(_reference_tensor, ref)
+    return ReleaseInputs(
         [t("in_image")],
         [t("in_mask_occ")],
         [ref["in_depth_map"]],
@@ -116,7 +118,20 @@ def parity(arch: str, ckpt_path: Path, device: torch.device, iters: int | None) 
         t("in_obj_pose_gt")[None],
         t("in_obj_pose_init")[None],
     )
-    heads = ("shape", "texture", "pose", "uv") if arch == "supnerf" else ("shape", "texture")
+
+
+def _run_on_device(
+    ck: ReleaseCheckpoint,
+    ref: NpzFile,
+    cfg: ReleaseProtocolConfig,
+    heads: tuple[str, ...],
+    n: int,
+    device: torch.device,
+) -> tuple[ReleaseRun, ReleaseMetrics, EncoderOutput]:
+    """The protocol on ``device`` in float32, fed the reference's encoder outputs and recorded depths (first
+    ``n`` iterations): the run (on the host), its metrics, and the encoder's own output for ``enc_in_A``."""
+    t = partial(_reference_tensor, ref)
+    inputs = _reference_inputs(ref)
     ref_enc = EncoderOutput(*([t(f"enc_A_{h}") for h in heads] + [None] * (4 - len(heads))))
     total = int(ref["rend_z_vals"].shape[0])
     z = t("rend_z_vals").reshape(total, 1, -1)[:n]
@@ -127,7 +142,13 @@ def parity(arch: str, ckpt_path: Path, device: torch.device, iters: int | None) 
             ck.model, ck.mean_shape, ck.mean_texture, inputs, cfg, seeds=[0], z_vals=z, depth_z_vals=dz, enc=ref_enc
         )
     m = release_metrics(run)
-    run = run.to_host()
+    return run.to_host(), m, enc_dev
+
+
+def _recomputed(
+    arch: str, run: ReleaseRun, m: ReleaseMetrics, enc_dev: EncoderOutput, heads: tuple[str, ...], n: int
+) -> dict[str, tuple]:
+    """Array name -> (recomputed value, how many leading rows of the reference it covers; None: all)."""
     rend = [run.renders[i] for i in range(n)]
     steps = len(run.step_iters)
     got = {
@@ -161,6 +182,11 @@ def parity(arch: str, ckpt_path: Path, device: torch.device, iters: int | None) 
     if arch == "supnerf":
         got["ref_poses"] = (run.refiner.poses[:, 0], None)
         got["ref_delta_raw"] = (run.refiner.delta_raw[:, 0], None)
+    return got
+
+
+def _parity_rows(par: types.ModuleType, arch: str, ref: NpzFile, got: dict[str, tuple]) -> list[dict]:
+    """One row per recomputed array, judged by the CUDA tolerances with ``release_parity.compare``."""
     rows = []
     for name, (value, rows_n) in got.items():
         r = ref[name] if rows_n is None else ref[name][:rows_n]
@@ -183,6 +209,21 @@ def parity(arch: str, ckpt_path: Path, device: torch.device, iters: int | None) 
             }
         )
     return rows
+
+
+def parity(arch: str, ckpt_path: Path, device: torch.device, iters: int | None) -> list[dict]:
+    """Rows ``{arch, array, shape, max_abs, max_rel, tol, ok}`` of the reference's arrays recomputed
+    on ``device`` (``iters``: only the first loop iterations, for the dry run)."""
+    par = _parity_module()
+    ref = np.load(RELEASE / f"reference_{arch}.npz")
+    meta = json.loads(str(ref["meta_json"]))
+    cfg = par.protocol_from_meta(meta, arch)
+    n = cfg.num_iters if iters is None else min(iters, cfg.num_iters)
+    cfg = replace(cfg, num_iters=n)
+    ck = load_release_checkpoint(ckpt_path, arch=arch, device=device)
+    heads = ("shape", "texture", "pose", "uv") if arch == "supnerf" else ("shape", "texture")
+    run, m, enc_dev = _run_on_device(ck, ref, cfg, heads, n, device)
+    return _parity_rows(par, arch, ref, _recomputed(arch, run, m, enc_dev, heads, n))
 
 
 # --------------------------------------------------------------------------- speed

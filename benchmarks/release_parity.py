@@ -61,19 +61,25 @@ import random
 import re
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import torch
+from numpy.lib.npyio import NpzFile
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from supnerf_bench.models.release import load_release_checkpoint  # noqa: E402
+from supnerf_bench.models.release.checkpoint import ReleaseCheckpoint  # noqa: E402
 from supnerf_bench.models.release.network import EncoderOutput  # noqa: E402
 from supnerf_bench.models.release.pipeline import (  # noqa: E402
+    IterationRenders,
     ReleaseInputs,
     ReleaseProtocolConfig,
+    ReleaseRun,
     _adamw,
     encode_objects,
     grid_rays,
@@ -88,7 +94,7 @@ from supnerf_bench.models.release.pipeline import (  # noqa: E402
     stratified_depths,
 )
 from supnerf_bench.models.release.rotations import matrix_to_axis_angle  # noqa: E402
-from supnerf_bench.protocols.release import release_metrics  # noqa: E402
+from supnerf_bench.protocols.release import ReleaseMetrics, release_metrics  # noqa: E402
 
 INPUT_ARRAYS = ("enc_in_B", "dec_xyz", "dec_viewdir", "dec_shape_code", "dec_texture_code")
 FED_RANDOM = ("rend_z_vals", "log_depth_z_vals", "gt_z_vals")
@@ -226,23 +232,20 @@ def random_start_from_meta(meta: dict) -> tuple[int, dict[str, float]] | None:
     return int(m.group(1)), kw
 
 
-def run_parity(
-    arch: str, reference: str | Path, checkpoint: str | Path, full_chain: bool = False, log=print
-) -> tuple[list[Row], list[str]]:
-    """Recompute the reference's arrays; returns the compared rows and the skipped array names.
+def _tensor(ref: NpzFile, key: str) -> torch.Tensor:
+    """One array of the reference as a contiguous tensor."""
+    return torch.from_numpy(np.ascontiguousarray(ref[key]))
 
-    ``full_chain``: no stage inputs from the reference (see the module docstring).
-    """
-    ref = np.load(reference, allow_pickle=False)
-    meta = json.loads(str(ref["meta_json"]))
-    if meta.get("arch", arch) != arch:
-        raise SystemExit(f"reference {reference} is for arch {meta.get('arch')!r}, not {arch!r}")
-    cfg = protocol_from_meta(meta, arch)
-    ck = load_release_checkpoint(checkpoint, arch=arch)
-    model = ck.model
-    seed = int(meta.get("seed", 0))
-    t = lambda k: torch.from_numpy(np.ascontiguousarray(ref[k]))  # noqa: E731
-    inputs = ReleaseInputs(
+
+def _numpy(x: torch.Tensor) -> np.ndarray:
+    """A tensor's values as a host NumPy array, detached from autograd."""
+    return x.detach().cpu().numpy()
+
+
+def reference_inputs(ref: NpzFile) -> ReleaseInputs:
+    """The reference's dataset sample (its ``in_*`` arrays) as the protocol's one-object inputs."""
+    t = partial(_tensor, ref)
+    return ReleaseInputs(
         images=[t("in_image")],
         masks_occ=[t("in_mask_occ")],
         depth_maps=[ref["in_depth_map"]],
@@ -252,18 +255,32 @@ def run_parity(
         pose_gt=t("in_obj_pose_gt")[None],
         pose_init=t("in_obj_pose_init")[None],
     )
+
+
+def _run_protocol(
+    ref: NpzFile,
+    ck: ReleaseCheckpoint,
+    inputs: ReleaseInputs,
+    cfg: ReleaseProtocolConfig,
+    heads: tuple[str, ...],
+    seed: int,
+    full_chain: bool,
+    log: Callable[[str], None],
+) -> tuple[ReleaseRun, EncoderOutput, ReleaseMetrics]:
+    """The release protocol on the reference's inputs and recorded depth draws, started from its
+    ``enc_A_*`` unless ``full_chain``; also the encoder's per-sample output of ``enc_in_A``, and the metrics."""
+    t = partial(_tensor, ref)
     n = cfg.num_iters
     z_vals = t("rend_z_vals").reshape(n, 1, -1)
     dz_vals = t("log_depth_z_vals").reshape(n, 1, -1)
     t0 = time.time()
-    heads = ("shape", "texture", "pose", "uv") if arch == "supnerf" else ("shape", "texture")
-    enc_a = encode_objects(model, t("enc_in_A"), "per_sample")
+    enc_a = encode_objects(ck.model, t("enc_in_A"), "per_sample")
     ref_enc = None
     if not full_chain:
         parts = [t(f"enc_A_{h}") for h in heads] + [None] * (4 - len(heads))
         ref_enc = EncoderOutput(*parts)
     run = run_release_protocol(
-        model,
+        ck.model,
         ck.mean_shape,
         ck.mean_texture,
         inputs,
@@ -274,75 +291,94 @@ def run_parity(
         enc=ref_enc,
     )
     metrics = release_metrics(run)
-    rend = [run.renders[i] for i in range(n)]
     log(f"# protocol run: {n} iterations in {time.time() - t0:.1f} s")
-    got: dict[str, np.ndarray] = {}
-    np_ = lambda x: x.detach().cpu().numpy()  # noqa: E731
+    return run, enc_a, metrics
 
-    # Crop and encoder.
+
+def _encoder_arrays(
+    ref: NpzFile,
+    ck: ReleaseCheckpoint,
+    run: ReleaseRun,
+    enc_a: EncoderOutput,
+    cfg: ReleaseProtocolConfig,
+    heads: tuple[str, ...],
+    full_chain: bool,
+) -> dict[str, np.ndarray]:
+    """The recomputed arrays of the crop and the encoder (both inputs, both batch-norm modes)."""
+    t = partial(_tensor, ref)
+    model = ck.model
+    got: dict[str, np.ndarray] = {}
     got["pl_roi_enc"] = run.roi_enc[0]
     got["pl_roi_render"] = run.roi_render[0]
     crop, _ = masked_crop(t("in_image"), t("in_mask_occ"), run.roi_enc[0])
-    got["pl_crop_enc"] = np_(crop)
-    got["enc_in_A"] = np_(run.enc_in)
-    got["enc_in_A_antialias"] = np_(preprocess_img_square(crop, cfg.in_img_sz, antialias=True))[None]
+    got["pl_crop_enc"] = _numpy(crop)
+    got["enc_in_A"] = _numpy(run.enc_in)
+    got["enc_in_A_antialias"] = _numpy(preprocess_img_square(crop, cfg.in_img_sz, antialias=True))[None]
     enc_b = encode_objects(model, t("enc_in_B"), "per_sample")
     enc_eval_a = encode_objects(model, run.enc_in if full_chain else t("enc_in_A"), "running")
     enc_eval_b = encode_objects(model, t("enc_in_B"), "running")
     for i, h in enumerate(heads):
-        got[f"enc_A_{h}"] = np_(run.enc[i] if full_chain else enc_a[i])
-        got[f"enc_B_{h}"] = np_(enc_b[i])
-        got[f"enc_eval_A_{h}"] = np_(enc_eval_a[i])
-        got[f"enc_eval_B_{h}"] = np_(enc_eval_b[i])
-    got["code_mean_shape"] = np_(ck.mean_shape)
-    got["code_mean_texture"] = np_(ck.mean_texture)
+        got[f"enc_A_{h}"] = _numpy(run.enc[i] if full_chain else enc_a[i])
+        got[f"enc_B_{h}"] = _numpy(enc_b[i])
+        got[f"enc_eval_A_{h}"] = _numpy(enc_eval_a[i])
+        got[f"enc_eval_B_{h}"] = _numpy(enc_eval_b[i])
+    got["code_mean_shape"] = _numpy(ck.mean_shape)
+    got["code_mean_texture"] = _numpy(ck.mean_texture)
+    return got
 
-    # Refiner, both pytorch3d behaviours.
-    if arch == "supnerf":
-        main_std = cfg.standardize_quaternion
-        tr = run.refiner
-        other = run_refiner(
-            model,
-            run.enc.pose,
-            run.pose_init,
-            inputs.wlh,
-            torch.from_numpy(run.roi_enc.astype(np.int64)),
-            inputs.K,
-            cfg.n_refiner_iters,
-            not main_std,
-        )
-        legacy, std = (other, tr) if main_std else (tr, other)
-        got["ref_poses"] = np_(legacy.poses[:, 0])
-        got["ref_box_uv_norm"] = np_(legacy.box_uv[:, 0])
-        got["ref_delta_raw"] = np_(legacy.delta_raw[:, 0])
-        got["ref_poses_p3d_std"] = np_(std.poses[:, 0])
-        got["ref_delta_raw_p3d_std"] = np_(std.delta_raw[:, 0])
 
+def _refiner_arrays(
+    ck: ReleaseCheckpoint, run: ReleaseRun, inputs: ReleaseInputs, cfg: ReleaseProtocolConfig
+) -> dict[str, np.ndarray]:
+    """The refiner's arrays under both pytorch3d behaviours (the run's, and the other one rerun)."""
+    main_std = cfg.standardize_quaternion
+    tr = run.refiner
+    other = run_refiner(
+        ck.model,
+        run.enc.pose,
+        run.pose_init,
+        inputs.wlh,
+        torch.from_numpy(run.roi_enc.astype(np.int64)),
+        inputs.K,
+        cfg.n_refiner_iters,
+        not main_std,
+    )
+    legacy, std = (other, tr) if main_std else (tr, other)
+    return {
+        "ref_poses": _numpy(legacy.poses[:, 0]),
+        "ref_box_uv_norm": _numpy(legacy.box_uv[:, 0]),
+        "ref_delta_raw": _numpy(legacy.delta_raw[:, 0]),
+        "ref_poses_p3d_std": _numpy(std.poses[:, 0]),
+        "ref_delta_raw_p3d_std": _numpy(std.delta_raw[:, 0]),
+    }
+
+
+def _loop_arrays(run: ReleaseRun, metrics: ReleaseMetrics, rend: list[IterationRenders]) -> dict[str, np.ndarray]:
+    """The arrays of the optimisation loop: its renders, the optimiser's values and gradients, the logs."""
+    got: dict[str, np.ndarray] = {}
     # Renders of the loop.
-    got["rend_cam_pose"] = np_(run.c2o[:, 0])
-    got["rend_obj_pose"] = np_(run.o2c[:, 0])
-    got["rend_shape_code"] = np_(run.shape)
-    got["rend_texture_code"] = np_(run.texture)
-    got["rend_rgb"] = np_(torch.stack([r.rgb[0] for r in rend]))
-    got["rend_depth"] = np_(torch.stack([r.depth[0] for r in rend]))
-    got["rend_acc_trans"] = np_(torch.stack([r.acc_trans[0] for r in rend]))
-    got["rend_rgb_tgt"] = np_(run.rgb_tgt[0])
-    got["rend_occ_tgt"] = np_(run.occ_tgt[0])[:, None]
-    got["rend_loss_rgb"] = np_(run.loss_rgb[:, 0])
-    got["rend_loss_occ"] = np_(run.loss_occ[:, 0])
-    got["rend_loss"] = np_(run.loss[:, 0])
-
+    got["rend_cam_pose"] = _numpy(run.c2o[:, 0])
+    got["rend_obj_pose"] = _numpy(run.o2c[:, 0])
+    got["rend_shape_code"] = _numpy(run.shape)
+    got["rend_texture_code"] = _numpy(run.texture)
+    got["rend_rgb"] = _numpy(torch.stack([r.rgb[0] for r in rend]))
+    got["rend_depth"] = _numpy(torch.stack([r.depth[0] for r in rend]))
+    got["rend_acc_trans"] = _numpy(torch.stack([r.acc_trans[0] for r in rend]))
+    got["rend_rgb_tgt"] = _numpy(run.rgb_tgt[0])
+    got["rend_occ_tgt"] = _numpy(run.occ_tgt[0])[:, None]
+    got["rend_loss_rgb"] = _numpy(run.loss_rgb[:, 0])
+    got["rend_loss_occ"] = _numpy(run.loss_occ[:, 0])
+    got["rend_loss"] = _numpy(run.loss[:, 0])
     # Optimiser.
     got["tto_nopts"] = run.step_iters
-    got["tto_shape"] = np_(run.opt_shape)
-    got["tto_texture"] = np_(run.opt_texture)
-    got["tto_rotvec"] = np_(run.opt_rotvec)
-    got["tto_trans"] = np_(run.opt_trans)
-    got["tto_grad_shape"] = np_(run.grad_shape)
-    got["tto_grad_texture"] = np_(run.grad_texture)
-    got["tto_grad_rotvec"] = np_(run.grad_rotvec)
-    got["tto_grad_trans"] = np_(run.grad_trans)
-
+    got["tto_shape"] = _numpy(run.opt_shape)
+    got["tto_texture"] = _numpy(run.opt_texture)
+    got["tto_rotvec"] = _numpy(run.opt_rotvec)
+    got["tto_trans"] = _numpy(run.opt_trans)
+    got["tto_grad_shape"] = _numpy(run.grad_shape)
+    got["tto_grad_texture"] = _numpy(run.grad_texture)
+    got["tto_grad_rotvec"] = _numpy(run.grad_rotvec)
+    got["tto_grad_trans"] = _numpy(run.grad_trans)
     # The release's logs.
     got["log_psnr"] = metrics.psnr_release[:, 0]
     got["log_rot_err"] = metrics.rot_err_rad[:, 0]
@@ -350,11 +386,22 @@ def run_parity(
     got["log_depth_err"] = metrics.depth_err_release[:, 0]
     got["log_lidar_xy"] = run.lidar_xy[0]
     got["log_depth_pred"] = np.stack([r.lidar_ray_depth[0] for r in rend])
+    return got
 
-    # Render at the ground-truth pose, with the start codes and the recorded draw.
-    c2o_gt = t("in_cam_pose_gt")
+
+def _gt_render_arrays(
+    ref: NpzFile,
+    ck: ReleaseCheckpoint,
+    run: ReleaseRun,
+    inputs: ReleaseInputs,
+    cfg: ReleaseProtocolConfig,
+    c2o_gt: torch.Tensor,
+    diag: float,
+) -> dict[str, np.ndarray]:
+    """The render at the ground-truth pose (start codes, the recorded draw) and the decoder test's outputs."""
+    t = partial(_tensor, ref)
+    model = ck.model
     origin, dirs, _ = grid_rays(inputs.K[0], c2o_gt, run.roi_render[0], cfg.render_im_sz)
-    diag = float(np.linalg.norm(ref["in_wlh"]).astype(np.float32))
     zg = t("gt_z_vals")
     R = dirs.shape[0]
     with torch.no_grad():
@@ -369,14 +416,19 @@ def run_parity(
             torch.zeros(R, dtype=torch.long),
         )
         dec = model.decode(t("dec_xyz"), t("dec_viewdir"), t("dec_shape_code"), t("dec_texture_code"))
-    got["gt_ray_origin"] = np_(origin)
-    got["gt_viewdirs"] = np_(dirs)
-    got["gt_rgb"] = np_(rgb)
-    got["gt_depth"] = np_(depth)
-    got["gt_acc_trans"] = np_(acc)
-    got["dec_sigma"] = np_(dec.sigma)
-    got["dec_rgb"] = np_(dec.rgb)
+    return {
+        "gt_ray_origin": _numpy(origin),
+        "gt_viewdirs": _numpy(dirs),
+        "gt_rgb": _numpy(rgb),
+        "gt_depth": _numpy(depth),
+        "gt_acc_trans": _numpy(acc),
+        "dec_sigma": _numpy(dec.sigma),
+        "dec_rgb": _numpy(dec.rgb),
+    }
 
+
+def compare_arrays(ref: NpzFile, got: dict[str, np.ndarray]) -> tuple[list[Row], list[str]]:
+    """Each array of the reference against its recomputation, by its tolerance; and the skipped inputs."""
     rows: list[Row] = []
     skipped: list[str] = []
     for name in ref.files:
@@ -394,30 +446,45 @@ def run_parity(
             rows.append(compare(name, got[name], ref[name], KERNEL_ORDER_RTOL))
         else:
             rows.append(compare(name, got[name], ref[name]))
+    return rows, skipped
 
-    # Extra checks of what the reference records about itself.
+
+def _replay_adamw(ref: NpzFile, cfg: ReleaseProtocolConfig) -> list[Row]:
+    """AdamW replayed on the reference's own start values and gradients: the optimiser arithmetic
+    alone, free of the gradient noise that the second step amplifies."""
+    t = partial(_tensor, ref)
+    rows: list[Row] = []
+    leaves = [t(f"tto_{n}")[0].clone().requires_grad_() for n in ("shape", "texture", "rotvec", "trans")]
+    opt = _adamw(cfg, leaves, [cfg.lr_shape, cfg.lr_texture, cfg.lr_pose, cfg.lr_pose])
+    traj: list[list[np.ndarray]] = [[_numpy(p).copy()] for p in leaves]
+    for j in range(len(ref["tto_nopts"])):
+        for p, n in zip(leaves, ("shape", "texture", "rotvec", "trans")):
+            p.grad = t(f"tto_grad_{n}")[j].clone()
+        opt.step()
+        for tr_, p in zip(traj, leaves):
+            tr_.append(_numpy(p).copy())
+    for tr_, n in zip(traj, ("shape", "texture", "rotvec", "trans")):
+        rows.append(compare(f"replay.tto_{n}(ref grads)", np.stack(tr_), ref[f"tto_{n}"], extra=True))
+    return rows
+
+
+def extra_checks(
+    ref: NpzFile, meta: dict, cfg: ReleaseProtocolConfig, seed: int, c2o_gt: torch.Tensor, diag: float
+) -> list[Row]:
+    """The extra checks of what the reference records about itself (its start pose's axis-angle, an
+    AdamW replay, its random start, its ground-truth depth draw, its camera pose)."""
+    t = partial(_tensor, ref)
+    rows: list[Row] = []
     R0 = t("in_obj_pose_init")[:3, :3]
     for key, std in (("init_pose_axis_angle_legacy", False), ("init_pose_axis_angle_std", True)):
         if key in meta:
             rows.append(
                 compare(
-                    f"meta.{key}", np_(matrix_to_axis_angle(R0, std)), np.asarray(meta[key], np.float32), extra=True
+                    f"meta.{key}", _numpy(matrix_to_axis_angle(R0, std)), np.asarray(meta[key], np.float32), extra=True
                 )
             )
-    # AdamW replayed on the reference's own start values and gradients: the optimiser arithmetic
-    # alone, free of the gradient noise that the second step amplifies.
     if len(ref["tto_nopts"]):
-        leaves = [t(f"tto_{n}")[0].clone().requires_grad_() for n in ("shape", "texture", "rotvec", "trans")]
-        opt = _adamw(cfg, leaves, [cfg.lr_shape, cfg.lr_texture, cfg.lr_pose, cfg.lr_pose])
-        traj: list[list[np.ndarray]] = [[np_(p).copy()] for p in leaves]
-        for j in range(len(ref["tto_nopts"])):
-            for p, n in zip(leaves, ("shape", "texture", "rotvec", "trans")):
-                p.grad = t(f"tto_grad_{n}")[j].clone()
-            opt.step()
-            for tr_, p in zip(traj, leaves):
-                tr_.append(np_(p).copy())
-        for tr_, n in zip(traj, ("shape", "texture", "rotvec", "trans")):
-            rows.append(compare(f"replay.tto_{n}(ref grads)", np.stack(tr_), ref[f"tto_{n}"], extra=True))
+        rows += _replay_adamw(ref, cfg)
     rs = random_start_from_meta(meta)
     if rs is not None:
         py_seed, kw = rs
@@ -426,11 +493,41 @@ def run_parity(
     near, far = near_far(c2o_gt, diag)
     u = torch.rand(cfg.n_samples, generator=torch.Generator().manual_seed(100 + seed))
     rows.append(
-        compare("derived.gt_z_vals(seed 100+s)", np_(stratified_depths(near, far, u)), ref["gt_z_vals"], extra=True)
+        compare("derived.gt_z_vals(seed 100+s)", _numpy(stratified_depths(near, far, u)), ref["gt_z_vals"], extra=True)
     )
     rows.append(
-        compare("derived.in_cam_pose_gt", np_(invert_pose(t("in_obj_pose_gt"))), ref["in_cam_pose_gt"], extra=True)
+        compare("derived.in_cam_pose_gt", _numpy(invert_pose(t("in_obj_pose_gt"))), ref["in_cam_pose_gt"], extra=True)
     )
+    return rows
+
+
+def run_parity(
+    arch: str, reference: str | Path, checkpoint: str | Path, full_chain: bool = False, log=print
+) -> tuple[list[Row], list[str]]:
+    """Recompute the reference's arrays; returns the compared rows and the skipped array names.
+
+    ``full_chain``: no stage inputs from the reference (see the module docstring).
+    """
+    ref = np.load(reference, allow_pickle=False)
+    meta = json.loads(str(ref["meta_json"]))
+    if meta.get("arch", arch) != arch:
+        raise SystemExit(f"reference {reference} is for arch {meta.get('arch')!r}, not {arch!r}")
+    cfg = protocol_from_meta(meta, arch)
+    ck = load_release_checkpoint(checkpoint, arch=arch)
+    seed = int(meta.get("seed", 0))
+    inputs = reference_inputs(ref)
+    heads = ("shape", "texture", "pose", "uv") if arch == "supnerf" else ("shape", "texture")
+    run, enc_a, metrics = _run_protocol(ref, ck, inputs, cfg, heads, seed, full_chain, log)
+    rend = [run.renders[i] for i in range(cfg.num_iters)]
+    got = _encoder_arrays(ref, ck, run, enc_a, cfg, heads, full_chain)
+    if arch == "supnerf":
+        got.update(_refiner_arrays(ck, run, inputs, cfg))
+    got.update(_loop_arrays(run, metrics, rend))
+    c2o_gt = _tensor(ref, "in_cam_pose_gt")
+    diag = float(np.linalg.norm(ref["in_wlh"]).astype(np.float32))
+    got.update(_gt_render_arrays(ref, ck, run, inputs, cfg, c2o_gt, diag))
+    rows, skipped = compare_arrays(ref, got)
+    rows += extra_checks(ref, meta, cfg, seed, c2o_gt, diag)
     return rows, skipped
 
 
