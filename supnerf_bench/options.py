@@ -217,7 +217,7 @@ def _help_text(cls: type, f: typing.Any, dataset: str | None) -> str:
         default = "on" if default else "off"
     shown = ",".join(map(str, default)) if isinstance(default, tuple) else default
     if default not in (None, False, ()) and "default" not in text:
-        text = f"{text} (default {shown})".lstrip()
+        text = f"{text} (default: {shown})".lstrip()
     return text
 
 

@@ -277,7 +277,10 @@ def test_empty_split_names_the_splits_present(one_scene_nuscenes, tmp_path, caps
 def test_curate_help_and_docs_state_the_box2d_default(capsys):
     from supnerf_bench.cli import build_parser
 
-    assert build_parser().parse_args(["curate", "kitti"]).box2d == "mask"
+    from supnerf_bench import api
+
+    given = api.given_options(build_parser().parse_args(["curate", "kitti"]), "curate", "kitti")
+    assert api._resolve("curate", given, "kitti").box2d == "mask"  # the parser's own defaults are SUPPRESS
     with pytest.raises(SystemExit) as info:
         cli_main(["curate", "kitti", "--help"])
     assert info.value.code == 0

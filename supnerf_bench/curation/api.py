@@ -13,7 +13,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import NoReturn
 
-from supnerf_bench.curation.inspect import why_empty
 from supnerf_bench.curation.masks_index import MasksIndex
 from supnerf_bench.curation.recipe import Recipe, default_recipe, load_recipe
 from supnerf_bench.curation.runner import check_out, run_units
@@ -170,6 +169,8 @@ def _source_and_inputs(
 def _warn_if_empty(out: Path, manifest: dict, log: Callable[[str], None]) -> None:
     """Warn when the curated table has no rows, naming what removed them."""
     if manifest["counts"]["rows"] == 0:
+        from supnerf_bench.curation.inspect import why_empty  # (cv2, pyarrow.dataset): only for this message
+
         # The table is written (its manifest says what removed every view, and `inspect` shows it),
         # but it is a dead end: `run` refuses a table with no rows. Said here, where the
         # recipe and the masks that emptied it can still be changed.

@@ -11,7 +11,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import pyarrow as pa
-import pyarrow.dataset as pads
 
 from supnerf_bench.curation.schema import OBJECT_SCHEMA
 from supnerf_bench.fileio import read_json, sha256_file
@@ -81,5 +80,8 @@ def read_object_table(folder: str | Path, columns: list[str] | None = None) -> p
     paths = verified_shard_paths(folder)
     if not paths:
         return OBJECT_SCHEMA.empty_table().select(columns) if columns else OBJECT_SCHEMA.empty_table()
+    # Imported here: pyarrow.dataset loads pandas (0.7 s), which no command needs before it reads a table.
+    import pyarrow.dataset as pads
+
     data = pads.dataset([str(p) for p in paths], format="parquet", schema=OBJECT_SCHEMA)
     return data.to_table(columns=columns)
