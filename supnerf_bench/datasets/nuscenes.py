@@ -6,7 +6,10 @@ relative to the dataroot).
 
 from __future__ import annotations
 
+import importlib
 import json
+import sys
+import types
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -33,9 +36,46 @@ TABLES = (
 
 _NUSC_CACHE: dict[tuple[str, str], object] = {}
 
+# Imported by the devkit's package at module level for its explorer and render functions, which no
+# command of the toolkit calls: deferred to their first use (sklearn, with scipy.stats, is most of the
+# devkit's import time: 3.7 s -> 0.8 s for `import nuscenes` on a loaded 2-core AMD EPYC).
+DEVKIT_DEFERRED = ("sklearn", "sklearn.metrics", "matplotlib.pyplot")
+
+
+class _DeferredModule(types.ModuleType):
+    """A module imported on first attribute access (then the real one answers)."""
+
+    def __getattr__(self, attr: str) -> object:
+        real = importlib.import_module(self.__name__)
+        try:
+            return getattr(real, attr)
+        except AttributeError:
+            return importlib.import_module(f"{self.__name__}.{attr}")
+
+
+def import_devkit() -> None:
+    """Import the nuScenes devkit (``nuscenes`` and its ``NuScenes`` class) with :data:`DEVKIT_DEFERRED`
+    deferred; call it before any ``from nuscenes... import``: once the package is loaded, those are cheap.
+    The deferral only covers the devkit's own import: the placeholders leave ``sys.modules`` afterwards,
+    so any later ``import sklearn`` is the real one."""
+    if "nuscenes.nuscenes" in sys.modules:
+        return
+    import matplotlib  # noqa: F401 (the devkit reads matplotlib.rcParams at import: the light part)
+
+    placed = [n for n in DEVKIT_DEFERRED if n not in sys.modules]
+    for name in placed:
+        sys.modules[name] = _DeferredModule(name)
+    try:
+        importlib.import_module("nuscenes.nuscenes")
+    finally:
+        for name in placed:
+            if isinstance(sys.modules.get(name), _DeferredModule):
+                del sys.modules[name]
+
 
 def open_nuscenes(dataroot: str, version: str):
     """The devkit's ``NuScenes`` (cached per process: workers forked after loading share it)."""
+    import_devkit()
     from nuscenes.nuscenes import NuScenes
 
     key = (dataroot, version)
@@ -72,6 +112,7 @@ def _malformed_table(table_root: Path) -> CurationError | None:
 
 def split_scene_names(dataroot: str, version: str, split: str) -> list[str]:
     """Scene names of ``split`` (the devkit's scene lists; ``all``: every scene) in the dataroot, sorted."""
+    import_devkit()
     from nuscenes.utils.splits import create_splits_scenes
 
     if split != "all" and split not in SPLITS:

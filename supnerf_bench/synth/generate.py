@@ -167,6 +167,9 @@ def _write_dataset(
 
 def nuscenes_split_scenes(scale: SynthScale, split: str) -> tuple[str, ...]:
     """Names of ``scale``'s nuScenes scenes in the devkit's ``split`` (``val``, ``mini_train``, ...)."""
+    from supnerf_bench.datasets.nuscenes import import_devkit
+
+    import_devkit()  # without its explorer's sklearn and pyplot (seconds)
     from nuscenes.utils.splits import create_splits_scenes
 
     splits = create_splits_scenes(verbose=False)

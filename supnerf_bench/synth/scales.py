@@ -57,6 +57,9 @@ _MINI_SCENES = (
 
 
 def _train_scenes(n: int) -> tuple[NuScenesSceneSpec, ...]:
+    from supnerf_bench.datasets.nuscenes import import_devkit
+
+    import_devkit()  # without its explorer's sklearn and pyplot (seconds)
     from nuscenes.utils.splits import create_splits_scenes
 
     names = sorted(create_splits_scenes(verbose=False)["train"])[:n]
