@@ -32,10 +32,12 @@ import json
 import sys
 import tempfile
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import torch
+from numpy.lib.npyio import NpzFile
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -45,8 +47,8 @@ from supnerf_bench.methods.bootinv import generator as bootinv_generator  # noqa
 from supnerf_bench.methods.bootinv.checkpoint import ENCODER_SEED_OFFSET, LPIPS_SEED_OFFSET  # noqa: E402
 from supnerf_bench.methods.bootinv.fork_metrics import fork_depth_error, fork_pose_errors, fork_psnr  # noqa: E402
 from supnerf_bench.methods.bootinv.inputs import crop_sample  # noqa: E402
-from supnerf_bench.methods.bootinv.inversion import InversionConfig, invert  # noqa: E402
-from supnerf_bench.methods.bootinv.lpips import load_vgg_lpips, write_standin_lpips_weights  # noqa: E402
+from supnerf_bench.methods.bootinv.inversion import InversionConfig, InversionState, invert  # noqa: E402
+from supnerf_bench.methods.bootinv.lpips import VggLpips, load_vgg_lpips, write_standin_lpips_weights  # noqa: E402
 from supnerf_bench.methods.bootinv.pnp import pose_from_coordinates  # noqa: E402
 from supnerf_bench.methods.bootinv.pose import matrix_to_pose  # noqa: E402
 from supnerf_bench.methods.bootinv.rendering import RenderConfig  # noqa: E402
@@ -101,45 +103,67 @@ def lpips_chunks(ref) -> list[np.ndarray]:
     return out
 
 
-def run_parity(reference: Path, steps: int | None = None, log=print) -> list[Row]:
-    ref = np.load(reference)
-    meta = json.loads(str(ref["meta_json"]))
-    rows: list[Row] = []
-    t = lambda k: torch.from_numpy(np.asarray(ref[k]))  # noqa: E731
+def _tensor(ref: NpzFile, key: str) -> torch.Tensor:
+    """One array of the reference as a tensor."""
+    return torch.from_numpy(np.asarray(ref[key]))
 
+
+def crop_rows(ref: NpzFile) -> list[Row]:
+    """The toolkit's crop of the row's full-size inputs against the fork's (exactly)."""
     crop = crop_sample(ref["in_image"], ref["in_occupancy"], ref["in_depth"], ref["in_K"], ref["in_box2d"], size=128)
-    rows += [
+    return [
         compare("crop image", crop.image, ref["crop_img_batch"], atol=0.0),
         compare("crop mask", crop.mask, ref["crop_mask_batch"], atol=0.0),
         compare("crop depth", crop.depth, ref["crop_depth_batch"], atol=0.0),
         compare("crop K", crop.K, ref["crop_K_batch"], atol=0.0),
     ]
-    with tempfile.TemporaryDirectory() as tmp:
-        gen, enc, lpips = standin_models(int(meta["standin_seed"]), Path(tmp))
-    image, mask = t("crop_img_batch")[None], t("crop_mask_batch")[None]
+
+
+def encoder_rows(ref: NpzFile, enc: bootinv_encoder.NocsEncoder, image: torch.Tensor, mask: torch.Tensor) -> list[Row]:
+    """The encoder's input made from the fork's crop, and its outputs on the fork's input."""
+    t = partial(_tensor, ref)
     x = bootinv_encoder.encoder_input_from_crop(image, mask)
-    rows.append(compare("encoder input", x, ref["enc_input"][0]))
+    rows = [compare("encoder input", x, ref["enc_input"][0])]
     # The fork never puts its encoder in eval mode: its stochastic depth draws from torch's generator.
     enc.train(bool(ref["enc_training"][0]) if "enc_training" in ref.files else False)
     if "enc_rng_state" in ref.files:
         torch.set_rng_state(torch.from_numpy(ref["enc_rng_state"][0]))
     with torch.no_grad():
         out = enc(t("enc_input")[0])
-    rows += [
+    return rows + [
         compare("encoder coords", out.coords, ref["enc_coords"][0], rtol=ENCODER_RTOL),
         compare("encoder mask", out.mask, ref["enc_mask"][0], rtol=ENCODER_RTOL),
         # Theirs returns one latent; the loop broadcasts it into the 15 the generator takes.
         compare("encoder ws", out.ws, np.broadcast_to(ref["enc_w"][0], out.ws.shape)),
     ]
-    K = t("crop_K_batch")[None]
+
+
+def pose_rows(ref: NpzFile, K: torch.Tensor, start: torch.Tensor, focal: torch.Tensor) -> list[Row]:
+    """The PnP pose from the fork's coordinates and mask, and the start parameters of its start camera."""
+    t = partial(_tensor, ref)
     pnp = pose_from_coordinates(t("pnp_coords")[0], t("pnp_mask")[0].float(), K)
-    rows.append(compare("PnP world2cam", pnp.world2cam, ref["pnp_world2cam"][0], atol=POSE_ATOL))
-    start = t("start_cam2world")[0]
-    focal = K[:, 0, 0]
+    rows = [compare("PnP world2cam", pnp.world2cam, ref["pnp_world2cam"][0], atol=POSE_ATOL)]
     ours = matrix_to_pose(start, focal)
     for name, a in zip(("z0", "t2", "s", "q"), ours):
         rows.append(compare(f"start {name}", a, ref[f"start_{name}"][0]))
+    return rows
 
+
+def inversion_rows(
+    ref: NpzFile,
+    meta: dict,
+    gen: bootinv_generator.TriplaneGenerator,
+    lpips: VggLpips,
+    image: torch.Tensor,
+    K: torch.Tensor,
+    start: torch.Tensor,
+    focal: torch.Tensor,
+    steps: int | None,
+) -> tuple[list[Row], list[InversionState]]:
+    """The inversion from the fork's start, the RNG set to the fork's state before each render: a row
+    per step's loss, gradients and parameters; and the recorded iterations."""
+    t = partial(_tensor, ref)
+    rows: list[Row] = []
     states = ref["call_rng_state"]
     n_steps = int(meta["adam_steps"]) if steps is None else min(steps, int(meta["adam_steps"]))
     frozen = "--no_optimize_pose" in meta["argv"]
@@ -172,8 +196,14 @@ def run_parity(reference: Path, steps: int | None = None, log=print) -> list[Row
         before_render=before_render,
         after_step=after_step,
     )
+    return rows, recorded
+
+
+def ff_rows(ref: NpzFile, recorded: list[InversionState], image: torch.Tensor, mask: torch.Tensor) -> list[Row]:
+    """The render at iteration 0, and the fork's printed metrics there against the toolkit's of that render."""
+    t = partial(_tensor, ref)
     ff = recorded[0].render
-    rows += [
+    rows = [
         compare("FF render rgb", ff.rgb, ref["render_rgb"][0]),
         compare("FF render alpha", ff.alpha, ref["render_alpha"][0]),
         compare("FF render ray distance", ff.ray_distance, ref["render_ray_depth"][0]),
@@ -186,6 +216,28 @@ def run_parity(reference: Path, steps: int | None = None, log=print) -> list[Row
         re, te = fork_pose_errors(recorded[0].cam2world, t("gt_cam2world").float())
         mine = torch.stack([psnr[0], de[0], re[0], te[0]])
         rows.append(compare("FF metrics (psnr, DE, RE, TE)", mine, ref["metrics_it0"], rtol=STEP_RTOL))
+    return rows
+
+
+def run_parity(reference: Path, steps: int | None = None, log=print) -> list[Row]:
+    """Every stage of the toolkit's pipeline against the reference, each from the fork's input to it;
+    logs one line per row."""
+    ref = np.load(reference)
+    meta = json.loads(str(ref["meta_json"]))
+    t = partial(_tensor, ref)
+
+    rows = crop_rows(ref)
+    with tempfile.TemporaryDirectory() as tmp:
+        gen, enc, lpips = standin_models(int(meta["standin_seed"]), Path(tmp))
+    image, mask = t("crop_img_batch")[None], t("crop_mask_batch")[None]
+    rows += encoder_rows(ref, enc, image, mask)
+    K = t("crop_K_batch")[None]
+    start = t("start_cam2world")[0]
+    focal = K[:, 0, 0]
+    rows += pose_rows(ref, K, start, focal)
+    step_rows, recorded = inversion_rows(ref, meta, gen, lpips, image, K, start, focal, steps)
+    rows += step_rows
+    rows += ff_rows(ref, recorded, image, mask)
     for r in rows:
         log(f"{r.name:34s} {str(r.shape):>18s} {r.max_abs:11.3g} {r.tol:10.3g}  {'PASS' if r.ok else 'FAIL'}")
     return rows

@@ -42,6 +42,8 @@ import math
 import sys
 import tempfile
 import time
+import types
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -264,15 +266,9 @@ def encoder_rows(fork: Path, seed: int, constants: dict[str, float]) -> dict:
     return {"ours": (ours_scene, out.mask), "theirs": (their_scene, probabilities)}
 
 
-def pnp_rows(fork: Path, encoded: dict) -> None:
-    from lib import pose_estimation, pose_utils
-
-    estimate = fork_function(
-        fork, "estimate_poses_batch_new", {"pose_estimation": pose_estimation, "pose_utils": pose_utils, "torch": torch}
-    )
-    K = torch.from_numpy(K_NORMALISED)[None]
-
-    # (a) a known pose. The coordinates are float32 like the encoder's, made with K's float32 values.
+def _pnp_known_pose(pose_estimation: types.ModuleType, estimate: Callable, K: torch.Tensor) -> None:
+    """PnP (a): coordinates of a box ray-cast from a known pose, ours vs the authors' and each vs the truth."""
+    # The coordinates are float32 like the encoder's, made with K's float32 values.
     truth_cv = known_pose()
     coords64, hit = box_coordinate_map(BOX_HALF_EXTENT, truth_cv, K_NORMALISED.astype(np.float64), SIZE, SIZE)
     coords = torch.from_numpy(coords64).float()[None]
@@ -295,8 +291,11 @@ def pnp_rows(fork: Path, encoded: dict) -> None:
             Row(f"PnP (a) {label} vs truth: rotation (rad)", "3x3", angle, math.nan, "abs 1e-05", angle <= 1e-5)
         )
         compare(f"PnP (a) {label} vs truth: translation", w2c[:3, 3], truth[:3, 3], 1e-5)
+    _half_pixel_note(truth_cv, truth)
 
-    # The half-pixel quirk of the grid, measured: coordinates sampled at pixel centres, solved on the authors' grid.
+
+def _half_pixel_note(truth_cv: np.ndarray, truth: np.ndarray) -> None:
+    """The half-pixel quirk of the grid, measured: coordinates sampled at pixel centres, solved on the authors' grid."""
     centred64, centred_hit = box_coordinate_map(
         BOX_HALF_EXTENT, truth_cv, K_NORMALISED.astype(np.float64), SIZE, SIZE, pixel_offset=0.5
     )
@@ -308,7 +307,10 @@ def pnp_rows(fork: Path, encoded: dict) -> None:
         f"length; expected 0.5/{SIZE} * depth / focal = {0.5 / SIZE * 12.0 / K_NORMALISED[0, 0]:.4f} sideways)"
     )
 
-    # (b) the stand-in encoder's output, each side through its own wrapper.
+
+def _pnp_encoder_output(pose_estimation: types.ModuleType, estimate: Callable, K: torch.Tensor, encoded: dict) -> None:
+    """PnP (b): the stand-in encoder's output, each side through its own wrapper, and both solvers on the same
+    coordinates."""
     ours_coords, ours_mask = encoded["ours"]
     their_coords, their_mask = encoded["theirs"]
     start = time.perf_counter()
@@ -333,7 +335,11 @@ def pnp_rows(fork: Path, encoded: dict) -> None:
             f"PnP (b): reprojection error {ours_b.errors[0]:.4f} crop widths, failed={bool(ours_b.failed[0])}, "
             f"solve {ours_seconds * 1e3:.1f} ms"
         )
-    # The authors' 5000 SQPnP retries when no candidate is in front: the time of one solve, times 5000.
+
+
+def _sqpnp_retry_note(encoded: dict) -> None:
+    """The authors' 5000 SQPnP retries when no candidate is in front: the time of one solve, times 5000."""
+    ours_coords, ours_mask = encoded["ours"]
     points = ours_coords[0].reshape(-1, 3).double().numpy()[(ours_mask[0] > 0.9).flatten().numpy()]
     grid = pixel_grid(SIZE, SIZE)[(ours_mask[0] > 0.9).flatten().numpy()]
     start = time.perf_counter()
@@ -345,6 +351,19 @@ def pnp_rows(fork: Path, encoded: dict) -> None:
         f"per crop with no candidate in front (the solve is deterministic: PnPConfig's default, "
         f"sqpnp_attempts={PnPConfig().sqpnp_attempts}, gives the same pose)"
     )
+
+
+def pnp_rows(fork: Path, encoded: dict) -> None:
+    """The PnP rows: (a) a known pose, (b) the stand-in encoder's output; and the notes on the grid and retries."""
+    from lib import pose_estimation, pose_utils
+
+    estimate = fork_function(
+        fork, "estimate_poses_batch_new", {"pose_estimation": pose_estimation, "pose_utils": pose_utils, "torch": torch}
+    )
+    K = torch.from_numpy(K_NORMALISED)[None]
+    _pnp_known_pose(pose_estimation, estimate, K)
+    _pnp_encoder_output(pose_estimation, estimate, K, encoded)
+    _sqpnp_retry_note(encoded)
 
 
 def lpips_rows(seed: int) -> None:

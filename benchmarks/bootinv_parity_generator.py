@@ -57,6 +57,7 @@ import math
 import sys
 import time
 import types
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -123,18 +124,23 @@ def load_fork(fork: Path) -> tuple[types.ModuleType, types.ModuleType, types.Mod
     return generator, nerf_utils, pose_utils, namespace["render"]
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--fork", type=Path, required=True, help="directory with the authors' models/ and lib/")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--quick", action="store_true", help="skip the 128x128 gradient")
-    args = parser.parse_args()
-    started = time.time()
+@dataclass
+class Pair:
+    """Both generators and the fork's ``render`` at one scene: latents ``ws``, a camera, and the seed."""
 
-    fork_generator, _, pose_utils, fork_render = load_fork(args.fork.resolve())
-    checks: list[Check] = []
+    ours: TriplaneGenerator
+    theirs: torch.nn.Module
+    fork_render: Callable[..., tuple]
+    ws: torch.Tensor
+    cam2world: torch.Tensor
+    focal: torch.Tensor
+    center: torch.Tensor
+    seed: int
 
-    state = standin_state_dict(args.seed)
+
+def build_generators(fork_generator: types.ModuleType, seed: int) -> tuple[TriplaneGenerator, torch.nn.Module, Check]:
+    """Ours and the fork's generator with the same stand-in state dict (eval mode, frozen), and the layout check."""
+    state = standin_state_dict(seed)
     ours = TriplaneGenerator(GeneratorConfig())
     theirs = fork_generator.Generator(
         512,
@@ -149,34 +155,43 @@ def main() -> int:
     their_layout = [(k, tuple(v.shape), v.dtype) for k, v in theirs.state_dict().items()]
     our_layout = [(k, tuple(v.shape), v.dtype) for k, v in ours.state_dict().items()]
     layout_ok = their_layout == our_layout
-    checks.append(
-        Check("state_dict layout", f"{len(our_layout)} entries", 0.0 if layout_ok else math.nan, 0.0, 0.0, layout_ok)
+    layout = Check(
+        "state_dict layout", f"{len(our_layout)} entries", 0.0 if layout_ok else math.nan, 0.0, 0.0, layout_ok
     )
     ours.load_state_dict(state, strict=True)
     theirs.load_state_dict(state, strict=True)
     for model in (ours, theirs):
         model.eval()
         model.requires_grad_(False)  # as the fork's model_ema; inputs get the gradients
+    return ours, theirs, layout
 
-    # Mapping.
-    torch.manual_seed(args.seed + 1)
+
+def mapping_checks(
+    ours: TriplaneGenerator, theirs: torch.nn.Module, seed: int, fixed: torch.Generator
+) -> tuple[list[Check], torch.Tensor]:
+    """``get_average_w`` after the same seed and the mapping of a fixed z; also our average w."""
+    checks: list[Check] = []
+    torch.manual_seed(seed + 1)
     their_avg = theirs.mapping_network.get_average_w()
-    torch.manual_seed(args.seed + 1)
+    torch.manual_seed(seed + 1)
     our_avg = ours.get_average_w()
     checks.append(compare("get_average_w", our_avg, their_avg))
-    fixed = torch.Generator().manual_seed(args.seed + 2)
     z = torch.randn(4, 512, generator=fixed)
     checks.append(compare("mapping(z)", ours.mapping_network(z), theirs.mapping_network(z)))
+    return checks, our_avg
 
-    # Triplanes and palette for fixed per-layer ws.
-    ws = (our_avg + 0.3 * torch.randn(1, 15, 512, generator=fixed)).contiguous()
+
+def field_checks(
+    ours: TriplaneGenerator, theirs: torch.nn.Module, ws: torch.Tensor, fixed: torch.Generator
+) -> list[Check]:
+    """The triplanes and palette for fixed per-layer ws, and the sampler at fixed points (some outside the box)."""
+    checks: list[Check] = []
     with torch.no_grad():
         their_planes = theirs.synthesis_network(ws[:, :14])
         our_field = ours(ws)
         checks.append(compare("triplanes", our_field.planes, their_planes.view(1, 3, 32, 256, 256)))
         checks.append(compare("palette", our_field.palette, theirs.texture_mapper(ws[:, 14])))
 
-    # Sampler at fixed points (some outside the box).
     points = (torch.rand(1, 4096, 3, generator=fixed) * 2 - 1) * 3.3
     their_sampler = theirs(None, ws, ["sampler"])["sampler"]
     their_samples = their_sampler(points.clone(), ["sigma", "rgb", "normals", "semantics"])
@@ -188,8 +203,11 @@ def main() -> int:
         plain = our_field.sample(points.clone())  # the differentiable path
         their_plain = their_sampler(points.clone(), ["sigma", "rgb"])
         checks.append(compare("sampler.sigma (no normals)", plain.sigma, their_plain["sigma"]))
+    return checks
 
-    # Camera like the fork's: pose_to_matrix with the flipped camera; K normalised by the crop.
+
+def fork_camera(pose_utils: types.ModuleType) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(cam2world, focal, center)`` as the fork makes them: flipped camera, K normalised by the crop."""
     focal_px, crop_side = 192.0, 128.0
     principal = torch.tensor([64.0 - 3.84, 64.0 + 3.84])  # px, in a crop centred at (64, 64)
     center = ((principal - crop_side / 2) / crop_side + 0.5).unsqueeze(0)  # K[:2, 2] / S + 0.5
@@ -202,96 +220,113 @@ def main() -> int:
         quat,
         camera_flipped=True,
     )
+    return cam2world, focal, center
 
-    def render_pair(res: int, randomize: bool, normals: bool, semantics: bool, coords: bool, label: str) -> None:
-        torch.manual_seed(args.seed + 3)
-        ref = fork_render(
-            theirs,
-            res,
-            res,
-            cam2world,
-            focal,
-            center,
-            None,
-            ws,
-            64,
-            randomize=randomize,
-            compute_normals=normals,
-            compute_semantics=semantics,
-            compute_coords=coords,
-        )
-        their_rng = torch.get_rng_state()
-        torch.manual_seed(args.seed + 3)
-        out = rendering.render(
-            ours,
-            ws,
-            cam2world,
-            focal,
-            center,
-            res,
-            res,
-            randomize=randomize,
-            compute_normals=normals,
-            compute_semantics=semantics,
-            compute_coords=coords,
-        )
-        same_rng = bool(torch.equal(their_rng, torch.get_rng_state()))
-        checks.append(Check(f"{label}.rng_state_after", "", 0.0 if same_rng else math.nan, 0.0, 0.0, same_rng))
-        checks.append(compare(f"{label}.rgb", out.rgb, ref[0]))
-        checks.append(compare(f"{label}.depth", out.depth, ref[1]))
-        checks.append(compare(f"{label}.alpha", out.alpha, ref[2]))
-        if normals:
-            checks.append(compare(f"{label}.normals", out.normals, ref[3]))
-        if coords:  # the fork returns the coordinate map in the semantics slot
-            checks.append(compare(f"{label}.coords", out.coords, ref[4]))
-        elif semantics:
-            checks.append(compare(f"{label}.semantics", out.semantics, ref[4]))
-        lo, hi = out.alpha.min().item(), out.alpha.max().item()
-        visible = lo < 0.05 and hi > 0.95
-        print(
-            f"  {label}: alpha in [{lo:.3g}, {hi:.3g}], {100 * (out.alpha > 0.5).float().mean().item():.0f}% of pixels "
-            f"> 0.5 -> {'non-degenerate' if visible else 'DEGENERATE'}"
-        )
-        checks.append(Check(f"{label}.alpha_non_degenerate", f"[{lo:.3g}, {hi:.3g}]", 0.0, 0.0, 0.0, visible))
 
-    def gradient_pair(res: int, detach_camera: bool, label: str) -> None:
-        weights = torch.Generator().manual_seed(args.seed + 4)
-        proj_rgb = torch.randn(1, res, res, 3, generator=weights)
-        proj_alpha = torch.randn(1, res, res, generator=weights)
-        proj_depth = torch.randn(1, res, res, generator=weights)
+def render_pair(
+    pair: Pair, res: int, randomize: bool, normals: bool, semantics: bool, coords: bool, label: str
+) -> list[Check]:
+    """Both renders at ``res`` after the same seed: the outputs, the RNG state afterwards, and the alpha's range."""
+    checks: list[Check] = []
+    torch.manual_seed(pair.seed + 3)
+    ref = pair.fork_render(
+        pair.theirs,
+        res,
+        res,
+        pair.cam2world,
+        pair.focal,
+        pair.center,
+        None,
+        pair.ws,
+        64,
+        randomize=randomize,
+        compute_normals=normals,
+        compute_semantics=semantics,
+        compute_coords=coords,
+    )
+    their_rng = torch.get_rng_state()
+    torch.manual_seed(pair.seed + 3)
+    out = rendering.render(
+        pair.ours,
+        pair.ws,
+        pair.cam2world,
+        pair.focal,
+        pair.center,
+        res,
+        res,
+        randomize=randomize,
+        compute_normals=normals,
+        compute_semantics=semantics,
+        compute_coords=coords,
+    )
+    same_rng = bool(torch.equal(their_rng, torch.get_rng_state()))
+    checks.append(Check(f"{label}.rng_state_after", "", 0.0 if same_rng else math.nan, 0.0, 0.0, same_rng))
+    checks.append(compare(f"{label}.rgb", out.rgb, ref[0]))
+    checks.append(compare(f"{label}.depth", out.depth, ref[1]))
+    checks.append(compare(f"{label}.alpha", out.alpha, ref[2]))
+    if normals:
+        checks.append(compare(f"{label}.normals", out.normals, ref[3]))
+    if coords:  # the fork returns the coordinate map in the semantics slot
+        checks.append(compare(f"{label}.coords", out.coords, ref[4]))
+    elif semantics:
+        checks.append(compare(f"{label}.semantics", out.semantics, ref[4]))
+    lo, hi = out.alpha.min().item(), out.alpha.max().item()
+    visible = lo < 0.05 and hi > 0.95
+    print(
+        f"  {label}: alpha in [{lo:.3g}, {hi:.3g}], {100 * (out.alpha > 0.5).float().mean().item():.0f}% of pixels "
+        f"> 0.5 -> {'non-degenerate' if visible else 'DEGENERATE'}"
+    )
+    checks.append(Check(f"{label}.alpha_non_degenerate", f"[{lo:.3g}, {hi:.3g}]", 0.0, 0.0, 0.0, visible))
+    return checks
 
-        def objective(rgb: torch.Tensor, depth: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
-            return (rgb * proj_rgb).sum() + (alpha * proj_alpha).sum() + 0.1 * (depth * proj_depth).sum()
 
-        grads = []
-        for side in ("theirs", "ours"):
-            ws_leaf = ws.clone().requires_grad_()
-            cam_leaf = cam2world.clone().requires_grad_()
-            torch.manual_seed(args.seed + 5)
-            if side == "theirs":
-                out = fork_render(
-                    theirs, res, res, cam_leaf, focal, center, None, ws_leaf, 64, force_no_cam_grad=detach_camera
-                )
-                rgb, depth, alpha = out[0], out[1], out[2]
-            else:
-                out = rendering.render(ours, ws_leaf, cam_leaf, focal, center, res, res, detach_camera=detach_camera)
-                rgb, depth, alpha = out.rgb, out.depth, out.alpha
-            loss = objective(rgb, depth, alpha)
-            loss.backward()
-            grads.append((loss.detach(), ws_leaf.grad, cam_leaf.grad))
-        (ref_loss, ref_ws, ref_cam), (our_loss, our_ws, our_cam) = grads
-        checks.append(compare(f"{label}.objective", our_loss, ref_loss))
-        checks.append(compare(f"{label}.d/dws", our_ws, ref_ws, rtol=GRAD_RTOL))
-        checks.append(compare(f"{label}.d/dcam2world", our_cam, ref_cam, rtol=GRAD_RTOL))
+def gradient_pair(pair: Pair, res: int, detach_camera: bool, label: str) -> list[Check]:
+    """The gradients of a fixed random projection of rgb, alpha and depth w.r.t. ws and cam2world, both sides."""
+    weights = torch.Generator().manual_seed(pair.seed + 4)
+    proj_rgb = torch.randn(1, res, res, 3, generator=weights)
+    proj_alpha = torch.randn(1, res, res, generator=weights)
+    proj_depth = torch.randn(1, res, res, generator=weights)
 
-    render_pair(32, True, True, True, False, "render32")
-    render_pair(32, False, False, False, True, "render32_fixed")
-    render_pair(128, True, True, True, False, "render128")
-    gradient_pair(32, False, "grad32")
-    gradient_pair(32, True, "grad32_detach_camera")
-    if not args.quick:
-        gradient_pair(128, False, "grad128")
+    def objective(rgb: torch.Tensor, depth: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
+        return (rgb * proj_rgb).sum() + (alpha * proj_alpha).sum() + 0.1 * (depth * proj_depth).sum()
 
+    grads = []
+    for side in ("theirs", "ours"):
+        ws_leaf = pair.ws.clone().requires_grad_()
+        cam_leaf = pair.cam2world.clone().requires_grad_()
+        torch.manual_seed(pair.seed + 5)
+        if side == "theirs":
+            out = pair.fork_render(
+                pair.theirs,
+                res,
+                res,
+                cam_leaf,
+                pair.focal,
+                pair.center,
+                None,
+                ws_leaf,
+                64,
+                force_no_cam_grad=detach_camera,
+            )
+            rgb, depth, alpha = out[0], out[1], out[2]
+        else:
+            out = rendering.render(
+                pair.ours, ws_leaf, cam_leaf, pair.focal, pair.center, res, res, detach_camera=detach_camera
+            )
+            rgb, depth, alpha = out.rgb, out.depth, out.alpha
+        loss = objective(rgb, depth, alpha)
+        loss.backward()
+        grads.append((loss.detach(), ws_leaf.grad, cam_leaf.grad))
+    (ref_loss, ref_ws, ref_cam), (our_loss, our_ws, our_cam) = grads
+    return [
+        compare(f"{label}.objective", our_loss, ref_loss),
+        compare(f"{label}.d/dws", our_ws, ref_ws, rtol=GRAD_RTOL),
+        compare(f"{label}.d/dcam2world", our_cam, ref_cam, rtol=GRAD_RTOL),
+    ]
+
+
+def report(checks: list[Check], started: float) -> int:
+    """Print the table of checks and the verdict; 1 if any check failed."""
     print(f"\n{'array':34s} {'shape':22s} {'max abs':>10s} {'max rel':>10s} {'tol':>10s}  result")
     for check in checks:
         print(
@@ -304,6 +339,36 @@ def main() -> int:
         print("FAILED: " + ", ".join(failed))
         return 1
     return 0
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--fork", type=Path, required=True, help="directory with the authors' models/ and lib/")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--quick", action="store_true", help="skip the 128x128 gradient")
+    args = parser.parse_args()
+    started = time.time()
+
+    fork_generator, _, pose_utils, fork_render = load_fork(args.fork.resolve())
+    ours, theirs, layout = build_generators(fork_generator, args.seed)
+    checks: list[Check] = [layout]
+
+    fixed = torch.Generator().manual_seed(args.seed + 2)
+    mapping, our_avg = mapping_checks(ours, theirs, args.seed, fixed)
+    checks += mapping
+    ws = (our_avg + 0.3 * torch.randn(1, 15, 512, generator=fixed)).contiguous()
+    checks += field_checks(ours, theirs, ws, fixed)
+
+    cam2world, focal, center = fork_camera(pose_utils)
+    pair = Pair(ours, theirs, fork_render, ws, cam2world, focal, center, args.seed)
+    checks += render_pair(pair, 32, True, True, True, False, "render32")
+    checks += render_pair(pair, 32, False, False, False, True, "render32_fixed")
+    checks += render_pair(pair, 128, True, True, True, False, "render128")
+    checks += gradient_pair(pair, 32, False, "grad32")
+    checks += gradient_pair(pair, 32, True, "grad32_detach_camera")
+    if not args.quick:
+        checks += gradient_pair(pair, 128, False, "grad128")
+    return report(checks, started)
 
 
 if __name__ == "__main__":
