@@ -497,8 +497,26 @@ def test_evaluation_bad_input_names_the_file_and_record(nuscenes_root, nuscenes_
     assert not (tmp_path / "m.json").exists()
 
 
-def test_cli_export_evaluate_and_report_end_to_end(nuscenes_root, nuscenes_table, truth_results, tmp_path, capsys):
-    """A real (tiny) SUP-NeRF run on the synthetic world, exported at FF and 1it, scored, reported."""
+def _evaluate_argv(results: Path, nuscenes_root: Path, out: Path, *extra: str) -> list[str]:
+    """``supbench evaluate-detections`` of ``results`` on the tiny world's eval set, into ``out``."""
+    return [
+        "evaluate-detections",
+        "--detections",
+        str(results),
+        "--dataroot",
+        str(nuscenes_root),
+        "--version",
+        VERSION,
+        "--eval-set",
+        EVAL_SET,
+        *extra,
+        "--out",
+        str(out),
+    ]
+
+
+def _tiny_supnerf_run(nuscenes_table: Path, tmp_path: Path) -> Path:
+    """A real (tiny) SUP-NeRF checkpoint, run by the CLI on 6 objects at FF and 1 iteration."""
     import torch
 
     from supnerf_bench.models.train import train
@@ -510,75 +528,34 @@ def test_cli_export_evaluate_and_report_end_to_end(nuscenes_root, nuscenes_table
     cfg.render.grid = 4
     train(cfg, nuscenes_table, tmp_path / "ckpt", steps=2, progress=False, log=lambda _m: None)
     run = tmp_path / "run"
-    assert (
-        cli_main(
-            [
-                "run",
-                "--method",
-                "supnerf",
-                "--data",
-                str(nuscenes_table),
-                "--checkpoint",
-                str(tmp_path / "ckpt"),
-                "--iters",
-                "1",
-                "--record",
-                "0,1",
-                "--limit",
-                "6",
-                "--out",
-                str(run),
-                "--quiet",
-            ]
-        )
-        == 0
-    )
-    capsys.readouterr()
+    argv = ["run", "--method", "supnerf", "--data", str(nuscenes_table), "--checkpoint", str(tmp_path / "ckpt")]
+    assert cli_main([*argv, "--iters", "1", "--record", "0,1", "--limit", "6", "--out", str(run), "--quiet"]) == 0
+    return run
+
+
+def _export_and_score(run: Path, nuscenes_root: Path, nuscenes_table: Path, tmp_path: Path, capsys) -> list[Path]:
+    """The run exported at FF and 1it, each scored on all ground truth and on the table's annotations."""
     metrics = []
     for it in ("FF", "1"):
         results = tmp_path / f"supnerf-{it}.json"
-        assert (
-            cli_main(
-                [
-                    "export",
-                    "--run",
-                    str(run),
-                    "--format",
-                    "nuscenes-detection",
-                    "--iteration",
-                    it,
-                    "--out",
-                    str(results),
-                ]
-            )
-            == 0
-        )
+        argv = ["export", "--run", str(run), "--format", "nuscenes-detection", "--iteration", it]
+        assert cli_main([*argv, "--out", str(results)]) == 0
         assert "exported" in capsys.readouterr().out
         data = json.loads(results.read_text())
         assert sum(len(b) for b in data["results"].values()) == data["meta"]["supbench"]["annotations"] <= 6
         for restrict in ([], ["--restrict", str(nuscenes_table)]):
             out = tmp_path / f"m-{it}-{len(restrict)}.json"
-            assert (
-                cli_main(
-                    [
-                        "evaluate-detections",
-                        "--detections",
-                        str(results),
-                        "--dataroot",
-                        str(nuscenes_root),
-                        "--version",
-                        VERSION,
-                        "--eval-set",
-                        EVAL_SET,
-                        *restrict,
-                        "--out",
-                        str(out),
-                    ]
-                )
-                == 0
-            )
+            assert cli_main(_evaluate_argv(results, nuscenes_root, out, *restrict)) == 0
             assert f"metrics -> {out}" in capsys.readouterr().out
             metrics.append(out)
+    return metrics
+
+
+def test_cli_export_evaluate_and_report_end_to_end(nuscenes_root, nuscenes_table, truth_results, tmp_path, capsys):
+    """A real (tiny) SUP-NeRF run on the synthetic world, exported at FF and 1it, scored, reported."""
+    run = _tiny_supnerf_run(nuscenes_table, tmp_path)
+    capsys.readouterr()
+    metrics = _export_and_score(run, nuscenes_root, nuscenes_table, tmp_path, capsys)
     # --restrict RUN: the annotations that run evaluated; the ground truth scores AP 1 on exactly those.
     exported = json.loads((tmp_path / "supnerf-FF.json").read_text())["meta"]["supbench"]["annotations"]
     m = evaluate_detections(truth_results[0], nuscenes_root, VERSION, EVAL_SET, restrict=run, out=tmp_path / "t.json")
@@ -586,43 +563,10 @@ def test_cli_export_evaluate_and_report_end_to_end(nuscenes_root, nuscenes_table
     assert m["car"]["ground_truth_boxes"] == m["restrict"]["annotations_in_eval_set"] == exported
     assert m["car"]["ap"] == pytest.approx(1.0) and m["car"]["trans_err"] == pytest.approx(0.0, abs=1e-9)
     sim = tmp_path / "sim.json"
-    assert (
-        cli_main(
-            [
-                "evaluate-detections",
-                "--detections",
-                str(nuscenes_root / "detections" / "fcos3d_simulated.json"),
-                "--dataroot",
-                str(nuscenes_root),
-                "--version",
-                VERSION,
-                "--eval-set",
-                EVAL_SET,
-                "--restrict",
-                str(nuscenes_table),
-                "--out",
-                str(sim),
-            ]
-        )
-        == 0
-    )
-    assert (
-        cli_main(
-            [
-                "report",
-                "--results",
-                str(run),
-                "--out",
-                str(tmp_path / "report"),
-                "--format",
-                "md,csv",
-                "--detection-eval",
-                *map(str, metrics),
-                str(sim),
-            ]
-        )
-        == 0
-    )
+    fcos = nuscenes_root / "detections" / "fcos3d_simulated.json"
+    assert cli_main(_evaluate_argv(fcos, nuscenes_root, sim, "--restrict", str(nuscenes_table))) == 0
+    report = ["report", "--results", str(run), "--out", str(tmp_path / "report"), "--format", "md,csv"]
+    assert cli_main([*report, "--detection-eval", *map(str, metrics), str(sim)]) == 0
     readme = (tmp_path / "report" / "README.md").read_text()
     assert "## As detections (nuScenes detection metrics)" in readme
     assert "### As detections: all ground truth of mini_val" in readme
