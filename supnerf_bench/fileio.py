@@ -217,6 +217,18 @@ def refuse_out_in_inputs(out: str | Path, inputs: dict[str, str | Path | None], 
             )
 
 
+def check_out_folder(out: str | Path, option: str = "--out") -> Path:
+    """The folder a command writes into, checked before anything is read or written: a file there is refused
+    (:class:`OutputError`, one line and exit code 2). The one such check of every command that writes a
+    folder (curate, train-masks, run, export --format mesh, report); what it may then replace inside the
+    folder is :func:`owns_file`'s rule (curation and the run folder: :func:`remove_owned_files` over their
+    listings, the same rule)."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"{out} [{option}]: is a file, not a folder")
+    return out
+
+
 def owned_file_entry(folder: str | Path, name: str) -> tuple[str, str]:
     """``(name, sha256)`` of a file a command wrote into ``folder``, for its listing of owned files."""
     return name, sha256_file(Path(folder) / name)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -150,3 +151,15 @@ def test_image_truncation_finds_cut_jpeg_and_png():
         cut = image_truncation(data[: len(data) - 40])
         assert cut is not None and cut.startswith("truncated")
     assert image_truncation(b"not an image") is None
+
+
+def test_one_out_folder_check_for_every_command(tmp_path):
+    """fileio.check_out_folder: a file at --out is refused in one line naming it; a folder, or nothing yet, passes."""
+    from supnerf_bench.fileio import OutputError, check_out_folder
+
+    f = tmp_path / "f"
+    f.write_text("x")
+    with pytest.raises(OutputError, match=rf"^{re.escape(str(f))} \[--out\]: is a file, not a folder$"):
+        check_out_folder(f)
+    assert check_out_folder(tmp_path) == tmp_path and check_out_folder(str(tmp_path / "new")) == tmp_path / "new"
+    assert f.read_text() == "x" and not (tmp_path / "new").exists()

@@ -53,6 +53,7 @@ from supnerf_bench.curation.views import CurationError
 from supnerf_bench.fileio import (
     OutputError,
     atomic_write_text,
+    check_out_folder,
     commit_point,
     output_lock,
     remove_owned_files,
@@ -341,8 +342,7 @@ def check_out(out: Path, overwrite: bool = False) -> None:
     Called before anything is read or written (the lock file included): such a folder gets
     nothing written. What depends on the inputs is checked later, by :func:`prepare_output`.
     """
-    if out.exists() and not out.is_dir():
-        raise CurationError(str(out), "--out", "is a file, not a folder")
+    check_out_folder(out)
     if out.is_dir():
         _refuse_foreign(out, _table_state(out), overwrite)
 

@@ -47,6 +47,7 @@ from supnerf_bench.export.detections import ExportError, iteration_label, parse_
 from supnerf_bench.fileio import (
     atomic_write_bytes,
     atomic_write_text,
+    check_out_folder,
     output_lock,
     refuse_out_in_inputs,
     remove_owned_files,
@@ -469,9 +470,7 @@ def export_meshes(
     """
     options = options or MeshExportOptions()
     options.check()
-    run, out = Path(run), Path(out)
-    if out.exists() and not out.is_dir():
-        raise ExportError(f"--out {out}: is a file; --format mesh writes a folder")
+    run, out = Path(run), check_out_folder(out)
     refuse_out_in_inputs(out, {"--run": run, "--data": data, "--checkpoint": checkpoint})
     mesh_libraries()
     plan = plan_mesh_export(run, out, options, data, checkpoint, trust_checkpoint)

@@ -75,10 +75,9 @@ def write_report(config: ReportConfig, log: Callable[[str], None] = print) -> di
 
 def _make_out(out: Path) -> None:
     """Create the report folder; one line when ``out`` is a file or cannot be made."""
-    from supnerf_bench.fileio import OutputError
+    from supnerf_bench.fileio import OutputError, check_out_folder
 
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"{out} [--out]: is a file, not a folder")
+    check_out_folder(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

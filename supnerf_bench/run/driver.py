@@ -41,6 +41,7 @@ from supnerf_bench.evaluation.summary import summarise_results
 from supnerf_bench.fileio import (
     atomic_write_bytes,
     atomic_write_text,
+    check_out_folder,
     commit_point,
     dumps_json,
     output_lock,
@@ -99,8 +100,7 @@ def run(cfg: RunConfig, out: str | Path, progress: bool = True, log: Callable[[s
 
     cfg.check()
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out}: is a file, not a folder")
+    check_out_folder(out)
     cfg, spec, protocol, predictor, sha256 = load_run(cfg, out, log)
     c = cfg.common
     table = predictor.table
@@ -304,8 +304,7 @@ class ObjectProgress:
 
 def prepare_out_folder(out: Path) -> None:
     """Create ``out/results``; one clear error when ``out`` is a file or cannot be written."""
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out}: is a file, not a folder")
+    check_out_folder(out)
     try:
         (out / "results").mkdir(parents=True, exist_ok=True)
         probe = out / ".write-test"

@@ -35,6 +35,7 @@ from supnerf_bench.fileio import (
     CheckpointError,
     atomic_torch_save,
     atomic_write_text,
+    check_out_folder,
     output_lock,
     refuse_out_in_inputs,
     safe_torch_load,
@@ -204,9 +205,7 @@ def train_demo_detector(
 ) -> dict:
     """Train (or resume) the demo detector into ``out``; returns a summary (steps, seconds, losses, file)."""
     cfg = cfg or MaskTrainConfig()
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"{out} [--out]: is a file, not a folder")
+    out = check_out_folder(out)
     refuse_out_in_inputs(out, {"--dataroot": dataroot, "--gt-masks": gt_masks})
     with output_lock(out, "train-masks"):
         # Every image and true mask is read and checked before anything is written, so a refused
