@@ -140,12 +140,8 @@ class Recorder:
         self.arrays.setdefault(name, []).append(np.array(value, copy=True))
 
 
-def install_wrappers(rec: Recorder, vgg: Path, lin: Path) -> None:
-    """Wrap their library functions to record (their behaviour unchanged)."""
-    from lib import metrics, nerf_utils, pose_estimation, pose_utils  # type: ignore[import-not-found]
-
-    from models import encoder  # type: ignore[import-not-found]
-
+def _wrap_encoder(rec: Recorder, encoder: types.ModuleType) -> None:
+    """Record the encoder's RNG state and mode at entry, its input and its three outputs."""
     enc_forward = encoder.BootstrapEncoder.forward
 
     def forward(self, x):
@@ -159,6 +155,9 @@ def install_wrappers(rec: Recorder, vgg: Path, lin: Path) -> None:
 
     encoder.BootstrapEncoder.forward = forward
 
+
+def _wrap_pnp(rec: Recorder, pose_estimation: types.ModuleType) -> None:
+    """Record the PnP's coordinates, mask, world-to-camera pose and error."""
     pnp = pose_estimation.compute_pose_pnp_new
 
     def compute_pose_pnp_new(coords, masks, intrinsics, refine=True):
@@ -171,6 +170,9 @@ def install_wrappers(rec: Recorder, vgg: Path, lin: Path) -> None:
 
     pose_estimation.compute_pose_pnp_new = compute_pose_pnp_new
 
+
+def _wrap_pose_utils(rec: Recorder, pose_utils: types.ModuleType) -> None:
+    """Record the start parameters (``matrix_to_pose``) and every ``pose_to_matrix`` call with the RNG state at it."""
     m2p = pose_utils.matrix_to_pose
 
     def matrix_to_pose(tform_cam2world, focal_length, camera_flipped):
@@ -193,6 +195,9 @@ def install_wrappers(rec: Recorder, vgg: Path, lin: Path) -> None:
 
     pose_utils.pose_to_matrix = pose_to_matrix
 
+
+def _wrap_renderer(rec: Recorder, nerf_utils: types.ModuleType) -> None:
+    """Record every volume rendering's rgb, ray depth, alpha and (when computed) normals."""
     rvd = nerf_utils.render_volume_density
 
     def render_volume_density(*a, **kw):
@@ -206,6 +211,9 @@ def install_wrappers(rec: Recorder, vgg: Path, lin: Path) -> None:
 
     nerf_utils.render_volume_density = render_volume_density
 
+
+def _wrap_lpips(rec: Recorder, metrics: types.ModuleType, vgg: Path, lin: Path) -> None:
+    """Build their LPIPS offline with the stand-in VGG16 and heads; record its batch sizes and values."""
     import lpips  # type: ignore[import-not-found]
 
     vgg16 = lpips.pretrained_networks.tv.vgg16  # torchvision.models' own, kept before it is replaced
@@ -242,6 +250,9 @@ def install_wrappers(rec: Recorder, vgg: Path, lin: Path) -> None:
 
     metrics.LPIPSLoss.forward = lpips_forward
 
+
+def _wrap_adam(rec: Recorder) -> None:
+    """Record each Adam step's gradients and parameters after it; stop once ``rec.steps`` are recorded (< 50)."""
     adam_step = torch.optim.Adam.step
 
     def step(self, *a, **kw):
@@ -259,6 +270,10 @@ def install_wrappers(rec: Recorder, vgg: Path, lin: Path) -> None:
 
     torch.optim.Adam.step = step
 
+
+def _disable_cuda_device() -> None:
+    """Make ``torch.cuda.device`` a no-op context (their script enters it even on the CPU)."""
+
     class NoDevice(contextlib.nullcontext):
         def __init__(self, *a, **kw):
             super().__init__()
@@ -266,7 +281,23 @@ def install_wrappers(rec: Recorder, vgg: Path, lin: Path) -> None:
     torch.cuda.device = NoDevice  # type: ignore[misc]
 
 
-def main() -> None:
+def install_wrappers(rec: Recorder, vgg: Path, lin: Path) -> None:
+    """Wrap their library functions to record (their behaviour unchanged)."""
+    from lib import metrics, nerf_utils, pose_estimation, pose_utils  # type: ignore[import-not-found]
+
+    from models import encoder  # type: ignore[import-not-found]
+
+    _wrap_encoder(rec, encoder)
+    _wrap_pnp(rec, pose_estimation)
+    _wrap_pose_utils(rec, pose_utils)
+    _wrap_renderer(rec, nerf_utils)
+    _wrap_lpips(rec, metrics, vgg, lin)
+    _wrap_adam(rec)
+    _disable_cuda_device()
+
+
+def _parse_args() -> argparse.Namespace:
+    """The command line."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--fork", type=Path, required=True)
     ap.add_argument("--fork-deps", type=Path, default=None)
@@ -277,21 +308,11 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0, help="stand-in weights' seed")
     ap.add_argument("--out", type=Path, required=True)
-    a = ap.parse_args()
+    return ap.parse_args()
 
-    fork = a.fork.resolve()
-    for p in [fork] + ([a.fork_deps.resolve()] if a.fork_deps else []):
-        sys.path.insert(0, str(p))
-    _stub_modules()
-    from data import datasets as their_datasets  # type: ignore[import-not-found]
 
-    table = ObjectTable(a.table)
-    inp = full_inputs(table, a.object)
-    sample = their_sample(their_datasets, inp)
-    row = table.rows[a.object]
-    sample.update(
-        {"instoken": row["instance_id"], "anntoken": row["object_id"], "cam_ids": "CAM", "wlh": torch.zeros(3)}
-    )
+def standin_dataset(row: dict, sample: dict) -> type[torch.utils.data.Dataset]:
+    """A stand-in for their ``NuScenesDataset``: the one object ``row``, yielding ``sample``."""
 
     class StandInDataset(torch.utils.data.Dataset):
         def __init__(self, *args, **kw):
@@ -304,14 +325,12 @@ def main() -> None:
         def __getitem__(self, idx):
             return sample
 
-    their_datasets.NuScenesDataset = StandInDataset
-    rec = Recorder(a.steps)
-    work = Path(tempfile.mkdtemp(prefix="bootinv-ref-"))
-    write_standin_root(work, StandinSpec(seed=a.seed))
-    (work / "outputs").mkdir()  # their script makes its run folder with os.mkdir inside it
-    install_wrappers(rec, work / "lpips" / VGG_FILE, work / "lpips" / LPIPS_LIN_FILE)
-    argv = ["eval_nusc_persp.py", "--resume_from", "g_p3d_car_pretrained", "--root_path", str(work)]
-    argv += ["--gpus", "0", "--init_pose_type", a.init] + (["--no_optimize_pose"] if a.freeze_pose else [])
+    return StandInDataset
+
+
+def run_their_evaluation(fork: Path, work: Path, argv: list[str]) -> tuple[str, float, bool]:
+    """Their ``eval_nusc_persp.py`` as ``__main__`` in ``work`` with ``argv``: its printed log, the
+    seconds it ran, and whether the wrapped Adam step stopped it early."""
     sys.argv = argv
     cwd = os.getcwd()
     os.chdir(work)
@@ -327,7 +346,11 @@ def main() -> None:
     finally:
         os.chdir(cwd)
     seconds = time.perf_counter() - t0
-    log = out.getvalue()
+    return out.getvalue(), seconds, stopped
+
+
+def printed_metrics(log: str) -> dict[int, list[float]]:
+    """Their printed metrics per iteration: psnr, depth error, rot error, trans error."""
     metrics = {}
     for m in re.finditer(
         r"it(\d+): psnr: ([-\d.eE+na]+), depth error: ([-\d.eE+na]+), rot error: "
@@ -335,6 +358,13 @@ def main() -> None:
         log,
     ):
         metrics[int(m.group(1))] = [float(m.group(k)) for k in range(2, 6)]
+    return metrics
+
+
+def reference_arrays(
+    inp: dict[str, np.ndarray], sample: dict, rec: Recorder, metrics: dict[int, list[float]]
+) -> dict[str, np.ndarray]:
+    """The file's arrays (without ``meta_json``): inputs, crop, ground-truth camera, recordings, metrics."""
     arrays = {f"in_{k}": np.asarray(v) for k, v in inp.items()}
     arrays.update({f"crop_{k}": v.numpy() for k, v in sample.items() if isinstance(v, torch.Tensor)})
     arrays["gt_cam2world"] = o2c_to_cam2world(
@@ -344,7 +374,14 @@ def main() -> None:
         arrays[k] = np.stack(v) if len({x.shape for x in v}) == 1 else np.concatenate([x.reshape(-1) for x in v])
     for it, vals in metrics.items():
         arrays[f"metrics_it{it}"] = np.asarray(vals)
-    meta = {
+    return arrays
+
+
+def reference_meta(
+    a: argparse.Namespace, fork: Path, argv: list[str], row: dict, rec: Recorder, stopped: bool, seconds: float
+) -> dict:
+    """The file's ``meta_json``: how the run was made, and what its arrays are."""
+    return {
         "fork": str(fork),
         "argv": argv[1:],
         "table": str(a.table),
@@ -363,6 +400,37 @@ def main() -> None:
             "metrics_itK": "their printed psnr, depth error, rot error (deg), trans error at iteration K",
         },
     }
+
+
+def main() -> None:
+    a = _parse_args()
+
+    fork = a.fork.resolve()
+    for p in [fork] + ([a.fork_deps.resolve()] if a.fork_deps else []):
+        sys.path.insert(0, str(p))
+    _stub_modules()
+    from data import datasets as their_datasets  # type: ignore[import-not-found]
+
+    table = ObjectTable(a.table)
+    inp = full_inputs(table, a.object)
+    sample = their_sample(their_datasets, inp)
+    row = table.rows[a.object]
+    sample.update(
+        {"instoken": row["instance_id"], "anntoken": row["object_id"], "cam_ids": "CAM", "wlh": torch.zeros(3)}
+    )
+
+    their_datasets.NuScenesDataset = standin_dataset(row, sample)
+    rec = Recorder(a.steps)
+    work = Path(tempfile.mkdtemp(prefix="bootinv-ref-"))
+    write_standin_root(work, StandinSpec(seed=a.seed))
+    (work / "outputs").mkdir()  # their script makes its run folder with os.mkdir inside it
+    install_wrappers(rec, work / "lpips" / VGG_FILE, work / "lpips" / LPIPS_LIN_FILE)
+    argv = ["eval_nusc_persp.py", "--resume_from", "g_p3d_car_pretrained", "--root_path", str(work)]
+    argv += ["--gpus", "0", "--init_pose_type", a.init] + (["--no_optimize_pose"] if a.freeze_pose else [])
+    log, seconds, stopped = run_their_evaluation(fork, work, argv)
+    metrics = printed_metrics(log)
+    arrays = reference_arrays(inp, sample, rec, metrics)
+    meta = reference_meta(a, fork, argv, row, rec, stopped, seconds)
     arrays["meta_json"] = np.asarray(json.dumps(meta))
     a.out.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(a.out, **arrays)
