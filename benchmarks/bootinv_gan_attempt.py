@@ -135,26 +135,135 @@ def step_generators(seed: int, step: int) -> torch.Generator:
     return torch.Generator().manual_seed(int(np.random.SeedSequence([seed, step]).generate_state(1)[0]))
 
 
-def train(data: Path, out: Path, cfg: AttemptConfig, log=print) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(cfg.seed)
-    table = ObjectTable(data)
-    reals = RealCrops(table, cfg.size)
+@dataclasses.dataclass
+class Networks:
+    """The generator, its EMA, the discriminator and both optimisers."""
+
+    gen: TriplaneGenerator
+    ema: TriplaneGenerator
+    disc: Discriminator
+    opt_g: torch.optim.Adam
+    opt_d: torch.optim.Adam
+
+    def state(self) -> dict:
+        """The networks' and optimisers' state dicts, by the checkpoint's keys."""
+        return {
+            "gen": self.gen.state_dict(),
+            "ema": self.ema.state_dict(),
+            "disc": self.disc.state_dict(),
+            "opt_g": self.opt_g.state_dict(),
+            "opt_d": self.opt_d.state_dict(),
+        }
+
+
+@dataclasses.dataclass
+class StepResult:
+    """What one training step logs: its losses, logits and the batches' mean alpha."""
+
+    d_loss: torch.Tensor
+    g_loss: torch.Tensor
+    r1: torch.Tensor
+    d_real: torch.Tensor
+    d_fake: torch.Tensor
+    fake: torch.Tensor
+    real: torch.Tensor
+
+
+def build_networks(cfg: AttemptConfig) -> Networks:
+    """The scaled-down generator (its EMA a copy), the discriminator, and Adam (0, 0.99) for both."""
     gen, disc = TriplaneGenerator(dataclasses.replace(SMALL)), Discriminator(cfg.size)
     ema = TriplaneGenerator(dataclasses.replace(SMALL))
     ema.load_state_dict(gen.state_dict())
     opt_g = torch.optim.Adam(gen.parameters(), lr=cfg.lr, betas=(0.0, 0.99))
     opt_d = torch.optim.Adam(disc.parameters(), lr=cfg.lr, betas=(0.0, 0.99))
-    start, ckpt_path = 0, out / "checkpoint.pt"
-    if ckpt_path.exists():
-        ckpt = torch.load(ckpt_path, weights_only=True)  # our own file, tensors only
-        if ckpt["config"] != dataclasses.asdict(cfg) | {"steps": ckpt["config"]["steps"]}:
-            raise ValueError(f"{ckpt_path} was trained with another configuration; use a fresh --out")
-        for module, key in ((gen, "gen"), (ema, "ema"), (disc, "disc"), (opt_g, "opt_g"), (opt_d, "opt_d")):
-            module.load_state_dict(ckpt[key])
-        start = int(ckpt["step"])
-        log(f"resuming from step {start}")
-    params = sum(p.numel() for p in gen.parameters())
+    return Networks(gen, ema, disc, opt_g, opt_d)
+
+
+def resume(nets: Networks, ckpt_path: Path, cfg: AttemptConfig, log=print) -> int:
+    """Load ``ckpt_path`` into ``nets`` if it exists (refusing another configuration); the step to start at."""
+    if not ckpt_path.exists():
+        return 0
+    ckpt = torch.load(ckpt_path, weights_only=True)  # our own file, tensors only
+    if ckpt["config"] != dataclasses.asdict(cfg) | {"steps": ckpt["config"]["steps"]}:
+        raise ValueError(f"{ckpt_path} was trained with another configuration; use a fresh --out")
+    for module, key in (
+        (nets.gen, "gen"),
+        (nets.ema, "ema"),
+        (nets.disc, "disc"),
+        (nets.opt_g, "opt_g"),
+        (nets.opt_d, "opt_d"),
+    ):
+        module.load_state_dict(ckpt[key])
+    start = int(ckpt["step"])
+    log(f"resuming from step {start}")
+    return start
+
+
+def train_step(
+    nets: Networks, reals: RealCrops, n_real: int, step: int, cfg: AttemptConfig, log=print
+) -> StepResult | None:
+    """One discriminator and one generator step, every draw from ``(seed, step)``; None if the render diverged."""
+    g = step_generators(cfg.seed, step)
+    real_idx = torch.randint(n_real, (cfg.batch,), generator=g)
+    cam_idx = torch.randint(n_real, (cfg.batch,), generator=g)
+    z = torch.randn(cfg.batch, SMALL.latent_dim, generator=g)
+    torch.manual_seed(int(torch.randint(2**31 - 1, (1,), generator=g)))  # the renderer's jitter
+    # Discriminator: logistic loss on reals and (detached) fakes, lazy R1 on reals.
+    real = reals.images[real_idx].clone().requires_grad_(step % cfg.r1_every == 0)
+    fake = render_fakes(nets.gen, z, reals, cam_idx, cfg)
+    if not bool(torch.isfinite(fake).all()):
+        # A NaN render would reach grid_sample's backward with NaN coordinates (a crash on the CPU).
+        log(f"step {step + 1}: the generator's render is not finite: the training diverged; stopping")
+        return None
+    d_real, d_fake = nets.disc(real), nets.disc(fake.detach())
+    d_loss = F.softplus(d_fake).mean() + F.softplus(-d_real).mean()
+    r1 = torch.zeros(())
+    if step % cfg.r1_every == 0:
+        (grad,) = torch.autograd.grad(d_real.sum(), real, create_graph=True)
+        r1 = grad.square().sum((1, 2, 3)).mean()
+        d_loss = d_loss + 0.5 * cfg.r1_gamma * cfg.r1_every * r1
+    nets.opt_d.zero_grad(set_to_none=True)
+    d_loss.backward()
+    nets.opt_d.step()
+    # Generator: non-saturating loss through the same renders.
+    g_loss = F.softplus(-nets.disc(fake)).mean()
+    nets.opt_g.zero_grad(set_to_none=True)
+    g_loss.backward()
+    nets.opt_g.step()
+    if cfg.beta_min > 0:
+        with torch.no_grad():
+            nets.gen.beta.clamp_(min=cfg.beta_min)
+    with torch.no_grad():
+        for pe, p in zip(nets.ema.parameters(), nets.gen.parameters()):
+            pe.lerp_(p, 1 - cfg.ema_beta)
+    return StepResult(d_loss, g_loss, r1, d_real, d_fake, fake, real)
+
+
+def metrics_line(done: int, result: StepResult, seconds: float) -> dict:
+    """The ``metrics.jsonl`` line of step ``done``."""
+    return {
+        "step": done,
+        "d_loss": float(result.d_loss.detach()),
+        "g_loss": float(result.g_loss.detach()),
+        "r1": float(result.r1.detach()),
+        "d_real": float(result.d_real.detach().mean()),
+        "d_fake": float(result.d_fake.detach().mean()),
+        "fake_alpha_mean": float(result.fake[:, 3].detach().mean()),
+        "real_alpha_mean": float(result.real[:, 3].detach().mean()),
+        "seconds": seconds,
+    }
+
+
+def train(data: Path, out: Path, cfg: AttemptConfig, log=print) -> None:
+    """Train (or resume) the scaled-down GAN on ``data``'s crops into ``out``, then draw its figures."""
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(cfg.seed)
+    table = ObjectTable(data)
+    reals = RealCrops(table, cfg.size)
+    nets = build_networks(cfg)
+    ckpt_path = out / "checkpoint.pt"
+    start = resume(nets, ckpt_path, cfg, log)
+    params = sum(p.numel() for p in nets.gen.parameters())
     log(
         f"{len(table)} real crops at {cfg.size} px; generator {params / 1e6:.2f} M parameters; "
         f"steps {start}..{cfg.steps}"
@@ -162,70 +271,22 @@ def train(data: Path, out: Path, cfg: AttemptConfig, log=print) -> None:
     t0 = time.perf_counter()
     with open(out / "metrics.jsonl", "a") as metrics:
         for step in range(start, cfg.steps):
-            g = step_generators(cfg.seed, step)
-            real_idx = torch.randint(len(table), (cfg.batch,), generator=g)
-            cam_idx = torch.randint(len(table), (cfg.batch,), generator=g)
-            z = torch.randn(cfg.batch, SMALL.latent_dim, generator=g)
-            torch.manual_seed(int(torch.randint(2**31 - 1, (1,), generator=g)))  # the renderer's jitter
-            # Discriminator: logistic loss on reals and (detached) fakes, lazy R1 on reals.
-            real = reals.images[real_idx].clone().requires_grad_(step % cfg.r1_every == 0)
-            fake = render_fakes(gen, z, reals, cam_idx, cfg)
-            if not bool(torch.isfinite(fake).all()):
-                # A NaN render would reach grid_sample's backward with NaN coordinates (a crash on the CPU).
-                log(f"step {step + 1}: the generator's render is not finite: the training diverged; stopping")
+            result = train_step(nets, reals, len(table), step, cfg, log)
+            if result is None:
                 metrics.write(json.dumps({"step": step + 1, "diverged": True}) + "\n")
                 break
-            d_real, d_fake = disc(real), disc(fake.detach())
-            d_loss = F.softplus(d_fake).mean() + F.softplus(-d_real).mean()
-            r1 = torch.zeros(())
-            if step % cfg.r1_every == 0:
-                (grad,) = torch.autograd.grad(d_real.sum(), real, create_graph=True)
-                r1 = grad.square().sum((1, 2, 3)).mean()
-                d_loss = d_loss + 0.5 * cfg.r1_gamma * cfg.r1_every * r1
-            opt_d.zero_grad(set_to_none=True)
-            d_loss.backward()
-            opt_d.step()
-            # Generator: non-saturating loss through the same renders.
-            g_loss = F.softplus(-disc(fake)).mean()
-            opt_g.zero_grad(set_to_none=True)
-            g_loss.backward()
-            opt_g.step()
-            if cfg.beta_min > 0:
-                with torch.no_grad():
-                    gen.beta.clamp_(min=cfg.beta_min)
-            with torch.no_grad():
-                for pe, p in zip(ema.parameters(), gen.parameters()):
-                    pe.lerp_(p, 1 - cfg.ema_beta)
             done = step + 1
             if done % cfg.log_every == 0 or done == cfg.steps:
-                line = {
-                    "step": done,
-                    "d_loss": float(d_loss.detach()),
-                    "g_loss": float(g_loss.detach()),
-                    "r1": float(r1.detach()),
-                    "d_real": float(d_real.detach().mean()),
-                    "d_fake": float(d_fake.detach().mean()),
-                    "fake_alpha_mean": float(fake[:, 3].detach().mean()),
-                    "real_alpha_mean": float(real[:, 3].detach().mean()),
-                    "seconds": time.perf_counter() - t0,
-                }
+                line = metrics_line(done, result, time.perf_counter() - t0)
                 metrics.write(json.dumps(line) + "\n")
                 metrics.flush()
                 log(" ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in line.items()))
             if done % cfg.checkpoint_every == 0 or done == cfg.steps:
                 atomic_torch_save(
-                    {
-                        "gen": gen.state_dict(),
-                        "ema": ema.state_dict(),
-                        "disc": disc.state_dict(),
-                        "opt_g": opt_g.state_dict(),
-                        "opt_d": opt_d.state_dict(),
-                        "step": done,
-                        "config": dataclasses.asdict(cfg),
-                    },
+                    {**nets.state(), "step": done, "config": dataclasses.asdict(cfg)},
                     ckpt_path,
                 )
-    figures(out, ema, reals, cfg)
+    figures(out, nets.ema, reals, cfg)
 
 
 def figures(out: Path, ema: TriplaneGenerator, reals: RealCrops, cfg: AttemptConfig) -> None:

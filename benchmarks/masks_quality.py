@@ -39,7 +39,8 @@ def _machine() -> str:
     return f"{cpu_model()}, {os.cpu_count()} CPUs, torch threads {os.environ.get('OMP_NUM_THREADS', 'default')}"
 
 
-def main() -> None:
+def _parse_args() -> argparse.Namespace:
+    """The command line."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--world", default=None, help="synthetic world folder (default: the cache)")
     ap.add_argument("--weights", default=str(REPO / "models" / "maskrcnn-demo.pt"))
@@ -47,13 +48,11 @@ def main() -> None:
     ap.add_argument("--work", default="data/masks-quality", help="folder for the masks table and object tables")
     ap.add_argument("--json", default=None, help="write the figures here")
     ap.add_argument("--markdown", default=None, help="write the tables here")
-    args = ap.parse_args()
-    world = Path(args.world) if args.world else ensure_synthetic_world()
-    root = world / "nuscenes"
-    work = Path(args.work)
-    work.mkdir(parents=True, exist_ok=True)
-    detector_table = work / f"demo-detector-{args.split}.parquet"
+    return ap.parse_args()
 
+
+def run_detector(root: Path, split: str, weights: str, detector_table: Path) -> tuple[float, dict]:
+    """``supbench masks nuscenes`` with the detector over the split (all classes): its seconds and manifest."""
     t0 = time.perf_counter()
     cmd = [
         sys.executable,
@@ -64,9 +63,9 @@ def main() -> None:
         "--dataroot",
         str(root),
         "--split",
-        args.split,
+        split,
         "--weights",
-        args.weights,
+        weights,
         "--classes",
         "all",
         "--out",
@@ -76,26 +75,29 @@ def main() -> None:
     subprocess.run(cmd, check=True)
     detector_seconds = time.perf_counter() - t0
     manifest = json.loads(Path(f"{detector_table}.manifest.json").read_text())
+    return detector_seconds, manifest
 
-    keys = set(list_images("nuscenes", root, args.split).keys)
+
+def score_sources(root: Path, keys: set[str], sources: dict[str, Path]) -> dict[str, dict]:
+    """Mask AP for cars of each source against the exact instance masks, on the split's images ``keys``."""
     truth = [r for r in read_masks_table(root / GT_MASKS_FILE) if r.image in keys]
-    sources = {
-        "simulated (perturbed true masks)": root / "masks.jsonl",
-        "demo detector (maskrcnn_demo)": detector_table,
-    }
     ap_rows = {}
     for name, path in sources.items():
         records = [r for r in read_masks_table(path) if r.image in keys]
         ap_rows[name] = mask_ap(truth, records, keys, label="car")
+    return ap_rows
 
+
+def curate_sources(root: Path, split: str, sources: dict[str, Path], work: Path) -> tuple[dict, dict]:
+    """Curate the split from each source: rows, views and removals per rule of each, and the kept sets' overlap."""
     kept: dict[str, set[str]] = {}
     curation = {}
     for name, path in sources.items():
-        out = work / f"curated-{'simulated' if name.startswith('simulated') else 'detector'}-{args.split}"
+        out = work / f"curated-{'simulated' if name.startswith('simulated') else 'detector'}-{split}"
         m = curate(
             "nuscenes",
             dataroot=root,
-            split=args.split,
+            split=split,
             masks=path,
             out=out,
             progress=False,
@@ -115,6 +117,25 @@ def main() -> None:
         "detector only": len(b - a),
         "jaccard": round(len(a & b) / max(1, len(a | b)), 3),
     }
+    return curation, overlap
+
+
+def main() -> None:
+    args = _parse_args()
+    world = Path(args.world) if args.world else ensure_synthetic_world()
+    root = world / "nuscenes"
+    work = Path(args.work)
+    work.mkdir(parents=True, exist_ok=True)
+    detector_table = work / f"demo-detector-{args.split}.parquet"
+    detector_seconds, manifest = run_detector(root, args.split, args.weights, detector_table)
+
+    keys = set(list_images("nuscenes", root, args.split).keys)
+    sources = {
+        "simulated (perturbed true masks)": root / "masks.jsonl",
+        "demo detector (maskrcnn_demo)": detector_table,
+    }
+    ap_rows = score_sources(root, keys, sources)
+    curation, overlap = curate_sources(root, args.split, sources, work)
 
     report = {
         "machine": _machine(),

@@ -415,18 +415,9 @@ def per_object_deltas(ref_folder: Path, other_folder: Path, iteration: int) -> d
     }
 
 
-def run_accuracy(args: argparse.Namespace) -> int:
-    """The paper's protocol and the fast path on the same objects; with ``--noise-floor`` also the paper's
-    protocol at the fast path's batch size, which changes nothing but the floating-point order."""
-    from supnerf_bench.run.driver import run_benchmark
-
-    if args.data is None:
-        print("runtime.py: --accuracy needs --data TABLE (a curated object table)", file=sys.stderr)
-        return 2
-    out = Path(args.out)
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    bsz = int(args.batches.split(",")[-1])
+def accuracy_variants(args: argparse.Namespace, bsz: int) -> list[tuple[str, dict]]:
+    """The runs compared: the paper's protocol, the fast path at batch ``bsz``, and with ``--noise-floor``
+    the paper's protocol at that batch."""
     variants = [
         ("paper", {"batch_size": 1, "sampling": "sphere", "min_weight": 0.0, "precision": "float32"}),
         (
@@ -445,56 +436,89 @@ def run_accuracy(args: argparse.Namespace) -> int:
         variants.append(
             ("paper-batched", {"batch_size": bsz, "sampling": "sphere", "min_weight": 0.0, "precision": "float32"})
         )
+    return variants
+
+
+def run_variants(
+    method: str, args: argparse.Namespace, variants: list[tuple[str, dict]], out: Path
+) -> tuple[dict[str, dict], dict[str, Path]]:
+    """Each variant's benchmark run of ``method`` (FF + 50 iterations, a fresh folder each): results and folders."""
+    from supnerf_bench.run.driver import run_benchmark
+
+    ckpt = Path(args.checkpoints) / f"{method}-demo.pt"
+    runs, folders = {}, {}
+    for name, kw in variants:
+        folders[name] = folder = out / "accuracy" / f"{method}-{name}"
+        shutil.rmtree(folder, ignore_errors=True)  # a fresh run: its time is the whole run's
+        runs[name] = run_benchmark(
+            method,
+            args.data,
+            ckpt,
+            folder,
+            iters=50,
+            record=(0, 20, 50),
+            limit=args.limit,
+            seed=args.seed,
+            device=args.device,
+            progress=False,
+            log=lambda _m: None,
+            **kw,
+        )
+    return runs, folders
+
+
+def print_accuracy_table(
+    method: str, args: argparse.Namespace, bsz: int, runs: dict[str, dict], folders: dict[str, Path]
+) -> dict:
+    """Print the metrics of each run at iterations 0, 20 and 50 and their deltas to the paper's protocol;
+    returns them per run and iteration."""
+    print(
+        f"\n{method} on {args.limit} objects of {args.data} (demo checkpoint): paper protocol (B=1, sphere) "
+        f"vs fast path (B={bsz}, {args.sampling}, min_weight {args.min_weight}, {args.precision})"
+        + (f" and vs the paper protocol at B={bsz} (the noise floor)" if args.noise_floor else "")
+    )
+    print(
+        f"{'run':<14} {'iteration':>9} {'PSNR':>7} {'dPSNR':>7} {'RE':>7} {'dRE':>7} {'dRE med':>7} "
+        f"{'|dRE| max':>9} {'>1 deg':>6}"
+    )
+    rows: dict = {}
+    for name in runs:
+        for k in (0, 20, 50):
+            s = runs[name]["summary"][k]
+            row = {"psnr": s["psnr"], "rot_error_deg": s["rot_error_deg"]}
+            if name != "paper":
+                row.update(per_object_deltas(folders["paper"], folders[name], k))
+            rows.setdefault(name, {})[k] = row
+            line = f"{name:<14} {k:>9} {s['psnr']:>7.3f} "
+            if name == "paper":
+                print(line + f"{'':>7} {s['rot_error_deg']:>7.3f}")
+                continue
+            d_re = s["rot_error_deg"] - rows["paper"][k]["rot_error_deg"]
+            print(
+                line + f"{row['dpsnr_mean']:>+7.3f} {s['rot_error_deg']:>7.3f} {d_re:>+7.3f} "
+                f"{row['dre_median']:>+7.3f} {row['dre_abs_max']:>9.2f} {row['objects_re_changed_over_1deg']:>6}"
+            )
+    return rows
+
+
+def run_accuracy(args: argparse.Namespace) -> int:
+    """The paper's protocol and the fast path on the same objects; with ``--noise-floor`` also the paper's
+    protocol at the fast path's batch size, which changes nothing but the floating-point order."""
+    if args.data is None:
+        print("runtime.py: --accuracy needs --data TABLE (a curated object table)", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    bsz = int(args.batches.split(",")[-1])
+    variants = accuracy_variants(args, bsz)
     report = {}
     for method in args.methods.split(","):
         if method == "autorf-fcos":
             print("accuracy: autorf-fcos needs detections; measured as autorf (same network)")
             method = "autorf"
-        ckpt = Path(args.checkpoints) / f"{method}-demo.pt"
-        runs, folders = {}, {}
-        for name, kw in variants:
-            folders[name] = folder = out / "accuracy" / f"{method}-{name}"
-            shutil.rmtree(folder, ignore_errors=True)  # a fresh run: its time is the whole run's
-            runs[name] = run_benchmark(
-                method,
-                args.data,
-                ckpt,
-                folder,
-                iters=50,
-                record=(0, 20, 50),
-                limit=args.limit,
-                seed=args.seed,
-                device=args.device,
-                progress=False,
-                log=lambda _m: None,
-                **kw,
-            )
-        print(
-            f"\n{method} on {args.limit} objects of {args.data} (demo checkpoint): paper protocol (B=1, sphere) "
-            f"vs fast path (B={bsz}, {args.sampling}, min_weight {args.min_weight}, {args.precision})"
-            + (f" and vs the paper protocol at B={bsz} (the noise floor)" if args.noise_floor else "")
-        )
-        print(
-            f"{'run':<14} {'iteration':>9} {'PSNR':>7} {'dPSNR':>7} {'RE':>7} {'dRE':>7} {'dRE med':>7} "
-            f"{'|dRE| max':>9} {'>1 deg':>6}"
-        )
-        rows: dict = {}
-        for name in runs:
-            for k in (0, 20, 50):
-                s = runs[name]["summary"][k]
-                row = {"psnr": s["psnr"], "rot_error_deg": s["rot_error_deg"]}
-                if name != "paper":
-                    row.update(per_object_deltas(folders["paper"], folders[name], k))
-                rows.setdefault(name, {})[k] = row
-                line = f"{name:<14} {k:>9} {s['psnr']:>7.3f} "
-                if name == "paper":
-                    print(line + f"{'':>7} {s['rot_error_deg']:>7.3f}")
-                    continue
-                d_re = s["rot_error_deg"] - rows["paper"][k]["rot_error_deg"]
-                print(
-                    line + f"{row['dpsnr_mean']:>+7.3f} {s['rot_error_deg']:>7.3f} {d_re:>+7.3f} "
-                    f"{row['dre_median']:>+7.3f} {row['dre_abs_max']:>9.2f} {row['objects_re_changed_over_1deg']:>6}"
-                )
+        runs, folders = run_variants(method, args, variants, out)
+        rows = print_accuracy_table(method, args, bsz, runs, folders)
         secs = {name: runs[name]["seconds"] / args.limit for name in runs}
         print(
             "wall time per object (FF + 50 it, metrics included): "
