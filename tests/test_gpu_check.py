@@ -48,7 +48,10 @@ def test_dry_run_writes_parity_and_speed_tables(tmp_path, capsys):
         ("float32", "2"),
         ("bfloat16", "2"),
     ]
-    assert all(0 < float(r["ff_s_per_object"]) < float(r["ff_steps_s_per_object"]) for r in speed)
+    # Positive, finite timings; how they compare is the benchmark's to print, not a test's to assert (a loaded
+    # machine can time the FF run above the FF + steps run: a flake seen on this project's 2 cores).
+    timings = [float(r[k]) for r in speed for k in ("ff_s_per_object", "ff_steps_s_per_object")]
+    assert all(0 < t < float("inf") for t in timings)
     page = (out / "README.md").read_text()
     assert "## Parity with the CPU references" in page and "| autorfmix | bfloat16 | 2 |" in page
     assert not list(out.glob("*.pth"))  # the checkpoints it made are removed
