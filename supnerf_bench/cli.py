@@ -27,7 +27,7 @@ def _call(command: str, errors: tuple[type[BaseException], ...], fn, *args: obje
     """``fn(*args, **kwargs)``, or None after one line ``supbench <command>: error: ...`` on stderr."""
     try:
         return fn(*args, **kwargs, log=print)
-    except (OptionsError, OptionValueError, ConfigFileError, *errors) as exc:
+    except (OptionsError, OptionValueError, ConfigFileError, FileNotFoundError, *errors) as exc:
         print(f"supbench {command}: error: {exc}", file=sys.stderr)
         return None
 

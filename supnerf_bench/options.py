@@ -300,17 +300,22 @@ def typed_options(args: argparse.Namespace, cls: type, dataset: str | None = Non
     return {k: v for k, v in vars(args).items() if k in names}
 
 
-def read_options_file(path: str | Path) -> dict[str, object]:
-    """A ``--config`` file: a YAML mapping of option names (``on_error`` or ``on-error``) to values."""
+def load_yaml_file(path: str | Path) -> object:
+    """A ``--config`` file's YAML (``run``'s tree, or another command's mapping of options)."""
     import yaml
 
     path = Path(path)
     if not path.is_file():
-        raise ConfigFileError(f"--config {path}: no such file")
+        raise FileNotFoundError(f"--config {path}: no such file")
     try:
-        tree = yaml.safe_load(path.read_text()) or {}
+        return yaml.safe_load(path.read_text()) or {}
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
         raise ConfigFileError(f"--config {path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+
+
+def read_options_file(path: str | Path) -> dict[str, object]:
+    """A ``--config`` file: a YAML mapping of option names (``on_error`` or ``on-error``) to values."""
+    tree = load_yaml_file(path)
     if not isinstance(tree, dict):
         raise ConfigFileError(f"--config {path}: a mapping of option names to values")
     return {str(k).replace("-", "_"): v for k, v in tree.items()}

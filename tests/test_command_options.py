@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import argparse
 import inspect
 import json
 from pathlib import Path
@@ -16,15 +15,9 @@ from supnerf_bench.cli import main as cli_main
 from supnerf_bench.command_options import COMMAND_OPTIONS, ReportOptions, SynthOptions
 from supnerf_bench.options import OptionsError, resolve_options
 
+from .test_api import _command as _parser  # the parser of `supbench <command> [dataset]`
+
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _parser(*path: str) -> argparse.ArgumentParser:
-    parser = build_parser()
-    for name in path:
-        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-        parser = sub.choices[name]
-    return parser
 
 
 def test_every_command_is_declared_once_and_has_config():

@@ -403,39 +403,9 @@ def test_a_box_moved_1m_along_x_gives_ate_1(nuscenes_root, nuscenes_table, truth
 
 def test_the_simulated_detector_is_scored_on_both_scopes(nuscenes_root, nuscenes_table, tmp_path, capsys):
     sim = nuscenes_root / "detections" / "fcos3d_simulated.json"
-    code = cli_main(
-        [
-            "evaluate-detections",
-            "--detections",
-            str(sim),
-            "--dataroot",
-            str(nuscenes_root),
-            "--version",
-            VERSION,
-            "--eval-set",
-            EVAL_SET,
-            "--out",
-            str(tmp_path / "all.json"),
-        ]
-    )
+    code = cli_main(_evaluate_argv(sim, nuscenes_root, tmp_path / "all.json"))
     assert code == 0 and "car: AP" in capsys.readouterr().out
-    code = cli_main(
-        [
-            "evaluate-detections",
-            "--detections",
-            str(sim),
-            "--dataroot",
-            str(nuscenes_root),
-            "--version",
-            VERSION,
-            "--eval-set",
-            EVAL_SET,
-            "--restrict",
-            str(nuscenes_table),
-            "--out",
-            str(tmp_path / "restricted.json"),
-        ]
-    )
+    code = cli_main(_evaluate_argv(sim, nuscenes_root, tmp_path / "restricted.json", "--restrict", str(nuscenes_table)))
     out = capsys.readouterr().out
     assert code == 0 and "annotations of" in out
     everything = json.loads((tmp_path / "all.json").read_text())

@@ -28,7 +28,7 @@ from typing import ClassVar, Literal, get_args
 
 from supnerf_bench.evaluation.starts import MATCH_RULES, MatchRule
 from supnerf_bench.models.registry import method_names
-from supnerf_bench.options import INPUT, add_field_argument, convert_value, device_type, flag_of, option
+from supnerf_bench.options import INPUT, add_field_argument, convert_value, device_type, flag_of, load_yaml_file, option
 from supnerf_bench.protocols.release_options import ReleaseOptions
 from supnerf_bench.protocols.toolkit_options import (  # noqa: F401 (the variants' choices, where they were)
     BOX_CODES,
@@ -204,16 +204,7 @@ class RunConfig:
     @classmethod
     def from_yaml(cls, path: str | Path) -> RunConfig:
         """The tree of a ``--config`` YAML file."""
-        import yaml
-
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"--config {path}: no such file")
-        try:
-            tree = yaml.safe_load(path.read_text()) or {}
-        except (yaml.YAMLError, UnicodeDecodeError) as exc:
-            raise ValueError(f"--config {path}: not valid YAML ({str(exc).splitlines()[0]})") from None
-        return cls.from_dict(tree, source=f"--config {path}")
+        return cls.from_dict(load_yaml_file(path), source=f"--config {Path(path)}")
 
     @classmethod
     def from_sources(cls, given: dict[str, object], config_file: str | Path | None = None) -> RunConfig:
