@@ -275,9 +275,8 @@ def test_empty_split_names_the_splits_present(one_scene_nuscenes, tmp_path, caps
 
 
 def test_curate_help_and_docs_state_the_box2d_default(capsys):
-    from supnerf_bench.cli import build_parser
-
     from supnerf_bench import api
+    from supnerf_bench.cli import build_parser
 
     given = api.given_options(build_parser().parse_args(["curate", "kitti"]), "curate", "kitti")
     assert api._resolve("curate", given, "kitti").box2d == "mask"  # the parser's own defaults are SUPPRESS
