@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from supnerf_bench.curation.masks_index import MasksIndex
+from supnerf_bench.curation.nuscenes_boxes import AnnotationArrays, CameraBoxes, annotation_arrays, camera_boxes
 from supnerf_bench.curation.recipe import Recipe
 from supnerf_bench.curation.views import (
     CurationError,
@@ -152,11 +153,12 @@ def curate_scene(source: NuScenesSource, scene_name: str, on_error: str = "error
                 ),
                 on_error,
             )
+        anns = annotation_arrays(nusc, good_anns)  # shared by the sample's cameras
         for channel in sorted(c for c in sample["data"] if c.startswith("CAM")):
             sd = nusc.get("sample_data", sample["data"][channel])
             try:
                 rows_cam, removed_cam, n_views, lidar_world = _curate_camera(
-                    nusc, source, sample, sd, good_anns, daytime, lidar_path, world_from_lidar, lidar_world, result
+                    nusc, source, sample, sd, anns, daytime, lidar_path, world_from_lidar, lidar_world, result
                 )
             except CurationError as exc:
                 # One unreadable lidar sweep fails every camera of the sample: listed once, and
@@ -172,15 +174,13 @@ def _curate_camera(
     source: NuScenesSource,
     sample: dict,
     sd: dict,
-    anns: list[str],
+    anns: AnnotationArrays,
     daytime: bool,
     lidar_path: Path,
     world_from_lidar: np.ndarray,
     lidar_world: np.ndarray | None,
     result: UnitResult,
 ):
-    from nuscenes.utils.geometry_utils import BoxVisibility
-
     root = Path(source.dataroot)
     cs = nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
     # Checked before the devkit projects boxes with them. The camera's views cannot be counted
@@ -191,7 +191,9 @@ def _curate_camera(
     ) @ _checked_pose(root, source.version, "calibrated_sensor", cs)
     cam_from_world = invert_transform(world_from_cam)
     hw = (int(sd["height"]), int(sd["width"]))
-    _, boxes, _ = nusc.get_sample_data(sd["token"], box_vis_level=BoxVisibility.ANY, selected_anntokens=anns)
+    # The devkit's get_sample_data(..., BoxVisibility.ANY, selected_anntokens) and box_in_image(ALL),
+    # vectorised over the camera's boxes, with the devkit's floats and decisions (nuscenes_boxes).
+    boxes = camera_boxes(nusc, sd, anns, K, hw)
     try:
         return _curate_boxes(
             nusc,
@@ -210,7 +212,7 @@ def _curate_camera(
             result,
         )
     except CurationError as exc:
-        exc.views = len(boxes)
+        exc.views = len(boxes.tokens)
         raise
 
 
@@ -219,7 +221,7 @@ def _curate_boxes(
     source: NuScenesSource,
     sample: dict,
     sd: dict,
-    boxes: list,
+    boxes: CameraBoxes,
     daytime: bool,
     lidar_path: Path,
     world_from_lidar: np.ndarray,
@@ -230,30 +232,28 @@ def _curate_boxes(
     hw: tuple[int, int],
     result: UnitResult,
 ):
-    from nuscenes.utils.geometry_utils import BoxVisibility, box_in_image
-
     recipe = source.recipe
     root = Path(source.dataroot)
     removed: dict[str, int] = {}
     out_rows: list[dict] = []
     image = masks = lidar_cam = None
-    for box in boxes:
-        ann = nusc.get("sample_annotation", box.token)
+    for i, token in enumerate(boxes.tokens):
+        ann = nusc.get("sample_annotation", token)
         view = ObjectView(
-            object_id=f"{box.token}_{sd['channel']}",
+            object_id=f"{token}_{sd['channel']}",
             instance_id=ann["instance_token"],
-            ann_token=box.token,
+            ann_token=token,
             frame_id=sample["token"],
             camera=sd["channel"],
             image_path=sd["filename"],
             image_hw=hw,
             K=K,
-            R_o2c=box.orientation.rotation_matrix,
-            T_o2c=np.asarray(box.center, dtype=np.float64),
-            wlh=np.asarray(box.wlh, dtype=np.float64),
+            R_o2c=boxes.R_o2c[i],
+            T_o2c=boxes.T_o2c[i],
+            wlh=boxes.wlh[i],
             category_ok=ann["category_name"] in recipe.categories,
             daytime_ok=daytime,
-            fully_in_image=bool(box_in_image(box, K, (hw[1], hw[0]), vis_level=BoxVisibility.ALL)),
+            fully_in_image=bool(boxes.fully_in_image[i]),
             visibility=int(ann["visibility_token"]) if ann["visibility_token"] else None,
             world_from_camera=world_from_cam,
         )
@@ -278,4 +278,4 @@ def _curate_boxes(
                     f"image is {image.shape[1]}x{image.shape[0]}, sample_data says {hw[1]}x{hw[0]}",
                 )
         out_rows.append(build_row(view, image, masks, meas, extra, recipe, "nuscenes", source.split, source.crop_from))
-    return out_rows, removed, len(boxes), lidar_world
+    return out_rows, removed, len(boxes.tokens), lidar_world
