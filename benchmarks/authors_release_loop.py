@@ -255,17 +255,10 @@ class _TimedLoader:
         return out
 
 
-def authors_child(spec: dict) -> dict:
-    """Build their dataset and optimiser as optimize_nuscenes.py does and time their loop."""
+def _import_authors(spec: dict, torch: object) -> tuple[object, object, Path, list[str]]:
+    """Their modules imported from ``--authors-code`` with the shims in place: (data_nuscenes,
+    optimizer_nuscenes, the checkpoint folder their hpams point to, the shims installed)."""
     import functools
-
-    import numpy as np
-    import torch
-
-    torch.set_num_threads(spec["threads"])
-    random.seed(spec["seed"])  # get_random_pose2 (add_pose_err=2) draws with python's random
-    np.random.seed(spec["seed"])  # preprocess_dataset permutes the cameras with numpy
-    torch.manual_seed(spec["seed"])  # the sample jitter of every render
 
     code = Path(spec["authors_code"]).resolve()
     work = Path(spec["work"]).resolve()
@@ -291,15 +284,24 @@ def authors_child(spec: dict) -> dict:
     # Shim 4: torchvision 0.13.1's tensor Resize (the README's pin) did not antialias; 0.29 does by default.
     for mod in (authors_utils, optimizer_nuscenes):
         mod.Resize = functools.partial(mod.Resize, antialias=False)
+    return data_nuscenes, optimizer_nuscenes, ckpt_dir, shims
 
-    with open(code / "jsonfiles" / "supnerf.nusc.vehicle.car.json") as f:
+
+def _authors_hpams(spec: dict, ckpt_dir: Path) -> dict:
+    """Their SUP-NeRF nuScenes hyper-parameters, pointed at our checkpoint, dataroot and iterations."""
+    with open(Path(spec["authors_code"]).resolve() / "jsonfiles" / "supnerf.nusc.vehicle.car.json") as f:
         hpams = json.load(f)
     hpams["model_dir"] = str(ckpt_dir)
     hpams["dataset"]["test_data_dir"] = spec["dataroot"]
     # Loop indices 0..K+4: 0-3 render the initial and the 3 refiner poses, 4.. step; index K+4 renders the
     # state after K steps (our --iters K, recorded there) and steps once more, as our loop does.
     hpams["optimize"]["num_opts"] = spec["iters"] + REG_ITERS + 2
+    return hpams
 
+
+def _authors_dataset(spec: dict, data_nuscenes: object, hpams: dict) -> tuple[object, list, list, float]:
+    """Their dataset over the first ``--objects`` candidates that their index accepts too: (dataset, the
+    objects chosen, the candidates it rejected, seconds)."""
     # Shim 6: their preprocess_dataset over the candidates' instances only.
     candidates = [tuple(p) for p in spec["candidates"]]
     wanted_instances: set[str] = set()
@@ -357,8 +359,11 @@ def authors_child(spec: dict) -> dict:
     dataset.all_valid_samples = [list(p) for p in chosen]
     dataset.lenids = len(chosen)
     rejected = [p for p in candidates[:start] if p not in accepted]
-    setup_data_s = time.perf_counter() - t_setup
+    return dataset, chosen, rejected, time.perf_counter() - t_setup
 
+
+def _authors_optimizer(optimizer_nuscenes: object, dataset: object, hpams: dict) -> tuple[object, float]:
+    """Their ``OptimizerNuScenes`` as optimize_nuscenes.py builds it for SUP-NeRF (opt_pose 1), on the CPU."""
     t_build = time.perf_counter()
     optimizer = optimizer_nuscenes.OptimizerNuScenes(
         0,
@@ -379,6 +384,13 @@ def authors_child(spec: dict) -> dict:
     )
     build_s = time.perf_counter() - t_build
     assert optimizer.device.type == "cpu" and next(optimizer.model.parameters()).device.type == "cpu"
+    return optimizer, build_s
+
+
+def _time_their_loop(optimizer: object, chosen: list) -> tuple[list[dict], float]:
+    """Their ``optimize_objs_w_pose_unified`` timed per object: (a row per object, the loop's seconds)."""
+    import numpy as np
+
     timed = _TimedLoader(optimizer.dataloader)
     optimizer.dataloader = timed
     t0 = time.perf_counter()
@@ -391,6 +403,24 @@ def authors_child(spec: dict) -> dict:
                    psnr_ff=float(optimizer.psnr_eval[key][REG_ITERS]), psnr_last=float(optimizer.psnr_eval[key][-1]),
                    rot_err_deg_last=float(np.degrees(optimizer.R_eval[key][-1])),
                    trans_err_last=float(optimizer.T_eval[key][-1]))  # fmt: skip
+    return per, loop_s
+
+
+def authors_child(spec: dict) -> dict:
+    """Build their dataset and optimiser as optimize_nuscenes.py does and time their loop."""
+    import numpy as np
+    import torch
+
+    torch.set_num_threads(spec["threads"])
+    random.seed(spec["seed"])  # get_random_pose2 (add_pose_err=2) draws with python's random
+    np.random.seed(spec["seed"])  # preprocess_dataset permutes the cameras with numpy
+    torch.manual_seed(spec["seed"])  # the sample jitter of every render
+
+    data_nuscenes, optimizer_nuscenes, ckpt_dir, shims = _import_authors(spec, torch)
+    hpams = _authors_hpams(spec, ckpt_dir)
+    dataset, chosen, rejected, setup_data_s = _authors_dataset(spec, data_nuscenes, hpams)
+    optimizer, build_s = _authors_optimizer(optimizer_nuscenes, dataset, hpams)
+    per, loop_s = _time_their_loop(optimizer, chosen)
     return {
         "objects": [list(p) for p in chosen],
         "rejected_candidates": [list(p) for p in rejected],
