@@ -65,20 +65,9 @@ from supnerf_bench.models.pose_ops import axis_angle_to_matrix, project_box_corn
 from supnerf_bench.models.rendering import box_near_far, camera_rays, rays_to_object
 from supnerf_bench.models.train import load_checkpoint
 from supnerf_bench.protocols.test_time import ObjectState, feed_forward, optimise, random_initial_poses
+from supnerf_bench.report.model import RUNTIME_COLUMNS
 
-COLUMNS = [
-    "method",
-    "config",
-    "device",
-    "mode",
-    "batch",
-    "params_m",
-    "ff_s",
-    "ff20_s",
-    "ff50_s",
-    "peak_rss_mb",
-    "peak_gpu_mb",
-]
+COLUMNS = list(RUNTIME_COLUMNS)  # the report reads this CSV by the same columns (report/runtime.py)
 PAPER_A5000 = {"supnerf": (0.018, 0.608, 1.493), "autorf-fcos": (0.123, None, 1.599)}  # SPEC 7, s/object
 
 

@@ -212,13 +212,17 @@ def _help_text(cls: type, f: typing.Any, dataset: str | None) -> str:
     if dataset is not None:
         text = text.replace("{dataset}", dataset)
     default = field_default(cls, f, dataset)
-    kind = field_type(cls, f.name)
-    if f.metadata.get("choices") == ("on", "off") and kind.startswith("bool"):
-        default = "on" if default else "off"
-    shown = ",".join(map(str, default)) if isinstance(default, tuple) else default
     if default not in (None, False, ()) and "default" not in text:
-        text = f"{text} (default: {shown})".lstrip()
+        text = f"{text} (default: {displayed_default(cls, f, dataset)})".lstrip()
     return text
+
+
+def displayed_default(cls: type, f: typing.Any, dataset: str | None) -> object:
+    """The default as the command line writes it: ``on``/``off`` for an on/off bool, a list comma-joined."""
+    default = field_default(cls, f, dataset)
+    if f.metadata.get("choices") == ("on", "off") and field_type(cls, f.name).startswith("bool"):
+        return "on" if default else "off"
+    return ",".join(map(str, default)) if isinstance(default, tuple) else default
 
 
 class _RenamedFlag(argparse.Action):
@@ -423,11 +427,7 @@ def options_markdown(cls: type, dataset: str | None = None) -> str:
         elif choices and kind not in ("list", "bool"):
             kind = "choice"
         flag = f.name.upper() if f.metadata.get("positional") else flag_of(f)
-        default = field_default(cls, f, dataset)
-        if isinstance(default, tuple):
-            default = ",".join(map(str, default))
-        if kind == "on/off":
-            default = "on" if default else "off"
+        default = displayed_default(cls, f, dataset)
         shown = (
             "required"
             if f.metadata.get("required")
