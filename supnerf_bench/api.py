@@ -84,12 +84,17 @@ COMMANDS = (
 # --- the options (declared once in command_options and run.config; the CLI's parser is built from them) ---------
 
 
+# run's own two options beside its RunConfig tree, described once for its parser, options() and docs table.
+_RUN_OUT_HELP = "result folder (results/, renders/, run.json); reruns resume"
+_QUIET_HELP = "no progress bars"
+
+
 def add_run_command_options(p: argparse.ArgumentParser) -> None:
     """The options of ``supbench run``: ``--out`` and ``--quiet``, then the :class:`RunConfig` tree's."""
     from supnerf_bench.run.config import add_run_options
 
-    p.add_argument("--out", required=True, help="result folder (results/, renders/, run.json); reruns resume")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--out", required=True, help=_RUN_OUT_HELP)
+    p.add_argument("--quiet", action="store_true", help=_QUIET_HELP)
     add_run_options(p)
 
 
@@ -154,8 +159,8 @@ def _run_options() -> dict[str, Option]:
     from supnerf_bench.run.config import SECTIONS
 
     found = {
-        "out": Option("out", "--out", None, True, None, "result folder (results/, renders/, run.json)"),
-        "quiet": Option("quiet", "--quiet", False, False, None, "no progress bars", type="bool"),
+        "out": Option("out", "--out", None, True, None, _RUN_OUT_HELP),
+        "quiet": Option("quiet", "--quiet", False, False, None, _QUIET_HELP, type="bool"),
         "config": Option("config", "--config", None, False, None, "a run configuration file"),
     }
     for section in SECTIONS.values():
@@ -674,8 +679,8 @@ def options_table(command: str) -> str:
         rows = [
             "| option | type | default | meaning |",
             "|---|---|---|---|",
-            "| `--out` | text | required | result folder (results/, renders/, run.json); reruns resume |",
-            "| `--quiet` | bool | | no progress bars |",
+            f"| `--out` | text | required | {_RUN_OUT_HELP} |",
+            f"| `--quiet` | bool | | {_QUIET_HELP} |",
             "| `--config RUN.yaml` | path | | a run configuration file (its sections as below; or a run folder's "
             "run.json); the options given on the command line override it |",
         ]
