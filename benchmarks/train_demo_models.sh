@@ -6,7 +6,11 @@
 #   bash benchmarks/train_demo_models.sh [WORK]        (default WORK = data/demo-models)
 #   EXPORT=1 bash benchmarks/train_demo_models.sh      (also writes models/*.pt at the end)
 #
-# 1. WORK/world: the train-scale synthetic world's nuScenes (32 train scenes, 3072 images).
+# 1. WORK/world: the synthetic world's nuScenes at the `varied` scale, seed 1 (96 train scenes of 4
+#    keyframes, 2304 images; a third of the scenes each on nuScenes', KITTI's and Waymo's cameras, so
+#    that the models keep their poses across datasets). Seed 1, because a world's scenes follow from
+#    (seed, scene index) alone: at seed 0 the first scenes would lay out the same cars as the mini
+#    world's val scenes that `make demo` and the model selection evaluate on.
 # 2. WORK/maskrcnn: the demo detector trained on that split's exact instance masks
 #    (supbench train-masks, DETECTOR_STEPS steps of 2 images, 2 threads).
 # 3. WORK/masks/train.parquet: that detector's masks over the split; WORK/curated: the split
@@ -32,11 +36,13 @@ HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 ROOT="$HERE/.."
 BIN="${BIN:-$ROOT/.venv/bin}"
 DETECTOR_STEPS="${DETECTOR_STEPS:-3000}"
+WORLD_SCALE="${WORLD_SCALE:-varied}"
+WORLD_SEED="${WORLD_SEED:-1}"
 MODELS="${MODELS:-all}"  # all, or ablations (PNet and CodeNeRF only)
 mkdir -p "$WORK"
 world="$WORK/world"
 if [ ! -f "$world/synth_manifest.json" ]; then
-  "$BIN/supbench" synth --out "$world" --scale train --seed 0 --datasets nuscenes --quiet
+  "$BIN/supbench" synth --out "$world" --scale "$WORLD_SCALE" --seed "$WORLD_SEED" --datasets nuscenes --quiet
 fi
 detector="${DETECTOR:-$WORK/maskrcnn/detector.pt}"
 # TABLE_MASKS=simulated: the table curated from the world's simulated masks (no detector, no masks run;

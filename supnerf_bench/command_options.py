@@ -48,7 +48,11 @@ class SynthOptions:
     command: ClassVar[str] = "synth"
     out: str | None = opt(None, "output folder (gets nuscenes/, kitti/, waymo/)", required=True)
     seed: int = opt(0, "world seed")
-    scale: str = opt("mini", "mini or train", ("mini", "train"))
+    scale: str = opt(
+        "mini",
+        "mini, train or varied (the demo models' train world: more scenes, three camera rigs)",
+        ("mini", "train", "varied"),
+    )
     workers: int | None = opt(None, "processes (default: CPU count)")
     datasets: tuple[str, ...] = opt(("nuscenes", "kitti", "waymo"), "comma-separated subset to write", DATASETS)
     pred_instance: bool = opt(False, "also write the nuScenes and KITTI masks in the authors' pred_instance layouts")

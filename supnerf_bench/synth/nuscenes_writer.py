@@ -59,12 +59,14 @@ class CameraSpec:
     fx: float
     cx: float
     cy: float
+    pitch_deg: float = 0.0  # tilted down by this much (Waymo's cameras look 0.6 degrees down)
 
     def K(self) -> np.ndarray:
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fx, self.cy], [0.0, 0.0, 1.0]])
 
     def ego_from_cam(self) -> np.ndarray:
-        return make_transform(camera_rotation_from_yaw(np.radians(self.yaw_deg)), self.translation)
+        rotation = camera_rotation_from_yaw(np.radians(self.yaw_deg), np.radians(self.pitch_deg))
+        return make_transform(rotation, self.translation)
 
 
 # Placements and intrinsics close to nuScenes' (focal lengths halved with the image);
@@ -77,6 +79,32 @@ CAMERAS = (
     CameraSpec("CAM_BACK_LEFT", (1.04, 0.48, 1.56), 110.0, 630.50, 403.00, 246.00),
     CameraSpec("CAM_FRONT_LEFT", (1.52, 0.49, 1.51), 55.0, 631.00, 409.00, 251.00),
 )
+# The other datasets' cameras on the nuScenes rig, for a train world whose models must carry over to
+# KITTI and Waymo (the paper's cross-dataset tables): focal length in pixels and height above the
+# ground as KITTI's camera 2 (721.5 px, 1.65 m) and Waymo's front camera (2055 px at 1920 wide, here
+# halved as nuScenes' images are: 1028 px; 2.12 m, 0.6 degrees down), each scene's a little off
+# them (+-8 % focal, +-5 cm height), as each real car's calibration is.
+RIG_INTRINSICS = {"kitti": (721.5, 1.65, 0.0), "waymo": (1028.0, 2.12, 0.6)}
+RIGS = ("nuscenes", *RIG_INTRINSICS)
+
+
+def rig_cameras(rig: str, seed: int, scene_index: int) -> tuple[CameraSpec, ...]:
+    """The six cameras of one scene: nuScenes' own (:data:`CAMERAS`, ``rig="nuscenes"``) or, for
+    ``kitti`` and ``waymo``, the same mounts with that dataset's focal length, height and pitch."""
+    if rig == "nuscenes":
+        return CAMERAS
+    if rig not in RIG_INTRINSICS:
+        raise ValueError(f"unknown camera rig {rig!r}: choose from {RIGS}")
+    fx, height, pitch = RIG_INTRINSICS[rig]
+    rng = np.random.default_rng([seed, scene_index, 0x5249_47])
+    fx *= float(rng.uniform(0.92, 1.08))
+    height += float(rng.uniform(-0.05, 0.05))
+    return tuple(
+        CameraSpec(c.channel, (c.translation[0], c.translation[1], height), c.yaw_deg, fx, c.cx, c.cy, pitch)
+        for c in CAMERAS
+    )
+
+
 LIDAR_CHANNEL = "LIDAR_TOP"
 LIDAR_TRANSLATION = (0.94, 0.0, 1.84)
 # nuScenes' LIDAR_TOP frame has x to the right and y forward: a -90 degree yaw.
@@ -125,6 +153,7 @@ class _SampleJob:
     sample_index: int
     timestamp_us: int
     logfile: str
+    rig: str = "nuscenes"
 
 
 def render_view(seed: int, scale: SynthScale, scene_index: int, sample_index: int, channel: str):
@@ -135,8 +164,9 @@ def render_view(seed: int, scale: SynthScale, scene_index: int, sample_index: in
     spec = scale.nuscenes_scenes[scene_index]
     scene = _scene(seed, scene_index, scale.nuscenes_samples_per_scene * KEYFRAME_DT, spec.night)
     t = sample_index * KEYFRAME_DT
-    ci = [c.channel for c in CAMERAS].index(channel)
-    cam = CAMERAS[ci]
+    cameras = rig_cameras(spec.rig, seed, scene_index)
+    ci = [c.channel for c in cameras].index(channel)
+    cam = cameras[ci]
     rng = np.random.default_rng([seed, scene_index, sample_index, ci, 17])
     return render_camera(scene, t, cam.K(), IMAGE_W, IMAGE_H, scene.world_from_ego(t) @ cam.ego_from_cam(), rng)
 
@@ -155,7 +185,7 @@ def _render_sample(job: _SampleJob) -> dict:
     cams = {}
     masks: list[dict] = []
     gt_masks: list[dict] = []
-    for ci, cam in enumerate(CAMERAS):
+    for ci, cam in enumerate(rig_cameras(job.rig, job.seed, job.scene_index)):
         rng = np.random.default_rng([job.seed, job.scene_index, job.sample_index, ci, 17])
         world_from_cam = world_from_ego @ cam.ego_from_cam()
         r = render_camera(scene, t, cam.K(), IMAGE_W, IMAGE_H, world_from_cam, noise_rng=rng)
@@ -236,6 +266,7 @@ class _SceneRows:
     seed: int
     name: str
     scene: Scene
+    cameras: tuple[CameraSpec, ...]
     scene_token: str
     sample_tokens: list[str]
     cs_tokens: dict[str, str]
@@ -338,7 +369,8 @@ def _plan_scenes(
             continue
         scene_meta.append(_SceneMeta(si, spec, logfile, date, location, t0))
         for k in range(scale.nuscenes_samples_per_scene):
-            jobs.append(_SampleJob(str(root), seed, si, duration, spec.night, k, t0 + k * 500_000, logfile))
+            job = _SampleJob(str(root), seed, si, duration, spec.night, k, t0 + k * 500_000, logfile, spec.rig)
+            jobs.append(job)
     return scene_meta, jobs
 
 
@@ -366,13 +398,15 @@ def _scene_rows(
         }
     )
     gathered.maps_by_location.setdefault(meta.location, []).append(log_token)
+    cameras = rig_cameras(spec.rig, seed, meta.index)
     rows = _SceneRows(
         seed=seed,
         name=spec.name,
         scene=scene,
+        cameras=cameras,
         scene_token=make_token(seed, "scene", spec.name),
         sample_tokens=[make_token(seed, "sample", spec.name, k) for k in range(n_samples)],
-        cs_tokens=_calibration_rows(tables, seed, spec.name),
+        cs_tokens=_calibration_rows(tables, seed, spec.name, cameras),
     )
     desc = "Night, parked cars, dark street" if spec.night else "Day, parked cars, street, peds"
     tables["scene"].append(
@@ -400,10 +434,12 @@ def _scene_rows(
     _instance_rows(tables, rows, ann_chain)
 
 
-def _calibration_rows(tables: dict[str, list[dict]], seed: int, scene_name: str) -> dict[str, str]:
+def _calibration_rows(
+    tables: dict[str, list[dict]], seed: int, scene_name: str, cameras: tuple[CameraSpec, ...]
+) -> dict[str, str]:
     """Append the ``calibrated_sensor`` rows of one scene's channels; returns their tokens by channel."""
     cs_tokens = {}
-    for cam in CAMERAS:
+    for cam in cameras:
         tok = make_token(seed, "cs", scene_name, cam.channel)
         cs_tokens[cam.channel] = tok
         tables["calibrated_sensor"].append(
@@ -568,7 +604,7 @@ def _annotate_sample(
                 "num_radar_pts": 0,
             }
         )
-        truth += _truth_rows(actor, res, world_from_ego, world_from_obj, ann_token, inst_token)
+        truth += _truth_rows(actor, res, rows.cameras, world_from_ego, world_from_obj, ann_token, inst_token)
         det = _simulate_detection(seed, rows.name, k, actor, world_from_obj, world_from_ego, seen)
         if det is not None:
             det["sample_token"] = rows.sample_tokens[k]
@@ -579,6 +615,7 @@ def _annotate_sample(
 def _truth_rows(
     actor: Actor,
     res: dict,
+    cameras: tuple[CameraSpec, ...],
     world_from_ego: np.ndarray,
     world_from_obj: np.ndarray,
     ann_token: str,
@@ -586,7 +623,7 @@ def _truth_rows(
 ) -> list[dict]:
     """The truth rows of one annotated actor (pose ``world_from_obj [4, 4]``): one per camera that sees it."""
     out = []
-    for cam in CAMERAS:
+    for cam in cameras:
         c = res["cams"][cam.channel]
         if actor.actor_id not in c["visible"]:
             continue

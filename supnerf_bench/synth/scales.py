@@ -12,6 +12,7 @@ class NuScenesSceneSpec:
 
     name: str
     night: bool = False
+    rig: str = "nuscenes"  # its cameras: nuScenes' own, or KITTI's or Waymo's on the same mounts
 
 
 @dataclass(frozen=True)
@@ -19,7 +20,7 @@ class SynthScale:
     """Sizes of one scale of the synthetic world.
 
     Attributes:
-        name: ``mini`` or ``train``.
+        name: ``mini``, ``train`` or ``varied``.
         nuscenes_version: version folder, e.g. ``v1.0-synth-mini``.
         nuscenes_scenes: scenes to write, in order.
         nuscenes_samples_per_scene: keyframes per scene (2 Hz).
@@ -56,7 +57,7 @@ _MINI_SCENES = (
 )
 
 
-def _train_scenes(n: int) -> tuple[NuScenesSceneSpec, ...]:
+def _train_scenes(n: int, rigs: tuple[str, ...] = ("nuscenes",)) -> tuple[NuScenesSceneSpec, ...]:
     from supnerf_bench.datasets.nuscenes import import_devkit
 
     import_devkit()  # without its explorer's sklearn and pyplot (seconds)
@@ -64,11 +65,11 @@ def _train_scenes(n: int) -> tuple[NuScenesSceneSpec, ...]:
 
     names = sorted(create_splits_scenes(verbose=False)["train"])[:n]
     # About one scene in eight at night, as in nuScenes.
-    return tuple(NuScenesSceneSpec(name, night=(i % 8 == 7)) for i, name in enumerate(names))
+    return tuple(NuScenesSceneSpec(name, night=(i % 8 == 7), rig=rigs[i % len(rigs)]) for i, name in enumerate(names))
 
 
 def get_scale(name: str) -> SynthScale:
-    """The scale called ``name`` (``mini`` or ``train``); anything else raises ``ValueError``."""
+    """The scale called ``name`` (one of :data:`SCALES`); anything else raises ``ValueError``."""
     if name == "mini":
         return SynthScale(
             name="mini",
@@ -97,7 +98,24 @@ def get_scale(name: str) -> SynthScale:
             waymo_split="training",
             waymo_night_segments=(3,),
         )
-    raise ValueError(f"unknown scale {name!r}: choose 'mini' or 'train'")
+    if name == "varied":
+        # The demo models' train world (benchmarks/train_demo_models.sh): more scenes than ``train``,
+        # fewer keyframes each (neighbouring keyframes show the same cars), and a third of the scenes
+        # each on nuScenes', KITTI's and Waymo's cameras, so that a model trained on its nuScenes
+        # keeps its poses on KITTI and Waymo (the paper's cross-dataset setting).
+        return SynthScale(
+            name="varied",
+            nuscenes_version="v1.0-synth-varied",
+            nuscenes_scenes=_train_scenes(96, rigs=("nuscenes", "kitti", "waymo")),
+            nuscenes_samples_per_scene=4,
+            kitti_frames=400,
+            kitti_val_fraction=0.5,
+            waymo_segments=4,
+            waymo_frames_per_segment=6,
+            waymo_split="training",
+            waymo_night_segments=(3,),
+        )
+    raise ValueError(f"unknown scale {name!r}: choose from {', '.join(SCALES)}")
 
 
-SCALES = ("mini", "train")
+SCALES = ("mini", "train", "varied")
