@@ -114,7 +114,8 @@ def decode_rle(rle: str, height: int, width: int, where: str = "<masks>") -> np.
         raise MasksFormatError(
             f"{prefix}RLE covers {total} pixels but the image is {height}x{width} = {height * width}"
         )
-    return m.astype(bool)
+    # pycocotools gives 0/1 uint8 in column-major order: viewed as bool, not copied.
+    return m.view(bool) if m.dtype == np.uint8 else m.astype(bool)
 
 
 def _rle_length(rle: str) -> int:
@@ -223,7 +224,8 @@ def read_masks_table(path: str | Path) -> list[MaskRecord]:
     rows: list[dict] = []
     if path.suffix == ".parquet":
         try:
-            table = pq.read_table(path)
+            # One file: ParquetFile, not read_table, whose dataset layer imports pandas (about a second).
+            table = pq.ParquetFile(path).read()
         except Exception as exc:
             raise MasksFormatError(f"{path}: not a readable Parquet file: {exc}") from exc
         missing = [n for n in REQUIRED_COLUMNS if n not in table.column_names]

@@ -160,14 +160,20 @@ def points_in_box(
     points_cam: np.ndarray, R: np.ndarray, T: np.ndarray, wlh: np.ndarray, bottom_crop: float = 0.0
 ) -> np.ndarray:
     """``[N]`` bool: camera-frame points ``[N, 3]`` inside the box, its bottom ``bottom_crop`` share removed."""
-    p = (points_cam - T) @ R  # object frame: R^T (p - T)
     w, l, h = wlh
-    return (
+    # A point inside lies within the half diagonal of the centre along every camera axis (1 mm spare
+    # for rounding): the rotation runs on those points only, a few percent of a sweep.
+    reach = 0.5 * float(np.sqrt(w * w + l * l + h * h)) + 1e-3
+    near = np.flatnonzero((np.abs(points_cam[:, 2] - T[2]) <= reach) & (np.abs(points_cam[:, 0] - T[0]) <= reach))
+    p = (points_cam[near] - T) @ R  # object frame: R^T (p - T)
+    inside = np.zeros(len(points_cam), dtype=bool)
+    inside[near] = (
         (np.abs(p[:, 0]) <= l / 2)
         & (np.abs(p[:, 1]) <= w / 2)
         & (p[:, 2] <= h / 2)
         & (p[:, 2] >= -h / 2 + bottom_crop * h)
     )
+    return inside
 
 
 def box_iou(a: np.ndarray, b: np.ndarray) -> float:
