@@ -20,7 +20,7 @@
 #    thread each; then WORK/runs/supnerf-long, SUP-NeRF's third stage (models/finetune/supnerf-box-long.yaml).
 # 5. WORK/runs/pnet and WORK/runs/codenerf: the networks of the paper's framework ablation (PNet = E + P
 #    trained alone on the pose loss; CodeNeRF = the decoder alone), their demo cards, side by side on one
-#    thread each. MODELS=ablations runs this step alone; DETECTOR=models/maskrcnn-demo.pt takes the
+#    thread each. MODELS=ablations runs this step alone, MODELS=main steps 1-4 alone; DETECTOR=models/maskrcnn-demo.pt takes the
 #    committed detector instead of training one; TABLE_MASKS=simulated curates the table from the world's
 #    simulated masks instead (the committed PNet and CodeNeRF:
 #    MODELS=ablations TABLE_MASKS=simulated EXPORT=1 bash benchmarks/train_demo_models.sh).
@@ -38,7 +38,7 @@ BIN="${BIN:-$ROOT/.venv/bin}"
 DETECTOR_STEPS="${DETECTOR_STEPS:-3000}"
 WORLD_SCALE="${WORLD_SCALE:-varied}"
 WORLD_SEED="${WORLD_SEED:-1}"
-MODELS="${MODELS:-all}"  # all, or ablations (PNet and CodeNeRF only)
+MODELS="${MODELS:-all}"  # all, main (SUP-NeRF and AutoRF only), or ablations (PNet and CodeNeRF only)
 mkdir -p "$WORK"
 world="$WORK/world"
 if [ ! -f "$world/synth_manifest.json" ]; then
@@ -89,15 +89,22 @@ side_by_side() {  # two "function method" jobs on one thread each
 export_to() {  # run folder, models/<name>-demo.pt
   "$BIN/python" -c "from supnerf_bench.models.train import export_checkpoint as e; e('$1', '$ROOT/models/$2-demo.pt')"
 }
-if [ "$MODELS" = all ]; then
+main=$([ "$MODELS" != ablations ] && echo 1 || true)
+ablations=$([ "$MODELS" != main ] && echo 1 || true)
+if [ -n "$main" ]; then
   side_by_side train supnerf train autorf
 fi
-side_by_side train_card pnet train_card codenerf
+if [ -n "$ablations" ]; then
+  side_by_side train_card pnet train_card codenerf
+fi
 if [ -n "${EXPORT:-}" ]; then
-  if [ "$MODELS" = all ]; then
-    cp "$detector" "$ROOT/models/maskrcnn-demo.pt"
+  if [ -n "$main" ]; then
+    # The committed detector is exported only when this run trained one.
+    [ "$(realpath "$detector")" = "$(realpath "$ROOT/models/maskrcnn-demo.pt")" ] || cp "$detector" "$ROOT/models/maskrcnn-demo.pt"
     for m in supnerf autorf; do export_to "$(last_stage $m)" "$m"; done
   fi
-  for m in pnet codenerf; do export_to "$WORK/runs/$m" "$m"; done
+  if [ -n "$ablations" ]; then
+    for m in pnet codenerf; do export_to "$WORK/runs/$m" "$m"; done
+  fi
 fi
-echo "trained in $WORK/runs: $([ "$MODELS" = all ] && echo "$(last_stage supnerf), $(last_stage autorf), ")pnet, codenerf"
+echo "trained in $WORK/runs: $([ -n "$main" ] && echo "$(last_stage supnerf) $(last_stage autorf) ")$([ -n "$ablations" ] && echo "pnet codenerf")"
