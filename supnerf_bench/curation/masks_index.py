@@ -198,10 +198,7 @@ class MasksIndex:
 
     def get(self, image: str, hw: tuple[int, int]) -> ImageMasks:
         recs = self._by_image.get(image, [])
-        # Decoded masks are column-major: stored as [N, W, H] rows (a plain copy each) and handed out
-        # as its [N, H, W] view, the same values without a transposing copy per mask.
-        columns = np.zeros((len(recs), hw[1], hw[0]), dtype=bool)
-        masks = columns.transpose(0, 2, 1)
+        masks = np.zeros((len(recs),) + tuple(hw), dtype=bool)
         for k, r in enumerate(recs):
             record = f"{r.source_record}: {image}" if r.source_record else f"{image} #{k}"
             if (r.height, r.width) != tuple(hw):
@@ -209,7 +206,7 @@ class MasksIndex:
                     self.source, record, f"mask size {r.height}x{r.width} differs from the image's {hw[0]}x{hw[1]}"
                 )
             try:
-                columns[k] = decode_rle(r.rle, r.height, r.width, where="").T
+                masks[k] = decode_rle(r.rle, r.height, r.width, where="")
             except MasksFormatError as exc:
                 raise CurationError(self.source, record, str(exc)) from None
         boxes = np.array([r.box if r.box is not None else (np.nan,) * 4 for r in recs], dtype=np.float64).reshape(
