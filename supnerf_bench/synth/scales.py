@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 
@@ -103,17 +104,12 @@ def get_scale(name: str) -> SynthScale:
         # fewer keyframes each (neighbouring keyframes show the same cars), and a third of the scenes
         # each on nuScenes', KITTI's and Waymo's cameras, so that a model trained on its nuScenes
         # keeps its poses on KITTI and Waymo (the paper's cross-dataset setting).
-        return SynthScale(
+        return dataclasses.replace(
+            get_scale("train"),
             name="varied",
             nuscenes_version="v1.0-synth-varied",
             nuscenes_scenes=_train_scenes(96, rigs=("nuscenes", "kitti", "waymo")),
             nuscenes_samples_per_scene=4,
-            kitti_frames=400,
-            kitti_val_fraction=0.5,
-            waymo_segments=4,
-            waymo_frames_per_segment=6,
-            waymo_split="training",
-            waymo_night_segments=(3,),
         )
     raise ValueError(f"unknown scale {name!r}: choose from {', '.join(SCALES)}")
 
