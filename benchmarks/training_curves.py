@@ -2,7 +2,7 @@
 
 Usage:
     python benchmarks/training_curves.py --run supnerf=RUN1,RUN2,RUN3 --run autorf=RUN1,RUN2 \
-        [--keys total,rgb,corners_it3] [--window 200] [--png OUT.png]
+        [--keys total,rgb,corners_it3] [--window 200] [--png OUT.png] [--log]
 
 A run is the output folder of ``supbench train`` (its ``metrics.jsonl``, a row every few steps). A model's
 stages are chained in the order given: the second stage's steps follow the first's. The table gives, per
@@ -72,8 +72,8 @@ def table(models: dict[str, list[Path]], keys: list[str], window: int) -> str:
     return "\n".join(lines)
 
 
-def plot(models: dict[str, list[Path]], keys: list[str], window: int, out: Path) -> None:
-    """One panel per key, one line per model, smoothed over ``window`` steps."""
+def plot(models: dict[str, list[Path]], keys: list[str], window: int, out: Path, log: bool = False) -> None:
+    """One panel per key, one line per model, smoothed over ``window`` steps (``log``: logarithmic y axis)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -96,6 +96,8 @@ def plot(models: dict[str, list[Path]], keys: list[str], window: int, out: Path)
             ax.plot(xs[k - 1 :], smooth, label=name, linewidth=1.2)
         ax.set_title(key)
         ax.set_xlabel("step")
+        if log:
+            ax.set_yscale("log")
         ax.grid(alpha=0.3)
     axes[0][0].legend()
     fig.tight_layout()
@@ -110,6 +112,7 @@ def main() -> None:
     ap.add_argument("--keys", default="total,rgb,corners_it3")
     ap.add_argument("--window", type=int, default=200, help="steps averaged (table) and smoothed over (plot)")
     ap.add_argument("--png", type=Path, default=None)
+    ap.add_argument("--log", action="store_true", help="logarithmic y axis (a diverging run beside a stable one)")
     args = ap.parse_args()
     models = {}
     for spec in args.run:
@@ -120,7 +123,7 @@ def main() -> None:
     keys = [k for k in args.keys.split(",") if k]
     print(table(models, keys, args.window))
     if args.png is not None:
-        plot(models, keys, args.window, args.png)
+        plot(models, keys, args.window, args.png, log=args.log)
         print(f"wrote {args.png}")
 
 
