@@ -66,7 +66,12 @@ last_stage() {  # the folder of a method's final stage
 }
 train() {  # method: the card's demo stage, the box-support fine-tuning, then (SUP-NeRF) the long stage
   local m="$1"
-  OMP_NUM_THREADS=1 "$BIN/supbench" train --method "$m" --data "$table" \
+  # On the varied world SUP-NeRF's first stage takes its own card (the demo card's rate diverged there).
+  local first=("--card" "$ROOT/models/$m.yaml")
+  if [ "$WORLD_SCALE" = varied ] && [ -f "$ROOT/models/finetune/$m-varied-from-scratch.yaml" ]; then
+    first=("--card" "$ROOT/models/finetune/$m-varied-from-scratch.yaml")
+  fi
+  OMP_NUM_THREADS=1 "$BIN/supbench" train --method "$m" "${first[@]}" --data "$table" \
     --out "$WORK/runs/$m" --quiet
   OMP_NUM_THREADS=1 "$BIN/supbench" train --method "$m" --card "$ROOT/models/finetune/$m-box-support.yaml" \
     --init "$WORK/runs/$m/checkpoint.pt" --data "$table" --out "$WORK/runs/$m-box" --quiet

@@ -21,7 +21,7 @@ demo:
   refiner: {code_dim: 128, hidden: 128, iterations: 3}
   render: {grid: 16, samples: 32, margin: 5.0, train_rays: 64}
   loss: {w_occ: 0.1, w_pose: 0.01, pose_loss: disentangled}
-  train: {lr: 2.5e-4, batch_size: 16, steps: 3000, checkpoint_every: 100, grad_clip: 2.0, lr_schedule: cosine}
+  train: {lr: 5.0e-4, batch_size: 16, steps: 3000, checkpoint_every: 100, grad_clip: 5.0, lr_schedule: cosine}
   test_time: {iters: 50, lr_code: 0.02, lr_pose: 0.01, record: [0, 20, 50]}
 # Demo checkpoint (models/supnerf-demo.pt, 2026-12-22): trained as the paper trains, on an object table
 # curated from the demo detector's own masks (benchmarks/train_demo_models.sh: the train-scale world's
@@ -38,10 +38,11 @@ demo:
 # mean 0.86 / median 0.49 m; after stage 3 26.7 / 4.6 deg, 39 flipped (12.7 %), 0.80 / 0.43 m (on the
 # train split after stage 2: 6.7 % flipped, so part of the flips is the small training set). make demo
 # (20 objects): FF RE mean 36.3 / median 6.6 deg, 4 of 20 flipped, TE mean 0.47 / median 0.31 m.
-# The demo preset's rate is now lr 2.5e-4 with grad_clip 2.0: at the committed checkpoint's 5e-4 / 5.0 the
-# first stage diverged at step 910 on the varied world that benchmarks/train_demo_models.sh now writes
-# (docs/models-and-training.md, "A varied, leak-free train world"); the committed checkpoint's first stage
-# ran at 5e-4 / 5.0 on the train-scale world, whose first scenes share cars with the mini val scenes.
+# On the varied world that benchmarks/train_demo_models.sh now writes, this stage diverged at step 910
+# (lr 5e-4, clip 5); the recipe trains SUP-NeRF's first stage there with
+# models/finetune/supnerf-varied-from-scratch.yaml (lr 2.5e-4, clip 2; docs/models-and-training.md,
+# "A varied, leak-free train world"). The committed checkpoint's first stage ran with this card on the
+# train-scale world, whose first scenes share cars with the mini val scenes.
 # Departures from the paper's training, for a short CPU run (the paper preset keeps the paper's choices):
 # - loss.pose_loss: disentangled. With the plain corner loss the refiner learns to push boxes away (a box
 #   shrunk to the ROI centre lowers the loss while the rotation is unknown; val depth 20 m -> 60-260 m).
