@@ -3,11 +3,13 @@
 Usage:
     python benchmarks/ff_pose.py --checkpoint models/supnerf-demo.pt --data data/demo/curated/nuscenes-val
     python benchmarks/ff_pose.py --checkpoint A.pt B.pt --data nuscenes=TABLE kitti=TABLE waymo=TABLE [--json OUT]
+    python benchmarks/ff_pose.py --checkpoint A.pt --data TABLE --by crop_side distance focal occlusion
 
 FF = the encoder and the pose module (SUP-NeRF: refiner iterations from the seeded random initial pose of
 SPEC 5, the one ``supbench run`` uses); no test-time optimisation. Prints mean and median RE and TE of the
 initial and the FF pose, and the views whose RE is above 90 degrees (front/back flips): the quick check of
 a pose module during or after training. A pose network alone (PNet) works as any model with a pose module.
+``--by`` breaks FF RE down by view properties (crop side, distance, focal length, occlusion): where it fails.
 
 With several tables (``NAME=TABLE``) and checkpoints it is the model selection of the demo models
 (``docs/models-and-training.md``): one row per checkpoint and table, then each checkpoint's mean over the
@@ -47,6 +49,40 @@ def ff_errors(model: torch.nn.Module, table: ObjectTable, seed: int, batch_size:
     return {k: torch.cat(v) for k, v in errors.items()}
 
 
+# Per-view properties a breakdown can group by (``--by``), each from the table's row, and its bin edges.
+BREAKDOWNS: dict[str, tuple[str, tuple[float, ...]]] = {
+    "crop_side": ("crop side (pixels)", (0, 60, 90, 130, 200, 1e9)),
+    "distance": ("distance (m)", (0, 10, 20, 30, 1e9)),
+    "focal": ("focal length (pixels)", (0, 660, 900, 1e9)),
+    "occlusion": ("occlusion level", (0, 1, 2, 3, 1e9)),
+}
+
+
+def view_property(rows: list[dict], name: str) -> np.ndarray:
+    """``[n_views]`` float: the property ``name`` of :data:`BREAKDOWNS` of each row (NaN where unknown)."""
+    if name == "crop_side":
+        return np.array([r["crop_box"][2] - r["crop_box"][0] for r in rows], float)
+    if name == "focal":
+        return np.array([r["K"][0] for r in rows], float)
+    return np.array([np.nan if r.get(name) is None else float(r[name]) for r in rows], float)
+
+
+def breakdown(errors: dict[str, torch.Tensor], rows: list[dict], name: str) -> list[str]:
+    """Lines of FF RE median and flip share per bin of the view property ``name``: where a model fails."""
+    label, edges = BREAKDOWNS[name]
+    value, re = view_property(rows, name), errors["FF RE"].numpy()
+    lines = [f"  FF RE by {label}:"]
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        m = (value >= lo) & (value < hi)
+        if m.any():
+            span = f">= {lo:g}" if hi >= 1e9 else f"{lo:g}-{hi:g}"
+            flips = (re[m] > FLIP_DEG).mean()
+            lines.append(f"    {span}: {m.sum()} views, median {np.median(re[m]):.1f}, flips {100 * flips:.0f} %")
+    if np.isnan(value).all():
+        lines.append("    (not recorded by this table)")
+    return lines
+
+
 def summary(errors: dict[str, torch.Tensor]) -> dict[str, float]:
     """Mean and median of each error; for RE also the flips (count and share above 90 degrees)."""
     out: dict[str, float] = {"views": int(errors["FF RE"].numel())}
@@ -75,6 +111,9 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0, help="initial-pose seed (supbench run's --seed)")
     ap.add_argument("--batch-size", type=int, default=64)
     ap.add_argument("--json", default=None, help="also write the figures to this JSON file")
+    ap.add_argument(
+        "--by", nargs="+", default=[], choices=sorted(BREAKDOWNS), help="also FF RE per bin of these view properties"
+    )
     args = ap.parse_args()
     tables = _tables(args.data)
     results: dict[str, dict[str, dict[str, float]]] = {}
@@ -84,7 +123,8 @@ def main() -> None:
         results[checkpoint] = {}
         for name, path in tables.items():
             table = ObjectTable(path, input_size=model.cfg.encoder.input_size)
-            s = results[checkpoint][name] = summary(ff_errors(model, table, args.seed, args.batch_size))
+            errors = ff_errors(model, table, args.seed, args.batch_size)
+            s = results[checkpoint][name] = summary(errors)
             print(f"{checkpoint} (step {ckpt.get('step')}) on {s['views']} views of {name} ({path})")
             for err in ("init RE", "init TE", "FF RE", "FF TE"):
                 key = err.replace(" ", "_").lower()
@@ -92,6 +132,8 @@ def main() -> None:
                     f", above 90 deg {s[key + '_flips']} ({100 * s[key + '_flip_share']:.1f} %)" if "RE" in err else ""
                 )
                 print(f"  {err}: mean {s[key + '_mean']:.2f}, median {s[key + '_median']:.2f}{flips}")
+            for prop in args.by:
+                print("\n".join(breakdown(errors, table.rows, prop)))
     if len(tables) > 1 or len(args.checkpoint) > 1:
         print(selection_table(results))
     if args.json:

@@ -79,6 +79,7 @@ def test_cli_train_end_to_end(nuscenes_table, tmp_path, capsys):
     sections = cfg.to_dict()
     sections.pop("name")
     sections["test_time"]["record"] = list(sections["test_time"]["record"])
+    sections["train"]["roi_scale"] = list(sections["train"]["roi_scale"])
     cfg_path.write_text(yaml.safe_dump({"demo": sections}))
     code = cli_main(
         [

@@ -51,6 +51,16 @@ def decode_png(data: bytes, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
     return arr
 
 
+def masked_encoder_input(rgb: np.ndarray, occ: np.ndarray, size: int) -> np.ndarray:
+    """``[4, size, size]`` float32: ``rgb [S, S, 3]`` uint8 masked to the target (``occ [S, S] == 1``),
+    in [0, 1], and the target mask, each resized by area averaging."""
+    fg = (occ == 1).astype(np.float32)
+    img = rgb.astype(np.float32) / 255.0 * fg[:, :, None]
+    img = cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
+    fg_small = cv2.resize(fg, (size, size), interpolation=cv2.INTER_AREA)
+    return np.concatenate([img.transpose(2, 0, 1), fg_small[None]], axis=0).astype(np.float32)
+
+
 class ObjectTable:
     """An object table held in memory, crops decoded on first use."""
 
@@ -80,12 +90,31 @@ class ObjectTable:
         """``[4, S, S]`` float32: the crop masked to its target, and the target mask, at ``size`` (default
         ``input_size``)."""
         rgb, occ = self.crops(i)
-        s = self.input_size if size is None else size
-        fg = (occ == 1).astype(np.float32)
-        img = rgb.astype(np.float32) / 255.0 * fg[:, :, None]
-        img = cv2.resize(img, (s, s), interpolation=cv2.INTER_AREA)
-        fg_small = cv2.resize(fg, (s, s), interpolation=cv2.INTER_AREA)
-        return np.concatenate([img.transpose(2, 0, 1), fg_small[None]], axis=0).astype(np.float32)
+        return masked_encoder_input(rgb, occ, self.input_size if size is None else size)
+
+    def encoder_input_at(self, i: int, roi: np.ndarray) -> np.ndarray:
+        """``[4, S, S]`` float32: :meth:`encoder_input` of row ``i`` as if it had been cropped to ``roi``.
+
+        ``roi``: ``[4]`` integer square box ``x0, y0, x1, y1`` in image pixels. Its pixels outside the
+        stored crop are background (0): the stored crop holds the target's whole mask, and the encoder
+        sees the target alone, so this is exactly the input a curation with that ROI would give
+        (the training's ROI jitter, :func:`supnerf_bench.models.train.jittered_rois`).
+        """
+        rgb, occ = self.crops(i)
+        x0, y0 = (int(v) for v in self.rows[i]["crop_box"][:2])
+        side = int(roi[2] - roi[0])
+        if side <= 0 or int(roi[3] - roi[1]) != side:
+            raise ValueError(f"row {i}: the ROI {list(roi)} is not a non-empty square")
+        out_rgb = np.zeros((side, side, 3), np.uint8)
+        out_occ = np.zeros((side, side), np.uint8)
+        # Overlap of the new ROI and the stored crop, in the stored crop's pixels.
+        ax, ay = int(roi[0]) - x0, int(roi[1]) - y0
+        sx0, sy0 = max(ax, 0), max(ay, 0)
+        sx1, sy1 = min(ax + side, occ.shape[1]), min(ay + side, occ.shape[0])
+        if sx1 > sx0 and sy1 > sy0:
+            out_rgb[sy0 - ay : sy1 - ay, sx0 - ax : sx1 - ax] = rgb[sy0:sy1, sx0:sx1]
+            out_occ[sy0 - ay : sy1 - ay, sx0 - ax : sx1 - ax] = occ[sy0:sy1, sx0:sx1]
+        return masked_encoder_input(out_rgb, out_occ, self.input_size)
 
     def batch(self, indices: list[int] | np.ndarray) -> ObjectBatch:
         rows = [self.rows[i] for i in indices]

@@ -82,6 +82,18 @@ class TrainConfig:
     # ``constant`` (the release) or ``cosine``: lr * (0.1 + 0.9 * (1 + cos(pi * step / steps)) / 2),
     # which a short run needs to settle instead of drifting out of its basin late in training.
     lr_schedule: str = "constant"
+    # ROI jitter of the encoder's input and the pose loss (models.train.jittered_rois): the square ROI's
+    # side times U(roi_scale), its centre moved by U(-roi_shift, roi_shift) pixels. (1, 1) and 0: none (the
+    # release's default). The authors' released model: (0.9, 1.1) and 5 (their aug_box2d).
+    roi_scale: tuple[float, float] = (1.0, 1.0)
+    roi_shift: float = 0.0
+
+    def __post_init__(self) -> None:
+        self.roi_scale = tuple(float(v) for v in self.roi_scale)
+        if len(self.roi_scale) != 2 or not 0 < self.roi_scale[0] <= self.roi_scale[1]:
+            raise ValueError(f"train.roi_scale {list(self.roi_scale)}: two numbers, 0 < low <= high")
+        if self.roi_shift < 0:
+            raise ValueError(f"train.roi_shift {self.roi_shift}: pixels, >= 0")
 
 
 @dataclass

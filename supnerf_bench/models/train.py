@@ -9,6 +9,7 @@ state and ``k``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -50,23 +51,72 @@ def corner_loss(pred_code: torch.Tensor, true_code: torch.Tensor, scale: float) 
     return torch.sqrt((d**2).sum(-1) + 1e-12).mean()
 
 
+def jittered_rois(rois: np.ndarray, cfg: TrainConfig, rng: np.random.Generator) -> np.ndarray:
+    """``[B, 4]`` integer square ROIs: each of ``rois [B, 4]`` (``x0, y0, x1, y1``, pixels) with its side
+    scaled by ``U(cfg.roi_scale)`` and its centre moved by ``U(-cfg.roi_shift, cfg.roi_shift)`` pixels
+    along each axis, rounded to whole pixels (at least 2 pixels a side).
+
+    Why: the encoder sees the ROI resized to a fixed size, so the ROI's margin around the object is part
+    of what it learns. The recipes crop with 5 pixels around the mask's box on nuScenes and 15 on KITTI and
+    Waymo (the authors' margins), so a car of a KITTI table fills less of the encoder's input than any car
+    of a nuScenes training table, by 1.1-1.4x. The authors train with their box jitter (side x U(0.9, 1.1),
+    shift U(-5, 5) pixels: ``aug_box2d`` of their released model); a wider scale covers the other margins.
+    """
+    rois = np.asarray(rois, dtype=np.float64)
+    b = rois.shape[0]
+    lo, hi = cfg.roi_scale
+    scale = rng.uniform(lo, hi, size=b)
+    shift = rng.uniform(-cfg.roi_shift, cfg.roi_shift, size=(b, 2))
+    side = np.maximum(np.rint((rois[:, 2] - rois[:, 0]) * scale), 2.0)
+    centre = (rois[:, :2] + rois[:, 2:]) / 2.0 + shift
+    x0y0 = np.rint(centre - side[:, None] / 2.0)
+    return np.concatenate([x0y0, x0y0 + side[:, None]], axis=1)
+
+
+def roi_jitter_enabled(cfg: TrainConfig) -> bool:
+    return tuple(cfg.roi_scale) != (1.0, 1.0) or cfg.roi_shift > 0
+
+
+def jittered_view(table: ObjectTable, batch: ObjectBatch, cfg: TrainConfig, seed: int, step: int) -> ObjectBatch:
+    """``batch`` as the encoder and the pose loss see it under the ROI jitter: its ``image`` re-cropped to
+    jittered ROIs (:func:`jittered_rois`) and ``roi`` those ROIs. Drawn from its own generator seeded by
+    ``(seed, step)``, so the step's other draws are those of a run without the jitter."""
+    rng = np.random.default_rng([seed, step, 11])
+    rois = jittered_rois(batch.roi.cpu().numpy(), cfg, rng)
+    idx = batch.index.tolist()
+    image = torch.from_numpy(np.stack([table.encoder_input_at(i, r) for i, r in zip(idx, rois)]))
+    return dataclasses.replace(
+        batch,
+        image=image.to(batch.image.device),
+        roi=torch.as_tensor(rois, dtype=batch.roi.dtype, device=batch.roi.device),
+    )
+
+
 def training_losses(
-    model: ObjectReconstructor, table: ObjectTable, batch: ObjectBatch, rng: np.random.Generator, gen: torch.Generator
+    model: ObjectReconstructor,
+    table: ObjectTable,
+    batch: ObjectBatch,
+    rng: np.random.Generator,
+    gen: torch.Generator,
+    view: ObjectBatch | None = None,
 ) -> dict[str, torch.Tensor]:
     """Losses of SPEC 5 for one batch: RGB (foreground and background), occupancy, corners.
 
     A pose network alone (``nerf: false``) has the pose loss only; a method without an encoder
-    (CodeNeRF) the rendering losses only.
+    (CodeNeRF) the rendering losses only. ``view``: the batch as the encoder and the pose loss see it
+    (the ROI jitter, :func:`jittered_view`); the rendering losses draw their rays in ``batch``'s own ROIs,
+    whose pixels the table holds.
     """
     cfg = model.cfg
-    enc = model.encoder(batch.image) if model.encoder is not None else {}
+    view = batch if view is None else view
+    enc = model.encoder(view.image) if model.encoder is not None else {}
     losses: dict[str, torch.Tensor] = {}
     total = torch.zeros((), device=batch.K.device)
     if cfg.nerf:
         losses = rendering_losses(model, table, batch, enc, gen)
         total = losses["rgb"] + cfg.loss.w_occ * losses["occupancy"]
     if cfg.pose_module in ("refiner", "direct", "pnp"):
-        pose = pose_losses(model, batch, enc, gen, losses)
+        pose = pose_losses(model, view, enc, gen, losses)
         total = total + cfg.loss.w_pose * pose
     losses["total"] = total
     return losses
@@ -339,8 +389,9 @@ def _training_step(
     rng, gen = _step_generators(cfg.train.seed, step)
     idx = np.sort(rng.choice(len(table), size=cfg.train.batch_size, replace=False))
     batch = table.batch(idx).to(device)
+    view = jittered_view(table, batch, cfg.train, cfg.train.seed, step) if roi_jitter_enabled(cfg.train) else None
     with torch.autocast(device_type="cuda", dtype=torch.bfloat16, enabled=use_amp):
-        losses = training_losses(model, table, batch, rng, gen)
+        losses = training_losses(model, table, batch, rng, gen, view)
     opt.zero_grad(set_to_none=True)
     for group in opt.param_groups:  # set every step, so a resumed run follows the same schedule
         group["lr"] = learning_rate(cfg.train, step)
