@@ -117,6 +117,19 @@ def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.asarray(points, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
 
 
+def transform_points_in_front(T: np.ndarray, points: np.ndarray, min_depth: float) -> np.ndarray:
+    """``transform_points(T, points)`` rows whose camera z is above ``min_depth``: ``[M, 3]``.
+
+    Only the points that may be in front (z from one row of ``T``, with a 1e-6 m allowance for its
+    rounding) are transformed in full, then the exact test runs on their full transform: the same rows
+    and values as filtering the whole sweep's transform, for the cost of the points in front.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    z = points @ T[2, :3] + T[2, 3]
+    out = transform_points(T, points[z > min_depth - 1e-6])
+    return out[out[:, 2] > min_depth]
+
+
 def pose_in_frame(new_from_old: np.ndarray, R: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """A box pose moved into another frame.
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -19,6 +20,7 @@ from supnerf_bench.curation.table import read_object_table
 from supnerf_bench.curation.views import CurationError
 
 from .conftest import kill_after_first_file
+from .nuscenes_files import kept_sweep
 
 
 def _curate(root: Path, out: Path, **kw) -> dict:
@@ -230,11 +232,11 @@ def test_corrupt_and_missing_images_stop_or_are_skipped(curated, tmp_path, nusce
         _curate(root, tmp_path / "o3")
 
 
-def test_missing_lidar_file(tmp_path, nuscenes_root):
+def test_missing_lidar_file(tmp_path, nuscenes_root, nuscenes_table):
     root = _broken_copy(nuscenes_root, tmp_path)
-    pcd = sorted((root / "samples" / "LIDAR_TOP").glob("*.pcd.bin"))[0]
+    pcd = kept_sweep(root, nuscenes_table)
     pcd.unlink()
-    with pytest.raises(CurationError, match=rf"{pcd.name}.*lidar file not found"):
+    with pytest.raises(CurationError, match=rf"{re.escape(pcd.name)}.*lidar file not found"):
         _curate(root, tmp_path / "o")
 
 

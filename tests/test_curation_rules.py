@@ -14,7 +14,7 @@ from supnerf_bench.curation.views import (
     ImageMasks,
     ObjectView,
     measure_view,
-    occupancy_mask,
+    occupancy_crop,
     points_in_box,
     square_crop_box,
 )
@@ -181,13 +181,25 @@ def test_target_mask_is_the_one_with_most_lidar_points_in_the_box():
     assert _label_from_pred_instance("car 97%", 2) == "car"
 
 
-def test_occupancy_mask_marks_other_instances_unknown():
+def test_occupancy_crop_marks_other_instances_and_the_outside_unknown():
     masks = np.zeros((3, 4, 4), dtype=bool)
     masks[0, 0, :] = True
     masks[1, 1, :] = True
     masks[2, 1:3, 0] = True  # overlaps the target at (1, 0): the target wins there
-    occ = occupancy_mask(ImageMasks(["car"] * 3, np.ones(3), masks), target=1)
+    occ = occupancy_crop(ImageMasks(["car"] * 3, np.ones(3), masks), 1, np.array([0, 0, 4, 4]))
     assert occ.tolist() == [[2, 2, 2, 2], [1, 1, 1, 1], [2, 0, 0, 0], [0, 0, 0, 0]]
+    # A crop reaching one pixel past the top-left corner: that row and column are outside (2).
+    occ = occupancy_crop(ImageMasks(["car"] * 3, np.ones(3), list(masks)), 1, np.array([-1, -1, 2, 2]))
+    assert occ.tolist() == [[2, 2, 2], [2, 2, 2], [2, 1, 1]]
+    # Column-major masks (a decoded RLE's order) give the same crop.
+    fortran = [np.asfortranarray(m) for m in masks]
+    crop = np.array([-1, 0, 3, 4])
+    assert np.array_equal(
+        occupancy_crop(ImageMasks(["car"] * 3, np.ones(3), fortran), 1, crop),
+        occupancy_crop(ImageMasks(["car"] * 3, np.ones(3), masks), 1, crop),
+    )
+    # A crop wholly outside the image is all unknown.
+    assert (occupancy_crop(ImageMasks(["car"] * 3, np.ones(3), masks), 1, np.array([5, 5, 7, 7])) == 2).all()
 
 
 def test_square_crop_is_centred_with_margin():

@@ -20,6 +20,8 @@ from supnerf_bench.curation.views import CurationError
 from supnerf_bench.fileio import CheckpointError, safe_torch_load
 from supnerf_bench.run.driver import run_benchmark
 
+from .nuscenes_files import kept_sweep
+
 
 def _quiet(_m: str) -> None:
     pass
@@ -465,9 +467,9 @@ def test_path_inside_by_hand(tmp_path):
 # 7. Messages and counts.
 
 
-def test_a_missing_sweep_is_listed_once_and_its_views_counted(nuscenes_root, tmp_path):
+def test_a_missing_sweep_is_listed_once_and_its_views_counted(nuscenes_root, nuscenes_table, tmp_path):
     root = _copy_root(nuscenes_root, tmp_path)
-    pcd = sorted((root / "samples" / "LIDAR_TOP").glob("*.pcd.bin"))[0]
+    pcd = kept_sweep(root, nuscenes_table)
     pcd.unlink()
     m = _curate_copy(root, tmp_path / "o", on_error="skip")
     hits = [s for s in m["skipped"] if pcd.name in s]

@@ -39,6 +39,8 @@ from supnerf_bench.curation.table import read_object_table
 from supnerf_bench.curation.views import CurationError
 from supnerf_bench.fileio import KILL_ENV
 
+from .nuscenes_files import kept_sweep
+
 LIMIT, SEED = 7, 3
 
 
@@ -351,7 +353,7 @@ def _break(case: str, root: Path, nuscenes_table: Path) -> list[str]:
     returns the extra command-line options it needs."""
     version = next(root.glob("v1.0-*"))
     image = _first_kept_image(nuscenes_table)
-    pcd = sorted((root / "samples" / "LIDAR_TOP").glob("*.pcd.bin"))[0]
+    pcd = kept_sweep(root, nuscenes_table)
     masks = (root / "masks.jsonl").read_text().splitlines()
     if case == "outside_dataroot":
         shutil.copy(root / image, root.parent / "x.jpg")

@@ -29,6 +29,7 @@ from supnerf_bench.curation.views import (
     ObjectView,
     UnitResult,
     build_row,
+    early_failed_rule,
     finite_points,
     load_image_rgb,
     read_image_bytes,
@@ -235,7 +236,7 @@ def _curate_frame(
             occlusion=label.occluded,
             truncation=label.truncated,
         )
-        if masks is None and _passes_early(view, recipe):
+        if masks is None and early_failed_rule(view, recipe) is None:
             masks = source.masks.get(image_rel, hw)
             lidar_cam = _lidar_cam2(velo_path, frame_id, calib, nonfinite)
         failed, meas, extra = select_view(view, masks, lidar_cam, recipe)
@@ -246,13 +247,3 @@ def _curate_frame(
             image = load_image_rgb(image_path, frame_id)
         out_rows.append(build_row(view, image, masks, meas, extra, recipe, "kitti", source.split, source.crop_from))
     return out_rows, removed, len(labels)
-
-
-def _passes_early(view: ObjectView, recipe: Recipe) -> bool:
-    """Whether the view passes the rules that need neither masks nor lidar.
-
-    ``select_view`` stops at those rules without touching masks or lidar, so they are loaded
-    only for frames where some view gets past them.
-    """
-    failed, _, _ = select_view(view, None, np.zeros((0, 3)), recipe)
-    return failed in (None, "mask_matched")

@@ -198,7 +198,7 @@ class MasksIndex:
 
     def get(self, image: str, hw: tuple[int, int]) -> ImageMasks:
         recs = self._by_image.get(image, [])
-        masks = np.zeros((len(recs),) + tuple(hw), dtype=bool)
+        masks: list[np.ndarray] = [np.empty(0, bool)] * len(recs)
         for k, r in enumerate(recs):
             record = f"{r.source_record}: {image}" if r.source_record else f"{image} #{k}"
             if (r.height, r.width) != tuple(hw):

@@ -17,6 +17,7 @@ from supnerf_bench.curation.views import (
     ObjectView,
     UnitResult,
     build_row,
+    early_failed_rule,
     finite_points,
     load_image_rgb,
     select_view,
@@ -28,6 +29,7 @@ from supnerf_bench.geometry import (
     make_transform,
     quaternion_to_matrix,
     transform_points,
+    transform_points_in_front,
 )
 
 # The devkit's tables are opened and cached by the dataset layer; _NUSC_CACHE is named here for the
@@ -257,14 +259,13 @@ def _curate_boxes(
             visibility=int(ann["visibility_token"]) if ann["visibility_token"] else None,
             world_from_camera=world_from_cam,
         )
-        if masks is None:
+        if masks is None and early_failed_rule(view, recipe) is None:
             masks = source.masks.get(sd["filename"], hw)
             if lidar_world is None:
                 points, dropped = load_lidar_points(lidar_path, sd["sample_token"])
                 result.count_nonfinite(str(lidar_path), dropped)
                 lidar_world = transform_points(world_from_lidar, points)
-            lidar_cam = transform_points(cam_from_world, lidar_world)
-            lidar_cam = lidar_cam[lidar_cam[:, 2] > 1.0]
+            lidar_cam = transform_points_in_front(cam_from_world, lidar_world, 1.0)
         failed, meas, extra = select_view(view, masks, lidar_cam, recipe)
         if failed is not None:
             removed[failed] = removed.get(failed, 0) + 1

@@ -70,7 +70,9 @@ class UnitResult:
 
 @dataclass
 class ImageMasks:
-    """Masks predicted for one image: ``labels [M]``, ``scores [M]``, ``masks [M, H, W]`` bool.
+    """Masks predicted for one image: ``labels [M]``, ``scores [M]``, ``masks``: ``M`` bool ``[H, W]``
+    masks (an ``[M, H, W]`` array or a list of ``[H, W]`` arrays in any memory order: a decoded RLE is
+    column-major, and is kept so rather than copied).
 
     ``boxes [M, 4]`` are the detector's own boxes ``x1, y1, x2, y2`` where the masks source
     has them (NaN rows where it does not; None: no boxes at all).
@@ -78,7 +80,7 @@ class ImageMasks:
 
     labels: list[str]
     scores: np.ndarray
-    masks: np.ndarray
+    masks: np.ndarray | list[np.ndarray]
     boxes: np.ndarray | None = None
 
     def detector_box(self, k: int) -> np.ndarray | None:
@@ -211,14 +213,26 @@ def crop_padded(image: np.ndarray, crop: np.ndarray, fill: int = 0) -> np.ndarra
     return out
 
 
-def occupancy_mask(masks: ImageMasks, target: int) -> np.ndarray:
-    """``[H, W]`` uint8: 1 on the target mask, 2 on any other instance, 0 elsewhere."""
-    occ = np.zeros(masks.masks.shape[1:], dtype=np.uint8)
-    others = np.delete(masks.masks, target, axis=0).any(axis=0) if len(masks.masks) > 1 else None
-    if others is not None:
-        occ[others] = OCC_UNKNOWN
-    occ[masks.masks[target]] = OCC_FOREGROUND
-    return occ
+def occupancy_crop(masks: ImageMasks, target: int, crop: np.ndarray) -> np.ndarray:
+    """``[S, S]`` uint8 occupancy of the square ``crop`` (``x0, y0, x1, y1``, may reach outside the image):
+    1 on the target mask, 2 on any other instance and outside the image, 0 elsewhere.
+
+    Only the crop's pixels are read: the same values as cutting the whole image's occupancy, at the cost
+    of the crop rather than of every mask over the whole image.
+    """
+    x0, y0, x1, y1 = (int(v) for v in crop)
+    out = np.full((y1 - y0, x1 - x0), OCC_UNKNOWN, dtype=np.uint8)
+    h, w = masks.masks[target].shape
+    sx0, sy0, sx1, sy1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+    if sx1 <= sx0 or sy1 <= sy0:
+        return out
+    occ = np.zeros((sy1 - sy0, sx1 - sx0), dtype=np.uint8)
+    for k in range(len(masks.masks)):
+        if k != target:
+            occ[masks.masks[k][sy0:sy1, sx0:sx1]] = OCC_UNKNOWN
+    occ[masks.masks[target][sy0:sy1, sx0:sx1]] = OCC_FOREGROUND
+    out[sy0 - y0 : sy1 - y0, sx0 - x0 : sx1 - x0] = occ
+    return out
 
 
 def encode_png(array: np.ndarray) -> bytes:
@@ -340,7 +354,7 @@ def build_row(
     # black in the RGB crop (RGB_OUTSIDE) and unknown in the occupancy crop, which the losses skip;
     # labelled background, they would teach the model that the object ends at the border.
     rgb = crop_padded(image_rgb, crop, fill=RGB_OUTSIDE)
-    occ = crop_padded(occupancy_mask(masks, extra["target"]), crop, fill=OCC_UNKNOWN)
+    occ = occupancy_crop(masks, extra["target"], crop)
     return {
         "dataset": dataset,
         "split": split,
@@ -385,6 +399,17 @@ def select_view(
     The rules that need no mask or lidar run first, so most views of other
     categories or outside the image cost nothing more.
     """
+    failed = early_failed_rule(view, recipe)
+    if failed is not None:
+        return failed, None, None
+    meas, extra = measure_view(view, masks, lidar_cam, recipe)
+    return first_failed_rule(meas, recipe), meas, extra
+
+
+def early_failed_rule(view: ObjectView, recipe: Recipe) -> str | None:
+    """The first failed rule among those that need neither masks nor lidar (category, daytime, fully in
+    image, truncation, occlusion), or None. A frame's masks and lidar are loaded only once one of its
+    views passes these: most frames hold no car wholly in the image."""
     early = ViewMeasurements(
         category_ok=view.category_ok,
         daytime_ok=view.daytime_ok,
@@ -400,7 +425,4 @@ def select_view(
         lidar_in_mask=10**9,
     )
     failed = first_failed_rule(early, recipe)
-    if failed in _EARLY_RULES:
-        return failed, None, None
-    meas, extra = measure_view(view, masks, lidar_cam, recipe)
-    return first_failed_rule(meas, recipe), meas, extra
+    return failed if failed in _EARLY_RULES else None

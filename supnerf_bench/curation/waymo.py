@@ -25,6 +25,7 @@ from supnerf_bench.curation.views import (
     ObjectView,
     UnitResult,
     build_row,
+    early_failed_rule,
     select_view,
 )
 from supnerf_bench.datasets import waymo as waymo_dataset
@@ -47,7 +48,7 @@ from supnerf_bench.geometry import (
     intrinsics_problem,
     invert_transform,
     project_points,
-    transform_points,
+    transform_points_in_front,
 )
 
 # "Car-sized" (SPEC 4.1): TYPE_VEHICLE also labels trucks and buses, which the paper's
@@ -430,10 +431,9 @@ def _curate_image(
             daytime_ok=daytime,
             fully_in_image=full,
         )
-        if masks is None:
+        if masks is None and early_failed_rule(view, recipe) is None:
             masks = source.masks.get(key, hw)
-            lidar_cam = transform_points(cam_from_vehicle, load_lidar())
-            lidar_cam = lidar_cam[lidar_cam[:, 2] > MIN_LIDAR_DEPTH]
+            lidar_cam = transform_points_in_front(cam_from_vehicle, load_lidar(), MIN_LIDAR_DEPTH)
         failed, meas, extra = select_view(view, masks, lidar_cam, recipe)
         if failed is not None:
             removed[failed] = removed.get(failed, 0) + 1
