@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -64,6 +65,75 @@ def _image_of(js: Path, layout: str) -> str:
     return f"samples/{js.parent.name}/{js.stem}.jpg"
 
 
+@dataclass(frozen=True)
+class PngMask:
+    """A ``pred_instance`` mask not read yet: its image, label, score and detector box from the JSON,
+    and the PNG that :meth:`MasksIndex.get` reads when (and only when) its image is curated."""
+
+    image: str
+    label: str
+    score: float
+    box: tuple[float, float, float, float] | None
+    png: Path
+    source_record: str
+
+
+def pred_instance_masks(folder: Path) -> list[PngMask]:
+    """The masks of an authors' ``pred_instance`` folder (see :func:`read_pred_instance`) with their PNGs
+    left unread: the JSON files are read and checked here, each PNG when its image is curated. A
+    folder holds every image's masks, of which a split curates a share; reading them all up front
+    (and encoding each as RLE to decode it again) was most of a small split's time."""
+    files, layout = _pred_instance_files(folder)
+    out: list[PngMask] = []
+    for js in files:
+        base = js.stem
+        scores, labels, classes, boxes = _pred_instance_json(js)
+        for k, (score, label) in enumerate(zip(scores, labels)):
+            try:
+                box = check_box(boxes[k], f"{js} #{k}")
+            except MasksFormatError as exc:
+                raise CurationError(str(js), f"{base}#{k}", str(exc)) from exc
+            out.append(
+                PngMask(
+                    image=_image_of(js, layout),
+                    label=_label_from_pred_instance(label, classes[k]),
+                    score=float(score),
+                    box=box,
+                    png=js.parent / f"{base}_{k}.png",
+                    source_record=f"{base}#{k}",
+                )
+            )
+    return out
+
+
+def _pred_instance_json(js: Path) -> tuple[list, list, list, list]:
+    """``scores, labels, classes, boxes`` of one ``pred_instance`` JSON file, checked."""
+    base = js.stem
+    try:
+        data = json.loads(js.read_text())
+    except json.JSONDecodeError as exc:
+        raise CurationError(str(js), base, f"malformed JSON: {exc.msg}") from exc
+    if not isinstance(data, dict):
+        raise CurationError(str(js), base, "expected a JSON object with scores, labels and boxes")
+    for key in ("scores", "labels"):
+        if key not in data:
+            raise CurationError(str(js), base, f"missing key {key!r}")
+    n = len(data["scores"])
+    classes = data.get("classes", [None] * n)
+    boxes = data.get("boxes", [None] * n)
+    if len(data["labels"]) != n or len(classes) != n or len(boxes) != n:
+        raise CurationError(str(js), base, "scores, labels, classes and boxes differ in length")
+    return data["scores"], data["labels"], classes, boxes
+
+
+def read_png_mask(mask: PngMask) -> np.ndarray:
+    """``[H, W]`` bool: the PNG of ``mask`` thresholded at 127 (the authors write 0/255)."""
+    m = cv2.imread(str(mask.png), cv2.IMREAD_GRAYSCALE)
+    if m is None:
+        raise CurationError(str(mask.png), mask.source_record, "instance PNG missing or unreadable")
+    return m > 127
+
+
 def read_pred_instance(folder: Path) -> list[MaskRecord]:
     """Masks of an authors' ``pred_instance`` folder (nuScenes or KITTI layout) as canonical records.
 
@@ -73,44 +143,20 @@ def read_pred_instance(folder: Path) -> list[MaskRecord]:
     The JSON's ``boxes`` become the records' detector boxes; labels are parsed as whole
     words (see :func:`_label_from_pred_instance`).
     """
-    files, layout = _pred_instance_files(folder)
     records: list[MaskRecord] = []
-    for js in files:
-        base = js.stem
-        try:
-            data = json.loads(js.read_text())
-        except json.JSONDecodeError as exc:
-            raise CurationError(str(js), base, f"malformed JSON: {exc.msg}") from exc
-        if not isinstance(data, dict):
-            raise CurationError(str(js), base, "expected a JSON object with scores, labels and boxes")
-        for key in ("scores", "labels"):
-            if key not in data:
-                raise CurationError(str(js), base, f"missing key {key!r}")
-        n = len(data["scores"])
-        classes = data.get("classes", [None] * n)
-        boxes = data.get("boxes", [None] * n)
-        if len(data["labels"]) != n or len(classes) != n or len(boxes) != n:
-            raise CurationError(str(js), base, "scores, labels, classes and boxes differ in length")
-        for k, (score, label) in enumerate(zip(data["scores"], data["labels"])):
-            png = js.parent / f"{base}_{k}.png"
-            m = cv2.imread(str(png), cv2.IMREAD_GRAYSCALE)
-            if m is None:
-                raise CurationError(str(png), f"{base}#{k}", "instance PNG missing or unreadable")
-            try:
-                box = check_box(boxes[k], f"{js} #{k}")
-            except MasksFormatError as exc:
-                raise CurationError(str(js), f"{base}#{k}", str(exc)) from exc
-            records.append(
-                MaskRecord(
-                    image=_image_of(js, layout),
-                    label=_label_from_pred_instance(label, classes[k]),
-                    score=float(score),
-                    height=m.shape[0],
-                    width=m.shape[1],
-                    rle=encode_rle(m > 127),
-                    box=box,
-                )
+    for mask in pred_instance_masks(folder):
+        m = read_png_mask(mask)
+        records.append(
+            MaskRecord(
+                image=mask.image,
+                label=mask.label,
+                score=mask.score,
+                height=m.shape[0],
+                width=m.shape[1],
+                rle=encode_rle(m),
+                box=mask.box,
             )
+        )
     return records
 
 
@@ -130,9 +176,9 @@ def _find_pred_instance(path: Path) -> Path | None:
 class MasksIndex:
     """Records grouped by image; decoding happens on demand, per image."""
 
-    def __init__(self, records: list[MaskRecord], source: str) -> None:
+    def __init__(self, records: list[MaskRecord] | list[PngMask], source: str) -> None:
         self.source = source
-        self._by_image: dict[str, list[MaskRecord]] = {}
+        self._by_image: dict[str, list[MaskRecord | PngMask]] = {}
         for r in records:
             self._by_image.setdefault(r.image, []).append(r)
 
@@ -145,7 +191,7 @@ class MasksIndex:
         path = Path(path)
         folder = _find_pred_instance(path) if (path.is_dir() or path.suffix == "") else None
         if folder is not None:
-            index = cls(read_pred_instance(folder), str(folder))
+            index = cls(pred_instance_masks(folder), str(folder))
         elif path.is_dir() or path.suffix == "":
             raise CurationError(
                 str(path),
@@ -200,6 +246,15 @@ class MasksIndex:
         recs = self._by_image.get(image, [])
         masks: list[np.ndarray] = [np.empty(0, bool)] * len(recs)
         for k, r in enumerate(recs):
+            if isinstance(r, PngMask):
+                masks[k] = read_png_mask(r)
+                if masks[k].shape != tuple(hw):
+                    raise CurationError(
+                        str(r.png),
+                        r.source_record,
+                        f"mask size {masks[k].shape[0]}x{masks[k].shape[1]} differs from the image's {hw[0]}x{hw[1]}",
+                    )
+                continue
             record = f"{r.source_record}: {image}" if r.source_record else f"{image} #{k}"
             if (r.height, r.width) != tuple(hw):
                 raise CurationError(
