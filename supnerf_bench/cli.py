@@ -295,8 +295,13 @@ _DATASET_HELP = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """``supbench`` and its ten commands, each generated from its options' declaration."""
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """``supbench`` and its ten commands, each generated from its options' declaration.
+
+    ``only``: a command whose options alone are built (the others keep their name and help): what
+    :func:`main` asks for, since generating ``run``'s option tree imports its configuration modules,
+    which no other command needs (a fifth of ``supbench curate``'s start-up).
+    """
     parser = _Parser(prog="supbench", description="Object-level benchmarks for monocular 3D reconstruction.")
     from supnerf_bench import __version__, api
 
@@ -305,6 +310,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="command", parser_class=_Parser)
     for name, text, handler, per_dataset in _COMMANDS:
         p = sub.add_parser(name, help=text)
+        if only is not None and name != only:
+            continue
         if not per_dataset:
             api.add_command_options(p, name)
             p.set_defaults(func=handler)
@@ -317,8 +324,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _command_of(argv: list[str]) -> str | None:
+    """The command named on a command line (its first word that is not an option), if it is one."""
+    word = next((a for a in argv if not a.startswith("-")), None)
+    return word if word in {c[0] for c in _COMMANDS} else None
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(only=_command_of(argv))
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_usage(sys.stderr)

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import argparse
 import inspect
 import json
 from pathlib import Path
@@ -184,3 +185,25 @@ def test_a_new_report_option_is_written_once_and_reaches_the_report():
         report.write_report = original
     c = seen["config"]
     assert (c.results, c.out, c.format, c.paper_reference, c.exports) == (["r"], "o", ("md",), False, [])
+
+
+def test_the_command_line_builds_the_options_of_its_command_only():
+    import subprocess
+    import sys
+
+    from supnerf_bench.cli import _command_of
+
+    assert _command_of(["--debug", "curate", "nuscenes", "--split", "val"]) == "curate"
+    assert _command_of(["--help"]) is None and _command_of(["nosuch"]) is None
+    sub = next(a for a in build_parser(only="curate")._actions if isinstance(a, argparse._SubParsersAction))
+    run_options = {o for a in sub.choices["run"]._actions for o in a.option_strings}
+    assert run_options == {"-h", "--help"}  # run's option tree not generated
+    curate_nuscenes = next(a for a in sub.choices["curate"]._actions if isinstance(a, argparse._SubParsersAction))
+    assert "--masks" in {o for a in curate_nuscenes.choices["nuscenes"]._actions for o in a.option_strings}
+    # So `supbench curate` never imports run's configuration modules (a fifth of its start-up).
+    code = (
+        "import sys\nfrom supnerf_bench.cli import main\ntry:\n    main(['curate', 'nuscenes', '--help'])\n"
+        "except SystemExit:\n    pass\nprint('supnerf_bench.run.config' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip().splitlines()[-1] == "False"
