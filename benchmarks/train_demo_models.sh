@@ -17,7 +17,10 @@
 #    curated from them (the release's rules, as make demo).
 # 4. WORK/runs/<method> then WORK/runs/<method>-box: SUP-NeRF and AutoRF, the demo card
 #    (models/<method>.yaml) then the box-support fine-tuning (models/finetune/), side by side on one
-#    thread each; then WORK/runs/supnerf-long, SUP-NeRF's third stage (models/finetune/supnerf-box-long.yaml).
+#    thread each; then SUP-NeRF's later stages, each from the last: WORK/runs/supnerf-long
+#    (models/finetune/supnerf-box-long.yaml), WORK/runs/supnerf-jitter (supnerf-roi-jitter.yaml: the ROI
+#    jitter that keeps the pose across the datasets' crop margins) and WORK/runs/supnerf-jitter2
+#    (supnerf-roi-jitter-long.yaml).
 # 5. WORK/runs/pnet and WORK/runs/codenerf: the networks of the paper's framework ablation (PNet = E + P
 #    trained alone on the pose loss; CodeNeRF = the decoder alone), their demo cards, side by side on one
 #    thread each. MODELS=ablations runs this step alone, MODELS=main steps 1-4 alone; DETECTOR=models/maskrcnn-demo.pt takes the
@@ -61,10 +64,17 @@ else
   "$BIN/supbench" curate nuscenes --dataroot "$world/nuscenes" --split train \
     --masks "$WORK/masks/train.parquet" --out "$table"
 fi
+# The stages after the box-support fine-tuning, in order, each "CARD-SUFFIX:RUN-SUFFIX": a method runs those
+# whose card models/finetune/<method>-<CARD-SUFFIX>.yaml exists (SUP-NeRF: all three), each from the last.
+LATER_STAGES="box-long:long roi-jitter:jitter roi-jitter-long:jitter2"
 last_stage() {  # the folder of a method's final stage
-  if [ -f "$ROOT/models/finetune/$1-box-long.yaml" ]; then echo "$WORK/runs/$1-long"; else echo "$WORK/runs/$1-box"; fi
+  local last="$WORK/runs/$1-box" stage
+  for stage in $LATER_STAGES; do
+    [ -f "$ROOT/models/finetune/$1-${stage%%:*}.yaml" ] && last="$WORK/runs/$1-${stage##*:}"
+  done
+  echo "$last"
 }
-train() {  # method: the card's demo stage, the box-support fine-tuning, then (SUP-NeRF) the long stage
+train() {  # method: the card's demo stage, the box-support fine-tuning, then its later stages
   local m="$1"
   # On the varied world SUP-NeRF's first stage takes its own card (the demo card's rate diverged there).
   local first=("--card" "$ROOT/models/$m.yaml")
@@ -75,10 +85,14 @@ train() {  # method: the card's demo stage, the box-support fine-tuning, then (S
     --out "$WORK/runs/$m" --quiet
   OMP_NUM_THREADS=1 "$BIN/supbench" train --method "$m" --card "$ROOT/models/finetune/$m-box-support.yaml" \
     --init "$WORK/runs/$m/checkpoint.pt" --data "$table" --out "$WORK/runs/$m-box" --quiet
-  if [ -f "$ROOT/models/finetune/$m-box-long.yaml" ]; then
-    OMP_NUM_THREADS=1 "$BIN/supbench" train --method "$m" --card "$ROOT/models/finetune/$m-box-long.yaml" \
-      --init "$WORK/runs/$m-box/checkpoint.pt" --data "$table" --out "$WORK/runs/$m-long" --quiet
-  fi
+  local previous="$WORK/runs/$m-box" stage card
+  for stage in $LATER_STAGES; do
+    card="$ROOT/models/finetune/$m-${stage%%:*}.yaml"
+    [ -f "$card" ] || continue
+    OMP_NUM_THREADS=1 "$BIN/supbench" train --method "$m" --card "$card" \
+      --init "$previous/checkpoint.pt" --data "$table" --out "$WORK/runs/$m-${stage##*:}" --quiet
+    previous="$WORK/runs/$m-${stage##*:}"
+  done
 }
 train_card() {  # method: its demo card alone (the ablation networks have one stage)
   OMP_NUM_THREADS=1 "$BIN/supbench" train --method "$1" --data "$table" --out "$WORK/runs/$1" --quiet
