@@ -134,13 +134,6 @@ def our_split(split: str, version: str) -> str:
     return f"mini_{split}" if "mini" in version and split in ("train", "val") else split
 
 
-def _version_of(dataroot: Path) -> str:
-    found = sorted(p.name for p in dataroot.iterdir() if p.is_dir() and p.name.startswith("v1.0-"))
-    if len(found) != 1:
-        raise SystemExit(f"{dataroot} has {found or 'no v1.0-* folder'}: one devkit version folder expected")
-    return found[0]
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--authors-code", required=True, help="work tree of the authors' release (read only)")
@@ -159,9 +152,11 @@ def main(argv: list[str] | None = None) -> int:
     if not (dataroot / "pred_instance").is_dir():
         ap.error(f"--dataroot {dataroot}: no pred_instance/ (write the world with --pred-instance)")
     sys.path.insert(0, str(ROOT))
+    from authors_release_loop import _version_of
+
     from supnerf_bench.hardware import cpu_description
 
-    version = _version_of(dataroot)
+    version = _version_of(dataroot, None)
     tmp = None if args.work else tempfile.TemporaryDirectory(prefix="authors-preprocess-")
     work = Path(args.work or tmp.name).resolve()
     spec = {"authors_code": str(code), "dataroot": str(dataroot), "version": version, "split": args.split}
@@ -209,9 +204,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) == 3 and sys.argv[1] == CHILD_FLAG:
-        spec_path = Path(sys.argv[2])
-        result = authors_child(json.loads(spec_path.read_text()))
-        (spec_path.parent / "result.json").write_text(json.dumps(result, indent=1))
-        raise SystemExit(0)
-    raise SystemExit(main())
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from authors_release_loop import child_or_main
+
+    raise SystemExit(child_or_main(CHILD_FLAG, authors_child, main, "result.json"))

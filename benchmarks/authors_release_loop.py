@@ -605,10 +605,16 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":
-    if len(sys.argv) == 3 and sys.argv[1] == CHILD_FLAG:
+def child_or_main(flag: str, child, main_fn, result_name: str) -> int:
+    """``argv == [flag, SPEC.json]``: run ``child(spec)`` (the authors' side, in its own process) and write
+    its result beside the spec as ``result_name``; otherwise the harness's ``main_fn()``."""
+    if len(sys.argv) == 3 and sys.argv[1] == flag:
         spec_path = Path(sys.argv[2])
-        result = authors_child(json.loads(spec_path.read_text()))
-        (spec_path.parent / "authors_result.json").write_text(json.dumps(result, indent=1))
-        raise SystemExit(0)
-    raise SystemExit(main())
+        result = child(json.loads(spec_path.read_text()))
+        (spec_path.parent / result_name).write_text(json.dumps(result, indent=1))
+        return 0
+    return main_fn()
+
+
+if __name__ == "__main__":
+    raise SystemExit(child_or_main(CHILD_FLAG, authors_child, main, "authors_result.json"))
