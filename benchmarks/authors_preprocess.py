@@ -12,7 +12,9 @@ nuscenes --pred-instance`` (``W/nuscenes``).
 
 Both sides run in processes of their own with one thread (``OMP_NUM_THREADS=1``, one worker), from the
 same masks files, each timed from the process's start to its exit (Python start-up and imports
-included: that is what a user waits for):
+included: that is what a user waits for), with the bytecode of every module cached as on an installed
+system (one cache folder in the working folder for both sides, filled by an untimed run of each first;
+``--no-warm-up`` times those runs too):
 
 - theirs: ``NuScenesData(hpams, NUSC_ROOT, NUSC_ROOT/pred_instance, version, split)`` of
   ``src/data_nuscenes.py`` with ``jsonfiles/supnerf.nusc.vehicle.car.json``, in a working folder without
@@ -93,10 +95,20 @@ def authors_child(spec: dict) -> dict:
     }
 
 
+_PYCACHE: dict[str, str] = {}  # {"prefix": folder} once main has chosen one
+
+
 def _env_one_thread() -> dict:
+    """One thread, and Python's bytecode kept: both sides read their modules' bytecode from one cache
+    folder in the working folder (``PYTHONPYCACHEPREFIX``), as an installed package does from its
+    ``__pycache__``. Where ``PYTHONDONTWRITEBYTECODE`` is set (these machines set it), every process
+    would compile every module it imports again: seconds that measure the compiler, not the code."""
     env = dict(os.environ)
     for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
         env[k] = "1"
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    if "prefix" in _PYCACHE:
+        env["PYTHONPYCACHEPREFIX"] = _PYCACHE["prefix"]
     return env
 
 
@@ -142,6 +154,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=2, help="rounds, the order alternating")
     ap.add_argument("--work", default=None, help="working folder (default: a temporary one, removed)")
     ap.add_argument("--json", default=None, help="also write every figure here")
+    ap.add_argument(
+        "--no-warm-up",
+        action="store_true",
+        help="time the first run of each side too (with an empty bytecode cache: Python compiles every module)",
+    )
     args = ap.parse_args(argv)
     code = Path(args.authors_code).resolve()
     if not (code / "src" / "data_nuscenes.py").is_file():
@@ -160,6 +177,10 @@ def main(argv: list[str] | None = None) -> int:
     tmp = None if args.work else tempfile.TemporaryDirectory(prefix="authors-preprocess-")
     work = Path(args.work or tmp.name).resolve()
     spec = {"authors_code": str(code), "dataroot": str(dataroot), "version": version, "split": args.split}
+    _PYCACHE["prefix"] = str(work / "pycache")  # nothing is written into their work tree or our package
+    if not args.no_warm_up:  # an untimed run of each side fills the bytecode cache of every module
+        run_theirs(spec, work / "warm-up-theirs")
+        run_ours(dataroot, version, our_split(args.split, version), work / "warm-up-ours")
     load_before = os.getloadavg()[0]
     rounds = []
     for r in range(args.repeat):
@@ -178,7 +199,8 @@ def main(argv: list[str] | None = None) -> int:
     theirs = statistics.median(g["theirs"]["wall_s"] for g in rounds)
     ours = statistics.median(g["ours"]["wall_s"] for g in rounds)
     cpu = cpu_description()
-    print(f"\nmachine: {cpu}; one thread each; load {load_before:.2f} -> {load_after:.2f}")
+    cache = "bytecode cached (after an untimed run of each)" if not args.no_warm_up else "first runs timed"
+    print(f"\nmachine: {cpu}; one thread each; {cache}; load {load_before:.2f} -> {load_after:.2f}")
     print(f"dataroot {dataroot} ({version}), split {args.split}")
     print("| side | seconds, end to end (median of rounds) | each round | views kept |")
     print("|---|---|---|---|")
@@ -195,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
     same = "the same" if a == b else f"{len(a & b)} in common, {len(a - b)} theirs only, {len(b - a)} ours only"
     print(f"kept views (sample_annotation, camera): {same}; our split {our_split(args.split, version)}")
     if args.json:
-        record = {"cpu": cpu, "load_before": load_before, "load_after": load_after, "rounds": rounds,
+        record = {"cpu": cpu, "load_before": load_before, "load_after": load_after, "rounds": rounds, "bytecode": cache,
                   "theirs_median_s": theirs, "ours_median_s": ours, "ratio": theirs / ours}  # fmt: skip
         Path(args.json).write_text(json.dumps(record, indent=1))
     if tmp is not None:

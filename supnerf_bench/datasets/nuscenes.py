@@ -38,14 +38,32 @@ _NUSC_CACHE: dict[tuple[str, str], object] = {}
 
 # Imported by the devkit's package at module level for its explorer and render functions, which no
 # command of the toolkit calls: deferred to their first use (sklearn, with scipy.stats, is most of the
-# devkit's import time: 3.7 s -> 0.8 s for `import nuscenes` on a loaded 2-core AMD EPYC).
-DEVKIT_DEFERRED = ("sklearn", "sklearn.metrics", "matplotlib.pyplot")
+# devkit's import time: 3.7 s -> 0.8 s for `import nuscenes` on a loaded 2-core AMD EPYC; matplotlib,
+# whose `matplotlib.axes` the devkit's modules import for type annotations, another 0.4-0.6 s).
+DEVKIT_DEFERRED = (
+    "sklearn",
+    "sklearn.metrics",
+    "matplotlib",
+    "matplotlib.pyplot",
+    "matplotlib.axes",
+    "matplotlib.patches",
+    "matplotlib.backends",
+    "matplotlib.backends.backend_agg",
+)
+_deferring = False  # True while import_devkit imports the devkit: names taken from placeholders stay lazy
 
 
 class _DeferredModule(types.ModuleType):
-    """A module imported on first attribute access (then the real one answers)."""
+    """A module imported on first attribute access (then the real one answers). While the devkit is being
+    imported, ``from module import name`` gets a :class:`_DeferredName` instead, so that the devkit's
+    module-level ``from matplotlib.axes import Axes`` (annotations only) does not import matplotlib."""
 
     def __getattr__(self, attr: str) -> object:
+        if attr.startswith("__"):
+            raise AttributeError(attr)  # import machinery probes (__path__, __spec__): a plain module
+        if _deferring:
+            sub = sys.modules.get(f"{self.__name__}.{attr}")
+            return sub if isinstance(sub, _DeferredModule) else _DeferredName(self.__name__, attr)
         real = importlib.import_module(self.__name__)
         try:
             return getattr(real, attr)
@@ -53,24 +71,71 @@ class _DeferredModule(types.ModuleType):
             return importlib.import_module(f"{self.__name__}.{attr}")
 
 
+class _DeferredName:
+    """``module.attr``, resolved when first used: called, indexed, or asked for an attribute (the devkit's
+    ``rcParams[...] = ...``, ``FigureCanvasAgg(fig)`` in its render functions); in a signature's annotation
+    it is never resolved."""
+
+    def __init__(self, module: str, attr: str) -> None:
+        self._where = (module, attr)
+
+    def _real(self) -> object:
+        module, attr = self._where
+        real = importlib.import_module(module)
+        try:
+            return getattr(real, attr)
+        except AttributeError:
+            return importlib.import_module(f"{module}.{attr}")
+
+    def __call__(self, *args: object, **kwargs: object) -> object:
+        return self._real()(*args, **kwargs)
+
+    def __getattr__(self, attr: str) -> object:
+        if attr == "_where":
+            raise AttributeError(attr)
+        return getattr(self._real(), attr)
+
+    def __getitem__(self, key: object) -> object:
+        return self._real()[key]
+
+    def __setitem__(self, key: object, value: object) -> None:
+        self._real()[key] = value
+
+    def __repr__(self) -> str:
+        return f"<deferred {'.'.join(self._where)}>"
+
+
 def import_devkit() -> None:
     """Import the nuScenes devkit (``nuscenes`` and its ``NuScenes`` class) with :data:`DEVKIT_DEFERRED`
     deferred; call it before any ``from nuscenes... import``: once the package is loaded, those are cheap.
     The deferral only covers the devkit's own import: the placeholders leave ``sys.modules`` afterwards,
-    so any later ``import sklearn`` is the real one."""
+    so any later ``import sklearn`` or ``import matplotlib`` is the real one. A devkit whose module-level
+    code needs a deferred module's contents (another release) is imported again without the deferral."""
+    global _deferring
     if "nuscenes.nuscenes" in sys.modules:
         return
-    import matplotlib  # noqa: F401 (the devkit reads matplotlib.rcParams at import: the light part)
-
     placed = [n for n in DEVKIT_DEFERRED if n not in sys.modules]
     for name in placed:
         sys.modules[name] = _DeferredModule(name)
+    _deferring = True
     try:
         importlib.import_module("nuscenes.nuscenes")
+    except (ImportError, TypeError, AttributeError):
+        # e.g. a submodule of a placeholder that is not in the list, or a class built from a deferred name
+        for name in [m for m in sys.modules if m == "nuscenes" or m.startswith("nuscenes.")]:
+            del sys.modules[name]
+        _remove_placeholders(placed)
+        _deferring = False
+        importlib.import_module("nuscenes.nuscenes")
     finally:
-        for name in placed:
-            if isinstance(sys.modules.get(name), _DeferredModule):
-                del sys.modules[name]
+        _deferring = False
+        _remove_placeholders(placed)
+
+
+def _remove_placeholders(names: list[str]) -> None:
+    for name in names:
+        if isinstance(sys.modules.get(name), _DeferredModule):
+            del sys.modules[name]
 
 
 def open_nuscenes(dataroot: str, version: str):
