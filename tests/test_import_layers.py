@@ -202,3 +202,22 @@ def test_commands_that_need_no_network_start_without_torch():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+def test_curate_end_to_end_loads_none_of_torch_pandas_matplotlib_or_sklearn(nuscenes_root, tmp_path):
+    """``supbench curate`` writes its Parquet shards from buffers (pyarrow's own conversion imports
+    pandas), reads them back shard by shard (pyarrow.dataset imports pandas) and imports the devkit
+    without its explorer's matplotlib and sklearn: about 1 s of every call on the 2-core machine."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from supnerf_bench.cli import main\n"
+        f"rc = main(['curate', 'nuscenes', '--dataroot', {str(nuscenes_root)!r}, '--split', 'all',\n"
+        f"           '--out', {str(tmp_path / 'table')!r}, '--workers', '1', '--quiet'])\n"
+        "print(rc, sorted(m for m in ('torch', 'pandas', 'matplotlib', 'sklearn', 'scipy') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip().split("\n")[-1] == "0 []", out.stdout + out.stderr
+    assert (tmp_path / "table" / "manifest.json").is_file()

@@ -621,15 +621,16 @@ def _finish(out: Path, manifest: dict, source: dict, extra: dict, t0: float, res
 
 def _index_rows(out: Path, manifest: dict) -> list[dict]:
     """The index columns of the shards ``manifest`` lists (read before the manifest is written)."""
-    import pyarrow.dataset as pads
+    # Shard by shard with ParquetFile: pyarrow.dataset (and pq.read_table, built on it) imports pandas,
+    # 0.25 s of every curate call.
+    import pyarrow.parquet as pq
 
-    from supnerf_bench.curation.schema import OBJECT_SCHEMA
-
-    paths = [str(out / s["file"]) for s in manifest["shards"]]
-    if not paths:
-        return []
     columns = ["dataset", "object_id", "ann_token", "camera"]
-    return pads.dataset(paths, format="parquet", schema=OBJECT_SCHEMA).to_table(columns=columns).to_pylist()
+    rows: list[dict] = []
+    for s in manifest["shards"]:
+        with pq.ParquetFile(out / s["file"]) as shard:
+            rows += shard.read(columns=columns).to_pylist()
+    return rows
 
 
 def _commit_limit(

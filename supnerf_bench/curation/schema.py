@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import pyarrow as pa
 
+from supnerf_bench.arrow_rows import table_from_rows
+
 f32 = pa.float32()
 f64 = pa.float64()
 
@@ -81,4 +83,4 @@ def rows_to_table(rows: list[dict]) -> pa.Table:
                 f"row {i} columns differ from the schema: "
                 f"missing {sorted(set(names) - set(r))}, extra {sorted(set(r) - set(names))}"
             )
-    return pa.Table.from_pylist(rows, schema=OBJECT_SCHEMA)
+    return table_from_rows(rows, OBJECT_SCHEMA)  # from buffers: pyarrow's conversion imports pandas
