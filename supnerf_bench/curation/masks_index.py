@@ -6,9 +6,9 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
+from supnerf_bench.curation.mask_png import PngError, decode_mask_png
 from supnerf_bench.curation.views import CurationError, ImageMasks
 from supnerf_bench.masks import (
     MaskRecord,
@@ -128,10 +128,10 @@ def _pred_instance_json(js: Path) -> tuple[list, list, list, list]:
 
 def read_png_mask(mask: PngMask) -> np.ndarray:
     """``[H, W]`` bool: the PNG of ``mask`` thresholded at 127 (the authors write 0/255)."""
-    m = cv2.imread(str(mask.png), cv2.IMREAD_GRAYSCALE)
-    if m is None:
-        raise CurationError(str(mask.png), mask.source_record, "instance PNG missing or unreadable")
-    return m > 127
+    try:
+        return decode_mask_png(mask.png.read_bytes())
+    except (OSError, PngError):
+        raise CurationError(str(mask.png), mask.source_record, "instance PNG missing or unreadable") from None
 
 
 def read_pred_instance(folder: Path) -> list[MaskRecord]:
