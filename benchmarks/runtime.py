@@ -8,8 +8,9 @@ run:
   the network, samples between the near and far points of the box-diagonal sphere
   (``render.sampling = sphere``, float32);
 * ``batched`` at each ``B`` of ``--batches``: ``B`` objects per optimisation with the fast path
-  (``--sampling``, ``--min-weight``, ``--precision``; default ``box``, 1e-4, float32; with the box
-  support ``box`` computes the field the paper's protocol computes, without the zero samples).
+  (``--sampling``, ``--min-weight``, ``--precision``; default ``box``, 1e-4, ``auto``: bfloat16 where
+  the CPU or GPU multiplies it natively, else float32; with the box support ``box`` computes the
+  field the paper's protocol computes, without the zero samples).
 
 and writes ``OUT/runtime.csv`` (the report's run-time table; columns below), ``OUT/runtime.json``
 (machine, settings, column meanings) and prints the table and the batched/sequential ratios.
@@ -560,7 +561,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--iters", default="20,50", help="the two iteration counts measured (FF+20it, FF+50it)")
     ap.add_argument("--sampling", default="box", choices=("sphere", "packed", "box"), help="fast path sampling")
     ap.add_argument("--min-weight", type=float, default=1e-4, help="fast path: skip samples below this weight")
-    ap.add_argument("--precision", default="float32", choices=("float32", "bfloat16"), help="fast path precision")
+    ap.add_argument(
+        "--precision",
+        default="auto",
+        choices=("auto", "float32", "bfloat16"),
+        help="fast path precision (auto: bfloat16 where the hardware multiplies it natively, else float32)",
+    )
     ap.add_argument("--data", default=None, help="a curated object table instead of synthetic inputs")
     ap.add_argument(
         "--checkpoints",
@@ -591,6 +597,13 @@ def main(argv: list[str] | None = None) -> int:
     args.config = args.config or ("paper,demo" if cuda else "demo")
     args.batches = args.batches or ("1,8,32,128" if cuda else "1,8")
     args.objects = args.objects or (128 if cuda else 8)
+    from supnerf_bench.hardware import cpu_description, precision_warning, resolve_precision
+
+    args.precision_requested = args.precision
+    args.precision = resolve_precision(args.precision, args.device)
+    print(f"machine: {cpu_description()}; fast path precision {args.precision} ({args.precision_requested})")
+    if precision_warning(args.precision, args.device):
+        print(precision_warning(args.precision, args.device))
     if args.accuracy:
         return run_accuracy(args)
     if args.device.startswith("cuda") and not torch.cuda.is_available():
