@@ -232,3 +232,34 @@ def test_a_pose_network_alone_or_misplaced_is_refused_by_name(nuscenes_table, ch
     assert [p.name for p in get_spec("codenerf-pnet").protocols] == ["toolkit"]
     assert get_spec("autorf-pnet").default_checkpoint.name == "autorf-demo.pt"
     assert get_spec("codenerf-pnet").default_checkpoint.name == "codenerf-demo.pt"
+
+
+def test_fine_tuning_on_another_table_starts_every_instance_at_the_mean_code_unless_codes_are_embeddings(
+    checkpoints, tmp_path
+):
+    """AutoRF and SUP-NeRF (``codes: encoder``) fine-tune on a table of another size: each new instance's
+    embedding is the checkpoint's mean one, so the test-time codes are the checkpoint's own; CodeNeRF's
+    embeddings are its codes, and another table is refused."""
+    loaded, ckpt = load_checkpoint(checkpoints["autorf"])
+    cfg = tiny("autorf")
+    cfg.render.grid = 4
+    n = int(ckpt["num_instances"]) + 3
+    model = ObjectReconstructor(cfg, num_instances=n)
+    init_weights(model, cfg, checkpoints["autorf"])
+    for name in ("shape_embedding", "texture_embedding"):
+        old = getattr(loaded, name).weight.detach()
+        new = getattr(model, name).weight.detach()
+        assert new.shape[0] == n and torch.allclose(new, old.mean(0, keepdim=True).expand(n, -1), atol=1e-7)
+    for k, v in loaded.state_dict().items():
+        if "embedding" not in k:
+            assert torch.equal(model.state_dict()[k], v), k
+    enc = {"shape_code": torch.zeros(2, cfg.decoder.code_dim), "texture_code": torch.zeros(2, cfg.decoder.code_dim)}
+    got, want = model.codes(enc), loaded.codes(enc)
+    assert all(torch.allclose(a, b, atol=1e-6) for a, b in zip(got, want))
+
+    _, cn = load_checkpoint(checkpoints["codenerf"])
+    cfg = tiny("codenerf")
+    cfg.render.grid = 4
+    model = ObjectReconstructor(cfg, num_instances=int(cn["num_instances"]) + 1)
+    with pytest.raises(ValueError, match=r"trained on \d+ instances, this table has \d+.*codes: embedding"):
+        init_weights(model, cfg, checkpoints["codenerf"])

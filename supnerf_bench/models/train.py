@@ -242,8 +242,10 @@ def load_checkpoint(
 def init_weights(model: ObjectReconstructor, cfg: MethodConfig, path: str | Path, device: str = "cpu") -> None:
     """Load the weights of checkpoint ``path`` into ``model`` (a fine-tuning start).
 
-    The network sections (encoder, decoder, refiner, pose module) and the instance count must
-    match; losses, rendering, training and test-time settings may differ.
+    The network sections (encoder, decoder, refiner, pose module) must match; losses, rendering,
+    training and test-time settings may differ. A table with another instance count is refused where
+    the embeddings are the codes (``codes: embedding``); with ``codes: encoder`` every instance's
+    embedding starts at the checkpoint's mean embedding (the one test time uses).
     """
     path, ckpt = _read_checkpoint(path, device)
     mine, theirs = _sections(cfg), _stored_sections(ckpt, path)
@@ -253,13 +255,20 @@ def init_weights(model: ObjectReconstructor, cfg: MethodConfig, path: str | Path
                 f"{path}: its {key} ({theirs.get(key)}) is not this "
                 f"configuration's ({mine[key]}); fine-tuning needs the same network"
             )
-    n = model.shape_embedding.num_embeddings
-    if int(ckpt["num_instances"]) != n:
-        raise ValueError(
-            f"{path}: trained on {ckpt['num_instances']} instances, this table has {n}; "
-            "fine-tune on the table it was trained on"
-        )
-    model.load_state_dict(_float32_weights(ckpt))
+    weights = _float32_weights(ckpt)
+    n = model.shape_embedding.num_embeddings if model.shape_embedding is not None else None
+    if n is not None and int(ckpt["num_instances"]) != n:
+        if cfg.codes != "encoder":
+            raise ValueError(
+                f"{path}: trained on {ckpt['num_instances']} instances, this table has {n}; "
+                f"fine-tune on the table it was trained on (codes: {cfg.codes}: the embeddings are the codes)"
+            )
+        # codes: encoder: an instance's code is the encoder's plus its embedding, and test time uses the
+        # mean embedding. On another table every instance starts at that mean, so the fine-tuning starts
+        # from the checkpoint's own test-time codes.
+        for name in ("shape_embedding.weight", "texture_embedding.weight"):
+            weights[name] = weights[name].mean(0, keepdim=True).expand(n, -1).clone()
+    model.load_state_dict(weights)
 
 
 def export_checkpoint(src: str | Path, dst: str | Path, half: bool = True) -> Path:
