@@ -5,6 +5,8 @@
 #
 #   bash benchmarks/train_demo_models.sh [WORK]        (default WORK = data/demo-models)
 #   EXPORT=1 bash benchmarks/train_demo_models.sh      (also writes models/*.pt at the end)
+#   JITTER_FROM=stage3.pt DETECTOR=models/maskrcnn-demo.pt bash benchmarks/train_demo_models.sh data/demo-models-v2
+#                                                      (the committed SUP-NeRF: its last stage alone, below)
 #
 # 1. WORK/world: the synthetic world's nuScenes at the `varied` scale, seed 1 (96 train scenes of 4
 #    keyframes, 2304 images; a third of the scenes each on nuScenes', KITTI's and Waymo's cameras, so
@@ -108,6 +110,17 @@ side_by_side() {  # two "function method" jobs on one thread each
 export_to() {  # run folder, models/<name>-demo.pt
   "$BIN/python" -c "from supnerf_bench.models.train import export_checkpoint as e; e('$1', '$ROOT/models/$2-demo.pt')"
 }
+# JITTER_FROM=CHECKPOINT: SUP-NeRF's ROI-jitter stage alone, from that checkpoint, into
+# WORK/runs/supnerf-committed-jitter (how the committed SUP-NeRF of 2026-12-25 was made: the stage-3 model
+# of commit d093322, `git show d093322:models/supnerf-demo.pt`, on the varied world's table).
+if [ -n "${JITTER_FROM:-}" ]; then
+  run="$WORK/runs/supnerf-committed-jitter"
+  OMP_NUM_THREADS=2 "$BIN/supbench" train --method supnerf --card "$ROOT/models/finetune/supnerf-roi-jitter.yaml" \
+    --init "$JITTER_FROM" --data "$table" --out "$run" --quiet
+  if [ -n "${EXPORT:-}" ]; then export_to "$run" supnerf; fi
+  echo "trained in $run"
+  exit 0
+fi
 main=$([ "$MODELS" != ablations ] && echo 1 || true)
 ablations=$([ "$MODELS" != main ] && echo 1 || true)
 if [ -n "$main" ]; then

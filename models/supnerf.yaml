@@ -23,7 +23,21 @@ demo:
   loss: {w_occ: 0.1, w_pose: 0.01, pose_loss: disentangled}
   train: {lr: 5.0e-4, batch_size: 16, steps: 3000, checkpoint_every: 100, grad_clip: 5.0, lr_schedule: cosine}
   test_time: {iters: 50, lr_code: 0.02, lr_pose: 0.01, record: [0, 20, 50]}
-# Demo checkpoint (models/supnerf-demo.pt, 2026-12-22): trained as the paper trains, on an object table
+# Demo checkpoint (models/supnerf-demo.pt, 2026-12-25): the stage-3 checkpoint of 2026-12-22 (below; commit
+# d093322) with a fourth stage, the ROI jitter (models/finetune/supnerf-roi-jitter.yaml: ROI side x
+# U(0.9, 1.4), shift <= 5 px, lr 1e-4 cosine, clip 2, 2000 steps, 1017 s on two threads of the 2-core AMD
+# EPYC with AVX512-BF16) on the varied world's train split (seed 1, the three datasets' cameras, the demo
+# detector's masks: 3274 views of 1651 instances; every instance's embedding started at the stage-3 mean).
+# Loss (mean over steps 1-200, 901-1100, 1801-2000): total 0.422, 0.342, 0.331; rgb 0.044, 0.039, 0.041;
+# corners after the 3rd refiner iteration 6.66, 5.20, 5.00 (jittered crops: higher than stage 3's, which
+# saw the stored crops). Chosen on the FF pose of every held-out view of three tables (benchmarks/ff_pose.py,
+# docs/models-and-training.md, "The demo checkpoints"): RE mean / median / flips, nuScenes-synth val 28.5 /
+# 4.3 / 40 of 307 (stage 3: 26.7 / 4.6 / 39), KITTI-synth val 44.8 / 5.7 / 63 of 264 (60.1 / 27.4 / 81),
+# Waymo-synth validation 59.7 / 18.1 / 8 of 25 (66.6 / 23.8 / 9); mean over the three 44.4 (51.1). make
+# demo (20 objects): FF RE mean 30.3 / median 8.4 deg, 3 of 20 flipped, TE 0.58 / 0.33 m; PSNR 21.1 dB
+# after 50 iterations (stage 3: 21.5). Rerun: JITTER_FROM=<stage 3> DETECTOR=models/maskrcnn-demo.pt bash
+# benchmarks/train_demo_models.sh data/demo-models-v2.
+# Its stage 3 (models/supnerf-demo.pt of 2026-12-22): trained as the paper trains, on an object table
 # curated from the demo detector's own masks (benchmarks/train_demo_models.sh: the train-scale world's
 # nuScenes train split, models/maskrcnn-demo.pt's masks, 4254 views), in three stages on one thread of a
 # 2-core AMD EPYC (beside other jobs): this demo configuration for 3000 steps of 16 objects (1959 s),
