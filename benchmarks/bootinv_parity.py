@@ -19,9 +19,10 @@ stage (so that a difference is located where it arises):
 
 Tolerances (float32 on both sides, the same kernels in the same order: 0 is expected and found on
 this CPU; the bounds admit ulp-level reduction-order changes of another BLAS): values 1e-5 relative
-to their magnitude (the encoder's 1e-4: see ``ENCODER_RTOL``); the loss, gradients and parameters
-after a step 1e-4 relative (Adam divides by the root of the squared gradient, which amplifies an ulp
-of the gradient where it is tiny); the PnP
+to their magnitude (the encoder's 1e-4: see ``ENCODER_RTOL``); the loss and gradients
+after a step 1e-4 relative, the parameters after a step 1e-4 relative or 1e-3, a tenth of the latent's
+step, whichever is larger (Adam divides by the root of the squared gradient, which amplifies an ulp
+of the gradient where it is tiny: ``PARAM_ATOL``); the PnP
 pose 1e-6 (float64 solve on identical float32 inputs); the crop exactly (the same OpenCV calls).
 """
 
@@ -59,6 +60,11 @@ VALUE_RTOL = 1e-5
 # both sides agree exactly (benchmarks/bootinv_parity_encoder.py).
 ENCODER_RTOL = 1e-4
 STEP_RTOL = 1e-4
+# Adam's step of an element is lr * m / (sqrt(v) + eps): where the gradient is within a few ulps of eps,
+# an ulp of the gradient moves that element's step by a part of lr (the latent's effective lr is 1e-2).
+# Measured on the AVX-512 EPYC of 2026-12-25 (another BLAS path than the reference's): gradients within
+# 7e-7, parameters after the first two steps within 1.35e-4; the bound is a tenth of one step.
+PARAM_ATOL = 1e-3
 POSE_ATOL = 1e-6
 
 
@@ -181,7 +187,9 @@ def inversion_rows(
         rows.append(compare(f"step {it} loss", loss, chunks[1 + 2 * it].mean(), rtol=STEP_RTOL))
         for j in range(n_params):
             rows.append(compare(f"step {it} grad {j}", grads[j], ref[f"grad_{j}"][it], rtol=STEP_RTOL))
-            rows.append(compare(f"step {it} param {j}", params[j], ref[f"after_step_{j}"][it], rtol=STEP_RTOL))
+            want = ref[f"after_step_{j}"][it]
+            tol = max(PARAM_ATOL, STEP_RTOL * max(1.0, float(np.max(np.abs(want)))))
+            rows.append(compare(f"step {it} param {j}", params[j], want, atol=tol))
 
     recorded = invert(
         gen,

@@ -43,8 +43,12 @@ def test_results_do_not_depend_on_the_batch(nuscenes_table, tiny_checkpoint, tmp
     _run(nuscenes_table, tiny_checkpoint, tmp_path / "b4", batch_size=4)
     a, b = _table(tmp_path / "b1"), _table(tmp_path / "b4")
     assert list(a.object_id) == list(b.object_id) and len(a) == 15
-    for col in ("psnr", "rot_error_deg", "trans_error_m", "depth_error_sum"):
+    for col in ("psnr", "rot_error_deg", "trans_error_m"):
         assert (a[col] - b[col]).abs().max() < 1e-3, col
+    # A sum over the object's lidar points (up to about 5000 m here): float32 batching order moves it with
+    # its size (1.2e-3 m of 4785 m on the AVX-512 EPYC), so 1e-5 of it is allowed beside the 1e-3.
+    diff = (a["depth_error_sum"] - b["depth_error_sum"]).abs()
+    assert (diff <= 1e-3 + 1e-5 * b["depth_error_sum"].abs()).all(), diff.max()
 
 
 def test_iteration_zero_is_the_feed_forward_pose_and_errors_are_consistent(nuscenes_table, tiny_checkpoint, tmp_path):

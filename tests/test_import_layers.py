@@ -41,6 +41,7 @@ LAYERS = [
     "cli",
 ]
 BASE = {
+    "arrow_rows",
     "fileio",
     "geometry",
     "hardware",
