@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -19,7 +20,6 @@ from supnerf_bench.curation.schema import OBJECT_SCHEMA
 from supnerf_bench.curation.table import read_object_table
 from supnerf_bench.curation.views import CurationError
 
-from .conftest import kill_after_first_file
 from .nuscenes_files import kept_sweep
 
 
@@ -144,7 +144,11 @@ def test_killed_run_resumes_to_the_uninterrupted_table(curated, nuscenes_root, t
         "1",
         "--quiet",
     ]
-    done = kill_after_first_file(cmd, target / "data", "part-*.parquet")
+    # Killed at the commit point after its first shard: a poll for the file raced the faster curation
+    # (the tiny world's shards can all land before the poll's kill does).
+    env = {**os.environ, "SUPBENCH_KILL_AT": "curate.shard_done:1"}
+    assert subprocess.run(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL).returncode == -9
+    done = list((target / "data").glob("part-*.parquet"))
     assert not (target / "manifest.json").exists()
     assert 1 <= len(done) < len(m["shards"])
     resumed = _curate(nuscenes_root, target)
