@@ -15,6 +15,7 @@ from supnerf_bench.models.pose_ops import (
     axis_angle_to_matrix,
     box_corners_torch,
     c2o_to_o2c,
+    geodesic_angle,
     geodesic_angle_deg,
     matrix_to_axis_angle,
     normalised_box_code,
@@ -101,6 +102,42 @@ def test_geodesic_angle_of_ten_degrees() -> None:
     eye = torch.eye(3, dtype=F64).expand_as(R)
     torch.testing.assert_close(geodesic_angle_deg(eye, R), torch.full((16,), 10.0, dtype=F64))
     torch.testing.assert_close(geodesic_angle_deg(R, R), torch.zeros(16, dtype=F64), atol=1e-5, rtol=0)
+
+
+def test_geodesic_angle_equals_the_rotation_angle_with_unit_slope_up_to_a_flip() -> None:
+    gen = torch.Generator().manual_seed(4)
+    axes = _random_axes(8, gen)
+    for deg in (0.5, 10.0, 90.0, 170.0, 179.0):
+        angle = torch.full((8, 1), math.radians(deg), dtype=F64, requires_grad=True)
+        R = axis_angle_to_matrix(axes * angle)
+        eye = torch.eye(3, dtype=F64).expand_as(R)
+        a = geodesic_angle(R, eye)
+        torch.testing.assert_close(a, torch.full((8,), math.radians(deg), dtype=F64), atol=1e-9, rtol=0)
+        torch.testing.assert_close(geodesic_angle(eye, R), a, atol=1e-9, rtol=0)
+        # d angle / d angle = 1 at every angle, the flip's neighbourhood included.
+        (grad,) = torch.autograd.grad(a.sum(), angle)
+        torch.testing.assert_close(grad, torch.ones(8, 1, dtype=F64), atol=1e-6, rtol=0)
+
+
+def test_corner_distance_slope_fades_at_a_flip_where_the_angle_does_not() -> None:
+    """Why ``loss.w_rotation`` exists: a box corner at horizontal radius r, turned by a yaw error a, is
+    the chord 2 r sin(a / 2) from its true place, whose slope r cos(a / 2) is 0.9998 r at 5 degrees and
+    0.0436 r at 175; the geodesic angle's slope is 1 at both."""
+    wlh = torch.tensor([[2.0, 4.0, 1.5]], dtype=F64)
+    r = math.hypot(1.0, 2.0)  # every corner's horizontal radius: hypot(half width, half length)
+    true = box_corners_torch(wlh)[0]
+    for deg in (5.0, 175.0):
+        yaw = torch.tensor(math.radians(deg), dtype=F64, requires_grad=True)
+        zero = torch.zeros((), dtype=F64)
+        R = axis_angle_to_matrix(torch.stack([zero, zero, yaw])[None])
+        distance = (true @ R[0].T - true).norm(dim=-1).mean()
+        torch.testing.assert_close(distance, 2 * r * torch.sin(yaw / 2))
+        (slope,) = torch.autograd.grad(distance, yaw)
+        assert slope.item() == pytest.approx(r * math.cos(math.radians(deg) / 2), rel=1e-9)
+        R = axis_angle_to_matrix(torch.stack([zero, zero, yaw])[None])
+        (angle_slope,) = torch.autograd.grad(geodesic_angle(R, torch.eye(3, dtype=F64)[None]).sum(), yaw)
+        assert angle_slope.item() == pytest.approx(1.0, abs=1e-6)
+    assert slope.item() / r < 0.05
 
 
 # --------------------------------------------------------------------------- frames

@@ -6,9 +6,20 @@ import pytest
 import torch
 
 from supnerf_bench.cli import main as cli_main
+from supnerf_bench.evaluation.metrics import rotation_error_deg
 from supnerf_bench.fileio import CheckpointError
+from supnerf_bench.models.data import ObjectTable
 from supnerf_bench.models.methods import METHODS, TrainConfig, get_method
-from supnerf_bench.models.train import learning_rate, load_checkpoint, train
+from supnerf_bench.models.model import ObjectReconstructor
+from supnerf_bench.models.pose_ops import sample_initial_pose
+from supnerf_bench.models.train import (
+    _step_generators,
+    learning_rate,
+    load_checkpoint,
+    pose_losses,
+    train,
+    training_losses,
+)
 
 
 def tiny(name: str):
@@ -120,7 +131,6 @@ def test_exported_checkpoint_is_slim_and_loads(nuscenes_table, tmp_path):
 
 @pytest.mark.parametrize("module", ["direct", "pnp"])
 def test_ablation_pose_modules_train_and_estimate(module, nuscenes_table, tmp_path):
-    from supnerf_bench.models.data import ObjectTable
     from supnerf_bench.protocols.test_time import feed_forward, random_initial_poses
 
     cfg = tiny("supnerf")
@@ -206,3 +216,46 @@ def test_fine_tuning_starts_from_the_given_weights(nuscenes_table, tmp_path):
             log=lambda _m: None,
             init_from=tmp_path / "missing.pt",
         )
+
+
+def test_rotation_term_adds_each_refiner_iterations_geodesic_error(nuscenes_table):
+    """``loss.w_rotation``: every refiner iteration's loss gains w_rotation x its mean rotation angle in
+    radians (the angle checked against the geodesic error of the iteration's own pose); 0 leaves it out."""
+    from supnerf_bench.models.data import ObjectTable
+
+    cfg = tiny("supnerf")
+    cfg.loss.pose_loss = "disentangled"
+    table = ObjectTable(nuscenes_table, input_size=cfg.encoder.input_size)
+    torch.manual_seed(0)
+    model = ObjectReconstructor(cfg, num_instances=len(table.instance_index))
+    batch = table.batch([0, 1])
+
+    def losses_with(weight: float) -> dict[str, float]:
+        cfg.loss.w_rotation = weight
+        rng, gen = _step_generators(0, 0)
+        return {k: float(v.detach()) for k, v in training_losses(model, table, batch, rng, gen).items()}
+
+    plain, weighted = losses_with(0.0), losses_with(10.0)
+    assert not any(k.startswith("rotation") for k in plain)
+    rotations = [weighted[f"rotation_it{k}"] for k in (1, 2, 3)]
+    for key in ("rgb", "occupancy", "corners_direct", "corners_it1", "corners_it2", "corners_it3"):
+        assert weighted[key] == pytest.approx(plain[key], rel=1e-6)
+    added = cfg.loss.w_pose * 10.0 * sum(rotations)
+    assert weighted["total"] == pytest.approx(plain["total"] + added, rel=1e-5)
+
+    # The angle is the rotation error of the refiner's poses from the step's random start.
+    enc = model.encoder(batch.image)
+    recorded: dict[str, torch.Tensor] = {}
+    pose_losses(model, batch, enc, torch.Generator().manual_seed(5), recorded)
+    gen = torch.Generator().manual_seed(5)
+    R0, T0 = sample_initial_pose(batch.roi, batch.K, gen, train=True)
+    for k, (R, _T, _c) in enumerate(model.refine(enc, R0, T0, batch.K, batch.roi, batch.wlh)):
+        err = torch.deg2rad(rotation_error_deg(R.detach(), batch.R_o2c)).mean()
+        assert float(recorded[f"rotation_it{k + 1}"].detach()) == pytest.approx(float(err), abs=1e-4)
+
+
+def test_a_negative_rotation_weight_is_refused(nuscenes_table, tmp_path):
+    cfg = tiny("supnerf")
+    cfg.loss.w_rotation = -1.0
+    with pytest.raises(ValueError, match="loss.w_rotation"):
+        train(cfg, nuscenes_table, tmp_path / "run", steps=1, progress=False, log=lambda _m: None)

@@ -61,11 +61,17 @@ class LossConfig:
     ``disentangled``, the mean over three poses that each take one group (rotation, image-plane
     centre, depth) from the prediction and the rest from the truth
     (:func:`~supnerf_bench.models.pose_ops.pose_with_parts`), which a short CPU training needs.
+
+    ``w_rotation``: adds, to every refiner iteration's corner loss, this many times its geodesic rotation
+    error in radians (:func:`~supnerf_bench.models.pose_ops.geodesic_angle`; the corner loss is in pixels
+    of the encoder's input, so the weight is pixels per radian). 0 (the paper) leaves it out. Why: the
+    corner loss hardly moves a front/back-flipped pose (its slope fades at 180 degrees), the angle does.
     """
 
     w_occ: float = 0.1
     w_pose: float = 0.01
     pose_loss: str = "corners"
+    w_rotation: float = 0.0
 
 
 @dataclass

@@ -149,6 +149,22 @@ def geodesic_angle_deg(R1: torch.Tensor, R2: torch.Tensor) -> torch.Tensor:
     return torch.rad2deg(torch.acos(cos))
 
 
+def geodesic_angle(R1: torch.Tensor, R2: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
+    """Rotation angle in radians between ``[B, 3, 3]`` rotations -> ``[B]`` in ``[0, pi]``, for losses.
+
+    ``atan2(sin, cos)`` of the relative rotation ``M = R1^T R2``: ``cos = (trace(M) - 1) / 2`` and
+    ``sin = |vee(M - M^T)| / 2``, so its gradient has unit size at every angle but exactly 0 and pi
+    (where ``acos`` of :func:`geodesic_angle_deg` blows up at 0). Why a loss needs it: a corner distance
+    under a yaw error ``a`` grows as the chord ``2 r sin(a / 2)``, whose slope ``r cos(a / 2)`` fades to
+    nothing at a front/back flip, so a flipped pose barely feels the corner loss; this angle's does not.
+    """
+    M = R1.transpose(-1, -2) @ R2
+    cos = (M.diagonal(dim1=-2, dim2=-1).sum(-1) - 1.0) / 2.0
+    skew = torch.stack([M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0], M[..., 1, 0] - M[..., 0, 1]], dim=-1)
+    sin = torch.sqrt((skew**2).sum(-1) + eps) / 2.0
+    return torch.atan2(sin, cos)
+
+
 # --------------------------------------------------------------------------- frames
 
 

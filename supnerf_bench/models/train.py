@@ -26,6 +26,7 @@ from supnerf_bench.models.data import ObjectBatch, ObjectTable
 from supnerf_bench.models.methods import MethodConfig, TrainConfig, config_from_dict
 from supnerf_bench.models.model import ObjectReconstructor
 from supnerf_bench.models.pose_ops import (
+    geodesic_angle,
     normalised_box_code,
     pose_with_parts,
     project_box_corners,
@@ -177,6 +178,10 @@ def pose_losses(
         else:
             it = corner_loss(normalised_box_code(corners, batch.roi), true_code, scale)
         losses[f"corners_it{k + 1}"] = it
+        if cfg.loss.w_rotation > 0:
+            rotation = geodesic_angle(R, batch.R_o2c).mean()
+            losses[f"rotation_it{k + 1}"] = rotation
+            it = it + cfg.loss.w_rotation * rotation
         pose = pose + it
     losses["corners_direct"] = direct
     return pose
@@ -356,6 +361,8 @@ def _training_table(cfg: MethodConfig, data: str | Path) -> ObjectTable:
         raise ValueError(f"{data}: {len(table)} objects, fewer than the batch size {cfg.train.batch_size}")
     if cfg.loss.pose_loss not in ("corners", "disentangled"):
         raise ValueError(f"loss.pose_loss {cfg.loss.pose_loss!r}: choose corners or disentangled")
+    if not cfg.loss.w_rotation >= 0:
+        raise ValueError(f"loss.w_rotation {cfg.loss.w_rotation!r}: a weight of at least 0 (0 leaves the term out)")
     return table
 
 
