@@ -80,9 +80,12 @@ def _fake_generate(calls: list, delay: float = 0.0):
         calls.append(str(root))
         time.sleep(delay)
         Path(root).mkdir(parents=True, exist_ok=True)
+        from supnerf_bench.synth.generate import WORLD_VERSION
+
         datasets = {name: {"bytes": 1} for name in ("nuscenes", "kitti", "waymo")}
-        (Path(root) / "synth_manifest.json").write_text(json.dumps({"datasets": datasets}))
-        return {"datasets": datasets}
+        manifest = {"world_version": WORLD_VERSION, "datasets": datasets}
+        (Path(root) / "synth_manifest.json").write_text(json.dumps(manifest))
+        return manifest
 
     return fake
 
@@ -124,4 +127,24 @@ def test_embedded_world_of_one_split_or_unfinished_is_generated_again(tmp_path, 
     api.ensure_synthetic_world(log=lambda _m: None)
     assert len(calls) == 2
     api.ensure_synthetic_world(log=lambda _m: None)  # now whole: used as it is
+    assert len(calls) == 2
+
+
+def test_embedded_world_of_an_earlier_world_version_is_generated_again(tmp_path, monkeypatch):
+    """A whole world cached by a generator that drew other images (version 1: the cars' lamps hidden, or
+    no version recorded) is written again, not used."""
+    from supnerf_bench.curation import api
+    from supnerf_bench.synth import generate
+
+    calls: list = []
+    monkeypatch.setenv("SUPBENCH_CACHE", str(tmp_path))
+    monkeypatch.setattr(generate, "generate_world", _fake_generate(calls))
+    root = tmp_path / "synth-mini-seed0"
+    root.mkdir()
+    whole = {name: {"bytes": 1} for name in ("nuscenes", "kitti", "waymo")}
+    for stale in ({"datasets": whole}, {"world_version": generate.WORLD_VERSION - 1, "datasets": whole}):
+        (root / "synth_manifest.json").write_text(json.dumps(stale))
+        api.ensure_synthetic_world(log=lambda _m: None)
+    assert len(calls) == 2
+    api.ensure_synthetic_world(log=lambda _m: None)
     assert len(calls) == 2

@@ -18,19 +18,28 @@ def synth_cache_dir(seed: int = 0, scale: str = "mini") -> Path:
     return base / f"synth-{scale}-seed{seed}"
 
 
-def _world_datasets(root: Path) -> dict | None:
-    """The ``datasets`` block of ``root/synth_manifest.json`` (what a finished world wrote), or None."""
+def _world_manifest(root: Path) -> dict | None:
+    """``root/synth_manifest.json`` (what a finished world wrote), or None."""
     try:
-        datasets = json.loads((root / "synth_manifest.json").read_text())["datasets"]
-    except (OSError, ValueError, KeyError, TypeError):
+        manifest = json.loads((root / "synth_manifest.json").read_text())
+    except (OSError, ValueError):
         return None
+    return manifest if isinstance(manifest, dict) else None
+
+
+def _world_datasets(root: Path) -> dict | None:
+    """The ``datasets`` block of ``root/synth_manifest.json``, or None."""
+    datasets = (_world_manifest(root) or {}).get("datasets")
     return datasets if isinstance(datasets, dict) else None
 
 
 def _is_whole_world(root: Path) -> bool:
-    """Whether ``root`` holds a finished world with every dataset and every nuScenes scene."""
-    from supnerf_bench.synth.generate import DATASETS
+    """Whether ``root`` holds a finished world of this version's generator (``WORLD_VERSION``) with every
+    dataset and every nuScenes scene; a world an earlier version cached is not one (it is written again)."""
+    from supnerf_bench.synth.generate import DATASETS, WORLD_VERSION
 
+    if (_world_manifest(root) or {}).get("world_version") != WORLD_VERSION:
+        return False
     datasets = _world_datasets(root)
     if datasets is None:
         return False

@@ -16,6 +16,11 @@ from supnerf_bench.synth.scales import SynthScale, get_scale
 
 DATASETS = ("nuscenes", "kitti", "waymo")
 
+# What a world of the same seed and scale looks like, recorded in its manifest; raised whenever the same
+# arguments would write other images or labels, so that a world cached by an earlier version is written
+# again rather than used. 2: the cars' lamps and grille show (in version 1 the body hid them).
+WORLD_VERSION = 2
+
 
 class SynthError(RuntimeError):
     """The world could not be written (bad arguments or an unusable output folder)."""
@@ -76,7 +81,13 @@ def generate_world(
     keep_freed_memory()
     with single_threaded():  # the world's numpy work, on this core, without leaving it so
         writers = _writers()
-        summary: dict = {"toolkit_version": __version__, "seed": seed, "scale": scale_obj.name, "datasets": {}}
+        summary: dict = {
+            "toolkit_version": __version__,
+            "world_version": WORLD_VERSION,
+            "seed": seed,
+            "scale": scale_obj.name,
+            "datasets": {},
+        }
         for name in datasets:
             final = out / name
             info, seconds = _write_dataset(

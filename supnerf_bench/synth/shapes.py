@@ -17,6 +17,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+# How far a car's lamps stand out of its body's front and rear faces (metres).
+LAMP_DEPTH = 0.01
+
 # COCO-style labels the simulated detector emits for each actor kind.
 KIND_TO_COCO_LABEL = {"car": "car", "truck": "truck", "pedestrian": "person"}
 
@@ -125,7 +128,11 @@ def build_car(wlh: np.ndarray, rng: np.random.Generator) -> Primitives:
     roof_t = 0.06
 
     b = _Builder()
-    b.box([-hl, -hw, -hh + clearance], [hl, hw, body_top], body_rgb)
+    # The body stops LAMP_DEPTH short of the box's front and rear faces, so that the lamps and the grille
+    # stand out of it. Why: a ray meeting two faces at the same depth takes the first box, and worlds of
+    # WORLD_VERSION 1 drew the body out to the faces, so no lamp or grille ever showed and a car seen from
+    # the front looked as from the back (docs/models-and-training.md, "The lamps").
+    b.box([-hl + LAMP_DEPTH, -hw, -hh + clearance], [hl - LAMP_DEPTH, hw, body_top], body_rgb)
     # Bumpers reach lower than the body, so the box bottom is touched at both ends.
     b.box([hl - 0.25, -hw + 0.05, -hh + 0.45 * clearance], [hl, hw - 0.05, -hh + clearance], bumper_rgb)
     b.box([-hl, -hw + 0.05, -hh + 0.45 * clearance], [-hl + 0.25, hw - 0.05, -hh + clearance], bumper_rgb)
@@ -134,16 +141,16 @@ def build_car(wlh: np.ndarray, rng: np.random.Generator) -> Primitives:
     # Pillars break the glass so that the side view has texture.
     pillar_x = cabin_rear + cabin_len * rng.uniform(0.42, 0.55)
     b.box([pillar_x - 0.05, -hw + 0.055, body_top], [pillar_x + 0.05, hw - 0.055, hh - roof_t], roof_rgb)
-    # Lamps protrude by 1 cm from the front and rear faces, inside the tight box.
+    # Lamps stand LAMP_DEPTH out of the body's front and rear faces, to the tight box's.
     lamp_z0, lamp_z1 = body_top - 0.22, body_top - 0.08
     head_rgb = np.array([1.0, 0.97, 0.85])
     tail_rgb = np.array([0.9, 0.05, 0.03])
     for side in (-1.0, 1.0):
         y0, y1 = sorted([side * (hw - 0.12), side * (hw - 0.42)])
-        b.box([hl - 0.01, y0, lamp_z0], [hl, y1, lamp_z1], head_rgb, emissive=True)
-        b.box([-hl, y0, lamp_z0], [-hl + 0.01, y1, lamp_z1], tail_rgb, emissive=True)
-    # Grille in the middle of the front face.
-    b.box([hl - 0.012, -0.35 * hw, lamp_z0 - 0.08], [hl - 0.002, 0.35 * hw, lamp_z1], body_rgb * 0.3)
+        b.box([hl - LAMP_DEPTH, y0, lamp_z0], [hl, y1, lamp_z1], head_rgb, emissive=True)
+        b.box([-hl, y0, lamp_z0], [-hl + LAMP_DEPTH, y1, lamp_z1], tail_rgb, emissive=True)
+    # Grille in the middle of the front face, half as proud as the lamps.
+    b.box([hl - LAMP_DEPTH, -0.35 * hw, lamp_z0 - 0.08], [hl - LAMP_DEPTH / 2, 0.35 * hw, lamp_z1], body_rgb * 0.3)
     axle = hl - max(0.65, 0.17 * l)
     for x in (axle, -hl + max(0.62, 0.16 * l)):
         for side in (-1.0, 1.0):
