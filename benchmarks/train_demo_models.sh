@@ -111,11 +111,14 @@ export_to() {  # run folder, models/<name>-demo.pt
   "$BIN/python" -c "from supnerf_bench.models.train import export_checkpoint as e; e('$1', '$ROOT/models/$2-demo.pt')"
 }
 # JITTER_FROM=CHECKPOINT: SUP-NeRF's ROI-jitter stage alone, from that checkpoint, into
-# WORK/runs/supnerf-committed-jitter (how the committed SUP-NeRF of 2026-12-25 was made: the stage-3 model
+# WORK/runs/supnerf-committed-jitter (how the stage-4 SUP-NeRF of 2026-12-25 was made: the stage-3 model
 # of commit d093322, `git show d093322:models/supnerf-demo.pt`, on the varied world's table).
+# STAGE_CARD=NAME (with JITTER_FROM): that card of models/finetune/ instead, into WORK/runs/supnerf-NAME
+# (the committed stage 5: JITTER_FROM=stage4.pt STAGE_CARD=supnerf-flip-aware, on the world of version 2).
 if [ -n "${JITTER_FROM:-}" ]; then
-  run="$WORK/runs/supnerf-committed-jitter"
-  OMP_NUM_THREADS=2 "$BIN/supbench" train --method supnerf --card "$ROOT/models/finetune/supnerf-roi-jitter.yaml" \
+  card="${STAGE_CARD:-supnerf-roi-jitter}"
+  run="$WORK/runs/$([ -n "${STAGE_CARD:-}" ] && echo "$card" || echo supnerf-committed-jitter)"
+  OMP_NUM_THREADS="${THREADS:-2}" "$BIN/supbench" train --method supnerf --card "$ROOT/models/finetune/$card.yaml" \
     --init "$JITTER_FROM" --data "$table" --out "$run" --quiet
   if [ -n "${EXPORT:-}" ]; then export_to "$run" supnerf; fi
   echo "trained in $run"

@@ -1,13 +1,13 @@
-# Fifth stage of the committed SUP-NeRF: the fourth stage (models/finetune/supnerf-roi-jitter.yaml, its ROI
-# jitter and rate) with the geodesic rotation term added to every refiner iteration's corner loss
-# (loss.w_rotation, pixels of the encoder's input per radian; models.pose_ops.geodesic_angle). Why: the
-# corner distance under a yaw error a grows as the chord 2 r sin(a / 2), whose slope fades at a = 180 deg,
-# so a front/back-flipped pose hardly feels the corner loss; the rotation angle's slope does not fade.
-# The committed stage 4 flips 13 % of the demo's val views, the same views from every random start
-# (five seeds: 39 of its 40 flips in all five), so the flips are what the encoder reads, not the start.
+# Fifth stage of the committed SUP-NeRF, on the world of version 2 (the cars' lamps show): the fourth stage
+# (models/finetune/supnerf-roi-jitter.yaml: its ROI jitter, rate and step seed) with the geodesic rotation
+# term added to every refiner iteration's corner loss (loss.w_rotation, pixels of the encoder's input per
+# radian; models.pose_ops.geodesic_angle). Why: the corner distance under a yaw error a grows as the chord
+# 2 r sin(a / 2), whose slope fades at a = 180 deg, so a front/back-flipped pose hardly feels the corner
+# loss; the rotation angle's slope does not fade. The stage-4 model flipped 13 % of the views of its own
+# training table, the same views from every random start: what it read, not where it started.
 #   supbench train --method supnerf --card models/finetune/supnerf-flip-aware.yaml \
-#     --init models/supnerf-demo.pt --data data/demo-models-v2/curated/nuscenes-train \
-#     --out data/demo-models-v2/runs/supnerf-flip
+#     --init models/supnerf-demo.pt --data data/lamps/train/curated/nuscenes-train \
+#     --out data/lamps/train/runs/supnerf-flip
 demo:
   pose_module: refiner
   init: random
@@ -17,5 +17,5 @@ demo:
   render: {grid: 16, samples: 32, margin: 5.0, train_rays: 64, support: box, support_margin: 0.1}
   loss: {w_occ: 0.1, w_pose: 0.01, pose_loss: disentangled, w_rotation: 10.0}
   train: {lr: 1.0e-4, batch_size: 16, steps: 2000, checkpoint_every: 100, grad_clip: 2.0, lr_schedule: cosine,
-          seed: 5, roi_scale: [0.9, 1.4], roi_shift: 5.0}
+          seed: 3, roi_scale: [0.9, 1.4], roi_shift: 5.0}
   test_time: {iters: 50, lr_code: 0.02, lr_pose: 0.01, record: [0, 20, 50]}
