@@ -23,7 +23,23 @@ demo:
   loss: {w_occ: 0.1, w_pose: 0.01, pose_loss: disentangled}
   train: {lr: 5.0e-4, batch_size: 16, steps: 3000, checkpoint_every: 100, grad_clip: 5.0, lr_schedule: cosine}
   test_time: {iters: 50, lr_code: 0.02, lr_pose: 0.01, record: [0, 20, 50]}
-# Demo checkpoint (models/supnerf-demo.pt, 2026-12-25): the stage-3 checkpoint of 2026-12-22 (below; commit
+# Demo checkpoint (models/supnerf-demo.pt, 2026-12-25, stage 5): the stage-4 checkpoint (below; commit
+# 67d3d91) with the same ROI-jitter card (models/finetune/supnerf-roi-jitter.yaml, 2000 steps, 1330 s on
+# one thread of the 2-core AMD EPYC with AVX512-BF16, beside the ablation below) on the varied world of
+# WORLD_VERSION 2, where the cars' lamps and grille show (in version 1 the body hid them, so a car seen
+# from the front looked as from the back; docs/synthetic-world.md): seed 1, the three datasets' cameras,
+# the demo detector's masks over the new images, 3128 views. Loss (mean over steps 1-200, 901-1100,
+# 1801-2000): total 0.345, 0.264, 0.253; rgb 0.052, 0.049, 0.051; corners after the 3rd refiner
+# iteration 5.06, 3.68, 3.27. Chosen on the FF pose of every held-out view of the three tables of the new
+# world (benchmarks/ff_pose.py): RE mean / median / flips, nuScenes-synth val 18.6 / 4.6 / 20 of 293
+# (stage 4: 36.6 / 7.0 / 52), KITTI-synth val 25.4 / 4.0 / 27 of 248 (52.2 / 7.1 / 70; random start
+# 85.0), Waymo-synth validation 26.3 / 9.8 / 3 of 26 (49.1 / 20.1 / 7); mean over the three 23.4 (46.0).
+# The same stage with loss.w_rotation 10 (models/finetune/supnerf-flip-aware.yaml, side by side, the same
+# step seed): 18.2 / 4.7 / 19, 24.5 / 4.1 / 27, 28.1 / 8.7 / 3, mean 23.6: not chosen. make demo (20
+# objects): FF RE mean 10.2 / median 4.1 deg, 0 of 20 flipped, TE 0.63 / 0.32 m (AutoRF+FCOS3D 12.4 /
+# 4.1, 1 flipped). Rerun: JITTER_FROM=<stage 4> DETECTOR=models/maskrcnn-demo.pt bash
+# benchmarks/train_demo_models.sh data/lamps/train (stage 4: git show 67d3d91:models/supnerf-demo.pt).
+# Its stage 4 (models/supnerf-demo.pt of 67d3d91): the stage-3 checkpoint of 2026-12-22 (below; commit
 # d093322) with a fourth stage, the ROI jitter (models/finetune/supnerf-roi-jitter.yaml: ROI side x
 # U(0.9, 1.4), shift <= 5 px, lr 1e-4 cosine, clip 2, 2000 steps, 1017 s on two threads of the 2-core AMD
 # EPYC with AVX512-BF16) on the varied world's train split (seed 1, the three datasets' cameras, the demo
