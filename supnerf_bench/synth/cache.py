@@ -27,9 +27,9 @@ def _world_manifest(root: Path) -> dict | None:
     return manifest if isinstance(manifest, dict) else None
 
 
-def _world_datasets(root: Path) -> dict | None:
-    """The ``datasets`` block of ``root/synth_manifest.json``, or None."""
-    datasets = (_world_manifest(root) or {}).get("datasets")
+def _world_datasets(root: Path, manifest: dict | None = None) -> dict | None:
+    """The ``datasets`` block of ``root/synth_manifest.json`` (or of ``manifest``, already read), or None."""
+    datasets = (manifest if manifest is not None else _world_manifest(root) or {}).get("datasets")
     return datasets if isinstance(datasets, dict) else None
 
 
@@ -38,9 +38,10 @@ def _is_whole_world(root: Path) -> bool:
     dataset and every nuScenes scene; a world an earlier version cached is not one (it is written again)."""
     from supnerf_bench.synth.generate import DATASETS, WORLD_VERSION
 
-    if (_world_manifest(root) or {}).get("world_version") != WORLD_VERSION:
+    manifest = _world_manifest(root) or {}
+    if manifest.get("world_version") != WORLD_VERSION:
         return False
-    datasets = _world_datasets(root)
+    datasets = _world_datasets(root, manifest)
     if datasets is None:
         return False
     # A world written with --nuscenes-split holds one split only: not the embedded default.
