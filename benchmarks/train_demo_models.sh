@@ -5,7 +5,7 @@
 #
 #   bash benchmarks/train_demo_models.sh [WORK]        (default WORK = data/demo-models)
 #   EXPORT=1 bash benchmarks/train_demo_models.sh      (also writes models/*.pt at the end)
-#   JITTER_FROM=stage3.pt DETECTOR=models/maskrcnn-demo.pt bash benchmarks/train_demo_models.sh data/demo-models-v2
+#   JITTER_FROM=stage4.pt DETECTOR=models/maskrcnn-demo.pt bash benchmarks/train_demo_models.sh data/lamps/train
 #                                                      (the committed SUP-NeRF: its last stage alone, below)
 #
 # 1. WORK/world: the synthetic world's nuScenes at the `varied` scale, seed 1 (96 train scenes of 4
@@ -111,10 +111,11 @@ export_to() {  # run folder, models/<name>-demo.pt
   "$BIN/python" -c "from supnerf_bench.models.train import export_checkpoint as e; e('$1', '$ROOT/models/$2-demo.pt')"
 }
 # JITTER_FROM=CHECKPOINT: SUP-NeRF's ROI-jitter stage alone, from that checkpoint, into
-# WORK/runs/supnerf-committed-jitter (how the stage-4 SUP-NeRF of 2026-12-25 was made: the stage-3 model
-# of commit d093322, `git show d093322:models/supnerf-demo.pt`, on the varied world's table).
-# STAGE_CARD=NAME (with JITTER_FROM): that card of models/finetune/ instead, into WORK/runs/supnerf-NAME
-# (the committed stage 5: JITTER_FROM=stage4.pt STAGE_CARD=supnerf-flip-aware, on the world of version 2).
+# WORK/runs/supnerf-committed-jitter. The committed stage 5 of 2026-12-25: the stage-4 model of commit
+# 67d3d91 (`git show 67d3d91:models/supnerf-demo.pt`) on the varied world of WORLD_VERSION 2 (WORK =
+# data/lamps/train); stage 4 was the stage-3 model of commit d093322 on the same world of version 1.
+# STAGE_CARD=NAME (with JITTER_FROM): that card of models/finetune/ instead, into WORK/runs/NAME (the
+# rotation-loss ablation beside stage 5, not adopted: STAGE_CARD=supnerf-flip-aware).
 if [ -n "${JITTER_FROM:-}" ]; then
   card="${STAGE_CARD:-supnerf-roi-jitter}"
   run="$WORK/runs/$([ -n "${STAGE_CARD:-}" ] && echo "$card" || echo supnerf-committed-jitter)"

@@ -1,13 +1,16 @@
-# Fifth stage of the committed SUP-NeRF, on the world of version 2 (the cars' lamps show): the fourth stage
-# (models/finetune/supnerf-roi-jitter.yaml: its ROI jitter, rate and step seed) with the geodesic rotation
+# Ablation of SUP-NeRF's fifth stage, on the world of version 2 (the cars' lamps show), not adopted: the
+# ROI-jitter card (models/finetune/supnerf-roi-jitter.yaml: its ROI jitter, rate and step seed, which made
+# the committed fifth stage) with the geodesic rotation
 # term added to every refiner iteration's corner loss (loss.w_rotation, pixels of the encoder's input per
 # radian; models.pose_ops.geodesic_angle). Why: the corner distance under a yaw error a grows as the chord
 # 2 r sin(a / 2), whose slope fades at a = 180 deg, so a front/back-flipped pose hardly feels the corner
 # loss; the rotation angle's slope does not fade. The stage-4 model flipped 13 % of the views of its own
-# training table, the same views from every random start: what it read, not where it started.
+# training table, the same views from every random start: what it read, not where it started. Run side
+# by side with the committed stage it changed the flips by one view at most, and the cross-dataset rule
+# kept the stage without it (docs/models-and-training.md, "The lamps (world version 2)").
 #   supbench train --method supnerf --card models/finetune/supnerf-flip-aware.yaml \
-#     --init models/supnerf-demo.pt --data data/lamps/train/curated/nuscenes-train \
-#     --out data/lamps/train/runs/supnerf-flip
+#     --init stage4.pt --data data/lamps/train/curated/nuscenes-train \
+#     --out data/lamps/train/runs/supnerf-flip-aware    (stage4.pt: git show 67d3d91:models/supnerf-demo.pt)
 demo:
   pose_module: refiner
   init: random

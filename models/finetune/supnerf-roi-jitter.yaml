@@ -8,6 +8,8 @@
 #   supbench train --method supnerf --card models/finetune/supnerf-roi-jitter.yaml \
 #     --init data/demo-models-v2/runs/supnerf-long --data data/demo-models-v2/curated/nuscenes-train \
 #     --out data/demo-models-v2/runs/supnerf-jitter
+# The same card, run again from the stage-4 model on the varied world of WORLD_VERSION 2 (the cars' lamps
+# show), made the committed fifth stage (models/supnerf.yaml; JITTER_FROM in benchmarks/train_demo_models.sh).
 demo:
   pose_module: refiner
   init: random
